@@ -1,0 +1,151 @@
+"""The eight cost terms of the ADP model (paper eq. 13, MODEL.md section 4).
+
+This module is the one place that fixes the order of the terms.  Every array
+with a trailing axis of length ``N_COSTS`` (kernels, reference, paths, weights)
+uses this order::
+
+    index  name  meaning                      unit of the raw term
+    0      u     terrain uncertainty          (uncertainty) * m
+    1      o     obstacle distance (eq. 15)   risk * m
+    2      l     length                       m
+    3      g     gear shift                   count (once per primitive)
+    4      s     cornering                    rad * m
+    5      theta steering change              rad (once per primitive)
+    6      f     hazard distance (eq. 16)     risk * m
+    7      b     bump (eq. 17)                sigma * rad
+
+The weighted cost is ``terms @ weights``; the kernels never combine terms.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ConfigError
+
+COST_NAMES: tuple[str, ...] = ("u", "o", "l", "g", "s", "theta", "f", "b")
+COST_LABELS: tuple[str, ...] = (
+    "terrain uncertainty",
+    "obstacle distance",
+    "length",
+    "gear shift",
+    "cornering",
+    "steering change",
+    "hazard distance",
+    "bump",
+)
+N_COSTS = len(COST_NAMES)
+COST_INDEX = {name: i for i, name in enumerate(COST_NAMES)}
+I_U, I_O, I_L, I_G, I_S, I_THETA, I_F, I_B = range(N_COSTS)
+
+#: Default weights (u, o, l, g, s, theta, f, b) used when neither explicit weights nor
+#: a task mode is given, and (by MODEL.md section 4) as the common scoring weights of
+#: every planner in a comparison.  Rationale, per term, for the default vehicle:
+#:   u=1   one unit of uncertainty per metre costs as much as one extra metre;
+#:   o=1   a metre driven inside l_b of an obstacle costs A=10 extra metres;
+#:   l=1   length is the unit;
+#:   g=4   a gear shift costs as much as 4 m (one primitive) of driving;
+#:   s=1   a metre at full lock (0.52 rad) costs half a metre extra;
+#:   theta=1  a full-lock steering swing (1.05 rad) costs about 1 m;
+#:   f=1   hazard risk per metre like obstacle risk;
+#:   b=1   sigma=10: a 0.05 rad change of pitch+roll costs half a metre.
+DEFAULT_WEIGHTS = np.array([1.0, 1.0, 1.0, 4.0, 1.0, 1.0, 1.0, 1.0], dtype=np.float64)
+
+#: Pass-rate threshold on the unit cost (MODEL.md section 4).
+PASS_UNIT_COST = 1.6
+
+
+@dataclass(frozen=True)
+class CostParams:
+    """Parameters of the cost terms (MODEL.md section 4).
+
+    Attributes:
+        obstacle_risk_A: A, the risk level next to an obstacle (eq. 15); g_o <= A.
+        obstacle_collision_m: l_a; a vehicle centre closer than this to an obstacle cell
+            centre is a collision in addition to the rectangle test (0 = rectangle only).
+        obstacle_near_m: l_b; inside it the obstacle risk is A, beyond it it decays as
+            1 / ((dis - l_b)^3 + 1/A).
+        obstacle_gain: k_o.
+        hazard_risk_F: F; the hazard risk just outside the lethal radius is F (eq. 16).
+        hazard_gain: k_f.
+        bump_gain: sigma of eq. 17 (per radian of pitch + roll change).
+        clearance_margin_m: a pose is rejected when its minimum underbody clearance is
+            below this margin (0 = touching is allowed, below is scraping).
+    """
+
+    obstacle_risk_A: float = 10.0
+    obstacle_collision_m: float = 0.0
+    obstacle_near_m: float = 1.0
+    obstacle_gain: float = 1.0
+    hazard_risk_F: float = 10.0
+    hazard_gain: float = 1.0
+    bump_gain: float = 10.0
+    clearance_margin_m: float = 0.0
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ConfigError(f"CostParams.{f.name} must be a finite number, got {v!r}")
+        for name in ("obstacle_risk_A", "hazard_risk_F"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"CostParams.{name} must be > 0, got {getattr(self, name)}")
+        for name in (
+            "obstacle_collision_m",
+            "obstacle_near_m",
+            "obstacle_gain",
+            "hazard_gain",
+            "bump_gain",
+        ):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"CostParams.{name} must be >= 0, got {getattr(self, name)}")
+
+
+def validate_weights(weights) -> np.ndarray:
+    """Return ``weights`` as a float64 (8,) array or raise :class:`ConfigError`.
+
+    Weights must be finite and >= 0 and the length weight w_l must be > 0 (the unit
+    cost divides by it)."""
+    try:
+        w = np.asarray(weights, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"weights must be 8 numbers in the order {COST_NAMES}: {exc}") from None
+    if w.shape != (N_COSTS,):
+        raise ConfigError(
+            f"weights must have shape (8,) in the order {COST_NAMES}, got shape {w.shape}"
+        )
+    if not np.all(np.isfinite(w)):
+        raise ConfigError(f"weights must be finite, got {w.tolist()}")
+    if np.any(w < 0):
+        bad = [COST_NAMES[i] for i in np.flatnonzero(w < 0)]
+        raise ConfigError(f"weights must be >= 0; negative: {bad}")
+    if w[I_L] <= 0:
+        raise ConfigError("the length weight w_l must be > 0 (the unit cost divides by it)")
+    return w
+
+
+def weighted(terms: np.ndarray, weights) -> np.ndarray:
+    """Weighted cost: ``terms[..., 8] @ weights`` in float64."""
+    return np.asarray(terms, dtype=np.float64) @ validate_weights(weights)
+
+
+def g_obstacle(dis, p: CostParams):
+    """g_o of eq. (15) (NumPy, float64): A inside l_b, 1/((dis-l_b)^3 + 1/A) beyond."""
+    dis = np.asarray(dis, dtype=np.float64)
+    beyond = np.maximum(dis - p.obstacle_near_m, 0.0)
+    return np.where(
+        dis < p.obstacle_near_m, p.obstacle_risk_A, 1.0 / (beyond**3 + 1.0 / p.obstacle_risk_A)
+    )
+
+
+def g_hazard(dis_h, lethal_m, general_m, p: CostParams):
+    """g_f of eq. (16) (NumPy, float64); ``inf`` inside the lethal radius, 0 outside the
+    general radius, 1/(dis_h - l_kill + 1/F) between."""
+    dis_h = np.asarray(dis_h, dtype=np.float64)
+    inside = 1.0 / (np.maximum(dis_h - lethal_m, 0.0) + 1.0 / p.hazard_risk_F)
+    out = np.where(dis_h < general_m, inside, 0.0)
+    return np.where(dis_h < lethal_m, np.inf, out)

@@ -1,0 +1,190 @@
+"""Evaluator interface and result types (no Taichi here).
+
+Two evaluators share this interface: :class:`adp_ti.evaluator.Evaluator` (Taichi,
+fast) and :class:`adp_ti.reference.evaluator.NumpyEvaluator` (float64 oracle).
+
+* ``evaluate(poses, gear, steer, pitch, roll)`` scores a **batch** of B parent
+  states against all P primitives: shapes (B, 3) and (B,) in, :class:`PrimitiveBatch`
+  with (B, P, ...) arrays out.
+* ``evaluate_path(poses, gear, steer)`` scores any pose sequence (M, 3) — a
+  Reeds-Shepp shot, a baseline's path — point by point: :class:`PathEvaluation`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .costs import CostParams, N_COSTS, PASS_UNIT_COST, validate_weights, I_L
+from .errors import ConfigError
+from .kernels.layout import REASON_NAMES, R_OK, N_REASONS
+from .primitives import PrimitiveTable
+from .terrain import Terrain
+from .vehicle import Vehicle
+
+
+@dataclass
+class PrimitiveBatch:
+    """Results for B parents x P primitives.
+
+    Attributes:
+        end_poses: (B, P, 3) float64 world (x, y, yaw) after the last sub-step.
+        valid: (B, P) bool.
+        reason: (B, P) int8, first rejection reason (``REASON_NAMES``), 0 when valid.
+        fail_step: (B, P) int16, 1-based sub-step of the rejection, 0 when valid.
+        end_pitch, end_roll: (B, P) float64 radians at the last sub-step (valid only).
+        min_clearance: (B, P) float64 metres over all sub-steps (valid only).
+        terms: (B, P, 8) float64 cost terms in ``COST_NAMES`` order (0 where invalid).
+    """
+
+    end_poses: np.ndarray
+    valid: np.ndarray
+    reason: np.ndarray
+    fail_step: np.ndarray
+    end_pitch: np.ndarray
+    end_roll: np.ndarray
+    min_clearance: np.ndarray
+    terms: np.ndarray
+
+    def reason_counts(self) -> dict[str, int]:
+        counts = np.bincount(self.reason.ravel().astype(np.int64), minlength=N_REASONS)
+        return {REASON_NAMES[i]: int(c) for i, c in enumerate(counts) if i != R_OK and c}
+
+
+@dataclass
+class PathEvaluation:
+    """Per-point scores of a pose sequence of M points.
+
+    Attributes:
+        poses: (M, 3) world (x, y, yaw); gear (M,) and steer_rad (M,) as given.
+        ds_m: (M,) distance from the previous point (0 for the first).
+        reason: (M,) int8 first failing check per point (0 = valid); valid (M,) bool.
+        z_m: (M,) terrain height at the rear-axle centre.
+        pitch_rad, roll_rad: (M,).  forces_n: (M, 4) fl, fr, rl, rr.
+        clearance_m: (M,) minimum underbody clearance.
+        obstacle_dist_m: (M,) distance from the vehicle centre to the nearest obstacle.
+        terms: (M, 8) cost terms of the step arriving at each point (0 for the first).
+    """
+
+    poses: np.ndarray
+    gear: np.ndarray
+    steer_rad: np.ndarray
+    ds_m: np.ndarray
+    reason: np.ndarray
+    z_m: np.ndarray
+    pitch_rad: np.ndarray
+    roll_rad: np.ndarray
+    forces_n: np.ndarray
+    clearance_m: np.ndarray
+    obstacle_dist_m: np.ndarray
+    terms: np.ndarray
+
+    @property
+    def valid(self) -> np.ndarray:
+        return self.reason == R_OK
+
+    @property
+    def all_valid(self) -> bool:
+        return bool(np.all(self.valid))
+
+    @property
+    def length_m(self) -> float:
+        return float(self.ds_m.sum())
+
+    def total_cost(self, weights) -> float:
+        return float((self.terms @ validate_weights(weights)).sum())
+
+    def unit_cost(self, weights) -> np.ndarray:
+        """(M,) weighted cost per metre / w_l of the step arriving at each point
+        (MODEL.md section 4); the first point takes the second's value."""
+        w = validate_weights(weights)
+        step = self.terms @ w
+        ds = self.ds_m
+        uc = np.where(ds > 1e-9, step / np.maximum(ds, 1e-9) / w[I_L], np.nan)
+        if uc.size > 1 and np.isnan(uc[0]):
+            uc[0] = uc[1]
+        return np.nan_to_num(uc, nan=1.0)
+
+    def pass_rate(self, weights, threshold: float = PASS_UNIT_COST) -> float:
+        """Share of points with unit cost < threshold and no interference."""
+        ok = (self.unit_cost(weights) < threshold) & self.valid
+        return float(ok.mean()) if ok.size else 0.0
+
+
+def rejection_summary(counts: dict[str, int], top: int = 3) -> str:
+    items = sorted(counts.items(), key=lambda kv: -kv[1])[:top]
+    return ", ".join(f"{k} ({v})" for k, v in items) if items else "none"
+
+
+class EvaluatorBase:
+    """Shared validation and set-up of both evaluators."""
+
+    def __init__(
+        self,
+        terrain: Terrain,
+        vehicle: Vehicle | None = None,
+        primitives: PrimitiveTable | None = None,
+        cost_params: CostParams | None = None,
+        clearance_spacing_m: float | None = None,
+    ):
+        if not isinstance(terrain, Terrain):
+            raise ConfigError(f"terrain must be an adp_ti.Terrain, got {type(terrain).__name__}")
+        self.terrain = terrain
+        self.vehicle = vehicle if vehicle is not None else Vehicle()
+        if not isinstance(self.vehicle, Vehicle):
+            raise ConfigError(f"vehicle must be an adp_ti.Vehicle, got {type(vehicle).__name__}")
+        self.primitives = primitives if primitives is not None else PrimitiveTable.preset("default")
+        self.primitives.check_vehicle(self.vehicle.max_steer_rad)
+        self.cost_params = cost_params if cost_params is not None else CostParams()
+        spacing = clearance_spacing_m if clearance_spacing_m is not None else terrain.resolution_m
+        if not spacing > 0:
+            raise ConfigError(f"clearance_spacing_m must be > 0, got {spacing}")
+        #: (N, 2) body-frame underbody sample points.
+        self.underbody = self.vehicle.underbody_samples(min(spacing, terrain.resolution_m))
+        self.step_m = self.primitives.resolved_step(terrain.resolution_m)
+        self.n_sub = self.primitives.n_sub
+
+    @property
+    def n_primitives(self) -> int:
+        return len(self.primitives)
+
+    # ---- input normalisation ------------------------------------------------------------
+    @staticmethod
+    def _parents(poses, gear, steer, pitch, roll):
+        p = np.asarray(poses, dtype=np.float64)
+        if p.ndim == 1:
+            p = p[None, :]
+        if p.ndim != 2 or p.shape[1] != 3:
+            raise ConfigError(f"parent poses must have shape (B, 3), got {np.shape(poses)}")
+        if not np.all(np.isfinite(p)):
+            raise ConfigError("parent poses must be finite")
+        B = p.shape[0]
+
+        def col(v, name, default):
+            if v is None:
+                return np.full(B, default, dtype=np.float64)
+            a = np.broadcast_to(np.asarray(v, dtype=np.float64), (B,))
+            if not np.all(np.isfinite(a)):
+                raise ConfigError(f"parent {name} must be finite")
+            return a
+
+        return p, col(gear, "gear", 0.0), col(steer, "steer", 0.0), col(pitch, "pitch", 0.0), col(
+            roll, "roll", 0.0
+        )
+
+    @staticmethod
+    def _path(poses, gear, steer):
+        p = np.asarray(poses, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 1:
+            raise ConfigError(f"path poses must have shape (M, 3) with M >= 1, got {np.shape(poses)}")
+        if not np.all(np.isfinite(p)):
+            raise ConfigError("path poses must be finite")
+        M = p.shape[0]
+        g = np.ones(M) if gear is None else np.broadcast_to(np.asarray(gear, dtype=np.float64), (M,))
+        s = np.zeros(M) if steer is None else np.broadcast_to(np.asarray(steer, dtype=np.float64), (M,))
+        if not (np.all(np.isfinite(g)) and np.all(np.isfinite(s))):
+            raise ConfigError("path gear and steer must be finite")
+        ds = np.zeros(M)
+        ds[1:] = np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1]))
+        return p, np.asarray(g, dtype=np.float64), np.asarray(s, dtype=np.float64), ds

@@ -1,0 +1,190 @@
+"""The Taichi evaluator: the hot path of the planner.
+
+``Evaluator(terrain, vehicle, primitives, cost_params)`` uploads the terrain once
+(heights relative to a reference level, coordinates relative to the map origin, so
+float32 keeps millimetres on UTM-sized maps) and then answers, with one kernel launch
+and one read-back per call:
+
+* :meth:`Evaluator.evaluate` — B parent states x all P primitives;
+* :meth:`Evaluator.evaluate_path` — any pose sequence (M, 3).
+
+This module and ``adp_ti.kernels`` are the only importers of Taichi.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import runtime
+from .costs import N_COSTS
+from .evaluation import EvaluatorBase, PathEvaluation, PrimitiveBatch
+from .kernels import layout as lay
+
+#: Below this many (parent, primitive) pairs the serial kernel is used: waking the
+#: thread pool costs more than the work (measured in docs/benchmarks.md).
+SERIAL_BELOW = 128
+
+
+class Evaluator(EvaluatorBase):
+    """Batched primitive and path evaluation in Taichi (float32).
+
+    Args:
+        terrain: the :class:`~adp_ti.Terrain`.
+        vehicle: a :class:`~adp_ti.Vehicle` (default: the default UGV).
+        primitives: a :class:`~adp_ti.PrimitiveTable` (default preset ``default``).
+        cost_params: :class:`~adp_ti.CostParams`.
+        clearance_spacing_m: underbody sample spacing (default and maximum: the
+            terrain resolution).
+        arch, threads: passed to :func:`adp_ti.runtime.configure` before the first
+            kernel runs (``cpu`` default, ``gpu`` when asked).
+    """
+
+    def __init__(self, terrain, vehicle=None, primitives=None, cost_params=None,
+                 clearance_spacing_m=None, arch: str | None = None, threads: int | None = None):
+        super().__init__(terrain, vehicle, primitives, cost_params, clearance_spacing_m)
+        if arch is not None or threads is not None:
+            runtime.configure(arch=arch, threads=threads)
+        ti = runtime.ensure_initialised()
+        from .kernels import evaluate as kern
+
+        self._kern = kern
+        t, v, cp = self.terrain, self.vehicle, self.cost_params
+        H, W = t.shape
+        elev = t.elevation_filled.astype(np.float64)
+        self.z_ref = float(np.median(elev))
+        self.origin = np.array(t.origin_m, dtype=np.float64)
+
+        def field(arr, dtype):
+            f = ti.field(dtype, shape=arr.shape)
+            f.from_numpy(arr)
+            return f
+
+        self._elev = field((elev - self.z_ref).astype(np.float32), ti.f32)
+        self._blocked = field(t.blocked.astype(np.int32), ti.i32)
+        self._dist = field(t.obstacle_distance_m.astype(np.float32), ti.f32)
+        self._unc = field(t.uncertainty.astype(np.float32), ti.f32)
+        haz = t.hazard_array()
+        if haz.shape[0]:
+            haz = haz.copy()
+            haz[:, 0] -= self.origin[0]
+            haz[:, 1] -= self.origin[1]
+        else:
+            haz = np.zeros((1, 6))
+        self._haz = field(haz.astype(np.float32), ti.f32)
+        self._ub = field(self.underbody.astype(np.float32), ti.f32)
+        prims = np.stack([self.primitives.steer_rad, self.primitives.gear.astype(np.float64)], 1)
+        self._prims = field(prims.astype(np.float32), ti.f32)
+        prm = np.zeros(lay.N_PARAMS, dtype=np.float64)
+        prm[lay.K_RES] = t.resolution_m
+        prm[lay.K_H], prm[lay.K_W] = H, W
+        prm[lay.K_L], prm[lay.K_T] = v.wheelbase_m, v.track_m
+        prm[lay.K_K], prm[lay.K_L0] = v.spring_stiffness_n_per_m, v.spring_free_length_m
+        prm[lay.K_S], prm[lay.K_ZM], prm[lay.K_E] = v.weight_n, v.com_height_m, v.underbody_offset_m
+        prm[lay.K_CF], prm[lay.K_CR] = v.front_overhang_m, v.rear_overhang_m
+        prm[lay.K_HALFW] = 0.5 * v.width_m
+        prm[lay.K_COLL_R], prm[lay.K_COLL_HW] = v.collision_half_length_m, v.collision_half_width_m
+        prm[lay.K_MAXP], prm[lay.K_MAXR] = v.max_pitch_rad, v.max_roll_rad
+        prm[lay.K_A], prm[lay.K_LA] = cp.obstacle_risk_A, cp.obstacle_collision_m
+        prm[lay.K_LB], prm[lay.K_KO] = cp.obstacle_near_m, cp.obstacle_gain
+        prm[lay.K_F], prm[lay.K_KF] = cp.hazard_risk_F, cp.hazard_gain
+        prm[lay.K_SIGMA], prm[lay.K_CMARGIN] = cp.bump_gain, cp.clearance_margin_m
+        prm[lay.K_DS], prm[lay.K_NSUB] = self.step_m, self.n_sub
+        prm[lay.K_NUB] = self.underbody.shape[0]
+        prm[lay.K_NHAZ] = len(t.hazards)
+        prm[lay.K_NPRIM] = self.n_primitives
+        self._prm = field(prm.astype(np.float32), ti.f32)
+        self._fields = (self._elev, self._blocked, self._dist, self._unc, self._prm, self._ub,
+                        self._haz)
+        self._parents_buf = np.zeros((0, lay.PARENT_IN), dtype=np.float32)
+        self._out_buf = np.zeros((0, self.n_primitives, lay.PRIM_OUT), dtype=np.float32)
+        self.launches = 0
+
+    # ---- buffers --------------------------------------------------------------------------
+    def _buffers(self, B):
+        if self._parents_buf.shape[0] < B:
+            cap = max(B, 2 * self._parents_buf.shape[0], 16)
+            self._parents_buf = np.zeros((cap, lay.PARENT_IN), dtype=np.float32)
+            self._out_buf = np.zeros((cap, self.n_primitives, lay.PRIM_OUT), dtype=np.float32)
+        return self._parents_buf[:B], self._out_buf[:B]
+
+    def evaluate_packed(self, parents_local: np.ndarray) -> np.ndarray:
+        """Low-level entry: ``parents_local`` (B, PARENT_IN) float32 in map-local
+        coordinates -> packed (B, P, PRIM_OUT) float32 (a view into a reused buffer,
+        valid until the next call).  The search driver uses this to avoid copies."""
+        B = parents_local.shape[0]
+        pin, out = self._buffers(B)
+        pin[...] = parents_local
+        k = (self._kern.kernel_evaluate_primitives_serial
+             if B * self.n_primitives < SERIAL_BELOW
+             else self._kern.kernel_evaluate_primitives)
+        k(*self._fields, self._prims, pin, out)
+        self.launches += 1
+        return out
+
+    def to_local(self, poses: np.ndarray) -> np.ndarray:
+        loc = np.array(poses, dtype=np.float64, copy=True)
+        loc[..., 0] -= self.origin[0]
+        loc[..., 1] -= self.origin[1]
+        return loc
+
+    def evaluate(self, poses, gear=None, steer=None, pitch=None, roll=None) -> PrimitiveBatch:
+        """Score B parents against all P primitives.
+
+        Args:
+            poses: (B, 3) world (x, y, yaw) of the parents' rear-axle centres.
+            gear: (B,) the parents' gear (+1, -1; 0 = none, no shift cost).
+            steer: (B,) the parents' steering angle (rad).
+            pitch, roll: (B,) the parents' end pitch and roll (rad), for the bump cost.
+        """
+        p, g, s, pp, pr = self._parents(poses, gear, steer, pitch, roll)
+        packed = np.empty((p.shape[0], lay.PARENT_IN), dtype=np.float32)
+        packed[:, 0:3] = self.to_local(p)
+        packed[:, lay.PI_GEAR] = g
+        packed[:, lay.PI_STEER] = s
+        packed[:, lay.PI_PITCH] = pp
+        packed[:, lay.PI_ROLL] = pr
+        out = self.evaluate_packed(packed).astype(np.float64)
+        return decode_primitives(out, self.origin)
+
+    def evaluate_path(self, poses, gear=None, steer=None) -> PathEvaluation:
+        """Score a pose sequence (M, 3) point by point (see :class:`PathEvaluation`)."""
+        p, g, s, ds = self._path(poses, gear, steer)
+        pin = np.empty((p.shape[0], lay.PATH_IN), dtype=np.float32)
+        pin[:, 0:3] = self.to_local(p)
+        pin[:, 3], pin[:, 4], pin[:, 5] = g, s, ds
+        out = np.zeros((p.shape[0], lay.PATH_OUT), dtype=np.float32)
+        self._kern.kernel_evaluate_path(*self._fields, pin, out)
+        self.launches += 1
+        o = out.astype(np.float64)
+        return PathEvaluation(
+            poses=p,
+            gear=g,
+            steer_rad=s,
+            ds_m=ds,
+            reason=o[:, lay.QO_REASON].round().astype(np.int8),
+            z_m=o[:, lay.QO_Z] + self.z_ref,
+            pitch_rad=o[:, lay.QO_PITCH],
+            roll_rad=o[:, lay.QO_ROLL],
+            forces_n=o[:, lay.QO_F0:lay.QO_F0 + 4],
+            clearance_m=o[:, lay.QO_CLEAR],
+            obstacle_dist_m=o[:, lay.QO_DIST],
+            terms=o[:, lay.QO_TERMS:lay.QO_TERMS + N_COSTS],
+        )
+
+
+def decode_primitives(out: np.ndarray, origin) -> PrimitiveBatch:
+    """Unpack a (B, P, PRIM_OUT) kernel output into a :class:`PrimitiveBatch`."""
+    poses = out[..., 0:3].copy()
+    poses[..., 0] += origin[0]
+    poses[..., 1] += origin[1]
+    reason = out[..., lay.PO_REASON].round().astype(np.int8)
+    return PrimitiveBatch(
+        end_poses=poses,
+        valid=reason == lay.R_OK,
+        reason=reason,
+        fail_step=out[..., lay.PO_FAIL_STEP].round().astype(np.int16),
+        end_pitch=out[..., lay.PO_PITCH].copy(),
+        end_roll=out[..., lay.PO_ROLL].copy(),
+        min_clearance=out[..., lay.PO_CLEAR].copy(),
+        terms=out[..., lay.PO_TERMS:lay.PO_TERMS + N_COSTS].copy(),
+    )

@@ -1,0 +1,92 @@
+"""Motion-primitive tables (MODEL.md section 2, Algorithm 1 lines 16-21).
+
+A primitive is a constant steering angle ``delta`` and a gear ``d`` (+1 forward,
+-1 reverse) integrated in ``n_sub`` sub-steps of ``step_m`` along the kinematic
+bicycle::
+
+    x += d ds cos(yaw);  y += d ds sin(yaw);  yaw += d ds tan(delta) / L
+
+Presets:
+
+* ``paper``: delta in {+-10, +-20, +-30} degrees x {fwd, rev} = 12 primitives (the
+  paper's count; it cannot drive straight).
+* ``default``: the paper's angles plus 0 degrees = 14 primitives.  [choice] Straight
+  driving is included because without it a straight corridor becomes a zig-zag of
+  +-10 degree arcs (measured in docs/design.md).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ConfigError
+
+PRESETS = {
+    "paper": (-30.0, -20.0, -10.0, 10.0, 20.0, 30.0),
+    "default": (-30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0),
+}
+
+
+@dataclass(frozen=True, eq=False)
+class PrimitiveTable:
+    """P primitives: ``steer_rad`` (P,), ``gear`` (P,) in {+1, -1}, ``n_sub`` sub-steps of
+    ``step_m`` each (``None`` = the terrain resolution, as in Algorithm 1)."""
+
+    steer_rad: np.ndarray
+    gear: np.ndarray
+    n_sub: int = 8
+    step_m: float | None = None
+    name: str = "custom"
+
+    def __post_init__(self):
+        s = np.asarray(self.steer_rad, dtype=np.float64).ravel()
+        g = np.asarray(self.gear, dtype=np.int64).ravel()
+        if s.shape != g.shape or s.size == 0:
+            raise ConfigError("PrimitiveTable needs equally long, non-empty steer_rad and gear")
+        if not np.all(np.isfinite(s)):
+            raise ConfigError("PrimitiveTable.steer_rad must be finite")
+        if not np.all(np.isin(g, (-1, 1))):
+            raise ConfigError("PrimitiveTable.gear values must be +1 (forward) or -1 (reverse)")
+        if not isinstance(self.n_sub, (int, np.integer)) or not (1 <= self.n_sub <= 256):
+            raise ConfigError(f"PrimitiveTable.n_sub must be an integer in 1..256, got {self.n_sub}")
+        if self.step_m is not None and not (math.isfinite(self.step_m) and self.step_m > 0):
+            raise ConfigError(f"PrimitiveTable.step_m must be > 0, got {self.step_m}")
+        object.__setattr__(self, "steer_rad", s)
+        object.__setattr__(self, "gear", g)
+        object.__setattr__(self, "n_sub", int(self.n_sub))
+
+    @classmethod
+    def preset(cls, name: str = "default", n_sub: int = 8, step_m: float | None = None,
+               reverse: bool = True) -> "PrimitiveTable":
+        if name not in PRESETS:
+            raise ConfigError(f"unknown primitive preset {name!r}; choose one of {sorted(PRESETS)}")
+        return cls.from_degrees(PRESETS[name], n_sub=n_sub, step_m=step_m, reverse=reverse, name=name)
+
+    @classmethod
+    def from_degrees(cls, steer_deg, n_sub: int = 8, step_m: float | None = None,
+                     reverse: bool = True, name: str = "custom") -> "PrimitiveTable":
+        ang = np.radians(np.asarray(steer_deg, dtype=np.float64))
+        gears = (1, -1) if reverse else (1,)
+        steer = np.concatenate([ang for _ in gears])
+        gear = np.concatenate([np.full(ang.size, g) for g in gears])
+        return cls(steer, gear, n_sub=n_sub, step_m=step_m, name=name)
+
+    def __len__(self) -> int:
+        return self.steer_rad.size
+
+    def check_vehicle(self, max_steer_rad: float) -> None:
+        worst = float(np.max(np.abs(self.steer_rad)))
+        if worst > max_steer_rad + 1e-9:
+            raise ConfigError(
+                f"primitive steering {math.degrees(worst):.1f} deg exceeds the vehicle's "
+                f"max_steer_rad ({math.degrees(max_steer_rad):.1f} deg)"
+            )
+
+    def resolved_step(self, resolution_m: float) -> float:
+        return float(self.step_m) if self.step_m is not None else float(resolution_m)
+
+    def length_m(self, resolution_m: float) -> float:
+        return self.n_sub * self.resolved_step(resolution_m)

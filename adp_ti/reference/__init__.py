@@ -1,0 +1,1 @@
+"""Slow NumPy float64 oracles, one per kernel stage."""

@@ -1,0 +1,91 @@
+"""NumPy float64 evaluator with the interface of the Taichi one, built on the twins.
+
+It is slow (the exact rectangle test loops in Python) and meant for differential
+tests and small problems; every number it returns follows MODEL.md literally.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..costs import I_G, I_THETA, N_COSTS
+from ..evaluation import EvaluatorBase, PathEvaluation, PrimitiveBatch
+from ..kernels.layout import R_OK
+from . import physics as ph
+
+
+class NumpyEvaluator(EvaluatorBase):
+    """Reference evaluator (float64).  Same constructor and methods as
+    :class:`adp_ti.evaluator.Evaluator`."""
+
+    def _check(self, x, y, yaw):
+        return ph.check_poses(
+            self.terrain, self.vehicle, self.cost_params, self.underbody, x, y, yaw
+        )
+
+    def evaluate(self, poses, gear=None, steer=None, pitch=None, roll=None) -> PrimitiveBatch:
+        p, pg, ps, pp, pr = self._parents(poses, gear, steer, pitch, roll)
+        B, P = p.shape[0], self.n_primitives
+        d = self.primitives.gear[None, :].astype(np.float64)
+        delta = self.primitives.steer_rad[None, :]
+        x = np.repeat(p[:, 0:1], P, axis=1)
+        y = np.repeat(p[:, 1:2], P, axis=1)
+        yaw = np.repeat(p[:, 2:3], P, axis=1)
+        prev_pitch = np.repeat(pp[:, None], P, axis=1)
+        prev_roll = np.repeat(pr[:, None], P, axis=1)
+        reason = np.zeros((B, P), dtype=np.int8)
+        fail = np.zeros((B, P), dtype=np.int16)
+        terms = np.zeros((B, P, N_COSTS))
+        clear = np.full((B, P), np.inf)
+        for s in range(1, self.n_sub + 1):
+            x, y, yaw = ph.step_pose(x, y, yaw, d, delta, self.step_m, self.vehicle.wheelbase_m)
+            chk = self._check(x, y, yaw)
+            alive = reason == R_OK
+            newly = alive & (chk.reason != R_OK)
+            reason[newly] = chk.reason[newly]
+            fail[newly] = s
+            still = alive & ~newly
+            t = ph.step_terms(chk, self.step_m, delta, prev_pitch, prev_roll, self.cost_params)
+            terms[still] += t[still]
+            clear[still] = np.minimum(clear[still], chk.clearance_m[still])
+            prev_pitch, prev_roll = chk.pitch_rad, chk.roll_rad
+        valid = reason == R_OK
+        terms[..., I_G] = np.where((pg[:, None] != 0) & (d != pg[:, None]), 1.0, 0.0)
+        terms[..., I_THETA] = np.abs(delta - ps[:, None])
+        terms[~valid] = 0.0
+        return PrimitiveBatch(
+            end_poses=np.stack([x, y, yaw], axis=-1),
+            valid=valid,
+            reason=reason,
+            fail_step=fail,
+            end_pitch=np.where(valid, prev_pitch, 0.0),
+            end_roll=np.where(valid, prev_roll, 0.0),
+            min_clearance=np.where(valid, clear, 0.0),
+            terms=terms,
+        )
+
+    def evaluate_path(self, poses, gear=None, steer=None) -> PathEvaluation:
+        p, g, s, ds = self._path(poses, gear, steer)
+        chk = self._check(p[:, 0], p[:, 1], p[:, 2])
+        M = p.shape[0]
+        prev_pitch = np.concatenate([chk.pitch_rad[:1], chk.pitch_rad[:-1]])
+        prev_roll = np.concatenate([chk.roll_rad[:1], chk.roll_rad[:-1]])
+        terms = ph.step_terms(chk, ds, s, prev_pitch, prev_roll, self.cost_params)
+        if M > 1:
+            terms[1:, I_G] = ((g[1:] != g[:-1]) & (g[1:] != 0) & (g[:-1] != 0)).astype(float)
+            terms[1:, I_THETA] = np.abs(s[1:] - s[:-1])
+        terms[0] = 0.0
+        return PathEvaluation(
+            poses=p,
+            gear=g,
+            steer_rad=s,
+            ds_m=ds,
+            reason=chk.reason.astype(np.int8),
+            z_m=chk.z_m,
+            pitch_rad=chk.pitch_rad,
+            roll_rad=chk.roll_rad,
+            forces_n=chk.forces_n,
+            clearance_m=chk.clearance_m,
+            obstacle_dist_m=chk.obstacle_dist_m,
+            terms=terms,
+        )

@@ -1,0 +1,140 @@
+"""Embedded scenes: the paper's experiment map, generated (no download).
+
+``paper_scene(density, seed)`` is a 100 m x 150 m map at 0.5 m (200 x 300 cells,
+paper section 4) with:
+
+* undulating ground: a sum of smooth hills (2-5 m over tens of metres);
+* features for the vehicle model: **rocks** (0.35-0.7 m bumps, ~0.5 m wide) that scrape
+  the chassis when straddled and tilt it under a wheel; **ridges** (0.4-0.6 m high,
+  ~1 m wide, 6-14 m long) that scrape when crossed square-on; **ditches** (0.6-1 m
+  deep, ~2 m wide) that exceed the pitch limit; two **steep mounds** whose flanks
+  exceed the pitch/roll limits;
+* rectangular obstacles: few and large (``low``: 8 blocks of 6-16 m) or many and
+  small (``high``: 45 blocks of 1.5-5 m);
+* hazard points with lethal and general radii;
+* an uncertainty raster made of soft patches (0-1).
+
+Deterministic for a seed.  ``small_scene`` is a 30 m x 30 m variant for tests.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .errors import ConfigError
+from .terrain import Hazard, Terrain
+
+
+def _grid(width_m, height_m, res):
+    W, H = int(round(width_m / res)), int(round(height_m / res))
+    xs = (np.arange(W) + 0.5) * res
+    ys = (np.arange(H) + 0.5) * res
+    X, Y = np.meshgrid(xs, ys)
+    return X, Y
+
+
+def _gauss(X, Y, x0, y0, sx, sy, theta=0.0):
+    c, s = math.cos(theta), math.sin(theta)
+    u = c * (X - x0) + s * (Y - y0)
+    v = -s * (X - x0) + c * (Y - y0)
+    return np.exp(-0.5 * ((u / sx) ** 2 + (v / sy) ** 2))
+
+
+def _free_of(keepout, x, y, r):
+    return all(math.hypot(x - kx, y - ky) > r + kr for kx, ky, kr in keepout)
+
+
+def generate_scene(width_m=100.0, height_m=150.0, res=0.5, density="low", seed=0,
+                   n_rocks=60, n_ridges=10, n_ditches=5, n_mounds=2, n_hazards=4,
+                   name=None) -> Terrain:
+    if density not in ("low", "high"):
+        raise ConfigError(f"density must be 'low' or 'high', got {density!r}")
+    rng = np.random.default_rng(seed)
+    X, Y = _grid(width_m, height_m, res)
+    z = np.zeros_like(X)
+    # undulating ground
+    for _ in range(14):
+        x0, y0 = rng.uniform(0, width_m), rng.uniform(0, height_m)
+        s = rng.uniform(10, 30)
+        z += rng.uniform(-2.5, 3.5) * _gauss(X, Y, x0, y0, s, s * rng.uniform(0.6, 1.6),
+                                             rng.uniform(0, math.pi))
+    z += 0.3 * np.sin(X / 7.0 + rng.uniform(0, 6)) * np.cos(Y / 9.0 + rng.uniform(0, 6))
+    # keep the corners (typical start/goal areas) gentle
+    keepout = [(5, 5, 6), (width_m - 5, height_m - 5, 6), (5, height_m - 5, 6),
+               (width_m - 5, 5, 6)]
+
+    def place(r):
+        for _ in range(100):
+            x, y = rng.uniform(r, width_m - r), rng.uniform(r, height_m - r)
+            if _free_of(keepout, x, y, r):
+                return x, y
+        return rng.uniform(r, width_m - r), rng.uniform(r, height_m - r)
+
+    for _ in range(n_mounds):  # steep mounds: flanks beyond the pitch limit
+        x, y = place(10)
+        h, s = rng.uniform(5, 7), rng.uniform(3.5, 4.5)
+        z += h * _gauss(X, Y, x, y, s, s)
+    for _ in range(n_ditches):  # ditches: sharp dips the vehicle cannot pitch through
+        x, y = place(8)
+        z -= rng.uniform(0.6, 1.0) * _gauss(X, Y, x, y, rng.uniform(4, 8), 0.7,
+                                            rng.uniform(0, math.pi))
+    for _ in range(n_ridges):  # ridges: scrape the underbody when crossed
+        x, y = place(7)
+        z += rng.uniform(0.4, 0.6) * _gauss(X, Y, x, y, rng.uniform(3, 7), 0.35,
+                                            rng.uniform(0, math.pi))
+    for _ in range(n_rocks):  # rocks
+        x, y = place(1)
+        s = rng.uniform(0.2, 0.3)
+        z += rng.uniform(0.35, 0.7) * _gauss(X, Y, x, y, s, s)
+
+    obst = np.zeros(X.shape, dtype=bool)
+    if density == "low":
+        n_blocks, lo, hi = 8, 6.0, 16.0
+    else:
+        n_blocks, lo, hi = 45, 1.5, 5.0
+    n_blocks = max(1, int(round(n_blocks * width_m * height_m / 15000.0)))
+    for _ in range(n_blocks):
+        w, h = rng.uniform(lo, hi), rng.uniform(lo, hi)
+        x, y = place(max(w, h) / 2 + 2)
+        obst |= (np.abs(X - x) < w / 2) & (np.abs(Y - y) < h / 2)
+
+    hazards = []
+    for _ in range(n_hazards):
+        lethal = rng.uniform(3.0, 6.0)
+        general = lethal + rng.uniform(8.0, 14.0)
+        x, y = place(lethal + 3)
+        hazards.append(Hazard(float(x), float(y), float(lethal), float(general)))
+        keepout.append((x, y, lethal))
+
+    unc = np.zeros_like(X)
+    for _ in range(6):
+        x0, y0 = rng.uniform(0, width_m), rng.uniform(0, height_m)
+        s = rng.uniform(4, 10)
+        unc += rng.uniform(0.4, 1.0) * _gauss(X, Y, x0, y0, s, s)
+    unc = np.clip(unc, 0.0, 1.0)
+    z -= z.min()
+    return Terrain(
+        elevation=z.astype(np.float32),
+        resolution_m=res,
+        origin_m=(0.0, 0.0),
+        obstacles=obst,
+        uncertainty=unc.astype(np.float32),
+        hazards=tuple(hazards),
+        name=name or f"paper-{density}-seed{seed}",
+        metadata={"generator": "adp_ti.scenes.generate_scene", "density": density, "seed": seed},
+    )
+
+
+def paper_scene(density: str = "low", seed: int = 0) -> Terrain:
+    """The paper's 100 m x 150 m experiment map at 0.5 m (see the module docstring)."""
+    return generate_scene(100.0, 150.0, 0.5, density=density, seed=seed,
+                          name=f"paper-{density}" + (f"-seed{seed}" if seed else ""))
+
+
+def small_scene(density: str = "low", seed: int = 0) -> Terrain:
+    """A 30 m x 30 m scene with the same kinds of features, for fast tests."""
+    return generate_scene(30.0, 30.0, 0.5, density=density, seed=seed, n_rocks=8, n_ridges=2,
+                          n_ditches=1, n_mounds=0, n_hazards=1,
+                          name=f"small-{density}-seed{seed}")

@@ -1,0 +1,206 @@
+"""Vehicle parameters (MODEL.md sections 1-3).
+
+The pose of a vehicle is (x, y, yaw) of its **rear-axle centre**.  Body frame:
+origin at the rear-axle centre, u forward, v to the left.  Wheel contacts:
+fl = (L, +T/2), fr = (L, -T/2), rl = (0, +T/2), rr = (0, -T/2).
+
+Default numbers describe a mid-size four-wheeled UGV with independent suspension
+and Ackermann steering, in the class of 500-800 kg military / agricultural
+platforms (e.g. the ~1.8 m wheelbase, ~1.4 m track, ~0.3 m ground clearance of
+light tactical UGVs).  Where no public figure fixes a value it is derived:
+
+* spring stiffness 20 kN/m per corner: a ride frequency of
+  sqrt(k / (m/4)) / 2pi = 1.84 Hz for 600 kg sprung mass, in the 1.5-2.5 Hz band
+  usual for off-road vehicles;
+* spring free length 0.45 m: static deflection S/(4k) = 0.074 m, leaving an
+  underbody offset e = l0 - S/(4k) - c0 = 0.076 m (must be >= 0);
+* pitch / roll limits 25 / 20 degrees: below the static tip-over angles of such a
+  vehicle (atan(T/2 / h_cg) ~ 40 degrees) with a margin for dynamics;
+* maximum steering 30 degrees: the paper's steering range (section 3.3).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import VehicleError
+
+GRAVITY = 9.80665
+
+#: Wheel order used by every array with a trailing axis of 4.
+WHEEL_NAMES = ("fl", "fr", "rl", "rr")
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """A wheeled UGV with four independent spring suspensions.
+
+    Attributes (SI units, names carry them):
+        wheelbase_m: L, front-rear axle distance (the paper's l_wfr).
+        track_m: T, left-right wheel distance (the paper's l_wlr).
+        width_m: W, overall body width (the paper's C_d).
+        front_overhang_m: C_f, front axle to front bumper.
+        rear_overhang_m: C_r, rear axle to rear bumper.
+        wheel_width_m: tyre width; the underbody lies inside the wheels.
+        sprung_mass_kg: m; S = m g.
+        spring_stiffness_n_per_m: k, one spring per corner.
+        spring_free_length_m: l0.
+        com_height_m: z_m, height of the centre of mass above the roll/pitch centre.
+        ground_clearance_m: c0, underbody height above flat ground at rest.
+        max_steer_rad: largest steering angle.
+        max_pitch_rad, max_roll_rad: limits on |pitch| and |roll|.
+        safety_margin_m: d_safe, added around the body for the collision rectangle.
+    """
+
+    wheelbase_m: float = 1.8
+    track_m: float = 1.4
+    width_m: float = 1.7
+    front_overhang_m: float = 0.5
+    rear_overhang_m: float = 0.4
+    wheel_width_m: float = 0.25
+    sprung_mass_kg: float = 600.0
+    spring_stiffness_n_per_m: float = 20000.0
+    spring_free_length_m: float = 0.45
+    com_height_m: float = 0.35
+    ground_clearance_m: float = 0.30
+    max_steer_rad: float = math.radians(30.0)
+    max_pitch_rad: float = math.radians(25.0)
+    max_roll_rad: float = math.radians(20.0)
+    safety_margin_m: float = 0.2
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise VehicleError(f"Vehicle.{f.name} must be a finite number, got {v!r}")
+        positive = (
+            "wheelbase_m",
+            "track_m",
+            "width_m",
+            "sprung_mass_kg",
+            "spring_stiffness_n_per_m",
+            "spring_free_length_m",
+            "max_steer_rad",
+            "max_pitch_rad",
+            "max_roll_rad",
+        )
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise VehicleError(f"Vehicle.{name} must be > 0, got {getattr(self, name)}")
+        for name in (
+            "front_overhang_m",
+            "rear_overhang_m",
+            "wheel_width_m",
+            "com_height_m",
+            "ground_clearance_m",
+            "safety_margin_m",
+        ):
+            if getattr(self, name) < 0:
+                raise VehicleError(f"Vehicle.{name} must be >= 0, got {getattr(self, name)}")
+        if self.max_steer_rad >= math.radians(89.0):
+            raise VehicleError("Vehicle.max_steer_rad must be below 89 degrees")
+        if self.wheel_width_m >= self.track_m:
+            raise VehicleError(
+                f"Vehicle.wheel_width_m ({self.wheel_width_m}) must be smaller than "
+                f"track_m ({self.track_m}): the underbody lies between the wheels"
+            )
+        if self.width_m < self.track_m - 1e-9:
+            raise VehicleError(
+                f"Vehicle.width_m ({self.width_m}) must be >= track_m ({self.track_m})"
+            )
+        if self.underbody_offset_m < 0:
+            raise VehicleError(
+                "underbody offset e = l0 - S/(4k) - c0 = "
+                f"{self.underbody_offset_m:.4f} m < 0: the springs are too short or too soft "
+                "for this ground clearance; raise spring_free_length_m or "
+                "spring_stiffness_n_per_m, or lower ground_clearance_m"
+            )
+        roll_s, pitch_s = self.stability_ratios
+        if not (roll_s < 1.0 and pitch_s < 1.0):
+            raise VehicleError(
+                "stability condition (5) violated: S z_m/(k T^2) = "
+                f"{roll_s:.3f}, S z_m/(k L^2) = {pitch_s:.3f} (both must be < 1); "
+                "stiffen the springs, lower com_height_m or widen the track"
+            )
+
+    # ---- derived quantities -------------------------------------------------------------
+    @property
+    def weight_n(self) -> float:
+        """S = m g, the sprung weight in newtons."""
+        return self.sprung_mass_kg * GRAVITY
+
+    @property
+    def static_deflection_m(self) -> float:
+        return self.weight_n / (4.0 * self.spring_stiffness_n_per_m)
+
+    @property
+    def underbody_offset_m(self) -> float:
+        """e = l0 - S/(4k) - c0: the underbody plane lies e below the spring-top plane."""
+        return self.spring_free_length_m - self.static_deflection_m - self.ground_clearance_m
+
+    @property
+    def stability_ratios(self) -> tuple[float, float]:
+        """(S z_m/(k T^2), S z_m/(k L^2)); both must be < 1 (condition 5)."""
+        s = self.weight_n * self.com_height_m / self.spring_stiffness_n_per_m
+        return s / self.track_m**2, s / self.wheelbase_m**2
+
+    @property
+    def min_turning_radius_m(self) -> float:
+        """Rear-axle turning radius at full lock, L / tan(delta_max)."""
+        return self.wheelbase_m / math.tan(self.max_steer_rad)
+
+    @property
+    def length_m(self) -> float:
+        return self.rear_overhang_m + self.wheelbase_m + self.front_overhang_m
+
+    @property
+    def collision_half_length_m(self) -> float:
+        """r = L/2 + max(C_f, C_r) + d_safe (paper section 3.2)."""
+        return (
+            0.5 * self.wheelbase_m
+            + max(self.front_overhang_m, self.rear_overhang_m)
+            + self.safety_margin_m
+        )
+
+    @property
+    def collision_half_width_m(self) -> float:
+        """W/2 + d_safe."""
+        return 0.5 * self.width_m + self.safety_margin_m
+
+    @property
+    def underbody_half_width_m(self) -> float:
+        """Half-width of the underbody rectangle (inside the wheels)."""
+        return 0.5 * (self.track_m - self.wheel_width_m)
+
+    def wheel_offsets(self) -> np.ndarray:
+        """(4, 2) body-frame (u, v) of the wheel contacts in the order fl, fr, rl, rr."""
+        L, h = self.wheelbase_m, 0.5 * self.track_m
+        return np.array([[L, h], [L, -h], [0.0, h], [0.0, -h]], dtype=np.float64)
+
+    def footprint_corners(self) -> np.ndarray:
+        """(4, 2) body-frame corners of the body outline (no safety margin)."""
+        u0, u1 = -self.rear_overhang_m, self.wheelbase_m + self.front_overhang_m
+        h = 0.5 * self.width_m
+        return np.array([[u1, h], [u1, -h], [u0, -h], [u0, h]], dtype=np.float64)
+
+    def underbody_samples(self, spacing_m: float) -> np.ndarray:
+        """(N, 2) body-frame sample points of the underbody rectangle, bumper to bumper
+        and inside the wheels, at a spacing no coarser than ``spacing_m``."""
+        if not spacing_m > 0:
+            raise VehicleError(f"underbody sample spacing must be > 0, got {spacing_m}")
+        u0, u1 = -self.rear_overhang_m, self.wheelbase_m + self.front_overhang_m
+        hw = self.underbody_half_width_m
+        nu = max(2, int(math.ceil((u1 - u0) / spacing_m)) + 1)
+        nv = max(2, int(math.ceil(2 * hw / spacing_m)) + 1)
+        uu, vv = np.meshgrid(np.linspace(u0, u1, nu), np.linspace(-hw, hw, nv), indexing="ij")
+        return np.stack([uu.ravel(), vv.ravel()], axis=1)
+
+    def replace(self, **changes) -> "Vehicle":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)

@@ -1,0 +1,163 @@
+"""Fused evaluation kernels: a batch of parents x all primitives, and pose sequences.
+
+Layouts of the packed inputs and outputs are in ``layout``.  Terrain and parameter
+fields are ``ti.template()`` arguments (uploaded once per evaluator); the per-call
+inputs and outputs are NumPy arrays passed as ``ti.types.ndarray()`` (zero-copy on
+the CPU backend), so a call is one launch with one read-back.
+"""
+
+import taichi as ti
+
+from .layout import (
+    K_L, K_SIGMA, K_DS, K_NSUB, K_NPRIM, N_COSTS,
+    PI_X, PI_Y, PI_YAW, PI_GEAR, PI_STEER, PI_PITCH, PI_ROLL,
+    PO_X, PO_Y, PO_YAW, PO_REASON, PO_FAIL_STEP, PO_PITCH, PO_ROLL, PO_CLEAR, PO_TERMS,
+    QO_REASON, QO_PITCH, QO_ROLL, QO_F0, QO_CLEAR, QO_Z, QO_DIST, QO_TERMS,
+    R_OK,
+)
+from .physics import func_bilinear, func_check_pose, func_step_pose
+
+# Column offsets of the eight terms (costs order u, o, l, g, s, theta, f, b).
+T_U, T_O, T_L, T_G, T_S, T_TH, T_F, T_B = range(N_COSTS)
+
+
+@ti.func
+def func_evaluate_primitive(elev: ti.template(), blocked: ti.template(), dist: ti.template(),
+                            unc: ti.template(), prm: ti.template(), ub: ti.template(),
+                            haz: ti.template(), prims: ti.template(),
+                            parents: ti.template(), out: ti.template(), b, p):
+    x = parents[b, PI_X]
+    y = parents[b, PI_Y]
+    yaw = parents[b, PI_YAW]
+    pgear = parents[b, PI_GEAR]
+    psteer = parents[b, PI_STEER]
+    prev_pitch = parents[b, PI_PITCH]
+    prev_roll = parents[b, PI_ROLL]
+    steer = prims[p, 0]
+    gear = prims[p, 1]
+    ds = prm[K_DS]
+    L = prm[K_L]
+    sigma = prm[K_SIGMA]
+    n_sub = ti.cast(prm[K_NSUB], ti.i32)
+    reason = R_OK
+    fail = 0
+    t_u = 0.0
+    t_o = 0.0
+    t_f = 0.0
+    t_b = 0.0
+    min_clear = 1.0e9
+    for s in range(n_sub):
+        x, y, yaw = func_step_pose(x, y, yaw, gear, steer, ds, L)
+        if reason == R_OK:
+            r, pitch, roll, _pfl, _pfr, _prl, _prr, clear, _dis, ur, orate, fr = func_check_pose(
+                elev, blocked, dist, unc, prm, ub, haz, x, y, yaw, False)
+            if r != R_OK:
+                reason = r
+                fail = s + 1
+            else:
+                t_u += ur * ds
+                t_o += orate * ds
+                t_f += fr * ds
+                t_b += sigma * (ti.abs(pitch - prev_pitch) + ti.abs(roll - prev_roll))
+                min_clear = ti.min(min_clear, clear)
+                prev_pitch = pitch
+                prev_roll = roll
+    out[b, p, PO_X] = x
+    out[b, p, PO_Y] = y
+    out[b, p, PO_YAW] = yaw
+    out[b, p, PO_REASON] = ti.cast(reason, ti.f32)
+    out[b, p, PO_FAIL_STEP] = ti.cast(fail, ti.f32)
+    valid = reason == R_OK
+    for c in ti.static(range(N_COSTS)):
+        out[b, p, PO_TERMS + c] = 0.0
+    out[b, p, PO_PITCH] = 0.0
+    out[b, p, PO_ROLL] = 0.0
+    out[b, p, PO_CLEAR] = 0.0
+    if valid:
+        out[b, p, PO_PITCH] = prev_pitch
+        out[b, p, PO_ROLL] = prev_roll
+        out[b, p, PO_CLEAR] = min_clear
+        out[b, p, PO_TERMS + T_U] = t_u
+        out[b, p, PO_TERMS + T_O] = t_o
+        out[b, p, PO_TERMS + T_L] = ds * n_sub
+        out[b, p, PO_TERMS + T_G] = 1.0 if (pgear != 0.0 and gear != pgear) else 0.0
+        out[b, p, PO_TERMS + T_S] = ti.abs(steer) * ds * n_sub
+        out[b, p, PO_TERMS + T_TH] = ti.abs(steer - psteer)
+        out[b, p, PO_TERMS + T_F] = t_f
+        out[b, p, PO_TERMS + T_B] = t_b
+
+
+@ti.kernel
+def kernel_evaluate_primitives(elev: ti.template(), blocked: ti.template(), dist: ti.template(),
+                               unc: ti.template(), prm: ti.template(), ub: ti.template(),
+                               haz: ti.template(), prims: ti.template(),
+                               parents: ti.types.ndarray(), out: ti.types.ndarray()):
+    """parents (B, PARENT_IN) -> out (B, P, PRIM_OUT); one thread per (parent, primitive)."""
+    n_prim = ti.cast(prm[K_NPRIM], ti.i32)
+    for b, p in ti.ndrange(parents.shape[0], n_prim):
+        func_evaluate_primitive(elev, blocked, dist, unc, prm, ub, haz, prims, parents, out, b, p)
+
+
+@ti.kernel
+def kernel_evaluate_primitives_serial(elev: ti.template(), blocked: ti.template(),
+                                      dist: ti.template(), unc: ti.template(),
+                                      prm: ti.template(), ub: ti.template(), haz: ti.template(),
+                                      prims: ti.template(), parents: ti.types.ndarray(),
+                                      out: ti.types.ndarray()):
+    """Same as :func:`kernel_evaluate_primitives` on one thread: for small batches the
+    thread-pool wake-up (~100 us) costs more than the work."""
+    n_prim = ti.cast(prm[K_NPRIM], ti.i32)
+    ti.loop_config(serialize=True)
+    for q in range(parents.shape[0] * n_prim):
+        func_evaluate_primitive(elev, blocked, dist, unc, prm, ub, haz, prims, parents, out,
+                                q // n_prim, q % n_prim)
+
+
+@ti.kernel
+def kernel_evaluate_path(elev: ti.template(), blocked: ti.template(), dist: ti.template(),
+                         unc: ti.template(), prm: ti.template(), ub: ti.template(),
+                         haz: ti.template(), path: ti.types.ndarray(), out: ti.types.ndarray()):
+    """path (M, PATH_IN: x, y, yaw, gear, steer, ds) -> out (M, PATH_OUT).
+
+    Pass 1 checks every point (in parallel); pass 2 forms the step terms, which need the
+    previous point's pitch and roll."""
+    for m in range(path.shape[0]):
+        x = path[m, 0]
+        y = path[m, 1]
+        yaw = path[m, 2]
+        r, pitch, roll, pfl, pfr, prl, prr, clear, dis, ur, orate, fr = func_check_pose(
+            elev, blocked, dist, unc, prm, ub, haz, x, y, yaw, True)
+        out[m, QO_REASON] = ti.cast(r, ti.f32)
+        out[m, QO_PITCH] = pitch
+        out[m, QO_ROLL] = roll
+        out[m, QO_F0 + 0] = pfl
+        out[m, QO_F0 + 1] = pfr
+        out[m, QO_F0 + 2] = prl
+        out[m, QO_F0 + 3] = prr
+        out[m, QO_CLEAR] = clear
+        out[m, QO_Z] = func_bilinear(elev, prm, x, y)
+        out[m, QO_DIST] = dis
+        ds = path[m, 5]
+        out[m, QO_TERMS + T_U] = ur * ds
+        out[m, QO_TERMS + T_O] = orate * ds
+        out[m, QO_TERMS + T_L] = ds
+        out[m, QO_TERMS + T_S] = ti.abs(path[m, 4]) * ds
+        out[m, QO_TERMS + T_F] = fr * ds
+    for m in range(path.shape[0]):
+        g = 0.0
+        th = 0.0
+        bump = 0.0
+        if m > 0:
+            g0 = path[m - 1, 3]
+            g1 = path[m, 3]
+            if g0 != 0.0 and g1 != 0.0 and g0 != g1:
+                g = 1.0
+            th = ti.abs(path[m, 4] - path[m - 1, 4])
+            bump = prm[K_SIGMA] * (ti.abs(out[m, QO_PITCH] - out[m - 1, QO_PITCH])
+                                   + ti.abs(out[m, QO_ROLL] - out[m - 1, QO_ROLL]))
+        else:
+            for c in ti.static(range(N_COSTS)):
+                out[m, QO_TERMS + c] = 0.0
+        out[m, QO_TERMS + T_G] = g
+        out[m, QO_TERMS + T_TH] = th
+        out[m, QO_TERMS + T_B] = bump

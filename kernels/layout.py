@@ -1,0 +1,94 @@
+"""Constants shared by the Taichi kernels and the NumPy reference (no Taichi import).
+
+Rejection reasons (first failing check, MODEL.md section 3 order) and the column
+layout of the packed kernel outputs.
+"""
+
+R_OK = 0
+R_BOUNDS = 1
+R_COLLISION = 2
+R_UNKNOWN = 3
+R_LIFTOFF = 4
+R_PITCH = 5
+R_ROLL = 6
+R_CLEARANCE = 7
+R_HAZARD = 8
+REASON_NAMES = (
+    "ok",
+    "bounds",
+    "collision",
+    "unknown_terrain",
+    "lift_off",
+    "pitch",
+    "roll",
+    "clearance",
+    "hazard",
+)
+N_REASONS = len(REASON_NAMES)
+
+N_COSTS = 8
+
+# Packed primitive output, (B, P, PRIM_OUT) float32.
+PO_X, PO_Y, PO_YAW, PO_REASON, PO_FAIL_STEP, PO_PITCH, PO_ROLL, PO_CLEAR = range(8)
+PO_TERMS = 8
+PRIM_OUT = PO_TERMS + N_COSTS
+
+# Packed parent input, (B, PARENT_IN) float32: x, y, yaw (map-local), gear, steer, pitch, roll.
+PI_X, PI_Y, PI_YAW, PI_GEAR, PI_STEER, PI_PITCH, PI_ROLL = range(7)
+PARENT_IN = 7
+
+# Packed path-point output, (M, PATH_OUT) float32.
+(
+    QO_REASON,
+    QO_PITCH,
+    QO_ROLL,
+    QO_F0,
+    QO_F1,
+    QO_F2,
+    QO_F3,
+    QO_CLEAR,
+    QO_Z,
+    QO_DIST,
+) = range(10)
+QO_TERMS = 10
+PATH_OUT = QO_TERMS + N_COSTS
+
+# Packed path-point input, (M, PATH_IN) float32: x, y, yaw, gear, steer, ds.
+PATH_IN = 6
+
+# Scalar parameter vector (one f32 field), indices.
+(
+    K_RES,
+    K_OX,
+    K_OY,
+    K_H,
+    K_W,
+    K_L,
+    K_T,
+    K_K,
+    K_L0,
+    K_S,
+    K_ZM,
+    K_E,
+    K_CF,
+    K_CR,
+    K_HALFW,
+    K_COLL_R,
+    K_COLL_HW,
+    K_MAXP,
+    K_MAXR,
+    K_A,
+    K_LA,
+    K_LB,
+    K_KO,
+    K_F,
+    K_KF,
+    K_SIGMA,
+    K_CMARGIN,
+    K_DS,
+    K_NSUB,
+    K_NUB,
+    K_NHAZ,
+    K_NPRIM,
+) = range(32)
+N_PARAMS = 32
