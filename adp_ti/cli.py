@@ -121,6 +121,10 @@ def _open3d_status() -> str:
         return f"open3d: FAILS to import ({exc})"
 
 
+# --- command modules: each defines its commands on `app` / `bench_app` when imported ---
+from . import cli_plan  # noqa: E402,F401  (demo, plan, bench kernels, bench plan)
+
+
 def main():
     app()
 

@@ -140,8 +140,10 @@ class EvaluatorBase:
         spacing = clearance_spacing_m if clearance_spacing_m is not None else terrain.resolution_m
         if not spacing > 0:
             raise ConfigError(f"clearance_spacing_m must be > 0, got {spacing}")
-        #: (N, 2) body-frame underbody sample points.
-        self.underbody = self.vehicle.underbody_samples(min(spacing, terrain.resolution_m))
+        #: (N, 2) body-frame underbody sample points (a regular grid, see underbody_grid).
+        spacing = min(spacing, terrain.resolution_m)
+        self.underbody = self.vehicle.underbody_samples(spacing)
+        self.underbody_grid = self.vehicle.underbody_grid(spacing)
         self.step_m = self.primitives.resolved_step(terrain.resolution_m)
         self.n_sub = self.primitives.n_sub
 

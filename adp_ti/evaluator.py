@@ -13,6 +13,8 @@ This module and ``adp_ti.kernels`` are the only importers of Taichi.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from . import runtime
@@ -42,6 +44,13 @@ class Evaluator(EvaluatorBase):
     def __init__(self, terrain, vehicle=None, primitives=None, cost_params=None,
                  clearance_spacing_m=None, arch: str | None = None, threads: int | None = None):
         super().__init__(terrain, vehicle, primitives, cost_params, clearance_spacing_m)
+        v = self.vehicle
+        # Every bilinear corner under the underbody lies within this radius of the centre
+        # of the cell holding the vehicle centre: underbody half-diagonal + the centre's
+        # offset in its cell (res / sqrt 2) + a bilinear square's diagonal (res sqrt 2).
+        half_len = 0.5 * v.wheelbase_m + max(v.front_overhang_m, v.rear_overhang_m)
+        self.clearance_bound_radius_m = (math.hypot(half_len, v.underbody_half_width_m)
+                                         + 1.5 * math.sqrt(2.0) * terrain.resolution_m)
         if arch is not None or threads is not None:
             runtime.configure(arch=arch, threads=threads)
         ti = runtime.ensure_initialised()
@@ -54,26 +63,19 @@ class Evaluator(EvaluatorBase):
         self.z_ref = float(np.median(elev))
         self.origin = np.array(t.origin_m, dtype=np.float64)
 
-        def field(arr, dtype):
-            f = ti.field(dtype, shape=arr.shape)
-            f.from_numpy(arr)
-            return f
-
-        self._elev = field((elev - self.z_ref).astype(np.float32), ti.f32)
-        self._blocked = field(t.blocked.astype(np.int32), ti.i32)
-        self._dist = field(t.obstacle_distance_m.astype(np.float32), ti.f32)
-        self._unc = field(t.uncertainty.astype(np.float32), ti.f32)
+        terr = np.empty((lay.N_LAYERS, H, W), dtype=np.float32)
+        terr[lay.L_ELEV] = elev - self.z_ref
+        terr[lay.L_BLOCKED] = t.blocked
+        terr[lay.L_DIST] = t.obstacle_distance_m
+        terr[lay.L_UNC] = t.uncertainty
+        terr[lay.L_GX], terr[lay.L_GY], terr[lay.L_RDEV] = clearance_bound_layers(
+            elev, t.resolution_m, self.clearance_bound_radius_m)
         haz = t.hazard_array()
         if haz.shape[0]:
             haz = haz.copy()
             haz[:, 0] -= self.origin[0]
             haz[:, 1] -= self.origin[1]
-        else:
-            haz = np.zeros((1, 6))
-        self._haz = field(haz.astype(np.float32), ti.f32)
-        self._ub = field(self.underbody.astype(np.float32), ti.f32)
         prims = np.stack([self.primitives.steer_rad, self.primitives.gear.astype(np.float64)], 1)
-        self._prims = field(prims.astype(np.float32), ti.f32)
         prm = np.zeros(lay.N_PARAMS, dtype=np.float64)
         prm[lay.K_RES] = t.resolution_m
         prm[lay.K_H], prm[lay.K_W] = H, W
@@ -90,11 +92,24 @@ class Evaluator(EvaluatorBase):
         prm[lay.K_SIGMA], prm[lay.K_CMARGIN] = cp.bump_gain, cp.clearance_margin_m
         prm[lay.K_DS], prm[lay.K_NSUB] = self.step_m, self.n_sub
         prm[lay.K_NUB] = self.underbody.shape[0]
-        prm[lay.K_NHAZ] = len(t.hazards)
+        g = self.underbody_grid
+        prm[lay.K_UB_NU], prm[lay.K_UB_NV] = g["nu"], g["nv"]
+        prm[lay.K_UB_U0], prm[lay.K_UB_DU] = g["u0"], g["du"]
+        prm[lay.K_UB_V0], prm[lay.K_UB_DV] = g["v0"], g["dv"]
+        prm[lay.K_NHAZ] = haz.shape[0]
         prm[lay.K_NPRIM] = self.n_primitives
-        self._prm = field(prm.astype(np.float32), ti.f32)
-        self._fields = (self._elev, self._blocked, self._dist, self._unc, self._prm, self._ub,
-                        self._haz)
+        prm[lay.K_OFF_HAZ] = lay.N_PARAMS
+        prm[lay.K_OFF_PRIM] = lay.N_PARAMS + haz.size
+        tab = np.concatenate([prm, haz.ravel(), prims.ravel()])
+
+        def upload(arr):
+            nd = ti.ndarray(ti.f32, shape=arr.shape)
+            nd.from_numpy(np.ascontiguousarray(arr, dtype=np.float32))
+            return nd
+
+        self._terr = upload(terr)
+        self._tab = upload(tab)
+        self._fields = (self._terr, self._tab)
         self._parents_buf = np.zeros((0, lay.PARENT_IN), dtype=np.float32)
         self._out_buf = np.zeros((0, self.n_primitives, lay.PRIM_OUT), dtype=np.float32)
         self.launches = 0
@@ -117,7 +132,7 @@ class Evaluator(EvaluatorBase):
         k = (self._kern.kernel_evaluate_primitives_serial
              if B * self.n_primitives < SERIAL_BELOW
              else self._kern.kernel_evaluate_primitives)
-        k(*self._fields, self._prims, pin, out)
+        k(*self._fields, pin, out)
         self.launches += 1
         return out
 
@@ -170,6 +185,35 @@ class Evaluator(EvaluatorBase):
             obstacle_dist_m=o[:, lay.QO_DIST],
             terms=o[:, lay.QO_TERMS:lay.QO_TERMS + N_COSTS],
         )
+
+
+def clearance_bound_layers(elev: np.ndarray, res: float, radius_m: float):
+    """Per-cell plane slopes (g_x, g_y) and rise bound R for the clearance fast path.
+
+    For cell k with centre (x_k, y_k) and height z_k the plane is
+    F_k(p) = z_k + g_x (p_x - x_k) + g_y (p_y - y_k), with the slopes of a smoothed
+    terrain (any plane is valid; a good one makes the bound tight).  R_k is the largest
+    (z - F_k) over every cell centre within ``radius_m`` (rows and columns beyond the
+    map edge repeat the edge, as the clamped bilinear lookup does), plus the slope times
+    one cell for the clamp's horizontal offset.  Returns float32 (H, W) arrays.
+    """
+    from scipy import ndimage
+
+    z = np.asarray(elev, dtype=np.float64)
+    zs = ndimage.gaussian_filter(z, sigma=max(1.0, 0.5 * radius_m / res), mode="nearest")
+    gy, gx = np.gradient(zs, res)
+    n = int(np.ceil(radius_m / res))
+    zp = np.pad(z, n, mode="edge")
+    H, W = z.shape
+    rdev = np.full(z.shape, -np.inf)
+    for di in range(-n, n + 1):
+        for dj in range(-n, n + 1):
+            if (di * di + dj * dj) * res * res > radius_m * radius_m:
+                continue
+            zn = zp[n + di:n + di + H, n + dj:n + dj + W]
+            np.maximum(rdev, zn - z - gx * (dj * res) - gy * (di * res), out=rdev)
+    rdev += (np.abs(gx) + np.abs(gy)) * res
+    return gx.astype(np.float32), gy.astype(np.float32), rdev.astype(np.float32)
 
 
 def decode_primitives(out: np.ndarray, origin) -> PrimitiveBatch:

@@ -187,16 +187,23 @@ class Vehicle:
         h = 0.5 * self.width_m
         return np.array([[u1, h], [u1, -h], [u0, -h], [u0, h]], dtype=np.float64)
 
-    def underbody_samples(self, spacing_m: float) -> np.ndarray:
-        """(N, 2) body-frame sample points of the underbody rectangle, bumper to bumper
-        and inside the wheels, at a spacing no coarser than ``spacing_m``."""
+    def underbody_grid(self, spacing_m: float) -> dict:
+        """The underbody sample grid: u = u0 + i du (i < nu), v = v0 + j dv (j < nv),
+        bumper to bumper and inside the wheels, spacing no coarser than ``spacing_m``."""
         if not spacing_m > 0:
             raise VehicleError(f"underbody sample spacing must be > 0, got {spacing_m}")
         u0, u1 = -self.rear_overhang_m, self.wheelbase_m + self.front_overhang_m
         hw = self.underbody_half_width_m
-        nu = max(2, int(math.ceil((u1 - u0) / spacing_m)) + 1)
-        nv = max(2, int(math.ceil(2 * hw / spacing_m)) + 1)
-        uu, vv = np.meshgrid(np.linspace(u0, u1, nu), np.linspace(-hw, hw, nv), indexing="ij")
+        nu = max(2, int(math.ceil((u1 - u0) / spacing_m - 1e-9)) + 1)
+        nv = max(2, int(math.ceil(2 * hw / spacing_m - 1e-9)) + 1)
+        return {"nu": nu, "nv": nv, "u0": u0, "du": (u1 - u0) / (nu - 1), "v0": -hw,
+                "dv": 2 * hw / (nv - 1)}
+
+    def underbody_samples(self, spacing_m: float) -> np.ndarray:
+        """(N, 2) body-frame points of :meth:`underbody_grid` (u-major order)."""
+        g = self.underbody_grid(spacing_m)
+        uu, vv = np.meshgrid(g["u0"] + g["du"] * np.arange(g["nu"]),
+                             g["v0"] + g["dv"] * np.arange(g["nv"]), indexing="ij")
         return np.stack([uu.ravel(), vv.ravel()], axis=1)
 
     def replace(self, **changes) -> "Vehicle":

@@ -1,31 +1,32 @@
 """Fused evaluation kernels: a batch of parents x all primitives, and pose sequences.
 
-Layouts of the packed inputs and outputs are in ``layout``.  Terrain and parameter
-fields are ``ti.template()`` arguments (uploaded once per evaluator); the per-call
-inputs and outputs are NumPy arrays passed as ``ti.types.ndarray()`` (zero-copy on
-the CPU backend), so a call is one launch with one read-back.
+Layouts of the packed inputs and outputs are in ``layout``.  The problem is two
+arrays (``terr``: terrain layers, ``tab``: parameters / underbody / hazards /
+primitives; see ``physics``) uploaded once per evaluator as ``ti.ndarray``; the per-call
+inputs and outputs are NumPy arrays (zero-copy on the CPU backend).  Every argument
+is an ndarray, so each kernel compiles once per process (and is then served by
+Taichi's offline cache) whatever the terrain, and a call is one launch with one
+read-back.
 """
 
 import taichi as ti
 
 from .layout import (
-    K_L, K_SIGMA, K_DS, K_NSUB, K_NPRIM, N_COSTS,
+    K_L, K_SIGMA, K_DS, K_NSUB, K_NPRIM, K_OFF_PRIM, L_ELEV, N_COSTS,
     PI_X, PI_Y, PI_YAW, PI_GEAR, PI_STEER, PI_PITCH, PI_ROLL,
     PO_X, PO_Y, PO_YAW, PO_REASON, PO_FAIL_STEP, PO_PITCH, PO_ROLL, PO_CLEAR, PO_TERMS,
     QO_REASON, QO_PITCH, QO_ROLL, QO_F0, QO_CLEAR, QO_Z, QO_DIST, QO_TERMS,
     R_OK,
 )
-from .physics import func_bilinear, func_check_pose, func_step_pose
+from .physics import func_bilinear, func_check_pose, func_grid, func_step_pose
 
 # Column offsets of the eight terms (costs order u, o, l, g, s, theta, f, b).
 T_U, T_O, T_L, T_G, T_S, T_TH, T_F, T_B = range(N_COSTS)
 
 
 @ti.func
-def func_evaluate_primitive(elev: ti.template(), blocked: ti.template(), dist: ti.template(),
-                            unc: ti.template(), prm: ti.template(), ub: ti.template(),
-                            haz: ti.template(), prims: ti.template(),
-                            parents: ti.template(), out: ti.template(), b, p):
+def func_evaluate_primitive(terr: ti.template(), prm: ti.template(), parents: ti.template(),
+                            out: ti.template(), b, p):
     x = parents[b, PI_X]
     y = parents[b, PI_Y]
     yaw = parents[b, PI_YAW]
@@ -33,8 +34,9 @@ def func_evaluate_primitive(elev: ti.template(), blocked: ti.template(), dist: t
     psteer = parents[b, PI_STEER]
     prev_pitch = parents[b, PI_PITCH]
     prev_roll = parents[b, PI_ROLL]
-    steer = prims[p, 0]
-    gear = prims[p, 1]
+    po = ti.cast(prm[K_OFF_PRIM], ti.i32) + 2 * p
+    steer = prm[po]
+    gear = prm[po + 1]
     ds = prm[K_DS]
     L = prm[K_L]
     sigma = prm[K_SIGMA]
@@ -50,7 +52,7 @@ def func_evaluate_primitive(elev: ti.template(), blocked: ti.template(), dist: t
         x, y, yaw = func_step_pose(x, y, yaw, gear, steer, ds, L)
         if reason == R_OK:
             r, pitch, roll, _pfl, _pfr, _prl, _prr, clear, _dis, ur, orate, fr = func_check_pose(
-                elev, blocked, dist, unc, prm, ub, haz, x, y, yaw, False)
+                terr, prm, x, y, yaw, False)
             if r != R_OK:
                 reason = r
                 fail = s + 1
@@ -88,35 +90,30 @@ def func_evaluate_primitive(elev: ti.template(), blocked: ti.template(), dist: t
 
 
 @ti.kernel
-def kernel_evaluate_primitives(elev: ti.template(), blocked: ti.template(), dist: ti.template(),
-                               unc: ti.template(), prm: ti.template(), ub: ti.template(),
-                               haz: ti.template(), prims: ti.template(),
-                               parents: ti.types.ndarray(), out: ti.types.ndarray()):
+def kernel_evaluate_primitives(terr: ti.types.ndarray(ndim=3), prm: ti.types.ndarray(ndim=1),
+                               parents: ti.types.ndarray(ndim=2), out: ti.types.ndarray(ndim=3)):
     """parents (B, PARENT_IN) -> out (B, P, PRIM_OUT); one thread per (parent, primitive)."""
     n_prim = ti.cast(prm[K_NPRIM], ti.i32)
     for b, p in ti.ndrange(parents.shape[0], n_prim):
-        func_evaluate_primitive(elev, blocked, dist, unc, prm, ub, haz, prims, parents, out, b, p)
+        func_evaluate_primitive(terr, prm, parents, out, b, p)
 
 
 @ti.kernel
-def kernel_evaluate_primitives_serial(elev: ti.template(), blocked: ti.template(),
-                                      dist: ti.template(), unc: ti.template(),
-                                      prm: ti.template(), ub: ti.template(), haz: ti.template(),
-                                      prims: ti.template(), parents: ti.types.ndarray(),
-                                      out: ti.types.ndarray()):
+def kernel_evaluate_primitives_serial(terr: ti.types.ndarray(ndim=3),
+                                      prm: ti.types.ndarray(ndim=1),
+                                      parents: ti.types.ndarray(ndim=2),
+                                      out: ti.types.ndarray(ndim=3)):
     """Same as :func:`kernel_evaluate_primitives` on one thread: for small batches the
     thread-pool wake-up (~100 us) costs more than the work."""
     n_prim = ti.cast(prm[K_NPRIM], ti.i32)
     ti.loop_config(serialize=True)
     for q in range(parents.shape[0] * n_prim):
-        func_evaluate_primitive(elev, blocked, dist, unc, prm, ub, haz, prims, parents, out,
-                                q // n_prim, q % n_prim)
+        func_evaluate_primitive(terr, prm, parents, out, q // n_prim, q % n_prim)
 
 
 @ti.kernel
-def kernel_evaluate_path(elev: ti.template(), blocked: ti.template(), dist: ti.template(),
-                         unc: ti.template(), prm: ti.template(), ub: ti.template(),
-                         haz: ti.template(), path: ti.types.ndarray(), out: ti.types.ndarray()):
+def kernel_evaluate_path(terr: ti.types.ndarray(ndim=3), prm: ti.types.ndarray(ndim=1),
+                         path: ti.types.ndarray(ndim=2), out: ti.types.ndarray(ndim=2)):
     """path (M, PATH_IN: x, y, yaw, gear, steer, ds) -> out (M, PATH_OUT).
 
     Pass 1 checks every point (in parallel); pass 2 forms the step terms, which need the
@@ -126,7 +123,7 @@ def kernel_evaluate_path(elev: ti.template(), blocked: ti.template(), dist: ti.t
         y = path[m, 1]
         yaw = path[m, 2]
         r, pitch, roll, pfl, pfr, prl, prr, clear, dis, ur, orate, fr = func_check_pose(
-            elev, blocked, dist, unc, prm, ub, haz, x, y, yaw, True)
+            terr, prm, x, y, yaw, True)
         out[m, QO_REASON] = ti.cast(r, ti.f32)
         out[m, QO_PITCH] = pitch
         out[m, QO_ROLL] = roll
@@ -135,7 +132,8 @@ def kernel_evaluate_path(elev: ti.template(), blocked: ti.template(), dist: ti.t
         out[m, QO_F0 + 2] = prl
         out[m, QO_F0 + 3] = prr
         out[m, QO_CLEAR] = clear
-        out[m, QO_Z] = func_bilinear(elev, prm, x, y)
+        inv_res, wm1, hm1 = func_grid(prm)
+        out[m, QO_Z] = func_bilinear(terr, L_ELEV, inv_res, wm1, hm1, x, y)
         out[m, QO_DIST] = dis
         ds = path[m, 5]
         out[m, QO_TERMS + T_U] = ur * ds

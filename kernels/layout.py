@@ -56,7 +56,10 @@ PATH_OUT = QO_TERMS + N_COSTS
 # Packed path-point input, (M, PATH_IN) float32: x, y, yaw, gear, steer, ds.
 PATH_IN = 6
 
-# Scalar parameter vector (one f32 field), indices.
+# The parameter table, one (N,) float32 array: N_PARAMS scalars, then the hazards
+# (6 each) from K_OFF_HAZ and the primitives (steer, gear) from K_OFF_PRIM.  The
+# underbody samples are a regular NU x NV grid u = U0 + i DU, v = V0 + j DV (the same
+# points as Vehicle.underbody_samples).  Scalar indices:
 (
     K_RES,
     K_OX,
@@ -90,5 +93,19 @@ PATH_IN = 6
     K_NUB,
     K_NHAZ,
     K_NPRIM,
-) = range(32)
-N_PARAMS = 32
+    K_UB_NU,
+    K_UB_NV,
+    K_UB_U0,
+    K_UB_DU,
+    K_UB_V0,
+    K_UB_DV,
+    K_OFF_HAZ,
+    K_OFF_PRIM,
+) = range(40)
+N_PARAMS = 40
+
+# Layers of the packed terrain array, (N_LAYERS, H, W) float32.  L_GX, L_GY, L_RDEV
+# describe, per cell, a local plane of the terrain and a bound on how far the terrain
+# rises above it nearby (the conservative clearance fast path, see physics).
+L_ELEV, L_BLOCKED, L_DIST, L_UNC, L_GX, L_GY, L_RDEV = range(7)
+N_LAYERS = 7

@@ -5,14 +5,20 @@ same name minus the prefix.  All coordinates are map-local (terrain origin at 0,
 heights relative to a reference level) so float32 keeps millimetre precision on
 UTM-sized coordinates.
 
-Fields (passed as ``ti.template()``):
-    elev (H, W) f32   heights, unknown cells filled with their nearest known height
-    blocked (H, W) i8 0 free, 1 obstacle, 2 unknown terrain
-    dist (H, W) f32   distance from each cell centre to the nearest blocked centre
-    unc (H, W) f32    uncertainty raster U
-    prm (N_PARAMS,) f32  scalar parameters, indices in ``layout``
-    ub (NUB, 2) f32   underbody sample points (u, v) in the body frame
-    haz (NH, 6) f32   hazards: x, y, lethal, general, sector heading, sector half width
+Two arrays describe a problem (``ti.types.ndarray`` arguments, so a kernel compiles
+once per process whatever the terrain):
+
+    terr (N_LAYERS, H, W) f32  layers L_ELEV (heights, unknown cells filled with their
+                               nearest known height), L_BLOCKED (0 free, 1 obstacle,
+                               2 unknown), L_DIST (distance from each cell centre to the
+                               nearest blocked centre), L_UNC (uncertainty raster U),
+                               L_GX, L_GY, L_RDEV (local plane slopes and the bound on
+                               the terrain's rise above that plane, for the clearance
+                               fast path; built by ``adp_ti.evaluator.clearance_bound_layers``)
+    tab (N,) f32               scalar parameters (indices K_* in ``layout``, including
+                               the underbody sample grid), then the hazards (x, y,
+                               lethal, general, sector heading, sector half width) and
+                               primitives (steer, gear) at the offsets K_OFF_*
 """
 
 import taichi as ti
@@ -20,11 +26,12 @@ import taichi as ti
 from .layout import (
     K_RES, K_H, K_W, K_L, K_T, K_K, K_L0, K_S, K_ZM, K_E, K_CF, K_CR, K_HALFW,
     K_COLL_R, K_COLL_HW, K_MAXP, K_MAXR, K_A, K_LA, K_LB, K_KO, K_F, K_KF,
-    K_CMARGIN, K_NUB, K_NHAZ,
+    K_CMARGIN, K_NHAZ, K_UB_NU, K_UB_NV, K_UB_U0, K_UB_DU, K_UB_V0, K_UB_DV, K_OFF_HAZ, L_ELEV, L_BLOCKED, L_DIST, L_UNC, L_GX, L_GY, L_RDEV,
     R_OK, R_BOUNDS, R_COLLISION, R_UNKNOWN, R_LIFTOFF, R_PITCH, R_ROLL, R_CLEARANCE, R_HAZARD,
 )
 
 PI = 3.141592653589793
+N_CIRCLES = 3  # discs covering the collision rectangle in the fast path
 
 
 @ti.func
@@ -41,19 +48,23 @@ def func_step_pose(x, y, yaw, gear, steer, ds, wheelbase):
 
 
 @ti.func
-def func_bilinear(g: ti.template(), prm: ti.template(), x, y):
-    """Bilinear lookup of a cell-centred grid, clamped to the centres' span."""
-    res = prm[K_RES]
-    H = ti.cast(prm[K_H], ti.i32)
-    W = ti.cast(prm[K_W], ti.i32)
-    fx = ti.min(ti.max(x / res - 0.5, 0.0), W - 1.0)
-    fy = ti.min(ti.max(y / res - 0.5, 0.0), H - 1.0)
-    j0 = ti.min(ti.cast(ti.floor(fx), ti.i32), W - 2)
-    i0 = ti.min(ti.cast(ti.floor(fy), ti.i32), H - 2)
+def func_grid(prm: ti.template()):
+    """Grid constants read once per pose (loads hoisted out of the lookup loops):
+    1 / resolution, W - 1, H - 1."""
+    return 1.0 / prm[K_RES], prm[K_W] - 1.0, prm[K_H] - 1.0
+
+
+@ti.func
+def func_bilinear(terr: ti.template(), layer: ti.template(), inv_res, wm1, hm1, x, y):
+    """Bilinear lookup of a cell-centred layer, clamped to the centres' span."""
+    fx = ti.min(ti.max(x * inv_res - 0.5, 0.0), wm1)
+    fy = ti.min(ti.max(y * inv_res - 0.5, 0.0), hm1)
+    j0 = ti.min(ti.cast(fx, ti.i32), ti.cast(wm1, ti.i32) - 1)
+    i0 = ti.min(ti.cast(fy, ti.i32), ti.cast(hm1, ti.i32) - 1)
     tx = fx - j0
     ty = fy - i0
-    return (1.0 - ty) * ((1.0 - tx) * g[i0, j0] + tx * g[i0, j0 + 1]) + ty * (
-        (1.0 - tx) * g[i0 + 1, j0] + tx * g[i0 + 1, j0 + 1]
+    return (1.0 - ty) * ((1.0 - tx) * terr[layer, i0, j0] + tx * terr[layer, i0, j0 + 1]) + ty * (
+        (1.0 - tx) * terr[layer, i0 + 1, j0] + tx * terr[layer, i0 + 1, j0 + 1]
     )
 
 
@@ -78,23 +89,34 @@ def func_footprint_in_bounds(prm: ti.template(), x, y, yaw):
 
 
 @ti.func
-def func_rectangle_collision(blocked: ti.template(), dist: ti.template(), prm: ti.template(),
-                             cx, cy, yaw):
+def func_rectangle_collision(terr: ti.template(), prm: ti.template(), cx, cy, yaw):
     """0 free, 1 obstacle, 2 unknown: the exact rectangle test of paper 3.2 over every
-    blocked cell centre inside the rectangle, behind a distance-field fast path."""
+    blocked cell centre inside the rectangle, behind a distance-field fast path.
+
+    Fast path: the rectangle is covered by N_CIRCLES discs along its axis; the true
+    distance from a disc centre p to the nearest blocked centre is at least
+    dist[cell(p)] - res / sqrt(2), so when every disc clears its radius the pose is free
+    without looking at a single cell."""
     res = prm[K_RES]
     H = ti.cast(prm[K_H], ti.i32)
     W = ti.cast(prm[K_W], ti.i32)
     r = prm[K_COLL_R]
     hw = prm[K_COLL_HW]
-    ci = ti.min(ti.max(ti.cast(ti.floor(cy / res), ti.i32), 0), H - 1)
-    cj = ti.min(ti.max(ti.cast(ti.floor(cx / res), ti.i32), 0), W - 1)
-    # True distance from c to the nearest blocked centre >= dist[cell] - half diagonal.
-    lower = dist[ci, cj] - 0.7072 * res
+    c = ti.cos(yaw)
+    s = ti.sin(yaw)
+    seg = r / N_CIRCLES
+    rho = ti.sqrt(seg * seg + hw * hw) + 0.7072 * res
+    free = True
+    for k in ti.static(range(N_CIRCLES)):
+        u = -r + (2 * k + 1) * seg
+        px = cx + c * u
+        py = cy + s * u
+        ci = ti.min(ti.max(ti.cast(ti.floor(py / res), ti.i32), 0), H - 1)
+        cj = ti.min(ti.max(ti.cast(ti.floor(px / res), ti.i32), 0), W - 1)
+        if terr[L_DIST, ci, cj] < rho:
+            free = False
     code = 0
-    if lower * lower < r * r + hw * hw:
-        c = ti.cos(yaw)
-        s = ti.sin(yaw)
+    if not free:
         ex = r * ti.abs(c) + hw * ti.abs(s)
         ey = r * ti.abs(s) + hw * ti.abs(c)
         j_lo = ti.max(ti.cast(ti.ceil((cx - ex) / res - 0.5), ti.i32), 0)
@@ -103,7 +125,7 @@ def func_rectangle_collision(blocked: ti.template(), dist: ti.template(), prm: t
         i_hi = ti.min(ti.cast(ti.floor((cy + ey) / res - 0.5), ti.i32), H - 1)
         for i in range(i_lo, i_hi + 1):
             for j in range(j_lo, j_hi + 1):
-                b = ti.cast(blocked[i, j], ti.i32)
+                b = ti.cast(terr[L_BLOCKED, i, j], ti.i32)
                 if b != 0 and code != 1:
                     ox = (j + 0.5) * res - cx
                     oy = (i + 0.5) * res - cy
@@ -116,10 +138,13 @@ def func_rectangle_collision(blocked: ti.template(), dist: ti.template(), prm: t
 
 @ti.func
 def func_solve_angle(delta, arm, cst):
-    """Root of theta = delta / (2 arm) + cst sin(theta) (cst < 1), 4 Newton steps."""
+    """Root of theta = delta / (2 arm) + cst sin(theta) (cst < 1).
+
+    Starts from the root of the linearised equation, t0 / (1 - cst), whose error is
+    O(cst t^3 / 6); two Newton steps then reach float32 precision."""
     t0 = delta / (2.0 * arm)
-    t = t0
-    for _ in ti.static(range(4)):
+    t = t0 / (1.0 - cst)
+    for _ in ti.static(range(2)):
         t = t - (t - t0 - cst * ti.sin(t)) / (1.0 - cst * ti.cos(t))
     return t
 
@@ -150,44 +175,87 @@ def func_suspension_equilibrium(prm: ti.template(), zfl, zfr, zrl, zrr):
 
 
 @ti.func
-def func_underbody_clearance(elev: ti.template(), prm: ti.template(), ub: ti.template(),
-                             x, y, yaw, top, pitch, roll):
+def func_underbody_clearance(terr: ti.template(), prm: ti.template(), inv_res, wm1, hm1, x, y,
+                             yaw, top, pitch, roll):
     """Minimum clearance of the underbody plane (spring-top plane shifted down by e)."""
     c = ti.cos(yaw)
     s = ti.sin(yaw)
-    base = top - prm[K_E]
-    half_l = 0.5 * prm[K_L]
+    base = top - prm[K_E] - 0.5 * prm[K_L] * pitch
     best = 1.0e9
-    n = ti.cast(prm[K_NUB], ti.i32)
-    for q in range(n):
-        u = ub[q, 0]
-        v = ub[q, 1]
-        px = x + c * u - s * v
-        py = y + s * u + c * v
-        plane = base + (u - half_l) * pitch - v * roll
-        best = ti.min(best, plane - func_bilinear(elev, prm, px, py))
+    nu = ti.cast(prm[K_UB_NU], ti.i32)
+    nv = ti.cast(prm[K_UB_NV], ti.i32)
+    u0 = prm[K_UB_U0]
+    du = prm[K_UB_DU]
+    v0 = prm[K_UB_V0]
+    dv = prm[K_UB_DV]
+    for iu in range(nu):
+        u = u0 + iu * du
+        for iv in range(nv):
+            v = v0 + iv * dv
+            px = x + c * u - s * v
+            py = y + s * u + c * v
+            plane = base + u * pitch - v * roll
+            best = ti.min(best, plane - func_bilinear(terr, L_ELEV, inv_res, wm1, hm1, px, py))
     return best
 
 
 @ti.func
-def func_hazard_rate(haz: ti.template(), prm: ti.template(), cx, cy):
+def func_clearance_lower_bound(terr: ti.template(), prm: ti.template(), inv_res, wm1, hm1,
+                               x, y, yaw, cx, cy, top, pitch, roll):
+    """A guaranteed lower bound on the underbody clearance from 4 corner evaluations.
+
+    For the cell k holding the vehicle centre, F_k(p) = z_k + g_x (p_x - x_k) +
+    g_y (p_y - y_k) is a plane and R_k bounds (terrain - F_k) over every cell centre that
+    a bilinear lookup under the underbody can touch; bilinear interpolation reproduces
+    planes exactly, so terrain(p) <= F_k(p) + R_k under the whole underbody.  The body
+    plane minus F_k is linear, so its minimum over the rectangle is at a corner."""
+    res = prm[K_RES]
+    i = ti.min(ti.max(ti.cast(ti.floor(cy * inv_res), ti.i32), 0), ti.cast(hm1, ti.i32))
+    j = ti.min(ti.max(ti.cast(ti.floor(cx * inv_res), ti.i32), 0), ti.cast(wm1, ti.i32))
+    xk = (j + 0.5) * res
+    yk = (i + 0.5) * res
+    zk = terr[L_ELEV, i, j]
+    gx = terr[L_GX, i, j]
+    gy = terr[L_GY, i, j]
+    c = ti.cos(yaw)
+    s = ti.sin(yaw)
+    base = top - prm[K_E] - 0.5 * prm[K_L] * pitch
+    u0 = prm[K_UB_U0]
+    u1 = u0 + (prm[K_UB_NU] - 1.0) * prm[K_UB_DU]
+    v0 = prm[K_UB_V0]
+    v1 = v0 + (prm[K_UB_NV] - 1.0) * prm[K_UB_DV]
+    best = 1.0e9
+    for q in ti.static(range(4)):
+        u = u0 if q < 2 else u1
+        v = v0 if (q % 2) == 0 else v1
+        px = x + c * u - s * v
+        py = y + s * u + c * v
+        gap = base + u * pitch - v * roll - (zk + gx * (px - xk) + gy * (py - yk))
+        best = ti.min(best, gap)
+    return best - terr[L_RDEV, i, j]
+
+
+@ti.func
+def func_hazard_rate(prm: ti.template(), cx, cy):
     """(sum of g_f over hazards, lethal flag) at a vehicle centre (eq. 16)."""
     rate = 0.0
     lethal = 0
     n = ti.cast(prm[K_NHAZ], ti.i32)
+    off = ti.cast(prm[K_OFF_HAZ], ti.i32)
     for h in range(n):
-        dx = cx - haz[h, 0]
-        dy = cy - haz[h, 1]
+        q = off + 6 * h
+        dx = cx - prm[q]
+        dy = cy - prm[q + 1]
         d = ti.sqrt(dx * dx + dy * dy)
         active = True
-        if haz[h, 5] < PI:
-            diff = ti.abs(func_wrap_angle(ti.atan2(dy, dx) - haz[h, 4]))
-            active = diff <= haz[h, 5]
+        if prm[q + 5] < PI:
+            diff = ti.abs(func_wrap_angle(ti.atan2(dy, dx) - prm[q + 4]))
+            active = diff <= prm[q + 5]
         if active:
-            if d < haz[h, 2]:
+            if d < prm[q + 2]:
                 lethal = 1
-            elif d < haz[h, 3]:
-                rate += 1.0 / (d - haz[h, 2] + 1.0 / prm[K_F])
+            elif d < prm[q + 3]:
+                rate += 1.0 / (d - prm[q + 2] + 1.0 / prm[K_F])
     return rate, lethal
 
 
@@ -203,9 +271,7 @@ def func_obstacle_rate(prm: ti.template(), dis):
 
 
 @ti.func
-def func_check_pose(elev: ti.template(), blocked: ti.template(), dist: ti.template(),
-                    unc: ti.template(), prm: ti.template(), ub: ti.template(),
-                    haz: ti.template(), x, y, yaw, full: ti.template()):
+def func_check_pose(terr: ti.template(), prm: ti.template(), x, y, yaw, full: ti.template()):
     """Every check of MODEL.md section 3 in order, and the per-metre cost rates.
 
     With ``full`` False the checks stop at the first failure (the search's fast path);
@@ -226,11 +292,12 @@ def func_check_pose(elev: ti.template(), blocked: ti.template(), dist: ti.templa
     half_l = 0.5 * prm[K_L]
     cx = x + half_l * ti.cos(yaw)
     cy = y + half_l * ti.sin(yaw)
+    inv_res, wm1, hm1 = func_grid(prm)
     if not func_footprint_in_bounds(prm, x, y, yaw):
         reason = R_BOUNDS
-    dis = func_bilinear(dist, prm, cx, cy)
+    dis = func_bilinear(terr, L_DIST, inv_res, wm1, hm1, cx, cy)
     if ti.static(full) or reason == R_OK:
-        code = func_rectangle_collision(blocked, dist, prm, cx, cy, yaw)
+        code = func_rectangle_collision(terr, prm, cx, cy, yaw)
         if code == 0 and dis < prm[K_LA]:
             code = 1
         if reason == R_OK:
@@ -243,10 +310,10 @@ def func_check_pose(elev: ti.template(), blocked: ti.template(), dist: ti.templa
         s = ti.sin(yaw)
         L = prm[K_L]
         ht = 0.5 * prm[K_T]
-        zfl = func_bilinear(elev, prm, x + c * L - s * ht, y + s * L + c * ht)
-        zfr = func_bilinear(elev, prm, x + c * L + s * ht, y + s * L - c * ht)
-        zrl = func_bilinear(elev, prm, x - s * ht, y + c * ht)
-        zrr = func_bilinear(elev, prm, x + s * ht, y - c * ht)
+        zfl = func_bilinear(terr, L_ELEV, inv_res, wm1, hm1, x + c * L - s * ht, y + s * L + c * ht)
+        zfr = func_bilinear(terr, L_ELEV, inv_res, wm1, hm1, x + c * L + s * ht, y + s * L - c * ht)
+        zrl = func_bilinear(terr, L_ELEV, inv_res, wm1, hm1, x - s * ht, y + c * ht)
+        zrr = func_bilinear(terr, L_ELEV, inv_res, wm1, hm1, x + s * ht, y - c * ht)
         pitch, roll, pfl, pfr, prl, prr, top = func_suspension_equilibrium(prm, zfl, zfr, zrl, zrr)
         if reason == R_OK:
             if pfl < 0.0 or pfr < 0.0 or prl < 0.0 or prr < 0.0:
@@ -256,14 +323,23 @@ def func_check_pose(elev: ti.template(), blocked: ti.template(), dist: ti.templa
             elif ti.abs(roll) > prm[K_MAXR]:
                 reason = R_ROLL
         if ti.static(full) or reason == R_OK:
-            clear = func_underbody_clearance(elev, prm, ub, x, y, yaw, top, pitch, roll)
+            exact = True
+            if ti.static(not full):
+                # Fast path: a bound that already clears the margin decides validity; the
+                # primitive then reports the bound (a lower bound) instead of the minimum.
+                clear = func_clearance_lower_bound(terr, prm, inv_res, wm1, hm1, x, y, yaw,
+                                                   cx, cy, top, pitch, roll)
+                exact = clear < prm[K_CMARGIN]
+            if exact:
+                clear = func_underbody_clearance(terr, prm, inv_res, wm1, hm1, x, y, yaw, top,
+                                                 pitch, roll)
             if reason == R_OK and clear < prm[K_CMARGIN]:
                 reason = R_CLEARANCE
     if ti.static(full) or reason == R_OK:
-        hr, lethal = func_hazard_rate(haz, prm, cx, cy)
+        hr, lethal = func_hazard_rate(prm, cx, cy)
         if reason == R_OK and lethal != 0:
             reason = R_HAZARD
         f_rate = prm[K_KF] * hr
         o_rate = prm[K_KO] * func_obstacle_rate(prm, dis)
-        u_rate = func_bilinear(unc, prm, cx, cy)
+        u_rate = func_bilinear(terr, L_UNC, inv_res, wm1, hm1, cx, cy)
     return reason, pitch, roll, pfl, pfr, prl, prr, clear, dis, u_rate, o_rate, f_rate

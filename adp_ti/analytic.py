@@ -1,0 +1,663 @@
+"""Reeds–Shepp curves: shortest paths of a car that drives forward and backward.
+
+A car with a minimum turning radius ``R`` that may change gear at will has, between any
+two poses, a shortest path made of at most five pieces, each a left arc (L), a right arc
+(R) — both of radius ``R`` — or a straight line (S), in one of 48 words (Reeds & Shepp,
+"Optimal paths for a car that goes both forwards and backwards", Pacific J. Math.
+145(2), 367–393, 1990; the word list was reduced to 46 by Sussmann & Tang 1991, which
+this module does not need: it simply takes the shortest of all candidates).
+
+How the module finds them (docs/reeds_shepp.md has the derivations):
+
+* The goal is expressed in the start's frame and divided by ``R`` (the *normalised*
+  frame: start at the origin heading along +x, turning radius 1).
+* Eight closed-form solvers, one per base word, each in the form "centre of the last
+  circle minus centre of the first circle" (a complex-number identity):
+  ``LSL``, ``LSR`` (CSC), ``LRL`` (CCC), ``LRLR`` with middle arcs ``(u, -u)`` (CCu|CuC),
+  ``LRLR`` with middle arcs ``(u, u)`` (C|CuCu|C), ``LR(pi/2)SL`` and ``LR(pi/2)SR``
+  (C|C(pi/2)SC) and ``LR(pi/2)SL(pi/2)R`` (C|C(pi/2)SC(pi/2)|C).
+* Each solver is applied to four images of the goal: itself, its *timeflip*
+  ``(-x, y, -phi)`` (all lengths negate: forward <-> reverse), its *reflection*
+  ``(x, -y, -phi)`` (L <-> R) and both.  The CCC and CCSC solvers are also applied to the
+  *backwards* image ``(x cos phi + y sin phi, x sin phi - y cos phi, phi)``, whose
+  solution read in reverse order reaches the goal (CC|C from C|CC, CSC(pi/2)|C from
+  C|C(pi/2)SC).  8 solvers x 4 images + 3 x 4 backwards images cover all 48 words.
+* Every arc length that the geometry fixes only modulo 2 pi is taken in [-pi, pi) (its
+  shortest representative) and its sign decides the gear; no word is discarded for its
+  sign pattern.  Every candidate produced is therefore a feasible path (the scalar
+  solvers re-integrate each candidate and keep only those that reach the goal), the set
+  contains every word of the Reeds–Shepp list, and its minimum is the Reeds–Shepp
+  distance.
+
+Public API: :func:`reeds_shepp_path`, :func:`reeds_shepp_paths`,
+:func:`reeds_shepp_length`, :func:`reeds_shepp_lengths` and :class:`ReedsSheppPath`.
+Poses are ``(x_m, y_m, yaw_rad)`` of the rear-axle centre; yaw is wrapped to [-pi, pi).
+Signed segment lengths are in metres: positive forward, negative reverse.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from numbers import Real
+
+import numpy as np
+
+from .errors import ConfigError
+
+__all__ = [
+    "ReedsSheppPath",
+    "reeds_shepp_path",
+    "reeds_shepp_paths",
+    "reeds_shepp_length",
+    "reeds_shepp_lengths",
+    "wrap_angle",
+]
+
+_PI = math.pi
+_HALF_PI = 0.5 * math.pi
+_TWO_PI = 2.0 * math.pi
+
+#: How far (normalised units) a value may overshoot the domain of sqrt/asin/acos and still
+#: be clamped onto it (rounding at tangency); beyond that the word has no solution.
+_DOMAIN_EPS = 1e-10
+#: A candidate must reach the goal within this (normalised units, times max(1, |goal|)).
+_END_TOL = 1e-8
+#: Normalised segment lengths below this are dropped from a path.
+_ZERO_LEN = 1e-12
+#: A sample closer than this fraction of a step to a segment's end is merged into the end.
+_STEP_MERGE = 1e-9
+#: Pairs per block in the vectorised length (keeps the temporaries in cache).
+_BLOCK = 16384
+
+_SWAP_LR = str.maketrans("LR", "RL")
+_STEER = {"L": 1, "S": 0, "R": -1}
+
+
+# --------------------------------------------------------------------------------------
+# small helpers
+# --------------------------------------------------------------------------------------
+
+
+def wrap_angle(a):
+    """Wrap an angle (scalar or array) to [-pi, pi)."""
+    if isinstance(a, float | int) and not isinstance(a, bool):
+        r = (a + _PI) % _TWO_PI - _PI
+        return r - _TWO_PI if r >= _PI else r
+    r = (np.asarray(a, dtype=np.float64) + _PI) % _TWO_PI - _PI
+    return np.where(r >= _PI, r - _TWO_PI, r)
+
+
+def _wrap(a: float) -> float:
+    r = (a + _PI) % _TWO_PI - _PI
+    return r - _TWO_PI if r >= _PI else r
+
+
+def _check_radius(turning_radius_m) -> float:
+    if isinstance(turning_radius_m, bool) or not isinstance(turning_radius_m, Real | np.floating | np.integer):
+        raise ConfigError(
+            f"turning_radius_m must be a finite number > 0 (metres), got {turning_radius_m!r}",
+            field="turning_radius_m",
+        )
+    r = float(turning_radius_m)
+    if not math.isfinite(r) or r <= 0.0:
+        raise ConfigError(
+            f"turning_radius_m must be a finite number > 0 (metres), got {turning_radius_m!r}",
+            field="turning_radius_m",
+        )
+    return r
+
+
+def _check_step(step_m, name: str = "step_m") -> float:
+    if isinstance(step_m, bool) or not isinstance(step_m, Real | np.floating | np.integer):
+        raise ConfigError(f"{name} must be a finite number > 0 (metres), got {step_m!r}", field=name)
+    s = float(step_m)
+    if not math.isfinite(s) or s <= 0.0:
+        raise ConfigError(f"{name} must be a finite number > 0 (metres), got {step_m!r}", field=name)
+    return s
+
+
+def _check_pose(pose, name: str) -> tuple[float, float, float]:
+    try:
+        arr = np.asarray(pose, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ConfigError(
+            f"{name} must be 3 finite numbers (x_m, y_m, yaw_rad), got {pose!r}", field=name
+        ) from None
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ConfigError(
+            f"{name} must be 3 finite numbers (x_m, y_m, yaw_rad), got {pose!r}", field=name
+        )
+    return float(arr[0]), float(arr[1]), _wrap(float(arr[2]))
+
+
+def _check_pose_array(poses, name: str) -> np.ndarray:
+    try:
+        arr = np.asarray(poses, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name} must be an (N, 3) array of finite poses", field=name) from None
+    if arr.ndim == 1:
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ConfigError(
+            f"{name} must be an (N, 3) array of (x_m, y_m, yaw_rad) or one pose, got shape "
+            f"{np.shape(poses)}",
+            field=name,
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f"{name} contains non-finite values", field=name)
+    return arr
+
+
+def _to_local(start, goal, radius):
+    """Goal in the start's frame, divided by the radius: normalised (x, y, phi)."""
+    x0, y0, th0 = start
+    dx, dy = goal[0] - x0, goal[1] - y0
+    c, s = math.cos(th0), math.sin(th0)
+    return (c * dx + s * dy) / radius, (-s * dx + c * dy) / radius, _wrap(goal[2] - th0)
+
+
+def _unit(c: float):
+    """c clamped onto [-1, 1] when within _DOMAIN_EPS of it, else None."""
+    if c > 1.0:
+        return 1.0 if c <= 1.0 + _DOMAIN_EPS else None
+    if c < -1.0:
+        return -1.0 if c >= -1.0 - _DOMAIN_EPS else None
+    return c
+
+
+def _root(v: float):
+    """sqrt(v), with v in [-_DOMAIN_EPS, 0) read as 0; None below that."""
+    if v >= 0.0:
+        return math.sqrt(v)
+    return 0.0 if v >= -_DOMAIN_EPS else None
+
+
+# --------------------------------------------------------------------------------------
+# base-word solvers (normalised frame).  Each gets the goal (x, y, phi) with sin/cos of phi
+# and returns a list of (kinds, signed lengths).  Notation: A = (0, 1) is the centre of the
+# start's left circle, Gl = (x - sin phi, y + cos phi) and Gr = (x + sin phi, y - cos phi)
+# the centres of the goal's left and right circles; (r, th) are polar coordinates.
+# --------------------------------------------------------------------------------------
+
+
+def _lsl(x, y, phi, sp, cp):
+    # Gl - A = u e^{it};  phi = t + v
+    a, b = x - sp, y - 1.0 + cp
+    t = math.atan2(b, a)
+    return [("LSL", (t, math.hypot(a, b), _wrap(phi - t)))]
+
+
+def _lsr(x, y, phi, sp, cp):
+    # Gr - A = e^{it} (u - 2i);  phi = t - v
+    a, b = x + sp, y - 1.0 - cp
+    u = _root(a * a + b * b - 4.0)
+    if u is None:
+        return []
+    t = _wrap(math.atan2(b, a) + math.atan2(2.0, u))
+    return [("LSR", (t, u, _wrap(t - phi)))]
+
+
+def _lrl(x, y, phi, sp, cp):
+    # Gl - A = 4 sin(u/2) e^{i(t - u/2)};  phi = t - u + v  (C|C|C and C|CC)
+    a, b = x - sp, y - 1.0 + cp
+    q = _unit(0.25 * math.hypot(a, b))
+    if q is None:
+        return []
+    u = -2.0 * math.asin(q)
+    t = _wrap(math.atan2(b, a) + _PI + 0.5 * u)
+    return [("LRL", (t, u, _wrap(phi - t + u)))]
+
+
+def _lrlr_opposite(x, y, phi, sp, cp):
+    # L(t) R(u) L(-u) R(v):  Gr - A = -2i e^{i(t-u)} (2 cos u - 1);  phi = t - 2u - v  (CCu|CuC)
+    a, b = x + sp, y - 1.0 - cp
+    r, th = math.hypot(a, b), math.atan2(b, a)
+    out = []
+    for c, side in ((0.25 * (2.0 + r), _HALF_PI), (0.25 * (2.0 - r), -_HALF_PI)):
+        c = _unit(c)
+        if c is None:
+            continue
+        u = math.acos(c)
+        t = _wrap(u + th + side)
+        out.append(("LRLR", (t, u, -u, _wrap(t - 2.0 * u - phi))))
+    return out
+
+
+def _lrlr_equal(x, y, phi, sp, cp):
+    # L(t) R(s) L(s) R(v):  Gr - A = -2i e^{it} (2 - e^{-is});  phi = t - v  (C|CuCu|C)
+    a, b = x + sp, y - 1.0 - cp
+    c = _unit((20.0 - (a * a + b * b)) / 16.0)
+    if c is None:
+        return []
+    s = -math.acos(c)
+    t = _wrap(math.atan2(b, a) + _HALF_PI - math.atan2(math.sin(s), 2.0 - math.cos(s)))
+    return [("LRLR", (t, s, s, _wrap(t - phi)))]
+
+
+def _lrsl(x, y, phi, sp, cp):
+    # L(t) R(-pi/2) S(u) L(v):  Gl - A = e^{it} (-2 + i(u - 2));  phi = t + pi/2 + v
+    a, b = x - sp, y - 1.0 + cp
+    q = _root(a * a + b * b - 4.0)
+    if q is None:
+        return []
+    th = math.atan2(b, a)
+    out = []
+    for u in (2.0 - q, 2.0 + q):
+        t = _wrap(th - math.atan2(u - 2.0, -2.0))
+        out.append(("LRSL", (t, -_HALF_PI, u, _wrap(phi - t - _HALF_PI))))
+    return out
+
+
+def _lrsr(x, y, phi, sp, cp):
+    # L(t) R(-pi/2) S(u) R(v):  Gr - A = i (u - 2) e^{it};  phi = t + pi/2 - v
+    a, b = x + sp, y - 1.0 - cp
+    r, th = math.hypot(a, b), math.atan2(b, a)
+    out = []
+    for u, t in ((2.0 - r, th + _HALF_PI), (2.0 + r, th - _HALF_PI)):
+        t = _wrap(t)
+        out.append(("LRSR", (t, -_HALF_PI, u, _wrap(t + _HALF_PI - phi))))
+    return out
+
+
+def _lrslr(x, y, phi, sp, cp):
+    # L(t) R(-pi/2) S(u) L(-pi/2) R(v):  Gr - A = e^{it} (-2 + i(u - 4));  phi = t - v
+    a, b = x + sp, y - 1.0 - cp
+    q = _root(a * a + b * b - 4.0)
+    if q is None:
+        return []
+    th = math.atan2(b, a)
+    out = []
+    for u in (4.0 - q, 4.0 + q):
+        t = _wrap(th - math.atan2(u - 4.0, -2.0))
+        out.append(("LRSLR", (t, -_HALF_PI, u, -_HALF_PI, _wrap(t - phi))))
+    return out
+
+
+_FORWARD_SOLVERS = (_lsl, _lsr, _lrl, _lrlr_opposite, _lrlr_equal, _lrsl, _lrsr, _lrslr)
+_BACKWARD_SOLVERS = (_lrl, _lrsl, _lrsr)
+
+
+def _images(x, y, phi):
+    """The four symmetric images of a goal: (x, y, phi, timeflip?, reflect?)."""
+    return (
+        (x, y, phi, False, False),
+        (-x, y, -phi, True, False),
+        (x, -y, -phi, False, True),
+        (-x, -y, phi, True, True),
+    )
+
+
+def _raw_candidates(x, y, phi):
+    """All candidate words (kinds, signed normalised lengths) reaching (x, y, phi)."""
+    out = []
+    cphi, sphi = math.cos(phi), math.sin(phi)
+    for solvers, gx, gy, backward in (
+        (_FORWARD_SOLVERS, x, y, False),
+        (_BACKWARD_SOLVERS, x * cphi + y * sphi, x * sphi - y * cphi, True),
+    ):
+        for xi, yi, pi_, flip, refl in _images(gx, gy, phi):
+            sp, cp = math.sin(pi_), math.cos(pi_)
+            for solve in solvers:
+                for kinds, lens in solve(xi, yi, pi_, sp, cp):
+                    if flip:
+                        lens = tuple(-v for v in lens)
+                    if refl:
+                        kinds = kinds.translate(_SWAP_LR)
+                    if backward:
+                        kinds, lens = kinds[::-1], lens[::-1]
+                    out.append((kinds, lens))
+    return out
+
+
+def _advance(x, y, th, kind, d, radius=1.0):
+    """Pose after driving signed arc length d on a segment of the given kind (closed form)."""
+    if kind == "S":
+        return x + d * math.cos(th), y + d * math.sin(th), th
+    if kind == "L":
+        th1 = th + d / radius
+        return (x + radius * (math.sin(th1) - math.sin(th)),
+                y - radius * (math.cos(th1) - math.cos(th)), th1)
+    th1 = th - d / radius
+    return (x - radius * (math.sin(th1) - math.sin(th)),
+            y + radius * (math.cos(th1) - math.cos(th)), th1)
+
+
+def _clean(kinds, lens):
+    """Drop zero-length pieces and merge neighbours of the same kind and gear."""
+    segs: list[list] = []
+    for k, v in zip(kinds, lens):
+        if abs(v) < _ZERO_LEN:
+            continue
+        if segs and segs[-1][0] == k and (segs[-1][1] > 0) == (v > 0):
+            segs[-1][1] += v
+        else:
+            segs.append([k, v])
+    return [(k, v) for k, v in segs]
+
+
+def _verified_candidates(x, y, phi):
+    """Cleaned, de-duplicated, feasible candidates, sorted by length (normalised units)."""
+    tol = _END_TOL * max(1.0, math.hypot(x, y))
+    seen = []
+    result = []
+    for kinds, lens in _raw_candidates(x, y, phi):
+        segs = _clean(kinds, lens)
+        px = py = pth = 0.0
+        for k, v in segs:
+            px, py, pth = _advance(px, py, pth, k, v)
+        if abs(px - x) > tol or abs(py - y) > tol or abs(_wrap(pth - phi)) > tol:
+            continue  # cannot happen for exact formulas; a guard against degenerate rounding
+        total = sum(abs(v) for _, v in segs)
+        dup = False
+        for other_total, other in seen:
+            if abs(other_total - total) < 1e-9 and len(other) == len(segs) and all(
+                a[0] == b[0] and abs(a[1] - b[1]) < 1e-9 for a, b in zip(other, segs)
+            ):
+                dup = True
+                break
+        if dup:
+            continue
+        seen.append((total, segs))
+        result.append((total, segs))
+    result.sort(key=lambda item: item[0])
+    return result
+
+
+# --------------------------------------------------------------------------------------
+# the path object
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ReedsSheppPath:
+    """One Reeds–Shepp path (any candidate word, not necessarily the shortest).
+
+    ``segments`` is a list of ``(kind, signed_length_m)`` with ``kind`` in ``'L', 'S',
+    'R'`` and the sign the gear (+ forward, - reverse); ``word`` spells it, e.g.
+    ``"L+R-L-"`` (empty for the zero-length path).  ``poses``, ``gear`` and
+    ``steer_sign`` hold the samples when the path was made with a ``step_m`` (else None).
+    """
+
+    start: tuple[float, float, float]
+    goal: tuple[float, float, float]
+    turning_radius_m: float
+    length_m: float
+    segments: list = field(default_factory=list)
+    word: str = ""
+    poses: np.ndarray | None = field(default=None, repr=False, compare=False)
+    gear: np.ndarray | None = field(default=None, repr=False, compare=False)
+    steer_sign: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def n_cusps(self) -> int:
+        """Number of gear changes along the path."""
+        return sum(1 for a, b in zip(self.segments, self.segments[1:]) if (a[1] > 0) != (b[1] > 0))
+
+    @property
+    def gears(self) -> list[int]:
+        """Gear (+1 forward, -1 reverse) of each segment."""
+        return [1 if v > 0 else -1 for _, v in self.segments]
+
+    def segment_start_poses(self) -> np.ndarray:
+        """(len(segments) + 1, 3) poses at the segment junctions, start and goal included."""
+        x, y, th = self.start
+        out = [(x, y, th)]
+        for k, v in self.segments:
+            x, y, th = _advance(x, y, th, k, v, self.turning_radius_m)
+            out.append((x, y, _wrap(th)))
+        arr = np.array(out, dtype=np.float64)
+        arr[-1] = self.goal
+        return arr
+
+    def sample(self, step_m: float, wheelbase_m: float | None = None):
+        """Sample the path at arc-length spacing ``step_m``.
+
+        Returns ``(poses (M, 3), gear (M,), steer_sign (M,))`` — or, when ``wheelbase_m`` is
+        given, ``(poses, gear, steer_sign, steer_rad)`` with ``steer_rad = steer_sign *
+        atan(wheelbase_m / turning_radius_m)``.  The first pose is the start, the last the
+        goal (both exactly), every segment junction is a sample (cusps exact), and
+        consecutive samples are exactly ``step_m`` apart along the path except for the last
+        gap of each segment, which is shorter (or, when the segment ends within 1e-9 of a
+        step beyond a multiple of the step, longer by at most ``1e-9 * step_m``).
+        ``gear[i]``/``steer_sign[i]`` describe the motion arriving at sample i; sample 0
+        takes the first segment's.  Yaw is wrapped to [-pi, pi).
+        """
+        step = _check_step(step_m)
+        radius = self.turning_radius_m
+        pts = [np.array([self.start], dtype=np.float64)]
+        gears = [np.array([self.gears[0] if self.segments else 1], dtype=np.int8)]
+        steers = [np.array([_STEER[self.segments[0][0]] if self.segments else 0], dtype=np.int8)]
+        x0, y0, th0 = self.start
+        for kind, v in self.segments:
+            length = abs(v)
+            sgn = 1.0 if v > 0 else -1.0
+            n = int(math.ceil(length / step))
+            d = np.arange(1, n + 1, dtype=np.float64) * step
+            d = d[d < length - _STEP_MERGE * step]
+            d = np.append(d, length) * sgn
+            if kind == "S":
+                px = x0 + d * math.cos(th0)
+                py = y0 + d * math.sin(th0)
+                pth = np.full_like(d, th0)
+            elif kind == "L":
+                pth = th0 + d / radius
+                px = x0 + radius * (np.sin(pth) - math.sin(th0))
+                py = y0 - radius * (np.cos(pth) - math.cos(th0))
+            else:
+                pth = th0 - d / radius
+                px = x0 - radius * (np.sin(pth) - math.sin(th0))
+                py = y0 + radius * (np.cos(pth) - math.cos(th0))
+            pts.append(np.column_stack([px, py, pth]))
+            gears.append(np.full(d.size, int(sgn), dtype=np.int8))
+            steers.append(np.full(d.size, _STEER[kind], dtype=np.int8))
+            x0, y0, th0 = float(px[-1]), float(py[-1]), float(pth[-1])
+        poses = np.concatenate(pts)
+        poses[:, 2] = wrap_angle(poses[:, 2])
+        if self.segments:
+            poses[-1] = self.goal
+        gear = np.concatenate(gears)
+        steer = np.concatenate(steers)
+        if wheelbase_m is None:
+            return poses, gear, steer
+        wb = _check_step(wheelbase_m, "wheelbase_m")
+        return poses, gear, steer, steer * math.atan(wb / radius)
+
+
+def _make_path(start, goal, radius, total, segs, step_m):
+    segments = [(k, v * radius) for k, v in segs]
+    word = "".join(f"{k}{'+' if v > 0 else '-'}" for k, v in segments)
+    path = ReedsSheppPath(
+        start=start, goal=goal, turning_radius_m=radius, length_m=total * radius,
+        segments=segments, word=word,
+    )
+    if step_m is not None:
+        poses, gear, steer = path.sample(step_m)
+        object.__setattr__(path, "poses", poses)
+        object.__setattr__(path, "gear", gear)
+        object.__setattr__(path, "steer_sign", steer)
+    return path
+
+
+# --------------------------------------------------------------------------------------
+# public scalar API
+# --------------------------------------------------------------------------------------
+
+
+def reeds_shepp_paths(start, goal, turning_radius_m: float) -> list[ReedsSheppPath]:
+    """Every feasible candidate path from ``start`` to ``goal``, shortest first.
+
+    The list holds each distinct word the solvers produce (at most ~70, typically 20–40);
+    a planner can validate them in order and take the first collision-free one.  The
+    first is the Reeds–Shepp shortest path.  For ``start == goal`` it is the single
+    zero-length path.
+    """
+    radius = _check_radius(turning_radius_m)
+    s = _check_pose(start, "start")
+    g = _check_pose(goal, "goal")
+    x, y, phi = _to_local(s, g, radius)
+    if abs(x) < _ZERO_LEN and abs(y) < _ZERO_LEN and abs(phi) < _ZERO_LEN:
+        return [_make_path(s, g, radius, 0.0, [], None)]
+    return [_make_path(s, g, radius, tot, segs, None) for tot, segs in _verified_candidates(x, y, phi)]
+
+
+def reeds_shepp_path(start, goal, turning_radius_m: float, step_m: float | None = None) -> ReedsSheppPath:
+    """The shortest Reeds–Shepp path; sampled at ``step_m`` (see ``sample``) when given."""
+    if step_m is not None:
+        _check_step(step_m)
+    best = reeds_shepp_paths(start, goal, turning_radius_m)[0]
+    if step_m is None:
+        return best
+    return _make_path(best.start, best.goal, best.turning_radius_m,
+                      best.length_m / best.turning_radius_m,
+                      [(k, v / best.turning_radius_m) for k, v in best.segments], step_m)
+
+
+def reeds_shepp_length(start, goal, turning_radius_m: float) -> float:
+    """Length in metres of the shortest Reeds–Shepp path (no path object is built)."""
+    radius = _check_radius(turning_radius_m)
+    s = _check_pose(start, "start")
+    g = _check_pose(goal, "goal")
+    x, y, phi = _to_local(s, g, radius)
+    best = math.inf
+    for _, lens in _raw_candidates(x, y, phi):
+        total = 0.0
+        for v in lens:
+            total += abs(v)
+        if total < best:
+            best = total
+    return best * radius
+
+
+# --------------------------------------------------------------------------------------
+# vectorised length
+# --------------------------------------------------------------------------------------
+
+
+def _vwrap_abs(a):
+    """|wrap(a)| for arrays (shortest representative modulo 2 pi)."""
+    return np.abs(a - _TWO_PI * np.rint(a * (1.0 / _TWO_PI)))
+
+
+def _vwrap(a):
+    return a - _TWO_PI * np.rint(a * (1.0 / _TWO_PI))
+
+
+def _lengths_block(x, y, phi):
+    """Shortest normalised lengths for 1-D arrays x, y, phi (goal in the start frame)."""
+    n = x.size
+    sphi, cphi = np.sin(phi), np.cos(phi)
+    xb = x * cphi + y * sphi
+    yb = x * sphi - y * cphi
+    # eight images: 4 symmetric images of the goal, then of its backwards image
+    X = np.concatenate([x, -x, x, -x, xb, -xb, xb, -xb])
+    Y = np.concatenate([y, y, -y, -y, yb, yb, -yb, -yb])
+    P = np.concatenate([phi, -phi, -phi, phi, phi, -phi, -phi, phi])
+    SP = np.concatenate([sphi, -sphi, -sphi, sphi, sphi, -sphi, -sphi, sphi])
+    CP = np.concatenate([cphi] * 8)
+    m4 = 4 * n
+    inf = np.inf
+    # centre differences: left (Gl - A) and right (Gr - A)
+    la, lb = X - SP, Y - 1.0 + CP
+    ra, rb = X + SP, Y - 1.0 - CP
+    lr2 = la * la + lb * lb
+    lth = np.arctan2(lb, la)
+    lr = np.sqrt(lr2)
+    ra4, rb4, P4 = ra[:m4], rb[:m4], P[:m4]
+    rr2 = ra4 * ra4 + rb4 * rb4
+    rr = np.sqrt(rr2)
+    rth = np.arctan2(rb4, ra4)
+    ra8, rb8 = ra, rb
+    rr8 = np.sqrt(ra8 * ra8 + rb8 * rb8)
+    rth8 = np.arctan2(rb8, ra8)
+
+    best = np.full(m4, inf)  # minima over the forward-only families, per image
+    # LSL (4 images)
+    cand = np.abs(lth[:m4]) + lr[:m4] + _vwrap_abs(P4 - lth[:m4])
+    np.minimum(best, cand, out=best)
+    # LSR
+    q2 = rr2 - 4.0
+    ok = q2 >= -_DOMAIN_EPS
+    u = np.sqrt(np.maximum(q2, 0.0))
+    t = _vwrap(rth + np.arctan2(2.0, u))
+    cand = np.abs(t) + u + _vwrap_abs(t - P4)
+    np.minimum(best, np.where(ok, cand, inf), out=best)
+    # CCu|CuC, two branches
+    for c, side in ((0.25 * (2.0 + rr), _HALF_PI), (0.25 * (2.0 - rr), -_HALF_PI)):
+        ok = np.abs(c) <= 1.0 + _DOMAIN_EPS
+        u = np.arccos(np.clip(c, -1.0, 1.0))
+        t = _vwrap(u + rth + side)
+        cand = np.abs(t) + 2.0 * u + _vwrap_abs(t - 2.0 * u - P4)
+        np.minimum(best, np.where(ok, cand, inf), out=best)
+    # C|CuCu|C
+    c = (20.0 - rr2) * (1.0 / 16.0)
+    ok = np.abs(c) <= 1.0 + _DOMAIN_EPS
+    s = -np.arccos(np.clip(c, -1.0, 1.0))
+    t = _vwrap(rth + _HALF_PI - np.arctan2(np.sin(s), 2.0 - np.cos(s)))
+    cand = np.abs(t) - 2.0 * s + _vwrap_abs(t - P4)
+    np.minimum(best, np.where(ok, cand, inf), out=best)
+    # C|C(pi/2)SC(pi/2)|C, two branches
+    q2 = rr2 - 4.0
+    ok = q2 >= -_DOMAIN_EPS
+    q = np.sqrt(np.maximum(q2, 0.0))
+    for sgn in (-1.0, 1.0):
+        u = 4.0 + sgn * q
+        t = _vwrap(rth - np.arctan2(sgn * q, -2.0))
+        cand = np.abs(t) + _PI + np.abs(u) + _vwrap_abs(t - P4)
+        np.minimum(best, np.where(ok, cand, inf), out=best)
+
+    best8 = np.full(8 * n, inf)  # families applied to forward and backwards images
+    # C|C|C and C|CC / CC|C
+    ok = lr <= 4.0 + _DOMAIN_EPS
+    u = -2.0 * np.arcsin(np.minimum(0.25 * lr, 1.0))
+    t = _vwrap(lth + _PI + 0.5 * u)
+    cand = np.abs(t) - u + _vwrap_abs(P - t + u)
+    np.minimum(best8, np.where(ok, cand, inf), out=best8)
+    # C|C(pi/2)SL and its backwards image, two branches
+    q2 = lr2 - 4.0
+    ok = q2 >= -_DOMAIN_EPS
+    q = np.sqrt(np.maximum(q2, 0.0))
+    for sgn in (-1.0, 1.0):
+        u = 2.0 + sgn * q
+        t = _vwrap(lth - np.arctan2(sgn * q, -2.0))
+        cand = np.abs(t) + _HALF_PI + np.abs(u) + _vwrap_abs(P - t - _HALF_PI)
+        np.minimum(best8, np.where(ok, cand, inf), out=best8)
+    # C|C(pi/2)SR and its backwards image, two branches
+    for u, t in ((2.0 - rr8, rth8 + _HALF_PI), (2.0 + rr8, rth8 - _HALF_PI)):
+        cand = _vwrap_abs(t) + _HALF_PI + np.abs(u) + _vwrap_abs(t + _HALF_PI - P)
+        np.minimum(best8, cand, out=best8)
+
+    out = np.minimum(best.reshape(4, n).min(axis=0), best8.reshape(8, n).min(axis=0))
+    return out
+
+
+def reeds_shepp_lengths(starts, goals, turning_radius_m: float) -> np.ndarray:
+    """Shortest Reeds–Shepp lengths (metres) for N pose pairs, vectorised with NumPy.
+
+    ``starts`` is (N, 3); ``goals`` is (N, 3) or a single pose (3,) used for every start
+    (as when filling a heuristic look-up table).  Returns an (N,) float64 array equal to
+    ``reeds_shepp_length`` pair by pair (to rounding).
+    """
+    radius = _check_radius(turning_radius_m)
+    S = _check_pose_array(starts, "starts")
+    G = _check_pose_array(goals, "goals")
+    if G.shape[0] == 1 and S.shape[0] != 1:
+        G = np.broadcast_to(G, S.shape)
+    elif G.shape[0] != S.shape[0]:
+        raise ConfigError(
+            f"goals must be one pose or as many as starts ({S.shape[0]}), got {G.shape[0]}",
+            field="goals",
+        )
+    n = S.shape[0]
+    out = np.empty(n, dtype=np.float64)
+    with np.errstate(invalid="ignore", over="ignore"):
+        for i in range(0, n, _BLOCK):
+            s = S[i:i + _BLOCK]
+            g = G[i:i + _BLOCK]
+            c, sn = np.cos(s[:, 2]), np.sin(s[:, 2])
+            dx, dy = g[:, 0] - s[:, 0], g[:, 1] - s[:, 1]
+            x = (c * dx + sn * dy) / radius
+            y = (-sn * dx + c * dy) / radius
+            phi = wrap_angle(g[:, 2] - s[:, 2])
+            out[i:i + _BLOCK] = _lengths_block(x, y, phi)
+    return out * radius

@@ -1,0 +1,1 @@
+"""Benchmarks that print figures (run through ``adp-ti bench ...``); never timed tests."""

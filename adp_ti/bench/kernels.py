@@ -1,0 +1,83 @@
+"""``adp-ti bench kernels``: primitive evaluations per second on the paper scene.
+
+Each thread count runs in a fresh process (Taichi fixes its thread pool at
+initialisation), started with ``spawn`` semantics (a new interpreter), so the
+figures for 1 and 2 threads are measured side by side in one command.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+
+def _parents(terrain, B, seed=0):
+    rng = np.random.default_rng(seed)
+    x0, x1, y0, y1 = terrain.extent_m
+    return np.stack(
+        [rng.uniform(x0 + 5, x1 - 5, B), rng.uniform(y0 + 5, y1 - 5, B), rng.uniform(-np.pi, np.pi, B)],
+        axis=1,
+    )
+
+
+def measure(batches=(1, 64, 4096), density="high", min_time_s=1.0) -> dict:
+    """Run in the current process: returns {B: {"us_per_call", "evals_per_s"}}."""
+    from ..evaluator import Evaluator
+    from ..kernels import layout as lay
+    from ..scenes import paper_scene
+    from .. import runtime
+
+    terrain = paper_scene(density)
+    ev = Evaluator(terrain)
+    P = ev.n_primitives
+    out = {"threads": runtime.info()["cpu_threads"], "arch": runtime.info()["arch"], "P": P, "rows": []}
+    for B in batches:
+        poses = ev.to_local(_parents(terrain, B))
+        packed = np.zeros((B, lay.PARENT_IN), dtype=np.float32)
+        packed[:, :3] = poses
+        packed[:, lay.PI_GEAR] = 1.0
+        ev.evaluate_packed(packed)  # compile / warm
+        n, t0 = 0, time.perf_counter()
+        while True:
+            ev.evaluate_packed(packed)
+            n += 1
+            el = time.perf_counter() - t0
+            if el >= min_time_s and n >= 5:
+                break
+        us = el / n * 1e6
+        valid_share = float((ev.evaluate_packed(packed)[..., lay.PO_REASON] == 0).mean())
+        out["rows"].append({"B": B, "us_per_call": us, "evals_per_s": B * P / (el / n),
+                            "valid_share": valid_share})
+    return out
+
+
+def run(threads=(1, 2), batches=(1, 64, 4096), density="high", min_time_s=1.0, echo=print) -> list:
+    results = []
+    for th in threads:
+        env = dict(os.environ, ADP_TI_THREADS=str(th), ADP_TI_ARCH=os.environ.get("ADP_TI_ARCH", "cpu"))
+        code = (
+            "import json,sys; from adp_ti.bench.kernels import measure; "
+            f"print('RESULT'+json.dumps(measure({tuple(batches)!r}, {density!r}, {min_time_s!r})))"
+        )
+        proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+        line = [l for l in proc.stdout.splitlines() if l.startswith("RESULT")]
+        if proc.returncode != 0 or not line:
+            raise RuntimeError(f"benchmark worker failed (threads={th}):\n{proc.stderr[-2000:]}")
+        results.append(json.loads(line[0][6:]))
+    echo(f"primitive evaluation on the paper scene ({density} density), P = {results[0]['P']} "
+         f"primitives x 8 sub-steps, arch {results[0]['arch']}")
+    echo(f"{'threads':>7} {'B':>6} {'us/call':>10} {'evals/s':>12} {'valid':>6}")
+    for r in results:
+        for row in r["rows"]:
+            echo(f"{r['threads']:>7} {row['B']:>6} {row['us_per_call']:>10.1f} "
+                 f"{row['evals_per_s']:>12,.0f} {row['valid_share']:>6.2f}")
+    if len(results) > 1:
+        a, b = results[0]["rows"][-1], results[-1]["rows"][-1]
+        echo(f"speed-up {results[-1]['threads']} vs {results[0]['threads']} threads at B={a['B']}: "
+             f"{b['evals_per_s'] / a['evals_per_s']:.2f}x")
+    return results

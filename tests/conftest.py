@@ -1,0 +1,35 @@
+"""Shared fixtures: Taichi on the CPU once per session, the shared data folder."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("ADP_TI_ARCH", "cpu")
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+LIDAR = SHARED / "data" / "lidar"
+
+
+@pytest.fixture(scope="session")
+def lidar_dir() -> Path:
+    if not LIDAR.is_dir():
+        pytest.skip("../shared/data/lidar is not present beside the checkout")
+    return LIDAR
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _taichi_cpu():
+    from adp_ti import runtime
+
+    runtime.configure(arch=os.environ.get("ADP_TI_ARCH", "cpu"))
+    yield
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)
