@@ -67,6 +67,8 @@ _END_TOL = 1e-8
 _ZERO_LEN = 1e-12
 #: A sample closer than this fraction of a step to a segment's end is merged into the end.
 _STEP_MERGE = 1e-9
+#: Candidate lengths closer than this (normalised) are ties.
+_TIE = 1e-11
 #: Pairs per block in the vectorised length (keeps the temporaries in cache).
 _BLOCK = 16384
 
@@ -336,32 +338,74 @@ def _clean(kinds, lens):
     return [(k, v) for k, v in segs]
 
 
-def _verified_candidates(x, y, phi):
-    """Cleaned, de-duplicated, feasible candidates, sorted by length (normalised units)."""
+def _reaches(segs, x, y, phi) -> bool:
+    """Whether the cleaned segments, integrated in closed form, reach (x, y, phi)."""
     tol = _END_TOL * max(1.0, math.hypot(x, y))
-    seen = []
-    result = []
-    for kinds, lens in _raw_candidates(x, y, phi):
+    px = py = pth = 0.0
+    for k, v in segs:
+        px, py, pth = _advance(px, py, pth, k, v)
+    return abs(px - x) <= tol and abs(py - y) <= tol and abs(_wrap(pth - phi)) <= tol
+
+
+def _tie_key(segs):
+    """Among equally long paths prefer fewer gear changes, then fewer segments."""
+    cusps = sum(1 for a, b in zip(segs, segs[1:]) if (a[1] > 0) != (b[1] > 0))
+    return cusps, len(segs)
+
+
+def _sorted_raw(x, y, phi):
+    raw = [(sum(abs(v) for v in lens), kinds, lens) for kinds, lens in _raw_candidates(x, y, phi)]
+    raw.sort(key=lambda item: item[0])
+    return raw
+
+
+def _verified_candidates(x, y, phi):
+    """Cleaned, de-duplicated, feasible candidates (total, segs), shortest first.
+
+    The re-integration cannot fail for the exact formulas (tests check this on a million
+    candidates); it guards against rounding at degenerate tangencies.  Paths whose lengths
+    agree to _TIE are ordered by :func:`_tie_key`.
+    """
+    result: list[tuple[float, list]] = []
+    for total, kinds, lens in _sorted_raw(x, y, phi):
         segs = _clean(kinds, lens)
-        px = py = pth = 0.0
-        for k, v in segs:
-            px, py, pth = _advance(px, py, pth, k, v)
-        if abs(px - x) > tol or abs(py - y) > tol or abs(_wrap(pth - phi)) > tol:
-            continue  # cannot happen for exact formulas; a guard against degenerate rounding
-        total = sum(abs(v) for _, v in segs)
+        if not _reaches(segs, x, y, phi):
+            continue
         dup = False
-        for other_total, other in seen:
-            if abs(other_total - total) < 1e-9 and len(other) == len(segs) and all(
-                a[0] == b[0] and abs(a[1] - b[1]) < 1e-9 for a, b in zip(other, segs)
+        for other_total, other in reversed(result):
+            if total - other_total > _TIE:
+                break
+            if len(other) == len(segs) and all(
+                a[0] == b[0] and abs(a[1] - b[1]) < _TIE for a, b in zip(other, segs)
             ):
                 dup = True
                 break
-        if dup:
+        if not dup:
+            result.append((total, segs))
+    # stable re-order inside groups of (nearly) equal length
+    out: list[tuple[float, list]] = []
+    i = 0
+    while i < len(result):
+        j = i + 1
+        while j < len(result) and result[j][0] - result[i][0] <= _TIE:
+            j += 1
+        out.extend(sorted(result[i:j], key=lambda item: _tie_key(item[1])))
+        i = j
+    return out
+
+
+def _shortest(x, y, phi):
+    """(total, segs) of the shortest feasible candidate, ties broken by :func:`_tie_key`."""
+    best = None
+    for total, kinds, lens in _sorted_raw(x, y, phi):
+        if best is not None and total - best[0] > _TIE:
+            break
+        segs = _clean(kinds, lens)
+        if not _reaches(segs, x, y, phi):
             continue
-        seen.append((total, segs))
-        result.append((total, segs))
-    result.sort(key=lambda item: item[0])
-    return result
+        if best is None or _tie_key(segs) < _tie_key(best[1]):
+            best = (total, segs) if best is None else (best[0], segs)
+    return best
 
 
 # --------------------------------------------------------------------------------------
@@ -464,12 +508,12 @@ class ReedsSheppPath:
         return poses, gear, steer, steer * math.atan(wb / radius)
 
 
-def _make_path(start, goal, radius, total, segs, step_m):
+def _make_path(start, goal, radius, segs, step_m):
     segments = [(k, v * radius) for k, v in segs]
     word = "".join(f"{k}{'+' if v > 0 else '-'}" for k, v in segments)
     path = ReedsSheppPath(
-        start=start, goal=goal, turning_radius_m=radius, length_m=total * radius,
-        segments=segments, word=word,
+        start=start, goal=goal, turning_radius_m=radius,
+        length_m=sum(abs(v) for _, v in segs) * radius, segments=segments, word=word,
     )
     if step_m is not None:
         poses, gear, steer = path.sample(step_m)
@@ -477,6 +521,15 @@ def _make_path(start, goal, radius, total, segs, step_m):
         object.__setattr__(path, "gear", gear)
         object.__setattr__(path, "steer_sign", steer)
     return path
+
+
+def _prepare(start, goal, turning_radius_m):
+    radius = _check_radius(turning_radius_m)
+    s = _check_pose(start, "start")
+    g = _check_pose(goal, "goal")
+    x, y, phi = _to_local(s, g, radius)
+    same = abs(x) < _ZERO_LEN and abs(y) < _ZERO_LEN and abs(phi) < _ZERO_LEN
+    return radius, s, g, x, y, phi, same
 
 
 # --------------------------------------------------------------------------------------
@@ -487,38 +540,43 @@ def _make_path(start, goal, radius, total, segs, step_m):
 def reeds_shepp_paths(start, goal, turning_radius_m: float) -> list[ReedsSheppPath]:
     """Every feasible candidate path from ``start`` to ``goal``, shortest first.
 
-    The list holds each distinct word the solvers produce (at most ~70, typically 20–40);
-    a planner can validate them in order and take the first collision-free one.  The
-    first is the Reeds–Shepp shortest path.  For ``start == goal`` it is the single
-    zero-length path.
+    The list holds each distinct word the solvers produce (typically 20–50); a planner can
+    validate them in order and take the first collision-free one.  The first is the
+    Reeds–Shepp shortest path (the same as :func:`reeds_shepp_path`); paths of equal length
+    (to 1e-11 R) are ordered by fewer gear changes, then fewer segments.  For
+    ``start == goal`` the list is the single zero-length path.
     """
-    radius = _check_radius(turning_radius_m)
-    s = _check_pose(start, "start")
-    g = _check_pose(goal, "goal")
-    x, y, phi = _to_local(s, g, radius)
-    if abs(x) < _ZERO_LEN and abs(y) < _ZERO_LEN and abs(phi) < _ZERO_LEN:
-        return [_make_path(s, g, radius, 0.0, [], None)]
-    return [_make_path(s, g, radius, tot, segs, None) for tot, segs in _verified_candidates(x, y, phi)]
+    radius, s, g, x, y, phi, same = _prepare(start, goal, turning_radius_m)
+    if same:
+        return [_make_path(s, g, radius, [], None)]
+    return [_make_path(s, g, radius, segs, None) for _, segs in _verified_candidates(x, y, phi)]
 
 
-def reeds_shepp_path(start, goal, turning_radius_m: float, step_m: float | None = None) -> ReedsSheppPath:
-    """The shortest Reeds–Shepp path; sampled at ``step_m`` (see ``sample``) when given."""
+def reeds_shepp_path(
+    start, goal, turning_radius_m: float, step_m: float | None = None
+) -> ReedsSheppPath:
+    """The shortest Reeds–Shepp path from ``start`` to ``goal``.
+
+    With ``step_m`` the path also carries its samples (``poses``, ``gear``, ``steer_sign``;
+    see :meth:`ReedsSheppPath.sample`).  Among equally short words (C|C|C has equal-length
+    C|C|C|C deformations) the one with fewer gear changes, then fewer segments, is returned.
+    """
     if step_m is not None:
         _check_step(step_m)
-    best = reeds_shepp_paths(start, goal, turning_radius_m)[0]
-    if step_m is None:
-        return best
-    return _make_path(best.start, best.goal, best.turning_radius_m,
-                      best.length_m / best.turning_radius_m,
-                      [(k, v / best.turning_radius_m) for k, v in best.segments], step_m)
+    radius, s, g, x, y, phi, same = _prepare(start, goal, turning_radius_m)
+    if same:
+        return _make_path(s, g, radius, [], step_m)
+    best = _shortest(x, y, phi)
+    if best is None:  # pragma: no cover - LSL always exists
+        raise ConfigError("no Reeds-Shepp word reaches the goal (degenerate input)", goal=goal)
+    return _make_path(s, g, radius, best[1], step_m)
 
 
 def reeds_shepp_length(start, goal, turning_radius_m: float) -> float:
     """Length in metres of the shortest Reeds–Shepp path (no path object is built)."""
-    radius = _check_radius(turning_radius_m)
-    s = _check_pose(start, "start")
-    g = _check_pose(goal, "goal")
-    x, y, phi = _to_local(s, g, radius)
+    radius, _, _, x, y, phi, same = _prepare(start, goal, turning_radius_m)
+    if same:
+        return 0.0
     best = math.inf
     for _, lens in _raw_candidates(x, y, phi):
         total = 0.0
@@ -563,13 +621,11 @@ def _lengths_block(x, y, phi):
     lr2 = la * la + lb * lb
     lth = np.arctan2(lb, la)
     lr = np.sqrt(lr2)
-    ra4, rb4, P4 = ra[:m4], rb[:m4], P[:m4]
-    rr2 = ra4 * ra4 + rb4 * rb4
-    rr = np.sqrt(rr2)
-    rth = np.arctan2(rb4, ra4)
-    ra8, rb8 = ra, rb
-    rr8 = np.sqrt(ra8 * ra8 + rb8 * rb8)
-    rth8 = np.arctan2(rb8, ra8)
+    rr2_8 = ra * ra + rb * rb
+    rr8 = np.sqrt(rr2_8)
+    rth8 = np.arctan2(rb, ra)
+    # the forward-only families need the first four images only
+    P4, rr2, rr, rth = P[:m4], rr2_8[:m4], rr8[:m4], rth8[:m4]
 
     best = np.full(m4, inf)  # minima over the forward-only families, per image
     # LSL (4 images)
