@@ -23,8 +23,9 @@ def general_solve(z, veh):
     general root finder (no use of the closed form)."""
     S = veh.weight_n
     sol = root(lambda P: suspension_residuals(P * S, z, veh), np.full(4, 0.25), method="hybr",
-               tol=1e-15)
-    assert sol.success, sol.message
+               tol=1e-14)
+    # judge convergence by the residual itself (MINPACK's xtol flag fires at 1e-16)
+    assert np.abs(suspension_residuals(sol.x * S, z, veh)).max() < 1e-13, sol.message
     return sol.x * S
 
 

@@ -1,0 +1,341 @@
+"""The Taichi evaluator against the NumPy float64 evaluator, and hand-built terrains
+whose rejection reasons are known."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from adp_ti import CostParams, Hazard, PrimitiveTable, Terrain, Vehicle
+from adp_ti.costs import I_B, I_G, I_L, I_O, I_S, I_THETA, N_COSTS
+from adp_ti.errors import ConfigError
+from adp_ti.evaluator import Evaluator, clearance_bound_layers
+from adp_ti.kernels.layout import (
+    REASON_NAMES, R_BOUNDS, R_CLEARANCE, R_COLLISION, R_HAZARD, R_LIFTOFF, R_OK, R_PITCH,
+    R_ROLL, R_UNKNOWN,
+)
+from adp_ti.reference.evaluator import NumpyEvaluator
+from adp_ti.scenes import small_scene
+
+VEH = Vehicle()
+RES = 0.5
+
+
+def flat(H=60, W=60, z=0.0, **kw):
+    return Terrain(elevation=np.full((H, W), z, dtype=np.float32), resolution_m=RES, **kw)
+
+
+def grid_xy(t):
+    xs, ys = t.cell_centres()
+    return np.meshgrid(xs, ys)
+
+
+def random_parents(t, n, rng, margin=3.0):
+    x0, x1, y0, y1 = t.extent_m
+    return np.stack([rng.uniform(x0 + margin, x1 - margin, n), rng.uniform(y0 + margin, y1 - margin, n),
+                     rng.uniform(-math.pi, math.pi, n)], 1)
+
+
+@pytest.fixture(scope="module", params=["low", "high"])
+def scene_pair(request):
+    t = small_scene(request.param, seed=2)
+    return t, Evaluator(t), NumpyEvaluator(t)
+
+
+def test_primitives_match_reference(scene_pair, rng):
+    t, ev, ref = scene_pair
+    B = 60
+    p = random_parents(t, B, rng)
+    gear = rng.choice([-1.0, 0.0, 1.0], B)
+    steer = rng.uniform(-0.5, 0.5, B)
+    pitch, roll = rng.uniform(-0.1, 0.1, B), rng.uniform(-0.1, 0.1, B)
+    a = ev.evaluate(p, gear, steer, pitch, roll)
+    b = ref.evaluate(p, gear, steer, pitch, roll)
+    assert a.end_poses.shape == (B, ev.n_primitives, 3) and a.terms.shape == (B, ev.n_primitives, 8)
+    agree = a.reason == b.reason
+    # float32 vs float64 can flip a pose sitting exactly on a threshold; nothing more
+    assert agree.mean() >= 0.995, [(REASON_NAMES[i], REASON_NAMES[j]) for i, j in
+                                   zip(a.reason[~agree], b.reason[~agree])]
+    assert len(set(b.reason.ravel())) >= 3  # the scene exercises several reasons
+    np.testing.assert_allclose(a.end_poses[..., :2], b.end_poses[..., :2], atol=2e-4)
+    dyaw = (a.end_poses[..., 2] - b.end_poses[..., 2] + np.pi) % (2 * np.pi) - np.pi
+    assert np.abs(dyaw).max() < 1e-4
+    v = a.valid & b.valid
+    assert v.sum() > 50
+    np.testing.assert_allclose(a.terms[v], b.terms[v], rtol=1e-3, atol=2e-3)
+    np.testing.assert_allclose(a.end_pitch[v], b.end_pitch[v], atol=2e-5)
+    np.testing.assert_allclose(a.end_roll[v], b.end_roll[v], atol=2e-5)
+    # the kernel's clearance is a guaranteed lower bound (fast path), never above the truth
+    assert np.all(a.min_clearance[v] <= b.min_clearance[v] + 1e-4)
+    assert np.all(a.terms[~a.valid] == 0)
+    np.testing.assert_array_equal(a.fail_step[agree], b.fail_step[agree])
+
+
+def test_path_matches_reference(scene_pair, rng):
+    t, ev, ref = scene_pair
+    M = 400
+    p = random_parents(t, M, rng, margin=0.0)
+    gear = rng.choice([-1.0, 1.0], M)
+    steer = rng.uniform(-0.5, 0.5, M)
+    a, b = ev.evaluate_path(p, gear, steer), ref.evaluate_path(p, gear, steer)
+    agree = a.reason == b.reason
+    assert agree.mean() >= 0.995
+    np.testing.assert_allclose(a.pitch_rad, b.pitch_rad, atol=2e-5)
+    np.testing.assert_allclose(a.roll_rad, b.roll_rad, atol=2e-5)
+    np.testing.assert_allclose(a.clearance_m, b.clearance_m, atol=2e-4)
+    np.testing.assert_allclose(a.z_m, b.z_m, atol=2e-4)
+    np.testing.assert_allclose(a.forces_n, b.forces_n, atol=2e-4 * VEH.weight_n)
+    np.testing.assert_allclose(a.obstacle_dist_m, b.obstacle_dist_m, rtol=1e-5, atol=1e-3)
+    np.testing.assert_allclose(a.terms, b.terms, rtol=1e-3, atol=2e-3)
+
+
+def test_primitive_equals_sum_of_its_path(scene_pair, rng):
+    """The path entry point scores a primitive's sub-step poses exactly as the batch kernel
+    does: one evaluator, two entry points, the same eight costs."""
+    from adp_ti.reference.physics import step_pose
+
+    t, ev, _ = scene_pair
+    p = random_parents(t, 30, rng)
+    a = ev.evaluate(p, gear=1.0, steer=0.1)
+    checked = 0
+    for b in range(p.shape[0]):
+        for k in range(ev.n_primitives):
+            if not a.valid[b, k]:
+                continue
+            d, delta = ev.primitives.gear[k], ev.primitives.steer_rad[k]
+            pts = [p[b]]
+            x, y, yaw = p[b]
+            for _ in range(ev.n_sub):
+                x, y, yaw = step_pose(x, y, yaw, d, delta, ev.step_m, VEH.wheelbase_m)
+                pts.append([x, y, yaw])
+            pe = ev.evaluate_path(np.array(pts), gear=[1.0] + [d] * ev.n_sub,
+                                  steer=[0.1] + [delta] * ev.n_sub)
+            assert pe.all_valid
+            # the parent's pitch/roll (bump reference) is the path's first point
+            a1 = ev.evaluate(p[b:b + 1], 1.0, 0.1, pe.pitch_rad[0], pe.roll_rad[0])
+            np.testing.assert_allclose(pe.terms[1:].sum(0), a1.terms[0, k], rtol=1e-4, atol=1e-4)
+            checked += 1
+            break
+    assert checked >= 10
+
+
+def test_batch_equals_sequential(scene_pair, rng):
+    t, ev, _ = scene_pair
+    p = random_parents(t, 200, rng)  # above the serial threshold: the parallel kernel
+    a = ev.evaluate(p, 1.0)
+    for b in rng.choice(200, 8, replace=False):
+        one = ev.evaluate(p[b:b + 1], 1.0)  # serial kernel
+        np.testing.assert_array_equal(one.reason[0], a.reason[b])
+        np.testing.assert_allclose(one.terms[0], a.terms[b], rtol=1e-6, atol=1e-6)
+
+
+def test_flat_open_ground():
+    t = flat()
+    ev = Evaluator(t)
+    r = ev.evaluate(np.array([[15.0, 15.0, 0.3]]), gear=1.0, steer=0.0)
+    assert r.valid.all()
+    L = ev.n_sub * ev.step_m
+    np.testing.assert_allclose(r.terms[0, :, I_L], L, rtol=1e-6)
+    np.testing.assert_allclose(r.terms[0, :, I_S], np.abs(ev.primitives.steer_rad) * L, rtol=1e-5)
+    np.testing.assert_allclose(r.terms[0, :, I_G], (ev.primitives.gear == -1).astype(float))
+    np.testing.assert_allclose(r.terms[0, :, I_THETA], np.abs(ev.primitives.steer_rad), rtol=1e-5)
+    assert np.all(r.terms[0, :, I_B] < 1e-5) and np.all(r.terms[0, :, I_O] < 1e-9)
+    pe = ev.evaluate_path(np.array([[15.0, 15.0, 0.3], [16.0, 15.0, 0.3]]))
+    np.testing.assert_allclose(pe.pitch_rad, 0, atol=1e-7)
+    np.testing.assert_allclose(pe.roll_rad, 0, atol=1e-7)
+    np.testing.assert_allclose(pe.forces_n, VEH.weight_n / 4, rtol=1e-5)
+    np.testing.assert_allclose(pe.clearance_m, VEH.ground_clearance_m, atol=1e-5)
+    # unit cost on flat, certain, open ground driving straight is 1.0
+    np.testing.assert_allclose(pe.unit_cost(np.ones(8)), 1.0, atol=1e-6)
+    # primitive end poses follow the bicycle model: straight forward moves 4 m
+    k = int(np.flatnonzero((ev.primitives.steer_rad == 0) & (ev.primitives.gear == 1))[0])
+    np.testing.assert_allclose(r.end_poses[0, k], [15 + L * math.cos(0.3), 15 + L * math.sin(0.3), 0.3],
+                               atol=1e-4)
+
+
+def _reason_at(t, pose, **kw):
+    a = Evaluator(t, **kw).evaluate_path(np.array([pose]))
+    b = NumpyEvaluator(t, **kw).evaluate_path(np.array([pose]))
+    assert a.reason[0] == b.reason[0], (REASON_NAMES[a.reason[0]], REASON_NAMES[b.reason[0]])
+    return int(a.reason[0])
+
+
+def test_reason_bounds():
+    assert _reason_at(flat(), (0.3, 15.0, 0.0)) == R_BOUNDS  # rear bumper at x = -0.1
+    assert _reason_at(flat(), (0.5, 15.0, 0.0)) == R_OK  # rear bumper at x = 0.1
+    assert _reason_at(flat(), (15.0, 15.0, 0.0)) == R_OK
+
+
+def test_reason_collision_for_a_cell_deep_inside_the_footprint():
+    """An obstacle cell strictly inside the rectangle, far from its outline."""
+    obst = np.zeros((60, 60), bool)
+    obst[30, 31] = True  # centre (15.75, 15.25)
+    t = flat(obstacles=obst)
+    # rear axle at x=14.85 -> vehicle centre at x=15.75, right over the cell
+    assert _reason_at(t, (14.85, 15.25, 0.0)) == R_COLLISION
+    # the same cell outside the (rotated) rectangle: free
+    assert _reason_at(t, (14.85, 18.0, 0.0)) == R_OK
+    # a primitive that drives over it is rejected for collision at the right sub-step
+    ev = Evaluator(t)
+    r = ev.evaluate(np.array([[10.0, 15.25, 0.0]]), gear=1.0)
+    k = int(np.flatnonzero((ev.primitives.steer_rad == 0) & (ev.primitives.gear == 1))[0])
+    assert r.reason[0, k] == R_COLLISION and 1 <= r.fail_step[0, k] <= ev.n_sub
+
+
+def test_collision_exact_at_the_rectangle_edge():
+    obst = np.zeros((60, 60), bool)
+    obst[30, 30] = True  # centre (15.25, 15.25)
+    t = flat(obstacles=obst)
+    hw = VEH.collision_half_width_m
+    # vehicle centre straight below the cell by hw -/+ 1 cm (heading 0: dy = 15.25 - cy)
+    inside = (15.25 - VEH.wheelbase_m / 2, 15.25 - hw + 0.01, 0.0)
+    outside = (15.25 - VEH.wheelbase_m / 2, 15.25 - hw - 0.01, 0.0)
+    assert _reason_at(t, inside) == R_COLLISION
+    assert _reason_at(t, outside) == R_OK
+
+
+def test_reason_unknown_terrain():
+    valid = np.ones((60, 60), np.uint8)
+    valid[28:33, 28:33] = 0
+    z = np.zeros((60, 60))
+    z[28:33, 28:33] = np.nan
+    t = Terrain(elevation=z, resolution_m=RES, valid=valid)
+    assert _reason_at(t, (14.0, 15.0, 0.0)) == R_UNKNOWN
+
+
+def test_reason_pitch_and_roll_on_steep_planes():
+    t = flat()
+    X, Y = grid_xy(t)
+    steep = Terrain(elevation=np.tan(math.radians(30)) * X, resolution_m=RES)
+    assert _reason_at(steep, (15.0, 15.0, 0.0)) == R_PITCH  # climbing the slope
+    assert _reason_at(steep, (15.0, 15.0, math.pi / 2)) == R_ROLL  # across it
+    gentle = Terrain(elevation=np.tan(math.radians(10)) * X, resolution_m=RES)
+    assert _reason_at(gentle, (15.0, 15.0, 0.0)) == R_OK
+
+
+def test_reason_lift_off_on_a_twist():
+    t = flat()
+    X, Y = grid_xy(t)
+    # a saddle z = k (x - x0)(y - y0): diagonal wheels high, the other pair low
+    twist = Terrain(elevation=0.4 * (X - 15.9) * (Y - 15.0), resolution_m=RES)
+    assert _reason_at(twist, (15.0, 15.0, 0.0)) == R_LIFTOFF
+
+
+def test_rock_between_the_wheels_vs_under_a_wheel():
+    t = flat()
+    X, Y = grid_xy(t)
+    pose = (14.0, 15.0, 0.0)  # vehicle centre (14.9, 15.0); wheels at y = 15 +- 0.7
+
+    def rock(x0, y0, h):
+        return Terrain(elevation=h * np.exp(-((X - x0) ** 2 + (Y - y0) ** 2) / (2 * 0.4**2)),
+                       resolution_m=RES)
+
+    # a 0.2 m rock between the wheels (on a cell centre) passes under the 0.3 m clearance
+    assert _reason_at(rock(14.75, 15.25, 0.2), pose) == R_OK
+    # ... a 0.6 m one scrapes
+    assert _reason_at(rock(14.75, 15.25, 0.6), pose) == R_CLEARANCE
+    # the 0.5 m rock under the front-left wheel tilts the body instead of scraping it
+    assert _reason_at(rock(14.0 + VEH.wheelbase_m, 15.7, 0.5), pose) in (R_OK, R_ROLL, R_PITCH,
+                                                                          R_LIFTOFF)
+    ok = Evaluator(rock(14.0 + VEH.wheelbase_m, 15.7, 0.5)).evaluate_path(np.array([pose]))
+    assert ok.roll_rad[0] < -0.05 and ok.pitch_rad[0] > 0.02  # left-front lifted
+
+
+def test_reason_hazard_inside_lethal_radius():
+    t = flat(hazards=[Hazard(20.0, 15.0, 3.0, 10.0)])
+    assert _reason_at(t, (18.0, 15.0, 0.0)) == R_HAZARD  # centre 1.1 m from the hazard
+    pe = Evaluator(t).evaluate_path(np.array([[10.0, 15.0, 0.0], [11.0, 15.0, 0.0]]))
+    assert pe.all_valid and pe.terms[1, 6] > 0  # inside the general radius: a cost
+
+
+def test_clearance_margin_option():
+    t = flat()
+    assert _reason_at(t, (15.0, 15.0, 0.0), cost_params=CostParams(clearance_margin_m=0.35)) == R_CLEARANCE
+
+
+# ---- properties -------------------------------------------------------------------------
+
+_ev_cache = {}
+
+
+def _bumpy(seed):
+    rng = np.random.default_rng(seed)
+    z = rng.normal(0, 0.03, (40, 40)).cumsum(0).cumsum(1) * 0.03
+    return Terrain(elevation=z - z.mean(), resolution_m=RES)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), h=st.floats(0.01, 0.4), du=st.floats(-0.3, 2.2),
+       dv=st.floats(-0.45, 0.45))
+def test_raising_terrain_away_from_the_wheels_never_increases_clearance(seed, h, du, dv):
+    t = _bumpy(seed % 5)
+    pose = np.array([[9.0, 10.0, 0.0]])
+    base = Evaluator(t).evaluate_path(pose)
+    # a bump under the body that stays clear of the four contact cells
+    X, Y = grid_xy(t)
+    x0, y0 = 9.0 + du, 10.0 + dv
+    bump = h * np.exp(-((X - x0) ** 2 + (Y - y0) ** 2) / (2 * 0.15**2))
+    for wx, wy in VEH.wheel_offsets() + [9.0, 10.0]:
+        bump[np.hypot(X - wx, Y - wy) < 1.5 * RES] = 0.0
+    raised = Evaluator(t.replace(elevation=t.elevation + bump)).evaluate_path(pose)
+    np.testing.assert_allclose(raised.pitch_rad, base.pitch_rad, atol=1e-6)
+    assert raised.clearance_m[0] <= base.clearance_m[0] + 1e-5
+
+
+def test_mirroring_the_terrain_negates_roll(rng):
+    t = _bumpy(3)
+    mirrored = t.replace(elevation=t.elevation[::-1].copy())  # y -> H*res - y
+    Hm = t.height * RES
+    p = np.stack([rng.uniform(5, 15, 50), rng.uniform(5, 15, 50), rng.uniform(-math.pi, math.pi, 50)], 1)
+    q = np.stack([p[:, 0], Hm - p[:, 1], -p[:, 2]], 1)
+    a, b = Evaluator(t).evaluate_path(p), Evaluator(mirrored).evaluate_path(q)
+    np.testing.assert_allclose(b.roll_rad, -a.roll_rad, atol=2e-5)
+    np.testing.assert_allclose(b.pitch_rad, a.pitch_rad, atol=2e-5)
+
+
+def test_cost_terms_finite_and_non_negative_for_valid_primitives(scene_pair, rng):
+    t, ev, _ = scene_pair
+    r = ev.evaluate(random_parents(t, 300, rng), rng.choice([-1.0, 1.0], 300),
+                    rng.uniform(-0.5, 0.5, 300), rng.uniform(-0.2, 0.2, 300), rng.uniform(-0.2, 0.2, 300))
+    tv = r.terms[r.valid]
+    assert tv.shape[0] > 100 and tv.shape[1] == N_COSTS
+    assert np.all(np.isfinite(tv)) and np.all(tv >= 0)
+
+
+def test_clearance_bound_layers_bound_the_terrain(rng):
+    z = rng.normal(0, 0.2, (30, 40)).cumsum(1) * 0.1
+    gx, gy, rdev = clearance_bound_layers(z, 0.5, 2.0)
+    H, W = z.shape
+    for _ in range(200):
+        i, j = rng.integers(0, H), rng.integers(0, W)
+        di, dj = rng.integers(-4, 5, 2)
+        if (di * di + dj * dj) * 0.25 > 4.0:
+            continue
+        ii, jj = min(max(i + di, 0), H - 1), min(max(j + dj, 0), W - 1)
+        plane = z[i, j] + gx[i, j] * dj * 0.5 + gy[i, j] * di * 0.5
+        assert z[ii, jj] - plane <= rdev[i, j] + 1e-5
+
+
+def test_bad_inputs_are_typed_errors():
+    ev = Evaluator(flat())
+    with pytest.raises(ConfigError, match=r"\(B, 3\)"):
+        ev.evaluate(np.zeros((2, 2)))
+    with pytest.raises(ConfigError, match="finite"):
+        ev.evaluate(np.array([[np.nan, 1, 0]]))
+    with pytest.raises(ConfigError, match=r"\(M, 3\)"):
+        ev.evaluate_path(np.zeros((0, 3)))
+    with pytest.raises(ConfigError, match="exceeds"):
+        Evaluator(flat(), vehicle=Vehicle(max_steer_rad=math.radians(20)))
+    with pytest.raises(ConfigError, match="Terrain"):
+        Evaluator("not a terrain")
+
+
+def test_paper_preset_has_twelve_primitives():
+    assert len(PrimitiveTable.preset("paper")) == 12
+    assert 0.0 not in PrimitiveTable.preset("paper").steer_rad
+    assert len(PrimitiveTable.preset("default")) == 14
+    with pytest.raises(ConfigError, match="unknown primitive preset"):
+        PrimitiveTable.preset("nope")
