@@ -72,9 +72,13 @@ SIGMA_MIN = 0.02
 DEFAULT_FEATURE = 50.0
 
 #: Training defaults (the shipped parameters were trained with these).
-DEFAULT_EPOCHS = 300
-DEFAULT_LR = 0.02
-DEFAULT_BATCH = 64
+DEFAULT_EPOCHS = 200
+DEFAULT_LR = 0.1
+DEFAULT_BATCH = 128
+#: Learning rate of the membership centres and widths relative to that of w.
+MF_LR_RATIO = 0.04
+#: Both learning rates decay geometrically over the epochs to this fraction.
+LR_FINAL_RATIO = 0.05
 
 _DATA = "data"
 RULES_FILE = "expert_rules.json"
@@ -111,6 +115,14 @@ def resolve_mode(mode) -> int:
     return int(mode) - 1
 
 
+_FEATURE_SCALE = {
+    "obstacle_density": "0 = no obstacles, 100 = dense",
+    "unevenness": "0 = flat, 100 = rough at the vehicle's limits",
+    "energy": "0 = empty, 100 = full",
+    "health": "0 = failed, 100 = healthy",
+}
+
+
 def check_feature(name: str, value) -> float:
     """``value`` as a float in [0, 100] or :class:`ConfigError` naming the valid range."""
     if isinstance(value, (bool, np.bool_)):
@@ -120,8 +132,8 @@ def check_feature(name: str, value) -> float:
     except (TypeError, ValueError):
         raise ConfigError(f"{name} must be a number in 0-100, got {value!r}") from None
     if not (math.isfinite(v) and 0.0 <= v <= 100.0):
-        raise ConfigError(f"{name} must be in 0-100 (0 = none/flat/empty/failed, "
-                          f"100 = dense/rough/full/healthy), got {value!r}")
+        raise ConfigError(f"{name} must be in 0-100 ({_FEATURE_SCALE.get(name, '')}), "
+                          f"got {value!r}")
     return v
 
 
@@ -413,6 +425,7 @@ def _loss(net, data) -> float:
 
 def train(epochs: int = DEFAULT_EPOCHS, seed: Optional[int] = None, lr: float = DEFAULT_LR,
           batch_size: int = DEFAULT_BATCH, rules: Optional[ExpertRules] = None,
+          lr_mf: Optional[float] = None,
           on_epoch: Optional[Callable[[int, float, float], None]] = None) -> TrainResult:
     """Train a :class:`FuzzyWeightNet` on the expert samples.
 
@@ -434,12 +447,17 @@ def train(epochs: int = DEFAULT_EPOCHS, seed: Optional[int] = None, lr: float = 
     torch.set_num_threads(1)  # deterministic reductions
     try:
         net = _net_class()(seed=seed, rules=rules)
-        opt = torch.optim.Adam(net.parameters(), lr=lr)
+        lr_mf = lr * MF_LR_RATIO if lr_mf is None else lr_mf
+        opt = torch.optim.Adam([{"params": [net.w], "lr": lr},
+                                {"params": [net.c, net.sigma], "lr": lr_mf}])
         g = torch.Generator().manual_seed(seed + 1)
         modes = torch.as_tensor(train_set[0])
         X = torch.as_tensor(train_set[1])
         Y = torch.as_tensor(train_set[2])
         n = len(modes)
+        # learning rates decay geometrically to LR_FINAL_RATIO of their start
+        gamma = LR_FINAL_RATIO ** (1.0 / max(epochs, 1))
+        sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=gamma)
         tr, va = [_loss(net, train_set)], [_loss(net, val_set)]
         for epoch in range(1, epochs + 1):
             perm = torch.randperm(n, generator=g)
@@ -450,6 +468,7 @@ def train(epochs: int = DEFAULT_EPOCHS, seed: Optional[int] = None, lr: float = 
                 loss = 0.5 * (d**2).sum(1).mean()
                 loss.backward()
                 opt.step()
+            sched.step()
             tr.append(_loss(net, train_set))
             va.append(_loss(net, val_set))
             if on_epoch is not None:
