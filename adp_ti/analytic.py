@@ -348,9 +348,10 @@ def _reaches(segs, x, y, phi) -> bool:
 
 
 def _tie_key(segs):
-    """Among equally long paths prefer fewer gear changes, then fewer segments."""
+    """Among equally long paths prefer fewer gear changes, fewer segments, less reversing."""
     cusps = sum(1 for a, b in zip(segs, segs[1:]) if (a[1] > 0) != (b[1] > 0))
-    return cusps, len(segs)
+    reverse = round(sum(-v for _, v in segs if v < 0), 9)
+    return cusps, len(segs), reverse
 
 
 def _sorted_raw(x, y, phi):
@@ -498,6 +499,7 @@ class ReedsSheppPath:
             x0, y0, th0 = float(px[-1]), float(py[-1]), float(pth[-1])
         poses = np.concatenate(pts)
         poses[:, 2] = wrap_angle(poses[:, 2])
+        poses[0] = self.start
         if self.segments:
             poses[-1] = self.goal
         gear = np.concatenate(gears)
@@ -543,7 +545,7 @@ def reeds_shepp_paths(start, goal, turning_radius_m: float) -> list[ReedsSheppPa
     The list holds each distinct word the solvers produce (typically 20–50); a planner can
     validate them in order and take the first collision-free one.  The first is the
     Reeds–Shepp shortest path (the same as :func:`reeds_shepp_path`); paths of equal length
-    (to 1e-11 R) are ordered by fewer gear changes, then fewer segments.  For
+    (to 1e-11 R) are ordered by fewer gear changes, then fewer segments, then less reversing.  For
     ``start == goal`` the list is the single zero-length path.
     """
     radius, s, g, x, y, phi, same = _prepare(start, goal, turning_radius_m)
@@ -559,7 +561,8 @@ def reeds_shepp_path(
 
     With ``step_m`` the path also carries its samples (``poses``, ``gear``, ``steer_sign``;
     see :meth:`ReedsSheppPath.sample`).  Among equally short words (C|C|C has equal-length
-    C|C|C|C deformations) the one with fewer gear changes, then fewer segments, is returned.
+    C|C|C|C deformations) the one with fewer gear changes, then fewer segments, then less
+    reversing is returned.
     """
     if step_m is not None:
         _check_step(step_m)
