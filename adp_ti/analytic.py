@@ -70,7 +70,7 @@ _STEP_MERGE = 1e-9
 #: Candidate lengths closer than this (normalised) are ties.
 _TIE = 1e-11
 #: Pairs per block in the vectorised length (keeps the temporaries in cache).
-_BLOCK = 16384
+_BLOCK = 4096
 
 _SWAP_LR = str.maketrans("LR", "RL")
 _STEER = {"L": 1, "S": 0, "R": -1}
@@ -96,7 +96,9 @@ def _wrap(a: float) -> float:
 
 
 def _check_radius(turning_radius_m) -> float:
-    if isinstance(turning_radius_m, bool) or not isinstance(turning_radius_m, Real | np.floating | np.integer):
+    if isinstance(turning_radius_m, bool) or not isinstance(
+        turning_radius_m, Real | np.floating | np.integer
+    ):
         raise ConfigError(
             f"turning_radius_m must be a finite number > 0 (metres), got {turning_radius_m!r}",
             field="turning_radius_m",
@@ -694,7 +696,8 @@ def reeds_shepp_lengths(starts, goals, turning_radius_m: float) -> np.ndarray:
     """Shortest Reeds–Shepp lengths (metres) for N pose pairs, vectorised with NumPy.
 
     ``starts`` is (N, 3); ``goals`` is (N, 3) or a single pose (3,) used for every start
-    (as when filling a heuristic look-up table).  Returns an (N,) float64 array equal to
+    (as when filling a heuristic look-up table); a single start with (N, 3) goals works
+    too.  Returns an (N,) float64 array equal to
     ``reeds_shepp_length`` pair by pair (to rounding).
     """
     radius = _check_radius(turning_radius_m)
@@ -702,6 +705,8 @@ def reeds_shepp_lengths(starts, goals, turning_radius_m: float) -> np.ndarray:
     G = _check_pose_array(goals, "goals")
     if G.shape[0] == 1 and S.shape[0] != 1:
         G = np.broadcast_to(G, S.shape)
+    elif S.shape[0] == 1 and G.shape[0] != 1:
+        S = np.broadcast_to(S, G.shape)
     elif G.shape[0] != S.shape[0]:
         raise ConfigError(
             f"goals must be one pose or as many as starts ({S.shape[0]}), got {G.shape[0]}",

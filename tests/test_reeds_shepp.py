@@ -384,8 +384,12 @@ def test_vectorised_equals_scalar():
         # one goal for every start (heuristic tables)
         goal = goals[0]
         one = reeds_shepp_lengths(starts, goal, radius)
-        np.testing.assert_allclose(one, [reeds_shepp_length(s, goal, radius) for s in starts[:50]] +
-                                   list(one[50:]), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(one[:50], [reeds_shepp_length(s, goal, radius) for s in starts[:50]],
+                                   rtol=0, atol=1e-9)
+        # one start for every goal
+        fan = reeds_shepp_lengths(starts[0], goals, radius)
+        np.testing.assert_allclose(fan[:50], [reeds_shepp_length(starts[0], g, radius) for g in goals[:50]],
+                                   rtol=0, atol=1e-9)
     # blocks larger than the internal block size
     starts, goals = _random_pairs(rng, 40000, 1.0)
     big = reeds_shepp_lengths(starts, goals, 1.0)
@@ -446,3 +450,13 @@ def test_bad_arrays_and_steps():
     with pytest.raises(ValueError) as info:
         reeds_shepp_length(GOOD, GOAL, -1.0)
     assert info.value.code == "CONFIG_ERROR" and "turning_radius_m" in str(info.value)
+
+
+def test_yaw_is_wrapped_to_minus_pi_pi():
+    assert wrap_angle(math.pi) == -math.pi and wrap_angle(-math.pi) == -math.pi
+    assert np.all(wrap_angle(np.array([math.pi, 3 * math.pi, -1e-17])) < math.pi)
+    path = reeds_shepp_path((0.0, 0.0, math.pi), (-3.0, 0.0, 5 * math.pi), 1.0)
+    assert path.start[2] == -math.pi and path.goal[2] == -math.pi
+    assert path.word == "S+" and path.length_m == pytest.approx(3.0, abs=1e-12)
+    assert reeds_shepp_length((0, 0, 0.3), (1, 2, 0.3 + 8 * math.pi), 1.0) == pytest.approx(
+        reeds_shepp_length((0, 0, 0.3), (1, 2, 0.3), 1.0), abs=1e-9)
