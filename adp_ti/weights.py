@@ -629,8 +629,8 @@ def cost_weights(mode, obstacle_density=None, unevenness=None, energy=100, healt
                 inputs[name], sources[name] = DEFAULT_FEATURE, "default"
         else:
             inputs[name], sources[name] = check_feature(name, value), "given"
-    model = shipped_net() if net is None else net
     torch = _torch()
+    model = shipped_net() if net is None else net
     x = np.array([[inputs[f] for f in FEATURES]], dtype=np.float64)
     with torch.no_grad():
         vec = model(np.array([m]), x).numpy().astype(np.float64)[0]
