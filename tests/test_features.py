@@ -123,13 +123,13 @@ def test_flat_and_tilted_planes_are_even():
 
 
 def test_sinusoidal_undulation_matches_its_slope():
-    """z = A sin(2 pi x / lam): RMS tilt sqrt(mean(atan(k |cos|)^2)) with slope amplitude
+    """z = A cos(2 pi x / lam): RMS tilt sqrt(mean(atan(k |cos|)^2)) with slope amplitude
     k = 2 pi A / lam, times the gains of the 5-cell moving average and of the central
     difference at this wavelength; the short-bump part is what the average removes."""
     lam, A = 30.0, 1.2
     n = int(4 * lam / RES)  # four whole periods
     xx = (np.arange(n) + 0.5) * RES
-    z = np.tile(A * np.sin(2 * np.pi * xx / lam), (n, 1))
+    z = np.tile(A * np.cos(2 * np.pi * (xx - 0.5 * RES) / lam), (n, 1))  # crests at edges
     s_rms, h_rms = unevenness_components(_terrain(z))
     w = 2 * np.pi * RES / lam  # phase step per cell
     box_gain = math.sin(2.5 * w) / (5 * math.sin(0.5 * w))
@@ -137,7 +137,7 @@ def test_sinusoidal_undulation_matches_its_slope():
     k = 2 * np.pi * A / lam * box_gain * diff_gain
     phase = np.linspace(0, 2 * np.pi, 4001)[:-1]
     expected = math.sqrt(np.mean(np.arctan(k * np.abs(np.cos(phase))) ** 2))
-    assert s_rms == pytest.approx(expected, rel=0.02)  # map edges: one-sided stencils
+    assert s_rms == pytest.approx(expected, rel=0.01)
     assert h_rms == pytest.approx(A * (1 - box_gain) / math.sqrt(2), rel=0.05)
     u = ground_unevenness(_terrain(z))
     assert u == pytest.approx(100 * math.hypot(s_rms / VEH.max_roll_rad,

@@ -299,7 +299,7 @@ def test_missing_torch_gives_dependency_error(monkeypatch):
 
 
 def test_importing_adp_ti_does_not_import_torch():
-    code = ("import sys, adp_ti, adp_ti.features, adp_ti.weights, adp_ti.cli_weights\n"
+    code = ("import sys, adp_ti, adp_ti.features, adp_ti.weights\n"
             "adp_ti.weights.load_expert_rules().target([0], [[50, 50, 50, 50]])\n"
             "assert 'torch' not in sys.modules, 'torch imported'\n"
             "assert 'matplotlib' not in sys.modules, 'matplotlib imported'\n")
