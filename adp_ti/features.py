@@ -19,7 +19,7 @@ them, they are measured here over the region the query spans:
   the default vehicle) is the distance at which an obstacle ahead already forces the
   vehicle to steer.  ``density = 100 * min(1, a / A_SAT)`` with ``A_SAT = 0.5``: when
   half the area is constrained, every route is hemmed in and the density saturates.
-  The paper scene gives about 50 (low) and 80 (high) on the whole map.
+  The paper scene gives 40-50 (low) and 70-85 (high) on the whole map (seeds 0, 1).
 
 * **Ground unevenness** (0-100).  Heights of blocked cells are replaced by those of the
   nearest free cell (an obstacle is not rough ground), a least-squares plane is
