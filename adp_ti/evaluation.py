@@ -151,6 +151,17 @@ class EvaluatorBase:
     def n_primitives(self) -> int:
         return len(self.primitives)
 
+    @property
+    def origin(self) -> np.ndarray:
+        return np.array(self.terrain.origin_m, dtype=np.float64)
+
+    def to_local(self, poses) -> np.ndarray:
+        """World poses -> map-local (origin subtracted) float64 copies."""
+        loc = np.array(poses, dtype=np.float64, copy=True)
+        loc[..., 0] -= self.terrain.origin_m[0]
+        loc[..., 1] -= self.terrain.origin_m[1]
+        return loc
+
     # ---- input normalisation ------------------------------------------------------------
     @staticmethod
     def _parents(poses, gear, steer, pitch, roll):

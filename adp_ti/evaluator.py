@@ -25,6 +25,7 @@ from .kernels import layout as lay
 #: Below this many (parent, primitive) pairs the serial kernel is used: waking the
 #: thread pool costs more than the work (measured in docs/benchmarks.md).
 SERIAL_BELOW = 128
+SERIAL_PATH_BELOW = 512
 
 
 class Evaluator(EvaluatorBase):
@@ -61,7 +62,6 @@ class Evaluator(EvaluatorBase):
         H, W = t.shape
         elev = t.elevation_filled.astype(np.float64)
         self.z_ref = float(np.median(elev))
-        self.origin = np.array(t.origin_m, dtype=np.float64)
 
         terr = np.empty((lay.N_LAYERS, H, W), dtype=np.float32)
         terr[lay.L_ELEV] = elev - self.z_ref
@@ -114,6 +114,15 @@ class Evaluator(EvaluatorBase):
         self._out_buf = np.zeros((0, self.n_primitives, lay.PRIM_OUT), dtype=np.float32)
         self.launches = 0
 
+    def warm_up(self) -> None:
+        """Launch every kernel variant once (compilation, or the offline cache's load), so
+        that later calls run at full speed.  The planner calls this on construction."""
+        n_big = max(SERIAL_BELOW // self.n_primitives + 1, 1)
+        for B in (1, n_big):
+            self.evaluate_packed(np.zeros((B, lay.PARENT_IN), dtype=np.float32))
+        for M in (1, SERIAL_PATH_BELOW):
+            self.evaluate_path(np.zeros((M, 3)))
+
     # ---- buffers --------------------------------------------------------------------------
     def _buffers(self, B):
         if self._parents_buf.shape[0] < B:
@@ -135,12 +144,6 @@ class Evaluator(EvaluatorBase):
         k(*self._fields, pin, out)
         self.launches += 1
         return out
-
-    def to_local(self, poses: np.ndarray) -> np.ndarray:
-        loc = np.array(poses, dtype=np.float64, copy=True)
-        loc[..., 0] -= self.origin[0]
-        loc[..., 1] -= self.origin[1]
-        return loc
 
     def evaluate(self, poses, gear=None, steer=None, pitch=None, roll=None) -> PrimitiveBatch:
         """Score B parents against all P primitives.
@@ -168,7 +171,9 @@ class Evaluator(EvaluatorBase):
         pin[:, 0:3] = self.to_local(p)
         pin[:, 3], pin[:, 4], pin[:, 5] = g, s, ds
         out = np.zeros((p.shape[0], lay.PATH_OUT), dtype=np.float32)
-        self._kern.kernel_evaluate_path(*self._fields, pin, out)
+        k = (self._kern.kernel_evaluate_path_serial if p.shape[0] < SERIAL_PATH_BELOW
+             else self._kern.kernel_evaluate_path)
+        k(*self._fields, pin, out)
         self.launches += 1
         o = out.astype(np.float64)
         return PathEvaluation(

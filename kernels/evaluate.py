@@ -111,6 +111,56 @@ def kernel_evaluate_primitives_serial(terr: ti.types.ndarray(ndim=3),
         func_evaluate_primitive(terr, prm, parents, out, q // n_prim, q % n_prim)
 
 
+@ti.func
+def func_path_point(terr: ti.template(), prm: ti.template(), path: ti.template(),
+                    out: ti.template(), m):
+    """Pass 1 for point m: every check and the per-metre terms."""
+    x = path[m, 0]
+    y = path[m, 1]
+    yaw = path[m, 2]
+    r, pitch, roll, pfl, pfr, prl, prr, clear, dis, ur, orate, fr = func_check_pose(
+        terr, prm, x, y, yaw, True)
+    out[m, QO_REASON] = ti.cast(r, ti.f32)
+    out[m, QO_PITCH] = pitch
+    out[m, QO_ROLL] = roll
+    out[m, QO_F0 + 0] = pfl
+    out[m, QO_F0 + 1] = pfr
+    out[m, QO_F0 + 2] = prl
+    out[m, QO_F0 + 3] = prr
+    out[m, QO_CLEAR] = clear
+    inv_res, wm1, hm1 = func_grid(prm)
+    out[m, QO_Z] = func_bilinear(terr, L_ELEV, inv_res, wm1, hm1, x, y)
+    out[m, QO_DIST] = dis
+    ds = path[m, 5]
+    out[m, QO_TERMS + T_U] = ur * ds
+    out[m, QO_TERMS + T_O] = orate * ds
+    out[m, QO_TERMS + T_L] = ds
+    out[m, QO_TERMS + T_S] = ti.abs(path[m, 4]) * ds
+    out[m, QO_TERMS + T_F] = fr * ds
+
+
+@ti.func
+def func_path_step_terms(prm: ti.template(), path: ti.template(), out: ti.template(), m):
+    """Pass 2 for point m: the terms that need the previous point (gear, steering, bump)."""
+    g = 0.0
+    th = 0.0
+    bump = 0.0
+    if m > 0:
+        g0 = path[m - 1, 3]
+        g1 = path[m, 3]
+        if g0 != 0.0 and g1 != 0.0 and g0 != g1:
+            g = 1.0
+        th = ti.abs(path[m, 4] - path[m - 1, 4])
+        bump = prm[K_SIGMA] * (ti.abs(out[m, QO_PITCH] - out[m - 1, QO_PITCH])
+                               + ti.abs(out[m, QO_ROLL] - out[m - 1, QO_ROLL]))
+    else:
+        for c in ti.static(range(N_COSTS)):
+            out[m, QO_TERMS + c] = 0.0
+    out[m, QO_TERMS + T_G] = g
+    out[m, QO_TERMS + T_TH] = th
+    out[m, QO_TERMS + T_B] = bump
+
+
 @ti.kernel
 def kernel_evaluate_path(terr: ti.types.ndarray(ndim=3), prm: ti.types.ndarray(ndim=1),
                          path: ti.types.ndarray(ndim=2), out: ti.types.ndarray(ndim=2)):
@@ -119,43 +169,18 @@ def kernel_evaluate_path(terr: ti.types.ndarray(ndim=3), prm: ti.types.ndarray(n
     Pass 1 checks every point (in parallel); pass 2 forms the step terms, which need the
     previous point's pitch and roll."""
     for m in range(path.shape[0]):
-        x = path[m, 0]
-        y = path[m, 1]
-        yaw = path[m, 2]
-        r, pitch, roll, pfl, pfr, prl, prr, clear, dis, ur, orate, fr = func_check_pose(
-            terr, prm, x, y, yaw, True)
-        out[m, QO_REASON] = ti.cast(r, ti.f32)
-        out[m, QO_PITCH] = pitch
-        out[m, QO_ROLL] = roll
-        out[m, QO_F0 + 0] = pfl
-        out[m, QO_F0 + 1] = pfr
-        out[m, QO_F0 + 2] = prl
-        out[m, QO_F0 + 3] = prr
-        out[m, QO_CLEAR] = clear
-        inv_res, wm1, hm1 = func_grid(prm)
-        out[m, QO_Z] = func_bilinear(terr, L_ELEV, inv_res, wm1, hm1, x, y)
-        out[m, QO_DIST] = dis
-        ds = path[m, 5]
-        out[m, QO_TERMS + T_U] = ur * ds
-        out[m, QO_TERMS + T_O] = orate * ds
-        out[m, QO_TERMS + T_L] = ds
-        out[m, QO_TERMS + T_S] = ti.abs(path[m, 4]) * ds
-        out[m, QO_TERMS + T_F] = fr * ds
+        func_path_point(terr, prm, path, out, m)
     for m in range(path.shape[0]):
-        g = 0.0
-        th = 0.0
-        bump = 0.0
-        if m > 0:
-            g0 = path[m - 1, 3]
-            g1 = path[m, 3]
-            if g0 != 0.0 and g1 != 0.0 and g0 != g1:
-                g = 1.0
-            th = ti.abs(path[m, 4] - path[m - 1, 4])
-            bump = prm[K_SIGMA] * (ti.abs(out[m, QO_PITCH] - out[m - 1, QO_PITCH])
-                                   + ti.abs(out[m, QO_ROLL] - out[m - 1, QO_ROLL]))
-        else:
-            for c in ti.static(range(N_COSTS)):
-                out[m, QO_TERMS + c] = 0.0
-        out[m, QO_TERMS + T_G] = g
-        out[m, QO_TERMS + T_TH] = th
-        out[m, QO_TERMS + T_B] = bump
+        func_path_step_terms(prm, path, out, m)
+
+
+@ti.kernel
+def kernel_evaluate_path_serial(terr: ti.types.ndarray(ndim=3), prm: ti.types.ndarray(ndim=1),
+                                path: ti.types.ndarray(ndim=2), out: ti.types.ndarray(ndim=2)):
+    """:func:`kernel_evaluate_path` on one thread, for short sequences."""
+    ti.loop_config(serialize=True)
+    for m in range(path.shape[0]):
+        func_path_point(terr, prm, path, out, m)
+    ti.loop_config(serialize=True)
+    for m in range(path.shape[0]):
+        func_path_step_terms(prm, path, out, m)

@@ -64,6 +64,26 @@ class NumpyEvaluator(EvaluatorBase):
             terms=terms,
         )
 
+    def evaluate_packed(self, parents_local: np.ndarray) -> np.ndarray:
+        """The packed interface of the Taichi evaluator (map-local in, packed out)."""
+        from ..kernels import layout as lay
+
+        pl = np.asarray(parents_local, dtype=np.float64)
+        world = pl[:, 0:3].copy()
+        world[:, 0] += self.terrain.origin_m[0]
+        world[:, 1] += self.terrain.origin_m[1]
+        r = self.evaluate(world, pl[:, lay.PI_GEAR], pl[:, lay.PI_STEER], pl[:, lay.PI_PITCH],
+                          pl[:, lay.PI_ROLL])
+        out = np.zeros(r.valid.shape + (lay.PRIM_OUT,), dtype=np.float64)
+        out[..., 0:3] = self.to_local(r.end_poses)
+        out[..., lay.PO_REASON] = r.reason
+        out[..., lay.PO_FAIL_STEP] = r.fail_step
+        out[..., lay.PO_PITCH] = r.end_pitch
+        out[..., lay.PO_ROLL] = r.end_roll
+        out[..., lay.PO_CLEAR] = r.min_clearance
+        out[..., lay.PO_TERMS:lay.PO_TERMS + N_COSTS] = r.terms
+        return out
+
     def evaluate_path(self, poses, gear=None, steer=None) -> PathEvaluation:
         p, g, s, ds = self._path(poses, gear, steer)
         chk = self._check(p[:, 0], p[:, 1], p[:, 2])

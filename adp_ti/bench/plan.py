@@ -1,0 +1,89 @@
+"""``adp-ti bench plan``: planning time over seeded random queries on the paper scenes.
+
+For each thread count a fresh process (Taichi fixes its pool at initialisation) plans
+the same 50 seeded start/goal pairs per scene, for K = 1 and the default K, after one
+warm-up query; planning time includes the heuristic (warm = kernels compiled).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+
+def random_queries(terrain, n, seed=0, min_dist_m=30.0):
+    """n (start, goal) pairs of valid poses at least ``min_dist_m`` apart (seeded)."""
+    from ..evaluator import Evaluator
+
+    ev = Evaluator(terrain)
+    rng = np.random.default_rng(seed)
+    x0, x1, y0, y1 = terrain.extent_m
+    out = []
+    while len(out) < n:
+        c = np.stack([rng.uniform(x0 + 4, x1 - 4, 64), rng.uniform(y0 + 4, y1 - 4, 64),
+                      rng.uniform(-math.pi, math.pi, 64)], 1)
+        ok = c[ev.evaluate_path(c).valid]
+        for k in range(0, ok.shape[0] - 1, 2):
+            if math.hypot(*(ok[k, :2] - ok[k + 1, :2])) >= min_dist_m and len(out) < n:
+                out.append((ok[k], ok[k + 1]))
+    return out
+
+
+def measure(n_queries=50, densities=("low", "high"), ks=(1, 8), seed=0, **options) -> dict:
+    from ..planner import Planner
+    from ..scenes import paper_scene
+    from .. import runtime
+
+    rows = []
+    for density in densities:
+        terrain = paper_scene(density)
+        queries = random_queries(terrain, n_queries, seed)
+        for K in ks:
+            planner = Planner(terrain, nodes_per_launch=K, **options)
+            planner.plan(*queries[0])  # warm-up (compile, tables)
+            times, exps, search_s, ok = [], [], [], 0
+            for s, g in queries:
+                t0 = time.perf_counter()
+                r = planner.plan(s, g)
+                times.append(time.perf_counter() - t0)
+                exps.append(r.stats["expansions"])
+                search_s.append(r.stats["time_search_s"])
+                ok += r.ok
+            times = np.array(times)
+            rows.append({
+                "density": density, "K": K, "n": len(queries), "success": ok,
+                "median_ms": float(np.median(times) * 1e3), "p95_ms": float(np.percentile(times, 95) * 1e3),
+                "mean_expansions": float(np.mean(exps)),
+                "expansions_per_s": float(np.sum(exps) / max(np.sum(search_s), 1e-9)),
+            })
+    info = runtime.info()
+    return {"threads": info["cpu_threads"], "arch": info["arch"], "rows": rows}
+
+
+def run(threads=(1, 2), n_queries=50, ks=(1, 8), echo=print, **options):
+    results = []
+    for th in threads:
+        env = dict(os.environ, ADP_TI_THREADS=str(th))
+        code = ("import json; from adp_ti.bench.plan import measure; "
+                f"print('RESULT' + json.dumps(measure({n_queries!r}, ks={tuple(ks)!r}, **{options!r})))")
+        proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+        line = [l for l in proc.stdout.splitlines() if l.startswith("RESULT")]
+        if proc.returncode != 0 or not line:
+            raise RuntimeError(f"benchmark worker failed (threads={th}):\n{proc.stderr[-3000:]}")
+        results.append(json.loads(line[0][6:]))
+    echo(f"planning on the paper scenes, {n_queries} seeded queries each (>= 30 m apart), warm; "
+         f"arch {results[0]['arch']}")
+    echo(f"{'threads':>7} {'scene':>6} {'K':>4} {'ok':>6} {'median ms':>10} {'p95 ms':>8} "
+         f"{'expansions':>11} {'exp/s':>9}")
+    for r in results:
+        for row in r["rows"]:
+            echo(f"{r['threads']:>7} {row['density']:>6} {row['K']:>4} {row['success']:>3}/{row['n']:<2} "
+                 f"{row['median_ms']:>10.1f} {row['p95_ms']:>8.1f} {row['mean_expansions']:>11.0f} "
+                 f"{row['expansions_per_s']:>9.0f}")
+    return results

@@ -1,0 +1,231 @@
+"""Heuristics of the hybrid A* search (MODEL.md section 5, paper section 2.2).
+
+h(node) = max(h_rs, h_hol), both in cost units:
+
+* ``h_rs``: the Reeds-Shepp length at the minimum turning radius (obstacle-free,
+  non-holonomic) from a goal-frame lookup table, minus a slack for the table's bins
+  and the goal tolerance, times the per-metre lower bound of the cost on open ground
+  (w_l: every term but length can be zero there).
+* ``h_hol``: the paper's "heuristic cost map": a Dijkstra cost-to-go computed
+  backwards from the goal over the grid (8-connected), where each cell's per-metre
+  rate is a lower bound of the weighted cost per metre of any pose whose rear axle is
+  in that cell: w_l + w_u U_min + w_o k_o g_o(d_max) + w_f k_f g_f(d_h,max), the
+  minima and maxima taken over every place the vehicle centre can be (a disc of radius
+  L/2 around the cell).  Cells where every pose is certainly invalid (an obstacle cell
+  within the rectangle's inscribed disc around the rear axle, or a lethal hazard for
+  every heading) are walls.  The grid path length over-estimates a straight line by at
+  most 1/cos(22.5 deg), so the cost-to-go is divided by that factor.
+
+Both are lower bounds of the path cost up to the discretisation slack, so at epsilon = 1
+the search is (empirically, tests/test_planner.py) admissible.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import numpy as np
+
+from .costs import CostParams, I_F, I_L, I_O, I_U
+from .terrain import Terrain
+from .vehicle import Vehicle
+
+GRID_DETOUR = 1.0 / math.cos(math.radians(22.5))  # 8-connected vs Euclidean
+
+_rs_cache: dict = {}
+_rs_lock = threading.Lock()
+
+
+class ReedsSheppTable:
+    """RS lengths from goal-frame relative start poses on a regular grid.
+
+    ``lookup(dx, dy, dyaw)`` takes start poses expressed in the goal frame; beyond the
+    table the Euclidean distance (a lower bound of any path) is used."""
+
+    def __init__(self, radius_m: float, cell_m: float = 0.5, half_extent_m: float = 12.0,
+                 n_yaw: int = 72):
+        from .analytic import reeds_shepp_lengths
+
+        self.radius_m, self.cell_m, self.n_yaw = radius_m, cell_m, n_yaw
+        n = int(round(half_extent_m / cell_m))
+        self.n = n
+        self.half_extent_m = n * cell_m
+        c = np.arange(-n, n + 1) * cell_m
+        yaw = -math.pi + np.arange(n_yaw) * (2 * math.pi / n_yaw)
+        X, Y, Yaw = np.meshgrid(c, c, yaw, indexing="ij")
+        starts = np.stack([X.ravel(), Y.ravel(), Yaw.ravel()], 1)
+        lengths = reeds_shepp_lengths(starts, np.zeros(3), radius_m)
+        self.table = lengths.reshape(X.shape).astype(np.float32)
+        #: what nearest-bin lookup may over-estimate by: half a bin diagonal in position
+        #: and half a heading bin turned at the minimum radius
+        self.slack_m = 0.5 * math.sqrt(2) * cell_m + radius_m * math.pi / n_yaw
+
+    def lookup(self, dx, dy, dyaw) -> np.ndarray:
+        dx, dy, dyaw = (np.asarray(a, dtype=np.float64) for a in (dx, dy, dyaw))
+        ix = np.rint(dx / self.cell_m).astype(np.int64) + self.n
+        iy = np.rint(dy / self.cell_m).astype(np.int64) + self.n
+        iyaw = np.rint((dyaw + math.pi) / (2 * math.pi / self.n_yaw)).astype(np.int64) % self.n_yaw
+        inside = (ix >= 0) & (ix <= 2 * self.n) & (iy >= 0) & (iy <= 2 * self.n)
+        euclid = np.hypot(dx, dy)
+        out = euclid.copy()
+        if np.any(inside):
+            t = self.table[ix[inside], iy[inside], iyaw[inside]] - self.slack_m
+            out[inside] = np.maximum(t, euclid[inside])
+        return out
+
+
+def reeds_shepp_table(radius_m: float, cell_m: float = 0.5) -> ReedsSheppTable:
+    """Process-wide cache of lookup tables (goal-independent)."""
+    key = (round(radius_m, 9), round(cell_m, 9))
+    with _rs_lock:
+        if key not in _rs_cache:
+            _rs_cache[key] = ReedsSheppTable(radius_m, cell_m)
+        return _rs_cache[key]
+
+
+def _disc(radius_cells: float) -> np.ndarray:
+    r = int(math.ceil(radius_cells))
+    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+    return (xx * xx + yy * yy) <= radius_cells * radius_cells + 1e-9
+
+
+def cell_rates(terrain: Terrain, vehicle: Vehicle, params: CostParams, weights) -> tuple[np.ndarray, np.ndarray]:
+    """(rate (H, W) per-metre cost lower bound, wall (H, W) bool) for rear-axle cells."""
+    from scipy import ndimage
+
+    w = np.asarray(weights, dtype=np.float64)
+    res = terrain.resolution_m
+    reach = 0.5 * vehicle.wheelbase_m + 0.5 * math.sqrt(2) * res  # centre offset bound
+    rate = np.full(terrain.shape, w[I_L])
+    if w[I_U] > 0 and np.any(terrain.uncertainty > 0):
+        umin = ndimage.grey_erosion(terrain.uncertainty, footprint=_disc(reach / res + 1),
+                                    mode="nearest")
+        rate += w[I_U] * umin
+    dist = terrain.obstacle_distance_m.astype(np.float64)
+    if w[I_O] > 0 and params.obstacle_gain > 0:
+        dmax = dist + reach
+        lb, A = params.obstacle_near_m, params.obstacle_risk_A
+        go = np.where(dmax < lb, A, 1.0 / (np.maximum(dmax - lb, 0.0) ** 3 + 1.0 / A))
+        rate += w[I_O] * params.obstacle_gain * go
+    wall = terrain.blocked != 0
+    # an obstacle centre within min(r - L/2, hw) of the rear axle collides for every
+    # heading (that disc lies inside the collision rectangle)
+    inner = min(vehicle.collision_half_length_m - 0.5 * vehicle.wheelbase_m,
+                vehicle.collision_half_width_m)
+    wall |= dist + 0.5 * math.sqrt(2) * res < inner
+    if terrain.hazards:
+        xs, ys = terrain.cell_centres()
+        X, Y = np.meshgrid(xs, ys)
+        for h in terrain.hazards:
+            d = np.hypot(X - h.x_m, Y - h.y_m)
+            if h.sector_half_width_rad >= math.pi:
+                wall |= d + reach < h.lethal_radius_m
+                if w[I_F] > 0 and params.hazard_gain > 0:
+                    dmax = d + reach
+                    g = 1.0 / (np.maximum(dmax - h.lethal_radius_m, 0) + 1.0 / params.hazard_risk_F)
+                    rate += w[I_F] * params.hazard_gain * np.where(dmax < h.general_radius_m, g, 0.0)
+            # sector hazards: no bound (the centre may leave the sector), rate unchanged
+    return rate, wall
+
+
+def _block_reduce(a: np.ndarray, c: int, fn, pad_value) -> np.ndarray:
+    """Reduce (H, W) over c x c blocks (the last partial blocks padded)."""
+    if c == 1:
+        return a
+    H, W = a.shape
+    Hc, Wc = -(-H // c), -(-W // c)
+    p = np.full((Hc * c, Wc * c), pad_value, dtype=a.dtype)
+    p[:H, :W] = a
+    return fn(fn(p.reshape(Hc, c, Wc, c), axis=3), axis=1)
+
+
+class HolonomicGraph:
+    """The grid graph of the cost map for one terrain, vehicle and weight vector (built
+    once per weight vector); :meth:`cost_map` runs one backwards Dijkstra.
+
+    The graph may be coarser than the terrain by an integer ``coarsen`` factor: a
+    coarse cell's rate is the minimum of its cells' rates and it is a wall only when all
+    of its cells are, so the cost-to-go stays a lower bound (default: cells of about
+    1 m, four times fewer nodes than a 0.5 m map, for a ~4x faster Dijkstra)."""
+
+    def __init__(self, terrain: Terrain, vehicle: Vehicle, params: CostParams, weights,
+                 coarsen: int | None = None):
+        from scipy.sparse import csr_matrix
+
+        self.terrain = terrain
+        fine_rate, fine_wall = cell_rates(terrain, vehicle, params, weights)
+        c = coarsen if coarsen is not None else max(1, int(round(1.0 / terrain.resolution_m)))
+        self.c = c
+        rate = _block_reduce(fine_rate, c, np.min, np.inf)
+        wall = _block_reduce(fine_wall, c, np.all, True)
+        rate = np.where(np.isfinite(rate), rate, fine_rate.max())
+        H, W = rate.shape
+        res = terrain.resolution_m * c
+        self.res = res
+        idx = np.arange(H * W).reshape(H, W)
+        flat_rate, flat_wall = rate.ravel(), wall.ravel()
+        rows, cols, vals = [], [], []
+        for di, dj in ((0, 1), (1, 0), (1, 1), (1, -1)):
+            a = idx[0:H - di, max(0, -dj):W - max(0, dj)].ravel()
+            b = idx[di:H, max(0, dj):W + min(0, dj)].ravel()
+            ok = ~(flat_wall[a] | flat_wall[b])
+            cost = res * math.hypot(di, dj) * np.minimum(flat_rate[a], flat_rate[b])
+            rows += [a[ok], b[ok]]
+            cols += [b[ok], a[ok]]
+            vals += [cost[ok], cost[ok]]
+        self.graph = csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                                shape=(H * W, H * W))
+        self.rate = rate
+        self.wall = wall
+        self.fine_wall = fine_wall
+        self.min_rate = float(rate[~wall].min()) if np.any(~wall) else float(rate.min())
+
+    def cost_map(self, goal_xy, goal_radius_m: float, limit: float = np.inf) -> "HolonomicCostMap":
+        return HolonomicCostMap(self, goal_xy, goal_radius_m, limit)
+
+
+class HolonomicCostMap:
+    """Dijkstra cost-to-go to one goal over the graph (the paper's heuristic cost map),
+    expanded back to the terrain's cells in ``cost_to_go`` (H, W).
+
+    With a finite ``limit`` the search stops there and every cell beyond it reads
+    ``limit`` (still a lower bound of its true cost-to-go)."""
+
+    def __init__(self, graph: HolonomicGraph, goal_xy, goal_radius_m: float, limit: float = np.inf):
+        from scipy.sparse.csgraph import dijkstra
+
+        terrain = graph.terrain
+        self.terrain = terrain
+        Hc, Wc = graph.rate.shape
+        res, c = graph.res, graph.c
+        ox, oy = terrain.origin_m
+        xs = ox + (np.arange(Wc) + 0.5) * res
+        ys = oy + (np.arange(Hc) + 0.5) * res
+        X, Y = np.meshgrid(xs, ys)
+        near = np.hypot(X - goal_xy[0], Y - goal_xy[1]) <= goal_radius_m + 0.5 * math.sqrt(2) * res
+        seeds = np.flatnonzero(near & ~graph.wall)
+        if seeds.size == 0:
+            i = int(np.clip((goal_xy[1] - oy) // res, 0, Hc - 1))
+            j = int(np.clip((goal_xy[0] - ox) // res, 0, Wc - 1))
+            seeds = np.array([i * Wc + j])
+        lim = limit * GRID_DETOUR if np.isfinite(limit) else np.inf
+        d = dijkstra(graph.graph, directed=True, indices=seeds, min_only=True, limit=lim)
+        d = d.reshape(Hc, Wc)
+        if np.isfinite(limit):
+            d[~np.isfinite(d)] = lim
+        # a pose anywhere in a coarse cell: up to one cell diagonal at the cell's rate
+        d = np.maximum(d / GRID_DETOUR - graph.rate * math.sqrt(2) * res, 0.0)
+        H, W = terrain.shape
+        fine = np.repeat(np.repeat(d, c, axis=0), c, axis=1)[:H, :W]
+        fine = np.where(graph.fine_wall, np.inf, fine)
+        self.cost_to_go = np.ascontiguousarray(fine)  # inf on walls (and unreachable cells)
+        self.limited = bool(np.isfinite(limit))
+
+    def lookup(self, x, y) -> np.ndarray:
+        i, j = self.terrain.world_to_cell(x, y)
+        H, W = self.terrain.shape
+        inside = (i >= 0) & (i < H) & (j >= 0) & (j < W)
+        out = np.full(np.shape(x), np.inf)
+        out[inside] = self.cost_to_go[i[inside], j[inside]]
+        return out
