@@ -382,6 +382,21 @@ class Terrain:
             f"hazards={len(self.hazards)})"
         )
 
+    # ---- ingestion (adp_ti.terrain_io; imported lazily) ---------------------------------
+    @classmethod
+    def from_points(cls, points, resolution_m: float = 0.5, **kw) -> "Terrain":
+        """Grid an (N, 3) point array in metres; see :func:`adp_ti.terrain_io.terrain_from_points`."""
+        from .terrain_io import terrain_from_points
+
+        return terrain_from_points(points, resolution_m, **kw)
+
+    @classmethod
+    def from_dem(cls, path, **kw) -> "Terrain":
+        """Read a DEM raster; see :func:`adp_ti.terrain_io.terrain_from_dem`."""
+        from .terrain_io import terrain_from_dem
+
+        return terrain_from_dem(path, **kw)
+
 
 def hazard_in_sector(h: Hazard, x, y) -> np.ndarray:
     """True where world points lie in the hazard's angular sector."""

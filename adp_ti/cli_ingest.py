@@ -1,0 +1,273 @@
+"""Ingestion commands: ``ingest`` and ``bench ingest``.
+
+``adp-ti ingest CLOUD_OR_DEM --resolution 0.5 --out terrain.npz [--plot terrain.png]``
+reads a point cloud (PLY, PCD, XYZ, PTS, LAS, LAZ) or a DEM raster, builds the terrain
+layers (:mod:`adp_ti.terrain_io`), prints a summary and writes the ``.npz`` (and the
+figure) only when everything succeeded.
+
+``adp-ti bench ingest`` prints gridding throughput (points per second, parsing
+excluded) and the time and peak memory of a synthetic cloud written as LAS and ingested
+from file in a fresh process.  Figures, not timed tests.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from .cli import app, bench_app, fail, friendly
+
+
+@app.command("ingest")
+@friendly
+def ingest_cmd(
+    source: Path = typer.Argument(..., help="Point cloud (.ply .pcd .xyz .pts .las .laz) or DEM "
+                                            "(.tif .tiff .asc .vrt .img).", show_default=False),
+    out: Path = typer.Option(..., "--out", "-o", help="Terrain file to write (.npz)."),
+    resolution: Optional[float] = typer.Option(
+        None, "--resolution", "-r",
+        help="Cell size in metres (default 0.5 for clouds; a DEM keeps its pixel size)."),
+    plot: Optional[Path] = typer.Option(None, "--plot", help="Also draw the layers (PNG/PDF/SVG)."),
+    statistic: str = typer.Option("p10", "--statistic",
+                                  help="Per-cell elevation: min, max, mean, median or pNN "
+                                       "(a percentile; p10 follows ground under vegetation)."),
+    ground_only: bool = typer.Option(False, "--ground-only", help="LAS/LAZ: ground class (2) only."),
+    units: Optional[str] = typer.Option(None, "--units",
+                                        help="File units (m, ft, us-ft ...), overriding the CRS."),
+    z_units: Optional[str] = typer.Option(None, "--z-units", help="Vertical units if different."),
+    keep_noise: bool = typer.Option(False, "--keep-noise", help="LAS/LAZ: keep noise classes 7 and 18."),
+    remove_outliers: bool = typer.Option(False, "--remove-outliers",
+                                         help="Statistical outlier removal (open3d, 20 neighbours, 2 std)."),
+    voxel: Optional[float] = typer.Option(None, "--voxel", help="Voxel downsampling size in metres (open3d)."),
+    no_fill: bool = typer.Option(False, "--no-fill", help="Leave empty cells unknown."),
+    max_fill: Optional[float] = typer.Option(None, "--max-fill-m",
+                                             help="Fill empty cells up to this distance from data "
+                                                  "(default max(2 m, 3 cells))."),
+    obstacle_m: Optional[float] = typer.Option(None, "--obstacle-m",
+                                               help="Obstacle height above ground (default: the "
+                                                    "vehicle's ground clearance)."),
+    memory_budget_mb: Optional[float] = typer.Option(None, "--memory-budget-mb",
+                                                     help="Memory budget (default 4096 or "
+                                                          "$ADP_TI_MEMORY_BUDGET_MB)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+):
+    """Point cloud or DEM -> terrain layers (.npz): elevation, variance, count, valid,
+    obstacles, uncertainty."""
+    from . import terrain_io as tio
+
+    if out.suffix.lower() != ".npz":
+        fail(f"--out must end in .npz, got {out.name!r}")
+    if plot is not None and plot.suffix.lower() not in (".png", ".pdf", ".svg"):
+        fail(f"--plot must end in .png, .pdf or .svg, got {plot.name!r}")
+    src, ext = tio._check_file(source)
+    is_dem = ext in tio.DEM_EXTS
+    kw = dict(statistic=statistic, fill_holes=not no_fill, max_fill_m=max_fill,
+              obstacle_m=obstacle_m)
+    if memory_budget_mb is not None:
+        kw["memory_budget"] = memory_budget_mb * 1024**2
+    if is_dem:
+        kw.pop("statistic")
+        if ground_only or keep_noise or remove_outliers or voxel is not None:
+            fail("--ground-only, --keep-noise, --remove-outliers and --voxel apply to point "
+                 "clouds, not to a DEM")
+        res = resolution
+    else:
+        res = 0.5 if resolution is None else resolution
+        kw.update(ground_only=ground_only, drop_noise=not keep_noise,
+                  remove_outliers=remove_outliers, voxel_m=voxel)
+    if units is not None:
+        kw["units"] = units
+    if z_units is not None:
+        kw["z_units"] = z_units
+    t0 = time.perf_counter()
+    terrain, report = tio.ingest(src, res, **kw)
+    elapsed = time.perf_counter() - t0
+    lines = tio.summary_lines(terrain, report)
+    written = []
+    try:
+        if plot is not None:
+            from .plotting.ingest import plot_layers
+
+            written.append(plot_layers(terrain, plot))
+        written.append(terrain.save(out))
+    except OSError as exc:
+        for w in written:
+            Path(w).unlink(missing_ok=True)
+        fail(f"cannot write the output: {exc}")
+    if as_json:
+        payload = {"terrain": terrain.summary(), "ingest": terrain.metadata.get("ingest", {}),
+                   "seconds": round(elapsed, 3), "written": [str(w) for w in written]}
+        typer.echo(json.dumps(payload, indent=1, default=str))
+        return
+    for line in lines:
+        typer.echo(line)
+    typer.echo(f"time      {elapsed:.2f} s")
+    for w in written:
+        typer.echo(f"wrote     {w}")
+
+
+# ---------------------------------------------------------------------------------------
+# bench ingest
+# ---------------------------------------------------------------------------------------
+
+
+def synthetic_cloud(n: int, density_per_m2: float = 20.0, seed: int = 0):
+    """A synthetic airborne-like cloud, (N, 3) float64 metres at UTM-sized coordinates:
+    gently rolling ground (a few metres of relief, 5 cm noise), flat-roofed buildings (one
+    in 40 % of 50 m blocks, 8-20 m wide, 3-9 m tall) and trees (one in 15 % of 12 m blocks,
+    crown radius 2-4 m, 5-15 m tall; 30 % of crown points reach the ground)."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    side = math.sqrt(n / density_per_m2)
+    nb, nt = int(side // 50) + 1, int(side // 12) + 1
+    b_on = rng.random((nb, nb)) < 0.4
+    b_w, b_h = 8 + 12 * rng.random((nb, nb)), 3 + 6 * rng.random((nb, nb))
+    t_on = rng.random((nt, nt)) < 0.15
+    t_r, t_h = 2 + 2 * rng.random((nt, nt)), 5 + 10 * rng.random((nt, nt))
+    pts = np.empty((n, 3))
+    chunk = 1 << 20
+    for s in range(0, n, chunk):
+        m = min(chunk, n - s)
+        x = rng.random(m) * side
+        y = rng.random(m) * side
+        z = 2.0 * np.sin(x / 97.0) * np.cos(y / 131.0) + 0.01 * x + rng.normal(0.0, 0.05, m)
+        i, j = (x // 50).astype(np.int64), (y // 50).astype(np.int64)
+        half = b_w[i, j] / 2
+        roof = b_on[i, j] & (np.abs(x - (i + 0.5) * 50) < half) & (np.abs(y - (j + 0.5) * 50) < half)
+        z[roof] += b_h[i, j][roof]
+        i, j = (x // 12).astype(np.int64), (y // 12).astype(np.int64)
+        r = np.hypot(x - (i + 0.5) * 12, y - (j + 0.5) * 12)
+        crown = t_on[i, j] & ~roof & (r < t_r[i, j]) & (rng.random(m) < 0.7)
+        h = t_h[i, j][crown]
+        z[crown] += h * (0.6 + 0.4 * (1 - (r[crown] / t_r[i, j][crown]) ** 2))
+        pts[s:s + m, 0], pts[s:s + m, 1], pts[s:s + m, 2] = x + 500000.0, y + 4000000.0, z + 100.0
+    return pts
+
+
+_CHILD = r"""
+import json, resource, sys, time
+import numpy as np
+from adp_ti import terrain_io as tio
+def rss():
+    with open('/proc/self/status') as fh:
+        for line in fh:
+            if line.startswith('VmRSS:'):
+                return int(line.split()[1]) * 1024
+base = rss()
+t0 = time.perf_counter()
+pts, rep = tio.load_points(sys.argv[1], return_report=True)
+t1 = time.perf_counter()
+terr = tio.terrain_from_points(pts, float(sys.argv[2]), report=rep)
+t2 = time.perf_counter()
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+print(json.dumps({"base": base, "peak": peak, "read_s": t1 - t0, "grid_s": t2 - t1,
+                  "n": int(pts.shape[0]), "shape": list(terr.shape)}))
+"""
+
+
+def run_bench(points: int = 20_000_000, resolution_m: float = 0.5, repeat: int = 3,
+              file_test: bool = True, echo=print) -> dict:
+    """Measure and print the ingestion figures; returns them as a dict."""
+    import platform
+    import statistics
+
+    import numpy as np
+
+    from . import terrain_io as tio
+
+    echo(f"bench ingest: {points:,} synthetic points (20 per m^2), {resolution_m:g} m cells, "
+         f"best/median of {repeat}; {os.cpu_count()} CPUs, {platform.machine()}, numpy {np.__version__}")
+    pts = synthetic_cloud(points)
+    raw = pts.nbytes
+    grid_t, full_t = [], []
+    shape = None
+    for _ in range(max(1, repeat)):
+        t0 = time.perf_counter()
+        ox, oy, H, W, frame = tio._grid_frame(pts, resolution_m, None, tio.memory_budget_bytes())
+        binned, _ = tio._bin_points(pts, ox, oy, resolution_m, H, W, frame["z_lo"], frame["z_hi"])
+        binned.mean_var()
+        binned.percentile(10.0)
+        grid_t.append(time.perf_counter() - t0)
+        del binned
+        t0 = time.perf_counter()
+        terr = tio.terrain_from_points(pts, resolution_m)
+        full_t.append(time.perf_counter() - t0)
+        shape = terr.shape
+        del terr
+    res = {
+        "points": points, "resolution_m": resolution_m, "grid_shape": list(shape),
+        "gridding_s_best": min(grid_t), "gridding_s_median": statistics.median(grid_t),
+        "gridding_mpts_per_s": points / min(grid_t) / 1e6,
+        "terrain_s_best": min(full_t), "terrain_s_median": statistics.median(full_t),
+        "terrain_mpts_per_s": points / min(full_t) / 1e6,
+    }
+    echo(f"grid      {shape[0]:,} x {shape[1]:,} cells")
+    echo(f"gridding  (bin + sort + per-cell count/mean/variance/p10): best {min(grid_t):.2f} s, "
+         f"median {statistics.median(grid_t):.2f} s -> {res['gridding_mpts_per_s']:.1f} M points/s")
+    echo(f"terrain   (all layers: + fill, ground filter, obstacles, uncertainty): best "
+         f"{min(full_t):.2f} s, median {statistics.median(full_t):.2f} s -> "
+         f"{res['terrain_mpts_per_s']:.1f} M points/s")
+    if file_test:
+        with tempfile.TemporaryDirectory(prefix="adp_ti_bench_") as tmp:
+            las = Path(tmp) / "bench.las"
+            t0 = time.perf_counter()
+            tio.write_points(las, pts, scale_m=0.001, epsg=32610)
+            write_s = time.perf_counter() - t0
+            del pts
+            size = las.stat().st_size
+            runs = []
+            for _ in range(max(1, repeat)):
+                t0 = time.perf_counter()
+                proc = subprocess.run([sys.executable, "-c", _CHILD, str(las), str(resolution_m)],
+                                      capture_output=True, text=True)
+                wall = time.perf_counter() - t0
+                if proc.returncode != 0:
+                    raise RuntimeError(f"bench child failed: {proc.stderr.strip()[-2000:]}")
+                r = json.loads(proc.stdout.strip().splitlines()[-1])
+                r["wall_s"] = wall
+                runs.append(r)
+            best = min(runs, key=lambda r: r["read_s"] + r["grid_s"])
+            peak_extra = max(r["peak"] - r["base"] for r in runs)
+            res.update({
+                "las_bytes": size, "las_write_s": write_s,
+                "file_to_terrain_s_best": best["read_s"] + best["grid_s"],
+                "file_to_terrain_s_median": statistics.median(r["read_s"] + r["grid_s"] for r in runs),
+                "las_read_s_best": best["read_s"], "file_grid_s_best": best["grid_s"],
+                "peak_rss_bytes": max(r["peak"] for r in runs), "baseline_rss_bytes": best["base"],
+                "peak_over_baseline_bytes": peak_extra, "raw_points_bytes": raw,
+                "peak_over_raw": peak_extra / raw,
+            })
+            echo(f"LAS file  {size / 1e6:,.0f} MB written in {write_s:.1f} s (point format 0, 1 mm scale)")
+            echo(f"file -> terrain (fresh process, excl. imports): best "
+                 f"{res['file_to_terrain_s_best']:.2f} s (read {best['read_s']:.2f} s + grid/layers "
+                 f"{best['grid_s']:.2f} s), median {res['file_to_terrain_s_median']:.2f} s")
+            echo(f"peak memory {res['peak_rss_bytes'] / 2**20:,.0f} MiB RSS, "
+                 f"{peak_extra / 2**20:,.0f} MiB over the post-import baseline = "
+                 f"{res['peak_over_raw']:.2f} x the raw points ({raw / 2**20:,.0f} MiB as float64)")
+    return res
+
+
+@bench_app.command("ingest")
+@friendly
+def bench_ingest(
+    points: int = typer.Option(20_000_000, "--points", "-n", min=1000, help="Synthetic points."),
+    resolution: float = typer.Option(0.5, "--resolution", "-r", help="Cell size in metres."),
+    repeat: int = typer.Option(3, "--repeat", min=1, help="Repetitions (best and median shown)."),
+    no_file: bool = typer.Option(False, "--no-file", help="Skip the LAS file -> terrain run."),
+    as_json: bool = typer.Option(False, "--json", help="Also print the figures as JSON."),
+):
+    """Gridding throughput, and a synthetic cloud written as LAS -> terrain time and peak memory."""
+    res = run_bench(points=points, resolution_m=resolution, repeat=repeat, file_test=not no_file,
+                    echo=typer.echo)
+    if as_json:
+        typer.echo(json.dumps(res, indent=1))

@@ -1,0 +1,120 @@
+"""Figures of an ingested terrain: its layers side by side (matplotlib, Agg backend).
+
+``plot_layers(terrain, path)`` draws elevation (with hillshade), point count, height
+spread (sqrt of the variance), valid codes (measured / filled / unknown), obstacles and
+uncertainty, in world coordinates with row 0 at the bottom (south), and writes the figure
+atomically (``.part`` file renamed into place).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..terrain import FILLED, MEASURED, UNKNOWN, Terrain
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _hillshade(elev: np.ndarray, res: float, azimuth_deg: float = 315.0,
+               altitude_deg: float = 45.0) -> np.ndarray:
+    """Lambertian hillshade in [0, 1] (light from the north-west, 45 degrees up)."""
+    z = np.where(np.isfinite(elev), elev, np.nanmean(elev)).astype(np.float64)
+    gy, gx = np.gradient(z, res)  # rows along +y, columns along +x
+    slope = np.arctan(np.hypot(gx, gy))
+    aspect = np.arctan2(-gx, -gy)  # direction the surface faces (downhill), from north
+    az, alt = np.radians(azimuth_deg), np.radians(altitude_deg)
+    shade = np.sin(alt) * np.cos(slope) + np.cos(alt) * np.sin(slope) * np.cos(az - aspect)
+    return np.clip(shade, 0.0, 1.0)
+
+
+def plot_layers(terrain: Terrain, path, title: str | None = None, dpi: int = 110) -> Path:
+    """Draw the six layers of ``terrain`` into ``path`` (PNG/PDF/SVG by extension)."""
+    plt = _plt()
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+
+    t = terrain
+    x0, x1, y0, y1 = t.extent_m
+    ext = (x0, x1, y0, y1)
+    H, W = t.shape
+    aspect_ratio = (y1 - y0) / max(x1 - x0, 1e-9)
+    ncol = 3
+    panel_w = 4.6
+    fig, axes = plt.subplots(2, ncol, figsize=(ncol * panel_w, 2 * max(2.4, panel_w * aspect_ratio) + 1.0),
+                             constrained_layout=True)
+    ax = axes.ravel()
+    kw = dict(origin="lower", extent=ext, interpolation="nearest")
+
+    valid = t.valid if t.valid is not None else np.full(t.shape, MEASURED, np.uint8)
+    unknown = valid == UNKNOWN
+    elev = np.ma.masked_where(unknown | ~np.isfinite(t.elevation), t.elevation)
+    ax[0].imshow(_hillshade(t.elevation, t.resolution_m), cmap="gray", vmin=0, vmax=1, **kw)
+    im = ax[0].imshow(elev, cmap="terrain", alpha=0.65, **kw)
+    fig.colorbar(im, ax=ax[0], shrink=0.8, label="m")
+    ax[0].set_title("elevation")
+
+    if t.count is not None:
+        cnt = np.ma.masked_where(t.count <= 0, t.count)
+        im = ax[1].imshow(cnt, cmap="viridis", **kw)
+        fig.colorbar(im, ax=ax[1], shrink=0.8, label="points")
+        ax[1].set_title("points per cell")
+    else:
+        ax[1].text(0.5, 0.5, "no point counts (DEM)", ha="center", va="center",
+                   transform=ax[1].transAxes)
+        ax[1].set_title("points per cell")
+
+    if t.variance is not None:
+        sd = np.ma.masked_where(unknown, np.sqrt(np.maximum(t.variance, 0.0)))
+        im = ax[2].imshow(sd, cmap="magma", **kw)
+        fig.colorbar(im, ax=ax[2], shrink=0.8, label="m")
+        ax[2].set_title("height spread (std) in cell")
+    else:
+        ax[2].text(0.5, 0.5, "no variance (DEM)", ha="center", va="center", transform=ax[2].transAxes)
+        ax[2].set_title("height spread (std) in cell")
+
+    cmap = ListedColormap(["#3b3b3b", "#4caf50", "#ffc107"])
+    norm = BoundaryNorm([-0.5, 0.5, 1.5, 2.5], cmap.N)
+    im = ax[3].imshow(valid, cmap=cmap, norm=norm, **kw)
+    cb = fig.colorbar(im, ax=ax[3], shrink=0.8, ticks=[UNKNOWN, MEASURED, FILLED])
+    cb.ax.set_yticklabels(["unknown", "measured", "filled"])
+    ax[3].set_title("valid")
+
+    ax[4].imshow(_hillshade(t.elevation, t.resolution_m), cmap="gray", vmin=0, vmax=1, **kw)
+    ob = np.ma.masked_where(~t.obstacles, np.ones(t.shape))
+    ax[4].imshow(ob, cmap=ListedColormap(["#d32f2f"]), vmin=0, vmax=1, **kw)
+    unk = np.ma.masked_where(~unknown, np.ones(t.shape))
+    ax[4].imshow(unk, cmap=ListedColormap(["#202020"]), vmin=0, vmax=1, **kw)
+    thr = t.metadata.get("ingest", {}).get("obstacle_height_m")
+    ax[4].set_title("obstacles (red), unknown (black)" + (f", > {thr:.2f} m" if thr is not None else ""))
+
+    im = ax[5].imshow(t.uncertainty, cmap="cividis", vmin=0.0, vmax=1.0, **kw)
+    fig.colorbar(im, ax=ax[5], shrink=0.8, label="U (cost per m)")
+    ax[5].set_title("uncertainty")
+
+    for a in ax:
+        a.set_xlabel("x [m]")
+        a.set_ylabel("y [m]")
+        a.ticklabel_format(useOffset=False, style="plain")
+        a.tick_params(labelsize=7)
+    name = title or t.name or "terrain"
+    fig.suptitle(f"{name}: {H} x {W} cells at {t.resolution_m:g} m")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part")
+    try:
+        fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".").lower() or "png")
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        if tmp.exists():
+            tmp.unlink()
+    return path
