@@ -1208,15 +1208,17 @@ def _pmf_nonground(A: np.ndarray, res: float, dh0: float, slope: float, dh_max: 
         nonground |= (prev - opened) > dh
         prev = opened
         w_prev = w
-    if f > 1:
-        nonground = np.repeat(np.repeat(nonground, f, axis=0), f, axis=1)[:H, :W]
-        prev = np.repeat(np.repeat(prev, f, axis=0), f, axis=1)[:H, :W]
-    return nonground, prev
+
+    def up(a):
+        return np.repeat(np.repeat(a, f, axis=0), f, axis=1)[:H, :W] if f > 1 else a
+
+    return up(nonground), up(prev)
 
 
-def _neighbour_step(E: np.ndarray, known: np.ndarray, res: float, thr: float, climb: float):
-    """Cells standing above a 4-neighbour by more than thr + climb*res, or above a diagonal
-    neighbour by more than thr + climb*res*sqrt(2) (walls between cells)."""
+def _neighbour_step(E: np.ndarray, known: np.ndarray, res: float, thr: float, slope):
+    """Cells standing above a 4-neighbour by more than thr + slope*res, or above a diagonal
+    neighbour by more than thr + slope*res*sqrt(2) (walls between cells); ``slope`` is a
+    scalar or an (H, W) array."""
     H, W = E.shape
     P = np.full((H + 2, W + 2), np.inf, dtype=np.float32)
     P[1:-1, 1:-1] = np.where(known, E, np.inf)
@@ -1230,8 +1232,8 @@ def _neighbour_step(E: np.ndarray, known: np.ndarray, res: float, thr: float, cl
     with np.errstate(invalid="ignore"):
         np.subtract(Ec, m4, out=m4)
         np.subtract(Ec, md, out=md)
-        step = m4 > thr + climb * res
-        step |= md > thr + climb * res * math.sqrt(2.0)
+        step = m4 > thr + slope * res
+        step |= md > thr + slope * (res * math.sqrt(2.0))
     return step & known
 
 
@@ -1260,9 +1262,10 @@ def _robust_gradient(E: np.ndarray, res: float) -> np.ndarray:
 def _obstacles(E_all, known, res, thr, climb, pmf=None, within=None):
     """Combine the three obstacle tests (see :func:`terrain_from_points`).
 
-    ``pmf`` is (nonground mask, ground surface) from :func:`_pmf_nonground`: a connected
-    non-ground region counts only where it touches a step or within-cell obstacle, and
-    only its cells that stand more than ``thr`` above the filter's ground."""
+    ``climb`` is tan(max pitch), the slope allowance of the step test.  ``pmf`` is
+    (nonground, ground surface) from :func:`_pmf_nonground`: cells standing more than ``thr`` above the filter's ground
+    are obstacles if their connected non-ground region touches a step or within-cell
+    obstacle (openings also cut smooth hill tops, which have no such edge)."""
     from scipy import ndimage
 
     step = _neighbour_step(E_all, known, res, thr, climb)
@@ -1270,13 +1273,14 @@ def _obstacles(E_all, known, res, thr, climb, pmf=None, within=None):
     obst = seed.copy()
     if pmf is not None:
         nonground, ground = pmf
+        with np.errstate(invalid="ignore"):
+            above = (E_all - ground) > thr
         nonground = nonground & known
         if nonground.any() and seed.any():
             lab, nlab = ndimage.label(nonground, structure=np.ones((3, 3), bool))
             hit = np.bincount(lab[seed], minlength=nlab + 1) > 0
             hit[0] = False
-            with np.errstate(invalid="ignore"):
-                obst |= hit[lab] & ((E_all - ground) > thr)
+            obst |= hit[lab] & above
     return obst & known
 
 
@@ -1327,8 +1331,14 @@ def _build_layers(E, count, var, res, *, fill_holes, max_fill_m, vehicle, obstac
         pmf = _pmf_nonground(E_all, res, thr, ground_slope, dh_max_m, max_object_m)
     within = None
     if within_fn is not None:
-        grad = _robust_gradient(E_all, res)
-        within = within_fn(E_all, thr + grad * res * (math.sqrt(2.0) / 2.0))
+        from scipy import ndimage
+
+        # within-cell slope allowance: the smallest robust slope in the 3 x 3
+        # neighbourhood (a cell half on an object borrows the flat ground beside it), at
+        # most the pitch limit, over a whole cell diagonal
+        slope = ndimage.minimum_filter(_robust_gradient(E_all, res), size=3, mode="nearest")
+        np.minimum(slope, np.float32(climb), out=slope)
+        within = within_fn(E_all, thr + slope * (res * math.sqrt(2.0)))
     obst = _obstacles(E_all, known, res, thr, climb, pmf, within)
     U = _uncertainty(valid, count, var, level_all, max(max_half, 1), sigma_ref_m, density_ref)
     info = {
@@ -1384,15 +1394,17 @@ def terrain_from_points(
       ``max_fill_m`` (default max(2 m, 3 cells), Chebyshev distance) of measured cells and
       ``fill_holes`` is on -- its height is the mean of the measured cells in the smallest
       square window holding any; UNKNOWN (NaN elevation) elsewhere.
-    * ``obstacles``: the union of (1) *within-cell*: at least ``obstacle_min_points``
-      points stand more than h above the cell's elevation, h = ``obstacle_m`` (default the
-      vehicle's ground clearance, :func:`obstacle_height_m`) plus the local slope times
-      half a cell diagonal; (2) *step*: the cell's elevation exceeds a 4-neighbour's by
-      more than h + tan(max_pitch) * res (a diagonal's: ... * res * sqrt 2), i.e. by more
-      than the clearance beyond the steepest slope the vehicle may climb; (3) *objects*:
-      connected regions that a progressive morphological filter (Zhang et al. 2003;
-      ``ground_slope``, ``dh_max_m``, windows up to ``max_object_m``) finds standing off
-      the ground, kept only where they touch a cell of (1) or (2) -- whole buildings and
+    * ``obstacles``, with h = ``obstacle_m`` (default the vehicle's ground clearance,
+      :func:`obstacle_height_m`), the union of (1) *within-cell*: at least
+      ``obstacle_min_points`` points stand more than h + s * res * sqrt 2 above the
+      cell's elevation, s the smallest robust local slope in the 3 x 3 neighbourhood
+      (capped at tan(max_pitch)); (2) *step*: the cell's elevation exceeds a
+      4-neighbour's by more than h + tan(max_pitch) * res (a diagonal's: ... * res *
+      sqrt 2), i.e. by more than the clearance beyond the steepest slope the vehicle may
+      climb; (3) *objects*: connected regions that a progressive morphological filter
+      (Zhang et al. 2003; ``ground_slope``, ``dh_max_m``, windows up to
+      ``max_object_m``) finds standing off the ground, kept where they touch a cell of
+      (1) or (2) and stand more than h above the filter's ground -- whole buildings and
       tree crowns become obstacles, smooth mounds do not.
     * ``uncertainty`` U in [0, 1], the raster of the cost f_u (U per metre; weight 1 makes
       U = 1 cost one extra metre per metre): measured cells
