@@ -727,6 +727,8 @@ def load_points(
 def _drop_nonfinite(pts: np.ndarray) -> tuple[np.ndarray, int]:
     """Drop rows with a non-finite coordinate, chunk by chunk (no (N, 3) temporaries)."""
     n = pts.shape[0]
+    if n == 0 or (np.isfinite(pts.min()) and np.isfinite(pts.max())):  # NaN propagates
+        return pts, 0
     bad_total = 0
     masks = []
     for s in range(0, n, CHUNK_POINTS):
