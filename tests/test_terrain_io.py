@@ -66,11 +66,11 @@ def layers_equal(a: Terrain, b: Terrain):
 def write_dem(path, arr, *, left=1000.0, top=2000.0, px=1.0, crs="EPSG:32610", nodata=None):
     """A single-band float32 GeoTIFF, row 0 north."""
     rasterio = pytest.importorskip("rasterio")
-    from rasterio.transform import from_origin
+    from rasterio.transform import Affine
 
     arr = np.asarray(arr, dtype=np.float32)
     with rasterio.open(path, "w", driver="GTiff", height=arr.shape[0], width=arr.shape[1],
-                       count=1, dtype="float32", crs=crs, transform=from_origin(left, top, px, px),
+                       count=1, dtype="float32", crs=crs, transform=Affine(px, 0.0, left, 0.0, -px, top),
                        nodata=nodata) as ds:
         ds.write(arr, 1)
     return Path(path)
@@ -98,6 +98,31 @@ def test_plane_is_exact(statistic):
     assert not t.obstacles.any()
     # zero spread: only the density term, n_ref / (n_ref + n) with n_ref = 0.5
     np.testing.assert_allclose(t.uncertainty, 0.5 / (0.5 + k), rtol=1e-5)
+
+
+def test_statistics_match_a_per_cell_numpy_reference(rng):
+    """The one-sort gridding against an obviously-correct loop over cells."""
+    nx, ny = 9, 7
+    counts = rng.integers(1, 16, size=(ny, nx))
+    rows = []
+    for i in range(ny):
+        for j in range(nx):
+            k = counts[i, j]
+            rows.append(np.column_stack([(j + 0.05 + 0.9 * rng.random(k)) * RES,
+                                         (i + 0.05 + 0.9 * rng.random(k)) * RES,
+                                         rng.normal(100.0, 2.0, k)]))
+    pts = np.vstack(rows)
+    i, j = (pts[:, 1] // RES).astype(int), (pts[:, 0] // RES).astype(int)
+    ref = {"min": np.min, "max": np.max, "mean": np.mean, "median": np.median,
+           "p10": lambda z: np.percentile(z, 10), 37.5: lambda z: np.percentile(z, 37.5)}
+    for stat, fn in ref.items():
+        t = Terrain.from_points(pts[rng.permutation(len(pts))], RES, statistic=stat)
+        want = np.array([[fn(pts[(i == a) & (j == b), 2]) for b in range(nx)] for a in range(ny)])
+        np.testing.assert_allclose(t.elevation, want, atol=1e-5, err_msg=str(stat))
+    var = np.array([[np.var(pts[(i == a) & (j == b), 2], ddof=1) if counts[a, b] > 1 else 0.0
+                     for b in range(nx)] for a in range(ny)])
+    np.testing.assert_allclose(t.variance, var, rtol=1e-5, atol=1e-9)
+    np.testing.assert_array_equal(t.count, counts)
 
 
 def test_noisy_plane_within_three_sigma(rng):
