@@ -2,11 +2,179 @@
 
 from __future__ import annotations
 
+import json
+import math
+import time
+from pathlib import Path as FsPath
 from typing import List, Optional
 
 import typer
 
-from .cli import app, bench_app, friendly
+from .cli import app, bench_app, fail, friendly
+from .errors import ConfigError
+
+
+def _pose_arg(text: str, name: str):
+    try:
+        parts = [float(v) for v in text.replace(" ", "").split(",")]
+    except ValueError:
+        raise ConfigError(f"--{name} must be x,y,yaw_deg (three numbers), got {text!r}") from None
+    if len(parts) != 3 or not all(math.isfinite(v) for v in parts):
+        raise ConfigError(f"--{name} must be x,y,yaw_deg (three finite numbers), got {text!r}")
+    return parts[0], parts[1], math.radians(parts[2])
+
+
+def load_terrain_spec(spec: str, resolution_m: float = 0.5):
+    """``scene:paper-low`` | ``scene:paper-high`` | a ``.npz`` | a point cloud or DEM."""
+    from . import scenes
+
+    if spec.startswith("scene:"):
+        name = spec[6:]
+        table = {"paper-low": ("low", 0), "paper-high": ("high", 0)}
+        if name.startswith("paper-") and name.count("-") == 2:  # scene:paper-high-3 (seed)
+            d, seed = name[6:].rsplit("-", 1)
+            if d in ("low", "high") and seed.isdigit():
+                return scenes.paper_scene(d, int(seed))
+        if name not in table:
+            raise ConfigError(f"unknown scene {spec!r}; choose scene:paper-low or scene:paper-high "
+                              "(optionally with a seed: scene:paper-high-3)")
+        return scenes.paper_scene(*table[name])
+    path = FsPath(spec)
+    if path.suffix.lower() == ".npz":
+        from .terrain import Terrain
+
+        return Terrain.load(path)
+    from .terrain_io import load_terrain_any
+
+    return load_terrain_any(path, resolution_m=resolution_m)
+
+
+def summary_lines(result, elapsed_s: float) -> list[str]:
+    st, m = result.stats, result.metrics
+    lines = [
+        f"status            {result.status.value}",
+        f"planning time     {elapsed_s * 1e3:.1f} ms (heuristic {st['time_heuristic_s'] * 1e3:.1f} ms, "
+        f"search {st['time_search_s'] * 1e3:.1f} ms, shot {st['time_shot_s'] * 1e3:.1f} ms)",
+        f"expansions        {st['expansions']} ({st['kernel_launches']} kernel launches, "
+        f"{st['primitive_evaluations']} primitive evaluations)",
+    ]
+    if result.path is not None and m:
+        lines += [
+            f"length            {m['length_m']:.1f} m ({m['points']} points)",
+            f"smoothness        {m['smoothness']:.4f} 1/m^2 (variance of curvature change)",
+            f"obstacle distance mean {m['mean_obstacle_dist_m']:.2f} m, min {m['min_obstacle_dist_m']:.2f} m",
+            f"pass rate         {100 * m['pass_rate']:.1f} % (unit cost < 1.6, no interference)",
+            f"max |pitch|       {m['max_abs_pitch_deg']:.1f} deg, max |roll| {m['max_abs_roll_deg']:.1f} deg",
+            f"min clearance     {m['min_clearance_m']:.3f} m",
+            f"gear shifts       {m['gear_shifts']}",
+        ]
+    if result.message:
+        lines.append(f"message           {result.message}")
+    return lines
+
+
+def result_json(result, elapsed_s: float) -> dict:
+    d = {
+        "status": result.status.value,
+        "error_code": result.error_code,
+        "error_msg": result.message or None,
+        "planning_time_s": elapsed_s,
+        "expansions": result.stats["expansions"],
+        "stats": result.stats,
+        "weights": [float(v) for v in result.weights],
+        "metrics": result.metrics,
+        "explanation": result.explanation or None,
+        "poses": [],
+    }
+    if result.path is not None:
+        d.update(result.path.to_dict())
+    return d
+
+
+def _write_text_atomic(path: FsPath, text: str):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+@app.command()
+@friendly
+def demo(
+    density: str = typer.Option("high", help="Paper scene: low or high obstacle density."),
+    out: FsPath = typer.Option(FsPath("adp_ti_demo.png"), "--out", "-o", help="Figure to write."),
+    seed: int = typer.Option(0, help="Scene seed."),
+    mode: Optional[str] = typer.Option(None, help="Task mode for the fuzzy weights."),
+):
+    """Plan across the embedded paper scene (no files, no downloads), print a summary and
+    write a figure of the path with its height, pitch, roll and clearance profiles."""
+    from .planner import Planner
+    from .plotting.path import plot_plan
+    from .scenes import paper_scene
+
+    terrain = paper_scene(density, seed)
+    typer.echo(f"scene {terrain.name}: {terrain.width} x {terrain.height} cells at "
+               f"{terrain.resolution_m} m, {len(terrain.hazards)} hazards")
+    t0 = time.perf_counter()
+    planner = Planner(terrain, mode=mode)
+    typer.echo(f"kernels ready in {time.perf_counter() - t0:.2f} s")
+    start, goal = (6.0, 6.0, math.radians(45.0)), (92.0, 142.0, math.radians(90.0))
+    t0 = time.perf_counter()
+    result = planner.plan(start, goal)
+    elapsed = time.perf_counter() - t0
+    lines = summary_lines(result, elapsed)
+    typer.echo("\n".join(lines))
+    if result.path is not None:
+        fig = plot_plan(terrain, result.path, planner.vehicle, out,
+                        title=f"adp_ti on {terrain.name}: {result.status.value}",
+                        summary=lines[3:])
+        typer.echo(f"figure            {fig}")
+    if not result.ok:
+        raise typer.Exit(1)
+
+
+@app.command()
+@friendly
+def plan(
+    terrain: str = typer.Option(..., "--terrain", help="FILE (.npz, point cloud, DEM) or scene:paper-low|scene:paper-high"),
+    start: str = typer.Option(..., help="x,y,yaw_deg"),
+    goal: str = typer.Option(..., help="x,y,yaw_deg"),
+    out: FsPath = typer.Option(..., "--out", help="JSON result to write."),
+    mode: Optional[str] = typer.Option(None, help="Task mode: conveying, reconnaissance, sweeping, takeoff_landing."),
+    weights: Optional[str] = typer.Option(None, help="Eight comma-separated weights (u,o,l,g,s,theta,f,b); override --mode."),
+    csv: Optional[FsPath] = typer.Option(None, "--csv", help="Also write the per-point table."),
+    plot: Optional[FsPath] = typer.Option(None, "--plot", help="Also write the figure."),
+    resolution: float = typer.Option(0.5, help="Grid resolution for point clouds / DEMs (m)."),
+    max_time: float = typer.Option(60.0, help="Time budget (s)."),
+):
+    """Plan one query and write the result as JSON (and optionally CSV and a figure)."""
+    from .planner import Planner
+
+    s, g = _pose_arg(start, "start"), _pose_arg(goal, "goal")
+    w = None
+    if weights is not None:
+        try:
+            w = [float(v) for v in weights.split(",")]
+        except ValueError:
+            raise ConfigError(f"--weights must be 8 comma-separated numbers, got {weights!r}") from None
+    t = load_terrain_spec(terrain, resolution)
+    planner = Planner(t, weights=w, mode=mode, max_time_s=max_time)
+    t0 = time.perf_counter()
+    result = planner.plan(s, g)
+    elapsed = time.perf_counter() - t0
+    _write_text_atomic(out, json.dumps(result_json(result, elapsed), indent=1))
+    if csv is not None and result.path is not None:
+        csv.parent.mkdir(parents=True, exist_ok=True)
+        result.path.write_csv(csv)
+    if plot is not None and result.path is not None:
+        from .plotting.path import plot_plan
+
+        plot_plan(t, result.path, planner.vehicle, plot, title=f"{t.name}: {result.status.value}",
+                  summary=summary_lines(result, elapsed)[3:])
+    typer.echo("\n".join(summary_lines(result, elapsed)))
+    typer.echo(f"wrote {out}")
+    if not result.ok:
+        raise typer.Exit(1)
 
 
 @bench_app.command("kernels")
@@ -22,3 +190,16 @@ def bench_kernels(
 
     run(threads=tuple(threads), batches=tuple(batch), density=density, min_time_s=min_time,
         echo=typer.echo)
+
+
+@bench_app.command("plan")
+@friendly
+def bench_plan(
+    threads: List[int] = typer.Option([1, 2], "--threads", "-t", help="Thread counts to compare."),
+    queries: int = typer.Option(50, help="Seeded random queries per scene."),
+    k: List[int] = typer.Option([1, 8], "--k", help="Nodes per kernel launch to compare."),
+):
+    """Median / p95 planning time and expansions per second on both paper scenes."""
+    from .bench.plan import run
+
+    run(threads=tuple(threads), n_queries=queries, ks=tuple(k), echo=typer.echo)

@@ -7,14 +7,15 @@ h(node) = max(h_rs, h_hol), both in cost units:
   and the goal tolerance, times the per-metre lower bound of the cost on open ground
   (w_l: every term but length can be zero there).
 * ``h_hol``: the paper's "heuristic cost map": a Dijkstra cost-to-go computed
-  backwards from the goal over the grid (8-connected), where each cell's per-metre
-  rate is a lower bound of the weighted cost per metre of any pose whose rear axle is
-  in that cell: w_l + w_u U_min + w_o k_o g_o(d_max) + w_f k_f g_f(d_h,max), the
-  minima and maxima taken over every place the vehicle centre can be (a disc of radius
-  L/2 around the cell).  Cells where every pose is certainly invalid (an obstacle cell
-  within the rectangle's inscribed disc around the rear axle, or a lethal hazard for
-  every heading) are walls.  The grid path length over-estimates a straight line by at
-  most 1/cos(22.5 deg), so the cost-to-go is divided by that factor.
+  backwards from the goal over the grid (8-connected, ~1 m cells) of **vehicle-centre**
+  positions, where the costs f_u, f_o and f_f are evaluated.  Each cell's per-metre
+  rate is a lower bound of the weighted cost per metre there; cells where every pose
+  collides for certain (an obstacle within the collision rectangle's inscribed disc, a
+  lethal radius) are walls, and so, softly, are cells where the vehicle model rejects
+  every sampled heading (ridges, steep flanks: the centre of a vehicle crossing them
+  must pass such cells).  The grid path over-estimates a straight line by at most
+  1/cos(22.5 deg) and the centre travels up to sqrt(1 + (L/2R)^2) times as far as the
+  rear axle, so the cost-to-go is divided by both factors.
 
 Both are lower bounds of the path cost up to the discretisation slack, so at epsilon = 1
 the search is (empirically, tests/test_planner.py) admissible.
@@ -91,42 +92,52 @@ def _disc(radius_cells: float) -> np.ndarray:
 
 
 def cell_rates(terrain: Terrain, vehicle: Vehicle, params: CostParams, weights) -> tuple[np.ndarray, np.ndarray]:
-    """(rate (H, W) per-metre cost lower bound, wall (H, W) bool) for rear-axle cells."""
+    """(rate (H, W), wall (H, W) bool) for **vehicle-centre** positions.
+
+    ``rate`` is a lower bound of the weighted cost per metre for a vehicle whose centre
+    lies anywhere in the cell: w_l + w_u U_min + w_o k_o g_o(d_max) + w_f k_f g_f(d_max),
+    the minimum of U over the cell's 3 x 3 neighbourhood (bilinear values lie between
+    centres) and the distances at their largest inside the cell.  ``wall`` marks cells
+    where every pose collides for certain: an obstacle cell centre within the collision
+    rectangle's inscribed disc (radius W/2 + d_safe around the centre), or a full-circle
+    hazard's lethal radius."""
     from scipy import ndimage
 
     w = np.asarray(weights, dtype=np.float64)
     res = terrain.resolution_m
-    reach = 0.5 * vehicle.wheelbase_m + 0.5 * math.sqrt(2) * res  # centre offset bound
+    half_diag = 0.5 * math.sqrt(2) * res
     rate = np.full(terrain.shape, w[I_L])
     if w[I_U] > 0 and np.any(terrain.uncertainty > 0):
-        umin = ndimage.grey_erosion(terrain.uncertainty, footprint=_disc(reach / res + 1),
-                                    mode="nearest")
+        umin = ndimage.grey_erosion(terrain.uncertainty, size=(3, 3), mode="nearest")
         rate += w[I_U] * umin
     dist = terrain.obstacle_distance_m.astype(np.float64)
     if w[I_O] > 0 and params.obstacle_gain > 0:
-        dmax = dist + reach
+        dmax = dist + half_diag
         lb, A = params.obstacle_near_m, params.obstacle_risk_A
         go = np.where(dmax < lb, A, 1.0 / (np.maximum(dmax - lb, 0.0) ** 3 + 1.0 / A))
         rate += w[I_O] * params.obstacle_gain * go
     wall = terrain.blocked != 0
-    # an obstacle centre within min(r - L/2, hw) of the rear axle collides for every
-    # heading (that disc lies inside the collision rectangle)
-    inner = min(vehicle.collision_half_length_m - 0.5 * vehicle.wheelbase_m,
-                vehicle.collision_half_width_m)
-    wall |= dist + 0.5 * math.sqrt(2) * res < inner
+    wall |= dist + half_diag < vehicle.collision_half_width_m
     if terrain.hazards:
         xs, ys = terrain.cell_centres()
         X, Y = np.meshgrid(xs, ys)
         for h in terrain.hazards:
+            if h.sector_half_width_rad < math.pi:
+                continue  # a sector hazard gives no bound valid for every heading
             d = np.hypot(X - h.x_m, Y - h.y_m)
-            if h.sector_half_width_rad >= math.pi:
-                wall |= d + reach < h.lethal_radius_m
-                if w[I_F] > 0 and params.hazard_gain > 0:
-                    dmax = d + reach
-                    g = 1.0 / (np.maximum(dmax - h.lethal_radius_m, 0) + 1.0 / params.hazard_risk_F)
-                    rate += w[I_F] * params.hazard_gain * np.where(dmax < h.general_radius_m, g, 0.0)
-            # sector hazards: no bound (the centre may leave the sector), rate unchanged
+            wall |= d + half_diag < h.lethal_radius_m
+            if w[I_F] > 0 and params.hazard_gain > 0:
+                dmax = d + half_diag
+                g = 1.0 / (np.maximum(dmax - h.lethal_radius_m, 0) + 1.0 / params.hazard_risk_F)
+                rate += w[I_F] * params.hazard_gain * np.where(dmax < h.general_radius_m, g, 0.0)
     return rate, wall
+
+
+def turn_factor(vehicle: Vehicle) -> float:
+    """Lower bound of (rear-axle distance / vehicle-centre distance) along any motion:
+    the centre sits L/2 ahead of the rear axle, so it travels sqrt(1 + (L kappa / 2)^2)
+    times as far, kappa <= 1 / R_min."""
+    return 1.0 / math.sqrt(1.0 + (0.5 * vehicle.wheelbase_m / vehicle.min_turning_radius_m) ** 2)
 
 
 def _block_reduce(a: np.ndarray, c: int, fn, pad_value) -> np.ndarray:
@@ -150,15 +161,30 @@ class HolonomicGraph:
     1 m, four times fewer nodes than a 0.5 m map, for a ~4x faster Dijkstra)."""
 
     def __init__(self, terrain: Terrain, vehicle: Vehicle, params: CostParams, weights,
-                 coarsen: int | None = None):
+                 coarsen: int | None = None, soft_walls: np.ndarray | None = None):
         from scipy.sparse import csr_matrix
 
         self.terrain = terrain
         fine_rate, fine_wall = cell_rates(terrain, vehicle, params, weights)
+        # soft walls (cells where no sampled heading is valid) block the Dijkstra but are
+        # not certain, so the search may still enter them (see HolonomicCostMap)
+        self.soft = None
         c = coarsen if coarsen is not None else max(1, int(round(1.0 / terrain.resolution_m)))
         self.c = c
         rate = _block_reduce(fine_rate, c, np.min, np.inf)
+        # a coarse cell is a hard wall only when all its cells are (a lower bound stays
+        # one), and a soft wall when any of its cells is (thin ridges must not leak)
         wall = _block_reduce(fine_wall, c, np.all, True)
+        from scipy import ndimage
+
+        # connected regions of the hard-wall-free grid (8-connected): vehicle centres in
+        # different regions cannot reach each other (the centre moves continuously and
+        # cannot enter a cell where every pose collides)
+        self.regions, _ = ndimage.label(~wall, structure=np.ones((3, 3)))
+        if soft_walls is not None:
+            self.soft = np.asarray(soft_walls, dtype=bool) & ~fine_wall
+            wall = wall | _block_reduce(self.soft, c, np.any, False)
+            fine_wall = fine_wall | self.soft
         rate = np.where(np.isfinite(rate), rate, fine_rate.max())
         H, W = rate.shape
         res = terrain.resolution_m * c
@@ -180,8 +206,19 @@ class HolonomicGraph:
         self.wall = wall
         self.fine_wall = fine_wall
         self.min_rate = float(rate[~wall].min()) if np.any(~wall) else float(rate.min())
+        self.base_rate = float(np.asarray(weights, dtype=np.float64)[I_L])
+        self.turn_factor = turn_factor(vehicle)
+
+    def region_of(self, x, y) -> int:
+        """Region label of the coarse cell holding world point (x, y) (0 = a wall)."""
+        ox, oy = self.terrain.origin_m
+        Hc, Wc = self.regions.shape
+        i = int(np.clip((y - oy) // self.res, 0, Hc - 1))
+        j = int(np.clip((x - ox) // self.res, 0, Wc - 1))
+        return int(self.regions[i, j])
 
     def cost_map(self, goal_xy, goal_radius_m: float, limit: float = np.inf) -> "HolonomicCostMap":
+        """Cost-to-go towards the vehicle-centre position ``goal_xy``."""
         return HolonomicCostMap(self, goal_xy, goal_radius_m, limit)
 
 
@@ -214,11 +251,23 @@ class HolonomicCostMap:
         d = d.reshape(Hc, Wc)
         if np.isfinite(limit):
             d[~np.isfinite(d)] = lim
-        # a pose anywhere in a coarse cell: up to one cell diagonal at the cell's rate
-        d = np.maximum(d / GRID_DETOUR - graph.rate * math.sqrt(2) * res, 0.0)
+        # a pose anywhere in a coarse cell: up to one cell diagonal at the open-ground
+        # rate (a constant, so that adding an obstacle can never lower the map)
+        d = np.maximum(d / GRID_DETOUR - graph.base_rate * math.sqrt(2) * res, 0.0)
+        d *= graph.turn_factor
         H, W = terrain.shape
         fine = np.repeat(np.repeat(d, c, axis=0), c, axis=1)[:H, :W]
-        fine = np.where(graph.fine_wall, np.inf, fine)
+        if graph.soft is not None and graph.soft.any():
+            # a soft-wall cell reads the cheapest finite value around it, never inf
+            from scipy import ndimage
+
+            fin = np.where(np.isfinite(fine), fine, np.inf)
+            around = ndimage.grey_erosion(fin, size=(2 * c + 1, 2 * c + 1), mode="nearest")
+            fine = np.where(graph.soft & ~np.isfinite(fine), around, fine)
+            hard = graph.fine_wall & ~graph.soft
+        else:
+            hard = graph.fine_wall
+        fine = np.where(hard, np.inf, fine)
         self.cost_to_go = np.ascontiguousarray(fine)  # inf on walls (and unreachable cells)
         self.limited = bool(np.isfinite(limit))
 

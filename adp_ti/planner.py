@@ -115,6 +115,9 @@ class Planner:
         evaluator: ``"taichi"`` (default) or ``"numpy"`` (the float64 reference; slow).
         arch, threads: Taichi arch (``cpu`` default, ``gpu``) and CPU threads.
         return_partial: on a time-out, return the path to the node nearest the goal.
+        terrain_walls: let the heuristic's cost map route around cells where the vehicle
+            model rejects every sampled heading (ridges, steep flanks, deep ditches), not
+            only around obstacles; computed once per planner (~0.5 s on the paper map).
         **options: :class:`~adp_ti.search.SearchOptions` fields (heading_bins, epsilon,
             nodes_per_launch, shot_distance_m, goal_tolerance_m, max_expansions,
             max_time_s, cancel, ...).
@@ -124,7 +127,7 @@ class Planner:
                  *, energy: float = 100.0, health: float = 100.0,
                  primitives: PrimitiveTable | None = None, cost_params: CostParams | None = None,
                  evaluator: str = "taichi", arch: str | None = None, threads: int | None = None,
-                 return_partial: bool = True, **options):
+                 return_partial: bool = True, terrain_walls: bool = True, **options):
         if not isinstance(terrain, Terrain):
             raise E.ConfigError(f"terrain must be an adp_ti.Terrain, got {type(terrain).__name__}")
         known = {f.name for f in fields(SearchOptions)}
@@ -159,6 +162,8 @@ class Planner:
         if hasattr(self.evaluator, "warm_up"):
             self.evaluator.warm_up()
         self.search = HybridAStar(self.evaluator, self.options)
+        self.terrain_walls = terrain_walls
+        self._soft_walls = None
         self._graphs: dict = {}
         self._cost_maps: dict = {}
         self._rs = None
@@ -183,8 +188,40 @@ class Planner:
             if len(self._graphs) > 8:
                 self._graphs.clear()
                 self._cost_maps.clear()
-            g = self._graphs[key] = HolonomicGraph(self.terrain, self.vehicle, self.cost_params, w)
+            g = self._graphs[key] = HolonomicGraph(self.terrain, self.vehicle, self.cost_params, w,
+                                                   soft_walls=self.soft_walls())
         return key, g
+
+    SOFT_WALL_HEADINGS = 24
+
+    def soft_walls(self):
+        """(H, W) bool: cells where a vehicle whose **centre** is at the cell centre is
+        invalid for every one of 24 headings (the vehicle model's verdict, from the path
+        evaluator), or None when disabled."""
+        if not self.terrain_walls:
+            return None
+        if self._soft_walls is None:
+            t = self.terrain
+            xs, ys = t.cell_centres()
+            X, Y = np.meshgrid(xs, ys)
+            n = self.SOFT_WALL_HEADINGS
+            invalid = np.ones(t.shape, dtype=bool)
+            flat_x, flat_y = X.ravel(), Y.ravel()
+            chunk = max(1, 400_000 // n)
+            inv = invalid.ravel()
+            for a in range(0, flat_x.size, chunk):
+                sl = slice(a, a + chunk)
+                m = flat_x[sl].size
+                poses = np.empty((m * n, 3))
+                yaw = np.tile(np.arange(n) * (2 * math.pi / n) - math.pi, m)
+                half = 0.5 * self.vehicle.wheelbase_m
+                poses[:, 0] = np.repeat(flat_x[sl], n) - half * np.cos(yaw)
+                poses[:, 1] = np.repeat(flat_y[sl], n) - half * np.sin(yaw)
+                poses[:, 2] = yaw
+                ok = self.evaluator.evaluate_path(poses).valid.reshape(m, n)
+                inv[sl] = ~ok.any(axis=1)
+            self._soft_walls = invalid
+        return self._soft_walls
 
     def _heuristic(self, start, goal, w):
         wkey, graph = self._graph(w)
@@ -197,7 +234,10 @@ class Planner:
         if cmap is None:
             if len(self._cost_maps) > 32:
                 self._cost_maps.clear()
-            cmap = self._cost_maps[ckey] = graph.cost_map(goal[:2], self.options.goal_tolerance_m, limit)
+            half = 0.5 * self.vehicle.wheelbase_m
+            centre = (goal[0] + half * math.cos(goal[2]), goal[1] + half * math.sin(goal[2]))
+            cmap = self._cost_maps[ckey] = graph.cost_map(
+                centre, self.options.goal_tolerance_m + half * self.options.goal_tolerance_rad, limit)
         if self._rs is None:
             self._rs = reeds_shepp_table(self.vehicle.min_turning_radius_m,
                                          min(0.5, self.terrain.resolution_m))
@@ -210,14 +250,17 @@ class Planner:
         res = self.terrain.resolution_m
         H, W = self.terrain.shape
 
+        half = 0.5 * self.vehicle.wheelbase_m
+
         def h(xl, yl, yaw):
-            # xl, yl map-local
+            # xl, yl map-local rear-axle positions
             dxw, dyw = xl + ox - gxw, yl + oy - gyw
             rx, ry = c * dxw + s * dyw, -s * dxw + c * dyw
             ryaw = (yaw - gyaw + math.pi) % (2 * math.pi) - math.pi
             h_rs = wl * np.maximum(rs.lookup(rx, ry, ryaw) - slack, 0.0)
-            i = np.clip((yl / res).astype(np.int64), 0, H - 1)
-            j = np.clip((xl / res).astype(np.int64), 0, W - 1)
+            # the cost map is over vehicle-centre positions
+            i = np.minimum(np.maximum(((yl + half * np.sin(yaw)) / res).astype(np.int64), 0), H - 1)
+            j = np.minimum(np.maximum(((xl + half * np.cos(yaw)) / res).astype(np.int64), 0), W - 1)
             return np.maximum(h_rs, hol[i, j])
 
         return h
@@ -296,6 +339,15 @@ class Planner:
         th = time.perf_counter()
         h = self._heuristic(start, goal, w)
         stats.time_heuristic_s = time.perf_counter() - th
+        _, graph = self._graph(w)
+        half = 0.5 * self.vehicle.wheelbase_m
+        rs_ = graph.region_of(start[0] + half * math.cos(start[2]), start[1] + half * math.sin(start[2]))
+        rg_ = graph.region_of(goal[0] + half * math.cos(goal[2]), goal[1] + half * math.sin(goal[2]))
+        if rs_ != rg_ and rs_ > 0 and rg_ > 0:
+            return self._fail(Status.NO_VALID_PATH,
+                              "no valid path: obstacles separate the start from the goal (the "
+                              "vehicle, 2 x (W/2 + safety margin) wide, cannot pass between them)",
+                              stats, w, explanation=explanation)
         start_l = self.evaluator.to_local(start[None, :])[0]
         goal_l = self.evaluator.to_local(goal[None, :])[0]
         deadline = t_start + opt.max_time_s
@@ -420,8 +472,9 @@ class _ShotMaker:
                     i1 = i0 + poses.shape[0]
                     if ok[i0:i1].all():
                         length = max(float(pe.ds_m[i0 + 1:i1].sum()), 1e-9)
-                        if step_cost[i0 + 1:i1].sum() / length / self.w[I_L] <= opt.shot_max_unit_cost:
-                            return poses, g, s
+                        cost = float(step_cost[i0 + 1:i1].sum())
+                        if cost / length / self.w[I_L] <= opt.shot_max_unit_cost:
+                            return poses, g, s, cost
                     i0 = i1
             return None
         finally:

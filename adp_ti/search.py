@@ -43,7 +43,8 @@ class SearchOptions:
         nodes_per_launch: K, open nodes expanded per kernel launch (1 = exact A*).
         shot_distance_m: try the analytic Reeds-Shepp shot from nodes closer than this.
         shot_interval: try it on every n-th launch that pops a node in range, from the
-            best such node (1 = every launch).
+            best such node (1 = every launch); the wait doubles after each failed shot, up
+            to 16 x shot_interval.
         shot_max_length_factor: reject shots longer than this times the straight distance
             plus a half turn at the minimum radius.
         shot_max_unit_cost: reject shots whose mean weighted cost per metre / w_l exceeds it.
@@ -59,7 +60,7 @@ class SearchOptions:
     shot_distance_m: float = 20.0
     shot_interval: int = 1
     shot_max_length_factor: float = 2.0
-    shot_max_unit_cost: float = 3.0
+    shot_max_unit_cost: float = 10.0
     goal_tolerance_m: float = 0.5
     goal_tolerance_rad: float = math.radians(5.0)
     max_expansions: int = 200_000
@@ -201,7 +202,8 @@ class HybridAStar:
         """Search from ``start_local`` (x, y, yaw map-local) to ``goal_local``.
 
         ``heuristic(xl, yl, yaw) -> (n,)`` cost-to-go lower bounds (map-local poses).
-        ``shot_fn(node_id) -> result or None`` tries the analytic expansion.
+        ``shot_fn(node_id) -> (poses, gear, steer, cost) or None`` tries the analytic
+        expansion; a shot's end enters the open set with f = g + cost.
         Returns ("goal", node_id) | ("shot", (node_id, shot)) | ("exhausted", best_id) |
         ("timeout", best_id) | ("cancelled", best_id)."""
         opt, ev, bins, nodes = self.opt, self.ev, self.bins, self.nodes
@@ -232,6 +234,9 @@ class HybridAStar:
         best_id, best_h = sid, h0
         shot_d2 = opt.shot_distance_m ** 2
         near_launches = 0
+        wait = opt.shot_interval
+        next_shot = 1
+        best_shot = None  # (node id, (poses, gear, steer), total cost)
         P = ev.n_primitives
         K = opt.nodes_per_launch
         parents = np.zeros((K, lay.PARENT_IN), dtype=np.float32)
@@ -248,13 +253,22 @@ class HybridAStar:
                 batch = []
                 while heap and len(batch) < K:
                     _, _, nid = heapq.heappop(heap)
+                    if nid < 0:  # the goal reached by the best analytic shot so far
+                        if not batch:
+                            return "shot", (best_shot[0], best_shot[1])
+                        heapq.heappush(heap, (best_shot[2], -1, -1))  # after this batch
+                        break
                     b = int(nodes.data[nid, C_BIN])
                     if bins.closed[b] == gen or bins.best_node[b] != nid:
                         continue
                     bins.closed[b] = gen
                     batch.append(nid)
                 if not batch:
-                    break
+                    if best_shot is not None and not heap:
+                        return "shot", (best_shot[0], best_shot[1])
+                    if not heap:
+                        break
+                    continue
                 stats.expansions += len(batch)
                 D = nodes.data
                 shot_tried = False
@@ -266,13 +280,25 @@ class HybridAStar:
                         return "goal", nid
                     # 4) analytic shot near the goal: at most one per launch, from the best
                     #    node in range, on every shot_interval-th such launch
+                    #    A shot that reaches the goal enters the open set as a goal entry
+                    #    with f = g + shot cost, so the search ends on it only when no open
+                    #    node promises less.
+                    #    Failed shots back off: the wait (in launches with a node in range)
+                    #    doubles after each failure, up to 16 x shot_interval.
                     if d2 <= shot_d2 and not shot_tried:
                         shot_tried = True
                         near_launches += 1
-                        if (near_launches - 1) % opt.shot_interval == 0:
+                        if near_launches >= next_shot and (
+                                best_shot is None or D[nid, C_G] < best_shot[2]):
                             shot = shot_fn(nid)
-                            if shot is not None:
-                                return "shot", (nid, shot)
+                            if shot is None:
+                                wait = min(2 * wait, 16 * opt.shot_interval)
+                            else:
+                                total = D[nid, C_G] + shot[3]
+                                if best_shot is None or total < best_shot[2]:
+                                    best_shot = (nid, shot[:3], total)
+                                    heapq.heappush(heap, (total, -1, -1))
+                            next_shot = near_launches + wait
                 # 5) one launch for all primitives of the batch
                 nb = len(batch)
                 ids = np.asarray(batch)
@@ -338,6 +364,8 @@ class HybridAStar:
                 for fi, ni in zip(f.tolist(), new_ids.tolist()):
                     heapq.heappush(heap, (fi, counter, ni))
                     counter += 1
+            if best_shot is not None:
+                return "shot", (best_shot[0], best_shot[1])
             return "exhausted", best_id
         finally:
             stats.time_kernel_s += t_kernel
