@@ -108,7 +108,26 @@ def curvature(poses: np.ndarray) -> np.ndarray:
     return np.where(ds > 1e-9, dyaw / np.maximum(ds, 1e-9), 0.0)
 
 
-def path_metrics(path: Path, scoring_weights=None) -> dict:
+def hazard_distances(path: Path, terrain, wheelbase_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(M,) distance from the vehicle centre to the nearest hazard point, and (M,) the
+    smallest margin outside a lethal radius (distance - lethal radius), sectors respected;
+    inf when the terrain has no hazard covering the point."""
+    from .terrain import hazard_in_sector
+
+    P = path.poses
+    cx = P[:, 0] + 0.5 * wheelbase_m * np.cos(P[:, 2])
+    cy = P[:, 1] + 0.5 * wheelbase_m * np.sin(P[:, 2])
+    dist = np.full(P.shape[0], np.inf)
+    margin = np.full(P.shape[0], np.inf)
+    for h in terrain.hazards:
+        d = np.hypot(cx - h.x_m, cy - h.y_m)
+        inside = hazard_in_sector(h, cx, cy)
+        dist = np.where(inside, np.minimum(dist, d), dist)
+        margin = np.where(inside, np.minimum(margin, d - h.lethal_radius_m), margin)
+    return dist, margin
+
+
+def path_metrics(path: Path, scoring_weights=None, terrain=None, wheelbase_m: float | None = None) -> dict:
     """The metric suite of the experiments (MODEL.md section 7), for any planner's path.
 
     smoothness: variance of the curvature change between adjacent steps (1/m^2);
@@ -127,7 +146,7 @@ def path_metrics(path: Path, scoring_weights=None) -> dict:
     ok = (np.asarray(uc) < PASS_UNIT_COST) & path.valid
     heading_change = float(np.abs((np.diff(path.poses[:, 2]) + np.pi) % (2 * np.pi) - np.pi).sum()) if len(path) > 1 else 0.0
     finite = np.isfinite(path.obstacle_dist_m) & (path.obstacle_dist_m < 1e5)
-    return {
+    out = {
         "length_m": path.length_m,
         "points": len(path),
         "smoothness": float(np.var(dk)) if dk.size else 0.0,
@@ -142,3 +161,9 @@ def path_metrics(path: Path, scoring_weights=None) -> dict:
         "mean_unit_cost": float(np.nanmean(uc)) if len(path) else 0.0,
         "bump": float(path.cost_terms[:, 7].sum()),
     }
+    if terrain is not None and terrain.hazards and len(path):
+        d, m = hazard_distances(path, terrain, wheelbase_m if wheelbase_m is not None else 0.0)
+        out["min_hazard_dist_m"] = float(d.min())
+        out["mean_hazard_dist_m"] = float(d[np.isfinite(d)].mean()) if np.isfinite(d).any() else math.inf
+        out["min_lethal_margin_m"] = float(m.min())
+    return out

@@ -281,9 +281,12 @@ class Planner:
             res.raise_for_status()
         return res
 
+    def _metrics(self, path):
+        return path_metrics(path, terrain=self.terrain, wheelbase_m=self.vehicle.wheelbase_m)
+
     def _fail(self, status, msg, stats, w, path=None, explanation=""):
         return PlanResult(status, path, stats.as_dict(), w, msg, explanation,
-                          path_metrics(path) if path is not None and len(path) else {})
+                          self._metrics(path) if path is not None and len(path) else {})
 
     def _check_endpoints(self, start, goal):
         """(status, message, PathEvaluation of [start, goal]) - status None when both are valid."""
@@ -334,7 +337,7 @@ class Planner:
                 and abs((start[2] - goal[2] + math.pi) % (2 * math.pi) - math.pi) <= opt.goal_tolerance_rad):
             path = Path.from_evaluation(self.evaluator.evaluate_path(start[None, :]))
             stats.time_search_s = time.perf_counter() - t_start
-            return PlanResult(Status.SUCCESS, path, stats.as_dict(), w, "", explanation, path_metrics(path))
+            return PlanResult(Status.SUCCESS, path, stats.as_dict(), w, "", explanation, self._metrics(path))
 
         th = time.perf_counter()
         h = self._heuristic(start, goal, w)
@@ -363,7 +366,7 @@ class Planner:
             if path_eval.all_valid:
                 path = Path.from_evaluation(path_eval)
                 return PlanResult(Status.SUCCESS, path, stats.as_dict(), w, "", explanation,
-                                  path_metrics(path))
+                                  self._metrics(path))
             stats.recheck_failures += 1
             bad = REASON_NAMES[int(path_eval.reason[~path_eval.valid][0])]
             return self._fail(Status.NO_VALID_PATH,

@@ -9,6 +9,8 @@ defaults.  Never fork a process after Taichi is initialised (use ``spawn``).
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import threading
 
@@ -53,9 +55,24 @@ def configure(arch: str | None = None, threads: int | None = None) -> None:
         _state["requested"] = (arch, threads if threads is not None else _default_threads())
 
 
+def _import_taichi():
+    """Import Taichi without its side effects: Taichi imports torch (and paddle) when
+    installed unless told not to (adp_ti keeps torch out of planning), and prints a
+    banner (shown with ADP_TI_DEBUG=1)."""
+    os.environ.setdefault("TI_ENABLE_TORCH", "0")
+    os.environ.setdefault("TI_ENABLE_PADDLE", "0")
+    os.environ.setdefault("TI_ENABLE_PYBUF", "0")  # no stdout wrapping (no kernel prints)
+    if os.environ.get("ADP_TI_DEBUG"):
+        import taichi as ti
+    else:
+        with contextlib.redirect_stdout(io.StringIO()):
+            import taichi as ti
+    return ti
+
+
 def ensure_initialised():
     """Initialise Taichi on first use; return the ``taichi`` module."""
-    import taichi as ti
+    ti = _import_taichi()
 
     with _lock:
         if _state["initialised"]:
@@ -71,7 +88,11 @@ def ensure_initialised():
         kwargs = dict(arch=arch, default_fp=ti.f32, log_level=ti.WARN, offline_cache=True)
         if arch_name == "cpu":
             kwargs["cpu_max_num_threads"] = threads
-        ti.init(**kwargs)
+        if os.environ.get("ADP_TI_DEBUG"):
+            ti.init(**kwargs)
+        else:
+            with contextlib.redirect_stdout(io.StringIO()):
+                ti.init(**kwargs)
         _state["initialised"] = True
         _state["arch"] = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
         _state["threads"] = threads
