@@ -283,21 +283,24 @@ class HybridAStar:
                     #    A shot that reaches the goal enters the open set as a goal entry
                     #    with f = g + shot cost, so the search ends on it only when no open
                     #    node promises less.
-                    #    Failed shots back off: the wait (in launches with a node in range)
-                    #    doubles after each failure, up to 16 x shot_interval.
+                    #    Shots back off: the wait (in launches with a node in range) doubles
+                    #    after each shot that fails or does not improve, up to 16 x
+                    #    shot_interval.
                     if d2 <= shot_d2 and not shot_tried:
                         shot_tried = True
                         near_launches += 1
                         if near_launches >= next_shot and (
                                 best_shot is None or D[nid, C_G] < best_shot[2]):
                             shot = shot_fn(nid)
-                            if shot is None:
-                                wait = min(2 * wait, 16 * opt.shot_interval)
-                            else:
+                            improved = False
+                            if shot is not None:
                                 total = D[nid, C_G] + shot[3]
                                 if best_shot is None or total < best_shot[2]:
                                     best_shot = (nid, shot[:3], total)
                                     heapq.heappush(heap, (total, -1, -1))
+                                    improved = True
+                            # back off after a shot that fails or does not improve
+                            wait = opt.shot_interval if improved else min(2 * wait, 16 * opt.shot_interval)
                             next_shot = near_launches + wait
                 # 5) one launch for all primitives of the batch
                 nb = len(batch)
