@@ -203,3 +203,18 @@ def bench_plan(
     from .bench.plan import run
 
     run(threads=tuple(threads), n_queries=queries, ks=tuple(k), echo=typer.echo)
+
+
+@bench_app.command("modes")
+@friendly
+def bench_modes(
+    density: str = typer.Option("high", help="Paper scene: low or high obstacle density."),
+    queries: int = typer.Option(8, help="Seeded queries whose straight line passes a hazard."),
+    seed: int = typer.Option(3, help="Query seed."),
+):
+    """The four task modes on the same queries (paper Fig. 24): heading change, gear
+    shifts, bump and hazard distances."""
+    from .bench.modes import measure
+    from .scenes import paper_scene
+
+    measure(paper_scene(density), n_queries=queries, seed=seed, echo=typer.echo)

@@ -63,14 +63,18 @@ class ReedsSheppTable:
         self.slack_m = 0.5 * math.sqrt(2) * cell_m + radius_m * math.pi / n_yaw
 
     def lookup(self, dx, dy, dyaw) -> np.ndarray:
-        dx, dy, dyaw = (np.asarray(a, dtype=np.float64) for a in (dx, dy, dyaw))
-        ix = np.rint(dx / self.cell_m).astype(np.int64) + self.n
-        iy = np.rint(dy / self.cell_m).astype(np.int64) + self.n
-        iyaw = np.rint((dyaw + math.pi) / (2 * math.pi / self.n_yaw)).astype(np.int64) % self.n_yaw
-        inside = (ix >= 0) & (ix <= 2 * self.n) & (iy >= 0) & (iy <= 2 * self.n)
+        """RS length lower bounds for goal-frame relative poses (arrays)."""
+        n, inv = self.n, 1.0 / self.cell_m
+        ix = np.rint(dx * inv).astype(np.int64) + n
+        iy = np.rint(dy * inv).astype(np.int64) + n
+        iyaw = np.rint((dyaw + math.pi) * (self.n_yaw / (2 * math.pi))).astype(np.int64) % self.n_yaw
         euclid = np.hypot(dx, dy)
+        span = 2 * n
+        inside = (ix >= 0) & (ix <= span) & (iy >= 0) & (iy <= span)
+        if inside.all():
+            return np.maximum(self.table[ix, iy, iyaw] - self.slack_m, euclid)
         out = euclid.copy()
-        if np.any(inside):
+        if inside.any():
             t = self.table[ix[inside], iy[inside], iyaw[inside]] - self.slack_m
             out[inside] = np.maximum(t, euclid[inside])
         return out

@@ -251,17 +251,21 @@ class Planner:
         H, W = self.terrain.shape
 
         half = 0.5 * self.vehicle.wheelbase_m
+        inv_res = 1.0 / res
+        hol_flat = hol.ravel()
 
         def h(xl, yl, yaw):
             # xl, yl map-local rear-axle positions
-            dxw, dyw = xl + ox - gxw, yl + oy - gyw
-            rx, ry = c * dxw + s * dyw, -s * dxw + c * dyw
-            ryaw = (yaw - gyaw + math.pi) % (2 * math.pi) - math.pi
+            cy_, sy_ = np.cos(yaw), np.sin(yaw)
+            dxw, dyw = xl + (ox - gxw), yl + (oy - gyw)
+            rx, ry = c * dxw + s * dyw, c * dyw - s * dxw
+            ryaw = yaw - gyaw
+            ryaw = ryaw - 2 * math.pi * np.floor((ryaw + math.pi) / (2 * math.pi))
             h_rs = wl * np.maximum(rs.lookup(rx, ry, ryaw) - slack, 0.0)
             # the cost map is over vehicle-centre positions
-            i = np.minimum(np.maximum(((yl + half * np.sin(yaw)) / res).astype(np.int64), 0), H - 1)
-            j = np.minimum(np.maximum(((xl + half * np.cos(yaw)) / res).astype(np.int64), 0), W - 1)
-            return np.maximum(h_rs, hol[i, j])
+            i = np.minimum(((yl + half * sy_) * inv_res).astype(np.int64), H - 1)
+            j = np.minimum(((xl + half * cy_) * inv_res).astype(np.int64), W - 1)
+            return np.maximum(h_rs, hol_flat[np.maximum(i, 0) * W + np.maximum(j, 0)])
 
         return h
 

@@ -55,7 +55,7 @@ class SearchOptions:
     """
 
     heading_bins: int = 72
-    epsilon: float = 2.0
+    epsilon: float = 3.0
     nodes_per_launch: int = 8
     shot_distance_m: float = 20.0
     shot_interval: int = 1
@@ -185,17 +185,19 @@ class HybridAStar:
         self.nx = int(math.ceil((x1 - x0) / self.res_xy))
         self.ny = int(math.ceil((y1 - y0) / self.res_xy))
         self.nyaw = options.heading_bins
+        self.inv_xy = 1.0 / self.res_xy
+        self.yaw_scale = self.nyaw / TWO_PI
         self.bins = BinTable(self.nx * self.ny * self.nyaw)
         self.nodes = NodeStore()
         self.prim_steer = evaluator.primitives.steer_rad.astype(np.float64)
         self.prim_gear = evaluator.primitives.gear.astype(np.float64)
 
     def bin_of(self, xl, yl, yaw):
-        """Bins of map-local poses (vectorised)."""
-        ix = np.clip((np.asarray(xl) / self.res_xy).astype(np.int64), 0, self.nx - 1)
-        iy = np.clip((np.asarray(yl) / self.res_xy).astype(np.int64), 0, self.ny - 1)
-        iyaw = ((np.asarray(yaw) + math.pi) / TWO_PI * self.nyaw).astype(np.int64) % self.nyaw
-        return (iy * self.nx + ix) * self.nyaw + iyaw
+        """Bins of map-local poses (vectorised; poses on the map)."""
+        ix = np.minimum((np.asarray(xl) * self.inv_xy).astype(np.int64), self.nx - 1)
+        iy = np.minimum((np.asarray(yl) * self.inv_xy).astype(np.int64), self.ny - 1)
+        iyaw = ((np.asarray(yaw) + math.pi) * self.yaw_scale).astype(np.int64) % self.nyaw
+        return (np.maximum(iy, 0) * self.nx + np.maximum(ix, 0)) * self.nyaw + iyaw
 
     def run(self, start_local, start_state, goal_local, heuristic, weights, shot_fn, stats: SearchStats,
             deadline: float):
@@ -322,9 +324,10 @@ class HybridAStar:
                 valid = reason == lay.R_OK
                 if not valid.any():
                     continue
-                flat = out.reshape(nb * P, lay.PRIM_OUT)[valid].astype(np.float64)
-                par = np.repeat(ids, P)[valid]
-                prim = np.tile(np.arange(P), nb)[valid]
+                vi = np.flatnonzero(valid)
+                flat = out.reshape(nb * P, lay.PRIM_OUT)[vi].astype(np.float64)
+                par = ids[vi // P]
+                prim = vi % P
                 g = D[par, C_G] + flat[:, lay.PO_TERMS:lay.PO_TERMS + N_COSTS] @ w
                 cb = self.bin_of(flat[:, 0], flat[:, 1], flat[:, 2])
                 # 6) keep children that improve an open (not closed) bin

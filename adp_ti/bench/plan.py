@@ -36,6 +36,7 @@ def random_queries(terrain, n, seed=0, min_dist_m=30.0):
 
 
 def measure(n_queries=50, densities=("low", "high"), ks=(1, 8), seed=0, **options) -> dict:
+    from ..costs import DEFAULT_WEIGHTS
     from ..planner import Planner
     from ..scenes import paper_scene
     from .. import runtime
@@ -47,7 +48,7 @@ def measure(n_queries=50, densities=("low", "high"), ks=(1, 8), seed=0, **option
         for K in ks:
             planner = Planner(terrain, nodes_per_launch=K, **options)
             planner.plan(*queries[0])  # warm-up (compile, tables)
-            times, exps, search_s, ok = [], [], [], 0
+            times, exps, search_s, ok, costs, lengths = [], [], [], 0, [], []
             for s, g in queries:
                 t0 = time.perf_counter()
                 r = planner.plan(s, g)
@@ -55,18 +56,25 @@ def measure(n_queries=50, densities=("low", "high"), ks=(1, 8), seed=0, **option
                 exps.append(r.stats["expansions"])
                 search_s.append(r.stats["time_search_s"])
                 ok += r.ok
+                if r.ok:
+                    costs.append(r.path.cost(DEFAULT_WEIGHTS))
+                    lengths.append(r.path.length_m)
             times = np.array(times)
             rows.append({
                 "density": density, "K": K, "n": len(queries), "success": ok,
                 "median_ms": float(np.median(times) * 1e3), "p95_ms": float(np.percentile(times, 95) * 1e3),
                 "mean_expansions": float(np.mean(exps)),
                 "expansions_per_s": float(np.sum(exps) / max(np.sum(search_s), 1e-9)),
+                "mean_cost": float(np.mean(costs)) if costs else float("nan"),
+                "mean_length_m": float(np.mean(lengths)) if lengths else float("nan"),
             })
     info = runtime.info()
     return {"threads": info["cpu_threads"], "arch": info["arch"], "rows": rows}
 
 
 def run(threads=(1, 2), n_queries=50, ks=(1, 8), echo=print, **options):
+    """Run :func:`measure` in a fresh process per thread count and print the table
+    (cost: the path's cost under the default weights; length in metres)."""
     results = []
     for th in threads:
         env = dict(os.environ, ADP_TI_THREADS=str(th))
@@ -80,10 +88,10 @@ def run(threads=(1, 2), n_queries=50, ks=(1, 8), echo=print, **options):
     echo(f"planning on the paper scenes, {n_queries} seeded queries each (>= 30 m apart), warm; "
          f"arch {results[0]['arch']}")
     echo(f"{'threads':>7} {'scene':>6} {'K':>4} {'ok':>6} {'median ms':>10} {'p95 ms':>8} "
-         f"{'expansions':>11} {'exp/s':>9}")
+         f"{'expansions':>11} {'exp/s':>9} {'cost':>7} {'length':>7}")
     for r in results:
         for row in r["rows"]:
             echo(f"{r['threads']:>7} {row['density']:>6} {row['K']:>4} {row['success']:>3}/{row['n']:<2} "
                  f"{row['median_ms']:>10.1f} {row['p95_ms']:>8.1f} {row['mean_expansions']:>11.0f} "
-                 f"{row['expansions_per_s']:>9.0f}")
+                 f"{row['expansions_per_s']:>9.0f} {row['mean_cost']:>7.1f} {row['mean_length_m']:>7.1f}")
     return results
