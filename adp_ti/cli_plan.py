@@ -218,3 +218,16 @@ def bench_modes(
     from .scenes import paper_scene
 
     measure(paper_scene(density), n_queries=queries, seed=seed, echo=typer.echo)
+
+
+@bench_app.command("primitives")
+@friendly
+def bench_primitives(
+    density: str = typer.Option("low", help="Paper scene: low or high obstacle density."),
+    queries: int = typer.Option(30, help="Seeded queries."),
+):
+    """Path smoothness with the default primitive table (straight included) vs the
+    paper's 12 primitives, on the same queries."""
+    from .bench.plan import compare_presets
+
+    compare_presets(queries, density, echo=typer.echo)

@@ -11,8 +11,8 @@ Presets:
 * ``paper``: delta in {+-10, +-20, +-30} degrees x {fwd, rev} = 12 primitives (the
   paper's count; it cannot drive straight).
 * ``default``: the paper's angles plus 0 degrees = 14 primitives.  [choice] Straight
-  driving is included because without it a straight corridor becomes a zig-zag of
-  +-10 degree arcs (measured in docs/design.md).
+  driving is included because without it paths weave: twice the heading change per
+  metre on the paper scene (``adp-ti bench primitives``, docs/benchmarks.md).
 """
 
 from __future__ import annotations

@@ -95,3 +95,37 @@ def run(threads=(1, 2), n_queries=50, ks=(1, 8), echo=print, **options):
                  f"{row['median_ms']:>10.1f} {row['p95_ms']:>8.1f} {row['mean_expansions']:>11.0f} "
                  f"{row['expansions_per_s']:>9.0f} {row['mean_cost']:>7.1f} {row['mean_length_m']:>7.1f}")
     return results
+
+
+def compare_presets(n_queries=30, density="low", seed=0, echo=print) -> dict:
+    """Smoothness and heading change of the paths found with the ``default`` primitive
+    table (with straight driving) and the paper's 12 (without), same queries."""
+    from ..path import curvature
+    from ..planner import Planner
+    from ..primitives import PrimitiveTable
+    from ..scenes import paper_scene
+
+    terrain = paper_scene(density)
+    queries = random_queries(terrain, n_queries, seed)
+    out = {}
+    for name in ("default", "paper"):
+        pl = Planner(terrain, primitives=PrimitiveTable.preset(name))
+        sm, hc, ln, ok, t = [], [], [], 0, []
+        for s, g in queries:
+            t0 = time.perf_counter()
+            r = pl.plan(s, g)
+            t.append(time.perf_counter() - t0)
+            if r.ok:
+                ok += 1
+                sm.append(r.metrics["smoothness"])
+                hc.append(r.metrics["total_heading_change_rad"] / max(r.metrics["length_m"], 1e-9))
+                ln.append(r.metrics["length_m"])
+        out[name] = {"solved": ok, "smoothness": float(np.mean(sm)), "heading_change_per_m": float(np.mean(hc)),
+                     "length_m": float(np.mean(ln)), "median_ms": float(np.median(t) * 1e3),
+                     "P": len(pl.evaluator.primitives)}
+    echo(f"primitive tables on {terrain.name}, {n_queries} seeded queries")
+    echo(f"{'table':<8} {'P':>3} {'solved':>7} {'smoothness':>11} {'heading chg/m':>14} {'length m':>9} {'median ms':>10}")
+    for name, r in out.items():
+        echo(f"{name:<8} {r['P']:>3} {r['solved']:>4}/{n_queries:<2} {r['smoothness']:>11.5f} "
+             f"{r['heading_change_per_m']:>14.4f} {r['length_m']:>9.1f} {r['median_ms']:>10.1f}")
+    return out
