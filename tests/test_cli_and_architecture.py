@@ -137,3 +137,12 @@ def test_import_boundaries():
     assert not bad, bad
     # the search driver never touches Taichi
     assert "taichi" not in set(_imports(REPO / "adp_ti" / "search.py"))
+
+
+def test_benchmark_worker_runs_in_a_fresh_process_with_its_threads():
+    from adp_ti.bench import BenchmarkError, run_with_threads
+
+    got = run_with_threads(1, ("import os", "{'threads': os.environ['ADP_TI_THREADS']}"))
+    assert got == {"threads": "1"}
+    with pytest.raises(BenchmarkError, match="ZeroDivisionError"):
+        run_with_threads(1, ("x = 1 / 0", "{}"))

@@ -7,13 +7,11 @@ figures for 1 and 2 threads are measured side by side in one command.
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
 import time
 
 import numpy as np
+
+from . import run_with_threads
 
 
 def _parents(terrain, B, seed=0):
@@ -57,18 +55,9 @@ def measure(batches=(1, 64, 4096), density="high", min_time_s=1.0) -> dict:
 
 
 def run(threads=(1, 2), batches=(1, 64, 4096), density="high", min_time_s=1.0, echo=print) -> list:
-    results = []
-    for th in threads:
-        env = dict(os.environ, ADP_TI_THREADS=str(th), ADP_TI_ARCH=os.environ.get("ADP_TI_ARCH", "cpu"))
-        code = (
-            "import json,sys; from adp_ti.bench.kernels import measure; "
-            f"print('RESULT'+json.dumps(measure({tuple(batches)!r}, {density!r}, {min_time_s!r})))"
-        )
-        proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
-        line = [l for l in proc.stdout.splitlines() if l.startswith("RESULT")]
-        if proc.returncode != 0 or not line:
-            raise RuntimeError(f"benchmark worker failed (threads={th}):\n{proc.stderr[-2000:]}")
-        results.append(json.loads(line[0][6:]))
+    results = [run_with_threads(th, ("from adp_ti.bench.kernels import measure",
+                                     f"measure({tuple(batches)!r}, {density!r}, {min_time_s!r})"))
+               for th in threads]
     echo(f"primitive evaluation on the paper scene ({density} density), P = {results[0]['P']} "
          f"primitives x 8 sub-steps, arch {results[0]['arch']}")
     echo(f"{'threads':>7} {'B':>6} {'us/call':>10} {'evals/s':>12} {'valid':>6}")

@@ -7,14 +7,12 @@ warm-up query; planning time includes the heuristic (warm = kernels compiled).
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import subprocess
-import sys
 import time
 
 import numpy as np
+
+from . import run_with_threads
 
 
 def random_queries(terrain, n, seed=0, min_dist_m=30.0):
@@ -75,16 +73,9 @@ def measure(n_queries=50, densities=("low", "high"), ks=(1, 8), seed=0, **option
 def run(threads=(1, 2), n_queries=50, ks=(1, 8), echo=print, **options):
     """Run :func:`measure` in a fresh process per thread count and print the table
     (cost: the path's cost under the default weights; length in metres)."""
-    results = []
-    for th in threads:
-        env = dict(os.environ, ADP_TI_THREADS=str(th))
-        code = ("import json; from adp_ti.bench.plan import measure; "
-                f"print('RESULT' + json.dumps(measure({n_queries!r}, ks={tuple(ks)!r}, **{options!r})))")
-        proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
-        line = [l for l in proc.stdout.splitlines() if l.startswith("RESULT")]
-        if proc.returncode != 0 or not line:
-            raise RuntimeError(f"benchmark worker failed (threads={th}):\n{proc.stderr[-3000:]}")
-        results.append(json.loads(line[0][6:]))
+    results = [run_with_threads(th, ("from adp_ti.bench.plan import measure",
+                                     f"measure({n_queries!r}, ks={tuple(ks)!r}, **{options!r})"))
+               for th in threads]
     echo(f"planning on the paper scenes, {n_queries} seeded queries each (>= 30 m apart), warm; "
          f"arch {results[0]['arch']}")
     echo(f"{'threads':>7} {'scene':>6} {'K':>4} {'ok':>6} {'median ms':>10} {'p95 ms':>8} "
