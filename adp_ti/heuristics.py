@@ -253,6 +253,8 @@ class HolonomicCostMap:
         lim = limit * GRID_DETOUR if np.isfinite(limit) else np.inf
         d = dijkstra(graph.graph, directed=True, indices=seeds, min_only=True, limit=lim)
         d = d.reshape(Hc, Wc)
+        self.reached_mask = np.isfinite(d)  # coarse cells the Dijkstra settled
+        self.coarse_res, self.coarse_shape = res, (Hc, Wc)
         if np.isfinite(limit):
             d[~np.isfinite(d)] = lim
         # a pose anywhere in a coarse cell: up to one cell diagonal at the open-ground
@@ -274,6 +276,15 @@ class HolonomicCostMap:
         fine = np.where(hard, np.inf, fine)
         self.cost_to_go = np.ascontiguousarray(fine)  # inf on walls (and unreachable cells)
         self.limited = bool(np.isfinite(limit))
+
+    def reached(self, x, y) -> bool:
+        """Whether the Dijkstra settled the coarse cell of world point (x, y) within its
+        limit (False: the cell reads the limit, or is unreachable)."""
+        ox, oy = self.terrain.origin_m
+        Hc, Wc = self.coarse_shape
+        i = int(np.clip((y - oy) // self.coarse_res, 0, Hc - 1))
+        j = int(np.clip((x - ox) // self.coarse_res, 0, Wc - 1))
+        return bool(self.reached_mask[i, j])
 
     def lookup(self, x, y) -> np.ndarray:
         i, j = self.terrain.world_to_cell(x, y)

@@ -181,15 +181,15 @@ class Planner:
                           start=start, goal=goal)
         return validate_weights(cw.vector), cw.explain()
 
-    def _graph(self, w):
-        key = tuple(np.round(w, 12))
+    def _graph(self, w, soft: bool = True):
+        key = (tuple(np.round(w, 12)), soft)
         g = self._graphs.get(key)
         if g is None:
             if len(self._graphs) > 8:
                 self._graphs.clear()
                 self._cost_maps.clear()
             g = self._graphs[key] = HolonomicGraph(self.terrain, self.vehicle, self.cost_params, w,
-                                                   soft_walls=self.soft_walls())
+                                                   soft_walls=self.soft_walls() if soft else None)
         return key, g
 
     SOFT_WALL_HEADINGS = 24
@@ -223,21 +223,37 @@ class Planner:
             self._soft_walls = invalid
         return self._soft_walls
 
-    def _heuristic(self, start, goal, w):
-        wkey, graph = self._graph(w)
-        # Dijkstra stops at a generous bound above the start's straight-line cost; cells
-        # beyond read the bound (still a lower bound of their cost-to-go).
+    def _cost_map(self, start, goal, w):
+        """The cost map towards ``goal`` (cached).  Soft walls are heuristic: when they
+        cut the start off from the goal, the map is rebuilt from the hard walls only, so
+        that a misjudged ridge never leaves the search without guidance."""
+        half = 0.5 * self.vehicle.wheelbase_m
+        centre = (goal[0] + half * math.cos(goal[2]), goal[1] + half * math.sin(goal[2]))
+        radius = self.options.goal_tolerance_m + half * self.options.goal_tolerance_rad
+        s_centre = (start[0] + half * math.cos(start[2]), start[1] + half * math.sin(start[2]))
         euclid = math.hypot(start[0] - goal[0], start[1] - goal[1])
-        limit = graph.min_rate * (1.5 * euclid + 30.0)
-        ckey = (wkey, tuple(np.round(goal, 9)), round(limit, 6))
+        for soft in ((True, False) if self.terrain_walls else (False,)):
+            wkey, graph = self._graph(w, soft)
+            # Dijkstra stops at a generous bound above the start's straight-line cost;
+            # cells beyond read the bound (still a lower bound of their cost-to-go).
+            limit = graph.min_rate * (1.5 * euclid + 30.0)
+            ckey = (wkey, tuple(np.round(goal, 9)), round(limit, 6))
+            cmap = self._cost_maps.get(ckey)
+            if cmap is None:
+                if len(self._cost_maps) > 32:
+                    self._cost_maps.clear()
+                cmap = self._cost_maps[ckey] = graph.cost_map(centre, radius, limit)
+            if cmap.reached(*s_centre):
+                return cmap
+        # the start lies beyond the limit even without soft walls: search without a limit
+        ckey = (wkey, tuple(np.round(goal, 9)), None)
         cmap = self._cost_maps.get(ckey)
         if cmap is None:
-            if len(self._cost_maps) > 32:
-                self._cost_maps.clear()
-            half = 0.5 * self.vehicle.wheelbase_m
-            centre = (goal[0] + half * math.cos(goal[2]), goal[1] + half * math.sin(goal[2]))
-            cmap = self._cost_maps[ckey] = graph.cost_map(
-                centre, self.options.goal_tolerance_m + half * self.options.goal_tolerance_rad, limit)
+            cmap = self._cost_maps[ckey] = graph.cost_map(centre, radius)
+        return cmap
+
+    def _heuristic(self, start, goal, w):
+        cmap = self._cost_map(start, goal, w)
         if self._rs is None:
             self._rs = reeds_shepp_table(self.vehicle.min_turning_radius_m,
                                          min(0.5, self.terrain.resolution_m))

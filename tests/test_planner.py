@@ -334,3 +334,19 @@ def test_exact_astar_with_k_one_launches_once_per_expansion():
     assert r.ok
     # one launch per expanded node; the node that ends the search is not expanded further
     assert r.stats["expansions"] - 1 <= r.stats["kernel_launches"] <= r.stats["expansions"]
+
+
+def test_soft_walls_that_seal_the_goal_fall_back_to_hard_walls():
+    """Soft walls are the vehicle model's guess; if they cut the start off from the goal
+    the cost map is rebuilt without them instead of leaving the search unguided."""
+    X, Y = grid(30.0, 30.0)
+    t = Terrain(elevation=np.zeros(X.shape), resolution_m=RES)
+    pl = Planner(t)
+    pl._soft_walls = np.abs(np.hypot(X - 22, Y - 22) - 5.0) < 1.0  # a ring around the goal
+    s, g = np.array([5.0, 5.0, 0.0]), np.array([22.0, 22.0, 0.0])
+    w = pl.weights_for(s, g)[0]
+    cmap = pl._cost_map(s, g, w)
+    assert cmap.reached(5.9, 5.0)
+    _, sealed = pl._graph(w, True)
+    assert not sealed.cost_map((22.9, 22.0), 0.5).reached(5.9, 5.0)
+    assert pl.plan(s, g).ok
