@@ -116,8 +116,8 @@ def demo(
     typer.echo(f"scene {terrain.name}: {terrain.width} x {terrain.height} cells at "
                f"{terrain.resolution_m} m, {len(terrain.hazards)} hazards")
     t0 = time.perf_counter()
-    planner = Planner(terrain, mode=mode)
-    typer.echo(f"kernels ready in {time.perf_counter() - t0:.2f} s")
+    planner = Planner(terrain, mode=mode).prepare()
+    typer.echo(f"set-up (kernels, heuristic tables) {time.perf_counter() - t0:.2f} s")
     start, goal = (6.0, 6.0, math.radians(45.0)), (92.0, 142.0, math.radians(90.0))
     t0 = time.perf_counter()
     result = planner.plan(start, goal)

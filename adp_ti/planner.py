@@ -194,6 +194,19 @@ class Planner:
 
     SOFT_WALL_HEADINGS = 24
 
+    def prepare(self) -> "Planner":
+        """Do the once-per-planner work now rather than in the first query: the soft
+        walls, the Reeds-Shepp table (once per process) and, for fixed weights, the cost
+        map's graph."""
+        self.soft_walls()
+        if self._rs is None:
+            self._rs = reeds_shepp_table(self.vehicle.min_turning_radius_m,
+                                         min(0.5, self.terrain.resolution_m))
+        if self.mode is None or self.explicit_weights is not None:
+            w = self.weights_for(None, None)[0]
+            self._graph(w, True)
+        return self
+
     def soft_walls(self):
         """(H, W) bool: cells where a vehicle whose **centre** is at the cell centre is
         invalid for every one of 24 headings (the vehicle model's verdict, from the path
