@@ -24,7 +24,7 @@ from .heuristics import HolonomicGraph, reeds_shepp_table
 from .kernels.layout import REASON_NAMES, R_OK
 from .path import Path, path_metrics
 from .primitives import PrimitiveTable
-from .search import HybridAStar, SearchOptions, SearchStats
+from .search import C_GEAR, C_PRIM, C_STEER, HybridAStar, SearchOptions, SearchStats
 from .terrain import Terrain
 from .vehicle import Vehicle
 
@@ -437,7 +437,7 @@ class Planner:
         L = self.vehicle.wheelbase_m
         for a, b in zip(ids[:-1], ids[1:]):
             x, y, yaw = D[a, 0] + ox, D[a, 1] + oy, D[a, 2]
-            k = int(D[b, 9])
+            k = int(D[b, C_PRIM])
             d, delta = float(search.prim_gear[k]), float(search.prim_steer[k])
             for s in range(ev.n_sub):
                 x, y, yaw = step_pose(x, y, yaw, d, delta, ev.step_m, L)
@@ -477,7 +477,7 @@ class _ShotMaker:
             D = p.search.nodes.data
             ox, oy = p.terrain.origin_m
             start = np.array([D[nid, 0] + ox, D[nid, 1] + oy, D[nid, 2]])
-            gear0, steer0 = float(D[nid, 4]), float(D[nid, 5])
+            gear0, steer0 = float(D[nid, C_GEAR]), float(D[nid, C_STEER])
             st.shots_tried += 1
             straight = math.hypot(start[0] - self.goal[0], start[1] - self.goal[1])
             max_len = opt.shot_max_length_factor * straight + math.pi * self.R

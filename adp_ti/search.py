@@ -129,7 +129,9 @@ class SearchStats:
 class NodeStore:
     """Growable struct-of-arrays for search nodes (one row per node)."""
 
-    COLS = ("x", "y", "yaw", "g", "gear", "steer", "pitch", "roll", "parent", "prim", "bin")
+    # the first seven columns are the kernel's parent layout (x, y, yaw, gear, steer,
+    # pitch, roll), so a batch of parents is one gather
+    COLS = ("x", "y", "yaw", "gear", "steer", "pitch", "roll", "g", "parent", "prim", "bin")
 
     def __init__(self, capacity=4096):
         self.data = np.zeros((capacity, len(self.COLS)), dtype=np.float64)
@@ -150,7 +152,9 @@ class NodeStore:
         return ids
 
 
-C_X, C_Y, C_YAW, C_G, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_PARENT, C_PRIM, C_BIN = range(11)
+C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_G, C_PARENT, C_PRIM, C_BIN = range(11)
+assert (C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL) == (
+    lay.PI_X, lay.PI_Y, lay.PI_YAW, lay.PI_GEAR, lay.PI_STEER, lay.PI_PITCH, lay.PI_ROLL)
 
 
 class BinTable:
@@ -231,7 +235,7 @@ class HybridAStar:
         bins.open_gen[b0] = gen
         bins.best_g[b0] = 0.0
         bins.best_node[b0] = sid
-        heap = [(eps * h0, 0, sid)]
+        heap = [(eps * h0, 0, sid, b0)]
         counter = 1
         best_id, best_h = sid, h0
         shot_d2 = opt.shot_distance_m ** 2
@@ -253,15 +257,15 @@ class HybridAStar:
                     return "cancelled", best_id
                 # 1) pop the K best live nodes, 2) close their bins
                 batch = []
+                closed, best_node = bins.closed, bins.best_node
                 while heap and len(batch) < K:
-                    _, _, nid = heapq.heappop(heap)
+                    _, _, nid, b = heapq.heappop(heap)
                     if nid < 0:  # the goal reached by the best analytic shot so far
                         if not batch:
                             return "shot", (best_shot[0], best_shot[1])
-                        heapq.heappush(heap, (best_shot[2], -1, -1))  # after this batch
+                        heapq.heappush(heap, (best_shot[2], -1, -1, -1))  # after this batch
                         break
-                    b = int(nodes.data[nid, C_BIN])
-                    if bins.closed[b] == gen or bins.best_node[b] != nid:
+                    if closed[b] == gen or best_node[b] != nid:
                         continue
                     bins.closed[b] = gen
                     batch.append(nid)
@@ -274,11 +278,14 @@ class HybridAStar:
                 stats.expansions += len(batch)
                 D = nodes.data
                 shot_tried = False
-                for nid in batch:  # best f first
+                ids = np.asarray(batch)
+                bx = D[ids, 0:3].tolist()
+                for k, nid in enumerate(batch):  # best f first
                     # 3) goal test
-                    dx, dy = D[nid, C_X] - gx, D[nid, C_Y] - gy
+                    x_, y_, yaw_ = bx[k]
+                    dx, dy = x_ - gx, y_ - gy
                     d2 = dx * dx + dy * dy
-                    if d2 <= tol2 and abs((D[nid, C_YAW] - gyaw + math.pi) % TWO_PI - math.pi) <= opt.goal_tolerance_rad:
+                    if d2 <= tol2 and abs((yaw_ - gyaw + math.pi) % TWO_PI - math.pi) <= opt.goal_tolerance_rad:
                         return "goal", nid
                     # 4) analytic shot near the goal: at most one per launch, from the best
                     #    node in range, on every shot_interval-th such launch
@@ -299,21 +306,14 @@ class HybridAStar:
                                 total = D[nid, C_G] + shot[3]
                                 if best_shot is None or total < best_shot[2]:
                                     best_shot = (nid, shot[:3], total)
-                                    heapq.heappush(heap, (total, -1, -1))
+                                    heapq.heappush(heap, (total, -1, -1, -1))
                                     improved = True
                             # back off after a shot that fails or does not improve
                             wait = opt.shot_interval if improved else min(2 * wait, 16 * opt.shot_interval)
                             next_shot = near_launches + wait
                 # 5) one launch for all primitives of the batch
                 nb = len(batch)
-                ids = np.asarray(batch)
-                parents[:nb, 0] = D[ids, C_X]
-                parents[:nb, 1] = D[ids, C_Y]
-                parents[:nb, 2] = D[ids, C_YAW]
-                parents[:nb, lay.PI_GEAR] = D[ids, C_GEAR]
-                parents[:nb, lay.PI_STEER] = D[ids, C_STEER]
-                parents[:nb, lay.PI_PITCH] = D[ids, C_PITCH]
-                parents[:nb, lay.PI_ROLL] = D[ids, C_ROLL]
+                parents[:nb] = D[ids, 0:lay.PARENT_IN]
                 tk = time.perf_counter()
                 out = ev.evaluate_packed(parents[:nb])
                 t_kernel += time.perf_counter() - tk
@@ -350,11 +350,10 @@ class HybridAStar:
                         continue
                 rows = np.empty((flat.shape[0], len(NodeStore.COLS)))
                 rows[:, C_X:C_YAW + 1] = flat[:, 0:3]
-                rows[:, C_G] = g
                 rows[:, C_GEAR] = self.prim_gear[prim]
                 rows[:, C_STEER] = self.prim_steer[prim]
-                rows[:, C_PITCH] = flat[:, lay.PO_PITCH]
-                rows[:, C_ROLL] = flat[:, lay.PO_ROLL]
+                rows[:, C_PITCH:C_ROLL + 1] = flat[:, lay.PO_PITCH:lay.PO_ROLL + 1]
+                rows[:, C_G] = g
                 rows[:, C_PARENT] = par
                 rows[:, C_PRIM] = prim
                 rows[:, C_BIN] = cb
@@ -367,8 +366,9 @@ class HybridAStar:
                 hmin = int(np.argmin(h))
                 if h[hmin] < best_h:
                     best_h, best_id = float(h[hmin]), int(new_ids[hmin])
-                for fi, ni in zip(f.tolist(), new_ids.tolist()):
-                    heapq.heappush(heap, (fi, counter, ni))
+                push = heapq.heappush
+                for fi, ni, bi in zip(f.tolist(), new_ids.tolist(), cb.tolist()):
+                    push(heap, (fi, counter, ni, bi))
                     counter += 1
             if best_shot is not None:
                 return "shot", (best_shot[0], best_shot[1])
