@@ -40,10 +40,13 @@ class Evaluator(EvaluatorBase):
             terrain resolution).
         arch, threads: passed to :func:`adp_ti.runtime.configure` before the first
             kernel runs (``cpu`` default, ``gpu`` when asked).
+        fast_launch: after :meth:`warm_up`, launch the primitive kernels through
+            :class:`_FastLaunch` on the CPU (self-checked; False = always Taichi's call).
     """
 
     def __init__(self, terrain, vehicle=None, primitives=None, cost_params=None,
-                 clearance_spacing_m=None, arch: str | None = None, threads: int | None = None):
+                 clearance_spacing_m=None, arch: str | None = None, threads: int | None = None,
+                 fast_launch: bool = True):
         super().__init__(terrain, vehicle, primitives, cost_params, clearance_spacing_m)
         v = self.vehicle
         # Every bilinear corner under the underbody lies within this radius of the centre
@@ -110,18 +113,47 @@ class Evaluator(EvaluatorBase):
         self._terr = upload(terr)
         self._tab = upload(tab)
         self._fields = (self._terr, self._tab)
+        self._fast: dict = {}  # serial? -> _FastLaunch (see warm_up)
+        self.fast_launch = fast_launch
         self._parents_buf = np.zeros((0, lay.PARENT_IN), dtype=np.float32)
         self._out_buf = np.zeros((0, self.n_primitives, lay.PRIM_OUT), dtype=np.float32)
         self.launches = 0
 
     def warm_up(self) -> None:
         """Launch every kernel variant once (compilation, or the offline cache's load), so
-        that later calls run at full speed.  The planner calls this on construction."""
+        that later calls run at full speed, and enable the fast launch path where its
+        self-check passes.  The planner calls this on construction."""
         n_big = max(SERIAL_BELOW // self.n_primitives + 1, 1)
         for B in (1, n_big):
             self.evaluate_packed(np.zeros((B, lay.PARENT_IN), dtype=np.float32))
         for M in (1, SERIAL_PATH_BELOW):
             self.evaluate_path(np.zeros((M, 3)))
+        if self.fast_launch and runtime.info()["arch"] in ("x64", "arm64") and not self._fast:
+            self._enable_fast_launch()
+
+    def _enable_fast_launch(self) -> None:
+        t = self.terrain
+        x0, x1, y0, y1 = t.extent_m
+        rng = np.random.default_rng(0)
+        for serial, B in ((True, 2), (False, max(SERIAL_BELOW // self.n_primitives + 1, 1))):
+            kern = (self._kern.kernel_evaluate_primitives_serial if serial
+                    else self._kern.kernel_evaluate_primitives)
+            pin = np.zeros((B, lay.PARENT_IN), dtype=np.float32)
+            pin[:, 0] = rng.uniform(0, x1 - x0, B)
+            pin[:, 1] = rng.uniform(0, y1 - y0, B)
+            pin[:, 2] = rng.uniform(-3.1, 3.1, B)
+            pin[:, lay.PI_GEAR] = 1.0
+            ref = np.zeros((B, self.n_primitives, lay.PRIM_OUT), dtype=np.float32)
+            got = np.full_like(ref, -7.0)
+            try:
+                kern(*self._fields, pin, ref)
+                fast = _FastLaunch(kern, self._fields, pin, got)
+                fast(pin, got)
+            except Exception:  # internals differ: keep the normal call
+                return
+            if not np.array_equal(ref, got):
+                return
+            self._fast[serial] = fast
 
     # ---- buffers --------------------------------------------------------------------------
     def _buffers(self, B):
@@ -138,10 +170,14 @@ class Evaluator(EvaluatorBase):
         B = parents_local.shape[0]
         pin, out = self._buffers(B)
         pin[...] = parents_local
-        k = (self._kern.kernel_evaluate_primitives_serial
-             if B * self.n_primitives < SERIAL_BELOW
-             else self._kern.kernel_evaluate_primitives)
-        k(*self._fields, pin, out)
+        serial = B * self.n_primitives < SERIAL_BELOW
+        fast = self._fast.get(serial)
+        if fast is not None:
+            fast(pin, out)
+        else:
+            k = (self._kern.kernel_evaluate_primitives_serial if serial
+                 else self._kern.kernel_evaluate_primitives)
+            k(*self._fields, pin, out)
         self.launches += 1
         return out
 
@@ -190,6 +226,36 @@ class Evaluator(EvaluatorBase):
             obstacle_dist_m=o[:, lay.QO_DIST],
             terms=o[:, lay.QO_TERMS:lay.QO_TERMS + N_COSTS],
         )
+
+
+class _FastLaunch:
+    """Launch one compiled kernel whose first two arguments are fixed ``ti.ndarray``s and
+    whose last two are C-contiguous NumPy arrays, without Taichi's per-call Python
+    argument handling (about 100 us of its ~150 us launch cost on this machine).
+
+    It drives the same compiled kernel through the launch-context calls Taichi's own
+    ``Kernel.launch_kernel`` makes (Taichi 1.7, which the package pins).  It is used only
+    on the CPU backend and only after a self-check: on construction both paths run on
+    the same inputs and must write identical outputs, else the normal call is used."""
+
+    def __init__(self, kernel, fixed, sample_in, sample_out):
+        from taichi.lang import impl
+
+        primal = kernel._primal
+        key = primal.ensure_compiled(*fixed, sample_in, sample_out)
+        self.t_kernel = primal.compiled_kernels[key]
+        prog = impl.get_runtime().prog
+        self.prog = prog
+        self.ckd = prog.compile_kernel(prog.config(), prog.get_device_caps(), self.t_kernel)
+        self.fixed = [a.arr for a in fixed]
+
+    def __call__(self, a: np.ndarray, b: np.ndarray) -> None:
+        ctx = self.t_kernel.make_launch_context()
+        ctx.set_arg_ndarray((0,), self.fixed[0])
+        ctx.set_arg_ndarray((1,), self.fixed[1])
+        ctx.set_arg_external_array_with_shape((2,), int(a.ctypes.data), a.nbytes, a.shape, 0)
+        ctx.set_arg_external_array_with_shape((3,), int(b.ctypes.data), b.nbytes, b.shape, 0)
+        self.prog.launch_kernel(self.ckd, ctx)
 
 
 def clearance_bound_layers(elev: np.ndarray, res: float, radius_m: float):

@@ -339,3 +339,18 @@ def test_paper_preset_has_twelve_primitives():
     assert len(PrimitiveTable.preset("default")) == 14
     with pytest.raises(ConfigError, match="unknown primitive preset"):
         PrimitiveTable.preset("nope")
+
+
+def test_fast_launch_path_gives_identical_results(scene_pair, rng):
+    t, _, _ = scene_pair
+    fast, slow = Evaluator(t), Evaluator(t, fast_launch=False)
+    fast.warm_up()
+    slow.warm_up()
+    assert set(fast._fast) == {True, False} and not slow._fast  # enabled on the CPU
+    for B in (3, 40):  # the serial and the parallel kernel
+        p = random_parents(t, B, rng)
+        a = fast.evaluate(p, 1.0, 0.2, 0.01, -0.02)
+        b = slow.evaluate(p, 1.0, 0.2, 0.01, -0.02)
+        np.testing.assert_array_equal(a.reason, b.reason)
+        np.testing.assert_array_equal(a.terms, b.terms)
+        np.testing.assert_array_equal(a.end_poses, b.end_poses)
