@@ -362,8 +362,9 @@ def _sorted_raw(x, y, phi):
     return raw
 
 
-def _verified_candidates(x, y, phi):
-    """Cleaned, de-duplicated, feasible candidates (total, segs), shortest first.
+def _verified_candidates(x, y, phi, max_total=math.inf, max_count=None):
+    """Cleaned, de-duplicated, feasible candidates (total, segs), shortest first; with
+    ``max_total`` (in radii) or ``max_count`` the (costly) verification stops early.
 
     The re-integration cannot fail for the exact formulas (tests check this on a million
     candidates); it guards against rounding at degenerate tangencies.  Paths whose lengths
@@ -371,6 +372,10 @@ def _verified_candidates(x, y, phi):
     """
     result: list[tuple[float, list]] = []
     for total, kinds, lens in _sorted_raw(x, y, phi):
+        if total > max_total:
+            break
+        if max_count is not None and len(result) >= max_count and total - result[-1][0] > _TIE:
+            break
         segs = _clean(kinds, lens)
         if not _reaches(segs, x, y, phi):
             continue
@@ -541,8 +546,11 @@ def _prepare(start, goal, turning_radius_m):
 # --------------------------------------------------------------------------------------
 
 
-def reeds_shepp_paths(start, goal, turning_radius_m: float) -> list[ReedsSheppPath]:
-    """Every feasible candidate path from ``start`` to ``goal``, shortest first.
+def reeds_shepp_paths(start, goal, turning_radius_m: float, max_length_m: float = math.inf,
+                      max_count: int | None = None) -> list[ReedsSheppPath]:
+    """Every feasible candidate path from ``start`` to ``goal``, shortest first
+    (optionally only those up to ``max_length_m``, and about ``max_count`` of them: a
+    group of equally long words is never cut).
 
     The list holds each distinct word the solvers produce (typically 20–50); a planner can
     validate them in order and take the first collision-free one.  The first is the
@@ -553,7 +561,8 @@ def reeds_shepp_paths(start, goal, turning_radius_m: float) -> list[ReedsSheppPa
     radius, s, g, x, y, phi, same = _prepare(start, goal, turning_radius_m)
     if same:
         return [_make_path(s, g, radius, [], None)]
-    return [_make_path(s, g, radius, segs, None) for _, segs in _verified_candidates(x, y, phi)]
+    cands = _verified_candidates(x, y, phi, max_length_m / radius, max_count)
+    return [_make_path(s, g, radius, segs, None) for _, segs in cands]
 
 
 def reeds_shepp_path(

@@ -154,6 +154,25 @@ class Evaluator(EvaluatorBase):
             if not np.array_equal(ref, got):
                 return
             self._fast[serial] = fast
+        for serial, M in ((True, 5), (False, SERIAL_PATH_BELOW + 8)):
+            kern = (self._kern.kernel_evaluate_path_serial if serial
+                    else self._kern.kernel_evaluate_path)
+            pin = np.zeros((M, lay.PATH_IN), dtype=np.float32)
+            pin[:, 0] = rng.uniform(0, x1 - x0, M)
+            pin[:, 1] = rng.uniform(0, y1 - y0, M)
+            pin[:, 2] = rng.uniform(-3.1, 3.1, M)
+            pin[:, 3], pin[:, 5] = 1.0, 0.5
+            ref = np.zeros((M, lay.PATH_OUT), dtype=np.float32)
+            got = np.full_like(ref, -7.0)
+            try:
+                kern(*self._fields, pin, ref)
+                fast = _FastLaunch(kern, self._fields, pin, got)
+                fast(pin, got)
+            except Exception:
+                return
+            if not np.array_equal(ref, got):
+                return
+            self._fast[("path", serial)] = fast
 
     # ---- buffers --------------------------------------------------------------------------
     def _buffers(self, B):
@@ -207,9 +226,14 @@ class Evaluator(EvaluatorBase):
         pin[:, 0:3] = self.to_local(p)
         pin[:, 3], pin[:, 4], pin[:, 5] = g, s, ds
         out = np.zeros((p.shape[0], lay.PATH_OUT), dtype=np.float32)
-        k = (self._kern.kernel_evaluate_path_serial if p.shape[0] < SERIAL_PATH_BELOW
-             else self._kern.kernel_evaluate_path)
-        k(*self._fields, pin, out)
+        serial = p.shape[0] < SERIAL_PATH_BELOW
+        fast = self._fast.get(("path", serial))
+        if fast is not None:
+            fast(pin, out)
+        else:
+            k = (self._kern.kernel_evaluate_path_serial if serial
+                 else self._kern.kernel_evaluate_path)
+            k(*self._fields, pin, out)
         self.launches += 1
         o = out.astype(np.float64)
         return PathEvaluation(

@@ -482,8 +482,8 @@ class _ShotMaker:
             straight = math.hypot(start[0] - self.goal[0], start[1] - self.goal[1])
             max_len = opt.shot_max_length_factor * straight + math.pi * self.R
             ev = p.evaluator
-            cands = [c for c in reeds_shepp_paths(start, self.goal, self.R)  # shortest first
-                     if c.length_m <= max_len][: self.MAX_CANDIDATES]
+            cands = reeds_shepp_paths(start, self.goal, self.R, max_length_m=max_len,
+                                      max_count=self.MAX_CANDIDATES)[: self.MAX_CANDIDATES]
             # candidates in growing groups, each group in one launch; a candidate's first
             # point (the node) is only the reference of its second point
             lo = 0

@@ -336,11 +336,10 @@ class HybridAStar:
                 keep &= stale | (g < bins.best_g[cb] - 1e-9)
                 if not keep.any():
                     continue
-                flat, par, prim, g, cb = flat[keep], par[keep], prim[keep], g[keep], cb[keep]
-                # one child per bin from this batch: the cheapest
-                order = np.lexsort((g, cb))
-                first = np.r_[True, cb[order][1:] != cb[order][:-1]]
-                sel = order[first]
+                # costliest first: when children of this batch share a bin, the scatter
+                # below leaves the cheapest as the bin's best and the others go stale
+                sel = np.flatnonzero(keep)
+                sel = sel[np.argsort(-g[sel], kind="stable")]
                 flat, par, prim, g, cb = flat[sel], par[sel], prim[sel], g[sel], cb[sel]
                 h = heuristic(flat[:, 0], flat[:, 1], flat[:, 2])
                 finite = np.isfinite(h)

@@ -346,7 +346,7 @@ def test_fast_launch_path_gives_identical_results(scene_pair, rng):
     fast, slow = Evaluator(t), Evaluator(t, fast_launch=False)
     fast.warm_up()
     slow.warm_up()
-    assert set(fast._fast) == {True, False} and not slow._fast  # enabled on the CPU
+    assert set(fast._fast) == {True, False, ("path", True), ("path", False)} and not slow._fast
     for B in (3, 40):  # the serial and the parallel kernel
         p = random_parents(t, B, rng)
         a = fast.evaluate(p, 1.0, 0.2, 0.01, -0.02)
@@ -354,3 +354,9 @@ def test_fast_launch_path_gives_identical_results(scene_pair, rng):
         np.testing.assert_array_equal(a.reason, b.reason)
         np.testing.assert_array_equal(a.terms, b.terms)
         np.testing.assert_array_equal(a.end_poses, b.end_poses)
+    for M in (7, 600):  # the serial and the parallel path kernel
+        p = random_parents(t, M, rng, margin=0.0)
+        a, b = fast.evaluate_path(p), slow.evaluate_path(p)
+        np.testing.assert_array_equal(a.reason, b.reason)
+        np.testing.assert_array_equal(a.terms, b.terms)
+        np.testing.assert_array_equal(a.clearance_m, b.clearance_m)

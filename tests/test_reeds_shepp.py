@@ -460,3 +460,19 @@ def test_yaw_is_wrapped_to_minus_pi_pi():
     assert path.word == "S+" and path.length_m == pytest.approx(3.0, abs=1e-12)
     assert reeds_shepp_length((0, 0, 0.3), (1, 2, 0.3 + 8 * math.pi), 1.0) == pytest.approx(
         reeds_shepp_length((0, 0, 0.3), (1, 2, 0.3), 1.0), abs=1e-9)
+
+
+def test_candidate_limits_keep_the_shortest_prefix():
+    from adp_ti.analytic import reeds_shepp_paths
+
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        s = rng.uniform(-8, 8, 3)
+        g = rng.uniform(-8, 8, 3)
+        full = reeds_shepp_paths(s, g, 2.0)
+        cut = reeds_shepp_paths(s, g, 2.0, max_count=4)
+        assert 4 <= len(cut) or len(cut) == len(full)
+        assert [c.word for c in cut] == [c.word for c in full[:len(cut)]]
+        lim = full[0].length_m * 1.5
+        short = reeds_shepp_paths(s, g, 2.0, max_length_m=lim)
+        assert [c.word for c in short] == [c.word for c in full if c.length_m <= lim]
