@@ -283,17 +283,26 @@ class Planner:
         inv_res = 1.0 / res
         hol_flat = hol.ravel()
 
+        reach = rs.half_extent_m * math.sqrt(2.0)  # beyond it the table is Euclidean
+
         def h(xl, yl, yaw):
             # xl, yl map-local rear-axle positions
-            cy_, sy_ = np.cos(yaw), np.sin(yaw)
             dxw, dyw = xl + (ox - gxw), yl + (oy - gyw)
-            rx, ry = c * dxw + s * dyw, c * dyw - s * dxw
-            ryaw = yaw - gyaw
-            ryaw = ryaw - 2 * math.pi * np.floor((ryaw + math.pi) / (2 * math.pi))
-            h_rs = wl * np.maximum(rs.lookup(rx, ry, ryaw) - slack, 0.0)
+            euclid = np.hypot(dxw, dyw)
+            near = euclid < reach
+            if near.any():
+                d = euclid.copy()
+                rx = c * dxw[near] + s * dyw[near]
+                ry = c * dyw[near] - s * dxw[near]
+                ryaw = yaw[near] - gyaw
+                ryaw = ryaw - 2 * math.pi * np.floor((ryaw + math.pi) / (2 * math.pi))
+                d[near] = rs.lookup(rx, ry, ryaw)
+            else:
+                d = euclid
+            h_rs = wl * np.maximum(d - slack, 0.0)
             # the cost map is over vehicle-centre positions
-            i = np.minimum(((yl + half * sy_) * inv_res).astype(np.int64), H - 1)
-            j = np.minimum(((xl + half * cy_) * inv_res).astype(np.int64), W - 1)
+            i = np.minimum(((yl + half * np.sin(yaw)) * inv_res).astype(np.int64), H - 1)
+            j = np.minimum(((xl + half * np.cos(yaw)) * inv_res).astype(np.int64), W - 1)
             return np.maximum(h_rs, hol_flat[np.maximum(i, 0) * W + np.maximum(j, 0)])
 
         return h

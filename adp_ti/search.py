@@ -235,8 +235,7 @@ class HybridAStar:
         bins.open_gen[b0] = gen
         bins.best_g[b0] = 0.0
         bins.best_node[b0] = sid
-        heap = [(eps * h0, 0, sid, b0)]
-        counter = 1
+        heap = [(eps * h0, sid, b0)]  # (f, node id: unique, creation order, bin)
         best_id, best_h = sid, h0
         shot_d2 = opt.shot_distance_m ** 2
         near_launches = 0
@@ -259,11 +258,11 @@ class HybridAStar:
                 batch = []
                 closed, best_node = bins.closed, bins.best_node
                 while heap and len(batch) < K:
-                    _, _, nid, b = heapq.heappop(heap)
+                    _, nid, b = heapq.heappop(heap)
                     if nid < 0:  # the goal reached by the best analytic shot so far
                         if not batch:
                             return "shot", (best_shot[0], best_shot[1])
-                        heapq.heappush(heap, (best_shot[2], -1, -1, -1))  # after this batch
+                        heapq.heappush(heap, (best_shot[2], -1, -1))  # after this batch
                         break
                     if closed[b] == gen or best_node[b] != nid:
                         continue
@@ -306,7 +305,7 @@ class HybridAStar:
                                 total = D[nid, C_G] + shot[3]
                                 if best_shot is None or total < best_shot[2]:
                                     best_shot = (nid, shot[:3], total)
-                                    heapq.heappush(heap, (total, -1, -1, -1))
+                                    heapq.heappush(heap, (total, -1, -1))
                                     improved = True
                             # back off after a shot that fails or does not improve
                             wait = opt.shot_interval if improved else min(2 * wait, 16 * opt.shot_interval)
@@ -366,9 +365,8 @@ class HybridAStar:
                 if h[hmin] < best_h:
                     best_h, best_id = float(h[hmin]), int(new_ids[hmin])
                 push = heapq.heappush
-                for fi, ni, bi in zip(f.tolist(), new_ids.tolist(), cb.tolist()):
-                    push(heap, (fi, counter, ni, bi))
-                    counter += 1
+                for entry in zip(f.tolist(), new_ids.tolist(), cb.tolist()):
+                    push(heap, entry)
             if best_shot is not None:
                 return "shot", (best_shot[0], best_shot[1])
             return "exhausted", best_id
