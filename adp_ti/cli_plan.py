@@ -197,12 +197,13 @@ def bench_kernels(
 def bench_plan(
     threads: List[int] = typer.Option([1, 2], "--threads", "-t", help="Thread counts to compare."),
     queries: int = typer.Option(50, help="Seeded random queries per scene."),
-    k: List[int] = typer.Option([1, 8], "--k", help="Nodes per kernel launch to compare."),
+    k: List[int] = typer.Option([1, 16], "--k", help="Nodes per kernel launch to compare."),
+    repeats: int = typer.Option(3, help="Runs per query; the fastest counts."),
 ):
     """Median / p95 planning time and expansions per second on both paper scenes."""
     from .bench.plan import run
 
-    run(threads=tuple(threads), n_queries=queries, ks=tuple(k), echo=typer.echo)
+    run(threads=tuple(threads), n_queries=queries, ks=tuple(k), echo=typer.echo, repeats=repeats)
 
 
 @bench_app.command("modes")

@@ -22,9 +22,9 @@ from .costs import N_COSTS
 from .evaluation import EvaluatorBase, PathEvaluation, PrimitiveBatch
 from .kernels import layout as lay
 
-#: Below this many (parent, primitive) pairs the serial kernel is used: waking the
-#: thread pool costs more than the work (measured in docs/benchmarks.md).
-SERIAL_BELOW = 128
+#: Below this many (parent, primitive) pairs the serial kernel is used: on the 2-core CI
+#: machine the parallel launch lost at every size up to ~1,800 pairs (docs/design.md).
+SERIAL_BELOW = 2048
 SERIAL_PATH_BELOW = 512
 
 

@@ -56,7 +56,7 @@ class SearchOptions:
 
     heading_bins: int = 72
     epsilon: float = 3.0
-    nodes_per_launch: int = 8
+    nodes_per_launch: int = 16
     shot_distance_m: float = 20.0
     shot_interval: int = 1
     shot_max_length_factor: float = 2.0

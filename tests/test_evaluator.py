@@ -347,7 +347,7 @@ def test_fast_launch_path_gives_identical_results(scene_pair, rng):
     fast.warm_up()
     slow.warm_up()
     assert set(fast._fast) == {True, False, ("path", True), ("path", False)} and not slow._fast
-    for B in (3, 40):  # the serial and the parallel kernel
+    for B in (3, 200):  # the serial and the parallel kernel (200 x 14 >= SERIAL_BELOW)
         p = random_parents(t, B, rng)
         a = fast.evaluate(p, 1.0, 0.2, 0.01, -0.02)
         b = slow.evaluate(p, 1.0, 0.2, 0.01, -0.02)

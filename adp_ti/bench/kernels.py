@@ -1,5 +1,8 @@
 """``adp-ti bench kernels``: primitive evaluations per second on the paper scene.
 
+Each figure is the best of five timing windows; the evaluator is warmed up as the
+planner uses it (kernels compiled, fast launch on the CPU).
+
 Each thread count runs in a fresh process (Taichi fixes its thread pool at
 initialisation), started with ``spawn`` semantics (a new interpreter), so the
 figures for 1 and 2 threads are measured side by side in one command.
@@ -7,6 +10,7 @@ figures for 1 and 2 threads are measured side by side in one command.
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -32,6 +36,7 @@ def measure(batches=(1, 64, 4096), density="high", min_time_s=1.0) -> dict:
 
     terrain = paper_scene(density)
     ev = Evaluator(terrain)
+    ev.warm_up()  # as the planner does: compiled kernels and the fast launch path
     P = ev.n_primitives
     out = {"threads": runtime.info()["cpu_threads"], "arch": runtime.info()["arch"], "P": P, "rows": []}
     for B in batches:
@@ -40,13 +45,18 @@ def measure(batches=(1, 64, 4096), density="high", min_time_s=1.0) -> dict:
         packed[:, :3] = poses
         packed[:, lay.PI_GEAR] = 1.0
         ev.evaluate_packed(packed)  # compile / warm
-        n, t0 = 0, time.perf_counter()
-        while True:
-            ev.evaluate_packed(packed)
-            n += 1
-            el = time.perf_counter() - t0
-            if el >= min_time_s and n >= 5:
-                break
+        # the best of 5 windows: this VM's host adds noise of up to 2x between runs
+        best = math.inf
+        for _ in range(5):
+            n, t0 = 0, time.perf_counter()
+            while True:
+                ev.evaluate_packed(packed)
+                n += 1
+                el = time.perf_counter() - t0
+                if el >= min_time_s / 5 and n >= 3:
+                    break
+            best = min(best, el / n)
+        el, n = best, 1
         us = el / n * 1e6
         valid_share = float((ev.evaluate_packed(packed)[..., lay.PO_REASON] == 0).mean())
         out["rows"].append({"B": B, "us_per_call": us, "evals_per_s": B * P / (el / n),

@@ -33,7 +33,9 @@ def random_queries(terrain, n, seed=0, min_dist_m=30.0):
     return out
 
 
-def measure(n_queries=50, densities=("low", "high"), ks=(1, 8), seed=0, **options) -> dict:
+def measure(n_queries=50, densities=("low", "high"), ks=(1, 8), seed=0, repeats=3, **options) -> dict:
+    """Plan every query ``repeats`` times and keep, per query, the fastest run (the host of
+    this VM adds noise of up to 2x between runs; the minimum is the reproducible figure)."""
     from ..costs import DEFAULT_WEIGHTS
     from ..planner import Planner
     from ..scenes import paper_scene
@@ -48,11 +50,15 @@ def measure(n_queries=50, densities=("low", "high"), ks=(1, 8), seed=0, **option
             planner.plan(*queries[0])  # warm-up (compile, tables)
             times, exps, search_s, ok, costs, lengths = [], [], [], 0, [], []
             for s, g in queries:
-                t0 = time.perf_counter()
-                r = planner.plan(s, g)
-                times.append(time.perf_counter() - t0)
-                exps.append(r.stats["expansions"])
-                search_s.append(r.stats["time_search_s"])
+                best_t, best_search = math.inf, math.inf
+                for _ in range(repeats):
+                    t0 = time.perf_counter()
+                    r = planner.plan(s, g)
+                    best_t = min(best_t, time.perf_counter() - t0)
+                    best_search = min(best_search, r.stats["time_search_s"])
+                times.append(best_t)
+                exps.append(r.stats["expansions"])  # deterministic: the same every run
+                search_s.append(best_search)
                 ok += r.ok
                 if r.ok:
                     costs.append(r.path.cost(DEFAULT_WEIGHTS))
@@ -70,14 +76,14 @@ def measure(n_queries=50, densities=("low", "high"), ks=(1, 8), seed=0, **option
     return {"threads": info["cpu_threads"], "arch": info["arch"], "rows": rows}
 
 
-def run(threads=(1, 2), n_queries=50, ks=(1, 8), echo=print, **options):
+def run(threads=(1, 2), n_queries=50, ks=(1, 16), echo=print, repeats=3, **options):
     """Run :func:`measure` in a fresh process per thread count and print the table
     (cost: the path's cost under the default weights; length in metres)."""
     results = [run_with_threads(th, ("from adp_ti.bench.plan import measure",
-                                     f"measure({n_queries!r}, ks={tuple(ks)!r}, **{options!r})"))
+                                     f"measure({n_queries!r}, ks={tuple(ks)!r}, repeats={repeats!r}, **{options!r})"))
                for th in threads]
-    echo(f"planning on the paper scenes, {n_queries} seeded queries each (>= 30 m apart), warm; "
-         f"arch {results[0]['arch']}")
+    echo(f"planning on the paper scenes, {n_queries} seeded queries each (>= 30 m apart), warm, "
+         f"fastest of {repeats} runs per query; arch {results[0]['arch']}")
     echo(f"{'threads':>7} {'scene':>6} {'K':>4} {'ok':>6} {'median ms':>10} {'p95 ms':>8} "
          f"{'expansions':>11} {'exp/s':>9} {'cost':>7} {'length':>7}")
     for r in results:
