@@ -98,18 +98,24 @@ class PathEvaluation:
     def unit_cost(self, weights) -> np.ndarray:
         """(M,) weighted cost per metre / w_l of the step arriving at each point
         (MODEL.md section 4); the first point takes the second's value."""
-        w = validate_weights(weights)
-        step = self.terms @ w
-        ds = self.ds_m
-        uc = np.where(ds > 1e-9, step / np.maximum(ds, 1e-9) / w[I_L], np.nan)
-        if uc.size > 1 and np.isnan(uc[0]):
-            uc[0] = uc[1]
-        return np.nan_to_num(uc, nan=1.0)
+        return unit_cost(self.terms, self.ds_m, weights)
 
     def pass_rate(self, weights, threshold: float = PASS_UNIT_COST) -> float:
         """Share of points with unit cost < threshold and no interference."""
         ok = (self.unit_cost(weights) < threshold) & self.valid
         return float(ok.mean()) if ok.size else 0.0
+
+
+def unit_cost(terms: np.ndarray, ds_m: np.ndarray, weights) -> np.ndarray:
+    """(M,) weighted cost per metre / w_l of the steps (M, 8) of lengths ds_m (M,); a
+    zero-length step (the first point) takes its successor's value, 1.0 if it has none."""
+    w = validate_weights(weights)
+    step = np.asarray(terms) @ w
+    ds = np.asarray(ds_m, dtype=np.float64)
+    uc = np.where(ds > 1e-9, step / np.maximum(ds, 1e-9) / w[I_L], np.nan)
+    if uc.size > 1 and np.isnan(uc[0]):
+        uc[0] = uc[1]
+    return np.nan_to_num(uc, nan=1.0)
 
 
 def rejection_summary(counts: dict[str, int], top: int = 3) -> str:

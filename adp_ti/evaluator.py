@@ -132,47 +132,37 @@ class Evaluator(EvaluatorBase):
             self._enable_fast_launch()
 
     def _enable_fast_launch(self) -> None:
-        t = self.terrain
-        x0, x1, y0, y1 = t.extent_m
+        """Self-check each kernel's fast launch on random map-local poses (parents gear
+        +1; path points 0.5 m apart) and keep those that write exactly what Taichi's own
+        call writes."""
+        x0, x1, y0, y1 = self.terrain.extent_m
         rng = np.random.default_rng(0)
-        for serial, B in ((True, 2), (False, max(SERIAL_BELOW // self.n_primitives + 1, 1))):
-            kern = (self._kern.kernel_evaluate_primitives_serial if serial
-                    else self._kern.kernel_evaluate_primitives)
-            pin = np.zeros((B, lay.PARENT_IN), dtype=np.float32)
-            pin[:, 0] = rng.uniform(0, x1 - x0, B)
-            pin[:, 1] = rng.uniform(0, y1 - y0, B)
-            pin[:, 2] = rng.uniform(-3.1, 3.1, B)
-            pin[:, lay.PI_GEAR] = 1.0
-            ref = np.zeros((B, self.n_primitives, lay.PRIM_OUT), dtype=np.float32)
+        k = self._kern
+        n_big = max(SERIAL_BELOW // self.n_primitives + 1, 1)
+        cases = [
+            (True, k.kernel_evaluate_primitives_serial, 2, lay.PARENT_IN, (self.n_primitives, lay.PRIM_OUT)),
+            (False, k.kernel_evaluate_primitives, n_big, lay.PARENT_IN, (self.n_primitives, lay.PRIM_OUT)),
+            (("path", True), k.kernel_evaluate_path_serial, 5, lay.PATH_IN, (lay.PATH_OUT,)),
+            (("path", False), k.kernel_evaluate_path, SERIAL_PATH_BELOW + 8, lay.PATH_IN, (lay.PATH_OUT,)),
+        ]
+        for key, kern, n, width, out_shape in cases:
+            pin = np.zeros((n, width), dtype=np.float32)
+            pin[:, 0] = rng.uniform(0, x1 - x0, n)
+            pin[:, 1] = rng.uniform(0, y1 - y0, n)
+            pin[:, 2] = rng.uniform(-3.1, 3.1, n)
+            pin[:, 3] = 1.0  # gear
+            if width == lay.PATH_IN:
+                pin[:, 5] = 0.5  # ds
+            ref = np.zeros((n,) + out_shape, dtype=np.float32)
             got = np.full_like(ref, -7.0)
             try:
                 kern(*self._fields, pin, ref)
                 fast = _FastLaunch(kern, self._fields, pin, got)
                 fast(pin, got)
-            except Exception:  # internals differ: keep the normal call
-                return
-            if not np.array_equal(ref, got):
-                return
-            self._fast[serial] = fast
-        for serial, M in ((True, 5), (False, SERIAL_PATH_BELOW + 8)):
-            kern = (self._kern.kernel_evaluate_path_serial if serial
-                    else self._kern.kernel_evaluate_path)
-            pin = np.zeros((M, lay.PATH_IN), dtype=np.float32)
-            pin[:, 0] = rng.uniform(0, x1 - x0, M)
-            pin[:, 1] = rng.uniform(0, y1 - y0, M)
-            pin[:, 2] = rng.uniform(-3.1, 3.1, M)
-            pin[:, 3], pin[:, 5] = 1.0, 0.5
-            ref = np.zeros((M, lay.PATH_OUT), dtype=np.float32)
-            got = np.full_like(ref, -7.0)
-            try:
-                kern(*self._fields, pin, ref)
-                fast = _FastLaunch(kern, self._fields, pin, got)
-                fast(pin, got)
-            except Exception:
-                return
-            if not np.array_equal(ref, got):
-                return
-            self._fast[("path", serial)] = fast
+            except Exception:  # Taichi's internals differ: keep its normal call
+                continue
+            if np.array_equal(ref, got):
+                self._fast[key] = fast
 
     # ---- buffers --------------------------------------------------------------------------
     def _buffers(self, B):

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .costs import COST_NAMES, DEFAULT_WEIGHTS, PASS_UNIT_COST, validate_weights
-from .evaluation import PathEvaluation
+from .evaluation import PathEvaluation, unit_cost
 
 
 @dataclass
@@ -135,14 +135,11 @@ def path_metrics(path: Path, scoring_weights=None, terrain=None, wheelbase_m: fl
     pass rate: share of points with unit cost < 1.6 and no interference."""
     kappa = curvature(path.poses)
     dk = np.diff(kappa)
-    uc = path.unit_cost if scoring_weights is None else None
-    if uc is None:
-        w = validate_weights(scoring_weights)
-        step = path.cost_terms @ w
+    if scoring_weights is None:
+        uc = path.unit_cost
+    else:
         ds = np.r_[0.0, np.hypot(*np.diff(path.poses[:, :2], axis=0).T)] if len(path) else np.zeros(0)
-        uc = np.where(ds > 1e-9, step / np.maximum(ds, 1e-9) / w[2], np.nan)
-        if uc.size > 1:
-            uc[0] = uc[1]
+        uc = unit_cost(path.cost_terms, ds, scoring_weights)
     ok = (np.asarray(uc) < PASS_UNIT_COST) & path.valid
     heading_change = float(np.abs((np.diff(path.poses[:, 2]) + np.pi) % (2 * np.pi) - np.pi).sum()) if len(path) > 1 else 0.0
     finite = np.isfinite(path.obstacle_dist_m) & (path.obstacle_dist_m < 1e5)

@@ -350,3 +350,15 @@ def test_soft_walls_that_seal_the_goal_fall_back_to_hard_walls():
     _, sealed = pl._graph(w, True)
     assert not sealed.cost_map((22.9, 22.0), 0.5).reached(5.9, 5.0)
     assert pl.plan(s, g).ok
+
+
+def test_metrics_with_explicit_scoring_weights():
+    from adp_ti.path import path_metrics
+
+    t, yc = corridor()
+    r = Planner(t).plan((3.0, yc, 0.0), (36.0, yc, 0.0), raise_on_failure=True)
+    same = path_metrics(r.path, scoring_weights=DEFAULT_WEIGHTS)
+    assert same["pass_rate"] == pytest.approx(r.metrics["pass_rate"])
+    assert same["mean_unit_cost"] == pytest.approx(r.metrics["mean_unit_cost"])
+    heavy = path_metrics(r.path, scoring_weights=np.r_[DEFAULT_WEIGHTS[:1], 50.0, DEFAULT_WEIGHTS[2:]])
+    assert heavy["mean_unit_cost"] > same["mean_unit_cost"]  # the corridor walls are near
