@@ -146,3 +146,20 @@ def test_benchmark_worker_runs_in_a_fresh_process_with_its_threads():
     assert got == {"threads": "1"}
     with pytest.raises(BenchmarkError, match="ZeroDivisionError"):
         run_with_threads(1, ("x = 1 / 0", "{}"))
+
+
+def test_doctor_names_the_libusb_fix_when_open3d_cannot_load(monkeypatch):
+    import builtins
+
+    from adp_ti import cli
+
+    real_import = builtins.__import__
+
+    def fake_import(name, *a, **kw):
+        if name == "open3d":
+            raise ImportError("libusb-1.0.so.0: cannot open shared object file: No such file or directory")
+        return real_import(name, *a, **kw)
+
+    monkeypatch.setattr(builtins, "__import__", fake_import)
+    line = cli._open3d_status()
+    assert "libusb" in line and "apt-get install -y libusb-1.0-0" in line

@@ -362,3 +362,18 @@ def test_metrics_with_explicit_scoring_weights():
     assert same["mean_unit_cost"] == pytest.approx(r.metrics["mean_unit_cost"])
     heavy = path_metrics(r.path, scoring_weights=np.r_[DEFAULT_WEIGHTS[:1], 50.0, DEFAULT_WEIGHTS[2:]])
     assert heavy["mean_unit_cost"] > same["mean_unit_cost"]  # the corridor walls are near
+
+
+def test_utm_sized_origin_plans_the_same_path():
+    """Kernels work in map-local float32 coordinates: a map at UTM-sized coordinates
+    plans the same path as the same map at the origin, shifted."""
+    t = small_scene("low", seed=3)
+    off = np.array([512_345.0, 4_123_456.0])
+    far = t.replace(origin_m=tuple(off))
+    s, g = np.array([4.0, 4.0, 0.5]), np.array([22.0, 24.0, 1.2])
+    a = Planner(t).plan(s, g)
+    b = Planner(far).plan(s + np.r_[off, 0.0], g + np.r_[off, 0.0])
+    assert a.status == b.status
+    if a.ok:
+        np.testing.assert_allclose(b.path.poses[:, :2] - off, a.path.poses[:, :2], atol=2e-3)
+        np.testing.assert_allclose(b.path.pitch_rad, a.path.pitch_rad, atol=1e-4)
