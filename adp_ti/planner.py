@@ -193,6 +193,7 @@ class Planner:
         return key, g
 
     SOFT_WALL_HEADINGS = 24
+    SOFT_WALL_POSE_BUDGET = 24_000_000  # ~1 min of path-kernel work on 2 cores
 
     def prepare(self) -> "Planner":
         """Do the once-per-planner work now rather than in the first query: the soft
@@ -210,14 +211,26 @@ class Planner:
     def soft_walls(self):
         """(H, W) bool: cells where a vehicle whose **centre** is at the cell centre is
         invalid for every one of 24 headings (the vehicle model's verdict, from the path
-        evaluator), or None when disabled."""
+        evaluator), or None when disabled.  Maps of more than a million cells sample fewer
+        headings (down to 8); beyond 3 million cells soft walls are skipped (a warning)."""
         if not self.terrain_walls:
             return None
         if self._soft_walls is None:
             t = self.terrain
+            cells = t.height * t.width
+            # a budget of poses keeps large maps from spending minutes here: fewer
+            # headings first (down to 8), then no soft walls at all
+            n = int(min(self.SOFT_WALL_HEADINGS, self.SOFT_WALL_POSE_BUDGET // max(cells, 1)))
+            if n < 8:
+                import warnings
+
+                warnings.warn(f"terrain walls skipped: {cells:,} cells exceed the budget of "
+                              f"{self.SOFT_WALL_POSE_BUDGET:,} poses (pass terrain_walls=False "
+                              "to silence this)", RuntimeWarning, stacklevel=3)
+                self.terrain_walls = False
+                return None
             xs, ys = t.cell_centres()
             X, Y = np.meshgrid(xs, ys)
-            n = self.SOFT_WALL_HEADINGS
             invalid = np.ones(t.shape, dtype=bool)
             flat_x, flat_y = X.ravel(), Y.ravel()
             chunk = max(1, 400_000 // n)

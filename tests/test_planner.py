@@ -377,3 +377,12 @@ def test_utm_sized_origin_plans_the_same_path():
     if a.ok:
         np.testing.assert_allclose(b.path.poses[:, :2] - off, a.path.poses[:, :2], atol=2e-3)
         np.testing.assert_allclose(b.path.pitch_rad, a.path.pitch_rad, atol=1e-4)
+
+
+def test_soft_walls_respect_their_budget():
+    t, yc = corridor()
+    pl = Planner(t)
+    pl.SOFT_WALL_POSE_BUDGET = t.height * t.width * 4  # fewer than 8 headings per cell
+    with pytest.warns(RuntimeWarning, match="terrain walls skipped"):
+        assert pl.soft_walls() is None
+    assert pl.plan((3.0, yc, 0.0), (36.0, yc, 0.0)).ok
