@@ -207,7 +207,7 @@ class HybridAStar:
             deadline: float):
         """Search from ``start_local`` (x, y, yaw map-local) to ``goal_local``.
 
-        ``heuristic(xl, yl, yaw) -> (n,)`` cost-to-go lower bounds (map-local poses).
+        ``heuristic(xl, yl, yaw) -> (n,)``: cost-to-go lower bounds (map-local poses).
         ``shot_fn(node_id) -> (poses, gear, steer, cost) or None`` tries the analytic
         expansion; a shot's end enters the open set with f = g + cost.
         Returns ("goal", node_id) | ("shot", (node_id, shot)) | ("exhausted", best_id) |
@@ -265,15 +265,11 @@ class HybridAStar:
                         heapq.heappush(heap, (best_shot[2], -1, -1))  # after this batch
                         break
                     if closed[b] == gen or best_node[b] != nid:
-                        continue
-                    bins.closed[b] = gen
+                        continue  # a stale entry: closed, or superseded in its bin
+                    closed[b] = gen
                     batch.append(nid)
-                if not batch:
-                    if best_shot is not None and not heap:
-                        return "shot", (best_shot[0], best_shot[1])
-                    if not heap:
-                        break
-                    continue
+                if not batch:  # the open set ran dry
+                    break
                 stats.expansions += len(batch)
                 D = nodes.data
                 shot_tried = False
@@ -286,14 +282,11 @@ class HybridAStar:
                     d2 = dx * dx + dy * dy
                     if d2 <= tol2 and abs((yaw_ - gyaw + math.pi) % TWO_PI - math.pi) <= opt.goal_tolerance_rad:
                         return "goal", nid
-                    # 4) analytic shot near the goal: at most one per launch, from the best
-                    #    node in range, on every shot_interval-th such launch
-                    #    A shot that reaches the goal enters the open set as a goal entry
-                    #    with f = g + shot cost, so the search ends on it only when no open
-                    #    node promises less.
-                    #    Shots back off: the wait (in launches with a node in range) doubles
-                    #    after each shot that fails or does not improve, up to 16 x
-                    #    shot_interval.
+                    # 4) analytic shot, at most one per launch, from the best node in range.
+                    #    A valid shot enters the open set as a goal entry (f = g + shot
+                    #    cost): the search ends on it only when no open node promises less.
+                    #    After a shot that fails or does not improve, the wait (in launches
+                    #    with a node in range) doubles, up to 16 x shot_interval.
                     if d2 <= shot_d2 and not shot_tried:
                         shot_tried = True
                         near_launches += 1
