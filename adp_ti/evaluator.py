@@ -114,6 +114,8 @@ class Evaluator(EvaluatorBase):
         self._tab = upload(tab)
         self._fields = (self._terr, self._tab)
         self._fast: dict = {}  # serial? -> _FastLaunch (see warm_up)
+        # the serial kernels are a CPU device; a GPU always gets the parallel ones
+        self._on_cpu = runtime.info()["arch"] in ("x64", "arm64")
         self.fast_launch = fast_launch
         self._parents_buf = np.zeros((0, lay.PARENT_IN), dtype=np.float32)
         self._out_buf = np.zeros((0, self.n_primitives, lay.PRIM_OUT), dtype=np.float32)
@@ -128,7 +130,7 @@ class Evaluator(EvaluatorBase):
             self.evaluate_packed(np.zeros((B, lay.PARENT_IN), dtype=np.float32))
         for M in (1, SERIAL_PATH_BELOW):
             self.evaluate_path(np.zeros((M, 3)))
-        if self.fast_launch and runtime.info()["arch"] in ("x64", "arm64") and not self._fast:
+        if self.fast_launch and self._on_cpu and not self._fast:
             self._enable_fast_launch()
 
     def _enable_fast_launch(self) -> None:
@@ -179,7 +181,7 @@ class Evaluator(EvaluatorBase):
         B = parents_local.shape[0]
         pin, out = self._buffers(B)
         pin[...] = parents_local
-        serial = B * self.n_primitives < SERIAL_BELOW
+        serial = self._on_cpu and B * self.n_primitives < SERIAL_BELOW
         fast = self._fast.get(serial)
         if fast is not None:
             fast(pin, out)
@@ -216,7 +218,7 @@ class Evaluator(EvaluatorBase):
         pin[:, 0:3] = self.to_local(p)
         pin[:, 3], pin[:, 4], pin[:, 5] = g, s, ds
         out = np.zeros((p.shape[0], lay.PATH_OUT), dtype=np.float32)
-        serial = p.shape[0] < SERIAL_PATH_BELOW
+        serial = self._on_cpu and p.shape[0] < SERIAL_PATH_BELOW
         fast = self._fast.get(("path", serial))
         if fast is not None:
             fast(pin, out)
