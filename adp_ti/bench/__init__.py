@@ -22,9 +22,12 @@ def run_with_threads(threads: int, call: str) -> dict:
     env = dict(os.environ, ADP_TI_THREADS=str(threads))
     env.setdefault("ADP_TI_ARCH", "cpu")
     code = f"import json\n{call[0]}\nprint('RESULT' + json.dumps({call[1]}))"
-    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    # on a terminal the worker's progress bars (stderr) show through
+    live = sys.stderr.isatty()
+    proc = subprocess.run([sys.executable, "-c", code], env=env, text=True, stdout=subprocess.PIPE,
+                          stderr=None if live else subprocess.PIPE)
     line = [l for l in proc.stdout.splitlines() if l.startswith("RESULT")]
     if proc.returncode != 0 or not line:
-        raise BenchmarkError(f"benchmark worker failed (threads={threads}): "
-                             f"{(proc.stderr.strip().splitlines() or ['no output'])[-1]}")
+        last = (proc.stderr or "").strip().splitlines() or ["see the output above" if live else "no output"]
+        raise BenchmarkError(f"benchmark worker failed (threads={threads}): {last[-1]}")
     return json.loads(line[0][len("RESULT"):])

@@ -11,6 +11,7 @@ import math
 import time
 
 import numpy as np
+from tqdm import tqdm
 
 from . import run_with_threads
 
@@ -49,7 +50,7 @@ def measure(n_queries=50, densities=("low", "high"), ks=(1, 8), seed=0, repeats=
             planner = Planner(terrain, nodes_per_launch=K, **options)
             planner.plan(*queries[0])  # warm-up (compile, tables)
             times, exps, search_s, ok, costs, lengths = [], [], [], 0, [], []
-            for s, g in queries:
+            for s, g in tqdm(queries, desc=f"{density} K={K}", leave=False, disable=None):
                 best_t, best_search = math.inf, math.inf
                 for _ in range(repeats):
                     t0 = time.perf_counter()
