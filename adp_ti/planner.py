@@ -117,7 +117,7 @@ class Planner:
         return_partial: on a time-out, return the path to the node nearest the goal.
         terrain_walls: let the heuristic's cost map route around cells where the vehicle
             model rejects every sampled heading (ridges, steep flanks, deep ditches), not
-            only around obstacles; computed once per planner (~0.5 s on the paper map).
+            only around obstacles; computed once per planner (~1 s on the paper map).
         **options: :class:`~adp_ti.search.SearchOptions` fields (heading_bins, epsilon,
             nodes_per_launch, shot_distance_m, goal_tolerance_m, max_expansions,
             max_time_s, cancel, ...).
