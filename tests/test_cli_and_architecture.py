@@ -163,3 +163,13 @@ def test_doctor_names_the_libusb_fix_when_open3d_cannot_load(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", fake_import)
     line = cli._open3d_status()
     assert "libusb" in line and "apt-get install -y libusb-1.0-0" in line
+
+
+def test_benchmark_commands_print_their_tables():
+    """The benchmarks run end to end (tiny settings; no timing is asserted)."""
+    r = runner.invoke(app, ["bench", "kernels", "-t", "1", "-b", "1", "-b", "64", "--min-time", "0.05"])
+    assert r.exit_code == 0, r.output
+    assert "evals/s" in r.output and len([l for l in r.output.splitlines() if l.strip().startswith("1 ")]) == 2
+    r = runner.invoke(app, ["bench", "plan", "-t", "1", "--queries", "2", "--k", "16", "--repeats", "1"])
+    assert r.exit_code == 0, r.output
+    assert "median ms" in r.output and "2/2" in r.output
