@@ -28,9 +28,12 @@ def hillshade(elev: np.ndarray, res: float, azimuth_deg: float = 315.0, altitude
     return np.clip(shade, 0.0, 1.0)
 
 
-def draw_map(ax, terrain, show_uncertainty: bool = True):
-    """Hillshaded elevation, obstacles, unknown cells, uncertainty and hazard zones."""
+def draw_map(ax, terrain, show_uncertainty: bool = True, offset=(0.0, 0.0)):
+    """Hillshaded elevation, obstacles, unknown cells, uncertainty and hazard zones, in
+    world coordinates minus ``offset`` (so that UTM-sized maps get readable ticks)."""
+    ox, oy = offset
     x0, x1, y0, y1 = terrain.extent_m
+    x0, x1, y0, y1 = x0 - ox, x1 - ox, y0 - oy, y1 - oy
     ext = (x0, x1, y0, y1)
     elev = terrain.elevation_filled
     ax.imshow(hillshade(elev, terrain.resolution_m), origin="lower", extent=ext, cmap="gray",
@@ -48,24 +51,27 @@ def draw_map(ax, terrain, show_uncertainty: bool = True):
         for r, ls, a in ((h.general_radius_m, "--", 0.08), (h.lethal_radius_m, "-", 0.25)):
             if h.sector_half_width_rad >= math.pi:
                 patch = __import__("matplotlib.patches", fromlist=["Circle"]).Circle(
-                    (h.x_m, h.y_m), r, color="red", alpha=a, ls=ls)
+                    (h.x_m - ox, h.y_m - oy), r, color="red", alpha=a, ls=ls)
             else:
                 patch = __import__("matplotlib.patches", fromlist=["Wedge"]).Wedge(
-                    (h.x_m, h.y_m), r, math.degrees(h.sector_heading_rad - h.sector_half_width_rad),
+                    (h.x_m - ox, h.y_m - oy), r, math.degrees(h.sector_heading_rad - h.sector_half_width_rad),
                     math.degrees(h.sector_heading_rad + h.sector_half_width_rad), color="red", alpha=a)
             ax.add_patch(patch)
-        ax.plot(h.x_m, h.y_m, "r^", ms=5)
+        ax.plot(h.x_m - ox, h.y_m - oy, "r^", ms=5)
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
+    ax.set_xlabel(f"x - {ox:.0f} [m]" if ox else "x [m]")
+    ax.set_ylabel(f"y - {oy:.0f} [m]" if oy else "y [m]")
     return im
 
 
-def draw_path(ax, path, vehicle, footprint_every_m: float = 6.0, color="#d62728", label=None):
+def draw_path(ax, path, vehicle, footprint_every_m: float = 6.0, color="#d62728", label=None,
+              offset=(0.0, 0.0)):
     """The path (forward solid, reverse dashed) with vehicle footprints along it."""
-    P = path.poses
+    P = np.array(path.poses, dtype=np.float64, copy=True)
+    P[:, 0] -= offset[0]
+    P[:, 1] -= offset[1]
     if P.shape[0] == 0:
         return
     gear = np.asarray(path.gear)
@@ -87,22 +93,34 @@ def draw_path(ax, path, vehicle, footprint_every_m: float = 6.0, color="#d62728"
 
 
 def plot_plan(terrain, path, vehicle, out, title: str = "", summary: Sequence[str] = ()) -> FsPath:
-    """Write the plan figure: map + path (left), profiles of height, pitch, roll and
-    clearance along the path (right).  Returns the file written."""
+    """Write the plan figure: the map with the path, and the profiles of height, pitch,
+    roll and clearance along it (beside a tall map, below a wide one); UTM-sized maps
+    are drawn relative to their lower-left corner.  Returns the file written."""
     plt = _plt()
     out = FsPath(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig = plt.figure(figsize=(13, 8.2))
-    gs = fig.add_gridspec(4, 2, width_ratios=[1.05, 1.0], hspace=0.45, wspace=0.18)
-    ax = fig.add_subplot(gs[:, 0])
-    im = draw_map(ax, terrain)
+    x0, x1, y0, y1 = terrain.extent_m
+    big = max(abs(x0), abs(y0)) > 1e4
+    offset = (math.floor(x0), math.floor(y0)) if big else (0.0, 0.0)
+    wide = (x1 - x0) > 1.4 * (y1 - y0)
+    if wide:  # map across the top, the four profiles in a 2 x 2 block below
+        fig = plt.figure(figsize=(13, 10.5))
+        gs = fig.add_gridspec(3, 2, height_ratios=[1.5, 1, 1], hspace=0.4, wspace=0.2)
+        ax = fig.add_subplot(gs[0, :])
+        slots = [gs[1, 0], gs[1, 1], gs[2, 0], gs[2, 1]]
+    else:  # map on the left, the profiles stacked on the right
+        fig = plt.figure(figsize=(13, 8.2))
+        gs = fig.add_gridspec(4, 2, width_ratios=[1.05, 1.0], hspace=0.45, wspace=0.18)
+        ax = fig.add_subplot(gs[:, 0])
+        slots = [gs[k, 1] for k in range(4)]
+    im = draw_map(ax, terrain, offset=offset)
     fig.colorbar(im, ax=ax, fraction=0.035, pad=0.02, label="elevation [m]")
-    draw_path(ax, path, vehicle, label="path")
+    draw_path(ax, path, vehicle, label="path", offset=offset)
     ax.legend(loc="upper right", fontsize=8, framealpha=0.85)
     ax.set_title(title or terrain.name or "plan", fontsize=10)
     if summary:
-        ax.text(0.0, -0.07, "\n".join(summary), transform=ax.transAxes, fontsize=7.5,
-                va="top", ha="left", family="monospace")
+        fig.text(0.02, 0.0, "\n".join(summary), fontsize=7.5, va="top", ha="left",
+                 family="monospace")
     s = np.r_[0, np.hypot(*np.diff(path.poses[:, :2], axis=0).T)].cumsum()
     panels = [
         ("height [m]", path.z_m, None),
@@ -111,7 +129,7 @@ def plot_plan(terrain, path, vehicle, out, title: str = "", summary: Sequence[st
         ("clearance [m]", path.clearance_m, 0.0),
     ]
     for k, (lab, y, lim) in enumerate(panels):
-        a = fig.add_subplot(gs[k, 1])
+        a = fig.add_subplot(slots[k])
         a.plot(s, y, color="#1f77b4", lw=1.2)
         if lim is not None:
             if lab.startswith("clearance"):
@@ -127,7 +145,7 @@ def plot_plan(terrain, path, vehicle, out, title: str = "", summary: Sequence[st
         a.set_ylabel(lab, fontsize=8)
         a.tick_params(labelsize=7)
         a.grid(alpha=0.3)
-        if k == 3:
+        if k == 3 or (wide and k == 2):
             a.set_xlabel("distance along path [m]", fontsize=8)
     fig.savefig(out, dpi=110, bbox_inches="tight")
     plt.close(fig)
