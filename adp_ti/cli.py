@@ -8,7 +8,6 @@ shown only with ``ADP_TI_DEBUG=1``.
 from __future__ import annotations
 
 import functools
-import json
 import os
 import sys
 from typing import Optional

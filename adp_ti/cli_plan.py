@@ -10,7 +10,7 @@ from typing import List, Optional
 
 import typer
 
-from .cli import app, bench_app, fail, friendly
+from .cli import app, bench_app, friendly
 from .errors import ConfigError
 
 

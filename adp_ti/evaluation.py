@@ -12,11 +12,11 @@ fast) and :class:`adp_ti.reference.evaluator.NumpyEvaluator` (float64 oracle).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from .costs import CostParams, N_COSTS, PASS_UNIT_COST, validate_weights, I_L
+from .costs import CostParams, PASS_UNIT_COST, validate_weights, I_L
 from .errors import ConfigError
 from .kernels.layout import REASON_NAMES, R_OK, N_REASONS
 from .primitives import PrimitiveTable
@@ -34,7 +34,9 @@ class PrimitiveBatch:
         reason: (B, P) int8, first rejection reason (``REASON_NAMES``), 0 when valid.
         fail_step: (B, P) int16, 1-based sub-step of the rejection, 0 when valid.
         end_pitch, end_roll: (B, P) float64 radians at the last sub-step (valid only).
-        min_clearance: (B, P) float64 metres over all sub-steps (valid only).
+        min_clearance: (B, P) float64 metres over all sub-steps (valid only); the Taichi
+            kernel reports a guaranteed lower bound where its clearance fast path decided
+            (the NumPy evaluator and ``evaluate_path`` always give the sampled minimum).
         terms: (B, P, 8) float64 cost terms in ``COST_NAMES`` order (0 where invalid).
     """
 

@@ -182,15 +182,18 @@ class Evaluator(EvaluatorBase):
         pin, out = self._buffers(B)
         pin[...] = parents_local
         serial = self._on_cpu and B * self.n_primitives < SERIAL_BELOW
-        fast = self._fast.get(serial)
+        self._launch(serial, self._kern.kernel_evaluate_primitives_serial if serial
+                     else self._kern.kernel_evaluate_primitives, pin, out)
+        return out
+
+    def _launch(self, key, kernel, pin, out) -> None:
+        """One launch: through the self-checked fast path when ``key`` has one."""
+        fast = self._fast.get(key)
         if fast is not None:
             fast(pin, out)
         else:
-            k = (self._kern.kernel_evaluate_primitives_serial if serial
-                 else self._kern.kernel_evaluate_primitives)
-            k(*self._fields, pin, out)
+            kernel(*self._fields, pin, out)
         self.launches += 1
-        return out
 
     def evaluate(self, poses, gear=None, steer=None, pitch=None, roll=None) -> PrimitiveBatch:
         """Score B parents against all P primitives.
@@ -219,14 +222,8 @@ class Evaluator(EvaluatorBase):
         pin[:, 3], pin[:, 4], pin[:, 5] = g, s, ds
         out = np.zeros((p.shape[0], lay.PATH_OUT), dtype=np.float32)
         serial = self._on_cpu and p.shape[0] < SERIAL_PATH_BELOW
-        fast = self._fast.get(("path", serial))
-        if fast is not None:
-            fast(pin, out)
-        else:
-            k = (self._kern.kernel_evaluate_path_serial if serial
-                 else self._kern.kernel_evaluate_path)
-            k(*self._fields, pin, out)
-        self.launches += 1
+        self._launch(("path", serial), self._kern.kernel_evaluate_path_serial if serial
+                     else self._kern.kernel_evaluate_path, pin, out)
         o = out.astype(np.float64)
         return PathEvaluation(
             poses=p,

@@ -89,12 +89,6 @@ def reeds_shepp_table(radius_m: float, cell_m: float = 0.5) -> ReedsSheppTable:
         return _rs_cache[key]
 
 
-def _disc(radius_cells: float) -> np.ndarray:
-    r = int(math.ceil(radius_cells))
-    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
-    return (xx * xx + yy * yy) <= radius_cells * radius_cells + 1e-9
-
-
 def cell_rates(terrain: Terrain, vehicle: Vehicle, params: CostParams, weights) -> tuple[np.ndarray, np.ndarray]:
     """(rate (H, W), wall (H, W) bool) for **vehicle-centre** positions.
 
@@ -213,13 +207,16 @@ class HolonomicGraph:
         self.base_rate = float(np.asarray(weights, dtype=np.float64)[I_L])
         self.turn_factor = turn_factor(vehicle)
 
+    def coarse_cell(self, x, y) -> tuple[int, int]:
+        """(row, column) of the coarse cell holding world point (x, y), clamped."""
+        ox, oy = self.terrain.origin_m
+        Hc, Wc = self.rate.shape
+        return (int(np.clip((y - oy) // self.res, 0, Hc - 1)),
+                int(np.clip((x - ox) // self.res, 0, Wc - 1)))
+
     def region_of(self, x, y) -> int:
         """Region label of the coarse cell holding world point (x, y) (0 = a wall)."""
-        ox, oy = self.terrain.origin_m
-        Hc, Wc = self.regions.shape
-        i = int(np.clip((y - oy) // self.res, 0, Hc - 1))
-        j = int(np.clip((x - ox) // self.res, 0, Wc - 1))
-        return int(self.regions[i, j])
+        return int(self.regions[self.coarse_cell(x, y)])
 
     def cost_map(self, goal_xy, goal_radius_m: float, limit: float = np.inf) -> "HolonomicCostMap":
         """Cost-to-go towards the vehicle-centre position ``goal_xy``."""
@@ -253,8 +250,8 @@ class HolonomicCostMap:
         lim = limit * GRID_DETOUR if np.isfinite(limit) else np.inf
         d = dijkstra(graph.graph, directed=True, indices=seeds, min_only=True, limit=lim)
         d = d.reshape(Hc, Wc)
+        self.graph = graph
         self.reached_mask = np.isfinite(d)  # coarse cells the Dijkstra settled
-        self.coarse_res, self.coarse_shape = res, (Hc, Wc)
         if np.isfinite(limit):
             d[~np.isfinite(d)] = lim
         # a pose anywhere in a coarse cell: up to one cell diagonal at the open-ground
@@ -275,21 +272,8 @@ class HolonomicCostMap:
             hard = graph.fine_wall
         fine = np.where(hard, np.inf, fine)
         self.cost_to_go = np.ascontiguousarray(fine)  # inf on walls (and unreachable cells)
-        self.limited = bool(np.isfinite(limit))
 
     def reached(self, x, y) -> bool:
         """Whether the Dijkstra settled the coarse cell of world point (x, y) within its
         limit (False: the cell reads the limit, or is unreachable)."""
-        ox, oy = self.terrain.origin_m
-        Hc, Wc = self.coarse_shape
-        i = int(np.clip((y - oy) // self.coarse_res, 0, Hc - 1))
-        j = int(np.clip((x - ox) // self.coarse_res, 0, Wc - 1))
-        return bool(self.reached_mask[i, j])
-
-    def lookup(self, x, y) -> np.ndarray:
-        i, j = self.terrain.world_to_cell(x, y)
-        H, W = self.terrain.shape
-        inside = (i >= 0) & (i < H) & (j >= 0) & (j < W)
-        out = np.full(np.shape(x), np.inf)
-        out[inside] = self.cost_to_go[i[inside], j[inside]]
-        return out
+        return bool(self.reached_mask[self.graph.coarse_cell(x, y)])

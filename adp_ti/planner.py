@@ -24,6 +24,7 @@ from .heuristics import HolonomicGraph, reeds_shepp_table
 from .kernels.layout import REASON_NAMES, R_OK
 from .path import Path, path_metrics
 from .primitives import PrimitiveTable
+from .reference.physics import vehicle_centre
 from .search import C_GEAR, C_PRIM, C_STEER, HybridAStar, SearchOptions, SearchStats
 from .terrain import Terrain
 from .vehicle import Vehicle
@@ -253,10 +254,10 @@ class Planner:
         """The cost map towards ``goal`` (cached).  Soft walls are heuristic: when they
         cut the start off from the goal, the map is rebuilt from the hard walls only, so
         that a misjudged ridge never leaves the search without guidance."""
-        half = 0.5 * self.vehicle.wheelbase_m
-        centre = (goal[0] + half * math.cos(goal[2]), goal[1] + half * math.sin(goal[2]))
-        radius = self.options.goal_tolerance_m + half * self.options.goal_tolerance_rad
-        s_centre = (start[0] + half * math.cos(start[2]), start[1] + half * math.sin(start[2]))
+        centre = vehicle_centre(*goal, self.vehicle)
+        radius = (self.options.goal_tolerance_m
+                  + 0.5 * self.vehicle.wheelbase_m * self.options.goal_tolerance_rad)
+        s_centre = vehicle_centre(*start, self.vehicle)
         euclid = math.hypot(start[0] - goal[0], start[1] - goal[1])
         for soft in ((True, False) if self.terrain_walls else (False,)):
             wkey, graph = self._graph(w, soft)
@@ -398,9 +399,8 @@ class Planner:
         h = self._heuristic(start, goal, w)
         stats.time_heuristic_s = time.perf_counter() - th
         _, graph = self._graph(w)
-        half = 0.5 * self.vehicle.wheelbase_m
-        rs_ = graph.region_of(start[0] + half * math.cos(start[2]), start[1] + half * math.sin(start[2]))
-        rg_ = graph.region_of(goal[0] + half * math.cos(goal[2]), goal[1] + half * math.sin(goal[2]))
+        rs_ = graph.region_of(*vehicle_centre(*start, self.vehicle))
+        rg_ = graph.region_of(*vehicle_centre(*goal, self.vehicle))
         if rs_ != rg_ and rs_ > 0 and rg_ > 0:
             return self._fail(Status.NO_VALID_PATH,
                               "no valid path: obstacles separate the start from the goal (the "

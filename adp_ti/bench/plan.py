@@ -98,7 +98,6 @@ def run(threads=(1, 2), n_queries=50, ks=(1, 16), echo=print, repeats=3, **optio
 def compare_presets(n_queries=30, density="low", seed=0, echo=print) -> dict:
     """Smoothness and heading change of the paths found with the ``default`` primitive
     table (with straight driving) and the paper's 12 (without), same queries."""
-    from ..path import curvature
     from ..planner import Planner
     from ..primitives import PrimitiveTable
     from ..scenes import paper_scene

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..costs import CostParams, N_COSTS, I_U, I_O, I_L, I_S, I_F, I_B
-from ..terrain import Terrain, bilinear, hazard_in_sector
+from ..terrain import Terrain, hazard_in_sector
 from ..vehicle import Vehicle
 
 # Rejection reasons, shared with the kernels (kernels/layout.py holds the same numbers).
