@@ -70,4 +70,8 @@ def test_gpu_kernels_match_cpu(gpu_result):
 
 
 def test_gpu_planner_runs(gpu_result):
-    assert gpu_result["status"] in ("SUCCESS", "NO_VALID_PATH", "GOAL_OCCUPIED", "START_OCCUPIED")
+    from adp_ti.planner import Planner
+    from adp_ti.scenes import small_scene
+
+    cpu = Planner(small_scene("high", seed=2)).plan((4.0, 4.0, 0.8), (24.0, 24.0, 0.8))
+    assert gpu_result["status"] == cpu.status.value == "SUCCESS"
