@@ -277,3 +277,198 @@ class HolonomicCostMap:
         """Whether the Dijkstra settled the coarse cell of world point (x, y) within its
         limit (False: the cell reads the limit, or is unreachable)."""
         return bool(self.reached_mask[self.graph.coarse_cell(x, y)])
+
+
+def _vehicle_centre(x, y, yaw, vehicle: Vehicle):
+    h = 0.5 * vehicle.wheelbase_m
+    return x + h * np.cos(yaw), y + h * np.sin(yaw)
+
+
+class Heuristic:
+    """h of one query: ``h(xl, yl, yaw) -> (n,)`` for map-local rear-axle poses,
+    max(h_rs, h_hol) in cost units (the module docstring).
+
+    Attributes:
+        cost_map: the :class:`HolonomicCostMap` (h_hol).
+        separated: True when hard walls separate the start's region from the goal's.
+        open_rate: the cheapest weighted cost per metre on open ground (w_l).
+    """
+
+    def __init__(self, cost_map: "HolonomicCostMap", rs: ReedsSheppTable, weights, goal,
+                 vehicle: Vehicle, slack_m: float, separated: bool = False):
+        self.cost_map, self.rs = cost_map, rs
+        self.separated = separated
+        terrain = cost_map.terrain
+        w = np.asarray(weights, dtype=np.float64)
+        self.wl = float(w[I_L])
+        self.open_rate = self.wl
+        self.slack = slack_m
+        ox, oy = terrain.origin_m
+        gxw, gyw, self.gyaw = (float(v) for v in goal)
+        self.gx_l, self.gy_l = gxw - ox, gyw - oy
+        self.c, self.s = math.cos(self.gyaw), math.sin(self.gyaw)
+        self.half = 0.5 * vehicle.wheelbase_m
+        self.inv_res = 1.0 / terrain.resolution_m
+        self.H, self.W = terrain.shape
+        self.hol_flat = cost_map.cost_to_go.ravel()
+        self.reach = rs.half_extent_m * math.sqrt(2.0)  # beyond it the table is Euclidean
+
+    def __call__(self, xl, yl, yaw) -> np.ndarray:
+        dxw, dyw = xl - self.gx_l, yl - self.gy_l
+        euclid = np.hypot(dxw, dyw)
+        near = euclid < self.reach
+        if near.any():
+            d = euclid.copy()
+            c, s = self.c, self.s
+            rx = c * dxw[near] + s * dyw[near]
+            ry = c * dyw[near] - s * dxw[near]
+            ryaw = yaw[near] - self.gyaw
+            ryaw = ryaw - 2 * math.pi * np.floor((ryaw + math.pi) / (2 * math.pi))
+            d[near] = self.rs.lookup(rx, ry, ryaw)
+        else:
+            d = euclid
+        h_rs = self.wl * np.maximum(d - self.slack, 0.0)
+        # the cost map is over vehicle-centre positions
+        H, W, half, inv = self.H, self.W, self.half, self.inv_res
+        i = np.minimum(((yl + half * np.sin(yaw)) * inv).astype(np.int64), H - 1)
+        j = np.minimum(((xl + half * np.cos(yaw)) * inv).astype(np.int64), W - 1)
+        return np.maximum(h_rs, self.hol_flat[np.maximum(i, 0) * W + np.maximum(j, 0)])
+
+
+class HeuristicBuilder:
+    """Per-planner maker of :class:`Heuristic` objects: it owns what queries share (the
+    soft walls, a graph per weight vector, cost maps per goal, the Reeds-Shepp table) and
+    is safe to call from several threads.
+
+    Args:
+        evaluator: the path evaluator (soft walls are the vehicle model's verdict).
+        vehicle, cost_params: as the planner's.
+        options: the search's :class:`~adp_ti.search.SearchOptions`.
+        terrain_walls: compute soft walls (see :meth:`soft_walls`).
+    """
+
+    SOFT_WALL_HEADINGS = 24
+    SOFT_WALL_POSE_BUDGET = 24_000_000  # ~1 min of path-kernel work on 2 cores
+
+    def __init__(self, evaluator, vehicle: Vehicle, cost_params: CostParams, options,
+                 terrain_walls: bool = True):
+        self.ev, self.terrain = evaluator, evaluator.terrain
+        self.vehicle, self.cost_params, self.options = vehicle, cost_params, options
+        self.terrain_walls = terrain_walls
+        self._soft_walls = None
+        self._graphs: dict = {}
+        self._cost_maps: dict = {}
+        self._rs = None
+        self._lock = threading.RLock()
+
+    def rs_table(self) -> ReedsSheppTable:
+        if self._rs is None:
+            self._rs = reeds_shepp_table(self.vehicle.min_turning_radius_m,
+                                         min(0.5, self.terrain.resolution_m))
+        return self._rs
+
+    def graph(self, w, soft: bool = True):
+        key = (tuple(np.round(w, 12)), soft)
+        with self._lock:
+            g = self._graphs.get(key)
+            if g is None:
+                if len(self._graphs) > 8:
+                    self._graphs.clear()
+                    self._cost_maps.clear()
+                g = self._graphs[key] = HolonomicGraph(
+                    self.terrain, self.vehicle, self.cost_params, w,
+                    soft_walls=self.soft_walls() if soft else None)
+            return key, g
+
+    def soft_walls(self):
+        """(H, W) bool: cells where a vehicle whose **centre** is at the cell centre is
+        invalid for every one of 24 headings (the vehicle model's verdict, from the path
+        evaluator), or None when disabled.  Maps of more than a million cells sample fewer
+        headings (down to 8); beyond 3 million cells soft walls are skipped (a warning)."""
+        if not self.terrain_walls:
+            return None
+        with self._lock:
+            if self._soft_walls is None:
+                self._soft_walls = self._compute_soft_walls()
+            return self._soft_walls
+
+    def _compute_soft_walls(self):
+        t = self.terrain
+        cells = t.height * t.width
+        # a budget of poses keeps large maps from spending minutes here: fewer
+        # headings first (down to 8), then no soft walls at all
+        n = int(min(self.SOFT_WALL_HEADINGS, self.SOFT_WALL_POSE_BUDGET // max(cells, 1)))
+        if n < 8:
+            import warnings
+
+            warnings.warn(f"terrain walls skipped: {cells:,} cells exceed the budget of "
+                          f"{self.SOFT_WALL_POSE_BUDGET:,} poses (pass terrain_walls=False "
+                          "to silence this)", RuntimeWarning, stacklevel=4)
+            self.terrain_walls = False
+            return None
+        xs, ys = t.cell_centres()
+        X, Y = np.meshgrid(xs, ys)
+        invalid = np.ones(t.shape, dtype=bool)
+        flat_x, flat_y = X.ravel(), Y.ravel()
+        chunk = max(1, 400_000 // n)
+        inv = invalid.ravel()
+        half = 0.5 * self.vehicle.wheelbase_m
+        for a in range(0, flat_x.size, chunk):
+            sl = slice(a, a + chunk)
+            m = flat_x[sl].size
+            poses = np.empty((m * n, 3))
+            yaw = np.tile(np.arange(n) * (2 * math.pi / n) - math.pi, m)
+            poses[:, 0] = np.repeat(flat_x[sl], n) - half * np.cos(yaw)
+            poses[:, 1] = np.repeat(flat_y[sl], n) - half * np.sin(yaw)
+            poses[:, 2] = yaw
+            ok = self.ev.evaluate_path(poses).valid.reshape(m, n)
+            inv[sl] = ~ok.any(axis=1)
+        return invalid
+
+    def prepare(self, weights=None) -> None:
+        """Per-planner work now: soft walls, the RS table and (given weights) the graph."""
+        self.soft_walls()
+        self.rs_table()
+        if weights is not None:
+            self.graph(weights, True)
+
+    def cost_map(self, start, goal, w) -> "HolonomicCostMap":
+        """The cost map towards ``goal`` (cached).  Soft walls are heuristic: when they
+        cut the start off from the goal, the map is rebuilt from the hard walls only, so
+        that a misjudged ridge never leaves the search without guidance."""
+        opt, v = self.options, self.vehicle
+        centre = _vehicle_centre(*goal, v)
+        radius = opt.goal_tolerance_m + 0.5 * v.wheelbase_m * opt.goal_tolerance_rad
+        s_centre = _vehicle_centre(*start, v)
+        euclid = math.hypot(start[0] - goal[0], start[1] - goal[1])
+        with self._lock:
+            for soft in ((True, False) if self.terrain_walls else (False,)):
+                wkey, graph = self.graph(w, soft)
+                # Dijkstra stops at a generous bound above the start's straight-line
+                # cost; cells beyond read the bound (still a lower bound of their cost).
+                limit = graph.min_rate * (1.5 * euclid + 30.0)
+                ckey = (wkey, tuple(np.round(goal, 9)), round(limit, 6))
+                cmap = self._cost_maps.get(ckey)
+                if cmap is None:
+                    if len(self._cost_maps) > 32:
+                        self._cost_maps.clear()
+                    cmap = self._cost_maps[ckey] = graph.cost_map(centre, radius, limit)
+                if cmap.reached(*s_centre):
+                    return cmap
+            # the start lies beyond the limit even without soft walls: no limit
+            ckey = (wkey, tuple(np.round(goal, 9)), None)
+            cmap = self._cost_maps.get(ckey)
+            if cmap is None:
+                cmap = self._cost_maps[ckey] = graph.cost_map(centre, radius)
+            return cmap
+
+    def build(self, start, goal, w) -> Heuristic:
+        """The :class:`Heuristic` of one query (start, goal world poses; weights)."""
+        opt, v = self.options, self.vehicle
+        cmap = self.cost_map(start, goal, w)
+        _, graph = self.graph(w)
+        rs_ = graph.region_of(*_vehicle_centre(*start, v))
+        rg_ = graph.region_of(*_vehicle_centre(*goal, v))
+        slack = opt.goal_tolerance_m + v.min_turning_radius_m * opt.goal_tolerance_rad
+        return Heuristic(cmap, self.rs_table(), w, goal, v, slack,
+                         separated=rs_ != rg_ and rs_ > 0 and rg_ > 0)

@@ -90,3 +90,17 @@ class PrimitiveTable:
 
     def length_m(self, resolution_m: float) -> float:
         return self.n_sub * self.resolved_step(resolution_m)
+
+
+def rollout(x: float, y: float, yaw: float, gear: float, steer_rad: float, step_m: float,
+            n_sub: int, wheelbase_m: float) -> np.ndarray:
+    """(n_sub, 3) poses of a primitive driven from (x, y, yaw): the kinematic bicycle
+    (MODEL.md section 2) integrated in sub-steps of ``step_m`` (yaw wrapped to [-pi, pi))."""
+    out = np.empty((n_sub, 3))
+    t = math.tan(steer_rad)
+    for s in range(n_sub):
+        x += gear * step_m * math.cos(yaw)
+        y += gear * step_m * math.sin(yaw)
+        yaw = (yaw + gear * step_m * t / wheelbase_m + math.pi) % (2 * math.pi) - math.pi
+        out[s] = x, y, yaw
+    return out

@@ -1,18 +1,27 @@
 """Hybrid A* over (x, y, yaw): the Python priority-queue driver (paper Algorithm 1).
 
-The driver never touches Taichi: it hands batches of parent states to an evaluator's
-``evaluate_packed`` (Taichi or NumPy) and keeps the open and closed sets itself:
+The search is one object per query, a resumable *stepper*, so that one query can run
+alone (:meth:`HybridAStar.run`) or many can share kernel launches (the ``local`` batch
+engine): ask it for the parents of its next launch (:meth:`HybridAStar.next_parents`),
+score them with any evaluator's ``evaluate_packed`` (Taichi or NumPy), and hand the
+scores back (:meth:`HybridAStar.add_children`).  It never touches Taichi.
 
-* open set: a binary heap of (f = g + eps h, node id);
-* closed set and best-g per bin (ix, iy, iyaw) in flat arrays stamped with a query
-  generation, so nothing is cleared between queries and no dict churns per node;
+Everything a query needs comes in one :class:`SearchProblem`: the evaluator, the
+:class:`~adp_ti.heuristics.Heuristic`, the
+:class:`~adp_ti.expansion.AnalyticExpansion` (or None), the options and the weights.
+
+* open set: a binary heap of (f = g + eps h, node id, slot);
+* closed set and best g per bin (ix, iy, iyaw) in a :class:`ChunkedBins` table whose
+  memory grows with the bins the query touches, not with the map (chunks of 8 x 8 cells
+  x all headings, allocated on first touch); :class:`DenseBins` is the map-sized table it
+  replaced, kept for tests;
 * the K best open nodes are expanded with one kernel launch (K = 1 is exact A*).
 
-One iteration, after the textbook loop:
-  1) pop the K best open nodes whose bins are not closed and that are still the best
-     of their bin; 2) close their bins; 3) goal test; 4) try the analytic Reeds-Shepp
-     shot for nodes near the goal; 5) evaluate all primitives of the K nodes in one
-     launch; 6) push every valid child that improves its bin.
+One step, after the textbook loop:
+  1) pop the K best open nodes whose bins are not closed and that are still the best of
+     their bin; 2) close their bins; 3) goal test; 4) try the analytic Reeds-Shepp shot
+     for a node near the goal; 5) hand the K nodes out for one launch (all primitives);
+  6) push every valid child that improves its bin.
 """
 
 from __future__ import annotations
@@ -41,17 +50,22 @@ class SearchOptions:
         epsilon: heuristic inflation; 1 = admissible (optimal up to the discretisation),
             larger = faster and at most epsilon times costlier.
         nodes_per_launch: K, open nodes expanded per kernel launch (1 = exact A*).
-        shot_distance_m: try the analytic Reeds-Shepp shot from nodes closer than this.
+        shot_distance_m: try the analytic Reeds-Shepp shot from nodes closer than this
+            (0 = never).
         shot_interval: try it on every n-th launch that pops a node in range, from the
             best such node (1 = every launch); the wait doubles after each failed shot, up
             to 16 x shot_interval.
         shot_max_length_factor: reject shots longer than this times the straight distance
             plus a half turn at the minimum radius.
-        shot_max_unit_cost: reject shots whose mean weighted cost per metre / w_l exceeds it.
+        shot_max_unit_cost: reject shots whose weighted cost per metre exceeds this times
+            the cheapest rate the heuristic knows on open ground.
         goal_tolerance_m, goal_tolerance_rad: a node within both reaches the goal.
         max_expansions, max_time_s: budgets; exceeding either gives PlannerTimedOut.
-        cancel: a callable polled every iteration; returning True cancels the search.
+            ``max_time_s`` counts all of a query's time: checks, heuristic and search.
+        cancel: a callable polled every step; returning True cancels the search.
         bin_size_m: xy size of a closed-set bin (None = the terrain resolution).
+        closed_set: ``"chunked"`` (memory grows with the expansions; default) or
+            ``"dense"`` (one map-sized table per query; small maps and tests only).
     """
 
     heading_bins: int = 72
@@ -67,20 +81,21 @@ class SearchOptions:
     max_time_s: float = 60.0
     cancel: Optional[Callable[[], bool]] = None
     bin_size_m: Optional[float] = None
+    closed_set: str = "chunked"
 
     def __post_init__(self):
         def need(cond, msg):
             if not cond:
                 raise ConfigError(msg)
 
-        need(isinstance(self.heading_bins, int) and 4 <= self.heading_bins <= 720,
+        need(_int(self.heading_bins) and 4 <= self.heading_bins <= 720,
              f"heading_bins must be an integer in 4..720, got {self.heading_bins!r}")
         need(_finite(self.epsilon) and self.epsilon >= 1.0, f"epsilon must be >= 1, got {self.epsilon!r}")
-        need(isinstance(self.nodes_per_launch, int) and 1 <= self.nodes_per_launch <= 4096,
+        need(_int(self.nodes_per_launch) and 1 <= self.nodes_per_launch <= 4096,
              f"nodes_per_launch must be an integer in 1..4096, got {self.nodes_per_launch!r}")
         need(_finite(self.shot_distance_m) and self.shot_distance_m >= 0,
              f"shot_distance_m must be >= 0, got {self.shot_distance_m!r}")
-        need(isinstance(self.shot_interval, int) and self.shot_interval >= 1,
+        need(_int(self.shot_interval) and self.shot_interval >= 1,
              f"shot_interval must be a positive integer, got {self.shot_interval!r}")
         need(_finite(self.shot_max_length_factor) and self.shot_max_length_factor >= 1,
              "shot_max_length_factor must be >= 1")
@@ -90,16 +105,23 @@ class SearchOptions:
              f"goal_tolerance_m must be > 0, got {self.goal_tolerance_m!r}")
         need(_finite(self.goal_tolerance_rad) and 0 < self.goal_tolerance_rad <= math.pi,
              f"goal_tolerance_rad must be in (0, pi], got {self.goal_tolerance_rad!r}")
-        need(isinstance(self.max_expansions, int) and self.max_expansions >= 1,
+        need(_int(self.max_expansions) and self.max_expansions >= 1,
              f"max_expansions must be a positive integer, got {self.max_expansions!r}")
         need(_finite(self.max_time_s) and self.max_time_s > 0, f"max_time_s must be > 0, got {self.max_time_s!r}")
         need(self.cancel is None or callable(self.cancel), "cancel must be a callable or None")
         need(self.bin_size_m is None or (_finite(self.bin_size_m) and self.bin_size_m > 0),
              "bin_size_m must be > 0")
+        need(self.closed_set in ("chunked", "dense"),
+             f"closed_set must be 'chunked' or 'dense', got {self.closed_set!r}")
 
 
 def _finite(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_)) \
+        and math.isfinite(v)
+
+
+def _int(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
 
 
 @dataclass
@@ -110,18 +132,19 @@ class SearchStats:
     nodes_created: int = 0
     shots_tried: int = 0
     shot_candidates: int = 0
+    time_setup_s: float = 0.0
     time_heuristic_s: float = 0.0
     time_search_s: float = 0.0
     time_shot_s: float = 0.0
     time_kernel_s: float = 0.0
+    bins_allocated: int = 0
     rejected: dict = field(default_factory=dict)
     recheck_failures: int = 0
 
     def as_dict(self) -> dict:
         d = dict(self.__dict__)
         d["rejected"] = dict(self.rejected)
-        total = self.time_heuristic_s + self.time_search_s
-        d["time_total_s"] = total
+        d["time_total_s"] = self.time_setup_s + self.time_heuristic_s + self.time_search_s + self.time_shot_s
         d["expansions_per_s"] = self.expansions / self.time_search_s if self.time_search_s > 0 else 0.0
         return d
 
@@ -131,13 +154,10 @@ class NodeStore:
 
     # the first seven columns are the kernel's parent layout (x, y, yaw, gear, steer,
     # pitch, roll), so a batch of parents is one gather
-    COLS = ("x", "y", "yaw", "gear", "steer", "pitch", "roll", "g", "parent", "prim", "bin")
+    COLS = ("x", "y", "yaw", "gear", "steer", "pitch", "roll", "g", "parent", "prim", "slot")
 
-    def __init__(self, capacity=4096):
+    def __init__(self, capacity=1024):
         self.data = np.zeros((capacity, len(self.COLS)), dtype=np.float64)
-        self.n = 0
-
-    def reset(self):
         self.n = 0
 
     def add(self, rows: np.ndarray) -> np.ndarray:
@@ -152,229 +172,401 @@ class NodeStore:
         return ids
 
 
-C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_G, C_PARENT, C_PRIM, C_BIN = range(11)
+C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_G, C_PARENT, C_PRIM, C_SLOT = range(11)
 assert (C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL) == (
     lay.PI_X, lay.PI_Y, lay.PI_YAW, lay.PI_GEAR, lay.PI_STEER, lay.PI_PITCH, lay.PI_ROLL)
 
 
-class BinTable:
-    """Per-bin closed flag, best g and best node, stamped by query generation."""
+class _BinsBase:
+    """Per-bin closed flag, opened flag, best g and best node of one query, addressed by
+    *slots* (stable integers; a slot never moves once its bin is touched)."""
+
+    def __init__(self, nx: int, ny: int, nyaw: int):
+        self.nx, self.ny, self.nyaw = nx, ny, nyaw
+
+    def _alloc_arrays(self, n):
+        self.closed = np.zeros(n, dtype=bool)
+        self.opened = np.zeros(n, dtype=bool)
+        self.best_g = np.zeros(n, dtype=np.float64)
+        self.best_node = np.full(n, -1, dtype=np.int64)
+
+
+class DenseBins(_BinsBase):
+    """One entry per bin of the map (nx * ny * nyaw): memory and set-up grow with the map.
+    Kept as the reference of :class:`ChunkedBins` (same decisions, tests/test_planner.py)."""
 
     MAX_BINS = 60_000_000
 
-    def __init__(self, n_bins: int):
-        if n_bins > self.MAX_BINS:
+    def __init__(self, nx, ny, nyaw):
+        super().__init__(nx, ny, nyaw)
+        n = nx * ny * nyaw
+        if n > self.MAX_BINS:
             raise ConfigError(
-                f"the closed set would need {n_bins:,} bins (> {self.MAX_BINS:,}); use a coarser "
-                "bin_size_m or fewer heading_bins for a map this large")
-        self.closed = np.zeros(n_bins, dtype=np.int32)
-        self.open_gen = np.zeros(n_bins, dtype=np.int32)
-        self.best_g = np.zeros(n_bins, dtype=np.float64)
-        self.best_node = np.zeros(n_bins, dtype=np.int64)
-        self.gen = 0
+                f"the dense closed set would need {n:,} bins (> {self.MAX_BINS:,}); use "
+                "closed_set='chunked' (the default) for a map this large")
+        self._alloc_arrays(n)
+        self.allocated = n
 
-    def new_query(self):
-        self.gen += 1
+    def slots(self, ix, iy, iyaw):
+        return (iy * self.nx + ix) * self.nyaw + iyaw
+
+
+class ChunkedBins(_BinsBase):
+    """Bins in chunks of C x C cells x all headings, allocated when a bin of the chunk is
+    first touched; a chunk index of (ny / C) x (nx / C) int32 is all that scales with the
+    map (1 MB for 4000 x 4000 cells)."""
+
+    C = 8  # a power of two
+    _SHIFT = 3
+
+    def __init__(self, nx, ny, nyaw):
+        super().__init__(nx, ny, nyaw)
+        self.ncx = -(-nx // self.C)
+        self.ncy = -(-ny // self.C)
+        self.chunk_size = self.C * self.C * nyaw
+        self.index = np.full(self.ncx * self.ncy, -1, dtype=np.int64)
+        self.n_chunks = 0
+        self._alloc_arrays(16 * self.chunk_size)
+
+    @property
+    def allocated(self) -> int:
+        return self.n_chunks * self.chunk_size
+
+    def _grow(self, need_chunks):
+        cap = self.closed.shape[0] // self.chunk_size
+        if need_chunks <= cap:
+            return
+        n = max(need_chunks, 2 * cap) * self.chunk_size
+        old = (self.closed, self.opened, self.best_g, self.best_node)
+        self._alloc_arrays(n)
+        m = old[0].shape[0]
+        self.closed[:m], self.opened[:m], self.best_g[:m], self.best_node[:m] = old
+
+    def slots(self, ix, iy, iyaw):
+        s, mask = self._SHIFT, self.C - 1
+        key = (iy >> s) * self.ncx + (ix >> s)
+        ci = self.index[key]
+        new = ci < 0
+        if new.any():
+            fresh = np.unique(key[new])
+            self._grow(self.n_chunks + fresh.size)
+            self.index[fresh] = np.arange(self.n_chunks, self.n_chunks + fresh.size)
+            self.n_chunks += fresh.size
+            ci = self.index[key]
+        return ci * self.chunk_size + (((iy & mask) << s) | (ix & mask)) * self.nyaw + iyaw
+
+
+@dataclass
+class SearchProblem:
+    """Everything one query's search needs.
+
+    Attributes:
+        evaluator: scores parents (``evaluate_packed``) and paths.
+        heuristic: ``h(xl, yl, yaw) -> (n,)`` cost-to-go lower bounds of map-local
+            rear-axle poses (a :class:`~adp_ti.heuristics.Heuristic`).
+        expansion: ``expansion(state) -> Shot | None`` with ``state`` a node's (x, y, yaw
+            map-local, gear, steer) (an :class:`~adp_ti.expansion.AnalyticExpansion`), or
+            None for no analytic shots.
+        options: the :class:`SearchOptions`.
+        weights: the eight cost weights.
+        start_local, goal_local: (x, y, yaw) map-local.
+        start_state: (pitch, roll) of the start pose.
+        time_spent_s: time the query spent before the search (counted against
+            ``options.max_time_s``).
+    """
+
+    evaluator: object
+    heuristic: Callable
+    expansion: Optional[Callable]
+    options: SearchOptions
+    weights: np.ndarray
+    start_local: np.ndarray
+    goal_local: np.ndarray
+    start_state: tuple = (0.0, 0.0)
+    time_spent_s: float = 0.0
 
 
 class HybridAStar:
-    """The search over one evaluator.  Reused across queries (no per-query clearing)."""
+    """The search of one query, as a resumable stepper.
 
-    def __init__(self, evaluator, options: SearchOptions):
-        self.ev = evaluator
-        self.opt = options
-        t = evaluator.terrain
-        self.res_xy = options.bin_size_m or t.resolution_m
+    Use :meth:`run` for one query alone, or drive it: ``p = s.next_parents()`` (None when
+    the search has ended: :attr:`outcome`, :attr:`payload`), score ``p`` with the
+    evaluator's ``evaluate_packed`` and hand the result to :meth:`add_children`.
+
+    Outcomes: ``"goal"`` (payload: node id), ``"shot"`` ((node id, (poses, gear, steer))),
+    ``"exhausted"``, ``"timeout"``, ``"cancelled"`` (payload: the node nearest the goal
+    by h)."""
+
+    def __init__(self, problem: SearchProblem, stats: SearchStats | None = None):
+        t0 = time.perf_counter()
+        self.problem = pb = problem
+        self.opt = opt = problem.options
+        self.stats = stats if stats is not None else SearchStats()
+        ev = problem.evaluator
+        t = ev.terrain
+        self.res_xy = opt.bin_size_m or t.resolution_m
         x0, x1, y0, y1 = t.extent_m
-        self.nx = int(math.ceil((x1 - x0) / self.res_xy))
-        self.ny = int(math.ceil((y1 - y0) / self.res_xy))
-        self.nyaw = options.heading_bins
+        self.nx = max(1, int(math.ceil((x1 - x0) / self.res_xy)))
+        self.ny = max(1, int(math.ceil((y1 - y0) / self.res_xy)))
+        self.nyaw = opt.heading_bins
         self.inv_xy = 1.0 / self.res_xy
         self.yaw_scale = self.nyaw / TWO_PI
-        self.bins = BinTable(self.nx * self.ny * self.nyaw)
+        self.bins = (ChunkedBins if opt.closed_set == "chunked" else DenseBins)(self.nx, self.ny, self.nyaw)
         self.nodes = NodeStore()
-        self.prim_steer = evaluator.primitives.steer_rad.astype(np.float64)
-        self.prim_gear = evaluator.primitives.gear.astype(np.float64)
+        self.prim_steer = ev.primitives.steer_rad.astype(np.float64)
+        self.prim_gear = ev.primitives.gear.astype(np.float64)
+        self.P = ev.n_primitives
+        self.w = np.asarray(problem.weights, dtype=np.float64)
+        self.h = problem.heuristic
+        self.shot_fn = problem.expansion if opt.shot_distance_m > 0 else None
+        self.goal = tuple(float(v) for v in problem.goal_local)
+        self.tol2 = opt.goal_tolerance_m ** 2
+        self.shot_d2 = opt.shot_distance_m ** 2
+        self.near_launches = 0
+        self.wait = opt.shot_interval
+        self.next_shot = 1
+        self.best_shot = None  # (node id, (poses, gear, steer), total cost)
+        self.rejected = np.zeros(lay.N_REASONS, dtype=np.int64)
+        self.outcome: Optional[str] = None
+        self.payload = None
+        self._parents = np.zeros((opt.nodes_per_launch, lay.PARENT_IN), dtype=np.float32)
+        self._batch: Optional[np.ndarray] = None
+        self.time_used_s = float(problem.time_spent_s)
 
-    def bin_of(self, xl, yl, yaw):
-        """Bins of map-local poses (vectorised; poses on the map)."""
-        ix = np.minimum((np.asarray(xl) * self.inv_xy).astype(np.int64), self.nx - 1)
-        iy = np.minimum((np.asarray(yl) * self.inv_xy).astype(np.int64), self.ny - 1)
-        iyaw = ((np.asarray(yaw) + math.pi) * self.yaw_scale).astype(np.int64) % self.nyaw
-        return (np.maximum(iy, 0) * self.nx + np.maximum(ix, 0)) * self.nyaw + iyaw
-
-    def run(self, start_local, start_state, goal_local, heuristic, weights, shot_fn, stats: SearchStats,
-            deadline: float):
-        """Search from ``start_local`` (x, y, yaw map-local) to ``goal_local``.
-
-        ``heuristic(xl, yl, yaw) -> (n,)``: cost-to-go lower bounds (map-local poses).
-        ``shot_fn(node_id) -> (poses, gear, steer, cost) or None`` tries the analytic
-        expansion; a shot's end enters the open set with f = g + cost.
-        Returns ("goal", node_id) | ("shot", (node_id, shot)) | ("exhausted", best_id) |
-        ("timeout", best_id) | ("cancelled", best_id)."""
-        opt, ev, bins, nodes = self.opt, self.ev, self.bins, self.nodes
-        bins.new_query()
-        gen = bins.gen
-        nodes.reset()
-        w = np.asarray(weights, dtype=np.float64)
-        eps = opt.epsilon
-        gx, gy, gyaw = goal_local
-        tol2 = opt.goal_tolerance_m ** 2
-        pitch0, roll0 = start_state
+        sx, sy, syaw = (float(v) for v in problem.start_local)
         row = np.zeros((1, len(NodeStore.COLS)))
-        row[0, [C_X, C_Y, C_YAW]] = start_local
-        row[0, C_G] = 0.0
-        row[0, C_GEAR] = 0.0
-        row[0, C_PITCH], row[0, C_ROLL] = pitch0, roll0
+        row[0, [C_X, C_Y, C_YAW]] = sx, sy, syaw
+        row[0, C_PITCH], row[0, C_ROLL] = problem.start_state
         row[0, C_PARENT], row[0, C_PRIM] = -1, -1
-        b0 = int(self.bin_of(start_local[0], start_local[1], start_local[2]))
-        row[0, C_BIN] = b0
-        sid = int(nodes.add(row)[0])
-        h0 = float(heuristic(np.array([start_local[0]]), np.array([start_local[1]]),
-                             np.array([start_local[2]]))[0])
-        bins.open_gen[b0] = gen
+        b0 = int(self.slots(np.array([sx]), np.array([sy]), np.array([syaw]))[0])
+        row[0, C_SLOT] = b0
+        sid = int(self.nodes.add(row)[0])
+        h0 = float(self.h(np.array([sx]), np.array([sy]), np.array([syaw]))[0])
+        self.h_start = h0
+        bins = self.bins
+        bins.opened[b0] = True
         bins.best_g[b0] = 0.0
         bins.best_node[b0] = sid
-        heap = [(eps * h0, sid, b0)]  # (f, node id: unique, creation order, bin)
-        best_id, best_h = sid, h0
-        shot_d2 = opt.shot_distance_m ** 2
-        near_launches = 0
-        wait = opt.shot_interval
-        next_shot = 1
-        best_shot = None  # (node id, (poses, gear, steer), total cost)
-        P = ev.n_primitives
-        K = opt.nodes_per_launch
-        parents = np.zeros((K, lay.PARENT_IN), dtype=np.float32)
-        rejected = np.zeros(lay.N_REASONS, dtype=np.int64)
-        t_kernel = 0.0
+        self.heap = [(opt.epsilon * h0, sid, b0)]  # (f, node id: unique, creation order, slot)
+        self.best_id, self.best_h = sid, h0
+        self._charge(time.perf_counter() - t0)
+
+    # ---- bins --------------------------------------------------------------------------
+    def slots(self, xl, yl, yaw):
+        """Closed-set slots of map-local poses (vectorised; poses on the map)."""
+        ix = np.clip((np.asarray(xl) * self.inv_xy).astype(np.int64), 0, self.nx - 1)
+        iy = np.clip((np.asarray(yl) * self.inv_xy).astype(np.int64), 0, self.ny - 1)
+        iyaw = ((np.asarray(yaw) + math.pi) * self.yaw_scale).astype(np.int64) % self.nyaw
+        return self.bins.slots(ix, iy, iyaw)
+
+    def _charge(self, dt):
+        self.time_used_s += dt
+        self.stats.time_search_s += dt
+
+    def charge_kernel(self, dt: float) -> None:
+        """Count ``dt`` seconds of kernel time against this query (a driver calls it
+        with the query's share of a launch)."""
+        self.time_used_s += dt
+        self.stats.time_kernel_s += dt
+        self.stats.time_search_s += dt
+
+    @property
+    def done(self) -> bool:
+        return self.outcome is not None
+
+    def _finish(self, outcome, payload):
+        self.outcome, self.payload = outcome, payload
+        self._batch = None
+        st = self.stats
+        st.bins_allocated = int(self.bins.allocated)
+        for i in range(1, lay.N_REASONS):
+            if self.rejected[i]:
+                name = lay.REASON_NAMES[i]
+                st.rejected[name] = st.rejected.get(name, 0) + int(self.rejected[i])
+        self.rejected[:] = 0
+        return None
+
+    # ---- the step ----------------------------------------------------------------------
+    def next_parents(self) -> Optional[np.ndarray]:
+        """The parents of the next launch, (nb, PARENT_IN) float32 map-local (a view into
+        a buffer of this search, valid until the next call), or None when the search has
+        ended (then :attr:`outcome` and :attr:`payload` say how)."""
+        if self.outcome is not None:
+            return None
+        t0 = time.perf_counter()
         try:
-            while heap:
-                # budgets
-                if stats.expansions >= opt.max_expansions or time.perf_counter() > deadline:
-                    return "timeout", best_id
-                if opt.cancel is not None and opt.cancel():
-                    return "cancelled", best_id
-                # 1) pop the K best live nodes, 2) close their bins
-                batch = []
-                closed, best_node = bins.closed, bins.best_node
-                while heap and len(batch) < K:
-                    _, nid, b = heapq.heappop(heap)
-                    if nid < 0:  # the goal reached by the best analytic shot so far
-                        if not batch:
-                            return "shot", (best_shot[0], best_shot[1])
-                        heapq.heappush(heap, (best_shot[2], -1, -1))  # after this batch
-                        break
-                    if closed[b] == gen or best_node[b] != nid:
-                        continue  # a stale entry: closed, or superseded in its bin
-                    closed[b] = gen
-                    batch.append(nid)
-                if not batch:  # the open set ran dry
-                    break
-                stats.expansions += len(batch)
-                D = nodes.data
-                shot_tried = False
-                ids = np.asarray(batch)
-                bx = D[ids, 0:3].tolist()
-                for k, nid in enumerate(batch):  # best f first
-                    # 3) goal test
-                    x_, y_, yaw_ = bx[k]
-                    dx, dy = x_ - gx, y_ - gy
-                    d2 = dx * dx + dy * dy
-                    if d2 <= tol2 and abs((yaw_ - gyaw + math.pi) % TWO_PI - math.pi) <= opt.goal_tolerance_rad:
-                        return "goal", nid
-                    # 4) analytic shot, at most one per launch, from the best node in range.
-                    #    A valid shot enters the open set as a goal entry (f = g + shot
-                    #    cost): the search ends on it only when no open node promises less.
-                    #    After a shot that fails or does not improve, the wait (in launches
-                    #    with a node in range) doubles, up to 16 x shot_interval.
-                    if d2 <= shot_d2 and not shot_tried:
-                        shot_tried = True
-                        near_launches += 1
-                        if near_launches >= next_shot and (
-                                best_shot is None or D[nid, C_G] < best_shot[2]):
-                            shot = shot_fn(nid)
-                            improved = False
-                            if shot is not None:
-                                total = D[nid, C_G] + shot[3]
-                                if best_shot is None or total < best_shot[2]:
-                                    best_shot = (nid, shot[:3], total)
-                                    heapq.heappush(heap, (total, -1, -1))
-                                    improved = True
-                            # back off after a shot that fails or does not improve
-                            wait = opt.shot_interval if improved else min(2 * wait, 16 * opt.shot_interval)
-                            next_shot = near_launches + wait
-                # 5) one launch for all primitives of the batch
-                nb = len(batch)
-                parents[:nb] = D[ids, 0:lay.PARENT_IN]
-                tk = time.perf_counter()
-                out = ev.evaluate_packed(parents[:nb])
-                t_kernel += time.perf_counter() - tk
-                stats.kernel_launches += 1
-                stats.primitive_evaluations += nb * P
-                reason = out[..., lay.PO_REASON].astype(np.int64).ravel()
-                rejected += np.bincount(reason, minlength=lay.N_REASONS)
-                valid = reason == lay.R_OK
-                if not valid.any():
-                    continue
-                vi = np.flatnonzero(valid)
-                flat = out.reshape(nb * P, lay.PRIM_OUT)[vi].astype(np.float64)
-                par = ids[vi // P]
-                prim = vi % P
-                g = D[par, C_G] + flat[:, lay.PO_TERMS:lay.PO_TERMS + N_COSTS] @ w
-                cb = self.bin_of(flat[:, 0], flat[:, 1], flat[:, 2])
-                # 6) keep children that improve an open (not closed) bin
-                keep = bins.closed[cb] != gen
-                stale = bins.open_gen[cb] != gen
-                keep &= stale | (g < bins.best_g[cb] - 1e-9)
-                if not keep.any():
-                    continue
-                # costliest first: when children of this batch share a bin, the scatter
-                # below leaves the cheapest as the bin's best and the others go stale
-                sel = np.flatnonzero(keep)
-                sel = sel[np.argsort(-g[sel], kind="stable")]
-                flat, par, prim, g, cb = flat[sel], par[sel], prim[sel], g[sel], cb[sel]
-                h = heuristic(flat[:, 0], flat[:, 1], flat[:, 2])
-                finite = np.isfinite(h)
-                if not finite.all():
-                    flat, par, prim, g, cb, h = (a[finite] for a in (flat, par, prim, g, cb, h))
-                    if flat.shape[0] == 0:
-                        continue
-                rows = np.empty((flat.shape[0], len(NodeStore.COLS)))
-                rows[:, C_X:C_YAW + 1] = flat[:, 0:3]
-                rows[:, C_GEAR] = self.prim_gear[prim]
-                rows[:, C_STEER] = self.prim_steer[prim]
-                rows[:, C_PITCH:C_ROLL + 1] = flat[:, lay.PO_PITCH:lay.PO_ROLL + 1]
-                rows[:, C_G] = g
-                rows[:, C_PARENT] = par
-                rows[:, C_PRIM] = prim
-                rows[:, C_BIN] = cb
-                new_ids = nodes.add(rows)
-                stats.nodes_created += new_ids.size
-                bins.open_gen[cb] = gen
-                bins.best_g[cb] = g
-                bins.best_node[cb] = new_ids
-                f = g + eps * h
-                hmin = int(np.argmin(h))
-                if h[hmin] < best_h:
-                    best_h, best_id = float(h[hmin]), int(new_ids[hmin])
-                push = heapq.heappush
-                for entry in zip(f.tolist(), new_ids.tolist(), cb.tolist()):
-                    push(heap, entry)
-            if best_shot is not None:
-                return "shot", (best_shot[0], best_shot[1])
-            return "exhausted", best_id
+            return self._next_parents()
         finally:
-            stats.time_kernel_s += t_kernel
-            for i in range(1, lay.N_REASONS):
-                if rejected[i]:
-                    name = lay.REASON_NAMES[i]
-                    stats.rejected[name] = stats.rejected.get(name, 0) + int(rejected[i])
+            self._charge(time.perf_counter() - t0)
+
+    def _next_parents(self):
+        opt, st, bins, heap = self.opt, self.stats, self.bins, self.heap
+        while True:
+            if st.expansions >= opt.max_expansions or self.time_used_s > opt.max_time_s:
+                return self._finish("timeout", self.best_id)
+            if opt.cancel is not None and opt.cancel():
+                return self._finish("cancelled", self.best_id)
+            # 1) pop the K best live nodes, 2) close their bins
+            batch = []
+            closed, best_node = bins.closed, bins.best_node
+            K = opt.nodes_per_launch
+            while heap and len(batch) < K:
+                _, nid, b = heapq.heappop(heap)
+                if nid < 0:  # the goal reached by the best analytic shot so far
+                    if not batch:
+                        return self._finish("shot", (self.best_shot[0], self.best_shot[1]))
+                    heapq.heappush(heap, (self.best_shot[2], -1, -1))  # after this batch
+                    break
+                if closed[b] or best_node[b] != nid:
+                    continue  # a stale entry: closed, or superseded in its bin
+                closed[b] = True
+                batch.append(nid)
+            if not batch:  # the open set ran dry
+                if self.best_shot is not None:
+                    return self._finish("shot", (self.best_shot[0], self.best_shot[1]))
+                return self._finish("exhausted", self.best_id)
+            st.expansions += len(batch)
+            D = self.nodes.data
+            ids = np.asarray(batch)
+            bx = D[ids, 0:3].tolist()
+            gx, gy, gyaw = self.goal
+            shot_tried = False
+            for k, nid in enumerate(batch):  # best f first
+                # 3) goal test
+                x_, y_, yaw_ = bx[k]
+                dx, dy = x_ - gx, y_ - gy
+                d2 = dx * dx + dy * dy
+                if d2 <= self.tol2 and abs((yaw_ - gyaw + math.pi) % TWO_PI - math.pi) <= opt.goal_tolerance_rad:
+                    return self._finish("goal", nid)
+                # 4) analytic shot, at most one per launch, from the best node in range.
+                #    A valid shot enters the open set as a goal entry (f = g + shot cost):
+                #    the search ends on it only when no open node promises less.  After a
+                #    shot that fails or does not improve, the wait (in launches with a
+                #    node in range) doubles, up to 16 x shot_interval.
+                if self.shot_fn is not None and d2 <= self.shot_d2 and not shot_tried:
+                    shot_tried = True
+                    self._maybe_shoot(nid, D)
+            # 5) hand the batch out for one launch
+            nb = len(batch)
+            self._parents[:nb] = D[ids, 0:lay.PARENT_IN]
+            self._batch = ids
+            return self._parents[:nb]
+
+    def _maybe_shoot(self, nid, D):
+        opt = self.opt
+        self.near_launches += 1
+        g = D[nid, C_G]
+        if self.near_launches < self.next_shot or (self.best_shot is not None and g >= self.best_shot[2]):
+            return
+        t0 = time.perf_counter()
+        shot = self.shot_fn(D[nid, 0:lay.PI_STEER + 1])
+        dt = time.perf_counter() - t0
+        self.stats.time_shot_s += dt
+        self.stats.time_search_s -= dt  # counted as shot time, not search time
+        improved = False
+        if shot is not None:
+            total = g + shot.cost
+            if self.best_shot is None or total < self.best_shot[2]:
+                self.best_shot = (nid, (shot.poses, shot.gear, shot.steer_rad), total)
+                heapq.heappush(self.heap, (total, -1, -1))
+                improved = True
+        # back off after a shot that fails or does not improve
+        self.wait = opt.shot_interval if improved else min(2 * self.wait, 16 * opt.shot_interval)
+        self.next_shot = self.near_launches + self.wait
+
+    def add_children(self, out: np.ndarray) -> None:
+        """Consume the evaluator's scores (nb, P, PRIM_OUT) of the parents that
+        :meth:`next_parents` handed out last."""
+        ids = self._batch
+        if ids is None:
+            raise RuntimeError("add_children() without a pending next_parents() batch")
+        self._batch = None
+        t0 = time.perf_counter()
+        try:
+            self._add_children(ids, out)
+        finally:
+            self._charge(time.perf_counter() - t0)
+
+    def _add_children(self, ids, out):
+        st, bins, P = self.stats, self.bins, self.P
+        nb = ids.size
+        st.kernel_launches += 1
+        st.primitive_evaluations += nb * P
+        reason = out[..., lay.PO_REASON].astype(np.int64).ravel()
+        self.rejected += np.bincount(reason, minlength=lay.N_REASONS)
+        valid = reason == lay.R_OK
+        if not valid.any():
+            return
+        D = self.nodes.data
+        vi = np.flatnonzero(valid)
+        flat = out.reshape(nb * P, lay.PRIM_OUT)[vi].astype(np.float64)
+        par = ids[vi // P]
+        prim = vi % P
+        g = D[par, C_G] + flat[:, lay.PO_TERMS:lay.PO_TERMS + N_COSTS] @ self.w
+        cb = self.slots(flat[:, 0], flat[:, 1], flat[:, 2])
+        # 6) keep children that improve an open (not closed) bin
+        keep = ~bins.closed[cb]
+        keep &= ~bins.opened[cb] | (g < bins.best_g[cb] - 1e-9)
+        if not keep.any():
+            return
+        # costliest first: when children of this batch share a bin, the scatter below
+        # leaves the cheapest as the bin's best and the others go stale
+        sel = np.flatnonzero(keep)
+        sel = sel[np.argsort(-g[sel], kind="stable")]
+        flat, par, prim, g, cb = flat[sel], par[sel], prim[sel], g[sel], cb[sel]
+        h = self.h(flat[:, 0], flat[:, 1], flat[:, 2])
+        finite = np.isfinite(h)
+        if not finite.all():
+            flat, par, prim, g, cb, h = (a[finite] for a in (flat, par, prim, g, cb, h))
+            if flat.shape[0] == 0:
+                return
+        rows = np.empty((flat.shape[0], len(NodeStore.COLS)))
+        rows[:, C_X:C_YAW + 1] = flat[:, 0:3]
+        rows[:, C_GEAR] = self.prim_gear[prim]
+        rows[:, C_STEER] = self.prim_steer[prim]
+        rows[:, C_PITCH:C_ROLL + 1] = flat[:, lay.PO_PITCH:lay.PO_ROLL + 1]
+        rows[:, C_G] = g
+        rows[:, C_PARENT] = par
+        rows[:, C_PRIM] = prim
+        rows[:, C_SLOT] = cb
+        new_ids = self.nodes.add(rows)
+        st.nodes_created += new_ids.size
+        bins.opened[cb] = True
+        bins.best_g[cb] = g
+        bins.best_node[cb] = new_ids
+        f = g + self.opt.epsilon * h
+        hmin = int(np.argmin(h))
+        if h[hmin] < self.best_h:
+            self.best_h, self.best_id = float(h[hmin]), int(new_ids[hmin])
+        push, heap = heapq.heappush, self.heap
+        for entry in zip(f.tolist(), new_ids.tolist(), cb.tolist()):
+            push(heap, entry)
+
+    # ---- driving it alone ----------------------------------------------------------------
+    def run(self) -> tuple[str, object]:
+        """Step to the end with this problem's evaluator; returns (outcome, payload)."""
+        ev = self.problem.evaluator
+        while True:
+            parents = self.next_parents()
+            if parents is None:
+                return self.outcome, self.payload
+            tk = time.perf_counter()
+            out = ev.evaluate_packed(parents)
+            self.charge_kernel(time.perf_counter() - tk)
+            self.add_children(out)
 
     def chain(self, nid: int) -> list[int]:
-        """Node ids from the start to ``nid``."""
+        """Node ids from the start to ``nid`` (parents always precede their children)."""
         out = []
         D = self.nodes.data
         while nid >= 0:
             out.append(nid)
-            nid = int(D[nid, C_PARENT])
+            parent = int(D[nid, C_PARENT])
+            if parent >= nid:
+                raise RuntimeError(f"corrupt search tree: node {nid} has parent {parent}")
+            nid = parent
         return out[::-1]
+
+    def node_state(self, nid: int) -> np.ndarray:
+        """(x, y, yaw map-local, gear, steer) of node ``nid``."""
+        return self.nodes.data[nid, 0:lay.PI_STEER + 1].copy()

@@ -342,12 +342,12 @@ def test_soft_walls_that_seal_the_goal_fall_back_to_hard_walls():
     X, Y = grid(30.0, 30.0)
     t = Terrain(elevation=np.zeros(X.shape), resolution_m=RES)
     pl = Planner(t)
-    pl._soft_walls = np.abs(np.hypot(X - 22, Y - 22) - 5.0) < 1.0  # a ring around the goal
+    pl.heuristics._soft_walls = np.abs(np.hypot(X - 22, Y - 22) - 5.0) < 1.0  # a ring around the goal
     s, g = np.array([5.0, 5.0, 0.0]), np.array([22.0, 22.0, 0.0])
     w = pl.weights_for(s, g)[0]
-    cmap = pl._cost_map(s, g, w)
+    cmap = pl.heuristics.cost_map(s, g, w)
     assert cmap.reached(5.9, 5.0)
-    _, sealed = pl._graph(w, True)
+    _, sealed = pl.heuristics.graph(w, True)
     assert not sealed.cost_map((22.9, 22.0), 0.5).reached(5.9, 5.0)
     assert pl.plan(s, g).ok
 
@@ -382,7 +382,7 @@ def test_utm_sized_origin_plans_the_same_path():
 def test_soft_walls_respect_their_budget():
     t, yc = corridor()
     pl = Planner(t)
-    pl.SOFT_WALL_POSE_BUDGET = t.height * t.width * 4  # fewer than 8 headings per cell
+    pl.heuristics.SOFT_WALL_POSE_BUDGET = t.height * t.width * 4  # fewer than 8 headings per cell
     with pytest.warns(RuntimeWarning, match="terrain walls skipped"):
         assert pl.soft_walls() is None
     assert pl.plan((3.0, yc, 0.0), (36.0, yc, 0.0)).ok
