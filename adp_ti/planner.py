@@ -40,6 +40,8 @@ class Status(str, enum.Enum):
     NO_VALID_PATH = E.NoValidPath.code
     TIMED_OUT = E.PlannerTimedOut.code
     CANCELLED = E.PlannerCancelled.code
+    INVALID_QUERY = E.ConfigError.code
+    INTERNAL_ERROR = "INTERNAL_ERROR"
 
 
 _ERRORS = {
@@ -50,6 +52,8 @@ _ERRORS = {
     Status.NO_VALID_PATH: E.NoValidPath,
     Status.TIMED_OUT: E.PlannerTimedOut,
     Status.CANCELLED: E.PlannerCancelled,
+    Status.INVALID_QUERY: E.ConfigError,
+    Status.INTERNAL_ERROR: E.PlannerError,
 }
 
 
@@ -87,6 +91,22 @@ class PlanResult:
         if not self.ok:
             raise _ERRORS[self.status](self.message, result=self)
         return self
+
+
+def error_result(exc: BaseException, weights=None) -> PlanResult:
+    """The failed :class:`PlanResult` of a query that raised ``exc`` (batch engines
+    record it and go on): an :class:`~adp_ti.errors.AdpError` keeps its code where a
+    :class:`Status` has it (``INVALID_QUERY`` for configuration errors), anything else
+    is ``INTERNAL_ERROR`` with the exception's type and message."""
+    w = DEFAULT_WEIGHTS.copy() if weights is None else np.asarray(weights, dtype=np.float64)
+    code = getattr(exc, "code", None)
+    if isinstance(exc, E.ConfigError):
+        status = Status.INVALID_QUERY
+    else:
+        status = next((s for s in Status if s.value == code and s is not Status.SUCCESS),
+                      Status.INTERNAL_ERROR)
+    msg = str(exc) if isinstance(exc, E.AdpError) else f"{type(exc).__name__}: {exc}"
+    return PlanResult(status, None, SearchStats().as_dict(), w, msg)
 
 
 def _pose(p, name):

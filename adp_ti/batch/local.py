@@ -1,0 +1,107 @@
+"""The ``local`` batch engine: many queries' searches interleaved in one process.
+
+Every round asks each active query's :class:`~adp_ti.search.HybridAStar` stepper for
+the parents of its next launch, scores all of them with **one** kernel launch, and
+hands each query its slice of the scores.  A query's decisions depend only on its own
+state, so every result equals what planning the query alone gives (same path, same
+cost, same expansions); only time budgets are shared out (each query is charged its
+own Python time and its share of the launches, by parents).
+
+One query's set-up (endpoint checks, heuristic) runs when it enters the pool, so the
+heuristic work of one query overlaps with the others' searches.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable, Optional, Sequence
+
+import numpy as np
+
+#: Queries searched side by side (one launch scores up to this x nodes_per_launch parents).
+DEFAULT_ACTIVE = 32
+
+
+def _endpoints(q):
+    if hasattr(q, "start") and hasattr(q, "goal"):
+        return q.start, q.goal
+    s, g = q[-2], q[-1]
+    return s, g
+
+
+def run_local(planner, queries: Sequence, on_result: Callable, *, cancel: Optional[Callable[[], bool]] = None,
+              max_active: int = DEFAULT_ACTIVE) -> None:
+    """Plan every query with ``planner`` (an :class:`adp_ti.Planner`).
+
+    ``queries``: a sequence of :class:`adp_ti.batch.Query` (or objects with ``start`` and
+    ``goal``, or ``(start, goal)`` / ``(id, start, goal)`` tuples).  ``on_result(index,
+    PlanResult)`` is called as each query finishes (in any order).  A query that raises
+    gives its own failed result (:func:`adp_ti.planner.error_result`) and the others go
+    on.  ``cancel()``, polled every round, ends the batch early: the queries not finished
+    by then are not reported."""
+    from ..planner import PlanResult, error_result
+
+    if not isinstance(max_active, int) or isinstance(max_active, bool) or max_active < 1:
+        from ..errors import ConfigError
+
+        raise ConfigError(f"max_active must be a positive integer, got {max_active!r}")
+    ev = planner.evaluator
+    n = len(queries)
+    nxt = 0
+    active: list = []  # (index, QueryRun)
+
+    def admit():
+        nonlocal nxt
+        while len(active) < max_active and nxt < n:
+            i = nxt
+            nxt += 1
+            try:
+                s, g = _endpoints(queries[i])
+                q = planner.begin(s, g)
+            except Exception as exc:  # noqa: BLE001 - one bad query must not stop the batch
+                on_result(i, error_result(exc))
+                continue
+            if isinstance(q, PlanResult):
+                on_result(i, q)
+            else:
+                active.append((i, q))
+
+    def finish(i, q):
+        try:
+            r = planner.finish(q)
+        except Exception as exc:  # noqa: BLE001
+            r = error_result(exc, q.weights)
+        on_result(i, r)
+
+    with planner._lock:
+        admit()
+        while active:
+            if cancel is not None and cancel():
+                return
+            parts, owners = [], []
+            still = []
+            for i, q in active:
+                try:
+                    p = q.search.next_parents()
+                except Exception as exc:  # noqa: BLE001
+                    on_result(i, error_result(exc, q.weights))
+                    continue
+                if p is None:
+                    finish(i, q)
+                    continue
+                parts.append(p)
+                owners.append(q)
+                still.append((i, q))
+            active[:] = still
+            if parts:
+                sizes = [p.shape[0] for p in parts]
+                batch = np.concatenate(parts) if len(parts) > 1 else parts[0]
+                tk = time.perf_counter()
+                out = ev.evaluate_packed(batch)
+                dt = (time.perf_counter() - tk) / batch.shape[0]
+                a = 0
+                for q, m in zip(owners, sizes):
+                    q.search.charge_kernel(dt * m)
+                    q.search.add_children(out[a:a + m])
+                    a += m
+            admit()
