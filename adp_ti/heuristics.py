@@ -89,46 +89,72 @@ def reeds_shepp_table(radius_m: float, cell_m: float = 0.5) -> ReedsSheppTable:
         return _rs_cache[key]
 
 
-def cell_rates(terrain: Terrain, vehicle: Vehicle, params: CostParams, weights) -> tuple[np.ndarray, np.ndarray]:
-    """(rate (H, W), wall (H, W) bool) for **vehicle-centre** positions.
+def cell_rates(terrain: Terrain, vehicle: Vehicle, params: CostParams, weights,
+               window=None) -> tuple[np.ndarray, np.ndarray]:
+    """(rate, wall bool) for **vehicle-centre** positions, (H, W) or over ``window`` =
+    (i0, i1, j0, j1) (rows i0:i1, columns j0:j1 of the terrain).
 
     ``rate`` is a lower bound of the weighted cost per metre for a vehicle whose centre
     lies anywhere in the cell: w_l + w_u U_min + w_o k_o g_o(d_max) + w_f k_f g_f(d_max),
     the minimum of U over the cell's 3 x 3 neighbourhood (bilinear values lie between
     centres) and the distances at their largest inside the cell.  ``wall`` marks cells
-    where every pose collides for certain: an obstacle cell centre within the collision
-    rectangle's inscribed disc (radius W/2 + d_safe around the centre), or a full-circle
-    hazard's lethal radius."""
+    where every pose collides for certain (:func:`hard_walls`)."""
     from scipy import ndimage
 
+    H, W = terrain.shape
+    i0, i1, j0, j1 = window if window is not None else (0, H, 0, W)
     w = np.asarray(weights, dtype=np.float64)
     res = terrain.resolution_m
     half_diag = 0.5 * math.sqrt(2) * res
-    rate = np.full(terrain.shape, w[I_L])
-    if w[I_U] > 0 and np.any(terrain.uncertainty > 0):
-        umin = ndimage.grey_erosion(terrain.uncertainty, size=(3, 3), mode="nearest")
-        rate += w[I_U] * umin
-    dist = terrain.obstacle_distance_m.astype(np.float64)
+    rate = np.full((i1 - i0, j1 - j0), w[I_L])
+    if w[I_U] > 0:
+        # one cell of margin so that the 3 x 3 minimum sees the window's neighbours
+        a0, a1, b0, b1 = max(i0 - 1, 0), min(i1 + 1, H), max(j0 - 1, 0), min(j1 + 1, W)
+        u = terrain.uncertainty[a0:a1, b0:b1]
+        if np.any(u > 0):
+            umin = ndimage.grey_erosion(u, size=(3, 3), mode="nearest")
+            rate += w[I_U] * umin[i0 - a0:i0 - a0 + i1 - i0, j0 - b0:j0 - b0 + j1 - j0]
+    dist = terrain.obstacle_distance_m[i0:i1, j0:j1]
     if w[I_O] > 0 and params.obstacle_gain > 0:
         dmax = dist + half_diag
         lb, A = params.obstacle_near_m, params.obstacle_risk_A
         go = np.where(dmax < lb, A, 1.0 / (np.maximum(dmax - lb, 0.0) ** 3 + 1.0 / A))
         rate += w[I_O] * params.obstacle_gain * go
-    wall = terrain.blocked != 0
-    wall |= dist + half_diag < vehicle.collision_half_width_m
-    if terrain.hazards:
-        xs, ys = terrain.cell_centres()
-        X, Y = np.meshgrid(xs, ys)
+    wall = hard_walls(terrain, vehicle, (i0, i1, j0, j1))
+    if terrain.hazards and w[I_F] > 0 and params.hazard_gain > 0:
+        X, Y = _centres(terrain, (i0, i1, j0, j1))
         for h in terrain.hazards:
             if h.sector_half_width_rad < math.pi:
                 continue  # a sector hazard gives no bound valid for every heading
-            d = np.hypot(X - h.x_m, Y - h.y_m)
-            wall |= d + half_diag < h.lethal_radius_m
-            if w[I_F] > 0 and params.hazard_gain > 0:
-                dmax = d + half_diag
-                g = 1.0 / (np.maximum(dmax - h.lethal_radius_m, 0) + 1.0 / params.hazard_risk_F)
-                rate += w[I_F] * params.hazard_gain * np.where(dmax < h.general_radius_m, g, 0.0)
+            dmax = np.hypot(X - h.x_m, Y - h.y_m) + half_diag
+            g = 1.0 / (np.maximum(dmax - h.lethal_radius_m, 0) + 1.0 / params.hazard_risk_F)
+            rate += w[I_F] * params.hazard_gain * np.where(dmax < h.general_radius_m, g, 0.0)
     return rate, wall
+
+
+def _centres(terrain: Terrain, window):
+    i0, i1, j0, j1 = window
+    ox, oy = terrain.origin_m
+    res = terrain.resolution_m
+    return np.meshgrid(ox + (np.arange(j0, j1) + 0.5) * res, oy + (np.arange(i0, i1) + 0.5) * res)
+
+
+def hard_walls(terrain: Terrain, vehicle: Vehicle, window=None) -> np.ndarray:
+    """(h, w) bool over ``window`` (default the map): cells where a vehicle whose centre
+    lies anywhere in the cell collides for certain, whatever the weights - an obstacle or
+    unknown cell, an obstacle cell centre within the collision rectangle's inscribed disc
+    (radius W/2 + d_safe around the centre), or a full-circle hazard's lethal radius."""
+    H, W = terrain.shape
+    i0, i1, j0, j1 = window if window is not None else (0, H, 0, W)
+    half_diag = 0.5 * math.sqrt(2) * terrain.resolution_m
+    wall = terrain.blocked[i0:i1, j0:j1] != 0
+    wall |= terrain.obstacle_distance_m[i0:i1, j0:j1] + half_diag < vehicle.collision_half_width_m
+    if terrain.hazards:
+        X, Y = _centres(terrain, (i0, i1, j0, j1))
+        for h in terrain.hazards:
+            if h.sector_half_width_rad >= math.pi:
+                wall |= np.hypot(X - h.x_m, Y - h.y_m) + half_diag < h.lethal_radius_m
+    return wall
 
 
 def turn_factor(vehicle: Vehicle) -> float:
@@ -150,20 +176,29 @@ def _block_reduce(a: np.ndarray, c: int, fn, pad_value) -> np.ndarray:
 
 
 class HolonomicGraph:
-    """The grid graph of the cost map for one terrain, vehicle and weight vector (built
-    once per weight vector); :meth:`cost_map` runs one backwards Dijkstra.
+    """The grid graph of the cost map for one terrain, vehicle and weight vector over a
+    window of the map (default: all of it); :meth:`cost_map` runs one backwards Dijkstra.
 
     The graph may be coarser than the terrain by an integer ``coarsen`` factor: a
     coarse cell's rate is the minimum of its cells' rates and it is a wall only when all
     of its cells are, so the cost-to-go stays a lower bound (default: cells of about
-    1 m, four times fewer nodes than a 0.5 m map, for a ~4x faster Dijkstra)."""
+    1 m, four times fewer nodes than a 0.5 m map, for a ~4x faster Dijkstra).
+
+    Args:
+        window: (i0, i1, j0, j1) rows and columns of the terrain; i0, j0 multiples of
+            ``coarsen`` are not required (coarse cells start at the window's corner).
+        soft_walls: (i1 - i0, j1 - j0) bool over the window (or (H, W) without a window).
+    """
 
     def __init__(self, terrain: Terrain, vehicle: Vehicle, params: CostParams, weights,
-                 coarsen: int | None = None, soft_walls: np.ndarray | None = None):
+                 coarsen: int | None = None, soft_walls: np.ndarray | None = None, window=None):
         from scipy.sparse import csr_matrix
 
         self.terrain = terrain
-        fine_rate, fine_wall = cell_rates(terrain, vehicle, params, weights)
+        H0, W0 = terrain.shape
+        self.window = tuple(int(v) for v in window) if window is not None else (0, H0, 0, W0)
+        i0, i1, j0, j1 = self.window
+        fine_rate, fine_wall = cell_rates(terrain, vehicle, params, weights, self.window)
         # soft walls (cells where no sampled heading is valid) block the Dijkstra but are
         # not certain, so the search may still enter them (see HolonomicCostMap)
         self.soft = None
@@ -173,16 +208,11 @@ class HolonomicGraph:
         # a coarse cell is a hard wall only when all its cells are (a lower bound stays
         # one), and a soft wall when any of its cells is (thin ridges must not leak)
         wall = _block_reduce(fine_wall, c, np.all, True)
-        from scipy import ndimage
-
-        # connected regions of the hard-wall-free grid (8-connected): vehicle centres in
-        # different regions cannot reach each other (the centre moves continuously and
-        # cannot enter a cell where every pose collides)
-        self.regions, _ = ndimage.label(~wall, structure=np.ones((3, 3)))
+        self.hard = wall.copy()
         if soft_walls is not None:
             self.soft = np.asarray(soft_walls, dtype=bool) & ~fine_wall
             wall = wall | _block_reduce(self.soft, c, np.any, False)
-            fine_wall = fine_wall | self.soft
+        self.fine_hard = fine_wall
         rate = np.where(np.isfinite(rate), rate, fine_rate.max())
         H, W = rate.shape
         res = terrain.resolution_m * c
@@ -202,17 +232,35 @@ class HolonomicGraph:
                                 shape=(H * W, H * W))
         self.rate = rate
         self.wall = wall
-        self.fine_wall = fine_wall
         self.min_rate = float(rate[~wall].min()) if np.any(~wall) else float(rate.min())
         self.base_rate = float(np.asarray(weights, dtype=np.float64)[I_L])
         self.turn_factor = turn_factor(vehicle)
+        self._regions = None
+
+    @property
+    def regions(self) -> np.ndarray:
+        """Connected regions of the window's hard-wall-free coarse grid (8-connected):
+        vehicle centres in different regions cannot reach each other inside the window
+        (the centre moves continuously and cannot enter a cell where every pose
+        collides)."""
+        if self._regions is None:
+            from scipy import ndimage
+
+            self._regions, _ = ndimage.label(~self.hard, structure=np.ones((3, 3)))
+        return self._regions
 
     def coarse_cell(self, x, y) -> tuple[int, int]:
         """(row, column) of the coarse cell holding world point (x, y), clamped."""
-        ox, oy = self.terrain.origin_m
+        ox, oy = self.origin()
         Hc, Wc = self.rate.shape
         return (int(np.clip((y - oy) // self.res, 0, Hc - 1)),
                 int(np.clip((x - ox) // self.res, 0, Wc - 1)))
+
+    def origin(self) -> tuple[float, float]:
+        """World (x, y) of the window's lower-left corner."""
+        ox, oy = self.terrain.origin_m
+        r = self.terrain.resolution_m
+        return ox + self.window[2] * r, oy + self.window[0] * r
 
     def region_of(self, x, y) -> int:
         """Region label of the coarse cell holding world point (x, y) (0 = a wall)."""
@@ -224,20 +272,25 @@ class HolonomicGraph:
 
 
 class HolonomicCostMap:
-    """Dijkstra cost-to-go to one goal over the graph (the paper's heuristic cost map),
-    expanded back to the terrain's cells in ``cost_to_go`` (H, W).
+    """Dijkstra cost-to-go to one goal over the graph (the paper's heuristic cost map).
+
+    ``coarse`` holds the values over the graph's coarse cells of its window (inf on
+    hard walls of the graph); :meth:`lookup` reads them for fine cells (inf on the fine
+    hard walls, the cheapest value around on soft walls) and ``cost_to_go`` expands them
+    to the terrain's cells (for tests and figures).
 
     With a finite ``limit`` the search stops there and every cell beyond it reads
-    ``limit`` (still a lower bound of its true cost-to-go)."""
+    ``limit`` (still a lower bound of its true cost-to-go, see :class:`Heuristic` for
+    windows smaller than the map)."""
 
     def __init__(self, graph: HolonomicGraph, goal_xy, goal_radius_m: float, limit: float = np.inf):
         from scipy.sparse.csgraph import dijkstra
 
-        terrain = graph.terrain
-        self.terrain = terrain
+        self.terrain = graph.terrain
+        self.graph = graph
         Hc, Wc = graph.rate.shape
         res, c = graph.res, graph.c
-        ox, oy = terrain.origin_m
+        ox, oy = graph.origin()
         xs = ox + (np.arange(Wc) + 0.5) * res
         ys = oy + (np.arange(Hc) + 0.5) * res
         X, Y = np.meshgrid(xs, ys)
@@ -250,33 +303,56 @@ class HolonomicCostMap:
         lim = limit * GRID_DETOUR if np.isfinite(limit) else np.inf
         d = dijkstra(graph.graph, directed=True, indices=seeds, min_only=True, limit=lim)
         d = d.reshape(Hc, Wc)
-        self.graph = graph
         self.reached_mask = np.isfinite(d)  # coarse cells the Dijkstra settled
         if np.isfinite(limit):
             d[~np.isfinite(d)] = lim
         # a pose anywhere in a coarse cell: up to one cell diagonal at the open-ground
         # rate (a constant, so that adding an obstacle can never lower the map)
-        d = np.maximum(d / GRID_DETOUR - graph.base_rate * math.sqrt(2) * res, 0.0)
-        d *= graph.turn_factor
-        H, W = terrain.shape
-        fine = np.repeat(np.repeat(d, c, axis=0), c, axis=1)[:H, :W]
-        if graph.soft is not None and graph.soft.any():
+        shift = graph.base_rate * math.sqrt(2) * res
+        d = np.maximum(d / GRID_DETOUR - shift, 0.0) * graph.turn_factor
+        self.limit_value = (max(lim / GRID_DETOUR - shift, 0.0) * graph.turn_factor
+                            if np.isfinite(lim) else np.inf)
+        soft_coarse = graph.wall & ~graph.hard
+        if soft_coarse.any():
             # a soft-wall cell reads the cheapest finite value around it, never inf
             from scipy import ndimage
 
-            fin = np.where(np.isfinite(fine), fine, np.inf)
-            around = ndimage.grey_erosion(fin, size=(2 * c + 1, 2 * c + 1), mode="nearest")
-            fine = np.where(graph.soft & ~np.isfinite(fine), around, fine)
-            hard = graph.fine_wall & ~graph.soft
-        else:
-            hard = graph.fine_wall
-        fine = np.where(hard, np.inf, fine)
-        self.cost_to_go = np.ascontiguousarray(fine)  # inf on walls (and unreachable cells)
+            fin = np.where(np.isfinite(d), d, np.inf)
+            around = ndimage.grey_erosion(fin, size=(3, 3), mode="nearest")
+            d = np.where(soft_coarse & ~np.isfinite(d), around, d)
+        self.coarse = np.ascontiguousarray(d)
+        self._flat = self.coarse.ravel()
+        self._cost_to_go = None
+
+    def lookup(self, i, j) -> np.ndarray:
+        """Values for fine cells (i, j) (arrays) inside the window."""
+        g = self.graph
+        i0, _, j0, _ = g.window
+        fi, fj = i - i0, j - j0
+        Hc, Wc = self.coarse.shape
+        v = self._flat[np.minimum(fi // g.c, Hc - 1) * Wc + np.minimum(fj // g.c, Wc - 1)]
+        return np.where(g.fine_hard[fi, fj], np.inf, v)
+
+    @property
+    def cost_to_go(self) -> np.ndarray:
+        """(h, w) values of the window's fine cells (the map's when the window is the map)."""
+        if self._cost_to_go is None:
+            g = self.graph
+            h, w = g.fine_hard.shape
+            fine = np.repeat(np.repeat(self.coarse, g.c, axis=0), g.c, axis=1)[:h, :w]
+            self._cost_to_go = np.where(g.fine_hard, np.inf, fine)
+        return self._cost_to_go
 
     def reached(self, x, y) -> bool:
         """Whether the Dijkstra settled the coarse cell of world point (x, y) within its
-        limit (False: the cell reads the limit, or is unreachable)."""
-        return bool(self.reached_mask[self.graph.coarse_cell(x, y)])
+        limit (False: the cell reads the limit, or is unreachable, or lies outside)."""
+        g = self.graph
+        ox, oy = g.origin()
+        Hc, Wc = self.coarse.shape
+        i, j = (y - oy) // g.res, (x - ox) // g.res
+        if not (0 <= i < Hc and 0 <= j < Wc):
+            return False
+        return bool(self.reached_mask[int(i), int(j)])
 
 
 def _vehicle_centre(x, y, yaw, vehicle: Vehicle):
@@ -288,14 +364,23 @@ class Heuristic:
     """h of one query: ``h(xl, yl, yaw) -> (n,)`` for map-local rear-axle poses,
     max(h_rs, h_hol) in cost units (the module docstring).
 
+    The cost map covers a window of the map around start and goal
+    (:class:`HeuristicBuilder`).  Inside it, h_hol is the window's Dijkstra value capped
+    by ``leave_rate * (S - |c - s|)``: a path from a vehicle centre ``c`` that leaves the
+    window (which contains the ellipse |p - s| + |p - g| <= S around the start's and the
+    goal's centres) is at least that long, so the cap keeps the window's value a lower
+    bound.  Outside the window h_hol is the straight-line bound ``leave_rate * |c - g|``.
+
     Attributes:
         cost_map: the :class:`HolonomicCostMap` (h_hol).
         separated: True when hard walls separate the start's region from the goal's.
         open_rate: the cheapest weighted cost per metre on open ground (w_l).
     """
 
-    def __init__(self, cost_map: "HolonomicCostMap", rs: ReedsSheppTable, weights, goal,
-                 vehicle: Vehicle, slack_m: float, separated: bool = False):
+    def __init__(self, cost_map: HolonomicCostMap, rs: ReedsSheppTable, weights, goal,
+                 vehicle: Vehicle, slack_m: float, separated: bool = False,
+                 start_centre=None, goal_centre=None, ellipse_m: float = np.inf, leave_rate: float = 0.0,
+                 goal_radius_m: float = 0.0):
         self.cost_map, self.rs = cost_map, rs
         self.separated = separated
         terrain = cost_map.terrain
@@ -310,8 +395,19 @@ class Heuristic:
         self.half = 0.5 * vehicle.wheelbase_m
         self.inv_res = 1.0 / terrain.resolution_m
         self.H, self.W = terrain.shape
-        self.hol_flat = cost_map.cost_to_go.ravel()
         self.reach = rs.half_extent_m * math.sqrt(2.0)  # beyond it the table is Euclidean
+        i0, i1, j0, j1 = cost_map.graph.window
+        self.window = (i0, i1, j0, j1)
+        self.full = (i0, i1, j0, j1) == (0, self.H, 0, self.W)
+        # map-local vehicle-centre positions of start and goal, for the window bounds
+        self.ellipse = float(ellipse_m)
+        # per metre lower bound for leaving paths (the turn factor: the centre travels
+        # farther than the rear axle; the grid detour does not apply to straight lines)
+        self.leave_rate = float(leave_rate) * cost_map.graph.turn_factor
+        self.goal_radius = float(goal_radius_m)
+        if start_centre is not None:
+            self.sc = (start_centre[0] - ox, start_centre[1] - oy)
+            self.gc = (goal_centre[0] - ox, goal_centre[1] - oy)
 
     def __call__(self, xl, yl, yaw) -> np.ndarray:
         dxw, dyw = xl - self.gx_l, yl - self.gy_l
@@ -328,147 +424,616 @@ class Heuristic:
         else:
             d = euclid
         h_rs = self.wl * np.maximum(d - self.slack, 0.0)
-        # the cost map is over vehicle-centre positions
-        H, W, half, inv = self.H, self.W, self.half, self.inv_res
-        i = np.minimum(((yl + half * np.sin(yaw)) * inv).astype(np.int64), H - 1)
-        j = np.minimum(((xl + half * np.cos(yaw)) * inv).astype(np.int64), W - 1)
-        return np.maximum(h_rs, self.hol_flat[np.maximum(i, 0) * W + np.maximum(j, 0)])
+        return np.maximum(h_rs, self.holonomic(xl, yl, yaw))
+
+    def holonomic(self, xl, yl, yaw) -> np.ndarray:
+        """h_hol of map-local rear-axle poses (the cost map is over vehicle centres)."""
+        cx = xl + self.half * np.cos(yaw)
+        cy = yl + self.half * np.sin(yaw)
+        inv = self.inv_res
+        i = np.clip((cy * inv).astype(np.int64), 0, self.H - 1)
+        j = np.clip((cx * inv).astype(np.int64), 0, self.W - 1)
+        if self.full:
+            return self.cost_map.lookup(i, j)
+        i0, i1, j0, j1 = self.window
+        inside = (i >= i0) & (i < i1) & (j >= j0) & (j < j1)
+        to_goal = np.hypot(cx - self.gc[0], cy - self.gc[1])
+        out = self.leave_rate * np.maximum(to_goal - self.goal_radius, 0.0)
+        if inside.any():
+            v = self.cost_map.lookup(i[inside], j[inside])
+            cap = self.leave_rate * np.maximum(
+                self.ellipse - np.hypot(cx[inside] - self.sc[0], cy[inside] - self.sc[1]), 0.0)
+            out[inside] = np.maximum(np.minimum(v, cap), out[inside])
+            # a hard wall stays inf
+            out[inside] = np.where(np.isinf(v), np.inf, out[inside])
+        return out
 
 
 class HeuristicBuilder:
-    """Per-planner maker of :class:`Heuristic` objects: it owns what queries share (the
-    soft walls, a graph per weight vector, cost maps per goal, the Reeds-Shepp table) and
-    is safe to call from several threads.
+    """Per-planner maker of :class:`Heuristic` objects.  What a query costs grows with
+    the query, not with the map:
 
-    Args:
-        evaluator: the path evaluator (soft walls are the vehicle model's verdict).
-        vehicle, cost_params: as the planner's.
-        options: the search's :class:`~adp_ti.search.SearchOptions`.
-        terrain_walls: compute soft walls (see :meth:`soft_walls`).
+    * the cost map of a query covers a **window** of the map: the bounding box of the
+      ellipse |p - s| + |p - g| <= S around the start's and the goal's vehicle centres,
+      S = 1.5 x their distance + 30 m (times the grid detour), so every cell the limited
+      Dijkstra could settle from the goal towards the start lies in it; when the start
+      lies beyond the limit, the window doubles until the Dijkstra reaches it (or covers
+      the map);
+    * windows of more than ``MAX_GRAPH_NODES`` coarse cells use coarser cells (an
+      admissible aggregate: minimum rates, walls only where every cell is one);
+    * soft walls are computed lazily for the tiles of the map that a window touches
+      (``TILE`` x ``TILE`` cells, cached), at full resolution for windows up to
+      ``SOFT_FULL_CELLS`` cells and at the coarse cells' centres beyond;
+    * the hard walls' regions (the "obstacles separate start and goal" verdict) come
+      from the window first and from the whole map only when the window separates them.
+
+    Shared across queries and safe to call from several threads: the soft-wall tiles,
+    the hard-wall regions, a few graphs and cost maps (LRU), the Reeds-Shepp table.
     """
 
     SOFT_WALL_HEADINGS = 24
-    SOFT_WALL_POSE_BUDGET = 24_000_000  # ~1 min of path-kernel work on 2 cores
+    TILE = 64
+    SOFT_FULL_CELLS = 1_500_000
+    MAX_GRAPH_NODES = 400_000
+    CACHE = 8
 
     def __init__(self, evaluator, vehicle: Vehicle, cost_params: CostParams, options,
                  terrain_walls: bool = True):
         self.ev, self.terrain = evaluator, evaluator.terrain
         self.vehicle, self.cost_params, self.options = vehicle, cost_params, options
         self.terrain_walls = terrain_walls
-        self._soft_walls = None
+        H, W = self.terrain.shape
+        self._soft = np.zeros((H, W), dtype=bool) if terrain_walls else None
+        T = self.TILE
+        self._soft_done = np.zeros((-(-H // T), -(-W // T)), dtype=np.int32)  # stride done (0 none)
         self._graphs: dict = {}
         self._cost_maps: dict = {}
         self._rs = None
+        self._regions = None
         self._lock = threading.RLock()
+        self.soft_cells_evaluated = 0
 
+    # ---- shared pieces -------------------------------------------------------------------
     def rs_table(self) -> ReedsSheppTable:
         if self._rs is None:
             self._rs = reeds_shepp_table(self.vehicle.min_turning_radius_m,
                                          min(0.5, self.terrain.resolution_m))
         return self._rs
 
-    def graph(self, w, soft: bool = True):
-        key = (tuple(np.round(w, 12)), soft)
-        with self._lock:
-            g = self._graphs.get(key)
-            if g is None:
-                if len(self._graphs) > 8:
-                    self._graphs.clear()
-                    self._cost_maps.clear()
-                g = self._graphs[key] = HolonomicGraph(
-                    self.terrain, self.vehicle, self.cost_params, w,
-                    soft_walls=self.soft_walls() if soft else None)
-            return key, g
+    def _lru(self, store: dict, key, make):
+        v = store.pop(key, None)
+        if v is None:
+            v = make()
+        store[key] = v
+        while len(store) > self.CACHE:
+            store.pop(next(iter(store)))
+        return v
 
-    def soft_walls(self):
-        """(H, W) bool: cells where a vehicle whose **centre** is at the cell centre is
-        invalid for every one of 24 headings (the vehicle model's verdict, from the path
-        evaluator), or None when disabled.  Maps of more than a million cells sample fewer
-        headings (down to 8); beyond 3 million cells soft walls are skipped (a warning)."""
+    def soft_walls(self, window=None, stride: int = 1):
+        """(h, w) bool soft walls over ``window`` (i0, i1, j0, j1; default the map), or
+        None when disabled: cells where a vehicle whose **centre** is at the cell centre
+        is invalid for every one of 24 headings (the vehicle model's verdict).  With
+        ``stride`` s > 1 only the cells whose row and column are s // 2 modulo s are
+        evaluated (the others read False)."""
         if not self.terrain_walls:
             return None
+        H, W = self.terrain.shape
+        i0, i1, j0, j1 = window if window is not None else (0, H, 0, W)
+        T = self.TILE
         with self._lock:
-            if self._soft_walls is None:
-                self._soft_walls = self._compute_soft_walls()
-            return self._soft_walls
+            for ti in range(i0 // T, -(-i1 // T)):
+                for tj in range(j0 // T, -(-j1 // T)):
+                    done = self._soft_done[ti, tj]
+                    if done == 1 or done == stride:
+                        continue
+                    self._compute_tile(ti, tj, stride)
+            return self._soft[i0:i1, j0:j1]
 
-    def _compute_soft_walls(self):
+    def _compute_tile(self, ti, tj, stride):
+        t, T = self.terrain, self.TILE
+        H, W = t.shape
+        a0, a1, b0, b1 = ti * T, min((ti + 1) * T, H), tj * T, min((tj + 1) * T, W)
+        rows = np.arange(a0, a1)
+        cols = np.arange(b0, b1)
+        if stride > 1:
+            rows = rows[rows % stride == stride // 2]
+            cols = cols[cols % stride == stride // 2]
+        self._soft[a0:a1, b0:b1] = False
+        if rows.size and cols.size:
+            I, J = np.meshgrid(rows, cols, indexing="ij")
+            self._soft[I, J] = self._soft_cells(I.ravel(), J.ravel()).reshape(I.shape)
+            self.soft_cells_evaluated += I.size
+        self._soft_done[ti, tj] = stride
+
+    def _soft_cells(self, rows, cols) -> np.ndarray:
+        """Soft-wall verdicts of cells (rows, cols): the evaluator's soft-wall kernel
+        where it has one, else its path evaluator over all headings."""
+        n = self.SOFT_WALL_HEADINGS
+        fn = getattr(self.ev, "soft_walls", None)
+        if fn is not None:
+            return np.asarray(fn(rows, cols, n), dtype=bool)
         t = self.terrain
-        cells = t.height * t.width
-        # a budget of poses keeps large maps from spending minutes here: fewer
-        # headings first (down to 8), then no soft walls at all
-        n = int(min(self.SOFT_WALL_HEADINGS, self.SOFT_WALL_POSE_BUDGET // max(cells, 1)))
-        if n < 8:
-            import warnings
-
-            warnings.warn(f"terrain walls skipped: {cells:,} cells exceed the budget of "
-                          f"{self.SOFT_WALL_POSE_BUDGET:,} poses (pass terrain_walls=False "
-                          "to silence this)", RuntimeWarning, stacklevel=4)
-            self.terrain_walls = False
-            return None
-        xs, ys = t.cell_centres()
-        X, Y = np.meshgrid(xs, ys)
-        invalid = np.ones(t.shape, dtype=bool)
-        flat_x, flat_y = X.ravel(), Y.ravel()
-        chunk = max(1, 400_000 // n)
-        inv = invalid.ravel()
+        ox, oy = t.origin_m
+        res = t.resolution_m
+        cx = ox + (cols + 0.5) * res
+        cy = oy + (rows + 0.5) * res
         half = 0.5 * self.vehicle.wheelbase_m
-        for a in range(0, flat_x.size, chunk):
-            sl = slice(a, a + chunk)
-            m = flat_x[sl].size
-            poses = np.empty((m * n, 3))
-            yaw = np.tile(np.arange(n) * (2 * math.pi / n) - math.pi, m)
-            poses[:, 0] = np.repeat(flat_x[sl], n) - half * np.cos(yaw)
-            poses[:, 1] = np.repeat(flat_y[sl], n) - half * np.sin(yaw)
+        wall = np.ones(cx.size, dtype=bool)
+        todo = np.arange(cx.size)
+        # headings in rounds (1, 3, then the rest, interleaved round the circle); a cell
+        # leaves at its first valid heading - the verdict of all n headings at once
+        order = np.argsort((np.arange(n) * 7) % n, kind="stable")
+        for lo, hi in ((0, 1), (1, 4), (4, n)):
+            if todo.size == 0:
+                break
+            yaws = order[lo:hi] * (2 * math.pi / n) - math.pi
+            k, m = yaws.size, todo.size
+            yaw = np.tile(yaws, m)
+            poses = np.empty((m * k, 3))
+            poses[:, 0] = np.repeat(cx[todo], k) - half * np.cos(yaw)
+            poses[:, 1] = np.repeat(cy[todo], k) - half * np.sin(yaw)
             poses[:, 2] = yaw
-            ok = self.ev.evaluate_path(poses).valid.reshape(m, n)
-            inv[sl] = ~ok.any(axis=1)
-        return invalid
+            ok = self.ev.evaluate_path(poses).valid.reshape(m, k).any(axis=1)
+            wall[todo[ok]] = False
+            todo = todo[~ok]
+        return wall
+
+    def regions(self) -> np.ndarray:
+        """Connected regions of the window's hard-wall-free coarse grid (8-connected):
+        vehicle centres in different regions cannot reach each other inside the window
+        (the centre moves continuously and cannot enter a cell where every pose
+        collides)."""
+        if self._regions is None:
+            from scipy import ndimage
+
+            self._regions, _ = ndimage.label(~self.hard, structure=np.ones((3, 3)))
+        return self._regions
+
+    def coarse_cell(self, x, y) -> tuple[int, int]:
+        """(row, column) of the coarse cell holding world point (x, y), clamped."""
+        ox, oy = self.origin()
+        Hc, Wc = self.rate.shape
+        return (int(np.clip((y - oy) // self.res, 0, Hc - 1)),
+                int(np.clip((x - ox) // self.res, 0, Wc - 1)))
+
+    def origin(self) -> tuple[float, float]:
+        """World (x, y) of the window's lower-left corner."""
+        ox, oy = self.terrain.origin_m
+        r = self.terrain.resolution_m
+        return ox + self.window[2] * r, oy + self.window[0] * r
+
+    def region_of(self, x, y) -> int:
+        """Region label of the coarse cell holding world point (x, y) (0 = a wall)."""
+        return int(self.regions[self.coarse_cell(x, y)])
+
+    def cost_map(self, goal_xy, goal_radius_m: float, limit: float = np.inf) -> "HolonomicCostMap":
+        """Cost-to-go towards the vehicle-centre position ``goal_xy``."""
+        return HolonomicCostMap(self, goal_xy, goal_radius_m, limit)
+
+
+class HolonomicCostMap:
+    """Dijkstra cost-to-go to one goal over the graph (the paper's heuristic cost map).
+
+    ``coarse`` holds the values over the graph's coarse cells of its window (inf on
+    hard walls of the graph); :meth:`lookup` reads them for fine cells (inf on the fine
+    hard walls, the cheapest value around on soft walls) and ``cost_to_go`` expands them
+    to the terrain's cells (for tests and figures).
+
+    With a finite ``limit`` the search stops there and every cell beyond it reads
+    ``limit`` (still a lower bound of its true cost-to-go, see :class:`Heuristic` for
+    windows smaller than the map)."""
+
+    def __init__(self, graph: HolonomicGraph, goal_xy, goal_radius_m: float, limit: float = np.inf):
+        from scipy.sparse.csgraph import dijkstra
+
+        self.terrain = graph.terrain
+        self.graph = graph
+        Hc, Wc = graph.rate.shape
+        res, c = graph.res, graph.c
+        ox, oy = graph.origin()
+        xs = ox + (np.arange(Wc) + 0.5) * res
+        ys = oy + (np.arange(Hc) + 0.5) * res
+        X, Y = np.meshgrid(xs, ys)
+        near = np.hypot(X - goal_xy[0], Y - goal_xy[1]) <= goal_radius_m + 0.5 * math.sqrt(2) * res
+        seeds = np.flatnonzero(near & ~graph.wall)
+        if seeds.size == 0:
+            i = int(np.clip((goal_xy[1] - oy) // res, 0, Hc - 1))
+            j = int(np.clip((goal_xy[0] - ox) // res, 0, Wc - 1))
+            seeds = np.array([i * Wc + j])
+        lim = limit * GRID_DETOUR if np.isfinite(limit) else np.inf
+        d = dijkstra(graph.graph, directed=True, indices=seeds, min_only=True, limit=lim)
+        d = d.reshape(Hc, Wc)
+        self.reached_mask = np.isfinite(d)  # coarse cells the Dijkstra settled
+        if np.isfinite(limit):
+            d[~np.isfinite(d)] = lim
+        # a pose anywhere in a coarse cell: up to one cell diagonal at the open-ground
+        # rate (a constant, so that adding an obstacle can never lower the map)
+        shift = graph.base_rate * math.sqrt(2) * res
+        d = np.maximum(d / GRID_DETOUR - shift, 0.0) * graph.turn_factor
+        self.limit_value = (max(lim / GRID_DETOUR - shift, 0.0) * graph.turn_factor
+                            if np.isfinite(lim) else np.inf)
+        soft_coarse = graph.wall & ~graph.hard
+        if soft_coarse.any():
+            # a soft-wall cell reads the cheapest finite value around it, never inf
+            from scipy import ndimage
+
+            fin = np.where(np.isfinite(d), d, np.inf)
+            around = ndimage.grey_erosion(fin, size=(3, 3), mode="nearest")
+            d = np.where(soft_coarse & ~np.isfinite(d), around, d)
+        self.coarse = np.ascontiguousarray(d)
+        self._flat = self.coarse.ravel()
+        self._cost_to_go = None
+
+    def lookup(self, i, j) -> np.ndarray:
+        """Values for fine cells (i, j) (arrays) inside the window."""
+        g = self.graph
+        i0, _, j0, _ = g.window
+        fi, fj = i - i0, j - j0
+        Hc, Wc = self.coarse.shape
+        v = self._flat[np.minimum(fi // g.c, Hc - 1) * Wc + np.minimum(fj // g.c, Wc - 1)]
+        return np.where(g.fine_hard[fi, fj], np.inf, v)
+
+    @property
+    def cost_to_go(self) -> np.ndarray:
+        """(h, w) values of the window's fine cells (the map's when the window is the map)."""
+        if self._cost_to_go is None:
+            g = self.graph
+            h, w = g.fine_hard.shape
+            fine = np.repeat(np.repeat(self.coarse, g.c, axis=0), g.c, axis=1)[:h, :w]
+            self._cost_to_go = np.where(g.fine_hard, np.inf, fine)
+        return self._cost_to_go
+
+    def reached(self, x, y) -> bool:
+        """Whether the Dijkstra settled the coarse cell of world point (x, y) within its
+        limit (False: the cell reads the limit, or is unreachable, or lies outside)."""
+        g = self.graph
+        ox, oy = g.origin()
+        Hc, Wc = self.coarse.shape
+        i, j = (y - oy) // g.res, (x - ox) // g.res
+        if not (0 <= i < Hc and 0 <= j < Wc):
+            return False
+        return bool(self.reached_mask[int(i), int(j)])
+
+
+def _vehicle_centre(x, y, yaw, vehicle: Vehicle):
+    h = 0.5 * vehicle.wheelbase_m
+    return x + h * np.cos(yaw), y + h * np.sin(yaw)
+
+
+class Heuristic:
+    """h of one query: ``h(xl, yl, yaw) -> (n,)`` for map-local rear-axle poses,
+    max(h_rs, h_hol) in cost units (the module docstring).
+
+    The cost map covers a window of the map around start and goal
+    (:class:`HeuristicBuilder`).  Inside it, h_hol is the window's Dijkstra value capped
+    by ``leave_rate * (S - |c - s|)``: a path from a vehicle centre ``c`` that leaves the
+    window (which contains the ellipse |p - s| + |p - g| <= S around the start's and the
+    goal's centres) is at least that long, so the cap keeps the window's value a lower
+    bound.  Outside the window h_hol is the straight-line bound ``leave_rate * |c - g|``.
+
+    Attributes:
+        cost_map: the :class:`HolonomicCostMap` (h_hol).
+        separated: True when hard walls separate the start's region from the goal's.
+        open_rate: the cheapest weighted cost per metre on open ground (w_l).
+    """
+
+    def __init__(self, cost_map: HolonomicCostMap, rs: ReedsSheppTable, weights, goal,
+                 vehicle: Vehicle, slack_m: float, separated: bool = False,
+                 start_centre=None, goal_centre=None, ellipse_m: float = np.inf, leave_rate: float = 0.0,
+                 goal_radius_m: float = 0.0):
+        self.cost_map, self.rs = cost_map, rs
+        self.separated = separated
+        terrain = cost_map.terrain
+        w = np.asarray(weights, dtype=np.float64)
+        self.wl = float(w[I_L])
+        self.open_rate = self.wl
+        self.slack = slack_m
+        ox, oy = terrain.origin_m
+        gxw, gyw, self.gyaw = (float(v) for v in goal)
+        self.gx_l, self.gy_l = gxw - ox, gyw - oy
+        self.c, self.s = math.cos(self.gyaw), math.sin(self.gyaw)
+        self.half = 0.5 * vehicle.wheelbase_m
+        self.inv_res = 1.0 / terrain.resolution_m
+        self.H, self.W = terrain.shape
+        self.reach = rs.half_extent_m * math.sqrt(2.0)  # beyond it the table is Euclidean
+        i0, i1, j0, j1 = cost_map.graph.window
+        self.window = (i0, i1, j0, j1)
+        self.full = (i0, i1, j0, j1) == (0, self.H, 0, self.W)
+        # map-local vehicle-centre positions of start and goal, for the window bounds
+        self.ellipse = float(ellipse_m)
+        # per metre lower bound for leaving paths (the turn factor: the centre travels
+        # farther than the rear axle; the grid detour does not apply to straight lines)
+        self.leave_rate = float(leave_rate) * cost_map.graph.turn_factor
+        self.goal_radius = float(goal_radius_m)
+        if start_centre is not None:
+            self.sc = (start_centre[0] - ox, start_centre[1] - oy)
+            self.gc = (goal_centre[0] - ox, goal_centre[1] - oy)
+
+    def __call__(self, xl, yl, yaw) -> np.ndarray:
+        dxw, dyw = xl - self.gx_l, yl - self.gy_l
+        euclid = np.hypot(dxw, dyw)
+        near = euclid < self.reach
+        if near.any():
+            d = euclid.copy()
+            c, s = self.c, self.s
+            rx = c * dxw[near] + s * dyw[near]
+            ry = c * dyw[near] - s * dxw[near]
+            ryaw = yaw[near] - self.gyaw
+            ryaw = ryaw - 2 * math.pi * np.floor((ryaw + math.pi) / (2 * math.pi))
+            d[near] = self.rs.lookup(rx, ry, ryaw)
+        else:
+            d = euclid
+        h_rs = self.wl * np.maximum(d - self.slack, 0.0)
+        return np.maximum(h_rs, self.holonomic(xl, yl, yaw))
+
+    def holonomic(self, xl, yl, yaw) -> np.ndarray:
+        """h_hol of map-local rear-axle poses (the cost map is over vehicle centres)."""
+        cx = xl + self.half * np.cos(yaw)
+        cy = yl + self.half * np.sin(yaw)
+        inv = self.inv_res
+        i = np.clip((cy * inv).astype(np.int64), 0, self.H - 1)
+        j = np.clip((cx * inv).astype(np.int64), 0, self.W - 1)
+        if self.full:
+            return self.cost_map.lookup(i, j)
+        i0, i1, j0, j1 = self.window
+        inside = (i >= i0) & (i < i1) & (j >= j0) & (j < j1)
+        to_goal = np.hypot(cx - self.gc[0], cy - self.gc[1])
+        out = self.leave_rate * np.maximum(to_goal - self.goal_radius, 0.0)
+        if inside.any():
+            v = self.cost_map.lookup(i[inside], j[inside])
+            cap = self.leave_rate * np.maximum(
+                self.ellipse - np.hypot(cx[inside] - self.sc[0], cy[inside] - self.sc[1]), 0.0)
+            out[inside] = np.maximum(np.minimum(v, cap), out[inside])
+            # a hard wall stays inf
+            out[inside] = np.where(np.isinf(v), np.inf, out[inside])
+        return out
+
+
+class HeuristicBuilder:
+    """Per-planner maker of :class:`Heuristic` objects.  What a query costs grows with
+    the query, not with the map:
+
+    * the cost map of a query covers a **window** of the map: the bounding box of the
+      ellipse |p - s| + |p - g| <= S around the start's and the goal's vehicle centres,
+      S = 1.5 x their distance + 30 m (times the grid detour), so every cell the limited
+      Dijkstra could settle from the goal towards the start lies in it; when the start
+      lies beyond the limit, the window doubles until the Dijkstra reaches it (or covers
+      the map);
+    * windows of more than ``MAX_GRAPH_NODES`` coarse cells use coarser cells (an
+      admissible aggregate: minimum rates, walls only where every cell is one);
+    * soft walls are computed lazily for the tiles of the map that a window touches
+      (``TILE`` x ``TILE`` cells, cached), at full resolution for windows up to
+      ``SOFT_FULL_CELLS`` cells and at the coarse cells' centres beyond;
+    * the hard walls' regions (the "obstacles separate start and goal" verdict) come
+      from the window first and from the whole map only when the window separates them.
+
+    Shared across queries and safe to call from several threads: the soft-wall tiles,
+    the hard-wall regions, a few graphs and cost maps (LRU), the Reeds-Shepp table.
+    """
+
+    SOFT_WALL_HEADINGS = 24
+    TILE = 64
+    SOFT_FULL_CELLS = 1_500_000
+    MAX_GRAPH_NODES = 400_000
+    CACHE = 8
+
+    def __init__(self, evaluator, vehicle: Vehicle, cost_params: CostParams, options,
+                 terrain_walls: bool = True):
+        self.ev, self.terrain = evaluator, evaluator.terrain
+        self.vehicle, self.cost_params, self.options = vehicle, cost_params, options
+        self.terrain_walls = terrain_walls
+        H, W = self.terrain.shape
+        self._soft = np.zeros((H, W), dtype=bool) if terrain_walls else None
+        T = self.TILE
+        self._soft_done = np.zeros((-(-H // T), -(-W // T)), dtype=np.int32)  # stride done (0 none)
+        self._graphs: dict = {}
+        self._cost_maps: dict = {}
+        self._rs = None
+        self._regions = None
+        self._lock = threading.RLock()
+        self.soft_cells_evaluated = 0
+
+    # ---- shared pieces -------------------------------------------------------------------
+    def rs_table(self) -> ReedsSheppTable:
+        if self._rs is None:
+            self._rs = reeds_shepp_table(self.vehicle.min_turning_radius_m,
+                                         min(0.5, self.terrain.resolution_m))
+        return self._rs
+
+    def _lru(self, store: dict, key, make):
+        v = store.pop(key, None)
+        if v is None:
+            v = make()
+        store[key] = v
+        while len(store) > self.CACHE:
+            store.pop(next(iter(store)))
+        return v
+
+    def soft_walls(self, window=None, stride: int = 1):
+        """(h, w) bool soft walls over ``window`` (i0, i1, j0, j1; default the map), or
+        None when disabled: cells where a vehicle whose **centre** is at the cell centre
+        is invalid for every one of 24 headings (the vehicle model's verdict).  With
+        ``stride`` s > 1 only the cells whose row and column are s // 2 modulo s are
+        evaluated (the others read False)."""
+        if not self.terrain_walls:
+            return None
+        H, W = self.terrain.shape
+        i0, i1, j0, j1 = window if window is not None else (0, H, 0, W)
+        T = self.TILE
+        with self._lock:
+            for ti in range(i0 // T, -(-i1 // T)):
+                for tj in range(j0 // T, -(-j1 // T)):
+                    done = self._soft_done[ti, tj]
+                    if done == 1 or done == stride:
+                        continue
+                    self._compute_tile(ti, tj, stride)
+            return self._soft[i0:i1, j0:j1]
+
+    def _compute_tile(self, ti, tj, stride):
+        t, T = self.terrain, self.TILE
+        H, W = t.shape
+        a0, a1, b0, b1 = ti * T, min((ti + 1) * T, H), tj * T, min((tj + 1) * T, W)
+        rows = np.arange(a0, a1)
+        cols = np.arange(b0, b1)
+        if stride > 1:
+            rows = rows[rows % stride == stride // 2]
+            cols = cols[cols % stride == stride // 2]
+        self._soft[a0:a1, b0:b1] = False
+        if rows.size and cols.size:
+            I, J = np.meshgrid(rows, cols, indexing="ij")
+            self._soft[I, J] = self._soft_cells(I.ravel(), J.ravel()).reshape(I.shape)
+            self.soft_cells_evaluated += I.size
+        self._soft_done[ti, tj] = stride
+
+    def _soft_cells(self, rows, cols) -> np.ndarray:
+        """Soft-wall verdicts of cells (rows, cols): the evaluator's soft-wall kernel
+        where it has one, else its path evaluator over all headings."""
+        n = self.SOFT_WALL_HEADINGS
+        fn = getattr(self.ev, "soft_walls", None)
+        if fn is not None:
+            return np.asarray(fn(rows, cols, n), dtype=bool)
+        t = self.terrain
+        ox, oy = t.origin_m
+        res = t.resolution_m
+        cx = ox + (cols + 0.5) * res
+        cy = oy + (rows + 0.5) * res
+        m = cx.size
+        half = 0.5 * self.vehicle.wheelbase_m
+        yaw = np.tile(np.arange(n) * (2 * math.pi / n) - math.pi, m)
+        poses = np.empty((m * n, 3))
+        poses[:, 0] = np.repeat(cx, n) - half * np.cos(yaw)
+        poses[:, 1] = np.repeat(cy, n) - half * np.sin(yaw)
+        poses[:, 2] = yaw
+        ok = self.ev.evaluate_path(poses).valid.reshape(m, n)
+        return ~ok.any(axis=1)
+
+    def regions(self) -> np.ndarray:
+        """(H, W) int32 labels of the map's hard-wall-free cells (8-connected), computed
+        on first use."""
+        with self._lock:
+            if self._regions is None:
+                from scipy import ndimage
+
+                free = ~hard_walls(self.terrain, self.vehicle)
+                self._regions = ndimage.label(free, structure=np.ones((3, 3)))[0]
+            return self._regions
 
     def prepare(self, weights=None) -> None:
-        """Per-planner work now: soft walls, the RS table and (given weights) the graph."""
-        self.soft_walls()
+        """Per-planner work that no query should wait for: the Reeds-Shepp table (once
+        per process).  Everything else is per query and grows with it."""
         self.rs_table()
-        if weights is not None:
-            self.graph(weights, True)
 
-    def cost_map(self, start, goal, w) -> "HolonomicCostMap":
-        """The cost map towards ``goal`` (cached).  Soft walls are heuristic: when they
-        cut the start off from the goal, the map is rebuilt from the hard walls only, so
-        that a misjudged ridge never leaves the search without guidance."""
-        opt, v = self.options, self.vehicle
-        centre = _vehicle_centre(*goal, v)
-        radius = opt.goal_tolerance_m + 0.5 * v.wheelbase_m * opt.goal_tolerance_rad
-        s_centre = _vehicle_centre(*start, v)
-        euclid = math.hypot(start[0] - goal[0], start[1] - goal[1])
+    # ---- windows -------------------------------------------------------------------------
+    def _window(self, sc, gc, S, grow: float = 1.0):
+        """Rows and columns of the bounding box of the ellipse with foci sc, gc and sum of
+        distances S (world metres), grown by ``grow`` about its centre."""
+        t = self.terrain
+        H, W = t.shape
+        res = t.resolution_m
+        ox, oy = t.origin_m
+        dx, dy = gc[0] - sc[0], gc[1] - sc[1]
+        e = math.hypot(dx, dy)
+        a = 0.5 * S
+        b = math.sqrt(max(a * a - 0.25 * e * e, 0.0))
+        ux, uy = (dx / e, dy / e) if e > 0 else (1.0, 0.0)
+        hx = math.sqrt((a * ux) ** 2 + (b * uy) ** 2) * grow + 2 * res
+        hy = math.sqrt((a * uy) ** 2 + (b * ux) ** 2) * grow + 2 * res
+        mx, my = 0.5 * (sc[0] + gc[0]) - ox, 0.5 * (sc[1] + gc[1]) - oy
+        j0 = int(np.clip(math.floor((mx - hx) / res), 0, W))
+        j1 = int(np.clip(math.ceil((mx + hx) / res), 0, W))
+        i0 = int(np.clip(math.floor((my - hy) / res), 0, H))
+        i1 = int(np.clip(math.ceil((my + hy) / res), 0, H))
+        return (i0, max(i1, i0 + 1), j0, max(j1, j0 + 1))
+
+    def coarsen_for(self, window) -> int:
+        """The graph's cell factor for a window: about 1 m cells, coarser when the window
+        would have more than ``MAX_GRAPH_NODES`` of them."""
+        c = max(1, int(round(1.0 / self.terrain.resolution_m)))
+        cells = (window[1] - window[0]) * (window[3] - window[2])
+        if cells / (c * c) > self.MAX_GRAPH_NODES:
+            c = int(math.ceil(math.sqrt(cells / self.MAX_GRAPH_NODES)))
+        return c
+
+    def _graph_key(self, w, window=None, soft: bool = True):
+        H, W = self.terrain.shape
+        window = tuple(int(v) for v in window) if window is not None else (0, H, 0, W)
+        return (tuple(np.round(np.asarray(w, dtype=np.float64), 12)), window, bool(soft and self.terrain_walls))
+
+    def graph(self, w, window=None, soft: bool = True) -> HolonomicGraph:
+        """The graph of weights ``w`` over ``window`` (cached, LRU)."""
+        key = self._graph_key(w, window, soft)
+        _, window, soft = key
+        c = self.coarsen_for(window)
+
+        def make():
+            sw = None
+            if soft:
+                cells = (window[1] - window[0]) * (window[3] - window[2])
+                sw = self.soft_walls(window, 1 if cells <= self.SOFT_FULL_CELLS else c)
+            return HolonomicGraph(self.terrain, self.vehicle, self.cost_params, w, coarsen=c,
+                                  soft_walls=sw, window=window)
+
         with self._lock:
-            for soft in ((True, False) if self.terrain_walls else (False,)):
-                wkey, graph = self.graph(w, soft)
-                # Dijkstra stops at a generous bound above the start's straight-line
-                # cost; cells beyond read the bound (still a lower bound of their cost).
-                limit = graph.min_rate * (1.5 * euclid + 30.0)
-                ckey = (wkey, tuple(np.round(goal, 9)), round(limit, 6))
-                cmap = self._cost_maps.get(ckey)
-                if cmap is None:
-                    if len(self._cost_maps) > 32:
-                        self._cost_maps.clear()
-                    cmap = self._cost_maps[ckey] = graph.cost_map(centre, radius, limit)
-                if cmap.reached(*s_centre):
-                    return cmap
-            # the start lies beyond the limit even without soft walls: no limit
-            ckey = (wkey, tuple(np.round(goal, 9)), None)
-            cmap = self._cost_maps.get(ckey)
-            if cmap is None:
-                cmap = self._cost_maps[ckey] = graph.cost_map(centre, radius)
-            return cmap
+            return self._lru(self._graphs, key, make)
 
     def build(self, start, goal, w) -> Heuristic:
         """The :class:`Heuristic` of one query (start, goal world poses; weights)."""
         opt, v = self.options, self.vehicle
-        cmap = self.cost_map(start, goal, w)
-        _, graph = self.graph(w)
-        rs_ = graph.region_of(*_vehicle_centre(*start, v))
-        rg_ = graph.region_of(*_vehicle_centre(*goal, v))
-        slack = opt.goal_tolerance_m + v.min_turning_radius_m * opt.goal_tolerance_rad
-        return Heuristic(cmap, self.rs_table(), w, goal, v, slack,
-                         separated=rs_ != rg_ and rs_ > 0 and rg_ > 0)
+        w = np.asarray(w, dtype=np.float64)
+        gc = _vehicle_centre(*goal, v)
+        sc = _vehicle_centre(*start, v)
+        radius = opt.goal_tolerance_m + 0.5 * v.wheelbase_m * opt.goal_tolerance_rad
+        e = math.hypot(start[0] - goal[0], start[1] - goal[1])
+        H, W = self.terrain.shape
+        full = (0, H, 0, W)
+        with self._lock:
+            grow = 1.0
+            while True:
+                # Dijkstra stops at a generous bound above the start's straight-line cost;
+                # the window holds every cell it can settle (cells beyond read the bound)
+                S = ((1.5 * e + 30.0) * GRID_DETOUR + 2.0 * radius) * grow
+                window = self._window(sc, gc, S)
+                cmap = None
+                for soft in ((True, False) if self.terrain_walls else (False,)):
+                    graph = self.graph(w, window, soft)
+                    limit = graph.min_rate * (1.5 * e + 30.0) * grow
+                    key = (self._graph_key(w, window, soft), tuple(np.round(goal, 9)), round(limit, 6))
+                    cmap = self._lru(self._cost_maps, key,
+                                     lambda: graph.cost_map(gc, radius, limit))
+                    if cmap.reached(*sc):
+                        break
+                    cmap = None
+                if cmap is not None:
+                    break
+                if window == full:
+                    # even the whole map leaves the start beyond the limit: no limit
+                    graph = self.graph(w, full, False)
+                    cmap = self._lru(self._cost_maps, (self._graph_key(w, full, False), tuple(np.round(goal, 9)), None),
+                                     lambda: graph.cost_map(gc, radius))
+                    break
+                grow *= 2.0
+            separated = self._separated(graph, sc, gc)
+            slack = opt.goal_tolerance_m + v.min_turning_radius_m * opt.goal_tolerance_rad
+            return Heuristic(cmap, self.rs_table(), w, goal, v, slack, separated=separated,
+                             start_centre=sc, goal_centre=gc, ellipse_m=S, leave_rate=float(w[I_L]),
+                             goal_radius_m=radius)
+
+    def _separated(self, graph: HolonomicGraph, sc, gc) -> bool:
+        rs_, rg_ = graph.region_of(*sc), graph.region_of(*gc)
+        if rs_ == rg_ or rs_ == 0 or rg_ == 0:
+            return False
+        H, W = self.terrain.shape
+        if graph.window == (0, H, 0, W):
+            return True  # coarse walls are walls of every fine cell: a true separation
+        # the window separates them: ask the whole map (fine cells)
+        lab = self.regions()
+        (i, j), (k, m) = (self._cell(*sc), self._cell(*gc))
+        a, b = lab[i, j], lab[k, m]
+        return bool(a != b and a > 0 and b > 0)
+
+    def _cell(self, x, y):
+        t = self.terrain
+        ox, oy = t.origin_m
+        H, W = t.shape
+        return (int(np.clip((y - oy) // t.resolution_m, 0, H - 1)),
+                int(np.clip((x - ox) // t.resolution_m, 0, W - 1)))

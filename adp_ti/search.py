@@ -12,8 +12,8 @@ Everything a query needs comes in one :class:`SearchProblem`: the evaluator, the
 
 * open set: a binary heap of (f = g + eps h, node id, slot);
 * closed set and best g per bin (ix, iy, iyaw) in a :class:`ChunkedBins` table whose
-  memory grows with the bins the query touches, not with the map (chunks of 8 x 8 cells
-  x all headings, allocated on first touch); :class:`DenseBins` is the map-sized table it
+  memory grows with the bins the query touches, not with the map (chunks of 4 x 4 cells
+  x 8 headings, allocated on first touch, found through a dict); :class:`DenseBins` is the map-sized table it
   replaced, kept for tests;
 * the K best open nodes are expanded with one kernel launch (K = 1 is exact A*).
 
@@ -212,48 +212,52 @@ class DenseBins(_BinsBase):
 
 
 class ChunkedBins(_BinsBase):
-    """Bins in chunks of C x C cells x all headings, allocated when a bin of the chunk is
-    first touched; a chunk index of (ny / C) x (nx / C) int32 is all that scales with the
-    map (1 MB for 4000 x 4000 cells)."""
+    """Bins in chunks of 4 x 4 cells x 8 heading bins (128 bins), allocated when a bin of
+    the chunk is first touched and found through a dict keyed by chunk: nothing scales
+    with the map, memory grows with the bins the search touches."""
 
-    C = 8  # a power of two
-    _SHIFT = 3
+    _CELL_SHIFT, _YAW_SHIFT = 2, 3  # 4 x 4 cells, 8 headings
+    CHUNK = 1 << (2 * _CELL_SHIFT + _YAW_SHIFT)
 
     def __init__(self, nx, ny, nyaw):
         super().__init__(nx, ny, nyaw)
-        self.ncx = -(-nx // self.C)
-        self.ncy = -(-ny // self.C)
-        self.chunk_size = self.C * self.C * nyaw
-        self.index = np.full(self.ncx * self.ncy, -1, dtype=np.int64)
+        self.ncx = -(-nx // (1 << self._CELL_SHIFT))
+        self.ncy = -(-ny // (1 << self._CELL_SHIFT))
+        self.nyg = -(-nyaw // (1 << self._YAW_SHIFT))
+        self.index: dict = {}
         self.n_chunks = 0
-        self._alloc_arrays(16 * self.chunk_size)
+        self._alloc_arrays(256 * self.CHUNK)
 
     @property
     def allocated(self) -> int:
-        return self.n_chunks * self.chunk_size
+        return self.n_chunks * self.CHUNK
 
     def _grow(self, need_chunks):
-        cap = self.closed.shape[0] // self.chunk_size
+        cap = self.closed.shape[0] // self.CHUNK
         if need_chunks <= cap:
             return
-        n = max(need_chunks, 2 * cap) * self.chunk_size
+        n = max(need_chunks, 2 * cap) * self.CHUNK
         old = (self.closed, self.opened, self.best_g, self.best_node)
         self._alloc_arrays(n)
         m = old[0].shape[0]
         self.closed[:m], self.opened[:m], self.best_g[:m], self.best_node[:m] = old
 
     def slots(self, ix, iy, iyaw):
-        s, mask = self._SHIFT, self.C - 1
-        key = (iy >> s) * self.ncx + (ix >> s)
-        ci = self.index[key]
-        new = ci < 0
-        if new.any():
-            fresh = np.unique(key[new])
-            self._grow(self.n_chunks + fresh.size)
-            self.index[fresh] = np.arange(self.n_chunks, self.n_chunks + fresh.size)
-            self.n_chunks += fresh.size
-            ci = self.index[key]
-        return ci * self.chunk_size + (((iy & mask) << s) | (ix & mask)) * self.nyaw + iyaw
+        cs, ys = self._CELL_SHIFT, self._YAW_SHIFT
+        key = ((iy >> cs) * self.ncx + (ix >> cs)) * self.nyg + (iyaw >> ys)
+        uniq, inv = np.unique(key, return_inverse=True)
+        index = self.index
+        ids = []
+        for k in uniq.tolist():
+            c = index.get(k)
+            if c is None:
+                c = index[k] = self.n_chunks
+                self.n_chunks += 1
+            ids.append(c)
+        self._grow(self.n_chunks)
+        cm, ym = (1 << cs) - 1, (1 << ys) - 1
+        local = ((((iy & cm) << cs) | (ix & cm)) << ys) | (iyaw & ym)
+        return np.asarray(ids, dtype=np.int64)[inv.ravel()] * self.CHUNK + local
 
 
 @dataclass

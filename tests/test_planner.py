@@ -342,12 +342,15 @@ def test_soft_walls_that_seal_the_goal_fall_back_to_hard_walls():
     X, Y = grid(30.0, 30.0)
     t = Terrain(elevation=np.zeros(X.shape), resolution_m=RES)
     pl = Planner(t)
-    pl.heuristics._soft_walls = np.abs(np.hypot(X - 22, Y - 22) - 5.0) < 1.0  # a ring around the goal
+    hb = pl.heuristics
+    hb._soft[:] = np.abs(np.hypot(X - 22, Y - 22) - 5.0) < 1.0  # a ring around the goal
+    hb._soft_done[:] = 1
     s, g = np.array([5.0, 5.0, 0.0]), np.array([22.0, 22.0, 0.0])
     w = pl.weights_for(s, g)[0]
-    cmap = pl.heuristics.cost_map(s, g, w)
-    assert cmap.reached(5.9, 5.0)
-    _, sealed = pl.heuristics.graph(w, True)
+    h = hb.build(s, g, w)
+    assert h.cost_map.reached(5.9, 5.0)
+    assert h.cost_map.graph.soft is None  # the map without soft walls
+    sealed = hb.graph(w, None, True)
     assert not sealed.cost_map((22.9, 22.0), 0.5).reached(5.9, 5.0)
     assert pl.plan(s, g).ok
 
@@ -379,10 +382,15 @@ def test_utm_sized_origin_plans_the_same_path():
         np.testing.assert_allclose(b.path.pitch_rad, a.path.pitch_rad, atol=1e-4)
 
 
-def test_soft_walls_respect_their_budget():
-    t, yc = corridor()
+def test_soft_walls_are_computed_only_where_the_query_goes():
+    """Soft walls are computed lazily, per tile of the map that a query's window touches."""
+    X, Y = grid(200.0, 60.0)
+    t = Terrain(elevation=np.zeros(X.shape), resolution_m=RES)
     pl = Planner(t)
-    pl.heuristics.SOFT_WALL_POSE_BUDGET = t.height * t.width * 4  # fewer than 8 headings per cell
-    with pytest.warns(RuntimeWarning, match="terrain walls skipped"):
-        assert pl.soft_walls() is None
-    assert pl.plan((3.0, yc, 0.0), (36.0, yc, 0.0)).ok
+    hb = pl.heuristics
+    assert hb.soft_cells_evaluated == 0  # nothing at construction
+    assert pl.plan((5.0, 30.0, 0.0), (25.0, 30.0, 0.0)).ok
+    touched = hb.soft_cells_evaluated
+    assert 0 < touched < t.height * t.width / 2
+    full = pl.soft_walls()  # a tool asking for the whole map gets it
+    assert full.shape == t.shape and hb.soft_cells_evaluated == t.height * t.width
