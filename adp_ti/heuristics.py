@@ -28,7 +28,7 @@ import threading
 
 import numpy as np
 
-from .costs import CostParams, I_F, I_L, I_O, I_U
+from .costs import CostParams, I_F, I_L, I_O, I_S, I_U
 from .terrain import Terrain
 from .vehicle import Vehicle
 
@@ -380,12 +380,17 @@ class Heuristic:
     def __init__(self, cost_map: HolonomicCostMap, rs: ReedsSheppTable, weights, goal,
                  vehicle: Vehicle, slack_m: float, separated: bool = False,
                  start_centre=None, goal_centre=None, ellipse_m: float = np.inf, leave_rate: float = 0.0,
-                 goal_radius_m: float = 0.0):
+                 goal_radius_m: float = 0.0, yaw_tolerance_rad: float = math.pi):
         self.cost_map, self.rs = cost_map, rs
         self.separated = separated
         terrain = cost_map.terrain
         w = np.asarray(weights, dtype=np.float64)
         self.wl = float(w[I_L])
+        # cornering: turning the heading by dpsi costs at least R_min delta_max |dpsi|
+        # (|delta| ds >= R_min delta_max |dpsi| since tan(d) / d <= tan(d_max) / d_max),
+        # and the goal's heading must be met within its tolerance
+        self.turn_rate = float(w[I_S]) * vehicle.min_turning_radius_m * vehicle.max_steer_rad
+        self.yaw_tol = float(yaw_tolerance_rad)
         self.open_rate = self.wl
         self.slack = slack_m
         ox, oy = terrain.origin_m
@@ -424,7 +429,11 @@ class Heuristic:
         else:
             d = euclid
         h_rs = self.wl * np.maximum(d - self.slack, 0.0)
-        return np.maximum(h_rs, self.holonomic(xl, yl, yaw))
+        h = np.maximum(h_rs, self.holonomic(xl, yl, yaw))
+        if self.turn_rate > 0:
+            dpsi = np.abs((yaw - self.gyaw + math.pi) % (2 * math.pi) - math.pi)
+            h = h + self.turn_rate * np.maximum(dpsi - self.yaw_tol, 0.0)
+        return h
 
     def holonomic(self, xl, yl, yaw) -> np.ndarray:
         """h_hol of map-local rear-axle poses (the cost map is over vehicle centres)."""
@@ -720,12 +729,17 @@ class Heuristic:
     def __init__(self, cost_map: HolonomicCostMap, rs: ReedsSheppTable, weights, goal,
                  vehicle: Vehicle, slack_m: float, separated: bool = False,
                  start_centre=None, goal_centre=None, ellipse_m: float = np.inf, leave_rate: float = 0.0,
-                 goal_radius_m: float = 0.0):
+                 goal_radius_m: float = 0.0, yaw_tolerance_rad: float = math.pi):
         self.cost_map, self.rs = cost_map, rs
         self.separated = separated
         terrain = cost_map.terrain
         w = np.asarray(weights, dtype=np.float64)
         self.wl = float(w[I_L])
+        # cornering: turning the heading by dpsi costs at least R_min delta_max |dpsi|
+        # (|delta| ds >= R_min delta_max |dpsi| since tan(d) / d <= tan(d_max) / d_max),
+        # and the goal's heading must be met within its tolerance
+        self.turn_rate = float(w[I_S]) * vehicle.min_turning_radius_m * vehicle.max_steer_rad
+        self.yaw_tol = float(yaw_tolerance_rad)
         self.open_rate = self.wl
         self.slack = slack_m
         ox, oy = terrain.origin_m
@@ -764,7 +778,11 @@ class Heuristic:
         else:
             d = euclid
         h_rs = self.wl * np.maximum(d - self.slack, 0.0)
-        return np.maximum(h_rs, self.holonomic(xl, yl, yaw))
+        h = np.maximum(h_rs, self.holonomic(xl, yl, yaw))
+        if self.turn_rate > 0:
+            dpsi = np.abs((yaw - self.gyaw + math.pi) % (2 * math.pi) - math.pi)
+            h = h + self.turn_rate * np.maximum(dpsi - self.yaw_tol, 0.0)
+        return h
 
     def holonomic(self, xl, yl, yaw) -> np.ndarray:
         """h_hol of map-local rear-axle poses (the cost map is over vehicle centres)."""
@@ -1016,7 +1034,7 @@ class HeuristicBuilder:
             slack = opt.goal_tolerance_m + v.min_turning_radius_m * opt.goal_tolerance_rad
             return Heuristic(cmap, self.rs_table(), w, goal, v, slack, separated=separated,
                              start_centre=sc, goal_centre=gc, ellipse_m=S, leave_rate=float(w[I_L]),
-                             goal_radius_m=radius)
+                             goal_radius_m=radius, yaw_tolerance_rad=opt.goal_tolerance_rad)
 
     def _separated(self, graph: HolonomicGraph, sc, gc) -> bool:
         rs_, rg_ = graph.region_of(*sc), graph.region_of(*gc)

@@ -179,16 +179,62 @@ assert (C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL) == (
 
 class _BinsBase:
     """Per-bin closed flag, opened flag, best g and best node of one query, addressed by
-    *slots* (stable integers; a slot never moves once its bin is touched)."""
+    *slots* (stable integers; a slot never moves once its bin is touched).
 
-    def __init__(self, nx: int, ny: int, nyaw: int):
+    Besides the map's bins (:meth:`slots`) a table has chunks allocated on first touch and
+    found through a dict (:meth:`chunk_slots`): the chunked table keeps all its bins so,
+    and both keep the finer bins of the goal zone so."""
+
+    _CELL_SHIFT, _YAW_SHIFT = 2, 3  # chunks of 4 x 4 cells x 8 headings
+    CHUNK = 1 << (2 * _CELL_SHIFT + _YAW_SHIFT)
+
+    def __init__(self, nx: int, ny: int, nyaw: int, base: int, reserve_chunks: int):
         self.nx, self.ny, self.nyaw = nx, ny, nyaw
+        self._base = base
+        self.index: dict = {}
+        self.n_chunks = 0
+        self._alloc_arrays(base + reserve_chunks * self.CHUNK)
 
     def _alloc_arrays(self, n):
         self.closed = np.zeros(n, dtype=bool)
         self.opened = np.zeros(n, dtype=bool)
         self.best_g = np.zeros(n, dtype=np.float64)
         self.best_node = np.full(n, -1, dtype=np.int64)
+
+    @property
+    def allocated(self) -> int:
+        return self._base + self.n_chunks * self.CHUNK
+
+    def _grow(self):
+        need = self.allocated
+        if need <= self.closed.shape[0]:
+            return
+        n = max(need, self._base + 2 * (self.closed.shape[0] - self._base))
+        old = (self.closed, self.opened, self.best_g, self.best_node)
+        self._alloc_arrays(n)
+        m = old[0].shape[0]
+        self.closed[:m], self.opened[:m], self.best_g[:m], self.best_node[:m] = old
+
+    def chunk_slots(self, ix, iy, iyaw, ncx, nyg, space: int = 0):
+        """Slots of bins (ix, iy, iyaw) of a grid ``ncx`` chunks wide with ``nyg`` heading
+        groups, in key space ``space`` (0: the map's bins, 1: the goal zone's)."""
+        cs, ys = self._CELL_SHIFT, self._YAW_SHIFT
+        key = ((iy >> cs) * ncx + (ix >> cs)) * nyg + (iyaw >> ys)
+        if space:
+            key = -1 - key
+        uniq, inv = np.unique(key, return_inverse=True)
+        index = self.index
+        ids = []
+        for k in uniq.tolist():
+            c = index.get(k)
+            if c is None:
+                c = index[k] = self.n_chunks
+                self.n_chunks += 1
+            ids.append(c)
+        self._grow()
+        cm, ym = (1 << cs) - 1, (1 << ys) - 1
+        local = ((((iy & cm) << cs) | (ix & cm)) << ys) | (iyaw & ym)
+        return self._base + np.asarray(ids, dtype=np.int64)[inv.ravel()] * self.CHUNK + local
 
 
 class DenseBins(_BinsBase):
@@ -198,14 +244,12 @@ class DenseBins(_BinsBase):
     MAX_BINS = 60_000_000
 
     def __init__(self, nx, ny, nyaw):
-        super().__init__(nx, ny, nyaw)
         n = nx * ny * nyaw
         if n > self.MAX_BINS:
             raise ConfigError(
                 f"the dense closed set would need {n:,} bins (> {self.MAX_BINS:,}); use "
                 "closed_set='chunked' (the default) for a map this large")
-        self._alloc_arrays(n)
-        self.allocated = n
+        super().__init__(nx, ny, nyaw, base=n, reserve_chunks=16)
 
     def slots(self, ix, iy, iyaw):
         return (iy * self.nx + ix) * self.nyaw + iyaw
@@ -216,48 +260,13 @@ class ChunkedBins(_BinsBase):
     the chunk is first touched and found through a dict keyed by chunk: nothing scales
     with the map, memory grows with the bins the search touches."""
 
-    _CELL_SHIFT, _YAW_SHIFT = 2, 3  # 4 x 4 cells, 8 headings
-    CHUNK = 1 << (2 * _CELL_SHIFT + _YAW_SHIFT)
-
     def __init__(self, nx, ny, nyaw):
-        super().__init__(nx, ny, nyaw)
+        super().__init__(nx, ny, nyaw, base=0, reserve_chunks=256)
         self.ncx = -(-nx // (1 << self._CELL_SHIFT))
-        self.ncy = -(-ny // (1 << self._CELL_SHIFT))
         self.nyg = -(-nyaw // (1 << self._YAW_SHIFT))
-        self.index: dict = {}
-        self.n_chunks = 0
-        self._alloc_arrays(256 * self.CHUNK)
-
-    @property
-    def allocated(self) -> int:
-        return self.n_chunks * self.CHUNK
-
-    def _grow(self, need_chunks):
-        cap = self.closed.shape[0] // self.CHUNK
-        if need_chunks <= cap:
-            return
-        n = max(need_chunks, 2 * cap) * self.CHUNK
-        old = (self.closed, self.opened, self.best_g, self.best_node)
-        self._alloc_arrays(n)
-        m = old[0].shape[0]
-        self.closed[:m], self.opened[:m], self.best_g[:m], self.best_node[:m] = old
 
     def slots(self, ix, iy, iyaw):
-        cs, ys = self._CELL_SHIFT, self._YAW_SHIFT
-        key = ((iy >> cs) * self.ncx + (ix >> cs)) * self.nyg + (iyaw >> ys)
-        uniq, inv = np.unique(key, return_inverse=True)
-        index = self.index
-        ids = []
-        for k in uniq.tolist():
-            c = index.get(k)
-            if c is None:
-                c = index[k] = self.n_chunks
-                self.n_chunks += 1
-            ids.append(c)
-        self._grow(self.n_chunks)
-        cm, ym = (1 << cs) - 1, (1 << ys) - 1
-        local = ((((iy & cm) << cs) | (ix & cm)) << ys) | (iyaw & ym)
-        return np.asarray(ids, dtype=np.int64)[inv.ravel()] * self.CHUNK + local
+        return self.chunk_slots(ix, iy, iyaw, self.ncx, self.nyg)
 
 
 @dataclass
@@ -316,6 +325,17 @@ class HybridAStar:
         self.inv_xy = 1.0 / self.res_xy
         self.yaw_scale = self.nyaw / TWO_PI
         self.bins = (ChunkedBins if opt.closed_set == "chunked" else DenseBins)(self.nx, self.ny, self.nyaw)
+        # the goal zone: bins fine enough that one lies wholly inside the goal tolerance
+        # (half its radius, headings no wider than its angle), so that the search reaches
+        # the goal by itself, with or without analytic shots
+        self.goal = tuple(float(v) for v in problem.goal_local)
+        zb = min(self.res_xy, 0.5 * opt.goal_tolerance_m)
+        self.z_inv = 1.0 / zb
+        self.z_nyaw = max(self.nyaw, int(math.ceil(TWO_PI / opt.goal_tolerance_rad)))
+        self.z_yaw_scale = self.z_nyaw / TWO_PI
+        self.z_ncx = -(-int(math.ceil((x1 - x0) / zb) + 1) // 4)
+        self.z_nyg = -(-self.z_nyaw // 8)
+        self.zone_r2 = (opt.goal_tolerance_m + 2.0 * math.sqrt(2.0) * self.res_xy) ** 2
         self.nodes = NodeStore()
         self.prim_steer = ev.primitives.steer_rad.astype(np.float64)
         self.prim_gear = ev.primitives.gear.astype(np.float64)
@@ -323,7 +343,6 @@ class HybridAStar:
         self.w = np.asarray(problem.weights, dtype=np.float64)
         self.h = problem.heuristic
         self.shot_fn = problem.expansion if opt.shot_distance_m > 0 else None
-        self.goal = tuple(float(v) for v in problem.goal_local)
         self.tol2 = opt.goal_tolerance_m ** 2
         self.shot_d2 = opt.shot_distance_m ** 2
         self.near_launches = 0
@@ -357,11 +376,20 @@ class HybridAStar:
 
     # ---- bins --------------------------------------------------------------------------
     def slots(self, xl, yl, yaw):
-        """Closed-set slots of map-local poses (vectorised; poses on the map)."""
-        ix = np.clip((np.asarray(xl) * self.inv_xy).astype(np.int64), 0, self.nx - 1)
-        iy = np.clip((np.asarray(yl) * self.inv_xy).astype(np.int64), 0, self.ny - 1)
-        iyaw = ((np.asarray(yaw) + math.pi) * self.yaw_scale).astype(np.int64) % self.nyaw
-        return self.bins.slots(ix, iy, iyaw)
+        """Closed-set slots of map-local poses (vectorised; poses on the map).  Poses in
+        the goal zone get the zone's finer bins."""
+        xl, yl, yaw = np.asarray(xl), np.asarray(yl), np.asarray(yaw)
+        ix = np.clip((xl * self.inv_xy).astype(np.int64), 0, self.nx - 1)
+        iy = np.clip((yl * self.inv_xy).astype(np.int64), 0, self.ny - 1)
+        iyaw = ((yaw + math.pi) * self.yaw_scale).astype(np.int64) % self.nyaw
+        out = self.bins.slots(ix, iy, iyaw)
+        zone = (xl - self.goal[0]) ** 2 + (yl - self.goal[1]) ** 2 <= self.zone_r2
+        if zone.any():
+            zx = np.maximum((xl[zone] * self.z_inv).astype(np.int64), 0)
+            zy = np.maximum((yl[zone] * self.z_inv).astype(np.int64), 0)
+            zyaw = ((yaw[zone] + math.pi) * self.z_yaw_scale).astype(np.int64) % self.z_nyaw
+            out[zone] = self.bins.chunk_slots(zx, zy, zyaw, self.z_ncx, self.z_nyg, space=1)
+        return out
 
     def _charge(self, dt):
         self.time_used_s += dt
