@@ -972,15 +972,19 @@ class HeuristicBuilder:
             c = int(math.ceil(math.sqrt(cells / self.MAX_GRAPH_NODES)))
         return c
 
-    def _graph_key(self, w, window=None, soft: bool = True):
+    def _graph_key(self, w, window=None, soft: bool = True, clear=()):
         H, W = self.terrain.shape
         window = tuple(int(v) for v in window) if window is not None else (0, H, 0, W)
-        return (tuple(np.round(np.asarray(w, dtype=np.float64), 12)), window, bool(soft and self.terrain_walls))
+        soft = bool(soft and self.terrain_walls)
+        return (tuple(np.round(np.asarray(w, dtype=np.float64), 12)), window, soft,
+                tuple(tuple(round(float(v), 6) for v in c) for c in clear) if soft else ())
 
-    def graph(self, w, window=None, soft: bool = True) -> HolonomicGraph:
-        """The graph of weights ``w`` over ``window`` (cached, LRU)."""
-        key = self._graph_key(w, window, soft)
-        _, window, soft = key
+    def graph(self, w, window=None, soft: bool = True, clear=()) -> HolonomicGraph:
+        """The graph of weights ``w`` over ``window`` (cached, LRU).  ``clear``: discs
+        (x, y, r) of world vehicle-centre positions the query is known to occupy (its
+        start and goal), where no soft wall is put: the vehicle is there."""
+        key = self._graph_key(w, window, soft, clear)
+        _, window, soft, clear = key
         c = self.coarsen_for(window)
 
         def make():
@@ -988,6 +992,11 @@ class HeuristicBuilder:
             if soft:
                 cells = (window[1] - window[0]) * (window[3] - window[2])
                 sw = self.soft_walls(window, 1 if cells <= self.SOFT_FULL_CELLS else c)
+                if clear:
+                    X, Y = _centres(self.terrain, window)
+                    sw = sw.copy()
+                    for cx, cy, r in clear:
+                        sw &= np.hypot(X - cx, Y - cy) > r
             return HolonomicGraph(self.terrain, self.vehicle, self.cost_params, w, coarsen=c,
                                   soft_walls=sw, window=window)
 
@@ -1004,6 +1013,10 @@ class HeuristicBuilder:
         e = math.hypot(start[0] - goal[0], start[1] - goal[1])
         H, W = self.terrain.shape
         full = (0, H, 0, W)
+        # the vehicle occupies its start and goal: no soft walls within reach of them
+        # (a coarse cell and the goal tolerance around the centres)
+        near = radius + 2.0 * math.sqrt(2.0) * max(1.0, self.terrain.resolution_m)
+        clear = ((sc[0], sc[1], near), (gc[0], gc[1], near))
         with self._lock:
             grow = 1.0
             while True:
@@ -1013,9 +1026,9 @@ class HeuristicBuilder:
                 window = self._window(sc, gc, S)
                 cmap = None
                 for soft in ((True, False) if self.terrain_walls else (False,)):
-                    graph = self.graph(w, window, soft)
+                    graph = self.graph(w, window, soft, clear)
                     limit = graph.min_rate * (1.5 * e + 30.0) * grow
-                    key = (self._graph_key(w, window, soft), tuple(np.round(goal, 9)), round(limit, 6))
+                    key = (self._graph_key(w, window, soft, clear), tuple(np.round(goal, 9)), round(limit, 6))
                     cmap = self._lru(self._cost_maps, key,
                                      lambda: graph.cost_map(gc, radius, limit))
                     if cmap.reached(*sc):
