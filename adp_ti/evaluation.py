@@ -209,3 +209,41 @@ class EvaluatorBase:
         ds = np.zeros(M)
         ds[1:] = np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1]))
         return p, np.asarray(g, dtype=np.float64), np.asarray(s, dtype=np.float64), ds
+
+    # ---- soft walls (adp_ti.softwalls) ---------------------------------------------------
+    def soft_walls(self, rows, cols, n_headings: int = 24) -> np.ndarray:  # pragma: no cover
+        """bool of the shape of ``rows``: True where cell (row, col) is a soft wall (no
+        one of ``n_headings`` headings is valid for a vehicle centred on its centre)."""
+        raise NotImplementedError
+
+    def soft_walls_tile(self, i0: int, i1: int, j0: int, j1: int,
+                        n_headings: int = 24) -> np.ndarray:
+        """(i1 - i0, j1 - j0) bool soft walls of the tile rows [i0, i1) x cols [j0, j1)."""
+        from .softwalls import check_tile
+
+        i0, i1, j0, j1 = check_tile(self.terrain.shape, i0, i1, j0, j1)
+        rows, cols = np.meshgrid(np.arange(i0, i1), np.arange(j0, j1), indexing="ij")
+        return self.soft_walls(rows, cols, n_headings)
+
+    def soft_walls_map(self, n_headings: int = 24, tile: int = 256,
+                       progress: bool | None = None) -> np.ndarray:
+        """(H, W) bool soft walls of the whole map, tile by tile (a progress bar on a
+        terminal when there are several tiles; ``progress`` False hides it)."""
+        from .softwalls import check_headings
+
+        n = check_headings(n_headings)
+        if isinstance(tile, bool) or not isinstance(tile, (int, np.integer)) or tile < 1:
+            raise ConfigError(f"tile must be a positive integer number of cells, got {tile!r}")
+        H, W = self.terrain.shape
+        out = np.empty((H, W), dtype=bool)
+        spans = [(i, j) for i in range(0, H, tile) for j in range(0, W, tile)]
+        it = spans
+        if progress is not False and len(spans) > 1:
+            from tqdm import tqdm
+
+            it = tqdm(spans, desc="soft walls", unit="tile", leave=False,
+                      disable=None if progress is None else False)
+        for i, j in it:
+            i1, j1 = min(i + tile, H), min(j + tile, W)
+            out[i:i1, j:j1] = self.soft_walls_tile(i, i1, j, j1, n)
+        return out

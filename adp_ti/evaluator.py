@@ -240,6 +240,52 @@ class Evaluator(EvaluatorBase):
             terms=o[:, lay.QO_TERMS:lay.QO_TERMS + N_COSTS],
         )
 
+    # ---- soft walls (kernels/softwalls.py) -----------------------------------------------
+    def _soft_wall_heads(self, n_headings) -> np.ndarray:
+        """(n, 3) float32 heading table of the soft-wall kernels (cached per n)."""
+        from .softwalls import heading_table
+
+        cache = self.__dict__.setdefault("_sw_heads", {})
+        heads = cache.get(n_headings)
+        if heads is None:
+            heads = cache[n_headings] = np.ascontiguousarray(
+                heading_table(n_headings, self.vehicle.wheelbase_m), dtype=np.float32)
+        return heads
+
+    def soft_walls(self, rows, cols, n_headings: int = 24) -> np.ndarray:
+        """Soft walls of a list of cells: bool of the shape of ``rows`` (and ``cols``,
+        integer cell indices on the map), True where no one of ``n_headings`` headings
+        -pi + 2 pi k / n is valid for a vehicle whose centre is at the cell centre.  One
+        kernel launch (validity only, one thread per cell, first valid heading wins)."""
+        from .softwalls import check_cells, check_headings
+
+        n = check_headings(n_headings)
+        r, c = check_cells(self.terrain.shape, rows, cols)
+        cells = np.empty((r.size, 2), dtype=np.int32)
+        cells[:, 0], cells[:, 1] = r.ravel(), c.ravel()
+        out = np.zeros(r.size, dtype=np.uint8)
+        if r.size:
+            from .kernels import softwalls as swk
+
+            swk.kernel_soft_walls_cells(*self._fields, self._soft_wall_heads(n), cells, out)
+            self.launches += 1
+        return out.reshape(r.shape).astype(bool)
+
+    def soft_walls_tile(self, i0: int, i1: int, j0: int, j1: int,
+                        n_headings: int = 24) -> np.ndarray:
+        """Soft walls of the tile rows [i0, i1) x cols [j0, j1): (i1 - i0, j1 - j0) bool
+        (see :meth:`soft_walls`), one kernel launch; ``soft_walls_tile(0, H, 0, W)`` is
+        the whole map."""
+        from .kernels import softwalls as swk
+        from .softwalls import check_headings, check_tile
+
+        n = check_headings(n_headings)
+        i0, i1, j0, j1 = check_tile(self.terrain.shape, i0, i1, j0, j1)
+        out = np.zeros((i1 - i0, j1 - j0), dtype=np.uint8)
+        swk.kernel_soft_walls_tile(*self._fields, self._soft_wall_heads(n), i0, j0, out)
+        self.launches += 1
+        return out.astype(bool)
+
 
 class _FastLaunch:
     """Launch one compiled kernel whose first two arguments are fixed ``ti.ndarray``s and

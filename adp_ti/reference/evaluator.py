@@ -84,6 +84,25 @@ class NumpyEvaluator(EvaluatorBase):
         out[..., lay.PO_TERMS:lay.PO_TERMS + N_COSTS] = r.terms
         return out
 
+    def soft_walls(self, rows, cols, n_headings: int = 24) -> np.ndarray:
+        """Float64 twin of :meth:`adp_ti.evaluator.Evaluator.soft_walls`: heading by
+        heading (-pi + 2 pi k / n), the cells with no valid heading yet are checked with
+        the path evaluator's per-pose checks; bool of the shape of ``rows``."""
+        from ..softwalls import check_cells, check_headings, heading_table
+
+        n = check_headings(n_headings)
+        r, c = check_cells(self.terrain.shape, rows, cols)
+        xs, ys = self.terrain.cell_centres()
+        cx, cy = xs[c.ravel()], ys[r.ravel()]
+        wall = np.ones(r.size, dtype=bool)
+        for dx, dy, yaw in heading_table(n, self.vehicle.wheelbase_m):
+            todo = np.flatnonzero(wall)
+            if todo.size == 0:
+                break
+            chk = self._check(cx[todo] + dx, cy[todo] + dy, np.full(todo.size, yaw))
+            wall[todo[chk.reason == R_OK]] = False
+        return wall.reshape(r.shape)
+
     def evaluate_path(self, poses, gear=None, steer=None) -> PathEvaluation:
         p, g, s, ds = self._path(poses, gear, steer)
         chk = self._check(p[:, 0], p[:, 1], p[:, 2])

@@ -1,0 +1,66 @@
+"""Soft walls: validity only, one thread per cell, stopping at the first valid heading.
+
+A cell is a **soft wall** when a vehicle whose *centre* sits at the cell centre is
+invalid for every one of ``n`` sampled headings, by the vehicle model's verdict (bounds,
+collision, unknown terrain, lift-off, pitch, roll, clearance, hazard: the checks of
+``physics.func_check_pose``).  The headings come in a table ``heads`` (n, 3) float32,
+built on the host in float64 (``adp_ti.evaluator.soft_wall_headings``): per heading the
+rear-axle offset from the centre (-L/2 cos yaw, -L/2 sin yaw) and the yaw itself, so
+that the pose a thread checks is the one the path evaluator would be given.
+
+No cost terms and no per-point outputs are formed: the checks run in their
+stop-at-the-first-failure form (``full`` False, with the conservative clearance fast
+path) and a thread stops at the first valid heading, so open ground costs one pose.
+
+Two kernels, the same per-cell ``func``:
+
+* :func:`kernel_soft_walls_cells` — a list of cells (N, 2) int32 (row, column);
+* :func:`kernel_soft_walls_tile` — the rectangular tile whose top-left cell is
+  (i0, j0) and whose size is the output's shape.
+
+Both write one uint8 per cell (1 = soft wall, 0 = some heading is valid); cells off the
+map are soft walls (no pose there is valid).
+"""
+
+import taichi as ti
+
+from .layout import K_H, K_RES, K_W, R_OK
+from .physics import func_check_pose
+
+
+@ti.func
+def func_cell_soft_wall(terr: ti.template(), prm: ti.template(), heads: ti.template(), i, j):
+    """1 when every heading of ``heads`` is invalid for a vehicle centred on cell (i, j)."""
+    wall = 1
+    H = ti.cast(prm[K_H], ti.i32)
+    W = ti.cast(prm[K_W], ti.i32)
+    if 0 <= i < H and 0 <= j < W:
+        res = prm[K_RES]
+        cx = (ti.cast(j, ti.f32) + 0.5) * res
+        cy = (ti.cast(i, ti.f32) + 0.5) * res
+        for k in range(heads.shape[0]):
+            r, _p, _r, _fl, _fr, _rl, _rr, _c, _d, _u, _o, _f = func_check_pose(
+                terr, prm, cx + heads[k, 0], cy + heads[k, 1], heads[k, 2], False)
+            if r == R_OK:
+                wall = 0
+                break
+    return wall
+
+
+@ti.kernel
+def kernel_soft_walls_cells(terr: ti.types.ndarray(ndim=3), prm: ti.types.ndarray(ndim=1),
+                            heads: ti.types.ndarray(ndim=2),
+                            cells: ti.types.ndarray(dtype=ti.i32, ndim=2),
+                            out: ti.types.ndarray(dtype=ti.u8, ndim=1)):
+    """cells (N, 2) int32 (row, column) -> out (N,) uint8, 1 = soft wall."""
+    for q in range(cells.shape[0]):
+        out[q] = ti.cast(func_cell_soft_wall(terr, prm, heads, cells[q, 0], cells[q, 1]), ti.u8)
+
+
+@ti.kernel
+def kernel_soft_walls_tile(terr: ti.types.ndarray(ndim=3), prm: ti.types.ndarray(ndim=1),
+                           heads: ti.types.ndarray(ndim=2), i0: ti.i32, j0: ti.i32,
+                           out: ti.types.ndarray(dtype=ti.u8, ndim=2)):
+    """out (h, w) uint8 for the cells (i0 + a, j0 + b), 1 = soft wall."""
+    for a, b in ti.ndrange(out.shape[0], out.shape[1]):
+        out[a, b] = ti.cast(func_cell_soft_wall(terr, prm, heads, i0 + a, j0 + b), ti.u8)
