@@ -68,8 +68,18 @@ def func_bilinear(terr: ti.template(), layer: ti.template(), inv_res, wm1, hm1, 
     )
 
 
+#: Relative margin of the float32 bounds test (see func_footprint_in_bounds).
+BOUNDS_REL_TOL = 1.0e-6
+
+
 @ti.func
 def func_footprint_in_bounds(prm: ti.template(), x, y, yaw):
+    """True when all four body corners lie on the map, conservatively: float32 must
+    never accept a corner that the float64 reference puts off the map.  The rounding of
+    the pose, of cos / sin, of the corner sums and of the map size is below ~5.4e-7 of
+    the largest magnitude involved (map size + body size), so a corner must lie
+    BOUNDS_REL_TOL x (map width + height + body length + width) inside the edges (0.25
+    mm on the 100 m x 150 m paper map; ~4 mm on a 2 km map)."""
     c = ti.cos(yaw)
     s = ti.sin(yaw)
     u0 = -prm[K_CR]
@@ -77,13 +87,17 @@ def func_footprint_in_bounds(prm: ti.template(), x, y, yaw):
     hw = prm[K_HALFW]
     xmax = prm[K_W] * prm[K_RES]
     ymax = prm[K_H] * prm[K_RES]
+    tol = BOUNDS_REL_TOL * (xmax + ymax + u1 - u0 + 2.0 * hw)
+    lo = tol
+    hx = xmax - tol
+    hy = ymax - tol
     ok = True
     for k in ti.static(range(4)):
         u = u1 if k < 2 else u0
         v = hw if (k == 0 or k == 3) else -hw
         px = x + c * u - s * v
         py = y + s * u + c * v
-        if px < 0.0 or px > xmax or py < 0.0 or py > ymax:
+        if px < lo or px > hx or py < lo or py > hy:
             ok = False
     return ok
 
