@@ -126,6 +126,28 @@ from . import cli_weights  # noqa: E402,F401  (train-weights, weights)
 from . import cli_ingest  # noqa: E402,F401  (ingest, bench ingest)
 
 
+@bench_app.command("softwalls")
+@friendly
+def bench_softwalls(
+    threads: list[int] = typer.Option([1, 2], "--threads", "-t", help="Thread counts to compare."),
+    maps: list[str] = typer.Option(["paper", "640k"], "--map", "-m",
+                                   help="paper (200 x 300 cells) and/or 640k (800 x 800 cells)."),
+    headings: int = typer.Option(24, help="Headings sampled per cell."),
+    tile: int = typer.Option(64, help="Tile side (cells) of the lazy per-tile figure."),
+    old_cells: int = typer.Option(60_000, help="Cells the old evaluate_path loop is timed on."),
+):
+    """Soft-wall cells per second: the kernel against the old evaluate_path loop."""
+    from .bench.softwalls import run
+
+    bad = [m for m in maps if m not in ("paper", "640k")]
+    if bad:
+        fail(f"--map must be 'paper' or '640k', got {bad[0]!r}")
+    if tile < 1 or old_cells < 1:
+        fail("--tile and --old-cells must be >= 1")
+    run(threads=tuple(threads), maps=tuple(maps), n_headings=headings, tile=tile,
+        old_cells=old_cells, echo=typer.echo)
+
+
 def main():
     app()
 

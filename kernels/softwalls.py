@@ -11,6 +11,9 @@ that the pose a thread checks is the one the path evaluator would be given.
 No cost terms and no per-point outputs are formed: the checks run in their
 stop-at-the-first-failure form (``full`` False, with the conservative clearance fast
 path) and a thread stops at the first valid heading, so open ground costs one pose.
+Two heading-independent checks come first and decide a wall with no pose at all: a
+blocked cell centre nearer than the collision rectangle's half width (inside the
+rectangle at every heading) and a lethal hazard at the centre.
 
 Two kernels, the same per-cell ``func``:
 
@@ -24,8 +27,8 @@ map are soft walls (no pose there is valid).
 
 import taichi as ti
 
-from .layout import K_H, K_RES, K_W, R_OK
-from .physics import func_check_pose
+from .layout import K_COLL_HW, K_H, K_RES, K_W, L_DIST, R_OK
+from .physics import func_check_pose, func_hazard_rate
 
 
 @ti.func
@@ -38,7 +41,16 @@ def func_cell_soft_wall(terr: ti.template(), prm: ti.template(), heads: ti.templ
         res = prm[K_RES]
         cx = (ti.cast(j, ti.f32) + 0.5) * res
         cy = (ti.cast(i, ti.f32) + 0.5) * res
-        for k in range(heads.shape[0]):
+        # Two checks do not depend on the heading, so they decide a wall without
+        # checking a single pose: a blocked cell centre nearer than the collision
+        # rectangle's half width lies inside the rectangle at every heading (|dx|, |dy|
+        # <= d < half width <= half length), and a centre inside a hazard's lethal
+        # radius is lethal at every heading.
+        _rate, lethal = func_hazard_rate(prm, cx, cy)
+        n_heads = heads.shape[0]
+        if terr[L_DIST, i, j] < prm[K_COLL_HW] or lethal != 0:
+            n_heads = 0
+        for k in range(n_heads):
             r, _p, _r, _fl, _fr, _rl, _rr, _c, _d, _u, _o, _f = func_check_pose(
                 terr, prm, cx + heads[k, 0], cy + heads[k, 1], heads[k, 2], False)
             if r == R_OK:

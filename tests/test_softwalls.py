@@ -340,3 +340,21 @@ def test_goal_bumper_just_past_the_edge_is_rejected_like_float64():
     t = Terrain(elevation=np.zeros((40, 40)), resolution_m=1.0)
     r = Planner(t).plan((10.0, 20.0, 0.0), (40.0 - front + 1e-6, 20.0, 0.0))
     assert r.status == Status.GOAL_OCCUPIED and "leaves the map" in r.message
+
+
+@pytest.mark.parametrize("delta, kernel_wall, expected", [
+    (+1e-6, True, True),     # float64 valid by 1e-6 m: a kernel calling it a wall is a threshold flip
+    (+1e-2, True, False),    # valid by 1 cm: a kernel wall there would be a real disagreement
+    (-1e-6, False, True),    # off the map by 1e-6 m: a kernel opening it is a threshold flip
+    (-1e-2, False, False),   # off by 1 cm: not a threshold case
+])
+def test_threshold_case_tells_flips_from_disagreements(delta, kernel_wall, expected):
+    """The classifier behind every agreement test: one heading (yaw -pi, facing the left
+    edge), the cell whose centre puts the front bumper ``delta`` inside the edge."""
+    veh = Vehicle()
+    reach = 0.5 * veh.wheelbase_m + veh.front_overhang_m
+    t = Terrain(elevation=np.zeros((12, 12)), resolution_m=(reach + delta) / 1.5)
+    ref = NumpyEvaluator(t)
+    margin, valid = normalised_margins(ref, cell_poses(t, veh.wheelbase_m, [6], [1], 1))
+    assert valid[0] == (delta > 0) and abs(margin[0] - delta / TOL_M) < 1e-3 * abs(delta / TOL_M)
+    assert threshold_case(ref, 6, 1, kernel_wall, n=1) == expected
