@@ -358,3 +358,80 @@ def test_threshold_case_tells_flips_from_disagreements(delta, kernel_wall, expec
     margin, valid = normalised_margins(ref, cell_poses(t, veh.wheelbase_m, [6], [1], 1))
     assert valid[0] == (delta > 0) and abs(margin[0] - delta / TOL_M) < 1e-3 * abs(delta / TOL_M)
     assert threshold_case(ref, 6, 1, kernel_wall, n=1) == expected
+
+
+# ---- the benchmark command and the GPU -------------------------------------------------------
+def test_bench_softwalls_prints_its_table():
+    """End to end with tiny settings (no timing is asserted)."""
+    from typer.testing import CliRunner
+
+    from adp_ti.cli import app
+
+    r = CliRunner().invoke(app, ["bench", "softwalls", "-t", "1", "-m", "paper", "--old-cells", "400",
+                                 "--tile", "128"])
+    assert r.exit_code == 0, r.output
+    assert "cells/s" in r.output and "paper (300x200)" in r.output
+    row = [l for l in r.output.splitlines() if "paper (300x200)" in l][0]
+    assert row.split()[-1] == "0"  # the old loop and the kernel agree on its cells
+    bad = CliRunner().invoke(app, ["bench", "softwalls", "-m", "moon"])
+    assert bad.exit_code == 2 and "--map" in bad.output
+
+
+def test_mirrored_bench_map_has_the_paper_features():
+    from adp_ti.bench.softwalls import mirrored_scene
+
+    t = mirrored_scene(640_000)
+    base = paper_scene("high")
+    assert t.shape == (800, 800)
+    np.testing.assert_array_equal(t.elevation[:300, :200], base.elevation)
+    np.testing.assert_array_equal(t.elevation[300:600, :200], base.elevation[::-1])  # mirrored
+    assert abs(t.obstacles.mean() - base.obstacles.mean()) < 0.3 * base.obstacles.mean()
+    # every hazard sits on a copy of a paper hazard
+    assert len(t.hazards) > 8 * len(base.hazards)
+    for h in t.hazards:
+        x, y = h.x_m % 200.0, h.y_m % 300.0
+        assert any(min(abs(x - b.x_m), abs(x - (200.0 - b.x_m))) < 1e-9
+                   and min(abs(y - b.y_m), abs(y - (300.0 - b.y_m))) < 1e-9 for b in base.hazards)
+
+
+GPU_SOFT_WALLS = r"""
+import json, sys
+import numpy as np
+from adp_ti import runtime
+from adp_ti.scenes import paper_scene
+from adp_ti.evaluator import Evaluator
+ti = runtime.ensure_initialised()
+arch = runtime.info()["arch"]
+if arch in ("x64", "arm64"):
+    print("RESULT" + json.dumps({"arch": arch}))
+    sys.exit(0)
+t = paper_scene("high")
+ev = Evaluator(t)
+w = ev.soft_walls_tile(0, t.height, 0, t.width)
+c = ev.soft_walls(np.array([5, 100, 250]), np.array([7, 50, 190]))
+print("RESULT" + json.dumps({"arch": arch, "walls": np.packbits(w).tolist(), "cells": c.tolist()}))
+"""
+
+
+@pytest.mark.gpu
+def test_gpu_soft_walls_match_cpu():
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, ADP_TI_ARCH="gpu")
+    p = subprocess.run([sys.executable, "-c", GPU_SOFT_WALLS], capture_output=True, text=True,
+                       env=env, timeout=600)
+    line = [l for l in p.stdout.splitlines() if l.startswith("RESULT")]
+    if p.returncode != 0 or not line:
+        pytest.skip(f"no usable GPU backend: {p.stderr.strip().splitlines()[-1:]}")
+    res = json.loads(line[0][6:])
+    if res["arch"] in ("x64", "arm64"):
+        pytest.skip("Taichi found no GPU (it fell back to the CPU)")
+    t = paper_scene("high")
+    ev = Evaluator(t)
+    cpu = ev.soft_walls_tile(0, t.height, 0, t.width)
+    gpu = np.unpackbits(np.array(res["walls"], dtype=np.uint8))[:cpu.size].reshape(cpu.shape).astype(bool)
+    assert_agree(gpu, cpu, NumpyEvaluator(t), what="GPU vs CPU")
+    assert res["cells"] == gpu[[5, 100, 250], [7, 50, 190]].tolist()  # GPU cell list = GPU tile
