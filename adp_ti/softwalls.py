@@ -130,3 +130,74 @@ def soft_walls_by_path(evaluator, rows, cols, n_headings=DEFAULT_HEADINGS,
         ok = evaluator.evaluate_path(poses).valid.reshape(-1, n)
         out[sl] = ~ok.any(axis=1)
     return out.reshape(r.shape)
+
+
+class LazySoftWalls:
+    """Soft walls computed tile by tile on first touch and kept (for a heuristic that
+    looks at a part of a large map).
+
+    Args:
+        evaluator: an :class:`~adp_ti.evaluator.Evaluator` (or the NumPy one): anything
+            with ``terrain`` and ``soft_walls_tile(i0, i1, j0, j1, n_headings)``.
+        n_headings: headings per cell (default 24).
+        tile: tile side in cells (default 64: a few milliseconds per tile on 2 cores).
+
+    ``at(rows, cols)`` and ``window(i0, i1, j0, j1)`` compute the tiles they touch that
+    are not known yet, then answer from the cache; ``full()`` is the whole map.
+    ``tiles_computed`` and ``time_s`` say what it has cost so far.
+    """
+
+    def __init__(self, evaluator, n_headings: int = DEFAULT_HEADINGS, tile: int = 64):
+        self.evaluator = evaluator
+        self.n_headings = check_headings(n_headings)
+        if isinstance(tile, bool) or not isinstance(tile, numbers.Integral) or tile < 1:
+            raise ConfigError(f"tile must be a positive integer number of cells, got {tile!r}")
+        self.tile = int(tile)
+        self.shape = tuple(evaluator.terrain.shape)
+        H, W = self.shape
+        self._walls = np.zeros(self.shape, dtype=bool)
+        self._done = np.zeros((-(-H // self.tile), -(-W // self.tile)), dtype=bool)
+        self.tiles_computed = 0
+        self.time_s = 0.0
+
+    def _compute(self, ti_idx, tj_idx) -> None:
+        import time
+
+        H, W, T = self.shape[0], self.shape[1], self.tile
+        for a, b in zip(np.ravel(ti_idx), np.ravel(tj_idx)):
+            if self._done[a, b]:
+                continue
+            t0 = time.perf_counter()
+            i0, j0 = int(a) * T, int(b) * T
+            i1, j1 = min(i0 + T, H), min(j0 + T, W)
+            self._walls[i0:i1, j0:j1] = self.evaluator.soft_walls_tile(i0, i1, j0, j1, self.n_headings)
+            self._done[a, b] = True
+            self.tiles_computed += 1
+            self.time_s += time.perf_counter() - t0
+
+    def at(self, rows, cols) -> np.ndarray:
+        """bool of the shape of ``rows``: the soft walls of cells (rows, cols)."""
+        r, c = check_cells(self.shape, rows, cols)
+        if r.size:
+            key = np.unique((r // self.tile).ravel() * self._done.shape[1] + (c // self.tile).ravel())
+            self._compute(key // self._done.shape[1], key % self._done.shape[1])
+        return self._walls[r, c]
+
+    def window(self, i0, i1, j0, j1) -> np.ndarray:
+        """(i1 - i0, j1 - j0) bool: the soft walls of rows [i0, i1) x cols [j0, j1)."""
+        i0, i1, j0, j1 = check_tile(self.shape, i0, i1, j0, j1)
+        T = self.tile
+        a, b = np.meshgrid(np.arange(i0 // T, (i1 - 1) // T + 1), np.arange(j0 // T, (j1 - 1) // T + 1),
+                           indexing="ij")
+        self._compute(a, b)
+        return self._walls[i0:i1, j0:j1].copy()
+
+    def full(self) -> np.ndarray:
+        """(H, W) bool: the whole map (computes every missing tile)."""
+        return self.window(0, self.shape[0], 0, self.shape[1])
+
+    @property
+    def known(self) -> np.ndarray:
+        """(H, W) bool: the cells whose tile has been computed."""
+        T = self.tile
+        return np.repeat(np.repeat(self._done, T, 0), T, 1)[:self.shape[0], :self.shape[1]]

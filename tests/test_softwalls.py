@@ -435,3 +435,30 @@ def test_gpu_soft_walls_match_cpu():
     gpu = np.unpackbits(np.array(res["walls"], dtype=np.uint8))[:cpu.size].reshape(cpu.shape).astype(bool)
     assert_agree(gpu, cpu, NumpyEvaluator(t), what="GPU vs CPU")
     assert res["cells"] == gpu[[5, 100, 250], [7, 50, 190]].tolist()  # GPU cell list = GPU tile
+
+
+def test_lazy_tiles_compute_only_what_is_touched_and_match_the_map():
+    from adp_ti.softwalls import LazySoftWalls
+
+    t = random_terrain(4)
+    ev = Evaluator(t)
+    H, W = t.shape
+    whole = ev.soft_walls_tile(0, H, 0, W)
+    lazy = LazySoftWalls(ev, tile=16)
+    assert lazy.tiles_computed == 0 and not lazy.known.any()
+    assert lazy.at([3], [40])[0] == whole[3, 40]
+    assert lazy.tiles_computed == 1 and lazy.known[:16, 32:48].all() and lazy.known.sum() == 256
+    np.testing.assert_array_equal(lazy.window(10, 20, 30, 50), whole[10:20, 30:50])
+    assert lazy.tiles_computed == 6  # tile rows 0-1 x tile cols 1-3, (0, 2) was known
+    lazy.at([3, 3], [40, 41])
+    assert lazy.tiles_computed == 6
+    np.testing.assert_array_equal(lazy.full(), whole)
+    assert lazy.tiles_computed == 4 * 4 and lazy.known.all() and lazy.time_s > 0
+    # the NumPy twin works behind it too
+    ref_lazy = LazySoftWalls(NumpyEvaluator(t), n_headings=8, tile=8)
+    np.testing.assert_array_equal(ref_lazy.window(0, 8, 0, 12),
+                                  NumpyEvaluator(t).soft_walls_tile(0, 8, 0, 12, 8))
+    with pytest.raises(ConfigError, match="tile must be"):
+        LazySoftWalls(ev, tile=0)
+    with pytest.raises(ConfigError, match="off the map"):
+        lazy.at([H], [0])
