@@ -462,3 +462,14 @@ def test_lazy_tiles_compute_only_what_is_touched_and_match_the_map():
         LazySoftWalls(ev, tile=0)
     with pytest.raises(ConfigError, match="off the map"):
         lazy.at([H], [0])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("density", ["low", "high"])
+def test_kernel_equals_float64_twin_on_the_whole_paper_scene(density):
+    """The float64 twin on all 60,000 cells of a paper scene (a minute or more)."""
+    t = paper_scene(density)
+    ev, ref = Evaluator(t), NumpyEvaluator(t)
+    rows, cols = all_cells(t)
+    assert_agree(ev.soft_walls_tile(0, t.height, 0, t.width), ref.soft_walls(rows, cols), ref,
+                 what=f"paper {density}: kernel vs float64 twin")
