@@ -128,6 +128,10 @@ def rejection_summary(counts: dict[str, int], top: int = 3) -> str:
 class EvaluatorBase:
     """Shared validation and set-up of both evaluators."""
 
+    #: Clearance samples per pose beyond which a map is refused as too fine (a 4 m
+    #: vehicle at 2 cm cells); each pose's kernel work grows with them.
+    MAX_UNDERBODY_SAMPLES = 40_000
+
     def __init__(
         self,
         terrain: Terrain,
@@ -150,6 +154,14 @@ class EvaluatorBase:
             raise ConfigError(f"clearance_spacing_m must be > 0, got {spacing}")
         #: (N, 2) body-frame underbody sample points (a regular grid, see underbody_grid).
         spacing = min(spacing, terrain.resolution_m)
+        g = self.vehicle.underbody_grid(spacing)
+        if g["nu"] * g["nv"] > self.MAX_UNDERBODY_SAMPLES:
+            fine = max(self.vehicle.wheelbase_m, 2 * self.vehicle.underbody_half_width_m) / 64
+            raise ConfigError(
+                f"the terrain's resolution {terrain.resolution_m:.3g} m is too fine for this "
+                f"vehicle: the underbody would need {g['nu'] * g['nv']:,} clearance samples per pose "
+                f"(at most {self.MAX_UNDERBODY_SAMPLES:,}); resample the terrain to "
+                f"{fine:.3g} m or coarser (or pass a coarser clearance_spacing_m)")
         self.underbody = self.vehicle.underbody_samples(spacing)
         self.underbody_grid = self.vehicle.underbody_grid(spacing)
         self.step_m = self.primitives.resolved_step(terrain.resolution_m)

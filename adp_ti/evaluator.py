@@ -317,6 +317,11 @@ class _FastLaunch:
         self.prog.launch_kernel(self.ckd, ctx)
 
 
+#: Beyond this many offsets in the clearance bound's disc (radius / resolution > ~22) the
+#: looser square-filter bound is used (see clearance_bound_layers).
+MAX_DISC_OFFSETS = 2000
+
+
 def clearance_bound_layers(elev: np.ndarray, res: float, radius_m: float):
     """Per-cell plane slopes (g_x, g_y) and rise bound R for the clearance fast path.
 
@@ -333,8 +338,14 @@ def clearance_bound_layers(elev: np.ndarray, res: float, radius_m: float):
     zs = ndimage.gaussian_filter(z, sigma=max(1.0, 0.5 * radius_m / res), mode="nearest")
     gy, gx = np.gradient(zs, res)
     n = int(np.ceil(radius_m / res))
-    zp = np.pad(z, n, mode="edge")
     H, W = z.shape
+    if (2 * n + 1) ** 2 > MAX_DISC_OFFSETS:
+        # very fine maps: a looser bound from a square maximum filter, O(cells) work -
+        # max over the disc of z_n - g.d_n <= max over the square of z_n + |g| r
+        zmax = ndimage.maximum_filter(z, size=2 * n + 1, mode="nearest")
+        rdev = zmax - z + (np.abs(gx) + np.abs(gy)) * (radius_m + res)
+        return gx.astype(np.float32), gy.astype(np.float32), rdev.astype(np.float32)
+    zp = np.pad(z, n, mode="edge")
     rdev = np.full(z.shape, -np.inf)
     for di in range(-n, n + 1):
         for dj in range(-n, n + 1):

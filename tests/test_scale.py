@@ -1,0 +1,256 @@
+"""Cost that grows with the query: the chunked closed set, the windowed heuristic, the
+goal zone, budgets that count all of a query's time, shared planners and the local
+batch engine (issues 8, 9, 11)."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from adp_ti import Terrain, Vehicle
+from adp_ti.batch.local import run_local
+from adp_ti.planner import Planner, Status
+from adp_ti.scenes import generate_scene, paper_scene, small_scene
+from adp_ti.search import ChunkedBins, DenseBins
+
+
+def _pairs(planner, n, seed, min_dist=15.0, max_dist=math.inf):
+    t = planner.terrain
+    x0, x1, y0, y1 = t.extent_m
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < n:
+        c = np.stack([rng.uniform(x0 + 4, x1 - 4, 64), rng.uniform(y0 + 4, y1 - 4, 64),
+                      rng.uniform(-math.pi, math.pi, 64)], 1)
+        ok = c[planner.evaluator.evaluate_path(c).valid]
+        for k in range(0, ok.shape[0] - 1, 2):
+            d = math.hypot(*(ok[k, :2] - ok[k + 1, :2]))
+            if min_dist <= d <= max_dist and len(out) < n:
+                out.append((ok[k], ok[k + 1]))
+    return out
+
+
+@pytest.fixture(scope="module")
+def paper_high():
+    return paper_scene("high")
+
+
+# ---- the closed set ---------------------------------------------------------------------
+
+
+def test_chunked_slots_are_distinct_and_stable():
+    rng = np.random.default_rng(0)
+    nx, ny, nyaw = 37, 23, 72
+    b = ChunkedBins(nx, ny, nyaw)
+    ix, iy, iyaw = rng.integers(0, nx, 5000), rng.integers(0, ny, 5000), rng.integers(0, nyaw, 5000)
+    s1 = b.slots(ix, iy, iyaw)
+    s2 = b.slots(ix, iy, iyaw)
+    np.testing.assert_array_equal(s1, s2)  # a bin keeps its slot
+    dense = (iy * nx + ix) * nyaw + iyaw
+    # distinct bins <-> distinct slots
+    assert len(set(zip(dense.tolist()))) == len(set(s1.tolist()))
+    assert np.all(s1 < b.closed.shape[0])
+    # the goal zone's bins never collide with the map's
+    z = b.chunk_slots(ix, iy, iyaw, 20, 9, space=1)
+    assert not set(z.tolist()) & set(s1.tolist())
+
+
+def test_chunked_closed_set_plans_the_same_paths_as_the_dense_one(paper_high):
+    a = Planner(paper_high, closed_set="dense")
+    b = Planner(paper_high)  # chunked
+    for s, g in _pairs(a, 4, seed=5, min_dist=40.0):
+        ra, rb = a.plan(s, g), b.plan(s, g)
+        assert ra.status == rb.status
+        assert ra.stats["expansions"] == rb.stats["expansions"]
+        if ra.ok:
+            np.testing.assert_array_equal(ra.path.poses, rb.path.poses)
+            assert rb.stats["bins_allocated"] < paper_high.height * paper_high.width * 72 / 4
+
+
+def test_dense_closed_set_refuses_huge_maps_with_the_fix_named():
+    t = Terrain(elevation=np.zeros((4000, 4000), np.float32), resolution_m=0.5)
+    from adp_ti.search import HybridAStar  # noqa: F401 - the error comes from the table
+    with pytest.raises(Exception, match="closed_set='chunked'"):
+        DenseBins(4000, 4000, 72)
+    assert t.shape == (4000, 4000)
+
+
+# ---- reaching the goal without shots (issue 11, item 2) ----------------------------------
+
+
+@pytest.mark.parametrize("kw", [
+    dict(weights=[1, 1, 0.01, 1, 1, 1, 1, 1]),  # the smallest weight the fuzzy net emits
+    dict(shot_distance_m=0),
+    dict(uncertainty=True),
+])
+def test_flat_empty_map_is_solved_without_the_shot(kw):
+    unc = kw.pop("uncertainty", None)
+    t = Terrain(elevation=np.zeros((40, 40)), resolution_m=1.0,
+                uncertainty=np.full((40, 40), 9.0) if unc else None)
+    r = Planner(t, **kw).plan((5, 5, 0), (30, 30, 1))
+    assert r.ok, r.message
+    end = r.path.poses[-1]
+    assert math.hypot(end[0] - 30, end[1] - 30) <= 0.5 + 1e-6
+    assert abs((end[2] - 1 + math.pi) % (2 * math.pi) - math.pi) <= math.radians(5) + 1e-6
+
+
+# ---- the windowed heuristic ---------------------------------------------------------------
+
+
+def test_windowed_heuristic_is_admissible_at_epsilon_one():
+    """h(start) <= the cost found at eps = 1, on scenes larger than the query windows."""
+    checked = 0
+    for seed in (1, 2):
+        t = generate_scene(90.0, 90.0, 0.5, density="low", seed=seed, name=f"w{seed}")
+        pl = Planner(t, epsilon=1.0, max_time_s=10.0)
+        for s, g in _pairs(pl, 2, seed=seed, min_dist=10.0, max_dist=22.0):
+            h = pl.heuristics.build(s, g, pl.weights_for(s, g)[0])
+            assert h.cost_map.graph.window != (0, t.height, 0, t.width)  # a real window
+            r = pl.plan(s, g)
+            if not r.ok:
+                continue
+            hs = pl.heuristic(s, g, r.weights)
+            assert 0 < hs <= r.path.cost(r.weights) + 1e-6
+            checked += 1
+    assert checked >= 2
+
+
+def test_heuristic_without_soft_walls_is_admissible_along_the_path():
+    t = small_scene("high", seed=2)
+    pl = Planner(t, epsilon=1.0, terrain_walls=False)
+    for s, g in _pairs(pl, 3, seed=9, min_dist=12.0):
+        q = pl.begin(s, g)
+        if not hasattr(q, "search"):
+            continue
+        q.search.run()
+        r = pl.finish(q)
+        if not r.ok:
+            continue
+        step = r.path.cost_terms @ r.weights
+        to_go = np.cumsum(step[::-1])[::-1]  # cost from each point on, its own step included
+        loc = pl.evaluator.to_local(r.path.poses)
+        h = q.search.h(loc[:, 0], loc[:, 1], loc[:, 2])
+        # cost-to-go of point m is the sum of the steps after it
+        after = np.r_[to_go[1:], 0.0]
+        assert np.all(h <= after + 1e-6), (h - after).max()
+
+
+def test_soft_walls_stay_out_of_a_far_away_query():
+    t = generate_scene(300.0, 100.0, 0.5, density="low", seed=3, name="long")
+    pl = Planner(t)
+    s, g = _pairs(pl, 1, seed=2, min_dist=10.0)[0]
+    r = pl.plan(s, g)
+    assert r.status in (Status.SUCCESS, Status.NO_VALID_PATH)
+    assert pl.heuristics.soft_cells_evaluated < 0.6 * t.height * t.width
+
+
+# ---- budgets ---------------------------------------------------------------------------
+
+
+def test_too_fine_a_map_is_refused_with_the_fix_named():
+    from adp_ti.errors import ConfigError
+
+    t = Terrain(elevation=np.zeros((200, 200)), resolution_m=1e-3)
+    with pytest.raises(ConfigError, match="resample the terrain"):
+        Planner(t)
+
+
+def test_loose_clearance_bound_still_bounds(monkeypatch):
+    """The square-filter bound used on very fine maps is never below the disc bound."""
+    import adp_ti.evaluator as E
+
+    rng = np.random.default_rng(4)
+    z = rng.normal(0, 0.2, (60, 70)).cumsum(0) * 0.1
+    exact = E.clearance_bound_layers(z, 0.5, 2.7)
+    monkeypatch.setattr(E, "MAX_DISC_OFFSETS", 10)
+    loose = E.clearance_bound_layers(z, 0.5, 2.7)
+    np.testing.assert_array_equal(exact[0], loose[0])
+    assert np.all(loose[2] >= exact[2] - 1e-5)
+
+
+def test_max_time_counts_the_heuristic():
+    t = Terrain(elevation=np.zeros((300, 300)), resolution_m=0.1)
+    pl = Planner(t, max_time_s=0.05)
+    t0 = time.perf_counter()
+    r = pl.plan((4, 4, 0), (26, 26, 0))
+    wall = time.perf_counter() - t0
+    if r.status is Status.TIMED_OUT:
+        assert r.stats["time_total_s"] <= wall + 1e-3
+        assert r.path is None or len(r.path) > 1  # no one-point "path"
+        assert r.metrics == {} or r.path is not None
+    else:
+        assert r.ok and r.stats["time_total_s"] <= 0.05 + 0.5  # a fast machine may finish
+
+
+# ---- sharing ----------------------------------------------------------------------------
+
+
+def test_a_planner_shared_by_threads_gives_the_sequential_answers():
+    t = Terrain(elevation=np.zeros((80, 80)), resolution_m=1.0)
+    p = Planner(t, nodes_per_launch=1).prepare()
+    corners = [((5, 5, 0.0), (70, 70, 0.0)), ((70, 5, 3.0), (5, 70, 1.5)),
+               ((5, 70, -1.0), (70, 5, 0.0)), ((70, 70, -2.5), (8, 8, -2.5))]
+    alone = [p.plan(s, g) for s, g in corners]
+    got = [None] * 4
+
+    def work(i):
+        got[i] = p.plan(*corners[i])
+
+    th = [threading.Thread(target=work, args=(i,)) for i in range(4)]
+    for x in th:
+        x.start()
+    for x in th:
+        x.join(timeout=120)
+    assert not any(x.is_alive() for x in th)
+    for a, b in zip(alone, got):
+        assert a.status == b.status
+        if a.ok:
+            np.testing.assert_array_equal(a.path.poses, b.path.poses)
+            jumps = np.hypot(*np.diff(b.path.poses[:, :2], axis=0).T)
+            assert jumps.max() <= p.evaluator.step_m * 1.001  # no jumps between poses
+
+
+def test_weights_of_a_mode_see_the_planners_vehicle():
+    t = small_scene("low", seed=1)
+    big = Vehicle(wheelbase_m=2.6, track_m=1.9, width_m=2.3)
+    a = Planner(t, mode="conveying").weights_for((5, 5, 0), (25, 25, 0))[0]
+    b = Planner(t, vehicle=big, mode="conveying").weights_for((5, 5, 0), (25, 25, 0))[0]
+    from adp_ti.weights import cost_weights
+
+    want = cost_weights("conveying", terrain=t, start=(5, 5, 0), goal=(25, 25, 0), vehicle=big).vector
+    np.testing.assert_allclose(b, want)
+    assert a.shape == b.shape
+
+
+# ---- the local engine --------------------------------------------------------------------
+
+
+def test_local_engine_equals_planning_alone(paper_high):
+    pl = Planner(paper_high)
+    qs = _pairs(pl, 10, seed=11, min_dist=30.0)
+    qs.append(((-5.0, 1.0, 0.0), (50.0, 50.0, 0.0)))  # a bad query among them (off the map)
+    alone = [pl.plan(s, g) for s, g in qs]
+    got = {}
+    run_local(pl, qs, lambda i, r: got.__setitem__(i, r), max_active=4)
+    assert sorted(got) == list(range(len(qs)))
+    for i, a in enumerate(alone):
+        b = got[i]
+        assert a.status == b.status
+        assert a.stats["expansions"] == b.stats["expansions"]
+        if a.ok:
+            np.testing.assert_array_equal(a.path.poses, b.path.poses)
+    assert got[len(qs) - 1].status is not Status.SUCCESS
+
+
+def test_local_engine_reports_a_query_that_raises_and_goes_on():
+    t = small_scene("low", seed=3)
+    pl = Planner(t)
+    qs = [((4, 4, 0.5), (22, 24, 1.2)), (("x", 1, 2), (3, 4, 5)), ((4, 4, 0.5), (22, 24, 1.2))]
+    got = {}
+    run_local(pl, qs, lambda i, r: got.__setitem__(i, r))
+    assert got[1].status is Status.INVALID_QUERY and "start" in got[1].message
+    assert got[0].status == got[2].status
