@@ -20,12 +20,12 @@ The weighted cost is ``terms @ weights``; the kernels never combine terms.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import ConfigError
+from .validation import fmt, real_array, real_number
 
 COST_NAMES: tuple[str, ...] = ("u", "o", "l", "g", "s", "theta", "f", "b")
 COST_LABELS: tuple[str, ...] = (
@@ -87,13 +87,12 @@ class CostParams:
     clearance_margin_m: float = 0.0
 
     def __post_init__(self):
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ConfigError(f"CostParams.{f.name} must be a finite number, got {v!r}")
+        for f in dataclasses.fields(self):  # NumPy scalars count; bool and str do not
+            object.__setattr__(self, f.name, real_number(getattr(self, f.name),
+                                                         f"CostParams.{f.name}"))
         for name in ("obstacle_risk_A", "hazard_risk_F"):
             if getattr(self, name) <= 0:
-                raise ConfigError(f"CostParams.{name} must be > 0, got {getattr(self, name)}")
+                raise ConfigError(f"CostParams.{name} must be > 0, got {fmt(getattr(self, name))}")
         for name in (
             "obstacle_collision_m",
             "obstacle_near_m",
@@ -102,7 +101,7 @@ class CostParams:
             "bump_gain",
         ):
             if getattr(self, name) < 0:
-                raise ConfigError(f"CostParams.{name} must be >= 0, got {getattr(self, name)}")
+                raise ConfigError(f"CostParams.{name} must be >= 0, got {fmt(getattr(self, name))}")
 
 
 def validate_weights(weights) -> np.ndarray:
@@ -110,42 +109,16 @@ def validate_weights(weights) -> np.ndarray:
 
     Weights must be finite and >= 0 and the length weight w_l must be > 0 (the unit
     cost divides by it)."""
-    try:
-        w = np.asarray(weights, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"weights must be 8 numbers in the order {COST_NAMES}: {exc}") from None
+    w = real_array(weights, f"weights (8 numbers in the order {COST_NAMES})").astype(np.float64)
     if w.shape != (N_COSTS,):
         raise ConfigError(
             f"weights must have shape (8,) in the order {COST_NAMES}, got shape {w.shape}"
         )
     if not np.all(np.isfinite(w)):
-        raise ConfigError(f"weights must be finite, got {w.tolist()}")
+        raise ConfigError(f"weights must be finite, got [{', '.join(fmt(v) for v in w)}]")
     if np.any(w < 0):
         bad = [COST_NAMES[i] for i in np.flatnonzero(w < 0)]
         raise ConfigError(f"weights must be >= 0; negative: {bad}")
     if w[I_L] <= 0:
         raise ConfigError("the length weight w_l must be > 0 (the unit cost divides by it)")
     return w
-
-
-def weighted(terms: np.ndarray, weights) -> np.ndarray:
-    """Weighted cost: ``terms[..., 8] @ weights`` in float64."""
-    return np.asarray(terms, dtype=np.float64) @ validate_weights(weights)
-
-
-def g_obstacle(dis, p: CostParams):
-    """g_o of eq. (15) (NumPy, float64): A inside l_b, 1/((dis-l_b)^3 + 1/A) beyond."""
-    dis = np.asarray(dis, dtype=np.float64)
-    beyond = np.maximum(dis - p.obstacle_near_m, 0.0)
-    return np.where(
-        dis < p.obstacle_near_m, p.obstacle_risk_A, 1.0 / (beyond**3 + 1.0 / p.obstacle_risk_A)
-    )
-
-
-def g_hazard(dis_h, lethal_m, general_m, p: CostParams):
-    """g_f of eq. (16) (NumPy, float64); ``inf`` inside the lethal radius, 0 outside the
-    general radius, 1/(dis_h - l_kill + 1/F) between."""
-    dis_h = np.asarray(dis_h, dtype=np.float64)
-    inside = 1.0 / (np.maximum(dis_h - lethal_m, 0.0) + 1.0 / p.hazard_risk_F)
-    out = np.where(dis_h < general_m, inside, 0.0)
-    return np.where(dis_h < lethal_m, np.inf, out)

@@ -18,7 +18,7 @@ import numpy as np
 
 from .costs import CostParams, PASS_UNIT_COST, validate_weights, I_L
 from .errors import ConfigError
-from .kernels.layout import REASON_NAMES, R_OK, N_REASONS
+from .kernels.layout import R_OK
 from .primitives import PrimitiveTable
 from .terrain import Terrain
 from .vehicle import Vehicle
@@ -48,10 +48,6 @@ class PrimitiveBatch:
     end_roll: np.ndarray
     min_clearance: np.ndarray
     terms: np.ndarray
-
-    def reason_counts(self) -> dict[str, int]:
-        counts = np.bincount(self.reason.ravel().astype(np.int64), minlength=N_REASONS)
-        return {REASON_NAMES[i]: int(c) for i, c in enumerate(counts) if i != R_OK and c}
 
 
 @dataclass
@@ -94,9 +90,6 @@ class PathEvaluation:
     def length_m(self) -> float:
         return float(self.ds_m.sum())
 
-    def total_cost(self, weights) -> float:
-        return float((self.terms @ validate_weights(weights)).sum())
-
     def unit_cost(self, weights) -> np.ndarray:
         """(M,) weighted cost per metre / w_l of the step arriving at each point
         (MODEL.md section 4); the first point takes the second's value."""
@@ -104,8 +97,14 @@ class PathEvaluation:
 
     def pass_rate(self, weights, threshold: float = PASS_UNIT_COST) -> float:
         """Share of points with unit cost < threshold and no interference."""
-        ok = (self.unit_cost(weights) < threshold) & self.valid
-        return float(ok.mean()) if ok.size else 0.0
+        return pass_rate(self.unit_cost(weights), self.valid, threshold)
+
+
+def pass_rate(unit_costs, valid, threshold: float = PASS_UNIT_COST) -> float:
+    """The pass rate of MODEL.md section 4: share of points whose unit cost is below
+    ``threshold`` and that have no interference (``valid``); 0 for no points."""
+    ok = (np.asarray(unit_costs) < threshold) & np.asarray(valid, dtype=bool)
+    return float(ok.mean()) if ok.size else 0.0
 
 
 def unit_cost(terms: np.ndarray, ds_m: np.ndarray, weights) -> np.ndarray:

@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .costs import COST_NAMES, DEFAULT_WEIGHTS, PASS_UNIT_COST, validate_weights
-from .evaluation import PathEvaluation, unit_cost
+from .costs import COST_NAMES, DEFAULT_WEIGHTS, validate_weights
+from .evaluation import PathEvaluation, pass_rate, unit_cost
 
 
 @dataclass
@@ -140,7 +140,6 @@ def path_metrics(path: Path, scoring_weights=None, terrain=None, wheelbase_m: fl
     else:
         ds = np.r_[0.0, np.hypot(*np.diff(path.poses[:, :2], axis=0).T)] if len(path) else np.zeros(0)
         uc = unit_cost(path.cost_terms, ds, scoring_weights)
-    ok = (np.asarray(uc) < PASS_UNIT_COST) & path.valid
     heading_change = float(np.abs((np.diff(path.poses[:, 2]) + np.pi) % (2 * np.pi) - np.pi).sum()) if len(path) > 1 else 0.0
     finite = np.isfinite(path.obstacle_dist_m) & (path.obstacle_dist_m < 1e5)
     out = {
@@ -150,7 +149,7 @@ def path_metrics(path: Path, scoring_weights=None, terrain=None, wheelbase_m: fl
         "total_heading_change_rad": heading_change,
         "mean_obstacle_dist_m": float(path.obstacle_dist_m[finite].mean()) if finite.any() else math.inf,
         "min_obstacle_dist_m": float(path.obstacle_dist_m[finite].min()) if finite.any() else math.inf,
-        "pass_rate": float(ok.mean()) if ok.size else 0.0,
+        "pass_rate": pass_rate(uc, path.valid),
         "max_abs_pitch_deg": float(np.degrees(np.abs(path.pitch_rad).max())) if len(path) else 0.0,
         "max_abs_roll_deg": float(np.degrees(np.abs(path.roll_rad).max())) if len(path) else 0.0,
         "min_clearance_m": float(path.clearance_m.min()) if len(path) else 0.0,

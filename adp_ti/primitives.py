@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ConfigError
+from .validation import fmt, real_array, real_number
 
 PRESETS = {
     "paper": (-30.0, -20.0, -10.0, 10.0, 20.0, 30.0),
@@ -42,18 +43,25 @@ class PrimitiveTable:
     name: str = "custom"
 
     def __post_init__(self):
-        s = np.asarray(self.steer_rad, dtype=np.float64).ravel()
-        g = np.asarray(self.gear, dtype=np.int64).ravel()
+        s = real_array(self.steer_rad, "PrimitiveTable.steer_rad").astype(np.float64).ravel()
+        g = real_array(self.gear, "PrimitiveTable.gear").ravel()
+        if not np.all(np.isin(g, (-1, 1))):
+            raise ConfigError("PrimitiveTable.gear values must be +1 (forward) or -1 (reverse)")
+        g = g.astype(np.int64)
         if s.shape != g.shape or s.size == 0:
             raise ConfigError("PrimitiveTable needs equally long, non-empty steer_rad and gear")
         if not np.all(np.isfinite(s)):
             raise ConfigError("PrimitiveTable.steer_rad must be finite")
         if not np.all(np.isin(g, (-1, 1))):
             raise ConfigError("PrimitiveTable.gear values must be +1 (forward) or -1 (reverse)")
-        if not isinstance(self.n_sub, (int, np.integer)) or not (1 <= self.n_sub <= 256):
-            raise ConfigError(f"PrimitiveTable.n_sub must be an integer in 1..256, got {self.n_sub}")
-        if self.step_m is not None and not (math.isfinite(self.step_m) and self.step_m > 0):
-            raise ConfigError(f"PrimitiveTable.step_m must be > 0, got {self.step_m}")
+        if (isinstance(self.n_sub, (bool, np.bool_)) or not isinstance(self.n_sub, (int, np.integer))
+                or not (1 <= self.n_sub <= 256)):
+            raise ConfigError(f"PrimitiveTable.n_sub must be an integer in 1..256, got {fmt(self.n_sub)}")
+        if self.step_m is not None:
+            step = real_number(self.step_m, "PrimitiveTable.step_m")
+            if not step > 0:
+                raise ConfigError(f"PrimitiveTable.step_m must be > 0, got {fmt(step)}")
+            object.__setattr__(self, "step_m", step)
         object.__setattr__(self, "steer_rad", s)
         object.__setattr__(self, "gear", g)
         object.__setattr__(self, "n_sub", int(self.n_sub))
@@ -61,8 +69,8 @@ class PrimitiveTable:
     @classmethod
     def preset(cls, name: str = "default", n_sub: int = 8, step_m: float | None = None,
                reverse: bool = True) -> "PrimitiveTable":
-        if name not in PRESETS:
-            raise ConfigError(f"unknown primitive preset {name!r}; choose one of {sorted(PRESETS)}")
+        if not isinstance(name, str) or name not in PRESETS:
+            raise ConfigError(f"unknown primitive preset {fmt(name)}; choose one of {sorted(PRESETS)}")
         return cls.from_degrees(PRESETS[name], n_sub=n_sub, step_m=step_m, reverse=reverse, name=name)
 
     @classmethod

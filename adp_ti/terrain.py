@@ -23,6 +23,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+import zipfile
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -30,9 +32,15 @@ from typing import Sequence
 
 import numpy as np
 
-from .errors import TerrainError
+from .errors import PointCloudReadError, TerrainError
+from .validation import fmt, real_array, real_number
 
 UNKNOWN, MEASURED, FILLED = 0, 1, 2
+
+#: Bounds on ``resolution_m`` (0.1 mm .. 10 km) and on ``|origin_m|`` (1e9 m, far
+#: beyond any map CRS): outside them grids and float32 coordinates stop making sense.
+MIN_RESOLUTION_M, MAX_RESOLUTION_M = 1e-4, 1e4
+MAX_ABS_ORIGIN_M = 1e9
 
 #: Distance reported where no obstacle exists on the map (finite for float32 kernels).
 FAR_M = 1.0e6
@@ -57,16 +65,15 @@ class Hazard:
     sector_half_width_rad: float = math.pi
 
     def __post_init__(self):
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise TerrainError(f"Hazard.{f.name} must be a finite number, got {v!r}")
+        for f in dataclasses.fields(self):  # NumPy scalars count; bool and str do not
+            object.__setattr__(self, f.name, real_number(getattr(self, f.name),
+                                                         f"Hazard.{f.name}", TerrainError))
         if self.lethal_radius_m < 0:
-            raise TerrainError(f"Hazard.lethal_radius_m must be >= 0, got {self.lethal_radius_m}")
+            raise TerrainError(f"Hazard.lethal_radius_m must be >= 0, got {fmt(self.lethal_radius_m)}")
         if self.general_radius_m < self.lethal_radius_m:
             raise TerrainError(
-                f"Hazard.general_radius_m ({self.general_radius_m}) must be >= "
-                f"lethal_radius_m ({self.lethal_radius_m})"
+                f"Hazard.general_radius_m ({fmt(self.general_radius_m)}) must be >= "
+                f"lethal_radius_m ({fmt(self.lethal_radius_m)})"
             )
         if not (0 < self.sector_half_width_rad <= math.pi):
             raise TerrainError("Hazard.sector_half_width_rad must be in (0, pi]")
@@ -75,8 +82,19 @@ class Hazard:
         return [getattr(self, f.name) for f in dataclasses.fields(self)]
 
 
-def _as_layer(name: str, value, shape, dtype) -> np.ndarray:
-    arr = np.asarray(value)
+def _owned(arr: np.ndarray, source) -> np.ndarray:
+    """``arr`` made read-only, copied first when it may share memory with the caller's
+    ``source`` (a Terrain never changes behind its cached layers).  Arrays a Terrain
+    made (read-only, owning their data) are kept as they are."""
+    if isinstance(source, np.ndarray) and np.may_share_memory(arr, source):
+        if arr.flags.writeable or arr.base is not None:
+            arr = arr.copy()
+    arr.setflags(write=False)
+    return arr
+
+
+def _as_layer(name: str, value, shape, dtype, allow_bool: bool = False) -> np.ndarray:
+    arr = real_array(value, f"Terrain.{name}", TerrainError, allow_bool=allow_bool)
     if arr.ndim != 2:
         raise TerrainError(f"Terrain.{name} must be a 2-D (H, W) array, got {arr.ndim}-D")
     if shape is not None and arr.shape != shape:
@@ -84,6 +102,19 @@ def _as_layer(name: str, value, shape, dtype) -> np.ndarray:
             f"Terrain.{name} has shape {arr.shape} but elevation has {shape}; "
             "every layer must have the elevation's (H, W)"
         )
+    return arr if dtype is None else np.ascontiguousarray(arr, dtype=dtype)
+
+
+def _integer_layer(name: str, value, shape, lo: int, hi: int, dtype) -> np.ndarray:
+    """An integer-coded layer: every value a whole number in [lo, hi] (not truncated)."""
+    arr = _as_layer(name, value, shape, None, allow_bool=True)
+    if arr.dtype.kind == "f":
+        if not np.all(np.isfinite(arr)) or np.any(arr != np.round(arr)):
+            raise TerrainError(f"Terrain.{name} must hold whole numbers, got e.g. "
+                               f"{fmt(arr[~np.isfinite(arr) | (arr != np.round(arr))].flat[0])}")
+    if arr.size and (arr.min() < lo or arr.max() > hi):
+        bad = arr.min() if arr.min() < lo else arr.max()
+        raise TerrainError(f"Terrain.{name} values must lie in {lo}..{hi}, got {fmt(bad)}")
     return np.ascontiguousarray(arr, dtype=dtype)
 
 
@@ -105,35 +136,39 @@ class Terrain:
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
-        try:
-            res = float(self.resolution_m)
-        except (TypeError, ValueError):
-            raise TerrainError(f"Terrain.resolution_m must be a number, got {self.resolution_m!r}")
-        if not (math.isfinite(res) and res > 0):
-            raise TerrainError(f"Terrain.resolution_m must be finite and > 0, got {res}")
+        res = real_number(self.resolution_m, "Terrain.resolution_m", TerrainError)
+        if not (MIN_RESOLUTION_M <= res <= MAX_RESOLUTION_M):
+            raise TerrainError(f"Terrain.resolution_m must lie in {fmt(MIN_RESOLUTION_M)}.."
+                               f"{fmt(MAX_RESOLUTION_M)} m, got {fmt(res)}")
         set_("resolution_m", res)
         try:
-            ox, oy = (float(v) for v in self.origin_m)
+            ox, oy = self.origin_m
         except (TypeError, ValueError):
-            raise TerrainError(f"Terrain.origin_m must be (x, y), got {self.origin_m!r}")
-        if not (math.isfinite(ox) and math.isfinite(oy)):
-            raise TerrainError(f"Terrain.origin_m must be finite, got {self.origin_m!r}")
+            raise TerrainError(f"Terrain.origin_m must be (x, y), got {fmt(self.origin_m)}") from None
+        ox = real_number(ox, "Terrain.origin_m[0]", TerrainError)
+        oy = real_number(oy, "Terrain.origin_m[1]", TerrainError)
+        if max(abs(ox), abs(oy)) > MAX_ABS_ORIGIN_M:
+            raise TerrainError(f"Terrain.origin_m must lie within +-{fmt(MAX_ABS_ORIGIN_M)} m, "
+                               f"got ({fmt(ox)}, {fmt(oy)})")
         set_("origin_m", (ox, oy))
 
-        elev = np.asarray(self.elevation)
+        source = self.elevation
+        elev = real_array(source, "Terrain.elevation", TerrainError)
         if elev.ndim != 2 or elev.shape[0] < 2 or elev.shape[1] < 2:
             raise TerrainError(
                 f"Terrain.elevation must be a 2-D (H, W) array with H, W >= 2, got shape {elev.shape}"
             )
-        if not np.issubdtype(elev.dtype, np.number) or np.issubdtype(elev.dtype, np.complexfloating):
-            raise TerrainError(f"Terrain.elevation must be real numbers, got dtype {elev.dtype}")
         shape = elev.shape
-        elev = np.ascontiguousarray(elev, dtype=np.float32)
+        with np.errstate(over="ignore", invalid="ignore"):
+            elev = np.ascontiguousarray(elev, dtype=np.float32)
+        if np.isinf(elev).any() and np.any(np.isinf(elev) & np.isfinite(
+                np.asarray(source, dtype=np.float64))):
+            raise TerrainError("Terrain.elevation has values beyond float32's range (3.4e38 m)")
+        elev = _owned(elev, source)
 
         if self.valid is not None:
-            valid = _as_layer("valid", self.valid, shape, np.uint8)
-            if np.any(valid > FILLED):
-                raise TerrainError("Terrain.valid codes must be 0 (unknown), 1 (measured) or 2 (filled)")
+            valid = _owned(_integer_layer("valid", self.valid, shape, UNKNOWN, FILLED, np.uint8),
+                           self.valid)
         else:
             valid = None
         bad = ~np.isfinite(elev)
@@ -152,39 +187,59 @@ class Terrain:
         if self.obstacles is None:
             obst = np.zeros(shape, dtype=bool)
         else:
-            obst = _as_layer("obstacles", self.obstacles, shape, None)
+            obst = _as_layer("obstacles", self.obstacles, shape, None, allow_bool=True)
             if obst.dtype != bool:
                 if not np.all(np.isin(obst, (0, 1))):
                     raise TerrainError("Terrain.obstacles must be boolean (or 0/1)")
                 obst = obst.astype(bool)
-        set_("obstacles", np.ascontiguousarray(obst))
+        set_("obstacles", _owned(np.ascontiguousarray(obst), self.obstacles))
 
         if self.uncertainty is None:
             unc = np.zeros(shape, dtype=np.float32)
         else:
             unc = _as_layer("uncertainty", self.uncertainty, shape, np.float32)
             if not np.all(np.isfinite(unc)):
-                raise TerrainError("Terrain.uncertainty must be finite")
+                raise TerrainError("Terrain.uncertainty must be finite (and within float32's "
+                                   "range)")
             if np.any(unc < 0):
                 raise TerrainError(
-                    f"Terrain.uncertainty must be >= 0, min is {float(unc.min()):.4g}"
+                    f"Terrain.uncertainty must be >= 0, min is {fmt(unc.min())}"
                 )
-        set_("uncertainty", unc)
-        for name in ("variance", "count"):
-            v = getattr(self, name)
-            if v is not None:
-                set_(name, _as_layer(name, v, shape, np.float32 if name == "variance" else np.int32))
+        set_("uncertainty", _owned(unc, self.uncertainty))
+        if self.variance is not None:
+            var = _as_layer("variance", self.variance, shape, np.float32)
+            if np.any(var < 0):  # NaN (no samples) is allowed
+                raise TerrainError(f"Terrain.variance must be >= 0, min is {fmt(np.nanmin(var))}")
+            set_("variance", _owned(var, self.variance))
+        if self.count is not None:
+            cnt = _integer_layer("count", self.count, shape, 0, np.iinfo(np.int32).max, np.int32)
+            set_("count", _owned(cnt, self.count))
 
+        hazards = self.hazards
+        if isinstance(hazards, np.ndarray) and hazards.ndim == 2:
+            hazards = [tuple(row) for row in hazards]
+        if isinstance(hazards, (Hazard, dict)) or not isinstance(hazards, (list, tuple)):
+            raise TerrainError(f"Terrain.hazards must be a list of Hazard (or of their fields "
+                               f"as a dict or a 4-6 number row), got {fmt(hazards)}")
         hz = []
-        for h in self.hazards:
-            if isinstance(h, Hazard):
-                hz.append(h)
-            elif isinstance(h, dict):
-                hz.append(Hazard(**h))
-            else:
-                hz.append(Hazard(*h))
+        for k, h in enumerate(hazards):
+            try:
+                if isinstance(h, Hazard):
+                    hz.append(h)
+                elif isinstance(h, dict):
+                    hz.append(Hazard(**h))
+                else:
+                    hz.append(Hazard(*h))
+            except TypeError as exc:
+                raise TerrainError(
+                    f"Terrain.hazards[{k}] must be a Hazard, a dict of its fields or a row "
+                    "(x_m, y_m, lethal_radius_m, general_radius_m[, sector_heading_rad, "
+                    f"sector_half_width_rad]), got {fmt(h)} ({exc})") from None
         set_("hazards", tuple(hz))
+        if not isinstance(self.metadata, dict):
+            raise TerrainError(f"Terrain.metadata must be a dict, got {fmt(self.metadata)}")
         set_("metadata", dict(self.metadata))
+        set_("name", str(self.name))
 
     # ---- geometry -----------------------------------------------------------------------
     @property
@@ -319,48 +374,80 @@ class Terrain:
             "obstacles": self.obstacles,
             "uncertainty": self.uncertainty,
             "hazards": self.hazard_array(),
-            "meta": np.array(json.dumps(meta)),
+            "meta": np.array(_meta_json(meta)),
         }
         for name in ("valid", "variance", "count"):
             if getattr(self, name) is not None:
                 arrays[name] = getattr(self, name)
-        path.parent.mkdir(parents=True, exist_ok=True)
+        if path.is_dir():
+            raise TerrainError(f"cannot save the terrain to {path}: it is a directory; give a "
+                               "file name ending in .npz")
         tmp = path.with_name(path.name + ".part")
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-        tmp.replace(path)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, **arrays)
+            os.replace(tmp, path)
+        except OSError as exc:
+            if tmp.is_file():
+                tmp.unlink()
+            raise TerrainError(f"cannot save the terrain to {path}: {exc.strerror or exc}") from None
         return path
 
     @classmethod
     def load(cls, path) -> "Terrain":
-        """Read a ``.npz`` written by :meth:`save` (no pickle)."""
-        from .errors import PointCloudReadError
-
+        """Read a ``.npz`` written by :meth:`save` (no pickle).  Anything else (not a
+        zip, a zip without the arrays, a corrupt meta record, bad layers) raises
+        :class:`~adp_ti.errors.PointCloudReadError` saying it is not a valid terrain file."""
         path = Path(path)
         if not path.is_file():
             raise PointCloudReadError(f"terrain file not found: {path}")
+
+        def invalid(why):
+            return PointCloudReadError(f"{path} is not a valid terrain file ({why}); write one "
+                                       "with Terrain.save() or `adp-ti ingest`")
+
         try:
             with np.load(path, allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
-        except Exception as exc:  # zipfile / format errors
-            raise PointCloudReadError(f"cannot read terrain file {path}: {exc}") from None
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+            # numpy's own text suggests allow_pickle=True: never for a terrain file
+            msg = str(exc)
+            why = ("not a NumPy .npz archive" if "pickle" in msg.lower() else
+                   f"not a readable .npz archive: {msg[:120]}")
+            raise invalid(why) from None
+        except Exception as exc:  # zlib/format errors inside numpy
+            raise invalid(f"{type(exc).__name__}: {str(exc)[:120]}") from None
         if "meta" not in data or "elevation" not in data:
-            raise PointCloudReadError(f"{path} is not an adp_ti terrain (.npz without 'meta')")
-        meta = json.loads(str(data["meta"]))
-        hz = data.get("hazards", np.zeros((0, 6)))
-        return cls(
-            elevation=data["elevation"],
-            resolution_m=meta["resolution_m"],
-            origin_m=tuple(meta["origin_m"]),
-            obstacles=data.get("obstacles"),
-            uncertainty=data.get("uncertainty"),
-            hazards=tuple(Hazard(*row) for row in np.asarray(hz, dtype=float).reshape(-1, 6)),
-            valid=data.get("valid"),
-            variance=data.get("variance"),
-            count=data.get("count"),
-            name=meta.get("name", ""),
-            metadata=meta.get("metadata", {}),
-        )
+            raise invalid("an .npz without 'meta' and 'elevation'")
+        try:
+            meta = json.loads(str(data["meta"]))
+            if not isinstance(meta, dict):
+                raise TypeError("the meta record is not a JSON object")
+            hz = np.asarray(data.get("hazards", np.zeros((0, 6))), dtype=float).reshape(-1, 6)
+            origin = meta.get("origin_m", (0.0, 0.0))
+            if not isinstance(origin, (list, tuple)) or len(origin) != 2:
+                raise TypeError(f"origin_m is {fmt(origin)}")
+            kw = dict(
+                elevation=data["elevation"],
+                resolution_m=meta["resolution_m"],
+                origin_m=tuple(origin),
+                obstacles=data.get("obstacles"),
+                uncertainty=data.get("uncertainty"),
+                hazards=tuple(Hazard(*row) for row in hz),
+                valid=data.get("valid"),
+                variance=data.get("variance"),
+                count=data.get("count"),
+                name=meta.get("name", ""),
+                metadata=meta.get("metadata", {}),
+            )
+        except (ValueError, TypeError, KeyError, TerrainError) as exc:
+            what = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)[:160]
+            raise invalid(f"bad meta record: {what}") from None
+        try:
+            return cls(**kw)
+        except TerrainError as exc:
+            raise invalid(str(exc)) from None
 
     def summary(self) -> dict:
         e = self.elevation[np.isfinite(self.elevation)]
@@ -396,6 +483,13 @@ class Terrain:
         from .terrain_io import terrain_from_dem
 
         return terrain_from_dem(path, **kw)
+
+
+def _meta_json(meta: dict) -> str:
+    try:
+        return json.dumps(meta)
+    except (TypeError, ValueError) as exc:
+        raise TerrainError(f"Terrain.metadata must be JSON-serialisable to save: {exc}") from None
 
 
 def hazard_in_sector(h: Hazard, x, y) -> np.ndarray:

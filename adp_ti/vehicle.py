@@ -28,11 +28,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import VehicleError
+from .validation import fmt, real_number
 
 GRAVITY = 9.80665
 
-#: Wheel order used by every array with a trailing axis of 4.
-WHEEL_NAMES = ("fl", "fr", "rl", "rr")
+#: Largest accepted length of any one body dimension (wheelbase, track, width,
+#: overhangs): the largest wheeled ground vehicles are ~20 m long.  Bigger numbers are
+#: unit mistakes and would make per-pose sampling explode.
+MAX_SIZE_M = 100.0
+
+#: Dimensions bounded by :data:`MAX_SIZE_M`.
+SIZE_FIELDS = ("wheelbase_m", "track_m", "width_m", "front_overhang_m", "rear_overhang_m",
+               "wheel_width_m", "spring_free_length_m", "com_height_m", "ground_clearance_m",
+               "safety_margin_m")
 
 
 @dataclass(frozen=True)
@@ -73,10 +81,9 @@ class Vehicle:
     safety_margin_m: float = 0.2
 
     def __post_init__(self):
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise VehicleError(f"Vehicle.{f.name} must be a finite number, got {v!r}")
+        for f in dataclasses.fields(self):  # NumPy scalars count; bool and str do not
+            object.__setattr__(self, f.name, real_number(getattr(self, f.name),
+                                                         f"Vehicle.{f.name}", VehicleError))
         positive = (
             "wheelbase_m",
             "track_m",
@@ -90,7 +97,7 @@ class Vehicle:
         )
         for name in positive:
             if getattr(self, name) <= 0:
-                raise VehicleError(f"Vehicle.{name} must be > 0, got {getattr(self, name)}")
+                raise VehicleError(f"Vehicle.{name} must be > 0, got {fmt(getattr(self, name))}")
         for name in (
             "front_overhang_m",
             "rear_overhang_m",
@@ -100,17 +107,23 @@ class Vehicle:
             "safety_margin_m",
         ):
             if getattr(self, name) < 0:
-                raise VehicleError(f"Vehicle.{name} must be >= 0, got {getattr(self, name)}")
-        if self.max_steer_rad >= math.radians(89.0):
-            raise VehicleError("Vehicle.max_steer_rad must be below 89 degrees")
+                raise VehicleError(f"Vehicle.{name} must be >= 0, got {fmt(getattr(self, name))}")
+        for name in SIZE_FIELDS:
+            if getattr(self, name) > MAX_SIZE_M:
+                raise VehicleError(f"Vehicle.{name} must be <= {fmt(MAX_SIZE_M)} m, got "
+                                   f"{fmt(getattr(self, name))} (metres expected)")
+        for name in ("max_steer_rad", "max_pitch_rad", "max_roll_rad"):
+            if getattr(self, name) >= math.radians(89.0):
+                raise VehicleError(f"Vehicle.{name} must be below 89 degrees (1.553 rad), got "
+                                   f"{fmt(getattr(self, name))} rad (radians expected)")
         if self.wheel_width_m >= self.track_m:
             raise VehicleError(
-                f"Vehicle.wheel_width_m ({self.wheel_width_m}) must be smaller than "
-                f"track_m ({self.track_m}): the underbody lies between the wheels"
+                f"Vehicle.wheel_width_m ({fmt(self.wheel_width_m)}) must be smaller than "
+                f"track_m ({fmt(self.track_m)}): the underbody lies between the wheels"
             )
         if self.width_m < self.track_m - 1e-9:
             raise VehicleError(
-                f"Vehicle.width_m ({self.width_m}) must be >= track_m ({self.track_m})"
+                f"Vehicle.width_m ({fmt(self.width_m)}) must be >= track_m ({fmt(self.track_m)})"
             )
         if self.underbody_offset_m < 0:
             raise VehicleError(
@@ -191,7 +204,7 @@ class Vehicle:
         """The underbody sample grid: u = u0 + i du (i < nu), v = v0 + j dv (j < nv),
         bumper to bumper and inside the wheels, spacing no coarser than ``spacing_m``."""
         if not spacing_m > 0:
-            raise VehicleError(f"underbody sample spacing must be > 0, got {spacing_m}")
+            raise VehicleError(f"underbody sample spacing must be > 0, got {fmt(spacing_m)}")
         u0, u1 = -self.rear_overhang_m, self.wheelbase_m + self.front_overhang_m
         hw = self.underbody_half_width_m
         nu = max(2, int(math.ceil((u1 - u0) / spacing_m - 1e-9)) + 1)

@@ -110,8 +110,9 @@ def test_load_errors(tmp_path):
         Terrain.load(tmp_path / "missing.npz")
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"not a zip")
-    with pytest.raises(PointCloudReadError, match="cannot read"):
+    with pytest.raises(PointCloudReadError, match="not a valid terrain file") as info:
         Terrain.load(bad)
+    assert "pickle" not in str(info.value)  # never numpy's advice to load pickles
 
 
 def test_paper_scene_is_deterministic_and_has_its_features():
@@ -135,3 +136,114 @@ def _count_blobs(mask):
     from scipy import ndimage
 
     return ndimage.label(mask)[1]
+
+
+# ---- bad input: one typed error naming the cause, never a library's exception --------
+
+
+def _saved(tmp_path, **arrays):
+    """A zip that np.load opens, holding ``arrays`` (meta given as a JSON text)."""
+    p = tmp_path / "t.npz"
+    np.savez(p, **arrays)
+    return p
+
+
+@pytest.mark.parametrize("meta", [
+    "{not json",                                    # JSONDecodeError
+    '["a list"]',                                   # not an object
+    '{"origin_m": [0, 0]}',                         # KeyError resolution_m
+    '{"resolution_m": "x", "origin_m": [0, 0]}',    # not a number
+    '{"resolution_m": 1.0, "origin_m": 5}',         # TypeError origin
+    '{"resolution_m": 1.0, "origin_m": [0, 0], "metadata": 3}',
+])
+def test_load_rejects_a_valid_zip_with_a_bad_meta_record(tmp_path, meta):
+    from adp_ti.errors import PointCloudReadError
+
+    p = _saved(tmp_path, elevation=np.zeros((4, 4)), meta=np.array(meta))
+    with pytest.raises(PointCloudReadError, match="not a valid terrain file"):
+        Terrain.load(p)
+
+
+def test_load_rejects_bad_layers_and_hazard_rows(tmp_path):
+    from adp_ti.errors import PointCloudReadError
+
+    meta = np.array('{"resolution_m": 1.0, "origin_m": [0, 0]}')
+    p = _saved(tmp_path, elevation=np.zeros((4, 4)), meta=meta, valid=np.full((4, 4), 7))
+    with pytest.raises(PointCloudReadError, match="valid"):
+        Terrain.load(p)
+    p = _saved(tmp_path, elevation=np.zeros((4, 4)), meta=meta, hazards=np.ones(5))
+    with pytest.raises(PointCloudReadError, match="not a valid terrain file"):
+        Terrain.load(p)
+
+
+def test_save_onto_a_directory_is_a_typed_error_and_leaves_nothing(tmp_path):
+    from adp_ti.errors import TerrainError
+
+    t = Terrain(elevation=np.zeros((4, 4)), resolution_m=1.0)
+    d = tmp_path / "out.npz"
+    d.mkdir()
+    with pytest.raises(TerrainError, match="directory"):
+        t.save(d)
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(TerrainError, match="cannot save"):
+        t.save(blocker / "sub" / "t.npz")  # parent is a file
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file", "out.npz"]
+    assert not list(tmp_path.rglob("*.part"))
+
+
+def test_terrain_owns_its_layers():
+    """Mutating the caller's arrays afterwards changes nothing the planner sees (#5)."""
+    elev, obst = np.zeros((6, 6), dtype=np.float32), np.zeros((6, 6), dtype=bool)
+    unc = np.zeros((6, 6), dtype=np.float32)
+    t = Terrain(elevation=elev, resolution_m=1.0, obstacles=obst, uncertainty=unc)
+    blocked_before = t.blocked.copy()
+    obst[2, 2], elev[1, 1], unc[0, 0] = True, 5.0, 3.0
+    assert not t.obstacles.any() and t.elevation.max() == 0 and t.uncertainty.max() == 0
+    np.testing.assert_array_equal(t.blocked, blocked_before)
+    with pytest.raises(ValueError):  # read-only: a Terrain never changes under its caches
+        t.obstacles[0, 0] = True
+    u = t.replace(name="again")  # no needless copies between Terrains
+    assert u.elevation is t.elevation and u.obstacles is t.obstacles
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(resolution_m=True), "resolution_m must be a finite number"),
+    (dict(resolution_m=1e-300), "resolution_m must lie in"),
+    (dict(resolution_m="0.5"), "resolution_m must be a finite number"),
+    (dict(origin_m=(1e300, 0.0)), "origin_m must lie within"),
+    (dict(uncertainty=np.full((4, 4), "a")), "uncertainty must be real numbers, got strings"),
+    (dict(uncertainty=np.full((4, 4), 1 + 2j)), "uncertainty must be real numbers, got complex"),
+    (dict(elevation=[[0.0, 1.0], [2.0]]), "elevation must be a rectangular array"),
+    (dict(elevation=np.full((4, 4), 1e39)), "float32"),
+    (dict(valid=np.full((4, 4), 1.7)), "valid must hold whole numbers"),
+    (dict(valid=np.full((4, 4), 3)), "valid values must lie in 0..2"),
+    (dict(count=np.full((4, 4), 1e20)), "count values must lie in"),
+    (dict(count=np.full((4, 4), -1)), "count values must lie in"),
+    (dict(variance=np.full((4, 4), -1.0)), "variance must be >= 0"),
+    (dict(hazards=[(1, 1, 1)]), r"hazards\[0\] must be a Hazard"),
+    (dict(hazards=5), "hazards must be a list"),
+    (dict(hazards=[(1, 1, "a", 2)]), "Hazard.lethal_radius_m must be a finite number"),
+    (dict(metadata=[1]), "metadata must be a dict"),
+])
+def test_terrain_rejects_nonsense(kw, match):
+    from adp_ti.errors import TerrainError
+
+    args = dict(elevation=np.zeros((4, 4)), resolution_m=1.0)
+    args.update(kw)
+    with pytest.raises(TerrainError, match=match) as info:
+        Terrain(**args)
+    assert len(str(info.value)) < 300  # 1e300 prints as 1e+300, not 300 digits
+
+
+def test_hazard_takes_numpy_numbers():
+    h = Hazard(np.float32(1.5), np.int64(2), np.float64(0.5), np.float32(3.0))
+    assert h.x_m == 1.5 and type(h.x_m) is float and h.as_row() == [1.5, 2.0, 0.5, 3.0, 0.0, np.pi]
+    from adp_ti.errors import TerrainError
+
+    for bad in (True, "1", None, float("nan")):
+        with pytest.raises(TerrainError, match="finite number"):
+            Hazard(bad, 0, 1, 2)
+    t = Terrain(elevation=np.zeros((4, 4)), resolution_m=1.0,
+                hazards=np.array([[1.0, 1.0, 0.5, 1.0]]))  # an (N, 4..6) array of rows
+    assert t.hazards == (Hazard(1.0, 1.0, 0.5, 1.0),)

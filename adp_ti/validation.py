@@ -1,0 +1,88 @@
+"""Input checks shared by the parameter classes and the planner (no Taichi here).
+
+One rule for every scalar parameter: a real number (Python or NumPy int/float, never
+``bool``, never a string), finite; one rule for every array: real numbers (no strings,
+no complex, no ragged lists).  Messages print numbers with :func:`fmt` (6 significant
+digits), so a coordinate of 1e300 is 1e+300, not 300 digits.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+
+import numpy as np
+
+from .errors import ConfigError
+
+#: Most underbody clearance samples one pose may need (vehicle area / resolution^2):
+#: beyond this every primitive evaluation grows slow and large.
+MAX_UNDERBODY_SAMPLES = 65_536
+
+
+def fmt(x) -> str:
+    """A number for an error message: 6 significant digits (``repr`` for non-numbers)."""
+    if isinstance(x, bool) or not isinstance(x, numbers.Real):
+        text = repr(x)
+        return text if len(text) <= 60 else text[:57] + "..."
+    return f"{float(x):.6g}"
+
+
+def real_number(value, name: str, error=ConfigError) -> float:
+    """``value`` as a finite float, or ``error`` naming ``name``.  NumPy scalars are
+    numbers; ``bool`` and strings are not."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise error(f"{name} must be a finite number, got {fmt(value)} "
+                    f"({type(value).__name__})")
+    v = float(value)
+    if not math.isfinite(v):
+        raise error(f"{name} must be a finite number, got {fmt(v)}")
+    return v
+
+
+def real_array(value, name: str, error=ConfigError, allow_bool: bool = False) -> np.ndarray:
+    """``value`` as a NumPy array of real numbers (not converted), or ``error``: ragged
+    lists, strings, objects and complex numbers are refused, not coerced."""
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError) as exc:  # ragged nested lists
+        raise error(f"{name} must be a rectangular array of numbers ({exc})") from None
+    kinds = "biuf" if allow_bool else "iuf"
+    if arr.dtype.kind not in kinds:
+        what = {"c": "complex numbers", "U": "strings", "S": "bytes", "O": "objects (a ragged "
+                "or mixed list?)", "b": "booleans"}.get(arr.dtype.kind, f"dtype {arr.dtype}")
+        raise error(f"{name} must be real numbers, got {what}")
+    return arr
+
+
+def check_planner_args(terrain, vehicle, cost_params, primitives) -> None:
+    """The checks ``Planner.__init__`` makes on its arguments before building anything:
+    the types of ``vehicle`` (``None`` allowed), ``cost_params`` and ``primitives``,
+    and that the vehicle fits the map and its underbody sampling fits in memory."""
+    from .costs import CostParams
+    from .primitives import PrimitiveTable
+    from .terrain import Terrain
+    from .vehicle import Vehicle
+
+    if not isinstance(terrain, Terrain):
+        raise ConfigError(f"terrain must be an adp_ti.Terrain, got {type(terrain).__name__}")
+    for name, value, cls in (("vehicle", vehicle, Vehicle), ("cost_params", cost_params,
+                                                              CostParams),
+                             ("primitives", primitives, PrimitiveTable)):
+        if value is not None and not isinstance(value, cls):
+            raise ConfigError(f"{name} must be an adp_ti.{cls.__name__} (or None for the "
+                              f"default), got {fmt(value)} ({type(value).__name__})")
+    v = vehicle if vehicle is not None else Vehicle()
+    x0, x1, y0, y1 = terrain.extent_m
+    span = max(x1 - x0, y1 - y0)
+    if v.length_m >= span:
+        raise ConfigError(f"the vehicle ({fmt(v.length_m)} m long) does not fit the map "
+                          f"({fmt(x1 - x0)} m x {fmt(y1 - y0)} m)")
+    res = terrain.resolution_m
+    samples = (v.length_m / res + 2.0) * (2 * v.underbody_half_width_m / res + 2.0)
+    if samples > MAX_UNDERBODY_SAMPLES:
+        raise ConfigError(
+            f"the vehicle's underbody at {fmt(res)} m resolution needs {fmt(samples)} clearance "
+            f"samples per pose (at most {MAX_UNDERBODY_SAMPLES}); resample the terrain coarser "
+            f"(>= {fmt(res * math.sqrt(samples / MAX_UNDERBODY_SAMPLES))} m) or use a smaller "
+            "vehicle")
