@@ -16,6 +16,7 @@ from .errors import (
     DependencyError,
     GoalOccupied,
     GoalOutsideMap,
+    GpuUnavailable,
     InputTooLarge,
     NoValidPath,
     PlannerError,
@@ -55,10 +56,15 @@ def __getattr__(name):
     raise AttributeError(f"module 'adp_ti' has no attribute {name!r}")
 
 
+def __dir__():
+    """The module's names, the lazy ones (``Planner``, ``scenes``, ...) included."""
+    return sorted(set(globals()) | set(_LAZY))
+
+
 __all__ = [
     "__version__", "COST_NAMES", "DEFAULT_WEIGHTS", "CostParams", "PrimitiveTable", "Hazard",
     "Terrain", "Vehicle", "AdpError", "ConfigError", "TerrainError", "VehicleError",
     "DependencyError", "PlannerError", "StartOutsideMap", "GoalOutsideMap", "StartOccupied",
-    "GoalOccupied", "NoValidPath", "PlannerTimedOut", "PointCloudReadError", "DegenerateInput",
+    "GoalOccupied", "GpuUnavailable", "NoValidPath", "PlannerTimedOut", "PointCloudReadError", "DegenerateInput",
     "InputTooLarge", *_LAZY,
 ]

@@ -17,12 +17,18 @@ import typer
 from ._version import __version__
 from .errors import AdpError, PlannerError
 
+# Click's plain help: typer's rich panels show ``<bool>`` on plain flags (with Click >= 8.2)
+# and keep the docstrings' line breaks in the command list.
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
-    help="adp_ti: terrain-aware hybrid A* path planning for UGVs (ADP, Zhang et al. 2025).",
+    rich_markup_mode=None,
+    pretty_exceptions_enable=False,
+    help="adp_ti: terrain-aware hybrid A* path planning for UGVs (ADP, Zhang et al. 2025). "
+         "--arch and --threads are global options: write them before or after the command.",
 )
-bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks that print figures.")
+bench_app = typer.Typer(no_args_is_help=True, rich_markup_mode=None,
+                        help="Benchmarks that print figures.")
 app.add_typer(bench_app, name="bench")
 
 
@@ -62,10 +68,12 @@ def main_callback(
         None, "--version", callback=_version, is_eager=True, help="Print the version and exit."
     ),
     arch: Optional[str] = typer.Option(
-        None, "--arch", help="Taichi arch: cpu (default) or gpu.", envvar="ADP_TI_ARCH"
+        None, "--arch", help="Taichi arch: cpu (default) or gpu. A global option: before or "
+        "after the subcommand.", envvar="ADP_TI_ARCH"
     ),
     threads: Optional[int] = typer.Option(
-        None, "--threads", help="CPU threads for Taichi (default: all cores).",
+        None, "--threads", help="CPU threads for Taichi (default: all cores). A global "
+        "option: before or after the subcommand (bench commands use their own --threads).",
         envvar="ADP_TI_THREADS",
     ),
 ):
@@ -79,18 +87,25 @@ def main_callback(
 
 @app.command()
 def doctor():
-    """Report the Taichi arch, CPU threads, and whether torch and open3d import."""
+    """Report the Taichi arch (a GPU is probed safely), CPU threads, the kernel cache,
+    the fast launch, and whether torch and open3d import."""
     from . import runtime
+    from .errors import GpuUnavailable
 
     lines = [f"adp-ti {__version__}", f"python {sys.version.split()[0]}"]
-    ok = True
+    code = 0
     try:
         ti = runtime.ensure_initialised()
         info = runtime.info()
         lines.append(f"taichi {'.'.join(map(str, ti.__version__))}: arch={info['arch']}, "
-                     f"cpu threads={info['cpu_threads']}")
+                     f"cpu threads={info['cpu_threads']} (set with --threads or ADP_TI_THREADS)")
+        lines.append(f"kernel cache      {info['cache_dir']} (set with ADP_TI_CACHE_DIR)")
+        lines.append(f"fast launch       {_fast_launch_status()}")
+    except GpuUnavailable as exc:
+        code = 2
+        lines.append(f"taichi: {exc}")
     except Exception as exc:  # pragma: no cover - depends on the machine
-        ok = False
+        code = 1
         lines.append(f"taichi: FAILED ({exc})")
     try:
         import torch
@@ -101,8 +116,27 @@ def doctor():
                      "(needed only for task-mode weights)")
     lines.append(_open3d_status())
     typer.echo("\n".join(lines))
-    if not ok:
-        raise typer.Exit(1)
+    if code:
+        raise typer.Exit(code)
+
+
+def _fast_launch_status() -> str:
+    """Build an evaluator on a small flat map and say which kernels the fast launch
+    serves (it skips Taichi's per-call Python argument handling on the CPU)."""
+    import numpy as np
+
+    from .evaluator import Evaluator
+    from .terrain import Terrain
+
+    ev = Evaluator(Terrain(elevation=np.zeros((40, 40)), resolution_m=0.5))
+    ev.warm_up()
+    st = ev.fast_launch_stats()
+    if not st["eligible"]:
+        return "off (only on the CPU backend)"
+    if st["failed"]:
+        return (f"PARTLY OFF: {st['active']} of {st['active'] + st['failed']} kernels passed "
+                "the self-check (the others use Taichi's normal call: slower, same answers)")
+    return f"active ({st['active']} kernels passed the self-check)"
 
 
 def _open3d_status() -> str:
@@ -126,8 +160,47 @@ from . import cli_weights  # noqa: E402,F401  (train-weights, weights)
 from . import cli_ingest  # noqa: E402,F401  (ingest, bench ingest)
 
 
+#: Options of the main command that may also be written after the subcommand.
+GLOBAL_OPTIONS = ("--arch", "--threads")
+
+
+def hoist_global_options(argv: list[str]) -> list[str]:
+    """Move ``--arch V`` / ``--threads N`` (or ``--opt=V``) written after the subcommand
+    to before it, where Click parses them.  ``bench`` commands keep ``--threads`` (their
+    own list of thread counts to compare)."""
+    argv = list(argv)
+    sub, i = None, 0
+    while i < len(argv):  # the subcommand: the first word that is no option's value
+        if argv[i] in GLOBAL_OPTIONS:
+            i += 2
+        elif argv[i].startswith("-"):
+            i += 1
+        else:
+            sub = i
+            break
+    if sub is None:
+        return argv
+    names = ("--arch",) if argv[sub] == "bench" else GLOBAL_OPTIONS
+    moved, rest, k = [], [], sub + 1
+    while k < len(argv):
+        a = argv[k]
+        if a == "--":
+            rest += argv[k:]
+            break
+        if a in names and k + 1 < len(argv):
+            moved += argv[k:k + 2]
+            k += 2
+        elif any(a.startswith(n + "=") for n in names):
+            moved.append(a)
+            k += 1
+        else:
+            rest.append(a)
+            k += 1
+    return argv[:sub] + moved + [argv[sub]] + rest
+
+
 def main():
-    app()
+    app(args=hoist_global_options(sys.argv[1:]), prog_name="adp-ti")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -58,7 +58,9 @@ def summary_lines(result, elapsed_s: float) -> list[str]:
         f"expansions        {st['expansions']} ({st['kernel_launches']} kernel launches, "
         f"{st['primitive_evaluations']} primitive evaluations)",
     ]
-    if result.path is not None and m:
+    if result.path is not None and len(result.path) < 2:
+        lines.append("path              none (the best partial path is its start point)")
+    elif result.path is not None and m:
         lines += [
             f"length            {m['length_m']:.1f} m ({m['points']} points)",
             f"smoothness        {m['smoothness']:.4f} 1/m^2 (variance of curvature change)",
@@ -91,46 +93,134 @@ def result_json(result, elapsed_s: float) -> dict:
     return d
 
 
+FIGURE_EXTS = (".png", ".pdf", ".svg")
+
+
+def check_output(path: Optional[FsPath], option: str, exts: tuple) -> Optional[FsPath]:
+    """Fail with one line (exit 2) unless ``path`` can be written as one of ``exts``;
+    done before any work, writes nothing (a probe file is created and removed)."""
+    import os
+    import tempfile
+
+    if path is None:
+        return None
+    path = FsPath(path)
+    if path.suffix.lower() not in exts:
+        raise ConfigError(f"{option} must end in {', '.join(exts)}, got {path.name!r}")
+    if path.is_dir():
+        raise ConfigError(f"{option} {path} is a directory; give a file name ending in "
+                          f"{exts[0]}")
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ConfigError(f"{option} {path}: {parent} is not a directory")
+    try:
+        fd, probe = tempfile.mkstemp(dir=parent, prefix=".adp_ti-write-check-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ConfigError(f"{option} {path} cannot be written ({exc.strerror or exc}); choose "
+                          "a writable folder") from None
+    return path
+
+
 def _write_text_atomic(path: FsPath, text: str):
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".part")
-    tmp.write_text(text)
-    tmp.replace(path)
+    try:
+        tmp.write_text(text)
+        tmp.replace(path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise ConfigError(f"cannot write {path}: {exc.strerror or exc}") from None
+
+
+def _has_path(result) -> bool:
+    return result.path is not None and len(result.path) >= 2
 
 
 @app.command()
 @friendly
 def demo(
     density: str = typer.Option("high", help="Paper scene: low or high obstacle density."),
-    out: FsPath = typer.Option(FsPath("adp_ti_demo.png"), "--out", "-o", help="Figure to write."),
-    seed: int = typer.Option(0, help="Scene seed."),
+    out: FsPath = typer.Option(FsPath("adp_ti_demo.png"), "--out", "-o",
+                               help="Figure to write (.png, .pdf or .svg)."),
+    seed: int = typer.Option(0, help="Scene seed (>= 0)."),
     mode: Optional[str] = typer.Option(None, help="Task mode for the fuzzy weights."),
 ):
     """Plan across the embedded paper scene (no files, no downloads), print a summary and
-    write a figure of the path with its height, pitch, roll and clearance profiles."""
+    where the time went, and write a figure of the path with its height, pitch, roll
+    and clearance profiles."""
+    t_begin = time.perf_counter()
+    if seed < 0:
+        raise ConfigError(f"--seed must be >= 0, got {seed}")
+    if density not in ("low", "high"):
+        raise ConfigError(f"--density must be low or high, got {density!r}")
+    check_output(out, "--out", FIGURE_EXTS)
+    if mode is not None:
+        from .weights import resolve_mode
+
+        resolve_mode(mode)
+    from . import runtime
     from .planner import Planner
     from .plotting.path import plot_plan
     from .scenes import paper_scene
 
+    runtime._import_taichi()
+    times = {"imports (planner, Taichi, matplotlib)": time.perf_counter() - t_begin}
+    t0 = time.perf_counter()
+    runtime.ensure_initialised()
+    times["Taichi init"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     terrain = paper_scene(density, seed)
+    times["scene"] = time.perf_counter() - t0
     typer.echo(f"scene {terrain.name}: {terrain.width} x {terrain.height} cells at "
                f"{terrain.resolution_m} m, {len(terrain.hazards)} hazards")
     t0 = time.perf_counter()
-    planner = Planner(terrain, mode=mode).prepare()
-    typer.echo(f"set-up (kernels, heuristic tables) {time.perf_counter() - t0:.2f} s")
+    planner = Planner(terrain, mode=mode)
+    times["kernels (JIT or cache load)"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    planner.prepare()
+    times["set-up (soft walls, heuristic tables)"] = time.perf_counter() - t0
     start, goal = (6.0, 6.0, math.radians(45.0)), (92.0, 142.0, math.radians(90.0))
     t0 = time.perf_counter()
     result = planner.plan(start, goal)
     elapsed = time.perf_counter() - t0
+    times["planning"] = elapsed
     lines = summary_lines(result, elapsed)
     typer.echo("\n".join(lines))
-    if result.path is not None:
+    if _has_path(result):
+        t0 = time.perf_counter()
         fig = plot_plan(terrain, result.path, planner.vehicle, out,
                         title=f"adp_ti on {terrain.name}: {result.status.value}",
-                        summary=lines[3:])
+                        summary=figure_summary(result, elapsed, mode or "default weights"))
+        times["figure"] = time.perf_counter() - t0
         typer.echo(f"figure            {fig}")
+    else:
+        typer.echo(f"figure            not written: no path ({result.status.value})")
+    times_line(times, time.perf_counter() - t_begin)
     if not result.ok:
         raise typer.Exit(1)
+
+
+def times_line(times: dict, total: float) -> None:
+    typer.echo(f"time              {total:.2f} s in the command: "
+               + ", ".join(f"{k} {v:.2f} s" for k, v in times.items()))
+
+
+def figure_summary(result, elapsed_s: float, mode: str) -> list[str]:
+    """Short lines for the figure: status, time, expansions, mode, then the metrics."""
+    st, m = result.stats, result.metrics
+    out = [f"{result.status.value} in {elapsed_s * 1e3:.0f} ms, {st['expansions']} expansions, "
+           f"weights: {mode}"]
+    if m and _has_path(result):
+        out.append(f"length {m['length_m']:.1f} m, pass rate {100 * m['pass_rate']:.0f} %, "
+                   f"gear shifts {m['gear_shifts']}, max |pitch| {m['max_abs_pitch_deg']:.1f} deg, "
+                   f"max |roll| {m['max_abs_roll_deg']:.1f} deg, min clearance "
+                   f"{m['min_clearance_m']:.2f} m, min obstacle distance "
+                   f"{m['min_obstacle_dist_m']:.2f} m")
+    return out
 
 
 @app.command()
@@ -150,6 +240,9 @@ def plan(
     """Plan one query and write the result as JSON (and optionally CSV and a figure)."""
     from .planner import Planner
 
+    check_output(out, "--out", (".json",))
+    check_output(csv, "--csv", (".csv",))
+    check_output(plot, "--plot", FIGURE_EXTS)
     s, g = _pose_arg(start, "start"), _pose_arg(goal, "goal")
     w = None
     if weights is not None:
@@ -163,16 +256,24 @@ def plan(
     result = planner.plan(s, g)
     elapsed = time.perf_counter() - t0
     _write_text_atomic(out, json.dumps(result_json(result, elapsed), indent=1))
-    if csv is not None and result.path is not None:
-        csv.parent.mkdir(parents=True, exist_ok=True)
-        result.path.write_csv(csv)
-    if plot is not None and result.path is not None:
-        from .plotting.path import plot_plan
-
-        plot_plan(t, result.path, planner.vehicle, plot, title=f"{t.name}: {result.status.value}",
-                  summary=summary_lines(result, elapsed)[3:])
-    typer.echo("\n".join(summary_lines(result, elapsed)))
+    lines = summary_lines(result, elapsed)
+    typer.echo("\n".join(lines))
     typer.echo(f"wrote {out}")
+    if _has_path(result):
+        if csv is not None:
+            csv.parent.mkdir(parents=True, exist_ok=True)
+            result.path.write_csv(csv)
+            typer.echo(f"wrote {csv}")
+        if plot is not None:
+            from .plotting.path import plot_plan
+
+            plot_plan(t, result.path, planner.vehicle, plot, title=f"{t.name}: {result.status.value}",
+                      summary=figure_summary(result, elapsed, mode or ("given weights" if w else
+                                                                       "default weights")))
+            typer.echo(f"wrote {plot}")
+    elif csv is not None or plot is not None:
+        names = " and ".join(n for n, v in (("--csv", csv), ("--plot", plot)) if v is not None)
+        typer.echo(f"not written: {names} (no path: {result.status.value})")
     if not result.ok:
         raise typer.Exit(1)
 

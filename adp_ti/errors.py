@@ -43,6 +43,12 @@ class VehicleError(ConfigError):
     code = "VEHICLE_ERROR"
 
 
+class GpuUnavailable(ConfigError):
+    """A GPU arch was asked for but no GPU is usable (run on the CPU instead)."""
+
+    code = "GPU_UNAVAILABLE"
+
+
 class DependencyError(AdpError, ImportError):
     """An optional dependency (open3d, torch, ...) is missing or cannot load."""
 

@@ -120,6 +120,7 @@ class Evaluator(EvaluatorBase):
         self._parents_buf = np.zeros((0, lay.PARENT_IN), dtype=np.float32)
         self._out_buf = np.zeros((0, self.n_primitives, lay.PRIM_OUT), dtype=np.float32)
         self.launches = 0
+        self.fast_launch_failures: list[str] = []  # self-checks that failed (see warm_up)
 
     def warm_up(self) -> None:
         """Launch every kernel variant once (compilation, or the offline cache's load), so
@@ -161,10 +162,23 @@ class Evaluator(EvaluatorBase):
                 kern(*self._fields, pin, ref)
                 fast = _FastLaunch(kern, self._fields, pin, got)
                 fast(pin, got)
-            except Exception:  # Taichi's internals differ: keep its normal call
-                continue
-            if np.array_equal(ref, got):
+                same = bool(np.array_equal(ref, got))
+            except Exception as exc:  # Taichi's internals differ: keep its normal call
+                same, why = False, f"{type(exc).__name__}: {exc}"
+            else:
+                why = "its output differs from Taichi's call"
+            if same:
                 self._fast[key] = fast
+            else:
+                self.fast_launch_failures.append(f"{getattr(kern, '__name__', key)}: {why}")
+        if self.fast_launch_failures:
+            _warn_fast_launch_once(self.fast_launch_failures)
+
+    def fast_launch_stats(self) -> dict:
+        """``eligible`` (CPU backend and asked for), ``active`` kernels on the fast launch,
+        ``failed`` self-checks (those kernels use Taichi's normal call)."""
+        return {"eligible": bool(self.fast_launch and self._on_cpu), "active": len(self._fast),
+                "failed": len(self.fast_launch_failures)}
 
     # ---- buffers --------------------------------------------------------------------------
     def _buffers(self, B):
@@ -239,6 +253,22 @@ class Evaluator(EvaluatorBase):
             obstacle_dist_m=o[:, lay.QO_DIST],
             terms=o[:, lay.QO_TERMS:lay.QO_TERMS + N_COSTS],
         )
+
+
+_fast_launch_warned = False
+
+
+def _warn_fast_launch_once(failures) -> None:
+    """One warning per process when a fast-launch self-check fails."""
+    global _fast_launch_warned
+    if _fast_launch_warned:
+        return
+    _fast_launch_warned = True
+    import warnings
+
+    warnings.warn(f"adp_ti: the fast kernel launch failed its self-check for {len(failures)} "
+                  f"kernel(s) ({failures[0]}); those use Taichi's normal call (same answers, "
+                  "~100 us slower per launch)", RuntimeWarning, stacklevel=3)
 
 
 class _FastLaunch:

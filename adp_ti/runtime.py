@@ -5,6 +5,14 @@ afterwards a different request raises :class:`ConfigError` (Taichi cannot be
 re-initialised without invalidating every field).  Environment variables
 ``ADP_TI_ARCH`` (cpu | gpu | cuda | vulkan | metal) and ``ADP_TI_THREADS`` set the
 defaults.  Never fork a process after Taichi is initialised (use ``spawn``).
+
+A GPU arch is probed first in a child process (Taichi can crash the process that
+initialises a GPU backend on a machine without one); without a usable GPU the
+request fails with :class:`GpuUnavailable` instead of a segfault.
+
+Compiled kernels are kept in Taichi's offline cache under a per-user directory
+(:func:`cache_dir`: ``$ADP_TI_CACHE_DIR``, else ``$XDG_CACHE_HOME/adp_ti/taichi``,
+else ``~/.cache/adp_ti/taichi``), so a second process compiles nothing.
 """
 
 from __future__ import annotations
@@ -12,14 +20,94 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import subprocess
+import sys
 import threading
+from pathlib import Path
 
-from .errors import ConfigError
+from .errors import ConfigError, GpuUnavailable
 
 _lock = threading.Lock()
 _state = {"initialised": False, "arch": None, "threads": None, "requested": None}
 
 ARCHES = ("cpu", "gpu", "cuda", "vulkan", "metal")
+#: Taichi's names of the CPU backends (anything else is a GPU).
+CPU_ARCH_NAMES = ("x64", "arm64")
+#: Seconds the GPU probe may take (importing Taichi and initialising a backend).
+GPU_PROBE_TIMEOUT_S = 120.0
+_gpu_verdicts: dict = {}  # requested arch -> (usable, arch name or reason); per process
+
+
+def cache_dir() -> Path:
+    """The per-user directory of Taichi's offline cache (see the module docstring)."""
+    env = os.environ.get("ADP_TI_CACHE_DIR")
+    if env:
+        return Path(env).expanduser()
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    base = Path(xdg).expanduser() if xdg else Path.home() / ".cache"
+    return base / "adp_ti" / "taichi"
+
+
+_PROBE = """
+import contextlib, io, os, sys
+os.environ.setdefault("TI_ENABLE_TORCH", "0"); os.environ.setdefault("TI_ENABLE_PADDLE", "0")
+with contextlib.redirect_stdout(io.StringIO()):
+    import taichi as ti
+    ti.init(arch=getattr(ti, sys.argv[1]), log_level=ti.ERROR, offline_cache=False)
+    x = ti.field(ti.f32, shape=4)
+    @ti.kernel
+    def fill():
+        for i in x:
+            x[i] = i * 2.0
+    fill()
+    ok = float(x.to_numpy().sum()) == 12.0
+print(str(ti.lang.impl.current_cfg().arch).split(".")[-1], "ok" if ok else "wrong")
+"""
+
+
+def probe_gpu(arch: str = "gpu") -> tuple[bool, str]:
+    """Whether Taichi's ``arch`` (gpu, cuda, vulkan, metal) runs a kernel on a GPU here.
+
+    Tried in a child process, once per process and arch: ``(True, backend name)`` or
+    ``(False, why)``.  A fall-back to the CPU counts as no GPU."""
+    arch = arch.lower()
+    if arch in _gpu_verdicts:
+        return _gpu_verdicts[arch]
+    env = dict(os.environ, TI_ENABLE_PYBUF="0")
+    try:
+        proc = subprocess.run([sys.executable, "-c", _PROBE, arch], capture_output=True,
+                              text=True, timeout=GPU_PROBE_TIMEOUT_S, env=env)
+    except subprocess.TimeoutExpired:
+        verdict = (False, f"the probe did not finish in {GPU_PROBE_TIMEOUT_S:.0f} s")
+    except OSError as exc:
+        verdict = (False, f"the probe could not start ({exc})")
+    else:
+        words = proc.stdout.split()
+        if proc.returncode != 0:
+            how = (f"crashed (signal {-proc.returncode})" if proc.returncode < 0
+                   else f"failed (exit {proc.returncode})")
+            hint = [ln for ln in proc.stderr.splitlines()
+                    if ln.strip() and not ln.startswith("[I ")]  # not Taichi's info lines
+            verdict = (False, f"initialising Taichi's {arch} backend {how}"
+                       + (f": {hint[-1].strip()[:160]}" if hint else ""))
+        elif len(words) < 2 or words[-1] != "ok":
+            verdict = (False, f"a test kernel on Taichi's {arch} backend gave a wrong answer")
+        elif words[-2] in CPU_ARCH_NAMES:
+            verdict = (False, f"Taichi found no GPU for arch={arch} (it fell back to the CPU)")
+        else:
+            verdict = (True, words[-2])
+    _gpu_verdicts[arch] = verdict
+    return verdict
+
+
+def check_gpu(arch: str) -> str:
+    """Raise :class:`GpuUnavailable` (one line, with the CPU fix) unless ``arch`` works."""
+    ok, what = probe_gpu(arch)
+    if not ok:
+        raise GpuUnavailable(
+            f"no GPU is usable for arch={arch}: {what}; run on the CPU instead "
+            "(--arch cpu, or unset ADP_TI_ARCH)")
+    return what
 
 
 def _default_threads() -> int:
@@ -83,9 +171,17 @@ def ensure_initialised():
                 _default_threads(),
             )
         arch_name, threads = _state["requested"]
+        if arch_name != "cpu":
+            check_gpu(arch_name)  # before Taichi touches the GPU in this process
         arch = {"cpu": ti.cpu, "gpu": ti.gpu, "cuda": ti.cuda, "vulkan": ti.vulkan,
                 "metal": ti.metal}[arch_name]
         kwargs = dict(arch=arch, default_fp=ti.f32, log_level=ti.WARN, offline_cache=True)
+        cdir = cache_dir()
+        try:
+            cdir.mkdir(parents=True, exist_ok=True)
+            kwargs["offline_cache_file_path"] = str(cdir)
+        except OSError:  # unwritable: Taichi's own default location
+            pass
         if arch_name == "cpu":
             kwargs["cpu_max_num_threads"] = threads
         if os.environ.get("ADP_TI_DEBUG"):
@@ -96,6 +192,7 @@ def ensure_initialised():
         _state["initialised"] = True
         _state["arch"] = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
         _state["threads"] = threads
+        _state["cache_dir"] = kwargs.get("offline_cache_file_path")
         return ti
 
 
@@ -110,4 +207,5 @@ def info() -> dict:
         "arch_requested": req[0],
         "arch": _state["arch"],
         "cpu_threads": req[1],
+        "cache_dir": _state.get("cache_dir") or str(cache_dir()),
     }

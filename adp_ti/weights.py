@@ -569,8 +569,8 @@ class CostWeights:
                  "inputs (memberships in low / medium / high):"]
         for i, (name, label) in enumerate(zip(FEATURES, FEATURE_LABELS)):
             mu = " / ".join(f"{m:.2f}" for m in self.memberships[i])
-            lines.append(f"  {label:<18} {self.inputs[name]:6.1f}  ({self.sources[name]:<7})  "
-                         f"{mu}")
+            src = f"({self.sources[name]})"
+            lines.append(f"  {label:<18} {self.inputs[name]:6.1f}  {src:<9}  {mu}")
         lines.append(f"strongest rules (normalised firing strength):")
         for j, s, text in self.strongest_rules(k):
             lines.append(f"  {s:5.3f}  rule {j + 1:3d}: {text}")

@@ -84,11 +84,12 @@ def test_demo_runs_and_writes_the_figure(tmp_path):
 def test_import_is_light_and_explicit_weights_never_import_torch():
     code = (
         "import sys, adp_ti\n"
-        "heavy = [m for m in ('taichi', 'torch', 'open3d', 'matplotlib') if m in sys.modules]\n"
+        "heavy = [m for m in ('taichi', 'torch', 'open3d', 'matplotlib', 'scipy') if m in sys.modules]\n"
         "assert not heavy, heavy\n"
-        "from adp_ti import scenes\n"
+        "import numpy as np\n"
         "from adp_ti.planner import Planner\n"
-        "r = Planner(scenes.small_scene('low', 1), weights=[1] * 8).plan((3, 3, 0.0), (20, 20, 1.0))\n"
+        "flat = adp_ti.Terrain(elevation=np.zeros((40, 40)), resolution_m=0.5)\n"
+        "r = Planner(flat, weights=[1] * 8).plan((3, 3, 0.0), (12, 4, 0.0))  # an easy query\n"
         "assert r.ok, r.message\n"
         "assert 'torch' not in sys.modules\n"
         "assert 'open3d' not in sys.modules\n"
@@ -103,40 +104,66 @@ def test_kernels_package_maps_to_the_top_level_folder():
     assert Path(adp_ti.kernels.__file__).resolve().parent == (REPO / "kernels").resolve()
 
 
+#: Who may import each heavy dependency (anywhere in the file): a path or a folder/.
 ALLOWED = {
     "taichi": {"adp_ti/evaluator.py", "adp_ti/runtime.py", "kernels/"},
-    "torch": {"adp_ti/weights.py", "adp_ti/cli.py"},
+    "torch": {"adp_ti/weights.py", "adp_ti/cli.py"},  # cli.py: the doctor probe
     "matplotlib": {"adp_ti/plotting/"},
-    "open3d": {"adp_ti/terrain_io.py", "adp_ti/cli.py"},
-    "laspy": {"adp_ti/terrain_io.py"},
-    "rasterio": {"adp_ti/terrain_io.py"},
+    "open3d": {"adp_ti/terrain_io.py", "adp_ti/io/", "adp_ti/cli.py"},  # cli.py: doctor
+    "laspy": {"adp_ti/terrain_io.py", "adp_ti/io/"},
+    "rasterio": {"adp_ti/terrain_io.py", "adp_ti/io/"},
+    "pyproj": {"adp_ti/terrain_io.py", "adp_ti/io/"},
 }
+#: Who may import them at import time (module level): only the kernels, which the
+#: evaluator imports lazily; everything else imports them inside functions, so that
+#: ``import adp_ti`` stays light.
+AT_IMPORT = {"taichi": {"kernels/"}}
+HEAVY_AT_IMPORT = set(ALLOWED) | {"scipy"}
 
 
 def _imports(path: Path):
-    tree = ast.parse(path.read_text())
-    for node in ast.walk(tree):
+    """(top-level module, at import time?) for every absolute import in ``path``."""
+    stack = [(ast.parse(path.read_text()), True)]
+    while stack:
+        node, top = stack.pop()
         if isinstance(node, ast.Import):
             for a in node.names:
-                yield a.name.split(".")[0]
+                yield a.name.split(".")[0], top
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            yield node.module.split(".")[0]
+            yield node.module.split(".")[0], top
+        inner = top and not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
+        stack.extend((c, inner) for c in ast.iter_child_nodes(node))
+
+
+def _matches(rel: str, allowed) -> bool:
+    return any(rel == a or (a.endswith("/") and rel.startswith(a)) for a in allowed)
 
 
 def test_import_boundaries():
-    """taichi only in the evaluator, runtime and kernels; torch only in weights; matplotlib
-    only in plotting; open3d / laspy / rasterio only in terrain_io (doctor probes them)."""
+    """One table of import rules (replaces three AST tests): taichi only in the
+    evaluator, runtime and kernels (so never in the search driver); torch only in
+    weights (and doctor); matplotlib only in plotting; open3d / laspy / rasterio / pyproj
+    only in the ingestion module; and none of them, nor scipy, at import time outside
+    the kernels."""
     files = list((REPO / "adp_ti").rglob("*.py")) + list((REPO / "kernels").rglob("*.py"))
     bad = []
     for f in files:
         rel = f.relative_to(REPO).as_posix()
-        for mod in set(_imports(f)):
-            if mod in ALLOWED and not any(rel == a or (a.endswith("/") and rel.startswith(a))
-                                          for a in ALLOWED[mod]):
-                bad.append((rel, mod))
+        for mod, at_import in set(_imports(f)):
+            if mod in ALLOWED and not _matches(rel, ALLOWED[mod]):
+                bad.append((rel, mod, "not allowed here"))
+            if at_import and mod in HEAVY_AT_IMPORT and not _matches(rel, AT_IMPORT.get(mod, ())):
+                bad.append((rel, mod, "at import time"))
     assert not bad, bad
-    # the search driver never touches Taichi
-    assert "taichi" not in set(_imports(REPO / "adp_ti" / "search.py"))
+
+
+def test_import_boundaries_test_sees_violations(tmp_path):
+    """The rule table catches what it should (the test above can fail)."""
+    f = tmp_path / "m.py"
+    f.write_text("import torch\nfrom scipy import ndimage\ndef g():\n    import taichi\n")
+    assert set(_imports(f)) == {("torch", True), ("scipy", True), ("taichi", False)}
+    assert not _matches("adp_ti/search.py", ALLOWED["taichi"])
+    assert _matches("adp_ti/io/readers.py", ALLOWED["laspy"])
 
 
 def test_benchmark_worker_runs_in_a_fresh_process_with_its_threads():
@@ -173,3 +200,191 @@ def test_benchmark_commands_print_their_tables():
     r = runner.invoke(app, ["bench", "plan", "-t", "1", "--queries", "2", "--k", "16", "--repeats", "1"])
     assert r.exit_code == 0, r.output
     assert "median ms" in r.output and "2/2" in r.output
+
+
+# ---- a new user's first hour: GPU guard, outputs checked first, CLI habits ------------
+
+
+def _adp_ti(*args, env=None, cwd=None):
+    import os
+
+    e = dict(os.environ, **(env or {}))
+    return subprocess.run([sys.executable, "-c", "from adp_ti.cli import main; main()", *args],
+                          capture_output=True, text=True, env=e, cwd=cwd, timeout=600)
+
+
+def test_gpu_request_without_a_gpu_is_one_line_not_a_crash():
+    """With a failed probe, initialising never touches Taichi's GPU backend."""
+    code = ("from adp_ti import runtime\n"
+            "from adp_ti.errors import GpuUnavailable\n"
+            "runtime._gpu_verdicts['gpu'] = (False, 'no CUDA driver (test)')\n"
+            "runtime.configure(arch='gpu')\n"
+            "try:\n"
+            "    runtime.ensure_initialised()\n"
+            "except GpuUnavailable as exc:\n"
+            "    print('E', exc)\n"
+            "import sys\n"
+            "print('taichi initialised' if runtime.info()['initialised'] else 'not initialised')\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "E no GPU is usable for arch=gpu: no CUDA driver (test); run on the CPU" in p.stdout
+    assert "--arch cpu" in p.stdout and "not initialised" in p.stdout
+
+
+def test_gpu_cli_on_this_machine_reports_or_runs():
+    """`--arch gpu doctor`, `ADP_TI_ARCH=gpu demo` and `plan --arch gpu`: exit 2 and one
+    line where no GPU is usable (they segfaulted before); skipped where a GPU works."""
+    from adp_ti import runtime
+
+    ok, what = runtime.probe_gpu("gpu")
+    if ok:
+        pytest.skip(f"a GPU is usable here ({what})")
+    r = _adp_ti("--arch", "gpu", "doctor")
+    assert r.returncode == 2, (r.returncode, r.stderr[-1000:])
+    assert "no GPU is usable" in r.stdout and "open3d" in r.stdout  # doctor goes on
+    r = _adp_ti("demo", "--out", "x.png", env={"ADP_TI_ARCH": "gpu"})
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "GPU_UNAVAILABLE" in r.stderr
+    r = _adp_ti("plan", "--terrain", "scene:paper-low", "--start", "5,5,0", "--goal", "9,9,0",
+                "--out", "x.json", "--arch", "gpu")  # a global option after the command
+    assert r.returncode == 2 and "run on the CPU" in r.stderr
+
+
+def test_probe_verdict_is_cached_per_process(monkeypatch):
+    from adp_ti import runtime
+
+    calls = []
+    monkeypatch.setattr(runtime, "_gpu_verdicts", {})
+    monkeypatch.setattr(runtime.subprocess, "run",
+                        lambda *a, **k: calls.append(a) or subprocess.CompletedProcess(
+                            a, -11, "", "[W] libcuda.so lib not found\n"))
+    assert runtime.probe_gpu("gpu") == (False, "initialising Taichi's gpu backend crashed "
+                                        "(signal 11): [W] libcuda.so lib not found")
+    assert runtime.probe_gpu("gpu")[0] is False and len(calls) == 1
+    monkeypatch.setattr(runtime.subprocess, "run",
+                        lambda *a, **k: subprocess.CompletedProcess(a, 0, "x64 ok\n", ""))
+    assert runtime.probe_gpu("cuda") == (False, "Taichi found no GPU for arch=cuda (it fell "
+                                         "back to the CPU)")
+
+
+def test_kernel_cache_lives_in_a_per_user_directory(monkeypatch, tmp_path):
+    from adp_ti import runtime
+
+    monkeypatch.delenv("ADP_TI_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert runtime.cache_dir() == tmp_path / "xdg" / "adp_ti" / "taichi"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    assert runtime.cache_dir() == Path.home() / ".cache" / "adp_ti" / "taichi"
+    monkeypatch.setenv("ADP_TI_CACHE_DIR", str(tmp_path / "mine"))
+    assert runtime.cache_dir() == tmp_path / "mine"
+
+
+def test_second_demo_compiles_nothing(tmp_path):
+    """The first process fills the cache directory; a second one adds no kernel."""
+    env = {"ADP_TI_CACHE_DIR": str(tmp_path / "cache"), "ADP_TI_THREADS": "1"}
+    code = ("import numpy as np, adp_ti\n"
+            "from adp_ti.evaluator import Evaluator\n"
+            "Evaluator(adp_ti.Terrain(elevation=np.zeros((20, 20)), resolution_m=0.5)).warm_up()\n")
+    import os
+
+    for _ in range(2):
+        p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           env=dict(os.environ, **env), timeout=600)
+        assert p.returncode == 0, p.stderr[-2000:]
+        files = sorted(f.name for f in (tmp_path / "cache").rglob("*.tic"))
+        if _ == 0:
+            first = files
+    assert first and files == first
+
+
+def test_outputs_are_checked_before_any_work(tmp_path):
+    (tmp_path / "adir.json").mkdir()
+    base = ["plan", "--terrain", "scene:paper-low", "--start", "5,5,0", "--goal", "9,9,0"]
+    cases = [
+        (["--out", str(tmp_path / "r.json"), "--plot", str(tmp_path / "e.bmp")], "--plot must end in"),
+        (["--out", str(tmp_path / "adir.json")], "is a directory"),
+        (["--out", "/proc/x.json"], "cannot be written"),
+        (["--out", str(tmp_path / "r.json"), "--csv", "/proc/x.csv"], "--csv /proc/x.csv cannot"),
+        (["--out", str(tmp_path / "r.json"), "--csv", str(tmp_path / "r.txt")], "--csv must end"),
+        (["--out", str(tmp_path / "r.json"), "--plot", "/proc/p.png"], "cannot be written"),
+    ]
+    for extra, match in cases:
+        r = runner.invoke(app, base + extra)
+        assert r.exit_code == 2 and match in r.output, (extra, r.output)
+        assert "status" not in r.output and "Traceback" not in r.output  # before planning
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adir.json"]  # nothing written
+    for args, match in ((["--out", str(tmp_path / "d.txt")], "--out must end in .png"),
+                        (["--seed", "-1"], "--seed must be >= 0"),
+                        (["--density", "mid"], "--density must be low or high")):
+        r = runner.invoke(app, ["demo", *args])
+        assert r.exit_code == 2 and match in r.output and "scene" not in r.output, r.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adir.json"]
+
+
+def test_plan_with_a_corrupt_terrain_file_is_one_line(tmp_path):
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, elevation=np.zeros((4, 4)), meta=np.array("{not json"))
+    r = runner.invoke(app, ["plan", "--terrain", str(bad), "--start", "1,1,0", "--goal",
+                            "2,2,0", "--out", str(tmp_path / "r.json")])
+    assert r.exit_code == 2 and "not a valid terrain file" in r.output
+    assert not (tmp_path / "r.json").exists()
+
+
+def test_failed_plan_says_csv_and_plot_were_not_written(tmp_path):
+    out, csv, png = tmp_path / "r.json", tmp_path / "r.csv", tmp_path / "r.png"
+    r = runner.invoke(app, ["plan", "--terrain", "scene:paper-low", "--start", "-10,5,0",
+                            "--goal", "50,50,0", "--out", str(out), "--csv", str(csv),
+                            "--plot", str(png)])
+    assert r.exit_code == 1 and out.exists() and not csv.exists() and not png.exists()
+    assert "not written: --csv and --plot (no path: START_OUTSIDE_MAP)" in r.output
+
+
+def test_summary_has_no_metrics_for_a_one_point_path():
+    from adp_ti.cli_plan import summary_lines
+    from adp_ti.planner import PlanResult, Status
+
+    class OnePoint:
+        def __len__(self):
+            return 1
+
+    stats = {"time_heuristic_s": 0.1, "time_search_s": 0.2, "time_shot_s": 0.0,
+             "expansions": 0, "kernel_launches": 0, "primitive_evaluations": 0}
+    res = PlanResult(Status.TIMED_OUT, OnePoint(), stats, np.ones(8), "time budget spent",
+                     metrics={"length_m": 0.0, "pass_rate": 1.0})
+    text = "\n".join(summary_lines(res, 0.3))
+    assert "length" not in text and "pass rate" not in text and "none" in text
+
+
+def test_global_options_after_the_command():
+    from adp_ti.cli import hoist_global_options as h
+
+    assert h(["plan", "--out", "a", "--threads", "2"]) == ["--threads", "2", "plan", "--out", "a"]
+    assert h(["--arch", "cpu", "doctor", "--threads=1"]) == ["--arch", "cpu", "--threads=1", "doctor"]
+    assert h(["bench", "kernels", "--threads", "1", "--arch", "cpu"]) == \
+        ["--arch", "cpu", "bench", "kernels", "--threads", "1"]  # bench keeps its --threads
+    assert h(["plan", "--", "--threads", "2"]) == ["plan", "--", "--threads", "2"]
+    r = _adp_ti("doctor", "--threads", "1")
+    assert r.returncode == 0, r.stderr[-1000:]
+    assert "cpu threads=1" in r.stdout and "fast launch" in r.stdout
+    assert "kernel cache" in r.stdout
+
+
+def test_help_is_plain_text():
+    for args in ([], ["plan"], ["demo"], ["bench"]):
+        r = runner.invoke(app, [*args, "--help"])
+        assert r.exit_code == 0 and "<bool>" not in r.output, r.output
+    r = runner.invoke(app, ["--help"])
+    commands = r.output.split("Commands:")[1].splitlines()[1:]
+    assert all(line.startswith("  ") and line[2] != " " for line in commands if line.strip())
+
+
+def test_weights_command_prints_tidy_sources():
+    r = runner.invoke(app, ["weights", "conveying", "--density", "30"])
+    assert r.exit_code == 0, r.output
+    assert "(given)" in r.output and "(default)" in r.output and "(given  )" not in r.output
+
+
+def test_dir_lists_the_lazy_names():
+    names = dir(adp_ti)
+    for n in ("Planner", "scenes", "PlanResult", "Terrain", "GpuUnavailable"):
+        assert n in names
+    assert set(adp_ti.__all__) <= set(names)

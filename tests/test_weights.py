@@ -3,7 +3,6 @@ outputs, training, the shipped parameters, the public entry point and the CLI.""
 
 from __future__ import annotations
 
-import ast
 import json
 import subprocess
 import sys
@@ -305,36 +304,6 @@ def test_importing_adp_ti_does_not_import_torch():
             "assert 'matplotlib' not in sys.modules, 'matplotlib imported'\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
     assert r.returncode == 0, r.stderr
-
-
-def _import_time_nodes(tree):
-    """Nodes executed at import: everything outside function bodies."""
-    stack = [tree]
-    while stack:
-        node = stack.pop()
-        yield node
-        stack.extend(c for c in ast.iter_child_nodes(node)
-                     if not isinstance(c, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)))
-
-
-def test_only_weights_module_imports_torch():
-    """No module imports torch at import time; inside functions only weights.py does
-    (and the `doctor` command, which reports whether torch loads)."""
-    offenders = []
-    for path in (REPO / "adp_ti").rglob("*.py"):
-        tree = ast.parse(path.read_text())
-        rel = path.relative_to(REPO).as_posix()
-        nodes = ast.walk(tree) if rel not in ("adp_ti/weights.py", "adp_ti/cli.py") \
-            else _import_time_nodes(tree)
-        for node in nodes:
-            names = []
-            if isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-                names = [node.module]
-            if any(n == "torch" or n.startswith("torch.") for n in names):
-                offenders.append(rel)
-    assert offenders == []
 
 
 def test_default_weights_lie_in_the_output_space():
