@@ -18,6 +18,7 @@ import numpy as np
 
 from .costs import CostParams, PASS_UNIT_COST, validate_weights, I_L
 from .errors import ConfigError
+from .geometry import to_local
 from .kernels.layout import R_OK
 from .primitives import PrimitiveTable
 from .terrain import Terrain
@@ -164,10 +165,7 @@ class EvaluatorBase:
 
     def to_local(self, poses) -> np.ndarray:
         """World poses -> map-local (origin subtracted) float64 copies."""
-        loc = np.array(poses, dtype=np.float64, copy=True)
-        loc[..., 0] -= self.terrain.origin_m[0]
-        loc[..., 1] -= self.terrain.origin_m[1]
-        return loc
+        return to_local(poses, self.terrain.origin_m)
 
     # ---- input normalisation ------------------------------------------------------------
     @staticmethod

@@ -20,6 +20,7 @@ import numpy as np
 from . import runtime
 from .costs import N_COSTS
 from .evaluation import EvaluatorBase, PathEvaluation, PrimitiveBatch
+from .geometry import to_world
 from .kernels import layout as lay
 
 #: Below this many (parent, primitive) pairs the serial kernel is used: on the 2-core CI
@@ -332,9 +333,7 @@ def clearance_bound_layers(elev: np.ndarray, res: float, radius_m: float):
 
 def decode_primitives(out: np.ndarray, origin) -> PrimitiveBatch:
     """Unpack a (B, P, PRIM_OUT) kernel output into a :class:`PrimitiveBatch`."""
-    poses = out[..., 0:3].copy()
-    poses[..., 0] += origin[0]
-    poses[..., 1] += origin[1]
+    poses = to_world(out[..., 0:3], origin)
     reason = out[..., lay.PO_REASON].round().astype(np.int8)
     return PrimitiveBatch(
         end_poses=poses,

@@ -15,6 +15,7 @@ import numpy as np
 
 from .costs import COST_NAMES, DEFAULT_WEIGHTS, validate_weights
 from .evaluation import PathEvaluation, pass_rate, unit_cost
+from .geometry import vehicle_centre, wrap_angle
 
 
 @dataclass
@@ -104,7 +105,7 @@ def curvature(poses: np.ndarray) -> np.ndarray:
     if poses.shape[0] < 2:
         return np.zeros(0)
     ds = np.hypot(*np.diff(poses[:, :2], axis=0).T)
-    dyaw = (np.diff(poses[:, 2]) + np.pi) % (2 * np.pi) - np.pi
+    dyaw = wrap_angle(np.diff(poses[:, 2]))
     return np.where(ds > 1e-9, dyaw / np.maximum(ds, 1e-9), 0.0)
 
 
@@ -115,8 +116,7 @@ def hazard_distances(path: Path, terrain, wheelbase_m: float) -> tuple[np.ndarra
     from .terrain import hazard_in_sector
 
     P = path.poses
-    cx = P[:, 0] + 0.5 * wheelbase_m * np.cos(P[:, 2])
-    cy = P[:, 1] + 0.5 * wheelbase_m * np.sin(P[:, 2])
+    cx, cy = vehicle_centre(P[:, 0], P[:, 1], P[:, 2], wheelbase_m)
     dist = np.full(P.shape[0], np.inf)
     margin = np.full(P.shape[0], np.inf)
     for h in terrain.hazards:
@@ -140,7 +140,7 @@ def path_metrics(path: Path, scoring_weights=None, terrain=None, wheelbase_m: fl
     else:
         ds = np.r_[0.0, np.hypot(*np.diff(path.poses[:, :2], axis=0).T)] if len(path) else np.zeros(0)
         uc = unit_cost(path.cost_terms, ds, scoring_weights)
-    heading_change = float(np.abs((np.diff(path.poses[:, 2]) + np.pi) % (2 * np.pi) - np.pi).sum()) if len(path) > 1 else 0.0
+    heading_change = float(np.abs(wrap_angle(np.diff(path.poses[:, 2]))).sum()) if len(path) > 1 else 0.0
     finite = np.isfinite(path.obstacle_dist_m) & (path.obstacle_dist_m < 1e5)
     out = {
         "length_m": path.length_m,

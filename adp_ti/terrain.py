@@ -33,6 +33,7 @@ from typing import Sequence
 import numpy as np
 
 from .errors import PointCloudReadError, TerrainError
+from .geometry import wrap_angle
 from .validation import fmt, real_array, real_number
 
 UNKNOWN, MEASURED, FILLED = 0, 1, 2
@@ -498,7 +499,7 @@ def hazard_in_sector(h: Hazard, x, y) -> np.ndarray:
     if h.sector_half_width_rad >= math.pi:
         return np.ones(np.broadcast(x, y).shape, dtype=bool)
     bearing = np.arctan2(y - h.y_m, x - h.x_m)
-    diff = np.abs((bearing - h.sector_heading_rad + np.pi) % (2 * np.pi) - np.pi)
+    diff = np.abs(wrap_angle(bearing - h.sector_heading_rad))
     return diff <= h.sector_half_width_rad
 
 

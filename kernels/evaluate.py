@@ -16,12 +16,9 @@ from .layout import (
     PI_X, PI_Y, PI_YAW, PI_GEAR, PI_STEER, PI_PITCH, PI_ROLL,
     PO_X, PO_Y, PO_YAW, PO_REASON, PO_FAIL_STEP, PO_PITCH, PO_ROLL, PO_CLEAR, PO_TERMS,
     QO_REASON, QO_PITCH, QO_ROLL, QO_F0, QO_CLEAR, QO_Z, QO_DIST, QO_TERMS,
-    R_OK,
+    R_OK, T_U, T_O, T_L, T_G, T_S, T_TH, T_F, T_B,
 )
 from .physics import func_bilinear, func_check_pose, func_grid, func_step_pose
-
-# Column offsets of the eight terms (costs order u, o, l, g, s, theta, f, b).
-T_U, T_O, T_L, T_G, T_S, T_TH, T_F, T_B = range(N_COSTS)
 
 
 @ti.func

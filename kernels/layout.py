@@ -26,7 +26,12 @@ REASON_NAMES = (
 )
 N_REASONS = len(REASON_NAMES)
 
-N_COSTS = 8
+# The cost order is fixed in adp_ti.costs (the one place); the kernels' column offsets
+# of the eight terms are derived from it here.
+from ..costs import COST_INDEX, N_COSTS  # noqa: E402  (costs imports no Taichi)
+
+T_U, T_O, T_L, T_G, T_S, T_TH, T_F, T_B = (COST_INDEX[n] for n in
+                                          ("u", "o", "l", "g", "s", "theta", "f", "b"))
 
 # Packed primitive output, (B, P, PRIM_OUT) float32.
 PO_X, PO_Y, PO_YAW, PO_REASON, PO_FAIL_STEP, PO_PITCH, PO_ROLL, PO_CLEAR = range(8)

@@ -39,6 +39,17 @@ def random_parents(t, n, rng, margin=3.0):
                      rng.uniform(-math.pi, math.pi, n)], 1)
 
 
+# Named tolerances of the fused kernels (float32, a whole primitive or path) against the
+# float64 reference; the stage-by-stage tests at the end of the file are tighter.
+FUSED_POSE_ATOL_M = 2e-4      # end-pose x, y after 8 sub-steps
+FUSED_YAW_ATOL_RAD = 1e-4
+FUSED_ANGLE_ATOL_RAD = 2e-5   # pitch / roll
+FUSED_HEIGHT_ATOL_M = 2e-4    # z, clearance (the kernel's clearance is a lower bound)
+FUSED_FORCE_RTOL_OF_WEIGHT = 2e-4
+FUSED_TERMS_RTOL, FUSED_TERMS_ATOL = 1e-3, 2e-3
+REASON_AGREEMENT = 0.995      # float32 may flip a pose lying exactly on a threshold
+
+
 @pytest.fixture(scope="module", params=["low", "high"])
 def scene_pair(request):
     t = small_scene(request.param, seed=2)
@@ -57,19 +68,19 @@ def test_primitives_match_reference(scene_pair, rng):
     assert a.end_poses.shape == (B, ev.n_primitives, 3) and a.terms.shape == (B, ev.n_primitives, 8)
     agree = a.reason == b.reason
     # float32 vs float64 can flip a pose sitting exactly on a threshold; nothing more
-    assert agree.mean() >= 0.995, [(REASON_NAMES[i], REASON_NAMES[j]) for i, j in
+    assert agree.mean() >= REASON_AGREEMENT, [(REASON_NAMES[i], REASON_NAMES[j]) for i, j in
                                    zip(a.reason[~agree], b.reason[~agree])]
     assert len(set(b.reason.ravel())) >= 3  # the scene exercises several reasons
-    np.testing.assert_allclose(a.end_poses[..., :2], b.end_poses[..., :2], atol=2e-4)
+    np.testing.assert_allclose(a.end_poses[..., :2], b.end_poses[..., :2], atol=FUSED_POSE_ATOL_M)
     dyaw = (a.end_poses[..., 2] - b.end_poses[..., 2] + np.pi) % (2 * np.pi) - np.pi
-    assert np.abs(dyaw).max() < 1e-4
+    assert np.abs(dyaw).max() < FUSED_YAW_ATOL_RAD
     v = a.valid & b.valid
     assert v.sum() > 50
-    np.testing.assert_allclose(a.terms[v], b.terms[v], rtol=1e-3, atol=2e-3)
-    np.testing.assert_allclose(a.end_pitch[v], b.end_pitch[v], atol=2e-5)
-    np.testing.assert_allclose(a.end_roll[v], b.end_roll[v], atol=2e-5)
+    np.testing.assert_allclose(a.terms[v], b.terms[v], rtol=FUSED_TERMS_RTOL, atol=FUSED_TERMS_ATOL)
+    np.testing.assert_allclose(a.end_pitch[v], b.end_pitch[v], atol=FUSED_ANGLE_ATOL_RAD)
+    np.testing.assert_allclose(a.end_roll[v], b.end_roll[v], atol=FUSED_ANGLE_ATOL_RAD)
     # the kernel's clearance is a guaranteed lower bound (fast path), never above the truth
-    assert np.all(a.min_clearance[v] <= b.min_clearance[v] + 1e-4)
+    assert np.all(a.min_clearance[v] <= b.min_clearance[v] + FUSED_HEIGHT_ATOL_M)
     assert np.all(a.terms[~a.valid] == 0)
     np.testing.assert_array_equal(a.fail_step[agree], b.fail_step[agree])
 
@@ -82,14 +93,14 @@ def test_path_matches_reference(scene_pair, rng):
     steer = rng.uniform(-0.5, 0.5, M)
     a, b = ev.evaluate_path(p, gear, steer), ref.evaluate_path(p, gear, steer)
     agree = a.reason == b.reason
-    assert agree.mean() >= 0.995
-    np.testing.assert_allclose(a.pitch_rad, b.pitch_rad, atol=2e-5)
-    np.testing.assert_allclose(a.roll_rad, b.roll_rad, atol=2e-5)
-    np.testing.assert_allclose(a.clearance_m, b.clearance_m, atol=2e-4)
-    np.testing.assert_allclose(a.z_m, b.z_m, atol=2e-4)
-    np.testing.assert_allclose(a.forces_n, b.forces_n, atol=2e-4 * VEH.weight_n)
+    assert agree.mean() >= REASON_AGREEMENT
+    np.testing.assert_allclose(a.pitch_rad, b.pitch_rad, atol=FUSED_ANGLE_ATOL_RAD)
+    np.testing.assert_allclose(a.roll_rad, b.roll_rad, atol=FUSED_ANGLE_ATOL_RAD)
+    np.testing.assert_allclose(a.clearance_m, b.clearance_m, atol=FUSED_HEIGHT_ATOL_M)
+    np.testing.assert_allclose(a.z_m, b.z_m, atol=FUSED_HEIGHT_ATOL_M)
+    np.testing.assert_allclose(a.forces_n, b.forces_n, atol=FUSED_FORCE_RTOL_OF_WEIGHT * VEH.weight_n)
     np.testing.assert_allclose(a.obstacle_dist_m, b.obstacle_dist_m, rtol=1e-5, atol=1e-3)
-    np.testing.assert_allclose(a.terms, b.terms, rtol=1e-3, atol=2e-3)
+    np.testing.assert_allclose(a.terms, b.terms, rtol=FUSED_TERMS_RTOL, atol=FUSED_TERMS_ATOL)
 
 
 def test_primitive_equals_sum_of_its_path(scene_pair, rng):
@@ -360,3 +371,169 @@ def test_fast_launch_path_gives_identical_results(scene_pair, rng):
         np.testing.assert_array_equal(a.reason, b.reason)
         np.testing.assert_array_equal(a.terms, b.terms)
         np.testing.assert_array_equal(a.clearance_m, b.clearance_m)
+
+
+# ---- stage by stage: each Taichi function against its float64 twin ---------------------
+# Named tolerances (float32 kernels vs float64 reference), stage by stage:
+ANGLE_ATOL_RAD = 2e-6       # pitch / roll from the closed-form suspension
+FORCE_RTOL_OF_WEIGHT = 1e-5  # spring forces, relative to the sprung weight S
+HEIGHT_ATOL_M = 5e-5        # heights and clearances (float32 on metres-sized relief)
+RATE_RTOL = 1e-5            # cost rates g_o, g_f (pure float32 arithmetic)
+
+
+@pytest.fixture(scope="module")
+def stage_kernels():
+    """Test-only kernels that run one stage of ``kernels.physics`` on a batch."""
+    from adp_ti import runtime
+
+    ti = runtime.ensure_initialised()
+    from adp_ti.kernels import physics as ph
+
+    nd = ti.types.ndarray
+
+    def kernel(**ndims):
+        """ti.kernel with ndarray arguments of these dimensions (set here because this
+        file's `from __future__ import annotations` turns annotations into strings)."""
+        def deco(f):
+            f.__annotations__ = {n: nd(ndim=d) for n, d in ndims.items()}
+            return ti.kernel(f)
+        return deco
+
+    @kernel(prm=1, z=2, out=2)
+    def k_suspension(prm, z, out):
+        for i in range(z.shape[0]):
+            p, r, f0, f1, f2, f3, top = ph.func_suspension_equilibrium(prm, z[i, 0], z[i, 1],
+                                                                       z[i, 2], z[i, 3])
+            out[i, 0], out[i, 1], out[i, 2], out[i, 3] = p, r, f0, f1
+            out[i, 4], out[i, 5], out[i, 6] = f2, f3, top
+
+    @kernel(terr=3, prm=1, q=2, out=1)
+    def k_clearance(terr, prm, q, out):
+        for i in range(q.shape[0]):
+            inv_res, wm1, hm1 = ph.func_grid(prm)
+            out[i] = ph.func_underbody_clearance(terr, prm, inv_res, wm1, hm1, q[i, 0], q[i, 1],
+                                                 q[i, 2], q[i, 3], q[i, 4], q[i, 5])
+
+    @kernel(terr=3, prm=1, q=2, out=1)
+    def k_collision(terr, prm, q, out):
+        for i in range(q.shape[0]):
+            out[i] = ph.func_rectangle_collision(terr, prm, q[i, 0], q[i, 1], q[i, 2])
+
+    @kernel(prm=1, q=2, out=2)
+    def k_rates(prm, q, out):
+        for i in range(q.shape[0]):
+            out[i, 0] = ph.func_obstacle_rate(prm, q[i, 2])
+            rate, lethal = ph.func_hazard_rate(prm, q[i, 0], q[i, 1])
+            out[i, 1] = rate
+            out[i, 2] = lethal
+
+    return k_suspension, k_clearance, k_collision, k_rates
+
+
+def test_stage_suspension(stage_kernels, rng):
+    from adp_ti.reference.physics import suspension_equilibrium
+
+    ev = Evaluator(flat(20, 20))
+    z = rng.uniform(-0.3, 0.3, (500, 4))
+    out = np.zeros((500, 7), dtype=np.float32)
+    stage_kernels[0](ev._tab, z.astype(np.float32), out)
+    ref = suspension_equilibrium(z, VEH)
+    np.testing.assert_allclose(out[:, 0], ref.pitch_rad, atol=ANGLE_ATOL_RAD)
+    np.testing.assert_allclose(out[:, 1], ref.roll_rad, atol=ANGLE_ATOL_RAD)
+    np.testing.assert_allclose(out[:, 2:6], ref.forces_n, atol=FORCE_RTOL_OF_WEIGHT * VEH.weight_n)
+    np.testing.assert_allclose(out[:, 6], ref.mean_top_z, atol=HEIGHT_ATOL_M)
+
+
+def test_stage_clearance(stage_kernels, scene_pair, rng):
+    from adp_ti.reference.physics import suspension_equilibrium, wheel_heights
+
+    t, ev, ref_ev = scene_pair
+    p = random_parents(t, 300, rng)
+    susp = suspension_equilibrium(wheel_heights(t, p[:, 0], p[:, 1], p[:, 2], VEH), VEH)
+    q = np.stack([p[:, 0], p[:, 1], p[:, 2], susp.mean_top_z - ev.z_ref, susp.pitch_rad,
+                  susp.roll_rad], 1)
+    q[:, :3] = ev.to_local(q[:, :3])
+    out = np.zeros(300, dtype=np.float32)
+    stage_kernels[1](ev._terr, ev._tab, q.astype(np.float32), out)
+    from adp_ti.reference.physics import underbody_clearance
+
+    want = underbody_clearance(t, p[:, 0], p[:, 1], p[:, 2], VEH, susp, ref_ev.underbody)
+    np.testing.assert_allclose(out, want, atol=HEIGHT_ATOL_M)
+
+
+def test_stage_collision(stage_kernels, scene_pair, rng):
+    from adp_ti.geometry import vehicle_centre
+    from adp_ti.reference.physics import rectangle_collision
+
+    t, ev, _ = scene_pair
+    p = random_parents(t, 400, rng)
+    cx, cy = vehicle_centre(p[:, 0], p[:, 1], p[:, 2], VEH)
+    q = ev.to_local(np.stack([cx, cy, p[:, 2]], 1)).astype(np.float32)
+    out = np.zeros(400, dtype=np.float32)
+    stage_kernels[2](ev._terr, ev._tab, q, out)
+    want = rectangle_collision(t, p[:, 0], p[:, 1], p[:, 2], VEH)
+    assert np.count_nonzero(want) > 10 and np.count_nonzero(want == 0) > 10  # both cases
+    # float32 may flip a cell centre lying exactly on the rectangle's edge; nothing more
+    assert (out.round().astype(int) == want).mean() >= 0.995
+
+
+def test_stage_cost_rates(stage_kernels, rng):
+    from adp_ti.reference.physics import hazard_rate, obstacle_rate
+
+    t = flat(60, 60, hazards=[Hazard(15.0, 15.0, 2.0, 8.0), Hazard(5.0, 25.0, 1.0, 6.0, 0.5, 1.0)])
+    ev, cp = Evaluator(t), CostParams()
+    q = np.stack([rng.uniform(0, 30, 600), rng.uniform(0, 30, 600), rng.uniform(0, 4, 600)], 1)
+    out = np.zeros((600, 3), dtype=np.float32)
+    stage_kernels[3](ev._tab, q.astype(np.float32), out)
+    rate, lethal = hazard_rate(t, q[:, 0], q[:, 1], cp)
+    assert lethal.any() and (rate > 0).any()
+    ok = ~lethal
+    np.testing.assert_allclose(out[:, 0], obstacle_rate(q[:, 2], cp), rtol=RATE_RTOL)
+    np.testing.assert_allclose(out[ok, 1], rate[ok], rtol=RATE_RTOL, atol=1e-6)
+    assert (out[:, 2].astype(bool) == lethal).mean() >= 0.995
+
+
+def test_kernel_cost_columns_follow_costs_order():
+    from adp_ti import costs
+    from adp_ti.kernels import layout
+
+    assert (layout.T_U, layout.T_O, layout.T_L, layout.T_G, layout.T_S, layout.T_TH,
+            layout.T_F, layout.T_B) == (costs.I_U, costs.I_O, costs.I_L, costs.I_G, costs.I_S,
+                                        costs.I_THETA, costs.I_F, costs.I_B)
+    assert layout.N_COSTS == costs.N_COSTS == len(costs.COST_NAMES)
+
+
+def test_fast_launch_self_check_failure_is_counted_and_warned_once(monkeypatch):
+    import adp_ti.evaluator as E
+
+    def wrong(self, a, b):
+        b[...] = 1.0  # not what Taichi's own call writes
+
+    monkeypatch.setattr(E._FastLaunch, "__call__", wrong)
+    monkeypatch.setattr(E, "_fast_launch_warned", False)
+    ev = Evaluator(flat(20, 20))
+    with pytest.warns(RuntimeWarning, match="fast kernel launch failed its self-check"):
+        ev.warm_up()
+    assert ev.fast_launch_stats() == {"eligible": True, "active": 0, "failed": 4}
+    ev2 = Evaluator(flat(20, 20))
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ev2.warm_up()  # once per process
+    assert ev2.fast_launch_stats()["failed"] == 4
+
+
+def test_geometry_helpers(rng):
+    from adp_ti.geometry import to_local, to_world, vehicle_centre, wrap_angle
+
+    a = rng.uniform(-50, 50, 1000)
+    w = wrap_angle(a)
+    assert np.all((w >= -np.pi) & (w < np.pi)) and np.allclose(np.cos(w), np.cos(a))
+    assert wrap_angle(3 * np.pi) == pytest.approx(-np.pi) and isinstance(wrap_angle(1.0), float)
+    p = rng.uniform(-1e5, 1e5, (20, 3))
+    np.testing.assert_allclose(to_world(to_local(p, (1e5, -2e5)), (1e5, -2e5)), p, atol=1e-9)
+    assert to_local(p, (1.0, 2.0))[0, 2] == p[0, 2]
+    cx, cy = vehicle_centre(1.0, 2.0, np.pi / 2, VEH)
+    assert (cx, cy) == pytest.approx((1.0, 2.0 + 0.5 * VEH.wheelbase_m))
+    assert vehicle_centre(0.0, 0.0, 0.0, 3.0) == pytest.approx((1.5, 0.0))

@@ -10,6 +10,7 @@ import numpy as np
 
 from ..costs import I_G, I_THETA, N_COSTS
 from ..evaluation import EvaluatorBase, PathEvaluation, PrimitiveBatch
+from ..geometry import to_world
 from ..kernels.layout import R_OK
 from . import physics as ph
 
@@ -69,9 +70,7 @@ class NumpyEvaluator(EvaluatorBase):
         from ..kernels import layout as lay
 
         pl = np.asarray(parents_local, dtype=np.float64)
-        world = pl[:, 0:3].copy()
-        world[:, 0] += self.terrain.origin_m[0]
-        world[:, 1] += self.terrain.origin_m[1]
+        world = to_world(pl[:, 0:3], self.terrain.origin_m)
         r = self.evaluate(world, pl[:, lay.PI_GEAR], pl[:, lay.PI_STEER], pl[:, lay.PI_PITCH],
                           pl[:, lay.PI_ROLL])
         out = np.zeros(r.valid.shape + (lay.PRIM_OUT,), dtype=np.float64)

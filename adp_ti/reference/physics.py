@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..costs import CostParams, N_COSTS, I_U, I_O, I_L, I_S, I_F, I_B
+from ..geometry import vehicle_centre, wrap_angle  # noqa: F401  (re-exported: planner, tests)
 from ..terrain import Terrain, hazard_in_sector
 from ..vehicle import Vehicle
 
@@ -31,11 +32,6 @@ from ..kernels.layout import (  # noqa: F401  (re-exported for tests)
 )
 
 
-def wrap_angle(a):
-    """Wrap to [-pi, pi)."""
-    return (np.asarray(a, dtype=np.float64) + np.pi) % (2.0 * np.pi) - np.pi
-
-
 def step_pose(x, y, yaw, gear, steer, ds, wheelbase):
     """One sub-step of the kinematic bicycle (MODEL.md section 2)."""
     x = x + gear * ds * np.cos(yaw)
@@ -48,11 +44,6 @@ def body_to_world(x, y, yaw, u, v):
     """World xy of body-frame points (u forward, v left) of poses (broadcasting)."""
     c, s = np.cos(yaw), np.sin(yaw)
     return x + c * u - s * v, y + s * u + c * v
-
-
-def vehicle_centre(x, y, yaw, veh: Vehicle):
-    h = 0.5 * veh.wheelbase_m
-    return x + h * np.cos(yaw), y + h * np.sin(yaw)
 
 
 # ---- suspension ----------------------------------------------------------------------------
