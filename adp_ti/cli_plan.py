@@ -213,13 +213,13 @@ def figure_summary(result, elapsed_s: float, mode: str) -> list[str]:
     """Short lines for the figure: status, time, expansions, mode, then the metrics."""
     st, m = result.stats, result.metrics
     out = [f"{result.status.value} in {elapsed_s * 1e3:.0f} ms, {st['expansions']} expansions, "
-           f"weights: {mode}"]
+           f"weights: {mode}"]  # first line: status, time, expansions, mode
     if m and _has_path(result):
         out.append(f"length {m['length_m']:.1f} m, pass rate {100 * m['pass_rate']:.0f} %, "
-                   f"gear shifts {m['gear_shifts']}, max |pitch| {m['max_abs_pitch_deg']:.1f} deg, "
-                   f"max |roll| {m['max_abs_roll_deg']:.1f} deg, min clearance "
-                   f"{m['min_clearance_m']:.2f} m, min obstacle distance "
+                   f"gear shifts {m['gear_shifts']}, min obstacle distance "
                    f"{m['min_obstacle_dist_m']:.2f} m")
+        out.append(f"max |pitch| {m['max_abs_pitch_deg']:.1f} deg, max |roll| "
+                   f"{m['max_abs_roll_deg']:.1f} deg, min clearance {m['min_clearance_m']:.2f} m")
     return out
 
 

@@ -388,3 +388,34 @@ def test_dir_lists_the_lazy_names():
     for n in ("Planner", "scenes", "PlanResult", "Terrain", "GpuUnavailable"):
         assert n in names
     assert set(adp_ti.__all__) <= set(names)
+
+
+def test_map_figure_legend_axes_and_uncertainty_outline():
+    """The map reads absolute CRS coordinates, lists every layer it drew in the legend,
+    and outlines regions of high uncertainty, not single noisy cells."""
+    from adp_ti.plotting.path import _plt, draw_map, map_handles
+
+    plt = _plt()
+    rng = np.random.default_rng(0)
+    H = W = 60
+    unc = rng.uniform(0, 0.8, (H, W))  # speckle (a fifth of the cells > 0.6): no outline
+    t = adp_ti.Terrain(elevation=np.zeros((H, W)), resolution_m=1.0, origin_m=(493994.0, 4877428.0),
+                       obstacles=np.pad(np.ones((4, 4), bool), ((10, 46), (10, 46))),
+                       uncertainty=unc, valid=np.pad(np.ones((H, W - 5), np.uint8), ((0, 0), (5, 0))),
+                       hazards=[adp_ti.Hazard(494020.0, 4877450.0, 2.0, 6.0)])
+    fig, ax = plt.subplots()
+    draw_map(ax, t)
+    assert ax.get_xlim() == pytest.approx(t.extent_m[:2]) and ax.get_ylim() == pytest.approx(t.extent_m[2:])
+    fig.canvas.draw()
+    ticks = [float(tl.get_text().replace("\u2212", "-")) for tl in ax.get_xticklabels() if tl.get_text()]
+    assert ticks and min(ticks) > 4.9e5  # absolute, what the user typed (no offset)
+    labels = [h.get_label() for h in map_handles(ax)]
+    assert {"obstacle", "unknown terrain", "hazard point", "hazard: lethal radius"} <= set(labels)
+    assert not any(lab.startswith("uncertainty") for lab in labels)  # speckle stays unlined
+    plt.close(fig)
+    block = np.zeros((H, W))
+    block[20:40, 20:40] = 1.0
+    fig, ax = plt.subplots()
+    draw_map(ax, t.replace(uncertainty=block + 0.3 * unc))
+    assert any(h.get_label().startswith("uncertainty") for h in map_handles(ax))
+    plt.close(fig)

@@ -28,42 +28,98 @@ def hillshade(elev: np.ndarray, res: float, azimuth_deg: float = 315.0, altitude
     return np.clip(shade, 0.0, 1.0)
 
 
+#: Uncertainty level outlined on plan maps (after smoothing, see :func:`draw_map`).
+UNCERTAINTY_LEVEL = 0.6
+
+
+def _smoothed_uncertainty(terrain) -> np.ndarray:
+    """The uncertainty layer smoothed over ~1 % of the map's size (at least 1.5 cells),
+    so that its outline follows regions rather than single noisy cells."""
+    from scipy import ndimage
+
+    sigma = max(1.5, 0.01 * max(terrain.shape))
+    return ndimage.gaussian_filter(np.asarray(terrain.uncertainty, dtype=np.float64), sigma,
+                                   mode="nearest")
+
+
 def draw_map(ax, terrain, show_uncertainty: bool = True, offset=(0.0, 0.0)):
-    """Hillshaded elevation, obstacles, unknown cells, uncertainty and hazard zones, in
-    world coordinates minus ``offset`` (so that UTM-sized maps get readable ticks)."""
+    """Hillshaded elevation, obstacles, unknown cells, the outline of high uncertainty
+    and hazard zones, in world coordinates minus ``offset`` (default: none, so axes read
+    what the user typed).  Returns the elevation image (for a colour bar); the legend
+    entries of what was drawn are in ``ax._adp_legend`` (see :func:`map_legend`)."""
+    import matplotlib.patches as mpatches
+    from matplotlib.lines import Line2D
+
     ox, oy = offset
     x0, x1, y0, y1 = terrain.extent_m
     x0, x1, y0, y1 = x0 - ox, x1 - ox, y0 - oy, y1 - oy
     ext = (x0, x1, y0, y1)
     elev = terrain.elevation_filled
+    handles = []
     ax.imshow(hillshade(elev, terrain.resolution_m), origin="lower", extent=ext, cmap="gray",
               vmin=0, vmax=1)
     im = ax.imshow(elev, origin="lower", extent=ext, cmap="terrain", alpha=0.45)
-    if show_uncertainty and np.any(terrain.uncertainty > 0.05):
-        ax.contour(terrain.uncertainty, levels=[0.3, 0.6], origin="lower", extent=ext,
-                   colors=["#8a2be2"], linewidths=0.6, linestyles=["dotted", "dashed"])
-    blocked = np.ma.masked_where(~terrain.obstacles, terrain.obstacles)
-    ax.imshow(blocked, origin="lower", extent=ext, cmap="Greys", vmin=0, vmax=1, alpha=0.9)
+    if terrain.obstacles.any():
+        blocked = np.ma.masked_where(~terrain.obstacles, terrain.obstacles)
+        ax.imshow(blocked, origin="lower", extent=ext, cmap="Greys", vmin=0, vmax=1, alpha=0.9)
+        handles.append(mpatches.Patch(color="black", alpha=0.9, label="obstacle"))
     if np.any(terrain.unknown):
         unk = np.ma.masked_where(~terrain.unknown, terrain.unknown)
         ax.imshow(unk, origin="lower", extent=ext, cmap="Blues", vmin=0, vmax=2, alpha=0.6)
+        handles.append(mpatches.Patch(color=(0.42, 0.68, 0.84), alpha=0.6, label="unknown terrain"))
+    if show_uncertainty and np.any(terrain.uncertainty > UNCERTAINTY_LEVEL):
+        u = _smoothed_uncertainty(terrain)
+        if u.max() > UNCERTAINTY_LEVEL:
+            ax.contour(u, levels=[UNCERTAINTY_LEVEL], origin="lower", extent=ext,
+                       colors=["#8a2be2"], linewidths=0.9, linestyles=["dashed"])
+            handles.append(Line2D([], [], color="#8a2be2", lw=0.9, ls="--",
+                                  label=f"uncertainty > {UNCERTAINTY_LEVEL:g}"))
     for h in terrain.hazards:
         for r, ls, a in ((h.general_radius_m, "--", 0.08), (h.lethal_radius_m, "-", 0.25)):
             if h.sector_half_width_rad >= math.pi:
-                patch = __import__("matplotlib.patches", fromlist=["Circle"]).Circle(
-                    (h.x_m - ox, h.y_m - oy), r, color="red", alpha=a, ls=ls)
+                patch = mpatches.Circle((h.x_m - ox, h.y_m - oy), r, color="red", alpha=a, ls=ls)
             else:
-                patch = __import__("matplotlib.patches", fromlist=["Wedge"]).Wedge(
+                patch = mpatches.Wedge(
                     (h.x_m - ox, h.y_m - oy), r, math.degrees(h.sector_heading_rad - h.sector_half_width_rad),
                     math.degrees(h.sector_heading_rad + h.sector_half_width_rad), color="red", alpha=a)
             ax.add_patch(patch)
         ax.plot(h.x_m - ox, h.y_m - oy, "r^", ms=5)
+    if terrain.hazards:
+        handles += [Line2D([], [], color="red", marker="^", ls="", ms=5, label="hazard point"),
+                    mpatches.Patch(color="red", alpha=0.35, label="hazard: lethal radius"),
+                    mpatches.Patch(color="red", alpha=0.1, label="hazard: cost zone")]
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.set_aspect("equal")
-    ax.set_xlabel(f"x - {ox:.0f} [m]" if ox else "x [m]")
-    ax.set_ylabel(f"y - {oy:.0f} [m]" if oy else "y [m]")
+    big = max(abs(x0), abs(x1), abs(y0), abs(y1)) >= 1e4
+    ax.ticklabel_format(useOffset=False, style="plain")
+    if big:  # CRS coordinates: absolute, fewer and tilted labels so that they stay apart
+        from matplotlib.ticker import MaxNLocator
+
+        ax.xaxis.set_major_locator(MaxNLocator(5))
+        ax.yaxis.set_major_locator(MaxNLocator(6))
+        ax.tick_params(axis="x", labelrotation=25)
+    ax.set_xlabel(f"x - {ox:.0f} [m]" if ox else ("easting x [m]" if big else "x [m]"))
+    ax.set_ylabel(f"y - {oy:.0f} [m]" if oy else ("northing y [m]" if big else "y [m]"))
+    ax._adp_legend = handles
     return im
+
+
+def map_handles(ax) -> list:
+    """Legend entries of everything drawn on the map: path, start, goal, then the map's
+    layers (obstacles, unknown cells, uncertainty outline, hazard zones)."""
+    path_handles, _ = ax.get_legend_handles_labels()
+    return path_handles + list(getattr(ax, "_adp_legend", []))
+
+
+def elevation_colorbar(fig, ax, im):
+    """A slim colour bar glued to the map's right edge (an inset, so the map keeps its
+    place and the label never crowds a neighbouring panel)."""
+    cax = ax.inset_axes([1.015, 0.1, 0.025, 0.8])
+    cb = fig.colorbar(im, cax=cax)
+    cb.set_label("elevation [m]", fontsize=8)
+    cb.ax.tick_params(labelsize=7)
+    return cb
 
 
 def draw_path(ax, path, vehicle, footprint_every_m: float = 6.0, color="#d62728", label=None,
@@ -93,34 +149,41 @@ def draw_path(ax, path, vehicle, footprint_every_m: float = 6.0, color="#d62728"
 
 
 def plot_plan(terrain, path, vehicle, out, title: str = "", summary: Sequence[str] = ()) -> FsPath:
-    """Write the plan figure: the map with the path, and the profiles of height, pitch,
-    roll and clearance along it (beside a tall map, below a wide one); UTM-sized maps
-    are drawn relative to their lower-left corner.  Returns the file written."""
+    """Write the plan figure: the map with the path (axes in the map's own coordinates,
+    legend below it) and the profiles of height, pitch, roll and clearance along the path
+    (beside a tall map, below a wide one).  ``summary`` lines (status, time, expansions,
+    mode, metrics) are printed above the map.  Returns the file written."""
     plt = _plt()
     out = FsPath(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     x0, x1, y0, y1 = terrain.extent_m
-    big = max(abs(x0), abs(y0)) > 1e4
-    offset = (math.floor(x0), math.floor(y0)) if big else (0.0, 0.0)
     wide = (x1 - x0) > 1.4 * (y1 - y0)
+    fig = plt.figure(figsize=(13, 10.5) if wide else (14, 9), layout="constrained")
     if wide:  # map across the top, the four profiles in a 2 x 2 block below
-        fig = plt.figure(figsize=(13, 10.5))
-        gs = fig.add_gridspec(3, 2, height_ratios=[1.5, 1, 1], hspace=0.4, wspace=0.2)
+        gs = fig.add_gridspec(3, 2, height_ratios=[1.6, 1, 1])
         ax = fig.add_subplot(gs[0, :])
         slots = [gs[1, 0], gs[1, 1], gs[2, 0], gs[2, 1]]
     else:  # map on the left, the profiles stacked on the right
-        fig = plt.figure(figsize=(13, 8.2))
-        gs = fig.add_gridspec(4, 2, width_ratios=[1.05, 1.0], hspace=0.45, wspace=0.18)
+        gs = fig.add_gridspec(4, 2, width_ratios=[1.15, 1.0])
         ax = fig.add_subplot(gs[:, 0])
         slots = [gs[k, 1] for k in range(4)]
-    im = draw_map(ax, terrain, offset=offset)
-    fig.colorbar(im, ax=ax, fraction=0.035, pad=0.02, label="elevation [m]")
-    draw_path(ax, path, vehicle, label="path", offset=offset)
-    ax.legend(loc="upper right", fontsize=8, framealpha=0.85)
-    ax.set_title(title or terrain.name or "plan", fontsize=10)
+    im = draw_map(ax, terrain)
+    elevation_colorbar(fig, ax, im)
+    draw_path(ax, path, vehicle, label="path")
+    if np.any(np.asarray(path.gear) < 0):
+        from matplotlib.lines import Line2D
+
+        ax.add_line(Line2D([], [], color="#d62728", ls="--", lw=1.6, label="path (reverse)"))
+    fig.suptitle(title or terrain.name or "plan", fontsize=12, fontweight="bold")
+    handles = map_handles(ax)
+    if wide:  # beside the map, right of its colour bar
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.1, 1.0), fontsize=8,
+                  frameon=False)
+    else:  # under the map and the profiles
+        fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 5),
+                   fontsize=8, frameon=False)
     if summary:
-        fig.text(0.02, 0.0, "\n".join(summary), fontsize=7.5, va="top", ha="left",
-                 family="monospace")
+        ax.set_title("\n".join(summary), fontsize=9, loc="left")
     s = np.r_[0, np.hypot(*np.diff(path.poses[:, :2], axis=0).T)].cumsum()
     panels = [
         ("height [m]", path.z_m, None),
@@ -147,6 +210,6 @@ def plot_plan(terrain, path, vehicle, out, title: str = "", summary: Sequence[st
         a.grid(alpha=0.3)
         if k == 3 or (wide and k == 2):
             a.set_xlabel("distance along path [m]", fontsize=8)
-    fig.savefig(out, dpi=110, bbox_inches="tight")
+    fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
