@@ -20,7 +20,10 @@ def _pose_arg(text: str, name: str):
     except ValueError:
         raise ConfigError(f"--{name} must be x,y,yaw_deg (three numbers), got {text!r}") from None
     if len(parts) != 3 or not all(math.isfinite(v) for v in parts):
-        raise ConfigError(f"--{name} must be x,y,yaw_deg (three finite numbers), got {text!r}")
+        raise ConfigError(f"--{name} must be x,y,yaw_deg (three finite numbers), got {text[:80]!r}")
+    if max(abs(parts[0]), abs(parts[1])) > 1e9:
+        raise ConfigError(f"--{name} x, y must lie within +-1e9 m (map coordinates), got "
+                          f"{parts[0]:.6g}, {parts[1]:.6g}")
     return parts[0], parts[1], math.radians(parts[2])
 
 

@@ -19,6 +19,7 @@ import numpy as np
 from .costs import CostParams, PASS_UNIT_COST, validate_weights, I_L
 from .errors import ConfigError
 from .geometry import to_local
+from .validation import MAX_UNDERBODY_SAMPLES, check_planner_args, fmt, real_number
 from .kernels.layout import R_OK
 from .primitives import PrimitiveTable
 from .terrain import Terrain
@@ -136,22 +137,27 @@ class EvaluatorBase:
         cost_params: CostParams | None = None,
         clearance_spacing_m: float | None = None,
     ):
-        if not isinstance(terrain, Terrain):
-            raise ConfigError(f"terrain must be an adp_ti.Terrain, got {type(terrain).__name__}")
+        # types of every argument, the vehicle against the map and memory (typed errors,
+        # before anything is allocated)
+        check_planner_args(terrain, vehicle, cost_params, primitives)
         self.terrain = terrain
         self.vehicle = vehicle if vehicle is not None else Vehicle()
-        if not isinstance(self.vehicle, Vehicle):
-            raise ConfigError(f"vehicle must be an adp_ti.Vehicle, got {type(vehicle).__name__}")
         self.primitives = primitives if primitives is not None else PrimitiveTable.preset("default")
         self.primitives.check_vehicle(self.vehicle.max_steer_rad)
         self.cost_params = cost_params if cost_params is not None else CostParams()
-        spacing = clearance_spacing_m if clearance_spacing_m is not None else terrain.resolution_m
-        if not spacing > 0:
-            raise ConfigError(f"clearance_spacing_m must be > 0, got {spacing}")
-        #: (N, 2) body-frame underbody sample points (a regular grid, see underbody_grid).
+        spacing = terrain.resolution_m
+        if clearance_spacing_m is not None:
+            spacing = real_number(clearance_spacing_m, "clearance_spacing_m")
+            if not spacing > 0:
+                raise ConfigError(f"clearance_spacing_m must be > 0, got {fmt(spacing)}")
         spacing = min(spacing, terrain.resolution_m)
-        self.underbody = self.vehicle.underbody_samples(spacing)
         self.underbody_grid = self.vehicle.underbody_grid(spacing)
+        n = self.underbody_grid["nu"] * self.underbody_grid["nv"]
+        if n > MAX_UNDERBODY_SAMPLES:
+            raise ConfigError(f"clearance_spacing_m {fmt(spacing)} m gives {n} underbody samples "
+                              f"per pose (at most {MAX_UNDERBODY_SAMPLES}); choose a coarser spacing")
+        #: (N, 2) body-frame underbody sample points (a regular grid, see underbody_grid).
+        self.underbody = self.vehicle.underbody_samples(spacing)
         self.step_m = self.primitives.resolved_step(terrain.resolution_m)
         self.n_sub = self.primitives.n_sub
 

@@ -63,11 +63,14 @@ def test_plan_command_failure_is_one_line_and_nonzero(tmp_path):
     (["--terrain", "scene:paper-low", "--start", "1,1", "--goal", "2,2,0"], "x,y,yaw_deg"),
     (["--terrain", "missing-file.npz", "--start", "1,1,0", "--goal", "2,2,0"], "not found"),
     (["--terrain", "scene:paper-low", "--start", "5,5,0", "--goal", "9,9,0", "--weights", "1,2"], "weights"),
+    (["--terrain", "scene:paper-low", "--start", "1e300,5,0", "--goal", "9,9,0"], "got 1e+300, 5"),
+    (["--terrain", "scene:paper-low", "--start", "5,5,0", "--goal", "9,9,0", "--weights",
+      "1,1,1,1,1,1,1,x"], "weights"),
 ])
 def test_bad_input_gives_one_clear_line(tmp_path, args, match):
     r = runner.invoke(app, ["plan", *args, "--out", str(tmp_path / "x.json")])
     assert r.exit_code == 2
-    assert match in r.output and "Traceback" not in r.output
+    assert match in r.output and "Traceback" not in r.output and len(r.output) < 400
     assert not (tmp_path / "x.json").exists()  # nothing half-written
 
 

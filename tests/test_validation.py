@@ -96,3 +96,22 @@ def test_check_planner_args():
     fine = Terrain(elevation=np.zeros((3000, 3000)), resolution_m=0.002)  # 6 m at 2 mm
     with pytest.raises(ConfigError, match=f"at most {MAX_UNDERBODY_SAMPLES}.*resample"):
         check_planner_args(fine, None, None, None)
+
+
+def test_planner_arguments_get_typed_errors():
+    """Planner(...) reaches these checks through the evaluator, before any allocation."""
+    from adp_ti.planner import Planner
+
+    t = Terrain(elevation=np.zeros((40, 40)), resolution_m=1.0)
+    for kw, match in ((dict(cost_params=5), "cost_params must be"),
+                      (dict(primitives="x"), "primitives must be"),
+                      (dict(vehicle=5), "vehicle must be"),
+                      (dict(evaluator="numpy", cost_params=5), "cost_params must be")):
+        with pytest.raises(ConfigError, match=match):
+            Planner(t, **kw)
+    from adp_ti.evaluation import EvaluatorBase
+
+    with pytest.raises(ConfigError, match="clearance_spacing_m .* underbody samples"):
+        EvaluatorBase(t, clearance_spacing_m=1e-3)
+    with pytest.raises(ConfigError, match="clearance_spacing_m must be a finite number"):
+        EvaluatorBase(t, clearance_spacing_m="0.1")
