@@ -42,7 +42,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-import math
 import time
 from dataclasses import dataclass, field
 from importlib import resources
@@ -125,15 +124,15 @@ _FEATURE_SCALE = {
 
 def check_feature(name: str, value) -> float:
     """``value`` as a float in [0, 100] or :class:`ConfigError` naming the valid range."""
-    if isinstance(value, (bool, np.bool_)):
-        raise ConfigError(f"{name} must be a number in 0-100, got {value!r}")
+    from .validation import fmt, real_number
+
     try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{name} must be a number in 0-100, got {value!r}") from None
-    if not (math.isfinite(v) and 0.0 <= v <= 100.0):
+        v = real_number(value, name)  # NumPy numbers count; bool and strings do not
+    except ConfigError:
+        raise ConfigError(f"{name} must be a number in 0-100, got {fmt(value)}") from None
+    if not (0.0 <= v <= 100.0):
         raise ConfigError(f"{name} must be in 0-100 ({_FEATURE_SCALE.get(name, '')}), "
-                          f"got {value!r}")
+                          f"got {fmt(value)}")
     return v
 
 
@@ -571,7 +570,7 @@ class CostWeights:
             mu = " / ".join(f"{m:.2f}" for m in self.memberships[i])
             src = f"({self.sources[name]})"
             lines.append(f"  {label:<18} {self.inputs[name]:6.1f}  {src:<9}  {mu}")
-        lines.append(f"strongest rules (normalised firing strength):")
+        lines.append("strongest rules (normalised firing strength):")
         for j, s, text in self.strongest_rules(k):
             lines.append(f"  {s:5.3f}  rule {j + 1:3d}: {text}")
         rules = load_expert_rules()

@@ -8,7 +8,6 @@ named in issue 5 must raise its typed error with a clear message.
 
 from __future__ import annotations
 
-import ast
 import math
 from pathlib import Path
 
@@ -615,33 +614,8 @@ def test_load_terrain_any(tmp_path, rng):
     assert tio.load_terrain_any(dem).shape == (6, 6)
 
 
-def test_import_boundaries():
-    """open3d, laspy, rasterio and pyproj only in terrain_io (plus the `doctor` probe of
-    open3d in cli.py), matplotlib only under plotting/, and nothing heavy at the top of
-    terrain_io (so `import adp_ti` stays light)."""
-    root = Path(tio.__file__).resolve().parent
-    heavy = {"open3d", "laspy", "rasterio", "pyproj"}
-    allowed = {"terrain_io.py"}
-    for py in root.rglob("*.py"):
-        tree = ast.parse(py.read_text())
-        for node in ast.walk(tree):
-            names = []
-            if isinstance(node, ast.Import):
-                names = [a.name.split(".")[0] for a in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-                names = [node.module.split(".")[0]]
-            rel = py.relative_to(root).as_posix()
-            for name in names:
-                if name in heavy:
-                    ok = rel in allowed or (rel == "cli.py" and name == "open3d")
-                    assert ok, f"{rel} imports {name}"
-                if name == "matplotlib":
-                    assert rel.startswith("plotting/"), f"{rel} imports matplotlib"
-    top = ast.parse(Path(tio.__file__).read_text()).body
-    for node in top:
-        if isinstance(node, (ast.Import, ast.ImportFrom)):
-            mods = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""]
-            assert not any(m.split(".")[0] in heavy | {"matplotlib", "scipy"} for m in mods)
+# The import rules (heavy readers only in the ingestion module, nothing heavy at import
+# time) are one table in tests/test_cli_and_architecture.py::test_import_boundaries.
 
 
 # ---------------------------------------------------------------------------------------

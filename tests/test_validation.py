@@ -115,3 +115,14 @@ def test_planner_arguments_get_typed_errors():
         EvaluatorBase(t, clearance_spacing_m=1e-3)
     with pytest.raises(ConfigError, match="clearance_spacing_m must be a finite number"):
         EvaluatorBase(t, clearance_spacing_m="0.1")
+
+
+def test_weights_features_are_numbers_not_text():
+    from adp_ti.weights import check_feature
+
+    assert check_feature("energy", np.float32(50.0)) == 50.0
+    for bad in ("50", True, None):
+        with pytest.raises(ConfigError, match="energy must be a number in 0-100"):
+            check_feature("energy", bad)
+    with pytest.raises(ConfigError, match="got 1e\\+300"):
+        check_feature("health", 1e300)
