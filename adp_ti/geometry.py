@@ -16,10 +16,13 @@ TWO_PI = 2.0 * math.pi
 
 
 def wrap_angle(a):
-    """``a`` wrapped to [-pi, pi): a float for a Python/NumPy scalar, else an array."""
-    if isinstance(a, (int, float, np.floating, np.integer)):
-        return (float(a) + math.pi) % TWO_PI - math.pi
-    return (np.asarray(a, dtype=np.float64) + np.pi) % TWO_PI - np.pi
+    """``a`` wrapped to [-pi, pi): a float for a Python/NumPy scalar, else an array.
+    (Rounding can make the modulo land on +pi itself; that is mapped to -pi.)"""
+    if isinstance(a, (int, float, np.floating, np.integer)) and not isinstance(a, bool):
+        r = (float(a) + math.pi) % TWO_PI - math.pi
+        return r - TWO_PI if r >= math.pi else r
+    r = (np.asarray(a, dtype=np.float64) + np.pi) % TWO_PI - np.pi
+    return np.where(r >= np.pi, r - TWO_PI, r)
 
 
 def vehicle_centre(x, y, yaw, vehicle_or_wheelbase):

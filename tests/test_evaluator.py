@@ -531,6 +531,8 @@ def test_geometry_helpers(rng):
     w = wrap_angle(a)
     assert np.all((w >= -np.pi) & (w < np.pi)) and np.allclose(np.cos(w), np.cos(a))
     assert wrap_angle(3 * np.pi) == pytest.approx(-np.pi) and isinstance(wrap_angle(1.0), float)
+    edge = np.nextafter(np.pi, 0.0) - 2 * np.pi  # (edge + pi) % 2pi rounds to 2pi
+    assert -np.pi <= wrap_angle(edge) < np.pi and np.all(wrap_angle(np.array([edge])) < np.pi)
     p = rng.uniform(-1e5, 1e5, (20, 3))
     np.testing.assert_allclose(to_world(to_local(p, (1e5, -2e5)), (1e5, -2e5)), p, atol=1e-9)
     assert to_local(p, (1.0, 2.0))[0, 2] == p[0, 2]
