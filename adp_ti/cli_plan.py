@@ -87,7 +87,7 @@ def result_json(result, elapsed_s: float) -> dict:
         "expansions": result.stats["expansions"],
         "stats": result.stats,
         "weights": [float(v) for v in result.weights],
-        "metrics": result.metrics,
+        "metrics": result.metrics if _has_path(result) else {},  # none for a lone start point
         "explanation": result.explanation or None,
         "poses": [],
     }

@@ -355,6 +355,10 @@ def test_summary_has_no_metrics_for_a_one_point_path():
                      metrics={"length_m": 0.0, "pass_rate": 1.0})
     text = "\n".join(summary_lines(res, 0.3))
     assert "length" not in text and "pass rate" not in text and "none" in text
+    from adp_ti.cli_plan import result_json
+
+    res.path = None
+    assert result_json(res, 0.3)["metrics"] == {}
 
 
 def test_global_options_after_the_command():
