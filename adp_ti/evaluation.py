@@ -18,7 +18,9 @@ import numpy as np
 
 from .costs import CostParams, PASS_UNIT_COST, validate_weights, I_L
 from .errors import ConfigError
-from .kernels.layout import REASON_NAMES, R_OK, N_REASONS
+from .geometry import to_local
+from .validation import MAX_UNDERBODY_SAMPLES, check_planner_args, fmt, real_number
+from .kernels.layout import R_OK
 from .primitives import PrimitiveTable
 from .terrain import Terrain
 from .vehicle import Vehicle
@@ -48,10 +50,6 @@ class PrimitiveBatch:
     end_roll: np.ndarray
     min_clearance: np.ndarray
     terms: np.ndarray
-
-    def reason_counts(self) -> dict[str, int]:
-        counts = np.bincount(self.reason.ravel().astype(np.int64), minlength=N_REASONS)
-        return {REASON_NAMES[i]: int(c) for i, c in enumerate(counts) if i != R_OK and c}
 
 
 @dataclass
@@ -94,9 +92,6 @@ class PathEvaluation:
     def length_m(self) -> float:
         return float(self.ds_m.sum())
 
-    def total_cost(self, weights) -> float:
-        return float((self.terms @ validate_weights(weights)).sum())
-
     def unit_cost(self, weights) -> np.ndarray:
         """(M,) weighted cost per metre / w_l of the step arriving at each point
         (MODEL.md section 4); the first point takes the second's value."""
@@ -104,8 +99,14 @@ class PathEvaluation:
 
     def pass_rate(self, weights, threshold: float = PASS_UNIT_COST) -> float:
         """Share of points with unit cost < threshold and no interference."""
-        ok = (self.unit_cost(weights) < threshold) & self.valid
-        return float(ok.mean()) if ok.size else 0.0
+        return pass_rate(self.unit_cost(weights), self.valid, threshold)
+
+
+def pass_rate(unit_costs, valid, threshold: float = PASS_UNIT_COST) -> float:
+    """The pass rate of MODEL.md section 4: share of points whose unit cost is below
+    ``threshold`` and that have no interference (``valid``); 0 for no points."""
+    ok = (np.asarray(unit_costs) < threshold) & np.asarray(valid, dtype=bool)
+    return float(ok.mean()) if ok.size else 0.0
 
 
 def unit_cost(terms: np.ndarray, ds_m: np.ndarray, weights) -> np.ndarray:
@@ -128,10 +129,6 @@ def rejection_summary(counts: dict[str, int], top: int = 3) -> str:
 class EvaluatorBase:
     """Shared validation and set-up of both evaluators."""
 
-    #: Clearance samples per pose beyond which a map is refused as too fine (a 4 m
-    #: vehicle at 2 cm cells); each pose's kernel work grows with them.
-    MAX_UNDERBODY_SAMPLES = 40_000
-
     def __init__(
         self,
         terrain: Terrain,
@@ -140,30 +137,32 @@ class EvaluatorBase:
         cost_params: CostParams | None = None,
         clearance_spacing_m: float | None = None,
     ):
-        if not isinstance(terrain, Terrain):
-            raise ConfigError(f"terrain must be an adp_ti.Terrain, got {type(terrain).__name__}")
+        # types of every argument, the vehicle against the map and memory (typed errors,
+        # before anything is allocated)
+        check_planner_args(terrain, vehicle, cost_params, primitives)
         self.terrain = terrain
         self.vehicle = vehicle if vehicle is not None else Vehicle()
-        if not isinstance(self.vehicle, Vehicle):
-            raise ConfigError(f"vehicle must be an adp_ti.Vehicle, got {type(vehicle).__name__}")
         self.primitives = primitives if primitives is not None else PrimitiveTable.preset("default")
         self.primitives.check_vehicle(self.vehicle.max_steer_rad)
         self.cost_params = cost_params if cost_params is not None else CostParams()
-        spacing = clearance_spacing_m if clearance_spacing_m is not None else terrain.resolution_m
-        if not spacing > 0:
-            raise ConfigError(f"clearance_spacing_m must be > 0, got {spacing}")
-        #: (N, 2) body-frame underbody sample points (a regular grid, see underbody_grid).
+        spacing = terrain.resolution_m
+        if clearance_spacing_m is not None:
+            spacing = real_number(clearance_spacing_m, "clearance_spacing_m")
+            if not spacing > 0:
+                raise ConfigError(f"clearance_spacing_m must be > 0, got {fmt(spacing)}")
         spacing = min(spacing, terrain.resolution_m)
-        g = self.vehicle.underbody_grid(spacing)
-        if g["nu"] * g["nv"] > self.MAX_UNDERBODY_SAMPLES:
-            fine = max(self.vehicle.wheelbase_m, 2 * self.vehicle.underbody_half_width_m) / 64
-            raise ConfigError(
-                f"the terrain's resolution {terrain.resolution_m:.3g} m is too fine for this "
-                f"vehicle: the underbody would need {g['nu'] * g['nv']:,} clearance samples per pose "
-                f"(at most {self.MAX_UNDERBODY_SAMPLES:,}); resample the terrain to "
-                f"{fine:.3g} m or coarser (or pass a coarser clearance_spacing_m)")
-        self.underbody = self.vehicle.underbody_samples(spacing)
         self.underbody_grid = self.vehicle.underbody_grid(spacing)
+        n = self.underbody_grid["nu"] * self.underbody_grid["nv"]
+        if n > MAX_UNDERBODY_SAMPLES:
+            v = self.vehicle
+            fine = max(v.wheelbase_m + v.front_overhang_m + v.rear_overhang_m, 2 * v.underbody_half_width_m) / 128
+            raise ConfigError(
+                f"{n:,} underbody clearance samples per pose at a spacing of {fmt(spacing)} m "
+                f"(at most {MAX_UNDERBODY_SAMPLES:,}): the terrain (resolution {fmt(terrain.resolution_m)} m) "
+                f"or clearance_spacing_m is too fine for this vehicle; resample the terrain to "
+                f"{fmt(fine)} m or coarser, or pass a coarser clearance_spacing_m")
+        #: (N, 2) body-frame underbody sample points (a regular grid, see underbody_grid).
+        self.underbody = self.vehicle.underbody_samples(spacing)
         self.step_m = self.primitives.resolved_step(terrain.resolution_m)
         self.n_sub = self.primitives.n_sub
 
@@ -177,10 +176,7 @@ class EvaluatorBase:
 
     def to_local(self, poses) -> np.ndarray:
         """World poses -> map-local (origin subtracted) float64 copies."""
-        loc = np.array(poses, dtype=np.float64, copy=True)
-        loc[..., 0] -= self.terrain.origin_m[0]
-        loc[..., 1] -= self.terrain.origin_m[1]
-        return loc
+        return to_local(poses, self.terrain.origin_m)
 
     # ---- input normalisation ------------------------------------------------------------
     @staticmethod

@@ -28,6 +28,7 @@ import threading
 
 import numpy as np
 
+from .geometry import vehicle_centre
 from .costs import CostParams, I_F, I_L, I_O, I_S, I_U
 from .terrain import Terrain
 from .vehicle import Vehicle
@@ -355,11 +356,6 @@ class HolonomicCostMap:
         return bool(self.reached_mask[int(i), int(j)])
 
 
-def _vehicle_centre(x, y, yaw, vehicle: Vehicle):
-    h = 0.5 * vehicle.wheelbase_m
-    return x + h * np.cos(yaw), y + h * np.sin(yaw)
-
-
 class Heuristic:
     """h of one query: ``h(xl, yl, yaw) -> (n,)`` for map-local rear-axle poses,
     max(h_rs, h_hol) in cost units (the module docstring).
@@ -380,7 +376,7 @@ class Heuristic:
     def __init__(self, cost_map: HolonomicCostMap, rs: ReedsSheppTable, weights, goal,
                  vehicle: Vehicle, slack_m: float, separated: bool = False,
                  start_centre=None, goal_centre=None, ellipse_m: float = np.inf, leave_rate: float = 0.0,
-                 goal_radius_m: float = 0.0, yaw_tolerance_rad: float = math.pi):
+                 goal_radius_m: float = 0.0, yaw_tolerance_rad: float = math.pi, epsilon: float = 1.0):
         self.cost_map, self.rs = cost_map, rs
         self.separated = separated
         terrain = cost_map.terrain
@@ -389,7 +385,12 @@ class Heuristic:
         # cornering: turning the heading by dpsi costs at least R_min delta_max |dpsi|
         # (|delta| ds >= R_min delta_max |dpsi| since tan(d) / d <= tan(d_max) / d_max),
         # and the goal's heading must be met within its tolerance
-        self.turn_rate = float(w[I_S]) * vehicle.min_turning_radius_m * vehicle.max_steer_rad
+        # - used by the exact search (epsilon = 1) only: inflated (f = g + eps h) it pulls
+        # the path into the goal's heading early and changed the task modes' paths
+        # (tests/test_modes.py, measured at eps = 3 and with the term divided by eps);
+        # at eps = 1 it cut a flood query from 22,471 to 8,556 expansions (docs/design.md)
+        self.turn_rate = (float(w[I_S]) * vehicle.min_turning_radius_m * vehicle.max_steer_rad
+                          if epsilon <= 1.0 else 0.0)
         self.yaw_tol = float(yaw_tolerance_rad)
         self.open_rate = self.wl
         self.slack = slack_m
@@ -704,11 +705,6 @@ class HolonomicCostMap:
         return bool(self.reached_mask[int(i), int(j)])
 
 
-def _vehicle_centre(x, y, yaw, vehicle: Vehicle):
-    h = 0.5 * vehicle.wheelbase_m
-    return x + h * np.cos(yaw), y + h * np.sin(yaw)
-
-
 class Heuristic:
     """h of one query: ``h(xl, yl, yaw) -> (n,)`` for map-local rear-axle poses,
     max(h_rs, h_hol) in cost units (the module docstring).
@@ -729,7 +725,7 @@ class Heuristic:
     def __init__(self, cost_map: HolonomicCostMap, rs: ReedsSheppTable, weights, goal,
                  vehicle: Vehicle, slack_m: float, separated: bool = False,
                  start_centre=None, goal_centre=None, ellipse_m: float = np.inf, leave_rate: float = 0.0,
-                 goal_radius_m: float = 0.0, yaw_tolerance_rad: float = math.pi):
+                 goal_radius_m: float = 0.0, yaw_tolerance_rad: float = math.pi, epsilon: float = 1.0):
         self.cost_map, self.rs = cost_map, rs
         self.separated = separated
         terrain = cost_map.terrain
@@ -738,7 +734,12 @@ class Heuristic:
         # cornering: turning the heading by dpsi costs at least R_min delta_max |dpsi|
         # (|delta| ds >= R_min delta_max |dpsi| since tan(d) / d <= tan(d_max) / d_max),
         # and the goal's heading must be met within its tolerance
-        self.turn_rate = float(w[I_S]) * vehicle.min_turning_radius_m * vehicle.max_steer_rad
+        # - used by the exact search (epsilon = 1) only: inflated (f = g + eps h) it pulls
+        # the path into the goal's heading early and changed the task modes' paths
+        # (tests/test_modes.py, measured at eps = 3 and with the term divided by eps);
+        # at eps = 1 it cut a flood query from 22,471 to 8,556 expansions (docs/design.md)
+        self.turn_rate = (float(w[I_S]) * vehicle.min_turning_radius_m * vehicle.max_steer_rad
+                          if epsilon <= 1.0 else 0.0)
         self.yaw_tol = float(yaw_tolerance_rad)
         self.open_rate = self.wl
         self.slack = slack_m
@@ -1007,8 +1008,8 @@ class HeuristicBuilder:
         """The :class:`Heuristic` of one query (start, goal world poses; weights)."""
         opt, v = self.options, self.vehicle
         w = np.asarray(w, dtype=np.float64)
-        gc = _vehicle_centre(*goal, v)
-        sc = _vehicle_centre(*start, v)
+        gc = vehicle_centre(*goal, v)
+        sc = vehicle_centre(*start, v)
         radius = opt.goal_tolerance_m + 0.5 * v.wheelbase_m * opt.goal_tolerance_rad
         e = math.hypot(start[0] - goal[0], start[1] - goal[1])
         H, W = self.terrain.shape
@@ -1047,7 +1048,8 @@ class HeuristicBuilder:
             slack = opt.goal_tolerance_m + v.min_turning_radius_m * opt.goal_tolerance_rad
             return Heuristic(cmap, self.rs_table(), w, goal, v, slack, separated=separated,
                              start_centre=sc, goal_centre=gc, ellipse_m=S, leave_rate=float(w[I_L]),
-                             goal_radius_m=radius, yaw_tolerance_rad=opt.goal_tolerance_rad)
+                             goal_radius_m=radius, yaw_tolerance_rad=opt.goal_tolerance_rad,
+                             epsilon=opt.epsilon)
 
     def _separated(self, graph: HolonomicGraph, sc, gc) -> bool:
         rs_, rg_ = graph.region_of(*sc), graph.region_of(*gc)

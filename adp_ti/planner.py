@@ -26,6 +26,8 @@ from .heuristics import HeuristicBuilder
 from .kernels.layout import REASON_NAMES, R_OK
 from .path import Path, path_metrics
 from .primitives import PrimitiveTable, rollout
+from .geometry import vehicle_centre, wrap_angle
+from .validation import check_planner_args, fmt, real_array
 from .search import C_PRIM, HybridAStar, SearchOptions, SearchProblem, SearchStats
 from .terrain import Terrain
 from .vehicle import Vehicle
@@ -110,13 +112,11 @@ def error_result(exc: BaseException, weights=None) -> PlanResult:
 
 
 def _pose(p, name):
-    try:
-        a = np.asarray(p, dtype=np.float64).ravel()
-    except (TypeError, ValueError):
-        raise E.ConfigError(f"{name} must be (x_m, y_m, yaw_rad), got {p!r}") from None
+    a = real_array(p, f"{name} (x_m, y_m, yaw_rad)").astype(np.float64).ravel()
     if a.shape != (3,) or not np.all(np.isfinite(a)):
-        raise E.ConfigError(f"{name} must be three finite numbers (x_m, y_m, yaw_rad), got {p!r}")
-    a[2] = (a[2] + math.pi) % (2 * math.pi) - math.pi
+        shown = ", ".join(fmt(v) for v in a[:4]) if a.dtype.kind == "f" else repr(p)
+        raise E.ConfigError(f"{name} must be three finite numbers (x_m, y_m, yaw_rad), got ({shown})")
+    a[2] = wrap_angle(a[2])
     return a
 
 
@@ -159,6 +159,7 @@ class Planner:
         unknown = sorted(set(options) - known)
         if unknown:
             raise E.ConfigError(f"unknown planner option(s) {unknown}; valid options: {sorted(known)}")
+        check_planner_args(terrain, vehicle, cost_params, primitives)
         if vehicle is not None and not isinstance(vehicle, Vehicle):
             raise E.ConfigError(f"vehicle must be an adp_ti.Vehicle, got {type(vehicle).__name__}")
         if cost_params is not None and not isinstance(cost_params, CostParams):
@@ -255,7 +256,7 @@ class Planner:
         :meth:`finish`), or the :class:`PlanResult` when the query is decided without a
         search (invalid endpoints, start at the goal, separated regions, time-out)."""
         t_start = time.perf_counter()
-        stats = SearchStats()
+        stats = SearchStats(fast_launch_failures=len(getattr(self.evaluator, "fast_launch_failures", ())))
         start, goal = _pose(start, "start"), _pose(goal, "goal")
         w, explanation = self.weights_for(start, goal)
         st, msg, both = self._check_endpoints(start, goal)
@@ -264,7 +265,7 @@ class Planner:
             return self._fail(st, msg, stats, w, explanation=explanation)
         opt = self.options
         if (math.hypot(start[0] - goal[0], start[1] - goal[1]) <= opt.goal_tolerance_m
-                and abs((start[2] - goal[2] + math.pi) % (2 * math.pi) - math.pi) <= opt.goal_tolerance_rad):
+                and abs(wrap_angle(start[2] - goal[2])) <= opt.goal_tolerance_rad):
             path = Path.from_evaluation(self.evaluator.evaluate_path(start[None, :]))
             stats.time_setup_s = time.perf_counter() - t_start
             return PlanResult(Status.SUCCESS, path, stats.as_dict(), w, "", explanation, self._metrics(path))
@@ -341,8 +342,8 @@ class Planner:
         for which, pose in (("start", start), ("goal", goal)):
             if not (x0 <= pose[0] <= x1 and y0 <= pose[1] <= y1):
                 st = Status.START_OUTSIDE_MAP if which == "start" else Status.GOAL_OUTSIDE_MAP
-                return st, (f"{which} ({pose[0]:.6g}, {pose[1]:.6g}) is outside the map "
-                            f"x in [{x0:.6g}, {x1:.6g}], y in [{y0:.6g}, {y1:.6g}]"), None
+                return st, (f"{which} ({fmt(pose[0])}, {fmt(pose[1])}) is outside the map "
+                            f"x in [{fmt(x0)}, {fmt(x1)}], y in [{fmt(y0)}, {fmt(y1)}]"), None
         both = self.evaluator.evaluate_path(np.stack([start, goal]))
         for k, (which, pose) in enumerate((("start", start), ("goal", goal))):
             st, msg = self._endpoint_message(both, k, which, pose)
@@ -366,7 +367,7 @@ class Planner:
                 "clearance": f"the underbody scrapes (clearance {pe.clearance_m[k]:.3f} m)",
                 "hazard": "it lies inside a hazard's lethal radius",
             }[REASON_NAMES[r]]
-            return st, (f"{which} pose ({pose[0]:.6g}, {pose[1]:.6g}, {math.degrees(pose[2]):.1f} deg) "
+            return st, (f"{which} pose ({fmt(pose[0])}, {fmt(pose[1])}, {math.degrees(pose[2]):.1f} deg) "
                         f"is invalid: {detail}")
         return None, ""
 

@@ -140,6 +140,7 @@ class SearchStats:
     bins_allocated: int = 0
     rejected: dict = field(default_factory=dict)
     recheck_failures: int = 0
+    fast_launch_failures: int = 0  # kernels whose fast launch failed its self-check
 
     def as_dict(self) -> dict:
         d = dict(self.__dict__)

@@ -154,7 +154,7 @@ def test_soft_walls_stay_out_of_a_far_away_query():
 def test_too_fine_a_map_is_refused_with_the_fix_named():
     from adp_ti.errors import ConfigError
 
-    t = Terrain(elevation=np.zeros((200, 200)), resolution_m=1e-3)
+    t = Terrain(elevation=np.zeros((2000, 2000)), resolution_m=2e-3)  # 4 m x 4 m at 2 mm
     with pytest.raises(ConfigError, match="resample the terrain"):
         Planner(t)
 
