@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import os
 import sys
+from pathlib import Path
 from typing import Optional
 
 import typer
@@ -180,6 +181,27 @@ def bench_softwalls(
         fail("--tile and --old-cells must be >= 1")
     run(threads=tuple(threads), maps=tuple(maps), n_headings=headings, tile=tile,
         old_cells=old_cells, echo=typer.echo)
+
+
+@bench_app.command("scale")
+@friendly
+def bench_scale(
+    sizes: list[float] = typer.Option([100, 250, 500, 1000, 2000], "--size", help="Map sides [m] (0.5 m cells)."),
+    lengths: list[float] = typer.Option([50, 150, 500, 1500], "--length",
+                                        help="Query lengths [m] on the largest map."),
+    query: float = typer.Option(50.0, help="Query length [m] of the map-size sweep."),
+    threads: int = typer.Option(2, "--threads", "-t", help="CPU threads of the workers."),
+    plot: Optional[Path] = typer.Option(None, help="Write the log-log figure here (.png)."),
+):
+    """Set-up, first and warm plan time and peak memory against map size and path length."""
+    from .bench.scale import run
+
+    if any(s < 20 for s in sizes) or any(v <= 0 for v in lengths) or query <= 0:
+        fail("--size must be >= 20 m and --length, --query > 0")
+    if plot is not None and plot.suffix.lower() not in (".png", ".pdf", ".svg"):
+        fail(f"--plot must end in .png, .pdf or .svg, got {plot.name!r}")
+    run(sizes=tuple(sizes), lengths=tuple(lengths), query_m=query, threads=threads, echo=typer.echo,
+        plot=str(plot) if plot else None)
 
 
 #: Options of the main command that may also be written after the subcommand.

@@ -72,8 +72,8 @@ class Evaluator(EvaluatorBase):
         terr[lay.L_BLOCKED] = t.blocked
         terr[lay.L_DIST] = t.obstacle_distance_m
         terr[lay.L_UNC] = t.uncertainty
-        terr[lay.L_GX], terr[lay.L_GY], terr[lay.L_RDEV] = clearance_bound_layers(
-            elev, t.resolution_m, self.clearance_bound_radius_m)
+        terr[lay.L_GX], terr[lay.L_GY], terr[lay.L_RDEV] = clearance_bound_layers_fast(
+            terr[lay.L_ELEV], t.resolution_m, self.clearance_bound_radius_m)
         haz = t.hazard_array()
         if haz.shape[0]:
             haz = haz.copy()
@@ -351,6 +351,38 @@ class _FastLaunch:
 #: Beyond this many offsets in the clearance bound's disc (radius / resolution > ~22) the
 #: looser square-filter bound is used (see clearance_bound_layers).
 MAX_DISC_OFFSETS = 2000
+
+
+#: Added to the Taichi rise bound: covers its float32 rounding (heights relative to the
+#: map's median, so a few ulps of metres), keeping the bound a bound.
+RISE_MARGIN_M = 1e-4
+
+
+def clearance_bound_layers_fast(elev_rel: np.ndarray, res: float, radius_m: float):
+    """:func:`clearance_bound_layers` with the disc loop in one Taichi kernel
+    (``kernels/prep.py``; one thread per cell) and the smoothing in float32: O(cells x
+    disc) work in parallel instead of a NumPy pass per disc offset (13.5 s -> about a
+    second on a 4 M-cell map).  ``elev_rel``: heights relative to a reference level.
+    Returns float32 (g_x, g_y, R); R is at least the float64 loop's value (plus up to
+    ``RISE_MARGIN_M``)."""
+    from scipy import ndimage
+
+    from .kernels import prep
+
+    z = np.ascontiguousarray(elev_rel, dtype=np.float32)
+    zs = ndimage.gaussian_filter(z, sigma=max(1.0, 0.5 * radius_m / res), mode="nearest")
+    gy, gx = np.gradient(zs, res)
+    gx = np.ascontiguousarray(gx, dtype=np.float32)
+    gy = np.ascontiguousarray(gy, dtype=np.float32)
+    n = int(np.ceil(radius_m / res))
+    if (2 * n + 1) ** 2 > MAX_DISC_OFFSETS:
+        return clearance_bound_layers(z, res, radius_m)
+    di, dj = np.meshgrid(np.arange(-n, n + 1), np.arange(-n, n + 1), indexing="ij")
+    inside = (di * di + dj * dj) * res * res <= radius_m * radius_m
+    offs = np.ascontiguousarray(np.stack([di[inside], dj[inside]], 1), dtype=np.int32)
+    out = np.empty_like(z)
+    prep.kernel_rise_bound(z, gx, gy, offs, float(res), RISE_MARGIN_M, out)
+    return gx, gy, out
 
 
 def clearance_bound_layers(elev: np.ndarray, res: float, radius_m: float):

@@ -290,7 +290,7 @@ class HolonomicCostMap:
         self.terrain = graph.terrain
         self.graph = graph
         Hc, Wc = graph.rate.shape
-        res, c = graph.res, graph.c
+        res = graph.res
         ox, oy = graph.origin()
         xs = ox + (np.arange(Wc) + 0.5) * res
         ys = oy + (np.arange(Hc) + 0.5) * res
@@ -531,29 +531,38 @@ class HeuristicBuilder:
         i0, i1, j0, j1 = window if window is not None else (0, H, 0, W)
         T = self.TILE
         with self._lock:
-            for ti in range(i0 // T, -(-i1 // T)):
-                for tj in range(j0 // T, -(-j1 // T)):
-                    done = self._soft_done[ti, tj]
-                    if done == 1 or done == stride:
-                        continue
-                    self._compute_tile(ti, tj, stride)
+            done = self._soft_done[i0 // T:-(-i1 // T), j0 // T:-(-j1 // T)]
+            todo = np.argwhere((done != 1) & (done != stride))
+            if todo.size:
+                self._compute_tiles(todo + (i0 // T, j0 // T), stride)
             return self._soft[i0:i1, j0:j1]
 
-    def _compute_tile(self, ti, tj, stride):
+    #: Cells per soft-wall kernel launch (the tiles of a window are batched).
+    SOFT_BATCH = 1 << 20
+
+    def _compute_tiles(self, tiles, stride):
+        """Soft walls of the (ti, tj) tiles, all their cells in a few launches."""
         t, T = self.terrain, self.TILE
         H, W = t.shape
-        a0, a1, b0, b1 = ti * T, min((ti + 1) * T, H), tj * T, min((tj + 1) * T, W)
-        rows = np.arange(a0, a1)
-        cols = np.arange(b0, b1)
-        if stride > 1:
-            rows = rows[rows % stride == stride // 2]
-            cols = cols[cols % stride == stride // 2]
-        self._soft[a0:a1, b0:b1] = False
-        if rows.size and cols.size:
-            I, J = np.meshgrid(rows, cols, indexing="ij")
-            self._soft[I, J] = self._soft_cells(I.ravel(), J.ravel()).reshape(I.shape)
-            self.soft_cells_evaluated += I.size
-        self._soft_done[ti, tj] = stride
+        rows, cols = [], []
+        for ti, tj in tiles.tolist():
+            r = np.arange(ti * T, min((ti + 1) * T, H))
+            c = np.arange(tj * T, min((tj + 1) * T, W))
+            if stride > 1:
+                r, c = r[r % stride == stride // 2], c[c % stride == stride // 2]
+            self._soft[ti * T:(ti + 1) * T, tj * T:(tj + 1) * T] = False
+            self._soft_done[ti, tj] = stride
+            if r.size and c.size:
+                I, J = np.meshgrid(r, c, indexing="ij")
+                rows.append(I.ravel())
+                cols.append(J.ravel())
+        if not rows:
+            return
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        for a in range(0, rows.size, self.SOFT_BATCH):
+            sl = slice(a, a + self.SOFT_BATCH)
+            self._soft[rows[sl], cols[sl]] = self._soft_cells(rows[sl], cols[sl])
+        self.soft_cells_evaluated += rows.size
 
     def _soft_cells(self, rows, cols) -> np.ndarray:
         """Soft-wall verdicts of cells (rows, cols): the evaluator's soft-wall kernel
@@ -587,344 +596,6 @@ class HeuristicBuilder:
             wall[todo[ok]] = False
             todo = todo[~ok]
         return wall
-
-    def regions(self) -> np.ndarray:
-        """Connected regions of the window's hard-wall-free coarse grid (8-connected):
-        vehicle centres in different regions cannot reach each other inside the window
-        (the centre moves continuously and cannot enter a cell where every pose
-        collides)."""
-        if self._regions is None:
-            from scipy import ndimage
-
-            self._regions, _ = ndimage.label(~self.hard, structure=np.ones((3, 3)))
-        return self._regions
-
-    def coarse_cell(self, x, y) -> tuple[int, int]:
-        """(row, column) of the coarse cell holding world point (x, y), clamped."""
-        ox, oy = self.origin()
-        Hc, Wc = self.rate.shape
-        return (int(np.clip((y - oy) // self.res, 0, Hc - 1)),
-                int(np.clip((x - ox) // self.res, 0, Wc - 1)))
-
-    def origin(self) -> tuple[float, float]:
-        """World (x, y) of the window's lower-left corner."""
-        ox, oy = self.terrain.origin_m
-        r = self.terrain.resolution_m
-        return ox + self.window[2] * r, oy + self.window[0] * r
-
-    def region_of(self, x, y) -> int:
-        """Region label of the coarse cell holding world point (x, y) (0 = a wall)."""
-        return int(self.regions[self.coarse_cell(x, y)])
-
-    def cost_map(self, goal_xy, goal_radius_m: float, limit: float = np.inf) -> "HolonomicCostMap":
-        """Cost-to-go towards the vehicle-centre position ``goal_xy``."""
-        return HolonomicCostMap(self, goal_xy, goal_radius_m, limit)
-
-
-class HolonomicCostMap:
-    """Dijkstra cost-to-go to one goal over the graph (the paper's heuristic cost map).
-
-    ``coarse`` holds the values over the graph's coarse cells of its window (inf on
-    hard walls of the graph); :meth:`lookup` reads them for fine cells (inf on the fine
-    hard walls, the cheapest value around on soft walls) and ``cost_to_go`` expands them
-    to the terrain's cells (for tests and figures).
-
-    With a finite ``limit`` the search stops there and every cell beyond it reads
-    ``limit`` (still a lower bound of its true cost-to-go, see :class:`Heuristic` for
-    windows smaller than the map)."""
-
-    def __init__(self, graph: HolonomicGraph, goal_xy, goal_radius_m: float, limit: float = np.inf):
-        from scipy.sparse.csgraph import dijkstra
-
-        self.terrain = graph.terrain
-        self.graph = graph
-        Hc, Wc = graph.rate.shape
-        res, c = graph.res, graph.c
-        ox, oy = graph.origin()
-        xs = ox + (np.arange(Wc) + 0.5) * res
-        ys = oy + (np.arange(Hc) + 0.5) * res
-        X, Y = np.meshgrid(xs, ys)
-        near = np.hypot(X - goal_xy[0], Y - goal_xy[1]) <= goal_radius_m + 0.5 * math.sqrt(2) * res
-        seeds = np.flatnonzero(near & ~graph.wall)
-        if seeds.size == 0:
-            i = int(np.clip((goal_xy[1] - oy) // res, 0, Hc - 1))
-            j = int(np.clip((goal_xy[0] - ox) // res, 0, Wc - 1))
-            seeds = np.array([i * Wc + j])
-        lim = limit * GRID_DETOUR if np.isfinite(limit) else np.inf
-        d = dijkstra(graph.graph, directed=True, indices=seeds, min_only=True, limit=lim)
-        d = d.reshape(Hc, Wc)
-        self.reached_mask = np.isfinite(d)  # coarse cells the Dijkstra settled
-        if np.isfinite(limit):
-            d[~np.isfinite(d)] = lim
-        # a pose anywhere in a coarse cell: up to one cell diagonal at the open-ground
-        # rate (a constant, so that adding an obstacle can never lower the map)
-        shift = graph.base_rate * math.sqrt(2) * res
-        d = np.maximum(d / GRID_DETOUR - shift, 0.0) * graph.turn_factor
-        self.limit_value = (max(lim / GRID_DETOUR - shift, 0.0) * graph.turn_factor
-                            if np.isfinite(lim) else np.inf)
-        soft_coarse = graph.wall & ~graph.hard
-        if soft_coarse.any():
-            # a soft-wall cell reads the cheapest finite value around it, never inf
-            from scipy import ndimage
-
-            fin = np.where(np.isfinite(d), d, np.inf)
-            around = ndimage.grey_erosion(fin, size=(3, 3), mode="nearest")
-            d = np.where(soft_coarse & ~np.isfinite(d), around, d)
-        self.coarse = np.ascontiguousarray(d)
-        self._flat = self.coarse.ravel()
-        self._cost_to_go = None
-
-    def lookup(self, i, j) -> np.ndarray:
-        """Values for fine cells (i, j) (arrays) inside the window."""
-        g = self.graph
-        i0, _, j0, _ = g.window
-        fi, fj = i - i0, j - j0
-        Hc, Wc = self.coarse.shape
-        v = self._flat[np.minimum(fi // g.c, Hc - 1) * Wc + np.minimum(fj // g.c, Wc - 1)]
-        return np.where(g.fine_hard[fi, fj], np.inf, v)
-
-    @property
-    def cost_to_go(self) -> np.ndarray:
-        """(h, w) values of the window's fine cells (the map's when the window is the map)."""
-        if self._cost_to_go is None:
-            g = self.graph
-            h, w = g.fine_hard.shape
-            fine = np.repeat(np.repeat(self.coarse, g.c, axis=0), g.c, axis=1)[:h, :w]
-            self._cost_to_go = np.where(g.fine_hard, np.inf, fine)
-        return self._cost_to_go
-
-    def reached(self, x, y) -> bool:
-        """Whether the Dijkstra settled the coarse cell of world point (x, y) within its
-        limit (False: the cell reads the limit, or is unreachable, or lies outside)."""
-        g = self.graph
-        ox, oy = g.origin()
-        Hc, Wc = self.coarse.shape
-        i, j = (y - oy) // g.res, (x - ox) // g.res
-        if not (0 <= i < Hc and 0 <= j < Wc):
-            return False
-        return bool(self.reached_mask[int(i), int(j)])
-
-
-class Heuristic:
-    """h of one query: ``h(xl, yl, yaw) -> (n,)`` for map-local rear-axle poses,
-    max(h_rs, h_hol) in cost units (the module docstring).
-
-    The cost map covers a window of the map around start and goal
-    (:class:`HeuristicBuilder`).  Inside it, h_hol is the window's Dijkstra value capped
-    by ``leave_rate * (S - |c - s|)``: a path from a vehicle centre ``c`` that leaves the
-    window (which contains the ellipse |p - s| + |p - g| <= S around the start's and the
-    goal's centres) is at least that long, so the cap keeps the window's value a lower
-    bound.  Outside the window h_hol is the straight-line bound ``leave_rate * |c - g|``.
-
-    Attributes:
-        cost_map: the :class:`HolonomicCostMap` (h_hol).
-        separated: True when hard walls separate the start's region from the goal's.
-        open_rate: the cheapest weighted cost per metre on open ground (w_l).
-    """
-
-    def __init__(self, cost_map: HolonomicCostMap, rs: ReedsSheppTable, weights, goal,
-                 vehicle: Vehicle, slack_m: float, separated: bool = False,
-                 start_centre=None, goal_centre=None, ellipse_m: float = np.inf, leave_rate: float = 0.0,
-                 goal_radius_m: float = 0.0, yaw_tolerance_rad: float = math.pi, epsilon: float = 1.0):
-        self.cost_map, self.rs = cost_map, rs
-        self.separated = separated
-        terrain = cost_map.terrain
-        w = np.asarray(weights, dtype=np.float64)
-        self.wl = float(w[I_L])
-        # cornering: turning the heading by dpsi costs at least R_min delta_max |dpsi|
-        # (|delta| ds >= R_min delta_max |dpsi| since tan(d) / d <= tan(d_max) / d_max),
-        # and the goal's heading must be met within its tolerance
-        # - used by the exact search (epsilon = 1) only: inflated (f = g + eps h) it pulls
-        # the path into the goal's heading early and changed the task modes' paths
-        # (tests/test_modes.py, measured at eps = 3 and with the term divided by eps);
-        # at eps = 1 it cut a flood query from 22,471 to 8,556 expansions (docs/design.md)
-        self.turn_rate = (float(w[I_S]) * vehicle.min_turning_radius_m * vehicle.max_steer_rad
-                          if epsilon <= 1.0 else 0.0)
-        self.yaw_tol = float(yaw_tolerance_rad)
-        self.open_rate = self.wl
-        self.slack = slack_m
-        ox, oy = terrain.origin_m
-        gxw, gyw, self.gyaw = (float(v) for v in goal)
-        self.gx_l, self.gy_l = gxw - ox, gyw - oy
-        self.c, self.s = math.cos(self.gyaw), math.sin(self.gyaw)
-        self.half = 0.5 * vehicle.wheelbase_m
-        self.inv_res = 1.0 / terrain.resolution_m
-        self.H, self.W = terrain.shape
-        self.reach = rs.half_extent_m * math.sqrt(2.0)  # beyond it the table is Euclidean
-        i0, i1, j0, j1 = cost_map.graph.window
-        self.window = (i0, i1, j0, j1)
-        self.full = (i0, i1, j0, j1) == (0, self.H, 0, self.W)
-        # map-local vehicle-centre positions of start and goal, for the window bounds
-        self.ellipse = float(ellipse_m)
-        # per metre lower bound for leaving paths (the turn factor: the centre travels
-        # farther than the rear axle; the grid detour does not apply to straight lines)
-        self.leave_rate = float(leave_rate) * cost_map.graph.turn_factor
-        self.goal_radius = float(goal_radius_m)
-        if start_centre is not None:
-            self.sc = (start_centre[0] - ox, start_centre[1] - oy)
-            self.gc = (goal_centre[0] - ox, goal_centre[1] - oy)
-
-    def __call__(self, xl, yl, yaw) -> np.ndarray:
-        dxw, dyw = xl - self.gx_l, yl - self.gy_l
-        euclid = np.hypot(dxw, dyw)
-        near = euclid < self.reach
-        if near.any():
-            d = euclid.copy()
-            c, s = self.c, self.s
-            rx = c * dxw[near] + s * dyw[near]
-            ry = c * dyw[near] - s * dxw[near]
-            ryaw = yaw[near] - self.gyaw
-            ryaw = ryaw - 2 * math.pi * np.floor((ryaw + math.pi) / (2 * math.pi))
-            d[near] = self.rs.lookup(rx, ry, ryaw)
-        else:
-            d = euclid
-        h_rs = self.wl * np.maximum(d - self.slack, 0.0)
-        h = np.maximum(h_rs, self.holonomic(xl, yl, yaw))
-        if self.turn_rate > 0:
-            dpsi = np.abs((yaw - self.gyaw + math.pi) % (2 * math.pi) - math.pi)
-            h = h + self.turn_rate * np.maximum(dpsi - self.yaw_tol, 0.0)
-        return h
-
-    def holonomic(self, xl, yl, yaw) -> np.ndarray:
-        """h_hol of map-local rear-axle poses (the cost map is over vehicle centres)."""
-        cx = xl + self.half * np.cos(yaw)
-        cy = yl + self.half * np.sin(yaw)
-        inv = self.inv_res
-        i = np.clip((cy * inv).astype(np.int64), 0, self.H - 1)
-        j = np.clip((cx * inv).astype(np.int64), 0, self.W - 1)
-        if self.full:
-            return self.cost_map.lookup(i, j)
-        i0, i1, j0, j1 = self.window
-        inside = (i >= i0) & (i < i1) & (j >= j0) & (j < j1)
-        to_goal = np.hypot(cx - self.gc[0], cy - self.gc[1])
-        out = self.leave_rate * np.maximum(to_goal - self.goal_radius, 0.0)
-        if inside.any():
-            v = self.cost_map.lookup(i[inside], j[inside])
-            cap = self.leave_rate * np.maximum(
-                self.ellipse - np.hypot(cx[inside] - self.sc[0], cy[inside] - self.sc[1]), 0.0)
-            out[inside] = np.maximum(np.minimum(v, cap), out[inside])
-            # a hard wall stays inf
-            out[inside] = np.where(np.isinf(v), np.inf, out[inside])
-        return out
-
-
-class HeuristicBuilder:
-    """Per-planner maker of :class:`Heuristic` objects.  What a query costs grows with
-    the query, not with the map:
-
-    * the cost map of a query covers a **window** of the map: the bounding box of the
-      ellipse |p - s| + |p - g| <= S around the start's and the goal's vehicle centres,
-      S = 1.5 x their distance + 30 m (times the grid detour), so every cell the limited
-      Dijkstra could settle from the goal towards the start lies in it; when the start
-      lies beyond the limit, the window doubles until the Dijkstra reaches it (or covers
-      the map);
-    * windows of more than ``MAX_GRAPH_NODES`` coarse cells use coarser cells (an
-      admissible aggregate: minimum rates, walls only where every cell is one);
-    * soft walls are computed lazily for the tiles of the map that a window touches
-      (``TILE`` x ``TILE`` cells, cached), at full resolution for windows up to
-      ``SOFT_FULL_CELLS`` cells and at the coarse cells' centres beyond;
-    * the hard walls' regions (the "obstacles separate start and goal" verdict) come
-      from the window first and from the whole map only when the window separates them.
-
-    Shared across queries and safe to call from several threads: the soft-wall tiles,
-    the hard-wall regions, a few graphs and cost maps (LRU), the Reeds-Shepp table.
-    """
-
-    SOFT_WALL_HEADINGS = 24
-    TILE = 64
-    SOFT_FULL_CELLS = 1_500_000
-    MAX_GRAPH_NODES = 400_000
-    CACHE = 8
-
-    def __init__(self, evaluator, vehicle: Vehicle, cost_params: CostParams, options,
-                 terrain_walls: bool = True):
-        self.ev, self.terrain = evaluator, evaluator.terrain
-        self.vehicle, self.cost_params, self.options = vehicle, cost_params, options
-        self.terrain_walls = terrain_walls
-        H, W = self.terrain.shape
-        self._soft = np.zeros((H, W), dtype=bool) if terrain_walls else None
-        T = self.TILE
-        self._soft_done = np.zeros((-(-H // T), -(-W // T)), dtype=np.int32)  # stride done (0 none)
-        self._graphs: dict = {}
-        self._cost_maps: dict = {}
-        self._rs = None
-        self._regions = None
-        self._lock = threading.RLock()
-        self.soft_cells_evaluated = 0
-
-    # ---- shared pieces -------------------------------------------------------------------
-    def rs_table(self) -> ReedsSheppTable:
-        if self._rs is None:
-            self._rs = reeds_shepp_table(self.vehicle.min_turning_radius_m,
-                                         min(0.5, self.terrain.resolution_m))
-        return self._rs
-
-    def _lru(self, store: dict, key, make):
-        v = store.pop(key, None)
-        if v is None:
-            v = make()
-        store[key] = v
-        while len(store) > self.CACHE:
-            store.pop(next(iter(store)))
-        return v
-
-    def soft_walls(self, window=None, stride: int = 1):
-        """(h, w) bool soft walls over ``window`` (i0, i1, j0, j1; default the map), or
-        None when disabled: cells where a vehicle whose **centre** is at the cell centre
-        is invalid for every one of 24 headings (the vehicle model's verdict).  With
-        ``stride`` s > 1 only the cells whose row and column are s // 2 modulo s are
-        evaluated (the others read False)."""
-        if not self.terrain_walls:
-            return None
-        H, W = self.terrain.shape
-        i0, i1, j0, j1 = window if window is not None else (0, H, 0, W)
-        T = self.TILE
-        with self._lock:
-            for ti in range(i0 // T, -(-i1 // T)):
-                for tj in range(j0 // T, -(-j1 // T)):
-                    done = self._soft_done[ti, tj]
-                    if done == 1 or done == stride:
-                        continue
-                    self._compute_tile(ti, tj, stride)
-            return self._soft[i0:i1, j0:j1]
-
-    def _compute_tile(self, ti, tj, stride):
-        t, T = self.terrain, self.TILE
-        H, W = t.shape
-        a0, a1, b0, b1 = ti * T, min((ti + 1) * T, H), tj * T, min((tj + 1) * T, W)
-        rows = np.arange(a0, a1)
-        cols = np.arange(b0, b1)
-        if stride > 1:
-            rows = rows[rows % stride == stride // 2]
-            cols = cols[cols % stride == stride // 2]
-        self._soft[a0:a1, b0:b1] = False
-        if rows.size and cols.size:
-            I, J = np.meshgrid(rows, cols, indexing="ij")
-            self._soft[I, J] = self._soft_cells(I.ravel(), J.ravel()).reshape(I.shape)
-            self.soft_cells_evaluated += I.size
-        self._soft_done[ti, tj] = stride
-
-    def _soft_cells(self, rows, cols) -> np.ndarray:
-        """Soft-wall verdicts of cells (rows, cols): the evaluator's soft-wall kernel
-        where it has one, else its path evaluator over all headings."""
-        n = self.SOFT_WALL_HEADINGS
-        fn = getattr(self.ev, "soft_walls", None)
-        if fn is not None:
-            return np.asarray(fn(rows, cols, n), dtype=bool)
-        t = self.terrain
-        ox, oy = t.origin_m
-        res = t.resolution_m
-        cx = ox + (cols + 0.5) * res
-        cy = oy + (rows + 0.5) * res
-        m = cx.size
-        half = 0.5 * self.vehicle.wheelbase_m
-        yaw = np.tile(np.arange(n) * (2 * math.pi / n) - math.pi, m)
-        poses = np.empty((m * n, 3))
-        poses[:, 0] = np.repeat(cx, n) - half * np.cos(yaw)
-        poses[:, 1] = np.repeat(cy, n) - half * np.sin(yaw)
-        poses[:, 2] = yaw
-        ok = self.ev.evaluate_path(poses).valid.reshape(m, n)
-        return ~ok.any(axis=1)
 
     def regions(self) -> np.ndarray:
         """(H, W) int32 labels of the map's hard-wall-free cells (8-connected), computed

@@ -19,14 +19,14 @@ from typing import Optional
 import numpy as np
 
 from . import errors as E
-from .costs import DEFAULT_WEIGHTS, CostParams, I_L, validate_weights
+from .costs import DEFAULT_WEIGHTS, CostParams, validate_weights
 from .evaluation import PathEvaluation, rejection_summary
 from .expansion import AnalyticExpansion
 from .heuristics import HeuristicBuilder
 from .kernels.layout import REASON_NAMES, R_OK
 from .path import Path, path_metrics
 from .primitives import PrimitiveTable, rollout
-from .geometry import vehicle_centre, wrap_angle
+from .geometry import wrap_angle
 from .validation import check_planner_args, fmt, real_array
 from .search import C_PRIM, HybridAStar, SearchOptions, SearchProblem, SearchStats
 from .terrain import Terrain

@@ -138,3 +138,36 @@ def small_scene(density: str = "low", seed: int = 0) -> Terrain:
     return generate_scene(30.0, 30.0, 0.5, density=density, seed=seed, n_rocks=8, n_ridges=2,
                           n_ditches=1, n_mounds=0, n_hazards=1,
                           name=f"small-{density}-seed{seed}")
+
+
+def relief_scene(size_m: float = 2000.0, res: float = 0.5, seed: int = 0,
+                 obstacle_share: float = 0.01) -> Terrain:
+    """A square ``size_m`` map of rolling relief for scale benchmarks, generated in
+    O(cells) work and float32 memory: three octaves of smooth waves (about 6 m of relief
+    over hundreds of metres, slopes mostly under 8 degrees, ripples of 0.2 m), a ridge
+    line with passes, and rectangular obstacles covering about ``obstacle_share`` of the
+    map.  Deterministic for a seed."""
+    if not (size_m > 0 and res > 0):
+        raise ConfigError(f"size_m and res must be > 0, got {size_m!r}, {res!r}")
+    n = int(round(size_m / res))
+    rng = np.random.default_rng(seed)
+    c = ((np.arange(n, dtype=np.float32) + 0.5) * res)
+    z = np.zeros((n, n), dtype=np.float32)
+    for amp, wl in ((3.0, 420.0), (1.2, 150.0), (0.1, 9.0)):
+        kx, ky, px, py = (rng.uniform(0.7, 1.3) * 2 * math.pi / wl, rng.uniform(0.7, 1.3) * 2 * math.pi / wl,
+                          rng.uniform(0, 6.3), rng.uniform(0, 6.3))
+        z += amp * np.sin(kx * c + px)[None, :] * np.cos(ky * c + py)[:, None]
+    # a ridge across the map (too steep to cross) with a pass every ~300 m
+    y_r = 0.45 * size_m + 0.1 * size_m * np.sin(c * (2 * math.pi / size_m))
+    dist = np.abs(c[:, None] - y_r[None, :]).astype(np.float32)
+    ridge = np.float32(2.5) * np.exp(-(dist / np.float32(2.0)) ** 2)
+    passes = (np.sin(c * (2 * math.pi / 300.0)) > 0.8)[None, :]
+    z += np.where(passes, np.float32(0.0), ridge)
+    del dist, ridge
+    obst = np.zeros((n, n), dtype=bool)
+    n_blocks = int(obstacle_share * size_m * size_m / 36.0)
+    for _ in range(n_blocks):
+        i, j = rng.integers(0, n, 2)
+        h, w = rng.integers(max(1, int(2 / res)), max(2, int(10 / res)), 2)
+        obst[i:i + h, j:j + w] = True
+    return Terrain(elevation=z, resolution_m=res, obstacles=obst, name=f"relief-{size_m:g}m-seed{seed}")

@@ -313,7 +313,7 @@ class HybridAStar:
 
     def __init__(self, problem: SearchProblem, stats: SearchStats | None = None):
         t0 = time.perf_counter()
-        self.problem = pb = problem
+        self.problem = problem
         self.opt = opt = problem.options
         self.stats = stats if stats is not None else SearchStats()
         ev = problem.evaluator

@@ -254,3 +254,21 @@ def test_local_engine_reports_a_query_that_raises_and_goes_on():
     run_local(pl, qs, lambda i, r: got.__setitem__(i, r))
     assert got[1].status is Status.INVALID_QUERY and "start" in got[1].message
     assert got[0].status == got[2].status
+
+
+def test_rise_bound_kernel_matches_the_float64_loop():
+    """The Taichi rise bound (clearance fast path) is the NumPy float64 loop's value, up
+    to float32 rounding and never below it beyond the rounding."""
+    from adp_ti.evaluator import RISE_MARGIN_M, clearance_bound_layers, clearance_bound_layers_fast
+    from adp_ti import runtime
+
+    runtime.ensure_initialised()
+    rng = np.random.default_rng(8)
+    z = (rng.normal(0, 0.05, (70, 90)).cumsum(0).cumsum(1) * 0.02 + 300.0)
+    z[30:33, 40:44] += 0.6  # a rock
+    gx, gy, r = clearance_bound_layers(z, 0.5, 2.7)
+    fx, fy, fr = clearance_bound_layers_fast(z - np.median(z), 0.5, 2.7)
+    np.testing.assert_allclose(fx, gx, atol=1e-5)
+    np.testing.assert_allclose(fy, gy, atol=1e-5)
+    assert np.all(fr >= r - 1e-4)
+    assert np.all(fr <= r + RISE_MARGIN_M + 1e-4)
