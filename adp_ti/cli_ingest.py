@@ -2,7 +2,7 @@
 
 ``adp-ti ingest CLOUD_OR_DEM --resolution 0.5 --out terrain.npz [--plot terrain.png]``
 reads a point cloud (PLY, PCD, XYZ, PTS, LAS, LAZ) or a DEM raster, builds the terrain
-layers (:mod:`adp_ti.terrain_io`), prints a summary and writes the ``.npz`` (and the
+layers (:mod:`adp_ti.io`), prints a summary and writes the ``.npz`` (and the
 figure) only when everything succeeded.
 
 ``adp-ti bench ingest`` prints gridding throughput (points per second, parsing
@@ -58,40 +58,44 @@ def ingest_cmd(
     memory_budget_mb: Optional[float] = typer.Option(None, "--memory-budget-mb",
                                                      help="Memory budget (default 4096 or "
                                                           "$ADP_TI_MEMORY_BUDGET_MB)."),
+    stream: Optional[bool] = typer.Option(
+        None, "--stream/--no-stream",
+        help="LAS/LAZ: read the file in two passes without holding the points (same layers); "
+             "default: only when the points would not fit in the memory budget."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ):
     """Point cloud or DEM -> terrain layers (.npz): elevation, variance, count, valid,
     obstacles, uncertainty."""
-    from . import terrain_io as tio
+    import warnings
+
+    from . import io as aio
 
     if out.suffix.lower() != ".npz":
         fail(f"--out must end in .npz, got {out.name!r}")
     if plot is not None and plot.suffix.lower() not in (".png", ".pdf", ".svg"):
         fail(f"--plot must end in .png, .pdf or .svg, got {plot.name!r}")
-    src, ext = tio._check_file(source)
-    is_dem = ext in tio.DEM_EXTS
-    kw = dict(statistic=statistic, fill_holes=not no_fill, max_fill_m=max_fill,
-              obstacle_m=obstacle_m)
+    src, ext = aio.check_source(source)
+    is_dem = ext in aio.DEM_EXTS
+    if is_dem and (ground_only or keep_noise or remove_outliers or voxel is not None
+                   or stream is not None or statistic != "p10"):
+        fail("--ground-only, --keep-noise, --remove-outliers, --voxel, --statistic and "
+             "--stream/--no-stream apply to point clouds, not to a DEM")
+    kw = dict(fill_holes=not no_fill, max_fill_m=max_fill, obstacle_m=obstacle_m, units=units,
+              z_units=z_units)
     if memory_budget_mb is not None:
         kw["memory_budget"] = memory_budget_mb * 1024**2
-    if is_dem:
-        kw.pop("statistic")
-        if ground_only or keep_noise or remove_outliers or voxel is not None:
-            fail("--ground-only, --keep-noise, --remove-outliers and --voxel apply to point "
-                 "clouds, not to a DEM")
-        res = resolution
-    else:
-        res = 0.5 if resolution is None else resolution
-        kw.update(ground_only=ground_only, drop_noise=not keep_noise,
-                  remove_outliers=remove_outliers, voxel_m=voxel)
-    if units is not None:
-        kw["units"] = units
-    if z_units is not None:
-        kw["z_units"] = z_units
+    if not is_dem:
+        kw.update(statistic=statistic, ground_only=ground_only, drop_noise=not keep_noise,
+                  remove_outliers=remove_outliers, voxel_m=voxel, stream=stream)
+    opts = aio.IngestOptions(**kw)
+    res = resolution if is_dem else (0.5 if resolution is None else resolution)
     t0 = time.perf_counter()
-    terrain, report = tio.ingest(src, res, **kw)
+    with warnings.catch_warnings():
+        # the warnings are in the terrain's metadata and printed with the summary
+        warnings.simplefilter("ignore", aio.IngestWarning)
+        terrain, report = aio.ingest(src, res, opts)
     elapsed = time.perf_counter() - t0
-    lines = tio.summary_lines(terrain, report)
+    lines = aio.summary_lines(terrain, report)
     written = []
     try:
         if plot is not None:
@@ -103,10 +107,13 @@ def ingest_cmd(
         for w in written:
             Path(w).unlink(missing_ok=True)
         fail(f"cannot write the output: {exc}")
+    warned = terrain.metadata.get("ingest", {}).get("warnings", [])
     if as_json:
         payload = {"terrain": terrain.summary(), "ingest": terrain.metadata.get("ingest", {}),
                    "seconds": round(elapsed, 3), "written": [str(w) for w in written]}
         typer.echo(json.dumps(payload, indent=1, default=str))
+        for w in warned:
+            typer.echo(f"warning: {w}", err=True)
         return
     for line in lines:
         typer.echo(line)

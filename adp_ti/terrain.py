@@ -382,20 +382,22 @@ class Terrain:
             f"hazards={len(self.hazards)})"
         )
 
-    # ---- ingestion (adp_ti.terrain_io; imported lazily) ---------------------------------
+    # ---- ingestion (adp_ti.io; imported lazily) -----------------------------------------
     @classmethod
-    def from_points(cls, points, resolution_m: float = 0.5, **kw) -> "Terrain":
-        """Grid an (N, 3) point array in metres; see :func:`adp_ti.terrain_io.terrain_from_points`."""
-        from .terrain_io import terrain_from_points
+    def from_points(cls, points, resolution_m: float = 0.5, options=None, **kw) -> "Terrain":
+        """Grid an (N, 3) point array in metres; options as an
+        :class:`adp_ti.io.IngestOptions` and/or its field names; see
+        :func:`adp_ti.io.points.terrain_from_points`."""
+        from .io.points import terrain_from_points
 
-        return terrain_from_points(points, resolution_m, **kw)
+        return terrain_from_points(points, resolution_m, options, **kw)
 
     @classmethod
-    def from_dem(cls, path, **kw) -> "Terrain":
-        """Read a DEM raster; see :func:`adp_ti.terrain_io.terrain_from_dem`."""
-        from .terrain_io import terrain_from_dem
+    def from_dem(cls, path, options=None, **kw) -> "Terrain":
+        """Read a DEM raster; see :func:`adp_ti.io.dem.terrain_from_dem`."""
+        from .io.dem import terrain_from_dem
 
-        return terrain_from_dem(path, **kw)
+        return terrain_from_dem(path, options, **kw)
 
 
 def hazard_in_sector(h: Hazard, x, y) -> np.ndarray:

@@ -107,9 +107,9 @@ ALLOWED = {
     "taichi": {"adp_ti/evaluator.py", "adp_ti/runtime.py", "kernels/"},
     "torch": {"adp_ti/weights.py", "adp_ti/cli.py"},
     "matplotlib": {"adp_ti/plotting/"},
-    "open3d": {"adp_ti/terrain_io.py", "adp_ti/cli.py"},
-    "laspy": {"adp_ti/terrain_io.py"},
-    "rasterio": {"adp_ti/terrain_io.py"},
+    "open3d": {"adp_ti/io/", "adp_ti/cli.py"},
+    "laspy": {"adp_ti/io/"},
+    "rasterio": {"adp_ti/io/"},
 }
 
 
@@ -125,7 +125,7 @@ def _imports(path: Path):
 
 def test_import_boundaries():
     """taichi only in the evaluator, runtime and kernels; torch only in weights; matplotlib
-    only in plotting; open3d / laspy / rasterio only in terrain_io (doctor probes them)."""
+    only in plotting; open3d / laspy / rasterio only in adp_ti/io (doctor probes them)."""
     files = list((REPO / "adp_ti").rglob("*.py")) + list((REPO / "kernels").rglob("*.py"))
     bad = []
     for f in files:

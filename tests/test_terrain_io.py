@@ -616,12 +616,11 @@ def test_load_terrain_any(tmp_path, rng):
 
 
 def test_import_boundaries():
-    """open3d, laspy, rasterio and pyproj only in terrain_io (plus the `doctor` probe of
-    open3d in cli.py), matplotlib only under plotting/, and nothing heavy at the top of
-    terrain_io (so `import adp_ti` stays light)."""
+    """open3d, laspy, rasterio and pyproj only in the io package (plus the `doctor` probe
+    of open3d in cli.py), matplotlib only under plotting/, and nothing heavy at the top of
+    any io module (so `import adp_ti` stays light)."""
     root = Path(tio.__file__).resolve().parent
     heavy = {"open3d", "laspy", "rasterio", "pyproj"}
-    allowed = {"terrain_io.py"}
     for py in root.rglob("*.py"):
         tree = ast.parse(py.read_text())
         for node in ast.walk(tree):
@@ -633,15 +632,15 @@ def test_import_boundaries():
             rel = py.relative_to(root).as_posix()
             for name in names:
                 if name in heavy:
-                    ok = rel in allowed or (rel == "cli.py" and name == "open3d")
+                    ok = rel.startswith("io/") or (rel == "cli.py" and name == "open3d")
                     assert ok, f"{rel} imports {name}"
                 if name == "matplotlib":
                     assert rel.startswith("plotting/"), f"{rel} imports matplotlib"
-    top = ast.parse(Path(tio.__file__).read_text()).body
-    for node in top:
-        if isinstance(node, (ast.Import, ast.ImportFrom)):
-            mods = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""]
-            assert not any(m.split(".")[0] in heavy | {"matplotlib", "scipy"} for m in mods)
+    for py in [root / "terrain_io.py", *sorted((root / "io").glob("*.py"))]:
+        for node in ast.parse(py.read_text()).body:
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                mods = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""]
+                assert not any(m.split(".")[0] in heavy | {"matplotlib", "scipy"} for m in mods), py
 
 
 # ---------------------------------------------------------------------------------------

@@ -1,0 +1,140 @@
+"""DEM rasters (GeoTIFF or anything rasterio reads) to a :class:`~adp_ti.terrain.Terrain`."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from ..errors import ConfigError, DegenerateInput, DependencyError, InputTooLarge, PointCloudReadError
+from ..terrain import Terrain
+from .common import DEM_EXTS, GRID_BYTES_PER_CELL, check_source, memory_budget_bytes
+from .gridding import check_resolution
+from .layers import build_layers
+from .options import IngestOptions
+from .units import REPROJECT_HINT, parse_units, unit_name
+
+
+def terrain_from_dem(path, options: IngestOptions | None = None, *, resolution_m: float | None = None,
+                     **kw) -> Terrain:
+    """Read a DEM raster (GeoTIFF or any format rasterio reads) into a :class:`Terrain`.
+
+    Nodata (and masked) pixels become UNKNOWN, or FILLED within ``max_fill_m`` when
+    ``fill_holes``.  GeoTIFF row 0 is north; Terrain row 0 is south, so rows are flipped
+    for north-up rasters.  Units: from the CRS (feet become metres; a geographic CRS is
+    refused), ``units=`` / ``z_units=`` override; z is taken in the horizontal unit when
+    the file records none.  Non-square pixels, or ``resolution_m`` set, resample
+    bilinearly.  Obstacles come from the step and object tests of
+    :func:`terrain_from_points` (no points, so no within-cell test); uncertainty is 0 on
+    measured cells, 0.5..1 on filled ones.
+
+    Options: an :class:`~adp_ti.io.options.IngestOptions` and/or its field names
+    (``band``, ``units``, ``z_units``, ``fill_holes``, ``max_fill_m``, ``vehicle``,
+    ``obstacle_m``, ``ground_slope``, ``dh_max_m``, ``max_object_m``,
+    ``memory_budget``, ``name``); point-cloud-only options are refused.
+    """
+    opts = IngestOptions.from_kwargs(options, **kw)
+    cloud = opts.cloud_only_set()
+    if cloud:
+        raise ConfigError(f"{', '.join(cloud)} apply to point clouds, not to a DEM")
+    band, units, z_units = opts.band, opts.units, opts.z_units
+    t0 = time.perf_counter()
+    p, ext = check_source(path)
+    if ext not in DEM_EXTS:
+        raise PointCloudReadError(f"{p} is not a DEM raster ({ext}); DEMs are "
+                                  f"{', '.join(sorted(DEM_EXTS))}")
+    budget = memory_budget_bytes(opts.memory_budget)
+    try:
+        import rasterio
+        from rasterio.enums import Resampling
+    except ImportError as exc:
+        raise DependencyError(f"rasterio is needed to read DEMs ({exc}); `pip install rasterio`") from None
+    try:
+        ds = rasterio.open(str(p))
+    except Exception as exc:
+        raise PointCloudReadError(f"cannot read {p} as a raster: {exc}") from None
+    notes = []
+    with ds:
+        if not (1 <= band <= ds.count):
+            raise ConfigError(f"{p.name} has {ds.count} band(s); band {band} does not exist")
+        T = ds.transform
+        if abs(T.b) > 1e-12 or abs(T.d) > 1e-12:
+            raise DegenerateInput(f"{p.name} is rotated or sheared (transform {tuple(T)[:6]}); "
+                                  "warp it north-up first (`gdalwarp`)")
+        crs = ds.crs
+        crs_name = None
+        if units is not None:
+            uxy, fxy = parse_units(units)
+            src = "override (units=)"
+        elif crs is not None:
+            crs_name = crs.to_string()
+            if crs.is_geographic:
+                raise DegenerateInput(f"{p.name} uses the geographic CRS {crs_name} (degrees); "
+                                      f"{REPROJECT_HINT}")
+            uname, f = crs.linear_units_factor
+            uxy, fxy, src = unit_name(uname), float(f), "CRS"
+        else:
+            uxy, fxy, src = "metre", 1.0, "assumed"
+            notes.append("no CRS: metres assumed (pass units= to override)")
+        if z_units is not None:
+            uz, fz = parse_units(z_units)
+        else:
+            uz, fz = uxy, fxy
+            if fxy != 1.0:
+                notes.append(f"no vertical unit on record: z taken in the horizontal unit ({uxy})")
+        px, py = abs(T.a) * fxy, abs(T.e) * fxy
+        if not (math.isfinite(px) and math.isfinite(py) and px > 0 and py > 0):
+            raise PointCloudReadError(
+                f"{p.name}: the raster's pixel size is {abs(T.a)!r} x {abs(T.e)!r}; it must be finite "
+                "and > 0 (the geotransform is corrupted); fix it with `gdal_edit.py -tr` or "
+                "rewrite the file")
+        if not (math.isfinite(T.c) and math.isfinite(T.f)):
+            raise PointCloudReadError(f"{p.name}: the raster's origin ({T.c!r}, {T.f!r}) is not "
+                                      "finite (the geotransform is corrupted)")
+        if resolution_m is not None:
+            res = check_resolution(resolution_m)
+        else:
+            res = min(px, py)
+        Wn = int(round(ds.width * px / res))
+        Hn = int(round(ds.height * py / res))
+        cells = float(Hn) * float(Wn)
+        need = cells * GRID_BYTES_PER_CELL
+        if need > budget:
+            raise InputTooLarge(
+                f"{p.name} at {res:g} m is {Hn:,} x {Wn:,} cells (about {need / 1024**2:,.0f} MiB), "
+                f"over the memory budget of {budget / 1024**2:,.0f} MiB; use a coarser resolution")
+        if Hn < 2 or Wn < 2:
+            raise DegenerateInput(f"{p.name} at {res:g} m is only {Hn} x {Wn} cells; a terrain needs 2 x 2")
+        resample = (Hn, Wn) != (ds.height, ds.width) or abs(px - py) > 1e-9 * max(px, py)
+        try:
+            if resample:
+                arr = ds.read(band, out_shape=(Hn, Wn), resampling=Resampling.bilinear, masked=True)
+                notes.append(f"resampled {ds.height} x {ds.width} -> {Hn} x {Wn} (bilinear)")
+            else:
+                arr = ds.read(band, masked=True)
+        except Exception as exc:
+            raise PointCloudReadError(f"cannot read the pixels of {p.name} ({type(exc).__name__}: "
+                                      f"{exc}): truncated or corrupted") from None
+        x_left = min(T.c, T.c + T.a * ds.width) * fxy
+        y_bottom = min(T.f, T.f + T.e * ds.height) * fxy
+        north_up = T.e < 0
+    data = np.ma.getdata(arr).astype(np.float64)
+    mask = np.ma.getmaskarray(arr) | ~np.isfinite(data)
+    if mask.all():
+        raise DegenerateInput(f"{p.name}: every pixel is nodata")
+    E = np.where(mask, np.nan, data * fz)
+    if north_up:
+        E = E[::-1]
+    elevation, valid, obst, U, info = build_layers(
+        np.ascontiguousarray(E), None, None, res, fill_holes=opts.fill_holes,
+        max_fill_m=opts.max_fill_m, vehicle=opts.vehicle, obstacle_m=opts.obstacle_m,
+        ground_slope=opts.ground_slope, dh_max_m=opts.dh_max_m, max_object_m=opts.max_object_m,
+        sigma_ref_m=1.0, density_ref=0.0)
+    meta = {"source": "dem", "file": p.name, "band": band, "crs": crs_name, "units_xy": uxy,
+            "units_z": uz, "scale_xy_m": fxy, "scale_z_m": fz, "units_source": src,
+            "nodata_cells": int(mask.sum()), "notes": notes,
+            "total_s": round(time.perf_counter() - t0, 6), **info}
+    return Terrain(elevation=elevation, resolution_m=res, origin_m=(x_left, y_bottom),
+                   obstacles=obst, uncertainty=U, valid=valid, name=opts.name or p.stem,
+                   metadata={"ingest": meta})
