@@ -254,15 +254,13 @@ _NICE = (1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 7.5, 10.0)
 
 
 def nice_resolution(x: float) -> float:
-    """The smallest value of 1, 1.25, 1.5, 2, 2.5, 3, 4, 5, 7.5 x 10**k that is >= x."""
+    """The value of 1, 1.25, 1.5, 2, 2.5, 3, 4, 5, 7.5 x 10**k nearest to x (in ratio)."""
     if not (math.isfinite(x) and x > 0):
         return 1.0
     k = math.floor(math.log10(x))
-    for m in _NICE:
-        v = m * 10.0**k
-        if v >= x * (1 - 1e-9):
-            return float(f"{v:.6g}")
-    return float(f"{10.0 ** (k + 1):.6g}")
+    cands = [m * 10.0**kk for kk in (k - 1, k, k + 1) for m in _NICE]
+    best = min(cands, key=lambda v: abs(math.log(v / x)))
+    return float(f"{best:.6g}")
 
 
 def point_spacing(count: np.ndarray, res: float) -> tuple[float, float]:
@@ -283,7 +281,11 @@ def point_spacing(count: np.ndarray, res: float) -> tuple[float, float]:
     pad = np.zeros((Hc * f, Wc * f), dtype=np.int64)
     pad[:H, :W] = count
     coarse = pad.reshape(Hc, f, Wc, f).sum(axis=(1, 3))
-    area = float(np.count_nonzero(coarse)) * (f * res) ** 2
+    # cells of the grid in each coarse cell (the last row and column may be partial)
+    rows = np.minimum(f, H - np.arange(Hc) * f)
+    cols = np.minimum(f, W - np.arange(Wc) * f)
+    inside = rows[:, None] * cols[None, :]
+    area = float(inside[coarse > 0].sum()) * res * res
     return math.sqrt(area / n), area
 
 
