@@ -265,3 +265,50 @@ def test_stream_chosen_when_the_points_exceed_the_budget(tmp_path, rng):
         aio.ingest(f, 1.0, stream=True, voxel_m=0.5)
     with pytest.raises(ConfigError, match="LAS/LAZ only"):
         aio.ingest(aio.write_points(tmp_path / "x.ply", pts[:100]), 1.0, stream=True)
+
+
+# ---------------------------------------------------------------------------------------
+# the ingest figure
+# ---------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("aspect,layout", [(1.0, (2, 3)), (10.0, (1, 6)), (0.48, (3, 2)), (0.1, (6, 1))])
+def test_figure_layout_follows_the_map_shape(aspect, layout):
+    from adp_ti.plotting.ingest import MAX_FIG_H, MAX_FIG_W, panel_layout
+
+    nr, nc, pw, fw, fh = panel_layout(aspect)
+    assert (nr, nc) == layout
+    assert fh <= MAX_FIG_H + 1e-9 and pw >= 0.8
+    assert fw <= MAX_FIG_W + 1e-9 or pw == 0.8  # the smallest map width wins over the limit
+
+
+def test_colour_bars_are_as_tall_as_their_maps(tmp_path, rng):
+    pytest.importorskip("matplotlib")
+    import matplotlib.pyplot as plt
+
+    from adp_ti.plotting import ingest as pi
+
+    n = 20000
+    pts = np.column_stack([rng.random(n) * 20, rng.random(n) * 200, rng.normal(0, 0.02, n)])
+    t = Terrain.from_points(pts, 0.5)
+    seen = {}
+    real_close = plt.close
+
+    def keep(fig):
+        seen["fig"] = fig
+
+    plt.close = keep
+    try:
+        pi.plot_layers(t, tmp_path / "tall.png")
+    finally:
+        plt.close = real_close
+    fig = seen["fig"]
+    fig.canvas.draw()
+    maps = fig.axes
+    bars = [(a, c) for a in maps for c in a.child_axes]
+    assert len(maps) == 6 and len(bars) == 5
+    for a, c in bars:
+        ea, ec = a.get_window_extent(), c.get_window_extent()
+        assert ec.height == pytest.approx(ea.height, rel=0.02)
+        assert ec.x0 > ea.x1 - 1  # beside the map, not over it
+    real_close(fig)

@@ -303,5 +303,5 @@ def resolution_advice(count: np.ndarray, res: float) -> str | None:
     suggest = nice_resolution(spacing)
     return (f"resolution {res:g} m is far finer than the point spacing (about {spacing:.2g} m, "
             f"{1.0 / spacing**2:.3g} points/m^2 over the data): {per_cell:.2f} points per cell "
-            f"and only {measured:.1f} % of the cells hold a point; try a resolution of "
+            f"and only {measured:.2g} % of the cells hold a point; try a resolution of "
             f"{suggest:g} m (--resolution {suggest:g} / resolution_m={suggest:g})")

@@ -37,35 +37,71 @@ def _hillshade(elev: np.ndarray, res: float, azimuth_deg: float = 315.0,
     return np.clip(shade, 0.0, 1.0)
 
 
+#: Figure limits (inches) and the fixed space around each map: colour bar and its labels
+#: to the right, title above, tick labels and axis label below and to the left.
+MAX_FIG_W, MAX_FIG_H = 15.0, 11.0
+GAP_W, GAP_H = 1.9, 0.95
+MARGIN_L, MARGIN_R, MARGIN_T, MARGIN_B = 0.95, 1.4, 0.8, 0.6
+LAYOUTS = ((2, 3), (1, 6), (3, 2), (6, 1))
+
+
+def panel_layout(aspect: float) -> tuple[int, int, float, float, float]:
+    """(rows, cols, map width, figure width, figure height) in inches for six maps of
+    height/width ``aspect``: the layout of :data:`LAYOUTS` that gives the largest maps
+    within MAX_FIG_W x MAX_FIG_H; each axes box then has the map's own aspect, so the
+    colour bar beside it is as tall as the map."""
+    best = None
+    for nr, nc in LAYOUTS:
+        pw = min((MAX_FIG_W - MARGIN_L - MARGIN_R - (nc - 1) * GAP_W) / nc,
+                 (MAX_FIG_H - MARGIN_T - MARGIN_B - (nr - 1) * GAP_H) / (nr * aspect))
+        if best is None or pw > best[2] * 1.05:
+            best = (nr, nc, pw)
+    nr, nc, pw = best
+    pw = max(pw, 0.8)
+    fw = MARGIN_L + nc * pw + (nc - 1) * GAP_W + MARGIN_R
+    fh = MARGIN_T + nr * pw * aspect + (nr - 1) * GAP_H + MARGIN_B
+    return nr, nc, pw, fw, fh
+
+
 def plot_layers(terrain: Terrain, path, title: str | None = None, dpi: int = 110) -> Path:
     """Draw the six layers of ``terrain`` into ``path`` (PNG/PDF/SVG by extension)."""
     plt = _plt()
     from matplotlib.colors import BoundaryNorm, ListedColormap
+    from matplotlib.ticker import MaxNLocator
 
     t = terrain
     x0, x1, y0, y1 = t.extent_m
     ext = (x0, x1, y0, y1)
     H, W = t.shape
-    aspect_ratio = (y1 - y0) / max(x1 - x0, 1e-9)
-    ncol = 3
-    panel_w = 4.6
-    fig, axes = plt.subplots(2, ncol, figsize=(ncol * panel_w, 2 * max(2.4, panel_w * aspect_ratio) + 1.0),
-                             constrained_layout=True)
-    ax = axes.ravel()
+    aspect = (y1 - y0) / max(x1 - x0, 1e-9)
+    nr, nc, pw, fw, fh = panel_layout(aspect)
+    ph = pw * aspect
+    fig = plt.figure(figsize=(fw, fh))
+    ax = []
+    for k in range(6):
+        r, c = divmod(k, nc)
+        left = MARGIN_L + c * (pw + GAP_W)
+        bottom = fh - MARGIN_T - (r + 1) * ph - r * GAP_H
+        ax.append(fig.add_axes((left / fw, bottom / fh, pw / fw, ph / fh)))
     kw = dict(origin="lower", extent=ext, interpolation="nearest")
+
+    def colorbar(im, a, **ckw):
+        # as tall as the map: an inset in the map's own axes coordinates
+        cax = a.inset_axes((1.0 + 0.08 / pw, 0.0, 0.15 / pw, 1.0))  # 0.15 in wide
+        return fig.colorbar(im, cax=cax, **ckw)
 
     valid = t.valid if t.valid is not None else np.full(t.shape, MEASURED, np.uint8)
     unknown = valid == UNKNOWN
     elev = np.ma.masked_where(unknown | ~np.isfinite(t.elevation), t.elevation)
     ax[0].imshow(_hillshade(t.elevation, t.resolution_m), cmap="gray", vmin=0, vmax=1, **kw)
     im = ax[0].imshow(elev, cmap="terrain", alpha=0.65, **kw)
-    fig.colorbar(im, ax=ax[0], shrink=0.8, label="m")
+    colorbar(im, ax[0], label="m")
     ax[0].set_title("elevation")
 
     if t.count is not None:
         cnt = np.ma.masked_where(t.count <= 0, t.count)
         im = ax[1].imshow(cnt, cmap="viridis", **kw)
-        fig.colorbar(im, ax=ax[1], shrink=0.8, label="points")
+        colorbar(im, ax[1], label="points")
         ax[1].set_title("points per cell")
     else:
         ax[1].text(0.5, 0.5, "no point counts (DEM)", ha="center", va="center",
@@ -75,7 +111,7 @@ def plot_layers(terrain: Terrain, path, title: str | None = None, dpi: int = 110
     if t.variance is not None:
         sd = np.ma.masked_where(unknown, np.sqrt(np.maximum(t.variance, 0.0)))
         im = ax[2].imshow(sd, cmap="magma", **kw)
-        fig.colorbar(im, ax=ax[2], shrink=0.8, label="m")
+        colorbar(im, ax[2], label="m")
         ax[2].set_title("height spread (std) in cell")
     else:
         ax[2].text(0.5, 0.5, "no variance (DEM)", ha="center", va="center", transform=ax[2].transAxes)
@@ -84,7 +120,7 @@ def plot_layers(terrain: Terrain, path, title: str | None = None, dpi: int = 110
     cmap = ListedColormap(["#3b3b3b", "#4caf50", "#ffc107"])
     norm = BoundaryNorm([-0.5, 0.5, 1.5, 2.5], cmap.N)
     im = ax[3].imshow(valid, cmap=cmap, norm=norm, **kw)
-    cb = fig.colorbar(im, ax=ax[3], shrink=0.8, ticks=[UNKNOWN, MEASURED, FILLED])
+    cb = colorbar(im, ax[3], ticks=[UNKNOWN, MEASURED, FILLED])
     cb.ax.set_yticklabels(["unknown", "measured", "filled"])
     ax[3].set_title("valid")
 
@@ -94,19 +130,26 @@ def plot_layers(terrain: Terrain, path, title: str | None = None, dpi: int = 110
     unk = np.ma.masked_where(~unknown, np.ones(t.shape))
     ax[4].imshow(unk, cmap=ListedColormap(["#202020"]), vmin=0, vmax=1, **kw)
     thr = t.metadata.get("ingest", {}).get("obstacle_height_m")
-    ax[4].set_title("obstacles (red), unknown (black)" + (f", > {thr:.2f} m" if thr is not None else ""))
+    sep = ",\n" if pw < 3.2 else ", "
+    ax[4].set_title("obstacles (red)" + sep + "unknown (black)" + (f", > {thr:.2f} m" if thr is not None else ""))
 
     im = ax[5].imshow(t.uncertainty, cmap="cividis", vmin=0.0, vmax=1.0, **kw)
-    fig.colorbar(im, ax=ax[5], shrink=0.8, label="U (cost per m)")
+    colorbar(im, ax[5], label="U (cost per m)")
     ax[5].set_title("uncertainty")
 
+    # about one x tick label per inch (six-digit UTM values stay apart), one y per half inch
+    nx, ny = max(2, int(pw / 0.95)), max(2, int(ph / 0.45))
     for a in ax:
-        a.set_xlabel("x [m]")
-        a.set_ylabel("y [m]")
+        a.set_xlabel("x [m]", fontsize=8)
+        a.set_ylabel("y [m]", fontsize=8)
         a.ticklabel_format(useOffset=False, style="plain")
+        a.xaxis.set_major_locator(MaxNLocator(nbins=nx, steps=[1, 2, 2.5, 5, 10]))
+        a.yaxis.set_major_locator(MaxNLocator(nbins=ny, steps=[1, 2, 2.5, 5, 10]))
         a.tick_params(labelsize=7)
+        a.title.set_fontsize(9)
     name = title or t.name or "terrain"
-    fig.suptitle(f"{name}: {H} x {W} cells at {t.resolution_m:g} m")
+    fig.suptitle(f"{name}: {H} x {W} cells at {t.resolution_m:g} m", y=1 - 0.2 / fh, va="top",
+                 fontsize=10)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".part")
