@@ -127,11 +127,10 @@ def ingest_cmd(
 # ---------------------------------------------------------------------------------------
 
 
-def synthetic_cloud(n: int, density_per_m2: float = 20.0, seed: int = 0):
-    """A synthetic airborne-like cloud, (N, 3) float64 metres at UTM-sized coordinates:
-    gently rolling ground (a few metres of relief, 5 cm noise), flat-roofed buildings (one
-    in 40 % of 50 m blocks, 8-20 m wide, 3-9 m tall) and trees (one in 15 % of 12 m blocks,
-    crown radius 2-4 m, 5-15 m tall; 30 % of crown points reach the ground)."""
+def synthetic_chunks(n: int, density_per_m2: float = 20.0, seed: int = 0, chunk: int = 1 << 20):
+    """:func:`synthetic_cloud` chunk by chunk, ``(m, 3)`` arrays of at most ``chunk`` rows
+    (the same points as the whole cloud for the default chunk), for clouds larger than
+    memory."""
     import numpy as np
 
     rng = np.random.default_rng(seed)
@@ -141,8 +140,6 @@ def synthetic_cloud(n: int, density_per_m2: float = 20.0, seed: int = 0):
     b_w, b_h = 8 + 12 * rng.random((nb, nb)), 3 + 6 * rng.random((nb, nb))
     t_on = rng.random((nt, nt)) < 0.15
     t_r, t_h = 2 + 2 * rng.random((nt, nt)), 5 + 10 * rng.random((nt, nt))
-    pts = np.empty((n, 3))
-    chunk = 1 << 20
     for s in range(0, n, chunk):
         m = min(chunk, n - s)
         x = rng.random(m) * side
@@ -157,14 +154,46 @@ def synthetic_cloud(n: int, density_per_m2: float = 20.0, seed: int = 0):
         crown = t_on[i, j] & ~roof & (r < t_r[i, j]) & (rng.random(m) < 0.7)
         h = t_h[i, j][crown]
         z[crown] += h * (0.6 + 0.4 * (1 - (r[crown] / t_r[i, j][crown]) ** 2))
-        pts[s:s + m, 0], pts[s:s + m, 1], pts[s:s + m, 2] = x + 500000.0, y + 4000000.0, z + 100.0
+        yield np.column_stack([x + 500000.0, y + 4000000.0, z + 100.0])
+
+
+def synthetic_cloud(n: int, density_per_m2: float = 20.0, seed: int = 0):
+    """A synthetic airborne-like cloud, (N, 3) float64 metres at UTM-sized coordinates:
+    gently rolling ground (a few metres of relief, 5 cm noise), flat-roofed buildings (one
+    in 40 % of 50 m blocks, 8-20 m wide, 3-9 m tall) and trees (one in 15 % of 12 m blocks,
+    crown radius 2-4 m, 5-15 m tall; 30 % of crown points reach the ground)."""
+    import numpy as np
+
+    pts = np.empty((n, 3))
+    s = 0
+    for blk in synthetic_chunks(n, density_per_m2, seed):
+        pts[s:s + blk.shape[0]] = blk
+        s += blk.shape[0]
     return pts
 
+
+_CHILD_STREAM = r"""
+import json, resource, sys, time
+from adp_ti.io import terrain_from_las_streamed
+def rss():
+    with open('/proc/self/status') as fh:
+        for line in fh:
+            if line.startswith('VmRSS:'):
+                return int(line.split()[1]) * 1024
+base = rss()
+t0 = time.perf_counter()
+terr, rep = terrain_from_las_streamed(sys.argv[1], float(sys.argv[2]), progress=False)
+t1 = time.perf_counter()
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+m = terr.metadata['ingest']
+print(json.dumps({"base": base, "peak": peak, "s": t1 - t0, "read1_s": rep.read_s,
+                  "n": int(m['points_gridded']), "shape": list(terr.shape), "bands": m['bands']}))
+"""
 
 _CHILD = r"""
 import json, resource, sys, time
 import numpy as np
-from adp_ti import terrain_io as tio
+from adp_ti import io as tio
 def rss():
     with open('/proc/self/status') as fh:
         for line in fh:
@@ -182,6 +211,53 @@ print(json.dumps({"base": base, "peak": peak, "read_s": t1 - t0, "grid_s": t2 - 
 """
 
 
+def run_stream_bench(points: int, resolution_m: float = 0.5, echo=print, tmpdir=None) -> dict:
+    """Write ``points`` synthetic points (20 per m^2) as LAS chunk by chunk, then stream
+    the file to a terrain in a fresh process; print and return time, points/s and peak
+    RSS."""
+    from tqdm.auto import tqdm
+
+    from .io import write_las_chunks
+
+    with tempfile.TemporaryDirectory(prefix="adp_ti_stream_", dir=tmpdir) as tmp:
+        las = Path(tmp) / "stream.las"
+        t0 = time.perf_counter()
+        bar = tqdm(total=points, unit="pt", unit_scale=True, desc="writing LAS", leave=False)
+
+        def chunks():
+            for blk in synthetic_chunks(points):
+                bar.update(blk.shape[0])
+                yield blk
+
+        try:
+            write_las_chunks(las, chunks(), offset=(500000.0, 4000000.0, 90.0), scale_m=0.001,
+                             epsg=32610)
+        finally:
+            bar.close()
+        write_s = time.perf_counter() - t0
+        size = las.stat().st_size
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-c", _CHILD_STREAM, str(las), str(resolution_m)],
+                              capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        if proc.returncode != 0:
+            raise RuntimeError(f"bench child failed: {proc.stderr.strip()[-2000:]}")
+        r = json.loads(proc.stdout.strip().splitlines()[-1])
+    H, W = r["shape"]
+    res = {"stream_points": points, "stream_las_bytes": size, "stream_write_s": write_s,
+           "stream_s": r["s"], "stream_wall_s": wall, "stream_mpts_per_s": points / r["s"] / 1e6,
+           "stream_peak_rss_bytes": r["peak"], "stream_baseline_rss_bytes": r["base"],
+           "stream_grid_shape": [H, W], "stream_bands": r["bands"]}
+    echo(f"streamed  {points:,} points, LAS {size / 1e9:,.2f} GB (written in {write_s:.0f} s) -> "
+         f"{H:,} x {W:,} cells ({W * resolution_m / 1000:.2f} km x {H * resolution_m / 1000:.2f} km "
+         f"at {resolution_m:g} m), {r['bands']} band(s)")
+    echo(f"streamed  file -> terrain (fresh process, excl. imports): {r['s']:.1f} s = "
+         f"{res['stream_mpts_per_s']:.1f} M points/s (first pass {r['read1_s']:.1f} s); peak RSS "
+         f"{r['peak'] / 2**30:.2f} GiB ({(r['peak'] - r['base']) / 2**30:.2f} GiB over the "
+         f"post-import baseline; the points as float64 would be {points * 24 / 2**30:.2f} GiB)")
+    return res
+
+
 def run_bench(points: int = 20_000_000, resolution_m: float = 0.5, repeat: int = 3,
               file_test: bool = True, echo=print) -> dict:
     """Measure and print the ingestion figures; returns them as a dict."""
@@ -190,7 +266,8 @@ def run_bench(points: int = 20_000_000, resolution_m: float = 0.5, repeat: int =
 
     import numpy as np
 
-    from . import terrain_io as tio
+    from . import io as tio
+    from .io import gridding
 
     echo(f"bench ingest: {points:,} synthetic points (20 per m^2), {resolution_m:g} m cells, "
          f"best/median of {repeat}; {os.cpu_count()} CPUs, {platform.machine()}, numpy {np.__version__}")
@@ -200,8 +277,8 @@ def run_bench(points: int = 20_000_000, resolution_m: float = 0.5, repeat: int =
     shape = None
     for _ in range(max(1, repeat)):
         t0 = time.perf_counter()
-        ox, oy, H, W, frame = tio._grid_frame(pts, resolution_m, None, tio.memory_budget_bytes())
-        binned, _ = tio._bin_points(pts, ox, oy, resolution_m, H, W, frame["z_lo"], frame["z_hi"])
+        ox, oy, H, W, frame = gridding.grid_frame(pts, resolution_m, None, tio.memory_budget_bytes())
+        binned, _ = gridding.bin_points(pts, ox, oy, resolution_m, H, W, frame["z_lo"], frame["z_hi"])
         binned.mean_var()
         binned.percentile(10.0)
         grid_t.append(time.perf_counter() - t0)
@@ -267,14 +344,26 @@ def run_bench(points: int = 20_000_000, resolution_m: float = 0.5, repeat: int =
 @bench_app.command("ingest")
 @friendly
 def bench_ingest(
-    points: int = typer.Option(20_000_000, "--points", "-n", min=1000, help="Synthetic points."),
+    points: int = typer.Option(20_000_000, "--points", "-n", min=0,
+                               help="Synthetic points for the in-memory runs (0 skips them)."),
     resolution: float = typer.Option(0.5, "--resolution", "-r", help="Cell size in metres."),
     repeat: int = typer.Option(3, "--repeat", min=1, help="Repetitions (best and median shown)."),
     no_file: bool = typer.Option(False, "--no-file", help="Skip the LAS file -> terrain run."),
+    stream_points: int = typer.Option(
+        0, "--stream-points", min=0,
+        help="Also write this many synthetic points as LAS, chunk by chunk, and stream the file "
+             "to a terrain (time, points/s, peak RSS); e.g. 100000000 (2 GB of disk in the temp "
+             "directory). 0 skips it."),
     as_json: bool = typer.Option(False, "--json", help="Also print the figures as JSON."),
 ):
-    """Gridding throughput, and a synthetic cloud written as LAS -> terrain time and peak memory."""
-    res = run_bench(points=points, resolution_m=resolution, repeat=repeat, file_test=not no_file,
-                    echo=typer.echo)
+    """Gridding and all-layer throughput, a synthetic cloud written as LAS -> terrain time and
+    peak memory, and (with --stream-points) a streamed file larger than the in-memory path
+    would like."""
+    res = {}
+    if points:
+        res = run_bench(points=points, resolution_m=resolution, repeat=repeat,
+                        file_test=not no_file, echo=typer.echo)
+    if stream_points:
+        res.update(run_stream_bench(stream_points, resolution, echo=typer.echo))
     if as_json:
         typer.echo(json.dumps(res, indent=1))

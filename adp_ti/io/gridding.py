@@ -63,13 +63,31 @@ class Binned:
         return self.z0 + self.zq_at(idx).astype(np.float64) * self.q
 
     def percentile(self, pct: float) -> np.ndarray:
-        """NumPy's 'linear' percentile of each cell's z."""
-        pos = self.starts + (pct / 100.0) * (self.counts - 1)
-        lo = np.floor(pos).astype(np.int64)
-        frac = pos - lo
-        hi = np.minimum(lo + 1, self.starts + self.counts - 1)
-        zl, zh = self.z_at(lo), self.z_at(hi)
-        return zl + (zh - zl) * frac
+        """NumPy's 'linear' percentile of each cell's z: rank r = p/100 (n - 1) within the
+        run, interpolated between the keys at floor(r) and floor(r) + 1 (in quanta, so
+        few float64 temporaries)."""
+        c1 = self.counts - 1
+        r = c1 * (pct / 100.0)
+        rl = np.floor(r)
+        np.subtract(r, rl, out=r)  # r is now the fraction
+        lo = rl.astype(np.int64)
+        del rl
+        np.add(lo, self.starts, out=lo)
+        hi = lo + (lo < self.starts + c1)
+        mask = self.mask
+        zl = self.key[lo]
+        zl &= mask
+        zh = self.key[hi]
+        zh &= mask
+        del lo, hi
+        zh -= zl
+        out = zl.astype(np.float64)
+        del zl
+        r *= zh
+        out += r
+        out *= self.q
+        out += self.z0
+        return out
 
     def mean_var(self) -> tuple[np.ndarray, np.ndarray]:
         """Per-cell mean and sample variance (ddof=1; 0 for single-point cells), from sums
@@ -130,6 +148,26 @@ class Binned:
         return out
 
 
+def column_min_max(pts: np.ndarray, k: int = 1024) -> tuple[np.ndarray, np.ndarray]:
+    """Per-column min and max of an (N, 3) C-contiguous array (NaN propagates).
+
+    The rows are viewed as (N / k, 3 k) so that the reduction runs over contiguous
+    memory (``pts.min(axis=0)`` on (N, 3) is about 5x slower, per-column strided
+    reductions 2.5x), then the k partial results per column are reduced."""
+    pts = np.ascontiguousarray(pts)
+    n = pts.shape[0]
+    m = n // k * k
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    if m:
+        v = pts[:m].reshape(-1, 3 * k)
+        lo = v.min(axis=0).reshape(k, 3).min(axis=0)
+        hi = v.max(axis=0).reshape(k, 3).max(axis=0)
+    if m < n:
+        lo = np.minimum(lo, pts[m:].min(axis=0))
+        hi = np.maximum(hi, pts[m:].max(axis=0))
+    return lo, hi
+
+
 def grid_frame(pts, res, bounds, budget) -> tuple[float, float, int, int, dict]:
     """Grid origin and shape, and the finite/in-bounds counts.  Origin is snapped to a
     multiple of the resolution so that shifting the points by whole cells shifts only
@@ -138,10 +176,9 @@ def grid_frame(pts, res, bounds, budget) -> tuple[float, float, int, int, dict]:
     nonfinite = 0
     lo = hi = None
     if bounds is None:
-        # fast path: column reductions over the (strided) columns, no temporaries; a NaN
-        # or inf shows up in min/max, and only then is the finite mask built
-        lo = np.array([pts[:, c].min() for c in range(3)]) if n else np.full(3, np.nan)
-        hi = np.array([pts[:, c].max() for c in range(3)]) if n else np.full(3, np.nan)
+        # fast path: contiguous reductions (no temporaries); a NaN or inf shows up in
+        # min/max, and only then is the finite mask built
+        lo, hi = column_min_max(pts) if n else (np.full(3, np.nan), np.full(3, np.nan))
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
             lo = np.full(3, np.inf)
             hi = np.full(3, -np.inf)
@@ -374,10 +411,13 @@ class CellGrids:
         """Write the statistics of ``binned``'s cells (each cell's points must all be in
         ``binned``: bands of whole rows are fine)."""
         mean, var_c = binned.mean_var()
+        last = binned.starts + binned.counts - 1
+        zmax = binned.z_at(last)
+        del last
         if kind == "min":
             zc = binned.z_at(binned.starts)
         elif kind == "max":
-            zc = binned.z_at(binned.starts + binned.counts - 1)
+            zc = zmax
         elif kind == "mean":
             zc = mean
         else:
@@ -389,7 +429,7 @@ class CellGrids:
         self.count[cells] = binned.counts
         self.var[cells] = var_c
         del var_c
-        self.zmax[cells] = binned.z_at(binned.starts + binned.counts - 1)
+        self.zmax[cells] = zmax
 
     def rasters(self):
         """(E, count, var, zmax) as (H, W) views."""
