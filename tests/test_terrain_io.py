@@ -27,6 +27,10 @@ from adp_ti.errors import (
 )
 from adp_ti.terrain import FILLED, MEASURED, UNKNOWN
 
+# sparse test clouds (property tests, a few points per 0.5 m cell at most) rightly get the
+# "resolution far finer than the point spacing" warning; it is tested in test_ingest_io.py
+pytestmark = pytest.mark.filterwarnings("ignore::adp_ti.io.common.IngestWarning")
+
 RES = 0.5
 LAYERS = ("elevation", "variance", "count", "valid", "obstacles", "uncertainty")
 

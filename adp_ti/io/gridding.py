@@ -409,27 +409,25 @@ class CellGrids:
 
     def add(self, binned: Binned, kind: str, pct: float | None) -> None:
         """Write the statistics of ``binned``'s cells (each cell's points must all be in
-        ``binned``: bands of whole rows are fine)."""
-        mean, var_c = binned.mean_var()
-        last = binned.starts + binned.counts - 1
-        zmax = binned.z_at(last)
-        del last
-        if kind == "min":
-            zc = binned.z_at(binned.starts)
-        elif kind == "max":
-            zc = zmax
-        elif kind == "mean":
-            zc = mean
-        else:
-            zc = binned.percentile(pct)
-        del mean
+        ``binned``: bands of whole rows are fine).  Each per-run array is scattered into
+        its grid and freed before the next is made, to keep the peak low."""
         cells = binned.cells
-        self.E[cells] = zc
-        del zc
-        self.count[cells] = binned.counts
+        mean, var_c = binned.mean_var()
         self.var[cells] = var_c
         del var_c
+        self.count[cells] = binned.counts
+        if kind == "mean":
+            self.E[cells] = mean
+        del mean
+        zmax = binned.z_at(binned.starts + binned.counts - 1)
         self.zmax[cells] = zmax
+        if kind == "max":
+            self.E[cells] = zmax
+        del zmax
+        if kind == "min":
+            self.E[cells] = binned.z_at(binned.starts)
+        elif kind not in ("mean", "max"):
+            self.E[cells] = binned.percentile(pct)
 
     def rasters(self):
         """(E, count, var, zmax) as (H, W) views."""
