@@ -312,3 +312,36 @@ def test_colour_bars_are_as_tall_as_their_maps(tmp_path, rng):
         assert ec.height == pytest.approx(ea.height, rel=0.02)
         assert ec.x0 > ea.x1 - 1  # beside the map, not over it
     real_close(fig)
+
+
+@pytest.mark.parametrize("stat", ["min", "max", "mean", "median", "p10", 37.5])
+def test_fused_cell_statistics_equal_the_readable_definitions(rng, stat):
+    """Binned.fill_grids (one chunked pass) against Binned.mean_var / percentile / z_at,
+    and both against a float64 NumPy loop over cells."""
+    from adp_ti.io.gridding import CellGrids, bin_points, parse_statistic
+
+    n = 40000
+    pts = np.column_stack([rng.random(n) * 30, rng.random(n) * 20, rng.normal(120.0, 3.0, n)])
+    pts[: n // 10, 2] += 15.0  # some tall cells
+    H, W = 40, 60
+    binned, _ = bin_points(pts, 0.0, 0.0, 0.5, H, W)
+    kind, pct = parse_statistic(stat)
+    g = CellGrids.empty(H, W)
+    g.add(binned, kind, pct)
+    mean, var = binned.mean_var()
+    ref = {"min": binned.z_at(binned.starts), "max": binned.z_at(binned.starts + binned.counts - 1),
+           "mean": mean}.get(kind)
+    if ref is None:
+        ref = binned.percentile(pct)
+    np.testing.assert_array_equal(g.E[binned.cells], ref)
+    np.testing.assert_array_equal(g.var[binned.cells], var.astype(np.float32))
+    np.testing.assert_array_equal(g.count[binned.cells], binned.counts)
+    # float64 reference over cells
+    i, j = (pts[:, 1] // 0.5).astype(int), (pts[:, 0] // 0.5).astype(int)
+    flat = i * W + j
+    fn = {"min": np.min, "max": np.max, "mean": np.mean}.get(kind, lambda z: np.percentile(z, pct))
+    for c in rng.choice(binned.cells, 50, replace=False):
+        z = pts[flat == c, 2]
+        assert g.E[c] == pytest.approx(fn(z), abs=1e-9)
+        assert g.count[c] == z.size
+        assert g.var[c] == pytest.approx(np.var(z, ddof=1) if z.size > 1 else 0.0, rel=1e-5, abs=1e-9)

@@ -135,6 +135,87 @@ class Binned:
         mean += self.z0
         return mean, s2
 
+    def fill_grids(self, grids: "CellGrids", kind: str, pct: float | None) -> None:
+        """Every per-cell statistic in one pass over the sorted keys, a chunk of about
+        CHUNK_POINTS keys (whole runs) at a time, written straight into ``grids``.
+
+        The arithmetic is that of :meth:`mean_var`, :meth:`percentile` and :meth:`z_at`
+        (which stay as the readable definitions; a test compares them), but no array of
+        one value per cell is ever made: each chunk's keys stay in the cache while its
+        count, min, max, mean, variance and percentile are taken, which is faster and
+        keeps the streamed path's peak memory down."""
+        M = self.starts.shape[0]
+        n = self.key.shape[0]
+        if M == 0:
+            return
+        first = np.searchsorted(self.starts, np.arange(0, n, CHUNK_POINTS), side="right") - 1
+        bounds = np.append(np.unique(first), M)
+        mask, q, z0 = self.mask, self.q, self.z0
+        frac_p = None if pct is None else pct / 100.0
+        for r0, r1 in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
+            a = int(self.starts[r0])
+            b = int(self.starts[r1]) if r1 < M else n
+            st = self.starts[r0:r1] - a
+            cn = self.counts[r0:r1]
+            cells = self.cells[r0:r1]
+            zq = self.key[a:b] & mask
+            zq_min = zq[st]
+            last = st + cn - 1
+            zq_max = zq[last]
+            d = zq - np.repeat(zq_min, cn)
+            dz = d.astype(np.float64)
+            del d
+            s1 = np.add.reduceat(dz, st)
+            np.multiply(dz, dz, out=dz)
+            s2 = np.add.reduceat(dz, st)
+            del dz
+            cnt = cn.astype(np.float64)
+            np.divide(s1, cnt, out=s1)
+            tmp = s1 * s1
+            tmp *= cnt
+            s2 -= tmp
+            cnt -= 1.0
+            np.maximum(cnt, 1.0, out=cnt)
+            s2 /= cnt
+            s2 *= q**2
+            np.maximum(s2, 0.0, out=s2)
+            grids.var[cells] = s2
+            grids.count[cells] = cn
+            zmax = zq_max.astype(np.float64)
+            zmax *= q
+            zmax += z0
+            grids.zmax[cells] = zmax
+            if kind == "mean":
+                mean = zq_min.astype(np.float64)
+                mean += s1
+                mean *= q
+                mean += z0
+                grids.E[cells] = mean
+            elif kind == "max":
+                grids.E[cells] = zmax
+            elif kind == "min":
+                zc = zq_min.astype(np.float64)
+                zc *= q
+                zc += z0
+                grids.E[cells] = zc
+            else:
+                c1 = cn - 1
+                r = c1 * frac_p
+                rl = np.floor(r)
+                np.subtract(r, rl, out=r)
+                lo = rl.astype(np.int64)
+                lo += st
+                hi = lo + (lo < last)
+                zl = zq[lo]
+                zh = zq[hi]
+                zh -= zl
+                out = zl.astype(np.float64)
+                r *= zh
+                out += r
+                out *= q
+                out += z0
+                grids.E[cells] = out
+
     def count_above(self, runs: np.ndarray, z_thr: np.ndarray) -> np.ndarray:
         """Number of points with z > z_thr in each of the given runs (cells)."""
         runs = np.asarray(runs, dtype=np.int64)
@@ -409,25 +490,8 @@ class CellGrids:
 
     def add(self, binned: Binned, kind: str, pct: float | None) -> None:
         """Write the statistics of ``binned``'s cells (each cell's points must all be in
-        ``binned``: bands of whole rows are fine).  Each per-run array is scattered into
-        its grid and freed before the next is made, to keep the peak low."""
-        cells = binned.cells
-        mean, var_c = binned.mean_var()
-        self.var[cells] = var_c
-        del var_c
-        self.count[cells] = binned.counts
-        if kind == "mean":
-            self.E[cells] = mean
-        del mean
-        zmax = binned.z_at(binned.starts + binned.counts - 1)
-        self.zmax[cells] = zmax
-        if kind == "max":
-            self.E[cells] = zmax
-        del zmax
-        if kind == "min":
-            self.E[cells] = binned.z_at(binned.starts)
-        elif kind not in ("mean", "max"):
-            self.E[cells] = binned.percentile(pct)
+        ``binned``: bands of whole rows are fine); see :meth:`Binned.fill_grids`."""
+        binned.fill_grids(self, kind, pct)
 
     def rasters(self):
         """(E, count, var, zmax) as (H, W) views."""
