@@ -263,6 +263,7 @@ def run_bench(points: int = 20_000_000, resolution_m: float = 0.5, repeat: int =
     """Measure and print the ingestion figures; returns them as a dict."""
     import platform
     import statistics
+    import warnings
 
     import numpy as np
 
@@ -273,19 +274,21 @@ def run_bench(points: int = 20_000_000, resolution_m: float = 0.5, repeat: int =
          f"best/median of {repeat}; {os.cpu_count()} CPUs, {platform.machine()}, numpy {np.__version__}")
     pts = synthetic_cloud(points)
     raw = pts.nbytes
-    grid_t, full_t = [], []
+    grid_t, full_t, cpu_t = [], [], []
     shape = None
     for _ in range(max(1, repeat)):
         t0 = time.perf_counter()
         ox, oy, H, W, frame = gridding.grid_frame(pts, resolution_m, None, tio.memory_budget_bytes())
         binned, _ = gridding.bin_points(pts, ox, oy, resolution_m, H, W, frame["z_lo"], frame["z_hi"])
-        binned.mean_var()
-        binned.percentile(10.0)
+        gridding.CellGrids.empty(H, W).add(binned, "p10", 10.0)
         grid_t.append(time.perf_counter() - t0)
         del binned
-        t0 = time.perf_counter()
-        terr = tio.terrain_from_points(pts, resolution_m)
+        t0, c0 = time.perf_counter(), time.process_time()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", tio.IngestWarning)
+            terr = tio.terrain_from_points(pts, resolution_m)
         full_t.append(time.perf_counter() - t0)
+        cpu_t.append(time.process_time() - c0)
         shape = terr.shape
         del terr
     res = {
@@ -294,13 +297,15 @@ def run_bench(points: int = 20_000_000, resolution_m: float = 0.5, repeat: int =
         "gridding_mpts_per_s": points / min(grid_t) / 1e6,
         "terrain_s_best": min(full_t), "terrain_s_median": statistics.median(full_t),
         "terrain_mpts_per_s": points / min(full_t) / 1e6,
+        "terrain_cpu_s_best": min(cpu_t), "terrain_cpu_mpts_per_s": points / min(cpu_t) / 1e6,
     }
     echo(f"grid      {shape[0]:,} x {shape[1]:,} cells")
     echo(f"gridding  (bin + sort + per-cell count/mean/variance/p10): best {min(grid_t):.2f} s, "
          f"median {statistics.median(grid_t):.2f} s -> {res['gridding_mpts_per_s']:.1f} M points/s")
     echo(f"terrain   (all layers: + fill, ground filter, obstacles, uncertainty): best "
          f"{min(full_t):.2f} s, median {statistics.median(full_t):.2f} s -> "
-         f"{res['terrain_mpts_per_s']:.1f} M points/s")
+         f"{res['terrain_mpts_per_s']:.1f} M points/s; CPU time best {min(cpu_t):.2f} s -> "
+         f"{res['terrain_cpu_mpts_per_s']:.1f} M points/s (less sensitive to a loaded machine)")
     if file_test:
         with tempfile.TemporaryDirectory(prefix="adp_ti_bench_") as tmp:
             las = Path(tmp) / "bench.las"
