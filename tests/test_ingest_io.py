@@ -250,8 +250,32 @@ def test_streamed_in_bands_equals_in_memory(tmp_path, rng):
     assert st.metadata["ingest"]["bands"] >= 7
     _assert_same_terrain(mem, st)
     assert st.metadata["ingest"]["points_gridded"] == len(pts)
+    # with bounds that cut the cloud, the drop counts are those of one pass
+    b = (500004.0, 4000004.0, 500030.0, 4000031.0)
+    mem, _ = aio.ingest(f, 0.5, stream=False, bounds=b)
+    st, _ = aio.terrain_from_las_streamed(f, 0.5, max_band_points=3000, bounds=b)
+    _assert_same_terrain(mem, st)
+    for k in ("points_gridded", "dropped_outside"):
+        assert st.metadata["ingest"][k] == mem.metadata["ingest"][k] > 0
     with pytest.raises(ConfigError, match="obstacle_min_points > 1 needs the sort keys"):
         aio.terrain_from_las_streamed(f, 0.5, max_band_points=4000, obstacle_min_points=2)
+
+
+def test_cli_ingest_stream_flag(tmp_path, rng):
+    pytest.importorskip("laspy")
+    from typer.testing import CliRunner
+
+    from adp_ti.cli import app
+
+    f = aio.write_points(tmp_path / "c.las", _cloud(rng, 8000))
+    out = tmp_path / "t.npz"
+    r = CliRunner().invoke(app, ["ingest", str(f), "--resolution", "1", "--out", str(out), "--stream"])
+    assert r.exit_code == 0, r.output
+    assert "streamed in two passes" in r.output
+    streamed = Terrain.load(out)
+    r = CliRunner().invoke(app, ["ingest", str(f), "--resolution", "1", "--out", str(out), "--no-stream"])
+    assert r.exit_code == 0 and "streamed" not in r.output
+    _assert_same_terrain(streamed, Terrain.load(out))
 
 
 def test_stream_chosen_when_the_points_exceed_the_budget(tmp_path, rng):

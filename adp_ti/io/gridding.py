@@ -351,10 +351,11 @@ class KeyMaker:
         returns k.  Rows are processed ``self.C`` at a time with reused buffers."""
         pos = 0
         for s in range(0, pts.shape[0], self.C):
-            pos += self._keys_block(pts[s:s + self.C], out[pos:])
+            pos += self.keys_block(pts[s:s + self.C], out[pos:])
         return pos
 
-    def _keys_block(self, blk: np.ndarray, out: np.ndarray) -> int:
+    def keys_block(self, blk: np.ndarray, out: np.ndarray) -> int:
+        """Keys of one block of at most ``self.C`` rows into ``out``; returns how many."""
         m = blk.shape[0]
         fx, fy, fz = self._f
         x, y, z = fx[:m], fy[:m], fz[:m]

@@ -151,15 +151,17 @@ def _banded(src: LasSource, km: KeyMaker, grids: CellGrids, kind, pct, cap: int,
     bands.append((r0, H, acc))
     bands = [b for b in bands if b[2] > 0]
     bar.total += src.n * max(0, len(bands) - 1)
-    buf = np.empty(km.C if km.C > 0 else 1, dtype=np.int64)
+    buf = np.empty(km.C, dtype=np.int64)
     gridded = 0
     for r0, r1, m in bands:
+        # every band pass sees every point: keep one pass's drop counts
+        km.nonfinite = km.outside = 0
         key = np.empty(m, dtype=np.int64)
         lo_cell, hi_cell = np.int64(r0 * W) << zbits, np.int64(r1 * W) << zbits
         pos = 0
         for blk in src.chunks(count=False, progress=bar):
             for s in range(0, blk.shape[0], km.C):
-                k = km._keys_block(blk[s:s + km.C], buf)
+                k = km.keys_block(blk[s:s + km.C], buf)
                 kk = buf[:k]
                 sel = kk[(kk >= lo_cell) & (kk < hi_cell)]
                 key[pos:pos + sel.shape[0]] = sel
@@ -170,8 +172,4 @@ def _banded(src: LasSource, km: KeyMaker, grids: CellGrids, kind, pct, cap: int,
         grids.add(km.binned(key), kind, pct)
         gridded += pos
         del key
-    # the per-chunk drop counters ran once per band pass: keep one pass's worth
-    passes = max(1, len(bands))
-    km.nonfinite //= passes
-    km.outside //= passes
     return gridded, len(bands)
