@@ -369,3 +369,17 @@ def test_fused_cell_statistics_equal_the_readable_definitions(rng, stat):
         assert g.E[c] == pytest.approx(fn(z), abs=1e-9)
         assert g.count[c] == z.size
         assert g.var[c] == pytest.approx(np.var(z, ddof=1) if z.size > 1 else 0.0, rel=1e-5, abs=1e-9)
+
+
+def test_bench_ingest_prints_its_figures():
+    """End to end on tiny settings (no timing is asserted)."""
+    pytest.importorskip("laspy")
+    from typer.testing import CliRunner
+
+    from adp_ti.cli import app
+
+    r = CliRunner().invoke(app, ["bench", "ingest", "-n", "20000", "--repeat", "1", "--no-file",
+                                 "--stream-points", "30000"])
+    assert r.exit_code == 0, r.output
+    for word in ("gridding", "CPU time", "streamed", "peak RSS", "M points/s"):
+        assert word in r.output, word
