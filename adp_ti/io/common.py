@@ -15,7 +15,8 @@ class IngestWarning(UserWarning):
     resolution far finer than the point spacing).  The message names the fix."""
 
 
-#: Point-cloud extensions and the reader that handles them.
+#: Point-cloud extensions by reader family: PLY, PCD, XYZ, PTS (headers and ASCII rows parsed
+#: here, binary PLY / PCD through open3d) and LAS / LAZ (laspy).
 OPEN3D_EXTS = {".ply": "ply", ".pcd": "pcd", ".xyz": "xyz", ".pts": "pts"}
 LAS_EXTS = {".las": "las", ".laz": "laz"}
 DEM_EXTS = {".tif": "tif", ".tiff": "tif", ".asc": "asc", ".vrt": "vrt", ".img": "img"}

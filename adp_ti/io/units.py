@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 from ..errors import ConfigError, DegenerateInput
+
+if TYPE_CHECKING:  # readers imports this module
+    from .readers import LoadReport
 
 UNIT_ALIASES = {
     "m": ("metre", 1.0),
