@@ -40,7 +40,7 @@ _LAZY = {
     "PlanResult": ("adp_ti.planner", "PlanResult"),
     "reeds_shepp_path": ("adp_ti.analytic", "reeds_shepp_path"),
     "cost_weights": ("adp_ti.weights", "cost_weights"),
-    "load_points": ("adp_ti.terrain_io", "load_points"),
+    "load_points": ("adp_ti.io", "load_points"),
 }
 
 

@@ -2,7 +2,7 @@
 
 ``adp-ti ingest CLOUD_OR_DEM --resolution 0.5 --out terrain.npz [--plot terrain.png]``
 reads a point cloud (PLY, PCD, XYZ, PTS, LAS, LAZ) or a DEM raster, builds the terrain
-layers (:mod:`adp_ti.terrain_io`), prints a summary and writes the ``.npz`` (and the
+layers (:mod:`adp_ti.io`), prints a summary and writes the ``.npz`` (and the
 figure) only when everything succeeded.
 
 ``adp-ti bench ingest`` prints gridding throughput (points per second, parsing
@@ -58,40 +58,44 @@ def ingest_cmd(
     memory_budget_mb: Optional[float] = typer.Option(None, "--memory-budget-mb",
                                                      help="Memory budget (default 4096 or "
                                                           "$ADP_TI_MEMORY_BUDGET_MB)."),
+    stream: Optional[bool] = typer.Option(
+        None, "--stream/--no-stream",
+        help="LAS/LAZ: read the file in two passes without holding the points (same layers); "
+             "default: only when the points would not fit in the memory budget."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ):
     """Point cloud or DEM -> terrain layers (.npz): elevation, variance, count, valid,
     obstacles, uncertainty."""
-    from . import terrain_io as tio
+    import warnings
+
+    from . import io as aio
 
     if out.suffix.lower() != ".npz":
         fail(f"--out must end in .npz, got {out.name!r}")
     if plot is not None and plot.suffix.lower() not in (".png", ".pdf", ".svg"):
         fail(f"--plot must end in .png, .pdf or .svg, got {plot.name!r}")
-    src, ext = tio._check_file(source)
-    is_dem = ext in tio.DEM_EXTS
-    kw = dict(statistic=statistic, fill_holes=not no_fill, max_fill_m=max_fill,
-              obstacle_m=obstacle_m)
+    src, ext = aio.check_source(source)
+    is_dem = ext in aio.DEM_EXTS
+    if is_dem and (ground_only or keep_noise or remove_outliers or voxel is not None
+                   or stream is not None or statistic != "p10"):
+        fail("--ground-only, --keep-noise, --remove-outliers, --voxel, --statistic and "
+             "--stream/--no-stream apply to point clouds, not to a DEM")
+    kw = dict(fill_holes=not no_fill, max_fill_m=max_fill, obstacle_m=obstacle_m, units=units,
+              z_units=z_units)
     if memory_budget_mb is not None:
         kw["memory_budget"] = memory_budget_mb * 1024**2
-    if is_dem:
-        kw.pop("statistic")
-        if ground_only or keep_noise or remove_outliers or voxel is not None:
-            fail("--ground-only, --keep-noise, --remove-outliers and --voxel apply to point "
-                 "clouds, not to a DEM")
-        res = resolution
-    else:
-        res = 0.5 if resolution is None else resolution
-        kw.update(ground_only=ground_only, drop_noise=not keep_noise,
-                  remove_outliers=remove_outliers, voxel_m=voxel)
-    if units is not None:
-        kw["units"] = units
-    if z_units is not None:
-        kw["z_units"] = z_units
+    if not is_dem:
+        kw.update(statistic=statistic, ground_only=ground_only, drop_noise=not keep_noise,
+                  remove_outliers=remove_outliers, voxel_m=voxel, stream=stream)
+    opts = aio.IngestOptions(**kw)
+    res = resolution if is_dem else (0.5 if resolution is None else resolution)
     t0 = time.perf_counter()
-    terrain, report = tio.ingest(src, res, **kw)
+    with warnings.catch_warnings():
+        # the warnings are in the terrain's metadata and printed with the summary
+        warnings.simplefilter("ignore", aio.IngestWarning)
+        terrain, report = aio.ingest(src, res, opts)
     elapsed = time.perf_counter() - t0
-    lines = tio.summary_lines(terrain, report)
+    lines = aio.summary_lines(terrain, report)
     written = []
     try:
         if plot is not None:
@@ -103,10 +107,13 @@ def ingest_cmd(
         for w in written:
             Path(w).unlink(missing_ok=True)
         fail(f"cannot write the output: {exc}")
+    warned = terrain.metadata.get("ingest", {}).get("warnings", [])
     if as_json:
         payload = {"terrain": terrain.summary(), "ingest": terrain.metadata.get("ingest", {}),
                    "seconds": round(elapsed, 3), "written": [str(w) for w in written]}
         typer.echo(json.dumps(payload, indent=1, default=str))
+        for w in warned:
+            typer.echo(f"warning: {w}", err=True)
         return
     for line in lines:
         typer.echo(line)
@@ -120,11 +127,10 @@ def ingest_cmd(
 # ---------------------------------------------------------------------------------------
 
 
-def synthetic_cloud(n: int, density_per_m2: float = 20.0, seed: int = 0):
-    """A synthetic airborne-like cloud, (N, 3) float64 metres at UTM-sized coordinates:
-    gently rolling ground (a few metres of relief, 5 cm noise), flat-roofed buildings (one
-    in 40 % of 50 m blocks, 8-20 m wide, 3-9 m tall) and trees (one in 15 % of 12 m blocks,
-    crown radius 2-4 m, 5-15 m tall; 30 % of crown points reach the ground)."""
+def synthetic_chunks(n: int, density_per_m2: float = 20.0, seed: int = 0, chunk: int = 1 << 20):
+    """:func:`synthetic_cloud` chunk by chunk, ``(m, 3)`` arrays of at most ``chunk`` rows
+    (the same points as the whole cloud for the default chunk), for clouds larger than
+    memory."""
     import numpy as np
 
     rng = np.random.default_rng(seed)
@@ -134,8 +140,6 @@ def synthetic_cloud(n: int, density_per_m2: float = 20.0, seed: int = 0):
     b_w, b_h = 8 + 12 * rng.random((nb, nb)), 3 + 6 * rng.random((nb, nb))
     t_on = rng.random((nt, nt)) < 0.15
     t_r, t_h = 2 + 2 * rng.random((nt, nt)), 5 + 10 * rng.random((nt, nt))
-    pts = np.empty((n, 3))
-    chunk = 1 << 20
     for s in range(0, n, chunk):
         m = min(chunk, n - s)
         x = rng.random(m) * side
@@ -150,14 +154,46 @@ def synthetic_cloud(n: int, density_per_m2: float = 20.0, seed: int = 0):
         crown = t_on[i, j] & ~roof & (r < t_r[i, j]) & (rng.random(m) < 0.7)
         h = t_h[i, j][crown]
         z[crown] += h * (0.6 + 0.4 * (1 - (r[crown] / t_r[i, j][crown]) ** 2))
-        pts[s:s + m, 0], pts[s:s + m, 1], pts[s:s + m, 2] = x + 500000.0, y + 4000000.0, z + 100.0
+        yield np.column_stack([x + 500000.0, y + 4000000.0, z + 100.0])
+
+
+def synthetic_cloud(n: int, density_per_m2: float = 20.0, seed: int = 0):
+    """A synthetic airborne-like cloud, (N, 3) float64 metres at UTM-sized coordinates:
+    gently rolling ground (a few metres of relief, 5 cm noise), flat-roofed buildings (one
+    in 40 % of 50 m blocks, 8-20 m wide, 3-9 m tall) and trees (one in 15 % of 12 m blocks,
+    crown radius 2-4 m, 5-15 m tall; 30 % of crown points reach the ground)."""
+    import numpy as np
+
+    pts = np.empty((n, 3))
+    s = 0
+    for blk in synthetic_chunks(n, density_per_m2, seed):
+        pts[s:s + blk.shape[0]] = blk
+        s += blk.shape[0]
     return pts
 
+
+_CHILD_STREAM = r"""
+import json, resource, sys, time
+from adp_ti.io import terrain_from_las_streamed
+def rss():
+    with open('/proc/self/status') as fh:
+        for line in fh:
+            if line.startswith('VmRSS:'):
+                return int(line.split()[1]) * 1024
+base = rss()
+t0 = time.perf_counter()
+terr, rep = terrain_from_las_streamed(sys.argv[1], float(sys.argv[2]), progress=False)
+t1 = time.perf_counter()
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+m = terr.metadata['ingest']
+print(json.dumps({"base": base, "peak": peak, "s": t1 - t0, "read1_s": rep.read_s,
+                  "n": int(m['points_gridded']), "shape": list(terr.shape), "bands": m['bands']}))
+"""
 
 _CHILD = r"""
 import json, resource, sys, time
 import numpy as np
-from adp_ti import terrain_io as tio
+from adp_ti import io as tio
 def rss():
     with open('/proc/self/status') as fh:
         for line in fh:
@@ -175,33 +211,84 @@ print(json.dumps({"base": base, "peak": peak, "read_s": t1 - t0, "grid_s": t2 - 
 """
 
 
+def run_stream_bench(points: int, resolution_m: float = 0.5, echo=print, tmpdir=None) -> dict:
+    """Write ``points`` synthetic points (20 per m^2) as LAS chunk by chunk, then stream
+    the file to a terrain in a fresh process; print and return time, points/s and peak
+    RSS."""
+    from tqdm.auto import tqdm
+
+    from .io import write_las_chunks
+
+    with tempfile.TemporaryDirectory(prefix="adp_ti_stream_", dir=tmpdir) as tmp:
+        las = Path(tmp) / "stream.las"
+        t0 = time.perf_counter()
+        bar = tqdm(total=points, unit="pt", unit_scale=True, desc="writing LAS", leave=False)
+
+        def chunks():
+            for blk in synthetic_chunks(points):
+                bar.update(blk.shape[0])
+                yield blk
+
+        try:
+            write_las_chunks(las, chunks(), offset=(500000.0, 4000000.0, 90.0), scale_m=0.001,
+                             epsg=32610)
+        finally:
+            bar.close()
+        write_s = time.perf_counter() - t0
+        size = las.stat().st_size
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-c", _CHILD_STREAM, str(las), str(resolution_m)],
+                              capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        if proc.returncode != 0:
+            raise RuntimeError(f"bench child failed: {proc.stderr.strip()[-2000:]}")
+        r = json.loads(proc.stdout.strip().splitlines()[-1])
+    H, W = r["shape"]
+    res = {"stream_points": points, "stream_las_bytes": size, "stream_write_s": write_s,
+           "stream_s": r["s"], "stream_wall_s": wall, "stream_mpts_per_s": points / r["s"] / 1e6,
+           "stream_peak_rss_bytes": r["peak"], "stream_baseline_rss_bytes": r["base"],
+           "stream_grid_shape": [H, W], "stream_bands": r["bands"]}
+    echo(f"streamed  {points:,} points, LAS {size / 1e9:,.2f} GB (written in {write_s:.0f} s) -> "
+         f"{H:,} x {W:,} cells ({W * resolution_m / 1000:.2f} km x {H * resolution_m / 1000:.2f} km "
+         f"at {resolution_m:g} m), {r['bands']} band(s)")
+    echo(f"streamed  file -> terrain (fresh process, excl. imports): {r['s']:.1f} s = "
+         f"{res['stream_mpts_per_s']:.1f} M points/s (first pass {r['read1_s']:.1f} s); peak RSS "
+         f"{r['peak'] / 2**30:.2f} GiB ({(r['peak'] - r['base']) / 2**30:.2f} GiB over the "
+         f"post-import baseline; the points as float64 would be {points * 24 / 2**30:.2f} GiB)")
+    return res
+
+
 def run_bench(points: int = 20_000_000, resolution_m: float = 0.5, repeat: int = 3,
               file_test: bool = True, echo=print) -> dict:
     """Measure and print the ingestion figures; returns them as a dict."""
     import platform
     import statistics
+    import warnings
 
     import numpy as np
 
-    from . import terrain_io as tio
+    from . import io as tio
+    from .io import gridding
 
     echo(f"bench ingest: {points:,} synthetic points (20 per m^2), {resolution_m:g} m cells, "
          f"best/median of {repeat}; {os.cpu_count()} CPUs, {platform.machine()}, numpy {np.__version__}")
     pts = synthetic_cloud(points)
     raw = pts.nbytes
-    grid_t, full_t = [], []
+    grid_t, full_t, cpu_t = [], [], []
     shape = None
     for _ in range(max(1, repeat)):
         t0 = time.perf_counter()
-        ox, oy, H, W, frame = tio._grid_frame(pts, resolution_m, None, tio.memory_budget_bytes())
-        binned, _ = tio._bin_points(pts, ox, oy, resolution_m, H, W, frame["z_lo"], frame["z_hi"])
-        binned.mean_var()
-        binned.percentile(10.0)
+        ox, oy, H, W, frame = gridding.grid_frame(pts, resolution_m, None, tio.memory_budget_bytes())
+        binned, _ = gridding.bin_points(pts, ox, oy, resolution_m, H, W, frame["z_lo"], frame["z_hi"])
+        gridding.CellGrids.empty(H, W).add(binned, "p10", 10.0)
         grid_t.append(time.perf_counter() - t0)
         del binned
-        t0 = time.perf_counter()
-        terr = tio.terrain_from_points(pts, resolution_m)
+        t0, c0 = time.perf_counter(), time.process_time()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", tio.IngestWarning)
+            terr = tio.terrain_from_points(pts, resolution_m)
         full_t.append(time.perf_counter() - t0)
+        cpu_t.append(time.process_time() - c0)
         shape = terr.shape
         del terr
     res = {
@@ -210,13 +297,15 @@ def run_bench(points: int = 20_000_000, resolution_m: float = 0.5, repeat: int =
         "gridding_mpts_per_s": points / min(grid_t) / 1e6,
         "terrain_s_best": min(full_t), "terrain_s_median": statistics.median(full_t),
         "terrain_mpts_per_s": points / min(full_t) / 1e6,
+        "terrain_cpu_s_best": min(cpu_t), "terrain_cpu_mpts_per_s": points / min(cpu_t) / 1e6,
     }
     echo(f"grid      {shape[0]:,} x {shape[1]:,} cells")
     echo(f"gridding  (bin + sort + per-cell count/mean/variance/p10): best {min(grid_t):.2f} s, "
          f"median {statistics.median(grid_t):.2f} s -> {res['gridding_mpts_per_s']:.1f} M points/s")
     echo(f"terrain   (all layers: + fill, ground filter, obstacles, uncertainty): best "
          f"{min(full_t):.2f} s, median {statistics.median(full_t):.2f} s -> "
-         f"{res['terrain_mpts_per_s']:.1f} M points/s")
+         f"{res['terrain_mpts_per_s']:.1f} M points/s; CPU time best {min(cpu_t):.2f} s -> "
+         f"{res['terrain_cpu_mpts_per_s']:.1f} M points/s (less sensitive to a loaded machine)")
     if file_test:
         with tempfile.TemporaryDirectory(prefix="adp_ti_bench_") as tmp:
             las = Path(tmp) / "bench.las"
@@ -260,14 +349,26 @@ def run_bench(points: int = 20_000_000, resolution_m: float = 0.5, repeat: int =
 @bench_app.command("ingest")
 @friendly
 def bench_ingest(
-    points: int = typer.Option(20_000_000, "--points", "-n", min=1000, help="Synthetic points."),
+    points: int = typer.Option(20_000_000, "--points", "-n", min=0,
+                               help="Synthetic points for the in-memory runs (0 skips them)."),
     resolution: float = typer.Option(0.5, "--resolution", "-r", help="Cell size in metres."),
     repeat: int = typer.Option(3, "--repeat", min=1, help="Repetitions (best and median shown)."),
     no_file: bool = typer.Option(False, "--no-file", help="Skip the LAS file -> terrain run."),
+    stream_points: int = typer.Option(
+        0, "--stream-points", min=0,
+        help="Also write this many synthetic points as LAS, chunk by chunk, and stream the file "
+             "to a terrain (time, points/s, peak RSS); e.g. 100000000 (2 GB of disk in the temp "
+             "directory). 0 skips it."),
     as_json: bool = typer.Option(False, "--json", help="Also print the figures as JSON."),
 ):
-    """Gridding throughput, and a synthetic cloud written as LAS -> terrain time and peak memory."""
-    res = run_bench(points=points, resolution_m=resolution, repeat=repeat, file_test=not no_file,
-                    echo=typer.echo)
+    """Gridding and all-layer throughput, a synthetic cloud written as LAS -> terrain time and
+    peak memory, and (with --stream-points) a streamed file larger than the in-memory path
+    would like."""
+    res = {}
+    if points:
+        res = run_bench(points=points, resolution_m=resolution, repeat=repeat,
+                        file_test=not no_file, echo=typer.echo)
+    if stream_points:
+        res.update(run_stream_bench(stream_points, resolution, echo=typer.echo))
     if as_json:
         typer.echo(json.dumps(res, indent=1))

@@ -47,7 +47,7 @@ def load_terrain_spec(spec: str, resolution_m: float = 0.5):
         from .terrain import Terrain
 
         return Terrain.load(path)
-    from .terrain_io import load_terrain_any
+    from .io import load_terrain_any
 
     return load_terrain_any(path, resolution_m=resolution_m)
 

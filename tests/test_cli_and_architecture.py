@@ -112,10 +112,10 @@ ALLOWED = {
     "taichi": {"adp_ti/evaluator.py", "adp_ti/runtime.py", "kernels/"},
     "torch": {"adp_ti/weights.py", "adp_ti/cli.py"},  # cli.py: the doctor probe
     "matplotlib": {"adp_ti/plotting/"},
-    "open3d": {"adp_ti/terrain_io.py", "adp_ti/io/", "adp_ti/cli.py"},  # cli.py: doctor
-    "laspy": {"adp_ti/terrain_io.py", "adp_ti/io/"},
-    "rasterio": {"adp_ti/terrain_io.py", "adp_ti/io/"},
-    "pyproj": {"adp_ti/terrain_io.py", "adp_ti/io/"},
+    "open3d": {"adp_ti/io/", "adp_ti/cli.py"},
+    "laspy": {"adp_ti/io/"},
+    "rasterio": {"adp_ti/io/"},
+    "pyproj": {"adp_ti/io/"},
 }
 #: Who may import them at import time (module level): only the kernels, which the
 #: evaluator imports lazily; everything else imports them inside functions, so that
