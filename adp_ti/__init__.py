@@ -21,10 +21,13 @@ from .errors import (
     PlannerError,
     PlannerTimedOut,
     PointCloudReadError,
+    QueryFileError,
+    ResultFileError,
     StartOccupied,
     StartOutsideMap,
     TerrainError,
     VehicleError,
+    WorkerDied,
 )
 from .primitives import PrimitiveTable
 from .terrain import Hazard, Terrain
@@ -40,6 +43,8 @@ _LAZY = {
     "reeds_shepp_path": ("adp_ti.analytic", "reeds_shepp_path"),
     "cost_weights": ("adp_ti.weights", "cost_weights"),
     "load_points": ("adp_ti.terrain_io", "load_points"),
+    "plan_many": ("adp_ti.batch", "plan_many"),
+    "Query": ("adp_ti.batch", "Query"),
 }
 
 
@@ -60,5 +65,5 @@ __all__ = [
     "Terrain", "Vehicle", "AdpError", "ConfigError", "TerrainError", "VehicleError",
     "DependencyError", "PlannerError", "StartOutsideMap", "GoalOutsideMap", "StartOccupied",
     "GoalOccupied", "NoValidPath", "PlannerTimedOut", "PointCloudReadError", "DegenerateInput",
-    "InputTooLarge", *_LAZY,
+    "InputTooLarge", "QueryFileError", "ResultFileError", "WorkerDied", *_LAZY,
 ]

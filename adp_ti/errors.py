@@ -105,3 +105,24 @@ class InputTooLarge(AdpError, MemoryError):
     """The requested grid or cloud exceeds the memory budget."""
 
     code = "INPUT_TOO_LARGE"
+
+
+# --- batch planning ------------------------------------------------------------------------
+
+
+class QueryFileError(ConfigError):
+    """A batch query file (CSV) is malformed: names the row and the column."""
+
+    code = "QUERY_FILE_ERROR"
+
+
+class ResultFileError(ConfigError):
+    """A batch result file (JSON lines) cannot be resumed or written."""
+
+    code = "RESULT_FILE_ERROR"
+
+
+class WorkerDied(AdpError):
+    """A batch worker process (or Ray actor) died while it held a query."""
+
+    code = "WORKER_DIED"

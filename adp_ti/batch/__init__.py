@@ -1,0 +1,132 @@
+"""Batch planning: many queries on one terrain, with a choice of engine.
+
+``plan_many(terrain, queries, engine=...)`` returns one :class:`BatchResult` per query,
+in query order, whatever the engine:
+
+* ``local``: every query in this process (:func:`adp_ti.batch.local.run_local`);
+* ``processes``: a pool of spawn-started worker processes on this machine, the terrain
+  memory-mapped read-only (:mod:`adp_ti.batch.processes`);
+* ``ray``: long-lived Ray actors, locally or on a cluster (:mod:`adp_ti.batch.ray_engine`,
+  the optional extra ``pip install "adp-ti[ray]"``).
+
+A query that fails (start in an obstacle, no path, time-out, a worker that died) gets
+its own failed result; the others go on.  See ``docs/batch.md``.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Optional, Sequence
+
+from ..errors import ConfigError
+from .query import Query, as_queries, make_queries, read_queries, write_queries
+from .records import BatchResult, PlanFailure, RecordWriter, read_records
+
+ENGINES = ("local", "processes", "ray")
+
+__all__ = ["plan_many", "Query", "BatchResult", "PlanFailure", "RecordWriter", "read_records",
+           "read_queries", "write_queries", "make_queries", "as_queries", "ENGINES"]
+
+
+def plan_many(terrain, queries: Sequence, *, engine: str = "local", workers: Optional[int] = None,
+              address: Optional[str] = None, threads: Optional[int] = None,
+              chunk_size: Optional[int] = None, progress: bool = True,
+              on_result: Optional[Callable[[BatchResult], None]] = None,
+              cancel: Optional[Callable[[], bool]] = None, planner=None, keep_paths: bool = True,
+              **planner_kwargs) -> list[BatchResult]:
+    """Plan every query on ``terrain``; results in query order.
+
+    Args:
+        terrain: an :class:`~adp_ti.Terrain` (or a spec as ``adp-ti plan --terrain``
+            takes: ``scene:paper-high``, a ``.npz``, a point cloud or DEM).
+        queries: :class:`Query` objects, or (start, goal) pairs of world poses
+            (x_m, y_m, yaw_rad) whose ids become "0", "1", ...
+        engine: ``local``, ``processes`` or ``ray``.
+        workers: worker processes / Ray actors (default: the cores of this machine, or
+            of the Ray cluster); not for ``local``.
+        address: the Ray cluster (``ray.init(address=...)``; default: a local one).
+        threads: Taichi CPU threads per worker (default: cores // workers).
+        chunk_size: queries handed to a worker at a time (default: small chunks, about
+            four per worker, at most 16).
+        progress: show a tqdm bar (on a terminal).
+        on_result: called with each :class:`BatchResult` as it completes (any order).
+        cancel: polled between results; True stops the batch, and the queries not yet
+            planned come back as ``CANCELLED``.
+        planner: an existing :class:`~adp_ti.Planner` for the ``local`` engine (its
+            terrain is used; ``planner_kwargs`` must then be empty).
+        keep_paths: keep each result's :class:`~adp_ti.path.Path` (``False``: only poses).
+        **planner_kwargs: :class:`~adp_ti.Planner` arguments (weights, mode, vehicle,
+            max_time_s, nodes_per_launch, ...), the same for every worker.
+    """
+    from tqdm import tqdm
+
+    if engine not in ENGINES:
+        raise ConfigError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    qs = as_queries(queries)
+    if isinstance(terrain, str):
+        from ..cli_plan import load_terrain_spec
+
+        terrain = load_terrain_spec(terrain)
+    if planner is not None:
+        if engine != "local":
+            raise ConfigError("planner= works with engine='local' only; the other engines build "
+                              "their planners from planner_kwargs in each worker")
+        if planner_kwargs:
+            raise ConfigError(f"pass either planner= or planner arguments, not both (got "
+                              f"{sorted(planner_kwargs)})")
+        terrain = planner.terrain
+    if engine == "local" and (workers is not None or address is not None):
+        raise ConfigError("workers and address apply to the processes and ray engines; the local "
+                          "engine plans in this process")
+    if engine == "processes" and address is not None:
+        raise ConfigError("address applies to the ray engine only")
+    if workers is not None and (not isinstance(workers, int) or workers < 1):
+        raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")
+
+    results: list[Optional[BatchResult]] = [None] * len(qs)
+    bar = tqdm(total=len(qs), desc=f"batch ({engine})", unit="plan", disable=None if progress else True,
+               leave=False)
+    stop = {"flag": False}
+
+    def cancelled() -> bool:
+        if cancel is not None and not stop["flag"] and cancel():
+            stop["flag"] = True
+        return stop["flag"]
+
+    def got(index: int, res) -> None:
+        if results[index] is not None:  # pragma: no cover - engines report once
+            return
+        br = BatchResult.from_plan(qs[index], res, keep_path=keep_paths)
+        results[index] = br
+        bar.update(1)
+        if on_result is not None:
+            on_result(br)
+
+    try:
+        if engine == "local":
+            from .local import run_local
+
+            if planner is None:
+                from ..planner import Planner
+
+                planner = Planner(terrain, **planner_kwargs).prepare()
+            run_local(planner, qs, got, cancel=cancelled)
+        elif engine == "processes":
+            from .processes import run_processes
+
+            run_processes(terrain, qs, got, workers=workers, threads=threads, chunk_size=chunk_size,
+                          planner_kwargs=planner_kwargs, cancel=cancelled)
+        else:
+            from .ray_engine import run_ray
+
+            run_ray(terrain, qs, got, workers=workers, address=address, threads=threads,
+                    chunk_size=chunk_size, planner_kwargs=planner_kwargs, cancel=cancelled)
+    finally:
+        bar.close()
+    for i, r in enumerate(results):
+        if r is None:
+            failure = (PlanFailure("CANCELLED", "the batch was cancelled before this query was planned")
+                       if stop["flag"] else
+                       PlanFailure("INTERNAL_ERROR", f"the {engine} engine returned no result for this "
+                                   "query; this is a bug in adp_ti, please report it"))
+            results[i] = BatchResult.from_plan(qs[i], failure)
+    return results

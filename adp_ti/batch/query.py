@@ -1,0 +1,220 @@
+"""Batch queries: :class:`Query` and the query file (CSV).
+
+A query file has a header row and one query per row, in the units of ``adp-ti plan``::
+
+    id,start_x,start_y,start_yaw_deg,goal_x,goal_y,goal_yaw_deg
+    q0,6.0,6.0,45,92,142,90
+
+An optional ``max_time_s`` column gives a query its own time budget (empty = the
+planner's).  Extra columns are ignored.  Every error names the file, the row (1 = the
+header) and the column.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Optional, Sequence
+
+import numpy as np
+
+from ..errors import ConfigError, QueryFileError
+
+COLUMNS = ("id", "start_x", "start_y", "start_yaw_deg", "goal_x", "goal_y", "goal_yaw_deg")
+OPTIONAL_COLUMNS = ("max_time_s",)
+
+
+@dataclass(frozen=True)
+class Query:
+    """One batch query: a unique ``id`` and world poses ``start``, ``goal`` as
+    (x_m, y_m, yaw_rad) of the rear-axle centre (as :meth:`adp_ti.Planner.plan` takes).
+    ``max_time_s`` overrides the planner's time budget for this query (None = keep it)."""
+
+    id: str
+    start: tuple
+    goal: tuple
+    max_time_s: Optional[float] = None
+
+    def __post_init__(self):
+        if not isinstance(self.id, str) or not self.id.strip():
+            raise ConfigError(f"Query.id must be a non-empty string, got {self.id!r}")
+        for name in ("start", "goal"):
+            v = getattr(self, name)
+            try:
+                t = tuple(float(a) for a in np.asarray(v, dtype=np.float64).ravel())
+            except (TypeError, ValueError):
+                raise ConfigError(f"Query {self.id!r}: {name} must be (x_m, y_m, yaw_rad), got {v!r}") from None
+            if len(t) != 3 or not all(math.isfinite(a) for a in t):
+                raise ConfigError(f"Query {self.id!r}: {name} must be three finite numbers "
+                                  f"(x_m, y_m, yaw_rad), got {v!r}")
+            object.__setattr__(self, name, t)
+        if self.max_time_s is not None:
+            m = self.max_time_s
+            if not isinstance(m, (int, float)) or not math.isfinite(m) or m <= 0:
+                raise ConfigError(f"Query {self.id!r}: max_time_s must be a number > 0, got {m!r}")
+            object.__setattr__(self, "max_time_s", float(m))
+
+
+def as_queries(queries: Iterable) -> list[Query]:
+    """Queries from :class:`Query` objects or (start, goal) pairs (ids "0", "1", ...).
+    Ids must be unique."""
+    out = []
+    for k, q in enumerate(queries):
+        if isinstance(q, Query):
+            out.append(q)
+            continue
+        try:
+            start, goal = q
+        except (TypeError, ValueError):
+            raise ConfigError(f"query {k} must be an adp_ti.batch.Query or a (start, goal) pair, "
+                              f"got {q!r}") from None
+        out.append(Query(str(k), start, goal))
+    seen = {}
+    for k, q in enumerate(out):
+        if q.id in seen:
+            raise ConfigError(f"query ids must be unique: {q.id!r} is query {seen[q.id]} and query {k}")
+        seen[q.id] = k
+    return out
+
+
+def _cell(row, col, fname, rown, header):
+    j = header[col]
+    v = row[j].strip() if j < len(row) else ""
+    if v == "":
+        raise QueryFileError(f"{fname}: row {rown}, column {col!r} is empty; every query needs "
+                             f"{', '.join(COLUMNS)}")
+    return v
+
+
+def _number(row, col, fname, rown, header) -> float:
+    v = _cell(row, col, fname, rown, header)
+    try:
+        x = float(v)
+    except ValueError:
+        raise QueryFileError(f"{fname}: row {rown}, column {col!r} must be a number, got {v!r}") from None
+    if not math.isfinite(x):
+        raise QueryFileError(f"{fname}: row {rown}, column {col!r} must be finite, got {v!r}")
+    return x
+
+
+def read_queries(path) -> list[Query]:
+    """Read a query file (see the module docstring); a :class:`QueryFileError` names the
+    row and column of the first problem."""
+    path = Path(path)
+    fname = str(path)
+    if not path.is_file():
+        raise QueryFileError(f"query file not found: {fname}")
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise QueryFileError(f"cannot read the query file {fname}: {exc}") from None
+    rows = list(csv.reader(text.splitlines()))
+    rows = [(n + 1, r) for n, r in enumerate(rows) if any(c.strip() for c in r)]
+    if not rows:
+        raise QueryFileError(f"{fname} is empty; it needs the header row {','.join(COLUMNS)} "
+                             "and one query per row (write one with `adp-ti batch make-queries`)")
+    hrow, head = rows[0]
+    header = {}
+    for j, name in enumerate(c.strip() for c in head):
+        if name in header:
+            raise QueryFileError(f"{fname}: row {hrow}: column {name!r} appears twice in the header")
+        header[name] = j
+    missing = [c for c in COLUMNS if c not in header]
+    if missing:
+        raise QueryFileError(f"{fname}: the header row lacks the column(s) {', '.join(missing)}; "
+                             f"it must be {','.join(COLUMNS)} (optionally max_time_s)")
+    out, seen = [], {}
+    for rown, row in rows[1:]:
+        qid = _cell(row, "id", fname, rown, header)
+        if qid in seen:
+            raise QueryFileError(f"{fname}: row {rown}, column 'id': {qid!r} repeats row {seen[qid]}; "
+                                 "query ids must be unique")
+        seen[qid] = rown
+        vals = {c: _number(row, c, fname, rown, header) for c in COLUMNS[1:]}
+        mt = None
+        if "max_time_s" in header and header["max_time_s"] < len(row) and row[header["max_time_s"]].strip():
+            mt = _number(row, "max_time_s", fname, rown, header)
+            if mt <= 0:
+                raise QueryFileError(f"{fname}: row {rown}, column 'max_time_s' must be > 0, got {mt!r}")
+        out.append(Query(qid, (vals["start_x"], vals["start_y"], math.radians(vals["start_yaw_deg"])),
+                         (vals["goal_x"], vals["goal_y"], math.radians(vals["goal_yaw_deg"])), mt))
+    if not out:
+        raise QueryFileError(f"{fname} has a header but no query rows")
+    return out
+
+
+def write_queries(path, queries: Sequence[Query]) -> Path:
+    """Write queries as a query file (atomically: a ``.part`` file renamed)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part")
+    with_time = any(q.max_time_s is not None for q in queries)
+    with open(tmp, "w", newline="") as fh:
+        wr = csv.writer(fh)
+        wr.writerow(COLUMNS + (OPTIONAL_COLUMNS if with_time else ()))
+        for q in queries:
+            row = [q.id, *(f"{v:.6f}" for v in (q.start[0], q.start[1], math.degrees(q.start[2]),
+                                                 q.goal[0], q.goal[1], math.degrees(q.goal[2])))]
+            if with_time:
+                row.append("" if q.max_time_s is None else repr(q.max_time_s))
+            wr.writerow(row)
+    tmp.replace(path)
+    return path
+
+
+def make_queries(terrain, n: int, seed: int = 0, min_dist_m: Optional[float] = None,
+                 planner=None, max_tries: int = 200) -> list[Query]:
+    """``n`` seeded random queries whose start and goal pass the planner's endpoint check
+    (inside the map, the vehicle fits, no pitch/roll/clearance/hazard violation) and lie at
+    least ``min_dist_m`` apart (default: 30 m, at most 40 % of the map's diagonal).
+
+    Candidates are screened in batches by the path evaluator and each pair is confirmed
+    by the planner's own endpoint check, so ``adp-ti plan`` accepts every query written.
+    Poses are rounded to what the query file stores (1e-6 m, 1e-6 deg)."""
+    from ..planner import Planner
+
+    if not isinstance(n, int) or n < 1:
+        raise ConfigError(f"the number of queries must be an integer >= 1, got {n!r}")
+    planner = planner or Planner(terrain, terrain_walls=False)
+    x0, x1, y0, y1 = terrain.extent_m
+    diag = math.hypot(x1 - x0, y1 - y0)
+    if min_dist_m is None:
+        min_dist_m = min(30.0, 0.4 * diag)
+    if not (math.isfinite(min_dist_m) and 0 <= min_dist_m < diag):
+        raise ConfigError(f"min_dist_m must be in [0, {diag:.1f}) (the map's diagonal), got {min_dist_m!r}")
+    rng = np.random.default_rng(seed)
+    ev = planner.evaluator
+    out: list[Query] = []
+    tries = 0
+    margin = min(2.0, 0.1 * (x1 - x0), 0.1 * (y1 - y0))
+    while len(out) < n:
+        tries += 1
+        if tries > max_tries:
+            raise ConfigError(f"found only {len(out)} of {n} valid queries at least {min_dist_m:.1f} m "
+                              f"apart after {max_tries} batches of candidates; the terrain has too few "
+                              "valid poses: lower min_dist_m or use another terrain")
+        c = np.stack([rng.uniform(x0 + margin, x1 - margin, 256), rng.uniform(y0 + margin, y1 - margin, 256),
+                      rng.uniform(-180.0, 180.0, 256)], 1)
+        c = np.round(c, 6)
+        world = c.copy()
+        world[:, 2] = np.radians(c[:, 2])
+        ok = world[ev.evaluate_path(world).valid]
+        for k in range(0, ok.shape[0] - 1, 2):
+            if len(out) >= n:
+                break
+            s, g = ok[k], ok[k + 1]
+            if math.hypot(*(s[:2] - g[:2])) < min_dist_m:
+                continue
+            st, _, _ = planner._check_endpoints(planner_pose(s), planner_pose(g))
+            if st is None:
+                out.append(Query(f"q{len(out):05d}", tuple(s), tuple(g)))
+    return out
+
+
+def planner_pose(p) -> np.ndarray:
+    """A pose as the planner normalises it (yaw in [-pi, pi))."""
+    from ..planner import _pose
+
+    return _pose(p, "pose")
