@@ -32,6 +32,7 @@ def plan_many(terrain, queries: Sequence, *, engine: str = "local", workers: Opt
               chunk_size: Optional[int] = None, progress: bool = True,
               on_result: Optional[Callable[[BatchResult], None]] = None,
               cancel: Optional[Callable[[], bool]] = None, planner=None, keep_paths: bool = True,
+              on_started: Optional[Callable[[], None]] = None, start_together: bool = False,
               **planner_kwargs) -> list[BatchResult]:
     """Plan every query on ``terrain``; results in query order.
 
@@ -54,6 +55,10 @@ def plan_many(terrain, queries: Sequence, *, engine: str = "local", workers: Opt
         planner: an existing :class:`~adp_ti.Planner` for the ``local`` engine (its
             terrain is used; ``planner_kwargs`` must then be empty).
         keep_paths: keep each result's :class:`~adp_ti.path.Path` (``False``: only poses).
+        on_started: called once the planner(s) are built (every first worker ready), so
+            that set-up and planning can be timed apart.
+        start_together: hold the first chunk back until every first worker is ready
+            (``processes`` / ``ray``; for benchmarks).
         **planner_kwargs: :class:`~adp_ti.Planner` arguments (weights, mode, vehicle,
             max_time_s, nodes_per_launch, ...), the same for every worker.
     """
@@ -109,17 +114,21 @@ def plan_many(terrain, queries: Sequence, *, engine: str = "local", workers: Opt
                 from ..planner import Planner
 
                 planner = Planner(terrain, **planner_kwargs).prepare()
+            if on_started is not None:
+                on_started()
             run_local(planner, qs, got, cancel=cancelled)
         elif engine == "processes":
             from .processes import run_processes
 
             run_processes(terrain, qs, got, workers=workers, threads=threads, chunk_size=chunk_size,
-                          planner_kwargs=planner_kwargs, cancel=cancelled)
+                          planner_kwargs=planner_kwargs, cancel=cancelled,
+                          start_together=start_together, on_started=on_started)
         else:
             from .ray_engine import run_ray
 
             run_ray(terrain, qs, got, workers=workers, address=address, threads=threads,
-                    chunk_size=chunk_size, planner_kwargs=planner_kwargs, cancel=cancelled)
+                    chunk_size=chunk_size, planner_kwargs=planner_kwargs, cancel=cancelled,
+                    start_together=start_together, on_started=on_started)
     finally:
         bar.close()
     for i, r in enumerate(results):

@@ -178,11 +178,15 @@ def default_chunk_size(n_queries: int, workers: int) -> int:
 
 
 def run_processes(terrain, queries, on_result, *, workers=None, threads=None, chunk_size=None,
-                  planner_kwargs=None, cancel=None, max_start_failures: int = 3) -> None:
+                  planner_kwargs=None, cancel=None, max_start_failures: int = 3,
+                  start_together: bool = False, on_started=None) -> None:
     """Plan ``queries`` (a sequence of :class:`~adp_ti.batch.Query`) on a pool of
     ``workers`` spawn-started processes; ``on_result(index, result)`` is called in this
     process as results arrive (a PlanResult, or a PlanFailure for an error or a dead
-    worker).  ``threads``: Taichi CPU threads per worker (default: cores // workers)."""
+    worker).  ``threads``: Taichi CPU threads per worker (default: cores // workers).
+    ``on_started()`` is called once every first worker is ready; ``start_together``
+    holds the first chunk back until then (for benchmarks: the set-up and the planning
+    are timed apart)."""
     import multiprocessing as mp
 
     workers = default_workers() if workers is None else workers
@@ -208,6 +212,7 @@ def run_processes(terrain, queries, on_result, *, workers=None, threads=None, ch
     tmp = Path(tempfile.mkdtemp(prefix="adp_ti_batch_"))
     pool: list[_Worker] = []
     start_failures = 0
+    hold, announced = start_together, False
     try:
         share_terrain(terrain, tmp)
         pool = [_Worker(ctx, tmp, planner_kwargs, threads) for _ in range(workers)]
@@ -224,10 +229,10 @@ def run_processes(terrain, queries, on_result, *, workers=None, threads=None, ch
                 w = waitables[obj]
                 if w.dead:
                     continue
-                _drain(w, on_result, pending)
+                _drain(w, on_result)
                 if w.dead or not w.proc.is_alive():
                     if not w.dead:
-                        _drain(w, on_result, pending)  # what it sent before it died
+                        _drain(w, on_result)  # what it sent before it died
                     w.dead = True
                     _bury(w, on_result)
                     if not w.ready:
@@ -246,9 +251,14 @@ def run_processes(terrain, queries, on_result, *, workers=None, threads=None, ch
                 if pending:
                     alive.append(_Worker(ctx, tmp, planner_kwargs, threads))
             pool = alive
-            for w in pool:
-                if w.ready and w.chunk is None and pending:
-                    _give(w, pending)
+            if not announced and all(w.ready for w in pool):
+                announced, hold = True, False
+                if on_started is not None:
+                    on_started()
+            if not hold:
+                for w in pool:
+                    if w.ready and w.chunk is None and pending:
+                        _give(w, pending)
     finally:
         for w in pool:
             w.stop()
@@ -261,7 +271,7 @@ def _give(w: "_Worker", pending) -> None:
         pending.appendleft(chunk)  # it never reached the worker: another one plans it
 
 
-def _drain(w: _Worker, on_result, pending) -> None:
+def _drain(w: _Worker, on_result) -> None:
     """Handle every message the worker has sent (also after it died)."""
     while True:
         try:
@@ -276,9 +286,7 @@ def _drain(w: _Worker, on_result, pending) -> None:
             return
         kind = msg[0]
         if kind == "ready":
-            w.ready = True
-            if pending and w.chunk is None:
-                _give(w, pending)
+            w.ready = True  # the main loop hands it a chunk
         elif kind == "result":
             _, index, res = msg
             if index in w.outstanding:
@@ -287,9 +295,7 @@ def _drain(w: _Worker, on_result, pending) -> None:
         elif kind == "done":
             if w.outstanding:  # pragma: no cover - run_local reports every query
                 _bury(w, on_result, "it reported no result")
-            w.chunk = None
-            if pending:
-                _give(w, pending)
+            w.chunk = None  # the main loop hands it the next one
         elif kind == "init_error":
             raise msg[1]
 

@@ -1,0 +1,184 @@
+"""``adp-ti bench batch``: batch planning throughput on the paper scenes.
+
+For each scene, the same seeded queries (``adp_ti.batch.make_queries``) are planned by
+
+* the sequential loop: ``Planner.plan`` on one query after the other (this process);
+* the ``local`` engine (this process, the same warm planner);
+* the ``processes`` engine with 1 and 2 workers (each worker: cores // workers Taichi
+  threads);
+* the ``ray`` engine with 2 actors on a local Ray (skipped, with a note, when Ray is not
+  installed).
+
+Plans per second count the planning only: the engines' set-up (spawning workers,
+Taichi start-up, kernel compilation, the planner's soft walls) is timed apart and
+printed as ``set-up s``; the first chunk is held back until every worker is ready.
+Every engine's results must agree with the sequential loop's: the same status, the
+same cost (relative 1e-9) and the same path length (relative 1e-9, same number of
+points).  The sweep plans a subset in groups of k queries with the ``local`` engine
+(k = 1, 2, 4, ... 64) and prints plans/s against k.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+
+from tqdm import tqdm
+
+REL = 1e-9
+
+
+def _agree(ref, got) -> list[str]:
+    """Differences between two result lists (empty when they agree)."""
+    bad = []
+    for a, b in zip(ref, got):
+        if a.status != b.status:
+            bad.append(f"{a.id}: status {a.status} vs {b.status}")
+        elif a.ok:
+            if not math.isclose(a.cost, b.cost, rel_tol=REL, abs_tol=0.0):
+                bad.append(f"{a.id}: cost {a.cost!r} vs {b.cost!r}")
+            elif not math.isclose(a.length_m, b.length_m, rel_tol=REL, abs_tol=1e-12):
+                bad.append(f"{a.id}: length {a.length_m!r} vs {b.length_m!r}")
+            elif a.poses is not None and b.poses is not None and a.poses.shape != b.poses.shape:
+                bad.append(f"{a.id}: {a.poses.shape[0]} vs {b.poses.shape[0]} points")
+    if len(ref) != len(got):
+        bad.append(f"{len(ref)} vs {len(got)} results")
+    return bad
+
+
+def _timed(fn):
+    """(results, set-up s, planning s) of fn(on_started)."""
+    marks = {}
+    t0 = time.perf_counter()
+
+    def started():
+        marks.setdefault("started", time.perf_counter())
+
+    res = fn(started)
+    t1 = time.perf_counter()
+    ts = marks.get("started", t0)
+    return res, ts - t0, t1 - ts
+
+
+def measure_scene(density="high", n=256, seed=0, workers=(1, 2), ray_workers=2, sweep=(1, 2, 4, 8, 16, 32, 64),
+                  sweep_n=128, echo=print) -> dict:
+    from ..batch import BatchResult, make_queries, plan_many
+    from ..batch.local import run_local
+    from ..planner import Planner
+    from ..scenes import paper_scene
+
+    terrain = paper_scene(density)
+    base = Planner(terrain).prepare()
+    queries = make_queries(terrain, n + 1, seed=seed, planner=base)
+    warm, queries = queries[-1], queries[:-1]
+
+    def fresh():
+        """A warm planner (kernels compiled, soft walls and tables built) whose caches of
+        per-goal cost maps hold none of the measured queries' goals: every engine and
+        every sweep point pays for its heuristics, as the workers do."""
+        p = Planner(terrain).prepare()
+        p.plan(warm.start, warm.goal)
+        return p
+
+    planner = fresh()
+    rows = []
+
+    # the sequential loop
+    t0 = time.perf_counter()
+    seq = [BatchResult.from_plan(q, planner.plan(q.start, q.goal))
+           for q in tqdm(queries, desc=f"{density}: sequential", leave=False, disable=None)]
+    t_seq = time.perf_counter() - t0
+    rows.append({"engine": "sequential loop", "workers": None, "setup_s": 0.0, "plan_s": t_seq,
+                 "agree": None})
+
+    def add(engine, w, fn):
+        res, setup, plan_s = _timed(fn)
+        bad = _agree(seq, res)
+        rows.append({"engine": engine, "workers": w, "setup_s": setup, "plan_s": plan_s, "agree": not bad,
+                     "disagree": bad[:3], "n_disagree": len(bad)})
+
+    local_planner = fresh()
+    add("local", None, lambda st: plan_many(terrain, queries, engine="local", planner=local_planner,
+                                            on_started=st))
+    for w in workers:
+        add("processes", w, lambda st, w=w: plan_many(terrain, queries, engine="processes", workers=w,
+                                                      on_started=st, start_together=True))
+    ray_note = None
+    if ray_workers:
+        try:
+            import ray
+        except ImportError:
+            ray_note = 'ray: skipped (not installed; pip install "adp-ti[ray]")'
+        else:
+            started_here = not ray.is_initialized()
+            if started_here:
+                ray.init(num_cpus=os.cpu_count() or 1, include_dashboard=False, log_to_driver=False,
+                         logging_level="error")
+            try:
+                add("ray", ray_workers, lambda st: plan_many(terrain, queries, engine="ray",
+                                                             workers=ray_workers, on_started=st,
+                                                             start_together=True))
+            finally:
+                if started_here:
+                    ray.shutdown()
+    for r in rows:
+        r["plans_per_s"] = n / max(r["plan_s"], 1e-9)
+        r["ratio"] = r["plans_per_s"] / rows[0]["plans_per_s"]
+
+    # plans/s against the number of interleaved queries (local engine)
+    sw = []
+    sub = queries[:min(sweep_n, n)]
+    for k in sweep:
+        if k > len(sub):
+            continue
+        planner = fresh()
+        t0 = time.perf_counter()
+        for a in tqdm(range(0, len(sub), k), desc=f"{density}: sweep k={k}", leave=False, disable=None):
+            run_local(planner, sub[a:a + k], lambda i, r: None)
+        sw.append((k, len(sub) / (time.perf_counter() - t0)))
+    return {"scene": terrain.name, "n": n, "success": sum(r.ok for r in seq), "rows": rows,
+            "sweep": sw, "sweep_n": len(sub), "ray_note": ray_note}
+
+
+def run(n=256, densities=("low", "high"), workers=(1, 2), ray_workers=2, sweep=(1, 2, 4, 8, 16, 32, 64),
+        seed=0, plot=None, echo=print, sweep_n=128) -> list:
+    from .. import runtime
+
+    info = runtime.info()
+    out = []
+    echo(f"batch planning, {n} seeded queries per scene (seed {seed}); this process: arch "
+         f"{info['arch_requested']}, {info['cpu_threads']} Taichi threads; {os.cpu_count()} cores")
+    for density in densities:
+        m = measure_scene(density, n, seed, workers, ray_workers, sweep, sweep_n, echo)
+        out.append(m)
+        echo("")
+        echo(f"{m['scene']}: {m['n']} queries, {m['success']} solved by the sequential loop")
+        echo(f"{'engine':<16} {'workers':>7} {'set-up s':>9} {'plan s':>8} {'plans/s':>9} {'x loop':>7} "
+             f"{'agree':>6}")
+        for r in m["rows"]:
+            agree = "-" if r["agree"] is None else ("yes" if r["agree"] else f"NO ({r['n_disagree']})")
+            echo(f"{r['engine']:<16} {r['workers'] or '-':>7} {r['setup_s']:>9.2f} {r['plan_s']:>8.2f} "
+                 f"{r['plans_per_s']:>9.1f} {r['ratio']:>7.2f} {agree:>6}")
+        for r in m["rows"]:
+            for d in r.get("disagree", []):
+                echo(f"  {r['engine']} {r['workers'] or ''}: {d}")
+        by = {(r["engine"], r["workers"]): r for r in m["rows"]}
+        if ("processes", 1) in by and ("processes", 2) in by:
+            echo(f"processes 2 workers vs 1: {by[('processes', 2)]['plans_per_s'] / by[('processes', 1)]['plans_per_s']:.2f}x")
+        if ("ray", 2) in by and ("processes", 2) in by:
+            echo(f"ray 2 actors vs processes 2 workers: "
+                 f"{by[('ray', 2)]['plans_per_s'] / by[('processes', 2)]['plans_per_s']:.2f}x")
+        if m["ray_note"]:
+            echo(m["ray_note"])
+        if m["sweep"]:
+            echo(f"local engine, {m['sweep_n']} queries planned k at a time:")
+            echo("  k       " + " ".join(f"{k:>7}" for k, _ in m["sweep"]))
+            echo("  plans/s " + " ".join(f"{v:>7.1f}" for _, v in m["sweep"]))
+    if plot is not None and any(m["sweep"] for m in out):
+        from ..plotting.batch import plot_interleave_sweep
+
+        fig = plot_interleave_sweep({m["scene"]: m["sweep"] for m in out}, plot,
+                                    sequential={m["scene"]: m["rows"][0]["plans_per_s"] for m in out})
+        echo(f"figure {fig}")
+    return out

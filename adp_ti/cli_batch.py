@@ -1,0 +1,183 @@
+"""Batch commands: ``batch`` (plan a query file, resumable), ``batch make-queries``,
+``bench batch``."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from pathlib import Path as FsPath
+from typing import List, Optional
+
+import typer
+from typer.core import TyperGroup
+
+from .cli import app, bench_app, friendly
+from .errors import ConfigError, ResultFileError
+
+
+class _BatchGroup(TyperGroup):
+    """``adp-ti batch QUERIES.csv ...`` runs the ``run`` subcommand; ``adp-ti batch
+    make-queries ...`` the other one."""
+
+    def parse_args(self, ctx, args):
+        if args and args[0] not in self.commands and args[0] not in ("--help", "-h"):
+            args = ["run", *args]
+        return super().parse_args(ctx, args)
+
+
+batch_app = typer.Typer(
+    cls=_BatchGroup, no_args_is_help=True,
+    help="Plan a file of queries (adp-ti batch QUERIES.csv --terrain ... --out results.jsonl), "
+         "or write one (adp-ti batch make-queries).")
+app.add_typer(batch_app, name="batch")
+
+
+def check_out_path(out: FsPath, what: str = "--out") -> FsPath:
+    """A typed error now, before any work, when ``out`` cannot be written."""
+    if out.exists() and out.is_dir():
+        raise ResultFileError(f"{what} {out} is a directory; give a file name (e.g. {out / 'results.jsonl'})")
+    parent = out.parent if str(out.parent) else FsPath(".")
+    if parent.exists() and not parent.is_dir():
+        raise ResultFileError(f"{what} {out}: {parent} is a file, not a folder")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        if out.exists():
+            with open(out, "ab"):
+                pass
+        else:  # probe the folder without leaving a file behind
+            import tempfile
+
+            with tempfile.NamedTemporaryFile(dir=parent, prefix=".adp_ti_probe_"):
+                pass
+    except OSError as exc:
+        raise ResultFileError(f"{what} {out} cannot be written ({exc.strerror or exc}); choose "
+                              "another path") from None
+    return out
+
+
+def _weights_arg(weights: Optional[str]):
+    if weights is None:
+        return None
+    try:
+        return [float(v) for v in weights.split(",")]
+    except ValueError:
+        raise ConfigError(f"--weights must be 8 comma-separated numbers, got {weights!r}") from None
+
+
+@batch_app.command("run")
+@friendly
+def batch_run(
+    queries: FsPath = typer.Argument(..., help="Query CSV: id,start_x,start_y,start_yaw_deg,goal_x,goal_y,goal_yaw_deg"),
+    terrain: str = typer.Option(..., "--terrain", help="FILE (.npz, point cloud, DEM) or scene:paper-low|scene:paper-high"),
+    out: FsPath = typer.Option(..., "--out", help="Result file (JSON lines); an existing one is resumed."),
+    engine: str = typer.Option("local", help="local | processes | ray"),
+    workers: Optional[int] = typer.Option(None, help="Worker processes / Ray actors (default: the cores)."),
+    address: Optional[str] = typer.Option(None, help="Ray cluster address (default: a local Ray)."),
+    worker_threads: Optional[int] = typer.Option(None, help="Taichi threads per worker (default: cores // workers)."),
+    chunk_size: Optional[int] = typer.Option(None, help="Queries handed to a worker at a time."),
+    mode: Optional[str] = typer.Option(None, help="Task mode: conveying, reconnaissance, sweeping, takeoff_landing."),
+    weights: Optional[str] = typer.Option(None, help="Eight comma-separated weights (u,o,l,g,s,theta,f,b); override --mode."),
+    max_time: float = typer.Option(60.0, help="Time budget per query (s); a max_time_s column overrides it."),
+    resolution: float = typer.Option(0.5, help="Grid resolution for point clouds / DEMs (m)."),
+    poses: bool = typer.Option(True, "--poses/--no-poses", help="Store each path's poses in its record."),
+):
+    """Plan every query of QUERIES.csv and append one JSON line per result to --out as it
+    completes; a re-run with the same --out plans only the queries without a record."""
+    from .batch import ENGINES, plan_many, read_queries, read_records
+    from .batch.records import RecordWriter
+    from .cli_plan import load_terrain_spec
+
+    if engine not in ENGINES:
+        raise ConfigError(f"--engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    if engine == "local" and (workers is not None or address is not None or worker_threads is not None):
+        raise ConfigError("--workers, --address and --worker-threads apply to --engine processes or ray")
+    if engine == "processes" and address is not None:
+        raise ConfigError("--address applies to --engine ray only")
+    if engine == "ray":
+        from .batch.ray_engine import import_ray
+
+        import_ray()  # the install hint now, not after loading the terrain
+    w = _weights_arg(weights)
+    qs = read_queries(queries)
+    check_out_path(out)
+    done = read_records(out)
+    ids = {q.id for q in qs}
+    foreign = [d["id"] for d in done if d["id"] not in ids]
+    if foreign:
+        raise ResultFileError(f"{out} holds results for {len(foreign)} id(s) that {queries} lacks (e.g. "
+                              f"{foreign[0]!r}): it belongs to another batch; choose another --out")
+    have = {d["id"] for d in done}
+    todo = [q for q in qs if q.id not in have]
+    if not todo:
+        typer.echo(f"all {len(qs)} queries already have results in {out}; nothing to do")
+        return
+    if have:
+        typer.echo(f"resuming: {len(have)} of {len(qs)} queries already in {out}, {len(todo)} to plan")
+    t = load_terrain_spec(terrain, resolution)
+    kw = dict(weights=w, mode=mode, max_time_s=max_time)
+    if engine != "local":
+        kw.update(workers=workers, threads=worker_threads, chunk_size=chunk_size)
+    if engine == "ray":
+        kw.update(address=address)
+    t0 = time.perf_counter()
+    with RecordWriter(out, poses=poses) as writer:
+        results = plan_many(t, todo, engine=engine, on_result=writer.write, keep_paths=False, **kw)
+    elapsed = time.perf_counter() - t0
+    codes = Counter(r.status for r in results if not r.ok)
+    ok = sum(r.ok for r in results)
+    fails = ", ".join(f"{c} {n}" for c, n in codes.most_common())
+    typer.echo(f"planned {len(results)} queries in {elapsed:.1f} s ({len(results) / max(elapsed, 1e-9):.1f} "
+               f"plans/s, engine {engine}): {ok} succeeded, {len(results) - ok} failed"
+               + (f" ({fails})" if fails else ""))
+    typer.echo(f"wrote {out}")
+
+
+@batch_app.command("make-queries")
+@friendly
+def batch_make_queries(
+    terrain: str = typer.Option(..., "--terrain", help="FILE (.npz, point cloud, DEM) or scene:paper-low|scene:paper-high"),
+    n: int = typer.Option(..., "-n", help="Number of queries."),
+    out: FsPath = typer.Option(..., "--out", help="Query CSV to write."),
+    seed: int = typer.Option(0, help="Random seed."),
+    min_dist: Optional[float] = typer.Option(None, help="Least start-goal distance (m); default 30 m, "
+                                                       "at most 40 % of the map's diagonal."),
+    resolution: float = typer.Option(0.5, help="Grid resolution for point clouds / DEMs (m)."),
+):
+    """Write N seeded random queries whose start and goal poses pass the planner's
+    endpoint check (the vehicle fits; no pitch, roll, clearance or hazard violation)."""
+    from .batch import make_queries, write_queries
+    from .cli_plan import load_terrain_spec
+
+    if n < 1:
+        raise ConfigError(f"-n must be >= 1, got {n}")
+    check_out_path(out)
+    t = load_terrain_spec(terrain, resolution)
+    qs = make_queries(t, n, seed=seed, min_dist_m=min_dist)
+    write_queries(out, qs)
+    d = [math.hypot(q.start[0] - q.goal[0], q.start[1] - q.goal[1]) for q in qs]
+    typer.echo(f"wrote {len(qs)} queries to {out} (start-goal distance {min(d):.1f}-{max(d):.1f} m, "
+               f"seed {seed})")
+
+
+@bench_app.command("batch")
+@friendly
+def bench_batch(
+    n: int = typer.Option(256, "-n", help="Seeded queries per scene."),
+    density: List[str] = typer.Option(["low", "high"], "--density", help="Paper scenes to plan on."),
+    workers: List[int] = typer.Option([1, 2], "--workers", help="Worker counts for the processes engine."),
+    ray_workers: int = typer.Option(2, help="Ray actors (0 skips Ray)."),
+    sweep: List[int] = typer.Option([1, 2, 4, 8, 16, 32, 64], "--sweep",
+                                    help="Interleaved queries for the local engine's sweep (none: -1)."),
+    seed: int = typer.Option(0, help="Query seed."),
+    plot: Optional[FsPath] = typer.Option(None, "--plot", help="Write the sweep's figure here."),
+):
+    """Plans per second of a sequential Planner.plan loop and of the local, processes and
+    ray engines on the same seeded queries, each engine's ratio to the loop, a check
+    that every engine's results agree, and plans/s against interleaved queries."""
+    from .bench.batch import run
+
+    if plot is not None:
+        check_out_path(plot, "--plot")
+    run(n=n, densities=tuple(density), workers=tuple(workers), ray_workers=ray_workers,
+        sweep=tuple(k for k in sweep if k > 0), seed=seed, plot=plot, echo=typer.echo)
