@@ -165,10 +165,11 @@ def batch_make_queries(
 def bench_batch(
     n: int = typer.Option(256, "-n", help="Seeded queries per scene."),
     density: List[str] = typer.Option(["low", "high"], "--density", help="Paper scenes to plan on."),
-    workers: List[int] = typer.Option([1, 2], "--workers", help="Worker counts for the processes engine."),
+    workers: List[int] = typer.Option([1, 2], "--workers", help="Worker counts for the processes engine (0: none)."),
     ray_workers: int = typer.Option(2, help="Ray actors (0 skips Ray)."),
     sweep: List[int] = typer.Option([1, 2, 4, 8, 16, 32, 64], "--sweep",
-                                    help="Interleaved queries for the local engine's sweep (none: -1)."),
+                                    help="Interleaved queries for the local engine's sweep (0: none)."),
+    sweep_n: int = typer.Option(64, help="Queries planned at each point of the sweep."),
     seed: int = typer.Option(0, help="Query seed."),
     plot: Optional[FsPath] = typer.Option(None, "--plot", help="Write the sweep's figure here."),
 ):
@@ -179,5 +180,10 @@ def bench_batch(
 
     if plot is not None:
         check_out_path(plot, "--plot")
-    run(n=n, densities=tuple(density), workers=tuple(workers), ray_workers=ray_workers,
-        sweep=tuple(k for k in sweep if k > 0), seed=seed, plot=plot, echo=typer.echo)
+    if n < 1 or sweep_n < 1:
+        raise ConfigError(f"-n and --sweep-n must be >= 1, got {n} and {sweep_n}")
+    bad = [d for d in density if d not in ("low", "high")]
+    if bad:
+        raise ConfigError(f"--density must be low or high, got {bad[0]!r}")
+    run(n=n, densities=tuple(density), workers=tuple(w for w in workers if w > 0), ray_workers=ray_workers,
+        sweep=tuple(k for k in sweep if k > 0), seed=seed, plot=plot, echo=typer.echo, sweep_n=sweep_n)

@@ -122,14 +122,24 @@ def test_processes_engine_equals_the_sequential_loop(terrain, queries, sequentia
     assert all(r.path is not None for r in got if r.ok)
 
 
-def test_ray_engine_equals_the_sequential_loop(terrain, queries, sequential):
+def test_ray_engine_equals_the_sequential_loop_and_survives_a_dead_actor(terrain, queries, sequential,
+                                                                         monkeypatch):
+    """On a local two-CPU Ray.  Then an actor SIGKILLs itself after 'here' (fault
+    injection): its chunk's queries get WORKER_DIED records, a new actor plans the rest."""
     ray = pytest.importorskip("ray")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="error")
     try:
         got = plan_many(terrain, queries, engine="ray", workers=2, chunk_size=4, progress=False, **OPTS)
+        assert_same(sequential, got)
+        good = [q for q in queries if q.id.startswith("q")]
+        batch = [Query("here", (3.0, 3.0, 0.0), (3.0, 3.0, 0.0))] + good[:3]
+        monkeypatch.setenv(FAULT_ENV, "here")
+        got = plan_many(terrain, batch, engine="ray", workers=1, chunk_size=2, progress=False, **OPTS)
     finally:
         ray.shutdown()
-    assert_same(sequential, got)
+    assert [r.status for r in got[:2]] == ["WORKER_DIED"] * 2
+    assert "Ray actor died" in got[0].error_msg
+    assert all(r.status != "WORKER_DIED" for r in got[2:])
 
 
 def test_a_killed_worker_costs_only_its_queries(terrain, queries, monkeypatch):
@@ -147,16 +157,15 @@ def test_a_killed_worker_costs_only_its_queries(terrain, queries, monkeypatch):
     assert all(r.status != "WORKER_DIED" for r in got[3:]), status  # the replacement's chunk
 
 
-def test_cancel_marks_the_rest_cancelled(terrain, queries):
+def test_cancel_marks_the_rest_cancelled(terrain, queries, sequential):
+    got = plan_many(terrain, queries, progress=False, cancel=lambda: True, **OPTS)
+    assert [r.status for r in got] == ["CANCELLED"] * len(queries)
     n = {"k": 0}
-
-    def cancel():
-        return n["k"] >= 2
-
-    got = plan_many(terrain, queries[:6], progress=False, cancel=cancel,
+    got = plan_many(terrain, queries, progress=False, cancel=lambda: n["k"] >= 2,
                     on_result=lambda r: n.__setitem__("k", n["k"] + 1), **OPTS)
-    assert [r.status for r in got[2:]] == ["CANCELLED"] * 4
-    assert all(r.status != "CANCELLED" for r in got[:2])
+    done = [(r, ref) for r, ref in zip(got, sequential) if r.status != "CANCELLED"]
+    assert 2 <= len(done) < len(queries)  # an engine may finish a round before it polls
+    assert all(r.status == ref.status for r, ref in done)
 
 
 def test_plan_many_input_errors_are_typed(terrain, monkeypatch):
@@ -171,6 +180,9 @@ def test_plan_many_input_errors_are_typed(terrain, monkeypatch):
         plan_many(terrain, pairs, engine="local", workers=2)
     with pytest.raises(ConfigError, match="three finite"):
         Query("x", (1, 2), (3, 4, 5))
+    # a worker that cannot build its planner stops the batch with the worker's typed error
+    with pytest.raises(ConfigError, match="unknown planner option"):
+        plan_many(terrain, pairs, engine="processes", workers=1, progress=False, no_such_option=1)
     monkeypatch.setitem(sys.modules, "ray", None)
     with pytest.raises(DependencyError, match=r'pip install "adp-ti\[ray\]"'):
         plan_many(terrain, pairs, engine="ray", progress=False)

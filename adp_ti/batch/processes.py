@@ -213,14 +213,15 @@ def run_processes(terrain, queries, on_result, *, workers=None, threads=None, ch
     pool: list[_Worker] = []
     start_failures = 0
     hold, announced = start_together, False
+    clean = False
     try:
         share_terrain(terrain, tmp)
         pool = [_Worker(ctx, tmp, planner_kwargs, threads) for _ in range(workers)]
         while True:
             if cancel is not None and cancel():
-                return
+                return  # the workers are stopped at once, chunks in progress dropped
             if not pending and not any(w.chunk is not None for w in pool):
-                return
+                break
             waitables = {}
             for w in pool:
                 waitables[w.conn] = w
@@ -259,9 +260,10 @@ def run_processes(terrain, queries, on_result, *, workers=None, threads=None, ch
                 for w in pool:
                     if w.ready and w.chunk is None and pending:
                         _give(w, pending)
+        clean = True
     finally:
-        for w in pool:
-            w.stop()
+        for w in pool:  # after an error or Ctrl-C: no waiting for chunks in progress
+            w.stop(5.0 if clean else 0.2)
         shutil.rmtree(tmp, ignore_errors=True)
 
 

@@ -14,8 +14,9 @@ Taichi start-up, kernel compilation, the planner's soft walls) is timed apart an
 printed as ``set-up s``; the first chunk is held back until every worker is ready.
 Every engine's results must agree with the sequential loop's: the same status, the
 same cost (relative 1e-9) and the same path length (relative 1e-9, same number of
-points).  The sweep plans a subset in groups of k queries with the ``local`` engine
-(k = 1, 2, 4, ... 64) and prints plans/s against k.
+points).  The sweep plans the first 64 queries (``--sweep-n``) in groups of k with the
+``local`` engine (k = 1, 2, 4, ... 64), each k on a fresh warm planner, and prints
+plans/s against k.
 """
 
 from __future__ import annotations
@@ -62,7 +63,7 @@ def _timed(fn):
 
 
 def measure_scene(density="high", n=256, seed=0, workers=(1, 2), ray_workers=2, sweep=(1, 2, 4, 8, 16, 32, 64),
-                  sweep_n=128, echo=print) -> dict:
+                  sweep_n=64, echo=print) -> dict:
     from ..batch import BatchResult, make_queries, plan_many
     from ..batch.local import run_local
     from ..planner import Planner
@@ -142,7 +143,7 @@ def measure_scene(density="high", n=256, seed=0, workers=(1, 2), ray_workers=2, 
 
 
 def run(n=256, densities=("low", "high"), workers=(1, 2), ray_workers=2, sweep=(1, 2, 4, 8, 16, 32, 64),
-        seed=0, plot=None, echo=print, sweep_n=128) -> list:
+        seed=0, plot=None, echo=print, sweep_n=64) -> list:
     from .. import runtime
 
     info = runtime.info()
