@@ -170,6 +170,7 @@ def bench_batch(
     sweep: List[int] = typer.Option([1, 2, 4, 8, 16, 32, 64], "--sweep",
                                     help="Interleaved queries for the local engine's sweep (0: none)."),
     sweep_n: int = typer.Option(64, help="Queries planned at each point of the sweep."),
+    max_expansions: int = typer.Option(20_000, help="Expansion budget per query (deterministic)."),
     seed: int = typer.Option(0, help="Query seed."),
     plot: Optional[FsPath] = typer.Option(None, "--plot", help="Write the sweep's figure here."),
 ):
@@ -186,4 +187,5 @@ def bench_batch(
     if bad:
         raise ConfigError(f"--density must be low or high, got {bad[0]!r}")
     run(n=n, densities=tuple(density), workers=tuple(w for w in workers if w > 0), ray_workers=ray_workers,
-        sweep=tuple(k for k in sweep if k > 0), seed=seed, plot=plot, echo=typer.echo, sweep_n=sweep_n)
+        sweep=tuple(k for k in sweep if k > 0), seed=seed, plot=plot, echo=typer.echo, sweep_n=sweep_n,
+        max_expansions=max_expansions)

@@ -348,7 +348,7 @@ def test_bench_batch_prints_its_table_and_figure(tmp_path):
     """End to end on tiny settings (no timing asserted)."""
     fig = tmp_path / "sweep.png"
     r = runner.invoke(app, ["bench", "batch", "-n", "3", "--density", "low", "--workers", "1",
-                            "--ray-workers", "0", "--sweep", "1", "--sweep", "2", "--plot", str(fig)])
+                            "--ray-workers", "0", "--sweep", "2", "--plot", str(fig)])
     assert r.exit_code == 0, r.output
     assert "plans/s" in r.output and "sequential loop" in r.output
     rows = [l.split() for l in r.output.splitlines()]

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import AdpError, ConfigError, WorkerDied
-from .records import worker_died
+from .records import INTERNAL_ERROR, PlanFailure, worker_died
 
 LAYERS = ("elevation", "obstacles", "uncertainty", "valid", "variance", "count")
 
@@ -93,8 +93,9 @@ def _worker_main(conn, terrain_dir, planner_kwargs, threads):
     except BaseException as exc:  # noqa: BLE001 - reported to the parent, which raises it
         try:
             conn.send(("init_error", _portable(exc)))
-        finally:
-            return
+        except (OSError, ValueError):
+            pass  # the parent is gone
+        return
     fault = os.environ.get(FAULT_ENV)
     conn.send(("ready", os.getpid()))
     while True:
@@ -295,8 +296,10 @@ def _drain(w: _Worker, on_result) -> None:
                 w.outstanding.discard(index)
                 on_result(index, res)
         elif kind == "done":
-            if w.outstanding:  # pragma: no cover - run_local reports every query
-                _bury(w, on_result, "it reported no result")
+            for index in sorted(w.outstanding):  # pragma: no cover - run_local reports every query
+                on_result(index, PlanFailure(INTERNAL_ERROR, "the worker finished its chunk without a "
+                                             "result for this query; this is a bug in adp_ti"))
+            w.outstanding = set()
             w.chunk = None  # the main loop hands it the next one
         elif kind == "init_error":
             raise msg[1]

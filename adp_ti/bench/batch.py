@@ -9,6 +9,12 @@ For each scene, the same seeded queries (``adp_ti.batch.make_queries``) are plan
 * the ``ray`` engine with 2 actors on a local Ray (skipped, with a note, when Ray is not
   installed).
 
+Every planner gets the same deterministic budget, ``max_expansions`` (default 20,000,
+about 50 times a typical query's) and no binding time budget: a few random queries
+(about 2 % on the paper scenes) spend the default 200,000 expansions without reaching
+the goal, so that they, not the engines, would set the figures; and a time-out by the
+clock would differ between engines.
+
 Plans per second count the planning only: the engines' set-up (spawning workers,
 Taichi start-up, kernel compilation, the planner's soft walls) is timed apart and
 printed as ``set-up s``; the first chunk is held back until every worker is ready.
@@ -63,14 +69,17 @@ def _timed(fn):
 
 
 def measure_scene(density="high", n=256, seed=0, workers=(1, 2), ray_workers=2, sweep=(1, 2, 4, 8, 16, 32, 64),
-                  sweep_n=64, echo=print) -> dict:
+                  sweep_n=64, echo=print, max_expansions=20_000) -> dict:
     from ..batch import BatchResult, make_queries, plan_many
     from ..batch.local import run_local
     from ..planner import Planner
     from ..scenes import paper_scene
 
     terrain = paper_scene(density)
-    base = Planner(terrain).prepare()
+    # an expansion budget (deterministic) and a time budget that never binds: every
+    # engine then returns the same result for every query, time-outs included
+    opts = dict(max_expansions=max_expansions, max_time_s=3600.0)
+    base = Planner(terrain, **opts).prepare()
     queries = make_queries(terrain, n + 1, seed=seed, planner=base)
     warm, queries = queries[-1], queries[:-1]
 
@@ -78,7 +87,7 @@ def measure_scene(density="high", n=256, seed=0, workers=(1, 2), ray_workers=2, 
         """A warm planner (kernels compiled, soft walls and tables built) whose caches of
         per-goal cost maps hold none of the measured queries' goals: every engine and
         every sweep point pays for its heuristics, as the workers do."""
-        p = Planner(terrain).prepare()
+        p = Planner(terrain, **opts).prepare()
         p.plan(warm.start, warm.goal)
         return p
 
@@ -104,7 +113,7 @@ def measure_scene(density="high", n=256, seed=0, workers=(1, 2), ray_workers=2, 
                                             on_started=st))
     for w in workers:
         add("processes", w, lambda st, w=w: plan_many(terrain, queries, engine="processes", workers=w,
-                                                      on_started=st, start_together=True))
+                                                      on_started=st, start_together=True, **opts))
     ray_note = None
     if ray_workers:
         try:
@@ -119,7 +128,7 @@ def measure_scene(density="high", n=256, seed=0, workers=(1, 2), ray_workers=2, 
             try:
                 add("ray", ray_workers, lambda st: plan_many(terrain, queries, engine="ray",
                                                              workers=ray_workers, on_started=st,
-                                                             start_together=True))
+                                                             start_together=True, **opts))
             finally:
                 if started_here:
                     ray.shutdown()
@@ -143,15 +152,16 @@ def measure_scene(density="high", n=256, seed=0, workers=(1, 2), ray_workers=2, 
 
 
 def run(n=256, densities=("low", "high"), workers=(1, 2), ray_workers=2, sweep=(1, 2, 4, 8, 16, 32, 64),
-        seed=0, plot=None, echo=print, sweep_n=64) -> list:
+        seed=0, plot=None, echo=print, sweep_n=64, max_expansions=20_000) -> list:
     from .. import runtime
 
     info = runtime.info()
     out = []
-    echo(f"batch planning, {n} seeded queries per scene (seed {seed}); this process: arch "
+    echo(f"batch planning, {n} seeded queries per scene (seed {seed}), at most {max_expansions:,} "
+         "expansions per query (beyond: TIMED_OUT), no time budget; this process: arch "
          f"{info['arch_requested']}, {info['cpu_threads']} Taichi threads; {os.cpu_count()} cores")
     for density in densities:
-        m = measure_scene(density, n, seed, workers, ray_workers, sweep, sweep_n, echo)
+        m = measure_scene(density, n, seed, workers, ray_workers, sweep, sweep_n, echo, max_expansions)
         out.append(m)
         echo("")
         echo(f"{m['scene']}: {m['n']} queries, {m['success']} solved by the sequential loop")
