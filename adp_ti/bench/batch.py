@@ -189,7 +189,8 @@ def run(n=256, densities=("low", "high"), workers=(1, 2), ray_workers=2, sweep=(
     if plot is not None and any(m["sweep"] for m in out):
         from ..plotting.batch import plot_interleave_sweep
 
+        # k = 1 (one query at a time, the same subset) is the sweep's own reference
         fig = plot_interleave_sweep({m["scene"]: m["sweep"] for m in out}, plot,
-                                    sequential={m["scene"]: m["rows"][0]["plans_per_s"] for m in out})
+                                    title=f"local engine: {out[0]['sweep_n']} queries, k at a time")
         echo(f"figure {fig}")
     return out

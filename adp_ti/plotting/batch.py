@@ -27,7 +27,7 @@ def plot_interleave_sweep(series: dict, path, title: str = "local engine: interl
     all_k = sorted({k for pts in series.values() for k, _ in pts})
     ax.set_xticks(all_k)
     ax.set_xticklabels([str(k) for k in all_k])
-    ax.set_xlabel("queries interleaved (one kernel launch per round)")
+    ax.set_xlabel("queries interleaved, k (k = 1: one query at a time)")
     ax.set_ylabel("plans per second")
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
