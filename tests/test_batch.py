@@ -188,6 +188,34 @@ def test_plan_many_input_errors_are_typed(terrain, monkeypatch):
         plan_many(terrain, pairs, engine="ray", progress=False)
 
 
+def test_workers_memory_map_the_terrain_read_only(terrain, tmp_path):
+    from adp_ti.batch.processes import load_shared_terrain, share_terrain
+
+    share_terrain(terrain, tmp_path)
+    back = load_shared_terrain(tmp_path)
+    for name in ("elevation", "obstacles", "uncertainty"):
+        a = getattr(back, name)
+        assert isinstance(a.base, np.memmap) and not a.flags.writeable, name  # mapped, not copied
+        assert np.array_equal(a, getattr(terrain, name)), name
+    assert back.hazards == terrain.hazards and back.resolution_m == terrain.resolution_m
+    assert back.origin_m == terrain.origin_m
+
+
+def test_an_unexpected_exception_is_an_internal_error_record():
+    from adp_ti.batch.records import plan_failure
+    from adp_ti.errors import NoValidPath
+
+    try:
+        {}["missing"]
+    except KeyError as exc:
+        f = plan_failure(exc)
+    assert f.status == "INTERNAL_ERROR" and "KeyError" in f.message and "test_batch.py" in f.message
+    f = plan_failure(NoValidPath("walled in"))
+    assert (f.status, f.message, f.ok) == ("NO_VALID_PATH", "walled in", False)
+    r = BatchResult.from_plan(Query("x", (0, 0, 0), (1, 1, 0)), f)
+    assert r.to_record()["error_code"] == "NO_VALID_PATH" and r.to_record()["poses"] == []
+
+
 # ---- files ---------------------------------------------------------------------------
 
 
