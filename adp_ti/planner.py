@@ -42,8 +42,6 @@ class Status(str, enum.Enum):
     NO_VALID_PATH = E.NoValidPath.code
     TIMED_OUT = E.PlannerTimedOut.code
     CANCELLED = E.PlannerCancelled.code
-    INVALID_QUERY = E.ConfigError.code
-    INTERNAL_ERROR = "INTERNAL_ERROR"
 
 
 _ERRORS = {
@@ -54,8 +52,6 @@ _ERRORS = {
     Status.NO_VALID_PATH: E.NoValidPath,
     Status.TIMED_OUT: E.PlannerTimedOut,
     Status.CANCELLED: E.PlannerCancelled,
-    Status.INVALID_QUERY: E.ConfigError,
-    Status.INTERNAL_ERROR: E.PlannerError,
 }
 
 
@@ -93,22 +89,6 @@ class PlanResult:
         if not self.ok:
             raise _ERRORS[self.status](self.message, result=self)
         return self
-
-
-def error_result(exc: BaseException, weights=None) -> PlanResult:
-    """The failed :class:`PlanResult` of a query that raised ``exc`` (batch engines
-    record it and go on): an :class:`~adp_ti.errors.AdpError` keeps its code where a
-    :class:`Status` has it (``INVALID_QUERY`` for configuration errors), anything else
-    is ``INTERNAL_ERROR`` with the exception's type and message."""
-    w = DEFAULT_WEIGHTS.copy() if weights is None else np.asarray(weights, dtype=np.float64)
-    code = getattr(exc, "code", None)
-    if isinstance(exc, E.ConfigError):
-        status = Status.INVALID_QUERY
-    else:
-        status = next((s for s in Status if s.value == code and s is not Status.SUCCESS),
-                      Status.INTERNAL_ERROR)
-    msg = str(exc) if isinstance(exc, E.AdpError) else f"{type(exc).__name__}: {exc}"
-    return PlanResult(status, None, SearchStats().as_dict(), w, msg)
 
 
 def _pose(p, name):
@@ -250,11 +230,12 @@ class Planner:
             q.raise_for_status()
         return q
 
-    def begin(self, start, goal) -> "PlanResult | QueryRun":
+    def begin(self, start, goal, max_time_s: float | None = None) -> "PlanResult | QueryRun":
         """Open a query: check it, choose its weights, build its heuristic and search.
         Returns a :class:`QueryRun` whose ``search`` is to be stepped (then
         :meth:`finish`), or the :class:`PlanResult` when the query is decided without a
-        search (invalid endpoints, start at the goal, separated regions, time-out)."""
+        search (invalid endpoints, start at the goal, separated regions, time-out).
+        ``max_time_s`` replaces the planner's time budget for this query."""
         t_start = time.perf_counter()
         stats = SearchStats(fast_launch_failures=len(getattr(self.evaluator, "fast_launch_failures", ())))
         start, goal = _pose(start, "start"), _pose(goal, "goal")
@@ -264,6 +245,13 @@ class Planner:
             stats.time_setup_s = time.perf_counter() - t_start
             return self._fail(st, msg, stats, w, explanation=explanation)
         opt = self.options
+        budget = opt.max_time_s
+        if max_time_s is not None:
+            from .validation import real_number
+
+            budget = real_number(max_time_s, "max_time_s")
+            if not budget > 0:
+                raise E.ConfigError(f"max_time_s must be > 0, got {fmt(budget)}")
         if (math.hypot(start[0] - goal[0], start[1] - goal[1]) <= opt.goal_tolerance_m
                 and abs(wrap_angle(start[2] - goal[2])) <= opt.goal_tolerance_rad):
             path = Path.from_evaluation(self.evaluator.evaluate_path(start[None, :]))
@@ -279,9 +267,9 @@ class Planner:
                               "vehicle, 2 x (W/2 + safety margin) wide, cannot pass between them)",
                               stats, w, explanation=explanation)
         spent = time.perf_counter() - t_start
-        if spent > opt.max_time_s:
+        if spent > budget:
             return self._fail(Status.TIMED_OUT,
-                              f"no path yet: time budget of {opt.max_time_s:g} s spent before the search "
+                              f"no path yet: time budget of {budget:g} s spent before the search "
                               f"(checks and heuristic took {spent:.3g} s)", stats, w, explanation=explanation)
         shot = AnalyticExpansion(self.evaluator, self.vehicle, goal, w, opt,
                                  open_rate=h.open_rate, stats=stats)
@@ -290,7 +278,7 @@ class Planner:
             start_local=self.evaluator.to_local(start[None, :])[0],
             goal_local=self.evaluator.to_local(goal[None, :])[0],
             start_state=(float(both.pitch_rad[0]), float(both.roll_rad[0])),
-            time_spent_s=time.perf_counter() - t_start)
+            time_spent_s=time.perf_counter() - t_start, max_time_s=budget)
         return QueryRun(start, goal, w, explanation, HybridAStar(problem, stats), stats)
 
     def finish(self, q: "QueryRun") -> PlanResult:
@@ -317,7 +305,7 @@ class Planner:
             partial = Path.from_evaluation(pe) if pe.all_valid and len(pe.poses) > 1 else None
         if outcome == "timeout":
             why = (f"expansion budget of {opt.max_expansions} reached"
-                   if stats.expansions >= opt.max_expansions else f"time budget of {opt.max_time_s:g} s reached")
+                   if stats.expansions >= opt.max_expansions else f"time budget of {search.max_time_s:g} s reached")
             return self._fail(Status.TIMED_OUT, f"no path yet: {why} after {stats.expansions} expansions",
                               stats, w, partial, explanation)
         if outcome == "cancelled":

@@ -285,8 +285,9 @@ class SearchProblem:
         weights: the eight cost weights.
         start_local, goal_local: (x, y, yaw) map-local.
         start_state: (pitch, roll) of the start pose.
-        time_spent_s: time the query spent before the search (counted against
-            ``options.max_time_s``).
+        time_spent_s: time the query spent before the search (counted against the
+            budget).
+        max_time_s: this query's time budget (None: ``options.max_time_s``).
     """
 
     evaluator: object
@@ -298,6 +299,7 @@ class SearchProblem:
     goal_local: np.ndarray
     start_state: tuple = (0.0, 0.0)
     time_spent_s: float = 0.0
+    max_time_s: Optional[float] = None
 
 
 class HybridAStar:
@@ -356,6 +358,7 @@ class HybridAStar:
         self._parents = np.zeros((opt.nodes_per_launch, lay.PARENT_IN), dtype=np.float32)
         self._batch: Optional[np.ndarray] = None
         self.time_used_s = float(problem.time_spent_s)
+        self.max_time_s = float(problem.max_time_s if problem.max_time_s is not None else opt.max_time_s)
 
         sx, sy, syaw = (float(v) for v in problem.start_local)
         row = np.zeros((1, len(NodeStore.COLS)))
@@ -435,7 +438,7 @@ class HybridAStar:
     def _next_parents(self):
         opt, st, bins, heap = self.opt, self.stats, self.bins, self.heap
         while True:
-            if st.expansions >= opt.max_expansions or self.time_used_s > opt.max_time_s:
+            if st.expansions >= opt.max_expansions or self.time_used_s > self.max_time_s:
                 return self._finish("timeout", self.best_id)
             if opt.cancel is not None and opt.cancel():
                 return self._finish("cancelled", self.best_id)

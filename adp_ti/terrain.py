@@ -86,7 +86,11 @@ class Hazard:
 def _owned(arr: np.ndarray, source) -> np.ndarray:
     """``arr`` made read-only, copied first when it may share memory with the caller's
     ``source`` (a Terrain never changes behind its cached layers).  Arrays a Terrain
-    made (read-only, owning their data) are kept as they are."""
+    made (read-only, owning their data) are kept as they are, and so are read-only
+    memory maps (``np.load(..., mmap_mode="r")``: nobody can write them in this process;
+    the batch engines share one terrain so)."""
+    if isinstance(source, np.memmap) and getattr(source, "mode", None) == "r" and not arr.flags.writeable:
+        return arr
     if isinstance(source, np.ndarray) and np.may_share_memory(arr, source):
         if arr.flags.writeable or arr.base is not None:
             arr = arr.copy()

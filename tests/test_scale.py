@@ -252,7 +252,7 @@ def test_local_engine_reports_a_query_that_raises_and_goes_on():
     qs = [((4, 4, 0.5), (22, 24, 1.2)), (("x", 1, 2), (3, 4, 5)), ((4, 4, 0.5), (22, 24, 1.2))]
     got = {}
     run_local(pl, qs, lambda i, r: got.__setitem__(i, r))
-    assert got[1].status is Status.INVALID_QUERY and "start" in got[1].message
+    assert got[1].status == "CONFIG_ERROR" and "start" in got[1].message
     assert got[0].status == got[2].status
 
 

@@ -23,10 +23,10 @@ DEFAULT_ACTIVE = 32
 
 
 def _endpoints(q):
+    """(start, goal, max_time_s or None) of a query object or tuple."""
     if hasattr(q, "start") and hasattr(q, "goal"):
-        return q.start, q.goal
-    s, g = q[-2], q[-1]
-    return s, g
+        return q.start, q.goal, getattr(q, "max_time_s", None)
+    return q[-2], q[-1], None
 
 
 def run_local(planner, queries: Sequence, on_result: Callable, *, cancel: Optional[Callable[[], bool]] = None,
@@ -36,10 +36,13 @@ def run_local(planner, queries: Sequence, on_result: Callable, *, cancel: Option
     ``queries``: a sequence of :class:`adp_ti.batch.Query` (or objects with ``start`` and
     ``goal``, or ``(start, goal)`` / ``(id, start, goal)`` tuples).  ``on_result(index,
     PlanResult)`` is called as each query finishes (in any order).  A query that raises
-    gives its own failed result (:func:`adp_ti.planner.error_result`) and the others go
-    on.  ``cancel()``, polled every round, ends the batch early: the queries not finished
-    by then are not reported."""
-    from ..planner import PlanResult, error_result
+    gives its own failure record (:func:`adp_ti.batch.records.plan_failure`) and the others go
+    on.  A query's own ``max_time_s`` (``Query.max_time_s``, when not None) replaces the
+    planner's time budget for it.  ``cancel()``, polled before the first launch and every
+    round, ends the batch early: the queries not finished by then are not reported.
+    Exceptions raised by ``on_result`` propagate (a worker whose parent has gone stops)."""
+    from ..planner import PlanResult
+    from .records import plan_failure
 
     if not isinstance(max_active, int) or isinstance(max_active, bool) or max_active < 1:
         from ..errors import ConfigError
@@ -56,10 +59,10 @@ def run_local(planner, queries: Sequence, on_result: Callable, *, cancel: Option
             i = nxt
             nxt += 1
             try:
-                s, g = _endpoints(queries[i])
-                q = planner.begin(s, g)
+                s, g, budget = _endpoints(queries[i])
+                q = planner.begin(s, g, max_time_s=budget)
             except Exception as exc:  # noqa: BLE001 - one bad query must not stop the batch
-                on_result(i, error_result(exc))
+                on_result(i, plan_failure(exc))
                 continue
             if isinstance(q, PlanResult):
                 on_result(i, q)
@@ -70,10 +73,12 @@ def run_local(planner, queries: Sequence, on_result: Callable, *, cancel: Option
         try:
             r = planner.finish(q)
         except Exception as exc:  # noqa: BLE001
-            r = error_result(exc, q.weights)
+            r = plan_failure(exc)
         on_result(i, r)
 
     with planner._lock:
+        if cancel is not None and cancel():
+            return
         admit()
         while active:
             if cancel is not None and cancel():
@@ -84,7 +89,7 @@ def run_local(planner, queries: Sequence, on_result: Callable, *, cancel: Option
                 try:
                     p = q.search.next_parents()
                 except Exception as exc:  # noqa: BLE001
-                    on_result(i, error_result(exc, q.weights))
+                    on_result(i, plan_failure(exc))
                     continue
                 if p is None:
                     finish(i, q)
