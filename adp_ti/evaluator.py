@@ -64,11 +64,14 @@ class Evaluator(EvaluatorBase):
         self._kern = kern
         t, v, cp = self.terrain, self.vehicle, self.cost_params
         H, W = t.shape
-        elev = t.elevation_filled.astype(np.float64)
-        self.z_ref = float(np.median(elev))
+        elev = t.elevation_filled  # float32
+        # the reference level: a float32 value (so that float32 differences are exact
+        # roundings), the median of the map or, beyond a million cells, of a sample
+        step = max(1, int(math.ceil(math.sqrt(H * W / 1_000_000))))
+        self.z_ref = float(np.float32(np.median(elev[::step, ::step])))
 
         terr = np.empty((lay.N_LAYERS, H, W), dtype=np.float32)
-        terr[lay.L_ELEV] = elev - self.z_ref
+        np.subtract(elev, np.float32(self.z_ref), out=terr[lay.L_ELEV], dtype=np.float32)
         terr[lay.L_BLOCKED] = t.blocked
         terr[lay.L_DIST] = t.obstacle_distance_m
         terr[lay.L_UNC] = t.uncertainty

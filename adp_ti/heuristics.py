@@ -665,10 +665,19 @@ class HeuristicBuilder:
                 cells = (window[1] - window[0]) * (window[3] - window[2])
                 sw = self.soft_walls(window, 1 if cells <= self.SOFT_FULL_CELLS else c)
                 if clear:
-                    X, Y = _centres(self.terrain, window)
                     sw = sw.copy()
-                    for cx, cy, r in clear:
-                        sw &= np.hypot(X - cx, Y - cy) > r
+                    t = self.terrain
+                    ox, oy = t.origin_m
+                    res = t.resolution_m
+                    i0, i1, j0, j1 = window
+                    for cx, cy, r in clear:  # only the disc's bounding box
+                        a0 = max(int((cy - r - oy) // res), i0)
+                        a1 = min(int((cy + r - oy) // res) + 1, i1)
+                        b0 = max(int((cx - r - ox) // res), j0)
+                        b1 = min(int((cx + r - ox) // res) + 1, j1)
+                        if a0 < a1 and b0 < b1:
+                            X, Y = _centres(t, (a0, a1, b0, b1))
+                            sw[a0 - i0:a1 - i0, b0 - j0:b1 - j0] &= np.hypot(X - cx, Y - cy) > r
             return HolonomicGraph(self.terrain, self.vehicle, self.cost_params, w, coarsen=c,
                                   soft_walls=sw, window=window)
 

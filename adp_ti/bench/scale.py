@@ -7,7 +7,8 @@ Every case runs in a fresh process (peak memory is the process's, from
 * against map size: a 50 m query on maps of 100 m to 2 km;
 * against path length: queries of 50 m to 1.5 km on the largest map.
 
-Per case: ``terrain_s`` (building the :class:`~adp_ti.Terrain` and its distance field),
+Per case: ``terrain_s`` (``Terrain(...)`` from the map's arrays and its distance field;
+generating the scene is not timed),
 ``planner_s`` (``Planner(...)``: evaluator upload and kernel warm-up, cached kernels),
 ``first_plan_s`` (the first query, with its heuristic and soft walls), ``warm_plan_s``
 (a second query of the same length elsewhere on the map), the expansions, and the peak
@@ -56,9 +57,11 @@ def case(size_m: float, length_m: float, res: float = 0.5, seed: int = 0) -> dic
 
     from ..planner import Planner
     from ..scenes import relief_scene
+    from ..terrain import Terrain
 
+    made = relief_scene(size_m, res, seed)  # the map's arrays (generation not timed)
     t0 = time.perf_counter()
-    terrain = relief_scene(size_m, res, seed)
+    terrain = Terrain(elevation=made.elevation, resolution_m=res, obstacles=made.obstacles)
     _ = terrain.obstacle_distance_m
     t1 = time.perf_counter()
     planner = Planner(terrain)
@@ -73,6 +76,7 @@ def case(size_m: float, length_m: float, res: float = 0.5, seed: int = 0) -> dic
         out[f"{key}_status"] = r.status.value
         out[f"{key}_expansions"] = r.stats["expansions"]
         out[f"{key}_heuristic_s"] = r.stats["time_heuristic_s"]
+    out["to_first_path_s"] = t2 - t0 + out["first_plan_s"]
     out["peak_rss_gib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
     return out
 
@@ -91,12 +95,14 @@ def run(sizes=SIZES_M, lengths=LENGTHS_M, query_m: float = 50.0, threads: int = 
         rows.append(run_with_threads(threads, (
             "from adp_ti.bench.scale import case", f"case({size!r}, {length!r})")))
     hdr = (f"{'map':>7} {'cells':>11} {'query':>7} {'terrain s':>10} {'planner s':>10} "
-           f"{'1st plan s':>11} {'(heur.)':>8} {'exp':>7} {'warm plan s':>12} {'exp':>7} {'peak GiB':>9}  status")
+           f"{'1st plan s':>11} {'(heur.)':>8} {'exp':>7} {'to path s':>10} {'warm plan s':>12} {'exp':>7} "
+           f"{'peak GiB':>9}  status")
     echo(hdr)
     for r in rows:
         echo(f"{r['size_m']:>6g}m {r['cells']:>11,} {r['length_m']:>6g}m {r['terrain_s']:>10.2f} "
              f"{r['planner_s']:>10.2f} {r['first_plan_s']:>11.2f} {r['first_heuristic_s']:>8.2f} "
-             f"{r['first_expansions']:>7} {r['warm_plan_s']:>12.2f} {r['warm_expansions']:>7} "
+             f"{r['first_expansions']:>7} {r['to_first_path_s']:>10.2f} {r['warm_plan_s']:>12.2f} "
+             f"{r['warm_expansions']:>7} "
              f"{r['peak_rss_gib']:>9.2f}  {r['first_status']}/{r['warm_status']}")
     if plot:
         from ..plotting.scale import plot_scale
