@@ -484,6 +484,10 @@ class HeuristicBuilder:
     SOFT_WALL_HEADINGS = 24
     TILE = 64
     SOFT_FULL_CELLS = 1_500_000
+    #: Maps up to this many cells use one whole-map window (its graph built once per
+    #: weight vector and shared by the queries; 13 ms of graph per query saved on the
+    #: paper map)
+    SMALL_MAP_CELLS = 250_000
     MAX_GRAPH_NODES = 400_000
     CACHE = 8
 
@@ -704,7 +708,8 @@ class HeuristicBuilder:
                 # Dijkstra stops at a generous bound above the start's straight-line cost;
                 # the window holds every cell it can settle (cells beyond read the bound)
                 S = ((1.5 * e + 30.0) * GRID_DETOUR + 2.0 * radius) * grow
-                window = self._window(sc, gc, S)
+                # small maps: the whole map, whose graph is shared by every query
+                window = full if H * W <= self.SMALL_MAP_CELLS else self._window(sc, gc, S)
                 cmap = None
                 for soft in ((True, False) if self.terrain_walls else (False,)):
                     graph = self.graph(w, window, soft, clear)

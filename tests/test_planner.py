@@ -388,6 +388,7 @@ def test_soft_walls_are_computed_only_where_the_query_goes():
     t = Terrain(elevation=np.zeros(X.shape), resolution_m=RES)
     pl = Planner(t)
     hb = pl.heuristics
+    hb.SMALL_MAP_CELLS = 0  # windows even on this small map
     assert hb.soft_cells_evaluated == 0  # nothing at construction
     assert pl.plan((5.0, 30.0, 0.0), (25.0, 30.0, 0.0)).ok
     touched = hb.soft_cells_evaluated

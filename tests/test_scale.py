@@ -107,6 +107,7 @@ def test_windowed_heuristic_is_admissible_at_epsilon_one():
     for seed in (1, 2):
         t = generate_scene(90.0, 90.0, 0.5, density="low", seed=seed, name=f"w{seed}")
         pl = Planner(t, epsilon=1.0, max_time_s=10.0)
+        pl.heuristics.SMALL_MAP_CELLS = 0  # windows even on this small map
         for s, g in _pairs(pl, 2, seed=seed, min_dist=10.0, max_dist=22.0):
             h = pl.heuristics.build(s, g, pl.weights_for(s, g)[0])
             assert h.cost_map.graph.window != (0, t.height, 0, t.width)  # a real window
@@ -142,6 +143,7 @@ def test_heuristic_without_soft_walls_is_admissible_along_the_path():
 def test_soft_walls_stay_out_of_a_far_away_query():
     t = generate_scene(300.0, 100.0, 0.5, density="low", seed=3, name="long")
     pl = Planner(t)
+    pl.heuristics.SMALL_MAP_CELLS = 0  # windows even on this small map
     s, g = _pairs(pl, 1, seed=2, min_dist=10.0)[0]
     r = pl.plan(s, g)
     assert r.status in (Status.SUCCESS, Status.NO_VALID_PATH)
