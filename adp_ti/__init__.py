@@ -46,6 +46,7 @@ _LAZY = {
     "load_points": ("adp_ti.io", "load_points"),
     "plan_many": ("adp_ti.batch", "plan_many"),
     "Query": ("adp_ti.batch", "Query"),
+    "batch": ("adp_ti.batch", None),
 }
 
 
