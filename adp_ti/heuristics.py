@@ -336,7 +336,8 @@ class HolonomicCostMap:
 
     @property
     def cost_to_go(self) -> np.ndarray:
-        """(h, w) values of the window's fine cells (the map's when the window is the map)."""
+        """(h, w) values of the window's fine cells (the map's when the window is the map;
+        built on first use, then kept)."""
         if self._cost_to_go is None:
             g = self.graph
             h, w = g.fine_hard.shape
@@ -405,6 +406,7 @@ class Heuristic:
         i0, i1, j0, j1 = cost_map.graph.window
         self.window = (i0, i1, j0, j1)
         self.full = (i0, i1, j0, j1) == (0, self.H, 0, self.W)
+        self._fine = None
         # map-local vehicle-centre positions of start and goal, for the window bounds
         self.ellipse = float(ellipse_m)
         # per metre lower bound for leaving paths (the turn factor: the centre travels
@@ -444,7 +446,9 @@ class Heuristic:
         i = np.clip((cy * inv).astype(np.int64), 0, self.H - 1)
         j = np.clip((cx * inv).astype(np.int64), 0, self.W - 1)
         if self.full:
-            return self.cost_map.lookup(i, j)
+            if self._fine is None:  # the cost map at the terrain's cells (small maps)
+                self._fine = self.cost_map.cost_to_go.ravel()
+            return self._fine[i * self.W + j]
         i0, i1, j0, j1 = self.window
         inside = (i >= i0) & (i < i1) & (j >= j0) & (j < j1)
         to_goal = np.hypot(cx - self.gc[0], cy - self.gc[1])
@@ -712,9 +716,12 @@ class HeuristicBuilder:
                 window = full if H * W <= self.SMALL_MAP_CELLS else self._window(sc, gc, S)
                 cmap = None
                 for soft in ((True, False) if self.terrain_walls else (False,)):
-                    graph = self.graph(w, window, soft, clear)
+                    # only discs that hold a soft wall make a graph of this query's own;
+                    # otherwise the queries share the window's graph
+                    cl = self._soft_discs(clear, window) if soft else ()
+                    graph = self.graph(w, window, soft, cl)
                     limit = graph.min_rate * (1.5 * e + 30.0) * grow
-                    key = (self._graph_key(w, window, soft, clear), tuple(np.round(goal, 9)), round(limit, 6))
+                    key = (self._graph_key(w, window, soft, cl), tuple(np.round(goal, 9)), round(limit, 6))
                     cmap = self._lru(self._cost_maps, key,
                                      lambda: graph.cost_map(gc, radius, limit))
                     if cmap.reached(*sc):
@@ -735,6 +742,24 @@ class HeuristicBuilder:
                              start_centre=sc, goal_centre=gc, ellipse_m=S, leave_rate=float(w[I_L]),
                              goal_radius_m=radius, yaw_tolerance_rad=opt.goal_tolerance_rad,
                              epsilon=opt.epsilon)
+
+    def _soft_discs(self, clear, window):
+        """The discs of ``clear`` (x, y, r) in which a soft wall lies (within the window)."""
+        t = self.terrain
+        ox, oy = t.origin_m
+        res = t.resolution_m
+        i0, i1, j0, j1 = window
+        cells = (i1 - i0) * (j1 - j0)
+        stride = 1 if cells <= self.SOFT_FULL_CELLS else self.coarsen_for(window)
+        out = []
+        for cx, cy, r in clear:
+            a0 = max(int((cy - r - oy) // res), i0)
+            a1 = min(int((cy + r - oy) // res) + 1, i1)
+            b0 = max(int((cx - r - ox) // res), j0)
+            b1 = min(int((cx + r - ox) // res) + 1, j1)
+            if a0 < a1 and b0 < b1 and self.soft_walls((a0, a1, b0, b1), stride).any():
+                out.append((cx, cy, r))
+        return tuple(out)
 
     def _separated(self, graph: HolonomicGraph, sc, gc) -> bool:
         rs_, rg_ = graph.region_of(*sc), graph.region_of(*gc)
