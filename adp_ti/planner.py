@@ -177,6 +177,7 @@ class Planner:
         self.heuristics = HeuristicBuilder(self.evaluator, self.vehicle, self.cost_params,
                                            self.options, terrain_walls=bool(terrain_walls))
         self._lock = threading.RLock()
+        self._dense_bins = None
 
     @property
     def terrain_walls(self) -> bool:
@@ -222,7 +223,7 @@ class Planner:
     def plan(self, start, goal, raise_on_failure: bool = False) -> PlanResult:
         """Plan from ``start`` to ``goal`` (each (x_m, y_m, yaw_rad))."""
         with self._lock:
-            q = self.begin(start, goal)
+            q = self.begin(start, goal, reuse_bins=True)
             if not isinstance(q, PlanResult):
                 q.search.run()
                 q = self.finish(q)
@@ -230,12 +231,36 @@ class Planner:
             q.raise_for_status()
         return q
 
-    def begin(self, start, goal, max_time_s: float | None = None) -> "PlanResult | QueryRun":
+    #: Bins beyond which ``closed_set="auto"`` stops reusing one dense table (192 MB).
+    DENSE_REUSE_MAX_BINS = 8_000_000
+
+    def _reusable_bins(self):
+        """The planner's dense closed set for one-at-a-time queries (``closed_set="auto"``
+        on maps of up to ``DENSE_REUSE_MAX_BINS`` bins), made on first use; else None."""
+        opt = self.options
+        if opt.closed_set != "auto":
+            return None
+        if self._dense_bins is None:
+            from .search import DenseBins
+
+            res = opt.bin_size_m or self.terrain.resolution_m
+            x0, x1, y0, y1 = self.terrain.extent_m
+            nx, ny = max(1, math.ceil((x1 - x0) / res)), max(1, math.ceil((y1 - y0) / res))
+            if nx * ny * opt.heading_bins > self.DENSE_REUSE_MAX_BINS:
+                self._dense_bins = False
+            else:
+                self._dense_bins = DenseBins(nx, ny, opt.heading_bins)
+        return self._dense_bins or None
+
+    def begin(self, start, goal, max_time_s: float | None = None,
+              reuse_bins: bool = False) -> "PlanResult | QueryRun":
         """Open a query: check it, choose its weights, build its heuristic and search.
         Returns a :class:`QueryRun` whose ``search`` is to be stepped (then
         :meth:`finish`), or the :class:`PlanResult` when the query is decided without a
         search (invalid endpoints, start at the goal, separated regions, time-out).
-        ``max_time_s`` replaces the planner's time budget for this query."""
+        ``max_time_s`` replaces the planner's time budget for this query;
+        ``reuse_bins``: search with the planner's own dense table (one query at a time:
+        :meth:`plan` does; engines that interleave queries must not)."""
         t_start = time.perf_counter()
         stats = SearchStats(fast_launch_failures=len(getattr(self.evaluator, "fast_launch_failures", ())))
         start, goal = _pose(start, "start"), _pose(goal, "goal")
@@ -278,7 +303,8 @@ class Planner:
             start_local=self.evaluator.to_local(start[None, :])[0],
             goal_local=self.evaluator.to_local(goal[None, :])[0],
             start_state=(float(both.pitch_rad[0]), float(both.roll_rad[0])),
-            time_spent_s=time.perf_counter() - t_start, max_time_s=budget)
+            time_spent_s=time.perf_counter() - t_start, max_time_s=budget,
+            bins=self._reusable_bins() if reuse_bins else None)
         return QueryRun(start, goal, w, explanation, HybridAStar(problem, stats), stats)
 
     def finish(self, q: "QueryRun") -> PlanResult:

@@ -64,8 +64,10 @@ class SearchOptions:
             ``max_time_s`` counts all of a query's time: checks, heuristic and search.
         cancel: a callable polled every step; returning True cancels the search.
         bin_size_m: xy size of a closed-set bin (None = the terrain resolution).
-        closed_set: ``"chunked"`` (memory grows with the expansions; default) or
-            ``"dense"`` (one map-sized table per query; small maps and tests only).
+        closed_set: ``"auto"`` (default: a planner's one-at-a-time queries on maps of up
+            to 8 M bins reuse one dense table, everything else is chunked),
+            ``"chunked"`` (memory grows with the expansions) or ``"dense"`` (a map-sized
+            table; small maps and tests).
     """
 
     heading_bins: int = 72
@@ -81,7 +83,7 @@ class SearchOptions:
     max_time_s: float = 60.0
     cancel: Optional[Callable[[], bool]] = None
     bin_size_m: Optional[float] = None
-    closed_set: str = "chunked"
+    closed_set: str = "auto"
 
     def __post_init__(self):
         def need(cond, msg):
@@ -111,8 +113,8 @@ class SearchOptions:
         need(self.cancel is None or callable(self.cancel), "cancel must be a callable or None")
         need(self.bin_size_m is None or (_finite(self.bin_size_m) and self.bin_size_m > 0),
              "bin_size_m must be > 0")
-        need(self.closed_set in ("chunked", "dense"),
-             f"closed_set must be 'chunked' or 'dense', got {self.closed_set!r}")
+        need(self.closed_set in ("auto", "chunked", "dense"),
+             f"closed_set must be 'auto', 'chunked' or 'dense', got {self.closed_set!r}")
 
 
 def _finite(v) -> bool:
@@ -191,16 +193,19 @@ class _BinsBase:
 
     def __init__(self, nx: int, ny: int, nyaw: int, base: int, reserve_chunks: int):
         self.nx, self.ny, self.nyaw = nx, ny, nyaw
+        self.gen = 1  # the query generation: flags equal to it are this query's
         self._base = base
         self.index: dict = {}
         self.n_chunks = 0
         self._alloc_arrays(base + reserve_chunks * self.CHUNK)
 
     def _alloc_arrays(self, n):
-        self.closed = np.zeros(n, dtype=bool)
-        self.opened = np.zeros(n, dtype=bool)
+        # zeros (calloc): pages are mapped when first touched, so a generous reserve
+        # costs only the bins a search uses; best_node is read only for opened bins
+        self.closed = np.zeros(n, dtype=np.int32)  # == gen: closed in this query
+        self.opened = np.zeros(n, dtype=np.int32)  # == gen: opened in this query
         self.best_g = np.zeros(n, dtype=np.float64)
-        self.best_node = np.full(n, -1, dtype=np.int64)
+        self.best_node = np.zeros(n, dtype=np.int64)
 
     @property
     def allocated(self) -> int:
@@ -210,7 +215,7 @@ class _BinsBase:
         need = self.allocated
         if need <= self.closed.shape[0]:
             return
-        n = max(need, self._base + 2 * (self.closed.shape[0] - self._base))
+        n = max(need, self._base + 4 * (self.closed.shape[0] - self._base))
         old = (self.closed, self.opened, self.best_g, self.best_node)
         self._alloc_arrays(n)
         m = old[0].shape[0]
@@ -239,8 +244,11 @@ class _BinsBase:
 
 
 class DenseBins(_BinsBase):
-    """One entry per bin of the map (nx * ny * nyaw): memory and set-up grow with the map.
-    Kept as the reference of :class:`ChunkedBins` (same decisions, tests/test_planner.py)."""
+    """One entry per bin of the map (nx * ny * nyaw, 24 bytes each): memory grows with the
+    map.  Reusable: :meth:`new_query` starts a query without clearing anything (flags are
+    stamped with the query generation), so a planner keeps one for its one-at-a-time
+    queries on small maps (``closed_set="auto"``), where it is faster than the chunked
+    table; it is also the reference of :class:`ChunkedBins` (same decisions, tests)."""
 
     MAX_BINS = 60_000_000
 
@@ -255,6 +263,12 @@ class DenseBins(_BinsBase):
     def slots(self, ix, iy, iyaw):
         return (iy * self.nx + ix) * self.nyaw + iyaw
 
+    def new_query(self) -> "DenseBins":
+        self.gen += 1
+        self.index.clear()  # the goal zone's chunks start again
+        self.n_chunks = 0
+        return self
+
 
 class ChunkedBins(_BinsBase):
     """Bins in chunks of 4 x 4 cells x 8 heading bins (128 bins), allocated when a bin of
@@ -262,7 +276,7 @@ class ChunkedBins(_BinsBase):
     with the map, memory grows with the bins the search touches."""
 
     def __init__(self, nx, ny, nyaw):
-        super().__init__(nx, ny, nyaw, base=0, reserve_chunks=256)
+        super().__init__(nx, ny, nyaw, base=0, reserve_chunks=8192)
         self.ncx = -(-nx // (1 << self._CELL_SHIFT))
         self.nyg = -(-nyaw // (1 << self._YAW_SHIFT))
 
@@ -288,6 +302,7 @@ class SearchProblem:
         time_spent_s: time the query spent before the search (counted against the
             budget).
         max_time_s: this query's time budget (None: ``options.max_time_s``).
+        bins: a reusable :class:`DenseBins` to search with (None: a table of its own).
     """
 
     evaluator: object
@@ -300,6 +315,7 @@ class SearchProblem:
     start_state: tuple = (0.0, 0.0)
     time_spent_s: float = 0.0
     max_time_s: Optional[float] = None
+    bins: Optional[object] = None
 
 
 class HybridAStar:
@@ -327,7 +343,12 @@ class HybridAStar:
         self.nyaw = opt.heading_bins
         self.inv_xy = 1.0 / self.res_xy
         self.yaw_scale = self.nyaw / TWO_PI
-        self.bins = (ChunkedBins if opt.closed_set == "chunked" else DenseBins)(self.nx, self.ny, self.nyaw)
+        if problem.bins is not None:
+            self.bins = problem.bins.new_query()
+        elif opt.closed_set == "dense":
+            self.bins = DenseBins(self.nx, self.ny, self.nyaw)
+        else:
+            self.bins = ChunkedBins(self.nx, self.ny, self.nyaw)
         # the goal zone: bins fine enough that one lies wholly inside the goal tolerance
         # (half its radius, headings no wider than its angle), so that the search reaches
         # the goal by itself, with or without analytic shots
@@ -371,7 +392,7 @@ class HybridAStar:
         h0 = float(self.h(np.array([sx]), np.array([sy]), np.array([syaw]))[0])
         self.h_start = h0
         bins = self.bins
-        bins.opened[b0] = True
+        bins.opened[b0] = bins.gen
         bins.best_g[b0] = 0.0
         bins.best_node[b0] = sid
         self.heap = [(opt.epsilon * h0, sid, b0)]  # (f, node id: unique, creation order, slot)
@@ -444,7 +465,7 @@ class HybridAStar:
                 return self._finish("cancelled", self.best_id)
             # 1) pop the K best live nodes, 2) close their bins
             batch = []
-            closed, best_node = bins.closed, bins.best_node
+            closed, best_node, gen = bins.closed, bins.best_node, bins.gen
             K = opt.nodes_per_launch
             while heap and len(batch) < K:
                 _, nid, b = heapq.heappop(heap)
@@ -453,9 +474,9 @@ class HybridAStar:
                         return self._finish("shot", (self.best_shot[0], self.best_shot[1]))
                     heapq.heappush(heap, (self.best_shot[2], -1, -1))  # after this batch
                     break
-                if closed[b] or best_node[b] != nid:
+                if closed[b] == gen or best_node[b] != nid:
                     continue  # a stale entry: closed, or superseded in its bin
-                closed[b] = True
+                closed[b] = gen
                 batch.append(nid)
             if not batch:  # the open set ran dry
                 if self.best_shot is not None:
@@ -541,8 +562,9 @@ class HybridAStar:
         g = D[par, C_G] + flat[:, lay.PO_TERMS:lay.PO_TERMS + N_COSTS] @ self.w
         cb = self.slots(flat[:, 0], flat[:, 1], flat[:, 2])
         # 6) keep children that improve an open (not closed) bin
-        keep = ~bins.closed[cb]
-        keep &= ~bins.opened[cb] | (g < bins.best_g[cb] - 1e-9)
+        gen = bins.gen
+        keep = bins.closed[cb] != gen
+        keep &= (bins.opened[cb] != gen) | (g < bins.best_g[cb] - 1e-9)
         if not keep.any():
             return
         # costliest first: when children of this batch share a bin, the scatter below
@@ -567,7 +589,7 @@ class HybridAStar:
         rows[:, C_SLOT] = cb
         new_ids = self.nodes.add(rows)
         st.nodes_created += new_ids.size
-        bins.opened[cb] = True
+        bins.opened[cb] = gen
         bins.best_g[cb] = g
         bins.best_node[cb] = new_ids
         f = g + self.opt.epsilon * h

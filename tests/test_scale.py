@@ -61,7 +61,7 @@ def test_chunked_slots_are_distinct_and_stable():
 
 def test_chunked_closed_set_plans_the_same_paths_as_the_dense_one(paper_high):
     a = Planner(paper_high, closed_set="dense")
-    b = Planner(paper_high)  # chunked
+    b = Planner(paper_high, closed_set="chunked")
     for s, g in _pairs(a, 4, seed=5, min_dist=40.0):
         ra, rb = a.plan(s, g), b.plan(s, g)
         assert ra.status == rb.status
