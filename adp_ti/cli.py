@@ -124,6 +124,7 @@ def _open3d_status() -> str:
 from . import cli_plan  # noqa: E402,F401  (demo, plan, bench kernels, bench plan)
 from . import cli_weights  # noqa: E402,F401  (train-weights, weights)
 from . import cli_ingest  # noqa: E402,F401  (ingest, bench ingest)
+from . import cli_experiments  # noqa: E402,F401  (experiments)
 
 
 def main():
