@@ -27,8 +27,8 @@ def experiments(
     no_modes: bool = typer.Option(False, "--no-modes", help="Skip the task-mode block."),
     no_ablations: bool = typer.Option(False, "--no-ablations", help="Skip the ablation block."),
     fmt_samples: int = typer.Option(4000, "--fmt-samples", min=10, help="FMT*'s sample count."),
-    rrt_checks: int = typer.Option(300_000, "--rrt-checks", min=100,
-                                   help="Informed RRT*'s budget of validity checks."),
+    rrt_iterations: int = typer.Option(5000, "--rrt-iterations", min=10,
+                                       help="Informed RRT*'s budget of iterations."),
 ):
     """Run the comparison (2-D A*, FMT*, Informed RRT*, ADP, ADP with fuzzy weights), the
     vehicle-model ablations and the task modes; write Markdown + CSV tables and figures."""
@@ -39,7 +39,7 @@ def experiments(
     real_path = None if no_real else (str(real) if real is not None else default_real_terrain())
     cfg = ExperimentConfig(runs=runs, quick=quick, seed=seed, real_terrain=real_path,
                            modes=not no_modes, ablations=not no_ablations,
-                           fmt_samples=fmt_samples, rrt_checks=rrt_checks)
+                           fmt_samples=fmt_samples, rrt_iterations=rrt_iterations)
     res = run_experiments(out, cfg, progress=True, echo=typer.echo)
     for f in res["files"]:
         if f.suffix == ".md" and f.name != "report.md":

@@ -12,7 +12,7 @@ evaluator, vehicle model and scoring weights for all):
   then scored by the full one): the suspension replaced by a rigid plane fit through the
   four wheel contacts, no clearance check, no uncertainty / hazard terms;
 * **task modes**: the four modes of the fuzzy network on the high-density scene, over
-  seeded pairs whose straight line passes a hazard (as ``adp-ti bench modes``).
+  seeded pairs whose straight line passes a hazard's general radius.
 
 Outputs (in ``out``): one Markdown and one CSV table per block with mean +- std and the
 95 % CI half-width, ``runs.csv`` with every run, ``report.md`` with every table, and the
@@ -100,7 +100,7 @@ class ExperimentConfig:
         quick: a few pairs and small sampling budgets (CI); ``runs`` is capped at 2.
         seed: seed of the pairs and of OMPL.
         min_pair_dist_m: the straight distance of a pair is at least this.
-        fmt_samples, rrt_checks, sampling_time_limit_s: the OMPL budgets.
+        fmt_samples, rrt_iterations, sampling_time_limit_s: the OMPL budgets.
         adp_time_limit_s: the ADP planner's time budget per query.
         real_terrain: a point-cloud / DEM file for the real-terrain block (None: skipped).
         real_resolution_m: its grid resolution.
@@ -115,7 +115,7 @@ class ExperimentConfig:
     seed: int = 1
     min_pair_dist_m: float = 60.0
     fmt_samples: int = 4000
-    rrt_checks: int = 300_000
+    rrt_iterations: int = 5000
     sampling_time_limit_s: float = 10.0
     adp_time_limit_s: float = 30.0
     real_terrain: str | None = None
@@ -135,7 +135,7 @@ class ExperimentConfig:
         if self.quick:
             self.runs = min(self.runs, 2)
             self.fmt_samples = min(self.fmt_samples, 1500)
-            self.rrt_checks = min(self.rrt_checks, 60_000)
+            self.rrt_iterations = min(self.rrt_iterations, 1500)
             self.sampling_time_limit_s = min(self.sampling_time_limit_s, 3.0)
             self.adp_time_limit_s = min(self.adp_time_limit_s, 15.0)
             self.real_resolution_m = max(self.real_resolution_m, 1.0)
@@ -183,7 +183,6 @@ def make_pairs(terrain, n: int, seed: int, min_dist_m: float, hazard_pairs: bool
     """n seeded (start, goal) poses valid for the vehicle model and free on the point-mass
     map (so that every planner can start); ``hazard_pairs``: lines passing a hazard."""
     from .baselines import point_mass_grid
-    from .bench.modes import hazard_queries
     from .bench.plan import random_queries
 
     from scipy import ndimage
@@ -207,12 +206,18 @@ def make_pairs(terrain, n: int, seed: int, min_dist_m: float, hazard_pairs: bool
         return bool(free[si, sj] and free[gi, gj] and lab_pm[si, sj] == lab_pm[gi, gj]
                     and lab_v[si, sj] > 0 and lab_v[si, sj] == lab_v[gi, gj])
 
+    def passes_hazard(s, g):
+        ts = np.linspace(0.0, 1.0, 50)
+        pts = s[None, :2] + ts[:, None] * (g[None, :2] - s[None, :2])
+        return any(np.min(np.hypot(pts[:, 0] - h.x_m, pts[:, 1] - h.y_m)) < h.general_radius_m
+                   for h in terrain.hazards)
+
+    if hazard_pairs and not terrain.hazards:
+        raise ConfigError(f"{terrain.name} has no hazards: pairs passing a hazard cannot be drawn")
     out, k = [], 0
     while len(out) < n and k < 20:
-        cand = (hazard_queries(terrain, 2 * n, seed + 101 * k) if hazard_pairs
-                else random_queries(terrain, 2 * n, seed + 101 * k, min_dist_m=d))
-        for s, g in cand:
-            if ok(s, g) and len(out) < n:
+        for s, g in random_queries(terrain, 4 * n if hazard_pairs else 2 * n, seed + 101 * k, min_dist_m=d):
+            if ok(s, g) and (not hazard_pairs or passes_hazard(s, g)) and len(out) < n:
                 out.append((np.asarray(s, dtype=np.float64), np.asarray(g, dtype=np.float64)))
         k += 1
     if len(out) < n:
@@ -397,7 +402,7 @@ def run_experiments(out, config: ExperimentConfig | None = None, progress: bool 
             base = [GridAStar(t),
                     OmplPlanner(t, "fmt", seed=cfg.seed, fmt_samples=cfg.fmt_samples,
                                 time_limit_s=cfg.sampling_time_limit_s),
-                    OmplPlanner(t, "informed_rrt_star", seed=cfg.seed, rrt_checks=cfg.rrt_checks,
+                    OmplPlanner(t, "informed_rrt_star", seed=cfg.seed, rrt_iterations=cfg.rrt_iterations,
                                 time_limit_s=cfg.sampling_time_limit_s)]
             for pl in base:
                 bar.set_postfix_str(f"{name}: {pl.name}")

@@ -2,7 +2,7 @@
 
 Both plan in R^2 over the map's extent with the validity of
 :func:`adp_ti.baselines.point_mass_grid` (a state is valid on a free cell), motions checked
-at half the grid resolution, the path-length objective and a goal region of one grid cell.
+every tenth of the grid resolution, the path-length objective and a goal region of one grid cell.
 Paths come back raw (no OMPL simplification), as the paper compares the planners' own
 output.
 
@@ -11,13 +11,14 @@ Budgets (documented defaults, both deterministic for a seed and a query order):
 * **FMT*** draws ``fmt_samples`` = 4000 samples (about one per 3.75 m^2 of the
   100 m x 150 m paper map, the density of a 2 m lattice) in one batch; a wall-clock cap of
   ``time_limit_s`` = 10 s guards the run.
-* **Informed RRT*** runs until it has made ``rrt_checks`` = 300,000 state-validity checks
-  (about 1 s here) or ``time_limit_s`` passed, and returns its best exact solution.
+* **Informed RRT*** runs ``rrt_iterations`` = 5000 iterations (one sample each; about a
+  second on the paper map), or until ``time_limit_s`` passed, or until its best path is as
+  short as the straight line, and returns its best exact solution.
 
 Seeding: OMPL seeds every random generator it creates from one process-wide seed generator;
 ``OmplPlanner(seed=...)`` sets it (``ompl.util.RNG.setSeed``) once per process, before the
 first OMPL planner is made.  With the same seed and the same order of queries the samples,
-and so the paths, repeat (a check-count budget rather than a time budget keeps Informed
+and so the paths, repeat (an iteration budget rather than a time budget keeps Informed
 RRT* deterministic).  A second seed in the same process is refused with a ConfigError.
 """
 
@@ -33,6 +34,10 @@ from ..terrain import Terrain
 from . import BaselineResult, check_endpoints, point_mass_grid
 
 ALGORITHMS = {"fmt": "FMT*", "informed_rrt_star": "Informed RRT*"}
+#: Motions are checked every this fraction of the grid resolution (a segment may clip the
+#: corner of a blocked cell by less than that; the path evaluator that scores the paths
+#: sees every such clip as a collision of the vehicle).
+MOTION_CHECK_FRACTION = 0.1
 _PROCESS_SEED: list = []
 
 
@@ -71,26 +76,27 @@ class OmplPlanner:
         algorithm: ``fmt`` or ``informed_rrt_star``.
         seed: OMPL's process-wide seed (see the module docstring).
         fmt_samples: FMT*'s sample count.
-        rrt_checks: Informed RRT*'s budget of state-validity checks.
+        rrt_iterations: Informed RRT*'s budget of iterations.
         time_limit_s: wall-clock cap of either.
         lethal_hazards: block the hazards' lethal discs (default True).
     """
 
     def __init__(self, terrain: Terrain, algorithm: str = "fmt", seed: int = 1,
-                 fmt_samples: int = 4000, rrt_checks: int = 300_000, time_limit_s: float = 10.0,
+                 fmt_samples: int = 4000, rrt_iterations: int = 5000, time_limit_s: float = 10.0,
                  lethal_hazards: bool = True):
         if algorithm not in ALGORITHMS:
             raise ConfigError(f"algorithm must be one of {sorted(ALGORITHMS)}, got {algorithm!r}")
         if not (isinstance(fmt_samples, int) and fmt_samples >= 10):
             raise ConfigError(f"fmt_samples must be an integer >= 10, got {fmt_samples!r}")
-        if not (isinstance(rrt_checks, int) and rrt_checks >= 100):
-            raise ConfigError(f"rrt_checks must be an integer >= 100, got {rrt_checks!r}")
+        if not (isinstance(rrt_iterations, int) and rrt_iterations >= 10):
+            raise ConfigError(f"rrt_iterations must be an integer >= 10, got {rrt_iterations!r}")
         if not (isinstance(time_limit_s, (int, float)) and time_limit_s > 0):
             raise ConfigError(f"time_limit_s must be > 0, got {time_limit_s!r}")
         self.terrain = terrain
         self.algorithm = algorithm
         self.name = ALGORITHMS[algorithm]
-        self.fmt_samples, self.rrt_checks, self.time_limit_s = fmt_samples, rrt_checks, float(time_limit_s)
+        self.fmt_samples, self.rrt_iterations = fmt_samples, rrt_iterations
+        self.time_limit_s = float(time_limit_s)
         self.free = point_mass_grid(terrain, lethal_hazards)
         seed_ompl(seed)
 
@@ -123,7 +129,7 @@ class OmplPlanner:
         ss = og.SimpleSetup(space)
         ss.setStateValidityChecker(valid)
         si = ss.getSpaceInformation()
-        si.setStateValidityCheckingResolution(0.5 * t.resolution_m / space.getMaximumExtent())
+        si.setStateValidityCheckingResolution(MOTION_CHECK_FRACTION * t.resolution_m / space.getMaximumExtent())
         a, b = space.allocState(), space.allocState()
         a[0], a[1] = float(np.ravel(start)[0]), float(np.ravel(start)[1])
         b[0], b[1] = float(np.ravel(goal)[0]), float(np.ravel(goal)[1])
@@ -136,27 +142,27 @@ class OmplPlanner:
             planner = og.InformedRRTstar(si)
         ss.setPlanner(planner)
         cap = time.perf_counter() + self.time_limit_s
-        budget = self.rrt_checks if self.algorithm == "informed_rrt_star" else math.inf
+        rrt = self.algorithm == "informed_rrt_star"
         # Informed RRT* also stops once its best path is as short as the straight line (its
         # informed set is then empty: it would sample nothing until the cap)
         bound = math.hypot(b[0] - a[0], b[1] - a[1]) * (1.0 + 1e-6)
-        pdef = ss.getProblemDefinition()
-        last = [t0 := time.perf_counter()]
+        t0 = time.perf_counter()
 
         def stop():
-            now = time.perf_counter()
-            if checks[0] >= budget or now > cap:
+            if time.perf_counter() > cap:
                 return True
-            if budget < math.inf and now - last[0] > 0.02:
-                last[0] = now
-                return bool(pdef.hasExactSolution() and pdef.getSolutionPath().length() <= bound)
+            if rrt:
+                if planner.numIterations() >= self.rrt_iterations:
+                    return True
+                c = planner.bestCost().value()
+                return bool(math.isfinite(c) and c <= bound)
             return False
 
         ptc = ob.PlannerTerminationCondition(stop)
         ss.solve(ptc)
         dt = time.perf_counter() - t0
         info = {"validity_checks": checks[0],
-                "samples": self.fmt_samples if self.algorithm == "fmt" else None}
+                "samples": self.fmt_samples if not rrt else int(planner.numIterations())}
         if not ss.haveExactSolutionPath():
             if time.perf_counter() > cap:
                 e = PlannerTimedOut(f"{self.name}: no exact path within the time cap of "

@@ -93,7 +93,7 @@ def plot_cost_profile(paths: dict, out, title: str = "") -> FsPath:
     ax.set_ylabel("unit cost (clipped at 20)")
     ax.set_yscale("log")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=3)
+    ax.legend(fontsize=7, ncol=3, loc="upper right")
     ax.set_title(title, fontsize=9)
     return _save(fig, out)
 
