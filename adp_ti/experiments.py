@@ -41,7 +41,7 @@ from pathlib import Path as FsPath
 import numpy as np
 
 from .costs import DEFAULT_WEIGHTS, I_F, I_U, CostParams
-from .errors import AdpError, ConfigError
+from .errors import ConfigError, TerrainError
 from .metrics import score_path, summarise
 from .vehicle import Vehicle
 
@@ -221,8 +221,9 @@ def make_pairs(terrain, n: int, seed: int, min_dist_m: float, hazard_pairs: bool
                 out.append((np.asarray(s, dtype=np.float64), np.asarray(g, dtype=np.float64)))
         k += 1
     if len(out) < n:
-        raise AdpError(f"could draw only {len(out)} of {n} valid start/goal pairs on "
-                       f"{terrain.name}; the map has too little free space")
+        raise TerrainError(f"could draw only {len(out)} of {n} valid start/goal pairs at least "
+                           f"{d:.0f} m apart on {terrain.name!r}: the map has too little free, "
+                           "connected space; use a larger map or a smaller min_pair_dist_m")
     return out
 
 

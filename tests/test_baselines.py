@@ -62,7 +62,6 @@ def dijkstra_cost(free):
     rows, cols, vals = [], [], []
     for di, dj in ((0, 1), (1, 0), (1, 1), (1, -1)):
         a = idx[max(0, -di):H - max(0, di), max(0, -dj):W - max(0, dj)]
-        b = idx[max(0, di):H - max(0, -di) + (0 if di <= 0 else 0), :][:a.shape[0]]
         i0, j0 = np.divmod(a.ravel(), W)
         i1, j1 = i0 + di, j0 + dj
         ok = (j1 >= 0) & (j1 < W) & (i1 < H)
@@ -73,7 +72,6 @@ def dijkstra_cost(free):
         rows.append(idx[i0[ok], j0[ok]])
         cols.append(idx[i1[ok], j1[ok]])
         vals.append(np.full(ok.sum(), math.sqrt(2) if di and dj else 1.0))
-        del b
     r, c, v = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
     g = coo_matrix((v, (r, c)), shape=(H * W, H * W)).tocsr()
     return lambda s: dijkstra(g, directed=False, indices=s)
