@@ -160,6 +160,7 @@ from . import cli_plan  # noqa: E402,F401  (demo, plan, bench kernels, bench pla
 from . import cli_weights  # noqa: E402,F401  (train-weights, weights)
 from . import cli_ingest  # noqa: E402,F401  (ingest, bench ingest)
 from . import cli_batch  # noqa: E402,F401  (batch, batch make-queries, bench batch)
+from . import cli_experiments  # noqa: E402,F401  (experiments)
 
 
 @bench_app.command("softwalls")
