@@ -104,6 +104,12 @@ class CostParams:
                 raise ConfigError(f"CostParams.{name} must be >= 0, got {fmt(getattr(self, name))}")
 
 
+#: Bounds that keep path costs (sums of weighted terms over thousands of steps) finite and
+#: precise in float64; the search depends only on the weights' ratios.
+MAX_WEIGHT = 1e9
+MAX_WEIGHT_RATIO = 1e9
+
+
 def validate_weights(weights) -> np.ndarray:
     """Return ``weights`` as a float64 (8,) array or raise :class:`ConfigError`.
 
@@ -121,4 +127,9 @@ def validate_weights(weights) -> np.ndarray:
         raise ConfigError(f"weights must be >= 0; negative: {bad}")
     if w[I_L] <= 0:
         raise ConfigError("the length weight w_l must be > 0 (the unit cost divides by it)")
+    if w.max() / w[I_L] > MAX_WEIGHT_RATIO or w.max() > MAX_WEIGHT:
+        raise ConfigError(
+            f"weights [{', '.join(fmt(v) for v in w)}] span too far: path costs would lose "
+            f"precision or overflow; keep every weight <= {MAX_WEIGHT:g} and <= "
+            f"{MAX_WEIGHT_RATIO:g} x w_l (only their ratios matter: scale them down together)")
     return w

@@ -371,6 +371,8 @@ class Heuristic:
     Attributes:
         cost_map: the :class:`HolonomicCostMap` (h_hol).
         separated: True when hard walls separate the start's region from the goal's.
+        soft_cut: True when soft walls do (terrain the vehicle model rejects at every
+            sampled heading; not a proof, so the search still runs).
         open_rate: the cheapest weighted cost per metre on open ground (w_l).
     """
 
@@ -706,6 +708,7 @@ class HeuristicBuilder:
         # (a coarse cell and the goal tolerance around the centres)
         near = radius + 2.0 * math.sqrt(2.0) * max(1.0, self.terrain.resolution_m)
         clear = ((sc[0], sc[1], near), (gc[0], gc[1], near))
+        soft_cut = False
         with self._lock:
             grow = 1.0
             while True:
@@ -728,6 +731,9 @@ class HeuristicBuilder:
                         break
                     cmap = None
                 if cmap is not None:
+                    # the soft-walled map missed the start, the hard-walled one reached it:
+                    # terrain the vehicle model rejects everywhere stands between them
+                    soft_cut = self.terrain_walls and not soft
                     break
                 if window == full:
                     # even the whole map leaves the start beyond the limit: no limit
@@ -738,10 +744,12 @@ class HeuristicBuilder:
                 grow *= 2.0
             separated = self._separated(graph, sc, gc)
             slack = opt.goal_tolerance_m + v.min_turning_radius_m * opt.goal_tolerance_rad
-            return Heuristic(cmap, self.rs_table(), w, goal, v, slack, separated=separated,
-                             start_centre=sc, goal_centre=gc, ellipse_m=S, leave_rate=float(w[I_L]),
-                             goal_radius_m=radius, yaw_tolerance_rad=opt.goal_tolerance_rad,
-                             epsilon=opt.epsilon)
+            h = Heuristic(cmap, self.rs_table(), w, goal, v, slack, separated=separated,
+                          start_centre=sc, goal_centre=gc, ellipse_m=S, leave_rate=float(w[I_L]),
+                          goal_radius_m=radius, yaw_tolerance_rad=opt.goal_tolerance_rad,
+                          epsilon=opt.epsilon)
+            h.soft_cut = soft_cut
+            return h
 
     def _soft_discs(self, clear, window):
         """The discs of ``clear`` (x, y, r) in which a soft wall lies (within the window)."""

@@ -329,17 +329,22 @@ class Planner:
         if outcome in ("timeout", "cancelled") and self.return_partial and payload is not None:
             pe = self._assemble(search, payload, None, q.start)
             partial = Path.from_evaluation(pe) if pe.all_valid and len(pe.poses) > 1 else None
+        hint = ""
+        if getattr(search.h, "soft_cut", False):
+            hint = ("; terrain that the vehicle model rejects at every sampled heading (steep or "
+                    "rough ground, no obstacle cells) separates the start from the goal, so a path "
+                    "is unlikely")
         if outcome == "timeout":
             why = (f"expansion budget of {opt.max_expansions} reached"
                    if stats.expansions >= opt.max_expansions else f"time budget of {search.max_time_s:g} s reached")
-            return self._fail(Status.TIMED_OUT, f"no path yet: {why} after {stats.expansions} expansions",
+            return self._fail(Status.TIMED_OUT, f"no path yet: {why} after {stats.expansions} expansions{hint}",
                               stats, w, partial, explanation)
         if outcome == "cancelled":
             return self._fail(Status.CANCELLED, f"cancelled after {stats.expansions} expansions", stats, w,
                               partial, explanation)
         return self._fail(Status.NO_VALID_PATH,
                           f"no valid path: the search exhausted {stats.expansions} reachable states; "
-                          f"dominant rejections: {rejection_summary(stats.rejected)}",
+                          f"dominant rejections: {rejection_summary(stats.rejected)}{hint}",
                           stats, w, explanation=explanation)
 
     def _metrics(self, path):

@@ -274,3 +274,14 @@ def test_rise_bound_kernel_matches_the_float64_loop():
     np.testing.assert_allclose(fy, gy, atol=1e-5)
     assert np.all(fr >= r - 1e-4)
     assert np.all(fr <= r + RISE_MARGIN_M + 1e-4)
+
+
+def test_weights_that_would_overflow_costs_are_refused():
+    from adp_ti.errors import ConfigError
+
+    t = Terrain(elevation=np.zeros((40, 40)), resolution_m=1.0)
+    with pytest.raises(ConfigError, match="scale them down"):
+        Planner(t, weights=[1e308] * 8)
+    with pytest.raises(ConfigError, match="scale them down"):
+        Planner(t, weights=[1e12, 1, 1, 1, 1, 1, 1, 1])
+    assert Planner(t, weights=[1e6] * 8).plan((5, 5, 0), (30, 30, 1)).ok  # only ratios matter

@@ -9,7 +9,8 @@ Every case runs in a fresh process (peak memory is the process's, from
 
 Per case: ``terrain_s`` (``Terrain(...)`` from the map's arrays and its distance field;
 generating the scene is not timed),
-``planner_s`` (``Planner(...)``: evaluator upload and kernel warm-up, cached kernels),
+``planner_s`` (``Planner(...).prepare()``: evaluator upload, the rise-bound kernel, kernel
+loading from the offline cache and the Reeds-Shepp table, the last two once per process),
 ``first_plan_s`` (the first query, with its heuristic and soft walls), ``warm_plan_s``
 (a second query of the same length elsewhere on the map), the expansions, and the peak
 resident memory.
@@ -64,7 +65,7 @@ def case(size_m: float, length_m: float, res: float = 0.5, seed: int = 0) -> dic
     terrain = Terrain(elevation=made.elevation, resolution_m=res, obstacles=made.obstacles)
     _ = terrain.obstacle_distance_m
     t1 = time.perf_counter()
-    planner = Planner(terrain)
+    planner = Planner(terrain).prepare()
     t2 = time.perf_counter()
     out = {"size_m": size_m, "length_m": length_m, "cells": terrain.height * terrain.width,
            "terrain_s": t1 - t0, "planner_s": t2 - t1}
