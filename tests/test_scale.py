@@ -285,3 +285,20 @@ def test_weights_that_would_overflow_costs_are_refused():
     with pytest.raises(ConfigError, match="scale them down"):
         Planner(t, weights=[1e12, 1, 1, 1, 1, 1, 1, 1])
     assert Planner(t, weights=[1e6] * 8).plan((5, 5, 0), (30, 30, 1)).ok  # only ratios matter
+
+
+def test_a_1_km_map_at_1_m_plans_with_default_options():
+    """1,000 x 1,000 cells, a 700 m query across the relief: default options (the dense
+    closed set of old refused maps over 60 M bins; this one has 72 M)."""
+    from adp_ti.bench.scale import _poses
+    from adp_ti.scenes import relief_scene
+
+    t = relief_scene(1000.0, 1.0, seed=3)
+    pl = Planner(t)
+    s, g = _poses(pl, 700.0, 5)
+    r = pl.plan(s, g)
+    assert r.ok, r.message
+    assert r.path.length_m >= 700.0 - 1.0
+    assert r.stats["bins_allocated"] < 0.05 * t.height * t.width * 72  # grows with the query
+    assert_valid = pl.evaluator.evaluate_path(r.path.poses, r.path.gear, r.path.steer_rad)
+    assert assert_valid.all_valid
