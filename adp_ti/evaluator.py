@@ -125,34 +125,41 @@ class Evaluator(EvaluatorBase):
         self._out_buf = np.zeros((0, self.n_primitives, lay.PRIM_OUT), dtype=np.float32)
         self.launches = 0
         self.fast_launch_failures: list[str] = []  # self-checks that failed (see warm_up)
+        self._checked: set = set()  # kernels whose fast launch was self-checked
 
     def warm_up(self) -> None:
-        """Launch every kernel variant once (compilation, or the offline cache's load), so
-        that later calls run at full speed, and enable the fast launch path where its
-        self-check passes.  The planner calls this on construction."""
-        n_big = max(SERIAL_BELOW // self.n_primitives + 1, 1)
-        for B in (1, n_big):
-            self.evaluate_packed(np.zeros((B, lay.PARENT_IN), dtype=np.float32))
+        """Launch the kernel variants that a query uses (compilation, or the offline
+        cache's load) and enable their fast launch where its self-check passes: the
+        serial primitive kernel and both path kernels.  The parallel primitive kernel
+        (batches of 2,048 pairs and more: the batch engines) loads and self-checks on its
+        first use, so that a single query does not wait for it (about 0.2 s).  The
+        planner calls this on construction."""
+        self.evaluate_packed(np.zeros((1, lay.PARENT_IN), dtype=np.float32))
         for M in (1, SERIAL_PATH_BELOW):
             self.evaluate_path(np.zeros((M, 3)))
-        if self.fast_launch and self._on_cpu and not self._fast:
-            self._enable_fast_launch()
 
-    def _enable_fast_launch(self) -> None:
-        """Self-check each kernel's fast launch on random map-local poses (parents gear
-        +1; path points 0.5 m apart) and keep those that write exactly what Taichi's own
-        call writes."""
-        x0, x1, y0, y1 = self.terrain.extent_m
-        rng = np.random.default_rng(0)
+    def _fast_cases(self):
         k = self._kern
         n_big = max(SERIAL_BELOW // self.n_primitives + 1, 1)
-        cases = [
-            (True, k.kernel_evaluate_primitives_serial, 2, lay.PARENT_IN, (self.n_primitives, lay.PRIM_OUT)),
-            (False, k.kernel_evaluate_primitives, n_big, lay.PARENT_IN, (self.n_primitives, lay.PRIM_OUT)),
-            (("path", True), k.kernel_evaluate_path_serial, 5, lay.PATH_IN, (lay.PATH_OUT,)),
-            (("path", False), k.kernel_evaluate_path, SERIAL_PATH_BELOW + 8, lay.PATH_IN, (lay.PATH_OUT,)),
-        ]
-        for key, kern, n, width, out_shape in cases:
+        return {
+            True: (k.kernel_evaluate_primitives_serial, 2, lay.PARENT_IN, (self.n_primitives, lay.PRIM_OUT)),
+            False: (k.kernel_evaluate_primitives, n_big, lay.PARENT_IN, (self.n_primitives, lay.PRIM_OUT)),
+            ("path", True): (k.kernel_evaluate_path_serial, 5, lay.PATH_IN, (lay.PATH_OUT,)),
+            ("path", False): (k.kernel_evaluate_path, SERIAL_PATH_BELOW + 8, lay.PATH_IN, (lay.PATH_OUT,)),
+        }
+
+    def _enable_fast_launch(self, keys=None) -> None:
+        """Self-check the fast launch of the kernels ``keys`` (default: all four) on random
+        map-local poses (parents gear +1; path points 0.5 m apart) and keep those that
+        write exactly what Taichi's own call writes.  :meth:`_launch` calls it for each
+        kernel on its first use."""
+        x0, x1, y0, y1 = self.terrain.extent_m
+        rng = np.random.default_rng(0)
+        cases = self._fast_cases()
+        failed_before = len(self.fast_launch_failures)
+        for key in (list(cases) if keys is None else keys):
+            self._checked.add(key)
+            kern, n, width, out_shape = cases[key]
             pin = np.zeros((n, width), dtype=np.float32)
             pin[:, 0] = rng.uniform(0, x1 - x0, n)
             pin[:, 1] = rng.uniform(0, y1 - y0, n)
@@ -175,7 +182,7 @@ class Evaluator(EvaluatorBase):
                 self._fast[key] = fast
             else:
                 self.fast_launch_failures.append(f"{getattr(kern, '__name__', key)}: {why}")
-        if self.fast_launch_failures:
+        if len(self.fast_launch_failures) > failed_before:
             _warn_fast_launch_once(self.fast_launch_failures)
 
     def fast_launch_stats(self) -> dict:
@@ -205,7 +212,10 @@ class Evaluator(EvaluatorBase):
         return out
 
     def _launch(self, key, kernel, pin, out) -> None:
-        """One launch: through the self-checked fast path when ``key`` has one."""
+        """One launch: through the self-checked fast path when ``key`` has one (the
+        self-check runs on the kernel's first use)."""
+        if key not in self._checked and self.fast_launch and self._on_cpu:
+            self._enable_fast_launch((key,))
         fast = self._fast.get(key)
         if fast is not None:
             fast(pin, out)

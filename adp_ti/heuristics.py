@@ -24,6 +24,7 @@ the search is (empirically, tests/test_planner.py) admissible.
 from __future__ import annotations
 
 import math
+import os
 import threading
 
 import numpy as np
@@ -46,19 +47,22 @@ class ReedsSheppTable:
     table the Euclidean distance (a lower bound of any path) is used."""
 
     def __init__(self, radius_m: float, cell_m: float = 0.5, half_extent_m: float = 12.0,
-                 n_yaw: int = 72):
+                 n_yaw: int = 72, table: np.ndarray | None = None):
         from .analytic import reeds_shepp_lengths
 
         self.radius_m, self.cell_m, self.n_yaw = radius_m, cell_m, n_yaw
         n = int(round(half_extent_m / cell_m))
         self.n = n
         self.half_extent_m = n * cell_m
-        c = np.arange(-n, n + 1) * cell_m
-        yaw = -math.pi + np.arange(n_yaw) * (2 * math.pi / n_yaw)
-        X, Y, Yaw = np.meshgrid(c, c, yaw, indexing="ij")
-        starts = np.stack([X.ravel(), Y.ravel(), Yaw.ravel()], 1)
-        lengths = reeds_shepp_lengths(starts, np.zeros(3), radius_m)
-        self.table = lengths.reshape(X.shape).astype(np.float32)
+        if table is not None and table.shape == (2 * n + 1, 2 * n + 1, n_yaw):
+            self.table = table  # a stored copy of what the lines below compute
+        else:
+            c = np.arange(-n, n + 1) * cell_m
+            yaw = -math.pi + np.arange(n_yaw) * (2 * math.pi / n_yaw)
+            X, Y, Yaw = np.meshgrid(c, c, yaw, indexing="ij")
+            starts = np.stack([X.ravel(), Y.ravel(), Yaw.ravel()], 1)
+            lengths = reeds_shepp_lengths(starts, np.zeros(3), radius_m)
+            self.table = lengths.reshape(X.shape).astype(np.float32)
         #: what nearest-bin lookup may over-estimate by: half a bin diagonal in position
         #: and half a heading bin turned at the minimum radius
         self.slack_m = 0.5 * math.sqrt(2) * cell_m + radius_m * math.pi / n_yaw
@@ -81,13 +85,46 @@ class ReedsSheppTable:
         return out
 
 
+#: Bump when the Reeds-Shepp solver or the table's layout changes (invalidates the files).
+RS_TABLE_VERSION = 1
+
+
+def _rs_table_file(radius_m: float, cell_m: float):
+    from .runtime import cache_dir
+
+    return cache_dir() / "tables" / f"rs-v{RS_TABLE_VERSION}-R{radius_m:.9g}-c{cell_m:.9g}.npy"
+
+
 def reeds_shepp_table(radius_m: float, cell_m: float = 0.5) -> ReedsSheppTable:
-    """Process-wide cache of lookup tables (goal-independent)."""
+    """Lookup tables (goal-independent), cached per process and on disk next to the
+    kernel cache (``runtime.cache_dir() / "tables"``: 0.25 s to build, 5 ms to load); a
+    file that does not hold the expected table is rebuilt, an unwritable cache ignored."""
     key = (round(radius_m, 9), round(cell_m, 9))
     with _rs_lock:
         if key not in _rs_cache:
-            _rs_cache[key] = ReedsSheppTable(radius_m, cell_m)
+            _rs_cache[key] = _load_or_build_rs(radius_m, cell_m)
         return _rs_cache[key]
+
+
+def _load_or_build_rs(radius_m: float, cell_m: float) -> ReedsSheppTable:
+    f = _rs_table_file(radius_m, cell_m)
+    table = None
+    try:
+        t = np.load(f, allow_pickle=False)
+        table = t if t.dtype == np.float32 and t.ndim == 3 and np.all(np.isfinite(t)) else None
+    except (OSError, ValueError):
+        pass
+    rs = ReedsSheppTable(radius_m, cell_m, table=table)
+    if table is None:
+        try:
+            f.parent.mkdir(parents=True, exist_ok=True)
+            tmp = f.with_name(f.name + f".{os.getpid()}.part")
+            with open(tmp, "wb") as fh:
+                np.save(fh, rs.table)
+            os.replace(tmp, f)
+        except OSError:
+            pass  # a read-only home: build it again next time
+    return rs
 
 
 def cell_rates(terrain: Terrain, vehicle: Vehicle, params: CostParams, weights,

@@ -302,3 +302,20 @@ def test_a_1_km_map_at_1_m_plans_with_default_options():
     assert r.stats["bins_allocated"] < 0.05 * t.height * t.width * 72  # grows with the query
     assert_valid = pl.evaluator.evaluate_path(r.path.poses, r.path.gear, r.path.steer_rad)
     assert assert_valid.all_valid
+
+
+def test_reeds_shepp_table_is_stored_and_a_bad_file_rebuilt(tmp_path, monkeypatch):
+    import adp_ti.heuristics as H
+
+    monkeypatch.setenv("ADP_TI_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(H, "_rs_cache", {})
+    built = H.reeds_shepp_table(3.3, 0.5)
+    f = H._rs_table_file(3.3, 0.5)
+    assert f.exists()
+    monkeypatch.setattr(H, "_rs_cache", {})
+    loaded = H.reeds_shepp_table(3.3, 0.5)
+    np.testing.assert_array_equal(loaded.table, built.table)
+    f.write_bytes(b"not a table")
+    monkeypatch.setattr(H, "_rs_cache", {})
+    again = H.reeds_shepp_table(3.3, 0.5)
+    np.testing.assert_array_equal(again.table, built.table)

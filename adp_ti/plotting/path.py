@@ -210,6 +210,8 @@ def plot_plan(terrain, path, vehicle, out, title: str = "", summary: Sequence[st
         a.grid(alpha=0.3)
         if k == 3 or (wide and k == 2):
             a.set_xlabel("distance along path [m]", fontsize=8)
-    fig.savefig(out, dpi=110)
+    # fast PNG compression: the default level spent ~0.3 s of the demo's figure
+    fast = {"pil_kwargs": {"compress_level": 1}} if out.suffix.lower() == ".png" else {}
+    fig.savefig(out, dpi=110, **fast)
     plt.close(fig)
     return out
