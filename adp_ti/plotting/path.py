@@ -139,11 +139,16 @@ def draw_path(ax, path, vehicle, footprint_every_m: float = 6.0, color="#d62728"
     ds = np.r_[0, np.hypot(*np.diff(P[:, :2], axis=0).T)].cumsum()
     marks = np.unique(np.searchsorted(ds, np.arange(0, ds[-1] + 1e-9, footprint_every_m)))
     marks = np.union1d(marks, [P.shape[0] - 1])
+    from matplotlib.collections import PolyCollection
+
+    polys = []
     for i in marks[marks < P.shape[0]]:
         x, y, yaw = P[i]
         c, s = math.cos(yaw), math.sin(yaw)
-        xy = np.array([[x + c * u - s * v, y + s * u + c * v] for u, v in corners])
-        ax.fill(xy[:, 0], xy[:, 1], facecolor="none", edgecolor=color, lw=0.7, alpha=0.8)
+        polys.append([[x + c * u - s * v, y + s * u + c * v] for u, v in corners])
+    # one collection, not a patch per footprint (cheaper to lay out and draw)
+    ax.add_collection(PolyCollection(polys, facecolors="none", edgecolors=color, linewidths=0.7,
+                                     alpha=0.8))
     ax.plot(*P[0, :2], "o", color="#2ca02c", ms=7, label="start")
     ax.plot(*P[-1, :2], "*", color="#ffbf00", mec="k", ms=12, label="goal")
 
