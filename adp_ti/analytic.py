@@ -44,6 +44,7 @@ from numbers import Real
 import numpy as np
 
 from .errors import ConfigError
+from .geometry import wrap_angle
 
 __all__ = [
     "ReedsSheppPath",
@@ -81,18 +82,7 @@ _STEER = {"L": 1, "S": 0, "R": -1}
 # --------------------------------------------------------------------------------------
 
 
-def wrap_angle(a):
-    """Wrap an angle (scalar or array) to [-pi, pi)."""
-    if isinstance(a, float | int) and not isinstance(a, bool):
-        r = (a + _PI) % _TWO_PI - _PI
-        return r - _TWO_PI if r >= _PI else r
-    r = (np.asarray(a, dtype=np.float64) + _PI) % _TWO_PI - _PI
-    return np.where(r >= _PI, r - _TWO_PI, r)
-
-
-def _wrap(a: float) -> float:
-    r = (a + _PI) % _TWO_PI - _PI
-    return r - _TWO_PI if r >= _PI else r
+_wrap = wrap_angle  # one wrap for the package (adp_ti.geometry); re-exported here
 
 
 def _check_radius(turning_radius_m) -> float:
