@@ -13,8 +13,10 @@ Everything a query needs comes in one :class:`SearchProblem`: the evaluator, the
 * open set: a binary heap of (f = g + eps h, node id, slot);
 * closed set and best g per bin (ix, iy, iyaw) in a :class:`ChunkedBins` table whose
   memory grows with the bins the query touches, not with the map (chunks of 4 x 4 cells
-  x 8 headings, allocated on first touch, found through a dict); :class:`DenseBins` is the map-sized table it
-  replaced, kept for tests;
+  x 8 headings, allocated on first touch, found through a dict), or in a map-sized
+  :class:`DenseBins` that a planner reuses for its one-at-a-time queries on small maps
+  (flags stamped with the query generation, so nothing is cleared between queries);
+  the goal zone's finer bins are chunks of either;
 * the K best open nodes are expanded with one kernel launch (K = 1 is exact A*).
 
 One step, after the textbook loop:
