@@ -307,6 +307,8 @@ def _drain(w: _Worker, on_result) -> None:
 def _bury(w: _Worker, on_result, detail=None) -> None:
     """Failure records for the queries the worker held without a result."""
     if detail is None:
+        if w.proc.exitcode is None:  # the pipe broke first: let the process be reaped
+            w.proc.join(timeout=2.0)
         code = w.proc.exitcode
         if code is None:
             detail = "its pipe broke"
