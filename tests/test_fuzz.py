@@ -37,7 +37,10 @@ def test_random_terrains_and_queries_never_crash():
         t = Terrain(elevation=z, resolution_m=res, obstacles=rng.random((H, W)) < rng.uniform(0, 0.1),
                     valid=valid, hazards=hazards,
                     origin_m=(float(rng.uniform(-1e5, 1e5)), float(rng.uniform(-1e5, 1e5))))
-        pl = Planner(t, max_time_s=3.0, nodes_per_launch=int(rng.choice([1, 4, 16])))
+        try:  # a typed refusal (e.g. a map smaller than the vehicle) is a valid answer
+            pl = Planner(t, max_time_s=3.0, nodes_per_launch=int(rng.choice([1, 4, 16])))
+        except adp_ti.AdpError:
+            continue
         x0, x1, y0, y1 = t.extent_m
         for _ in range(3):
             s = (rng.uniform(x0 - 2, x1 + 2), rng.uniform(y0 - 2, y1 + 2), rng.uniform(-4, 4))
