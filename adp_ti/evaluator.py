@@ -26,7 +26,10 @@ from .kernels import layout as lay
 #: Below this many (parent, primitive) pairs the serial kernel is used: on the 2-core CI
 #: machine the parallel launch lost at every size up to ~1,800 pairs (docs/design.md).
 SERIAL_BELOW = 2048
-SERIAL_PATH_BELOW = 512
+#: Below this many poses the serial path kernel is used: the analytic shot's candidate
+#: groups (up to ~1,000 poses) stay serial, so a single query never loads the parallel
+#: path kernel (~0.2 s once per process); a serial pose costs under a microsecond.
+SERIAL_PATH_BELOW = 1024
 
 
 class Evaluator(EvaluatorBase):
@@ -135,8 +138,7 @@ class Evaluator(EvaluatorBase):
         first use, so that a single query does not wait for it (about 0.2 s).  The
         planner calls this on construction."""
         self.evaluate_packed(np.zeros((1, lay.PARENT_IN), dtype=np.float32))
-        for M in (1, SERIAL_PATH_BELOW):
-            self.evaluate_path(np.zeros((M, 3)))
+        self.evaluate_path(np.zeros((1, 3)))
 
     def _fast_cases(self):
         k = self._kern
@@ -366,6 +368,9 @@ class _FastLaunch:
 MAX_DISC_OFFSETS = 2000
 
 
+#: Maps up to this many cells compute the rise bound with the NumPy loop.
+SMALL_MAP_CELLS = 250_000
+
 #: Added to the Taichi rise bound: covers its float32 rounding (heights relative to the
 #: map's median, so a few ulps of metres), keeping the bound a bound.
 RISE_MARGIN_M = 1e-4
@@ -388,7 +393,9 @@ def clearance_bound_layers_fast(elev_rel: np.ndarray, res: float, radius_m: floa
     gx = np.ascontiguousarray(gx, dtype=np.float32)
     gy = np.ascontiguousarray(gy, dtype=np.float32)
     n = int(np.ceil(radius_m / res))
-    if (2 * n + 1) ** 2 > MAX_DISC_OFFSETS:
+    if (2 * n + 1) ** 2 > MAX_DISC_OFFSETS or z.size <= SMALL_MAP_CELLS:
+        # very fine maps: the loose bound; small maps: the NumPy loop is as quick as
+        # loading the kernel (paper map: ~60 ms vs ~0.2 s once per process)
         return clearance_bound_layers(z, res, radius_m)
     di, dj = np.meshgrid(np.arange(-n, n + 1), np.arange(-n, n + 1), indexing="ij")
     inside = (di * di + dj * dj) * res * res <= radius_m * radius_m

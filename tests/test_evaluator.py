@@ -357,8 +357,8 @@ def test_fast_launch_path_gives_identical_results(scene_pair, rng):
     fast, slow = Evaluator(t), Evaluator(t, fast_launch=False)
     fast.warm_up()
     slow.warm_up()
-    # warm-up checks what a query uses; the parallel primitive kernel on its first use
-    assert set(fast._fast) == {True, ("path", True), ("path", False)} and not slow._fast
+    # warm-up checks what a query uses; the parallel kernels on their first use
+    assert set(fast._fast) == {True, ("path", True)} and not slow._fast
     for B in (3, 200):  # the serial and the parallel kernel (200 x 14 >= SERIAL_BELOW)
         p = random_parents(t, B, rng)
         a = fast.evaluate(p, 1.0, 0.2, 0.01, -0.02)
@@ -366,7 +366,7 @@ def test_fast_launch_path_gives_identical_results(scene_pair, rng):
         np.testing.assert_array_equal(a.reason, b.reason)
         np.testing.assert_array_equal(a.terms, b.terms)
         np.testing.assert_array_equal(a.end_poses, b.end_poses)
-    for M in (7, 600):  # the serial and the parallel path kernel
+    for M in (7, 1100):  # the serial and the parallel path kernel (>= SERIAL_PATH_BELOW)
         p = random_parents(t, M, rng, margin=0.0)
         a, b = fast.evaluate_path(p), slow.evaluate_path(p)
         np.testing.assert_array_equal(a.reason, b.reason)
@@ -515,14 +515,14 @@ def test_fast_launch_self_check_failure_is_counted_and_warned_once(monkeypatch):
     ev = Evaluator(flat(20, 20))
     with pytest.warns(RuntimeWarning, match="fast kernel launch failed its self-check"):
         ev.warm_up()
-    assert ev.fast_launch_stats() == {"eligible": True, "active": 0, "failed": 3}
+    assert ev.fast_launch_stats() == {"eligible": True, "active": 0, "failed": 2}
     ev2 = Evaluator(flat(20, 20))
     import warnings
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         ev2.warm_up()  # once per process
-    assert ev2.fast_launch_stats()["failed"] == 3
+    assert ev2.fast_launch_stats()["failed"] == 2
 
 
 def test_geometry_helpers(rng):

@@ -258,11 +258,19 @@ def test_local_engine_reports_a_query_that_raises_and_goes_on():
     assert got[0].status == got[2].status
 
 
-def test_rise_bound_kernel_matches_the_float64_loop():
+def test_rise_bound_kernel_matches_the_float64_loop(monkeypatch):
     """The Taichi rise bound (clearance fast path) is the NumPy float64 loop's value, up
     to float32 rounding and never below it beyond the rounding."""
+    import adp_ti.evaluator as E
     from adp_ti.evaluator import RISE_MARGIN_M, clearance_bound_layers, clearance_bound_layers_fast
     from adp_ti import runtime
+
+    monkeypatch.setattr(E, "SMALL_MAP_CELLS", 0)  # the kernel even on this small map
+    calls = []
+    from adp_ti.kernels import prep
+
+    orig = prep.kernel_rise_bound
+    monkeypatch.setattr(prep, "kernel_rise_bound", lambda *a: (calls.append(1), orig(*a)))
 
     runtime.ensure_initialised()
     rng = np.random.default_rng(8)
@@ -272,6 +280,7 @@ def test_rise_bound_kernel_matches_the_float64_loop():
     fx, fy, fr = clearance_bound_layers_fast(z - np.median(z), 0.5, 2.7)
     np.testing.assert_allclose(fx, gx, atol=1e-5)
     np.testing.assert_allclose(fy, gy, atol=1e-5)
+    assert calls  # the kernel ran
     assert np.all(fr >= r - 1e-4)
     assert np.all(fr <= r + RISE_MARGIN_M + 1e-4)
 
