@@ -43,22 +43,20 @@ class AnalyticExpansion:
         goal: (x, y, yaw) world.
         weights: the eight cost weights.
         options: the search's :class:`~adp_ti.search.SearchOptions` (length and
-            unit-cost guards).
-        open_rate: the cheapest weighted cost per metre on open ground that the
-            heuristic knows (the unit-cost guard's reference; default w_l).
+            unit-cost guards: a shot may cost at most ``shot_max_unit_cost`` x w_l per
+            metre).
         stats: a :class:`~adp_ti.search.SearchStats` to count shots in (optional).
     """
 
     MAX_CANDIDATES = 12
 
-    def __init__(self, evaluator, vehicle, goal, weights, options, open_rate=None, stats=None):
+    def __init__(self, evaluator, vehicle, goal, weights, options, stats=None):
         self.ev, self.goal, self.opt, self.stats = evaluator, np.asarray(goal, dtype=np.float64), options, stats
         self.w = np.asarray(weights, dtype=np.float64)
         self.R = vehicle.min_turning_radius_m
         self.steer = vehicle.max_steer_rad
         self.origin = np.array(evaluator.terrain.origin_m, dtype=np.float64)
-        rate = self.w[I_L] if open_rate is None else float(open_rate)
-        self.max_cost_per_m = options.shot_max_unit_cost * max(rate, 1e-12)
+        self.max_cost_per_m = options.shot_max_unit_cost * self.w[I_L]
 
     def __call__(self, state) -> Shot | None:
         """A valid shot from the node ``state`` (x, y, yaw map-local, gear, steer), or None."""

@@ -30,6 +30,7 @@ import threading
 import numpy as np
 
 from .geometry import vehicle_centre
+from .softwalls import DEFAULT_HEADINGS
 from .costs import CostParams, I_F, I_L, I_O, I_S, I_U
 from .terrain import Terrain
 from .vehicle import Vehicle
@@ -410,7 +411,6 @@ class Heuristic:
         separated: True when hard walls separate the start's region from the goal's.
         soft_cut: True when soft walls do (terrain the vehicle model rejects at every
             sampled heading; not a proof, so the search still runs).
-        open_rate: the cheapest weighted cost per metre on open ground (w_l).
     """
 
     def __init__(self, cost_map: HolonomicCostMap, rs: ReedsSheppTable, weights, goal,
@@ -432,7 +432,6 @@ class Heuristic:
         self.turn_rate = (float(w[I_S]) * vehicle.min_turning_radius_m * vehicle.max_steer_rad
                           if epsilon <= 1.0 else 0.0)
         self.yaw_tol = float(yaw_tolerance_rad)
-        self.open_rate = self.wl
         self.slack = slack_m
         ox, oy = terrain.origin_m
         gxw, gyw, self.gyaw = (float(v) for v in goal)
@@ -524,7 +523,6 @@ class HeuristicBuilder:
     the hard-wall regions, a few graphs and cost maps (LRU), the Reeds-Shepp table.
     """
 
-    SOFT_WALL_HEADINGS = 24
     TILE = 64
     SOFT_FULL_CELLS = 1_500_000
     #: Maps up to this many cells use one whole-map window (its graph built once per
@@ -569,7 +567,8 @@ class HeuristicBuilder:
     def soft_walls(self, window=None, stride: int = 1):
         """(h, w) bool soft walls over ``window`` (i0, i1, j0, j1; default the map), or
         None when disabled: cells where a vehicle whose **centre** is at the cell centre
-        is invalid for every one of 24 headings (the vehicle model's verdict).  With
+        is invalid for every one of ``DEFAULT_HEADINGS`` (24) headings (the vehicle
+        model's verdict, :mod:`adp_ti.softwalls`).  With
         ``stride`` s > 1 only the cells whose row and column are s // 2 modulo s are
         evaluated (the others read False)."""
         if not self.terrain_walls:
@@ -612,37 +611,8 @@ class HeuristicBuilder:
         self.soft_cells_evaluated += rows.size
 
     def _soft_cells(self, rows, cols) -> np.ndarray:
-        """Soft-wall verdicts of cells (rows, cols): the evaluator's soft-wall kernel
-        where it has one, else its path evaluator over all headings."""
-        n = self.SOFT_WALL_HEADINGS
-        fn = getattr(self.ev, "soft_walls", None)
-        if fn is not None:
-            return np.asarray(fn(rows, cols, n), dtype=bool)
-        t = self.terrain
-        ox, oy = t.origin_m
-        res = t.resolution_m
-        cx = ox + (cols + 0.5) * res
-        cy = oy + (rows + 0.5) * res
-        half = 0.5 * self.vehicle.wheelbase_m
-        wall = np.ones(cx.size, dtype=bool)
-        todo = np.arange(cx.size)
-        # headings in rounds (1, 3, then the rest, interleaved round the circle); a cell
-        # leaves at its first valid heading - the verdict of all n headings at once
-        order = np.argsort((np.arange(n) * 7) % n, kind="stable")
-        for lo, hi in ((0, 1), (1, 4), (4, n)):
-            if todo.size == 0:
-                break
-            yaws = order[lo:hi] * (2 * math.pi / n) - math.pi
-            k, m = yaws.size, todo.size
-            yaw = np.tile(yaws, m)
-            poses = np.empty((m * k, 3))
-            poses[:, 0] = np.repeat(cx[todo], k) - half * np.cos(yaw)
-            poses[:, 1] = np.repeat(cy[todo], k) - half * np.sin(yaw)
-            poses[:, 2] = yaw
-            ok = self.ev.evaluate_path(poses).valid.reshape(m, k).any(axis=1)
-            wall[todo[ok]] = False
-            todo = todo[~ok]
-        return wall
+        """Soft-wall verdicts of cells (rows, cols): the evaluator's soft-wall kernel."""
+        return np.asarray(self.ev.soft_walls(rows, cols, DEFAULT_HEADINGS), dtype=bool)
 
     def regions(self) -> np.ndarray:
         """(H, W) int32 labels of the map's hard-wall-free cells (8-connected), computed
@@ -655,7 +625,7 @@ class HeuristicBuilder:
                 self._regions = ndimage.label(free, structure=np.ones((3, 3)))[0]
             return self._regions
 
-    def prepare(self, weights=None) -> None:
+    def prepare(self) -> None:
         """Per-planner work that no query should wait for: the Reeds-Shepp table (once
         per process).  Everything else is per query and grows with it."""
         self.rs_table()
@@ -709,21 +679,15 @@ class HeuristicBuilder:
         def make():
             sw = None
             if soft:
-                cells = (window[1] - window[0]) * (window[3] - window[2])
-                sw = self.soft_walls(window, 1 if cells <= self.SOFT_FULL_CELLS else c)
+                sw = self.soft_walls(window, self._soft_stride(window))
                 if clear:
                     sw = sw.copy()
-                    t = self.terrain
-                    ox, oy = t.origin_m
-                    res = t.resolution_m
-                    i0, i1, j0, j1 = window
+                    i0, _, j0, _ = window
                     for cx, cy, r in clear:  # only the disc's bounding box
-                        a0 = max(int((cy - r - oy) // res), i0)
-                        a1 = min(int((cy + r - oy) // res) + 1, i1)
-                        b0 = max(int((cx - r - ox) // res), j0)
-                        b1 = min(int((cx + r - ox) // res) + 1, j1)
-                        if a0 < a1 and b0 < b1:
-                            X, Y = _centres(t, (a0, a1, b0, b1))
+                        box = self._disc_box(cx, cy, r, window)
+                        if box is not None:
+                            a0, a1, b0, b1 = box
+                            X, Y = _centres(self.terrain, box)
                             sw[a0 - i0:a1 - i0, b0 - j0:b1 - j0] &= np.hypot(X - cx, Y - cy) > r
             return HolonomicGraph(self.terrain, self.vehicle, self.cost_params, w, coarsen=c,
                                   soft_walls=sw, window=window)
@@ -788,21 +752,30 @@ class HeuristicBuilder:
             h.soft_cut = soft_cut
             return h
 
-    def _soft_discs(self, clear, window):
-        """The discs of ``clear`` (x, y, r) in which a soft wall lies (within the window)."""
+    def _soft_stride(self, window) -> int:
+        """Soft walls at every cell of windows up to ``SOFT_FULL_CELLS`` cells, at one
+        cell per graph cell beyond."""
+        cells = (window[1] - window[0]) * (window[3] - window[2])
+        return 1 if cells <= self.SOFT_FULL_CELLS else self.coarsen_for(window)
+
+    def _disc_box(self, cx, cy, r, window):
+        """(a0, a1, b0, b1) rows and columns of the disc's bounding box inside the
+        window, or None when they do not meet."""
         t = self.terrain
         ox, oy = t.origin_m
         res = t.resolution_m
         i0, i1, j0, j1 = window
-        cells = (i1 - i0) * (j1 - j0)
-        stride = 1 if cells <= self.SOFT_FULL_CELLS else self.coarsen_for(window)
+        a0, a1 = max(int((cy - r - oy) // res), i0), min(int((cy + r - oy) // res) + 1, i1)
+        b0, b1 = max(int((cx - r - ox) // res), j0), min(int((cx + r - ox) // res) + 1, j1)
+        return (a0, a1, b0, b1) if a0 < a1 and b0 < b1 else None
+
+    def _soft_discs(self, clear, window):
+        """The discs of ``clear`` (x, y, r) in which a soft wall lies (within the window)."""
+        stride = self._soft_stride(window)
         out = []
         for cx, cy, r in clear:
-            a0 = max(int((cy - r - oy) // res), i0)
-            a1 = min(int((cy + r - oy) // res) + 1, i1)
-            b0 = max(int((cx - r - ox) // res), j0)
-            b1 = min(int((cx + r - ox) // res) + 1, j1)
-            if a0 < a1 and b0 < b1 and self.soft_walls((a0, a1, b0, b1), stride).any():
+            box = self._disc_box(cx, cy, r, window)
+            if box is not None and self.soft_walls(box, stride).any():
                 out.append((cx, cy, r))
         return tuple(out)
 

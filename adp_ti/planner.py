@@ -139,14 +139,7 @@ class Planner:
         unknown = sorted(set(options) - known)
         if unknown:
             raise E.ConfigError(f"unknown planner option(s) {unknown}; valid options: {sorted(known)}")
-        check_planner_args(terrain, vehicle, cost_params, primitives)
-        if vehicle is not None and not isinstance(vehicle, Vehicle):
-            raise E.ConfigError(f"vehicle must be an adp_ti.Vehicle, got {type(vehicle).__name__}")
-        if cost_params is not None and not isinstance(cost_params, CostParams):
-            raise E.ConfigError(f"cost_params must be an adp_ti.CostParams, got {type(cost_params).__name__}")
-        if primitives is not None and not isinstance(primitives, PrimitiveTable):
-            raise E.ConfigError("primitives must be an adp_ti.PrimitiveTable (e.g. "
-                                f"PrimitiveTable.preset('default')), got {type(primitives).__name__}")
+        check_planner_args(terrain, vehicle, cost_params, primitives)  # types, sizes
         self.options = SearchOptions(**options)
         self.terrain = terrain
         self.vehicle = vehicle or Vehicle()
@@ -197,14 +190,17 @@ class Planner:
         return validate_weights(cw.vector), cw.explain()
 
     def prepare(self) -> "Planner":
-        """Do the once-per-planner work now rather than in the first query (the
-        Reeds-Shepp table, once per process; soft walls and, for fixed weights, the cost
-        map's graph)."""
-        w = None
-        if self.mode is None or self.explicit_weights is not None:
-            w = self.weights_for(None, None)[0]
-        self.heuristics.prepare(w)
+        """Do the once-per-process work now rather than in the first query: the
+        Reeds-Shepp table (loaded from the cache folder, or built).  Everything else a
+        query needs (its window's graph and soft walls) is made per query."""
+        self.heuristics.prepare()
         return self
+
+    @property
+    def lock(self) -> threading.RLock:
+        """The lock a query holds while it runs (engines that step many queries hold it
+        for the whole batch)."""
+        return self._lock
 
     def soft_walls(self):
         """(H, W) bool soft walls of the heuristic (see :class:`~adp_ti.heuristics.HeuristicBuilder`)."""
@@ -296,8 +292,7 @@ class Planner:
             return self._fail(Status.TIMED_OUT,
                               f"no path yet: time budget of {budget:g} s spent before the search "
                               f"(checks and heuristic took {spent:.3g} s)", stats, w, explanation=explanation)
-        shot = AnalyticExpansion(self.evaluator, self.vehicle, goal, w, opt,
-                                 open_rate=h.open_rate, stats=stats)
+        shot = AnalyticExpansion(self.evaluator, self.vehicle, goal, w, opt, stats=stats)
         problem = SearchProblem(
             evaluator=self.evaluator, heuristic=h, expansion=shot, options=opt, weights=w,
             start_local=self.evaluator.to_local(start[None, :])[0],

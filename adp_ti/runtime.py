@@ -128,7 +128,7 @@ def configure(arch: str | None = None, threads: int | None = None) -> None:
     arch = (arch or os.environ.get("ADP_TI_ARCH") or "cpu").lower()
     if arch not in ARCHES:
         raise ConfigError(f"unknown Taichi arch {arch!r}; choose one of {ARCHES}")
-    if threads is not None and (not isinstance(threads, int) or threads < 1):
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
         raise ConfigError(f"threads must be a positive integer, got {threads!r}")
     with _lock:
         if _state["initialised"]:

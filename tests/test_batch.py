@@ -178,6 +178,8 @@ def test_plan_many_input_errors_are_typed(terrain, monkeypatch):
         plan_many(terrain, [Query("a", (3, 3, 0), (4, 4, 0)), Query("a", (3, 3, 0), (5, 5, 0))])
     with pytest.raises(ConfigError, match="workers"):
         plan_many(terrain, pairs, engine="local", workers=2)
+    with pytest.raises(ConfigError, match="workers must be an integer"):
+        plan_many(terrain, pairs, engine="processes", workers=True)  # not 1 worker
     with pytest.raises(ConfigError, match="three finite"):
         Query("x", (1, 2), (3, 4, 5))
     # a worker that cannot build its planner stops the batch with the worker's typed error

@@ -72,11 +72,8 @@ def test_chunked_closed_set_plans_the_same_paths_as_the_dense_one(paper_high):
 
 
 def test_dense_closed_set_refuses_huge_maps_with_the_fix_named():
-    t = Terrain(elevation=np.zeros((4000, 4000), np.float32), resolution_m=0.5)
-    from adp_ti.search import HybridAStar  # noqa: F401 - the error comes from the table
     with pytest.raises(Exception, match="closed_set='chunked'"):
-        DenseBins(4000, 4000, 72)
-    assert t.shape == (4000, 4000)
+        DenseBins(4000, 4000, 72)  # a 2 km map at 0.5 m: 1.15 G bins
 
 
 # ---- reaching the goal without shots (issue 11, item 2) ----------------------------------
@@ -175,17 +172,18 @@ def test_loose_clearance_bound_still_bounds(monkeypatch):
 
 
 def test_max_time_counts_the_heuristic():
+    """A budget the query's set-up alone exceeds: TIMED_OUT before the search, with the
+    time it really took, and no one-point "path"."""
     t = Terrain(elevation=np.zeros((300, 300)), resolution_m=0.1)
-    pl = Planner(t, max_time_s=0.05)
+    pl = Planner(t, max_time_s=1e-4)
     t0 = time.perf_counter()
     r = pl.plan((4, 4, 0), (26, 26, 0))
     wall = time.perf_counter() - t0
-    if r.status is Status.TIMED_OUT:
-        assert r.stats["time_total_s"] <= wall + 1e-3
-        assert r.path is None or len(r.path) > 1  # no one-point "path"
-        assert r.metrics == {} or r.path is not None
-    else:
-        assert r.ok and r.stats["time_total_s"] <= 0.05 + 0.5  # a fast machine may finish
+    assert r.status is Status.TIMED_OUT and "before the search" in r.message
+    assert r.stats["expansions"] == 0
+    assert 1e-4 < r.stats["time_total_s"] <= wall + 1e-3
+    assert r.path is None and r.metrics == {}
+    assert pl.plan((4, 4, 0), (26, 26, 0)).status is Status.TIMED_OUT  # every query
 
 
 # ---- sharing ----------------------------------------------------------------------------
@@ -218,14 +216,14 @@ def test_a_planner_shared_by_threads_gives_the_sequential_answers():
 
 def test_weights_of_a_mode_see_the_planners_vehicle():
     t = small_scene("low", seed=1)
-    big = Vehicle(wheelbase_m=2.6, track_m=1.9, width_m=2.3)
+    stiff = Vehicle(max_pitch_rad=0.15, max_roll_rad=0.15)  # unevenness is relative to these
     a = Planner(t, mode="conveying").weights_for((5, 5, 0), (25, 25, 0))[0]
-    b = Planner(t, vehicle=big, mode="conveying").weights_for((5, 5, 0), (25, 25, 0))[0]
+    b = Planner(t, vehicle=stiff, mode="conveying").weights_for((5, 5, 0), (25, 25, 0))[0]
     from adp_ti.weights import cost_weights
 
-    want = cost_weights("conveying", terrain=t, start=(5, 5, 0), goal=(25, 25, 0), vehicle=big).vector
+    want = cost_weights("conveying", terrain=t, start=(5, 5, 0), goal=(25, 25, 0), vehicle=stiff).vector
     np.testing.assert_allclose(b, want)
-    assert a.shape == b.shape
+    assert not np.allclose(a, b)  # the vehicle changes the features, so the weights
 
 
 # ---- the local engine --------------------------------------------------------------------

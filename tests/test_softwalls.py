@@ -437,31 +437,35 @@ def test_gpu_soft_walls_match_cpu():
     assert res["cells"] == gpu[[5, 100, 250], [7, 50, 190]].tolist()  # GPU cell list = GPU tile
 
 
-def test_lazy_tiles_compute_only_what_is_touched_and_match_the_map():
-    from adp_ti.softwalls import LazySoftWalls
+def test_lazy_tiles_compute_only_what_is_touched_and_match_the_map(monkeypatch):
+    """The heuristic's soft walls (HeuristicBuilder: tiles on first touch, batched into
+    few launches, sampled at a stride for large windows) equal the whole-map kernel."""
+    from adp_ti import CostParams, Vehicle
+    from adp_ti.heuristics import HeuristicBuilder
+    from adp_ti.search import SearchOptions
 
+    monkeypatch.setattr(HeuristicBuilder, "TILE", 16)
     t = random_terrain(4)
     ev = Evaluator(t)
     H, W = t.shape
     whole = ev.soft_walls_tile(0, H, 0, W)
-    lazy = LazySoftWalls(ev, tile=16)
-    assert lazy.tiles_computed == 0 and not lazy.known.any()
-    assert lazy.at([3], [40])[0] == whole[3, 40]
-    assert lazy.tiles_computed == 1 and lazy.known[:16, 32:48].all() and lazy.known.sum() == 256
-    np.testing.assert_array_equal(lazy.window(10, 20, 30, 50), whole[10:20, 30:50])
-    assert lazy.tiles_computed == 6  # tile rows 0-1 x tile cols 1-3, (0, 2) was known
-    lazy.at([3, 3], [40, 41])
-    assert lazy.tiles_computed == 6
-    np.testing.assert_array_equal(lazy.full(), whole)
-    assert lazy.tiles_computed == 4 * 4 and lazy.known.all() and lazy.time_s > 0
-    # the NumPy twin works behind it too
-    ref_lazy = LazySoftWalls(NumpyEvaluator(t), n_headings=8, tile=8)
-    np.testing.assert_array_equal(ref_lazy.window(0, 8, 0, 12),
-                                  NumpyEvaluator(t).soft_walls_tile(0, 8, 0, 12, 8))
-    with pytest.raises(ConfigError, match="tile must be"):
-        LazySoftWalls(ev, tile=0)
-    with pytest.raises(ConfigError, match="off the map"):
-        lazy.at([H], [0])
+    hb = HeuristicBuilder(ev, Vehicle(), CostParams(), SearchOptions())
+    assert hb.soft_cells_evaluated == 0
+    np.testing.assert_array_equal(hb.soft_walls((3, 4, 40, 41)), whole[3:4, 40:41])
+    assert hb.soft_cells_evaluated == 256  # one 16 x 16 tile
+    np.testing.assert_array_equal(hb.soft_walls((10, 20, 30, 50)), whole[10:20, 30:50])
+    assert hb.soft_cells_evaluated == 6 * 256  # tile rows 0-1 x tile cols 1-3, one known
+    hb.soft_walls((3, 4, 40, 42))
+    assert hb.soft_cells_evaluated == 6 * 256
+    # a stride evaluates only the sampled cells of new tiles; full resolution replaces it
+    sampled = hb.soft_walls((32, 48, 0, 16), stride=4)
+    assert hb.soft_cells_evaluated == 6 * 256 + 16
+    np.testing.assert_array_equal(sampled[2::4, 2::4], whole[34:48:4, 2:16:4])
+    assert not sampled[np.arange(16) % 4 != 2].any()
+    np.testing.assert_array_equal(hb.soft_walls(), whole)
+    assert hb.soft_cells_evaluated == 6 * 256 + 16 + (H * W - 6 * 256)
+    off = HeuristicBuilder(ev, Vehicle(), CostParams(), SearchOptions(), terrain_walls=False)
+    assert off.soft_walls() is None
 
 
 @pytest.mark.slow

@@ -84,7 +84,7 @@ def plan_many(terrain, queries: Sequence, *, engine: str = "local", workers: Opt
                           "engine plans in this process")
     if engine == "processes" and address is not None:
         raise ConfigError("address applies to the ray engine only")
-    if workers is not None and (not isinstance(workers, int) or workers < 1):
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")
 
     results: list[Optional[BatchResult]] = [None] * len(qs)

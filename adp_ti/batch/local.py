@@ -76,7 +76,7 @@ def run_local(planner, queries: Sequence, on_result: Callable, *, cancel: Option
             r = plan_failure(exc)
         on_result(i, r)
 
-    with planner._lock:
+    with planner.lock:
         if cancel is not None and cancel():
             return
         admit()

@@ -190,7 +190,7 @@ def run_processes(terrain, queries, on_result, *, workers=None, threads=None, ch
     import multiprocessing as mp
 
     workers = default_workers() if workers is None else workers
-    if not isinstance(workers, int) or workers < 1:
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")
     if threads is None:
         threads = max(1, (os.cpu_count() or 1) // workers)
@@ -202,7 +202,7 @@ def run_processes(terrain, queries, on_result, *, workers=None, threads=None, ch
     if not queries:
         return
     chunk_size = default_chunk_size(len(queries), workers) if chunk_size is None else chunk_size
-    if not isinstance(chunk_size, int) or chunk_size < 1:
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
         raise ConfigError(f"chunk_size must be an integer >= 1, got {chunk_size!r}")
     items = list(enumerate(queries))
     pending = deque((c, items[a:a + chunk_size])

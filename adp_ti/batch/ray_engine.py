@@ -103,12 +103,12 @@ def run_ray(terrain, queries, on_result, *, workers=None, address=None, threads=
     try:
         total_cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
         workers = total_cpus if workers is None else workers
-        if not isinstance(workers, int) or workers < 1:
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
             raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")
         if threads is None:
             threads = max(1, total_cpus // workers)
         chunk_size = default_chunk_size(len(queries), workers) if chunk_size is None else chunk_size
-        if not isinstance(chunk_size, int) or chunk_size < 1:
+        if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
             raise ConfigError(f"chunk_size must be an integer >= 1, got {chunk_size!r}")
         items = list(enumerate(queries))
         pending = deque(items[a:a + chunk_size] for a in range(0, len(items), chunk_size))
