@@ -60,7 +60,7 @@ class SearchOptions:
         shot_max_length_factor: reject shots longer than this times the straight distance
             plus a half turn at the minimum radius.
         shot_max_unit_cost: reject shots whose weighted cost per metre exceeds this times
-            the cheapest rate the heuristic knows on open ground.
+            the length weight w_l.
         goal_tolerance_m, goal_tolerance_rad: a node within both reaches the goal.
         max_expansions, max_time_s: budgets; exceeding either gives PlannerTimedOut.
             ``max_time_s`` counts all of a query's time: checks, heuristic and search.
