@@ -163,13 +163,19 @@ def plot_plan(terrain, path, vehicle, out, title: str = "", summary: Sequence[st
     out.parent.mkdir(parents=True, exist_ok=True)
     x0, x1, y0, y1 = terrain.extent_m
     wide = (x1 - x0) > 1.4 * (y1 - y0)
-    fig = plt.figure(figsize=(13, 10.5) if wide else (14, 9), layout="constrained")
+    # a fixed layout: matplotlib's constrained layout measured every tick label twice and
+    # cost ~0.3 s of the demo's ~1 s figure; these margins hold the labels, the summary
+    # above the map and the legend below everything
     if wide:  # map across the top, the four profiles in a 2 x 2 block below
-        gs = fig.add_gridspec(3, 2, height_ratios=[1.6, 1, 1])
+        fig = plt.figure(figsize=(13, 10.5))
+        gs = fig.add_gridspec(3, 2, height_ratios=[1.6, 1, 1], left=0.07, right=0.93, top=0.9,
+                              bottom=0.09, wspace=0.22, hspace=0.32)
         ax = fig.add_subplot(gs[0, :])
         slots = [gs[1, 0], gs[1, 1], gs[2, 0], gs[2, 1]]
     else:  # map on the left, the profiles stacked on the right
-        gs = fig.add_gridspec(4, 2, width_ratios=[1.15, 1.0])
+        fig = plt.figure(figsize=(14, 9))
+        gs = fig.add_gridspec(4, 2, width_ratios=[1.15, 1.0], left=0.05, right=0.985, top=0.885,
+                              bottom=0.1, wspace=0.2, hspace=0.3)
         ax = fig.add_subplot(gs[:, 0])
         slots = [gs[k, 1] for k in range(4)]
     im = draw_map(ax, terrain)
@@ -181,12 +187,9 @@ def plot_plan(terrain, path, vehicle, out, title: str = "", summary: Sequence[st
         ax.add_line(Line2D([], [], color="#d62728", ls="--", lw=1.6, label="path (reverse)"))
     fig.suptitle(title or terrain.name or "plan", fontsize=12, fontweight="bold")
     handles = map_handles(ax)
-    if wide:  # beside the map, right of its colour bar
-        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.1, 1.0), fontsize=8,
-                  frameon=False)
-    else:  # under the map and the profiles
-        fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 5),
-                   fontsize=8, frameon=False)
+    # under the map and the profiles, in the bottom margin
+    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.005),
+               ncol=min(len(handles), 5), fontsize=8, frameon=False)
     if summary:
         ax.set_title("\n".join(summary), fontsize=9, loc="left")
     s = np.r_[0, np.hypot(*np.diff(path.poses[:, :2], axis=0).T)].cumsum()
