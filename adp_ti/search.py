@@ -277,13 +277,37 @@ class ChunkedBins(_BinsBase):
     the chunk is first touched and found through a dict keyed by chunk: nothing scales
     with the map, memory grows with the bins the search touches."""
 
+    #: Maps with at most this many chunks find them through a directory array (4 bytes
+    #: a chunk, 1/32 byte a bin: 135 kB on the paper maps) instead of the dict.
+    DIRECTORY_MAX = 1 << 20
+
     def __init__(self, nx, ny, nyaw):
-        super().__init__(nx, ny, nyaw, base=0, reserve_chunks=8192)
+        # a small first reserve that grows 4x at a time: a fresh multi-megabyte reserve
+        # per query was zero-filled (the allocator reuses freed heap memory) and cost
+        # ~1 ms a query
+        super().__init__(nx, ny, nyaw, base=0, reserve_chunks=256)
         self.ncx = -(-nx // (1 << self._CELL_SHIFT))
         self.nyg = -(-nyaw // (1 << self._YAW_SHIFT))
+        n_keys = self.ncx * -(-ny // (1 << self._CELL_SHIFT)) * self.nyg
+        self._dir = np.full(n_keys, -1, dtype=np.int32) if n_keys <= self.DIRECTORY_MAX else None
 
     def slots(self, ix, iy, iyaw):
-        return self.chunk_slots(ix, iy, iyaw, self.ncx, self.nyg)
+        d = self._dir
+        if d is None:
+            return self.chunk_slots(ix, iy, iyaw, self.ncx, self.nyg)
+        cs, ys = self._CELL_SHIFT, self._YAW_SHIFT
+        key = ((iy >> cs) * self.ncx + (ix >> cs)) * self.nyg + (iyaw >> ys)
+        c = d[key]
+        new = c < 0
+        if new.any():  # first touch: number the new chunks in key order
+            fresh = np.unique(key[new])
+            d[fresh] = self.n_chunks + np.arange(fresh.size, dtype=np.int32)
+            self.n_chunks += fresh.size
+            self._grow()
+            c = d[key]
+        cm, ym = (1 << cs) - 1, (1 << ys) - 1
+        local = ((((iy & cm) << cs) | (ix & cm)) << ys) | (iyaw & ym)
+        return self._base + c.astype(np.int64) * self.CHUNK + local
 
 
 @dataclass

@@ -42,10 +42,14 @@ def paper_high():
 # ---- the closed set ---------------------------------------------------------------------
 
 
-def test_chunked_slots_are_distinct_and_stable():
+@pytest.mark.parametrize("directory", [True, False], ids=["directory", "dict"])
+def test_chunked_slots_are_distinct_and_stable(directory, monkeypatch):
+    if not directory:  # the dict that large maps use
+        monkeypatch.setattr(ChunkedBins, "DIRECTORY_MAX", 0)
     rng = np.random.default_rng(0)
     nx, ny, nyaw = 37, 23, 72
     b = ChunkedBins(nx, ny, nyaw)
+    assert (b._dir is not None) == directory
     ix, iy, iyaw = rng.integers(0, nx, 5000), rng.integers(0, ny, 5000), rng.integers(0, nyaw, 5000)
     s1 = b.slots(ix, iy, iyaw)
     s2 = b.slots(ix, iy, iyaw)
@@ -59,7 +63,10 @@ def test_chunked_slots_are_distinct_and_stable():
     assert not set(z.tolist()) & set(s1.tolist())
 
 
-def test_chunked_closed_set_plans_the_same_paths_as_the_dense_one(paper_high):
+@pytest.mark.parametrize("directory", [True, False], ids=["directory", "dict"])
+def test_chunked_closed_set_plans_the_same_paths_as_the_dense_one(paper_high, directory, monkeypatch):
+    if not directory:
+        monkeypatch.setattr(ChunkedBins, "DIRECTORY_MAX", 0)
     a = Planner(paper_high, closed_set="dense")
     b = Planner(paper_high, closed_set="chunked")
     for s, g in _pairs(a, 4, seed=5, min_dist=40.0):
