@@ -236,13 +236,14 @@ def test_weights_of_a_mode_see_the_planners_vehicle():
 # ---- the local engine --------------------------------------------------------------------
 
 
-def test_local_engine_equals_planning_alone(paper_high):
+@pytest.mark.parametrize("max_active", [4, 1])
+def test_local_engine_equals_planning_alone(paper_high, max_active):
     pl = Planner(paper_high)
     qs = _pairs(pl, 10, seed=11, min_dist=30.0)
     qs.append(((-5.0, 1.0, 0.0), (50.0, 50.0, 0.0)))  # a bad query among them (off the map)
     alone = [pl.plan(s, g) for s, g in qs]
     got = {}
-    run_local(pl, qs, lambda i, r: got.__setitem__(i, r), max_active=4)
+    run_local(pl, qs, lambda i, r: got.__setitem__(i, r), max_active=max_active)
     assert sorted(got) == list(range(len(qs)))
     for i, a in enumerate(alone):
         b = got[i]
@@ -251,6 +252,29 @@ def test_local_engine_equals_planning_alone(paper_high):
         if a.ok:
             np.testing.assert_array_equal(a.path.poses, b.path.poses)
     assert got[len(qs) - 1].status is not Status.SUCCESS
+
+
+def test_local_engine_default_interleaves_on_a_gpu_only(monkeypatch):
+    from adp_ti import runtime
+    from adp_ti.batch import local
+
+    monkeypatch.setattr(runtime, "info", lambda: {"arch": "x64"})
+    assert local.default_active() == 1
+    monkeypatch.setattr(runtime, "info", lambda: {"arch": "cuda"})
+    assert local.default_active() == local.DEFAULT_ACTIVE > 1
+
+
+def test_guided_chunks_cover_every_query_once_and_shrink():
+    from adp_ti.batch.processes import split_chunks
+
+    items = list(range(256))
+    ch = split_chunks(items, 2)
+    assert [x for c in ch for x in c] == items
+    sizes = [len(c) for c in ch]
+    assert max(sizes) == 16 and sizes[-1] == 1
+    assert sizes == sorted(sizes, reverse=True)  # never grows again
+    assert all(len(c) == 5 for c in split_chunks(items[:20], 2, chunk_size=5))
+    assert split_chunks([], 2) == []
 
 
 def test_local_engine_reports_a_query_that_raises_and_goes_on():

@@ -46,8 +46,9 @@ def plan_many(terrain, queries: Sequence, *, engine: str = "local", workers: Opt
             of the Ray cluster); not for ``local``.
         address: the Ray cluster (``ray.init(address=...)``; default: a local one).
         threads: Taichi CPU threads per worker (default: cores // workers).
-        chunk_size: queries handed to a worker at a time (default: small chunks, about
-            four per worker, at most 16).
+        chunk_size: queries handed to a worker at a time (default: chunks that shrink
+            as the batch drains, a quarter of the remaining queries per worker, at most
+            16: :func:`adp_ti.batch.processes.split_chunks`).
         progress: show a tqdm bar (on a terminal).
         on_result: called with each :class:`BatchResult` as it completes (any order).
         cancel: polled between results; True stops the batch, and the queries not yet

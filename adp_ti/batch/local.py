@@ -18,8 +18,21 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
-#: Queries searched side by side (one launch scores up to this x nodes_per_launch parents).
+#: Queries searched side by side on a GPU (one launch scores up to this x
+#: nodes_per_launch parents).
 DEFAULT_ACTIVE = 32
+
+
+def default_active() -> int:
+    """Queries interleaved by default: ``DEFAULT_ACTIVE`` on a GPU, 1 on the CPU.
+
+    On the CPU, interleaving measured no gain (``adp-ti bench batch``: plans/s flat from
+    k = 1 to 64, docs/benchmarks.md): a query's Python work per node dominates, and the
+    rounds are set by the longest queries, so the shared launches stay small; one query
+    at a time also keeps the planner's reusable dense closed set (``Planner.plan``'s)."""
+    from .. import runtime
+
+    return 1 if runtime.info()["arch"] in ("x64", "arm64") else DEFAULT_ACTIVE
 
 
 def _endpoints(q):
@@ -30,7 +43,7 @@ def _endpoints(q):
 
 
 def run_local(planner, queries: Sequence, on_result: Callable, *, cancel: Optional[Callable[[], bool]] = None,
-              max_active: int = DEFAULT_ACTIVE) -> None:
+              max_active: Optional[int] = None) -> None:
     """Plan every query with ``planner`` (an :class:`adp_ti.Planner`).
 
     ``queries``: a sequence of :class:`adp_ti.batch.Query` (or objects with ``start`` and
@@ -40,10 +53,14 @@ def run_local(planner, queries: Sequence, on_result: Callable, *, cancel: Option
     on.  A query's own ``max_time_s`` (``Query.max_time_s``, when not None) replaces the
     planner's time budget for it.  ``cancel()``, polled before the first launch and every
     round, ends the batch early: the queries not finished by then are not reported.
-    Exceptions raised by ``on_result`` propagate (a worker whose parent has gone stops)."""
+    Exceptions raised by ``on_result`` propagate (a worker whose parent has gone stops).
+    ``max_active``: queries searched side by side (default :func:`default_active`; with
+    1, each query searches with the planner's reusable closed set, as ``plan`` does)."""
     from ..planner import PlanResult
     from .records import plan_failure
 
+    if max_active is None:
+        max_active = default_active()
     if not isinstance(max_active, int) or isinstance(max_active, bool) or max_active < 1:
         from ..errors import ConfigError
 
@@ -60,7 +77,7 @@ def run_local(planner, queries: Sequence, on_result: Callable, *, cancel: Option
             nxt += 1
             try:
                 s, g, budget = _endpoints(queries[i])
-                q = planner.begin(s, g, max_time_s=budget)
+                q = planner.begin(s, g, max_time_s=budget, reuse_bins=max_active == 1)
             except Exception as exc:  # noqa: BLE001 - one bad query must not stop the batch
                 on_result(i, plan_failure(exc))
                 continue

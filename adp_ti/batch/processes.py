@@ -7,7 +7,8 @@
 * The terrain is written once, uncompressed, as ``.npy`` files in a temporary folder;
   every worker memory-maps them read-only (the page cache holds one copy), so nothing
   of the terrain is pickled per task.
-* Queries go to the workers in small chunks, one chunk per worker at a time, and each
+* Queries go to the workers in small chunks that shrink as the batch drains
+  (:func:`split_chunks`), one chunk per worker at a time, and each
   worker plans its chunk with :func:`adp_ti.batch.local.run_local`, sending every
   result back as soon as it is found.
 * A worker that dies (SIGKILL, a segfault, out of memory) yields a ``WORKER_DIED``
@@ -177,6 +178,22 @@ def default_chunk_size(n_queries: int, workers: int) -> int:
     return int(min(16, max(1, math.ceil(n_queries / (4 * workers)))))
 
 
+def split_chunks(items: list, workers: int, chunk_size=None) -> list:
+    """``items`` cut into the chunks handed to workers, in order.  A given
+    ``chunk_size`` cuts them evenly; by default the chunks shrink as the batch drains
+    (guided scheduling: each holds a quarter of the remaining queries per worker, at
+    most 16), so that the last ones are single queries and no worker waits long for
+    another's final chunk: a few queries cost 50 times the median."""
+    if chunk_size is not None:
+        return [items[a:a + chunk_size] for a in range(0, len(items), chunk_size)]
+    out, a = [], 0
+    while a < len(items):
+        k = default_chunk_size(len(items) - a, workers)
+        out.append(items[a:a + k])
+        a += k
+    return out
+
+
 def run_processes(terrain, queries, on_result, *, workers=None, threads=None, chunk_size=None,
                   planner_kwargs=None, cancel=None, max_start_failures: int = 3,
                   start_together: bool = False, on_started=None) -> None:
@@ -201,12 +218,11 @@ def run_processes(terrain, queries, on_result, *, workers=None, threads=None, ch
     queries = list(queries)
     if not queries:
         return
-    chunk_size = default_chunk_size(len(queries), workers) if chunk_size is None else chunk_size
-    if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
+    if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, int)
+                                   or chunk_size < 1):
         raise ConfigError(f"chunk_size must be an integer >= 1, got {chunk_size!r}")
     items = list(enumerate(queries))
-    pending = deque((c, items[a:a + chunk_size])
-                    for c, a in enumerate(range(0, len(items), chunk_size)))
+    pending = deque(enumerate(split_chunks(items, workers, chunk_size)))
     workers = min(workers, len(pending))
     ctx = mp.get_context("spawn")
     tmp = Path(tempfile.mkdtemp(prefix="adp_ti_batch_"))

@@ -23,7 +23,7 @@ import time
 from collections import deque
 
 from ..errors import ConfigError, DependencyError, WorkerDied
-from .processes import FAULT_ENV, _portable, default_chunk_size
+from .processes import FAULT_ENV, _portable, split_chunks
 from .records import plan_failure, worker_died
 
 START_TIMEOUT_S = 300.0
@@ -107,11 +107,11 @@ def run_ray(terrain, queries, on_result, *, workers=None, address=None, threads=
             raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")
         if threads is None:
             threads = max(1, total_cpus // workers)
-        chunk_size = default_chunk_size(len(queries), workers) if chunk_size is None else chunk_size
-        if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
+        if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, int)
+                                       or chunk_size < 1):
             raise ConfigError(f"chunk_size must be an integer >= 1, got {chunk_size!r}")
         items = list(enumerate(queries))
-        pending = deque(items[a:a + chunk_size] for a in range(0, len(items), chunk_size))
+        pending = deque(split_chunks(items, workers, chunk_size))
         workers = min(workers, len(pending))
         env = {k: v for k, v in os.environ.items() if k.startswith(("ADP_TI_", "TI_"))}
         actor_cls = ray.remote(num_cpus=min(threads, total_cpus), max_restarts=0,

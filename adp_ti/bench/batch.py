@@ -145,7 +145,7 @@ def measure_scene(density="high", n=256, seed=0, workers=(1, 2), ray_workers=2, 
         planner = fresh()
         t0 = time.perf_counter()
         for a in tqdm(range(0, len(sub), k), desc=f"{density}: sweep k={k}", leave=False, disable=None):
-            run_local(planner, sub[a:a + k], lambda i, r: None)
+            run_local(planner, sub[a:a + k], lambda i, r: None, max_active=k)
         sw.append((k, len(sub) / (time.perf_counter() - t0)))
     return {"scene": terrain.name, "n": n, "success": sum(r.ok for r in seq), "rows": rows,
             "sweep": sw, "sweep_n": len(sub), "ray_note": ray_note}
