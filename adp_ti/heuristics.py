@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import os
 import threading
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -214,6 +215,30 @@ def _block_reduce(a: np.ndarray, c: int, fn, pad_value) -> np.ndarray:
     return fn(fn(p.reshape(Hc, c, Wc, c), axis=3), axis=1)
 
 
+@dataclass(frozen=True)
+class GraphRates:
+    """The weight-dependent layers of a :class:`HolonomicGraph` over one window, before
+    soft walls: fine ``rate`` and hard walls (:func:`cell_rates`), and their coarse
+    cells (minimum rate; a hard wall when all of its cells are).  Queries whose graphs
+    differ only in soft walls (those cleared around their start and goal) share them."""
+
+    window: tuple
+    c: int
+    fine_wall: np.ndarray
+    rate: np.ndarray
+    hard: np.ndarray
+
+    @classmethod
+    def make(cls, terrain, vehicle, params, weights, window, c) -> "GraphRates":
+        fine_rate, fine_wall = cell_rates(terrain, vehicle, params, weights, window)
+        rate = _block_reduce(fine_rate, c, np.min, np.inf)
+        rate = np.where(np.isfinite(rate), rate, fine_rate.max())
+        hard = _block_reduce(fine_wall, c, np.all, True)
+        for a in (fine_wall, rate, hard):
+            a.setflags(write=False)
+        return cls(tuple(int(v) for v in window), int(c), fine_wall, rate, hard)
+
+
 class HolonomicGraph:
     """The grid graph of the cost map for one terrain, vehicle and weight vector over a
     window of the map (default: all of it); :meth:`cost_map` runs one backwards Dijkstra.
@@ -230,29 +255,32 @@ class HolonomicGraph:
     """
 
     def __init__(self, terrain: Terrain, vehicle: Vehicle, params: CostParams, weights,
-                 coarsen: int | None = None, soft_walls: np.ndarray | None = None, window=None):
+                 coarsen: int | None = None, soft_walls: np.ndarray | None = None, window=None,
+                 rates: "GraphRates | None" = None):
         from scipy.sparse import csr_matrix
 
         self.terrain = terrain
         H0, W0 = terrain.shape
         self.window = tuple(int(v) for v in window) if window is not None else (0, H0, 0, W0)
         i0, i1, j0, j1 = self.window
-        fine_rate, fine_wall = cell_rates(terrain, vehicle, params, weights, self.window)
+        c = coarsen if coarsen is not None else max(1, int(round(1.0 / terrain.resolution_m)))
+        if rates is None:
+            rates = GraphRates.make(terrain, vehicle, params, weights, self.window, c)
+        elif (rates.window, rates.c) != (self.window, c):
+            raise ValueError("rates of another window or cell size")
+        fine_wall, rate = rates.fine_wall, rates.rate
         # soft walls (cells where no sampled heading is valid) block the Dijkstra but are
         # not certain, so the search may still enter them (see HolonomicCostMap)
         self.soft = None
-        c = coarsen if coarsen is not None else max(1, int(round(1.0 / terrain.resolution_m)))
         self.c = c
-        rate = _block_reduce(fine_rate, c, np.min, np.inf)
         # a coarse cell is a hard wall only when all its cells are (a lower bound stays
         # one), and a soft wall when any of its cells is (thin ridges must not leak)
-        wall = _block_reduce(fine_wall, c, np.all, True)
+        wall = rates.hard
         self.hard = wall.copy()
         if soft_walls is not None:
             self.soft = np.asarray(soft_walls, dtype=bool) & ~fine_wall
             wall = wall | _block_reduce(self.soft, c, np.any, False)
         self.fine_hard = fine_wall
-        rate = np.where(np.isfinite(rate), rate, fine_rate.max())
         H, W = rate.shape
         res = terrain.resolution_m * c
         self.res = res
@@ -542,6 +570,7 @@ class HeuristicBuilder:
         T = self.TILE
         self._soft_done = np.zeros((-(-H // T), -(-W // T)), dtype=np.int32)  # stride done (0 none)
         self._graphs: dict = {}
+        self._rates: dict = {}  # (weights, window, coarsen) -> GraphRates
         self._cost_maps: dict = {}
         self._rs = None
         self._regions = None
@@ -689,8 +718,11 @@ class HeuristicBuilder:
                             a0, a1, b0, b1 = box
                             X, Y = _centres(self.terrain, box)
                             sw[a0 - i0:a1 - i0, b0 - j0:b1 - j0] &= np.hypot(X - cx, Y - cy) > r
+            rk = (key[0], window, c)
+            rates = self._lru(self._rates, rk, lambda: GraphRates.make(
+                self.terrain, self.vehicle, self.cost_params, w, window, c))
             return HolonomicGraph(self.terrain, self.vehicle, self.cost_params, w, coarsen=c,
-                                  soft_walls=sw, window=window)
+                                  soft_walls=sw, window=window, rates=rates)
 
         with self._lock:
             return self._lru(self._graphs, key, make)

@@ -357,3 +357,35 @@ def test_reeds_shepp_table_is_stored_and_a_bad_file_rebuilt(tmp_path, monkeypatc
     monkeypatch.setattr(H, "_rs_cache", {})
     again = H.reeds_shepp_table(3.3, 0.5)
     np.testing.assert_array_equal(again.table, built.table)
+
+
+# ---- graphs that share their weight layers -------------------------------------------------
+
+
+def test_graphs_sharing_rates_equal_graphs_built_alone(paper_high):
+    """The builder's per-query graphs (soft walls cleared around start and goal) reuse
+    the window's rate layers; the graph and its cost map must be those built alone."""
+    from adp_ti.heuristics import HolonomicGraph
+
+    pl = Planner(paper_high)
+    hb = pl.heuristics
+    w = pl.weights_for((6.0, 6.0, 0.8), (92.0, 142.0, 1.6))[0]
+    H, W = paper_high.shape
+    window = (0, H, 0, W)
+    shared = hb.graph(w, window, True, ())
+    # a disc around an obstacle-side position, where soft walls lie
+    ys, xs = np.nonzero(hb.soft_walls(window))
+    cx, cy = (xs[0] + 0.5) * paper_high.resolution_m, (ys[0] + 0.5) * paper_high.resolution_m
+    clear = ((float(cx), float(cy), 3.0),)
+    mine = hb.graph(w, window, True, clear)
+    assert mine is not shared
+    assert len(hb._rates) == 1  # one set of rate layers for both
+    sw = hb.soft_walls(window).copy()
+    X, Y = np.meshgrid((np.arange(W) + 0.5) * paper_high.resolution_m, (np.arange(H) + 0.5) * paper_high.resolution_m)
+    sw &= np.hypot(X - cx, Y - cy) > 3.0
+    alone = HolonomicGraph(paper_high, pl.vehicle, pl.cost_params, w, coarsen=mine.c, soft_walls=sw)
+    assert (mine.graph != alone.graph).nnz == 0
+    np.testing.assert_array_equal(mine.wall, alone.wall)
+    assert not np.array_equal(mine.wall, shared.wall)  # the disc did clear soft walls
+    goal = (80.0, 120.0)
+    np.testing.assert_array_equal(mine.cost_map(goal, 0.5).coarse, alone.cost_map(goal, 0.5).coarse)
