@@ -227,14 +227,18 @@ class Planner:
             q.raise_for_status()
         return q
 
-    #: Bins beyond which ``closed_set="auto"`` stops reusing one dense table (192 MB).
-    DENSE_REUSE_MAX_BINS = 8_000_000
-
     def _reusable_bins(self):
-        """The planner's dense closed set for one-at-a-time queries (``closed_set="auto"``
-        on maps of up to ``DENSE_REUSE_MAX_BINS`` bins), made on first use; else None."""
+        """The planner's dense closed set for one-at-a-time queries with
+        ``closed_set="dense"`` (one map-sized table, made on first use and reused: its
+        flags are stamped per query, nothing is cleared); else None (each query gets its
+        own chunked table).
+
+        ``"auto"`` is chunked: with its chunk directory the chunked table plans as fast
+        as a reused dense one on the paper maps (128 queries: 6.8 / 8.4 s dense vs 7.8 /
+        8.1 s chunked, low; 6.3 / 6.0 vs 5.8 / 5.8 s, high), without a 104 MB table whose
+        first touches cost a fresh planner's first query up to +250 ms of page faults."""
         opt = self.options
-        if opt.closed_set != "auto":
+        if opt.closed_set != "dense":
             return None
         if self._dense_bins is None:
             from .search import DenseBins
@@ -242,11 +246,8 @@ class Planner:
             res = opt.bin_size_m or self.terrain.resolution_m
             x0, x1, y0, y1 = self.terrain.extent_m
             nx, ny = max(1, math.ceil((x1 - x0) / res)), max(1, math.ceil((y1 - y0) / res))
-            if nx * ny * opt.heading_bins > self.DENSE_REUSE_MAX_BINS:
-                self._dense_bins = False
-            else:
-                self._dense_bins = DenseBins(nx, ny, opt.heading_bins)
-        return self._dense_bins or None
+            self._dense_bins = DenseBins(nx, ny, opt.heading_bins)
+        return self._dense_bins
 
     def begin(self, start, goal, max_time_s: float | None = None,
               reuse_bins: bool = False) -> "PlanResult | QueryRun":

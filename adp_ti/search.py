@@ -13,9 +13,10 @@ Everything a query needs comes in one :class:`SearchProblem`: the evaluator, the
 * open set: a binary heap of (f = g + eps h, node id, slot);
 * closed set and best g per bin (ix, iy, iyaw) in a :class:`ChunkedBins` table whose
   memory grows with the bins the query touches, not with the map (chunks of 4 x 4 cells
-  x 8 headings, allocated on first touch, found through a dict), or in a map-sized
-  :class:`DenseBins` that a planner reuses for its one-at-a-time queries on small maps
-  (flags stamped with the query generation, so nothing is cleared between queries);
+  x 8 headings, allocated on first touch, found through a directory array on maps of up
+  to 1 M chunks and a dict beyond), or in a map-sized :class:`DenseBins` (``closed_set=
+  "dense"``: a planner reuses one for its one-at-a-time queries, flags stamped with the
+  query generation, so nothing is cleared between queries);
   the goal zone's finer bins are chunks of either;
 * the K best open nodes are expanded with one kernel launch (K = 1 is exact A*).
 
@@ -66,10 +67,9 @@ class SearchOptions:
             ``max_time_s`` counts all of a query's time: checks, heuristic and search.
         cancel: a callable polled every step; returning True cancels the search.
         bin_size_m: xy size of a closed-set bin (None = the terrain resolution).
-        closed_set: ``"auto"`` (default: a planner's one-at-a-time queries on maps of up
-            to 8 M bins reuse one dense table, everything else is chunked),
-            ``"chunked"`` (memory grows with the expansions) or ``"dense"`` (a map-sized
-            table; small maps and tests).
+        closed_set: ``"auto"`` (default; today the chunked table), ``"chunked"``
+            (memory grows with the expansions) or ``"dense"`` (a map-sized table, which
+            a planner reuses for its one-at-a-time queries; small maps and tests).
     """
 
     heading_bins: int = 72
@@ -248,9 +248,9 @@ class _BinsBase:
 class DenseBins(_BinsBase):
     """One entry per bin of the map (nx * ny * nyaw, 24 bytes each): memory grows with the
     map.  Reusable: :meth:`new_query` starts a query without clearing anything (flags are
-    stamped with the query generation), so a planner keeps one for its one-at-a-time
-    queries on small maps (``closed_set="auto"``), where it is faster than the chunked
-    table; it is also the reference of :class:`ChunkedBins` (same decisions, tests)."""
+    stamped with the query generation), so a planner with ``closed_set="dense"`` keeps
+    one for its one-at-a-time queries; it is also the reference of :class:`ChunkedBins`
+    (same decisions, tests)."""
 
     MAX_BINS = 60_000_000
 

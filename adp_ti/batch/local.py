@@ -26,10 +26,10 @@ DEFAULT_ACTIVE = 32
 def default_active() -> int:
     """Queries interleaved by default: ``DEFAULT_ACTIVE`` on a GPU, 1 on the CPU.
 
-    On the CPU, interleaving measured no gain (``adp-ti bench batch``: plans/s flat from
-    k = 1 to 64, docs/benchmarks.md): a query's Python work per node dominates, and the
-    rounds are set by the longest queries, so the shared launches stay small; one query
-    at a time also keeps the planner's reusable dense closed set (``Planner.plan``'s)."""
+    On the CPU, interleaving measured no gain (``adp-ti bench batch``: plans/s never rose
+    from k = 1 to 64 queries side by side and fell by up to 20 %, docs/benchmarks.md):
+    a query's Python work per node dominates, and the longest queries set the number of
+    rounds, so most shared launches stay small."""
     from .. import runtime
 
     return 1 if runtime.info()["arch"] in ("x64", "arm64") else DEFAULT_ACTIVE
@@ -55,7 +55,8 @@ def run_local(planner, queries: Sequence, on_result: Callable, *, cancel: Option
     round, ends the batch early: the queries not finished by then are not reported.
     Exceptions raised by ``on_result`` propagate (a worker whose parent has gone stops).
     ``max_active``: queries searched side by side (default :func:`default_active`; with
-    1, each query searches with the planner's reusable closed set, as ``plan`` does)."""
+    1, each query searches with the planner's reusable closed set when it has one, as
+    ``plan`` does)."""
     from ..planner import PlanResult
     from .records import plan_failure
 
