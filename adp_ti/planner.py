@@ -171,6 +171,7 @@ class Planner:
                                            self.options, terrain_walls=bool(terrain_walls))
         self._lock = threading.RLock()
         self._dense_bins = None
+        self._single_queries = 0  # one-at-a-time queries begun before a dense table
 
     @property
     def terrain_walls(self) -> bool:
@@ -227,27 +228,38 @@ class Planner:
             q.raise_for_status()
         return q
 
-    def _reusable_bins(self):
-        """The planner's dense closed set for one-at-a-time queries with
-        ``closed_set="dense"`` (one map-sized table, made on first use and reused: its
-        flags are stamped per query, nothing is cleared); else None (each query gets its
-        own chunked table).
+    #: Bins beyond which ``closed_set="auto"`` never makes a dense table (192 MB).
+    DENSE_REUSE_MAX_BINS = 8_000_000
 
-        ``"auto"`` is chunked: with its chunk directory the chunked table plans as fast
-        as a reused dense one on the paper maps (128 queries: 6.8 / 8.4 s dense vs 7.8 /
-        8.1 s chunked, low; 6.3 / 6.0 vs 5.8 / 5.8 s, high), without a 104 MB table whose
-        first touches cost a fresh planner's first query up to +250 ms of page faults."""
+    def _reusable_bins(self):
+        """The planner's dense closed set for one-at-a-time queries, or None (the query
+        gets its own chunked table).
+
+        ``"dense"``: one map-sized table, made on first use and reused (flags stamped per
+        query, nothing cleared).  ``"auto"``: the same from the planner's *second*
+        one-at-a-time query on, on maps of up to ``DENSE_REUSE_MAX_BINS`` bins; the first
+        query searches with a chunked table.  A reused dense table plans warm queries
+        5-8 % faster than the chunked one (paper maps, 50 queries, best of 3: median
+        12.1-12.4 vs 13.2-13.3 ms), but its first touches cost up to +250 ms of page
+        faults on this project's VMs (104 MB on the paper maps), which a planner that
+        answers one query (``adp-ti demo``, a fresh map) should not pay."""
         opt = self.options
-        if opt.closed_set != "dense":
+        if opt.closed_set == "chunked":
             return None
         if self._dense_bins is None:
+            if opt.closed_set == "auto" and not self._single_queries:
+                self._single_queries += 1
+                return None
             from .search import DenseBins
 
             res = opt.bin_size_m or self.terrain.resolution_m
             x0, x1, y0, y1 = self.terrain.extent_m
             nx, ny = max(1, math.ceil((x1 - x0) / res)), max(1, math.ceil((y1 - y0) / res))
-            self._dense_bins = DenseBins(nx, ny, opt.heading_bins)
-        return self._dense_bins
+            if opt.closed_set == "auto" and nx * ny * opt.heading_bins > self.DENSE_REUSE_MAX_BINS:
+                self._dense_bins = False
+            else:
+                self._dense_bins = DenseBins(nx, ny, opt.heading_bins)
+        return self._dense_bins or None
 
     def begin(self, start, goal, max_time_s: float | None = None,
               reuse_bins: bool = False) -> "PlanResult | QueryRun":

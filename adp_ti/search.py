@@ -14,9 +14,9 @@ Everything a query needs comes in one :class:`SearchProblem`: the evaluator, the
 * closed set and best g per bin (ix, iy, iyaw) in a :class:`ChunkedBins` table whose
   memory grows with the bins the query touches, not with the map (chunks of 4 x 4 cells
   x 8 headings, allocated on first touch, found through a directory array on maps of up
-  to 1 M chunks and a dict beyond), or in a map-sized :class:`DenseBins` (``closed_set=
-  "dense"``: a planner reuses one for its one-at-a-time queries, flags stamped with the
-  query generation, so nothing is cleared between queries);
+  to 1 M chunks and a dict beyond), or in a map-sized :class:`DenseBins` that a planner
+  reuses for its one-at-a-time queries (see ``SearchOptions.closed_set``; flags stamped
+  with the query generation, so nothing is cleared between queries);
   the goal zone's finer bins are chunks of either;
 * the K best open nodes are expanded with one kernel launch (K = 1 is exact A*).
 
@@ -67,9 +67,10 @@ class SearchOptions:
             ``max_time_s`` counts all of a query's time: checks, heuristic and search.
         cancel: a callable polled every step; returning True cancels the search.
         bin_size_m: xy size of a closed-set bin (None = the terrain resolution).
-        closed_set: ``"auto"`` (default; today the chunked table), ``"chunked"``
-            (memory grows with the expansions) or ``"dense"`` (a map-sized table, which
-            a planner reuses for its one-at-a-time queries; small maps and tests).
+        closed_set: ``"auto"`` (default: a planner's first query is chunked, its later
+            one-at-a-time queries on maps of up to 8 M bins reuse one dense table),
+            ``"chunked"`` (memory grows with the expansions) or ``"dense"`` (a map-sized
+            table, which a planner reuses for its one-at-a-time queries).
     """
 
     heading_bins: int = 72
@@ -248,9 +249,10 @@ class _BinsBase:
 class DenseBins(_BinsBase):
     """One entry per bin of the map (nx * ny * nyaw, 24 bytes each): memory grows with the
     map.  Reusable: :meth:`new_query` starts a query without clearing anything (flags are
-    stamped with the query generation), so a planner with ``closed_set="dense"`` keeps
-    one for its one-at-a-time queries; it is also the reference of :class:`ChunkedBins`
-    (same decisions, tests)."""
+    stamped with the query generation), so a planner keeps one for its one-at-a-time
+    queries (``closed_set="dense"``, and ``"auto"`` from the second query on small
+    maps), where it is a little faster than the chunked table; it is also the reference
+    of :class:`ChunkedBins` (same decisions, tests)."""
 
     MAX_BINS = 60_000_000
 

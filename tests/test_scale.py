@@ -389,3 +389,22 @@ def test_graphs_sharing_rates_equal_graphs_built_alone(paper_high):
     assert not np.array_equal(mine.wall, shared.wall)  # the disc did clear soft walls
     goal = (80.0, 120.0)
     np.testing.assert_array_equal(mine.cost_map(goal, 0.5).coarse, alone.cost_map(goal, 0.5).coarse)
+
+
+def test_auto_closed_set_first_query_chunked_then_one_dense_table(paper_high):
+    pl = Planner(paper_high)
+    s, g = (6.0, 6.0, math.radians(45.0)), (92.0, 142.0, math.radians(90.0))
+    kinds = []
+    results = []
+    for _ in range(3):
+        q = pl.begin(s, g, reuse_bins=True)
+        kinds.append(type(q.search.bins))
+        q.search.run()
+        results.append(pl.finish(q))
+    assert kinds == [ChunkedBins, DenseBins, DenseBins]
+    assert results[0].ok
+    for r in results[1:]:
+        np.testing.assert_array_equal(r.path.poses, results[0].path.poses)
+        assert r.stats["expansions"] == results[0].stats["expansions"]
+    assert pl._dense_bins is not None
+    assert Planner(paper_high, closed_set="chunked")._reusable_bins() is None
