@@ -408,3 +408,16 @@ def test_auto_closed_set_first_query_chunked_then_one_dense_table(paper_high):
         assert r.stats["expansions"] == results[0].stats["expansions"]
     assert pl._dense_bins is not None
     assert Planner(paper_high, closed_set="chunked")._reusable_bins() is None
+
+
+def test_scale_figure_is_written_with_room_for_its_legend(tmp_path):
+    from adp_ti.plotting.scale import plot_scale
+
+    rows = []
+    for size, length in ((100, 50), (500, 50), (2000, 50), (2000, 500), (2000, 1500)):
+        rows.append({"size_m": size, "cells": (size * 2) ** 2, "length_m": length,
+                     "terrain_s": 0.001 * size, "planner_s": 0.002 * size, "first_plan_s": 0.3 + 0.001 * length,
+                     "warm_plan_s": 0.0005 * length, "peak_rss_gib": 0.1 + size / 2000})
+    out = tmp_path / "scale.png"
+    plot_scale(rows, 50, out)
+    assert out.stat().st_size > 10_000
