@@ -122,7 +122,7 @@ class Evaluator(EvaluatorBase):
         self._fields = (self._terr, self._tab)
         self._fast: dict = {}  # serial? -> _FastLaunch (see warm_up)
         # the serial kernels are a CPU device; a GPU always gets the parallel ones
-        self._on_cpu = runtime.info()["arch"] in ("x64", "arm64")
+        self._on_cpu = runtime.info()["arch"] in runtime.CPU_ARCH_NAMES
         self.fast_launch = fast_launch
         self._parents_buf = np.zeros((0, lay.PARENT_IN), dtype=np.float32)
         self._out_buf = np.zeros((0, self.n_primitives, lay.PRIM_OUT), dtype=np.float32)

@@ -171,7 +171,7 @@ class Planner:
                                            self.options, terrain_walls=bool(terrain_walls))
         self._lock = threading.RLock()
         self._dense_bins = None
-        self._single_queries = 0  # one-at-a-time queries begun before a dense table
+        self._had_query = False  # closed_set='auto': the first one-at-a-time query is chunked
 
     @property
     def terrain_walls(self) -> bool:
@@ -247,8 +247,8 @@ class Planner:
         if opt.closed_set == "chunked":
             return None
         if self._dense_bins is None:
-            if opt.closed_set == "auto" and not self._single_queries:
-                self._single_queries += 1
+            if opt.closed_set == "auto" and not self._had_query:
+                self._had_query = True
                 return None
             from .search import DenseBins
 

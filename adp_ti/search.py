@@ -227,8 +227,7 @@ class _BinsBase:
     def chunk_slots(self, ix, iy, iyaw, ncx, nyg, space: int = 0):
         """Slots of bins (ix, iy, iyaw) of a grid ``ncx`` chunks wide with ``nyg`` heading
         groups, in key space ``space`` (0: the map's bins, 1: the goal zone's)."""
-        cs, ys = self._CELL_SHIFT, self._YAW_SHIFT
-        key = ((iy >> cs) * ncx + (ix >> cs)) * nyg + (iyaw >> ys)
+        key, local = self._key_local(ix, iy, iyaw, ncx, nyg)
         if space:
             key = -1 - key
         uniq, inv = np.unique(key, return_inverse=True)
@@ -241,9 +240,16 @@ class _BinsBase:
                 self.n_chunks += 1
             ids.append(c)
         self._grow()
-        cm, ym = (1 << cs) - 1, (1 << ys) - 1
-        local = ((((iy & cm) << cs) | (ix & cm)) << ys) | (iyaw & ym)
         return self._base + np.asarray(ids, dtype=np.int64)[inv.ravel()] * self.CHUNK + local
+
+    @classmethod
+    def _key_local(cls, ix, iy, iyaw, ncx, nyg):
+        """(chunk key, bin index inside the chunk) of bins (ix, iy, iyaw) on a grid
+        ``ncx`` chunks wide with ``nyg`` heading groups."""
+        cs, ys = cls._CELL_SHIFT, cls._YAW_SHIFT
+        key = ((iy >> cs) * ncx + (ix >> cs)) * nyg + (iyaw >> ys)
+        cm, ym = (1 << cs) - 1, (1 << ys) - 1
+        return key, ((((iy & cm) << cs) | (ix & cm)) << ys) | (iyaw & ym)
 
 
 class DenseBins(_BinsBase):
@@ -276,8 +282,9 @@ class DenseBins(_BinsBase):
 
 class ChunkedBins(_BinsBase):
     """Bins in chunks of 4 x 4 cells x 8 heading bins (128 bins), allocated when a bin of
-    the chunk is first touched and found through a dict keyed by chunk: nothing scales
-    with the map, memory grows with the bins the search touches."""
+    the chunk is first touched and found through a directory array (maps of up to
+    ``DIRECTORY_MAX`` chunks) or a dict keyed by chunk: memory grows with the bins the
+    search touches, and on large maps nothing scales with the map."""
 
     #: Maps with at most this many chunks find them through a directory array (4 bytes
     #: a chunk, 1/32 byte a bin: 135 kB on the paper maps) instead of the dict.
@@ -297,8 +304,7 @@ class ChunkedBins(_BinsBase):
         d = self._dir
         if d is None:
             return self.chunk_slots(ix, iy, iyaw, self.ncx, self.nyg)
-        cs, ys = self._CELL_SHIFT, self._YAW_SHIFT
-        key = ((iy >> cs) * self.ncx + (ix >> cs)) * self.nyg + (iyaw >> ys)
+        key, local = self._key_local(ix, iy, iyaw, self.ncx, self.nyg)
         c = d[key]
         new = c < 0
         if new.any():  # first touch: number the new chunks in key order
@@ -307,8 +313,6 @@ class ChunkedBins(_BinsBase):
             self.n_chunks += fresh.size
             self._grow()
             c = d[key]
-        cm, ym = (1 << cs) - 1, (1 << ys) - 1
-        local = ((((iy & cm) << cs) | (ix & cm)) << ys) | (iyaw & ym)
         return self._base + c.astype(np.int64) * self.CHUNK + local
 
 

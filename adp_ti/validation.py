@@ -40,6 +40,13 @@ def real_number(value, name: str, error=ConfigError) -> float:
     return v
 
 
+def positive_int(value, name: str, error=ConfigError) -> int:
+    """``value`` as an int >= 1, or ``error`` naming ``name`` (``bool`` is refused)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < 1:
+        raise error(f"{name} must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
 def real_array(value, name: str, error=ConfigError, allow_bool: bool = False) -> np.ndarray:
     """``value`` as a NumPy array of real numbers (not converted), or ``error``: ragged
     lists, strings, objects and complex numbers are refused, not coerced."""

@@ -410,7 +410,7 @@ def test_auto_closed_set_first_query_chunked_then_one_dense_table(paper_high):
     assert Planner(paper_high, closed_set="chunked")._reusable_bins() is None
 
 
-def test_scale_figure_is_written_with_room_for_its_legend(tmp_path):
+def test_scale_figure_is_written(tmp_path):
     from adp_ti.plotting.scale import plot_scale
 
     rows = []

@@ -18,6 +18,7 @@ from __future__ import annotations
 from typing import Callable, Optional, Sequence
 
 from ..errors import ConfigError
+from ..validation import positive_int
 from .query import Query, as_queries, make_queries, read_queries, write_queries
 from .records import BatchResult, PlanFailure, RecordWriter, read_records
 
@@ -85,8 +86,8 @@ def plan_many(terrain, queries: Sequence, *, engine: str = "local", workers: Opt
                           "engine plans in this process")
     if engine == "processes" and address is not None:
         raise ConfigError("address applies to the ray engine only")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")
+    if workers is not None:
+        positive_int(workers, "workers")
 
     results: list[Optional[BatchResult]] = [None] * len(qs)
     bar = tqdm(total=len(qs), desc=f"batch ({engine})", unit="plan", disable=None if progress else True,

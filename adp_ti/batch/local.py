@@ -32,7 +32,7 @@ def default_active() -> int:
     rounds, so most shared launches stay small."""
     from .. import runtime
 
-    return 1 if runtime.info()["arch"] in ("x64", "arm64") else DEFAULT_ACTIVE
+    return 1 if runtime.info()["arch"] in runtime.CPU_ARCH_NAMES else DEFAULT_ACTIVE
 
 
 def _endpoints(q):
@@ -60,12 +60,9 @@ def run_local(planner, queries: Sequence, on_result: Callable, *, cancel: Option
     from ..planner import PlanResult
     from .records import plan_failure
 
-    if max_active is None:
-        max_active = default_active()
-    if not isinstance(max_active, int) or isinstance(max_active, bool) or max_active < 1:
-        from ..errors import ConfigError
+    from ..validation import positive_int
 
-        raise ConfigError(f"max_active must be a positive integer, got {max_active!r}")
+    max_active = default_active() if max_active is None else positive_int(max_active, "max_active")
     ev = planner.evaluator
     n = len(queries)
     nxt = 0

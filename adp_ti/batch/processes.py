@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import AdpError, ConfigError, WorkerDied
+from ..validation import positive_int
 from .records import INTERNAL_ERROR, PlanFailure, worker_died
 
 LAYERS = ("elevation", "obstacles", "uncertainty", "valid", "variance", "count")
@@ -185,6 +186,7 @@ def split_chunks(items: list, workers: int, chunk_size=None) -> list:
     most 16), so that the last ones are single queries and no worker waits long for
     another's final chunk: a few queries cost 50 times the median."""
     if chunk_size is not None:
+        chunk_size = positive_int(chunk_size, "chunk_size")
         return [items[a:a + chunk_size] for a in range(0, len(items), chunk_size)]
     out, a = [], 0
     while a < len(items):
@@ -206,9 +208,7 @@ def run_processes(terrain, queries, on_result, *, workers=None, threads=None, ch
     are timed apart)."""
     import multiprocessing as mp
 
-    workers = default_workers() if workers is None else workers
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")
+    workers = default_workers() if workers is None else positive_int(workers, "workers")
     if threads is None:
         threads = max(1, (os.cpu_count() or 1) // workers)
     planner_kwargs = dict(planner_kwargs or {})
@@ -218,9 +218,6 @@ def run_processes(terrain, queries, on_result, *, workers=None, threads=None, ch
     queries = list(queries)
     if not queries:
         return
-    if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, int)
-                                   or chunk_size < 1):
-        raise ConfigError(f"chunk_size must be an integer >= 1, got {chunk_size!r}")
     items = list(enumerate(queries))
     pending = deque(enumerate(split_chunks(items, workers, chunk_size)))
     workers = min(workers, len(pending))

@@ -23,6 +23,7 @@ import time
 from collections import deque
 
 from ..errors import ConfigError, DependencyError, WorkerDied
+from ..validation import positive_int
 from .processes import FAULT_ENV, _portable, split_chunks
 from .records import plan_failure, worker_died
 
@@ -102,14 +103,9 @@ def run_ray(terrain, queries, on_result, *, workers=None, address=None, threads=
     actors = []
     try:
         total_cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
-        workers = total_cpus if workers is None else workers
-        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-            raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")
+        workers = total_cpus if workers is None else positive_int(workers, "workers")
         if threads is None:
             threads = max(1, total_cpus // workers)
-        if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, int)
-                                       or chunk_size < 1):
-            raise ConfigError(f"chunk_size must be an integer >= 1, got {chunk_size!r}")
         items = list(enumerate(queries))
         pending = deque(split_chunks(items, workers, chunk_size))
         workers = min(workers, len(pending))

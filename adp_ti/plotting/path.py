@@ -166,14 +166,13 @@ def plot_plan(terrain, path, vehicle, out, title: str = "", summary: Sequence[st
     # a fixed layout: matplotlib's constrained layout measured every tick label twice and
     # cost ~0.3 s of the demo's ~1 s figure; these margins hold the labels, the summary
     # above the map and the legend below everything
+    fig = plt.figure(figsize=(13, 10.5) if wide else (14, 9))
     if wide:  # map across the top, the four profiles in a 2 x 2 block below
-        fig = plt.figure(figsize=(13, 10.5))
         gs = fig.add_gridspec(3, 2, height_ratios=[1.6, 1, 1], left=0.07, right=0.93, top=0.9,
                               bottom=0.09, wspace=0.22, hspace=0.32)
         ax = fig.add_subplot(gs[0, :])
         slots = [gs[1, 0], gs[1, 1], gs[2, 0], gs[2, 1]]
     else:  # map on the left, the profiles stacked on the right
-        fig = plt.figure(figsize=(14, 9))
         gs = fig.add_gridspec(4, 2, width_ratios=[1.15, 1.0], left=0.05, right=0.985, top=0.885,
                               bottom=0.1, wspace=0.2, hspace=0.3)
         ax = fig.add_subplot(gs[:, 0])
