@@ -165,7 +165,7 @@ def test_import_boundaries_test_sees_violations(tmp_path):
     f = tmp_path / "m.py"
     f.write_text("import torch\nfrom scipy import ndimage\ndef g():\n    import taichi\n")
     assert set(_imports(f)) == {("torch", True), ("scipy", True), ("taichi", False)}
-    assert not _matches("adp_ti/search.py", ALLOWED["taichi"])
+    assert not _matches("adp_ti/search/astar.py", ALLOWED["taichi"])
     assert _matches("adp_ti/io/readers.py", ALLOWED["laspy"])
 
 

@@ -343,7 +343,7 @@ def test_a_1_km_map_at_1_m_plans_with_default_options():
 
 
 def test_reeds_shepp_table_is_stored_and_a_bad_file_rebuilt(tmp_path, monkeypatch):
-    import adp_ti.heuristics as H
+    import adp_ti.heuristics.rs_table as H
 
     monkeypatch.setenv("ADP_TI_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(H, "_rs_cache", {})

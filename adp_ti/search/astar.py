@@ -37,9 +37,10 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .costs import N_COSTS
-from .errors import ConfigError
-from .kernels import layout as lay
+from ..costs import N_COSTS
+from ..errors import ConfigError
+from ..kernels import layout as lay
+from .closed_set import ChunkedBins, DenseBins
 
 TWO_PI = 2.0 * math.pi
 
@@ -181,139 +182,6 @@ class NodeStore:
 C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_G, C_PARENT, C_PRIM, C_SLOT = range(11)
 assert (C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL) == (
     lay.PI_X, lay.PI_Y, lay.PI_YAW, lay.PI_GEAR, lay.PI_STEER, lay.PI_PITCH, lay.PI_ROLL)
-
-
-class _BinsBase:
-    """Per-bin closed flag, opened flag, best g and best node of one query, addressed by
-    *slots* (stable integers; a slot never moves once its bin is touched).
-
-    Besides the map's bins (:meth:`slots`) a table has chunks allocated on first touch and
-    found through a dict (:meth:`chunk_slots`): the chunked table keeps all its bins so,
-    and both keep the finer bins of the goal zone so."""
-
-    _CELL_SHIFT, _YAW_SHIFT = 2, 3  # chunks of 4 x 4 cells x 8 headings
-    CHUNK = 1 << (2 * _CELL_SHIFT + _YAW_SHIFT)
-
-    def __init__(self, nx: int, ny: int, nyaw: int, base: int, reserve_chunks: int):
-        self.nx, self.ny, self.nyaw = nx, ny, nyaw
-        self.gen = 1  # the query generation: flags equal to it are this query's
-        self._base = base
-        self.index: dict = {}
-        self.n_chunks = 0
-        self._alloc_arrays(base + reserve_chunks * self.CHUNK)
-
-    def _alloc_arrays(self, n):
-        # zeros (calloc): pages are mapped when first touched, so a generous reserve
-        # costs only the bins a search uses; best_node is read only for opened bins
-        self.closed = np.zeros(n, dtype=np.int32)  # == gen: closed in this query
-        self.opened = np.zeros(n, dtype=np.int32)  # == gen: opened in this query
-        self.best_g = np.zeros(n, dtype=np.float64)
-        self.best_node = np.zeros(n, dtype=np.int64)
-
-    @property
-    def allocated(self) -> int:
-        return self._base + self.n_chunks * self.CHUNK
-
-    def _grow(self):
-        need = self.allocated
-        if need <= self.closed.shape[0]:
-            return
-        n = max(need, self._base + 4 * (self.closed.shape[0] - self._base))
-        old = (self.closed, self.opened, self.best_g, self.best_node)
-        self._alloc_arrays(n)
-        m = old[0].shape[0]
-        self.closed[:m], self.opened[:m], self.best_g[:m], self.best_node[:m] = old
-
-    def chunk_slots(self, ix, iy, iyaw, ncx, nyg, space: int = 0):
-        """Slots of bins (ix, iy, iyaw) of a grid ``ncx`` chunks wide with ``nyg`` heading
-        groups, in key space ``space`` (0: the map's bins, 1: the goal zone's)."""
-        key, local = self._key_local(ix, iy, iyaw, ncx, nyg)
-        if space:
-            key = -1 - key
-        uniq, inv = np.unique(key, return_inverse=True)
-        index = self.index
-        ids = []
-        for k in uniq.tolist():
-            c = index.get(k)
-            if c is None:
-                c = index[k] = self.n_chunks
-                self.n_chunks += 1
-            ids.append(c)
-        self._grow()
-        return self._base + np.asarray(ids, dtype=np.int64)[inv.ravel()] * self.CHUNK + local
-
-    @classmethod
-    def _key_local(cls, ix, iy, iyaw, ncx, nyg):
-        """(chunk key, bin index inside the chunk) of bins (ix, iy, iyaw) on a grid
-        ``ncx`` chunks wide with ``nyg`` heading groups."""
-        cs, ys = cls._CELL_SHIFT, cls._YAW_SHIFT
-        key = ((iy >> cs) * ncx + (ix >> cs)) * nyg + (iyaw >> ys)
-        cm, ym = (1 << cs) - 1, (1 << ys) - 1
-        return key, ((((iy & cm) << cs) | (ix & cm)) << ys) | (iyaw & ym)
-
-
-class DenseBins(_BinsBase):
-    """One entry per bin of the map (nx * ny * nyaw, 24 bytes each): memory grows with the
-    map.  Reusable: :meth:`new_query` starts a query without clearing anything (flags are
-    stamped with the query generation), so a planner keeps one for its one-at-a-time
-    queries (``closed_set="dense"``, and ``"auto"`` from the second query on small
-    maps), where it is a little faster than the chunked table; it is also the reference
-    of :class:`ChunkedBins` (same decisions, tests)."""
-
-    MAX_BINS = 60_000_000
-
-    def __init__(self, nx, ny, nyaw):
-        n = nx * ny * nyaw
-        if n > self.MAX_BINS:
-            raise ConfigError(
-                f"the dense closed set would need {n:,} bins (> {self.MAX_BINS:,}); use "
-                "closed_set='chunked' (the default) for a map this large")
-        super().__init__(nx, ny, nyaw, base=n, reserve_chunks=16)
-
-    def slots(self, ix, iy, iyaw):
-        return (iy * self.nx + ix) * self.nyaw + iyaw
-
-    def new_query(self) -> "DenseBins":
-        self.gen += 1
-        self.index.clear()  # the goal zone's chunks start again
-        self.n_chunks = 0
-        return self
-
-
-class ChunkedBins(_BinsBase):
-    """Bins in chunks of 4 x 4 cells x 8 heading bins (128 bins), allocated when a bin of
-    the chunk is first touched and found through a directory array (maps of up to
-    ``DIRECTORY_MAX`` chunks) or a dict keyed by chunk: memory grows with the bins the
-    search touches, and on large maps nothing scales with the map."""
-
-    #: Maps with at most this many chunks find them through a directory array (4 bytes
-    #: a chunk, 1/32 byte a bin: 135 kB on the paper maps) instead of the dict.
-    DIRECTORY_MAX = 1 << 20
-
-    def __init__(self, nx, ny, nyaw):
-        # a small first reserve that grows 4x at a time: a fresh multi-megabyte reserve
-        # per query was zero-filled (the allocator reuses freed heap memory) and cost
-        # ~1 ms a query
-        super().__init__(nx, ny, nyaw, base=0, reserve_chunks=256)
-        self.ncx = -(-nx // (1 << self._CELL_SHIFT))
-        self.nyg = -(-nyaw // (1 << self._YAW_SHIFT))
-        n_keys = self.ncx * -(-ny // (1 << self._CELL_SHIFT)) * self.nyg
-        self._dir = np.full(n_keys, -1, dtype=np.int32) if n_keys <= self.DIRECTORY_MAX else None
-
-    def slots(self, ix, iy, iyaw):
-        d = self._dir
-        if d is None:
-            return self.chunk_slots(ix, iy, iyaw, self.ncx, self.nyg)
-        key, local = self._key_local(ix, iy, iyaw, self.ncx, self.nyg)
-        c = d[key]
-        new = c < 0
-        if new.any():  # first touch: number the new chunks in key order
-            fresh = np.unique(key[new])
-            d[fresh] = self.n_chunks + np.arange(fresh.size, dtype=np.int32)
-            self.n_chunks += fresh.size
-            self._grow()
-            c = d[key]
-        return self._base + c.astype(np.int64) * self.CHUNK + local
 
 
 @dataclass

@@ -1,0 +1,321 @@
+"""The per-planner maker of query heuristics: windows, soft-wall tiles, graph and
+cost-map caches."""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import numpy as np
+
+from ..costs import CostParams, I_L
+from ..geometry import vehicle_centre
+from ..softwalls import DEFAULT_HEADINGS
+from ..vehicle import Vehicle
+from .graph import GRID_DETOUR, HolonomicGraph
+from .heuristic import Heuristic
+from .rates import GraphRates, _centres, hard_walls
+from .rs_table import ReedsSheppTable, reeds_shepp_table
+
+
+class HeuristicBuilder:
+    """Per-planner maker of :class:`Heuristic` objects.  What a query costs grows with
+    the query, not with the map:
+
+    * the cost map of a query covers a **window** of the map: the bounding box of the
+      ellipse |p - s| + |p - g| <= S around the start's and the goal's vehicle centres,
+      S = 1.5 x their distance + 30 m (times the grid detour), so every cell the limited
+      Dijkstra could settle from the goal towards the start lies in it; when the start
+      lies beyond the limit, the window doubles until the Dijkstra reaches it (or covers
+      the map);
+    * windows of more than ``MAX_GRAPH_NODES`` coarse cells use coarser cells (an
+      admissible aggregate: minimum rates, walls only where every cell is one);
+    * soft walls are computed lazily for the tiles of the map that a window touches
+      (``TILE`` x ``TILE`` cells, cached), at full resolution for windows up to
+      ``SOFT_FULL_CELLS`` cells and at the coarse cells' centres beyond;
+    * the hard walls' regions (the "obstacles separate start and goal" verdict) come
+      from the window first and from the whole map only when the window separates them.
+
+    Shared across queries and safe to call from several threads: the soft-wall tiles,
+    the hard-wall regions, a few graphs and cost maps (LRU), the Reeds-Shepp table.
+    """
+
+    TILE = 64
+    SOFT_FULL_CELLS = 1_500_000
+    #: Maps up to this many cells use one whole-map window (its graph built once per
+    #: weight vector and shared by the queries; 13 ms of graph per query saved on the
+    #: paper map)
+    SMALL_MAP_CELLS = 250_000
+    MAX_GRAPH_NODES = 400_000
+    CACHE = 8
+
+    def __init__(self, evaluator, vehicle: Vehicle, cost_params: CostParams, options,
+                 terrain_walls: bool = True):
+        self.ev, self.terrain = evaluator, evaluator.terrain
+        self.vehicle, self.cost_params, self.options = vehicle, cost_params, options
+        self.terrain_walls = terrain_walls
+        H, W = self.terrain.shape
+        self._soft = np.zeros((H, W), dtype=bool) if terrain_walls else None
+        T = self.TILE
+        self._soft_done = np.zeros((-(-H // T), -(-W // T)), dtype=np.int32)  # stride done (0 none)
+        self._graphs: dict = {}
+        self._rates: dict = {}  # (weights, window, coarsen) -> GraphRates
+        self._cost_maps: dict = {}
+        self._rs = None
+        self._regions = None
+        self._lock = threading.RLock()
+        self.soft_cells_evaluated = 0
+
+    # ---- shared pieces -------------------------------------------------------------------
+    def rs_table(self) -> ReedsSheppTable:
+        if self._rs is None:
+            self._rs = reeds_shepp_table(self.vehicle.min_turning_radius_m,
+                                         min(0.5, self.terrain.resolution_m))
+        return self._rs
+
+    def _lru(self, store: dict, key, make):
+        v = store.pop(key, None)
+        if v is None:
+            v = make()
+        store[key] = v
+        while len(store) > self.CACHE:
+            store.pop(next(iter(store)))
+        return v
+
+    def soft_walls(self, window=None, stride: int = 1):
+        """(h, w) bool soft walls over ``window`` (i0, i1, j0, j1; default the map), or
+        None when disabled: cells where a vehicle whose **centre** is at the cell centre
+        is invalid for every one of ``DEFAULT_HEADINGS`` (24) headings (the vehicle
+        model's verdict, :mod:`adp_ti.softwalls`).  With
+        ``stride`` s > 1 only the cells whose row and column are s // 2 modulo s are
+        evaluated (the others read False)."""
+        if not self.terrain_walls:
+            return None
+        H, W = self.terrain.shape
+        i0, i1, j0, j1 = window if window is not None else (0, H, 0, W)
+        T = self.TILE
+        with self._lock:
+            done = self._soft_done[i0 // T:-(-i1 // T), j0 // T:-(-j1 // T)]
+            todo = np.argwhere((done != 1) & (done != stride))
+            if todo.size:
+                self._compute_tiles(todo + (i0 // T, j0 // T), stride)
+            return self._soft[i0:i1, j0:j1]
+
+    #: Cells per soft-wall kernel launch (the tiles of a window are batched).
+    SOFT_BATCH = 1 << 20
+
+    def _compute_tiles(self, tiles, stride):
+        """Soft walls of the (ti, tj) tiles, all their cells in a few launches."""
+        t, T = self.terrain, self.TILE
+        H, W = t.shape
+        rows, cols = [], []
+        for ti, tj in tiles.tolist():
+            r = np.arange(ti * T, min((ti + 1) * T, H))
+            c = np.arange(tj * T, min((tj + 1) * T, W))
+            if stride > 1:
+                r, c = r[r % stride == stride // 2], c[c % stride == stride // 2]
+            self._soft[ti * T:(ti + 1) * T, tj * T:(tj + 1) * T] = False
+            self._soft_done[ti, tj] = stride
+            if r.size and c.size:
+                I, J = np.meshgrid(r, c, indexing="ij")
+                rows.append(I.ravel())
+                cols.append(J.ravel())
+        if not rows:
+            return
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        for a in range(0, rows.size, self.SOFT_BATCH):
+            sl = slice(a, a + self.SOFT_BATCH)
+            self._soft[rows[sl], cols[sl]] = self._soft_cells(rows[sl], cols[sl])
+        self.soft_cells_evaluated += rows.size
+
+    def _soft_cells(self, rows, cols) -> np.ndarray:
+        """Soft-wall verdicts of cells (rows, cols): the evaluator's soft-wall kernel."""
+        return np.asarray(self.ev.soft_walls(rows, cols, DEFAULT_HEADINGS), dtype=bool)
+
+    def regions(self) -> np.ndarray:
+        """(H, W) int32 labels of the map's hard-wall-free cells (8-connected), computed
+        on first use."""
+        with self._lock:
+            if self._regions is None:
+                from scipy import ndimage
+
+                free = ~hard_walls(self.terrain, self.vehicle)
+                self._regions = ndimage.label(free, structure=np.ones((3, 3)))[0]
+            return self._regions
+
+    def prepare(self) -> None:
+        """Per-planner work that no query should wait for: the Reeds-Shepp table (once
+        per process).  Everything else is per query and grows with it."""
+        self.rs_table()
+
+    # ---- windows -------------------------------------------------------------------------
+    def _window(self, sc, gc, S, grow: float = 1.0):
+        """Rows and columns of the bounding box of the ellipse with foci sc, gc and sum of
+        distances S (world metres), grown by ``grow`` about its centre."""
+        t = self.terrain
+        H, W = t.shape
+        res = t.resolution_m
+        ox, oy = t.origin_m
+        dx, dy = gc[0] - sc[0], gc[1] - sc[1]
+        e = math.hypot(dx, dy)
+        a = 0.5 * S
+        b = math.sqrt(max(a * a - 0.25 * e * e, 0.0))
+        ux, uy = (dx / e, dy / e) if e > 0 else (1.0, 0.0)
+        hx = math.sqrt((a * ux) ** 2 + (b * uy) ** 2) * grow + 2 * res
+        hy = math.sqrt((a * uy) ** 2 + (b * ux) ** 2) * grow + 2 * res
+        mx, my = 0.5 * (sc[0] + gc[0]) - ox, 0.5 * (sc[1] + gc[1]) - oy
+        j0 = int(np.clip(math.floor((mx - hx) / res), 0, W))
+        j1 = int(np.clip(math.ceil((mx + hx) / res), 0, W))
+        i0 = int(np.clip(math.floor((my - hy) / res), 0, H))
+        i1 = int(np.clip(math.ceil((my + hy) / res), 0, H))
+        return (i0, max(i1, i0 + 1), j0, max(j1, j0 + 1))
+
+    def coarsen_for(self, window) -> int:
+        """The graph's cell factor for a window: about 1 m cells, coarser when the window
+        would have more than ``MAX_GRAPH_NODES`` of them."""
+        c = max(1, int(round(1.0 / self.terrain.resolution_m)))
+        cells = (window[1] - window[0]) * (window[3] - window[2])
+        if cells / (c * c) > self.MAX_GRAPH_NODES:
+            c = int(math.ceil(math.sqrt(cells / self.MAX_GRAPH_NODES)))
+        return c
+
+    def _graph_key(self, w, window=None, soft: bool = True, clear=()):
+        H, W = self.terrain.shape
+        window = tuple(int(v) for v in window) if window is not None else (0, H, 0, W)
+        soft = bool(soft and self.terrain_walls)
+        return (tuple(np.round(np.asarray(w, dtype=np.float64), 12)), window, soft,
+                tuple(tuple(round(float(v), 6) for v in c) for c in clear) if soft else ())
+
+    def graph(self, w, window=None, soft: bool = True, clear=()) -> HolonomicGraph:
+        """The graph of weights ``w`` over ``window`` (cached, LRU).  ``clear``: discs
+        (x, y, r) of world vehicle-centre positions the query is known to occupy (its
+        start and goal), where no soft wall is put: the vehicle is there."""
+        key = self._graph_key(w, window, soft, clear)
+        _, window, soft, clear = key
+        c = self.coarsen_for(window)
+
+        def make():
+            sw = None
+            if soft:
+                sw = self.soft_walls(window, self._soft_stride(window))
+                if clear:
+                    sw = sw.copy()
+                    i0, _, j0, _ = window
+                    for cx, cy, r in clear:  # only the disc's bounding box
+                        box = self._disc_box(cx, cy, r, window)
+                        if box is not None:
+                            a0, a1, b0, b1 = box
+                            X, Y = _centres(self.terrain, box)
+                            sw[a0 - i0:a1 - i0, b0 - j0:b1 - j0] &= np.hypot(X - cx, Y - cy) > r
+            rk = (key[0], window, c)
+            rates = self._lru(self._rates, rk, lambda: GraphRates.make(
+                self.terrain, self.vehicle, self.cost_params, w, window, c))
+            return HolonomicGraph(self.terrain, self.vehicle, self.cost_params, w, coarsen=c,
+                                  soft_walls=sw, window=window, rates=rates)
+
+        with self._lock:
+            return self._lru(self._graphs, key, make)
+
+    def build(self, start, goal, w) -> Heuristic:
+        """The :class:`Heuristic` of one query (start, goal world poses; weights)."""
+        opt, v = self.options, self.vehicle
+        w = np.asarray(w, dtype=np.float64)
+        gc = vehicle_centre(*goal, v)
+        sc = vehicle_centre(*start, v)
+        radius = opt.goal_tolerance_m + 0.5 * v.wheelbase_m * opt.goal_tolerance_rad
+        e = math.hypot(start[0] - goal[0], start[1] - goal[1])
+        H, W = self.terrain.shape
+        full = (0, H, 0, W)
+        # the vehicle occupies its start and goal: no soft walls within reach of them
+        # (a coarse cell and the goal tolerance around the centres)
+        near = radius + 2.0 * math.sqrt(2.0) * max(1.0, self.terrain.resolution_m)
+        clear = ((sc[0], sc[1], near), (gc[0], gc[1], near))
+        soft_cut = False
+        with self._lock:
+            grow = 1.0
+            while True:
+                # Dijkstra stops at a generous bound above the start's straight-line cost;
+                # the window holds every cell it can settle (cells beyond read the bound)
+                S = ((1.5 * e + 30.0) * GRID_DETOUR + 2.0 * radius) * grow
+                # small maps: the whole map, whose graph is shared by every query
+                window = full if H * W <= self.SMALL_MAP_CELLS else self._window(sc, gc, S)
+                cmap = None
+                for soft in ((True, False) if self.terrain_walls else (False,)):
+                    # only discs that hold a soft wall make a graph of this query's own;
+                    # otherwise the queries share the window's graph
+                    cl = self._soft_discs(clear, window) if soft else ()
+                    graph = self.graph(w, window, soft, cl)
+                    limit = graph.min_rate * (1.5 * e + 30.0) * grow
+                    key = (self._graph_key(w, window, soft, cl), tuple(np.round(goal, 9)), round(limit, 6))
+                    cmap = self._lru(self._cost_maps, key,
+                                     lambda: graph.cost_map(gc, radius, limit))
+                    if cmap.reached(*sc):
+                        break
+                    cmap = None
+                if cmap is not None:
+                    # the soft-walled map missed the start, the hard-walled one reached it:
+                    # terrain the vehicle model rejects everywhere stands between them
+                    soft_cut = self.terrain_walls and not soft
+                    break
+                if window == full:
+                    # even the whole map leaves the start beyond the limit: no limit
+                    graph = self.graph(w, full, False)
+                    cmap = self._lru(self._cost_maps, (self._graph_key(w, full, False), tuple(np.round(goal, 9)), None),
+                                     lambda: graph.cost_map(gc, radius))
+                    break
+                grow *= 2.0
+            separated = self._separated(graph, sc, gc)
+            slack = opt.goal_tolerance_m + v.min_turning_radius_m * opt.goal_tolerance_rad
+            h = Heuristic(cmap, self.rs_table(), w, goal, v, slack, separated=separated,
+                          start_centre=sc, goal_centre=gc, ellipse_m=S, leave_rate=float(w[I_L]),
+                          goal_radius_m=radius, yaw_tolerance_rad=opt.goal_tolerance_rad,
+                          epsilon=opt.epsilon)
+            h.soft_cut = soft_cut
+            return h
+
+    def _soft_stride(self, window) -> int:
+        """Soft walls at every cell of windows up to ``SOFT_FULL_CELLS`` cells, at one
+        cell per graph cell beyond."""
+        cells = (window[1] - window[0]) * (window[3] - window[2])
+        return 1 if cells <= self.SOFT_FULL_CELLS else self.coarsen_for(window)
+
+    def _disc_box(self, cx, cy, r, window):
+        """(a0, a1, b0, b1) rows and columns of the disc's bounding box inside the
+        window, or None when they do not meet."""
+        t = self.terrain
+        ox, oy = t.origin_m
+        res = t.resolution_m
+        i0, i1, j0, j1 = window
+        a0, a1 = max(int((cy - r - oy) // res), i0), min(int((cy + r - oy) // res) + 1, i1)
+        b0, b1 = max(int((cx - r - ox) // res), j0), min(int((cx + r - ox) // res) + 1, j1)
+        return (a0, a1, b0, b1) if a0 < a1 and b0 < b1 else None
+
+    def _soft_discs(self, clear, window):
+        """The discs of ``clear`` (x, y, r) in which a soft wall lies (within the window)."""
+        stride = self._soft_stride(window)
+        out = []
+        for cx, cy, r in clear:
+            box = self._disc_box(cx, cy, r, window)
+            if box is not None and self.soft_walls(box, stride).any():
+                out.append((cx, cy, r))
+        return tuple(out)
+
+    def _separated(self, graph: HolonomicGraph, sc, gc) -> bool:
+        rs_, rg_ = graph.region_of(*sc), graph.region_of(*gc)
+        if rs_ == rg_ or rs_ == 0 or rg_ == 0:
+            return False
+        H, W = self.terrain.shape
+        if graph.window == (0, H, 0, W):
+            return True  # coarse walls are walls of every fine cell: a true separation
+        # the window separates them: ask the whole map (fine cells)
+        lab = self.regions()
+        (i, j), (k, m) = (self._cell(*sc), self._cell(*gc))
+        a, b = lab[i, j], lab[k, m]
+        return bool(a != b and a > 0 and b > 0)
+
+    def _cell(self, x, y):
+        t = self.terrain
+        ox, oy = t.origin_m
+        H, W = t.shape
+        return (int(np.clip((y - oy) // t.resolution_m, 0, H - 1)),
+                int(np.clip((x - ox) // t.resolution_m, 0, W - 1)))

@@ -1,0 +1,95 @@
+"""The backwards Dijkstra over the cost-map graph: one goal's cost-to-go (the paper's
+heuristic cost map), read for fine cells with soft walls and hard walls applied."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .graph import GRID_DETOUR, HolonomicGraph
+
+
+class HolonomicCostMap:
+    """Dijkstra cost-to-go to one goal over the graph (the paper's heuristic cost map).
+
+    ``coarse`` holds the values over the graph's coarse cells of its window (inf on
+    hard walls of the graph); :meth:`lookup` reads them for fine cells (inf on the fine
+    hard walls, the cheapest value around on soft walls) and ``cost_to_go`` expands them
+    to the terrain's cells (for tests and figures).
+
+    With a finite ``limit`` the search stops there and every cell beyond it reads
+    ``limit`` (still a lower bound of its true cost-to-go, see :class:`Heuristic` for
+    windows smaller than the map)."""
+
+    def __init__(self, graph: HolonomicGraph, goal_xy, goal_radius_m: float, limit: float = np.inf):
+        from scipy.sparse.csgraph import dijkstra
+
+        self.terrain = graph.terrain
+        self.graph = graph
+        Hc, Wc = graph.rate.shape
+        res = graph.res
+        ox, oy = graph.origin()
+        xs = ox + (np.arange(Wc) + 0.5) * res
+        ys = oy + (np.arange(Hc) + 0.5) * res
+        X, Y = np.meshgrid(xs, ys)
+        near = np.hypot(X - goal_xy[0], Y - goal_xy[1]) <= goal_radius_m + 0.5 * math.sqrt(2) * res
+        seeds = np.flatnonzero(near & ~graph.wall)
+        if seeds.size == 0:
+            i = int(np.clip((goal_xy[1] - oy) // res, 0, Hc - 1))
+            j = int(np.clip((goal_xy[0] - ox) // res, 0, Wc - 1))
+            seeds = np.array([i * Wc + j])
+        lim = limit * GRID_DETOUR if np.isfinite(limit) else np.inf
+        d = dijkstra(graph.graph, directed=True, indices=seeds, min_only=True, limit=lim)
+        d = d.reshape(Hc, Wc)
+        self.reached_mask = np.isfinite(d)  # coarse cells the Dijkstra settled
+        if np.isfinite(limit):
+            d[~np.isfinite(d)] = lim
+        # a pose anywhere in a coarse cell: up to one cell diagonal at the open-ground
+        # rate (a constant, so that adding an obstacle can never lower the map)
+        shift = graph.base_rate * math.sqrt(2) * res
+        d = np.maximum(d / GRID_DETOUR - shift, 0.0) * graph.turn_factor
+        self.limit_value = (max(lim / GRID_DETOUR - shift, 0.0) * graph.turn_factor
+                            if np.isfinite(lim) else np.inf)
+        soft_coarse = graph.wall & ~graph.hard
+        if soft_coarse.any():
+            # a soft-wall cell reads the cheapest finite value around it, never inf
+            from scipy import ndimage
+
+            fin = np.where(np.isfinite(d), d, np.inf)
+            around = ndimage.grey_erosion(fin, size=(3, 3), mode="nearest")
+            d = np.where(soft_coarse & ~np.isfinite(d), around, d)
+        self.coarse = np.ascontiguousarray(d)
+        self._flat = self.coarse.ravel()
+        self._cost_to_go = None
+
+    def lookup(self, i, j) -> np.ndarray:
+        """Values for fine cells (i, j) (arrays) inside the window."""
+        g = self.graph
+        i0, _, j0, _ = g.window
+        fi, fj = i - i0, j - j0
+        Hc, Wc = self.coarse.shape
+        v = self._flat[np.minimum(fi // g.c, Hc - 1) * Wc + np.minimum(fj // g.c, Wc - 1)]
+        return np.where(g.fine_hard[fi, fj], np.inf, v)
+
+    @property
+    def cost_to_go(self) -> np.ndarray:
+        """(h, w) values of the window's fine cells (the map's when the window is the map;
+        built on first use, then kept)."""
+        if self._cost_to_go is None:
+            g = self.graph
+            h, w = g.fine_hard.shape
+            fine = np.repeat(np.repeat(self.coarse, g.c, axis=0), g.c, axis=1)[:h, :w]
+            self._cost_to_go = np.where(g.fine_hard, np.inf, fine)
+        return self._cost_to_go
+
+    def reached(self, x, y) -> bool:
+        """Whether the Dijkstra settled the coarse cell of world point (x, y) within its
+        limit (False: the cell reads the limit, or is unreachable, or lies outside)."""
+        g = self.graph
+        ox, oy = g.origin()
+        Hc, Wc = self.coarse.shape
+        i, j = (y - oy) // g.res, (x - ox) // g.res
+        if not (0 <= i < Hc and 0 <= j < Wc):
+            return False
+        return bool(self.reached_mask[int(i), int(j)])

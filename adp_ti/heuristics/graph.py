@@ -1,0 +1,121 @@
+"""The cost-map graph over vehicle-centre positions (8-connected grid, ~1 m cells,
+coarser for large windows) and its connected regions, and the backwards Dijkstra over
+it (:mod:`.cost_map`)."""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ..costs import CostParams, I_L
+from ..terrain import Terrain
+from ..vehicle import Vehicle
+from .rates import GraphRates, _block_reduce, turn_factor
+
+if TYPE_CHECKING:
+    from .cost_map import HolonomicCostMap
+
+GRID_DETOUR = 1.0 / math.cos(math.radians(22.5))  # 8-connected vs Euclidean
+
+
+class HolonomicGraph:
+    """The grid graph of the cost map for one terrain, vehicle and weight vector over a
+    window of the map (default: all of it); :meth:`cost_map` runs one backwards Dijkstra.
+
+    The graph may be coarser than the terrain by an integer ``coarsen`` factor: a
+    coarse cell's rate is the minimum of its cells' rates and it is a wall only when all
+    of its cells are, so the cost-to-go stays a lower bound (default: cells of about
+    1 m, four times fewer nodes than a 0.5 m map, for a ~4x faster Dijkstra).
+
+    Args:
+        window: (i0, i1, j0, j1) rows and columns of the terrain; i0, j0 multiples of
+            ``coarsen`` are not required (coarse cells start at the window's corner).
+        soft_walls: (i1 - i0, j1 - j0) bool over the window (or (H, W) without a window).
+    """
+
+    def __init__(self, terrain: Terrain, vehicle: Vehicle, params: CostParams, weights,
+                 coarsen: int | None = None, soft_walls: np.ndarray | None = None, window=None,
+                 rates: "GraphRates | None" = None):
+        from scipy.sparse import csr_matrix
+
+        self.terrain = terrain
+        H0, W0 = terrain.shape
+        self.window = tuple(int(v) for v in window) if window is not None else (0, H0, 0, W0)
+        i0, i1, j0, j1 = self.window
+        c = coarsen if coarsen is not None else max(1, int(round(1.0 / terrain.resolution_m)))
+        if rates is None:
+            rates = GraphRates.make(terrain, vehicle, params, weights, self.window, c)
+        elif (rates.window, rates.c) != (self.window, c):
+            raise ValueError("rates of another window or cell size")
+        fine_wall, rate = rates.fine_wall, rates.rate
+        # soft walls (cells where no sampled heading is valid) block the Dijkstra but are
+        # not certain, so the search may still enter them (see HolonomicCostMap)
+        self.soft = None
+        self.c = c
+        # a coarse cell is a hard wall only when all its cells are (a lower bound stays
+        # one), and a soft wall when any of its cells is (thin ridges must not leak)
+        wall = rates.hard
+        self.hard = wall.copy()
+        if soft_walls is not None:
+            self.soft = np.asarray(soft_walls, dtype=bool) & ~fine_wall
+            wall = wall | _block_reduce(self.soft, c, np.any, False)
+        self.fine_hard = fine_wall
+        H, W = rate.shape
+        res = terrain.resolution_m * c
+        self.res = res
+        idx = np.arange(H * W).reshape(H, W)
+        flat_rate, flat_wall = rate.ravel(), wall.ravel()
+        rows, cols, vals = [], [], []
+        for di, dj in ((0, 1), (1, 0), (1, 1), (1, -1)):
+            a = idx[0:H - di, max(0, -dj):W - max(0, dj)].ravel()
+            b = idx[di:H, max(0, dj):W + min(0, dj)].ravel()
+            ok = ~(flat_wall[a] | flat_wall[b])
+            cost = res * math.hypot(di, dj) * np.minimum(flat_rate[a], flat_rate[b])
+            rows += [a[ok], b[ok]]
+            cols += [b[ok], a[ok]]
+            vals += [cost[ok], cost[ok]]
+        self.graph = csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                                shape=(H * W, H * W))
+        self.rate = rate
+        self.wall = wall
+        self.min_rate = float(rate[~wall].min()) if np.any(~wall) else float(rate.min())
+        self.base_rate = float(np.asarray(weights, dtype=np.float64)[I_L])
+        self.turn_factor = turn_factor(vehicle)
+        self._regions = None
+
+    @property
+    def regions(self) -> np.ndarray:
+        """Connected regions of the window's hard-wall-free coarse grid (8-connected):
+        vehicle centres in different regions cannot reach each other inside the window
+        (the centre moves continuously and cannot enter a cell where every pose
+        collides)."""
+        if self._regions is None:
+            from scipy import ndimage
+
+            self._regions, _ = ndimage.label(~self.hard, structure=np.ones((3, 3)))
+        return self._regions
+
+    def coarse_cell(self, x, y) -> tuple[int, int]:
+        """(row, column) of the coarse cell holding world point (x, y), clamped."""
+        ox, oy = self.origin()
+        Hc, Wc = self.rate.shape
+        return (int(np.clip((y - oy) // self.res, 0, Hc - 1)),
+                int(np.clip((x - ox) // self.res, 0, Wc - 1)))
+
+    def origin(self) -> tuple[float, float]:
+        """World (x, y) of the window's lower-left corner."""
+        ox, oy = self.terrain.origin_m
+        r = self.terrain.resolution_m
+        return ox + self.window[2] * r, oy + self.window[0] * r
+
+    def region_of(self, x, y) -> int:
+        """Region label of the coarse cell holding world point (x, y) (0 = a wall)."""
+        return int(self.regions[self.coarse_cell(x, y)])
+
+    def cost_map(self, goal_xy, goal_radius_m: float, limit: float = np.inf) -> "HolonomicCostMap":
+        """Cost-to-go towards the vehicle-centre position ``goal_xy``."""
+        from .cost_map import HolonomicCostMap
+
+        return HolonomicCostMap(self, goal_xy, goal_radius_m, limit)

@@ -1,0 +1,118 @@
+"""One query's heuristic: max(Reeds-Shepp, cost map) plus the cornering bound."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..costs import I_L, I_S
+from ..vehicle import Vehicle
+from .cost_map import HolonomicCostMap
+from .rs_table import ReedsSheppTable
+
+
+class Heuristic:
+    """h of one query: ``h(xl, yl, yaw) -> (n,)`` for map-local rear-axle poses,
+    max(h_rs, h_hol) in cost units (the module docstring).
+
+    The cost map covers a window of the map around start and goal
+    (:class:`HeuristicBuilder`).  Inside it, h_hol is the window's Dijkstra value capped
+    by ``leave_rate * (S - |c - s|)``: a path from a vehicle centre ``c`` that leaves the
+    window (which contains the ellipse |p - s| + |p - g| <= S around the start's and the
+    goal's centres) is at least that long, so the cap keeps the window's value a lower
+    bound.  Outside the window h_hol is the straight-line bound ``leave_rate * |c - g|``.
+
+    Attributes:
+        cost_map: the :class:`HolonomicCostMap` (h_hol).
+        separated: True when hard walls separate the start's region from the goal's.
+        soft_cut: True when soft walls do (terrain the vehicle model rejects at every
+            sampled heading; not a proof, so the search still runs).
+    """
+
+    def __init__(self, cost_map: HolonomicCostMap, rs: ReedsSheppTable, weights, goal,
+                 vehicle: Vehicle, slack_m: float, separated: bool = False,
+                 start_centre=None, goal_centre=None, ellipse_m: float = np.inf, leave_rate: float = 0.0,
+                 goal_radius_m: float = 0.0, yaw_tolerance_rad: float = math.pi, epsilon: float = 1.0):
+        self.cost_map, self.rs = cost_map, rs
+        self.separated = separated
+        terrain = cost_map.terrain
+        w = np.asarray(weights, dtype=np.float64)
+        self.wl = float(w[I_L])
+        # cornering: turning the heading by dpsi costs at least R_min delta_max |dpsi|
+        # (|delta| ds >= R_min delta_max |dpsi| since tan(d) / d <= tan(d_max) / d_max),
+        # and the goal's heading must be met within its tolerance
+        # - used by the exact search (epsilon = 1) only: inflated (f = g + eps h) it pulls
+        # the path into the goal's heading early and changed the task modes' paths
+        # (tests/test_modes.py, measured at eps = 3 and with the term divided by eps);
+        # at eps = 1 it cut a flood query from 22,471 to 8,556 expansions (docs/design.md)
+        self.turn_rate = (float(w[I_S]) * vehicle.min_turning_radius_m * vehicle.max_steer_rad
+                          if epsilon <= 1.0 else 0.0)
+        self.yaw_tol = float(yaw_tolerance_rad)
+        self.slack = slack_m
+        ox, oy = terrain.origin_m
+        gxw, gyw, self.gyaw = (float(v) for v in goal)
+        self.gx_l, self.gy_l = gxw - ox, gyw - oy
+        self.c, self.s = math.cos(self.gyaw), math.sin(self.gyaw)
+        self.half = 0.5 * vehicle.wheelbase_m
+        self.inv_res = 1.0 / terrain.resolution_m
+        self.H, self.W = terrain.shape
+        self.reach = rs.half_extent_m * math.sqrt(2.0)  # beyond it the table is Euclidean
+        i0, i1, j0, j1 = cost_map.graph.window
+        self.window = (i0, i1, j0, j1)
+        self.full = (i0, i1, j0, j1) == (0, self.H, 0, self.W)
+        self._fine = None
+        # map-local vehicle-centre positions of start and goal, for the window bounds
+        self.ellipse = float(ellipse_m)
+        # per metre lower bound for leaving paths (the turn factor: the centre travels
+        # farther than the rear axle; the grid detour does not apply to straight lines)
+        self.leave_rate = float(leave_rate) * cost_map.graph.turn_factor
+        self.goal_radius = float(goal_radius_m)
+        if start_centre is not None:
+            self.sc = (start_centre[0] - ox, start_centre[1] - oy)
+            self.gc = (goal_centre[0] - ox, goal_centre[1] - oy)
+
+    def __call__(self, xl, yl, yaw) -> np.ndarray:
+        dxw, dyw = xl - self.gx_l, yl - self.gy_l
+        euclid = np.hypot(dxw, dyw)
+        near = euclid < self.reach
+        if near.any():
+            d = euclid.copy()
+            c, s = self.c, self.s
+            rx = c * dxw[near] + s * dyw[near]
+            ry = c * dyw[near] - s * dxw[near]
+            ryaw = yaw[near] - self.gyaw
+            ryaw = ryaw - 2 * math.pi * np.floor((ryaw + math.pi) / (2 * math.pi))
+            d[near] = self.rs.lookup(rx, ry, ryaw)
+        else:
+            d = euclid
+        h_rs = self.wl * np.maximum(d - self.slack, 0.0)
+        h = np.maximum(h_rs, self.holonomic(xl, yl, yaw))
+        if self.turn_rate > 0:
+            dpsi = np.abs((yaw - self.gyaw + math.pi) % (2 * math.pi) - math.pi)
+            h = h + self.turn_rate * np.maximum(dpsi - self.yaw_tol, 0.0)
+        return h
+
+    def holonomic(self, xl, yl, yaw) -> np.ndarray:
+        """h_hol of map-local rear-axle poses (the cost map is over vehicle centres)."""
+        cx = xl + self.half * np.cos(yaw)
+        cy = yl + self.half * np.sin(yaw)
+        inv = self.inv_res
+        i = np.clip((cy * inv).astype(np.int64), 0, self.H - 1)
+        j = np.clip((cx * inv).astype(np.int64), 0, self.W - 1)
+        if self.full:
+            if self._fine is None:  # the cost map at the terrain's cells (small maps)
+                self._fine = self.cost_map.cost_to_go.ravel()
+            return self._fine[i * self.W + j]
+        i0, i1, j0, j1 = self.window
+        inside = (i >= i0) & (i < i1) & (j >= j0) & (j < j1)
+        to_goal = np.hypot(cx - self.gc[0], cy - self.gc[1])
+        out = self.leave_rate * np.maximum(to_goal - self.goal_radius, 0.0)
+        if inside.any():
+            v = self.cost_map.lookup(i[inside], j[inside])
+            cap = self.leave_rate * np.maximum(
+                self.ellipse - np.hypot(cx[inside] - self.sc[0], cy[inside] - self.sc[1]), 0.0)
+            out[inside] = np.maximum(np.minimum(v, cap), out[inside])
+            # a hard wall stays inf
+            out[inside] = np.where(np.isinf(v), np.inf, out[inside])
+        return out

@@ -1,0 +1,101 @@
+"""The Reeds-Shepp half of the heuristic: goal-frame lookup tables of Reeds-Shepp
+lengths at the minimum turning radius, cached per process and on disk next to the
+kernel cache."""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+
+import numpy as np
+
+_rs_cache: dict = {}
+_rs_lock = threading.Lock()
+
+
+class ReedsSheppTable:
+    """RS lengths from goal-frame relative start poses on a regular grid.
+
+    ``lookup(dx, dy, dyaw)`` takes start poses expressed in the goal frame; beyond the
+    table the Euclidean distance (a lower bound of any path) is used."""
+
+    def __init__(self, radius_m: float, cell_m: float = 0.5, half_extent_m: float = 12.0,
+                 n_yaw: int = 72, table: np.ndarray | None = None):
+        from ..analytic import reeds_shepp_lengths
+
+        self.radius_m, self.cell_m, self.n_yaw = radius_m, cell_m, n_yaw
+        n = int(round(half_extent_m / cell_m))
+        self.n = n
+        self.half_extent_m = n * cell_m
+        if table is not None and table.shape == (2 * n + 1, 2 * n + 1, n_yaw):
+            self.table = table  # a stored copy of what the lines below compute
+        else:
+            c = np.arange(-n, n + 1) * cell_m
+            yaw = -math.pi + np.arange(n_yaw) * (2 * math.pi / n_yaw)
+            X, Y, Yaw = np.meshgrid(c, c, yaw, indexing="ij")
+            starts = np.stack([X.ravel(), Y.ravel(), Yaw.ravel()], 1)
+            lengths = reeds_shepp_lengths(starts, np.zeros(3), radius_m)
+            self.table = lengths.reshape(X.shape).astype(np.float32)
+        #: what nearest-bin lookup may over-estimate by: half a bin diagonal in position
+        #: and half a heading bin turned at the minimum radius
+        self.slack_m = 0.5 * math.sqrt(2) * cell_m + radius_m * math.pi / n_yaw
+
+    def lookup(self, dx, dy, dyaw) -> np.ndarray:
+        """RS length lower bounds for goal-frame relative poses (arrays)."""
+        n, inv = self.n, 1.0 / self.cell_m
+        ix = np.rint(dx * inv).astype(np.int64) + n
+        iy = np.rint(dy * inv).astype(np.int64) + n
+        iyaw = np.rint((dyaw + math.pi) * (self.n_yaw / (2 * math.pi))).astype(np.int64) % self.n_yaw
+        euclid = np.hypot(dx, dy)
+        span = 2 * n
+        inside = (ix >= 0) & (ix <= span) & (iy >= 0) & (iy <= span)
+        if inside.all():
+            return np.maximum(self.table[ix, iy, iyaw] - self.slack_m, euclid)
+        out = euclid.copy()
+        if inside.any():
+            t = self.table[ix[inside], iy[inside], iyaw[inside]] - self.slack_m
+            out[inside] = np.maximum(t, euclid[inside])
+        return out
+
+
+#: Bump when the Reeds-Shepp solver or the table's layout changes (invalidates the files).
+RS_TABLE_VERSION = 1
+
+
+def _rs_table_file(radius_m: float, cell_m: float):
+    from ..runtime import cache_dir
+
+    return cache_dir() / "tables" / f"rs-v{RS_TABLE_VERSION}-R{radius_m:.9g}-c{cell_m:.9g}.npy"
+
+
+def reeds_shepp_table(radius_m: float, cell_m: float = 0.5) -> ReedsSheppTable:
+    """Lookup tables (goal-independent), cached per process and on disk next to the
+    kernel cache (``runtime.cache_dir() / "tables"``: 0.25 s to build, 5 ms to load); a
+    file that does not hold the expected table is rebuilt, an unwritable cache ignored."""
+    key = (round(radius_m, 9), round(cell_m, 9))
+    with _rs_lock:
+        if key not in _rs_cache:
+            _rs_cache[key] = _load_or_build_rs(radius_m, cell_m)
+        return _rs_cache[key]
+
+
+def _load_or_build_rs(radius_m: float, cell_m: float) -> ReedsSheppTable:
+    f = _rs_table_file(radius_m, cell_m)
+    table = None
+    try:
+        t = np.load(f, allow_pickle=False)
+        table = t if t.dtype == np.float32 and t.ndim == 3 and np.all(np.isfinite(t)) else None
+    except (OSError, ValueError):
+        pass
+    rs = ReedsSheppTable(radius_m, cell_m, table=table)
+    if table is None:
+        try:
+            f.parent.mkdir(parents=True, exist_ok=True)
+            tmp = f.with_name(f.name + f".{os.getpid()}.part")
+            with open(tmp, "wb") as fh:
+                np.save(fh, rs.table)
+            os.replace(tmp, f)
+        except OSError:
+            pass  # a read-only home: build it again next time
+    return rs
