@@ -225,7 +225,7 @@ class Evaluator(EvaluatorBase):
             kernel(*self._fields, pin, out)
         self.launches += 1
 
-    def evaluate(self, poses, gear=None, steer=None, pitch=None, roll=None) -> PrimitiveBatch:
+    def evaluate(self, poses, gear=None, steer=None, pitch=None, roll=None, reverse=None) -> PrimitiveBatch:
         """Score B parents against all P primitives.
 
         Args:
@@ -233,6 +233,9 @@ class Evaluator(EvaluatorBase):
             gear: (B,) the parents' gear (+1, -1; 0 = none, no shift cost).
             steer: (B,) the parents' steering angle (rad).
             pitch, roll: (B,) the parents' end pitch and roll (rad), for the bump cost.
+            reverse: (B,) bool (or one bool), reverse time: each child is the pose from
+                which the primitive with the opposite gear ends exactly at the parent,
+                and the swept poses are that primitive's (the goal-side search).
         """
         p, g, s, pp, pr = self._parents(poses, gear, steer, pitch, roll)
         packed = np.empty((p.shape[0], lay.PARENT_IN), dtype=np.float32)
@@ -241,6 +244,8 @@ class Evaluator(EvaluatorBase):
         packed[:, lay.PI_STEER] = s
         packed[:, lay.PI_PITCH] = pp
         packed[:, lay.PI_ROLL] = pr
+        packed[:, lay.PI_DIR] = 0.0 if reverse is None else np.broadcast_to(
+            np.asarray(reverse, dtype=bool), (p.shape[0],))
         out = self.evaluate_packed(packed).astype(np.float64)
         return decode_primitives(out, self.origin)
 

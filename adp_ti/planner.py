@@ -28,7 +28,10 @@ from .path import Path, path_metrics
 from .primitives import PrimitiveTable, rollout
 from .geometry import wrap_angle
 from .validation import check_planner_args, fmt, real_array
-from .search import C_PRIM, HybridAStar, SearchOptions, SearchProblem, SearchStats
+from .search import (
+    C_PRIM, FloodSpec, HybridAStar, SearchOptions, SearchProblem, SearchStats, goal_side_flood,
+    start_side_flood,
+)
 from .terrain import Terrain
 from .vehicle import Vehicle
 
@@ -306,14 +309,41 @@ class Planner:
                               f"no path yet: time budget of {budget:g} s spent before the search "
                               f"(checks and heuristic took {spent:.3g} s)", stats, w, explanation=explanation)
         shot = AnalyticExpansion(self.evaluator, self.vehicle, goal, w, opt, stats=stats)
+        start_local = self.evaluator.to_local(start[None, :])[0]
+        goal_local = self.evaluator.to_local(goal[None, :])[0]
         problem = SearchProblem(
             evaluator=self.evaluator, heuristic=h, expansion=shot, options=opt, weights=w,
-            start_local=self.evaluator.to_local(start[None, :])[0],
-            goal_local=self.evaluator.to_local(goal[None, :])[0],
+            start_local=start_local, goal_local=goal_local,
             start_state=(float(both.pitch_rad[0]), float(both.roll_rad[0])),
             time_spent_s=time.perf_counter() - t_start, max_time_s=budget,
-            bins=self._reusable_bins() if reuse_bins else None)
+            bins=self._reusable_bins() if reuse_bins else None,
+            floods=self._floods(h, start_local, goal_local))
         return QueryRun(start, goal, w, explanation, HybridAStar(problem, stats), stats)
+
+    #: Parents per launch of each flood when soft walls already separate start and goal.
+    FLOOD_PARENTS = 128
+    #: The largest goal-side pocket looked for when nothing hints at an enclosure.
+    POCKET_STATES = 4096
+
+    def _floods(self, h, start_local, goal_local) -> tuple:
+        """The reachability floods of a query (:mod:`adp_ti.search.flood`).
+
+        * Normally the goal side's alone, from ``goal_side_after`` expansions on, with a
+          quarter of the A*'s parents per launch and at most ``POCKET_STATES`` states: a
+          goal in a pocket that no motion leaves is decided within a few launches, and a
+          query that is merely hard pays at most that many extra evaluations (the A*
+          explores the start side itself).
+        * When soft walls separate start and goal (``h.soft_cut``: likely infeasible),
+          both sides from the first launch, ``FLOOD_PARENTS`` parents each and no cap, so
+          that an enclosed side of any size runs dry in few launches."""
+        opt, ev = self.options, self.evaluator
+        if opt.goal_side_after is None:
+            return ()
+        if getattr(h, "soft_cut", False):
+            return (FloodSpec(lambda: goal_side_flood(ev, opt, goal_local), 0, self.FLOOD_PARENTS),
+                    FloodSpec(lambda: start_side_flood(ev, opt, start_local, goal_local), 0, self.FLOOD_PARENTS))
+        return (FloodSpec(lambda: goal_side_flood(ev, opt, goal_local, max_states=self.POCKET_STATES),
+                          opt.goal_side_after, max(1, opt.nodes_per_launch // 4)),)
 
     def finish(self, q: "QueryRun") -> PlanResult:
         """The :class:`PlanResult` of a query whose search has ended."""
@@ -350,8 +380,23 @@ class Planner:
         if outcome == "cancelled":
             return self._fail(Status.CANCELLED, f"cancelled after {stats.expansions} expansions", stats, w,
                               partial, explanation)
+        if outcome == "goal_enclosed":
+            return self._fail(Status.NO_VALID_PATH,
+                              f"no valid path: the goal side is enclosed - a reverse sweep from the goal "
+                              f"zone exhausted all {stats.goal_side_expansions} states from which the "
+                              f"goal can be reached, and the start is not among them; dominant "
+                              f"rejections there: {rejection_summary(stats.enclosure_rejected)}{hint}",
+                              stats, w, explanation=explanation)
+        if outcome == "start_enclosed":
+            return self._fail(Status.NO_VALID_PATH,
+                              f"no valid path: the start side is enclosed - a sweep from the start "
+                              f"exhausted all {stats.start_side_expansions} states reachable from it, "
+                              f"and the goal is not among them; dominant rejections there: "
+                              f"{rejection_summary(stats.enclosure_rejected)}{hint}",
+                              stats, w, explanation=explanation)
         return self._fail(Status.NO_VALID_PATH,
-                          f"no valid path: the search exhausted {stats.expansions} reachable states; "
+                          f"no valid path: the start side is enclosed - the search exhausted all "
+                          f"{stats.expansions} states reachable from the start; "
                           f"dominant rejections: {rejection_summary(stats.rejected)}{hint}",
                           stats, w, explanation=explanation)
 

@@ -171,3 +171,27 @@ def relief_scene(size_m: float = 2000.0, res: float = 0.5, seed: int = 0,
         h, w = rng.integers(max(1, int(2 / res)), max(2, int(10 / res)), 2)
         obst[i:i + h, j:j + w] = True
     return Terrain(elevation=z, resolution_m=res, obstacles=obst, name=f"relief-{size_m:g}m-seed{seed}")
+
+
+def pit_scene(gap: bool = False, size_m: float = 60.0, res: float = 0.5, radius_m: float = 8.0,
+              rim_height_m: float = 1.5) -> Terrain:
+    """A flat ``size_m`` square map with a ring berm of radius ``radius_m`` around its
+    centre: a walled pit with **no obstacle cells**, whose rim (``rim_height_m`` high,
+    ~2 m wide, flanks over 45 degrees) the vehicle model rejects at every heading (pitch,
+    roll, clearance).  With ``gap`` the rim opens over a 60-degree sector facing east
+    (+x), wide enough to drive through.  The guidance benchmarks' and tests' enclosure
+    scene: a query into the closed pit is infeasible, into the open one it is not."""
+    if not (size_m > 4 * radius_m > 0 and res > 0 and rim_height_m > 0):
+        raise ConfigError(f"pit_scene needs size_m > 4 radius_m > 0, res > 0, rim_height_m > 0; got "
+                          f"{size_m!r}, {radius_m!r}, {res!r}, {rim_height_m!r}")
+    X, Y = _grid(size_m, size_m, res)
+    c = 0.5 * size_m
+    r = np.hypot(X - c, Y - c)
+    rim = rim_height_m * np.exp(-((r - radius_m) / 1.0) ** 2)
+    if gap:
+        ang = np.abs(np.arctan2(Y - c, X - c))  # 0 = east
+        opening = np.clip((ang - math.radians(30.0)) / math.radians(15.0), 0.0, 1.0)
+        rim = rim * opening ** 2
+    z = rim.astype(np.float32)
+    name = f"pit-{'gap' if gap else 'closed'}-{size_m:g}m"
+    return Terrain(elevation=z, resolution_m=res, name=name)

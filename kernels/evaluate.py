@@ -13,12 +13,12 @@ import taichi as ti
 
 from .layout import (
     K_L, K_SIGMA, K_DS, K_NSUB, K_NPRIM, K_OFF_PRIM, L_ELEV, N_COSTS,
-    PI_X, PI_Y, PI_YAW, PI_GEAR, PI_STEER, PI_PITCH, PI_ROLL,
+    PI_X, PI_Y, PI_YAW, PI_GEAR, PI_STEER, PI_PITCH, PI_ROLL, PI_DIR,
     PO_X, PO_Y, PO_YAW, PO_REASON, PO_FAIL_STEP, PO_PITCH, PO_ROLL, PO_CLEAR, PO_TERMS,
     QO_REASON, QO_PITCH, QO_ROLL, QO_F0, QO_CLEAR, QO_Z, QO_DIST, QO_TERMS,
     R_OK, T_U, T_O, T_L, T_G, T_S, T_TH, T_F, T_B,
 )
-from .physics import func_bilinear, func_check_pose, func_grid, func_step_pose
+from .physics import func_bilinear, func_check_pose, func_grid, func_step_pose, func_step_pose_back
 
 
 @ti.func
@@ -31,6 +31,7 @@ def func_evaluate_primitive(terr: ti.template(), prm: ti.template(), parents: ti
     psteer = parents[b, PI_STEER]
     prev_pitch = parents[b, PI_PITCH]
     prev_roll = parents[b, PI_ROLL]
+    back = parents[b, PI_DIR] != 0.0
     po = ti.cast(prm[K_OFF_PRIM], ti.i32) + 2 * p
     steer = prm[po]
     gear = prm[po + 1]
@@ -46,7 +47,10 @@ def func_evaluate_primitive(terr: ti.template(), prm: ti.template(), parents: ti
     t_b = 0.0
     min_clear = 1.0e9
     for s in range(n_sub):
-        x, y, yaw = func_step_pose(x, y, yaw, gear, steer, ds, L)
+        if back:
+            x, y, yaw = func_step_pose_back(x, y, yaw, gear, steer, ds, L)
+        else:
+            x, y, yaw = func_step_pose(x, y, yaw, gear, steer, ds, L)
         if reason == R_OK:
             r, pitch, roll, _pfl, _pfr, _prl, _prr, clear, _dis, ur, orate, fr = func_check_pose(
                 terr, prm, x, y, yaw, False)

@@ -38,9 +38,12 @@ PO_X, PO_Y, PO_YAW, PO_REASON, PO_FAIL_STEP, PO_PITCH, PO_ROLL, PO_CLEAR = range
 PO_TERMS = 8
 PRIM_OUT = PO_TERMS + N_COSTS
 
-# Packed parent input, (B, PARENT_IN) float32: x, y, yaw (map-local), gear, steer, pitch, roll.
-PI_X, PI_Y, PI_YAW, PI_GEAR, PI_STEER, PI_PITCH, PI_ROLL = range(7)
-PARENT_IN = 7
+# Packed parent input, (B, PARENT_IN) float32: x, y, yaw (map-local), gear, steer, pitch,
+# roll, and the time direction: 0 = the primitive is driven from the parent, 1 = reverse
+# time (the child is the pose *from which* the primitive, with the opposite gear, ends
+# exactly at the parent: the goal-side search, see ``physics.func_step_pose_back``).
+PI_X, PI_Y, PI_YAW, PI_GEAR, PI_STEER, PI_PITCH, PI_ROLL, PI_DIR = range(8)
+PARENT_IN = 8
 
 # Packed path-point output, (M, PATH_OUT) float32.
 (

@@ -85,6 +85,55 @@ def test_primitives_match_reference(scene_pair, rng):
     np.testing.assert_array_equal(a.fail_step[agree], b.fail_step[agree])
 
 
+def test_reverse_time_primitives_match_reference(scene_pair, rng):
+    """The goal side's reverse-time mode: kernel against the float64 twin."""
+    t, ev, ref = scene_pair
+    B = 60
+    p = random_parents(t, B, rng)
+    a = ev.evaluate(p, reverse=True)
+    b = ref.evaluate(p, reverse=True)
+    agree = a.reason == b.reason
+    assert agree.mean() >= REASON_AGREEMENT
+    assert len(set(b.reason.ravel())) >= 3
+    np.testing.assert_allclose(a.end_poses[..., :2], b.end_poses[..., :2], atol=FUSED_POSE_ATOL_M)
+    dyaw = (a.end_poses[..., 2] - b.end_poses[..., 2] + np.pi) % (2 * np.pi) - np.pi
+    assert np.abs(dyaw).max() < FUSED_YAW_ATOL_RAD
+    np.testing.assert_array_equal(a.fail_step[agree], b.fail_step[agree])
+    # reverse time is not forward driving in the other gear (that is a different motion)
+    fwd = ref.evaluate(p)
+    assert np.abs(fwd.end_poses[..., :2] - b.end_poses[..., :2]).max() > 0.05
+
+
+def test_reverse_time_child_is_the_exact_predecessor(scene_pair, rng):
+    """Every reverse-time child q' of q, driven forward with the opposite gear and the same
+    steering, ends on q (float64: to rounding), and the forward primitive is valid exactly
+    when the reverse one is (the same swept poses)."""
+    t, ev, ref = scene_pair
+    B = 40
+    q = random_parents(t, B, rng)
+    back = ref.evaluate(q, reverse=True)
+    P = ref.n_primitives
+    gear, steer = ref.primitives.gear, ref.primitives.steer_rad
+    agree_valid = 0
+    for k in range(P):
+        opp = int(np.flatnonzero((gear == -gear[k]) & np.isclose(steer, steer[k]))[0])
+        children = back.end_poses[:, k]
+        on_map = back.reason[:, k] != R_BOUNDS
+        fwd = ref.evaluate(children[on_map])
+        end = fwd.end_poses[:, opp]
+        np.testing.assert_allclose(end[:, :2], q[on_map, :2], atol=1e-9)
+        dyaw = (end[:, 2] - q[on_map, 2] + np.pi) % (2 * np.pi) - np.pi
+        assert np.abs(dyaw).max() < 1e-9
+        # validity: the reverse run checks poses n-1..0 (0 = q'), the forward run from q'
+        # checks 1..n (n = q); for a valid q, the reverse primitive is valid exactly when
+        # q' is valid and the forward primitive from it is
+        qv = ref.evaluate_path(q[on_map]).reason == R_OK
+        cv = ref.evaluate_path(children[on_map]).reason == R_OK
+        np.testing.assert_array_equal((fwd.valid[:, opp] & cv)[qv], back.valid[on_map][qv, k])
+        agree_valid += int(back.valid[on_map][qv, k].sum())
+    assert agree_valid > 50
+
+
 def test_path_matches_reference(scene_pair, rng):
     t, ev, ref = scene_pair
     M = 400

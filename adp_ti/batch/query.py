@@ -171,9 +171,13 @@ def make_queries(terrain, n: int, seed: int = 0, min_dist_m: Optional[float] = N
     least ``min_dist_m`` apart (default: 30 m, at most 40 % of the map's diagonal).
 
     Candidates are screened in batches by the path evaluator and each pair is confirmed
-    by the planner's own endpoint check, so ``adp-ti plan`` accepts every query written.
+    by the planner's own endpoint check, so ``adp-ti plan`` accepts every query written;
+    a start whose reachable states, or a goal whose zone's reverse-time states, run dry
+    within 512 states (:func:`adp_ti.search.enclosed`: a pose boxed in by rejected
+    terrain or obstacles, whose query could only end ``NO_VALID_PATH``) is drawn again.
     Poses are rounded to what the query file stores (1e-6 m, 1e-6 deg)."""
     from ..planner import Planner
+    from ..search import enclosed
 
     if not isinstance(n, int) or n < 1:
         raise ConfigError(f"the number of queries must be an integer >= 1, got {n!r}")
@@ -207,8 +211,10 @@ def make_queries(terrain, n: int, seed: int = 0, min_dist_m: Optional[float] = N
             s, g = ok[k], ok[k + 1]
             if math.hypot(*(s[:2] - g[:2])) < min_dist_m:
                 continue
-            st, _, _ = planner._check_endpoints(planner_pose(s), planner_pose(g))
-            if st is None:
+            sp, gp = planner_pose(s), planner_pose(g)
+            st, _, _ = planner._check_endpoints(sp, gp)
+            if st is None and not (enclosed(ev, planner.options, ev.to_local(sp[None, :])[0], "start")
+                                   or enclosed(ev, planner.options, ev.to_local(gp[None, :])[0], "goal")):
                 out.append(Query(f"q{len(out):05d}", tuple(s), tuple(g)))
     return out
 

@@ -24,8 +24,10 @@ class NumpyEvaluator(EvaluatorBase):
             self.terrain, self.vehicle, self.cost_params, self.underbody, x, y, yaw
         )
 
-    def evaluate(self, poses, gear=None, steer=None, pitch=None, roll=None) -> PrimitiveBatch:
+    def evaluate(self, poses, gear=None, steer=None, pitch=None, roll=None, reverse=None) -> PrimitiveBatch:
         p, pg, ps, pp, pr = self._parents(poses, gear, steer, pitch, roll)
+        back = (np.zeros(p.shape[0], dtype=bool) if reverse is None
+                else np.broadcast_to(np.asarray(reverse, dtype=bool), (p.shape[0],)))[:, None]
         B, P = p.shape[0], self.n_primitives
         d = self.primitives.gear[None, :].astype(np.float64)
         delta = self.primitives.steer_rad[None, :]
@@ -39,7 +41,11 @@ class NumpyEvaluator(EvaluatorBase):
         terms = np.zeros((B, P, N_COSTS))
         clear = np.full((B, P), np.inf)
         for s in range(1, self.n_sub + 1):
-            x, y, yaw = ph.step_pose(x, y, yaw, d, delta, self.step_m, self.vehicle.wheelbase_m)
+            fx, fy, fyaw = ph.step_pose(x, y, yaw, d, delta, self.step_m, self.vehicle.wheelbase_m)
+            if back.any():
+                bx, by, byaw = ph.step_pose_back(x, y, yaw, d, delta, self.step_m, self.vehicle.wheelbase_m)
+                fx, fy, fyaw = np.where(back, bx, fx), np.where(back, by, fy), np.where(back, byaw, fyaw)
+            x, y, yaw = fx, fy, fyaw
             chk = self._check(x, y, yaw)
             alive = reason == R_OK
             newly = alive & (chk.reason != R_OK)
@@ -72,7 +78,7 @@ class NumpyEvaluator(EvaluatorBase):
         pl = np.asarray(parents_local, dtype=np.float64)
         world = to_world(pl[:, 0:3], self.terrain.origin_m)
         r = self.evaluate(world, pl[:, lay.PI_GEAR], pl[:, lay.PI_STEER], pl[:, lay.PI_PITCH],
-                          pl[:, lay.PI_ROLL])
+                          pl[:, lay.PI_ROLL], pl[:, lay.PI_DIR] != 0)
         out = np.zeros(r.valid.shape + (lay.PRIM_OUT,), dtype=np.float64)
         out[..., 0:3] = self.to_local(r.end_poses)
         out[..., lay.PO_REASON] = r.reason

@@ -40,6 +40,15 @@ def step_pose(x, y, yaw, gear, steer, ds, wheelbase):
     return x, y, yaw
 
 
+def step_pose_back(x, y, yaw, gear, steer, ds, wheelbase):
+    """The exact inverse of :func:`step_pose` with the opposite gear (heading first,
+    then position): ``step_pose_back(*step_pose(p, g), -g) == p``."""
+    yaw = wrap_angle(yaw + gear * ds * np.tan(steer) / wheelbase)
+    x = x + gear * ds * np.cos(yaw)
+    y = y + gear * ds * np.sin(yaw)
+    return x, y, yaw
+
+
 def body_to_world(x, y, yaw, u, v):
     """World xy of body-frame points (u forward, v left) of poses (broadcasting)."""
     c, s = np.cos(yaw), np.sin(yaw)

@@ -1,13 +1,18 @@
-"""The search: the hybrid A* stepper (:mod:`.astar`) and its closed-set tables
-(:mod:`.closed_set`).  It never imports Taichi: any evaluator with ``evaluate_packed``
+"""The search: the hybrid A* stepper (:mod:`.astar`), its closed-set tables
+(:mod:`.closed_set`) and the reachability floods that decide enclosed queries
+(:mod:`.flood`).  It never imports Taichi: any evaluator with ``evaluate_packed``
 scores its parents."""
 
 from .astar import (
-    C_G, C_GEAR, C_PARENT, C_PITCH, C_PRIM, C_ROLL, C_SLOT, C_STEER, C_X, C_Y, C_YAW,
+    C_DIR, C_G, C_GEAR, C_PARENT, C_PITCH, C_PRIM, C_ROLL, C_SLOT, C_STEER, C_X, C_Y, C_YAW,
     HybridAStar, NodeStore, SearchOptions, SearchProblem, SearchStats,
 )
-from .closed_set import ChunkedBins, DenseBins
+from .closed_set import BinGrid, ChunkedBins, DenseBins
+from .flood import (
+    FloodSpec, ReachabilityFlood, enclosed, goal_side_flood, goal_zone_poses, start_side_flood,
+)
 
-__all__ = ["C_G", "C_GEAR", "C_PARENT", "C_PITCH", "C_PRIM", "C_ROLL", "C_SLOT", "C_STEER",
-           "C_X", "C_Y", "C_YAW", "ChunkedBins", "DenseBins", "HybridAStar", "NodeStore",
-           "SearchOptions", "SearchProblem", "SearchStats"]
+__all__ = ["BinGrid", "C_DIR", "C_G", "C_GEAR", "C_PARENT", "C_PITCH", "C_PRIM", "C_ROLL", "C_SLOT",
+           "C_STEER", "C_X", "C_Y", "C_YAW", "ChunkedBins", "DenseBins", "FloodSpec", "HybridAStar",
+           "NodeStore", "ReachabilityFlood", "SearchOptions", "SearchProblem", "SearchStats", "enclosed",
+           "goal_side_flood", "goal_zone_poses", "start_side_flood"]

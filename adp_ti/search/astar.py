@@ -40,7 +40,7 @@ import numpy as np
 from ..costs import N_COSTS
 from ..errors import ConfigError
 from ..kernels import layout as lay
-from .closed_set import ChunkedBins, DenseBins
+from .closed_set import BinGrid, ChunkedBins, DenseBins
 
 TWO_PI = 2.0 * math.pi
 
@@ -72,6 +72,11 @@ class SearchOptions:
             one-at-a-time queries on maps of up to 8 M bins reuse one dense table),
             ``"chunked"`` (memory grows with the expansions) or ``"dense"`` (a map-sized
             table, which a planner reuses for its one-at-a-time queries).
+        goal_side_after: once the search has made this many expansions, a reverse-time
+            search from the goal zone runs beside it, in the same launches (None: never).
+            When it exhausts the states from which the goal can be reached, the query
+            ends ``NO_VALID_PATH`` ("the goal side is enclosed") instead of searching on
+            to its budget (:mod:`adp_ti.search.goal_side`).
     """
 
     heading_bins: int = 72
@@ -88,6 +93,7 @@ class SearchOptions:
     cancel: Optional[Callable[[], bool]] = None
     bin_size_m: Optional[float] = None
     closed_set: str = "auto"
+    goal_side_after: Optional[int] = 512
 
     def __post_init__(self):
         def need(cond, msg):
@@ -119,6 +125,8 @@ class SearchOptions:
              "bin_size_m must be > 0")
         need(self.closed_set in ("auto", "chunked", "dense"),
              f"closed_set must be 'auto', 'chunked' or 'dense', got {self.closed_set!r}")
+        need(self.goal_side_after is None or (_int(self.goal_side_after) and self.goal_side_after >= 0),
+             f"goal_side_after must be an integer >= 0 or None, got {self.goal_side_after!r}")
 
 
 def _finite(v) -> bool:
@@ -147,10 +155,18 @@ class SearchStats:
     rejected: dict = field(default_factory=dict)
     recheck_failures: int = 0
     fast_launch_failures: int = 0  # kernels whose fast launch failed its self-check
+    # reachability floods (adp_ti.search.flood): states expanded and how each ended
+    # ("" never ran, "stopped" with the query, "exhausted", "capped")
+    goal_side_expansions: int = 0
+    goal_side_outcome: str = ""
+    start_side_expansions: int = 0
+    start_side_outcome: str = ""
+    enclosure_rejected: dict = field(default_factory=dict)  # rejections of the flood that ran dry
 
     def as_dict(self) -> dict:
         d = dict(self.__dict__)
         d["rejected"] = dict(self.rejected)
+        d["enclosure_rejected"] = dict(self.enclosure_rejected)
         d["time_total_s"] = self.time_setup_s + self.time_heuristic_s + self.time_search_s + self.time_shot_s
         d["expansions_per_s"] = self.expansions / self.time_search_s if self.time_search_s > 0 else 0.0
         return d
@@ -159,9 +175,9 @@ class SearchStats:
 class NodeStore:
     """Growable struct-of-arrays for search nodes (one row per node)."""
 
-    # the first seven columns are the kernel's parent layout (x, y, yaw, gear, steer,
-    # pitch, roll), so a batch of parents is one gather
-    COLS = ("x", "y", "yaw", "gear", "steer", "pitch", "roll", "g", "parent", "prim", "slot")
+    # the first eight columns are the kernel's parent layout (x, y, yaw, gear, steer,
+    # pitch, roll, time direction), so a batch of parents is one gather
+    COLS = ("x", "y", "yaw", "gear", "steer", "pitch", "roll", "dir", "g", "parent", "prim", "slot")
 
     def __init__(self, capacity=1024):
         self.data = np.zeros((capacity, len(self.COLS)), dtype=np.float64)
@@ -179,9 +195,9 @@ class NodeStore:
         return ids
 
 
-C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_G, C_PARENT, C_PRIM, C_SLOT = range(11)
-assert (C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL) == (
-    lay.PI_X, lay.PI_Y, lay.PI_YAW, lay.PI_GEAR, lay.PI_STEER, lay.PI_PITCH, lay.PI_ROLL)
+C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_DIR, C_G, C_PARENT, C_PRIM, C_SLOT = range(12)
+assert (C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_DIR) == (
+    lay.PI_X, lay.PI_Y, lay.PI_YAW, lay.PI_GEAR, lay.PI_STEER, lay.PI_PITCH, lay.PI_ROLL, lay.PI_DIR)
 
 
 @dataclass
@@ -203,6 +219,9 @@ class SearchProblem:
             budget).
         max_time_s: this query's time budget (None: ``options.max_time_s``).
         bins: a reusable :class:`DenseBins` to search with (None: a table of its own).
+        floods: :class:`~adp_ti.search.flood.FloodSpec` entries: reachability floods
+            (the goal side's, the start side's) stepped beside the search in its launches;
+            one that exhausts ends the query ``"start_enclosed"`` / ``"goal_enclosed"``.
     """
 
     evaluator: object
@@ -216,6 +235,7 @@ class SearchProblem:
     time_spent_s: float = 0.0
     max_time_s: Optional[float] = None
     bins: Optional[object] = None
+    floods: tuple = ()
 
 
 class HybridAStar:
@@ -226,8 +246,9 @@ class HybridAStar:
     evaluator's ``evaluate_packed`` and hand the result to :meth:`add_children`.
 
     Outcomes: ``"goal"`` (payload: node id), ``"shot"`` ((node id, (poses, gear, steer))),
-    ``"exhausted"``, ``"timeout"``, ``"cancelled"`` (payload: the node nearest the goal
-    by h)."""
+    ``"exhausted"`` (the search ran dry: the start side is enclosed), ``"start_enclosed"``
+    / ``"goal_enclosed"`` (a reachability flood ran dry, :mod:`adp_ti.search.flood`),
+    ``"timeout"``, ``"cancelled"`` (payload: the node nearest the goal by h)."""
 
     def __init__(self, problem: SearchProblem, stats: SearchStats | None = None):
         t0 = time.perf_counter()
@@ -236,30 +257,16 @@ class HybridAStar:
         self.stats = stats if stats is not None else SearchStats()
         ev = problem.evaluator
         t = ev.terrain
-        self.res_xy = opt.bin_size_m or t.resolution_m
-        x0, x1, y0, y1 = t.extent_m
-        self.nx = max(1, int(math.ceil((x1 - x0) / self.res_xy)))
-        self.ny = max(1, int(math.ceil((y1 - y0) / self.res_xy)))
-        self.nyaw = opt.heading_bins
-        self.inv_xy = 1.0 / self.res_xy
-        self.yaw_scale = self.nyaw / TWO_PI
+        self.grid = grid = BinGrid(t, opt, problem.goal_local)
+        self.res_xy, self.nx, self.ny, self.nyaw = grid.res_xy, grid.nx, grid.ny, grid.nyaw
         if problem.bins is not None:
-            self.bins = problem.bins.new_query()
+            grid.bins = problem.bins.new_query()
         elif opt.closed_set == "dense":
-            self.bins = DenseBins(self.nx, self.ny, self.nyaw)
+            grid.bins = DenseBins(self.nx, self.ny, self.nyaw)
         else:
-            self.bins = ChunkedBins(self.nx, self.ny, self.nyaw)
-        # the goal zone: bins fine enough that one lies wholly inside the goal tolerance
-        # (half its radius, headings no wider than its angle), so that the search reaches
-        # the goal by itself, with or without analytic shots
-        self.goal = tuple(float(v) for v in problem.goal_local)
-        zb = min(self.res_xy, 0.5 * opt.goal_tolerance_m)
-        self.z_inv = 1.0 / zb
-        self.z_nyaw = max(self.nyaw, int(math.ceil(TWO_PI / opt.goal_tolerance_rad)))
-        self.z_yaw_scale = self.z_nyaw / TWO_PI
-        self.z_ncx = -(-int(math.ceil((x1 - x0) / zb) + 1) // 4)
-        self.z_nyg = -(-self.z_nyaw // 8)
-        self.zone_r2 = (opt.goal_tolerance_m + 2.0 * math.sqrt(2.0) * self.res_xy) ** 2
+            grid.bins = ChunkedBins(self.nx, self.ny, self.nyaw)
+        self.bins = grid.bins
+        self.goal = grid.goal
         self.nodes = NodeStore()
         self.prim_steer = ev.primitives.steer_rad.astype(np.float64)
         self.prim_gear = ev.primitives.gear.astype(np.float64)
@@ -276,7 +283,12 @@ class HybridAStar:
         self.rejected = np.zeros(lay.N_REASONS, dtype=np.int64)
         self.outcome: Optional[str] = None
         self.payload = None
-        self._parents = np.zeros((opt.nodes_per_launch, lay.PARENT_IN), dtype=np.float32)
+        self._flood_specs = list(problem.floods)  # not started yet
+        self.floods: list = []  # (flood, parents per launch), running
+        self._flood_rows: list = []  # (flood, rows) of the pending launch
+        self._n_own = 0  # rows of the pending launch that are this search's own
+        self._parents = np.zeros((opt.nodes_per_launch + sum(f.per_launch for f in self._flood_specs),
+                                  lay.PARENT_IN), dtype=np.float32)
         self._batch: Optional[np.ndarray] = None
         self.time_used_s = float(problem.time_spent_s)
         self.max_time_s = float(problem.max_time_s if problem.max_time_s is not None else opt.max_time_s)
@@ -301,20 +313,8 @@ class HybridAStar:
 
     # ---- bins --------------------------------------------------------------------------
     def slots(self, xl, yl, yaw):
-        """Closed-set slots of map-local poses (vectorised; poses on the map).  Poses in
-        the goal zone get the zone's finer bins."""
-        xl, yl, yaw = np.asarray(xl), np.asarray(yl), np.asarray(yaw)
-        ix = np.clip((xl * self.inv_xy).astype(np.int64), 0, self.nx - 1)
-        iy = np.clip((yl * self.inv_xy).astype(np.int64), 0, self.ny - 1)
-        iyaw = ((yaw + math.pi) * self.yaw_scale).astype(np.int64) % self.nyaw
-        out = self.bins.slots(ix, iy, iyaw)
-        zone = (xl - self.goal[0]) ** 2 + (yl - self.goal[1]) ** 2 <= self.zone_r2
-        if zone.any():
-            zx = np.maximum((xl[zone] * self.z_inv).astype(np.int64), 0)
-            zy = np.maximum((yl[zone] * self.z_inv).astype(np.int64), 0)
-            zyaw = ((yaw[zone] + math.pi) * self.z_yaw_scale).astype(np.int64) % self.z_nyaw
-            out[zone] = self.bins.chunk_slots(zx, zy, zyaw, self.z_ncx, self.z_nyg, space=1)
-        return out
+        """Closed-set slots of map-local poses (:meth:`BinGrid.slots`)."""
+        return self.grid.slots(xl, yl, yaw)
 
     def _charge(self, dt):
         self.time_used_s += dt
@@ -335,6 +335,9 @@ class HybridAStar:
         self.outcome, self.payload = outcome, payload
         self._batch = None
         st = self.stats
+        for fl, _ in self.floods:
+            fl.record(st)
+        self.floods, self._flood_rows = [], []
         st.bins_allocated = int(self.bins.allocated)
         for i in range(1, lay.N_REASONS):
             if self.rejected[i]:
@@ -403,11 +406,43 @@ class HybridAStar:
                 if self.shot_fn is not None and d2 <= self.shot_d2 and not shot_tried:
                     shot_tried = True
                     self._maybe_shoot(nid, D)
-            # 5) hand the batch out for one launch
+            # 5) hand the batch out for one launch, with the floods' parents when they run
             nb = len(batch)
             self._parents[:nb] = D[ids, 0:lay.PARENT_IN]
             self._batch = ids
+            self._n_own = nb
+            if self._flood_specs or self.floods:
+                proof = self._flood_step(nb)
+                if proof is not None:
+                    self._batch = None
+                    return self._finish(proof, self.best_id)
+                nb += sum(m for _, m in self._flood_rows)
             return self._parents[:nb]
+
+    def _flood_step(self, a: int):
+        """Start the floods that are due, append their parents to the launch buffer from
+        row ``a``; the outcome when one has run dry (a proof), else None."""
+        st = self.stats
+        for spec in list(self._flood_specs):
+            if st.expansions >= spec.after:
+                self._flood_specs.remove(spec)
+                self.floods.append((spec.make(), spec.per_launch))
+        self._flood_rows = []
+        for fl, per in list(self.floods):
+            rp = fl.next_parents(per)
+            if rp is None:
+                if fl.outcome == "exhausted" and self.best_shot is None:
+                    # every state on that side is closed and the other end is not among
+                    # them: no chain of primitives joins start and goal
+                    return f"{fl.side}_enclosed"
+                fl.record(st)
+                self.floods.remove((fl, per))  # it ended without a proof
+                continue
+            m = rp.shape[0]
+            self._parents[a:a + m] = rp
+            self._flood_rows.append((fl, m))
+            a += m
+        return None
 
     def _maybe_shoot(self, nid, D):
         opt = self.opt
@@ -440,7 +475,14 @@ class HybridAStar:
         self._batch = None
         t0 = time.perf_counter()
         try:
-            self._add_children(ids, out)
+            n = self._n_own
+            if self._flood_rows:  # the floods' share of the launch
+                a = n
+                for fl, m in self._flood_rows:
+                    fl.add_children(out[a:a + m])
+                    a += m
+                self._flood_rows = []
+            self._add_children(ids, out[:n])
         finally:
             self._charge(time.perf_counter() - t0)
 
@@ -483,6 +525,7 @@ class HybridAStar:
         rows[:, C_GEAR] = self.prim_gear[prim]
         rows[:, C_STEER] = self.prim_steer[prim]
         rows[:, C_PITCH:C_ROLL + 1] = flat[:, lay.PO_PITCH:lay.PO_ROLL + 1]
+        rows[:, C_DIR] = 0.0  # forward time
         rows[:, C_G] = g
         rows[:, C_PARENT] = par
         rows[:, C_PRIM] = prim
@@ -524,7 +567,3 @@ class HybridAStar:
                 raise RuntimeError(f"corrupt search tree: node {nid} has parent {parent}")
             nid = parent
         return out[::-1]
-
-    def node_state(self, nid: int) -> np.ndarray:
-        """(x, y, yaw map-local, gear, steer) of node ``nid``."""
-        return self.nodes.data[nid, 0:lay.PI_STEER + 1].copy()

@@ -149,3 +149,49 @@ class ChunkedBins(_BinsBase):
             self._grow()
             c = d[key]
         return self._base + c.astype(np.int64) * self.CHUNK + local
+
+
+class BinGrid:
+    """The bins of one query: (ix, iy, iyaw) cells of ``bin_size_m`` (default the terrain
+    resolution) and ``heading_bins`` headings, and around the goal a **goal zone** of
+    finer bins (half the goal tolerance wide, no wider in heading than its angle, out to
+    the tolerance + 2 bin diagonals), so that a bin lies wholly inside the tolerance and
+    a search reaches the goal by itself, with or without analytic shots.  ``bins`` (a
+    :class:`ChunkedBins` or :class:`DenseBins`) holds the per-bin state; the searches of
+    one query (the A* and its reachability floods) bin alike."""
+
+    def __init__(self, terrain, options, goal_local, bins=None):
+        import math
+
+        self.res_xy = options.bin_size_m or terrain.resolution_m
+        x0, x1, y0, y1 = terrain.extent_m
+        self.nx = max(1, int(math.ceil((x1 - x0) / self.res_xy)))
+        self.ny = max(1, int(math.ceil((y1 - y0) / self.res_xy)))
+        self.nyaw = options.heading_bins
+        self.inv_xy = 1.0 / self.res_xy
+        self.yaw_scale = self.nyaw / (2 * math.pi)
+        self.goal = tuple(float(v) for v in goal_local)
+        zb = min(self.res_xy, 0.5 * options.goal_tolerance_m)
+        self.z_inv = 1.0 / zb
+        self.z_nyaw = max(self.nyaw, int(math.ceil(2 * math.pi / options.goal_tolerance_rad)))
+        self.z_yaw_scale = self.z_nyaw / (2 * math.pi)
+        self.z_ncx = -(-int(math.ceil((x1 - x0) / zb) + 1) // 4)
+        self.z_nyg = -(-self.z_nyaw // 8)
+        self.zone_r2 = (options.goal_tolerance_m + 2.0 * math.sqrt(2.0) * self.res_xy) ** 2
+        self.bins = bins if bins is not None else ChunkedBins(self.nx, self.ny, self.nyaw)
+
+    def slots(self, xl, yl, yaw):
+        """Slots of map-local poses (vectorised; poses on the map).  Poses in the goal
+        zone get the zone's finer bins."""
+        xl, yl, yaw = np.asarray(xl), np.asarray(yl), np.asarray(yaw)
+        ix = np.clip((xl * self.inv_xy).astype(np.int64), 0, self.nx - 1)
+        iy = np.clip((yl * self.inv_xy).astype(np.int64), 0, self.ny - 1)
+        iyaw = ((yaw + np.pi) * self.yaw_scale).astype(np.int64) % self.nyaw
+        out = self.bins.slots(ix, iy, iyaw)
+        zone = (xl - self.goal[0]) ** 2 + (yl - self.goal[1]) ** 2 <= self.zone_r2
+        if zone.any():
+            zx = np.maximum((xl[zone] * self.z_inv).astype(np.int64), 0)
+            zy = np.maximum((yl[zone] * self.z_inv).astype(np.int64), 0)
+            zyaw = ((yaw[zone] + np.pi) * self.z_yaw_scale).astype(np.int64) % self.z_nyaw
+            out[zone] = self.bins.chunk_slots(zx, zy, zyaw, self.z_ncx, self.z_nyg, space=1)
+        return out

@@ -1,0 +1,210 @@
+"""Reachability floods: decide infeasible queries by exhausting, instead of letting the
+A* search burn its budget.
+
+A flood is a breadth-first sweep of the bins reachable from its seeds, in the search's
+own motions, bins and checks, with no cost, heuristic or goal: a bin is entered once
+(its first pose represents it), and the flood *runs dry* when no valid primitive from
+any entered pose reaches a bin not yet entered.  Two sides:
+
+* the **goal side** sweeps in reverse time from the goal zone's valid poses.  A forward
+  primitive (gear g, steer delta) from pose q' ends at pose q; the kernel's reverse-time
+  mode (``PI_DIR = 1``, ``func_step_pose_back``) integrates from q with gear -g, heading
+  first, and lands exactly on q' through the same sub-step poses in reverse order, so it
+  checks exactly the poses the forward primitive would.  The primitive table holds every
+  steering angle in both gears, so the reverse-time children of q are all the poses from
+  which one primitive reaches q: the flood sweeps the states from which the goal zone can
+  be reached;
+* the **start side** sweeps forward from the start (the A* itself does too, but one
+  node at a time in order of f; the flood takes hundreds per launch).
+
+When a side runs dry without meeting the other end, no chain of primitives joins start
+and goal: the query ends ``NO_VALID_PATH`` naming the enclosed side and what enclosed it
+(the flood's dominant rejections).  This is a verdict of the same kind as the A*'s own
+exhaustion, drawn from the vehicle model's checks of every pose, never from sampled soft
+walls.  One boundary: the A* may also end on an analytic Reeds-Shepp shot, a curve that
+is not a chain of primitives, so a query is declared enclosed only while the A* holds no
+valid shot.
+
+Floods share the A*'s kernel launches: :class:`~adp_ti.search.astar.HybridAStar` appends
+``per_launch`` parents of each running flood to every batch (:class:`FloodSpec`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+import numpy as np
+
+from ..kernels import layout as lay
+from .closed_set import BinGrid
+
+
+@dataclass(frozen=True)
+class FloodSpec:
+    """A flood to step beside a search: ``make()`` builds it once the search has made
+    ``after`` expansions; it then adds up to ``per_launch`` parents to every launch."""
+
+    make: Callable[[], "ReachabilityFlood"]
+    after: int
+    per_launch: int
+
+
+class ReachabilityFlood:
+    """The bins reachable from ``seeds`` (map-local (n, 3) poses, valid), forward or in
+    reverse time, binned by a :class:`BinGrid` around ``goal_local``.
+
+    Drive it like the search: ``p = f.next_parents(m)`` (None once it has run dry or hit
+    ``max_states``), score ``p`` with ``evaluate_packed``, ``f.add_children(out)``.
+    ``outcome``: None while running, ``"exhausted"`` (ran dry), ``"capped"``
+    (``max_states`` entered without running dry: no verdict), ``"stopped"``."""
+
+    def __init__(self, evaluator, options, seeds, goal_local, reverse: bool, side: str,
+                 max_states: Optional[int] = None):
+        self.side, self.reverse = side, bool(reverse)
+        self.grid = BinGrid(evaluator.terrain, options, goal_local)
+        self.max_states = max_states
+        self.expansions = 0
+        self.rejected = np.zeros(lay.N_REASONS, dtype=np.int64)
+        self.outcome: Optional[str] = None
+        self._poses = np.zeros((1024, 3))
+        self.n = 0  # states entered
+        self._head = 0  # next state to expand
+        self._buf = np.zeros((0, lay.PARENT_IN), dtype=np.float32)
+        self._enter(np.asarray(seeds, dtype=np.float64).reshape(-1, 3))
+
+    def _enter(self, poses):
+        """Enter the poses whose bins are new (the first pose of a bin represents it)."""
+        if poses.shape[0] == 0:
+            return
+        bins = self.grid.bins
+        s = self.grid.slots(poses[:, 0], poses[:, 1], poses[:, 2])
+        new = bins.closed[s] != bins.gen
+        if not new.any():
+            return
+        s, poses = s[new], poses[new]
+        _, first = np.unique(s, return_index=True)
+        first.sort()
+        s, poses = s[first], poses[first]
+        bins.closed[s] = bins.gen
+        k = poses.shape[0]
+        if self.n + k > self._poses.shape[0]:
+            grown = np.zeros((max(2 * self._poses.shape[0], self.n + k), 3))
+            grown[:self.n] = self._poses[:self.n]
+            self._poses = grown
+        self._poses[self.n:self.n + k] = poses
+        self.n += k
+
+    def next_parents(self, m: int) -> Optional[np.ndarray]:
+        """Up to ``m`` parents (rows of the kernel's parent layout, a reused buffer) or
+        None when the flood has ended (:attr:`outcome`)."""
+        if self.outcome is not None:
+            return None
+        if self._head >= self.n:
+            self.outcome = "exhausted"
+            return None
+        if self.max_states is not None and self.n > self.max_states:
+            self.outcome = "capped"
+            return None
+        k = min(m, self.n - self._head)
+        if self._buf.shape[0] < k:
+            self._buf = np.zeros((max(k, 2 * self._buf.shape[0]), lay.PARENT_IN), dtype=np.float32)
+        buf = self._buf[:k]
+        buf[:] = 0.0
+        buf[:, 0:3] = self._poses[self._head:self._head + k]
+        buf[:, lay.PI_DIR] = 1.0 if self.reverse else 0.0
+        self._head += k
+        self.expansions += k
+        return buf
+
+    def add_children(self, out: np.ndarray) -> None:
+        """Consume the scores (k, P, PRIM_OUT) of the parents handed out last."""
+        flat = out.reshape(-1, lay.PRIM_OUT)
+        reason = flat[:, lay.PO_REASON].astype(np.int64)
+        self.rejected += np.bincount(reason, minlength=lay.N_REASONS)
+        ok = np.flatnonzero(reason == lay.R_OK)
+        if ok.size:
+            self._enter(flat[ok, 0:3].astype(np.float64))
+
+    def rejections(self) -> dict:
+        return {lay.REASON_NAMES[i]: int(c) for i, c in enumerate(self.rejected) if i and c}
+
+    def record(self, stats) -> None:
+        """Write this flood's expansions and outcome into a SearchStats."""
+        if self.outcome is None:
+            self.outcome = "stopped"
+        setattr(stats, f"{self.side}_side_expansions", self.expansions)
+        setattr(stats, f"{self.side}_side_outcome", self.outcome)
+        if self.outcome == "exhausted":
+            stats.enclosure_rejected = self.rejections()
+
+    def run(self, evaluator, per_launch: int = 256) -> str:
+        """Sweep to the end alone; returns the outcome."""
+        while True:
+            p = self.next_parents(per_launch)
+            if p is None:
+                return self.outcome
+            self.add_children(evaluator.evaluate_packed(p))
+
+
+def goal_zone_poses(goal_local, options, bin_m: float) -> np.ndarray:
+    """(n, 3) map-local poses within the goal tolerance: positions on the goal zone's bin
+    grid (``min(bin_m, tolerance / 2)`` apart) within ``goal_tolerance_m`` of the goal,
+    headings a zone heading bin apart within ``goal_tolerance_rad``; the goal first."""
+    gx, gy, gyaw = (float(v) for v in goal_local)
+    tol, tol_rad = options.goal_tolerance_m, options.goal_tolerance_rad
+    zb = min(bin_m, 0.5 * tol)
+    n = int(math.floor(tol / zb + 1e-9))
+    k = np.arange(-n, n + 1) * zb
+    X, Y = np.meshgrid(k, k)
+    inside = np.hypot(X, Y) <= tol + 1e-9
+    dx, dy = X[inside], Y[inside]
+    z_nyaw = max(options.heading_bins, int(math.ceil(2 * math.pi / tol_rad)))
+    step = 2 * math.pi / z_nyaw
+    m = int(math.floor(tol_rad / step + 1e-9))
+    dyaw = np.arange(-m, m + 1) * step
+    P = np.stack(np.broadcast_arrays(gx + dx[:, None], gy + dy[:, None], gyaw + dyaw[None, :]), -1).reshape(-1, 3)
+    order = np.argsort(np.abs(P[:, 0] - gx) + np.abs(P[:, 1] - gy) + np.abs(P[:, 2] - gyaw), kind="stable")
+    P = P[order]
+    P[:, 2] = (P[:, 2] + math.pi) % (2 * math.pi) - math.pi
+    return P
+
+
+def goal_side_flood(evaluator, options, goal_local, max_states: Optional[int] = None) -> ReachabilityFlood:
+    """The reverse-time flood of a goal's zone (its valid poses as seeds; the goal itself,
+    checked by the planner, always)."""
+    bin_m = options.bin_size_m or evaluator.terrain.resolution_m
+    P = goal_zone_poses(goal_local, options, bin_m)
+    ox, oy = evaluator.terrain.origin_m
+    ok = evaluator.evaluate_path(P + np.array([ox, oy, 0.0])).reason == lay.R_OK
+    ok[0] = True
+    return ReachabilityFlood(evaluator, options, P[ok], goal_local, reverse=True, side="goal",
+                             max_states=max_states)
+
+
+def start_side_flood(evaluator, options, start_local, goal_local,
+                     max_states: Optional[int] = None) -> ReachabilityFlood:
+    """The forward flood from a start pose (binned like the query's A*, around its goal)."""
+    return ReachabilityFlood(evaluator, options, np.asarray(start_local, dtype=np.float64)[None, :],
+                             goal_local, reverse=False, side="start", max_states=max_states)
+
+
+#: States within which :func:`enclosed` must run dry to call a pose enclosed.
+ENCLOSED_STATES = 512
+
+
+def enclosed(evaluator, options, pose_local, side: str, max_states: int = ENCLOSED_STATES) -> bool:
+    """Whether a start pose's reachable states (``side="start"``), or the states from
+    which a goal pose's zone can be reached (``side="goal"``), run dry within
+    ``max_states``: a pose in a pocket whose query can only end ``NO_VALID_PATH``
+    (``make_queries`` writes no such query).  False means "not enclosed within this
+    many states"."""
+    if side not in ("start", "goal"):
+        raise ValueError(f"side must be 'start' or 'goal', got {side!r}")
+    opt = dataclasses.replace(options, cancel=None)
+    pose_local = np.asarray(pose_local, dtype=np.float64)
+    fl = (goal_side_flood(evaluator, opt, pose_local, max_states) if side == "goal"
+          else start_side_flood(evaluator, opt, pose_local, pose_local, max_states))
+    return fl.run(evaluator, per_launch=128) == "exhausted"

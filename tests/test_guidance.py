@@ -1,0 +1,152 @@
+"""Guidance: reachability floods that decide enclosed queries (adp_ti.search.flood),
+the enclosure filter of make_queries, and (elsewhere in this file) the heading-aware
+cost-to-go."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import adp_ti
+from adp_ti.planner import Status
+import adp_ti.search as S
+from adp_ti import scenes
+from adp_ti.batch import make_queries
+from adp_ti.search import ReachabilityFlood, goal_side_flood, goal_zone_poses, start_side_flood
+
+C = 30.0  # the pit scenes' centre
+
+
+@pytest.fixture(scope="module")
+def closed_pit():
+    return adp_ti.Planner(scenes.pit_scene(False)).prepare()
+
+
+@pytest.fixture(scope="module")
+def open_pit():
+    return adp_ti.Planner(scenes.pit_scene(True)).prepare()
+
+
+def test_a_goal_in_a_closed_pit_is_decided_by_the_goal_side(closed_pit):
+    r = closed_pit.plan((5, 5, 0.3), (C, C, 0.0))
+    assert r.status == Status.NO_VALID_PATH
+    assert "goal side is enclosed" in r.message
+    assert r.stats["goal_side_outcome"] == "exhausted"
+    # decided long before the budget, by a sweep that met no way out
+    assert r.stats["expansions"] < closed_pit.options.max_expansions // 10
+    assert r.stats["goal_side_expansions"] > 1000
+
+
+def test_a_start_in_a_closed_pit_is_decided_by_the_start_side(closed_pit):
+    r = closed_pit.plan((C, C, 0.0), (5, 5, 0.3))
+    assert r.status == Status.NO_VALID_PATH
+    assert "start side is enclosed" in r.message
+    assert r.stats["expansions"] < closed_pit.options.max_expansions // 10
+
+
+@pytest.mark.parametrize("forward", [True, False])
+def test_a_pit_with_a_gap_still_succeeds(open_pit, forward):
+    """No feasible query is failed by a flood: the rim's gap is found both ways."""
+    s, g = ((5, 5, 0.3), (C, C, 0.0)) if forward else ((C, C, 0.0), (5, 5, 0.3))
+    r = open_pit.plan(s, g)
+    assert r.ok, r.message
+    assert open_pit.evaluator.evaluate_path(r.path.poses, r.path.gear, r.path.steer_rad).all_valid
+
+
+def test_without_floods_the_closed_pit_burns_its_budget():
+    """The test above can fail: with the floods off the same query runs to its budget."""
+    pl = adp_ti.Planner(scenes.pit_scene(False), goal_side_after=None, max_expansions=3000)
+    r = pl.plan((5, 5, 0.3), (C, C, 0.0))
+    assert r.status == Status.TIMED_OUT
+
+
+def test_a_trapped_goal_on_the_paper_scene_ends_in_a_few_launches():
+    """A goal that no motion leaves (the paper scene, a query make_queries drew before its
+    enclosure filter): decided by the goal side, without soft walls to hint at it."""
+    t = scenes.paper_scene("low")
+    pl = adp_ti.Planner(t)
+    s, g = (93.098593, 25.851741, 2.6864312224752127), (46.164333, 130.979135, -0.17204914714091982)
+    r = pl.plan(s, g)
+    assert r.status == Status.NO_VALID_PATH and "goal side is enclosed" in r.message
+    assert r.stats["expansions"] < 2000
+    off = adp_ti.Planner(t, goal_side_after=None, max_expansions=5000).plan(s, g)
+    assert off.status == Status.TIMED_OUT
+
+
+def test_goal_zone_poses_lie_within_the_tolerance():
+    opt = S.SearchOptions()
+    P = goal_zone_poses((10.0, 20.0, 3.1), opt, 0.5)
+    assert np.allclose(P[0], (10.0, 20.0, 3.1))
+    assert np.all(np.hypot(P[:, 0] - 10, P[:, 1] - 20) <= opt.goal_tolerance_m + 1e-9)
+    dyaw = np.abs((P[:, 2] - 3.1 + np.pi) % (2 * np.pi) - np.pi)
+    assert np.all(dyaw <= opt.goal_tolerance_rad + 1e-9)
+    assert len(P) >= 13 * 3  # positions 0.25 m apart, three heading bins
+
+
+def test_a_flood_enters_each_bin_once_and_its_reverse_states_reach_the_goal(closed_pit):
+    """Goal side on the closed pit: every state entered is the exact predecessor of a
+    state entered before it (so every one reaches the goal zone by primitives), and no
+    bin is entered twice."""
+    ev, opt = closed_pit.evaluator, closed_pit.options
+    goal = ev.to_local(np.array([[C, C, 0.0]]))[0]
+    f = goal_side_flood(ev, opt, goal, max_states=400)
+    n_seeds = f.n
+    parents_of = {}
+    while True:
+        p = f.next_parents(32)
+        if p is None:
+            break
+        out = ev.evaluate_packed(p)
+        before = f.n
+        f.add_children(out)
+        for k in range(before, f.n):  # which parent and primitive made state k
+            d = np.hypot(out[..., 0] - f._poses[k, 0], out[..., 1] - f._poses[k, 1])
+            b, prim = np.unravel_index(np.argmin(d), d.shape)
+            parents_of[k] = (p[b, 0:3].astype(float), prim)
+    assert f.outcome == "capped" and f.n > n_seeds
+    poses = f._poses[:f.n]
+    slots = f.grid.slots(poses[:, 0], poses[:, 1], poses[:, 2])
+    assert np.unique(slots).size == f.n
+    # drive forward from each state with the opposite gear: it lands on its parent
+    gear, steer = ev.primitives.gear, ev.primitives.steer_rad
+    ks = sorted(parents_of)[:60]
+    fwd = ev.evaluate(poses[ks] + np.array([*ev.terrain.origin_m, 0.0]))
+    for i, k in enumerate(ks):
+        parent, prim = parents_of[k]
+        opp = int(np.flatnonzero((gear == -gear[prim]) & np.isclose(steer, steer[prim]))[0])
+        assert fwd.valid[i, opp]
+        end = ev.to_local(fwd.end_poses[i, opp][None, :])[0]
+        assert np.hypot(*(end[:2] - parent[:2])) < 2e-3
+
+
+def test_floods_run_alone_agree_with_the_planner(closed_pit):
+    ev, opt = closed_pit.evaluator, closed_pit.options
+    inside = ev.to_local(np.array([[C, C, 0.0]]))[0]
+    outside = ev.to_local(np.array([[5.0, 5.0, 0.3]]))[0]
+    assert start_side_flood(ev, opt, inside, outside).run(ev) == "exhausted"
+    assert goal_side_flood(ev, opt, inside).run(ev) == "exhausted"
+    assert start_side_flood(ev, opt, outside, inside, max_states=3000).run(ev) == "capped"
+    assert isinstance(goal_side_flood(ev, opt, inside), ReachabilityFlood)
+
+
+def test_make_queries_writes_no_enclosed_end(monkeypatch):
+    t = scenes.pit_scene(False, size_m=30.0, radius_m=4.0)  # a pocket no motion leaves
+
+    def inside(qs):
+        return sum(np.hypot(p[0] - 15.0, p[1] - 15.0) < 4.0 for q in qs for p in (q.start, q.goal))
+
+    assert inside(make_queries(t, 40, seed=1, min_dist_m=5.0)) == 0
+    monkeypatch.setattr(S, "enclosed", lambda *a, **k: False)  # the filter off: it can fail
+    assert inside(make_queries(t, 40, seed=1, min_dist_m=5.0)) > 0
+
+
+def test_enclosed_names_its_sides():
+    t = scenes.pit_scene(False, size_m=30.0, radius_m=4.0)
+    pl = adp_ti.Planner(t, terrain_walls=False)
+    ev = pl.evaluator
+    c = ev.to_local(np.array([[15.0, 15.0, 0.0]]))[0]
+    o = ev.to_local(np.array([[3.0, 3.0, 0.0]]))[0]
+    assert S.enclosed(ev, pl.options, c, "start") and S.enclosed(ev, pl.options, c, "goal")
+    assert not S.enclosed(ev, pl.options, o, "start") and not S.enclosed(ev, pl.options, o, "goal")
+    with pytest.raises(ValueError, match="side"):
+        S.enclosed(ev, pl.options, c, "middle")
