@@ -150,3 +150,34 @@ def test_enclosed_names_its_sides():
     assert not S.enclosed(ev, pl.options, o, "start") and not S.enclosed(ev, pl.options, o, "goal")
     with pytest.raises(ValueError, match="side"):
         S.enclosed(ev, pl.options, c, "middle")
+
+
+def test_the_goal_side_dijkstra_guides_a_hard_goal_approach():
+    """A goal beside an obstacle whose heading the A* struggles to meet (paper scene, a
+    seeded query that took 25,915 expansions): the reverse Dijkstra's settled costs
+    cut the expansions, and the path stays valid."""
+    t = scenes.paper_scene("low")
+    s, g = (43.178246, 68.067551, 1.334491225179016), (56.467743, 117.306064, -1.0485094104755668)
+    guided = adp_ti.Planner(t).plan(s, g)
+    alone = adp_ti.Planner(t, goal_side_after=None).plan(s, g)
+    assert guided.ok and alone.ok
+    assert guided.stats["goal_side_expansions"] > 0 and alone.stats["goal_side_expansions"] == 0
+    assert guided.stats["expansions"] < 0.6 * alone.stats["expansions"]
+
+
+def test_goal_side_dijkstra_costs(closed_pit):
+    """Seeds read 0, unsettled poses read the radius, which only grows."""
+    from adp_ti.search import GoalSideDijkstra
+
+    ev, opt = closed_pit.evaluator, closed_pit.options
+    goal = ev.to_local(np.array([[C, C, 0.0]]))[0]
+    d = GoalSideDijkstra(ev, opt, np.ones(8), goal, per_launch=16, max_states=300)
+    assert d.cost_to_go(goal[None, 0], goal[None, 1], goal[None, 2])[0] == 0.0
+    radii = []
+    while (p := d.next_parents(16)) is not None:
+        d.add_children(ev.evaluate_packed(p))
+        radii.append(d.radius())
+    assert d.outcome == "capped" and len(radii) > 5
+    assert all(b >= a - 1e-9 for a, b in zip(radii, radii[1:]))
+    far = ev.to_local(np.array([[5.0, 5.0, 0.0]]))[0]
+    assert d.cost_to_go(far[None, 0], far[None, 1], far[None, 2])[0] == pytest.approx(d.radius())
