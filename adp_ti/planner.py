@@ -29,8 +29,8 @@ from .primitives import PrimitiveTable, rollout
 from .geometry import wrap_angle
 from .validation import check_planner_args, fmt, real_array
 from .search import (
-    C_PRIM, FloodSpec, GoalSideDijkstra, HybridAStar, SearchOptions, SearchProblem, SearchStats,
-    goal_side_flood, start_side_flood,
+    C_PRIM, FloodSpec, HybridAStar, SearchOptions, SearchProblem, SearchStats, goal_side_flood,
+    start_side_flood,
 )
 from .terrain import Terrain
 from .vehicle import Vehicle
@@ -317,23 +317,22 @@ class Planner:
             start_state=(float(both.pitch_rad[0]), float(both.roll_rad[0])),
             time_spent_s=time.perf_counter() - t_start, max_time_s=budget,
             bins=self._reusable_bins() if reuse_bins else None,
-            floods=self._floods(h, start_local, goal_local, w))
+            floods=self._floods(h, start_local, goal_local))
         return QueryRun(start, goal, w, explanation, HybridAStar(problem, stats), stats)
 
     #: Parents per launch of each flood when soft walls already separate start and goal.
     FLOOD_PARENTS = 128
-    #: States the goal side's Dijkstra settles at most when nothing hints at an enclosure.
-    GOAL_SIDE_STATES = 16384
+    #: The largest goal-side pocket looked for when nothing hints at an enclosure.
+    POCKET_STATES = 4096
 
-    def _floods(self, h, start_local, goal_local, w) -> tuple:
+    def _floods(self, h, start_local, goal_local) -> tuple:
         """The reachability floods of a query (:mod:`adp_ti.search.flood`).
 
-        * Normally the goal side's alone, from ``goal_side_after`` expansions on, as a
-          Dijkstra by cost (:class:`~adp_ti.search.GoalSideDijkstra`) with a quarter of
-          the A*'s parents per launch and at most ``GOAL_SIDE_STATES`` states: a goal in
-          a pocket that no motion leaves is decided within a few launches, a query that
-          is merely hard pays at most that many extra evaluations, and the states it
-          settles give the A* their cost-to-go (the A* explores the start side itself).
+        * Normally the goal side's alone, from ``goal_side_after`` expansions on, with a
+          quarter of the A*'s parents per launch and at most ``POCKET_STATES`` states: a
+          goal in a pocket that no motion leaves is decided within a few launches, and a
+          query that is merely hard pays at most that many extra evaluations (the A*
+          explores the start side itself).
         * When soft walls separate start and goal (``h.soft_cut``: likely infeasible),
           both sides from the first launch, ``FLOOD_PARENTS`` parents each and no cap, so
           that an enclosed side of any size runs dry in few launches."""
@@ -343,9 +342,8 @@ class Planner:
         if getattr(h, "soft_cut", False):
             return (FloodSpec(lambda: goal_side_flood(ev, opt, goal_local), 0, self.FLOOD_PARENTS),
                     FloodSpec(lambda: start_side_flood(ev, opt, start_local, goal_local), 0, self.FLOOD_PARENTS))
-        per = max(1, opt.nodes_per_launch // 4)
-        return (FloodSpec(lambda: GoalSideDijkstra(ev, opt, w, goal_local, per, self.GOAL_SIDE_STATES),
-                          opt.goal_side_after, per),)
+        return (FloodSpec(lambda: goal_side_flood(ev, opt, goal_local, max_states=self.POCKET_STATES),
+                          opt.goal_side_after, max(1, opt.nodes_per_launch // 4)),)
 
     def finish(self, q: "QueryRun") -> PlanResult:
         """The :class:`PlanResult` of a query whose search has ended."""

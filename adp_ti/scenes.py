@@ -195,3 +195,70 @@ def pit_scene(gap: bool = False, size_m: float = 60.0, res: float = 0.5, radius_
     z = rim.astype(np.float32)
     name = f"pit-{'gap' if gap else 'closed'}-{size_m:g}m"
     return Terrain(elevation=z, resolution_m=res, name=name)
+
+
+def hills_scene(size_m: float = 2000.0, res: float = 0.5, seed: int = 0, n_hills: int | None = None,
+                flank_deg: float = 28.0) -> Terrain:
+    """A square ``size_m`` map of rolling hills whose flanks the default vehicle can
+    climb only at some headings, for the guidance benchmarks: ``n_hills`` (default one
+    per hectare) elongated mounds 6-14 m high whose flanks rise at ``flank_deg`` (28: over
+    the 25-degree pitch limit straight up, under the 20-degree roll limit across only
+    when the heading is about 29-43 degrees off the fall line), gentle waves between
+    them, a ridge across the map too steep to cross except at two passes, and fields of
+    rocks (0.35-0.6 m) that scrape the chassis.  O(cells) work, float32; deterministic
+    for a seed."""
+    if not (size_m > 50 and res > 0 and 0 < flank_deg < 60):
+        raise ConfigError(f"hills_scene needs size_m > 50, res > 0, 0 < flank_deg < 60; got "
+                          f"{size_m!r}, {res!r}, {flank_deg!r}")
+    n = int(round(size_m / res))
+    rng = np.random.default_rng(seed)
+    c = ((np.arange(n, dtype=np.float32) + 0.5) * res)
+    z = np.zeros((n, n), dtype=np.float32)
+    for amp, wl in ((2.0, 500.0), (0.8, 170.0)):
+        kx, ky, px, py = (rng.uniform(0.7, 1.3) * 2 * math.pi / wl, rng.uniform(0.7, 1.3) * 2 * math.pi / wl,
+                          rng.uniform(0, 6.3), rng.uniform(0, 6.3))
+        z += np.float32(amp) * np.sin(kx * c + px)[None, :] * np.cos(ky * c + py)[:, None]
+    slope = math.tan(math.radians(flank_deg))
+    n_hills = int(size_m * size_m / 10_000.0) if n_hills is None else int(n_hills)
+    for _ in range(n_hills):
+        H = rng.uniform(6.0, 14.0)
+        w = H / slope  # flank width
+        half, rad = rng.uniform(0.0, 30.0), rng.uniform(3.0, 12.0)  # plateau: a capsule
+        th = rng.uniform(0, math.pi)
+        x0, y0 = rng.uniform(0, size_m), rng.uniform(0, size_m)
+        R = half + rad + w + 2.0
+        j0, j1 = max(int((x0 - R) / res), 0), min(int((x0 + R) / res) + 1, n)
+        i0, i1 = max(int((y0 - R) / res), 0), min(int((y0 + R) / res) + 1, n)
+        if j0 >= j1 or i0 >= i1:
+            continue
+        X, Y = np.meshgrid(c[j0:j1] - x0, c[i0:i1] - y0)
+        u = math.cos(th) * X + math.sin(th) * Y
+        v = -math.sin(th) * X + math.cos(th) * Y
+        # distance outside the plateau (a capsule: a segment of half-length ``half``
+        # thickened by ``rad``), so that the flank's slope is the same all round
+        r = np.hypot(np.maximum(np.abs(u) - half, 0.0), v) - rad
+        t = np.clip(1.0 - r / w, 0.0, 1.0)
+        prof = np.where(t < 0.1, 5.0 * t * t, np.where(t > 0.9, 1.0 - 5.0 * (1.0 - t) ** 2, t - 0.05)) / 0.9
+        np.maximum(z[i0:i1, j0:j1], z[i0:i1, j0:j1] * 0 + (H * prof).astype(np.float32)
+                   + np.minimum(z[i0:i1, j0:j1], 0), out=z[i0:i1, j0:j1])
+    # the ridge (too steep for any heading) with two passes
+    y_r = 0.5 * size_m + 0.08 * size_m * np.sin(c * (2 * math.pi / size_m))
+    dist = np.abs(c[:, None] - y_r[None, :]).astype(np.float32)
+    ridge = np.float32(3.0) * np.exp(-(dist / np.float32(2.0)) ** 2)
+    passes = ((np.abs(c - 0.3 * size_m) < 6.0) | (np.abs(c - 0.72 * size_m) < 6.0))[None, :]
+    z += np.where(passes, np.float32(0.0), ridge)
+    del dist, ridge
+    # rock fields
+    for _ in range(int(size_m * size_m / 200_000.0)):
+        fx, fy, fr = rng.uniform(0, size_m), rng.uniform(0, size_m), rng.uniform(15.0, 40.0)
+        for _ in range(int(fr * fr * 0.06)):
+            rr, ang = fr * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
+            x, y = fx + rr * math.cos(ang), fy + rr * math.sin(ang)
+            h, s = rng.uniform(0.35, 0.6), rng.uniform(0.3, 0.5)
+            j0, j1 = max(int((x - 3 * s) / res), 0), min(int((x + 3 * s) / res) + 1, n)
+            i0, i1 = max(int((y - 3 * s) / res), 0), min(int((y + 3 * s) / res) + 1, n)
+            if j0 >= j1 or i0 >= i1:
+                continue
+            X, Y = np.meshgrid(c[j0:j1] - x, c[i0:i1] - y)
+            z[i0:i1, j0:j1] += (h * np.exp(-0.5 * (X * X + Y * Y) / (s * s))).astype(np.float32)
+    return Terrain(elevation=z, resolution_m=res, name=f"hills-{size_m:g}m-seed{seed}")

@@ -152,32 +152,107 @@ def test_enclosed_names_its_sides():
         S.enclosed(ev, pl.options, c, "middle")
 
 
-def test_the_goal_side_dijkstra_guides_a_hard_goal_approach():
-    """A goal beside an obstacle whose heading the A* struggles to meet (paper scene, a
-    seeded query that took 25,915 expansions): the reverse Dijkstra's settled costs
-    cut the expansions, and the path stays valid."""
-    t = scenes.paper_scene("low")
-    s, g = (43.178246, 68.067551, 1.334491225179016), (56.467743, 117.306064, -1.0485094104755668)
-    guided = adp_ti.Planner(t).plan(s, g)
-    alone = adp_ti.Planner(t, goal_side_after=None).plan(s, g)
-    assert guided.ok and alone.ok
-    assert guided.stats["goal_side_expansions"] > 0 and alone.stats["goal_side_expansions"] == 0
-    assert guided.stats["expansions"] < 0.6 * alone.stats["expansions"]
+# ---- the cost-to-go: 16-connected, per centre metre, thin soft walls closed -------------
 
 
-def test_goal_side_dijkstra_costs(closed_pit):
-    """Seeds read 0, unsettled poses read the radius, which only grows."""
-    from adp_ti.search import GoalSideDijkstra
+def test_length_factor_is_a_lower_bound_per_centre_metre():
+    from adp_ti.costs import I_L, I_S
+    from adp_ti.heuristics import length_factor, turn_factor
 
-    ev, opt = closed_pit.evaluator, closed_pit.options
-    goal = ev.to_local(np.array([[C, C, 0.0]]))[0]
-    d = GoalSideDijkstra(ev, opt, np.ones(8), goal, per_launch=16, max_states=300)
-    assert d.cost_to_go(goal[None, 0], goal[None, 1], goal[None, 2])[0] == 0.0
-    radii = []
-    while (p := d.next_parents(16)) is not None:
-        d.add_children(ev.evaluate_packed(p))
-        radii.append(d.radius())
-    assert d.outcome == "capped" and len(radii) > 5
-    assert all(b >= a - 1e-9 for a, b in zip(radii, radii[1:]))
-    far = ev.to_local(np.array([[5.0, 5.0, 0.0]]))[0]
-    assert d.cost_to_go(far[None, 0], far[None, 1], far[None, 2])[0] == pytest.approx(d.radius())
+    v = adp_ti.Vehicle()
+    w = np.ones(8)
+    assert length_factor(v, w) == 1.0  # the default steering weight pays for the centre's travel
+    w0 = w.copy()
+    w0[I_S] = 0.0
+    assert length_factor(v, w0) == pytest.approx(turn_factor(v))
+    for ws in (0.0, 0.05, 0.2, 1.0):
+        w[I_S] = ws
+        phi = length_factor(v, w)
+        d = np.linspace(0.0, v.max_steer_rad, 777)
+        per_centre_m = (w[I_L] + ws * d) / np.sqrt(1.0 + 0.25 * np.tan(d) ** 2)
+        assert np.all(per_centre_m >= w[I_L] * phi - 1e-12)
+        assert turn_factor(v) - 1e-12 <= phi <= 1.0
+
+
+def test_the_graph_is_16_connected_and_within_its_detour_on_open_ground():
+    from adp_ti.heuristics import GRID_DETOUR, HolonomicGraph
+
+    t = adp_ti.Terrain(elevation=np.zeros((120, 120), np.float32), resolution_m=0.5)
+    pl = adp_ti.Planner(t, terrain_walls=False)
+    g = HolonomicGraph(t, pl.vehicle, pl.cost_params, np.ones(8), coarsen=1)
+    cm = g.cost_map((30.25, 30.25), 0.1)
+    i, j = np.mgrid[0:120, 0:120]
+    X, Y = (j + 0.5) * 0.5, (i + 0.5) * 0.5
+    e = np.hypot(X - 30.25, Y - 30.25)
+    d = cm.coarse
+    # the value is the grid distance / detour, minus a cell diagonal: never above the line
+    assert np.all(d <= e + 1e-9)
+    # and close to it: a knight's move (26.6 deg) costs its own length (an 8-connected
+    # grid would charge 8 % more along it, then divide by 1.082)
+    far = e > 20
+    assert np.all(d[far] >= e[far] / GRID_DETOUR - 0.5 * np.sqrt(2) - 0.2)
+    assert GRID_DETOUR == pytest.approx(1.0 / np.cos(0.5 * np.arctan(0.5)))
+
+
+def test_a_staircase_of_soft_walls_does_not_leak_at_its_corners():
+    """A thin diagonal soft wall (cells touching only at corners) blocks the cost map."""
+    from adp_ti.heuristics import HolonomicGraph
+
+    n = 60
+    t = adp_ti.Terrain(elevation=np.zeros((n, n), np.float32), resolution_m=0.5)
+    pl = adp_ti.Planner(t, terrain_walls=False)
+    soft = np.zeros((n, n), bool)
+    k = np.arange(n)
+    soft[k, n - 1 - k] = True  # the anti-diagonal: a staircase
+    g = HolonomicGraph(t, pl.vehicle, pl.cost_params, np.ones(8), coarsen=1, soft_walls=soft)
+    cm = g.cost_map((5.0, 5.0), 0.1)
+    assert not cm.reached_mask[-5, -5]  # across the wall: not reached
+    assert cm.reached_mask[5, 5]
+
+
+def test_heuristic_is_admissible_at_epsilon_one_on_hills():
+    """The cost-to-go without soft walls (16-connected, per centre metre: the proven
+    part) never exceeds the cost left along the path found by exact A* (eps = 1, one
+    node per launch) on a small map of heading-dependent flanks; with soft walls (a
+    sampled verdict, not a proof) h(start) stays below the cost found."""
+    t = scenes.hills_scene(120.0, 0.5, seed=2, n_hills=3, flank_deg=25.0)
+    pl = adp_ti.Planner(t, epsilon=1.0, nodes_per_launch=1, max_time_s=30.0, goal_side_after=None,
+                        terrain_walls=False)
+    soft = adp_ti.Planner(t, epsilon=1.0, max_time_s=30.0)
+    rng = np.random.default_rng(4)
+    checked = 0
+    for _ in range(12):
+        if checked >= 3:
+            break
+        P = np.c_[rng.uniform(10, 110, (2, 2)), rng.uniform(-np.pi, np.pi, 2)]
+        if not pl.evaluator.evaluate_path(P).valid.all() or np.hypot(*(P[0, :2] - P[1, :2])) < 25:
+            continue
+        q = pl.begin(P[0], P[1])
+        if not hasattr(q, "search"):
+            continue
+        q.search.run()
+        r = pl.finish(q)
+        if not r.ok:
+            continue
+        step = r.path.cost_terms @ r.weights
+        after = np.r_[np.cumsum(step[::-1])[::-1][1:], 0.0]
+        loc = pl.evaluator.to_local(r.path.poses)
+        h = q.search.h(loc[:, 0], loc[:, 1], loc[:, 2])
+        assert np.all(h <= after + 1e-6), (h - after).max()
+        assert soft.heuristic(P[0], P[1], r.weights) <= after[0] + step[0] + 1e-6
+        checked += 1
+    assert checked >= 2
+
+
+@pytest.mark.slow
+def test_a_1_6_km_query_across_hills_and_a_ridge_plans_with_default_options():
+    """The guidance benchmark's long query: 2 km x 2 km at 0.5 m, rolling hills with
+    heading-dependent flanks, a ridge crossable at two passes, rock fields."""
+    from adp_ti.bench.scale import _poses
+
+    t = scenes.hills_scene(2000.0)
+    pl = adp_ti.Planner(t)
+    s, g = _poses(pl, 1600.0, 0)
+    r = pl.plan(s, g)
+    assert r.ok, r.message
+    assert r.stats["expansions"] <= 100_000

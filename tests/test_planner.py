@@ -372,7 +372,13 @@ def test_utm_sized_origin_plans_the_same_path():
     plans the same path as the same map at the origin, shifted."""
     t = small_scene("low", seed=3)
     off = np.array([512_345.0, 4_123_456.0])
-    far = t.replace(origin_m=tuple(off))
+    import dataclasses
+
+    # the hazards move with the map (world coordinates; once left behind, which made this
+    # a comparison of two different maps)
+    far = t.replace(origin_m=tuple(off), hazards=[dataclasses.replace(h, x_m=h.x_m + off[0], y_m=h.y_m + off[1])
+                                                  for h in t.hazards])
+    assert far.hazards and far.hazards[0].x_m > off[0]
     s, g = np.array([4.0, 4.0, 0.5]), np.array([22.0, 24.0, 1.2])
     a = Planner(t).plan(s, g)
     b = Planner(far).plan(s + np.r_[off, 0.0], g + np.r_[off, 0.0])

@@ -253,8 +253,18 @@ class HeuristicBuilder:
                         break
                     cmap = None
                 if cmap is not None:
-                    # the soft-walled map missed the start, the hard-walled one reached it:
-                    # terrain the vehicle model rejects everywhere stands between them
+                    if self.terrain_walls and not soft:
+                        # the soft-walled map missed the start within its limit, the
+                        # hard-walled one reached it: a detour longer than the limit (a
+                        # ridge's pass far off), or terrain the vehicle model rejects
+                        # everywhere between them.  The whole map's soft-walled graph,
+                        # without a limit, tells which.
+                        cl = self._soft_discs(clear, full)
+                        whole = self.graph(w, full, True, cl)
+                        key = (self._graph_key(w, full, True, cl), tuple(np.round(goal, 9)), None)
+                        found = self._lru(self._cost_maps, key, lambda: whole.cost_map(gc, radius))
+                        if found.reached(*sc):
+                            graph, cmap, window, soft = whole, found, full, True
                     soft_cut = self.terrain_walls and not soft
                     break
                 if window == full:

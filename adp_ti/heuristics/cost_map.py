@@ -48,8 +48,8 @@ class HolonomicCostMap:
         # a pose anywhere in a coarse cell: up to one cell diagonal at the open-ground
         # rate (a constant, so that adding an obstacle can never lower the map)
         shift = graph.base_rate * math.sqrt(2) * res
-        d = np.maximum(d / GRID_DETOUR - shift, 0.0) * graph.turn_factor
-        self.limit_value = (max(lim / GRID_DETOUR - shift, 0.0) * graph.turn_factor
+        d = np.maximum(d / GRID_DETOUR - shift, 0.0)
+        self.limit_value = (max(lim / GRID_DETOUR - shift, 0.0)
                             if np.isfinite(lim) else np.inf)
         soft_coarse = graph.wall & ~graph.hard
         if soft_coarse.any():

@@ -1,4 +1,4 @@
-"""The cost-map graph over vehicle-centre positions (8-connected grid, ~1 m cells,
+"""The cost-map graph over vehicle-centre positions (16-connected grid, ~1 m cells,
 coarser for large windows) and its connected regions, and the backwards Dijkstra over
 it (:mod:`.cost_map`)."""
 
@@ -12,12 +12,25 @@ import numpy as np
 from ..costs import CostParams, I_L
 from ..terrain import Terrain
 from ..vehicle import Vehicle
-from .rates import GraphRates, _block_reduce, turn_factor
+from .rates import GraphRates, _block_reduce, length_factor
 
 if TYPE_CHECKING:
     from .cost_map import HolonomicCostMap
 
-GRID_DETOUR = 1.0 / math.cos(math.radians(22.5))  # 8-connected vs Euclidean
+#: The graph's moves: the 8 neighbours and the 8 knight moves (16-connected), each with
+#: the cells its segment crosses between its ends (a move is blocked when any of them
+#: is a wall and costs the cheapest of their rates).  As (di, dj, crossed) with di >= 0;
+#: every move is an edge both ways.
+MOVES = (
+    (0, 1, ()), (1, 0, ()), (1, 1, ()), (1, -1, ()),
+    (1, 2, ((0, 1), (1, 1))), (1, -2, ((0, -1), (1, -1))),
+    (2, 1, ((1, 0), (1, 1))), (2, -1, ((1, 0), (1, -1))),
+)
+#: Longest grid path over the straight line: a straight segment splits into the two
+#: moves that bracket its direction, at most half the widest angle between moves
+#: (atan(1/2) = 26.6 degrees) from either, so the path is at most 1/cos(13.3 deg)
+#: longer (the 8-connected grid: 1/cos(22.5 deg) = 1.082).
+GRID_DETOUR = 1.0 / math.cos(0.5 * math.atan(0.5))
 
 
 class HolonomicGraph:
@@ -67,12 +80,23 @@ class HolonomicGraph:
         self.res = res
         idx = np.arange(H * W).reshape(H, W)
         flat_rate, flat_wall = rate.ravel(), wall.ravel()
+        flat_soft = (wall & ~self.hard).ravel()
         rows, cols, vals = [], [], []
-        for di, dj in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        for di, dj, crossed in MOVES:
             a = idx[0:H - di, max(0, -dj):W - max(0, dj)].ravel()
-            b = idx[di:H, max(0, dj):W + min(0, dj)].ravel()
+            b = a + di * W + dj
             ok = ~(flat_wall[a] | flat_wall[b])
-            cost = res * math.hypot(di, dj) * np.minimum(flat_rate[a], flat_rate[b])
+            r = np.minimum(flat_rate[a], flat_rate[b])
+            for mi, mj in crossed:
+                m = a + mi * W + mj
+                ok &= ~flat_wall[m]
+                r = np.minimum(r, flat_rate[m])
+            if abs(di) == 1 and abs(dj) == 1:
+                # no diagonal step between two wall cells that meet at a corner when one
+                # of them is soft: a thin soft wall drawn as a staircase must not leak
+                s1, s2 = a + W, a + dj
+                ok &= ~(flat_wall[s1] & flat_wall[s2] & (flat_soft[s1] | flat_soft[s2]))
+            cost = res * math.hypot(di, dj) * r
             rows += [a[ok], b[ok]]
             cols += [b[ok], a[ok]]
             vals += [cost[ok], cost[ok]]
@@ -81,8 +105,9 @@ class HolonomicGraph:
         self.rate = rate
         self.wall = wall
         self.min_rate = float(rate[~wall].min()) if np.any(~wall) else float(rate.min())
-        self.base_rate = float(np.asarray(weights, dtype=np.float64)[I_L])
-        self.turn_factor = turn_factor(vehicle)
+        #: per-centre-metre cost on open ground over w_l (rates are per centre metre)
+        self.leave_factor = length_factor(vehicle, weights)
+        self.base_rate = float(np.asarray(weights, dtype=np.float64)[I_L]) * self.leave_factor
         self._regions = None
 
     @property

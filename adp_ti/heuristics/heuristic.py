@@ -66,7 +66,7 @@ class Heuristic:
         self.ellipse = float(ellipse_m)
         # per metre lower bound for leaving paths (the turn factor: the centre travels
         # farther than the rear axle; the grid detour does not apply to straight lines)
-        self.leave_rate = float(leave_rate) * cost_map.graph.turn_factor
+        self.leave_rate = float(leave_rate) * cost_map.graph.leave_factor
         self.goal_radius = float(goal_radius_m)
         if start_centre is not None:
             self.sc = (start_centre[0] - ox, start_centre[1] - oy)

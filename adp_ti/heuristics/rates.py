@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..costs import CostParams, I_F, I_L, I_O, I_U
+from ..costs import CostParams, I_F, I_L, I_O, I_S, I_U
 from ..terrain import Terrain
 from ..vehicle import Vehicle
 
@@ -88,6 +88,24 @@ def turn_factor(vehicle: Vehicle) -> float:
     return 1.0 / math.sqrt(1.0 + (0.5 * vehicle.wheelbase_m / vehicle.min_turning_radius_m) ** 2)
 
 
+def length_factor(vehicle: Vehicle, weights) -> float:
+    """Lower bound of (length and steering cost) / (w_l x vehicle-centre distance).
+
+    Steering at angle delta, the rear axle pays w_l + w_s |delta| per metre, and the
+    centre travels k(delta) = sqrt(1 + tan^2(delta) / 4) metres per rear-axle metre, so
+    the cost per centre metre is at least w_l min over delta <= delta_max of
+    (w_l + w_s delta) / (w_l k(delta)), capped at 1: with the default weights the
+    steering term more than pays for the centre's extra travel and the factor is 1
+    (:func:`turn_factor` when w_s = 0)."""
+    w = np.asarray(weights, dtype=np.float64)
+    wl, ws = float(w[I_L]), float(w[I_S])
+    if wl <= 0:
+        return turn_factor(vehicle)
+    d = np.linspace(0.0, vehicle.max_steer_rad, 2001)
+    k = np.sqrt(1.0 + 0.25 * np.tan(d) ** 2)
+    return float(min(1.0, np.min((wl + ws * d) / (wl * k))))
+
+
 def _block_reduce(a: np.ndarray, c: int, fn, pad_value) -> np.ndarray:
     """Reduce (H, W) over c x c blocks (the last partial blocks padded)."""
     if c == 1:
@@ -102,8 +120,9 @@ def _block_reduce(a: np.ndarray, c: int, fn, pad_value) -> np.ndarray:
 @dataclass(frozen=True)
 class GraphRates:
     """The weight-dependent layers of a :class:`HolonomicGraph` over one window, before
-    soft walls: fine ``rate`` and hard walls (:func:`cell_rates`), and their coarse
-    cells (minimum rate; a hard wall when all of its cells are).  Queries whose graphs
+    soft walls: fine ``rate`` per metre of the vehicle centre (:func:`cell_rates` with
+    :func:`length_factor` and :func:`turn_factor` applied) and hard walls, and their
+    coarse cells (minimum rate; a hard wall when all of its cells are).  Queries whose graphs
     differ only in soft walls (those cleared around their start and goal) share them."""
 
     window: tuple
@@ -115,6 +134,10 @@ class GraphRates:
     @classmethod
     def make(cls, terrain, vehicle, params, weights, window, c) -> "GraphRates":
         fine_rate, fine_wall = cell_rates(terrain, vehicle, params, weights, window)
+        # per metre of the vehicle centre: the length part at the length factor, the
+        # rest (evaluated at the centre, per rear-axle metre) at the turn factor
+        wl = float(np.asarray(weights, dtype=np.float64)[I_L])
+        fine_rate = wl * length_factor(vehicle, weights) + (fine_rate - wl) * turn_factor(vehicle)
         rate = _block_reduce(fine_rate, c, np.min, np.inf)
         rate = np.where(np.isfinite(rate), rate, fine_rate.max())
         hard = _block_reduce(fine_wall, c, np.all, True)

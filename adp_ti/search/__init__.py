@@ -9,10 +9,10 @@ from .astar import (
 )
 from .closed_set import BinGrid, ChunkedBins, DenseBins
 from .flood import (
-    FloodSpec, GoalSideDijkstra, ReachabilityFlood, enclosed, goal_side_flood, goal_zone_poses, start_side_flood,
+    FloodSpec, ReachabilityFlood, enclosed, goal_side_flood, goal_zone_poses, start_side_flood,
 )
 
 __all__ = ["BinGrid", "C_DIR", "C_G", "C_GEAR", "C_PARENT", "C_PITCH", "C_PRIM", "C_ROLL", "C_SLOT",
-           "C_STEER", "C_X", "C_Y", "C_YAW", "ChunkedBins", "DenseBins", "FloodSpec", "GoalSideDijkstra", "HybridAStar",
+           "C_STEER", "C_X", "C_Y", "C_YAW", "ChunkedBins", "DenseBins", "FloodSpec", "HybridAStar",
            "NodeStore", "ReachabilityFlood", "SearchOptions", "SearchProblem", "SearchStats", "enclosed",
            "goal_side_flood", "goal_zone_poses", "start_side_flood"]

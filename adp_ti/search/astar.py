@@ -219,10 +219,6 @@ class SearchProblem:
             budget).
         max_time_s: this query's time budget (None: ``options.max_time_s``).
         bins: a reusable :class:`DenseBins` to search with (None: a table of its own).
-        reverse: search in reverse time (children are the poses from which a primitive
-            reaches the parent, ``PI_DIR = 1``; the goal side's Dijkstra).
-        seeds: (n, 3) further map-local start poses (the goal side: the goal zone).
-        goal_test: end on a node within the goal tolerance (None: unless ``reverse``).
         floods: :class:`~adp_ti.search.flood.FloodSpec` entries: reachability floods
             (the goal side's, the start side's) stepped beside the search in its launches;
             one that exhausts ends the query ``"start_enclosed"`` / ``"goal_enclosed"``.
@@ -239,9 +235,6 @@ class SearchProblem:
     time_spent_s: float = 0.0
     max_time_s: Optional[float] = None
     bins: Optional[object] = None
-    reverse: bool = False
-    seeds: Optional[np.ndarray] = None
-    goal_test: Optional[bool] = None
     floods: tuple = ()
 
 
@@ -290,8 +283,6 @@ class HybridAStar:
         self.rejected = np.zeros(lay.N_REASONS, dtype=np.int64)
         self.outcome: Optional[str] = None
         self.payload = None
-        self.reverse = bool(problem.reverse)
-        self.goal_test = (not self.reverse) if problem.goal_test is None else bool(problem.goal_test)
         self._flood_specs = list(problem.floods)  # not started yet
         self.floods: list = []  # (flood, parents per launch), running
         self._flood_rows: list = []  # (flood, rows) of the pending launch
@@ -302,31 +293,22 @@ class HybridAStar:
         self.time_used_s = float(problem.time_spent_s)
         self.max_time_s = float(problem.max_time_s if problem.max_time_s is not None else opt.max_time_s)
 
-        starts = np.asarray(problem.start_local, dtype=np.float64).reshape(1, 3)
-        if problem.seeds is not None and len(problem.seeds):
-            starts = np.concatenate([starts, np.asarray(problem.seeds, dtype=np.float64).reshape(-1, 3)])
-        hs = self.h(starts[:, 0], starts[:, 1], starts[:, 2])
-        b = self.slots(starts[:, 0], starts[:, 1], starts[:, 2])
+        sx, sy, syaw = (float(v) for v in problem.start_local)
+        row = np.zeros((1, len(NodeStore.COLS)))
+        row[0, [C_X, C_Y, C_YAW]] = sx, sy, syaw
+        row[0, C_PITCH], row[0, C_ROLL] = problem.start_state
+        row[0, C_PARENT], row[0, C_PRIM] = -1, -1
+        b0 = int(self.slots(np.array([sx]), np.array([sy]), np.array([syaw]))[0])
+        row[0, C_SLOT] = b0
+        sid = int(self.nodes.add(row)[0])
+        h0 = float(self.h(np.array([sx]), np.array([sy]), np.array([syaw]))[0])
+        self.h_start = h0
         bins = self.bins
-        self.heap = []  # (f, node id: unique, creation order, slot)
-        for k in range(starts.shape[0]):
-            bk = int(b[k])
-            if bins.opened[bk] == bins.gen:
-                continue  # an earlier start pose holds this bin
-            row = np.zeros((1, len(NodeStore.COLS)))
-            row[0, [C_X, C_Y, C_YAW]] = starts[k]
-            row[0, C_PITCH], row[0, C_ROLL] = problem.start_state
-            row[0, C_DIR] = 1.0 if self.reverse else 0.0
-            row[0, C_PARENT], row[0, C_PRIM] = -1, -1
-            row[0, C_SLOT] = bk
-            sid = int(self.nodes.add(row)[0])
-            bins.opened[bk] = bins.gen
-            bins.best_g[bk] = 0.0
-            bins.best_node[bk] = sid
-            self.heap.append((opt.epsilon * float(hs[k]), sid, bk))
-        heapq.heapify(self.heap)
-        self.h_start = float(hs[0])
-        self.best_id, self.best_h = 0, float(hs[0])
+        bins.opened[b0] = bins.gen
+        bins.best_g[b0] = 0.0
+        bins.best_node[b0] = sid
+        self.heap = [(opt.epsilon * h0, sid, b0)]  # (f, node id: unique, creation order, slot)
+        self.best_id, self.best_h = sid, h0
         self._charge(time.perf_counter() - t0)
 
     # ---- bins --------------------------------------------------------------------------
@@ -414,8 +396,7 @@ class HybridAStar:
                 x_, y_, yaw_ = bx[k]
                 dx, dy = x_ - gx, y_ - gy
                 d2 = dx * dx + dy * dy
-                if (self.goal_test and d2 <= self.tol2
-                        and abs((yaw_ - gyaw + math.pi) % TWO_PI - math.pi) <= opt.goal_tolerance_rad):
+                if d2 <= self.tol2 and abs((yaw_ - gyaw + math.pi) % TWO_PI - math.pi) <= opt.goal_tolerance_rad:
                     return self._finish("goal", nid)
                 # 4) analytic shot, at most one per launch, from the best node in range.
                 #    A valid shot enters the open set as a goal entry (f = g + shot cost):
@@ -534,9 +515,6 @@ class HybridAStar:
         sel = sel[np.argsort(-g[sel], kind="stable")]
         flat, par, prim, g, cb = flat[sel], par[sel], prim[sel], g[sel], cb[sel]
         h = self.h(flat[:, 0], flat[:, 1], flat[:, 2])
-        for fl, _ in self.floods:  # a goal-side Dijkstra knows the cost-to-go near the goal
-            if fl.guides and self.opt.epsilon > 1.0:  # (binned costs: not a proven bound)
-                h = np.maximum(h, fl.cost_to_go(flat[:, 0], flat[:, 1], flat[:, 2]))
         finite = np.isfinite(h)
         if not finite.all():
             flat, par, prim, g, cb, h = (a[finite] for a in (flat, par, prim, g, cb, h))
@@ -547,7 +525,7 @@ class HybridAStar:
         rows[:, C_GEAR] = self.prim_gear[prim]
         rows[:, C_STEER] = self.prim_steer[prim]
         rows[:, C_PITCH:C_ROLL + 1] = flat[:, lay.PO_PITCH:lay.PO_ROLL + 1]
-        rows[:, C_DIR] = 1.0 if self.reverse else 0.0
+        rows[:, C_DIR] = 0.0  # forward time (the floods search in reverse time)
         rows[:, C_G] = g
         rows[:, C_PARENT] = par
         rows[:, C_PRIM] = prim

@@ -42,11 +42,6 @@ from ..kernels import layout as lay
 from .closed_set import BinGrid
 
 
-def zero_heuristic(xl, yl, yaw) -> np.ndarray:
-    """h = 0: the goal side's Dijkstra expands by cost, ring by ring around the goal."""
-    return np.zeros(np.shape(xl))
-
-
 @dataclass(frozen=True)
 class FloodSpec:
     """A flood to step beside a search: ``make()`` builds it once the search has made
@@ -65,8 +60,6 @@ class ReachabilityFlood:
     ``max_states``), score ``p`` with ``evaluate_packed``, ``f.add_children(out)``.
     ``outcome``: None while running, ``"exhausted"`` (ran dry), ``"capped"``
     (``max_states`` entered without running dry: no verdict), ``"stopped"``."""
-
-    guides = False  # a flood knows no costs (see GoalSideDijkstra)
 
     def __init__(self, evaluator, options, seeds, goal_local, reverse: bool, side: str,
                  max_states: Optional[int] = None):
@@ -215,77 +208,3 @@ def enclosed(evaluator, options, pose_local, side: str, max_states: int = ENCLOS
     fl = (goal_side_flood(evaluator, opt, pose_local, max_states) if side == "goal"
           else start_side_flood(evaluator, opt, pose_local, pose_local, max_states))
     return fl.run(evaluator, per_launch=128) == "exhausted"
-
-
-class GoalSideDijkstra:
-    """The goal side as a Dijkstra by cost in reverse time (a reverse
-    :class:`~adp_ti.search.astar.HybridAStar` with h = 0 from the goal zone's valid
-    poses), with the flood interface: it proves enclosure the same way (running dry),
-    and the states it has settled carry their cost-to-go, which the forward search
-    reads as a heuristic (:meth:`cost_to_go`): near the goal, where the Reeds-Shepp and
-    cost-map bounds cannot see that an obstacle beside the goal makes its heading hard
-    to reach, the forward search then follows the reverse tree instead of flooding.
-
-    The cost of a reverse-time primitive is the forward primitive's, up to the per-metre
-    terms of its two end poses (the kernel sums sub-steps 1..n one way and n-1..0 the
-    other); bump, gear and steering terms match when the parents carry their state."""
-
-    guides = True
-
-    def __init__(self, evaluator, options, weights, goal_local, per_launch: int,
-                 max_states: Optional[int] = None):
-        from .astar import HybridAStar, SearchProblem
-
-        self.side = "goal"
-        bin_m = options.bin_size_m or evaluator.terrain.resolution_m
-        P = goal_zone_poses(goal_local, options, bin_m)
-        ox, oy = evaluator.terrain.origin_m
-        ok = evaluator.evaluate_path(P + np.array([ox, oy, 0.0])).reason == lay.R_OK
-        ok[0] = True
-        seeds = P[ok]
-        opt = dataclasses.replace(options, nodes_per_launch=int(per_launch), epsilon=1.0, cancel=None,
-                                  shot_distance_m=0.0, goal_side_after=None, closed_set="chunked",
-                                  max_expansions=int(max_states) if max_states else options.max_expansions)
-        self.search = HybridAStar(SearchProblem(
-            evaluator=evaluator, heuristic=zero_heuristic, expansion=None, options=opt, weights=weights,
-            start_local=seeds[0], goal_local=np.asarray(goal_local, dtype=np.float64), max_time_s=math.inf,
-            reverse=True, seeds=seeds[1:]))
-        self.outcome: Optional[str] = None
-
-    @property
-    def expansions(self) -> int:
-        return self.search.stats.expansions
-
-    def next_parents(self, m: int) -> Optional[np.ndarray]:
-        if self.outcome is not None:
-            return None
-        p = self.search.next_parents()
-        if p is None:
-            self.outcome = {"exhausted": "exhausted", "timeout": "capped"}.get(self.search.outcome, "stopped")
-        return p
-
-    def add_children(self, out) -> None:
-        self.search.add_children(out)
-
-    def radius(self) -> float:
-        """Every state not yet settled has a cost-to-go of at least this (the smallest g
-        in the open set; inf once it has run dry)."""
-        return self.search.heap[0][0] if self.search.heap else math.inf
-
-    def cost_to_go(self, xl, yl, yaw) -> np.ndarray:
-        """Cost-to-go estimates of forward poses: a settled bin's g, else the radius."""
-        s = self.search
-        slots = s.slots(xl, yl, yaw)
-        bins = s.bins
-        settled = bins.closed[slots] == bins.gen
-        return np.where(settled, bins.best_g[slots], self.radius())
-
-    def record(self, stats) -> None:
-        if self.outcome is None:
-            self.outcome = "stopped"
-        if not self.search.done:
-            self.search._finish("stopped", None)
-        stats.goal_side_expansions = self.expansions
-        stats.goal_side_outcome = self.outcome
-        if self.outcome == "exhausted":
-            stats.enclosure_rejected = dict(self.search.stats.rejected)
