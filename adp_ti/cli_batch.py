@@ -173,10 +173,13 @@ def bench_batch(
     max_expansions: int = typer.Option(20_000, help="Expansion budget per query (deterministic)."),
     seed: int = typer.Option(0, help="Query seed."),
     plot: Optional[FsPath] = typer.Option(None, "--plot", help="Write the sweep's figure here."),
+    default_options: bool = typer.Option(True, help="Also plan the queries one by one with default "
+                                                    "options (no expansion cap): per status count and time share."),
 ):
     """Plans per second of a sequential Planner.plan loop and of the local, processes and
     ray engines on the same seeded queries, each engine's ratio to the loop, a check
-    that every engine's results agree, and plans/s against interleaved queries."""
+    that every engine's results agree, plans/s against interleaved queries, and the same
+    queries with default options (no expansion cap)."""
     from .bench.batch import run
 
     if plot is not None:
@@ -188,4 +191,25 @@ def bench_batch(
         raise ConfigError(f"--density must be low or high, got {bad[0]!r}")
     run(n=n, densities=tuple(density), workers=tuple(w for w in workers if w > 0), ray_workers=ray_workers,
         sweep=tuple(k for k in sweep if k > 0), seed=seed, plot=plot, echo=typer.echo, sweep_n=sweep_n,
-        max_expansions=max_expansions)
+        max_expansions=max_expansions, default_options=default_options)
+
+
+@bench_app.command("guidance")
+@friendly
+def bench_guidance(
+    n: int = typer.Option(256, "-n", help="Seeded queries per paper scene."),
+    density: List[str] = typer.Option(["low", "high"], "--density", help="Paper scenes to plan on."),
+    seed: int = typer.Option(0, help="Query seed."),
+    hills: bool = typer.Option(True, help="Include the 2 km hills query (~30 s, 1.4 GiB)."),
+):
+    """Default options on the queries the heuristic cannot see through: the paper scenes'
+    seeded queries (per status count and time share, plans/s, kernel share), walled pits,
+    a ridge with a far pass and a 1.6 km query across hills."""
+    from .bench.guidance import run
+
+    if n < 1:
+        raise ConfigError(f"-n must be >= 1, got {n}")
+    bad = [d for d in density if d not in ("low", "high")]
+    if bad:
+        raise ConfigError(f"--density must be low or high, got {bad[0]!r}")
+    run(n=n, densities=tuple(density), seed=seed, hills=hills, echo=typer.echo)

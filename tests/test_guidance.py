@@ -256,3 +256,15 @@ def test_a_1_6_km_query_across_hills_and_a_ridge_plans_with_default_options():
     r = pl.plan(s, g)
     assert r.ok, r.message
     assert r.stats["expansions"] <= 100_000
+
+
+def test_bench_guidance_prints_its_tables():
+    """The benchmark runs end to end (tiny settings; no timing is asserted)."""
+    from typer.testing import CliRunner
+
+    from adp_ti.cli import app
+
+    r = CliRunner().invoke(app, ["bench", "guidance", "-n", "3", "--density", "low", "--no-hills"])
+    assert r.exit_code == 0, r.output
+    assert "plans/s" in r.output and "closed pit" in r.output and "NO_VALID_PATH" in r.output
+    assert "as drawn before the enclosure filter" in r.output

@@ -152,7 +152,7 @@ def measure_scene(density="high", n=256, seed=0, workers=(1, 2), ray_workers=2, 
 
 
 def run(n=256, densities=("low", "high"), workers=(1, 2), ray_workers=2, sweep=(1, 2, 4, 8, 16, 32, 64),
-        seed=0, plot=None, echo=print, sweep_n=64, max_expansions=20_000) -> list:
+        seed=0, plot=None, echo=print, sweep_n=64, max_expansions=20_000, default_options=True) -> list:
     from .. import runtime
 
     info = runtime.info()
@@ -182,6 +182,10 @@ def run(n=256, densities=("low", "high"), workers=(1, 2), ray_workers=2, sweep=(
                  f"{by[('ray', 2)]['plans_per_s'] / by[('processes', 2)]['plans_per_s']:.2f}x")
         if m["ray_note"]:
             echo(m["ray_note"])
+        if default_options:
+            from .guidance import default_options_batch
+
+            m["default_options"] = default_options_batch(density, n, seed, echo=echo)
         if m["sweep"]:
             echo(f"local engine, {m['sweep_n']} queries planned k at a time:")
             echo("  k       " + " ".join(f"{k:>7}" for k, _ in m["sweep"]))

@@ -8,7 +8,7 @@ import threading
 
 import numpy as np
 
-from ..costs import CostParams, I_L
+from ..costs import CostParams, I_L, I_S
 from ..geometry import vehicle_centre
 from ..softwalls import DEFAULT_HEADINGS
 from ..vehicle import Vehicle
@@ -220,6 +220,12 @@ class HeuristicBuilder:
         """The :class:`Heuristic` of one query (start, goal world poses; weights)."""
         opt, v = self.options, self.vehicle
         w = np.asarray(w, dtype=np.float64)
+        # the cost map's weights: at epsilon = 1 the cornering bound (Heuristic) claims
+        # the steering term, so the cost map must not also spend it on the centre's
+        # extra travel (length_factor then falls back to the turn factor)
+        wg = w.copy()
+        if opt.epsilon <= 1.0:
+            wg[I_S] = 0.0
         gc = vehicle_centre(*goal, v)
         sc = vehicle_centre(*start, v)
         radius = opt.goal_tolerance_m + 0.5 * v.wheelbase_m * opt.goal_tolerance_rad
@@ -244,9 +250,9 @@ class HeuristicBuilder:
                     # only discs that hold a soft wall make a graph of this query's own;
                     # otherwise the queries share the window's graph
                     cl = self._soft_discs(clear, window) if soft else ()
-                    graph = self.graph(w, window, soft, cl)
+                    graph = self.graph(wg, window, soft, cl)
                     limit = graph.min_rate * (1.5 * e + 30.0) * grow
-                    key = (self._graph_key(w, window, soft, cl), tuple(np.round(goal, 9)), round(limit, 6))
+                    key = (self._graph_key(wg, window, soft, cl), tuple(np.round(goal, 9)), round(limit, 6))
                     cmap = self._lru(self._cost_maps, key,
                                      lambda: graph.cost_map(gc, radius, limit))
                     if cmap.reached(*sc):
@@ -260,8 +266,8 @@ class HeuristicBuilder:
                         # everywhere between them.  The whole map's soft-walled graph,
                         # without a limit, tells which.
                         cl = self._soft_discs(clear, full)
-                        whole = self.graph(w, full, True, cl)
-                        key = (self._graph_key(w, full, True, cl), tuple(np.round(goal, 9)), None)
+                        whole = self.graph(wg, full, True, cl)
+                        key = (self._graph_key(wg, full, True, cl), tuple(np.round(goal, 9)), None)
                         found = self._lru(self._cost_maps, key, lambda: whole.cost_map(gc, radius))
                         if found.reached(*sc):
                             graph, cmap, window, soft = whole, found, full, True
@@ -269,8 +275,8 @@ class HeuristicBuilder:
                     break
                 if window == full:
                     # even the whole map leaves the start beyond the limit: no limit
-                    graph = self.graph(w, full, False)
-                    cmap = self._lru(self._cost_maps, (self._graph_key(w, full, False), tuple(np.round(goal, 9)), None),
+                    graph = self.graph(wg, full, False)
+                    cmap = self._lru(self._cost_maps, (self._graph_key(wg, full, False), tuple(np.round(goal, 9)), None),
                                      lambda: graph.cost_map(gc, radius))
                     break
                 grow *= 2.0
