@@ -246,6 +246,7 @@ class Evaluator(EvaluatorBase):
         packed[:, lay.PI_ROLL] = pr
         packed[:, lay.PI_DIR] = 0.0 if reverse is None else np.broadcast_to(
             np.asarray(reverse, dtype=bool), (p.shape[0],))
+        packed[:, lay.PI_SKIP] = 0.0
         out = self.evaluate_packed(packed).astype(np.float64)
         return decode_primitives(out, self.origin)
 

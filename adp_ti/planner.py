@@ -320,8 +320,9 @@ class Planner:
             floods=self._floods(h, start_local, goal_local))
         return QueryRun(start, goal, w, explanation, HybridAStar(problem, stats), stats)
 
-    #: Parents per launch of each flood when soft walls already separate start and goal.
-    FLOOD_PARENTS = 128
+    #: Parents per launch of the smaller flood when soft walls already separate start and
+    #: goal (the other gets a quarter of it).
+    FLOOD_PARENTS = 192
     #: The largest goal-side pocket looked for when nothing hints at an enclosure.
     POCKET_STATES = 4096
 
@@ -334,8 +335,10 @@ class Planner:
           query that is merely hard pays at most that many extra evaluations (the A*
           explores the start side itself).
         * When soft walls separate start and goal (``h.soft_cut``: likely infeasible),
-          both sides from the first launch, ``FLOOD_PARENTS`` parents each and no cap, so
-          that an enclosed side of any size runs dry in few launches."""
+          both sides from the first launch and no cap, ``FLOOD_PARENTS`` parents a launch
+          for the side that has entered fewer states (the likelier to be enclosed: it
+          stops growing) and a quarter of that for the other, so that an enclosed side
+          of any size runs dry in few launches."""
         opt, ev = self.options, self.evaluator
         if opt.goal_side_after is None:
             return ()

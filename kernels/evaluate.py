@@ -13,10 +13,10 @@ import taichi as ti
 
 from .layout import (
     K_L, K_SIGMA, K_DS, K_NSUB, K_NPRIM, K_OFF_PRIM, L_ELEV, N_COSTS,
-    PI_X, PI_Y, PI_YAW, PI_GEAR, PI_STEER, PI_PITCH, PI_ROLL, PI_DIR,
+    PI_X, PI_Y, PI_YAW, PI_GEAR, PI_STEER, PI_PITCH, PI_ROLL, PI_DIR, PI_SKIP,
     PO_X, PO_Y, PO_YAW, PO_REASON, PO_FAIL_STEP, PO_PITCH, PO_ROLL, PO_CLEAR, PO_TERMS,
     QO_REASON, QO_PITCH, QO_ROLL, QO_F0, QO_CLEAR, QO_Z, QO_DIST, QO_TERMS,
-    R_OK, T_U, T_O, T_L, T_G, T_S, T_TH, T_F, T_B,
+    R_OK, R_SKIPPED, T_U, T_O, T_L, T_G, T_S, T_TH, T_F, T_B,
 )
 from .physics import func_bilinear, func_check_pose, func_grid, func_step_pose, func_step_pose_back
 
@@ -32,6 +32,7 @@ def func_evaluate_primitive(terr: ti.template(), prm: ti.template(), parents: ti
     prev_pitch = parents[b, PI_PITCH]
     prev_roll = parents[b, PI_ROLL]
     back = parents[b, PI_DIR] != 0.0
+    skipped = (ti.cast(parents[b, PI_SKIP], ti.i32) >> p) & 1 == 1
     po = ti.cast(prm[K_OFF_PRIM], ti.i32) + 2 * p
     steer = prm[po]
     gear = prm[po + 1]
@@ -40,6 +41,9 @@ def func_evaluate_primitive(terr: ti.template(), prm: ti.template(), parents: ti
     sigma = prm[K_SIGMA]
     n_sub = ti.cast(prm[K_NSUB], ti.i32)
     reason = R_OK
+    if skipped:
+        reason = R_SKIPPED
+        n_sub = 0
     fail = 0
     t_u = 0.0
     t_o = 0.0

@@ -25,6 +25,11 @@ REASON_NAMES = (
     "hazard",
 )
 N_REASONS = len(REASON_NAMES)
+#: PO_REASON of a (parent, primitive) pair the parent's PI_SKIP mask excluded: not
+#: evaluated (no reason; the reachability floods skip children they already hold).
+R_SKIPPED = -1
+#: Primitive tables up to this size can be masked (a float32 holds the bits exactly).
+MAX_SKIP_PRIMITIVES = 24
 
 # The cost order is fixed in adp_ti.costs (the one place); the kernels' column offsets
 # of the eight terms are derived from it here.
@@ -41,9 +46,10 @@ PRIM_OUT = PO_TERMS + N_COSTS
 # Packed parent input, (B, PARENT_IN) float32: x, y, yaw (map-local), gear, steer, pitch,
 # roll, and the time direction: 0 = the primitive is driven from the parent, 1 = reverse
 # time (the child is the pose *from which* the primitive, with the opposite gear, ends
-# exactly at the parent: the goal-side search, see ``physics.func_step_pose_back``).
-PI_X, PI_Y, PI_YAW, PI_GEAR, PI_STEER, PI_PITCH, PI_ROLL, PI_DIR = range(8)
-PARENT_IN = 8
+# exactly at the parent: the goal-side search, see ``physics.func_step_pose_back``), and a
+# skip mask (bit p set: primitive p is not evaluated, its reason is R_SKIPPED).
+PI_X, PI_Y, PI_YAW, PI_GEAR, PI_STEER, PI_PITCH, PI_ROLL, PI_DIR, PI_SKIP = range(9)
+PARENT_IN = 9
 
 # Packed path-point output, (M, PATH_OUT) float32.
 (

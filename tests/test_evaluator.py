@@ -104,6 +104,29 @@ def test_reverse_time_primitives_match_reference(scene_pair, rng):
     assert np.abs(fwd.end_poses[..., :2] - b.end_poses[..., :2]).max() > 0.05
 
 
+def test_skip_mask_matches_reference_and_leaves_the_other_pairs_alone(scene_pair, rng):
+    """PI_SKIP: masked pairs are not evaluated (R_SKIPPED), the others are as without it."""
+    from adp_ti.kernels import layout as lay
+
+    t, ev, ref = scene_pair
+    B, P = 40, ev.n_primitives
+    p = random_parents(t, B, rng)
+    mask = rng.integers(0, 1 << P, B)
+    packed = np.zeros((B, lay.PARENT_IN), dtype=np.float32)
+    packed[:, 0:3] = ev.to_local(p)
+    packed[:, lay.PI_DIR] = 1.0
+    full = ev.evaluate_packed(packed).copy()
+    packed[:, lay.PI_SKIP] = mask
+    got = ev.evaluate_packed(packed).copy()
+    want = ref.evaluate_packed(packed)
+    bits = ((mask[:, None] >> np.arange(P)[None, :]) & 1) == 1
+    assert np.all(got[..., lay.PO_REASON][bits] == lay.R_SKIPPED)
+    assert np.all(want[..., lay.PO_REASON][bits] == lay.R_SKIPPED)
+    np.testing.assert_array_equal(got[~bits], full[~bits])
+    agree = got[..., lay.PO_REASON][~bits] == want[..., lay.PO_REASON][~bits]
+    assert agree.mean() >= REASON_AGREEMENT
+
+
 def test_reverse_time_child_is_the_exact_predecessor(scene_pair, rng):
     """Every reverse-time child q' of q, driven forward with the opposite gear and the same
     steering, ends on q (float64: to rounding), and the forward primitive is valid exactly

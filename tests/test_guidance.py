@@ -268,3 +268,22 @@ def test_bench_guidance_prints_its_tables():
     assert r.exit_code == 0, r.output
     assert "plans/s" in r.output and "closed pit" in r.output and "NO_VALID_PATH" in r.output
     assert "as drawn before the enclosure filter" in r.output
+
+
+def test_skipping_children_already_entered_changes_nothing(closed_pit, monkeypatch):
+    """The flood's skip mask (children predicted in entered bins are not evaluated) enters
+    exactly the bins the unmasked flood enters, with fewer evaluations."""
+    ev, opt = closed_pit.evaluator, closed_pit.options
+    goal = ev.to_local(np.array([[C, C, 0.0]]))[0]
+    a = goal_side_flood(ev, opt, goal)
+    assert a.run(ev, 192) == "exhausted"
+    monkeypatch.setattr(ReachabilityFlood, "BIN_MARGIN", 1e9)  # no child is ever trusted
+    b = goal_side_flood(ev, opt, goal)
+    assert b.run(ev, 192) == "exhausted"
+    assert a.n == b.n and b.skipped == 0 and a.skipped > 0
+    sa = np.sort(a.grid.slots(*a._poses[:a.n].T))
+    pa = a._poses[:a.n]
+    pb = b._poses[:b.n]
+    sb_in_a = np.sort(a.grid.slots(pb[:, 0], pb[:, 1], pb[:, 2]))
+    np.testing.assert_array_equal(sa, sb_in_a)
+    assert pa.shape == pb.shape

@@ -11,7 +11,7 @@ import numpy as np
 from ..costs import I_G, I_THETA, N_COSTS
 from ..evaluation import EvaluatorBase, PathEvaluation, PrimitiveBatch
 from ..geometry import to_world
-from ..kernels.layout import R_OK
+from ..kernels.layout import R_OK, R_SKIPPED
 from . import physics as ph
 
 
@@ -24,7 +24,8 @@ class NumpyEvaluator(EvaluatorBase):
             self.terrain, self.vehicle, self.cost_params, self.underbody, x, y, yaw
         )
 
-    def evaluate(self, poses, gear=None, steer=None, pitch=None, roll=None, reverse=None) -> PrimitiveBatch:
+    def evaluate(self, poses, gear=None, steer=None, pitch=None, roll=None, reverse=None,
+                 skip=None) -> PrimitiveBatch:
         p, pg, ps, pp, pr = self._parents(poses, gear, steer, pitch, roll)
         back = (np.zeros(p.shape[0], dtype=bool) if reverse is None
                 else np.broadcast_to(np.asarray(reverse, dtype=bool), (p.shape[0],)))[:, None]
@@ -59,6 +60,13 @@ class NumpyEvaluator(EvaluatorBase):
         valid = reason == R_OK
         terms[..., I_G] = np.where((pg[:, None] != 0) & (d != pg[:, None]), 1.0, 0.0)
         terms[..., I_THETA] = np.abs(delta - ps[:, None])
+        if skip is not None:  # masked pairs: not evaluated
+            bits = np.asarray(skip, dtype=np.int64).reshape(-1, 1)
+            masked = ((bits >> np.arange(P)[None, :]) & 1) == 1
+            reason[masked] = R_SKIPPED
+            fail[masked] = 0
+            valid = reason == R_OK
+            x, y, yaw = np.where(masked, p[:, 0:1], x), np.where(masked, p[:, 1:2], y), np.where(masked, p[:, 2:3], yaw)
         terms[~valid] = 0.0
         return PrimitiveBatch(
             end_poses=np.stack([x, y, yaw], axis=-1),
@@ -78,7 +86,7 @@ class NumpyEvaluator(EvaluatorBase):
         pl = np.asarray(parents_local, dtype=np.float64)
         world = to_world(pl[:, 0:3], self.terrain.origin_m)
         r = self.evaluate(world, pl[:, lay.PI_GEAR], pl[:, lay.PI_STEER], pl[:, lay.PI_PITCH],
-                          pl[:, lay.PI_ROLL], pl[:, lay.PI_DIR] != 0)
+                          pl[:, lay.PI_ROLL], pl[:, lay.PI_DIR] != 0, pl[:, lay.PI_SKIP])
         out = np.zeros(r.valid.shape + (lay.PRIM_OUT,), dtype=np.float64)
         out[..., 0:3] = self.to_local(r.end_poses)
         out[..., lay.PO_REASON] = r.reason

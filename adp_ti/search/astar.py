@@ -175,9 +175,9 @@ class SearchStats:
 class NodeStore:
     """Growable struct-of-arrays for search nodes (one row per node)."""
 
-    # the first eight columns are the kernel's parent layout (x, y, yaw, gear, steer,
-    # pitch, roll, time direction), so a batch of parents is one gather
-    COLS = ("x", "y", "yaw", "gear", "steer", "pitch", "roll", "dir", "g", "parent", "prim", "slot")
+    # the first nine columns are the kernel's parent layout (x, y, yaw, gear, steer,
+    # pitch, roll, time direction, skip mask), so a batch of parents is one gather
+    COLS = ("x", "y", "yaw", "gear", "steer", "pitch", "roll", "dir", "skip", "g", "parent", "prim", "slot")
 
     def __init__(self, capacity=1024):
         self.data = np.zeros((capacity, len(self.COLS)), dtype=np.float64)
@@ -195,9 +195,9 @@ class NodeStore:
         return ids
 
 
-C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_DIR, C_G, C_PARENT, C_PRIM, C_SLOT = range(12)
-assert (C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_DIR) == (
-    lay.PI_X, lay.PI_Y, lay.PI_YAW, lay.PI_GEAR, lay.PI_STEER, lay.PI_PITCH, lay.PI_ROLL, lay.PI_DIR)
+C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_DIR, C_SKIP, C_G, C_PARENT, C_PRIM, C_SLOT = range(13)
+assert (C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_DIR, C_SKIP) == (
+    lay.PI_X, lay.PI_Y, lay.PI_YAW, lay.PI_GEAR, lay.PI_STEER, lay.PI_PITCH, lay.PI_ROLL, lay.PI_DIR, lay.PI_SKIP)
 
 
 @dataclass
@@ -428,8 +428,11 @@ class HybridAStar:
                 self._flood_specs.remove(spec)
                 self.floods.append((spec.make(), spec.per_launch))
         self._flood_rows = []
-        for fl, per in list(self.floods):
-            rp = fl.next_parents(per)
+        # the side that has entered fewer states is the likelier to be enclosed (an
+        # enclosed side stops growing): it gets its full share, the others a quarter
+        order = sorted(self.floods, key=lambda e: e[0].n)
+        for rank, (fl, per) in enumerate(order):
+            rp = fl.next_parents(per if rank == 0 else max(1, per // 4))
             if rp is None:
                 if fl.outcome == "exhausted" and self.best_shot is None:
                     # every state on that side is closed and the other end is not among
@@ -526,6 +529,7 @@ class HybridAStar:
         rows[:, C_STEER] = self.prim_steer[prim]
         rows[:, C_PITCH:C_ROLL + 1] = flat[:, lay.PO_PITCH:lay.PO_ROLL + 1]
         rows[:, C_DIR] = 0.0  # forward time (the floods search in reverse time)
+        rows[:, C_SKIP] = 0.0  # every primitive
         rows[:, C_G] = g
         rows[:, C_PARENT] = par
         rows[:, C_PRIM] = prim

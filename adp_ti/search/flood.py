@@ -69,6 +69,14 @@ class ReachabilityFlood:
         self.expansions = 0
         self.rejected = np.zeros(lay.N_REASONS, dtype=np.int64)
         self.outcome: Optional[str] = None
+        self.skipped = 0  # parents whose children were all surely in entered bins
+        pr = evaluator.primitives
+        self._gear = pr.gear.astype(np.float64)[None, :]
+        self._steer = pr.steer_rad.astype(np.float64)[None, :]
+        self._ds, self._n_sub = float(evaluator.step_m), int(evaluator.n_sub)
+        self._L = float(evaluator.vehicle.wheelbase_m)
+        x0, x1, y0, y1 = evaluator.terrain.extent_m
+        self._w_m, self._h_m = x1 - x0, y1 - y0
         self._poses = np.zeros((1024, 3))
         self.n = 0  # states entered
         self._head = 0  # next state to expand
@@ -108,22 +116,78 @@ class ReachabilityFlood:
         if self.max_states is not None and self.n > self.max_states:
             self.outcome = "capped"
             return None
-        k = min(m, self.n - self._head)
+        keep, kept = [], 0
+        while self._head < self.n and kept < m:
+            need = m - kept
+            cand = self._poses[self._head:min(self.n, self._head + max(need, 64))]
+            # children that land, surely, in entered bins add nothing: the kernel skips
+            # them, and a parent with none left is not launched
+            entered = self._children_entered(cand)
+            idx = np.flatnonzero(~entered.all(axis=1))[:need]
+            used = int(idx[-1]) + 1 if idx.size == need else cand.shape[0]
+            self._head += used
+            self.expansions += used
+            self.skipped += used - idx.size
+            if idx.size:
+                keep.append((cand[idx], entered[idx]))
+                kept += idx.size
+        if not keep:
+            self.outcome = "exhausted"
+            return None
+        todo = np.concatenate([a for a, _ in keep])
+        mask = np.concatenate([b for _, b in keep])
+        k = todo.shape[0]
         if self._buf.shape[0] < k:
             self._buf = np.zeros((max(k, 2 * self._buf.shape[0]), lay.PARENT_IN), dtype=np.float32)
         buf = self._buf[:k]
         buf[:] = 0.0
-        buf[:, 0:3] = self._poses[self._head:self._head + k]
+        buf[:, 0:3] = todo
         buf[:, lay.PI_DIR] = 1.0 if self.reverse else 0.0
-        self._head += k
-        self.expansions += k
+        if mask.shape[1] <= lay.MAX_SKIP_PRIMITIVES:
+            buf[:, lay.PI_SKIP] = mask.astype(np.int64) @ (1 << np.arange(mask.shape[1], dtype=np.int64))
         return buf
+
+    #: How far (m, rad) a predicted child must lie from its bin's edges to be trusted:
+    #: well above the float32 kernel's end-pose error (2e-4 m, 1e-4 rad, tests).
+    BIN_MARGIN = 2e-3
+
+    def _children_entered(self, parents: np.ndarray) -> np.ndarray:
+        """(k, P) True where the primitive's end pose from the parent, integrated here in
+        float64 exactly as the kernel does, lies in an entered bin and clear of the bin's
+        edges (or off the map), so that the kernel's child could add nothing."""
+        g = self.grid
+        P = self._gear.size
+        # the kernel's Euler sub-steps in closed form: the heading moves by dpsi a step,
+        # the position along the heading before (forward) or after (reverse time) it
+        n, ds = self._n_sub, self._ds
+        dpsi = (self._gear * ds * np.tan(self._steer) / self._L)[:, :, None]  # (1, P, 1)
+        k = np.arange(1, n + 1) if self.reverse else np.arange(n)
+        ang = parents[:, 2, None, None] + dpsi * k[None, None, :]  # (k, P, n)
+        step = (self._gear * ds)[:, :, None]
+        x = (parents[:, 0, None] + (step * np.cos(ang)).sum(axis=2)).ravel()
+        y = (parents[:, 1, None] + (step * np.sin(ang)).sum(axis=2)).ravel()
+        yaw = np.repeat(parents[:, 2:3], P, 1) + dpsi[:, :, 0] * n
+        yaw = (yaw.ravel() + np.pi) % (2 * np.pi) - np.pi
+        off = (x < 0) | (y < 0) | (x >= self._w_m) | (y >= self._h_m)
+        fx, fy = x * g.inv_xy, y * g.inv_xy
+        fa = (yaw + np.pi) * g.yaw_scale
+        mg = self.BIN_MARGIN
+        clear = ((np.abs(fx - np.rint(fx)) >= mg * g.inv_xy) & (np.abs(fy - np.rint(fy)) >= mg * g.inv_xy)
+                 & (np.abs(fa - np.rint(fa)) >= mg * g.yaw_scale))
+        r = math.sqrt(g.zone_r2) + 0.05
+        clear &= (x - g.goal[0]) ** 2 + (y - g.goal[1]) ** 2 > r * r  # the zone's finer bins: always ask
+        ok = off.copy()
+        inside = clear & ~off
+        if inside.any():
+            sl = g.slots(x[inside], y[inside], yaw[inside])
+            ok[inside] = g.bins.closed[sl] == g.bins.gen
+        return ok.reshape(-1, P)
 
     def add_children(self, out: np.ndarray) -> None:
         """Consume the scores (k, P, PRIM_OUT) of the parents handed out last."""
         flat = out.reshape(-1, lay.PRIM_OUT)
         reason = flat[:, lay.PO_REASON].astype(np.int64)
-        self.rejected += np.bincount(reason, minlength=lay.N_REASONS)
+        self.rejected += np.bincount(reason[reason >= 0], minlength=lay.N_REASONS)
         ok = np.flatnonzero(reason == lay.R_OK)
         if ok.size:
             self._enter(flat[ok, 0:3].astype(np.float64))
