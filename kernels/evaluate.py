@@ -18,7 +18,7 @@ from .layout import (
     QO_REASON, QO_PITCH, QO_ROLL, QO_F0, QO_CLEAR, QO_Z, QO_DIST, QO_TERMS,
     R_OK, R_SKIPPED, T_U, T_O, T_L, T_G, T_S, T_TH, T_F, T_B,
 )
-from .physics import func_bilinear, func_check_pose, func_grid, func_step_pose, func_step_pose_back
+from .physics import func_bilinear, func_check_pose, func_grid, func_wrap_angle
 
 
 @ti.func
@@ -50,11 +50,15 @@ def func_evaluate_primitive(terr: ti.template(), prm: ti.template(), parents: ti
     t_f = 0.0
     t_b = 0.0
     min_clear = 1.0e9
+    # one sub-step, branch-free for both time directions: the heading turns by dpsi, the
+    # position moves along the heading before the turn (forward, as func_step_pose) or after
+    # it (reverse time; the NumPy twin is reference.physics.step_pose_back)
+    dpsi = gear * ds * ti.tan(steer) / L
+    lead = dpsi if back else 0.0
     for s in range(n_sub):
-        if back:
-            x, y, yaw = func_step_pose_back(x, y, yaw, gear, steer, ds, L)
-        else:
-            x, y, yaw = func_step_pose(x, y, yaw, gear, steer, ds, L)
+        x = x + gear * ds * ti.cos(yaw + lead)
+        y = y + gear * ds * ti.sin(yaw + lead)
+        yaw = func_wrap_angle(yaw + dpsi)
         if reason == R_OK:
             r, pitch, roll, _pfl, _pfr, _prl, _prr, clear, _dis, ur, orate, fr = func_check_pose(
                 terr, prm, x, y, yaw, False)

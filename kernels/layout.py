@@ -46,7 +46,7 @@ PRIM_OUT = PO_TERMS + N_COSTS
 # Packed parent input, (B, PARENT_IN) float32: x, y, yaw (map-local), gear, steer, pitch,
 # roll, and the time direction: 0 = the primitive is driven from the parent, 1 = reverse
 # time (the child is the pose *from which* the primitive, with the opposite gear, ends
-# exactly at the parent: the goal-side search, see ``physics.func_step_pose_back``), and a
+# exactly at the parent: the goal-side search, see ``evaluate.func_evaluate_primitive``), and a
 # skip mask (bit p set: primitive p is not evaluated, its reason is R_SKIPPED).
 PI_X, PI_Y, PI_YAW, PI_GEAR, PI_STEER, PI_PITCH, PI_ROLL, PI_DIR, PI_SKIP = range(9)
 PARENT_IN = 9

@@ -48,18 +48,6 @@ def func_step_pose(x, y, yaw, gear, steer, ds, wheelbase):
 
 
 @ti.func
-def func_step_pose_back(x, y, yaw, gear, steer, ds, wheelbase):
-    """The exact inverse of :func:`func_step_pose` with the opposite gear: the heading
-    first, then the position along it.  From the end pose of a forward sub-step with
-    gear -g it returns the pose the sub-step started from, so a primitive run this way
-    sweeps the forward primitive's poses in reverse order (the goal-side search)."""
-    nyaw = func_wrap_angle(yaw + gear * ds * ti.tan(steer) / wheelbase)
-    nx = x + gear * ds * ti.cos(nyaw)
-    ny = y + gear * ds * ti.sin(nyaw)
-    return nx, ny, nyaw
-
-
-@ti.func
 def func_grid(prm: ti.template()):
     """Grid constants read once per pose (loads hoisted out of the lookup loops):
     1 / resolution, W - 1, H - 1."""

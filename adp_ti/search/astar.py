@@ -93,7 +93,7 @@ class SearchOptions:
     cancel: Optional[Callable[[], bool]] = None
     bin_size_m: Optional[float] = None
     closed_set: str = "auto"
-    goal_side_after: Optional[int] = 512
+    goal_side_after: Optional[int] = 1024
 
     def __post_init__(self):
         def need(cond, msg):

@@ -8,7 +8,7 @@ any entered pose reaches a bin not yet entered.  Two sides:
 
 * the **goal side** sweeps in reverse time from the goal zone's valid poses.  A forward
   primitive (gear g, steer delta) from pose q' ends at pose q; the kernel's reverse-time
-  mode (``PI_DIR = 1``, ``func_step_pose_back``) integrates from q with gear -g, heading
+  mode (``PI_DIR = 1``; NumPy twin ``reference.physics.step_pose_back``) integrates from q with gear -g, heading
   first, and lands exactly on q' through the same sub-step poses in reverse order, so it
   checks exactly the poses the forward primitive would.  The primitive table holds every
   steering angle in both gears, so the reverse-time children of q are all the poses from
@@ -121,8 +121,10 @@ class ReachabilityFlood:
             need = m - kept
             cand = self._poses[self._head:min(self.n, self._head + max(need, 64))]
             # children that land, surely, in entered bins add nothing: the kernel skips
-            # them, and a parent with none left is not launched
-            entered = self._children_entered(cand)
+            # them, and a parent with none left is not launched (for a few parents a
+            # launch the prediction costs more than it saves)
+            entered = (self._children_entered(cand) if m >= self.PREDICT_FROM
+                       else np.zeros((cand.shape[0], self._gear.size), dtype=bool))
             idx = np.flatnonzero(~entered.all(axis=1))[:need]
             used = int(idx[-1]) + 1 if idx.size == need else cand.shape[0]
             self._head += used
@@ -147,6 +149,8 @@ class ReachabilityFlood:
             buf[:, lay.PI_SKIP] = mask.astype(np.int64) @ (1 << np.arange(mask.shape[1], dtype=np.int64))
         return buf
 
+    #: Parents per launch from which children are predicted and masked.
+    PREDICT_FROM = 32
     #: How far (m, rad) a predicted child must lie from its bin's edges to be trusted:
     #: well above the float32 kernel's end-pose error (2e-4 m, 1e-4 rad, tests).
     BIN_MARGIN = 2e-3
