@@ -1,0 +1,153 @@
+"""The search driver on its own: the hybrid A* stepper and the reachability floods
+driven by a fake evaluator (exact kinematics in NumPy, validity a mask of the map), so
+the search's logic is tested without Taichi, terrain physics or heuristics."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from adp_ti.kernels import layout as lay
+from adp_ti.reference import physics as ph
+from adp_ti.search import (
+    FloodSpec, HybridAStar, ReachabilityFlood, SearchOptions, SearchProblem, goal_side_flood,
+    start_side_flood,
+)
+
+RES = 0.5
+
+
+class FakeEvaluator:
+    """Primitives integrated as the kernel does (forward or reverse time, skip mask);
+    a sub-step pose is valid when ``free(x, y)``; the only cost is length."""
+
+    def __init__(self, size_m=40.0, free=lambda x, y: np.ones_like(x, dtype=bool)):
+        n = int(size_m / RES)
+        self.terrain = SimpleNamespace(extent_m=(0.0, size_m, 0.0, size_m), resolution_m=RES,
+                                       origin_m=(0.0, 0.0), shape=(n, n))
+        steer = np.radians([-30, -15, 0, 15, 30] * 2)
+        self.primitives = SimpleNamespace(steer_rad=steer, gear=np.repeat([1.0, -1.0], 5))
+        self.n_primitives = steer.size
+        self.step_m, self.n_sub = 0.5, 8
+        self.vehicle = SimpleNamespace(wheelbase_m=1.8)
+        self.free, self.size = free, size_m
+        self.pairs = 0
+
+    def _valid(self, x, y):
+        inside = (x >= 0) & (y >= 0) & (x < self.size) & (y < self.size)
+        return inside & self.free(x, y)
+
+    def evaluate_packed(self, parents):
+        B, P = parents.shape[0], self.n_primitives
+        out = np.zeros((B, P, lay.PRIM_OUT), dtype=np.float32)
+        g, d = self.primitives.gear[None, :], self.primitives.steer_rad[None, :]
+        x, y, yaw = (np.repeat(parents[:, k:k + 1].astype(np.float64), P, 1) for k in range(3))
+        back = parents[:, lay.PI_DIR:lay.PI_DIR + 1] != 0
+        ok = np.ones((B, P), dtype=bool)
+        for _ in range(self.n_sub):
+            f = ph.step_pose(x, y, yaw, g, d, self.step_m, 1.8)
+            b = ph.step_pose_back(x, y, yaw, g, d, self.step_m, 1.8)
+            x, y, yaw = (np.where(back, bb, ff) for ff, bb in zip(f, b))
+            ok &= self._valid(x, y)
+        bits = parents[:, lay.PI_SKIP].astype(np.int64)[:, None]
+        skipped = ((bits >> np.arange(P)[None, :]) & 1) == 1
+        self.pairs += int((~skipped).sum())
+        out[..., 0], out[..., 1], out[..., 2] = x, y, yaw
+        out[..., lay.PO_REASON] = np.where(skipped, lay.R_SKIPPED, np.where(ok, lay.R_OK, lay.R_COLLISION))
+        out[..., lay.PO_TERMS + lay.T_L] = np.where(ok & ~skipped, self.step_m * self.n_sub, 0.0)
+        return out
+
+    def evaluate_path(self, poses):
+        poses = np.asarray(poses, dtype=np.float64)
+        ok = self._valid(poses[:, 0], poses[:, 1])
+        return SimpleNamespace(reason=np.where(ok, lay.R_OK, lay.R_COLLISION))
+
+
+def euclid_h(goal):
+    return lambda x, y, yaw: np.hypot(np.asarray(x) - goal[0], np.asarray(y) - goal[1]) * 0.9
+
+
+def problem(ev, start, goal, floods=(), **opt):
+    o = SearchOptions(shot_distance_m=0.0, **opt)
+    w = np.zeros(8)
+    w[lay.T_L] = 1.0
+    return SearchProblem(evaluator=ev, heuristic=euclid_h(goal), expansion=None, options=o, weights=w,
+                         start_local=np.asarray(start, float), goal_local=np.asarray(goal, float),
+                         max_time_s=60.0, floods=floods)
+
+
+def test_the_stepper_reaches_the_goal_and_its_chain_replays():
+    ev = FakeEvaluator()
+    s = HybridAStar(problem(ev, (5.0, 5.0, 0.0), (25.0, 5.0, 0.0), epsilon=1.0, nodes_per_launch=1))
+    outcome, nid = s.run()
+    assert outcome == "goal"
+    D = s.nodes.data
+    chain = s.chain(nid)
+    assert chain[0] == 0 and len(chain) >= 6  # 20 m in 4 m primitives
+    for a, b in zip(chain[:-1], chain[1:]):  # every child is its primitive from its parent
+        k = int(D[b, 11])
+        x, y, yaw = D[a, 0], D[a, 1], D[a, 2]
+        for _ in range(ev.n_sub):
+            x, y, yaw = ph.step_pose(x, y, yaw, ev.primitives.gear[k], ev.primitives.steer_rad[k], 0.5, 1.8)
+        assert np.allclose([x, y], D[b, 0:2], atol=1e-4)
+    assert D[nid, 9] == pytest.approx(4.0 * (len(chain) - 1), abs=1e-4)  # g: length only
+    assert D[nid, 9] <= 20.0 + 4.0 + 1e-6  # straight line and at most one primitive more
+
+
+def test_the_stepper_finds_the_way_round_a_wall():
+    ev = FakeEvaluator(free=lambda x, y: ~((np.abs(x - 15.0) < 1.0) & (y < 30.0)))
+    s = HybridAStar(problem(ev, (5.0, 5.0, 0.0), (25.0, 5.0, 0.0)))
+    outcome, nid = s.run()
+    assert outcome == "goal"
+    ys = s.nodes.data[s.chain(nid), 1]
+    assert ys.max() > 26.0  # round the wall's end (y = 30 m; nodes are 4 m apart)
+
+
+def test_a_walled_in_goal_is_decided_by_the_goal_side_flood():
+    ring = lambda x, y: np.abs(np.hypot(x - 25.0, y - 25.0) - 8.0) > 1.0
+    ev = FakeEvaluator(free=ring)
+    start, goal = (5.0, 5.0, 0.0), (25.0, 25.0, 0.0)
+    spec = FloodSpec(lambda: goal_side_flood(ev, SearchOptions(), goal), 0, 64)
+    s = HybridAStar(problem(ev, start, goal, floods=(spec,)))
+    outcome, _ = s.run()
+    assert outcome == "goal_enclosed"
+    assert s.stats.goal_side_outcome == "exhausted" and s.stats.expansions < 20_000  # the outside: ~460 k bins
+    # the flood alone agrees, and a start inside the ring is enclosed too
+    assert goal_side_flood(ev, SearchOptions(), goal).run(ev) == "exhausted"
+    assert start_side_flood(ev, SearchOptions(), goal, start).run(ev) == "exhausted"
+    assert start_side_flood(ev, SearchOptions(), start, goal, max_states=500).run(ev) == "capped"
+
+
+def test_a_ring_with_a_gap_is_not_enclosed():
+    ring = lambda x, y: (np.abs(np.hypot(x - 25.0, y - 25.0) - 8.0) > 1.0) | (np.abs(y - 25.0) < 3.0)
+    ev = FakeEvaluator(free=ring)
+    start, goal = (5.0, 25.0, 0.0), (25.0, 25.0, 0.0)
+    spec = FloodSpec(lambda: goal_side_flood(ev, SearchOptions(), goal), 0, 64)
+    outcome, _ = HybridAStar(problem(ev, start, goal, floods=(spec,))).run()
+    assert outcome == "goal"
+
+
+def test_the_flood_skip_mask_saves_evaluations_and_changes_nothing(monkeypatch):
+    ring = lambda x, y: np.abs(np.hypot(x - 20.0, y - 20.0) - 8.0) > 1.0
+    goal = (20.0, 20.0, 0.3)
+    a_ev = FakeEvaluator(free=ring)
+    a = goal_side_flood(a_ev, SearchOptions(), goal)
+    assert a.run(a_ev, 128) == "exhausted"
+    monkeypatch.setattr(ReachabilityFlood, "BIN_MARGIN", 1e9)
+    b_ev = FakeEvaluator(free=ring)
+    b = goal_side_flood(b_ev, SearchOptions(), goal)
+    assert b.run(b_ev, 128) == "exhausted"
+    assert a.n == b.n and a_ev.pairs < 0.8 * b_ev.pairs
+
+
+def test_budgets_and_cancel_end_the_stepper():
+    ev = FakeEvaluator(free=lambda x, y: ~((np.abs(x - 15.0) < 1.0)))  # the goal is cut off
+    s = HybridAStar(problem(ev, (5.0, 5.0, 0.0), (25.0, 5.0, 0.0), max_expansions=300))
+    assert s.run()[0] in ("timeout", "exhausted")
+    s = HybridAStar(problem(ev, (5.0, 5.0, 0.0), (25.0, 5.0, 0.0), cancel=lambda: True))
+    assert s.run()[0] == "cancelled"
+    with pytest.raises(RuntimeError, match="pending"):
+        HybridAStar(problem(ev, (5.0, 5.0, 0.0), (25.0, 5.0, 0.0))).add_children(np.zeros((1, 10, lay.PRIM_OUT)))
