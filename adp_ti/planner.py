@@ -383,19 +383,15 @@ class Planner:
         if outcome == "cancelled":
             return self._fail(Status.CANCELLED, f"cancelled after {stats.expansions} expansions", stats, w,
                               partial, explanation)
-        if outcome == "goal_enclosed":
+        if outcome in ("goal_enclosed", "start_enclosed"):
+            sweep = (f"a reverse sweep from the goal zone exhausted all {stats.goal_side_expansions} states "
+                     "from which the goal can be reached, and the start is not among them"
+                     if outcome == "goal_enclosed" else
+                     f"a sweep from the start exhausted all {stats.start_side_expansions} states reachable "
+                     "from it, and the goal is not among them")
             return self._fail(Status.NO_VALID_PATH,
-                              f"no valid path: the goal side is enclosed - a reverse sweep from the goal "
-                              f"zone exhausted all {stats.goal_side_expansions} states from which the "
-                              f"goal can be reached, and the start is not among them; dominant "
+                              f"no valid path: the {outcome.split('_')[0]} side is enclosed - {sweep}; dominant "
                               f"rejections there: {rejection_summary(stats.enclosure_rejected)}{hint}",
-                              stats, w, explanation=explanation)
-        if outcome == "start_enclosed":
-            return self._fail(Status.NO_VALID_PATH,
-                              f"no valid path: the start side is enclosed - a sweep from the start "
-                              f"exhausted all {stats.start_side_expansions} states reachable from it, "
-                              f"and the goal is not among them; dominant rejections there: "
-                              f"{rejection_summary(stats.enclosure_rejected)}{hint}",
                               stats, w, explanation=explanation)
         return self._fail(Status.NO_VALID_PATH,
                           f"no valid path: the start side is enclosed - the search exhausted all "

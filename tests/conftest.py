@@ -33,3 +33,12 @@ def _taichi_cpu():
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+def cost_left_and_h(planner, query_run, result):
+    """(cost left after each point of the path, the search's h at each point): the
+    per-point admissibility check of the heuristic tests."""
+    step = result.path.cost_terms @ result.weights
+    after = np.r_[np.cumsum(step[::-1])[::-1][1:], 0.0]  # the steps after each point
+    loc = planner.evaluator.to_local(result.path.poses)
+    return after, query_run.search.h(loc[:, 0], loc[:, 1], loc[:, 2])

@@ -4,6 +4,8 @@ cost-to-go."""
 
 from __future__ import annotations
 
+from conftest import cost_left_and_h
+
 import numpy as np
 import pytest
 
@@ -234,12 +236,9 @@ def test_heuristic_is_admissible_at_epsilon_one_on_hills():
         r = pl.finish(q)
         if not r.ok:
             continue
-        step = r.path.cost_terms @ r.weights
-        after = np.r_[np.cumsum(step[::-1])[::-1][1:], 0.0]
-        loc = pl.evaluator.to_local(r.path.poses)
-        h = q.search.h(loc[:, 0], loc[:, 1], loc[:, 2])
+        after, h = cost_left_and_h(pl, q, r)
         assert np.all(h <= after + 1e-6), (h - after).max()
-        assert soft.heuristic(P[0], P[1], r.weights) <= after[0] + step[0] + 1e-6
+        assert soft.heuristic(P[0], P[1], r.weights) <= r.path.cost(r.weights) + 1e-6
         checked += 1
     assert checked >= 2
 

@@ -4,6 +4,8 @@ batch engine (issues 8, 9, 11)."""
 
 from __future__ import annotations
 
+from conftest import cost_left_and_h
+
 import math
 import threading
 import time
@@ -135,12 +137,7 @@ def test_heuristic_without_soft_walls_is_admissible_along_the_path():
         r = pl.finish(q)
         if not r.ok:
             continue
-        step = r.path.cost_terms @ r.weights
-        to_go = np.cumsum(step[::-1])[::-1]  # cost from each point on, its own step included
-        loc = pl.evaluator.to_local(r.path.poses)
-        h = q.search.h(loc[:, 0], loc[:, 1], loc[:, 2])
-        # cost-to-go of point m is the sum of the steps after it
-        after = np.r_[to_go[1:], 0.0]
+        after, h = cost_left_and_h(pl, q, r)
         assert np.all(h <= after + 1e-6), (h - after).max()
 
 
