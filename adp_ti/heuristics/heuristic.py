@@ -98,8 +98,8 @@ class Heuristic:
         cx = xl + self.half * np.cos(yaw)
         cy = yl + self.half * np.sin(yaw)
         inv = self.inv_res
-        i = np.clip((cy * inv).astype(np.int64), 0, self.H - 1)
-        j = np.clip((cx * inv).astype(np.int64), 0, self.W - 1)
+        i = np.minimum(np.maximum((cy * inv).astype(np.int64), 0), self.H - 1)  # (not np.clip: slow)
+        j = np.minimum(np.maximum((cx * inv).astype(np.int64), 0), self.W - 1)
         if self.full:
             if self._fine is None:  # the cost map at the terrain's cells (small maps)
                 self._fine = self.cost_map.cost_to_go.ravel()

@@ -184,8 +184,9 @@ class BinGrid:
         """Slots of map-local poses (vectorised; poses on the map).  Poses in the goal
         zone get the zone's finer bins."""
         xl, yl, yaw = np.asarray(xl), np.asarray(yl), np.asarray(yaw)
-        ix = np.clip((xl * self.inv_xy).astype(np.int64), 0, self.nx - 1)
-        iy = np.clip((yl * self.inv_xy).astype(np.int64), 0, self.ny - 1)
+        # np.minimum / np.maximum: np.clip costs ~9 us a call (numpy 2), this runs per launch
+        ix = np.minimum(np.maximum((xl * self.inv_xy).astype(np.int64), 0), self.nx - 1)
+        iy = np.minimum(np.maximum((yl * self.inv_xy).astype(np.int64), 0), self.ny - 1)
         iyaw = ((yaw + np.pi) * self.yaw_scale).astype(np.int64) % self.nyaw
         out = self.bins.slots(ix, iy, iyaw)
         zone = (xl - self.goal[0]) ** 2 + (yl - self.goal[1]) ** 2 <= self.zone_r2
