@@ -286,3 +286,35 @@ def test_skipping_children_already_entered_changes_nothing(closed_pit, monkeypat
     sb_in_a = np.sort(a.grid.slots(pb[:, 0], pb[:, 1], pb[:, 2]))
     np.testing.assert_array_equal(sa, sb_in_a)
     assert pa.shape == pb.shape
+
+
+def test_a_query_graph_derived_from_the_shared_one_equals_one_built_alone():
+    """Soft walls cleared around a query's ends: the graph made from the window's shared
+    graph plus the freed edges is the graph built from scratch."""
+    from adp_ti.heuristics import HolonomicGraph
+
+    t = scenes.paper_scene("low")
+    pl = adp_ti.Planner(t)
+    hb = pl.heuristics
+    w = pl.weights_for(None, None)[0]
+    H, W = t.shape
+    full = (0, H, 0, W)
+    sw = hb.soft_walls(full)
+    base = hb.graph(w, full, True, ())
+    ii, jj = np.nonzero(base.soft[10:-10, 10:-10])  # soft walls that are not hard walls
+    found = 0
+    for k in range(0, ii.size, max(1, ii.size // 40)):  # discs on soft walls
+        cx, cy = (jj[k] + 10.5) * 0.5, (ii[k] + 10.5) * 0.5
+        clear = ((cx, cy, 3.0),)
+        derived = hb.graph(w, full, True, clear)
+        assert derived.graph.nnz > base.graph.nnz  # it freed edges
+        cleared = sw.copy()
+        X, Y = np.meshgrid((np.arange(W) + 0.5) * 0.5, (np.arange(H) + 0.5) * 0.5)
+        cleared &= np.hypot(X - cx, Y - cy) > 3.0
+        alone = HolonomicGraph(t, pl.vehicle, pl.cost_params, w, coarsen=derived.c, soft_walls=cleared,
+                               window=full)
+        assert (derived.graph != alone.graph).nnz == 0
+        found += 1
+        if found >= 3:
+            break
+    assert found >= 3

@@ -210,8 +210,11 @@ class HeuristicBuilder:
             rk = (key[0], window, c)
             rates = self._lru(self._rates, rk, lambda: GraphRates.make(
                 self.terrain, self.vehicle, self.cost_params, w, window, c))
+            # a query's own graph (soft walls cleared around its ends) derives from the
+            # window's shared one
+            base = self.graph(w, window, soft, ()) if (soft and clear) else None
             return HolonomicGraph(self.terrain, self.vehicle, self.cost_params, w, coarsen=c,
-                                  soft_walls=sw, window=window, rates=rates)
+                                  soft_walls=sw, window=window, rates=rates, base=base)
 
         with self._lock:
             return self._lru(self._graphs, key, make)

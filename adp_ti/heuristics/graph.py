@@ -46,11 +46,14 @@ class HolonomicGraph:
         window: (i0, i1, j0, j1) rows and columns of the terrain; i0, j0 multiples of
             ``coarsen`` are not required (coarse cells start at the window's corner).
         soft_walls: (i1 - i0, j1 - j0) bool over the window (or (H, W) without a window).
+        base: the graph of the same window and rates whose walls include this one's
+            (soft walls cleared around a query's start and goal): this graph is built
+            as its edges plus the edges the cleared cells free (the same graph, faster).
     """
 
     def __init__(self, terrain: Terrain, vehicle: Vehicle, params: CostParams, weights,
                  coarsen: int | None = None, soft_walls: np.ndarray | None = None, window=None,
-                 rates: "GraphRates | None" = None):
+                 rates: "GraphRates | None" = None, base: "HolonomicGraph | None" = None):
         from scipy.sparse import csr_matrix
 
         self.terrain = terrain
@@ -78,30 +81,22 @@ class HolonomicGraph:
         H, W = rate.shape
         res = terrain.resolution_m * c
         self.res = res
-        idx = np.arange(H * W).reshape(H, W)
         flat_rate, flat_wall = rate.ravel(), wall.ravel()
         flat_soft = (wall & ~self.hard).ravel()
-        rows, cols, vals = [], [], []
-        for di, dj, crossed in MOVES:
-            a = idx[0:H - di, max(0, -dj):W - max(0, dj)].ravel()
-            b = a + di * W + dj
-            ok = ~(flat_wall[a] | flat_wall[b])
-            r = np.minimum(flat_rate[a], flat_rate[b])
-            for mi, mj in crossed:
-                m = a + mi * W + mj
-                ok &= ~flat_wall[m]
-                r = np.minimum(r, flat_rate[m])
-            if abs(di) == 1 and abs(dj) == 1:
-                # no diagonal step between two wall cells that meet at a corner when one
-                # of them is soft: a thin soft wall drawn as a staircase must not leak
-                s1, s2 = a + W, a + dj
-                ok &= ~(flat_wall[s1] & flat_wall[s2] & (flat_soft[s1] | flat_soft[s2]))
-            cost = res * math.hypot(di, dj) * r
-            rows += [a[ok], b[ok]]
-            cols += [b[ok], a[ok]]
-            vals += [cost[ok], cost[ok]]
-        self.graph = csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                                shape=(H * W, H * W))
+        if (base is not None and base.window == self.window and base.c == c
+                and not np.any(wall & ~base.wall)):
+            # the shared graph of this window with some soft walls cleared (a query's
+            # start and goal discs): its edges plus those the cleared cells free
+            freed = np.flatnonzero(base.wall.ravel() & ~flat_wall)
+            rows, cols, vals = _move_edges(H, W, flat_rate, flat_wall, flat_soft, res, near=freed,
+                                           old=(base.wall.ravel(), (base.wall & ~base.hard).ravel()))
+            extra = csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                               shape=(H * W, H * W))
+            self.graph = base.graph + extra
+        else:
+            rows, cols, vals = _move_edges(H, W, flat_rate, flat_wall, flat_soft, res)
+            self.graph = csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                                    shape=(H * W, H * W))
         self.rate = rate
         self.wall = wall
         self.min_rate = float(rate[~wall].min()) if np.any(~wall) else float(rate.min())
@@ -144,3 +139,48 @@ class HolonomicGraph:
         from .cost_map import HolonomicCostMap
 
         return HolonomicCostMap(self, goal_xy, goal_radius_m, limit)
+
+
+def _move_edges(H, W, flat_rate, flat_wall, flat_soft, res, near=None, old=None):
+    """Edges (rows, cols, costs, both ways) of the 16-connected grid between cells that
+    are not walls: every cell a move crosses must be free, and no diagonal step passes
+    between two wall cells that meet at a corner when one of them is soft (a thin soft
+    wall drawn as a staircase must not leak).  With ``near`` (cell indices) only the
+    moves touching those cells, and with ``old`` (wall, soft of another graph) only the
+    moves that graph lacked."""
+    idx = np.arange(H * W).reshape(H, W)
+    rows, cols, vals = [], [], []
+    for di, dj, crossed in MOVES:
+        if near is None:
+            a = idx[0:H - di, max(0, -dj):W - max(0, dj)].ravel()
+        else:
+            offs = [0, di * W + dj] + [mi * W + mj for mi, mj in crossed]
+            if abs(di) == 1 and abs(dj) == 1:
+                offs += [W, dj]
+            a = np.unique(np.concatenate([near - o for o in offs]))
+            ai, aj = np.divmod(a, W)
+            a = a[(a >= 0) & (ai < H - di) & (aj >= max(0, -dj)) & (aj < W - max(0, dj))]
+        b = a + di * W + dj
+        cells = [a, b] + [a + mi * W + mj for mi, mj in crossed]
+        sides = (a + W, a + dj) if abs(di) == 1 and abs(dj) == 1 else None
+
+        def passable(wall, soft):
+            ok = np.ones(a.size, dtype=bool)
+            for m in cells:
+                ok &= ~wall[m]
+            if sides is not None:
+                s1, s2 = sides
+                ok &= ~(wall[s1] & wall[s2] & (soft[s1] | soft[s2]))
+            return ok
+
+        ok = passable(flat_wall, flat_soft)
+        if old is not None:
+            ok &= ~passable(*old)
+        r = flat_rate[a]
+        for m in cells[1:]:
+            r = np.minimum(r, flat_rate[m])
+        cost = res * math.hypot(di, dj) * r
+        rows += [a[ok], b[ok]]
+        cols += [b[ok], a[ok]]
+        vals += [cost[ok], cost[ok]]
+    return rows, cols, vals
