@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .analytic import reeds_shepp_paths
+from .analytic import reeds_shepp_paths, sample_many
 from .costs import I_L
 
 
@@ -73,15 +73,18 @@ class AnalyticExpansion:
         # point (the node) is only the reference of its second point
         lo = 0
         for size in (1, 3, self.MAX_CANDIDATES - 4):
+            part = cands[lo:lo + size]
+            lo += size
+            if not part:
+                break
+            # the group's candidates sampled in one pass, scored in one launch
+            allp, allg, alls, off = sample_many(part, ev.step_m)
             group = []
-            for cand in cands[lo:lo + size]:
-                poses, gear, sign = cand.sample(ev.step_m)
+            for a, b in zip(off[:-1], off[1:]):
+                poses, gear, sign = allp[a:b], allg[a:b], alls[a:b]
                 g = np.concatenate([[gear0 if gear0 != 0 else gear[0]], gear[1:]]).astype(float)
                 s = np.concatenate([[steer0], sign[1:] * self.steer])
                 group.append((poses, g, s))
-            lo += size
-            if not group:
-                break
             if self.stats is not None:
                 self.stats.shot_candidates += len(group)
             pe = ev.evaluate_path(np.concatenate([c[0] for c in group]),

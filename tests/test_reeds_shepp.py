@@ -476,3 +476,28 @@ def test_candidate_limits_keep_the_shortest_prefix():
         lim = full[0].length_m * 1.5
         short = reeds_shepp_paths(s, g, 2.0, max_length_m=lim)
         assert [c.word for c in short] == [c.word for c in full if c.length_m <= lim]
+
+
+def test_sample_many_equals_sampling_each_path():
+    """The shot samples its candidates in one pass (sample_many): the same samples,
+    gears and steering as each path's own sample()."""
+    from adp_ti.analytic import reeds_shepp_paths, sample_many
+
+    rng = np.random.default_rng(11)
+    n = 0
+    for _ in range(60):
+        s = np.r_[rng.uniform(-10, 10, 2), rng.uniform(-3.1, 3.1)]
+        g = np.r_[rng.uniform(-10, 10, 2), rng.uniform(-3.1, 3.1)]
+        cands = reeds_shepp_paths(s, g, 3.1, max_count=12)[:12]
+        P, G, S, off = sample_many(cands, 0.5)
+        assert off[-1] == P.shape[0] == G.shape[0] == S.shape[0]
+        for i, c in enumerate(cands):
+            p, gg, ss = c.sample(0.5)
+            a, b = off[i], off[i + 1]
+            np.testing.assert_allclose(P[a:b, :2], p[:, :2], atol=1e-12)
+            dyaw = (P[a:b, 2] - p[:, 2] + np.pi) % (2 * np.pi) - np.pi
+            assert np.abs(dyaw).max() < 1e-12
+            np.testing.assert_array_equal(G[a:b], gg)
+            np.testing.assert_array_equal(S[a:b], ss)
+            n += 1
+    assert n > 200
