@@ -35,10 +35,18 @@ def rng():
     return np.random.default_rng(12345)
 
 
-def cost_left_and_h(planner, query_run, result):
-    """(cost left after each point of the path, the search's h at each point): the
-    per-point admissibility check of the heuristic tests."""
+def cost_left_and_h(planner, start, goal):
+    """Plan ``start`` -> ``goal`` step by step and return (result, cost left after each
+    point of the path, the search's h at each point), or None when the query is not
+    solved: the per-point admissibility check of the heuristic tests."""
+    q = planner.begin(start, goal)
+    if not hasattr(q, "search"):
+        return None
+    q.search.run()
+    result = planner.finish(q)
+    if not result.ok:
+        return None
     step = result.path.cost_terms @ result.weights
     after = np.r_[np.cumsum(step[::-1])[::-1][1:], 0.0]  # the steps after each point
     loc = planner.evaluator.to_local(result.path.poses)
-    return after, query_run.search.h(loc[:, 0], loc[:, 1], loc[:, 2])
+    return result, after, q.search.h(loc[:, 0], loc[:, 1], loc[:, 2])

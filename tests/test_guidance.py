@@ -128,7 +128,6 @@ def test_floods_run_alone_agree_with_the_planner(closed_pit):
     assert start_side_flood(ev, opt, inside, outside).run(ev) == "exhausted"
     assert goal_side_flood(ev, opt, inside).run(ev) == "exhausted"
     assert start_side_flood(ev, opt, outside, inside, max_states=3000).run(ev) == "capped"
-    assert isinstance(goal_side_flood(ev, opt, inside), ReachabilityFlood)
 
 
 def test_make_queries_writes_no_enclosed_end(monkeypatch):
@@ -229,14 +228,10 @@ def test_heuristic_is_admissible_at_epsilon_one_on_hills():
         P = np.c_[rng.uniform(10, 110, (2, 2)), rng.uniform(-np.pi, np.pi, 2)]
         if not pl.evaluator.evaluate_path(P).valid.all() or np.hypot(*(P[0, :2] - P[1, :2])) < 25:
             continue
-        q = pl.begin(P[0], P[1])
-        if not hasattr(q, "search"):
+        got = cost_left_and_h(pl, P[0], P[1])
+        if got is None:
             continue
-        q.search.run()
-        r = pl.finish(q)
-        if not r.ok:
-            continue
-        after, h = cost_left_and_h(pl, q, r)
+        r, after, h = got
         assert np.all(h <= after + 1e-6), (h - after).max()
         assert soft.heuristic(P[0], P[1], r.weights) <= r.path.cost(r.weights) + 1e-6
         checked += 1

@@ -130,14 +130,10 @@ def test_heuristic_without_soft_walls_is_admissible_along_the_path():
     t = small_scene("high", seed=2)
     pl = Planner(t, epsilon=1.0, terrain_walls=False)
     for s, g in _pairs(pl, 3, seed=9, min_dist=12.0):
-        q = pl.begin(s, g)
-        if not hasattr(q, "search"):
+        got = cost_left_and_h(pl, s, g)
+        if got is None:
             continue
-        q.search.run()
-        r = pl.finish(q)
-        if not r.ok:
-            continue
-        after, h = cost_left_and_h(pl, q, r)
+        _, after, h = got
         assert np.all(h <= after + 1e-6), (h - after).max()
 
 

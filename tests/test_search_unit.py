@@ -4,7 +4,6 @@ the search's logic is tested without Taichi, terrain physics or heuristics."""
 
 from __future__ import annotations
 
-import math
 from types import SimpleNamespace
 
 import numpy as np
@@ -13,7 +12,7 @@ import pytest
 from adp_ti.kernels import layout as lay
 from adp_ti.reference import physics as ph
 from adp_ti.search import (
-    FloodSpec, HybridAStar, ReachabilityFlood, SearchOptions, SearchProblem, goal_side_flood,
+    C_G, C_PRIM, FloodSpec, HybridAStar, ReachabilityFlood, SearchOptions, SearchProblem, goal_side_flood,
     start_side_flood,
 )
 
@@ -88,13 +87,13 @@ def test_the_stepper_reaches_the_goal_and_its_chain_replays():
     chain = s.chain(nid)
     assert chain[0] == 0 and len(chain) >= 6  # 20 m in 4 m primitives
     for a, b in zip(chain[:-1], chain[1:]):  # every child is its primitive from its parent
-        k = int(D[b, 11])
+        k = int(D[b, C_PRIM])
         x, y, yaw = D[a, 0], D[a, 1], D[a, 2]
         for _ in range(ev.n_sub):
             x, y, yaw = ph.step_pose(x, y, yaw, ev.primitives.gear[k], ev.primitives.steer_rad[k], 0.5, 1.8)
         assert np.allclose([x, y], D[b, 0:2], atol=1e-4)
-    assert D[nid, 9] == pytest.approx(4.0 * (len(chain) - 1), abs=1e-4)  # g: length only
-    assert D[nid, 9] <= 20.0 + 4.0 + 1e-6  # straight line and at most one primitive more
+    assert D[nid, C_G] == pytest.approx(4.0 * (len(chain) - 1), abs=1e-4)  # g: length only
+    assert D[nid, C_G] <= 20.0 + 4.0 + 1e-6  # straight line and at most one primitive more
 
 
 def test_the_stepper_finds_the_way_round_a_wall():

@@ -73,10 +73,11 @@ class SearchOptions:
             ``"chunked"`` (memory grows with the expansions) or ``"dense"`` (a map-sized
             table, which a planner reuses for its one-at-a-time queries).
         goal_side_after: once the search has made this many expansions, a reverse-time
-            search from the goal zone runs beside it, in the same launches (None: never).
+            flood from the goal zone runs beside it, in the same launches (None: no
+            floods at all, the soft-cut ones included).
             When it exhausts the states from which the goal can be reached, the query
             ends ``NO_VALID_PATH`` ("the goal side is enclosed") instead of searching on
-            to its budget (:mod:`adp_ti.search.goal_side`).
+            to its budget (:mod:`adp_ti.search.flood`).
     """
 
     heading_bins: int = 72
@@ -257,14 +258,12 @@ class HybridAStar:
         self.stats = stats if stats is not None else SearchStats()
         ev = problem.evaluator
         t = ev.terrain
-        self.grid = grid = BinGrid(t, opt, problem.goal_local)
-        self.res_xy, self.nx, self.ny, self.nyaw = grid.res_xy, grid.nx, grid.ny, grid.nyaw
         if problem.bins is not None:
-            grid.bins = problem.bins.new_query()
-        elif opt.closed_set == "dense":
-            grid.bins = DenseBins(self.nx, self.ny, self.nyaw)
+            make_bins = lambda *_: problem.bins.new_query()  # noqa: E731
         else:
-            grid.bins = ChunkedBins(self.nx, self.ny, self.nyaw)
+            make_bins = DenseBins if opt.closed_set == "dense" else ChunkedBins
+        self.grid = grid = BinGrid(t, opt, problem.goal_local, make_bins)
+        self.res_xy, self.nx, self.ny, self.nyaw = grid.res_xy, grid.nx, grid.ny, grid.nyaw
         self.bins = grid.bins
         self.goal = grid.goal
         self.nodes = NodeStore()

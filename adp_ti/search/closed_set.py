@@ -160,7 +160,7 @@ class BinGrid:
     :class:`ChunkedBins` or :class:`DenseBins`) holds the per-bin state; the searches of
     one query (the A* and its reachability floods) bin alike."""
 
-    def __init__(self, terrain, options, goal_local, bins=None):
+    def __init__(self, terrain, options, goal_local, make_bins=None):
         import math
 
         self.res_xy = options.bin_size_m or terrain.resolution_m
@@ -178,7 +178,8 @@ class BinGrid:
         self.z_ncx = -(-int(math.ceil((x1 - x0) / zb) + 1) // 4)
         self.z_nyg = -(-self.z_nyaw // 8)
         self.zone_r2 = (options.goal_tolerance_m + 2.0 * math.sqrt(2.0) * self.res_xy) ** 2
-        self.bins = bins if bins is not None else ChunkedBins(self.nx, self.ny, self.nyaw)
+        # make_bins(nx, ny, nyaw) -> the table (default: a chunked one of its own)
+        self.bins = (make_bins or ChunkedBins)(self.nx, self.ny, self.nyaw)
 
     def slots(self, xl, yl, yaw):
         """Slots of map-local poses (vectorised; poses on the map).  Poses in the goal
