@@ -50,7 +50,7 @@ def test_chunked_slots_are_distinct_and_stable(directory, monkeypatch):
         monkeypatch.setattr(ChunkedBins, "DIRECTORY_MAX", 0)
     rng = np.random.default_rng(0)
     nx, ny, nyaw = 37, 23, 72
-    b = ChunkedBins(nx, ny, nyaw)
+    b = ChunkedBins(nx, ny, nyaw, zone_bins=1000)
     assert (b._dir is not None) == directory
     ix, iy, iyaw = rng.integers(0, nx, 5000), rng.integers(0, ny, 5000), rng.integers(0, nyaw, 5000)
     s1 = b.slots(ix, iy, iyaw)
@@ -60,9 +60,8 @@ def test_chunked_slots_are_distinct_and_stable(directory, monkeypatch):
     # distinct bins <-> distinct slots
     assert len(set(zip(dense.tolist()))) == len(set(s1.tolist()))
     assert np.all(s1 < b.closed.shape[0])
-    # the goal zone's bins never collide with the map's
-    z = b.chunk_slots(ix, iy, iyaw, 20, 9, space=1)
-    assert not set(z.tolist()) & set(s1.tolist())
+    # the goal zone's block lies below every chunk
+    assert b.zone0 == 0 and s1.min() >= 1000
 
 
 @pytest.mark.parametrize("directory", [True, False], ids=["directory", "dict"])
@@ -414,3 +413,33 @@ def test_scale_figure_is_written(tmp_path):
     out = tmp_path / "scale.png"
     plot_scale(rows, 50, out)
     assert out.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("table", ["chunked", "dense"])
+def test_goal_zone_bins_are_distinct_stable_and_apart_from_the_map_bins(table):
+    """The goal zone's finer bins (a dense block around the goal) are one slot per
+    (zone cell, zone heading), never a map bin's slot, on both tables."""
+    from adp_ti.search import SearchOptions
+    from adp_ti.search.closed_set import BinGrid
+
+    t = Terrain(elevation=np.zeros((60, 80)), resolution_m=0.5)
+    opt = SearchOptions()
+    goal = (0.7, 20.3, 0.0)  # near the map's edge: the zone's square leaves the map
+    g = BinGrid(t, opt, goal, DenseBins if table == "dense" else ChunkedBins)
+    rng = np.random.default_rng(1)
+    r = np.sqrt(g.zone_r2)
+    ang, rad = rng.uniform(-np.pi, np.pi, 4000), r * np.sqrt(rng.uniform(0, 1, 4000))
+    x = np.maximum(goal[0] + rad * np.cos(ang), 0.0)
+    y = goal[1] + rad * np.sin(ang)
+    yaw = rng.uniform(-np.pi, np.pi, 4000)
+    s = g.slots(x, y, yaw)
+    np.testing.assert_array_equal(s, g.slots(x, y, yaw))
+    zone = (x - goal[0]) ** 2 + (y - goal[1]) ** 2 <= g.zone_r2
+    assert zone.all()
+    assert np.all((s >= g.bins.zone0) & (s < g.bins.zone0 + g.bins.zone_bins))
+    # one slot per (fine cell, fine heading bin), as the zone's bin sizes define them
+    key = list(zip(np.floor(x * g.z_inv).astype(int), np.floor(y * g.z_inv).astype(int),
+                   ((yaw + np.pi) * g.z_yaw_scale).astype(int) % g.z_nyaw))
+    assert len(set(key)) == len(set(s.tolist()))
+    far = g.slots(np.array([20.0, 30.0]), np.array([5.0, 25.0]), np.array([0.0, 1.0]))
+    assert not set(far.tolist()) & set(s.tolist())

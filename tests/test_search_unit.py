@@ -150,3 +150,57 @@ def test_budgets_and_cancel_end_the_stepper():
     assert s.run()[0] == "cancelled"
     with pytest.raises(RuntimeError, match="pending"):
         HybridAStar(problem(ev, (5.0, 5.0, 0.0), (25.0, 5.0, 0.0))).add_children(np.zeros((1, 10, lay.PRIM_OUT)))
+
+
+def test_the_launch_band_takes_only_nodes_near_the_best_f():
+    """With ``launch_f_band`` b every launch's parents have f within (1 + b) x the best
+    one's; the search still reaches the goal, with fewer expansions than the K best."""
+    ev = FakeEvaluator(free=lambda x, y: ~((np.abs(x - 15.0) < 1.0) & (y < 30.0)))
+    start, goal = (5.0, 5.0, 0.0), (25.0, 5.0, 0.0)
+    s = HybridAStar(problem(ev, start, goal, launch_f_band=0.01))
+    h = euclid_h(goal)
+    while True:
+        parents = s.next_parents()
+        if parents is None:
+            break
+        f = s.nodes.data[s._batch, C_G] + s.opt.epsilon * h(parents[:, 0], parents[:, 1], parents[:, 2])
+        assert f.max() <= f[0] * 1.01 + 1e-9
+        s.add_children(ev.evaluate_packed(parents))
+    assert s.outcome == "goal"
+    k_best = HybridAStar(problem(FakeEvaluator(free=ev.free), start, goal))
+    assert k_best.run()[0] == "goal"
+    assert s.stats.expansions < k_best.stats.expansions
+    with pytest.raises(Exception, match="launch_f_band"):
+        SearchOptions(launch_f_band=-1.0)
+
+
+def test_the_open_set_pops_in_the_order_of_a_binary_heap():
+    """Runs pushed in one call each (as a launch's children) come out in exactly the
+    order ``heapq`` gives the same entries: by f, then node id."""
+    import heapq
+
+    from adp_ti.search.open_set import OpenSet
+
+    rng = np.random.default_rng(3)
+    o, ref, nid = OpenSet(), [], 0
+    for step in range(300):
+        n = int(rng.integers(0, 40))
+        f = np.round(rng.uniform(0, 50, n), 1)  # ties in f are common
+        ids = np.arange(nid, nid + n)
+        nid += n
+        slot = rng.integers(0, 10**6, n)
+        o.push_many(f, ids, slot)
+        for e in zip(f.tolist(), ids.tolist(), slot.tolist()):
+            heapq.heappush(ref, e)
+        if step % 7 == 0:  # a goal entry of a shot
+            o.push(25.0, -1, -1)
+            heapq.heappush(ref, (25.0, -1, -1))
+        for _ in range(int(rng.integers(0, 30))):
+            if not ref:
+                break
+            assert o.min_f() == ref[0][0]
+            assert o.pop() == heapq.heappop(ref)
+        assert len(o) == len(ref) and bool(o) == bool(ref)
+    while ref:
+        assert o.pop() == heapq.heappop(ref)
+    assert not o

@@ -10,7 +10,8 @@ Everything a query needs comes in one :class:`SearchProblem`: the evaluator, the
 :class:`~adp_ti.heuristics.Heuristic`, the
 :class:`~adp_ti.expansion.AnalyticExpansion` (or None), the options and the weights.
 
-* open set: a binary heap of (f = g + eps h, node id, slot);
+* open set: (f = g + eps h, node id, slot) entries, a launch's children pushed as one
+  sorted run (:class:`~adp_ti.search.open_set.OpenSet`);
 * closed set and best g per bin (ix, iy, iyaw) in a :class:`ChunkedBins` table whose
   memory grows with the bins the query touches, not with the map (chunks of 4 x 4 cells
   x 8 headings, allocated on first touch, found through a directory array on maps of up
@@ -29,7 +30,6 @@ One step, after the textbook loop:
 
 from __future__ import annotations
 
-import heapq
 import math
 import time
 from dataclasses import dataclass, field
@@ -41,6 +41,7 @@ from ..costs import N_COSTS
 from ..errors import ConfigError
 from ..kernels import layout as lay
 from .closed_set import BinGrid, ChunkedBins, DenseBins
+from .open_set import OpenSet
 
 TWO_PI = 2.0 * math.pi
 
@@ -54,6 +55,11 @@ class SearchOptions:
         epsilon: heuristic inflation; 1 = admissible (optimal up to the discretisation),
             larger = faster and at most epsilon times costlier.
         nodes_per_launch: K, open nodes expanded per kernel launch (1 = exact A*).
+        launch_f_band: with a value b, a launch takes only the open nodes whose f is
+            within (1 + b) x the best one's (at most K of them); None (default) takes the
+            K best whatever their f.  Fewer expansions and more launches: on the paper
+            scenes b = 0.01 makes 2.2-2.6 x fewer expansions for paths 1.7-1.9 % costlier
+            (docs/benchmarks.md, guidance).
         shot_distance_m: try the analytic Reeds-Shepp shot from nodes closer than this
             (0 = never).
         shot_interval: try it on every n-th launch that pops a node in range, from the
@@ -83,6 +89,7 @@ class SearchOptions:
     heading_bins: int = 72
     epsilon: float = 3.0
     nodes_per_launch: int = 16
+    launch_f_band: Optional[float] = None
     shot_distance_m: float = 20.0
     shot_interval: int = 1
     shot_max_length_factor: float = 2.0
@@ -106,6 +113,8 @@ class SearchOptions:
         need(_finite(self.epsilon) and self.epsilon >= 1.0, f"epsilon must be >= 1, got {self.epsilon!r}")
         need(_int(self.nodes_per_launch) and 1 <= self.nodes_per_launch <= 4096,
              f"nodes_per_launch must be an integer in 1..4096, got {self.nodes_per_launch!r}")
+        need(self.launch_f_band is None or (_finite(self.launch_f_band) and self.launch_f_band >= 0),
+             f"launch_f_band must be None or a number >= 0, got {self.launch_f_band!r}")
         need(_finite(self.shot_distance_m) and self.shot_distance_m >= 0,
              f"shot_distance_m must be >= 0, got {self.shot_distance_m!r}")
         need(_int(self.shot_interval) and self.shot_interval >= 1,
@@ -259,7 +268,7 @@ class HybridAStar:
         ev = problem.evaluator
         t = ev.terrain
         if problem.bins is not None:
-            make_bins = lambda *_: problem.bins.new_query()  # noqa: E731
+            make_bins = lambda nx, ny, nyaw, zone_bins: problem.bins.new_query(zone_bins)  # noqa: E731
         else:
             make_bins = DenseBins if opt.closed_set == "dense" else ChunkedBins
         self.grid = grid = BinGrid(t, opt, problem.goal_local, make_bins)
@@ -306,7 +315,8 @@ class HybridAStar:
         bins.opened[b0] = bins.gen
         bins.best_g[b0] = 0.0
         bins.best_node[b0] = sid
-        self.heap = [(opt.epsilon * h0, sid, b0)]  # (f, node id: unique, creation order, slot)
+        self.heap = OpenSet()  # (f, node id: unique, creation order, slot)
+        self.heap.push(opt.epsilon * h0, sid, b0)
         self.best_id, self.best_h = sid, h0
         self._charge(time.perf_counter() - t0)
 
@@ -369,16 +379,21 @@ class HybridAStar:
             batch = []
             closed, best_node, gen = bins.closed, bins.best_node, bins.gen
             K = opt.nodes_per_launch
+            f_lim, band = math.inf, opt.launch_f_band
             while heap and len(batch) < K:
-                _, nid, b = heapq.heappop(heap)
+                if heap.min_f() > f_lim:
+                    break
+                f_, nid, b = heap.pop()
                 if nid < 0:  # the goal reached by the best analytic shot so far
                     if not batch:
                         return self._finish("shot", (self.best_shot[0], self.best_shot[1]))
-                    heapq.heappush(heap, (self.best_shot[2], -1, -1))  # after this batch
+                    heap.push(self.best_shot[2], -1, -1)  # after this batch
                     break
                 if closed[b] == gen or best_node[b] != nid:
                     continue  # a stale entry: closed, or superseded in its bin
                 closed[b] = gen
+                if band is not None and not batch:
+                    f_lim = f_ + band * abs(f_)
                 batch.append(nid)
             if not batch:  # the open set ran dry
                 if self.best_shot is not None:
@@ -462,7 +477,7 @@ class HybridAStar:
             total = g + shot.cost
             if self.best_shot is None or total < self.best_shot[2]:
                 self.best_shot = (nid, (shot.poses, shot.gear, shot.steer_rad), total)
-                heapq.heappush(self.heap, (total, -1, -1))
+                self.heap.push(total, -1, -1)
                 improved = True
         # back off after a shot that fails or does not improve
         self.wait = opt.shot_interval if improved else min(2 * self.wait, 16 * opt.shot_interval)
@@ -542,9 +557,7 @@ class HybridAStar:
         hmin = int(np.argmin(h))
         if h[hmin] < self.best_h:
             self.best_h, self.best_id = float(h[hmin]), int(new_ids[hmin])
-        push, heap = heapq.heappush, self.heap
-        for entry in zip(f.tolist(), new_ids.tolist(), cb.tolist()):
-            push(heap, entry)
+        self.heap.push_many(f, new_ids, cb)
 
     # ---- driving it alone ----------------------------------------------------------------
     def run(self) -> tuple[str, object]:

@@ -8,7 +8,7 @@ addressed by stable *slots*.
   stamped with the query generation, so nothing is cleared between queries); the
   reference the chunked table is tested against.
 
-Both keep the goal zone's finer bins in chunks (:meth:`_BinsBase.chunk_slots`).
+Both keep the goal zone's finer bins in a small dense block of their own (``zone0`` on).
 """
 
 from __future__ import annotations
@@ -22,20 +22,21 @@ class _BinsBase:
     """Per-bin closed flag, opened flag, best g and best node of one query, addressed by
     *slots* (stable integers; a slot never moves once its bin is touched).
 
-    Besides the map's bins (:meth:`slots`) a table has chunks allocated on first touch and
-    found through a dict (:meth:`chunk_slots`): the chunked table keeps all its bins so,
-    and both keep the finer bins of the goal zone so."""
+    Slots ``zone0 .. zone0 + zone_bins`` are the goal zone's finer bins (a dense block,
+    see :class:`BinGrid`); from ``_base`` on, chunks allocated on first touch (the chunked
+    table's bins)."""
 
     _CELL_SHIFT, _YAW_SHIFT = 2, 3  # chunks of 4 x 4 cells x 8 headings
     CHUNK = 1 << (2 * _CELL_SHIFT + _YAW_SHIFT)
 
-    def __init__(self, nx: int, ny: int, nyaw: int, base: int, reserve_chunks: int):
+    def __init__(self, nx: int, ny: int, nyaw: int, zone0: int, zone_bins: int, reserve_chunks: int):
         self.nx, self.ny, self.nyaw = nx, ny, nyaw
         self.gen = 1  # the query generation: flags equal to it are this query's
-        self._base = base
+        self.zone0, self.zone_bins = zone0, zone_bins
+        self._base = zone0 + zone_bins
         self.index: dict = {}
         self.n_chunks = 0
-        self._alloc_arrays(base + reserve_chunks * self.CHUNK)
+        self._alloc_arrays(self._base + reserve_chunks * self.CHUNK)
 
     def _alloc_arrays(self, n):
         # zeros (calloc): pages are mapped when first touched, so a generous reserve
@@ -59,12 +60,10 @@ class _BinsBase:
         m = old[0].shape[0]
         self.closed[:m], self.opened[:m], self.best_g[:m], self.best_node[:m] = old
 
-    def chunk_slots(self, ix, iy, iyaw, ncx, nyg, space: int = 0):
+    def chunk_slots(self, ix, iy, iyaw, ncx, nyg):
         """Slots of bins (ix, iy, iyaw) of a grid ``ncx`` chunks wide with ``nyg`` heading
-        groups, in key space ``space`` (0: the map's bins, 1: the goal zone's)."""
+        groups, chunks found through the dict."""
         key, local = self._key_local(ix, iy, iyaw, ncx, nyg)
-        if space:
-            key = -1 - key
         uniq, inv = np.unique(key, return_inverse=True)
         index = self.index
         ids = []
@@ -97,21 +96,25 @@ class DenseBins(_BinsBase):
 
     MAX_BINS = 60_000_000
 
-    def __init__(self, nx, ny, nyaw):
+    def __init__(self, nx, ny, nyaw, zone_bins: int = 0):
         n = nx * ny * nyaw
         if n > self.MAX_BINS:
             raise ConfigError(
                 f"the dense closed set would need {n:,} bins (> {self.MAX_BINS:,}); use "
                 "closed_set='chunked' (the default) for a map this large")
-        super().__init__(nx, ny, nyaw, base=n, reserve_chunks=16)
+        # the goal zone's block follows the map's bins
+        super().__init__(nx, ny, nyaw, zone0=n, zone_bins=zone_bins, reserve_chunks=0)
 
     def slots(self, ix, iy, iyaw):
         return (iy * self.nx + ix) * self.nyaw + iyaw
 
-    def new_query(self) -> "DenseBins":
+    def new_query(self, zone_bins: int = 0) -> "DenseBins":
+        """Start a query whose goal zone has ``zone_bins`` bins (nothing is cleared)."""
         self.gen += 1
-        self.index.clear()  # the goal zone's chunks start again
-        self.n_chunks = 0
+        if zone_bins > self.zone_bins:  # a larger zone than any before: a fresh table
+            self.zone_bins = zone_bins
+            self._base = self.zone0 + zone_bins
+            self._alloc_arrays(self._base)
         return self
 
 
@@ -125,11 +128,11 @@ class ChunkedBins(_BinsBase):
     #: a chunk, 1/32 byte a bin: 135 kB on the paper maps) instead of the dict.
     DIRECTORY_MAX = 1 << 20
 
-    def __init__(self, nx, ny, nyaw):
-        # a small first reserve that grows 4x at a time: a fresh multi-megabyte reserve
-        # per query was zero-filled (the allocator reuses freed heap memory) and cost
-        # ~1 ms a query
-        super().__init__(nx, ny, nyaw, base=0, reserve_chunks=256)
+    def __init__(self, nx, ny, nyaw, zone_bins: int = 0):
+        # the goal zone's block first, then the chunks; a small first reserve that grows
+        # 4x at a time: a fresh multi-megabyte reserve per query was zero-filled (the
+        # allocator reuses freed heap memory) and cost ~1 ms a query
+        super().__init__(nx, ny, nyaw, zone0=0, zone_bins=zone_bins, reserve_chunks=256)
         self.ncx = -(-nx // (1 << self._CELL_SHIFT))
         self.nyg = -(-nyaw // (1 << self._YAW_SHIFT))
         n_keys = self.ncx * -(-ny // (1 << self._CELL_SHIFT)) * self.nyg
@@ -175,11 +178,17 @@ class BinGrid:
         self.z_inv = 1.0 / zb
         self.z_nyaw = max(self.nyaw, int(math.ceil(2 * math.pi / options.goal_tolerance_rad)))
         self.z_yaw_scale = self.z_nyaw / (2 * math.pi)
-        self.z_ncx = -(-int(math.ceil((x1 - x0) / zb) + 1) // 4)
-        self.z_nyg = -(-self.z_nyaw // 8)
-        self.zone_r2 = (options.goal_tolerance_m + 2.0 * math.sqrt(2.0) * self.res_xy) ** 2
-        # make_bins(nx, ny, nyaw) -> the table (default: a chunked one of its own)
-        self.bins = (make_bins or ChunkedBins)(self.nx, self.ny, self.nyaw)
+        r = options.goal_tolerance_m + 2.0 * math.sqrt(2.0) * self.res_xy
+        self.zone_r2 = r * r
+        # the zone's bins: a dense block over the cells of its bounding square, aligned
+        # with the map's origin (cell i covers [i zb, (i + 1) zb))
+        self.z_ox, self.z_oy = math.floor((self.goal[0] - r) * self.z_inv), math.floor((self.goal[1] - r) * self.z_inv)
+        self.z_nx = math.floor((self.goal[0] + r) * self.z_inv) - self.z_ox + 1
+        self.z_ny = math.floor((self.goal[1] + r) * self.z_inv) - self.z_oy + 1
+        zone_bins = self.z_nx * self.z_ny * self.z_nyaw
+        # make_bins(nx, ny, nyaw, zone_bins) -> the table (default: a chunked one of its own)
+        self.bins = (make_bins or ChunkedBins)(self.nx, self.ny, self.nyaw, zone_bins)
+        self.z_base = self.bins.zone0
 
     def slots(self, xl, yl, yaw):
         """Slots of map-local poses (vectorised; poses on the map).  Poses in the goal
@@ -192,8 +201,8 @@ class BinGrid:
         out = self.bins.slots(ix, iy, iyaw)
         zone = (xl - self.goal[0]) ** 2 + (yl - self.goal[1]) ** 2 <= self.zone_r2
         if zone.any():
-            zx = np.maximum((xl[zone] * self.z_inv).astype(np.int64), 0)
-            zy = np.maximum((yl[zone] * self.z_inv).astype(np.int64), 0)
+            zx = np.minimum(np.maximum(np.floor(xl[zone] * self.z_inv).astype(np.int64) - self.z_ox, 0), self.z_nx - 1)
+            zy = np.minimum(np.maximum(np.floor(yl[zone] * self.z_inv).astype(np.int64) - self.z_oy, 0), self.z_ny - 1)
             zyaw = ((yaw[zone] + np.pi) * self.z_yaw_scale).astype(np.int64) % self.z_nyaw
-            out[zone] = self.bins.chunk_slots(zx, zy, zyaw, self.z_ncx, self.z_nyg, space=1)
+            out[zone] = self.z_base + (zy * self.z_nx + zx) * self.z_nyaw + zyaw
         return out

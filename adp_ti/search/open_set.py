@@ -1,0 +1,74 @@
+"""The open set of the hybrid A*: a priority queue of (f, node id, slot) entries that
+takes a launch's children in one call.
+
+A launch pushes ~150 children and pops ~16 nodes.  A binary heap of tuples paid one
+``heappush`` per child (~130 us a launch on the paper scenes, a quarter of the Python per
+launch); here a launch's children become one **sorted run** (a NumPy sort, three
+``tolist`` calls) and a small heap holds each run's head, so a push costs one heap
+operation per launch and a pop one per node popped (a k-way merge).  The pop order is
+exactly the binary heap's: entries come out by (f, node id), and node ids are unique
+(the goal entries of analytic shots carry id -1 and come out in the order of their f).
+"""
+
+from __future__ import annotations
+
+import heapq
+
+import numpy as np
+
+
+class OpenSet:
+    """Entries (f, node id, slot), popped smallest (f, node id) first.
+
+    ``push(f, nid, slot)`` adds one entry, ``push_many(f, nid, slot)`` (arrays) a run of
+    them; ``pop()`` removes and returns the smallest, ``min_f()`` reads its f."""
+
+    __slots__ = ("_heads", "_runs", "_next", "n")
+
+    def __init__(self):
+        self._heads: list = []  # heap of (f, node id, run id): each run's next entry
+        self._runs: dict = {}  # run id -> [f list, id list, slot list, position]
+        self._next = 0
+        self.n = 0  # entries held (stale ones included)
+
+    def __bool__(self) -> bool:
+        return bool(self._heads)
+
+    def __len__(self) -> int:
+        return self.n
+
+    def push(self, f: float, nid: int, slot: int) -> None:
+        self._add([float(f)], [int(nid)], [int(slot)])
+
+    def push_many(self, f: np.ndarray, nid: np.ndarray, slot: np.ndarray) -> None:
+        if f.shape[0] == 0:
+            return
+        order = np.lexsort((nid, f))  # by f, then by node id
+        self._add(f[order].tolist(), nid[order].tolist(), slot[order].tolist())
+
+    def _add(self, fl, nl, sl) -> None:
+        rid = self._next
+        self._next += 1
+        self._runs[rid] = [fl, nl, sl, 0]
+        heapq.heappush(self._heads, (fl[0], nl[0], rid))
+        self.n += len(fl)
+
+    def min_f(self) -> float:
+        return self._heads[0][0]
+
+    def pop(self) -> tuple:
+        """(f, node id, slot) of the smallest entry, removed."""
+        heads = self._heads
+        f, nid, rid = heads[0]
+        run = self._runs[rid]
+        i = run[3]
+        slot = run[2][i]
+        i += 1
+        if i < len(run[0]):
+            run[3] = i
+            heapq.heapreplace(heads, (run[0][i], run[1][i], rid))
+        else:
+            heapq.heappop(heads)
+            del self._runs[rid]
+        self.n -= 1
+        return f, nid, slot
