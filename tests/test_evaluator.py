@@ -612,3 +612,30 @@ def test_geometry_helpers(rng):
     cx, cy = vehicle_centre(1.0, 2.0, np.pi / 2, VEH)
     assert (cx, cy) == pytest.approx((1.0, 2.0 + 0.5 * VEH.wheelbase_m))
     assert vehicle_centre(0.0, 0.0, 0.0, 3.0) == pytest.approx((1.5, 0.0))
+
+
+def test_rise_bound_kernel_matches_the_float64_loop(monkeypatch):
+    """The Taichi rise bound (clearance fast path) is the NumPy float64 loop's value, up
+    to float32 rounding and never below it beyond the rounding."""
+    import adp_ti.evaluator as E
+    from adp_ti.evaluator import RISE_MARGIN_M, clearance_bound_layers, clearance_bound_layers_fast
+    from adp_ti import runtime
+
+    monkeypatch.setattr(E, "SMALL_MAP_CELLS", 0)  # the kernel even on this small map
+    calls = []
+    from adp_ti.kernels import prep
+
+    orig = prep.kernel_rise_bound
+    monkeypatch.setattr(prep, "kernel_rise_bound", lambda *a: (calls.append(1), orig(*a)))
+
+    runtime.ensure_initialised()
+    rng = np.random.default_rng(8)
+    z = (rng.normal(0, 0.05, (70, 90)).cumsum(0).cumsum(1) * 0.02 + 300.0)
+    z[30:33, 40:44] += 0.6  # a rock
+    gx, gy, r = clearance_bound_layers(z, 0.5, 2.7)
+    fx, fy, fr = clearance_bound_layers_fast(z - np.median(z), 0.5, 2.7)
+    np.testing.assert_allclose(fx, gx, atol=1e-5)
+    np.testing.assert_allclose(fy, gy, atol=1e-5)
+    assert calls  # the kernel ran
+    assert np.all(fr >= r - 1e-4)
+    assert np.all(fr <= r + RISE_MARGIN_M + 1e-4)
