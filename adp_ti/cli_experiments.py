@@ -22,7 +22,7 @@ def experiments(
     real: Optional[Path] = typer.Option(
         None, "--real",
         help="Point cloud / DEM of a real terrain for the real-terrain block (default: the "
-             "Autzen tile in ../shared/data/lidar/ when present)."),
+             "Autzen LiDAR tile shipped with adp_ti, adp_ti/data/autzen_trim.las)."),
     no_real: bool = typer.Option(False, "--no-real", help="Skip the real-terrain block."),
     no_modes: bool = typer.Option(False, "--no-modes", help="Skip the task-mode block."),
     no_ablations: bool = typer.Option(False, "--no-ablations", help="Skip the ablation block."),
@@ -32,11 +32,11 @@ def experiments(
 ):
     """Run the comparison (2-D A*, FMT*, Informed RRT*, ADP, ADP with fuzzy weights), the
     vehicle-model ablations and the task modes; write Markdown + CSV tables and figures."""
-    from .experiments import ExperimentConfig, default_real_terrain, run_experiments
+    from .experiments import DEFAULT_REAL, ExperimentConfig, run_experiments
 
     if real is not None and not Path(real).is_file():
         fail(f"--real {real}: no such file; give a point cloud or DEM, or pass --no-real")
-    real_path = None if no_real else (str(real) if real is not None else default_real_terrain())
+    real_path = None if no_real else (str(real) if real is not None else DEFAULT_REAL)
     cfg = ExperimentConfig(runs=runs, quick=quick, seed=seed, real_terrain=real_path,
                            modes=not no_modes, ablations=not no_ablations,
                            fmt_samples=fmt_samples, rrt_iterations=rrt_iterations)

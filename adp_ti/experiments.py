@@ -4,10 +4,10 @@
 scores every path with one metric suite (:func:`adp_ti.metrics.score_path`: the same path
 evaluator, vehicle model and scoring weights for all):
 
-* **comparison** on the low- and high-density paper scenes (and on a real LiDAR tile when
-  one is given): traditional 2-D A*, FMT*, Informed RRT* (point masses on the 2-D map),
-  ADP with the default weights and ADP with the fuzzy network's weights (task mode
-  ``conveying``);
+* **comparison** on the low- and high-density paper scenes and on a real LiDAR tile (by
+  default the one shipped with the package): traditional 2-D A*, FMT*, Informed RRT*
+  (point masses on the 2-D map), ADP with the default weights and ADP with the fuzzy
+  network's weights (task mode ``conveying``);
 * **ablations** of the vehicle model on both paper scenes (ADP planned with a reduced model,
   then scored by the full one): the suspension replaced by a rigid plane fit through the
   four wheel contacts, no clearance check, no uncertainty / hazard terms;
@@ -35,7 +35,7 @@ import csv
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path as FsPath
 
 import numpy as np
@@ -59,6 +59,10 @@ PAPER_PASS_RATE = {"ADP": 0.984, "A*": 0.816}
 COMPARISON = ("A*", "FMT*", "Informed RRT*", "ADP", "ADP (fuzzy)")
 ABLATIONS = ("ADP", "ADP plane fit", "ADP no clearance", "ADP no u/f terms")
 MODES = ("conveying", "reconnaissance", "sweeping", "takeoff_landing")
+#: The real LiDAR tile shipped in ``adp_ti/data`` and ``ExperimentConfig.real_terrain``'s
+#: default, which stands for it (see :func:`default_real_terrain`).
+SAMPLE_TILE = "autzen_trim.las"
+DEFAULT_REAL = "default"
 
 #: (metric key, column label, format) of the tables.
 COLUMNS = (
@@ -102,7 +106,9 @@ class ExperimentConfig:
         min_pair_dist_m: the straight distance of a pair is at least this.
         fmt_samples, rrt_iterations, sampling_time_limit_s: the OMPL budgets.
         adp_time_limit_s: the ADP planner's time budget per query.
-        real_terrain: a point-cloud / DEM file for the real-terrain block (None: skipped).
+        real_terrain: a point-cloud / DEM file for the real-terrain block; ``"default"``
+            (the default): the Autzen tile shipped in ``adp_ti/data`` (:func:`default_real_terrain`)
+            on the paper-sized scenes, none on ``small`` ones; None: skipped (said in one line).
         real_resolution_m: its grid resolution.
         real_runs: pairs on the real terrain (None: ``runs``).
         modes, ablations: run those blocks.
@@ -118,7 +124,7 @@ class ExperimentConfig:
     rrt_iterations: int = 5000
     sampling_time_limit_s: float = 10.0
     adp_time_limit_s: float = 30.0
-    real_terrain: str | None = None
+    real_terrain: str | None = DEFAULT_REAL
     real_resolution_m: float = 0.5
     real_runs: int | None = None
     modes: bool = True
@@ -352,14 +358,31 @@ def _write_runs(col, path: FsPath):
 
 
 def default_real_terrain() -> str | None:
-    """The Autzen tile beside a checkout (``../shared/data/lidar/autzen_trim.las`` from the
-    working directory or from the repository root), or None."""
-    here = FsPath(__file__).resolve().parents[1]
-    for base in (FsPath.cwd(), here):
-        p = base.parent / "shared" / "data" / "lidar" / "autzen_trim.las"
-        if p.is_file():
-            return str(p)
-    return None
+    """Path of the real LiDAR tile shipped with the package, ``adp_ti/data/autzen_trim.las``
+    (PDAL's Autzen test tile, BSD licence: ``adp_ti/data/LICENSE-autzen.txt``; 110,000 points
+    in international feet, ingested in metres), or None when the installation lacks it."""
+    from importlib import resources
+
+    p = resources.files("adp_ti").joinpath("data", SAMPLE_TILE)
+    return str(p) if p.is_file() else None
+
+
+def _resolve_real_terrain(cfg: "ExperimentConfig", echo) -> str | None:
+    """The real terrain of a run, saying in one line why the real-terrain block is skipped."""
+    real = cfg.real_terrain
+    if real == DEFAULT_REAL:
+        if cfg.scene_size != "paper":
+            echo(f"real-terrain block skipped: scene_size={cfg.scene_size!r} runs only the small "
+                 "scenes (give real_terrain=default_real_terrain() to add the shipped Autzen tile)")
+            return None
+        real = default_real_terrain()
+        if real is None:
+            echo(f"real-terrain block skipped: {SAMPLE_TILE} is missing from this installation "
+                 "of adp_ti (reinstall it, or give a point cloud / DEM as the real terrain)")
+        return real
+    if not real:
+        echo("real-terrain block skipped: none asked for (real_terrain=None, or --no-real)")
+    return real or None
 
 
 def run_experiments(out, config: ExperimentConfig | None = None, progress: bool = True,
@@ -378,6 +401,7 @@ def run_experiments(out, config: ExperimentConfig | None = None, progress: bool 
     t_start = time.perf_counter()
     make = paper_scene if cfg.scene_size == "paper" else small_scene
     scenes = [("low", make("low")), ("high", make("high"))]
+    cfg = replace(cfg, real_terrain=_resolve_real_terrain(cfg, echo))
     if cfg.real_terrain:
         from .terrain_io import load_terrain_any
 
