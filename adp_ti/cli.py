@@ -38,6 +38,40 @@ def fail(message: str, code: int = 2):
     raise typer.Exit(code)
 
 
+LIST_HELP = " Repeat the option or give a comma list."
+
+
+def list_option(default: list, *names: str, help: str):
+    """A list option that takes ``-t 1 -t 2`` or ``-t 1,2`` (parse it with
+    :func:`number_list`); its default shows as the comma list it accepts."""
+    shown = ",".join(map(str, default))
+    return typer.Option(default, *names, help=f"{help}{LIST_HELP}  [default: {shown}]",
+                        metavar="V[,V...]", show_default=False)
+
+
+def number_list(values, option: str, kind=int) -> list:
+    """The values of a list option written repeated (``-t 1 -t 2``) or as a comma list
+    (``-t 1,2``, as the help shows defaults), converted by ``kind`` (int, float or
+    str); one line naming the option otherwise."""
+    from .errors import ConfigError
+
+    out = []
+    for v in values:
+        for part in str(v).split(","):
+            part = part.strip()
+            if not part:
+                continue
+            try:
+                out.append(kind(part))
+            except ValueError:
+                what = {int: "whole numbers", float: "numbers"}.get(kind, "values")
+                raise ConfigError(f"{option} takes {what}, repeated or comma-separated (e.g. "
+                                  f"{option} 1,2), got {str(v)[:40]!r}") from None
+    if not out:
+        raise ConfigError(f"{option} needs at least one value")
+    return out
+
+
 def friendly(fn):
     """Decorator: AdpError -> one line and exit code; KeyboardInterrupt -> exit 130."""
 
@@ -166,8 +200,9 @@ from . import cli_experiments  # noqa: E402,F401  (experiments)
 @bench_app.command("softwalls")
 @friendly
 def bench_softwalls(
-    threads: list[int] = typer.Option([1, 2], "--threads", "-t", help="Thread counts to compare."),
-    maps: list[str] = typer.Option(["paper", "640k"], "--map", "-m",
+    threads: list[str] = list_option([1, 2], "--threads", "-t",
+                                      help="Thread counts to compare."),
+    maps: list[str] = list_option(["paper", "640k"], "--map", "-m",
                                    help="paper (200 x 300 cells) and/or 640k (800 x 800 cells)."),
     headings: int = typer.Option(24, help="Headings sampled per cell."),
     tile: int = typer.Option(64, help="Tile side (cells) of the lazy per-tile figure."),
@@ -176,6 +211,7 @@ def bench_softwalls(
     """Soft-wall cells per second: the kernel against the old evaluate_path loop."""
     from .bench.softwalls import run
 
+    threads, maps = number_list(threads, "--threads"), number_list(maps, "--map", str)
     bad = [m for m in maps if m not in ("paper", "640k")]
     if bad:
         fail(f"--map must be 'paper' or '640k', got {bad[0]!r}")
@@ -188,9 +224,10 @@ def bench_softwalls(
 @bench_app.command("scale")
 @friendly
 def bench_scale(
-    sizes: list[float] = typer.Option([100, 250, 500, 1000, 2000], "--size", help="Map sides [m] (0.5 m cells)."),
-    lengths: list[float] = typer.Option([50, 150, 500, 1500], "--length",
-                                        help="Query lengths [m] on the largest map."),
+    sizes: list[str] = list_option([100, 250, 500, 1000, 2000], "--size",
+                                    help="Map sides [m] (0.5 m cells)."),
+    lengths: list[str] = list_option([50, 150, 500, 1500], "--length",
+                                      help="Query lengths [m] on the largest map."),
     query: float = typer.Option(50.0, help="Query length [m] of the map-size sweep."),
     threads: int = typer.Option(2, "--threads", "-t", help="CPU threads of the workers."),
     plot: Optional[Path] = typer.Option(None, help="Write the log-log figure here (.png)."),
@@ -198,6 +235,7 @@ def bench_scale(
     """Set-up, first and warm plan time and peak memory against map size and path length."""
     from .bench.scale import run
 
+    sizes, lengths = number_list(sizes, "--size", float), number_list(lengths, "--length", float)
     if any(s < 20 for s in sizes) or any(v <= 0 for v in lengths) or query <= 0:
         fail("--size must be >= 20 m and --length, --query > 0")
     if plot is not None and plot.suffix.lower() not in (".png", ".pdf", ".svg"):

@@ -12,7 +12,9 @@ from typing import List, Optional
 import typer
 from typer.core import TyperGroup
 
-from .cli import app, bench_app, friendly
+from .cli import app, bench_app, friendly, list_option, number_list
+from .cli_plan import (EPSILON_OPT, FORWARD_ONLY_OPT, GOAL_TOLERANCE_OPT, MAX_EXPANSIONS_OPT,
+                       REVERSE_PENALTY_OPT, VEHICLE_OPT, planner_options)
 from .errors import ConfigError, ResultFileError
 
 
@@ -78,9 +80,16 @@ def batch_run(
     chunk_size: Optional[int] = typer.Option(None, help="Queries handed to a worker at a time."),
     mode: Optional[str] = typer.Option(None, help="Task mode: conveying, reconnaissance, sweeping, takeoff_landing."),
     weights: Optional[str] = typer.Option(None, help="Eight comma-separated weights (u,o,l,g,s,theta,f,b); override --mode."),
-    max_time: float = typer.Option(60.0, help="Time budget per query (s); a max_time_s column overrides it."),
+    max_time: float = typer.Option(60.0, "--max-time", help="Time budget per query (s); a "
+                                   "max_time_s column overrides it."),
     resolution: float = typer.Option(0.5, help="Grid resolution for point clouds / DEMs (m)."),
     poses: bool = typer.Option(True, "--poses/--no-poses", help="Store each path's poses in its record."),
+    max_expansions: Optional[int] = MAX_EXPANSIONS_OPT,
+    goal_tolerance: Optional[float] = GOAL_TOLERANCE_OPT,
+    epsilon: Optional[float] = EPSILON_OPT,
+    reverse_penalty: Optional[float] = REVERSE_PENALTY_OPT,
+    forward_only: bool = FORWARD_ONLY_OPT,
+    vehicle: Optional[FsPath] = VEHICLE_OPT,
 ):
     """Plan every query of QUERIES.csv and append one JSON line per result to --out as it
     completes; a re-run with the same --out plans only the queries without a record."""
@@ -99,6 +108,8 @@ def batch_run(
 
         import_ray()  # the install hint now, not after loading the terrain
     w = _weights_arg(weights)
+    popts = planner_options(max_expansions, max_time, goal_tolerance, epsilon, reverse_penalty,
+                            forward_only, vehicle)
     qs = read_queries(queries)
     check_out_path(out)
     done = read_records(out)
@@ -115,7 +126,7 @@ def batch_run(
     if have:
         typer.echo(f"resuming: {len(have)} of {len(qs)} queries already in {out}, {len(todo)} to plan")
     t = load_terrain_spec(terrain, resolution)
-    kw = dict(weights=w, mode=mode, max_time_s=max_time)
+    kw = dict(weights=w, mode=mode, **popts)
     if engine != "local":
         kw.update(workers=workers, threads=worker_threads, chunk_size=chunk_size)
     if engine == "ray":
@@ -164,11 +175,14 @@ def batch_make_queries(
 @friendly
 def bench_batch(
     n: int = typer.Option(256, "-n", help="Seeded queries per scene."),
-    density: List[str] = typer.Option(["low", "high"], "--density", help="Paper scenes to plan on."),
-    workers: List[int] = typer.Option([1, 2], "--workers", help="Worker counts for the processes engine (0: none)."),
+    density: List[str] = list_option(["low", "high"], "--density",
+                                      help="Paper scenes to plan on."),
+    workers: List[str] = list_option([1, 2], "--workers", help="Worker counts for the processes "
+                                      "engine (0: none)."),
     ray_workers: int = typer.Option(2, help="Ray actors (0 skips Ray)."),
-    sweep: List[int] = typer.Option([1, 2, 4, 8, 16, 32, 64], "--sweep",
-                                    help="Interleaved queries for the local engine's sweep (0: none)."),
+    sweep: List[str] = list_option([1, 2, 4, 8, 16, 32, 64], "--sweep",
+                                    help="Interleaved queries for the local engine's sweep (0: "
+                                         "none)."),
     sweep_n: int = typer.Option(64, help="Queries planned at each point of the sweep."),
     max_expansions: int = typer.Option(20_000, help="Expansion budget per query (deterministic)."),
     seed: int = typer.Option(0, help="Query seed."),
@@ -182,6 +196,8 @@ def bench_batch(
     queries with default options (no expansion cap)."""
     from .bench.batch import run
 
+    density = number_list(density, "--density", str)
+    workers, sweep = number_list(workers, "--workers"), number_list(sweep, "--sweep")
     if plot is not None:
         check_out_path(plot, "--plot")
     if n < 1 or sweep_n < 1:
@@ -198,7 +214,8 @@ def bench_batch(
 @friendly
 def bench_guidance(
     n: int = typer.Option(256, "-n", help="Seeded queries per paper scene."),
-    density: List[str] = typer.Option(["low", "high"], "--density", help="Paper scenes to plan on."),
+    density: List[str] = list_option(["low", "high"], "--density",
+                                      help="Paper scenes to plan on."),
     seed: int = typer.Option(0, help="Query seed."),
     hills: bool = typer.Option(True, help="Include the 2 km hills query (~30 s, 1.4 GiB)."),
 ):
@@ -207,6 +224,7 @@ def bench_guidance(
     a ridge with a far pass and a 1.6 km query across hills."""
     from .bench.guidance import run
 
+    density = number_list(density, "--density", str)
     if n < 1:
         raise ConfigError(f"-n must be >= 1, got {n}")
     bad = [d for d in density if d not in ("low", "high")]

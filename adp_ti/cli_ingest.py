@@ -70,10 +70,10 @@ def ingest_cmd(
 
     from . import io as aio
 
-    if out.suffix.lower() != ".npz":
-        fail(f"--out must end in .npz, got {out.name!r}")
-    if plot is not None and plot.suffix.lower() not in (".png", ".pdf", ".svg"):
-        fail(f"--plot must end in .png, .pdf or .svg, got {plot.name!r}")
+    from .cli_plan import FIGURE_EXTS, check_output
+
+    check_output(out, "--out", (".npz",))  # an existing, writable folder; before any work
+    check_output(plot, "--plot", FIGURE_EXTS)
     src, ext = aio.check_source(source)
     is_dem = ext in aio.DEM_EXTS
     if is_dem and (ground_only or keep_noise or remove_outliers or voxel is not None

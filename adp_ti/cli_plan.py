@@ -10,7 +10,7 @@ from typing import List, Optional
 
 import typer
 
-from .cli import app, bench_app, friendly
+from .cli import app, bench_app, friendly, list_option, number_list
 from .errors import ConfigError
 
 
@@ -96,12 +96,67 @@ def result_json(result, elapsed_s: float) -> dict:
     return d
 
 
+# --- the planner options shared by ``plan`` and ``batch`` ----------------------------------
+
+MAX_EXPANSIONS_OPT = typer.Option(None, "--max-expansions", help="Expansion budget per query "
+                                  "(default 200000); beyond it the query ends TIMED_OUT.")
+GOAL_TOLERANCE_OPT = typer.Option(None, "--goal-tolerance", help="Distance (m) within which the "
+                                  "goal counts as reached (default 0.5).")
+EPSILON_OPT = typer.Option(None, "--epsilon", help="Heuristic inflation >= 1 (default 3; 1 = "
+                           "optimal up to the discretisation, slower).")
+REVERSE_PENALTY_OPT = typer.Option(None, "--reverse-penalty", help="Multiplier >= 1 on the cost "
+                                   "of reverse motion (default: the planner's).")
+FORWARD_ONLY_OPT = typer.Option(False, "--forward-only", help="Plan without reverse motion.")
+VEHICLE_OPT = typer.Option(None, "--vehicle", help="TOML or JSON file of Vehicle fields (see "
+                           "docs/vehicle.example.toml); default: the built-in UGV.")
+
+
+def planner_options(max_expansions=None, max_time=None, goal_tolerance=None, epsilon=None,
+                    reverse_penalty=None, forward_only=False, vehicle=None) -> dict:
+    """Planner keyword arguments from the command-line options, checked now (before the
+    terrain is loaded): only those given, so the planner's defaults hold for the rest."""
+    from .search import SearchOptions
+    from .vehicle import Vehicle
+
+    kw = {}
+    for key, value in (("max_expansions", max_expansions), ("max_time_s", max_time),
+                       ("goal_tolerance_m", goal_tolerance), ("epsilon", epsilon)):
+        if value is not None:
+            kw[key] = value
+    SearchOptions(**kw)  # ConfigError naming the option now
+    if reverse_penalty is not None:
+        if not (math.isfinite(reverse_penalty) and reverse_penalty >= 1.0):
+            raise ConfigError(f"--reverse-penalty must be a number >= 1, got {reverse_penalty:g}")
+        kw["reverse_penalty"] = float(reverse_penalty)
+    if forward_only:
+        kw["forward_only"] = True
+    if vehicle is not None:
+        kw["vehicle"] = Vehicle.from_file(vehicle)
+    return kw
+
+
+def options_json(planner) -> dict:
+    """The options the planner searched with, for the result file."""
+    import dataclasses
+
+    d = {f.name: getattr(planner.options, f.name) for f in dataclasses.fields(planner.options)
+         if f.name != "cancel"}
+    for key in ("reverse_penalty", "forward_only"):
+        for where in (planner, planner.options):
+            if hasattr(where, key):
+                d[key] = getattr(where, key)
+                break
+    d["vehicle"] = planner.vehicle.to_dict()
+    return {k: v for k, v in d.items() if isinstance(v, (int, float, str, bool, dict, type(None)))}
+
+
 FIGURE_EXTS = (".png", ".pdf", ".svg")
 
 
 def check_output(path: Optional[FsPath], option: str, exts: tuple) -> Optional[FsPath]:
-    """Fail with one line (exit 2) unless ``path`` can be written as one of ``exts``;
-    done before any work, writes nothing (a probe file is created and removed)."""
+    """Fail with one line (exit 2) unless ``path`` can be written as one of ``exts`` into
+    a folder that exists (a missing folder is refused, never created); done before any
+    work, writes nothing (a probe file is created and removed)."""
     import os
     import tempfile
 
@@ -114,10 +169,11 @@ def check_output(path: Optional[FsPath], option: str, exts: tuple) -> Optional[F
         raise ConfigError(f"{option} {path} is a directory; give a file name ending in "
                           f"{exts[0]}")
     parent = path.parent
-    while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
-    if not parent.is_dir():
+    if parent.exists() and not parent.is_dir():
         raise ConfigError(f"{option} {path}: {parent} is not a directory")
+    if not parent.exists():
+        raise ConfigError(f"{option} {path}: the folder {parent} does not exist; create it "
+                          f"first (mkdir -p {parent}) or choose another path")
     try:
         fd, probe = tempfile.mkstemp(dir=parent, prefix=".adp_ti-write-check-")
         os.close(fd)
@@ -129,7 +185,6 @@ def check_output(path: Optional[FsPath], option: str, exts: tuple) -> Optional[F
 
 
 def _write_text_atomic(path: FsPath, text: str):
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".part")
     try:
         tmp.write_text(text)
@@ -238,11 +293,21 @@ def plan(
     csv: Optional[FsPath] = typer.Option(None, "--csv", help="Also write the per-point table."),
     plot: Optional[FsPath] = typer.Option(None, "--plot", help="Also write the figure."),
     resolution: float = typer.Option(0.5, help="Grid resolution for point clouds / DEMs (m)."),
-    max_time: float = typer.Option(60.0, help="Time budget (s)."),
+    max_time: float = typer.Option(60.0, "--max-time", help="Time budget (s): checks, heuristic "
+                                   "and search."),
+    max_expansions: Optional[int] = MAX_EXPANSIONS_OPT,
+    goal_tolerance: Optional[float] = GOAL_TOLERANCE_OPT,
+    epsilon: Optional[float] = EPSILON_OPT,
+    reverse_penalty: Optional[float] = REVERSE_PENALTY_OPT,
+    forward_only: bool = FORWARD_ONLY_OPT,
+    vehicle: Optional[FsPath] = VEHICLE_OPT,
 ):
-    """Plan one query and write the result as JSON (and optionally CSV and a figure)."""
+    """Plan one query and write the result as JSON (and optionally CSV and a figure).
+    Every output's folder must exist (nothing is created); it is checked before any work."""
     from .planner import Planner
 
+    kw = planner_options(max_expansions, max_time, goal_tolerance, epsilon, reverse_penalty,
+                         forward_only, vehicle)
     check_output(out, "--out", (".json",))
     check_output(csv, "--csv", (".csv",))
     check_output(plot, "--plot", FIGURE_EXTS)
@@ -254,17 +319,17 @@ def plan(
         except ValueError:
             raise ConfigError(f"--weights must be 8 comma-separated numbers, got {weights!r}") from None
     t = load_terrain_spec(terrain, resolution)
-    planner = Planner(t, weights=w, mode=mode, max_time_s=max_time)
+    planner = Planner(t, weights=w, mode=mode, **kw)
     t0 = time.perf_counter()
     result = planner.plan(s, g)
     elapsed = time.perf_counter() - t0
-    _write_text_atomic(out, json.dumps(result_json(result, elapsed), indent=1))
+    _write_text_atomic(out, json.dumps(dict(result_json(result, elapsed),
+                                            planner_options=options_json(planner)), indent=1))
     lines = summary_lines(result, elapsed)
     typer.echo("\n".join(lines))
     typer.echo(f"wrote {out}")
     if _has_path(result):
         if csv is not None:
-            csv.parent.mkdir(parents=True, exist_ok=True)
             result.path.write_csv(csv)
             typer.echo(f"wrote {csv}")
         if plot is not None:
@@ -284,14 +349,17 @@ def plan(
 @bench_app.command("kernels")
 @friendly
 def bench_kernels(
-    threads: List[int] = typer.Option([1, 2], "--threads", "-t", help="Thread counts to compare."),
-    batch: List[int] = typer.Option([1, 64, 4096], "--batch", "-b", help="Parents per launch."),
+    threads: List[str] = list_option([1, 2], "--threads", "-t",
+                                      help="Thread counts to compare."),
+    batch: List[str] = list_option([1, 64, 4096], "--batch", "-b",
+                                    help="Parents per launch."),
     density: str = typer.Option("high", help="Paper scene density: low or high."),
     min_time: float = typer.Option(1.0, help="Seconds of timing per figure."),
 ):
     """Primitive evaluations per second on the paper scene (B parents x P primitives)."""
     from .bench.kernels import run
 
+    threads, batch = number_list(threads, "--threads"), number_list(batch, "--batch")
     run(threads=tuple(threads), batches=tuple(batch), density=density, min_time_s=min_time,
         echo=typer.echo)
 
@@ -299,14 +367,16 @@ def bench_kernels(
 @bench_app.command("plan")
 @friendly
 def bench_plan(
-    threads: List[int] = typer.Option([1, 2], "--threads", "-t", help="Thread counts to compare."),
+    threads: List[str] = list_option([1, 2], "--threads", "-t",
+                                      help="Thread counts to compare."),
     queries: int = typer.Option(50, help="Seeded random queries per scene."),
-    k: List[int] = typer.Option([1, 16], "--k", help="Nodes per kernel launch to compare."),
+    k: List[str] = list_option([1, 16], "--k", help="Nodes per kernel launch to compare."),
     repeats: int = typer.Option(3, help="Runs per query; the fastest counts."),
 ):
     """Median / p95 planning time and expansions per second on both paper scenes."""
     from .bench.plan import run
 
+    threads, k = number_list(threads, "--threads"), number_list(k, "--k")
     run(threads=tuple(threads), n_queries=queries, ks=tuple(k), echo=typer.echo, repeats=repeats)
 
 

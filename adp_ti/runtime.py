@@ -48,12 +48,20 @@ def cache_dir() -> Path:
     return base / "adp_ti" / "taichi"
 
 
+#: The probe, run from a file: Taichi reads a kernel's source code, which code given
+#: with ``python -c`` has not (that raised a garbled ``OSError: Cannot find source
+#: code`` for every GPU arch).  A fall-back to the CPU is reported before any kernel.
 _PROBE = """
 import contextlib, io, os, sys
 os.environ.setdefault("TI_ENABLE_TORCH", "0"); os.environ.setdefault("TI_ENABLE_PADDLE", "0")
 with contextlib.redirect_stdout(io.StringIO()):
     import taichi as ti
     ti.init(arch=getattr(ti, sys.argv[1]), log_level=ti.ERROR, offline_cache=False)
+name = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
+if name in ("x64", "arm64"):
+    print(name, "fallback")
+    sys.exit(0)
+with contextlib.redirect_stdout(io.StringIO()):
     x = ti.field(ti.f32, shape=4)
     @ti.kernel
     def fill():
@@ -73,10 +81,17 @@ def probe_gpu(arch: str = "gpu") -> tuple[bool, str]:
     arch = arch.lower()
     if arch in _gpu_verdicts:
         return _gpu_verdicts[arch]
+    if arch not in ARCHES or arch == "cpu":
+        raise ConfigError(f"probe_gpu takes a GPU arch ({', '.join(ARCHES[1:])}), got {arch!r}")
     env = dict(os.environ, TI_ENABLE_PYBUF="0")
+    import tempfile
+
     try:
-        proc = subprocess.run([sys.executable, "-c", _PROBE, arch], capture_output=True,
-                              text=True, timeout=GPU_PROBE_TIMEOUT_S, env=env)
+        with tempfile.TemporaryDirectory(prefix="adp_ti-gpu-probe-") as tmp:
+            script = Path(tmp) / "adp_ti_gpu_probe.py"
+            script.write_text(_PROBE)
+            proc = subprocess.run([sys.executable, str(script), arch], capture_output=True,
+                                  text=True, timeout=GPU_PROBE_TIMEOUT_S, env=env)
     except subprocess.TimeoutExpired:
         verdict = (False, f"the probe did not finish in {GPU_PROBE_TIMEOUT_S:.0f} s")
     except OSError as exc:
@@ -90,10 +105,10 @@ def probe_gpu(arch: str = "gpu") -> tuple[bool, str]:
                     if ln.strip() and not ln.startswith("[I ")]  # not Taichi's info lines
             verdict = (False, f"initialising Taichi's {arch} backend {how}"
                        + (f": {hint[-1].strip()[:160]}" if hint else ""))
+        elif len(words) >= 2 and words[-2] in CPU_ARCH_NAMES:
+            verdict = (False, f"Taichi found no GPU for arch={arch} (it fell back to the CPU)")
         elif len(words) < 2 or words[-1] != "ok":
             verdict = (False, f"a test kernel on Taichi's {arch} backend gave a wrong answer")
-        elif words[-2] in CPU_ARCH_NAMES:
-            verdict = (False, f"Taichi found no GPU for arch={arch} (it fell back to the CPU)")
         else:
             verdict = (True, words[-2])
     _gpu_verdicts[arch] = verdict

@@ -224,3 +224,84 @@ class Vehicle:
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+    @classmethod
+    def from_file(cls, path) -> "Vehicle":
+        """A vehicle from a TOML (``.toml``) or JSON (``.json``) file of :class:`Vehicle`
+        fields; fields left out keep their defaults.  The angle fields may be given in
+        degrees instead: ``max_steer_deg`` for ``max_steer_rad`` and so on.  A
+        ``[vehicle]`` table (TOML) or ``"vehicle"`` object (JSON) holding the fields is
+        accepted too.  Errors (:class:`VehicleError`, one line): a missing or unreadable
+        file, a syntax error, an unknown field (with the nearest valid name), a value
+        that is not a number, a field given in both radians and degrees, and every
+        physical check of the class."""
+        return cls.from_dict(_read_vehicle_file(path), source=str(path))
+
+    @classmethod
+    def from_dict(cls, data, source: str = "vehicle") -> "Vehicle":
+        """A vehicle from a mapping of field names to numbers (see :meth:`from_file`)."""
+        import difflib
+
+        if not isinstance(data, dict):
+            raise VehicleError(f"{source}: expected a table of Vehicle fields, got "
+                               f"{type(data).__name__}")
+        if set(data) == {"vehicle"} and isinstance(data["vehicle"], dict):
+            data = data["vehicle"]
+        names = [f.name for f in dataclasses.fields(cls)]
+        degree_names = {n[:-4] + "_deg": n for n in names if n.endswith("_rad")}
+        kwargs = {}
+        for key, value in data.items():
+            if key in degree_names:
+                name = degree_names[key]
+                if name in data:
+                    raise VehicleError(f"{source}: give {name} or {key}, not both")
+                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                    raise VehicleError(f"{source}: {key} must be a number (degrees), got "
+                                       f"{value!r} ({type(value).__name__})")
+                kwargs[name] = math.radians(value)
+            elif key in names:
+                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                    raise VehicleError(f"{source}: {key} must be a number, got {value!r} "
+                                       f"({type(value).__name__})")
+                kwargs[key] = value
+            else:
+                near = difflib.get_close_matches(str(key), names + sorted(degree_names), n=1)
+                hint = f"did you mean {near[0]!r}? " if near else ""
+                raise VehicleError(f"{source}: unknown Vehicle field {key!r}; {hint}valid "
+                                   f"fields: {', '.join(names)} (or *_deg for the *_rad ones)")
+        try:
+            return cls(**kwargs)
+        except VehicleError as exc:
+            raise VehicleError(f"{source}: {exc}") from None
+
+
+def _read_vehicle_file(path) -> dict:
+    import json
+    from pathlib import Path
+
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in (".toml", ".json"):
+        raise VehicleError(f"vehicle file {p.name!r} must end in .toml or .json")
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise VehicleError(f"vehicle file {p} not found") from None
+    except OSError as exc:
+        raise VehicleError(f"vehicle file {p} cannot be read ({exc.strerror or exc})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise VehicleError(f"vehicle file {p} is not UTF-8 text") from None
+    if suffix == ".toml":
+        import tomllib
+
+        try:
+            return tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise VehicleError(f"vehicle file {p} is not valid TOML: {exc}") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise VehicleError(f"vehicle file {p} is not valid JSON: {exc.msg} (line {exc.lineno}, "
+                           f"column {exc.colno})") from None

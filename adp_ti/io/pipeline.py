@@ -87,13 +87,15 @@ def load_terrain_any(path_or_spec, resolution_m: float = 0.5, options: IngestOpt
 def summary_lines(terrain: Terrain, report: LoadReport | None = None) -> list[str]:
     """The lines ``adp-ti ingest`` prints: points read and dropped, grid, cell shares,
     elevation range."""
+    from .readers import units_origin
+
     lines = list(report.summary_lines()) if report is not None else []
     meta = terrain.metadata.get("ingest", {})
     if meta.get("source") == "dem":
         lines.append(f"read      {meta.get('file')} (DEM band {meta.get('band')}, "
                      f"{meta.get('nodata_cells', 0):,} nodata cells)")
         lines.append(f"units     x/y {meta.get('units_xy')}, z {meta.get('units_z')}; "
-                     f"from {meta.get('units_source')}" + (f", CRS {meta['crs']}" if meta.get("crs") else ""))
+                     f"{units_origin(meta.get('units_source'))}" + (f", CRS {meta['crs']}" if meta.get("crs") else ""))
         for note in meta.get("notes", []):
             lines.append(f"note      {note}")
     elif meta:

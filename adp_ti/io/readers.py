@@ -83,7 +83,7 @@ class LoadReport:
                  f"{self.read_s:.2f} s)"]
         crs = f", CRS {self.crs!r}" if self.crs else ""
         lines.append(f"units     x/y {self.units_xy} (x{self.scale_xy_m:g} to m), z {self.units_z} "
-                     f"(x{self.scale_z_m:g}); from {self.units_source}{crs}")
+                     f"(x{self.scale_z_m:g}); {units_origin(self.units_source)}{crs}")
         why = [(self.dropped_nonfinite, "non-finite"), (self.dropped_noise_class, "noise class 7/18"),
                (self.dropped_by_class, "class filter"), (self.dropped_outliers, "statistical outliers"),
                (self.removed_by_voxel, "merged by voxel downsampling")]
@@ -675,3 +675,11 @@ def _open3d_filters(pts, remove_outliers, nb, ratio, voxel_m, report) -> np.ndar
             report.removed_by_voxel = n0 - len(pcd.points)
     out = np.asarray(pcd.points, dtype=np.float64) + ref
     return np.ascontiguousarray(out)
+
+
+def units_origin(source) -> str:
+    """Where the summary's units came from, as words ("from the CRS record", or that
+    metres were assumed)."""
+    if source in (None, "", "assumed"):
+        return "assumed: no units on record (override with --units / units=)"
+    return f"from the {source}" if source in ("CRS record", "GeoTIFF keys") else f"from {source}"
