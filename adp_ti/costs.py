@@ -1,4 +1,4 @@
-"""The eight cost terms of the ADP model (paper eq. 13, MODEL.md section 4).
+"""The eight cost terms of the ADP model (paper eq. 13, docs/model.md).
 
 This module is the one place that fixes the order of the terms.  Every array
 with a trailing axis of length ``N_COSTS`` (kernels, reference, paths, weights)
@@ -43,7 +43,7 @@ COST_INDEX = {name: i for i, name in enumerate(COST_NAMES)}
 I_U, I_O, I_L, I_G, I_S, I_THETA, I_F, I_B = range(N_COSTS)
 
 #: Default weights (u, o, l, g, s, theta, f, b) used when neither explicit weights nor
-#: a task mode is given, and (by MODEL.md section 4) as the common scoring weights of
+#: a task mode is given, and (docs/model.md, unit cost) as the common scoring weights of
 #: every planner in a comparison.  Rationale, per term, for the default vehicle:
 #:   u=1   one unit of uncertainty per metre costs as much as one extra metre;
 #:   o=1   a metre driven inside l_b of an obstacle costs A=10 extra metres;
@@ -55,13 +55,13 @@ I_U, I_O, I_L, I_G, I_S, I_THETA, I_F, I_B = range(N_COSTS)
 #:   b=1   sigma=10: a 0.05 rad change of pitch+roll costs half a metre.
 DEFAULT_WEIGHTS = np.array([1.0, 1.0, 1.0, 4.0, 1.0, 1.0, 1.0, 1.0], dtype=np.float64)
 
-#: Pass-rate threshold on the unit cost (MODEL.md section 4).
+#: Pass-rate threshold on the unit cost (docs/model.md, unit cost and pass rate).
 PASS_UNIT_COST = 1.6
 
 
 @dataclass(frozen=True)
 class CostParams:
-    """Parameters of the cost terms (MODEL.md section 4).
+    """Parameters of the cost terms (docs/model.md, the eight costs).
 
     Attributes:
         obstacle_risk_A: A, the risk level next to an obstacle (eq. 15); g_o <= A.

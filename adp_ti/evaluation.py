@@ -94,7 +94,7 @@ class PathEvaluation:
 
     def unit_cost(self, weights) -> np.ndarray:
         """(M,) weighted cost per metre / w_l of the step arriving at each point
-        (MODEL.md section 4); the first point takes the second's value."""
+        (docs/model.md, unit cost); the first point takes the second's value."""
         return unit_cost(self.terms, self.ds_m, weights)
 
     def pass_rate(self, weights, threshold: float = PASS_UNIT_COST) -> float:
@@ -103,7 +103,7 @@ class PathEvaluation:
 
 
 def pass_rate(unit_costs, valid, threshold: float = PASS_UNIT_COST) -> float:
-    """The pass rate of MODEL.md section 4: share of points whose unit cost is below
+    """The pass rate of docs/model.md: share of points whose unit cost is below
     ``threshold`` and that have no interference (``valid``); 0 for no points."""
     ok = (np.asarray(unit_costs) < threshold) & np.asarray(valid, dtype=bool)
     return float(ok.mean()) if ok.size else 0.0

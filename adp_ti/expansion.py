@@ -1,4 +1,4 @@
-"""The analytic expansion of the search: a Reeds-Shepp shot to the goal (MODEL.md §5).
+"""The analytic expansion of the search: a Reeds-Shepp shot to the goal (docs/model.md).
 
 :class:`AnalyticExpansion` is built once per query (goal, weights) and called with a
 node's state ``(x, y, yaw map-local, gear, steer)``; it returns a :class:`Shot` or None.

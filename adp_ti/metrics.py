@@ -1,4 +1,4 @@
-"""One metric suite for every planner's path (MODEL.md sections 4 and 7).
+"""One metric suite for every planner's path (docs/model.md, docs/experiments.md).
 
 :func:`score_path` takes any planner's output -- an ADP :class:`~adp_ti.path.Path`, or a
 baseline's (N, 2) polyline without headings -- and
@@ -9,7 +9,7 @@ baseline's (N, 2) polyline without headings -- and
    none, the gear as forward and the steering angle the curvature implies,
    delta = atan(L kappa);
 3. scores the poses with **the same path evaluator** (one vehicle model, one set of cost
-   parameters, the default scoring weights of MODEL.md section 4);
+   parameters, the default scoring weights of docs/model.md);
 4. computes the metrics: the paper's (computation time, smoothness = variance of the
    curvature change between adjacent points, mean / minimum obstacle distance, pass rate,
    length) through :func:`adp_ti.path.path_metrics`, plus minimum hazard distance, gear

@@ -20,7 +20,7 @@ from .geometry import vehicle_centre, wrap_angle
 
 @dataclass
 class Path:
-    """A path of M points (MODEL.md section 1 frames).
+    """A path of M points (the frames of docs/model.md).
 
     Attributes:
         poses: (M, 3) x, y, yaw of the rear-axle centre.
@@ -128,7 +128,7 @@ def hazard_distances(path: Path, terrain, wheelbase_m: float) -> tuple[np.ndarra
 
 
 def path_metrics(path: Path, scoring_weights=None, terrain=None, wheelbase_m: float | None = None) -> dict:
-    """The metric suite of the experiments (MODEL.md section 7), for any planner's path.
+    """The metric suite of the experiments (docs/experiments.md), for any planner's path.
 
     smoothness: variance of the curvature change between adjacent steps (1/m^2);
     obstacle distance: mean and minimum distance of the points to the nearest obstacle;

@@ -1,4 +1,4 @@
-"""Motion-primitive tables (MODEL.md section 2, Algorithm 1 lines 16-21).
+"""Motion-primitive tables (docs/model.md; Algorithm 1 lines 16-21).
 
 A primitive is a constant steering angle ``delta`` and a gear ``d`` (+1 forward,
 -1 reverse) integrated in ``n_sub`` sub-steps of ``step_m`` along the kinematic
@@ -103,7 +103,7 @@ class PrimitiveTable:
 def rollout(x: float, y: float, yaw: float, gear: float, steer_rad: float, step_m: float,
             n_sub: int, wheelbase_m: float) -> np.ndarray:
     """(n_sub, 3) poses of a primitive driven from (x, y, yaw): the kinematic bicycle
-    (MODEL.md section 2) integrated in sub-steps of ``step_m`` (yaw wrapped to [-pi, pi))."""
+    (docs/model.md) integrated in sub-steps of ``step_m`` (yaw wrapped to [-pi, pi))."""
     out = np.empty((n_sub, 3))
     t = math.tan(steer_rad)
     for s in range(n_sub):

@@ -1,6 +1,6 @@
 """Terrain: gridded elevation with obstacle, uncertainty and hazard layers.
 
-Frames (MODEL.md section 1): x east, y north, z up, metres.  Rows run along +y,
+Frames (docs/model.md): x east, y north, z up, metres.  Rows run along +y,
 columns along +x; cell (i, j) has its centre at
 ``origin_m + ((j + 0.5) * res, (i + 0.5) * res)``.  Heights between cell centres
 are bilinear; beyond the outermost centres they are held constant.
@@ -53,7 +53,7 @@ class Hazard:
 
     Inside ``lethal_radius_m`` a pose is invalid; between the lethal and the general
     radius it costs g_f = 1/(dis - l_kill + 1/F); beyond ``general_radius_m`` nothing.
-    A hazard may be limited to an angular sector ([choice] of MODEL.md): it then acts
+    A hazard may be limited to an angular sector ([choice], docs/model.md): it then acts
     only on points whose bearing from the hazard lies within ``sector_half_width_rad``
     of ``sector_heading_rad`` (pi, the default, is the full circle).
     """

@@ -1,4 +1,4 @@
-"""Vehicle parameters (MODEL.md sections 1-3).
+"""Vehicle parameters (docs/model.md: frames, feasibility, suspension equilibrium).
 
 The pose of a vehicle is (x, y, yaw) of its **rear-axle centre**.  Body frame:
 origin at the rear-axle centre, u forward, v to the left.  Wheel contacts:

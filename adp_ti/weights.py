@@ -1,4 +1,4 @@
-"""Task-mode cost weights from a fuzzy neural network (paper Section 2.1, MODEL.md section 6).
+"""Task-mode cost weights from a fuzzy neural network (paper Section 2.1, docs/weights.md).
 
 The only module of adp_ti that imports torch, and only when a network is built or
 used: ``import adp_ti.weights`` itself, the expert rule base and the sample generator
@@ -294,7 +294,7 @@ def _build_net_class():
     nn = torch.nn
 
     class FuzzyWeightNet(nn.Module):
-        """The five-layer fuzzy neural network of MODEL.md section 6 (see the module doc).
+        """The five-layer fuzzy neural network of the paper's Section 2.1 (see the module doc).
 
         Parameters: ``c`` (4, 3) centres and ``sigma`` (4, 3) widths of the Gaussian
         sets of density, unevenness, energy, health on the 0-1 scale; ``w`` (8, 324)

@@ -1,6 +1,6 @@
 """Constants shared by the Taichi kernels and the NumPy reference (no Taichi import).
 
-Rejection reasons (first failing check, MODEL.md section 3 order) and the column
+Rejection reasons (first failing check, in the order of docs/model.md) and the column
 layout of the packed kernel outputs.
 """
 

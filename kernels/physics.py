@@ -165,7 +165,7 @@ def func_solve_angle(delta, arm, cst):
 
 @ti.func
 def func_suspension_equilibrium(prm: ti.template(), zfl, zfr, zrl, zrr):
-    """Closed-form four-spring equilibrium (MODEL.md 3.1).
+    """Closed-form four-spring equilibrium (docs/model.md).
 
     Returns pitch, roll, P_fl, P_fr, P_rl, P_rr, mean spring-top height."""
     L = prm[K_L]
@@ -286,7 +286,7 @@ def func_obstacle_rate(prm: ti.template(), dis):
 
 @ti.func
 def func_check_pose(terr: ti.template(), prm: ti.template(), x, y, yaw, full: ti.template()):
-    """Every check of MODEL.md section 3 in order, and the per-metre cost rates.
+    """Every check of docs/model.md (feasibility) in order, and the per-metre cost rates.
 
     With ``full`` False the checks stop at the first failure (the search's fast path);
     with ``full`` True every quantity is computed for every pose (path profiles).

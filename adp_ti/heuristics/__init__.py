@@ -1,4 +1,4 @@
-"""Heuristics of the hybrid A* search (MODEL.md section 5, paper section 2.2).
+"""Heuristics of the hybrid A* search (docs/model.md, the search; paper section 2.2).
 
 h(node) = max(h_rs, h_hol), both in cost units:
 

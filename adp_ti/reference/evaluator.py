@@ -1,7 +1,7 @@
 """NumPy float64 evaluator with the interface of the Taichi one, built on the twins.
 
 It is slow (the exact rectangle test loops in Python) and meant for differential
-tests and small problems; every number it returns follows MODEL.md literally.
+tests and small problems; every number it returns follows docs/model.md literally.
 """
 
 from __future__ import annotations

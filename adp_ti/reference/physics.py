@@ -33,7 +33,7 @@ from ..kernels.layout import (  # noqa: F401  (re-exported for tests)
 
 
 def step_pose(x, y, yaw, gear, steer, ds, wheelbase):
-    """One sub-step of the kinematic bicycle (MODEL.md section 2)."""
+    """One sub-step of the kinematic bicycle (docs/model.md, motion primitives)."""
     x = x + gear * ds * np.cos(yaw)
     y = y + gear * ds * np.sin(yaw)
     yaw = wrap_angle(yaw + gear * ds * np.tan(steer) / wheelbase)
@@ -96,7 +96,7 @@ def _solve_angle(delta, arm, c, iters=60):
 
 
 def suspension_equilibrium(wheel_z, vehicle: Vehicle) -> SuspensionState:
-    """Steady-state four-spring equilibrium (MODEL.md 3.1) in closed form, float64.
+    """Steady-state four-spring equilibrium (docs/model.md) in closed form, float64.
 
     Args:
         wheel_z: (..., 4) wheel contact heights in the order fl, fr, rl, rr (metres).
@@ -247,7 +247,7 @@ class PoseCheck:
 
 
 def check_poses(terrain: Terrain, veh: Vehicle, params: CostParams, samples, x, y, yaw) -> PoseCheck:
-    """All per-pose checks of MODEL.md section 3, in order, plus the per-metre cost rates.
+    """All per-pose checks of docs/model.md (feasibility), in order, plus the per-metre cost rates.
 
     A pose's ``reason`` is the first failing check: bounds, collision / unknown terrain,
     lift-off, pitch, roll, clearance, hazard (lethal radius)."""
