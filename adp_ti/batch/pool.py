@@ -1,0 +1,580 @@
+"""A reusable pool of planning worker processes on this machine.
+
+::
+
+    from adp_ti.batch import Pool
+
+    with Pool(terrain, workers=2, max_time_s=10) as pool:   # workers start here
+        first = pool.plan_many(queries)
+        second = pool.plan_many(more_queries)               # the same warm workers
+
+* A pool starts its workers once and keeps them, with their Taichi runtimes, compiled
+  kernels, planners and the shared terrain, until :meth:`Pool.close` (the end of the
+  ``with`` block): a second ``plan_many`` call starts nothing.
+* Each worker is a fresh interpreter running the package's own entry point
+  (``python -c "from adp_ti.batch.pool import ..."``, a new session, its stdout sent
+  to the null device): it never imports the caller's ``__main__`` module, so a script
+  needs no ``if __name__ == "__main__":`` guard, and it is never a fork of a process
+  whose Taichi runtime is running.
+* The terrain is written once as ``.npy`` layers in a folder ``adp_ti_batch_<pid>_*``
+  of the temporary directory, with an ``owner.json`` (the owner's pid and start time);
+  every worker memory-maps it read-only.  The folder is removed by :meth:`Pool.close`
+  (after an error or Ctrl-C too), by the pool's SIGTERM handler, or, when the owner was
+  killed with SIGKILL, by its workers, which notice the closed pipe or their new parent
+  and exit quietly.  A new pool removes the folders of owners that no longer run.
+* ``plan_many(engine="processes")`` makes a pool for the one call
+  (:func:`adp_ti.batch.processes.run_processes`).
+"""
+
+from __future__ import annotations
+
+import contextvars
+import itertools
+import json
+import os
+import pickle
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import weakref
+from collections import deque
+from multiprocessing.connection import Connection, wait
+from pathlib import Path
+from typing import Callable, Optional, Sequence
+
+from ..errors import ConfigError, WorkerDied
+from ..validation import positive_int
+from .records import INTERNAL_ERROR, PlanFailure, worker_died
+
+TEMP_PREFIX = "adp_ti_batch_"
+OWNER_FILE = "owner.json"
+#: Seconds between a worker's checks that its parent still runs.
+WATCHDOG_S = 0.5
+
+_current = contextvars.ContextVar("adp_ti_pool", default=None)  # the pool plan_many runs on
+_live: "weakref.WeakSet[Pool]" = weakref.WeakSet()
+_sigterm = {"installed": False, "previous": None}
+_ids = itertools.count()
+
+
+# ---- the shared terrain's folder ----------------------------------------------------------
+
+
+def _start_time(pid: int) -> Optional[str]:
+    """The start time (clock ticks since boot) of process ``pid``, or None where it does
+    not run or /proc is missing."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return stat.rsplit(")", 1)[-1].split()[19]
+
+
+def _alive(pid: int, start: Optional[str]) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # another user's process
+    now = _start_time(pid)
+    return start is None or now is None or now == start  # a reused pid is another process
+
+
+def clean_stale_folders(base=None) -> list:
+    """Remove the shared-terrain folders (``adp_ti_batch_*`` with an ``owner.json``) of
+    owners that no longer run (killed with SIGKILL before they could clean up); returns
+    the folders removed.  Folders without an owner file, or of a live owner, are kept."""
+    base = Path(base or tempfile.gettempdir())
+    removed = []
+    try:
+        candidates = list(base.glob(TEMP_PREFIX + "*"))
+    except OSError:
+        return removed
+    for d in candidates:
+        try:
+            owner = json.loads((d / OWNER_FILE).read_text())
+            pid, start = int(owner["pid"]), owner.get("start")
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if not _alive(pid, start):
+            shutil.rmtree(d, ignore_errors=True)
+            removed.append(d)
+    return removed
+
+
+def _make_folder(terrain) -> Path:
+    from .processes import share_terrain
+
+    clean_stale_folders()
+    folder = Path(tempfile.mkdtemp(prefix=f"{TEMP_PREFIX}{os.getpid()}_"))
+    try:
+        (folder / OWNER_FILE).write_text(json.dumps({"pid": os.getpid(), "start": _start_time(os.getpid())}))
+        share_terrain(terrain, folder)
+    except BaseException:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+    return folder
+
+
+# ---- the worker process ---------------------------------------------------------------------
+
+_WORKER_CODE = ("import sys; sys.path.insert(0, sys.argv[2]); "
+                "from adp_ti.batch.pool import _worker_entry; _worker_entry()")
+
+
+def _worker_entry() -> None:
+    """A worker's main (``python -c _WORKER_CODE FD PACKAGE_ROOT``): quiet when its parent
+    goes away, whatever it is doing."""
+    conn = Connection(int(sys.argv[1]))
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops us
+    cfg = {}
+    try:
+        sys.path[:0] = [p for p in conn.recv() if p not in sys.path]  # a list of str
+        cfg = pickle.loads(conn.recv_bytes())
+        _serve(conn, cfg)
+    except (EOFError, OSError):  # the parent closed its end without a stop message: it is gone
+        _orphaned(cfg)
+    except BaseException:  # noqa: BLE001 - a failure with the parent gone: nobody to tell
+        if _parent_gone(cfg):
+            _orphaned(cfg)
+        raise
+    os._exit(0)
+
+
+def _parent_gone(cfg) -> bool:
+    return "parent" in cfg and os.getppid() != cfg["parent"]
+
+
+def _orphaned(cfg) -> None:
+    """The parent died: remove the shared terrain (another worker may have already) and
+    exit at once, without a traceback."""
+    if cfg.get("folder"):
+        shutil.rmtree(cfg["folder"], ignore_errors=True)
+    os._exit(0)
+
+
+def _watchdog(cfg) -> None:
+    while True:
+        time.sleep(WATCHDOG_S)
+        if _parent_gone(cfg):  # re-parented while planning a long query
+            _orphaned(cfg)
+
+
+def _serve(conn, cfg) -> None:
+    from .processes import FAULT_ENV, _portable, load_shared_terrain
+
+    threading.Thread(target=_watchdog, args=(cfg,), daemon=True, name="adp-ti-watchdog").start()
+    try:
+        from .. import runtime
+        from ..planner import Planner
+
+        try:
+            kwargs = pickle.loads(cfg["planner_kwargs"])
+        except Exception as exc:  # noqa: BLE001 - a class of the caller's main script, ...
+            raise ConfigError(f"the planner arguments cannot be read in a worker process ({type(exc).__name__}: "
+                              f"{exc}); define their classes in an importable module, not in the main "
+                              "script") from None
+        runtime.configure(threads=cfg["threads"])
+        terrain = load_shared_terrain(cfg["folder"])
+        planner = Planner(terrain, **kwargs).prepare()
+    except BaseException as exc:  # noqa: BLE001 - reported to the parent, which raises it
+        conn.send(("init_error", _portable(exc)))
+        return
+    from .local import run_local
+
+    fault = os.environ.get(FAULT_ENV)
+    conn.send(("ready", os.getpid()))
+    while True:
+        msg = conn.recv()
+        if msg is None:  # the parent's stop message
+            return
+        chunk_id, items = msg
+
+        def on_result(i, res, items=items, chunk_id=chunk_id):
+            conn.send(("result", chunk_id, items[i][0], res))
+            if fault is not None and items[i][1].id == fault:
+                os.kill(os.getpid(), signal.SIGKILL)
+
+        run_local(planner, [q for _, q in items], on_result)
+        conn.send(("done", chunk_id))
+
+
+class _Worker:
+    def __init__(self, folder, planner_kwargs: bytes, threads: int):
+        import adp_ti
+
+        parent, child = _socketpair()
+        root = str(Path(adp_ti.__file__).resolve().parent.parent)
+        try:
+            self.proc = subprocess.Popen([sys.executable, "-c", _WORKER_CODE, str(child.fileno()), root],
+                                         pass_fds=(child.fileno(),), stdin=subprocess.DEVNULL,
+                                         stdout=subprocess.DEVNULL, start_new_session=True)
+        finally:
+            child.close()
+        self.conn = parent
+        self.ready = False
+        self.dead = False
+        self.chunk = None  # the chunk id being planned
+        self.outstanding: set = set()  # its query indices without a result yet
+        try:
+            parent.send([p for p in sys.path if isinstance(p, str)])
+            parent.send_bytes(pickle.dumps({"folder": str(folder), "threads": threads, "parent": os.getpid(),
+                                            "planner_kwargs": planner_kwargs}))
+        except OSError:
+            self.dead = True
+
+    def give(self, chunk_id, items) -> bool:
+        try:
+            self.conn.send((chunk_id, items))
+        except (OSError, ValueError):  # it died: the caller hands the chunk to another
+            self.dead = True
+            return False
+        self.chunk = chunk_id
+        self.outstanding = {i for i, _ in items}
+        return True
+
+    def stop(self, timeout=5.0) -> None:
+        if self.proc.poll() is None:
+            try:
+                self.conn.send(None)
+            except (OSError, ValueError):
+                pass
+            _wait(self.proc, timeout)
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            _wait(self.proc, 2.0)
+        if self.proc.poll() is None:  # pragma: no cover - a worker stuck in a kernel
+            self.proc.kill()
+            _wait(self.proc, 2.0)
+        try:
+            self.conn.close()
+        except OSError:  # pragma: no cover
+            pass
+
+    def detail(self) -> str:
+        code = self.proc.poll()
+        if code is None:
+            _wait(self.proc, 2.0)
+            code = self.proc.poll()
+        if code is None:
+            return "its pipe broke"
+        if code < 0:
+            try:
+                return f"killed by {signal.Signals(-code).name}"
+            except ValueError:
+                return f"killed by signal {-code}"
+        return f"exit code {code}"
+
+
+def _socketpair():
+    import socket
+
+    a, b = socket.socketpair()
+    return Connection(a.detach()), Connection(b.detach())
+
+
+def _wait(proc, timeout) -> None:
+    try:
+        proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        pass
+
+
+# ---- SIGTERM: clean up, then die of it ----------------------------------------------------
+
+
+def _on_sigterm(signum, frame):  # pragma: no cover - exercised in a subprocess by the tests
+    for pool in list(_live):
+        pool._abandon()
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    os.kill(os.getpid(), signal.SIGTERM)
+
+
+def _install_sigterm() -> None:
+    if _sigterm["installed"] or threading.current_thread() is not threading.main_thread():
+        return
+    try:
+        if signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
+            return  # the application has its own handler: leave it
+        signal.signal(signal.SIGTERM, _on_sigterm)
+    except (ValueError, OSError):  # pragma: no cover
+        return
+    _sigterm["installed"] = True
+
+
+def _uninstall_sigterm() -> None:
+    if not _sigterm["installed"] or _live or threading.current_thread() is not threading.main_thread():
+        return
+    try:
+        if signal.getsignal(signal.SIGTERM) is _on_sigterm:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    except (ValueError, OSError):  # pragma: no cover
+        return
+    _sigterm["installed"] = False
+
+
+# ---- the pool -------------------------------------------------------------------------------
+
+
+class Pool:
+    """``workers`` planning processes on this machine, started once and reused.
+
+    Args:
+        terrain: an :class:`~adp_ti.Terrain` or a spec as ``adp-ti plan --terrain`` takes.
+        workers: worker processes (default: the cores of this machine).
+        threads: Taichi CPU threads per worker (default: cores // workers).
+        **planner_kwargs: :class:`~adp_ti.Planner` arguments (weights, mode, vehicle,
+            max_time_s, max_expansions, ...), the same for every worker and every call.
+
+    The workers start at once, in the background; :meth:`wait_ready` waits for them.
+    Use the pool as a context manager, or call :meth:`close`.
+    """
+
+    def __init__(self, terrain, workers: Optional[int] = None, *, threads: Optional[int] = None,
+                 max_start_failures: int = 3, **planner_kwargs):
+        self.workers = (max(1, os.cpu_count() or 1) if workers is None
+                        else positive_int(workers, "workers"))
+        self.threads = (max(1, (os.cpu_count() or 1) // self.workers) if threads is None
+                        else positive_int(threads, "threads"))
+        if "cancel" in planner_kwargs:
+            raise ConfigError("the processes engine cannot send a cancel callable to its workers; pass "
+                              "cancel= to plan_many instead")
+        try:
+            self._kwargs = pickle.dumps(dict(planner_kwargs))
+        except Exception as exc:  # noqa: BLE001 - lambdas, open files, ...
+            raise ConfigError(f"the planner arguments must be picklable to reach the worker processes "
+                              f"({type(exc).__name__}: {exc}); pass plain values or adp_ti objects") from None
+        if isinstance(terrain, str):
+            from ..cli_plan import load_terrain_spec
+
+            terrain = load_terrain_spec(terrain)
+        self.terrain = terrain
+        self.max_start_failures = max_start_failures
+        self._pool: list[_Worker] = []
+        self._error: Optional[BaseException] = None
+        self._start_failures = 0
+        self._closed = False
+        self._lock = threading.Lock()
+        self.folder = _make_folder(terrain)
+        _live.add(self)
+        _install_sigterm()
+        try:
+            self._pool = [_Worker(self.folder, self._kwargs, self.threads) for _ in range(self.workers)]
+        except BaseException:
+            self.close()
+            raise
+
+    # ---- lifetime ---------------------------------------------------------------------
+    def __enter__(self) -> "Pool":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self):  # pragma: no cover - a pool the caller forgot to close
+        try:
+            self._abandon()
+        except Exception:  # noqa: BLE001
+            pass
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def close(self, timeout: float = 5.0) -> None:
+        """Stop the workers and remove the shared terrain.  A second Ctrl-C while this
+        runs does not stop it half-way (the interrupt is raised once it is done)."""
+        if self._closed:
+            return
+        self._closed = True
+        interrupted = None
+        shutil.rmtree(self.folder, ignore_errors=True)  # first: the workers hold it mapped
+        for w in list(self._pool):
+            try:
+                w.stop(timeout if w.chunk is None else 0.2)
+            except KeyboardInterrupt as exc:  # finish the clean-up first
+                interrupted = exc
+                w.proc.kill()
+        self._pool = []
+        _live.discard(self)
+        _uninstall_sigterm()
+        if interrupted is not None:
+            raise interrupted
+
+    def _abandon(self) -> None:
+        """The fast clean-up (SIGTERM, a pool never closed): kill the workers, remove the folder."""
+        if self._closed:
+            return
+        self._closed = True
+        shutil.rmtree(self.folder, ignore_errors=True)
+        for w in self._pool:
+            try:
+                w.proc.kill()
+            except OSError:  # pragma: no cover
+                pass
+        _live.discard(self)
+
+    def pids(self) -> list:
+        """The process ids of the live workers."""
+        return [w.proc.pid for w in self._pool if not w.dead]
+
+    def wait_ready(self, timeout: Optional[float] = None) -> "Pool":
+        """Wait until every worker is ready to plan (or raise the error of one that could
+        not start)."""
+        t0 = time.monotonic()
+        while not all(w.ready for w in self._pool):
+            self._poll(lambda *a: None, {}, 0.2)
+            self._replace()
+            if timeout is not None and time.monotonic() - t0 > timeout:
+                raise WorkerDied(f"the pool's workers were not ready within {timeout:g} s")
+        return self
+
+    # ---- planning -----------------------------------------------------------------------
+    def plan_many(self, queries: Sequence, *, chunk_size: Optional[int] = None, progress: bool = True,
+                  on_result: Optional[Callable] = None, cancel: Optional[Callable[[], bool]] = None,
+                  keep_paths: bool = True, on_started: Optional[Callable[[], None]] = None,
+                  start_together: bool = False) -> list:
+        """Plan ``queries`` on the pool's workers: the arguments and the results are those
+        of :func:`adp_ti.batch.plan_many` (one :class:`BatchResult` per query, in order)."""
+        from . import plan_many
+
+        if self._closed:
+            raise ConfigError("this Pool is closed; make a new one (with Pool(terrain) as pool: ...)")
+        token = _current.set(self)
+        try:
+            return plan_many(self.terrain, queries, engine="processes", workers=self.workers,
+                             threads=self.threads, chunk_size=chunk_size, progress=progress,
+                             on_result=on_result, cancel=cancel, keep_paths=keep_paths,
+                             on_started=on_started, start_together=start_together)
+        finally:
+            _current.reset(token)
+
+    def run(self, queries, on_result, *, chunk_size=None, cancel=None, start_together=False,
+            on_started=None) -> None:
+        """The engine's loop (:func:`adp_ti.batch.processes.run_processes`):
+        ``on_result(index, PlanResult | PlanFailure)`` as results arrive."""
+        from .processes import split_chunks
+
+        if not self._lock.acquire(blocking=False):
+            raise ConfigError("this Pool is already planning a batch (from another thread); one "
+                              "plan_many at a time, or one Pool per thread")
+        try:
+            if self._closed:
+                raise ConfigError("this Pool is closed; make a new one")
+            if self._error is not None:
+                raise self._error
+            queries = list(queries)
+            if not queries:
+                return
+            while len(self._pool) < self.workers:  # workers lost after an earlier batch
+                self._pool.append(_Worker(self.folder, self._kwargs, self.threads))
+            pending = deque((next(_ids), c) for c in split_chunks(list(enumerate(queries)), self.workers,
+                                                                    chunk_size))
+            mine = {cid for cid, _ in pending}
+            hold, announced = start_together, False
+            while True:
+                if cancel is not None and cancel():
+                    return  # the workers finish their chunks; their results are dropped
+                if not announced and all(w.ready for w in self._pool):
+                    announced, hold = True, False
+                    if on_started is not None:
+                        on_started()
+                if not hold:
+                    for w in self._pool:
+                        if w.ready and w.chunk is None and pending:
+                            chunk = pending.popleft()
+                            if not w.give(*chunk):
+                                pending.appendleft(chunk)  # it never reached the worker
+                if not pending and not any(w.chunk in mine for w in self._pool):
+                    break
+                self._poll(on_result, mine, 1.0)
+                self._replace(bool(pending))
+        except BaseException:
+            self.close(0.2)  # Ctrl-C or an error: no waiting for chunks in progress
+            raise
+        finally:
+            self._lock.release()
+
+    def _poll(self, on_result, mine, timeout) -> None:
+        by = {w.conn: w for w in self._pool if not w.dead}
+        if not by:
+            return
+        for conn in wait(list(by), timeout=timeout):
+            w = by[conn]
+            self._drain(w, on_result, mine)
+            if w.dead:
+                if w.chunk in mine:
+                    for index in sorted(w.outstanding):
+                        on_result(index, worker_died(w.detail()))
+                w.outstanding, w.chunk = set(), None
+                if not w.ready:
+                    self._start_failures += 1
+                    if self._start_failures > self.max_start_failures:
+                        self._error = WorkerDied(
+                            f"batch workers keep dying at start-up ({self._start_failures} times, last "
+                            f"{w.detail()}); their error is printed above; check that adp_ti imports "
+                            "in this Python (python -c 'import adp_ti')")
+                        raise self._error
+
+    def _replace(self, needed: bool = True) -> None:
+        alive = []
+        for w in self._pool:
+            if not w.dead:
+                alive.append(w)
+                continue
+            w.stop(0.1)
+            if needed and not self._closed:
+                alive.append(_Worker(self.folder, self._kwargs, self.threads))
+        self._pool = alive
+
+    def _drain(self, w: _Worker, on_result, mine) -> None:
+        """Handle every message the worker has sent (also after it died)."""
+        while True:
+            try:
+                if not w.conn.poll():
+                    return
+                msg = w.conn.recv()
+            except Exception:  # noqa: BLE001 - EOF, or a message torn by the worker's death
+                w.dead = True
+                return
+            kind = msg[0]
+            if kind == "ready":
+                w.ready = True
+            elif kind == "result":
+                _, chunk_id, index, res = msg
+                if chunk_id in mine and index in w.outstanding:
+                    w.outstanding.discard(index)
+                    on_result(index, res)
+            elif kind == "done":
+                if msg[1] in mine:
+                    for index in sorted(w.outstanding):  # pragma: no cover - run_local reports all
+                        on_result(index, PlanFailure(INTERNAL_ERROR, "the worker finished its chunk "
+                                                     "without a result for this query; a bug in adp_ti"))
+                w.outstanding, w.chunk = set(), None
+            elif kind == "init_error":
+                err = msg[1]
+                self._error = err if isinstance(err, BaseException) else WorkerDied(str(err))
+                raise self._error
+
+
+def current_pool() -> Optional[Pool]:
+    """The pool that :meth:`Pool.plan_many` is running on (None outside one)."""
+    return _current.get()
+
+
+def _close_all_at_exit() -> None:  # pragma: no cover - interpreter shutdown
+    for pool in list(_live):
+        try:
+            pool._abandon()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+import atexit  # noqa: E402
+
+atexit.register(_close_all_at_exit)
