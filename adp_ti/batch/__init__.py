@@ -10,10 +10,7 @@ in query order, whatever the engine:
   the optional extra ``pip install "adp-ti[ray]"``).
 
 A query that fails (start in an obstacle, no path, time-out, a worker that died) gets
-its own failed result; the others go on.  :class:`RecordWriter` writes results to a
-JSON-lines file that starts with a manifest (:func:`make_manifest`) and is held by one
-writer at a time (:class:`OutputLock`), so that a batch resumes only what it planned
-itself.  See ``docs/batch.md``.
+its own failed result; the others go on.  See ``docs/batch.md``.
 """
 
 from __future__ import annotations
@@ -23,14 +20,12 @@ from typing import Callable, Optional, Sequence
 from ..errors import ConfigError
 from ..validation import positive_int
 from .query import Query, as_queries, make_queries, read_queries, write_queries
-from .records import (RETRY_STATUSES, BatchResult, OutputLock, PlanFailure, RecordWriter, make_manifest,
-                      read_manifest, read_records)
+from .records import BatchResult, PlanFailure, RecordWriter, read_records
 from .pool import Pool  # noqa: F401,E402  (a reusable pool of worker processes)
 
 ENGINES = ("local", "processes", "ray")
 
 __all__ = ["plan_many", "Query", "BatchResult", "PlanFailure", "RecordWriter", "read_records",
-           "read_manifest", "make_manifest", "OutputLock", "RETRY_STATUSES",
            "read_queries", "write_queries", "make_queries", "as_queries", "ENGINES"]
 
 
