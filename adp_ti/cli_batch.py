@@ -36,16 +36,21 @@ app.add_typer(batch_app, name="batch")
 
 
 def check_out_path(out: FsPath, what: str = "--out") -> FsPath:
-    """A typed error now, before any work, when ``out`` cannot be written."""
+    """A typed error now, before any work, when ``out`` cannot be written; returns the
+    file to write (a symbolic link's target).  A directory, device (``/dev/null``,
+    ``/dev/full``), FIFO or socket is refused without being opened."""
+    from .io.writers import output_target
+
     if out.exists() and out.is_dir():
         raise ResultFileError(f"{what} {out} is a directory; give a file name (e.g. {out / 'results.jsonl'})")
-    parent = out.parent if str(out.parent) else FsPath(".")
+    target = output_target(out, what, ResultFileError)
+    parent = target.parent if str(target.parent) else FsPath(".")
     if parent.exists() and not parent.is_dir():
         raise ResultFileError(f"{what} {out}: {parent} is a file, not a folder")
     try:
         parent.mkdir(parents=True, exist_ok=True)
-        if out.exists():
-            with open(out, "ab"):
+        if target.exists():  # a regular file (output_target): opening it cannot block
+            with open(target, "ab"):
                 pass
         else:  # probe the folder without leaving a file behind
             import tempfile
@@ -55,7 +60,11 @@ def check_out_path(out: FsPath, what: str = "--out") -> FsPath:
     except OSError as exc:
         raise ResultFileError(f"{what} {out} cannot be written ({exc.strerror or exc}); choose "
                               "another path") from None
-    return out
+    return target
+
+
+#: plan_many arguments that choose how results are computed, not what they are
+ENGINE_OPTIONS = ("workers", "threads", "chunk_size", "address")
 
 
 def _weights_arg(weights: Optional[str]):
@@ -84,17 +93,21 @@ def batch_run(
                                    "max_time_s column overrides it."),
     resolution: float = typer.Option(0.5, help="Grid resolution for point clouds / DEMs (m)."),
     poses: bool = typer.Option(True, "--poses/--no-poses", help="Store each path's poses in its record."),
+    retry_failed: bool = typer.Option(False, "--retry-failed", help="On resume, also plan again the queries "
+                                      "whose record is a planning failure (NO_VALID_PATH, TIMED_OUT, ...)."),
     max_expansions: Optional[int] = MAX_EXPANSIONS_OPT,
     goal_tolerance: Optional[float] = GOAL_TOLERANCE_OPT,
     epsilon: Optional[float] = EPSILON_OPT,
     reverse_penalty: Optional[float] = REVERSE_PENALTY_OPT,
-    forward_only: bool = FORWARD_ONLY_OPT,
+    forward_only: Optional[bool] = FORWARD_ONLY_OPT,
     vehicle: Optional[FsPath] = VEHICLE_OPT,
 ):
     """Plan every query of QUERIES.csv and append one JSON line per result to --out as it
-    completes; a re-run with the same --out plans only the queries without a record."""
-    from .batch import ENGINES, plan_many, read_queries, read_records
-    from .batch.records import RecordWriter
+    completes; a re-run with the same --out and the same settings plans only the queries
+    without a record (and those whose worker died)."""
+    from .batch import ENGINES, plan_many, read_queries
+    from .batch.records import (RETRY_STATUSES, SUCCESS, OutputLock, RecordWriter, check_manifest, drop_records,
+                                make_manifest, read_manifest, read_records, terrain_fingerprint)
     from .cli_plan import load_terrain_spec
 
     if engine not in ENGINES:
@@ -109,31 +122,49 @@ def batch_run(
         import_ray()  # the install hint now, not after loading the terrain
     w = _weights_arg(weights)
     popts = planner_options(max_expansions, max_time, goal_tolerance, epsilon, reverse_penalty,
-                            forward_only, vehicle)
+                            forward_only, vehicle)  # checked before any work
     qs = read_queries(queries)
-    check_out_path(out)
-    done = read_records(out)
-    ids = {q.id for q in qs}
-    foreign = [d["id"] for d in done if d["id"] not in ids]
-    if foreign:
-        raise ResultFileError(f"{out} holds results for {len(foreign)} id(s) that {queries} lacks (e.g. "
-                              f"{foreign[0]!r}): it belongs to another batch; choose another --out")
-    have = {d["id"] for d in done}
-    todo = [q for q in qs if q.id not in have]
-    if not todo:
-        typer.echo(f"all {len(qs)} queries already have results in {out}; nothing to do")
-        return
-    if have:
-        typer.echo(f"resuming: {len(have)} of {len(qs)} queries already in {out}, {len(todo)} to plan")
-    t = load_terrain_spec(terrain, resolution)
+    target = check_out_path(out)
     kw = dict(weights=w, mode=mode, **popts)
     if engine != "local":
         kw.update(workers=workers, threads=worker_threads, chunk_size=chunk_size)
     if engine == "ray":
         kw.update(address=address)
-    t0 = time.perf_counter()
-    with RecordWriter(out, poses=poses) as writer:
-        results = plan_many(t, todo, engine=engine, on_result=writer.write, keep_paths=False, **kw)
+    # the manifest: what the records depend on (not how they are computed: the engines agree)
+    manifest = make_manifest(queries=qs, poses=poses,
+                             planner={k: v for k, v in kw.items() if k not in ENGINE_OPTIONS})
+    with OutputLock(target):  # one batch per --out; held until the last record is written
+        old = read_manifest(target)  # None: a new file; a file that is not ours: refused untouched
+        if old is not None:  # the cheap checks before the terrain is loaded
+            check_manifest(out, old, manifest, keys=("version", "queries", "planner", "poses"))
+        t = load_terrain_spec(terrain, resolution)
+        manifest["terrain"] = terrain_fingerprint(t)
+        if old is not None:
+            check_manifest(out, old, manifest)
+        done = read_records(target, fields=("id", "status"))
+        ids = {q.id for q in qs}
+        foreign = [d["id"] for d in done if d["id"] not in ids]
+        if foreign:
+            raise ResultFileError(f"{out} holds results for {len(foreign)} id(s) that {queries} lacks (e.g. "
+                                  f"{foreign[0]!r}): it belongs to another batch; choose another --out")
+        redo = Counter(d["status"] for d in done
+                       if d["status"] in RETRY_STATUSES or (retry_failed and d["status"] != SUCCESS))
+        have = {d["id"] for d in done
+                if not (d["status"] in RETRY_STATUSES or (retry_failed and d["status"] != SUCCESS))}
+        todo = [q for q in qs if q.id not in have]
+        if not todo:
+            typer.echo(f"all {len(qs)} queries already have results in {out}; nothing to do")
+            return
+        if redo:
+            drop_records(target, {d["id"] for d in done if d["id"] not in have})
+        if have or redo:
+            again = (f" ({sum(redo.values())} planned again: "
+                     + ", ".join(f"{c} {n}" for c, n in redo.most_common()) + ")") if redo else ""
+            typer.echo(f"resuming: {len(have)} of {len(qs)} queries already in {out}, {len(todo)} to plan"
+                       + again)
+        t0 = time.perf_counter()
+        with RecordWriter(target, poses=poses, manifest=manifest, lock=False) as writer:
+            results = plan_many(t, todo, engine=engine, on_result=writer.write, keep_paths=False, **kw)
     elapsed = time.perf_counter() - t0
     codes = Counter(r.status for r in results if not r.ok)
     ok = sum(r.ok for r in results)

@@ -10,7 +10,10 @@ in query order, whatever the engine:
   the optional extra ``pip install "adp-ti[ray]"``).
 
 A query that fails (start in an obstacle, no path, time-out, a worker that died) gets
-its own failed result; the others go on.  See ``docs/batch.md``.
+its own failed result; the others go on.  :class:`RecordWriter` writes results to a
+JSON-lines file that starts with a manifest (:func:`make_manifest`) and is held by one
+writer at a time (:class:`OutputLock`), so that a batch resumes only what it planned
+itself.  See ``docs/batch.md``.
 """
 
 from __future__ import annotations
@@ -20,12 +23,14 @@ from typing import Callable, Optional, Sequence
 from ..errors import ConfigError
 from ..validation import positive_int
 from .query import Query, as_queries, make_queries, read_queries, write_queries
-from .records import BatchResult, PlanFailure, RecordWriter, read_records
+from .records import (RETRY_STATUSES, BatchResult, OutputLock, PlanFailure, RecordWriter, make_manifest,
+                      read_manifest, read_records)
 from .pool import Pool  # noqa: F401,E402  (a reusable pool of worker processes)
 
 ENGINES = ("local", "processes", "ray")
 
 __all__ = ["plan_many", "Query", "BatchResult", "PlanFailure", "RecordWriter", "read_records",
+           "read_manifest", "make_manifest", "OutputLock", "RETRY_STATUSES",
            "read_queries", "write_queries", "make_queries", "as_queries", "ENGINES"]
 
 
@@ -87,8 +92,9 @@ def plan_many(terrain, queries: Sequence, *, engine: str = "local", workers: Opt
                           "engine plans in this process")
     if engine == "processes" and address is not None:
         raise ConfigError("address applies to the ray engine only")
-    if workers is not None:
-        positive_int(workers, "workers")
+    for name, value in (("workers", workers), ("threads", threads), ("chunk_size", chunk_size)):
+        if value is not None:  # checked for every engine, even one that does not use it
+            positive_int(value, name)
 
     results: list[Optional[BatchResult]] = [None] * len(qs)
     bar = tqdm(total=len(qs), desc=f"batch ({engine})", unit="plan", disable=None if progress else True,

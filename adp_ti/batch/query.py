@@ -8,12 +8,19 @@ A query file has a header row and one query per row, in the units of ``adp-ti pl
 An optional ``max_time_s`` column gives a query its own time budget (empty = the
 planner's).  Extra columns are ignored.  Every error names the file, the row (1 = the
 header) and the column.
+
+Ids are kept exactly as written (no trimming; quoted commas, quotes, newlines and any
+Unicode character survive :func:`write_queries` -> :func:`read_queries`).  Numbers are
+parsed strictly: decimal notation only (``1_0``, ``0x10``, ``nan``, ``inf`` are refused),
+and a yaw must lie within +-1440 degrees (four turns; anything larger is a unit mistake).
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Optional, Sequence
@@ -21,9 +28,17 @@ from typing import Iterable, Optional, Sequence
 import numpy as np
 
 from ..errors import ConfigError, QueryFileError
+from ..validation import is_finite, real_array
 
 COLUMNS = ("id", "start_x", "start_y", "start_yaw_deg", "goal_x", "goal_y", "goal_yaw_deg")
 OPTIONAL_COLUMNS = ("max_time_s",)
+#: the largest |yaw| a query may give: four turns (in degrees in the file, radians in a Query)
+MAX_YAW_DEG = 1440.0
+MAX_YAW_RAD = math.radians(MAX_YAW_DEG)
+# a decimal number as a person or a CSV writer types it (no "1_0", "0x1", "nan", "inf")
+_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
+# the largest query file read (a query file of a million queries is ~70 MB)
+MAX_QUERY_FILE_BYTES = 1 << 30
 
 
 @dataclass(frozen=True)
@@ -40,19 +55,30 @@ class Query:
     def __post_init__(self):
         if not isinstance(self.id, str) or not self.id.strip():
             raise ConfigError(f"Query.id must be a non-empty string, got {self.id!r}")
+        if "\0" in self.id:
+            raise ConfigError(f"Query.id must not contain NUL characters, got {self.id!r}")
+        try:
+            self.id.encode("utf-8")
+        except UnicodeEncodeError:
+            raise ConfigError(f"Query.id must be valid Unicode text (no lone surrogates), got "
+                              f"{self.id!r}") from None
         for name in ("start", "goal"):
             v = getattr(self, name)
             try:
+                real_array(v, f"Query {self.id!r}: {name}")  # bool is no number: (True, 5, 0)
                 t = tuple(float(a) for a in np.asarray(v, dtype=np.float64).ravel())
             except (TypeError, ValueError):
                 raise ConfigError(f"Query {self.id!r}: {name} must be (x_m, y_m, yaw_rad), got {v!r}") from None
             if len(t) != 3 or not all(math.isfinite(a) for a in t):
                 raise ConfigError(f"Query {self.id!r}: {name} must be three finite numbers "
                                   f"(x_m, y_m, yaw_rad), got {v!r}")
+            if abs(t[2]) > MAX_YAW_RAD + 1e-9:
+                raise ConfigError(f"Query {self.id!r}: the {name} yaw must be within +-{MAX_YAW_RAD:.4f} "
+                                  f"rad (four turns), got {t[2]!r}; yaw is in radians")
             object.__setattr__(self, name, t)
         if self.max_time_s is not None:
             m = self.max_time_s
-            if not isinstance(m, (int, float)) or not math.isfinite(m) or m <= 0:
+            if not is_finite(m) or m <= 0:
                 raise ConfigError(f"Query {self.id!r}: max_time_s must be a number > 0, got {m!r}")
             object.__setattr__(self, "max_time_s", float(m))
 
@@ -79,10 +105,11 @@ def as_queries(queries: Iterable) -> list[Query]:
     return out
 
 
-def _cell(row, col, fname, rown, header):
+def _cell(row, col, fname, rown, header, strip=True):
     j = header[col]
-    v = row[j].strip() if j < len(row) else ""
-    if v == "":
+    raw = row[j] if j < len(row) else ""
+    v = raw.strip() if strip else raw
+    if not raw.strip():
         raise QueryFileError(f"{fname}: row {rown}, column {col!r} is empty; every query needs "
                              f"{', '.join(COLUMNS)}")
     return v
@@ -90,12 +117,21 @@ def _cell(row, col, fname, rown, header):
 
 def _number(row, col, fname, rown, header) -> float:
     v = _cell(row, col, fname, rown, header)
-    try:
-        x = float(v)
-    except ValueError:
-        raise QueryFileError(f"{fname}: row {rown}, column {col!r} must be a number, got {v!r}") from None
+    if not _NUMBER.fullmatch(v):
+        try:
+            bad = not math.isfinite(float(v))  # nan, inf: a number, but not a finite one
+        except ValueError:
+            bad = False
+        if bad:
+            raise QueryFileError(f"{fname}: row {rown}, column {col!r} must be finite, got {v!r}")
+        raise QueryFileError(f"{fname}: row {rown}, column {col!r} must be a number, got {v!r} (decimal "
+                             "notation, like 12.5 or -3e2)")
+    x = float(v)
     if not math.isfinite(x):
         raise QueryFileError(f"{fname}: row {rown}, column {col!r} must be finite, got {v!r}")
+    if col.endswith("_yaw_deg") and abs(x) > MAX_YAW_DEG:
+        raise QueryFileError(f"{fname}: row {rown}, column {col!r} must be within +-{MAX_YAW_DEG:g} "
+                             f"degrees (four turns), got {v!r}; yaw is in degrees")
     return x
 
 
@@ -104,14 +140,28 @@ def read_queries(path) -> list[Query]:
     row and column of the first problem."""
     path = Path(path)
     fname = str(path)
-    if not path.is_file():
+    if not path.exists():
         raise QueryFileError(f"query file not found: {fname}")
+    if not path.is_file():
+        raise QueryFileError(f"the query file {fname} is not a regular file; give a CSV file")
     try:
-        text = path.read_text(encoding="utf-8-sig")
+        if path.stat().st_size > MAX_QUERY_FILE_BYTES:
+            raise QueryFileError(f"the query file {fname} is larger than {MAX_QUERY_FILE_BYTES >> 20} MiB; "
+                                 "split it into several batches")
+        with open(path, encoding="utf-8-sig", newline="") as fh:  # no newline translation
+            text = fh.read()
     except (OSError, UnicodeDecodeError) as exc:
         raise QueryFileError(f"cannot read the query file {fname}: {exc}") from None
-    rows = list(csv.reader(text.splitlines()))
-    rows = [(n + 1, r) for n, r in enumerate(rows) if any(c.strip() for c in r)]
+    # the csv module splits records itself (a quoted field may hold a newline; U+2028 and
+    # the other characters str.splitlines breaks at are ordinary characters in a CSV)
+    reader = csv.reader(io.StringIO(text, newline=""))
+    try:
+        rows = []
+        for r in reader:
+            if any(c.strip() for c in r):
+                rows.append((reader.line_num, r))
+    except csv.Error as exc:
+        raise QueryFileError(f"{fname}: row {reader.line_num + 1} is not valid CSV ({exc})") from None
     if not rows:
         raise QueryFileError(f"{fname} is empty; it needs the header row {','.join(COLUMNS)} "
                              "and one query per row (write one with `adp-ti batch make-queries`)")
@@ -127,7 +177,7 @@ def read_queries(path) -> list[Query]:
                              f"it must be {','.join(COLUMNS)} (optionally max_time_s)")
     out, seen = [], {}
     for rown, row in rows[1:]:
-        qid = _cell(row, "id", fname, rown, header)
+        qid = _cell(row, "id", fname, rown, header, strip=False)
         if qid in seen:
             raise QueryFileError(f"{fname}: row {rown}, column 'id': {qid!r} repeats row {seen[qid]}; "
                                  "query ids must be unique")
@@ -146,21 +196,25 @@ def read_queries(path) -> list[Query]:
 
 
 def write_queries(path, queries: Sequence[Query]) -> Path:
-    """Write queries as a query file (atomically: a ``.part`` file renamed)."""
+    """Write queries as a query file (UTF-8), atomically
+    (:func:`adp_ti.io.writers.atomic_output`: an existing device, FIFO or other
+    non-regular file at ``path`` is refused; a failed write, a full disk included, leaves
+    no partial file; both are a :class:`~adp_ti.errors.ConfigError`)."""
+    from ..io.writers import atomic_output
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
     with_time = any(q.max_time_s is not None for q in queries)
-    with open(tmp, "w", newline="") as fh:
-        wr = csv.writer(fh)
-        wr.writerow(COLUMNS + (OPTIONAL_COLUMNS if with_time else ()))
-        for q in queries:
-            row = [q.id, *(f"{v:.6f}" for v in (q.start[0], q.start[1], math.degrees(q.start[2]),
-                                                 q.goal[0], q.goal[1], math.degrees(q.goal[2])))]
-            if with_time:
-                row.append("" if q.max_time_s is None else repr(q.max_time_s))
-            wr.writerow(row)
-    tmp.replace(path)
+    with atomic_output(path, "the query file") as tmp:
+        with open(tmp, "w", encoding="utf-8", newline="") as fh:
+            # csv quotes a field with a comma, a quote, CR or LF; the reader keeps the rest as is
+            wr = csv.writer(fh)
+            wr.writerow(COLUMNS + (OPTIONAL_COLUMNS if with_time else ()))
+            for q in queries:
+                row = [q.id, *(f"{v:.6f}" for v in (q.start[0], q.start[1], math.degrees(q.start[2]),
+                                                     q.goal[0], q.goal[1], math.degrees(q.goal[2])))]
+                if with_time:
+                    row.append("" if q.max_time_s is None else repr(q.max_time_s))
+                wr.writerow(row)
     return path
 
 

@@ -11,6 +11,17 @@
   ``SIGKILL`` loses at most the line being written; :func:`read_records` drops such a
   torn last line (and the writer truncates it before appending), so a re-run with the
   same file plans exactly the queries without a record.
+* The manifest: the first line of every result file, ``{"adp_ti_batch": 1, ...}``
+  (:func:`make_manifest`): the package version, the terrain's fingerprint, the
+  planner options, the queries' fingerprint and whether poses are stored.  A file
+  is resumed only under the same manifest (:func:`manifest_changes` names what
+  differs), and only a file that starts with a manifest is ever repaired or appended
+  to: anything else is refused untouched.
+* :class:`OutputLock`: ``<file>.lock`` beside the result file, held (``flock``) by the
+  one batch writing it, with the owner's pid; a second batch on the same file is
+  refused, a lock left by a dead owner is taken over.
+* :data:`RETRY_STATUSES`: the failures that say nothing about the query (a dead
+  worker, a cancelled batch, a bug): a resume plans those queries again.
 
 A record (one line)::
 
@@ -27,9 +38,13 @@ writer was told not to store poses).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
+import socket
+import stat
+import time
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,6 +57,13 @@ from ..errors import AdpError, ResultFileError
 SUCCESS = "SUCCESS"
 INTERNAL_ERROR = "INTERNAL_ERROR"
 WORKER_DIED = "WORKER_DIED"
+CANCELLED = "CANCELLED"
+
+#: failures of the machinery, not planning outcomes: a resume plans these queries again
+#: (the planning outcomes -- SUCCESS, the endpoint checks, NO_VALID_PATH, TIMED_OUT, a
+#: query's own CONFIG_ERROR -- are kept unless ``adp-ti batch --retry-failed``)
+RETRY_STATUSES = frozenset({WORKER_DIED, CANCELLED, INTERNAL_ERROR, "DEPENDENCY_MISSING",
+                            "GPU_UNAVAILABLE"})
 
 
 @dataclass
@@ -171,46 +193,203 @@ def _clean(v):
     return v
 
 
+# ---- the manifest ------------------------------------------------------------------------
+
+MANIFEST_KEY = "adp_ti_batch"
+MANIFEST_FORMAT = 1
+#: the longest line read from a result file (a record of a 2 km path at sub-step spacing
+#: is under 1 MiB); a longer one is not a record
+MAX_LINE_BYTES = 64 << 20
+
+
+def terrain_fingerprint(terrain) -> str:
+    """A digest of what the planner sees of ``terrain``: every layer (values, shape,
+    dtype), the resolution, the origin and the hazards (not the name or metadata)."""
+    h = hashlib.blake2b(digest_size=16)
+    h.update(repr((float(terrain.resolution_m), tuple(float(v) for v in terrain.origin_m))).encode())
+    layers = {"elevation": terrain.elevation, "obstacles": terrain.obstacles,
+              "uncertainty": terrain.uncertainty, "hazards": terrain.hazard_array(),
+              "valid": terrain.valid, "variance": terrain.variance, "count": terrain.count}
+    for name, arr in layers.items():
+        if arr is None:
+            h.update(f"{name}:none;".encode())
+            continue
+        a = np.ascontiguousarray(arr)
+        h.update(f"{name}:{a.dtype.str}:{a.shape};".encode())
+        h.update(memoryview(a.reshape(-1)).cast("B"))
+    return h.hexdigest()
+
+
+def queries_fingerprint(queries) -> str:
+    """A digest of the queries: ids, poses (exact floats) and time budgets, in order."""
+    h = hashlib.blake2b(digest_size=16)
+    for q in queries:
+        row = [q.id, [float(v).hex() for v in q.start], [float(v).hex() for v in q.goal],
+               None if q.max_time_s is None else float(q.max_time_s).hex()]
+        h.update(json.dumps(row).encode() + b"\n")
+    return h.hexdigest()
+
+
+def _canonical(v):
+    """JSON-safe, comparable form of a planner option."""
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, np.ndarray):
+        v = v.tolist()
+    if isinstance(v, (list, tuple)):
+        return [_canonical(a) for a in v]
+    if isinstance(v, dict):
+        return {str(k): _canonical(a) for k, a in sorted(v.items())}
+    if isinstance(v, float) and not math.isfinite(v):
+        return repr(v)
+    if v is None or isinstance(v, (bool, int, float, str)):
+        return v
+    return repr(v)
+
+
+def make_manifest(*, terrain=None, queries=None, planner: Optional[dict] = None,
+                  poses: bool = True) -> dict:
+    """The manifest line of a result file: what its records depend on.
+
+    ``terrain``: the :class:`~adp_ti.Terrain` planned on (its :func:`terrain_fingerprint`);
+    ``queries``: the queries of the batch (:func:`queries_fingerprint`); ``planner``:
+    the planner options (weights, mode, time budget, ...; not the engine's, which do not
+    change results); ``poses``: whether records keep their poses."""
+    from .._version import __version__
+
+    return {MANIFEST_KEY: MANIFEST_FORMAT, "version": __version__,
+            "terrain": None if terrain is None else terrain_fingerprint(terrain),
+            "queries": None if queries is None else queries_fingerprint(queries),
+            "planner": _canonical(dict(planner or {})), "poses": bool(poses)}
+
+
+def is_manifest(d) -> bool:
+    return isinstance(d, dict) and MANIFEST_KEY in d
+
+
+def _short(v) -> str:
+    s = json.dumps(v)
+    return s if len(s) <= 40 else s[:37] + "..."
+
+
+def manifest_changes(old: dict, new: dict, keys=None) -> list[str]:
+    """What differs between two manifests, each as a short phrase (empty: the same).
+    ``keys`` limits the comparison (e.g. everything but ``terrain`` before the terrain
+    is loaded)."""
+    keys = keys or ("version", "terrain", "queries", "planner", "poses")
+    out = []
+    for k in keys:
+        a, b = old.get(k), new.get(k)
+        if a == b:
+            continue
+        if k == "version":
+            out.append(f"the adp_ti version ({a} -> {b})")
+        elif k == "terrain":
+            out.append(f"the terrain (fingerprint {str(a)[:8]} -> {str(b)[:8]})")
+        elif k == "queries":
+            out.append("the queries (ids, poses or max_time_s in the query file)")
+        elif k == "poses":
+            out.append(f"--poses/--no-poses ({'poses' if a else 'no poses'} -> {'poses' if b else 'no poses'})")
+        else:
+            a, b = a or {}, b or {}
+            for name in sorted(set(a) | set(b)):
+                if a.get(name) != b.get(name):
+                    out.append(f"{name} ({_short(a.get(name))} -> {_short(b.get(name))})")
+    return out
+
+
+def check_manifest(path, old: dict, new: dict, keys=None) -> None:
+    """A :class:`ResultFileError` naming what changed when the manifests differ."""
+    changes = manifest_changes(old, new, keys)
+    if changes:
+        raise ResultFileError(f"{path} was started with other settings: {'; '.join(changes)} changed. "
+                              "Re-run with the settings it was started with, or choose another "
+                              "--out (the file is left untouched)")
+
+
 # ---- the file ---------------------------------------------------------------------------
 
 
-def _valid_end(path: Path) -> int:
-    """Byte length of the file up to and including its last newline (0 when none)."""
-    size = path.stat().st_size
-    if size == 0:
-        return 0
-    with open(path, "rb") as fh:
-        pos = size
-        block = 1 << 16
-        while pos > 0:
-            start = max(0, pos - block)
-            fh.seek(start)
-            chunk = fh.read(pos - start)
-            k = chunk.rfind(b"\n")
-            if k >= 0:
-                return start + k + 1
-            pos = start
-    return 0
+def _open_regular(path: Path, flags: int, what: str = "the result file") -> int:
+    """``os.open`` that never blocks on a FIFO and refuses anything but a regular file."""
+    try:
+        fd = os.open(path, flags | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0))
+    except OSError as exc:
+        raise ResultFileError(f"cannot open {what} {path}: {exc.strerror or exc}") from None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
+        from ..io.writers import _kind
+
+        raise ResultFileError(f"{what} {path} is {_kind(st.st_mode)}, not a regular file; give a "
+                              "file name (results.jsonl)")
+    if hasattr(os, "set_blocking"):
+        os.set_blocking(fd, True)
+    return fd
 
 
-def read_records(path, *, tolerate_torn: bool = True) -> list[dict]:
-    """The records of a result file, in file order.  A last line without its newline (a
-    write cut by SIGKILL or a full disk) is dropped; any other line that is not a record
-    is a :class:`ResultFileError` naming the line."""
+def _lines(path: Path):
+    """(line number, raw bytes without the newline, whether the newline was there) of a
+    regular file, each line at most :data:`MAX_LINE_BYTES` (longer: a ResultFileError)."""
+    fd = _open_regular(path, os.O_RDONLY)
+    with os.fdopen(fd, "rb") as fh:
+        n = 0
+        while True:
+            raw = fh.readline(MAX_LINE_BYTES + 1)
+            if not raw:
+                return
+            n += 1
+            whole = raw.endswith(b"\n")
+            if not whole and len(raw) > MAX_LINE_BYTES:
+                raise ResultFileError(f"{path}: line {n} is longer than {MAX_LINE_BYTES >> 20} MiB; this "
+                                      "is not a batch result file (choose another --out)")
+            yield n, (raw[:-1] if whole else raw), whole
+
+
+def _not_ours(path) -> ResultFileError:
+    return ResultFileError(f"{path} is not a result file of adp-ti batch (its first line is not a batch "
+                           "manifest): it belongs to another program or another batch; choose another "
+                           "--out (the file is left untouched)")
+
+
+def read_manifest(path) -> Optional[dict]:
+    """The manifest of a result file; None when the file is missing or empty (0 bytes);
+    a :class:`ResultFileError` when it is not a regular file or does not start with one."""
     path = Path(path)
-    if not path.exists():
+    if not os.path.lexists(path):
+        return None
+    if path.is_dir():
+        raise ResultFileError(f"{path} is a directory; --out must be a file (results.jsonl)")
+    for n, raw, whole in _lines(path):
+        try:
+            d = json.loads(raw)
+        except (ValueError, UnicodeDecodeError):
+            d = None
+        if not whole or not is_manifest(d):
+            raise _not_ours(path)
+        return d
+    return None
+
+
+def read_records(path, *, tolerate_torn: bool = True, fields=None) -> list[dict]:
+    """The records of a result file, in file order (the manifest line is skipped).
+
+    A last line without its newline (a write cut by SIGKILL or a full disk) is dropped;
+    any other line that is not a record is a :class:`ResultFileError` naming the line.
+    ``fields`` keeps only those keys of each record (less memory for a large file).
+    The file is read line by line: a device, FIFO or other non-regular file is refused
+    without reading it, and a line longer than :data:`MAX_LINE_BYTES` is an error."""
+    path = Path(path)
+    if not os.path.lexists(path):
         return []
     if path.is_dir():
         raise ResultFileError(f"{path} is a directory; --out must be a file (results.jsonl)")
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise ResultFileError(f"cannot read {path}: {exc}") from None
-    lines = data.split(b"\n")
-    torn = lines[-1]  # b"" when the file ends with a newline
-    lines = lines[:-1]
     out = []
-    for n, raw in enumerate(lines, 1):
+    for n, raw, whole in _lines(path):
+        if not whole:
+            if raw.strip() and not tolerate_torn:
+                raise ResultFileError(f"{path}: the last line is incomplete")
+            break
         if not raw.strip():
             continue
         try:
@@ -218,48 +397,251 @@ def read_records(path, *, tolerate_torn: bool = True) -> list[dict]:
         except (ValueError, UnicodeDecodeError):
             raise ResultFileError(f"{path}: line {n} is not a JSON record; this is not a batch result "
                                   "file (choose another --out, or delete it to start over)") from None
+        if n == 1 and is_manifest(d):
+            continue
         if not isinstance(d, dict) or "id" not in d or "status" not in d:
             raise ResultFileError(f"{path}: line {n} is not a batch record (no 'id'/'status'); choose "
                                   "another --out, or delete it to start over")
-        out.append(d)
-    if torn.strip() and not tolerate_torn:
-        raise ResultFileError(f"{path}: the last line is incomplete")
+        out.append(d if fields is None else {k: d.get(k) for k in fields})
     return out
 
 
-class RecordWriter:
-    """Append records to a JSON-lines file, one durable line per result.
+def drop_records(path, ids) -> int:
+    """Rewrite a result file (atomically, manifest kept) without the records of ``ids``
+    (and without a torn last line); returns how many records were dropped.  Only a file
+    that starts with a manifest is rewritten."""
+    from ..io.writers import atomic_output
 
-    Opening truncates a torn last line (left by a killed writer), so the file stays a
-    sequence of whole records.  ``write`` appends one line, flushes it and fsyncs the
-    file (``fsync=False`` skips the fsync: faster, and a power cut may then lose the
-    last lines, never corrupt earlier ones)."""
+    path = Path(path)
+    ids = set(ids)
+    if read_manifest(path) is None:
+        return 0
+    dropped = 0
+    with atomic_output(path, "the result file", ResultFileError) as tmp:
+        with open(tmp, "wb") as fh:
+            for n, raw, whole in _lines(path):
+                if not whole:
+                    break
+                if n > 1 and raw.strip():
+                    try:
+                        d = json.loads(raw)
+                    except (ValueError, UnicodeDecodeError):
+                        d = None
+                    if isinstance(d, dict) and d.get("id") in ids:
+                        dropped += 1
+                        continue
+                fh.write(raw + b"\n")
+    return dropped
 
-    def __init__(self, path, *, poses: bool = True, fsync: bool = True):
+
+class OutputLock:
+    """One writer per result file: ``<file>.lock`` beside it, ``flock``-ed by its owner.
+
+    The lock file holds the owner's pid, host and start time (for the message).  The
+    kernel releases an ``flock`` when its owner dies, however it dies, so a lock file
+    left by a dead batch (SIGKILL, power cut) is stale and simply taken over; a live one
+    makes :meth:`acquire` raise a one-line :class:`ResultFileError`.  Where ``fcntl`` is
+    missing (Windows) the lock is the file's existence, and a lock whose pid no longer
+    runs on this host is stale."""
+
+    def __init__(self, path):
         self.path = Path(path)
+        self.lock_path = self.path.with_name(self.path.name + ".lock")
+        self._fd: Optional[int] = None
+
+    def _owner(self) -> str:
+        try:
+            with open(self.lock_path, "rb") as fh:
+                d = json.loads(fh.read(4096) or b"{}")
+            since = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(float(d.get("since", 0))))
+            return f"pid {int(d['pid'])} on {d.get('host', '?')}, since {since}"
+        except (OSError, ValueError, KeyError, TypeError):
+            return "owner unknown"
+
+    def _busy(self) -> ResultFileError:
+        return ResultFileError(f"{self.path} is being written by another batch ({self._owner()}); wait for "
+                               f"it to finish or choose another --out (a lock of a batch that no longer "
+                               f"runs is taken over: {self.lock_path})")
+
+    def _stamp(self, fd: int) -> None:
+        os.ftruncate(fd, 0)
+        os.lseek(fd, 0, os.SEEK_SET)
+        os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                                 "since": time.time()}).encode() + b"\n")
+
+    def acquire(self) -> "OutputLock":
+        if self._fd is not None:
+            return self
+        self.lock_path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - Windows
+            return self._acquire_by_pid()
+        for _ in range(20):
+            try:
+                fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as exc:
+                raise ResultFileError(f"cannot create the lock {self.lock_path}: {exc.strerror or exc}; "
+                                      "choose a writable --out") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                os.close(fd)
+                raise self._busy() from None
+            try:  # the owner may have removed the file between our open and our flock
+                same = os.stat(self.lock_path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if not same:
+                os.close(fd)
+                continue
+            self._stamp(fd)
+            self._fd = fd
+            return self
+        raise self._busy()  # pragma: no cover - a lock file replaced 20 times in a row
+
+    def _acquire_by_pid(self) -> "OutputLock":  # pragma: no cover - Windows
+        for _ in range(3):
+            try:
+                fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
+            except FileExistsError:
+                try:
+                    with open(self.lock_path, "rb") as fh:
+                        d = json.loads(fh.read(4096) or b"{}")
+                    pid, host = int(d["pid"]), d.get("host")
+                except (OSError, ValueError, KeyError, TypeError):
+                    raise self._busy() from None
+                if host == socket.gethostname() and not _pid_alive(pid):
+                    self.lock_path.unlink(missing_ok=True)
+                    continue
+                raise self._busy() from None
+            self._stamp(fd)
+            self._fd = fd
+            return self
+        raise self._busy()
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        try:
+            if os.stat(self.lock_path).st_ino == os.fstat(self._fd).st_ino:
+                os.unlink(self.lock_path)  # while still holding it: no one can take a removed file
+        except OSError:
+            pass
+        os.close(self._fd)
+        self._fd = None
+
+    def __enter__(self):
+        return self.acquire()
+
+    def __exit__(self, *exc):
+        self.release()
+
+
+def _pid_alive(pid: int) -> bool:  # pragma: no cover - Windows
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True
+    return True
+
+
+class RecordWriter:
+    """Append records to a JSON-lines result file, one durable line per result.
+
+    A new (missing or empty) file is created with its manifest line first (``manifest``,
+    default: :func:`make_manifest` with nothing but the version), written atomically.
+    An existing file must start with a manifest -- anything else is refused untouched
+    -- equal to ``manifest`` when one is given (else a :class:`ResultFileError` names
+    what changed); its torn last line (left by a killed writer) is truncated, so the
+    file stays a sequence of whole records.  ``write`` appends one line, flushes it and
+    fsyncs the file (``fsync=False`` skips the fsync: faster, and a power cut may then
+    lose the last lines, never corrupt earlier ones); a write that fails (a full disk)
+    is cut back to the last whole record and raised as a one-line
+    :class:`ResultFileError`.  ``lock=True`` holds an :class:`OutputLock` while open.
+    A symbolic link is written through; a device, FIFO or directory is refused."""
+
+    def __init__(self, path, *, poses: bool = True, fsync: bool = True,
+                 manifest: Optional[dict] = None, lock: bool = True):
+        from ..io.writers import atomic_output, output_target
+
+        self.path = output_target(path, "the result file", ResultFileError)
         self.poses, self.fsync = poses, fsync
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        if self.path.exists():
-            end = _valid_end(self.path)
-            if end != self.path.stat().st_size:
-                with open(self.path, "r+b") as fh:
-                    fh.truncate(end)
-        self._fh = open(self.path, "ab")
+        self._fd: Optional[int] = None
+        self._lock = OutputLock(self.path) if lock else None
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ResultFileError(f"cannot create the folder of {self.path}: {exc.strerror or exc}") from None
+        if self._lock is not None:
+            self._lock.acquire()
+        try:
+            old = read_manifest(self.path)
+            if old is None:
+                m = manifest if manifest is not None else make_manifest(poses=poses)
+                line = json.dumps(m, separators=(",", ":"), default=_json_default).encode() + b"\n"
+                with atomic_output(self.path, "the result file", ResultFileError) as tmp:
+                    with open(tmp, "wb") as fh:
+                        fh.write(line)
+            elif manifest is not None:
+                check_manifest(self.path, old, manifest)
+            self._fd = _open_regular(self.path, os.O_RDWR | os.O_APPEND)
+            end = _valid_end(self._fd)
+            if end != os.fstat(self._fd).st_size:
+                os.ftruncate(self._fd, end)
+        except BaseException:
+            self.close()
+            raise
 
     def write(self, result: BatchResult) -> None:
         d = {k: _clean(v) for k, v in result.to_record(self.poses).items()}
-        line = json.dumps(d, separators=(",", ":"), default=_json_default, allow_nan=False)
-        self._fh.write(line.encode() + b"\n")
-        self._fh.flush()
-        if self.fsync:
-            os.fsync(self._fh.fileno())
+        line = json.dumps(d, separators=(",", ":"), default=_json_default, allow_nan=False).encode() + b"\n"
+        fd = self._fd
+        if fd is None:
+            raise ResultFileError(f"the result file {self.path} is closed")
+        end = os.fstat(fd).st_size
+        try:
+            view = memoryview(line)
+            while view:
+                k = os.write(fd, view)
+                view = view[k:]
+            if self.fsync:
+                os.fsync(fd)
+        except OSError as exc:
+            try:
+                os.ftruncate(fd, end)  # no torn line left behind
+            except OSError:
+                pass
+            raise ResultFileError(f"cannot write to {self.path}: {exc.strerror or exc}; the records "
+                                  "written so far are kept: free some space and re-run the same command "
+                                  "to resume") from None
 
     def close(self) -> None:
-        if not self._fh.closed:
-            self._fh.close()
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+        if self._lock is not None:
+            self._lock.release()
 
     def __enter__(self):
         return self
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _valid_end(fd: int) -> int:
+    """Byte length of the open file up to and including its last newline (0 when none)."""
+    size = os.fstat(fd).st_size
+    pos = size
+    block = 1 << 16
+    while pos > 0:
+        start = max(0, pos - block)
+        chunk = os.pread(fd, pos - start, start)
+        k = chunk.rfind(b"\n")
+        if k >= 0:
+            return start + k + 1
+        pos = start
+    return 0
