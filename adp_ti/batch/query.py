@@ -36,7 +36,7 @@ OPTIONAL_COLUMNS = ("max_time_s",)
 MAX_YAW_DEG = 1440.0
 MAX_YAW_RAD = math.radians(MAX_YAW_DEG)
 # a decimal number as a person or a CSV writer types it (no "1_0", "0x1", "nan", "inf")
-_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
+_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?", re.ASCII)
 # the largest query file read (a query file of a million queries is ~70 MB)
 MAX_QUERY_FILE_BYTES = 1 << 30
 
