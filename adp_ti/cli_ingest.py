@@ -222,7 +222,8 @@ def run_stream_bench(points: int, resolution_m: float = 0.5, echo=print, tmpdir=
     with tempfile.TemporaryDirectory(prefix="adp_ti_stream_", dir=tmpdir) as tmp:
         las = Path(tmp) / "stream.las"
         t0 = time.perf_counter()
-        bar = tqdm(total=points, unit="pt", unit_scale=True, desc="writing LAS", leave=False)
+        bar = tqdm(total=points, unit="pt", unit_scale=True, desc="writing LAS", leave=False,
+               disable=None)  # no bar (no \r updates) where stderr is not a terminal
 
         def chunks():
             for blk in synthetic_chunks(points):

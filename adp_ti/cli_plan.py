@@ -56,8 +56,10 @@ def summary_lines(result, elapsed_s: float) -> list[str]:
     st, m = result.stats, result.metrics
     lines = [
         f"status            {result.status.value}",
-        f"planning time     {elapsed_s * 1e3:.1f} ms (heuristic {st['time_heuristic_s'] * 1e3:.1f} ms, "
-        f"search {st['time_search_s'] * 1e3:.1f} ms, shot {st['time_shot_s'] * 1e3:.1f} ms)",
+        f"planning time     {elapsed_s * 1e3:.1f} ms (checks and weights {st['time_setup_s'] * 1e3:.1f} ms, "
+        f"heuristic {st['time_heuristic_s'] * 1e3:.1f} ms, search {st['time_search_s'] * 1e3:.1f} ms, "
+        f"shot {st['time_shot_s'] * 1e3:.1f} ms, path and metrics "
+        f"{max(0.0, elapsed_s - st.get('time_total_s', 0.0)) * 1e3:.1f} ms)",
         f"expansions        {st['expansions']} ({st['kernel_launches']} kernel launches, "
         f"{st['primitive_evaluations']} primitive evaluations)",
     ]
@@ -106,13 +108,15 @@ EPSILON_OPT = typer.Option(None, "--epsilon", help="Heuristic inflation >= 1 (de
                            "optimal up to the discretisation, slower).")
 REVERSE_PENALTY_OPT = typer.Option(None, "--reverse-penalty", help="Multiplier >= 1 on the cost "
                                    "of reverse motion (default: the planner's).")
-FORWARD_ONLY_OPT = typer.Option(False, "--forward-only", help="Plan without reverse motion.")
+FORWARD_ONLY_OPT = typer.Option(None, "--forward-only/--allow-reverse", help="Plan without reverse "
+                                "motion, or allow it (default: the planner's, per task mode).",
+                                show_default=False)
 VEHICLE_OPT = typer.Option(None, "--vehicle", help="TOML or JSON file of Vehicle fields (see "
                            "docs/vehicle.example.toml); default: the built-in UGV.")
 
 
 def planner_options(max_expansions=None, max_time=None, goal_tolerance=None, epsilon=None,
-                    reverse_penalty=None, forward_only=False, vehicle=None) -> dict:
+                    reverse_penalty=None, forward_only=None, vehicle=None) -> dict:
     """Planner keyword arguments from the command-line options, checked now (before the
     terrain is loaded): only those given, so the planner's defaults hold for the rest."""
     from .search import SearchOptions
@@ -128,11 +132,26 @@ def planner_options(max_expansions=None, max_time=None, goal_tolerance=None, eps
         if not (math.isfinite(reverse_penalty) and reverse_penalty >= 1.0):
             raise ConfigError(f"--reverse-penalty must be a number >= 1, got {reverse_penalty:g}")
         kw["reverse_penalty"] = float(reverse_penalty)
-    if forward_only:
-        kw["forward_only"] = True
+    if forward_only is not None:
+        kw["forward_only"] = bool(forward_only)
     if vehicle is not None:
-        kw["vehicle"] = Vehicle.from_file(vehicle)
+        kw["vehicle"] = v = Vehicle.from_file(vehicle)
+        kw.update(primitives_for(v))
     return kw
+
+
+def primitives_for(vehicle) -> dict:
+    """``{"primitives": table}`` for a vehicle that cannot steer the default preset's 30
+    degrees: the preset's angles (0, +-1/3, +-2/3, +-1 of full lock) scaled to its
+    ``max_steer_rad``; ``{}`` when the default preset fits."""
+    from .primitives import PRESETS, PrimitiveTable
+
+    top = max(abs(a) for a in PRESETS["default"])
+    if math.degrees(vehicle.max_steer_rad) >= top - 1e-9:
+        return {}
+    scale = math.degrees(vehicle.max_steer_rad) / top
+    return {"primitives": PrimitiveTable.from_degrees([a * scale for a in PRESETS["default"]],
+                                                      name="default-scaled")}
 
 
 def options_json(planner) -> dict:
@@ -240,7 +259,14 @@ def demo(
     times["kernels (JIT or cache load)"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     planner.prepare()
-    times["set-up (soft walls, heuristic tables)"] = time.perf_counter() - t0
+    times["set-up (Reeds-Shepp table)"] = time.perf_counter() - t0
+    if mode is not None:  # once per process: torch and the fuzzy network
+        from .weights import _torch, shipped_net
+
+        t0 = time.perf_counter()
+        _torch()
+        shipped_net()
+        times["fuzzy weights (torch import, network)"] = time.perf_counter() - t0
     start, goal = (6.0, 6.0, math.radians(45.0)), (92.0, 142.0, math.radians(90.0))
     t0 = time.perf_counter()
     result = planner.plan(start, goal)
@@ -263,8 +289,9 @@ def demo(
 
 
 def times_line(times: dict, total: float) -> None:
+    rest = max(0.0, total - sum(times.values()))
     typer.echo(f"time              {total:.2f} s in the command: "
-               + ", ".join(f"{k} {v:.2f} s" for k, v in times.items()))
+               + ", ".join(f"{k} {v:.2f} s" for k, v in times.items()) + f", other {rest:.2f} s")
 
 
 def figure_summary(result, elapsed_s: float, mode: str) -> list[str]:
@@ -299,7 +326,7 @@ def plan(
     goal_tolerance: Optional[float] = GOAL_TOLERANCE_OPT,
     epsilon: Optional[float] = EPSILON_OPT,
     reverse_penalty: Optional[float] = REVERSE_PENALTY_OPT,
-    forward_only: bool = FORWARD_ONLY_OPT,
+    forward_only: Optional[bool] = FORWARD_ONLY_OPT,
     vehicle: Optional[FsPath] = VEHICLE_OPT,
 ):
     """Plan one query and write the result as JSON (and optionally CSV and a figure).

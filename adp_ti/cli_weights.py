@@ -36,7 +36,8 @@ def train_weights(
     from .costs import COST_NAMES
 
     n_epochs = W.DEFAULT_EPOCHS if epochs is None else epochs
-    bar = tqdm(total=n_epochs, desc="train-weights", unit="epoch", leave=False)
+    bar = tqdm(total=n_epochs, desc="train-weights", unit="epoch", leave=False,
+               disable=None)  # no bar (no \r updates) where stderr is not a terminal
 
     def on_epoch(epoch, tr, va):
         bar.set_postfix(train=f"{tr:.2e}", val=f"{va:.2e}", refresh=False)

@@ -417,7 +417,8 @@ def run_experiments(out, config: ExperimentConfig | None = None, progress: bool 
         n_tasks += sum(len(pairs[s]) * (len(ABLATIONS) - 1) for s in ("low", "high"))
     n_tasks += len(mode_pairs) * len(MODES)
     col = _Collector()
-    bar = tqdm(total=n_tasks, desc="experiments", disable=not progress, unit="plan")
+    # disable=None: no bar where stderr is not a terminal (a log gets no \r updates)
+    bar = tqdm(total=n_tasks, desc="experiments", disable=None if progress else True, unit="plan")
     files: list[FsPath] = []
     terrains = dict(scenes)
     evaluators = {}
