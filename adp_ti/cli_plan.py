@@ -187,6 +187,9 @@ def check_output(path: Optional[FsPath], option: str, exts: tuple) -> Optional[F
     if path.is_dir():
         raise ConfigError(f"{option} {path} is a directory; give a file name ending in "
                           f"{exts[0]}")
+    from .io.writers import output_target
+
+    output_target(path, option)  # a device, FIFO or socket: refused without opening it
     parent = path.parent
     if parent.exists() and not parent.is_dir():
         raise ConfigError(f"{option} {path}: {parent} is not a directory")
@@ -204,13 +207,9 @@ def check_output(path: Optional[FsPath], option: str, exts: tuple) -> Optional[F
 
 
 def _write_text_atomic(path: FsPath, text: str):
-    tmp = path.with_name(path.name + ".part")
-    try:
-        tmp.write_text(text)
-        tmp.replace(path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise ConfigError(f"cannot write {path}: {exc.strerror or exc}") from None
+    from .io.writers import write_text_atomic
+
+    write_text_atomic(path, text, "--out")  # a full disk: a ConfigError, no partial file
 
 
 def _has_path(result) -> bool:
@@ -356,15 +355,19 @@ def plan(
     typer.echo("\n".join(lines))
     typer.echo(f"wrote {out}")
     if _has_path(result):
+        from .io.writers import atomic_output
+
         if csv is not None:
-            result.path.write_csv(csv)
+            with atomic_output(csv, "--csv") as tmp:  # no partial file on a full disk
+                result.path.write_csv(tmp)
             typer.echo(f"wrote {csv}")
         if plot is not None:
             from .plotting.path import plot_plan
 
-            plot_plan(t, result.path, planner.vehicle, plot, title=f"{t.name}: {result.status.value}",
-                      summary=figure_summary(result, elapsed, mode or ("given weights" if w else
-                                                                       "default weights")))
+            with atomic_output(plot, "--plot") as tmp:
+                plot_plan(t, result.path, planner.vehicle, tmp, title=f"{t.name}: {result.status.value}",
+                          summary=figure_summary(result, elapsed, mode or ("given weights" if w else
+                                                                           "default weights")))
             typer.echo(f"wrote {plot}")
     elif csv is not None or plot is not None:
         names = " and ".join(n for n, v in (("--csv", csv), ("--plot", plot)) if v is not None)
