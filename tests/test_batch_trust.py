@@ -130,6 +130,24 @@ def test_manifest_changes_name_each_difference(terrain):
     assert terrain_fingerprint(terrain.replace(elevation=terrain.elevation + 0.001)) != a["terrain"]
 
 
+def test_planner_objects_in_the_manifest_compare_by_value():
+    """A vehicle and a primitive table (``--vehicle``) enter the manifest field by field:
+    equal when rebuilt, and a change names the option."""
+    import dataclasses
+
+    from adp_ti.primitives import PrimitiveTable
+    from adp_ti.vehicle import Vehicle
+
+    def opts(steer):
+        v = dataclasses.replace(Vehicle(), max_steer_rad=steer)
+        return {"vehicle": v, "primitives": PrimitiveTable.from_degrees([-10.0, 0.0, steer], name="t")}
+
+    a, b = make_manifest(planner=opts(0.3)), make_manifest(planner=opts(0.3))
+    assert a == b and json.loads(json.dumps(a)) == a and "0x" not in json.dumps(a)
+    ch = manifest_changes(a, make_manifest(planner=opts(0.31)))
+    assert sorted(c.split(" ")[0] for c in ch) == ["primitives", "vehicle"]
+
+
 # ---- files that are not ours -----------------------------------------------------------------
 
 

@@ -244,6 +244,14 @@ def _canonical(v):
         return repr(v)
     if v is None or isinstance(v, (bool, int, float, str)):
         return v
+    import dataclasses
+
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):  # a Vehicle, a PrimitiveTable
+        return {"type": type(v).__name__,
+                **{f.name: _canonical(getattr(v, f.name)) for f in dataclasses.fields(v)}}
+    if hasattr(v, "__dict__"):
+        return {"type": type(v).__name__, **{k: _canonical(a) for k, a in sorted(vars(v).items())
+                                             if not k.startswith("_")}}
     return repr(v)
 
 
