@@ -222,3 +222,96 @@ def test_stale_folders_of_dead_owners_are_removed(tmp_path, terrain, monkeypatch
         assert pool.folder.parent == tmp_path
         assert not stale.exists()
     assert live.is_dir()
+
+
+# ---- the ray engine's address and a killed Ray driver ------------------------------------
+
+
+@pytest.mark.parametrize("address, match", [
+    ("127.0.0.1:1", "cannot reach the Ray cluster at 127.0.0.1:1"),  # nothing listens: used to hang
+    ("http://127.0.0.1:8265", "is an HTTP address"),
+    ("garbage address", "the Ray address must be HOST:PORT"),
+    ("host-without-port", "the Ray address must be HOST:PORT"),
+    ("127.0.0.1:99999", "the Ray address must be HOST:PORT"),
+    ("ray://127.0.0.1:1", "Ray Client|cannot reach"),
+])
+def test_ray_addresses_are_checked_before_ray_init(terrain, address, match):
+    ray = pytest.importorskip("ray")
+    from adp_ti.errors import AdpError
+
+    assert not ray.is_initialized()
+    t0 = time.monotonic()
+    with pytest.raises(AdpError, match=match) as info:
+        plan_many(terrain, [((3.0, 3.0, 0.0), (3.0, 3.0, 0.0))], engine="ray", address=address,
+                  progress=False)
+    assert "\n" not in str(info.value)
+    assert time.monotonic() - t0 < 30  # a time-out, not a hang
+    assert not ray.is_initialized()
+
+
+def test_ray_address_that_is_not_a_ray_server(terrain):
+    """A port that accepts connections but does not speak gRPC (here: an HTTP server)."""
+    import http.server
+    import threading
+
+    pytest.importorskip("ray")
+    server = http.server.HTTPServer(("127.0.0.1", 0), http.server.BaseHTTPRequestHandler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        with pytest.raises(ConfigError, match="not a Ray cluster's address"):
+            plan_many(terrain, [((3.0, 3.0, 0.0), (3.0, 3.0, 0.0))], engine="ray",
+                      address=f"127.0.0.1:{server.server_port}", progress=False)
+    finally:
+        server.shutdown()
+
+
+RAY_BATCH = """
+import os
+from adp_ti import scenes
+from adp_ti.batch import make_queries, plan_many
+t = scenes.paper_scene("low")
+qs = make_queries(t, 100, seed=1)
+plan_many(t, qs, engine="ray", workers=2, progress=False, max_expansions=200000,
+          on_result=lambda r: print("R", r.id, flush=True))
+"""
+
+
+def _ray_processes(exclude=()):
+    out = []
+    for d in os.listdir("/proc"):
+        if not d.isdigit() or int(d) in exclude:
+            continue
+        try:
+            cmd = Path(f"/proc/{d}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = Path(f"/proc/{d}/stat").read_text().rsplit(")", 1)[-1].split()[0]
+        except OSError:
+            continue
+        if state != "Z" and ("ray::" in cmd or "raylet" in cmd or "gcs_server" in cmd
+                             or "ray/dashboard" in cmd or "log_monitor" in cmd):
+            out.append((int(d), cmd[:120]))
+    return out
+
+
+@pytest.mark.slow
+def test_a_sigkilled_ray_batch_leaves_no_ray_process(tmp_path):
+    """The local Ray the driver started goes with it (Ray's fate sharing, and the
+    engine's watcher for the agents that Ray leaves behind)."""
+    pytest.importorskip("ray")
+    before = {pid for pid, _ in _ray_processes()}
+    script = tmp_path / "ray_batch.py"
+    script.write_text(RAY_BATCH)
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                            text=True, env=ENV, cwd=tmp_path)
+    n = 0
+    for line in proc.stdout:
+        n += line.startswith("R ")
+        if n >= 3:
+            break
+    assert n >= 3 and proc.poll() is None
+    assert [p for p in _ray_processes(before)], "no Ray process seen while the batch ran"
+    proc.kill()
+    proc.wait()
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 30 and _ray_processes(before):
+        time.sleep(0.2)
+    assert not _ray_processes(before)

@@ -28,6 +28,70 @@ from .processes import FAULT_ENV, _portable, split_chunks
 from .records import plan_failure, worker_died
 
 START_TIMEOUT_S = 300.0
+#: Seconds to reach a cluster's address before ``ray.init`` (which otherwise retries
+#: an address where nothing listens for minutes).
+CONNECT_TIMEOUT_S = 5.0
+
+_ADDRESS_FORMS = ("HOST:PORT (the head's GCS address, `ray start --head` prints it; port 6379 by "
+                  "default), ray://HOST:PORT (Ray Client, port 10001) or auto (a cluster started on this "
+                  "machine)")
+
+
+def check_address(address, timeout_s: float = CONNECT_TIMEOUT_S) -> str:
+    """``address`` as ``ray.init`` takes it, once its form is valid and something
+    listens there (a TCP connection within ``timeout_s``): otherwise a
+    :class:`ConfigError` (or :class:`DependencyError` for ``ray://`` without Ray
+    Client) naming the cause and the fix, never a hang or Ray's ``ValueError``."""
+    import socket
+
+    if not isinstance(address, str) or not address.strip():
+        raise ConfigError(f"the Ray address must be {_ADDRESS_FORMS}; got {address!r}")
+    a = address.strip()
+    if a == "auto":
+        return a
+    low = a.lower()
+    if low.startswith(("http://", "https://")):
+        raise ConfigError(f"the Ray address {a!r} is an HTTP address (the dashboard or job API); give "
+                          f"{_ADDRESS_FORMS}")
+    client = low.startswith("ray://")
+    rest = a[len("ray://"):] if client else a
+    host, sep, port = rest.rpartition(":")
+    host = host.strip("[]")
+    if (not sep or not host or not port.isdigit() or not 0 < int(port) < 65536
+            or any(c.isspace() or c in "/?#@" for c in host) or "://" in rest):
+        raise ConfigError(f"the Ray address must be {_ADDRESS_FORMS}; got {a!r}")
+    if client:
+        try:
+            import importlib
+
+            importlib.import_module("grpc")  # what Ray Client needs beyond the minimal Ray
+        except ImportError:
+            raise DependencyError(f"the Ray address {a!r} needs Ray Client: install it with "
+                                  '`pip install "ray[client]"`, or give the head\'s HOST:PORT') from None
+    # Ray's head (GCS) and Ray Client servers speak gRPC: HTTP/2, whose server answers a
+    # client's connection preface with a SETTINGS frame (RFC 9113, section 3.4)
+    reply = b""
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout_s) as sock:
+            sock.settimeout(timeout_s)
+            sock.sendall(b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00")
+            while len(reply) < 9:
+                got = sock.recv(9 - len(reply))
+                if not got:
+                    break
+                reply += got
+    except OSError as exc:
+        if not reply:
+            why = "timed out" if isinstance(exc, socket.timeout) else (exc.strerror or type(exc).__name__)
+            raise ConfigError(f"cannot reach the Ray cluster at {a} ({why}, within {timeout_s:g} s); start "
+                              "one with `ray start --head`, check the address and port, or drop --address "
+                              "for a local Ray") from None
+    if len(reply) < 9 or reply[3] != 0x04:
+        seen = ("an HTTP/1 reply" if reply.startswith(b"HTTP/") else
+                "no answer" if not reply else f"{len(reply)} bytes that are not gRPC")
+        raise ConfigError(f"{a} is not a Ray cluster's address: it accepts connections but gives {seen} "
+                          f"where Ray's gRPC server answers; give {_ADDRESS_FORMS}")
+    return a
 
 
 def import_ray():
@@ -75,6 +139,96 @@ class _PlannerActor:
         return out
 
 
+# ---- the reaper: a local Ray outlives a driver killed with SIGKILL ---------------------------
+
+# Ray's own fate sharing stops the head's processes (GCS, raylet, actors) when the driver
+# that started them dies, but its agents (ray::DashboardAgent, ray::RuntimeEnvAgent)
+# stay, orphaned.  A tiny watcher process (no imports beyond the standard library)
+# records the local Ray's processes and their descendants while the driver runs; when
+# the driver's pipe closes without the word "done", it SIGKILLs those still alive.
+_REAPER = r"""
+import os, select, signal, sys, time
+fd, roots = int(sys.argv[1]), [int(p) for p in sys.argv[2].split(",") if p]
+def start(pid):
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[-1].split()[19]
+    except OSError:
+        return None
+def children():
+    out = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as fh:
+                    out.setdefault(int(fh.read().rsplit(")", 1)[-1].split()[1]), []).append(int(d))
+            except OSError:
+                pass
+    return out
+known = {p: start(p) for p in roots}
+def scan():
+    kids = children()
+    todo = list(known)
+    while todo:
+        for c in kids.get(todo.pop(), []):
+            if c not in known and c != os.getpid():
+                known[c] = start(c)
+                todo.append(c)
+signal.signal(signal.SIGINT, signal.SIG_IGN)
+data = b""
+while True:
+    ready, _, _ = select.select([fd], [], [], 1.0)
+    if ready:
+        got = os.read(fd, 16)
+        if not got:
+            break
+        data += got
+        continue
+    scan()
+if b"done" not in data:
+    time.sleep(2.0)  # Ray's own fate sharing first
+    for pid, st in known.items():
+        if st is not None and start(pid) == st:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+"""
+
+
+def _start_reaper(ray):
+    """The watcher of the local Ray this driver started (best effort: None where it
+    cannot be set up); its pipe's write end is returned."""
+    import subprocess
+    import sys
+
+    try:
+        node = ray._private.worker._global_node
+        roots = sorted({int(info.process.pid) for infos in node.all_processes.values() for info in infos
+                        if getattr(info, "process", None) is not None})
+        r, w = os.pipe()
+        try:
+            subprocess.Popen([sys.executable, "-S", "-c", _REAPER, str(r), ",".join(map(str, roots))],
+                             pass_fds=(r,), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL, start_new_session=True)
+        finally:
+            os.close(r)
+        return w
+    except Exception:  # noqa: BLE001 - Ray's internals differ, no /proc, ...
+        return None
+
+
+def _stop_reaper(w) -> None:
+    if w is None:
+        return
+    try:
+        os.write(w, b"done")
+    except OSError:
+        pass
+    finally:
+        os.close(w)
+
+
 def run_ray(terrain, queries, on_result, *, workers=None, address=None, threads=None, chunk_size=None,
             planner_kwargs=None, cancel=None, max_start_failures: int = 3,
             start_together: bool = False, on_started=None) -> None:
@@ -94,12 +248,15 @@ def run_ray(terrain, queries, on_result, *, workers=None, address=None, threads=
     started = False
     if not ray.is_initialized():
         kw = dict(include_dashboard=False, log_to_driver=False, logging_level="error")
+        if address is not None:
+            address = check_address(address)
         try:
             ray.init(address=address, **kw) if address else ray.init(**kw)
-        except ConnectionError as exc:
-            raise ConfigError(f"cannot connect to the Ray cluster at {address!r}: {exc}; start one "
-                              "with `ray start --head`, or drop --address for a local Ray") from None
+        except (ConnectionError, ValueError) as exc:
+            raise ConfigError(f"cannot connect to the Ray cluster at {address!r}: {_first_line(exc)}; start "
+                              "one with `ray start --head`, or drop --address for a local Ray") from None
         started = True
+    reaper = _start_reaper(ray) if started and address is None else None
     actors = []
     try:
         total_cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
@@ -187,6 +344,7 @@ def run_ray(terrain, queries, on_result, *, workers=None, address=None, threads=
             _kill(ray, a)
         if started:
             ray.shutdown()
+        _stop_reaper(reaper)
 
 
 def _kill(ray, actor):
