@@ -10,7 +10,7 @@ import numpy as np
 
 from ..costs import CostParams, I_L, I_S
 from ..geometry import vehicle_centre
-from ..softwalls import DEFAULT_HEADINGS
+from ..softwalls import DEFAULT_HEADINGS, FULL_MASK, axis_tolerance
 from ..vehicle import Vehicle
 from .graph import GRID_DETOUR, HolonomicGraph
 from .heuristic import Heuristic
@@ -32,7 +32,9 @@ class HeuristicBuilder:
       admissible aggregate: minimum rates, walls only where every cell is one);
     * soft walls are computed lazily for the tiles of the map that a window touches
       (``TILE`` x ``TILE`` cells, cached), at full resolution for windows up to
-      ``SOFT_FULL_CELLS`` cells and at the coarse cells' centres beyond;
+      ``SOFT_FULL_CELLS`` cells and at the coarse cells' centres beyond, with the same
+      kernel launch as each cell's **axis mask** (which of the graph's move axes some
+      valid heading allows, :mod:`adp_ti.softwalls`; ``AXIS_MASKS``);
     * the hard walls' regions (the "obstacles separate start and goal" verdict) come
       from the window first and from the whole map only when the window separates them.
 
@@ -48,6 +50,11 @@ class HeuristicBuilder:
     SMALL_MAP_CELLS = 250_000
     MAX_GRAPH_NODES = 400_000
     CACHE = 8
+    #: Direction-masked edges: a graph move only along an axis some valid heading allows
+    #: at both its ends (False: soft walls only, every axis elsewhere).  Off: on the
+    #: paper batches and the 1.6 km hills query they changed expansions by under 0.3 %
+    #: for a 30 % dearer first build (docs/design.md, heading).
+    AXIS_MASKS = False
 
     def __init__(self, evaluator, vehicle: Vehicle, cost_params: CostParams, options,
                  terrain_walls: bool = True):
@@ -56,6 +63,9 @@ class HeuristicBuilder:
         self.terrain_walls = terrain_walls
         H, W = self.terrain.shape
         self._soft = np.zeros((H, W), dtype=bool) if terrain_walls else None
+        self.axis_masks_on = bool(self.AXIS_MASKS and terrain_walls and hasattr(evaluator, "axis_masks"))
+        self._mask = np.full((H, W), FULL_MASK, dtype=np.uint8) if self.axis_masks_on else None
+        self._axis_tol = axis_tolerance(vehicle)
         T = self.TILE
         self._soft_done = np.zeros((-(-H // T), -(-W // T)), dtype=np.int32)  # stride done (0 none)
         self._graphs: dict = {}
@@ -91,6 +101,16 @@ class HeuristicBuilder:
         evaluated (the others read False)."""
         if not self.terrain_walls:
             return None
+        return self._layer(self._soft, window, stride)
+
+    def axis_masks(self, window=None, stride: int = 1):
+        """(h, w) uint8 axis masks over ``window`` (see :meth:`soft_walls`; 0 on soft
+        walls and on cells a stride leaves out), or None when they are off."""
+        if self._mask is None:
+            return None
+        return self._layer(self._mask, window, stride)
+
+    def _layer(self, layer, window, stride):
         H, W = self.terrain.shape
         i0, i1, j0, j1 = window if window is not None else (0, H, 0, W)
         T = self.TILE
@@ -99,7 +119,7 @@ class HeuristicBuilder:
             todo = np.argwhere((done != 1) & (done != stride))
             if todo.size:
                 self._compute_tiles(todo + (i0 // T, j0 // T), stride)
-            return self._soft[i0:i1, j0:j1]
+            return layer[i0:i1, j0:j1]
 
     #: Cells per soft-wall kernel launch (the tiles of a window are batched).
     SOFT_BATCH = 1 << 20
@@ -115,6 +135,8 @@ class HeuristicBuilder:
             if stride > 1:
                 r, c = r[r % stride == stride // 2], c[c % stride == stride // 2]
             self._soft[ti * T:(ti + 1) * T, tj * T:(tj + 1) * T] = False
+            if self._mask is not None:  # cells a stride leaves out read 0 (not sampled)
+                self._mask[ti * T:(ti + 1) * T, tj * T:(tj + 1) * T] = FULL_MASK if stride == 1 else 0
             self._soft_done[ti, tj] = stride
             if r.size and c.size:
                 I, J = np.meshgrid(r, c, indexing="ij")
@@ -125,7 +147,13 @@ class HeuristicBuilder:
         rows, cols = np.concatenate(rows), np.concatenate(cols)
         for a in range(0, rows.size, self.SOFT_BATCH):
             sl = slice(a, a + self.SOFT_BATCH)
-            self._soft[rows[sl], cols[sl]] = self._soft_cells(rows[sl], cols[sl])
+            if self._mask is not None:
+                m = np.asarray(self.ev.axis_masks(rows[sl], cols[sl], self._axis_tol, DEFAULT_HEADINGS),
+                               dtype=np.uint8)
+                self._mask[rows[sl], cols[sl]] = m
+                self._soft[rows[sl], cols[sl]] = m == 0
+            else:
+                self._soft[rows[sl], cols[sl]] = self._soft_cells(rows[sl], cols[sl])
         self.soft_cells_evaluated += rows.size
 
     def _soft_cells(self, rows, cols) -> np.ndarray:
@@ -195,18 +223,24 @@ class HeuristicBuilder:
         c = self.coarsen_for(window)
 
         def make():
-            sw = None
+            sw = am = None
             if soft:
-                sw = self.soft_walls(window, self._soft_stride(window))
+                stride = self._soft_stride(window)
+                sw = self.soft_walls(window, stride)
+                am = self.axis_masks(window, stride)
                 if clear:
                     sw = sw.copy()
+                    am = am.copy() if am is not None else None
                     i0, _, j0, _ = window
                     for cx, cy, r in clear:  # only the disc's bounding box
                         box = self._disc_box(cx, cy, r, window)
                         if box is not None:
                             a0, a1, b0, b1 = box
                             X, Y = _centres(self.terrain, box)
-                            sw[a0 - i0:a1 - i0, b0 - j0:b1 - j0] &= np.hypot(X - cx, Y - cy) > r
+                            inside = np.hypot(X - cx, Y - cy) <= r
+                            sw[a0 - i0:a1 - i0, b0 - j0:b1 - j0] &= ~inside
+                            if am is not None:
+                                am[a0 - i0:a1 - i0, b0 - j0:b1 - j0][inside] = FULL_MASK
             rk = (key[0], window, c)
             rates = self._lru(self._rates, rk, lambda: GraphRates.make(
                 self.terrain, self.vehicle, self.cost_params, w, window, c))
@@ -214,7 +248,8 @@ class HeuristicBuilder:
             # window's shared one
             base = self.graph(w, window, soft, ()) if (soft and clear) else None
             return HolonomicGraph(self.terrain, self.vehicle, self.cost_params, w, coarsen=c,
-                                  soft_walls=sw, window=window, rates=rates, base=base)
+                                  soft_walls=sw, window=window, rates=rates, base=base,
+                                  axis_masks=am)
 
         with self._lock:
             return self._lru(self._graphs, key, make)
@@ -310,12 +345,19 @@ class HeuristicBuilder:
         return (a0, a1, b0, b1) if a0 < a1 and b0 < b1 else None
 
     def _soft_discs(self, clear, window):
-        """The discs of ``clear`` (x, y, r) in which a soft wall lies (within the window)."""
+        """The discs of ``clear`` (x, y, r) in which a soft wall or an axis mask lies
+        (within the window)."""
         stride = self._soft_stride(window)
         out = []
         for cx, cy, r in clear:
             box = self._disc_box(cx, cy, r, window)
-            if box is not None and self.soft_walls(box, stride).any():
+            if box is None:
+                continue
+            held = self.soft_walls(box, stride).any()
+            if not held and self._mask is not None:
+                m = self.axis_masks(box, stride)
+                held = bool(np.any((m != FULL_MASK) & (m != 0)))
+            if held:
                 out.append((cx, cy, r))
         return tuple(out)
 

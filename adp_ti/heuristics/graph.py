@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..costs import CostParams, I_L
+from ..softwalls import AXIS_ANGLES, FULL_MASK
 from ..terrain import Terrain
 from ..vehicle import Vehicle
 from .rates import GraphRates, _block_reduce, length_factor
@@ -31,6 +32,8 @@ MOVES = (
 #: (atan(1/2) = 26.6 degrees) from either, so the path is at most 1/cos(13.3 deg)
 #: longer (the 8-connected grid: 1/cos(22.5 deg) = 1.082).
 GRID_DETOUR = 1.0 / math.cos(0.5 * math.atan(0.5))
+#: The axis (index into :data:`adp_ti.softwalls.AXIS_ANGLES`) of each move.
+MOVE_AXIS = tuple(int(np.argmin(np.abs(AXIS_ANGLES - math.atan2(di, dj) % math.pi))) for di, dj, _ in MOVES)
 
 
 class HolonomicGraph:
@@ -46,6 +49,10 @@ class HolonomicGraph:
         window: (i0, i1, j0, j1) rows and columns of the terrain; i0, j0 multiples of
             ``coarsen`` are not required (coarse cells start at the window's corner).
         soft_walls: (i1 - i0, j1 - j0) bool over the window (or (H, W) without a window).
+        axis_masks: uint8 of the same shape, the axes some valid heading allows at each
+            cell (:mod:`adp_ti.softwalls`; 0 where not sampled): a move is an edge only
+            when its axis is allowed at both its ends (a coarse cell allows the axes any
+            of its cells allows).  None: every axis everywhere.
         base: the graph of the same window and rates whose walls include this one's
             (soft walls cleared around a query's start and goal): this graph is built
             as its edges plus the edges the cleared cells free (the same graph, faster).
@@ -53,7 +60,8 @@ class HolonomicGraph:
 
     def __init__(self, terrain: Terrain, vehicle: Vehicle, params: CostParams, weights,
                  coarsen: int | None = None, soft_walls: np.ndarray | None = None, window=None,
-                 rates: "GraphRates | None" = None, base: "HolonomicGraph | None" = None):
+                 rates: "GraphRates | None" = None, base: "HolonomicGraph | None" = None,
+                 axis_masks: np.ndarray | None = None):
         from scipy.sparse import csr_matrix
 
         self.terrain = terrain
@@ -81,20 +89,30 @@ class HolonomicGraph:
         H, W = rate.shape
         res = terrain.resolution_m * c
         self.res = res
-        flat_rate, flat_wall = rate.ravel(), wall.ravel()
+        if axis_masks is not None:
+            # a coarse cell allows what any of its cells allows; cells that were not
+            # sampled (0, and not soft walls) allow every axis
+            am = _block_reduce(np.asarray(axis_masks, dtype=np.uint8), c, np.bitwise_or.reduce, 0)
+            am = np.where(am == 0, np.uint8(FULL_MASK), am)
+        else:
+            am = np.full(wall.shape, FULL_MASK, dtype=np.uint8)
+        self.axis_masks = am
+        flat_rate, flat_wall, flat_mask = rate.ravel(), wall.ravel(), am.ravel()
         flat_soft = (wall & ~self.hard).ravel()
         if (base is not None and base.window == self.window and base.c == c
-                and not np.any(wall & ~base.wall)):
-            # the shared graph of this window with some soft walls cleared (a query's
-            # start and goal discs): its edges plus those the cleared cells free
-            freed = np.flatnonzero(base.wall.ravel() & ~flat_wall)
-            rows, cols, vals = _move_edges(H, W, flat_rate, flat_wall, flat_soft, res, near=freed,
-                                           old=(base.wall.ravel(), (base.wall & ~base.hard).ravel()))
+                and not np.any(wall & ~base.wall) and not np.any(base.axis_masks & ~am)):
+            # the shared graph of this window with some soft walls and axis masks
+            # cleared (a query's start and goal discs): its edges plus those the cleared
+            # cells free
+            freed = np.flatnonzero((base.wall.ravel() & ~flat_wall) | (base.axis_masks.ravel() != flat_mask))
+            rows, cols, vals = _move_edges(H, W, flat_rate, flat_wall, flat_soft, res, flat_mask, near=freed,
+                                           old=(base.wall.ravel(), (base.wall & ~base.hard).ravel(),
+                                                base.axis_masks.ravel()))
             extra = csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                                shape=(H * W, H * W))
             self.graph = base.graph + extra
         else:
-            rows, cols, vals = _move_edges(H, W, flat_rate, flat_wall, flat_soft, res)
+            rows, cols, vals = _move_edges(H, W, flat_rate, flat_wall, flat_soft, res, flat_mask)
             self.graph = csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                                     shape=(H * W, H * W))
         self.rate = rate
@@ -141,16 +159,16 @@ class HolonomicGraph:
         return HolonomicCostMap(self, goal_xy, goal_radius_m, limit)
 
 
-def _move_edges(H, W, flat_rate, flat_wall, flat_soft, res, near=None, old=None):
+def _move_edges(H, W, flat_rate, flat_wall, flat_soft, res, flat_mask, near=None, old=None):
     """Edges (rows, cols, costs, both ways) of the 16-connected grid between cells that
-    are not walls: every cell a move crosses must be free, and no diagonal step passes
-    between two wall cells that meet at a corner when one of them is soft (a thin soft
-    wall drawn as a staircase must not leak).  With ``near`` (cell indices) only the
-    moves touching those cells, and with ``old`` (wall, soft of another graph) only the
-    moves that graph lacked."""
+    are not walls: every cell a move crosses must be free, its axis allowed by both its
+    ends' axis masks, and no diagonal step passes between two wall cells that meet at a
+    corner when one of them is soft (a thin soft wall drawn as a staircase must not
+    leak).  With ``near`` (cell indices) only the moves touching those cells, and with
+    ``old`` (wall, soft, mask of another graph) only the moves that graph lacked."""
     idx = np.arange(H * W).reshape(H, W)
     rows, cols, vals = [], [], []
-    for di, dj, crossed in MOVES:
+    for (di, dj, crossed), axis in zip(MOVES, MOVE_AXIS):
         if near is None:
             a = idx[0:H - di, max(0, -dj):W - max(0, dj)].ravel()
         else:
@@ -164,8 +182,10 @@ def _move_edges(H, W, flat_rate, flat_wall, flat_soft, res, near=None, old=None)
         cells = [a, b] + [a + mi * W + mj for mi, mj in crossed]
         sides = (a + W, a + dj) if abs(di) == 1 and abs(dj) == 1 else None
 
-        def passable(wall, soft):
-            ok = np.ones(a.size, dtype=bool)
+        bit = np.uint8(1 << axis)
+
+        def passable(wall, soft, mask):
+            ok = ((mask[a] & bit) != 0) & ((mask[b] & bit) != 0)
             for m in cells:
                 ok &= ~wall[m]
             if sides is not None:
@@ -173,7 +193,7 @@ def _move_edges(H, W, flat_rate, flat_wall, flat_soft, res, near=None, old=None)
                 ok &= ~(wall[s1] & wall[s2] & (soft[s1] | soft[s2]))
             return ok
 
-        ok = passable(flat_wall, flat_soft)
+        ok = passable(flat_wall, flat_soft, flat_mask)
         if old is not None:
             ok &= ~passable(*old)
         r = flat_rate[a]

@@ -116,6 +116,21 @@ class NumpyEvaluator(EvaluatorBase):
             wall[todo[chk.reason == R_OK]] = False
         return wall.reshape(r.shape)
 
+    def axis_masks(self, rows, cols, tol: float, n_headings: int = 24) -> np.ndarray:
+        """Float64 twin of :meth:`adp_ti.evaluator.Evaluator.axis_masks`: every heading
+        of every cell checked, the mask the OR of the valid headings' axis covers."""
+        from ..softwalls import axis_cover, check_cells, check_headings, heading_table
+
+        n = check_headings(n_headings)
+        r, c = check_cells(self.terrain.shape, rows, cols)
+        xs, ys = self.terrain.cell_centres()
+        cx, cy = xs[c.ravel()], ys[r.ravel()]
+        mask = np.zeros(r.size, dtype=np.int64)
+        for dx, dy, yaw in heading_table(n, self.vehicle.wheelbase_m):
+            chk = self._check(cx + dx, cy + dy, np.full(r.size, yaw))
+            mask[chk.reason == R_OK] |= int(axis_cover(yaw, tol))
+        return mask.astype(np.uint8).reshape(r.shape)
+
     def evaluate_path(self, poses, gear=None, steer=None) -> PathEvaluation:
         p, g, s, ds = self._path(poses, gear, steer)
         chk = self._check(p[:, 0], p[:, 1], p[:, 2])
