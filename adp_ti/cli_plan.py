@@ -54,12 +54,13 @@ def load_terrain_spec(spec: str, resolution_m: float = 0.5):
 
 def summary_lines(result, elapsed_s: float) -> list[str]:
     st, m = result.stats, result.metrics
+    setup = st.get("time_setup_s", 0.0)  # endpoint checks and the weights (the fuzzy network)
+    rest = max(0.0, elapsed_s - setup - st["time_heuristic_s"] - st["time_search_s"] - st["time_shot_s"])
     lines = [
         f"status            {result.status.value}",
-        f"planning time     {elapsed_s * 1e3:.1f} ms (checks and weights {st['time_setup_s'] * 1e3:.1f} ms, "
+        f"planning time     {elapsed_s * 1e3:.1f} ms (checks and weights {setup * 1e3:.1f} ms, "
         f"heuristic {st['time_heuristic_s'] * 1e3:.1f} ms, search {st['time_search_s'] * 1e3:.1f} ms, "
-        f"shot {st['time_shot_s'] * 1e3:.1f} ms, path and metrics "
-        f"{max(0.0, elapsed_s - st.get('time_total_s', 0.0)) * 1e3:.1f} ms)",
+        f"shot {st['time_shot_s'] * 1e3:.1f} ms, path and metrics {rest * 1e3:.1f} ms)",
         f"expansions        {st['expansions']} ({st['kernel_launches']} kernel launches, "
         f"{st['primitive_evaluations']} primitive evaluations)",
     ]
