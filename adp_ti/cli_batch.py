@@ -172,6 +172,11 @@ def batch_run(
     typer.echo(f"planned {len(results)} queries in {elapsed:.1f} s ({len(results) / max(elapsed, 1e-9):.1f} "
                f"plans/s, engine {engine}): {ok} succeeded, {len(results) - ok} failed"
                + (f" ({fails})" if fails else ""))
+    if have:  # a resume: the whole file's tally, not only this run's
+        held = Counter(d["status"] for d in read_records(target, fields=("id", "status")))
+        bad = ", ".join(f"{c} {n}" for c, n in held.most_common() if c != SUCCESS)
+        typer.echo(f"{out} now holds {sum(held.values())} of {len(qs)} queries: {held[SUCCESS]} "
+                   f"succeeded, {sum(held.values()) - held[SUCCESS]} failed" + (f" ({bad})" if bad else ""))
     typer.echo(f"wrote {out}")
 
 

@@ -402,3 +402,21 @@ def test_doctor_cache_state(tmp_path, monkeypatch):
     (tmp_path / "c" / "k1.tic").write_bytes(b"x" * 2048)
     (tmp_path / "c" / "k2.tic").write_bytes(b"x" * 2048)
     assert cli._cache_state(tmp_path / "c").startswith("2 compiled kernel file(s)")
+
+
+def test_resume_summary_counts_the_whole_file(tmp_path, small_map):
+    q = tmp_path / "q.csv"
+    q.write_text("id,start_x,start_y,start_yaw_deg,goal_x,goal_y,goal_yaw_deg\n"
+                 "a,4,4,0,-5,20,90\nb,4,4,0,22,20,90\n")  # a: goal outside the map
+    out = tmp_path / "r.jsonl"
+    argv = ["batch", str(q), "--terrain", str(small_map), "--out", str(out)]
+    r = runner.invoke(app, argv)
+    assert r.exit_code == 0, r.output
+    lines = out.read_text().splitlines(keepends=True)
+    kept = [ln for ln in lines if '"id": "b"' not in ln and '"id":"b"' not in ln]
+    assert len(kept) == len(lines) - 1
+    out.write_text("".join(kept))  # as if the batch had been stopped before b's record
+    r = runner.invoke(app, argv)
+    assert r.exit_code == 0, r.output
+    assert "planned 1 queries" in r.output and "1 succeeded, 0 failed" in r.output
+    assert f"{out} now holds 2 of 2 queries: 1 succeeded, 1 failed (GOAL_OUTSIDE_MAP 1)" in r.output
