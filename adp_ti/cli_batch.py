@@ -101,6 +101,8 @@ def batch_run(
     reverse_penalty: Optional[float] = REVERSE_PENALTY_OPT,
     forward_only: Optional[bool] = FORWARD_ONLY_OPT,
     vehicle: Optional[FsPath] = VEHICLE_OPT,
+    plot: Optional[FsPath] = typer.Option(None, "--plot", help="Also write a figure of all the file's "
+                                          "results: starts and goals by status, times (.png, .pdf, .svg)."),
 ):
     """Plan every query of QUERIES.csv and append one JSON line per result to --out as it
     completes; a re-run with the same --out and the same settings plans only the queries
@@ -125,6 +127,10 @@ def batch_run(
                             forward_only, vehicle)  # checked before any work
     qs = read_queries(queries)
     target = check_out_path(out)
+    if plot is not None:
+        from .cli_plan import FIGURE_EXTS, check_output
+
+        check_output(plot, "--plot", FIGURE_EXTS)
     kw = dict(weights=w, mode=mode, **popts)
     if engine != "local":
         kw.update(workers=workers, threads=worker_threads, chunk_size=chunk_size)
@@ -154,6 +160,7 @@ def batch_run(
         todo = [q for q in qs if q.id not in have]
         if not todo:
             typer.echo(f"all {len(qs)} queries already have results in {out}; nothing to do")
+            _batch_plot(plot, t, target)
             return
         if redo:
             drop_records(target, {d["id"] for d in done if d["id"] not in have})
@@ -178,6 +185,23 @@ def batch_run(
         typer.echo(f"{out} now holds {sum(held.values())} of {len(qs)} queries: {held[SUCCESS]} "
                    f"succeeded, {sum(held.values()) - held[SUCCESS]} failed" + (f" ({bad})" if bad else ""))
     typer.echo(f"wrote {out}")
+    _batch_plot(plot, t, target)
+
+
+def _batch_plot(plot, terrain, target) -> None:
+    """The figure of every record in ``target`` (a resumed batch's too), when asked for."""
+    if plot is None:
+        return
+    from .batch.records import read_records
+    from .io.writers import atomic_output
+    from .plotting.batch import plot_batch_results
+
+    recs = read_records(target, fields=("id", "status", "time_s", "start", "goal"))
+    if len(recs) <= 500:  # few enough to draw their paths too
+        recs = read_records(target, fields=("id", "status", "time_s", "start", "goal", "poses"))
+    with atomic_output(plot, "--plot") as tmp:
+        plot_batch_results(terrain, recs, tmp)
+    typer.echo(f"wrote {plot}")
 
 
 @batch_app.command("make-queries")

@@ -332,13 +332,13 @@ def test_plan_with_a_corrupt_terrain_file_is_one_line(tmp_path):
     assert not (tmp_path / "r.json").exists()
 
 
-def test_failed_plan_says_csv_and_plot_were_not_written(tmp_path):
+def test_failed_plan_says_csv_was_not_written_and_draws_the_failure(tmp_path):
     out, csv, png = tmp_path / "r.json", tmp_path / "r.csv", tmp_path / "r.png"
     r = runner.invoke(app, ["plan", "--terrain", "scene:paper-low", "--start", "-10,5,0",
                             "--goal", "50,50,0", "--out", str(out), "--csv", str(csv),
                             "--plot", str(png)])
-    assert r.exit_code == 1 and out.exists() and not csv.exists() and not png.exists()
-    assert "not written: --csv and --plot (no path: START_OUTSIDE_MAP)" in r.output
+    assert r.exit_code == 1 and out.exists() and not csv.exists() and png.exists()
+    assert "not written: --csv (no path: START_OUTSIDE_MAP)" in r.output  # the map, start, goal
 
 
 def test_summary_has_no_metrics_for_a_one_point_path():

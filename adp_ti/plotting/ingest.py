@@ -1,7 +1,10 @@
 """Figures of an ingested terrain: its layers side by side (matplotlib, Agg backend).
 
 ``plot_layers(terrain, path)`` draws elevation (with hillshade), point count, height
-spread (sqrt of the variance), valid codes (measured / filled / unknown), obstacles and
+spread (sqrt of the variance; colours to its 99th percentile when a few cells spread
+more than twice that, see :func:`robust_range`),
+valid codes (measured / filled / unknown), obstacles (with the passable regions they
+enclose hatched: unreachable, see :func:`adp_ti.plotting.path.enclosed_cells`) and
 uncertainty, in world coordinates with row 0 at the bottom (south), and writes the figure
 atomically (``.part`` file renamed into place).
 """
@@ -14,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..terrain import FILLED, MEASURED, UNKNOWN, Terrain
+from .path import draw_enclosed
 
 
 def _plt():
@@ -35,6 +39,28 @@ def _hillshade(elev: np.ndarray, res: float, azimuth_deg: float = 315.0,
     az, alt = np.radians(azimuth_deg), np.radians(altitude_deg)
     shade = np.sin(alt) * np.cos(slope) + np.cos(alt) * np.sin(slope) * np.cos(az - aspect)
     return np.clip(shade, 0.0, 1.0)
+
+
+#: The height-spread panel's colours stop at this percentile of its cells (cells on
+#: object edges mix ground and roof points and would otherwise take the whole scale).
+ROBUST_PERCENTILE = 99.0
+#: ... when the maximum exceeds that percentile this many times (else the full range).
+ROBUST_CLIP_RATIO = 2.0
+
+
+def robust_range(values, percentile: float = ROBUST_PERCENTILE) -> tuple[float, float, float]:
+    """(low, high, max) of the finite ``values``: low the minimum, high the
+    ``percentile``-th percentile (the maximum when that is no smaller), max the maximum;
+    (0, 1, 1) for no values."""
+    v = np.asarray(values, dtype=np.float64).ravel()
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return 0.0, 1.0, 1.0
+    lo, top = float(v.min()), float(v.max())
+    hi = float(np.percentile(v, percentile))
+    if not hi > lo:
+        hi = top if top > lo else lo + 1e-6
+    return lo, hi, top
 
 
 #: Figure limits (inches) and the fixed space around each map: colour bar and its labels
@@ -110,8 +136,15 @@ def plot_layers(terrain: Terrain, path, title: str | None = None, dpi: int = 110
 
     if t.variance is not None:
         sd = np.ma.masked_where(unknown, np.sqrt(np.maximum(t.variance, 0.0)))
-        im = ax[2].imshow(sd, cmap="magma", **kw)
-        colorbar(im, ax[2], label="m")
+        lo, hi, top = robust_range(sd.compressed())
+        if top <= ROBUST_CLIP_RATIO * hi:  # no outliers: the whole range
+            hi = top if top > lo else hi
+        im = ax[2].imshow(sd, cmap="magma", vmin=lo, vmax=hi, **kw)
+        if top > ROBUST_CLIP_RATIO * hi:  # a few cells on object edges spread far more
+            colorbar(im, ax[2],
+                     label=f"m (colours to the {ROBUST_PERCENTILE:g}th percentile; max {top:.2f} m)")
+        else:
+            colorbar(im, ax[2], label="m")
         ax[2].set_title("height spread (std) in cell")
     else:
         ax[2].text(0.5, 0.5, "no variance (DEM)", ha="center", va="center", transform=ax[2].transAxes)
@@ -131,7 +164,9 @@ def plot_layers(terrain: Terrain, path, title: str | None = None, dpi: int = 110
     ax[4].imshow(unk, cmap=ListedColormap(["#202020"]), vmin=0, vmax=1, **kw)
     thr = t.metadata.get("ingest", {}).get("obstacle_height_m")
     sep = ",\n" if pw < 3.2 else ", "
-    ax[4].set_title("obstacles (red)" + sep + "unknown (black)" + (f", > {thr:.2f} m" if thr is not None else ""))
+    enclosed = draw_enclosed(ax[4], t, ext) is not None
+    ax[4].set_title(f"obstacles{f' > {thr:.2f} m' if thr is not None else ''} (red)" + sep
+                    + "unknown (black)" + (sep + "enclosed, unreachable (hatched)" if enclosed else ""))
 
     im = ax[5].imshow(t.uncertainty, cmap="cividis", vmin=0.0, vmax=1.0, **kw)
     colorbar(im, ax[5], label="U (cost per m)")

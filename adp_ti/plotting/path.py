@@ -28,6 +28,12 @@ def hillshade(elev: np.ndarray, res: float, azimuth_deg: float = 315.0, altitude
     return np.clip(shade, 0.0, 1.0)
 
 
+#: How hazard zones are drawn (map and legend alike): the lethal disc filled, the wider
+#: cost zone pale with a dotted outline so that it shows over any terrain colour.
+HAZARD_LETHAL = dict(facecolor=(1.0, 0.0, 0.0, 0.3), edgecolor=(0.8, 0.0, 0.0, 0.9), lw=0.8)
+HAZARD_COST_ZONE = dict(facecolor=(1.0, 0.0, 0.0, 0.13), edgecolor=(0.55, 0.0, 0.0, 0.85), lw=1.2,
+                        ls=":")
+
 #: Uncertainty level outlined on plan maps (after smoothing, see :func:`draw_map`).
 UNCERTAINTY_LEVEL = 0.6
 
@@ -42,9 +48,51 @@ def _smoothed_uncertainty(terrain) -> np.ndarray:
                                    mode="nearest")
 
 
+#: Fill and hatch of passable cells enclosed by obstacles (see :func:`enclosed_cells`).
+ENCLOSED_STYLE = dict(facecolor=(1.0, 0.55, 0.0, 0.35), edgecolor=(0.75, 0.35, 0.0, 0.9),
+                      hatch="////", lw=0.0)
+ENCLOSED_LABEL = "enclosed by obstacles (unreachable)"
+
+
+def enclosed_cells(terrain, min_area_m2: float = 4.0) -> np.ndarray:
+    """(H, W) bool: passable cells (neither obstacle nor unknown) that the planner cannot
+    reach from the map's main free area: connected regions (8-neighbour) that touch no
+    map edge and are not the largest free region, of at least ``min_area_m2``.  The top
+    of a box gridded from a point cloud is such a region: ingestion marks only its rim,
+    where the height steps, as an obstacle, so its plateau looks like free terrain."""
+    from scipy import ndimage
+
+    free = ~(np.asarray(terrain.obstacles, bool) | np.asarray(terrain.unknown, bool))
+    lab, n = ndimage.label(free, structure=np.ones((3, 3), bool))
+    if n <= 1:
+        return np.zeros(free.shape, bool)
+    size = np.bincount(lab.ravel(), minlength=n + 1)
+    size[0] = 0
+    keep = np.zeros(n + 1, bool)  # True: reachable (or too small to draw)
+    keep[0] = True
+    edge = np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]])
+    keep[np.unique(edge)] = True
+    keep[int(np.argmax(size))] = True
+    keep |= size < max(4, int(math.ceil(min_area_m2 / terrain.resolution_m**2)))
+    return ~keep[lab]
+
+
+def draw_enclosed(ax, terrain, ext, mask=None):
+    """Hatch the cells of :func:`enclosed_cells` (outlined regions, one contour path
+    each); returns the legend handle, or None when there are none."""
+    import matplotlib.patches as mpatches
+
+    mask = enclosed_cells(terrain) if mask is None else mask
+    if not mask.any():
+        return None
+    ax.contourf(mask.astype(np.float32), levels=[0.5, 1.5], origin="lower", extent=ext,
+                colors=[ENCLOSED_STYLE["facecolor"]], hatches=[ENCLOSED_STYLE["hatch"]])
+    return mpatches.Patch(label=ENCLOSED_LABEL, **ENCLOSED_STYLE)
+
+
 def draw_map(ax, terrain, show_uncertainty: bool = True, offset=(0.0, 0.0)):
-    """Hillshaded elevation, obstacles, unknown cells, the outline of high uncertainty
-    and hazard zones, in world coordinates minus ``offset`` (default: none, so axes read
+    """Hillshaded elevation, obstacles, passable cells enclosed by obstacles (hatched, see
+    :func:`enclosed_cells`), unknown cells, the outline of high uncertainty and hazard zones, in world coordinates minus ``offset`` (default: none, so axes read
     what the user typed).  Returns the elevation image (for a colour bar); the legend
     entries of what was drawn are in ``ax._adp_legend`` (see :func:`map_legend`)."""
     import matplotlib.patches as mpatches
@@ -63,6 +111,9 @@ def draw_map(ax, terrain, show_uncertainty: bool = True, offset=(0.0, 0.0)):
         blocked = np.ma.masked_where(~terrain.obstacles, terrain.obstacles)
         ax.imshow(blocked, origin="lower", extent=ext, cmap="Greys", vmin=0, vmax=1, alpha=0.9)
         handles.append(mpatches.Patch(color="black", alpha=0.9, label="obstacle"))
+        h = draw_enclosed(ax, terrain, ext)
+        if h is not None:
+            handles.append(h)
     if np.any(terrain.unknown):
         unk = np.ma.masked_where(~terrain.unknown, terrain.unknown)
         ax.imshow(unk, origin="lower", extent=ext, cmap="Blues", vmin=0, vmax=2, alpha=0.6)
@@ -75,19 +126,19 @@ def draw_map(ax, terrain, show_uncertainty: bool = True, offset=(0.0, 0.0)):
             handles.append(Line2D([], [], color="#8a2be2", lw=0.9, ls="--",
                                   label=f"uncertainty > {UNCERTAINTY_LEVEL:g}"))
     for h in terrain.hazards:
-        for r, ls, a in ((h.general_radius_m, "--", 0.08), (h.lethal_radius_m, "-", 0.25)):
+        for r, style in ((h.general_radius_m, HAZARD_COST_ZONE), (h.lethal_radius_m, HAZARD_LETHAL)):
             if h.sector_half_width_rad >= math.pi:
-                patch = mpatches.Circle((h.x_m - ox, h.y_m - oy), r, color="red", alpha=a, ls=ls)
+                patch = mpatches.Circle((h.x_m - ox, h.y_m - oy), r, **style)
             else:
                 patch = mpatches.Wedge(
                     (h.x_m - ox, h.y_m - oy), r, math.degrees(h.sector_heading_rad - h.sector_half_width_rad),
-                    math.degrees(h.sector_heading_rad + h.sector_half_width_rad), color="red", alpha=a)
+                    math.degrees(h.sector_heading_rad + h.sector_half_width_rad), **style)
             ax.add_patch(patch)
         ax.plot(h.x_m - ox, h.y_m - oy, "r^", ms=5)
     if terrain.hazards:
         handles += [Line2D([], [], color="red", marker="^", ls="", ms=5, label="hazard point"),
-                    mpatches.Patch(color="red", alpha=0.35, label="hazard: lethal radius"),
-                    mpatches.Patch(color="red", alpha=0.1, label="hazard: cost zone")]
+                    mpatches.Patch(label="hazard: lethal radius", **HAZARD_LETHAL),
+                    mpatches.Patch(label="hazard: cost zone", **HAZARD_COST_ZONE)]
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.set_aspect("equal")
@@ -153,14 +204,44 @@ def draw_path(ax, path, vehicle, footprint_every_m: float = 6.0, color="#d62728"
     ax.plot(*P[-1, :2], "*", color="#ffbf00", mec="k", ms=12, label="goal")
 
 
-def plot_plan(terrain, path, vehicle, out, title: str = "", summary: Sequence[str] = ()) -> FsPath:
-    """Write the plan figure: the map with the path (axes in the map's own coordinates,
-    legend below it) and the profiles of height, pitch, roll and clearance along the path
-    (beside a tall map, below a wide one).  ``summary`` lines (status, time, expansions,
-    mode, metrics) are printed above the map.  Returns the file written."""
+#: Styles of the profile panels' reference lines (drawn and in the legend alike).
+LIMIT_STYLE = dict(color="r", lw=0.9, ls="--")
+CLEARANCE_STYLE = dict(color="0.35", lw=1.0, ls=":")
+REVERSE_STYLE = dict(color="orange", alpha=0.18)
+
+
+def save_figure(fig, out, dpi: int = 110) -> FsPath:
+    """Write ``fig`` atomically (a ``.part`` file renamed into place) and close it."""
+    import os
+
     plt = _plt()
     out = FsPath(out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".part")
+    # fast PNG compression: the default level spent ~0.3 s of the demo's figure
+    fast = {"pil_kwargs": {"compress_level": 1}} if out.suffix.lower() == ".png" else {}
+    try:
+        fig.savefig(tmp, dpi=dpi, format=out.suffix.lstrip(".").lower() or "png", **fast)
+        os.replace(tmp, out)
+    finally:
+        plt.close(fig)
+        if tmp.exists():
+            tmp.unlink()
+    return out
+
+
+def plan_figure(terrain, path, vehicle, title: str = "", summary: Sequence[str] = ()):
+    """The plan figure (a matplotlib Figure, not yet written): the map with the path (axes
+    in the map's own coordinates, legend below it) and the profiles of height, pitch,
+    roll and clearance along the path (beside a tall map, below a wide one).  The legend
+    names every mark: path, start, goal, the map's layers, the vehicle limits (red
+    dashed), the ground clearance on flat ground (grey dotted) and reverse gear (orange
+    bands).  ``summary`` lines (status, time, expansions, mode, metrics) are printed
+    above the map."""
+    import matplotlib.patches as mpatches
+    from matplotlib.lines import Line2D
+
+    plt = _plt()
     x0, x1, y0, y1 = terrain.extent_m
     wide = (x1 - x0) > 1.4 * (y1 - y0)
     # a fixed layout: matplotlib's constrained layout measured every tick label twice and
@@ -169,26 +250,21 @@ def plot_plan(terrain, path, vehicle, out, title: str = "", summary: Sequence[st
     fig = plt.figure(figsize=(13, 10.5) if wide else (14, 9))
     if wide:  # map across the top, the four profiles in a 2 x 2 block below
         gs = fig.add_gridspec(3, 2, height_ratios=[1.6, 1, 1], left=0.07, right=0.93, top=0.9,
-                              bottom=0.09, wspace=0.22, hspace=0.32)
+                              bottom=0.13, wspace=0.22, hspace=0.32)
         ax = fig.add_subplot(gs[0, :])
         slots = [gs[1, 0], gs[1, 1], gs[2, 0], gs[2, 1]]
     else:  # map on the left, the profiles stacked on the right
         gs = fig.add_gridspec(4, 2, width_ratios=[1.15, 1.0], left=0.05, right=0.985, top=0.885,
-                              bottom=0.1, wspace=0.2, hspace=0.3)
+                              bottom=0.14, wspace=0.2, hspace=0.3)
         ax = fig.add_subplot(gs[:, 0])
         slots = [gs[k, 1] for k in range(4)]
     im = draw_map(ax, terrain)
     elevation_colorbar(fig, ax, im)
     draw_path(ax, path, vehicle, label="path")
-    if np.any(np.asarray(path.gear) < 0):
-        from matplotlib.lines import Line2D
-
+    rev = np.asarray(path.gear) < 0
+    if rev.any():
         ax.add_line(Line2D([], [], color="#d62728", ls="--", lw=1.6, label="path (reverse)"))
     fig.suptitle(title or terrain.name or "plan", fontsize=12, fontweight="bold")
-    handles = map_handles(ax)
-    # under the map and the profiles, in the bottom margin
-    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.005),
-               ncol=min(len(handles), 5), fontsize=8, frameon=False)
     if summary:
         ax.set_title("\n".join(summary), fontsize=9, loc="left")
     s = np.r_[0, np.hypot(*np.diff(path.poses[:, :2], axis=0).T)].cumsum()
@@ -202,23 +278,92 @@ def plot_plan(terrain, path, vehicle, out, title: str = "", summary: Sequence[st
         a = fig.add_subplot(slots[k])
         a.plot(s, y, color="#1f77b4", lw=1.2)
         if lim is not None:
+            a.axhline(lim, **LIMIT_STYLE)
             if lab.startswith("clearance"):
-                a.axhline(lim, color="r", lw=0.8, ls="--")
-                a.axhline(vehicle.ground_clearance_m, color="gray", lw=0.6, ls=":")
+                a.axhline(vehicle.ground_clearance_m, **CLEARANCE_STYLE)
             else:
-                a.axhline(lim, color="r", lw=0.8, ls="--")
-                a.axhline(-lim, color="r", lw=0.8, ls="--")
-        rev = np.asarray(path.gear) < 0
-        if rev.any():
-            a.fill_between(s, np.nanmin(y), np.nanmax(y), where=rev, color="orange", alpha=0.15,
-                           step="mid", label="reverse")
-        a.set_ylabel(lab, fontsize=8)
-        a.tick_params(labelsize=7)
+                a.axhline(-lim, **LIMIT_STYLE)
+        if rev.any():  # the whole height of the panel where the vehicle backs up
+            a.fill_between(s, 0, 1, where=rev, step="mid", transform=a.get_xaxis_transform(),
+                           lw=0, **REVERSE_STYLE)
+        a.set_ylabel(lab, fontsize=9)
+        a.tick_params(labelsize=8)
         a.grid(alpha=0.3)
         if k == 3 or (wide and k == 2):
-            a.set_xlabel("distance along path [m]", fontsize=8)
-    # fast PNG compression: the default level spent ~0.3 s of the demo's figure
-    fast = {"pil_kwargs": {"compress_level": 1}} if out.suffix.lower() == ".png" else {}
-    fig.savefig(out, dpi=110, **fast)
-    plt.close(fig)
-    return out
+            a.set_xlabel("distance along path [m]", fontsize=9)
+    handles = map_handles(ax)
+    handles += [Line2D([], [], label="vehicle limit (max |pitch|, |roll|; zero clearance)",
+                       **LIMIT_STYLE),
+                Line2D([], [], label=f"ground clearance on flat ground "
+                                     f"{vehicle.ground_clearance_m:.2f} m", **CLEARANCE_STYLE)]
+    if rev.any():
+        handles.append(mpatches.Patch(label="reverse gear", **REVERSE_STYLE))
+    # under the map and the profiles, in the bottom margin
+    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.005),
+               ncol=min(len(handles), 5), fontsize=9, frameon=False)
+    return fig
+
+
+def plot_plan(terrain, path, vehicle, out, title: str = "", summary: Sequence[str] = ()) -> FsPath:
+    """Write :func:`plan_figure` to ``out`` (PNG/PDF/SVG by extension); returns the file."""
+    return save_figure(plan_figure(terrain, path, vehicle, title, summary), out)
+
+
+def _pose_marks(ax, pose, vehicle, color, marker, label, ms):
+    """A pose: its point, the vehicle's footprint and an arrow along its heading."""
+    from matplotlib.patches import Polygon
+
+    x, y, yaw = (float(v) for v in pose)
+    c, s = math.cos(yaw), math.sin(yaw)
+    if vehicle is not None:
+        corners = [[x + c * u - s * v, y + s * u + c * v] for u, v in vehicle.footprint_corners()]
+        ax.add_patch(Polygon(corners, closed=True, fill=False, ec=color, lw=1.2))
+        length = 1.2 * float(np.ptp(np.asarray(vehicle.footprint_corners())[:, 0]))
+    else:
+        length = 3.0
+    ax.annotate("", xy=(x + c * length, y + s * length), xytext=(x, y),
+                arrowprops=dict(arrowstyle="->", color=color, lw=1.6))
+    ax.plot(x, y, marker, color=color, mec="k", ms=ms, label=label, zorder=5)
+
+
+def failed_plan_figure(terrain, start, goal, vehicle=None, status: str = "", reason: str = "",
+                       title: str = ""):
+    """The figure of a plan that found no path: the map, the start (green) and goal (gold)
+    poses with the vehicle's footprint and heading, and the reason in the title.  A pose
+    outside the map widens the axes so that it shows."""
+    import textwrap
+
+    plt = _plt()
+    x0, x1, y0, y1 = terrain.extent_m
+    wide = (x1 - x0) > 1.4 * (y1 - y0)
+    fig, ax = plt.subplots(figsize=(12, 8) if wide else (9, 10))
+    fig.subplots_adjust(left=0.1, right=0.88, top=0.84, bottom=0.17)
+    im = draw_map(ax, terrain)
+    elevation_colorbar(fig, ax, im)
+    _pose_marks(ax, start, vehicle, "#2ca02c", "o", "start", 9)
+    _pose_marks(ax, goal, vehicle, "#ffbf00", "*", "goal", 15)
+    xs = [x0, x1, start[0], goal[0]]
+    ys = [y0, y1, start[1], goal[1]]
+    pad = 0.04 * max(x1 - x0, y1 - y0)
+    if min(xs) < x0 or max(xs) > x1 or min(ys) < y0 or max(ys) > y1:
+        ax.set_xlim(min(xs) - pad, max(xs) + pad)
+        ax.set_ylim(min(ys) - pad, max(ys) + pad)
+        from matplotlib.patches import Rectangle
+
+        ax.add_patch(Rectangle(
+            (x0, y0), x1 - x0, y1 - y0, fill=False, ec="k", lw=1.0, ls="-."))
+    head = title or f"{terrain.name or 'plan'}: no path"
+    fig.suptitle(head + (f" ({status})" if status and status not in head else ""),
+                 fontsize=13, fontweight="bold", color="#b00000")
+    if reason:
+        ax.set_title("\n".join(textwrap.wrap(reason, 95)), fontsize=10, loc="left")
+    handles = map_handles(ax)
+    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.01),
+               ncol=min(len(handles), 4), fontsize=9, frameon=False)
+    return fig
+
+
+def plot_failed_plan(terrain, start, goal, out, vehicle=None, status: str = "", reason: str = "",
+                     title: str = "") -> FsPath:
+    """Write :func:`failed_plan_figure` to ``out``; returns the file."""
+    return save_figure(failed_plan_figure(terrain, start, goal, vehicle, status, reason, title), out)
