@@ -370,9 +370,17 @@ def plan(
                           summary=figure_summary(result, elapsed, mode or ("given weights" if w else
                                                                            "default weights")))
             typer.echo(f"wrote {plot}")
-    elif csv is not None or plot is not None:
-        names = " and ".join(n for n, v in (("--csv", csv), ("--plot", plot)) if v is not None)
-        typer.echo(f"not written: {names} (no path: {result.status.value})")
+    else:
+        if plot is not None:  # no path: the map with the start, the goal and the reason
+            from .io.writers import atomic_output
+            from .plotting.path import plot_failed_plan
+
+            with atomic_output(plot, "--plot") as tmp:
+                plot_failed_plan(t, s, g, tmp, planner.vehicle, status=result.status.value,
+                                 reason=result.message or "", title=f"{t.name}: no path")
+            typer.echo(f"wrote {plot}")
+        if csv is not None:
+            typer.echo(f"not written: --csv (no path: {result.status.value})")
     if not result.ok:
         raise typer.Exit(1)
 
