@@ -116,7 +116,7 @@ def test_failed_plan_figure_shows_start_goal_and_reason(tmp_path):
     fig = failed_plan_figure(t, start, goal, Vehicle(), status="START_OUTSIDE_MAP",
                              reason="the start lies outside the map")
     texts = _legend_texts(fig)
-    assert {"start", "goal", "obstacle"} <= set(texts)
+    assert {"start (arrow: heading)", "goal (arrow: heading)", "obstacle", "map boundary"} <= set(texts)
     assert "START_OUTSIDE_MAP" in fig._suptitle.get_text()
     assert "outside the map" in fig.axes[0].get_title(loc="left")
     assert fig.axes[0].get_xlim()[0] < -5.0  # widened so that the start shows

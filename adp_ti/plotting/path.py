@@ -309,21 +309,20 @@ def plot_plan(terrain, path, vehicle, out, title: str = "", summary: Sequence[st
     return save_figure(plan_figure(terrain, path, vehicle, title, summary), out)
 
 
-def _pose_marks(ax, pose, vehicle, color, marker, label, ms):
-    """A pose: its point, the vehicle's footprint and an arrow along its heading."""
-    from matplotlib.patches import Polygon
+def _pose_marks(ax, pose, vehicle, color, marker, label, ms, length):
+    """A pose: its point, the vehicle's footprint and an arrow of ``length`` along its
+    heading."""
+    from matplotlib.patches import FancyArrow, Polygon
 
     x, y, yaw = (float(v) for v in pose)
     c, s = math.cos(yaw), math.sin(yaw)
     if vehicle is not None:
         corners = [[x + c * u - s * v, y + s * u + c * v] for u, v in vehicle.footprint_corners()]
-        ax.add_patch(Polygon(corners, closed=True, fill=False, ec=color, lw=1.2))
-        length = 1.2 * float(np.ptp(np.asarray(vehicle.footprint_corners())[:, 0]))
-    else:
-        length = 3.0
-    ax.annotate("", xy=(x + c * length, y + s * length), xytext=(x, y),
-                arrowprops=dict(arrowstyle="->", color=color, lw=1.6))
-    ax.plot(x, y, marker, color=color, mec="k", ms=ms, label=label, zorder=5)
+        ax.add_patch(Polygon(corners, closed=True, fill=False, ec="k", lw=1.2, zorder=6))
+    ax.add_patch(FancyArrow(x, y, c * length, s * length, width=0.08 * length,
+                            head_width=0.3 * length, head_length=0.3 * length,
+                            length_includes_head=True, fc=color, ec="k", lw=0.8, zorder=6))
+    ax.plot(x, y, marker, color=color, mec="k", ms=ms, label=label, zorder=7)
 
 
 def failed_plan_figure(terrain, start, goal, vehicle=None, status: str = "", reason: str = "",
@@ -336,12 +335,13 @@ def failed_plan_figure(terrain, start, goal, vehicle=None, status: str = "", rea
     plt = _plt()
     x0, x1, y0, y1 = terrain.extent_m
     wide = (x1 - x0) > 1.4 * (y1 - y0)
-    fig, ax = plt.subplots(figsize=(12, 8) if wide else (9, 10))
-    fig.subplots_adjust(left=0.1, right=0.88, top=0.84, bottom=0.17)
+    fig, ax = plt.subplots(figsize=(12, 8) if wide else (9, 9.5))
+    fig.subplots_adjust(left=0.1, right=0.88, top=0.9, bottom=0.15)
     im = draw_map(ax, terrain)
     elevation_colorbar(fig, ax, im)
-    _pose_marks(ax, start, vehicle, "#2ca02c", "o", "start", 9)
-    _pose_marks(ax, goal, vehicle, "#ffbf00", "*", "goal", 15)
+    arrow = 0.07 * max(x1 - x0, y1 - y0)
+    _pose_marks(ax, start, vehicle, "#2ca02c", "o", "start (arrow: heading)", 9, arrow)
+    _pose_marks(ax, goal, vehicle, "#ffbf00", "*", "goal (arrow: heading)", 15, arrow)
     xs = [x0, x1, start[0], goal[0]]
     ys = [y0, y1, start[1], goal[1]]
     pad = 0.04 * max(x1 - x0, y1 - y0)
@@ -350,8 +350,8 @@ def failed_plan_figure(terrain, start, goal, vehicle=None, status: str = "", rea
         ax.set_ylim(min(ys) - pad, max(ys) + pad)
         from matplotlib.patches import Rectangle
 
-        ax.add_patch(Rectangle(
-            (x0, y0), x1 - x0, y1 - y0, fill=False, ec="k", lw=1.0, ls="-."))
+        ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ec="k", lw=1.0, ls="-.",
+                               label="map boundary"))
     head = title or f"{terrain.name or 'plan'}: no path"
     fig.suptitle(head + (f" ({status})" if status and status not in head else ""),
                  fontsize=13, fontweight="bold", color="#b00000")
