@@ -7,7 +7,10 @@ For each scene, the same seeded queries (``adp_ti.batch.make_queries``) are plan
 * the ``processes`` engine with 1 and 2 workers (each worker: cores // workers Taichi
   threads);
 * the ``ray`` engine with 2 actors on a local Ray (skipped, with a note, when Ray is not
-  installed).
+  installed);
+* start-up included: the ``processes`` engine (a pool per call) and a reused
+  :class:`~adp_ti.batch.Pool` (first and second call) with the largest worker count,
+  against the loop (:func:`measure_pool`).
 
 Every planner gets the same deterministic budget, ``max_expansions`` (default 20,000,
 about 50 times a typical query's) and no binding time budget: a few random queries
@@ -135,6 +138,7 @@ def measure_scene(density="high", n=256, seed=0, workers=(1, 2), ray_workers=2, 
     for r in rows:
         r["plans_per_s"] = n / max(r["plan_s"], 1e-9)
         r["ratio"] = r["plans_per_s"] / rows[0]["plans_per_s"]
+    pool_rows = measure_pool(terrain, queries, opts, max(workers), seq, t_seq) if workers else []
 
     # plans/s against the number of interleaved queries (local engine)
     sw = []
@@ -148,7 +152,59 @@ def measure_scene(density="high", n=256, seed=0, workers=(1, 2), ray_workers=2, 
             run_local(planner, sub[a:a + k], lambda i, r: None, max_active=k)
         sw.append((k, len(sub) / (time.perf_counter() - t0)))
     return {"scene": terrain.name, "n": n, "success": sum(r.ok for r in seq), "rows": rows,
-            "sweep": sw, "sweep_n": len(sub), "ray_note": ray_note}
+            "sweep": sw, "sweep_n": len(sub), "ray_note": ray_note, "pool": pool_rows}
+
+
+def measure_pool(terrain, queries, opts, workers, seq, t_seq) -> list:
+    """Start-up included, on a warm kernel cache: the ``processes`` engine as
+    ``plan_many`` runs it (a pool made and closed per call) and a reused
+    :class:`~adp_ti.batch.Pool` (its first call counts the pool's creation, its second
+    call starts nothing), against the sequential loop on a warm planner (``t_seq``, its
+    set-up not counted).  Rows: engine, workers, start-up s (until every worker is
+    ready, or the first chunk is handed out), total s, agreement with ``seq``."""
+    from ..batch import Pool, plan_many
+
+    n = len(queries)
+    rows = [{"engine": "sequential loop", "workers": None, "startup_s": 0.0, "total_s": t_seq, "agree": None}]
+
+    def add(engine, t0, mark, res, t1):
+        bad = _agree(seq, res)
+        rows.append({"engine": engine, "workers": workers, "startup_s": mark.get("s", t1) - t0,
+                     "total_s": t1 - t0, "agree": not bad, "disagree": bad[:3], "n_disagree": len(bad)})
+
+    mark: dict = {}
+    t0 = time.perf_counter()
+    res = plan_many(terrain, queries, engine="processes", workers=workers, progress=None,
+                    on_started=lambda: mark.setdefault("s", time.perf_counter()), **opts)
+    add("plan_many(processes)", t0, mark, res, time.perf_counter())
+    mark = {}
+    t0 = time.perf_counter()
+    with Pool(terrain, workers, **opts) as pool:
+        res = pool.plan_many(queries, progress=None, on_started=lambda: mark.setdefault("s", time.perf_counter()))
+        t1 = time.perf_counter()
+        add("Pool, 1st call", t0, mark, res, t1)
+        mark = {}
+        res = pool.plan_many(queries, progress=None, on_started=lambda: mark.setdefault("s", time.perf_counter()))
+        add("Pool, 2nd call", t1, mark, res, time.perf_counter())
+    for r in rows:
+        r["plans_per_s"] = n / max(r["total_s"], 1e-9)
+        r["ratio"] = t_seq / max(r["total_s"], 1e-9)
+    return rows
+
+
+def print_pool(m, echo=print) -> None:
+    """The start-up-included table of :func:`measure_pool`."""
+    if not m.get("pool"):
+        return
+    echo(f"start-up included (warm kernel cache), {m['n']} queries; the loop on a warm planner:")
+    echo(f"{'engine':<20} {'workers':>7} {'start-up s':>10} {'total s':>8} {'plans/s':>9} {'x loop':>7} "
+         f"{'agree':>6}")
+    for r in m["pool"]:
+        agree = "-" if r["agree"] is None else ("yes" if r["agree"] else f"NO ({r['n_disagree']})")
+        echo(f"{r['engine']:<20} {r['workers'] or '-':>7} {r['startup_s']:>10.3f} {r['total_s']:>8.2f} "
+             f"{r['plans_per_s']:>9.1f} {r['ratio']:>7.2f} {agree:>6}")
+        for d in r.get("disagree", []):
+            echo(f"  {r['engine']}: {d}")
 
 
 def run(n=256, densities=("low", "high"), workers=(1, 2), ray_workers=2, sweep=(1, 2, 4, 8, 16, 32, 64),
@@ -182,6 +238,7 @@ def run(n=256, densities=("low", "high"), workers=(1, 2), ray_workers=2, sweep=(
                  f"{by[('ray', 2)]['plans_per_s'] / by[('processes', 2)]['plans_per_s']:.2f}x")
         if m["ray_note"]:
             echo(m["ray_note"])
+        print_pool(m, echo)
         if default_options:
             from .guidance import default_options_batch
 
