@@ -287,8 +287,9 @@ def files(tmp_path_factory, terrain, queries):
 
 def test_cli_batch_writes_every_record_and_skips_them_on_rerun(files, sequential):
     out = files / "r1.jsonl"
+    # the reference's expansion budget (OPTS): a query it cuts off at 4000 expansions is TIMED_OUT here too
     r = runner.invoke(app, ["batch", str(files / "q.csv"), "--terrain", str(files / "t.npz"), "--out", str(out),
-                            "--max-time", "60"])
+                            "--max-time", "60", "--max-expansions", str(OPTS["max_expansions"])])
     assert r.exit_code == 0, r.output
     recs = read_records(out)
     by = {d["id"]: d for d in recs}
@@ -302,7 +303,8 @@ def test_cli_batch_writes_every_record_and_skips_them_on_rerun(files, sequential
             assert math.isclose(d["length_m"], ref.length_m, rel_tol=1e-9), ref.id
             assert np.allclose(d["poses"], ref.poses, atol=1e-6), ref.id
     assert "failed" in r.output and "START_OCCUPIED 1" in r.output
-    r = runner.invoke(app, ["batch", str(files / "q.csv"), "--terrain", str(files / "t.npz"), "--out", str(out)])
+    r = runner.invoke(app, ["batch", str(files / "q.csv"), "--terrain", str(files / "t.npz"), "--out", str(out),
+                            "--max-expansions", str(OPTS["max_expansions"])])  # the same settings
     assert r.exit_code == 0 and "nothing to do" in r.output
     assert len(read_records(out)) == len(recs)
 
@@ -353,7 +355,7 @@ def test_cli_batch_killed_with_sigkill_then_rerun_loses_and_duplicates_nothing(f
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     t0 = time.monotonic()
     while time.monotonic() - t0 < 120:
-        if out.exists() and out.read_bytes().count(b"\n") >= 3:
+        if out.exists() and out.read_bytes().count(b"\n") >= 4:  # the manifest line and 3 records
             break
         if proc.poll() is not None:
             break
