@@ -354,6 +354,9 @@ def test_a_symlink_is_written_through(files, tmp_path):
     qlink.symlink_to(qreal)
     write_queries(qlink, read_queries(files / "q.csv"))
     assert qlink.is_symlink() and len(read_queries(qreal)) == 3
+    qreal.chmod(0o600)
+    write_queries(qlink, read_queries(files / "q.csv")[:1])  # replaced: the permissions stay
+    assert len(read_queries(qreal)) == 1 and stat.S_IMODE(qreal.stat().st_mode) == 0o600
 
 
 # ---- a full disk ------------------------------------------------------------------------------

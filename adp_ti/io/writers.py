@@ -102,6 +102,10 @@ def atomic_output(path, option: str = "output", error=ConfigError) -> Iterator[P
         yield tmp
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
+        try:  # a replaced file keeps its permissions
+            os.chmod(tmp, stat.S_IMODE(os.stat(target).st_mode))
+        except FileNotFoundError:
+            pass
         os.replace(tmp, target)
     except OSError as exc:
         _unlink_quietly(tmp)
