@@ -30,6 +30,9 @@ def _pose_arg(text: str, name: str):
 def load_terrain_spec(spec: str, resolution_m: float = 0.5):
     """``scene:paper-low`` | ``scene:paper-high`` | a ``.npz`` | a point cloud or DEM."""
     from . import scenes
+    from .io.gridding import check_resolution
+
+    check_resolution(resolution_m)  # whatever the terrain: --resolution nan is no resolution
 
     if spec.startswith("scene:"):
         name = spec[6:]

@@ -215,6 +215,10 @@ class Terrain:
             var = _as_layer("variance", self.variance, shape, np.float32)
             if np.any(var < 0):  # NaN (no samples) is allowed
                 raise TerrainError(f"Terrain.variance must be >= 0, min is {fmt(np.nanmin(var))}")
+            if np.isinf(var).any():
+                raise TerrainError("Terrain.variance must be finite where set (NaN marks a cell "
+                                   "without samples; inf, or beyond float32's range, is not "
+                                   "a variance)")
             set_("variance", _owned(var, self.variance))
         if self.count is not None:
             cnt = _integer_layer("count", self.count, shape, 0, np.iinfo(np.int32).max, np.int32)
@@ -480,9 +484,10 @@ class Terrain:
         """Grid an (N, 3) point array in metres; options as an
         :class:`adp_ti.io.IngestOptions` and/or its field names; see
         :func:`adp_ti.io.points.terrain_from_points`."""
+        from .io.gridding import check_resolution
         from .io.points import terrain_from_points
 
-        return terrain_from_points(points, resolution_m, options, **kw)
+        return terrain_from_points(points, check_resolution(resolution_m), options, **kw)
 
     @classmethod
     def from_dem(cls, path, options=None, **kw) -> "Terrain":

@@ -28,10 +28,27 @@ def fmt(x) -> str:
     return f"{float(x):.6g}"
 
 
+def is_real(value) -> bool:
+    """True for a real number: Python or NumPy int/float; never ``bool`` (or ``np.bool_``),
+    strings or complex.  Finite or not: see :func:`is_finite`.  The one rule every
+    parameter check of the package uses."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def is_finite(value) -> bool:
+    """True for a finite real number (:func:`is_real`)."""
+    return is_real(value) and math.isfinite(float(value))
+
+
+def is_integer(value) -> bool:
+    """True for an integer: Python or NumPy int; never ``bool``, never a float (``2.0``)."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+
+
 def real_number(value, name: str, error=ConfigError) -> float:
     """``value`` as a finite float, or ``error`` naming ``name``.  NumPy scalars are
     numbers; ``bool`` and strings are not."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+    if not is_real(value):
         raise error(f"{name} must be a finite number, got {fmt(value)} "
                     f"({type(value).__name__})")
     v = float(value)
@@ -42,8 +59,8 @@ def real_number(value, name: str, error=ConfigError) -> float:
 
 def positive_int(value, name: str, error=ConfigError) -> int:
     """``value`` as an int >= 1, or ``error`` naming ``name`` (``bool`` is refused)."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < 1:
-        raise error(f"{name} must be an integer >= 1, got {value!r}")
+    if not is_integer(value) or value < 1:
+        raise error(f"{name} must be an integer >= 1, got {fmt(value)}")
     return int(value)
 
 
@@ -55,11 +72,24 @@ def real_array(value, name: str, error=ConfigError, allow_bool: bool = False) ->
     except (TypeError, ValueError) as exc:  # ragged nested lists
         raise error(f"{name} must be a rectangular array of numbers ({exc})") from None
     kinds = "biuf" if allow_bool else "iuf"
+    if (not allow_bool and arr.dtype.kind in "iuf" and not isinstance(value, np.ndarray)
+            and _holds_bool(value)):
+        raise error(f"{name} must be real numbers, got a boolean among them ({fmt(value)})")
     if arr.dtype.kind not in kinds:
         what = {"c": "complex numbers", "U": "strings", "S": "bytes", "O": "objects (a ragged "
                 "or mixed list?)", "b": "booleans"}.get(arr.dtype.kind, f"dtype {arr.dtype}")
         raise error(f"{name} must be real numbers, got {what}")
     return arr
+
+
+def _holds_bool(value) -> bool:
+    """True when a (nested) list or tuple holds a ``bool``: NumPy turns ``(True, 5, 0)``
+    into integers, so the array's dtype cannot tell."""
+    if isinstance(value, (bool, np.bool_)):
+        return True
+    if isinstance(value, (list, tuple)):
+        return any(_holds_bool(v) for v in value)
+    return isinstance(value, np.ndarray) and value.dtype.kind == "b"
 
 
 def check_planner_args(terrain, vehicle, cost_params, primitives) -> None:

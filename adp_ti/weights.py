@@ -354,18 +354,9 @@ def _build_net_class():
                     for k, v in (("c", self.c), ("sigma", self.sigma), ("w", self.w))}
 
         def load_arrays(self, arrays: dict) -> "FuzzyWeightNet":
-            shapes = {"c": (N_FEATURES, N_SETS), "sigma": (N_FEATURES, N_SETS),
-                      "w": (N_COSTS, N_RULES)}
+            checked = check_params(arrays)
             with torch.no_grad():
-                for k, shape in shapes.items():
-                    if k not in arrays:
-                        raise ConfigError(f"fuzzy weight parameters lack {k!r}")
-                    a = np.asarray(arrays[k], dtype=np.float64)
-                    if a.shape != shape:
-                        raise ConfigError(f"fuzzy weight parameter {k!r} has shape {a.shape}, "
-                                          f"expected {shape}")
-                    if not np.all(np.isfinite(a)):
-                        raise ConfigError(f"fuzzy weight parameter {k!r} is not finite")
+                for k, a in checked.items():
                     getattr(self, k).copy_(torch.from_numpy(a))
             return self
 
@@ -498,6 +489,59 @@ def save_params(path, arrays: dict, meta: dict) -> Path:
     return path
 
 
+#: Bounds on stored parameters (the 0-1 input scale).  Centres beyond half the scale
+#: outside [0, 1] put a set where no input reaches; widths below SIGMA_MIN are where the
+#: network's clamp acts (sigma = 0 is no set at all), above SIGMA_MAX a set covers the
+#: whole scale flat.  |w| above W_MAX: softplus(-W_MAX) ~ 1e-13 falls under the output's
+#: 1e-12 floor (the weights' ratios are lost) and 1e300 overflows.  The shipped
+#: parameters: centres -0.10..1.07, widths 0.17..0.46, w -6.1..4.6.
+CENTRE_RANGE = (-0.5, 1.5)
+SIGMA_MAX = 2.0
+W_MAX = 30.0
+_PARAM_SHAPES = {"c": (N_FEATURES, N_SETS), "sigma": (N_FEATURES, N_SETS), "w": (N_COSTS, N_RULES)}
+
+
+def check_params(arrays: dict, source: str = "fuzzy weight parameters") -> dict:
+    """The network's parameters ``c``, ``sigma``, ``w`` as float64 arrays, or ConfigError
+    naming the corrupt one: a missing array, a wrong shape, a non-finite value, centres
+    outside ``CENTRE_RANGE``, widths outside ``[SIGMA_MIN, SIGMA_MAX]``, rule weights
+    beyond ``W_MAX`` in size, all equal (all zero: every query would get the uniform
+    vector) or none > 0 (training starts at 1 +- 0.1 and keeps z > 0 somewhere: the
+    paper's output is linear and positive)."""
+    out = {}
+    fix = "; retrain with `adp-ti train-weights` or use the shipped parameters"
+    for k, shape in _PARAM_SHAPES.items():
+        if k not in arrays:
+            raise ConfigError(f"{source} lack {k!r}{fix}")
+        try:
+            a = np.array(arrays[k], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{source}: {k!r} is not an array of numbers{fix}") from None
+        if a.shape != shape:
+            raise ConfigError(f"{source}: parameter {k!r} has shape {a.shape}, expected {shape}{fix}")
+        if not np.all(np.isfinite(a)):
+            raise ConfigError(f"{source}: parameter {k!r} is not finite{fix}")
+        out[k] = a
+    c, sig, w = out["c"], out["sigma"], out["w"]
+    lo, hi = CENTRE_RANGE
+    if c.min() < lo or c.max() > hi:
+        raise ConfigError(f"{source}: membership centres must lie in {lo:g}..{hi:g} on the 0-1 "
+                          f"input scale, got {c.min():.6g}..{c.max():.6g} (corrupt){fix}")
+    if sig.min() < SIGMA_MIN or sig.max() > SIGMA_MAX:
+        raise ConfigError(f"{source}: membership widths sigma must lie in {SIGMA_MIN:g}..{SIGMA_MAX:g} "
+                          f"on the 0-1 input scale, got {sig.min():.6g}..{sig.max():.6g} "
+                          f"(corrupt){fix}")
+    if np.abs(w).max() > W_MAX:
+        raise ConfigError(f"{source}: rule weights must lie in -{W_MAX:g}..{W_MAX:g}, got "
+                          f"{w.min():.6g}..{w.max():.6g} (corrupt){fix}")
+    if w.max() == w.min():
+        raise ConfigError(f"{source}: every rule weight is {w.max():.6g}: every query would get "
+                          f"the same uniform weights (untrained or zeroed){fix}")
+    if w.max() <= 0:
+        raise ConfigError(f"{source}: no rule weight is > 0 (max {w.max():.6g}; corrupt){fix}")
+    return out
+
+
 def load_params(path=None) -> tuple[dict, dict]:
     """(arrays, meta) from a parameters file (the shipped one by default)."""
     src = _data_path(PARAMS_FILE) if path is None else Path(path)
@@ -515,6 +559,7 @@ def load_params(path=None) -> tuple[dict, dict]:
         raise ConfigError(f"{src} is not an adp_ti fuzzy weight file (no 'meta')") from None
     if meta.get("format") != PARAMS_FORMAT:
         raise ConfigError(f"{src} has format {meta.get('format')!r}, expected {PARAMS_FORMAT!r}")
+    data.update(check_params(data, f"fuzzy weight parameters {src}"))
     return data, meta
 
 

@@ -61,9 +61,14 @@ def run_local(planner, queries: Sequence, on_result: Callable, *, cancel: Option
     from ..planner import PlanResult
     from .records import plan_failure
 
+    from ..errors import ConfigError
     from ..validation import positive_int
 
     max_active = default_active() if max_active is None else positive_int(max_active, "max_active")
+    if not callable(on_result):
+        raise ConfigError(f"on_result must be a callable (index, PlanResult), got {on_result!r}")
+    if cancel is not None and not callable(cancel):
+        raise ConfigError(f"cancel must be a callable returning True to stop, or None, got {cancel!r}")
     ev = planner.evaluator
     n = len(queries)
     nxt = 0

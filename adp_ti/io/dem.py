@@ -22,7 +22,9 @@ def terrain_from_dem(path, options: IngestOptions | None = None, *, resolution_m
 
     Nodata (and masked) pixels become UNKNOWN, or FILLED within ``max_fill_m`` when
     ``fill_holes``.  GeoTIFF row 0 is north; Terrain row 0 is south, so rows are flipped
-    for north-up rasters.  Units: from the CRS (feet become metres; a geographic CRS is
+    for north-up rasters, columns for a negative x pixel size (east to west), and a
+    transposed transform (x along the rows) is transposed; rotated or sheared ones are
+    refused.  Units: from the CRS (feet become metres; a geographic CRS is
     refused), ``units=`` / ``z_units=`` override; z is taken in the horizontal unit when
     the file records none.  Non-square pixels, or ``resolution_m`` set, resample
     bilinearly.  Obstacles come from the step and object tests of
@@ -59,9 +61,18 @@ def terrain_from_dem(path, options: IngestOptions | None = None, *, resolution_m
         if not (1 <= band <= ds.count):
             raise ConfigError(f"{p.name} has {ds.count} band(s); band {band} does not exist")
         T = ds.transform
-        if abs(T.b) > 1e-12 or abs(T.d) > 1e-12:
+        # Axis-aligned: x along columns and y along rows (b = d = 0; a or e negative
+        # mirrors that axis), or x along rows and y along columns (a = e = 0, a
+        # transposed raster).  Anything else is rotated or sheared.
+        on, off = max(abs(T.a), abs(T.e)), max(abs(T.b), abs(T.d))
+        if off <= 1e-12 * on:
+            swapped, dx, dy = False, T.a, T.e  # x per column, y per row
+        elif on <= 1e-12 * off:
+            swapped, dx, dy = True, T.b, T.d  # x per row, y per column
+        else:
             raise DegenerateInput(f"{p.name} is rotated or sheared (transform {tuple(T)[:6]}); "
                                   "warp it north-up first (`gdalwarp`)")
+        nx, ny = (ds.height, ds.width) if swapped else (ds.width, ds.height)
         crs = ds.crs
         crs_name = None
         if units is not None:
@@ -83,10 +94,10 @@ def terrain_from_dem(path, options: IngestOptions | None = None, *, resolution_m
             uz, fz = uxy, fxy
             if fxy != 1.0:
                 notes.append(f"no vertical unit on record: z taken in the horizontal unit ({uxy})")
-        px, py = abs(T.a) * fxy, abs(T.e) * fxy
+        px, py = abs(dx) * fxy, abs(dy) * fxy
         if not (math.isfinite(px) and math.isfinite(py) and px > 0 and py > 0):
             raise PointCloudReadError(
-                f"{p.name}: the raster's pixel size is {abs(T.a)!r} x {abs(T.e)!r}; it must be finite "
+                f"{p.name}: the raster's pixel size is {abs(dx)!r} x {abs(dy)!r}; it must be finite "
                 "and > 0 (the geotransform is corrupted); fix it with `gdal_edit.py -tr` or "
                 "rewrite the file")
         if not (math.isfinite(T.c) and math.isfinite(T.f)):
@@ -96,8 +107,8 @@ def terrain_from_dem(path, options: IngestOptions | None = None, *, resolution_m
             res = check_resolution(resolution_m)
         else:
             res = min(px, py)
-        Wn = int(round(ds.width * px / res))
-        Hn = int(round(ds.height * py / res))
+        Wn = int(round(nx * px / res))
+        Hn = int(round(ny * py / res))
         cells = float(Hn) * float(Wn)
         need = cells * GRID_BYTES_PER_CELL
         if need > budget:
@@ -106,26 +117,32 @@ def terrain_from_dem(path, options: IngestOptions | None = None, *, resolution_m
                 f"over the memory budget of {budget / 1024**2:,.0f} MiB; use a coarser resolution")
         if Hn < 2 or Wn < 2:
             raise DegenerateInput(f"{p.name} at {res:g} m is only {Hn} x {Wn} cells; a terrain needs 2 x 2")
-        resample = (Hn, Wn) != (ds.height, ds.width) or abs(px - py) > 1e-9 * max(px, py)
+        resample = (Hn, Wn) != (ny, nx) or abs(px - py) > 1e-9 * max(px, py)
         try:
             if resample:
-                arr = ds.read(band, out_shape=(Hn, Wn), resampling=Resampling.bilinear, masked=True)
+                arr = ds.read(band, out_shape=(Wn, Hn) if swapped else (Hn, Wn),
+                              resampling=Resampling.bilinear, masked=True)
                 notes.append(f"resampled {ds.height} x {ds.width} -> {Hn} x {Wn} (bilinear)")
             else:
                 arr = ds.read(band, masked=True)
         except Exception as exc:
             raise PointCloudReadError(f"cannot read the pixels of {p.name} ({type(exc).__name__}: "
                                       f"{exc}): truncated or corrupted") from None
-        x_left = min(T.c, T.c + T.a * ds.width) * fxy
-        y_bottom = min(T.f, T.f + T.e * ds.height) * fxy
-        north_up = T.e < 0
+        x_left = min(T.c, T.c + dx * nx) * fxy
+        y_bottom = min(T.f, T.f + dy * ny) * fxy
     data = np.ma.getdata(arr).astype(np.float64)
     mask = np.ma.getmaskarray(arr) | ~np.isfinite(data)
+    if swapped:  # raster rows run along x: Terrain rows run along y
+        data, mask = data.T, mask.T
     if mask.all():
         raise DegenerateInput(f"{p.name}: every pixel is nodata")
     E = np.where(mask, np.nan, data * fz)
-    if north_up:
+    # Terrain row 0 is south and column 0 west: flip the axes that run the other way
+    # (y decreasing along the rows: north-up; x decreasing along the columns)
+    if dy < 0:
         E = E[::-1]
+    if dx < 0:
+        E = E[:, ::-1]
     elevation, valid, obst, U, info = build_layers(
         np.ascontiguousarray(E), None, None, res, fill_holes=opts.fill_holes,
         max_fill_m=opts.max_fill_m, vehicle=opts.vehicle, obstacle_m=opts.obstacle_m,

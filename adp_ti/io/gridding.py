@@ -461,12 +461,16 @@ def parse_statistic(statistic) -> tuple[str, float | None]:
 
 
 def check_resolution(resolution_m) -> float:
-    try:
-        res = float(resolution_m)
-    except (TypeError, ValueError):
-        raise ConfigError(f"resolution_m must be a number of metres, got {resolution_m!r}") from None
-    if not (math.isfinite(res) and res > 0):
-        raise ConfigError(f"resolution_m must be finite and > 0, got {resolution_m!r}")
+    """``resolution_m`` as a float > 0 or ConfigError: a finite real number (NumPy scalars
+    count; strings such as ``"0.5"`` and ``bool`` do not, :func:`adp_ti.validation.is_real`)."""
+    from ..validation import fmt, is_finite
+
+    if not is_finite(resolution_m):
+        raise ConfigError(f"resolution_m must be a finite number of metres > 0, got "
+                          f"{fmt(resolution_m)} ({type(resolution_m).__name__})")
+    res = float(resolution_m)
+    if not res > 0:
+        raise ConfigError(f"resolution_m must be finite and > 0, got {fmt(resolution_m)}")
     return res
 
 

@@ -9,6 +9,7 @@ from ..errors import ConfigError, PointCloudReadError
 from ..terrain import FILLED, MEASURED, UNKNOWN, Terrain
 from .common import DEM_EXTS, GRID_BYTES_PER_POINT, LAS_EXTS, POINT_EXTS, check_source, memory_budget_bytes
 from .dem import terrain_from_dem
+from .gridding import check_resolution
 from .options import IngestOptions
 from .points import terrain_from_points
 from .readers import LoadReport, load_points
@@ -56,14 +57,9 @@ def _should_stream(p, opts: IngestOptions) -> bool:
         return bool(opts.stream)
     if opts.remove_outliers or opts.voxel_m is not None:
         return False
-    from .common import import_laspy
+    from .readers import check_las_header
 
-    laspy = import_laspy()
-    try:
-        with laspy.open(str(p)) as r:
-            n = int(r.header.point_count)
-    except Exception:
-        return False  # let the loader raise its typed error
+    n = check_las_header(p).point_count  # the header checked against the file size, no laspy
     return n * (24 + GRID_BYTES_PER_POINT) > memory_budget_bytes(opts.memory_budget)
 
 
@@ -75,6 +71,8 @@ def load_terrain_any(path_or_spec, resolution_m: float = 0.5, options: IngestOpt
     arguments as for :func:`ingest`."""
     if isinstance(path_or_spec, Terrain):
         return path_or_spec
+    if resolution_m is not None:  # checked for every file type (a .npz ignores it)
+        check_resolution(resolution_m)
     p, ext = check_source(path_or_spec)
     if ext == ".npz":
         return Terrain.load(p)

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ConfigError, DegenerateInput, DependencyError, PointCloudReadError
+from ..errors import ConfigError, DegenerateInput, DependencyError, InputTooLarge, PointCloudReadError
 from .common import (
     CHUNK_POINTS,
     GROUND_CLASS,
@@ -143,7 +143,8 @@ def _check_ply(p: Path) -> tuple[int, dict]:
     vi = next(k for k, e in enumerate(elements) if e[0] == "vertex")
     info = {"format": fmt, "header_len": header_len, "props": vert[0][4],
             "list_props": vert[0][2] is None,
-            "skip_rows": sum(e[1] for e in elements[:vi])}
+            "skip_rows": sum(e[1] for e in elements[:vi]),
+            "rows_total": sum(e[1] for e in elements)}
     if n < 0:
         raise PointCloudReadError(f"{p}: PLY declares a negative vertex count")
     data = size - header_len
@@ -258,6 +259,13 @@ def _read_point_file(p: Path, fmt: str, budget: int, report: LoadReport) -> np.n
     bound = declared if declared is not None else _text_point_bound(p, fmt)
     check_point_budget(bound, budget, str(p))
     if text and not (fmt == "ply" and info.get("list_props")):
+        size = p.stat().st_size
+        if 2 * size > budget:  # the text is read whole: its bytes and the decoded string
+            raise InputTooLarge(
+                f"{p} holds {size / 1024**2:,.0f} MiB of text (about {2 * size / 1024**2:,.0f} MiB "
+                f"to read), over the memory budget of {budget / 1024**2:,.0f} MiB; convert it to "
+                "LAS/LAZ (read in chunks) or raise the budget (memory_budget_bytes= / "
+                "ADP_TI_MEMORY_BUDGET_MB)")
         pts = _read_text_points(p, fmt, declared, info)
     else:
         pts = _read_binary_open3d(p, fmt, declared)
@@ -326,6 +334,14 @@ def _read_text_points(p: Path, fmt: str, declared: int | None, info: dict) -> np
         raw = fh.read()
     text = raw.decode("ascii", errors="replace")
     del raw
+    tail = text.rstrip(" \t")
+    if tail and not tail.endswith(("\n", "\r")):
+        # a complete text file ends its last row with a line end; without one the file
+        # was cut, maybe inside a number ("12.5" read as "12.")
+        last = tail[tail.rfind("\n") + 1:]
+        raise PointCloudReadError(
+            f"{p}: the last row ({last[-60:]!r}) has no line end: the file is truncated "
+            "(cut inside a row, maybe inside a number); if it is complete, end it with a newline")
     header_lines = 0
     if header_len:
         with open(p, "rb") as fh:
@@ -351,6 +367,16 @@ def _read_text_points(p: Path, fmt: str, declared: int | None, info: dict) -> np
         raise PointCloudReadError(
             f"{p}: the header declares {n:,} points but the file holds {rows:,} rows: "
             + ("truncated or corrupted" if rows < n else "corrupted (extra rows)"))
+    if fmt == "ply":  # rows beyond the header's elements (vertices, faces, ...)
+        total = info["rows_total"]
+        if text.count("\n") != total:  # blank lines, or a row count that differs
+            lines = sum(1 for line in text.splitlines() if line.split("#", 1)[0].strip())
+            if lines != total:
+                raise PointCloudReadError(
+                    f"{p}: the PLY header declares {total:,} data rows ({n:,} vertices"
+                    + (" and other elements" if total != n else "") + f") but the file holds "
+                    f"{lines:,}: " + ("truncated or corrupted" if lines < total else
+                                      "corrupted (extra rows; is the vertex count too small?)"))
     return np.ascontiguousarray(arr[:, xyz])
 
 
@@ -383,6 +409,135 @@ def _first_bad_row(text: str, skip: int, ncol: int | None, min_col: int, max_row
     return 0, "", "unparsable rows"
 
 
+#: Size of the public header block of LAS 1.<minor> (the smallest a file may declare).
+_LAS_HEADER_SIZES = {0: 227, 1: 227, 2: 227, 3: 235, 4: 375, 5: 393}
+#: Bytes of a point record of each LAS point data format (without extra bytes).
+_LAS_RECORD_SIZES = {0: 20, 1: 28, 2: 26, 3: 34, 4: 57, 5: 63, 6: 30, 7: 36, 8: 38, 9: 59, 10: 67}
+_VLR_HEADER = 54  # reserved, user id, record id, record length (u16), description
+_EVLR_HEADER = 60  # the same with a u64 record length
+
+
+@dataclass(frozen=True)
+class LasHeaderFacts:
+    """What :func:`check_las_header` read from a LAS/LAZ public header block."""
+
+    version: tuple
+    point_format: int
+    compressed: bool
+    record_size: int
+    point_count: int
+    offset_to_points: int
+    n_vlrs: int
+    n_evlrs: int
+
+
+def check_las_header(p: Path) -> LasHeaderFacts:
+    """Validate a LAS/LAZ file's header block against the file size before laspy sees it.
+
+    laspy trusts the header: it loops over the declared number of VLRs (up to 2^32) and
+    EVLRs whether or not the file holds them, so a corrupted count hangs while memory
+    grows.  Here every field that sizes a read is checked with bounded reads (the VLR
+    chain is walked record by record, each read at most 60 bytes): the signature, the
+    version, the header size, the offset to the point data, every VLR inside the space
+    before the points, the point format and record size, the points (uncompressed)
+    or the LAZ chunk table offset (compressed) inside the file, and the EVLRs (1.4+).
+    Raises PointCloudReadError naming the field."""
+    size = p.stat().st_size
+    bad = f"{p}: not a valid LAS/LAZ file"
+    with open(p, "rb") as fh:
+        head = fh.read(400)
+        if len(head) < 4 or head[:4] != b"LASF":
+            raise PointCloudReadError(f"{bad} (no 'LASF' signature at the start)")
+        if len(head) < 227:
+            raise PointCloudReadError(f"{bad}: {size:,} bytes, shorter than a LAS header block "
+                                      "(227 bytes): truncated")
+        major, minor = head[24], head[25]
+        if major != 1 or minor not in _LAS_HEADER_SIZES:
+            raise PointCloudReadError(f"{bad}: the header declares LAS version {major}.{minor}; "
+                                      "versions 1.0 to 1.5 exist (the header is corrupted)")
+        header_size, offset, n_vlrs, fmt_id, rec = struct.unpack_from("<HIIBH", head, 94)
+        legacy_count = struct.unpack_from("<I", head, 107)[0]
+        need_header = _LAS_HEADER_SIZES[minor]
+        if not need_header <= header_size <= size:
+            raise PointCloudReadError(
+                f"{bad}: the header size is {header_size:,} bytes; LAS 1.{minor} needs at least "
+                f"{need_header} and the file has {size:,} (the header is corrupted)")
+        if len(head) < need_header:
+            raise PointCloudReadError(f"{bad}: the file ends inside its header block (truncated)")
+        if not header_size <= offset <= size:
+            raise PointCloudReadError(
+                f"{bad}: the offset to the point data is {offset:,}; it must lie between the "
+                f"header ({header_size:,} bytes) and the end of the file ({size:,} bytes) "
+                "(truncated or corrupted)")
+        room = offset - header_size
+        if n_vlrs * _VLR_HEADER > room:
+            raise PointCloudReadError(
+                f"{bad}: the header declares {n_vlrs:,} variable-length records (at least "
+                f"{n_vlrs * _VLR_HEADER:,} bytes) but only {room:,} bytes lie between the header "
+                "and the points (the header is corrupted)")
+        pos = header_size
+        for k in range(n_vlrs):
+            fh.seek(pos)
+            vh = fh.read(_VLR_HEADER)
+            length = struct.unpack_from("<H", vh, 20)[0] if len(vh) == _VLR_HEADER else None
+            if length is None or pos + _VLR_HEADER + length > offset:
+                raise PointCloudReadError(
+                    f"{bad}: variable-length record {k + 1} of {n_vlrs} runs past the start of "
+                    f"the point data (byte {offset:,}): truncated or corrupted")
+            pos += _VLR_HEADER + length
+        compressed = bool(fmt_id & 0x80) and not fmt_id & 0x40
+        base = fmt_id & 0x3F
+        if base not in _LAS_RECORD_SIZES:
+            raise PointCloudReadError(f"{bad}: unknown point data format {base} (LAS has 0 to "
+                                      "10; the header is corrupted)")
+        if rec < _LAS_RECORD_SIZES[base]:
+            raise PointCloudReadError(
+                f"{bad}: point records of {rec} bytes are shorter than point format {base}'s "
+                f"{_LAS_RECORD_SIZES[base]} bytes (the header is corrupted)")
+        count, n_evlrs = legacy_count, 0
+        if minor >= 4:
+            evlr_start, n_evlrs, count = struct.unpack_from("<QIQ", head, 235)
+            if count == 0:  # writers may fill only the legacy field
+                count = legacy_count
+            if n_evlrs:
+                if not (offset <= evlr_start and evlr_start + n_evlrs * _EVLR_HEADER <= size):
+                    raise PointCloudReadError(
+                        f"{bad}: the header declares {n_evlrs:,} extended variable-length records "
+                        f"from byte {evlr_start:,} but the file has {size:,} bytes (truncated or "
+                        "corrupted)")
+                pos = evlr_start
+                for k in range(n_evlrs):
+                    fh.seek(pos)
+                    vh = fh.read(_EVLR_HEADER)
+                    length = struct.unpack_from("<Q", vh, 20)[0] if len(vh) == _EVLR_HEADER else None
+                    if length is None or pos + _EVLR_HEADER + length > size:
+                        raise PointCloudReadError(
+                            f"{bad}: extended variable-length record {k + 1} of {n_evlrs} runs "
+                            f"past the end of the file ({size:,} bytes): truncated or corrupted")
+                    pos += _EVLR_HEADER + length
+        if compressed:
+            fh.seek(offset)
+            raw = fh.read(8)
+            table = struct.unpack("<q", raw)[0] if len(raw) == 8 else None
+            if table is None or (table != -1 and not offset + 8 <= table <= size - 8):
+                raise PointCloudReadError(
+                    f"{bad}: the LAZ chunk table offset {table if table is not None else '(missing)'} "
+                    f"lies outside the file ({size:,} bytes): truncated or corrupted")
+            if table != -1:
+                fh.seek(table)
+                _, n_chunks = struct.unpack("<II", fh.read(8))
+                if n_chunks > max(1, count) or n_chunks > size:
+                    raise PointCloudReadError(
+                        f"{bad}: the LAZ chunk table declares {n_chunks:,} chunks for {count:,} "
+                        f"points in {size:,} bytes (corrupted)")
+        elif offset + count * rec > size:
+            raise PointCloudReadError(
+                f"{p}: the LAS header declares {count:,} points of {rec} bytes "
+                f"({offset + count * rec:,} bytes with the header) but the file has {size:,} "
+                "bytes: truncated or corrupted")
+    return LasHeaderFacts((major, minor), base, compressed, rec, count, offset, n_vlrs, n_evlrs)
+
+
 class LasSource:
     """A LAS/LAZ file with its header checked, units resolved and class filter set up.
 
@@ -395,6 +550,7 @@ class LasSource:
         self.p, self.fmt, self.opts, self.report = p, fmt, opts, report
         laspy = import_laspy()
         size = p.stat().st_size
+        check_las_header(p)  # before laspy, which trusts the header's counts
         try:
             reader = laspy.open(str(p))
         except Exception as exc:

@@ -46,6 +46,11 @@ from .open_set import OpenSet
 TWO_PI = 2.0 * math.pi
 
 
+#: Largest analytic-shot distance: its square must stay a float (1e300 overflowed); 1e7 m
+#: is beyond any map.
+MAX_SHOT_DISTANCE_M = 1e7
+
+
 @dataclass
 class SearchOptions:
     """Options of the search (validated; units in the names).
@@ -115,8 +120,8 @@ class SearchOptions:
              f"nodes_per_launch must be an integer in 1..4096, got {self.nodes_per_launch!r}")
         need(self.launch_f_band is None or (_finite(self.launch_f_band) and self.launch_f_band >= 0),
              f"launch_f_band must be None or a number >= 0, got {self.launch_f_band!r}")
-        need(_finite(self.shot_distance_m) and self.shot_distance_m >= 0,
-             f"shot_distance_m must be >= 0, got {self.shot_distance_m!r}")
+        need(_finite(self.shot_distance_m) and 0 <= self.shot_distance_m <= MAX_SHOT_DISTANCE_M,
+             f"shot_distance_m must be in 0..{MAX_SHOT_DISTANCE_M:g} m, got {self.shot_distance_m!r}")
         need(_int(self.shot_interval) and self.shot_interval >= 1,
              f"shot_interval must be a positive integer, got {self.shot_interval!r}")
         need(_finite(self.shot_max_length_factor) and self.shot_max_length_factor >= 1,
@@ -139,13 +144,16 @@ class SearchOptions:
              f"goal_side_after must be an integer >= 0 or None, got {self.goal_side_after!r}")
 
 
-def _finite(v) -> bool:
-    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_)) \
-        and math.isfinite(v)
+def _finite(v) -> bool:  # the package's one rule (adp_ti.validation)
+    from ..validation import is_finite
+
+    return is_finite(v)
 
 
 def _int(v) -> bool:
-    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+    from ..validation import is_integer
+
+    return is_integer(v)
 
 
 @dataclass
