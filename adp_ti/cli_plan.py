@@ -78,6 +78,8 @@ def summary_lines(result, elapsed_s: float) -> list[str]:
             f"max |pitch|       {m['max_abs_pitch_deg']:.1f} deg, max |roll| {m['max_abs_roll_deg']:.1f} deg",
             f"min clearance     {m['min_clearance_m']:.3f} m",
             f"gear shifts       {m['gear_shifts']}",
+            f"reverse           {m.get('reverse_length_m', 0.0):.1f} m "
+            f"({100 * m.get('reverse_length_m', 0.0) / max(m['length_m'], 1e-9):.1f} % of the length)",
         ]
     if result.message:
         lines.append(f"message           {result.message}")

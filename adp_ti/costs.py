@@ -58,6 +58,45 @@ DEFAULT_WEIGHTS = np.array([1.0, 1.0, 1.0, 4.0, 1.0, 1.0, 1.0, 1.0], dtype=np.fl
 #: Pass-rate threshold on the unit cost (docs/model.md, unit cost and pass rate).
 PASS_UNIT_COST = 1.6
 
+#: Default multiplier on the cost of reverse motion (``SearchOptions.reverse_penalty``).
+#: [choice] The paper's eight costs have no reverse term, so with them a route may be
+#: driven in reverse end to end at no extra cost (a multiplier as Nav2 Smac's
+#: ``reverse_penalty``, default 2.0 there, and PythonRobotics' hybrid A* back cost).  3.0
+#: from the measurements in docs/benchmarks.md (driving): on the paper scenes' seeded
+#: queries it cuts the length driven in reverse from 36-46 % to about 1 %, where 2.0
+#: leaves 17-19 %: below the default epsilon = 3 the inflated heuristic still pulls the
+#: search backwards towards the goal.  1.0 keeps the paper's costs exactly
+#: (``Planner(driving="paper")``).
+DEFAULT_REVERSE_PENALTY = 3.0
+
+
+def step_costs(terms, weights, gear=None, reverse_penalty: float = 1.0) -> np.ndarray:
+    """(...,) weighted cost of each step: ``terms @ weights``, and for a reverse step
+    (``gear < 0``) that cost times ``reverse_penalty``, its gear-shift term excepted (a
+    shift costs w_g whichever way it goes).  ``reverse_penalty = 1`` (or no gear) is
+    exactly ``terms @ weights``, the paper's cost.
+
+    The one definition of a step's cost: the search's primitives, the analytic shot and
+    :meth:`adp_ti.path.Path.cost` all use it."""
+    w = np.asarray(weights, dtype=np.float64)
+    c = np.asarray(terms) @ w
+    if gear is None or reverse_penalty == 1.0:
+        return c
+    rev = np.asarray(gear) < 0
+    if not rev.any():
+        return c
+    shift = np.asarray(terms)[..., I_G] * w[I_G]
+    return np.where(rev, shift + (c - shift) * reverse_penalty, c)
+
+
+def check_reverse_penalty(value, name: str = "reverse_penalty") -> float:
+    """``value`` as a float >= 1 (a finite real number, not a bool) or ConfigError."""
+    if (isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating))
+            or not np.isfinite(value) or value < 1.0):
+        raise ConfigError(f"{name} must be a finite number >= 1 (a multiplier on the cost of reverse "
+                          f"motion; 1 = the paper's costs), got {value!r}")
+    return float(value)
+
 
 @dataclass(frozen=True)
 class CostParams:

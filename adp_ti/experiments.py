@@ -169,7 +169,9 @@ def adp_planner(terrain, variant: str, time_limit_s: float):
     ``mode:<name>``)."""
     from .planner import Planner
 
-    opts = {"max_time_s": time_limit_s}
+    # the paper's eight costs exactly: no reverse penalty (the experiments reproduce the
+    # paper; the planner's default penalises reverse motion)
+    opts = {"max_time_s": time_limit_s, "driving": "paper"}
     if variant == "ADP":
         return Planner(terrain, **opts)
     if variant == "ADP (fuzzy)":

@@ -13,9 +13,10 @@ baseline's (N, 2) polyline without headings -- and
 4. computes the metrics: the paper's (computation time, smoothness = variance of the
    curvature change between adjacent points, mean / minimum obstacle distance, pass rate,
    length) through :func:`adp_ti.path.path_metrics`, plus minimum hazard distance, gear
-   shifts, max |pitch| and |roll|, minimum clearance, interference (points where the vehicle
-   model says the vehicle could not be: count, share and the reasons), the steering the path
-   needs and the turning radius over the final segment.
+   shifts, the length driven in reverse, max |pitch| and |roll|, minimum clearance,
+   interference (points where the vehicle model says the vehicle could not be: count, share
+   and the reasons), the steering the path needs and the turning radius over the final
+   segment.
 
 :func:`summarise` gives mean, standard deviation and the 95 % confidence interval of a
 column of runs.

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .costs import COST_NAMES, DEFAULT_WEIGHTS, validate_weights
+from .costs import COST_NAMES, DEFAULT_WEIGHTS, check_reverse_penalty, step_costs, validate_weights
 from .evaluation import PathEvaluation, pass_rate, unit_cost
 from .geometry import vehicle_centre, wrap_angle
 
@@ -30,7 +30,10 @@ class Path:
         forces_n: (M, 4) spring forces fl, fr, rl, rr.
         obstacle_dist_m: (M,) distance from the vehicle centre to the nearest obstacle.
         cost_terms: (M, 8) the eight cost terms of the step arriving at each point.
-        unit_cost: (M,) weighted cost per metre / w_l (scoring weights).
+        unit_cost: (M,) weighted cost per metre / w_l (scoring weights; no reverse
+            penalty: the paper's unit cost).
+        reverse_penalty: the multiplier on reverse steps' cost that :meth:`cost` applies
+            by default (the planner sets the one its search used; 1 = the paper's costs).
     """
 
     poses: np.ndarray
@@ -45,15 +48,18 @@ class Path:
     cost_terms: np.ndarray
     unit_cost: np.ndarray
     valid: np.ndarray = field(default=None)
+    reverse_penalty: float = 1.0
 
     @classmethod
-    def from_evaluation(cls, ev: PathEvaluation, scoring_weights=None) -> "Path":
+    def from_evaluation(cls, ev: PathEvaluation, scoring_weights=None,
+                        reverse_penalty: float = 1.0) -> "Path":
         w = DEFAULT_WEIGHTS if scoring_weights is None else validate_weights(scoring_weights)
         return cls(
             poses=ev.poses, gear=ev.gear.astype(np.int8), steer_rad=ev.steer_rad, z_m=ev.z_m,
             pitch_rad=ev.pitch_rad, roll_rad=ev.roll_rad, clearance_m=ev.clearance_m,
             forces_n=ev.forces_n, obstacle_dist_m=ev.obstacle_dist_m, cost_terms=ev.terms,
             unit_cost=ev.unit_cost(w), valid=ev.valid,
+            reverse_penalty=check_reverse_penalty(reverse_penalty),
         )
 
     def __len__(self) -> int:
@@ -70,8 +76,20 @@ class Path:
         g = self.gear[self.gear != 0]
         return int(np.count_nonzero(g[1:] != g[:-1])) if g.size > 1 else 0
 
-    def cost(self, weights) -> float:
-        return float((self.cost_terms @ validate_weights(weights)).sum())
+    @property
+    def reverse_length_m(self) -> float:
+        """Length driven in reverse: the steps whose motion (``gear``) is reverse."""
+        if len(self) < 2:
+            return 0.0
+        ds = np.hypot(*np.diff(self.poses[:, :2], axis=0).T)
+        return float(ds[self.gear[1:] < 0].sum())
+
+    def cost(self, weights, reverse_penalty: float | None = None) -> float:
+        """The path's weighted cost: the sum of its steps' costs, reverse steps times
+        ``reverse_penalty`` (None: the path's own, the one its search used; 1 = the
+        paper's cost, ``(cost_terms @ weights).sum()``)."""
+        p = self.reverse_penalty if reverse_penalty is None else check_reverse_penalty(reverse_penalty)
+        return float(step_costs(self.cost_terms, validate_weights(weights), self.gear, p).sum())
 
     def to_dict(self) -> dict:
         return {
@@ -154,6 +172,7 @@ def path_metrics(path: Path, scoring_weights=None, terrain=None, wheelbase_m: fl
         "max_abs_roll_deg": float(np.degrees(np.abs(path.roll_rad).max())) if len(path) else 0.0,
         "min_clearance_m": float(path.clearance_m.min()) if len(path) else 0.0,
         "gear_shifts": path.gear_shifts,
+        "reverse_length_m": path.reverse_length_m,
         "mean_unit_cost": float(np.nanmean(uc)) if len(path) else 0.0,
         "bump": float(path.cost_terms[:, 7].sum()),
     }

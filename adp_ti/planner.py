@@ -19,7 +19,7 @@ from typing import Optional
 import numpy as np
 
 from . import errors as E
-from .costs import DEFAULT_WEIGHTS, CostParams, validate_weights
+from .costs import DEFAULT_REVERSE_PENALTY, DEFAULT_WEIGHTS, CostParams, validate_weights
 from .evaluation import PathEvaluation, rejection_summary
 from .expansion import AnalyticExpansion
 from .heuristics import HeuristicBuilder
@@ -94,6 +94,31 @@ class PlanResult:
         return self
 
 
+#: Driving presets, ``Planner(driving=...)``: the search's ``reverse_penalty`` and
+#: ``forward_only``.  ``paper`` keeps the paper's eight costs exactly (no reverse term: a
+#: route may then be driven in reverse end to end); the experiments use it.
+DRIVING_PRESETS = {
+    "default": {"reverse_penalty": DEFAULT_REVERSE_PENALTY, "forward_only": False},
+    "paper": {"reverse_penalty": 1.0, "forward_only": False},
+    "forward_only": {"reverse_penalty": DEFAULT_REVERSE_PENALTY, "forward_only": True},
+}
+
+#: [choice] The task modes drive the ``default`` preset too: with the paper's costs each
+#: mode drove 24-36 % of its length in reverse on the paper scene, with the default penalty
+#: 0.4-2 % (docs/benchmarks.md, driving), so no mode is given a preset of its own.
+
+
+def driving_options(driving=None) -> dict:
+    """The search options (``reverse_penalty``, ``forward_only``) of a driving preset by
+    name (None: ``default``)."""
+    if driving is None:
+        driving = "default"
+    if not isinstance(driving, str) or driving not in DRIVING_PRESETS:
+        raise E.ConfigError(f"driving must be one of {', '.join(repr(k) for k in DRIVING_PRESETS)}, "
+                            f"got {driving!r}")
+    return dict(DRIVING_PRESETS[driving])
+
+
 def _pose(p, name):
     a = real_array(p, f"{name} (x_m, y_m, yaw_rad)").astype(np.float64).ravel()
     if a.shape != (3,) or not np.all(np.isfinite(a)):
@@ -120,12 +145,17 @@ class Planner:
         evaluator: ``"taichi"`` (default) or ``"numpy"`` (the float64 reference; slow).
         arch, threads: Taichi arch (``cpu`` default, ``gpu``) and CPU threads.
         return_partial: on a time-out, return the path to the node nearest the goal.
+        driving: a driving preset (``DRIVING_PRESETS``): ``default`` (reverse motion costs
+            ``DEFAULT_REVERSE_PENALTY`` times as much), ``paper`` (the paper's costs, no
+            reverse penalty) or ``forward_only``; None: ``default``, whatever the task
+            mode.  The options ``reverse_penalty`` and ``forward_only``, when given,
+            override the preset's.
         terrain_walls: let the heuristic's cost map route around cells where the vehicle
             model rejects every sampled heading (ridges, steep flanks, deep ditches), not
             only around obstacles.
         **options: :class:`~adp_ti.search.SearchOptions` fields (heading_bins, epsilon,
             nodes_per_launch, shot_distance_m, goal_tolerance_m, max_expansions,
-            max_time_s, cancel, ...).
+            max_time_s, reverse_penalty, forward_only, cancel, ...).
 
     A planner may be shared by threads: its queries are serialised by a lock (each
     query's search state is its own; for throughput use :func:`adp_ti.plan_many`).
@@ -135,7 +165,8 @@ class Planner:
                  *, energy: float = 100.0, health: float = 100.0,
                  primitives: PrimitiveTable | None = None, cost_params: CostParams | None = None,
                  evaluator: str = "taichi", arch: str | None = None, threads: int | None = None,
-                 return_partial: bool = True, terrain_walls: bool = True, **options):
+                 return_partial: bool = True, terrain_walls: bool = True, driving: str | None = None,
+                 **options):
         if not isinstance(terrain, Terrain):
             raise E.ConfigError(f"terrain must be an adp_ti.Terrain, got {type(terrain).__name__}")
         known = {f.name for f in fields(SearchOptions)}
@@ -143,7 +174,10 @@ class Planner:
         if unknown:
             raise E.ConfigError(f"unknown planner option(s) {unknown}; valid options: {sorted(known)}")
         check_planner_args(terrain, vehicle, cost_params, primitives)  # types, sizes
-        self.options = SearchOptions(**options)
+        # the driving preset fills the reverse options not given
+        preset = driving_options(driving)
+        self.options = SearchOptions(**{**preset, **options})
+        self.driving = driving
         self.terrain = terrain
         self.vehicle = vehicle or Vehicle()
         self.cost_params = cost_params or CostParams()
@@ -291,7 +325,8 @@ class Planner:
                 raise E.ConfigError(f"max_time_s must be > 0, got {fmt(budget)}")
         if (math.hypot(start[0] - goal[0], start[1] - goal[1]) <= opt.goal_tolerance_m
                 and abs(wrap_angle(start[2] - goal[2])) <= opt.goal_tolerance_rad):
-            path = Path.from_evaluation(self.evaluator.evaluate_path(start[None, :]))
+            path = Path.from_evaluation(self.evaluator.evaluate_path(start[None, :]),
+                                        reverse_penalty=opt.reverse_penalty)
             stats.time_setup_s = time.perf_counter() - t_start
             return PlanResult(Status.SUCCESS, path, stats.as_dict(), w, "", explanation, self._metrics(path))
         th = time.perf_counter()
@@ -358,7 +393,7 @@ class Planner:
             nid, rs_part = (payload, None) if outcome == "goal" else payload
             path_eval = self._assemble(search, nid, rs_part, q.start)
             if path_eval.all_valid:
-                path = Path.from_evaluation(path_eval)
+                path = Path.from_evaluation(path_eval, reverse_penalty=opt.reverse_penalty)
                 return PlanResult(Status.SUCCESS, path, stats.as_dict(), w, "", explanation,
                                   self._metrics(path))
             stats.recheck_failures += 1
@@ -369,7 +404,8 @@ class Planner:
         partial = None
         if outcome in ("timeout", "cancelled") and self.return_partial and payload is not None:
             pe = self._assemble(search, payload, None, q.start)
-            partial = Path.from_evaluation(pe) if pe.all_valid and len(pe.poses) > 1 else None
+            partial = (Path.from_evaluation(pe, reverse_penalty=opt.reverse_penalty)
+                       if pe.all_valid and len(pe.poses) > 1 else None)
         hint = ""
         if getattr(search.h, "soft_cut", False):
             hint = ("; terrain that the vehicle model rejects at every sampled heading (steep or "
@@ -393,9 +429,10 @@ class Planner:
                               f"no valid path: the {outcome.split('_')[0]} side is enclosed - {sweep}; dominant "
                               f"rejections there: {rejection_summary(stats.enclosure_rejected)}{hint}",
                               stats, w, explanation=explanation)
+        fwd = " by forward motion (forward_only; allow reverse to widen them)" if opt.forward_only else ""
         return self._fail(Status.NO_VALID_PATH,
                           f"no valid path: the start side is enclosed - the search exhausted all "
-                          f"{stats.expansions} states reachable from the start; "
+                          f"{stats.expansions} states reachable from the start{fwd}; "
                           f"dominant rejections: {rejection_summary(stats.rejected)}{hint}",
                           stats, w, explanation=explanation)
 

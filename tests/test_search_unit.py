@@ -157,7 +157,8 @@ def test_the_launch_band_takes_only_nodes_near_the_best_f():
     one's; the search still reaches the goal, with fewer expansions than the K best."""
     ev = FakeEvaluator(free=lambda x, y: ~((np.abs(x - 15.0) < 1.0) & (y < 30.0)))
     start, goal = (5.0, 5.0, 0.0), (25.0, 5.0, 0.0)
-    s = HybridAStar(problem(ev, start, goal, launch_f_band=0.01))
+    # the paper's costs (reverse_penalty 1): the band's saving was measured with them
+    s = HybridAStar(problem(ev, start, goal, launch_f_band=0.01, reverse_penalty=1.0))
     h = euclid_h(goal)
     while True:
         parents = s.next_parents()
@@ -167,7 +168,7 @@ def test_the_launch_band_takes_only_nodes_near_the_best_f():
         assert f.max() <= f[0] * 1.01 + 1e-9
         s.add_children(ev.evaluate_packed(parents))
     assert s.outcome == "goal"
-    k_best = HybridAStar(problem(FakeEvaluator(free=ev.free), start, goal))
+    k_best = HybridAStar(problem(FakeEvaluator(free=ev.free), start, goal, reverse_penalty=1.0))
     assert k_best.run()[0] == "goal"
     assert s.stats.expansions < k_best.stats.expansions
     with pytest.raises(Exception, match="launch_f_band"):

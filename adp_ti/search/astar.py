@@ -37,7 +37,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from ..costs import N_COSTS
+from ..costs import DEFAULT_REVERSE_PENALTY, N_COSTS, check_reverse_penalty, step_costs
 from ..errors import ConfigError
 from ..kernels import layout as lay
 from .closed_set import BinGrid, ChunkedBins, DenseBins
@@ -89,6 +89,13 @@ class SearchOptions:
             When it exhausts the states from which the goal can be reached, the query
             ends ``NO_VALID_PATH`` ("the goal side is enclosed") instead of searching on
             to its budget (:mod:`adp_ti.search.flood`).
+        reverse_penalty: multiplier (>= 1) on the cost of reverse motion: a reverse
+            primitive's and a reverse analytic-shot step's weighted cost, its gear-shift
+            term excepted, times this (:func:`adp_ti.costs.step_costs`; after Nav2 Smac's
+            ``reverse_penalty``).  1 = the paper's costs (``Planner(driving="paper")``);
+            default ``DEFAULT_REVERSE_PENALTY`` (docs/benchmarks.md, driving).
+        forward_only: no reverse motion: reverse primitives are not expanded and analytic
+            shots with any reverse segment are rejected.
     """
 
     heading_bins: int = 72
@@ -107,6 +114,8 @@ class SearchOptions:
     bin_size_m: Optional[float] = None
     closed_set: str = "auto"
     goal_side_after: Optional[int] = 1024
+    reverse_penalty: float = DEFAULT_REVERSE_PENALTY
+    forward_only: bool = False
 
     def __post_init__(self):
         def need(cond, msg):
@@ -142,6 +151,10 @@ class SearchOptions:
              f"closed_set must be 'auto', 'chunked' or 'dense', got {self.closed_set!r}")
         need(self.goal_side_after is None or (_int(self.goal_side_after) and self.goal_side_after >= 0),
              f"goal_side_after must be an integer >= 0 or None, got {self.goal_side_after!r}")
+        self.reverse_penalty = check_reverse_penalty(self.reverse_penalty)
+        need(isinstance(self.forward_only, (bool, np.bool_)),
+             f"forward_only must be True or False, got {self.forward_only!r}")
+        self.forward_only = bool(self.forward_only)
 
 
 def _finite(v) -> bool:  # the package's one rule (adp_ti.validation)
@@ -287,6 +300,14 @@ class HybridAStar:
         self.prim_steer = ev.primitives.steer_rad.astype(np.float64)
         self.prim_gear = ev.primitives.gear.astype(np.float64)
         self.P = ev.n_primitives
+        self.reverse_penalty = opt.reverse_penalty
+        # forward_only: the reverse primitives are masked out of every parent's launch
+        # (not evaluated) where the table is small enough for the mask, and dropped from
+        # the children in any case
+        self.prim_forward = self.prim_gear > 0
+        self.skip_mask = 0.0
+        if opt.forward_only and self.P <= lay.MAX_SKIP_PRIMITIVES:
+            self.skip_mask = float(sum(1 << p for p in range(self.P) if not self.prim_forward[p]))
         self.w = np.asarray(problem.weights, dtype=np.float64)
         self.h = problem.heuristic
         self.shot_fn = problem.expansion if opt.shot_distance_m > 0 else None
@@ -314,6 +335,7 @@ class HybridAStar:
         row[0, [C_X, C_Y, C_YAW]] = sx, sy, syaw
         row[0, C_PITCH], row[0, C_ROLL] = problem.start_state
         row[0, C_PARENT], row[0, C_PRIM] = -1, -1
+        row[0, C_SKIP] = self.skip_mask
         b0 = int(self.slots(np.array([sx]), np.array([sy]), np.array([syaw]))[0])
         row[0, C_SLOT] = b0
         sid = int(self.nodes.add(row)[0])
@@ -517,8 +539,13 @@ class HybridAStar:
         st.kernel_launches += 1
         st.primitive_evaluations += nb * P
         reason = out[..., lay.PO_REASON].astype(np.int64).ravel()
-        self.rejected += np.bincount(reason, minlength=lay.N_REASONS)
+        if self.skip_mask:  # masked pairs (R_SKIPPED < 0) have no reason to count
+            self.rejected += np.bincount(reason[reason >= 0], minlength=lay.N_REASONS)
+        else:
+            self.rejected += np.bincount(reason, minlength=lay.N_REASONS)
         valid = reason == lay.R_OK
+        if self.opt.forward_only:
+            valid &= np.tile(self.prim_forward, nb)
         if not valid.any():
             return
         D = self.nodes.data
@@ -526,7 +553,10 @@ class HybridAStar:
         flat = out.reshape(nb * P, lay.PRIM_OUT)[vi].astype(np.float64)
         par = ids[vi // P]
         prim = vi % P
-        g = D[par, C_G] + flat[:, lay.PO_TERMS:lay.PO_TERMS + N_COSTS] @ self.w
+        # the step's cost, reverse primitives' times the reverse penalty (exactly
+        # terms @ w with the paper's penalty 1)
+        g = D[par, C_G] + step_costs(flat[:, lay.PO_TERMS:lay.PO_TERMS + N_COSTS], self.w,
+                                     self.prim_gear[prim], self.reverse_penalty)
         cb = self.slots(flat[:, 0], flat[:, 1], flat[:, 2])
         # 6) keep children that improve an open (not closed) bin
         gen = bins.gen
@@ -551,7 +581,7 @@ class HybridAStar:
         rows[:, C_STEER] = self.prim_steer[prim]
         rows[:, C_PITCH:C_ROLL + 1] = flat[:, lay.PO_PITCH:lay.PO_ROLL + 1]
         rows[:, C_DIR] = 0.0  # forward time (the floods search in reverse time)
-        rows[:, C_SKIP] = 0.0  # every primitive
+        rows[:, C_SKIP] = self.skip_mask  # every primitive (forward_only: the forward ones)
         rows[:, C_G] = g
         rows[:, C_PARENT] = par
         rows[:, C_PRIM] = prim

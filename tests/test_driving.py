@@ -1,0 +1,209 @@
+"""Driving options: the reverse penalty, forward-only planning and the paper preset."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from adp_ti import Planner
+from adp_ti.costs import DEFAULT_REVERSE_PENALTY, DEFAULT_WEIGHTS, I_G, N_COSTS, step_costs
+from adp_ti.errors import ConfigError
+from adp_ti.expansion import AnalyticExpansion
+from adp_ti.planner import DRIVING_PRESETS, driving_options
+from adp_ti.scenes import paper_scene
+from adp_ti.search import SearchOptions
+
+#: The issue's query: with the paper's costs it is driven in reverse nearly end to end.
+START, GOAL = (10.0, 140.0, 0.0), (90.0, 10.0, math.radians(-90.0))
+
+
+@pytest.fixture(scope="module")
+def high():
+    return paper_scene("high")
+
+
+@pytest.fixture(scope="module")
+def plans(high):
+    """The issue's query planned with the paper's costs, the penalty 1.0 given
+    explicitly, the default penalty and forward only."""
+    out = {}
+    for name, kw in (("paper", {"driving": "paper"}), ("one", {"reverse_penalty": 1.0}),
+                     ("default", {}), ("forward", {"forward_only": True})):
+        pl = Planner(high, **kw)
+        out[name] = (pl, pl.plan(START, GOAL))
+    return out
+
+
+def _reverse_steps_m(path):
+    ds = np.hypot(*np.diff(path.poses[:, :2], axis=0).T)
+    return float(ds[path.gear[1:] < 0].sum())
+
+
+def test_the_paper_costs_drive_the_issue_query_in_reverse(plans):
+    _, r = plans["paper"]
+    assert r.ok
+    p = r.path
+    assert p.reverse_length_m == pytest.approx(_reverse_steps_m(p))
+    assert p.reverse_length_m > 0.9 * p.length_m  # the behaviour the issue reports
+
+
+def test_the_default_penalty_drops_the_reverse_length(plans):
+    _, paper = plans["paper"]
+    pl, r = plans["default"]
+    assert pl.options.reverse_penalty == DEFAULT_REVERSE_PENALTY > 1.0
+    assert r.ok
+    assert r.path.reverse_length_m < 0.05 * r.path.length_m
+    assert r.path.reverse_length_m < 0.05 * paper.path.reverse_length_m
+    assert r.metrics["reverse_length_m"] == pytest.approx(r.path.reverse_length_m)
+    # the paper cost of the forward route is higher: the penalty, not a better route
+    assert r.path.cost(r.weights, reverse_penalty=1.0) >= paper.path.cost(paper.weights) - 1e-6
+
+
+def test_forward_only_never_reverses(plans):
+    pl, r = plans["forward"]
+    assert pl.options.forward_only
+    assert r.ok
+    assert r.path.reverse_length_m == 0.0
+    assert np.all(r.path.gear[1:] > 0)
+    assert r.metrics["reverse_length_m"] == 0.0
+    # the masked reverse primitives were not evaluated, so none is counted as rejected
+    assert sum(r.stats["rejected"].values()) < r.stats["primitive_evaluations"]
+
+
+def test_the_paper_setting_is_exactly_the_paper_cost(plans):
+    pl_paper, paper = plans["paper"]
+    pl_one, one = plans["one"]
+    assert pl_paper.options.reverse_penalty == 1.0 and not pl_paper.options.forward_only
+    assert paper.ok and one.ok
+    np.testing.assert_array_equal(paper.path.poses, one.path.poses)
+    assert paper.stats["expansions"] == one.stats["expansions"]
+    # the cost as the paper defines it: the sum of the weighted terms, no reverse term
+    paper_cost = float((paper.path.cost_terms @ paper.weights).sum())
+    assert paper.path.cost(paper.weights) == paper_cost
+    assert one.path.cost(one.weights) == paper_cost
+
+
+def test_the_reported_cost_carries_the_penalty(plans):
+    _, r = plans["default"]
+    p = r.path
+    assert p.reverse_penalty == DEFAULT_REVERSE_PENALTY
+    expect = float(step_costs(p.cost_terms, r.weights, p.gear, DEFAULT_REVERSE_PENALTY).sum())
+    assert p.cost(r.weights) == pytest.approx(expect)
+    _, paper = plans["paper"]
+    q = paper.path  # mostly reverse: the penalty raises its cost
+    assert q.cost(paper.weights, reverse_penalty=2.0) > 1.5 * q.cost(paper.weights)
+
+
+def test_step_costs_penalise_reverse_steps_but_not_their_gear_shift():
+    rng = np.random.default_rng(0)
+    terms = rng.uniform(0, 1, (4, N_COSTS))
+    gear = np.array([1, -1, -1, 1])
+    w = DEFAULT_WEIGHTS
+    plain = terms @ w
+    c = step_costs(terms, w, gear, 3.0)
+    shift = terms[:, I_G] * w[I_G]
+    np.testing.assert_allclose(c[[0, 3]], plain[[0, 3]])
+    np.testing.assert_allclose(c[[1, 2]], shift[[1, 2]] + 3.0 * (plain - shift)[[1, 2]])
+    assert np.all(c >= plain)
+    np.testing.assert_array_equal(step_costs(terms, w, gear, 1.0), plain)
+
+
+def test_a_forward_only_shot_has_no_reverse_segment(plans):
+    pl, _ = plans["paper"]
+    ev = pl.evaluator
+    goal = np.array([60.0, 60.0, 0.0])
+    node = np.array([65.0 - ev.terrain.origin_m[0], 60.0 - ev.terrain.origin_m[1], 0.0, 1.0, 0.0])
+    both = AnalyticExpansion(ev, pl.vehicle, goal, DEFAULT_WEIGHTS, SearchOptions(reverse_penalty=1.0))(node)
+    assert both is not None and (both.gear[1:] < 0).any()  # straight back is the shortest
+    pen = AnalyticExpansion(ev, pl.vehicle, goal, DEFAULT_WEIGHTS, SearchOptions(reverse_penalty=2.0))(node)
+    pe = ev.evaluate_path(pen.poses, pen.gear, pen.steer_rad)
+    assert pen.cost == pytest.approx(float(step_costs(pe.terms[1:], DEFAULT_WEIGHTS, pe.gear[1:], 2.0).sum()),
+                                     rel=1e-6)
+    assert pen.cost > both.cost
+    fwd = AnalyticExpansion(ev, pl.vehicle, goal, DEFAULT_WEIGHTS, SearchOptions(forward_only=True))(node)
+    assert fwd is None or np.all(fwd.gear[1:] > 0)
+
+
+@pytest.mark.parametrize("bad", [0.5, 0.0, -2.0, float("nan"), float("inf"), True, "2", None])
+def test_a_bad_reverse_penalty_is_a_config_error(bad):
+    with pytest.raises(ConfigError, match="reverse_penalty"):
+        SearchOptions(reverse_penalty=bad)
+
+
+def test_bad_driving_options_are_config_errors(high):
+    with pytest.raises(ConfigError, match="forward_only"):
+        SearchOptions(forward_only="yes")
+    with pytest.raises(ConfigError, match="forward_only"):
+        SearchOptions(forward_only=1)
+    with pytest.raises(ConfigError, match="driving must be one of"):
+        driving_options("fast")
+    with pytest.raises(ConfigError, match="reverse_penalty"):
+        Planner(high, reverse_penalty=0.9, evaluator="numpy")
+    with pytest.raises(ConfigError, match="driving must be one of"):
+        Planner(high, driving=2, evaluator="numpy")
+
+
+def test_the_presets():
+    assert driving_options("paper") == {"reverse_penalty": 1.0, "forward_only": False}
+    assert driving_options() == DRIVING_PRESETS["default"]
+    t = paper_scene("low")
+    for mode in ("conveying", "reconnaissance", "sweeping", "takeoff_landing"):  # the modes' too
+        opt = Planner(t, mode=mode, evaluator="numpy").options
+        assert opt.reverse_penalty == DEFAULT_REVERSE_PENALTY and not opt.forward_only
+    opt = SearchOptions()
+    assert opt.reverse_penalty == DEFAULT_REVERSE_PENALTY and not opt.forward_only
+
+
+def test_explicit_options_override_the_preset():
+    t = paper_scene("low")
+    pl = Planner(t, driving="paper", reverse_penalty=3.0, evaluator="numpy")
+    assert pl.options.reverse_penalty == 3.0
+    pl = Planner(t, driving="forward_only", evaluator="numpy")
+    assert pl.options.forward_only and pl.options.reverse_penalty == DEFAULT_REVERSE_PENALTY
+
+
+def test_plan_many_takes_the_driving_options(high, plans):
+    from adp_ti.batch import plan_many
+
+    out = plan_many(high, [(START, GOAL)], forward_only=True, progress=False)
+    assert out[0].ok and out[0].path.reverse_length_m == 0.0
+    out = plan_many(high, [(START, GOAL)], driving="paper", progress=False)
+    _, paper = plans["paper"]
+    np.testing.assert_array_equal(out[0].poses, paper.path.poses)
+    assert out[0].cost == paper.path.cost(paper.weights)
+
+
+def test_the_experiments_plan_with_the_paper_costs(high):
+    from adp_ti.experiments import adp_planner
+
+    for variant in ("ADP", "ADP no u/f terms"):
+        pl = adp_planner(high, variant, 5.0)
+        assert pl.options.reverse_penalty == 1.0 and not pl.options.forward_only
+
+
+def test_the_summary_reports_the_reverse_length(plans):
+    import adp_ti.cli  # noqa: F401  (the CLI's modules load through it)
+    from adp_ti.cli_plan import summary_lines
+
+    _, r = plans["paper"]
+    line = next(ln for ln in summary_lines(r, 0.1) if ln.startswith("reverse"))
+    assert f"{r.path.reverse_length_m:.1f} m" in line
+
+
+def test_a_forward_only_start_facing_the_map_edge_says_so():
+    t = paper_scene("low")
+    pl = Planner(t, forward_only=True, max_expansions=5000)
+    x0, x1, y0, y1 = t.extent_m
+    y = 0.5 * (y0 + y1)
+    # the first valid pose facing the west edge: its nose touches the edge, so every
+    # forward primitive leaves the map
+    cand = np.array([(x0 + 0.25 * k, y, math.pi) for k in range(1, 40)])
+    start = cand[np.flatnonzero(pl.evaluator.evaluate_path(cand).valid)[0]]
+    goal = (0.5 * (x0 + x1), y, 0.0)
+    r = pl.plan(start, goal)
+    assert r.status.value == "NO_VALID_PATH"
+    assert "start side is enclosed" in r.message and "forward_only" in r.message
+    both = Planner(t).plan(start, goal)
+    assert both.ok and both.path.reverse_length_m > 0  # it backs away from the edge
