@@ -63,8 +63,8 @@ PASS_UNIT_COST = 1.6
 #: driven in reverse end to end at no extra cost (a multiplier as Nav2 Smac's
 #: ``reverse_penalty``, default 2.0 there, and PythonRobotics' hybrid A* back cost).  3.0
 #: from the measurements in docs/benchmarks.md (driving): on the paper scenes' seeded
-#: queries it cuts the length driven in reverse from 36-46 % to about 1 %, where 2.0
-#: leaves 17-19 %: below the default epsilon = 3 the inflated heuristic still pulls the
+#: queries it cuts the length driven in reverse from 36-42 % to about 1 %, where 2.0
+#: leaves 16-18 %: below the default epsilon = 3 the inflated heuristic still pulls the
 #: search backwards towards the goal.  1.0 keeps the paper's costs exactly
 #: (``Planner(driving="paper")``).
 DEFAULT_REVERSE_PENALTY = 3.0

@@ -15,7 +15,7 @@ from adp_ti.planner import DRIVING_PRESETS, driving_options
 from adp_ti.scenes import paper_scene
 from adp_ti.search import SearchOptions
 
-#: The issue's query: with the paper's costs it is driven in reverse nearly end to end.
+#: A query that the paper's costs drive in reverse nearly end to end.
 START, GOAL = (10.0, 140.0, 0.0), (90.0, 10.0, math.radians(-90.0))
 
 
@@ -26,7 +26,7 @@ def high():
 
 @pytest.fixture(scope="module")
 def plans(high):
-    """The issue's query planned with the paper's costs, the penalty 1.0 given
+    """That query planned with the paper's costs, the penalty 1.0 given
     explicitly, the default penalty and forward only."""
     out = {}
     for name, kw in (("paper", {"driving": "paper"}), ("one", {"reverse_penalty": 1.0}),
@@ -41,12 +41,12 @@ def _reverse_steps_m(path):
     return float(ds[path.gear[1:] < 0].sum())
 
 
-def test_the_paper_costs_drive_the_issue_query_in_reverse(plans):
+def test_the_paper_costs_drive_the_query_in_reverse(plans):
     _, r = plans["paper"]
     assert r.ok
     p = r.path
     assert p.reverse_length_m == pytest.approx(_reverse_steps_m(p))
-    assert p.reverse_length_m > 0.9 * p.length_m  # the behaviour the issue reports
+    assert p.reverse_length_m > 0.9 * p.length_m  # the behaviour a vehicle engineer would not accept
 
 
 def test_the_default_penalty_drops_the_reverse_length(plans):
