@@ -207,3 +207,31 @@ def test_a_forward_only_start_facing_the_map_edge_says_so():
     assert "start side is enclosed" in r.message and "forward_only" in r.message
     both = Planner(t).plan(start, goal)
     assert both.ok and both.path.reverse_length_m > 0  # it backs away from the edge
+
+
+def test_forward_only_with_a_table_too_large_for_the_skip_mask():
+    """Beyond MAX_SKIP_PRIMITIVES the reverse children are dropped after the launch."""
+    from adp_ti.kernels.layout import MAX_SKIP_PRIMITIVES
+    from adp_ti.primitives import PrimitiveTable
+
+    n = MAX_SKIP_PRIMITIVES // 2 + 1
+    steer = np.radians(np.linspace(-30.0, 30.0, n))
+    table = PrimitiveTable(np.r_[steer, steer], np.r_[np.ones(n), -np.ones(n)].astype(int))
+    assert table.steer_rad.size > MAX_SKIP_PRIMITIVES
+    t = paper_scene("low")
+    # penalty 1 and the goal straight behind: a reverse primitive would be the cheapest way
+    pl = Planner(t, primitives=table, forward_only=True, reverse_penalty=1.0, max_expansions=20000)
+    q = make_query(pl)
+    r = pl.plan(*q)
+    assert r.ok and r.path.reverse_length_m == 0.0 and np.all(r.path.gear[1:] > 0)
+
+
+def make_query(pl):
+    """A start and a goal 30 m behind it (the same heading), both valid, on the map."""
+    x0, x1, y0, y1 = pl.terrain.extent_m
+    rng = np.random.default_rng(3)
+    while True:
+        x, y = rng.uniform(x0 + 10, x1 - 40), rng.uniform(y0 + 10, y1 - 10)
+        c = np.array([(x + 30.0, y, 0.0), (x, y, 0.0)])
+        if pl.evaluator.evaluate_path(c).valid.all():
+            return tuple(c[0]), tuple(c[1])
