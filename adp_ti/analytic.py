@@ -798,3 +798,119 @@ def sample_many(paths, step_m: float):
         if has[i]:
             poses[offsets[i + 1] - 1] = p.goal
     return poses, gear, steer, offsets
+
+
+def _penalised_lengths_block(x, y, phi, penalty: float):
+    """Like :func:`_lengths_block`, with every reverse piece of a word counted
+    ``penalty`` times (``inf``: words with a reverse piece are out, so the minimum is
+    the forward-only Dubins length).  The families and images are the same; a time-flip
+    image drives each piece in the other gear."""
+    n = x.size
+    sphi, cphi = np.sin(phi), np.cos(phi)
+    xb = x * cphi + y * sphi
+    yb = x * sphi - y * cphi
+    X = np.concatenate([x, -x, x, -x, xb, -xb, xb, -xb])
+    Y = np.concatenate([y, y, -y, -y, yb, yb, -yb, -yb])
+    P = np.concatenate([phi, -phi, -phi, phi, phi, -phi, -phi, phi])
+    SP = np.concatenate([sphi, -sphi, -sphi, sphi, sphi, -sphi, -sphi, sphi])
+    m4 = 4 * n
+    flip8 = np.tile(np.repeat(np.array([False, True]), n), 4)  # images 1, 3, 5, 7: time-flipped
+    flip4 = flip8[:m4]
+    inf = np.inf
+
+    def cost(flip, *pieces):
+        total = 0.0
+        for s in pieces:
+            s = np.asarray(s, dtype=np.float64)
+            a = np.abs(s)
+            reverse = (s < 0) != flip
+            rev = np.where(a < 1e-12, 0.0, a * penalty) if math.isinf(penalty) else a * penalty
+            total = total + np.where(reverse, rev, a)
+        return total
+
+    la, lb = X - SP, Y - 1.0 + np.concatenate([cphi] * 8)
+    ra, rb = X + SP, Y - 1.0 - np.concatenate([cphi] * 8)
+    lr2 = la * la + lb * lb
+    lth = np.arctan2(lb, la)
+    lr = np.sqrt(lr2)
+    rr2_8 = ra * ra + rb * rb
+    rr8 = np.sqrt(rr2_8)
+    rth8 = np.arctan2(rb, ra)
+    P4, rr2, rr, rth = P[:m4], rr2_8[:m4], rr8[:m4], rth8[:m4]
+    f = flip4
+
+    best = np.full(m4, inf)
+    # LSL: (t, u, phi - t)
+    np.minimum(best, cost(f, lth[:m4], lr[:m4], _vwrap(P4 - lth[:m4])), out=best)
+    # LSR: (t, u, t - phi)
+    q2 = rr2 - 4.0
+    ok = q2 >= -_DOMAIN_EPS
+    u = np.sqrt(np.maximum(q2, 0.0))
+    t = _vwrap(rth + np.arctan2(2.0, u))
+    np.minimum(best, np.where(ok, cost(f, t, u, _vwrap(t - P4)), inf), out=best)
+    # CCu|CuC: (t, u, -u, t - 2u - phi)
+    for c, side in ((0.25 * (2.0 + rr), _HALF_PI), (0.25 * (2.0 - rr), -_HALF_PI)):
+        ok = np.abs(c) <= 1.0 + _DOMAIN_EPS
+        u = np.arccos(np.clip(c, -1.0, 1.0))
+        t = _vwrap(u + rth + side)
+        np.minimum(best, np.where(ok, cost(f, t, u, -u, _vwrap(t - 2.0 * u - P4)), inf), out=best)
+    # C|CuCu|C: (t, s, s, t - phi)
+    c = (20.0 - rr2) * (1.0 / 16.0)
+    ok = np.abs(c) <= 1.0 + _DOMAIN_EPS
+    s = -np.arccos(np.clip(c, -1.0, 1.0))
+    t = _vwrap(rth + _HALF_PI - np.arctan2(np.sin(s), 2.0 - np.cos(s)))
+    np.minimum(best, np.where(ok, cost(f, t, s, s, _vwrap(t - P4)), inf), out=best)
+    # C|C(pi/2)SC(pi/2)|C: (t, -pi/2, u, -pi/2, t - phi)
+    q2 = rr2 - 4.0
+    ok = q2 >= -_DOMAIN_EPS
+    q = np.sqrt(np.maximum(q2, 0.0))
+    for sgn in (-1.0, 1.0):
+        u = 4.0 + sgn * q
+        t = _vwrap(rth - np.arctan2(sgn * q, -2.0))
+        np.minimum(best, np.where(ok, cost(f, t, -_HALF_PI, u, -_HALF_PI, _vwrap(t - P4)), inf), out=best)
+
+    f = flip8
+    best8 = np.full(8 * n, inf)
+    # C|C|C and C|CC: (t, u, phi - t + u)
+    ok = lr <= 4.0 + _DOMAIN_EPS
+    u = -2.0 * np.arcsin(np.minimum(0.25 * lr, 1.0))
+    t = _vwrap(lth + _PI + 0.5 * u)
+    np.minimum(best8, np.where(ok, cost(f, t, u, _vwrap(P - t + u)), inf), out=best8)
+    # C|C(pi/2)SL: (t, -pi/2, u, phi - t - pi/2)
+    q2 = lr2 - 4.0
+    ok = q2 >= -_DOMAIN_EPS
+    q = np.sqrt(np.maximum(q2, 0.0))
+    for sgn in (-1.0, 1.0):
+        u = 2.0 + sgn * q
+        t = _vwrap(lth - np.arctan2(sgn * q, -2.0))
+        np.minimum(best8, np.where(ok, cost(f, t, -_HALF_PI, u, _vwrap(P - t - _HALF_PI)), inf), out=best8)
+    # C|C(pi/2)SR: (t, -pi/2, u, t + pi/2 - phi)
+    for u, t in ((2.0 - rr8, rth8 + _HALF_PI), (2.0 + rr8, rth8 - _HALF_PI)):
+        t = _vwrap(t)
+        np.minimum(best8, cost(f, t, -_HALF_PI, u, _vwrap(t + _HALF_PI - P)), out=best8)
+
+    return np.minimum(best.reshape(4, n).min(axis=0), best8.reshape(8, n).min(axis=0))
+
+
+def reeds_shepp_penalised_lengths(starts, goal, turning_radius_m: float, reverse_penalty: float) -> np.ndarray:
+    """Least Reeds-Shepp cost (metres) from each start (N, 3) to one ``goal`` (3,) with
+    every reverse metre counted ``reverse_penalty`` times (>= 1; ``inf``: forward only,
+    the Dubins length): the minimum over the Reeds-Shepp words of forward length +
+    penalty x reverse length.  With penalty 1 it is :func:`reeds_shepp_lengths`."""
+    radius = _check_radius(turning_radius_m)
+    p = float(reverse_penalty)
+    if not p >= 1.0:
+        raise ConfigError(f"reverse_penalty must be >= 1 (or inf), got {reverse_penalty!r}")
+    S = _check_pose_array(starts, "starts")
+    g = _check_pose_array(goal, "goal")[0]
+    out = np.empty(S.shape[0], dtype=np.float64)
+    with np.errstate(invalid="ignore", over="ignore"):
+        for i in range(0, S.shape[0], _BLOCK):
+            s = S[i:i + _BLOCK]
+            c, sn = np.cos(s[:, 2]), np.sin(s[:, 2])
+            dx, dy = g[0] - s[:, 0], g[1] - s[:, 1]
+            x = (c * dx + sn * dy) / radius
+            y = (-sn * dx + c * dy) / radius
+            phi = wrap_angle(g[2] - s[:, 2])
+            out[i:i + _BLOCK] = _penalised_lengths_block(x, y, phi, p)
+    return out * radius

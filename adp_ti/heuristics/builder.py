@@ -55,6 +55,8 @@ class HeuristicBuilder:
     #: paper batches and the 1.6 km hills query they changed expansions by under 0.3 %
     #: for a 30 % dearer first build (docs/design.md, heading).
     AXIS_MASKS = False
+    #: With epsilon > 1, the Reeds-Shepp table counts reverse metres as the search does.
+    RS_PENALISED = True
 
     def __init__(self, evaluator, vehicle: Vehicle, cost_params: CostParams, options,
                  terrain_walls: bool = True):
@@ -78,9 +80,17 @@ class HeuristicBuilder:
 
     # ---- shared pieces -------------------------------------------------------------------
     def rs_table(self) -> ReedsSheppTable:
+        """The Reeds-Shepp table of the planner's options: plain lengths (a lower bound)
+        at epsilon = 1, and with epsilon > 1 lengths penalised as the search counts them
+        (reverse metres times ``reverse_penalty``; forward only: Dubins lengths), which
+        tells the inflated search that a reverse approach is dear (``RS_PENALISED``)."""
         if self._rs is None:
+            opt = self.options
+            pen = 1.0
+            if self.RS_PENALISED and opt.epsilon > 1.0:
+                pen = math.inf if getattr(opt, "forward_only", False) else float(getattr(opt, "reverse_penalty", 1.0))
             self._rs = reeds_shepp_table(self.vehicle.min_turning_radius_m,
-                                         min(0.5, self.terrain.resolution_m))
+                                         min(0.5, self.terrain.resolution_m), pen)
         return self._rs
 
     def _lru(self, store: dict, key, make):

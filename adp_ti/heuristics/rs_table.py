@@ -18,13 +18,20 @@ class ReedsSheppTable:
     """RS lengths from goal-frame relative start poses on a regular grid.
 
     ``lookup(dx, dy, dyaw)`` takes start poses expressed in the goal frame; beyond the
-    table the Euclidean distance (a lower bound of any path) is used."""
+    table the Euclidean distance (a lower bound of any path) is used.
+
+    With ``reverse_penalty`` p > 1 the table holds the least *penalised* Reeds-Shepp
+    length (forward metres + p x reverse metres; ``inf``: forward only, the Dubins
+    length), the search's own measure of a word near the goal.  That is an estimate,
+    not a bound (the words that are shortest by length need not be cheapest by the
+    penalised measure), so the planner uses it only with epsilon > 1."""
 
     def __init__(self, radius_m: float, cell_m: float = 0.5, half_extent_m: float = 12.0,
-                 n_yaw: int = 72, table: np.ndarray | None = None):
-        from ..analytic import reeds_shepp_lengths
+                 n_yaw: int = 72, table: np.ndarray | None = None, reverse_penalty: float = 1.0):
+        from ..analytic import reeds_shepp_lengths, reeds_shepp_penalised_lengths
 
         self.radius_m, self.cell_m, self.n_yaw = radius_m, cell_m, n_yaw
+        self.reverse_penalty = float(reverse_penalty)
         n = int(round(half_extent_m / cell_m))
         self.n = n
         self.half_extent_m = n * cell_m
@@ -35,11 +42,15 @@ class ReedsSheppTable:
             yaw = -math.pi + np.arange(n_yaw) * (2 * math.pi / n_yaw)
             X, Y, Yaw = np.meshgrid(c, c, yaw, indexing="ij")
             starts = np.stack([X.ravel(), Y.ravel(), Yaw.ravel()], 1)
-            lengths = reeds_shepp_lengths(starts, np.zeros(3), radius_m)
+            if self.reverse_penalty == 1.0:
+                lengths = reeds_shepp_lengths(starts, np.zeros(3), radius_m)
+            else:
+                lengths = reeds_shepp_penalised_lengths(starts, np.zeros(3), radius_m, self.reverse_penalty)
             self.table = lengths.reshape(X.shape).astype(np.float32)
         #: what nearest-bin lookup may over-estimate by: half a bin diagonal in position
-        #: and half a heading bin turned at the minimum radius
-        self.slack_m = 0.5 * math.sqrt(2) * cell_m + radius_m * math.pi / n_yaw
+        #: and half a heading bin turned at the minimum radius (driven in reverse at
+        #: most: times the penalty, capped at 3 - forward only is discontinuous anyway)
+        self.slack_m = (0.5 * math.sqrt(2) * cell_m + radius_m * math.pi / n_yaw) * min(self.reverse_penalty, 3.0)
 
     def lookup(self, dx, dy, dyaw) -> np.ndarray:
         """RS length lower bounds for goal-frame relative poses (arrays)."""
@@ -63,32 +74,34 @@ class ReedsSheppTable:
 RS_TABLE_VERSION = 1
 
 
-def _rs_table_file(radius_m: float, cell_m: float):
+def _rs_table_file(radius_m: float, cell_m: float, reverse_penalty: float = 1.0):
     from ..runtime import cache_dir
 
-    return cache_dir() / "tables" / f"rs-v{RS_TABLE_VERSION}-R{radius_m:.9g}-c{cell_m:.9g}.npy"
+    pen = "" if reverse_penalty == 1.0 else f"-p{reverse_penalty:.9g}"
+    return cache_dir() / "tables" / f"rs-v{RS_TABLE_VERSION}-R{radius_m:.9g}-c{cell_m:.9g}{pen}.npy"
 
 
-def reeds_shepp_table(radius_m: float, cell_m: float = 0.5) -> ReedsSheppTable:
+def reeds_shepp_table(radius_m: float, cell_m: float = 0.5, reverse_penalty: float = 1.0) -> ReedsSheppTable:
     """Lookup tables (goal-independent), cached per process and on disk next to the
     kernel cache (``runtime.cache_dir() / "tables"``: 0.25 s to build, 5 ms to load); a
-    file that does not hold the expected table is rebuilt, an unwritable cache ignored."""
-    key = (round(radius_m, 9), round(cell_m, 9))
+    file that does not hold the expected table is rebuilt, an unwritable cache ignored.
+    ``reverse_penalty``: see :class:`ReedsSheppTable` (one table per penalty)."""
+    key = (round(radius_m, 9), round(cell_m, 9), float(reverse_penalty))
     with _rs_lock:
         if key not in _rs_cache:
-            _rs_cache[key] = _load_or_build_rs(radius_m, cell_m)
+            _rs_cache[key] = _load_or_build_rs(radius_m, cell_m, float(reverse_penalty))
         return _rs_cache[key]
 
 
-def _load_or_build_rs(radius_m: float, cell_m: float) -> ReedsSheppTable:
-    f = _rs_table_file(radius_m, cell_m)
+def _load_or_build_rs(radius_m: float, cell_m: float, reverse_penalty: float = 1.0) -> ReedsSheppTable:
+    f = _rs_table_file(radius_m, cell_m, reverse_penalty)
     table = None
     try:
         t = np.load(f, allow_pickle=False)
         table = t if t.dtype == np.float32 and t.ndim == 3 and np.all(np.isfinite(t)) else None
     except (OSError, ValueError):
         pass
-    rs = ReedsSheppTable(radius_m, cell_m, table=table)
+    rs = ReedsSheppTable(radius_m, cell_m, table=table, reverse_penalty=reverse_penalty)
     if table is None:
         try:
             f.parent.mkdir(parents=True, exist_ok=True)
