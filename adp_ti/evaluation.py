@@ -12,6 +12,7 @@ fast) and :class:`adp_ti.reference.evaluator.NumpyEvaluator` (float64 oracle).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,11 +20,41 @@ import numpy as np
 from .costs import CostParams, PASS_UNIT_COST, validate_weights, I_L
 from .errors import ConfigError
 from .geometry import to_local
-from .validation import MAX_UNDERBODY_SAMPLES, check_planner_args, fmt, real_number
+from .validation import MAX_UNDERBODY_SAMPLES, fmt, real_number
 from .kernels.layout import R_OK
 from .primitives import PrimitiveTable
 from .terrain import Terrain
 from .vehicle import Vehicle
+
+
+def check_planner_args(terrain, vehicle, cost_params, primitives) -> None:
+    """The checks ``Planner.__init__`` and the evaluators make on their arguments before
+    building anything: the types of ``terrain``, ``vehicle`` (``None`` allowed),
+    ``cost_params`` and ``primitives``, and that the vehicle fits the map and its
+    underbody sampling fits in memory.  It lives here, above the model classes it checks
+    (``adp_ti.validation`` stays a leaf that imports only the errors)."""
+    if not isinstance(terrain, Terrain):
+        raise ConfigError(f"terrain must be an adp_ti.Terrain, got {type(terrain).__name__}")
+    for name, value, cls in (("vehicle", vehicle, Vehicle), ("cost_params", cost_params,
+                                                              CostParams),
+                             ("primitives", primitives, PrimitiveTable)):
+        if value is not None and not isinstance(value, cls):
+            raise ConfigError(f"{name} must be an adp_ti.{cls.__name__} (or None for the "
+                              f"default), got {fmt(value)} ({type(value).__name__})")
+    v = vehicle if vehicle is not None else Vehicle()
+    x0, x1, y0, y1 = terrain.extent_m
+    span = max(x1 - x0, y1 - y0)
+    if v.length_m >= span:
+        raise ConfigError(f"the vehicle ({fmt(v.length_m)} m long) does not fit the map "
+                          f"({fmt(x1 - x0)} m x {fmt(y1 - y0)} m)")
+    res = terrain.resolution_m
+    samples = (v.length_m / res + 2.0) * (2 * v.underbody_half_width_m / res + 2.0)
+    if samples > MAX_UNDERBODY_SAMPLES:
+        raise ConfigError(
+            f"the vehicle's underbody at {fmt(res)} m resolution needs {fmt(samples)} clearance "
+            f"samples per pose (at most {MAX_UNDERBODY_SAMPLES}); resample the terrain coarser "
+            f"(>= {fmt(res * math.sqrt(samples / MAX_UNDERBODY_SAMPLES))} m) or use a smaller "
+            "vehicle")
 
 
 @dataclass

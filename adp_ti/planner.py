@@ -20,14 +20,14 @@ import numpy as np
 
 from . import errors as E
 from .costs import DEFAULT_REVERSE_PENALTY, DEFAULT_WEIGHTS, CostParams, validate_weights
-from .evaluation import PathEvaluation, rejection_summary
+from .evaluation import PathEvaluation, check_planner_args, rejection_summary
 from .expansion import AnalyticExpansion
 from .heuristics import HeuristicBuilder
 from .kernels.layout import REASON_NAMES, R_OK
 from .path import Path, path_metrics
 from .primitives import PrimitiveTable, rollout
 from .geometry import wrap_angle
-from .validation import check_planner_args, fmt, real_array
+from .validation import fmt, real_array
 from .search import (
     C_PRIM, FloodSpec, HybridAStar, SearchOptions, SearchProblem, SearchStats, goal_side_flood,
     start_side_flood,

@@ -426,3 +426,99 @@ def test_map_figure_legend_axes_and_uncertainty_outline():
     draw_map(ax, t.replace(uncertainty=block + 0.3 * unc))
     assert any(h.get_label().startswith("uncertainty") for h in map_handles(ax))
     plt.close(fig)
+
+
+def _module_import_graph(roots: dict[str, Path]) -> dict[str, set[str]]:
+    """{module: the package modules it imports at import time}, from the source with
+    ``ast``.  ``roots`` maps a dotted prefix to its folder (``adp_ti.kernels`` lives in the
+    top-level ``kernels/``).  Module level only: an import inside a function (or under
+    ``if TYPE_CHECKING:``) is a deliberate lazy edge and not counted; ``from . import x``
+    counts ``x`` when ``x`` is a submodule."""
+    files = {}
+    for prefix, folder in roots.items():
+        for f in folder.rglob("*.py"):
+            parts = prefix.split(".") + list(f.relative_to(folder).with_suffix("").parts)
+            files[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = f
+
+    def module_level(body):
+        for node in body:
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                yield node
+            elif isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+                yield from module_level(node.orelse)
+            elif isinstance(node, (ast.If, ast.Try, ast.With, ast.For, ast.While)):
+                for name in ("body", "orelse", "finalbody"):
+                    yield from module_level(getattr(node, name, []))
+                for h in getattr(node, "handlers", []):
+                    yield from module_level(h.body)
+
+    graph = {}
+    for mod, f in files.items():
+        package = mod if f.name == "__init__.py" else mod.rpartition(".")[0]
+        out = set()
+        for node in module_level(ast.parse(f.read_text()).body):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            else:
+                if node.level:
+                    base = package.split(".")[:len(package.split(".")) - node.level + 1]
+                    target = ".".join(base + ([node.module] if node.module else []))
+                else:
+                    target = node.module
+                targets = [target] + [f"{target}.{a.name}" for a in node.names]
+            out |= {t for t in targets if t in files and t != mod}
+        graph[mod] = out
+    return graph
+
+
+def _import_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import cycle of ``graph`` as ``[a, b, ..., a]``, or None when it is acyclic."""
+    state, stack = {}, []
+
+    def visit(m):
+        state[m] = "open"
+        stack.append(m)
+        for n in sorted(graph.get(m, ())):
+            if state.get(n) == "open":
+                return stack[stack.index(n):] + [n]
+            if n not in state and (found := visit(n)):
+                return found
+        state[m] = "done"
+        stack.pop()
+        return None
+
+    for m in sorted(graph):
+        if m not in state and (found := visit(m)):
+            return found
+    return None
+
+
+def test_no_import_cycle_among_the_package_modules(tmp_path):
+    """The package's modules import in one direction: the module-level import graph
+    (built from the source with ``ast``; imports inside functions are deliberate lazy
+    edges, e.g. ``Terrain.from_points`` importing ``adp_ti.io``) has no cycle.  While the
+    command line is still the flat ``cli.py`` + ``cli_*.py`` modules (which import each
+    other: the app and the commands), those modules are left out of the graph; once the
+    CLI is the ``adp_ti/cli/`` package it is checked like the rest."""
+    graph = _module_import_graph({"adp_ti": REPO / "adp_ti", "adp_ti.kernels": REPO / "kernels"})
+    assert {"adp_ti.planner", "adp_ti.search.astar", "adp_ti.kernels.layout"} <= set(graph)
+    assert "adp_ti.terrain" in graph["adp_ti.evaluation"]  # edges are found
+    if (REPO / "adp_ti" / "cli.py").exists():  # the flat CLI layout
+        skip = {m for m in graph if m == "adp_ti.cli" or m.startswith("adp_ti.cli_")}
+        graph = {m: out - skip for m, out in graph.items() if m not in skip}
+    cycle = _import_cycle(graph)
+    assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+    # the check can fail: a package whose __init__ re-exports a submodule that imports the
+    # package back is a cycle; the same import inside a function is not
+    pkg = tmp_path / "pkg"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("from .a import f\n")
+    (pkg / "a.py").write_text("try:\n    from .sub import b\nexcept ImportError:\n    pass\n")
+    (pkg / "sub" / "__init__.py").write_text("")
+    (pkg / "sub" / "b.py").write_text("from .. import f\ndef g():\n    from ..a import f\n")
+    g = _module_import_graph({"pkg": pkg})
+    assert g["pkg.a"] == {"pkg.sub", "pkg.sub.b"} and g["pkg.sub.b"] == {"pkg"}
+    assert _import_cycle(g) == ["pkg", "pkg.a", "pkg.sub.b", "pkg"]
+    (pkg / "sub" / "b.py").write_text("def g():\n    from .. import f\n")
+    assert _import_cycle(_module_import_graph({"pkg": pkg})) is None

@@ -8,7 +8,8 @@ import pytest
 from adp_ti import CostParams, PrimitiveTable, Terrain, Vehicle
 from adp_ti.costs import validate_weights
 from adp_ti.errors import ConfigError, VehicleError
-from adp_ti.validation import MAX_UNDERBODY_SAMPLES, check_planner_args, fmt, real_array
+from adp_ti.evaluation import check_planner_args
+from adp_ti.validation import MAX_UNDERBODY_SAMPLES, fmt, real_array
 
 
 def test_fmt_keeps_messages_short():

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..errors import NoValidPath
 from ..terrain import Terrain
-from . import BaselineResult, check_endpoints, point_mass_grid
+from .common import BaselineResult, check_endpoints, point_mass_grid
 
 SQRT2 = math.sqrt(2.0)
 

@@ -31,7 +31,7 @@ import numpy as np
 
 from ..errors import ConfigError, DependencyError, NoValidPath, PlannerTimedOut
 from ..terrain import Terrain
-from . import BaselineResult, check_endpoints, point_mass_grid
+from .common import BaselineResult, check_endpoints, point_mass_grid
 
 ALGORITHMS = {"fmt": "FMT*", "informed_rrt_star": "Informed RRT*"}
 #: Motions are checked every this fraction of the grid resolution (a segment may clip the

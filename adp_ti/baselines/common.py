@@ -1,0 +1,92 @@
+"""What every baseline shares: the result type, the point-mass occupancy grid and the
+start/goal check (the package's ``__init__`` re-exports them; the planners import
+them from here, so the package and its planners import in one direction)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import (ConfigError, GoalOccupied, GoalOutsideMap, NoValidPath, StartOccupied,
+                      StartOutsideMap)
+from ..terrain import Terrain, hazard_in_sector
+
+
+@dataclass
+class BaselineResult:
+    """Outcome of one baseline query.
+
+    Attributes:
+        planner: the planner's name (``A*``, ``FMT*``, ``Informed RRT*``).
+        ok: a path was found.
+        xy: (N, 2) world positions from the start to the goal (empty on failure).
+        time_s: wall-clock planning time (the map's graph / validity grid excluded, as it
+            is built once per map).
+        message: one line naming the cause of a failure.
+        info: planner-specific figures (expansions, samples, validity checks, cost).
+        error: on failure, the typed error (:mod:`adp_ti.errors`) that
+            :meth:`raise_for_status` raises; its ``code`` is the stable failure code.
+    """
+
+    planner: str
+    ok: bool
+    xy: np.ndarray
+    time_s: float
+    message: str = ""
+    info: dict = field(default_factory=dict)
+    error: Exception | None = None
+
+    @property
+    def error_code(self) -> str | None:
+        return None if self.ok else getattr(self.error, "code", "NO_VALID_PATH")
+
+    def raise_for_status(self) -> "BaselineResult":
+        if not self.ok:
+            raise self.error if self.error is not None else NoValidPath(self.message)
+        return self
+
+    @classmethod
+    def failure(cls, planner: str, error: Exception, time_s: float = 0.0, **info) -> "BaselineResult":
+        return cls(planner, False, np.zeros((0, 2)), time_s, str(error), info, error)
+
+
+def point_mass_grid(terrain: Terrain, lethal_hazards: bool = True) -> np.ndarray:
+    """(H, W) bool: cells a point mass may occupy on the 2-D map -- neither an obstacle nor
+    unknown terrain, and (``lethal_hazards``) outside every hazard's lethal radius (the
+    paper's baselines see the hazard zones of Fig. 11 as part of the 2-D map).  Height,
+    slope and the vehicle's size are ignored, as the paper describes the baselines."""
+    if not isinstance(terrain, Terrain):
+        raise ConfigError(f"terrain must be an adp_ti.Terrain, got {type(terrain).__name__}")
+    free = terrain.blocked == 0
+    if lethal_hazards and terrain.hazards:
+        xs, ys = terrain.cell_centres()
+        X, Y = np.meshgrid(xs, ys)
+        for h in terrain.hazards:
+            inside = (np.hypot(X - h.x_m, Y - h.y_m) < h.lethal_radius_m) & hazard_in_sector(h, X, Y)
+            free &= ~inside
+    return free
+
+
+def check_endpoints(terrain: Terrain, free: np.ndarray, start, goal, name: str):
+    """((row, col) of the start and the goal, None) or (None, the typed error) when the
+    start or goal lies off the map or on a blocked cell of ``free``.  Malformed input
+    raises :class:`ConfigError`."""
+    out = []
+    x0, x1, y0, y1 = terrain.extent_m
+    for which, p in (("start", start), ("goal", goal)):
+        p = np.asarray(p, dtype=np.float64).ravel()
+        if p.shape[0] < 2 or not np.all(np.isfinite(p[:2])):
+            raise ConfigError(f"{which} must be (x_m, y_m[, yaw_rad]) finite numbers, got {p!r}")
+        if not (x0 <= p[0] <= x1 and y0 <= p[1] <= y1):
+            err = StartOutsideMap if which == "start" else GoalOutsideMap
+            return None, err(f"{name}: {which} ({p[0]:.2f}, {p[1]:.2f}) is outside the map "
+                      f"x in [{x0:.2f}, {x1:.2f}], y in [{y0:.2f}, {y1:.2f}]")
+        i, j = terrain.world_to_cell(p[0], p[1])
+        i, j = int(np.clip(i, 0, terrain.height - 1)), int(np.clip(j, 0, terrain.width - 1))
+        if not free[i, j]:
+            err = StartOccupied if which == "start" else GoalOccupied
+            return None, err(f"{name}: {which} ({p[0]:.2f}, {p[1]:.2f}) lies on an obstacle, unknown "
+                      "terrain or inside a hazard's lethal radius of the 2-D map; move it")
+        out.append((i, j))
+    return out, None
