@@ -249,6 +249,24 @@ class EvaluatorBase:
         ds[1:] = np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1]))
         return p, np.asarray(g, dtype=np.float64), np.asarray(s, dtype=np.float64), ds
 
+    # ---- what an evaluator offers beyond scoring (the planner asks, never sniffs) ---------
+    #: True where :meth:`axis_masks` is implemented (the heuristic's heading-aware walls).
+    offers_axis_masks: bool = False
+
+    def warm_up(self) -> None:
+        """Get ready for the first query (compile or load kernels); the planner calls it
+        once on construction.  Nothing to do here."""
+
+    def fast_launch_stats(self) -> dict:
+        """``eligible`` (this evaluator can launch kernels the fast way), ``active``
+        kernels launched the fast way, ``failed`` fast-launch self-checks: none here."""
+        return {"eligible": False, "active": 0, "failed": 0}
+
+    def axis_masks(self, rows, cols, tol: float, n_headings: int = 24) -> np.ndarray:
+        """uint8 of the shape of ``rows``: per cell (row, col) the axes some valid heading
+        allows (:mod:`adp_ti.softwalls`); only where :attr:`offers_axis_masks`."""
+        raise NotImplementedError(f"{type(self).__name__} does not compute axis masks")
+
     # ---- soft walls (adp_ti.softwalls) ---------------------------------------------------
     def soft_walls(self, rows, cols, n_headings: int = 24) -> np.ndarray:  # pragma: no cover
         """bool of the shape of ``rows``: True where cell (row, col) is a soft wall (no

@@ -48,6 +48,8 @@ class Evaluator(EvaluatorBase):
             :class:`_FastLaunch` on the CPU (self-checked; False = always Taichi's call).
     """
 
+    offers_axis_masks = True
+
     def __init__(self, terrain, vehicle=None, primitives=None, cost_params=None,
                  clearance_spacing_m=None, arch: str | None = None, threads: int | None = None,
                  fast_launch: bool = True):

@@ -29,7 +29,7 @@ from .primitives import PrimitiveTable, rollout
 from .geometry import wrap_angle
 from .validation import fmt, real_array
 from .search import (
-    C_PRIM, FloodSpec, HybridAStar, SearchOptions, SearchProblem, SearchStats, goal_side_flood,
+    FloodSpec, HybridAStar, SearchOptions, SearchProblem, SearchStats, goal_side_flood,
     start_side_flood,
 )
 from .terrain import Terrain
@@ -202,8 +202,7 @@ class Planner:
             self.evaluator = NumpyEvaluator(terrain, self.vehicle, primitives, self.cost_params)
         else:
             raise E.ConfigError(f"evaluator must be 'taichi' or 'numpy', got {evaluator!r}")
-        if hasattr(self.evaluator, "warm_up"):
-            self.evaluator.warm_up()
+        self.evaluator.warm_up()
         self.heuristics = HeuristicBuilder(self.evaluator, self.vehicle, self.cost_params,
                                            self.options, terrain_walls=bool(terrain_walls))
         self._lock = threading.RLock()
@@ -308,7 +307,7 @@ class Planner:
         ``reuse_bins``: search with the planner's own dense table (one query at a time:
         :meth:`plan` does; engines that interleave queries must not)."""
         t_start = time.perf_counter()
-        stats = SearchStats(fast_launch_failures=len(getattr(self.evaluator, "fast_launch_failures", ())))
+        stats = SearchStats(fast_launch_failures=self.evaluator.fast_launch_stats()["failed"])
         start, goal = _pose(start, "start"), _pose(goal, "goal")
         w, explanation = self.weights_for(start, goal)
         st, msg, both = self._check_endpoints(start, goal)
@@ -483,16 +482,14 @@ class Planner:
         """Poses at sub-step spacing from the start to node ``nid`` (plus a shot), scored
         by the path evaluator."""
         ev = self.evaluator
-        D = search.nodes.data
-        ids = search.chain(nid)
-        ox, oy = self.terrain.origin_m
+        chain = search.node_chain(nid)
+        W = chain.world
         L = self.vehicle.wheelbase_m
         parts, gears, steers = [start[None, :].copy()], [np.zeros(1)], [np.zeros(1)]
-        for a, b in zip(ids[:-1], ids[1:]):
-            k = int(D[b, C_PRIM])
-            d, delta = float(search.prim_gear[k]), float(search.prim_steer[k])
-            seg = rollout(D[a, 0] + ox, D[a, 1] + oy, D[a, 2], d, delta, ev.step_m, ev.n_sub, L)
-            seg[-1] = D[b, 0] + ox, D[b, 1] + oy, D[b, 2]  # the searched end pose
+        for a in range(len(chain) - 1):
+            d, delta = float(chain.gear[a + 1]), float(chain.steer[a + 1])
+            seg = rollout(W[a, 0], W[a, 1], W[a, 2], d, delta, ev.step_m, ev.n_sub, L)
+            seg[-1] = W[a + 1]  # the searched end pose
             parts.append(seg)
             gears.append(np.full(ev.n_sub, d))
             steers.append(np.full(ev.n_sub, delta))

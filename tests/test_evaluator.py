@@ -639,3 +639,37 @@ def test_rise_bound_kernel_matches_the_float64_loop(monkeypatch):
     assert calls  # the kernel ran
     assert np.all(fr >= r - 1e-4)
     assert np.all(fr <= r + RISE_MARGIN_M + 1e-4)
+
+
+def test_the_evaluator_interface_declares_what_it_offers(monkeypatch):
+    """The planner and the heuristic ask the interface (warm_up, fast_launch_stats,
+    offers_axis_masks) instead of probing for Taichi-only attributes: the base class
+    answers for an evaluator that has nothing to warm or mask."""
+    from adp_ti import Planner
+    from adp_ti.evaluation import EvaluatorBase
+    from adp_ti.heuristics import HeuristicBuilder
+    from adp_ti.search import SearchOptions
+
+    class Minimal(EvaluatorBase):
+        pass
+
+    t = flat(20, 20)
+    m = Minimal(t)
+    assert m.warm_up() is None and not m.offers_axis_masks
+    assert m.fast_launch_stats() == {"eligible": False, "active": 0, "failed": 0}
+    with pytest.raises(NotImplementedError, match="Minimal does not compute axis masks"):
+        m.axis_masks(np.array([1]), np.array([1]), 0.3)
+    ref = NumpyEvaluator(t)
+    assert ref.offers_axis_masks and Evaluator.offers_axis_masks
+    assert ref.fast_launch_stats() == m.fast_launch_stats()
+    monkeypatch.setattr(HeuristicBuilder, "AXIS_MASKS", True)
+    assert not HeuristicBuilder(m, VEH, CostParams(), SearchOptions()).axis_masks_on
+    assert HeuristicBuilder(ref, VEH, CostParams(), SearchOptions()).axis_masks_on
+    calls = []
+    monkeypatch.setattr(NumpyEvaluator, "warm_up", lambda self: calls.append("warm"))
+    monkeypatch.setattr(NumpyEvaluator, "fast_launch_stats",
+                        lambda self: {"eligible": True, "active": 0, "failed": 3})
+    pl = Planner(flat(60, 60), evaluator="numpy")
+    assert calls == ["warm"]  # on construction, whatever the evaluator
+    r = pl.plan((5.0, 5.0, 0.0), (20.0, 8.0, 0.0))
+    assert r.stats["fast_launch_failures"] == 3  # what the evaluator reports

@@ -96,6 +96,30 @@ def test_the_stepper_reaches_the_goal_and_its_chain_replays():
     assert D[nid, C_G] <= 20.0 + 4.0 + 1e-6  # straight line and at most one primitive more
 
 
+
+def test_the_node_chain_is_the_searched_path_in_world_coordinates():
+    """``node_chain`` hands out the path the search found (the facade never reads the
+    node table): the primitive, gear and steering that reached each node, and the poses
+    shifted by the map origin."""
+    ev = FakeEvaluator()
+    s = HybridAStar(problem(ev, (5.0, 5.0, 0.0), (25.0, 12.0, 0.0), epsilon=1.0))
+    outcome, nid = s.run()
+    assert outcome == "goal"
+    ev.terrain.origin_m = (1000.0, -50.0)  # the search itself works map-local
+    c = s.node_chain(nid)
+    assert list(c.ids) == s.chain(nid) and len(c) == len(c.ids) >= 6
+    assert c.primitive[0] == -1 and c.gear[0] == 0 and c.steer[0] == 0
+    assert np.allclose(c.local[0], (5.0, 5.0, 0.0)) and c.g[0] == 0
+    assert np.allclose(c.world[:, :2], c.local[:, :2] + (1000.0, -50.0)) and np.array_equal(c.world[:, 2], c.local[:, 2])
+    assert np.all(np.diff(c.g) > 0) and np.any(c.steer != 0)
+    for a in range(len(c) - 1):  # each node is its primitive (gear, steer) from the one before
+        k = c.primitive[a + 1]
+        assert (c.gear[a + 1], c.steer[a + 1]) == (ev.primitives.gear[k], ev.primitives.steer_rad[k])
+        x, y, yaw = c.local[a]
+        for _ in range(ev.n_sub):
+            x, y, yaw = ph.step_pose(x, y, yaw, c.gear[a + 1], c.steer[a + 1], 0.5, 1.8)
+        assert np.allclose([x, y], c.local[a + 1, :2], atol=1e-4)
+
 def test_the_stepper_finds_the_way_round_a_wall():
     ev = FakeEvaluator(free=lambda x, y: ~((np.abs(x - 15.0) < 1.0) & (y < 30.0)))
     s = HybridAStar(problem(ev, (5.0, 5.0, 0.0), (25.0, 5.0, 0.0)))

@@ -65,7 +65,7 @@ class HeuristicBuilder:
         self.terrain_walls = terrain_walls
         H, W = self.terrain.shape
         self._soft = np.zeros((H, W), dtype=bool) if terrain_walls else None
-        self.axis_masks_on = bool(self.AXIS_MASKS and terrain_walls and hasattr(evaluator, "axis_masks"))
+        self.axis_masks_on = bool(self.AXIS_MASKS and terrain_walls and evaluator.offers_axis_masks)
         self._mask = np.full((H, W), FULL_MASK, dtype=np.uint8) if self.axis_masks_on else None
         self._axis_tol = axis_tolerance(vehicle)
         T = self.TILE

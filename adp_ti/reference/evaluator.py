@@ -19,6 +19,8 @@ class NumpyEvaluator(EvaluatorBase):
     """Reference evaluator (float64).  Same constructor and methods as
     :class:`adp_ti.evaluator.Evaluator`."""
 
+    offers_axis_masks = True  # warm_up, fast_launch_stats: the base's (nothing to load)
+
     def _check(self, x, y, yaw):
         return ph.check_poses(
             self.terrain, self.vehicle, self.cost_params, self.underbody, x, y, yaw

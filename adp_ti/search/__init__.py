@@ -5,7 +5,7 @@ scores its parents."""
 
 from .astar import (
     C_DIR, C_G, C_GEAR, C_PARENT, C_PITCH, C_PRIM, C_ROLL, C_SLOT, C_STEER, C_X, C_Y, C_YAW,
-    HybridAStar, NodeStore, SearchOptions, SearchProblem, SearchStats,
+    HybridAStar, NodeChain, NodeStore, SearchOptions, SearchProblem, SearchStats,
 )
 from .closed_set import BinGrid, ChunkedBins, DenseBins
 from .flood import (
@@ -14,5 +14,5 @@ from .flood import (
 
 __all__ = ["BinGrid", "C_DIR", "C_G", "C_GEAR", "C_PARENT", "C_PITCH", "C_PRIM", "C_ROLL", "C_SLOT",
            "C_STEER", "C_X", "C_Y", "C_YAW", "ChunkedBins", "DenseBins", "FloodSpec", "HybridAStar",
-           "NodeStore", "ReachabilityFlood", "SearchOptions", "SearchProblem", "SearchStats", "enclosed",
+           "NodeChain", "NodeStore", "ReachabilityFlood", "SearchOptions", "SearchProblem", "SearchStats", "enclosed",
            "goal_side_flood", "goal_zone_poses", "start_side_flood"]

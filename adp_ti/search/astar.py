@@ -231,6 +231,40 @@ assert (C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_DIR, C_SKIP) == (
     lay.PI_X, lay.PI_Y, lay.PI_YAW, lay.PI_GEAR, lay.PI_STEER, lay.PI_PITCH, lay.PI_ROLL, lay.PI_DIR, lay.PI_SKIP)
 
 
+@dataclass(frozen=True)
+class NodeChain:
+    """A chain of search nodes from the start to one node (:meth:`HybridAStar.node_chain`).
+
+    Attributes:
+        ids: (N,) node ids, the start first.
+        local: (N, 3) map-local rear-axle poses (x, y, yaw) as the search stored them.
+        origin_m: the map origin (x, y) that turns ``local`` into world coordinates.
+        primitive: (N,) the primitive that reached each node (-1 for the start).
+        gear, steer: (N,) that primitive's gear (+1 / -1) and steering angle (0 for the
+            start).
+        g: (N,) the cost-so-far of each node.
+    """
+
+    ids: np.ndarray
+    local: np.ndarray
+    origin_m: tuple
+    primitive: np.ndarray
+    gear: np.ndarray
+    steer: np.ndarray
+    g: np.ndarray
+
+    @property
+    def world(self) -> np.ndarray:
+        """(N, 3) world rear-axle poses (x, y, yaw)."""
+        out = self.local.copy()
+        out[:, 0] += self.origin_m[0]
+        out[:, 1] += self.origin_m[1]
+        return out
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+
 @dataclass
 class SearchProblem:
     """Everything one query's search needs.
@@ -609,6 +643,20 @@ class HybridAStar:
             out = ev.evaluate_packed(parents)
             self.charge_kernel(time.perf_counter() - tk)
             self.add_children(out)
+
+    def node_chain(self, nid: int) -> "NodeChain":
+        """The searched nodes from the start to node ``nid``: their poses, the primitive
+        that reached each and its gear and steering (what a path is assembled from)."""
+        ids = np.asarray(self.chain(nid), dtype=np.int64)
+        D = self.nodes.data
+        prim = D[ids, C_PRIM].astype(np.int64)
+        reached = prim >= 0  # the start node has no primitive
+        gear, steer = np.zeros(len(ids)), np.zeros(len(ids))
+        gear[reached], steer[reached] = self.prim_gear[prim[reached]], self.prim_steer[prim[reached]]
+        ox, oy = self.problem.evaluator.terrain.origin_m
+        return NodeChain(ids=ids, local=D[ids][:, [C_X, C_Y, C_YAW]].copy(),
+                         origin_m=(float(ox), float(oy)), primitive=prim, gear=gear, steer=steer,
+                         g=D[ids, C_G].copy())
 
     def chain(self, nid: int) -> list[int]:
         """Node ids from the start to ``nid`` (parents always precede their children)."""
