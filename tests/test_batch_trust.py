@@ -326,7 +326,7 @@ def test_a_fifo_out_never_blocks(files, tmp_path):
     fifo = tmp_path / "pipe.jsonl"
     os.mkfifo(fifo)
     try:
-        from adp_ti.cli_batch import check_out_path
+        from adp_ti.cli.batch import check_out_path
 
         for fn in (lambda: check_out_path(fifo), lambda: read_records(fifo), lambda: RecordWriter(fifo),
                    lambda: read_manifest(fifo), lambda: write_queries(fifo, read_queries(files / "q.csv"))):

@@ -110,9 +110,9 @@ def test_kernels_package_maps_to_the_top_level_folder():
 #: Who may import each heavy dependency (anywhere in the file): a path or a folder/.
 ALLOWED = {
     "taichi": {"adp_ti/evaluator.py", "adp_ti/runtime.py", "kernels/"},
-    "torch": {"adp_ti/weights.py", "adp_ti/cli.py"},  # cli.py: the doctor probe
+    "torch": {"adp_ti/weights.py", "adp_ti/cli/doctor.py"},  # the doctor probe
     "matplotlib": {"adp_ti/plotting/"},
-    "open3d": {"adp_ti/io/", "adp_ti/cli.py"},
+    "open3d": {"adp_ti/io/", "adp_ti/cli/doctor.py"},
     "laspy": {"adp_ti/io/"},
     "rasterio": {"adp_ti/io/"},
     "pyproj": {"adp_ti/io/"},
@@ -181,7 +181,7 @@ def test_benchmark_worker_runs_in_a_fresh_process_with_its_threads():
 def test_doctor_names_the_libusb_fix_when_open3d_cannot_load(monkeypatch):
     import builtins
 
-    from adp_ti import cli
+    from adp_ti.cli import doctor
 
     real_import = builtins.__import__
 
@@ -191,7 +191,7 @@ def test_doctor_names_the_libusb_fix_when_open3d_cannot_load(monkeypatch):
         return real_import(name, *a, **kw)
 
     monkeypatch.setattr(builtins, "__import__", fake_import)
-    line = cli._open3d_status()
+    line = doctor._open3d_status()
     assert "libusb" in line and "apt-get install -y libusb-1.0-0" in line
 
 
@@ -342,7 +342,7 @@ def test_failed_plan_says_csv_was_not_written_and_draws_the_failure(tmp_path):
 
 
 def test_summary_has_no_metrics_for_a_one_point_path():
-    from adp_ti.cli_plan import summary_lines
+    from adp_ti.cli.plan import summary_lines
     from adp_ti.planner import PlanResult, Status
 
     class OnePoint:
@@ -355,7 +355,7 @@ def test_summary_has_no_metrics_for_a_one_point_path():
                      metrics={"length_m": 0.0, "pass_rate": 1.0})
     text = "\n".join(summary_lines(res, 0.3))
     assert "length" not in text and "pass rate" not in text and "none" in text
-    from adp_ti.cli_plan import result_json
+    from adp_ti.cli.plan import result_json
 
     res.path = None
     assert result_json(res, 0.3)["metrics"] == {}

@@ -15,7 +15,8 @@ from typer.testing import CliRunner
 import adp_ti
 from adp_ti import planner as planner_mod
 from adp_ti import runtime
-from adp_ti.cli import app, number_list
+from adp_ti.cli import app
+from adp_ti.cli.common import number_list
 from adp_ti.errors import ConfigError, VehicleError
 from adp_ti.vehicle import Vehicle
 
@@ -249,7 +250,7 @@ def test_summary_accounts_for_the_checks_and_weights():
              "time_shot_s": 0.0, "time_total_s": 2.0, "expansions": 3, "kernel_launches": 1,
              "primitive_evaluations": 40}
     result = planner_mod.PlanResult(planner_mod.Status.NO_VALID_PATH, None, stats, np.ones(8))
-    from adp_ti.cli_plan import summary_lines
+    from adp_ti.cli.plan import summary_lines
 
     line = summary_lines(result, 2.5)[1]
     assert "checks and weights 1250.0 ms" in line and "path and metrics 500.0 ms" in line
@@ -364,7 +365,7 @@ def test_csv_first_row_is_explained_in_the_readme(tmp_path, small_map):
 
 
 def test_doctor_reports_gpu_packages_and_cache_without_arch_gpu(monkeypatch):
-    from adp_ti import cli
+    from adp_ti.cli import doctor
 
     monkeypatch.setattr(runtime, "probe_gpu", lambda arch: (False, f"no {arch} here"))
     r = runner.invoke(app, ["doctor"])
@@ -379,29 +380,29 @@ def test_doctor_reports_gpu_packages_and_cache_without_arch_gpu(monkeypatch):
     assert "cuda usable (cuda); run the kernels on it with --arch cuda" in r.output
     r = runner.invoke(app, ["doctor", "--no-gpu"])
     assert r.exit_code == 0 and not any(ln.startswith("gpu") for ln in r.output.splitlines())
-    assert cli.gpu_archs()[:2] == ("cuda", "vulkan")
+    assert doctor.gpu_archs()[:2] == ("cuda", "vulkan")
 
 
 def test_doctor_names_the_fix_for_a_missing_ray(monkeypatch):
     import importlib.util
 
-    from adp_ti import cli
+    from adp_ti.cli import doctor
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "ray" else real(name, *a))
-    line = cli._ray_status()
+    line = doctor._ray_status()
     assert "not installed" in line and 'pip install "adp-ti[ray]"' in line
 
 
 def test_doctor_cache_state(tmp_path, monkeypatch):
-    from adp_ti import cli
+    from adp_ti.cli import doctor
 
-    assert cli._cache_state(tmp_path / "none").startswith("empty")
+    assert doctor._cache_state(tmp_path / "none").startswith("empty")
     (tmp_path / "c").mkdir()
-    assert cli._cache_state(tmp_path / "c").startswith("empty")
+    assert doctor._cache_state(tmp_path / "c").startswith("empty")
     (tmp_path / "c" / "k1.tic").write_bytes(b"x" * 2048)
     (tmp_path / "c" / "k2.tic").write_bytes(b"x" * 2048)
-    assert cli._cache_state(tmp_path / "c").startswith("2 compiled kernel file(s)")
+    assert doctor._cache_state(tmp_path / "c").startswith("2 compiled kernel file(s)")
 
 
 def test_resume_summary_counts_the_whole_file(tmp_path, small_map):

@@ -184,8 +184,7 @@ def test_the_experiments_plan_with_the_paper_costs(high):
 
 
 def test_the_summary_reports_the_reverse_length(plans):
-    import adp_ti.cli  # noqa: F401  (the CLI's modules load through it)
-    from adp_ti.cli_plan import summary_lines
+    from adp_ti.cli.plan import summary_lines
 
     _, r = plans["paper"]
     line = next(ln for ln in summary_lines(r, 0.1) if ln.startswith("reverse"))

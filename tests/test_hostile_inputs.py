@@ -365,8 +365,7 @@ def test_nan_resolution_refused_whatever_the_terrain(tmp_path, res):
     if res is not None:
         with pytest.raises(ConfigError, match="resolution_m"):
             aio.load_terrain_any(p, resolution_m=res)
-        import adp_ti.cli  # noqa: F401  (the CLI modules import each other)
-        from adp_ti.cli_plan import load_terrain_spec
+        from adp_ti.io.specs import load_terrain_spec
 
         for spec in (str(p), "scene:paper-low"):
             with pytest.raises(ConfigError, match="resolution_m") as ei:

@@ -76,7 +76,7 @@ def plan_many(terrain, queries: Sequence, *, engine: str = "local", workers: Opt
         raise ConfigError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
     qs = as_queries(queries)
     if isinstance(terrain, str):
-        from ..cli_plan import load_terrain_spec
+        from ..io.specs import load_terrain_spec
 
         terrain = load_terrain_spec(terrain)
     if planner is not None:

@@ -350,7 +350,7 @@ class Pool:
             raise ConfigError(f"the planner arguments must be picklable to reach the worker processes "
                               f"({type(exc).__name__}: {exc}); pass plain values or adp_ti objects") from None
         if isinstance(terrain, str):
-            from ..cli_plan import load_terrain_spec
+            from ..io.specs import load_terrain_spec
 
             terrain = load_terrain_spec(terrain)
         self.terrain = terrain

@@ -16,6 +16,8 @@ rasterio and pyproj, and it imports them inside the functions that need them, so
 * :mod:`~adp_ti.io.writers` -- :func:`write_points`, :func:`write_las_chunks`.
 * :mod:`~adp_ti.io.pipeline` -- :func:`ingest`, :func:`load_terrain_any`,
   :func:`summary_lines`.
+* :mod:`~adp_ti.io.specs` -- :func:`~adp_ti.io.specs.load_terrain_spec` (``scene:paper-high``,
+  a ``.npz``, a cloud or DEM: the command line's ``--terrain``).
 
 The formulas, thresholds and their rationale are in ``docs/ingestion.md``.
 """

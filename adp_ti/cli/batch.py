@@ -12,10 +12,10 @@ from typing import List, Optional
 import typer
 from typer.core import TyperGroup
 
-from .cli import app, bench_app, friendly, list_option, number_list
-from .cli_plan import (EPSILON_OPT, FORWARD_ONLY_OPT, GOAL_TOLERANCE_OPT, MAX_EXPANSIONS_OPT,
-                       REVERSE_PENALTY_OPT, VEHICLE_OPT, planner_options)
-from .errors import ConfigError, ResultFileError
+from ..errors import ConfigError, ResultFileError
+from .common import (EPSILON_OPT, FIGURE_EXTS, FORWARD_ONLY_OPT, GOAL_TOLERANCE_OPT,
+                     MAX_EXPANSIONS_OPT, REVERSE_PENALTY_OPT, VEHICLE_OPT, app, bench_app,
+                     check_output, friendly, list_option, number_list, planner_options)
 
 
 class _BatchGroup(TyperGroup):
@@ -39,7 +39,7 @@ def check_out_path(out: FsPath, what: str = "--out") -> FsPath:
     """A typed error now, before any work, when ``out`` cannot be written; returns the
     file to write (a symbolic link's target).  A directory, device (``/dev/null``,
     ``/dev/full``), FIFO or socket is refused without being opened."""
-    from .io.writers import output_target
+    from ..io.writers import output_target
 
     if out.exists() and out.is_dir():
         raise ResultFileError(f"{what} {out} is a directory; give a file name (e.g. {out / 'results.jsonl'})")
@@ -107,10 +107,10 @@ def batch_run(
     """Plan every query of QUERIES.csv and append one JSON line per result to --out as it
     completes; a re-run with the same --out and the same settings plans only the queries
     without a record (and those whose worker died)."""
-    from .batch import ENGINES, plan_many, read_queries
-    from .batch.records import (RETRY_STATUSES, SUCCESS, OutputLock, RecordWriter, check_manifest, drop_records,
+    from ..batch import ENGINES, plan_many, read_queries
+    from ..batch.records import (RETRY_STATUSES, SUCCESS, OutputLock, RecordWriter, check_manifest, drop_records,
                                 make_manifest, read_manifest, read_records, terrain_fingerprint)
-    from .cli_plan import load_terrain_spec
+    from ..io.specs import load_terrain_spec
 
     if engine not in ENGINES:
         raise ConfigError(f"--engine must be one of {', '.join(ENGINES)}, got {engine!r}")
@@ -119,7 +119,7 @@ def batch_run(
     if engine == "processes" and address is not None:
         raise ConfigError("--address applies to --engine ray only")
     if engine == "ray":
-        from .batch.ray_engine import import_ray
+        from ..batch.ray_engine import import_ray
 
         import_ray()  # the install hint now, not after loading the terrain
     w = _weights_arg(weights)
@@ -128,8 +128,6 @@ def batch_run(
     qs = read_queries(queries)
     target = check_out_path(out)
     if plot is not None:
-        from .cli_plan import FIGURE_EXTS, check_output
-
         check_output(plot, "--plot", FIGURE_EXTS)
     kw = dict(weights=w, mode=mode, **popts)
     if engine != "local":
@@ -192,9 +190,9 @@ def _batch_plot(plot, terrain, target) -> None:
     """The figure of every record in ``target`` (a resumed batch's too), when asked for."""
     if plot is None:
         return
-    from .batch.records import read_records
-    from .io.writers import atomic_output
-    from .plotting.batch import plot_batch_results
+    from ..batch.records import read_records
+    from ..io.writers import atomic_output
+    from ..plotting.batch import plot_batch_results
 
     recs = read_records(target, fields=("id", "status", "time_s", "start", "goal"))
     if len(recs) <= 500:  # few enough to draw their paths too
@@ -217,8 +215,8 @@ def batch_make_queries(
 ):
     """Write N seeded random queries whose start and goal poses pass the planner's
     endpoint check (the vehicle fits; no pitch, roll, clearance or hazard violation)."""
-    from .batch import make_queries, write_queries
-    from .cli_plan import load_terrain_spec
+    from ..batch import make_queries, write_queries
+    from ..io.specs import load_terrain_spec
 
     if n < 1:
         raise ConfigError(f"-n must be >= 1, got {n}")
@@ -254,7 +252,7 @@ def bench_batch(
     ray engines on the same seeded queries, each engine's ratio to the loop, a check
     that every engine's results agree, plans/s against interleaved queries, and the same
     queries with default options (no expansion cap)."""
-    from .bench.batch import run
+    from ..bench.batch import run
 
     density = number_list(density, "--density", str)
     workers, sweep = number_list(workers, "--workers"), number_list(sweep, "--sweep")
@@ -282,7 +280,7 @@ def bench_guidance(
     """Default options on the queries the heuristic cannot see through: the paper scenes'
     seeded queries (per status count and time share, plans/s, kernel share), walled pits,
     a ridge with a far pass and a 1.6 km query across hills."""
-    from .bench.guidance import run
+    from ..bench.guidance import run
 
     density = number_list(density, "--density", str)
     if n < 1:

@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from .cli import app, friendly
+from .common import app, friendly
 
 #: Obstacle density and roughness levels of the paper's Fig. 3.
 FIG3_LEVELS = (20.0, 50.0, 80.0)
@@ -32,8 +32,8 @@ def train_weights(
     import numpy as np
     from tqdm import tqdm
 
-    from . import weights as W
-    from .costs import COST_NAMES
+    from .. import weights as W
+    from ..costs import COST_NAMES
 
     n_epochs = W.DEFAULT_EPOCHS if epochs is None else epochs
     bar = tqdm(total=n_epochs, desc="train-weights", unit="epoch", leave=False,
@@ -58,7 +58,7 @@ def train_weights(
     typer.echo(f"parameters: {path}")
     if no_plots:
         return
-    from .plotting import weights as figs
+    from ..plotting import weights as figs
 
     folder = Path(plots) if plots is not None else Path(out)
     grid = np.array([[d, r, 100.0, 100.0] for d in FIG3_LEVELS for r in FIG3_LEVELS])
@@ -95,11 +95,11 @@ def weights_cmd(
     """Print the cost weights of a task mode with the network's explanation."""
     import json
 
-    from . import weights as W
+    from .. import weights as W
 
     terr = None
     if terrain is not None:
-        from .terrain import Terrain
+        from ..terrain import Terrain
 
         terr = Terrain.load(terrain)
     net = W.load_net(params) if params is not None else None

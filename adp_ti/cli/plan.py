@@ -10,8 +10,10 @@ from typing import List, Optional
 
 import typer
 
-from .cli import app, bench_app, friendly, list_option, number_list
-from .errors import ConfigError
+from ..errors import ConfigError
+from .common import (EPSILON_OPT, FIGURE_EXTS, FORWARD_ONLY_OPT, GOAL_TOLERANCE_OPT,
+                     MAX_EXPANSIONS_OPT, REVERSE_PENALTY_OPT, VEHICLE_OPT, app, bench_app,
+                     check_output, friendly, list_option, number_list, planner_options)
 
 
 def _pose_arg(text: str, name: str):
@@ -25,34 +27,6 @@ def _pose_arg(text: str, name: str):
         raise ConfigError(f"--{name} x, y must lie within +-1e9 m (map coordinates), got "
                           f"{parts[0]:.6g}, {parts[1]:.6g}")
     return parts[0], parts[1], math.radians(parts[2])
-
-
-def load_terrain_spec(spec: str, resolution_m: float = 0.5):
-    """``scene:paper-low`` | ``scene:paper-high`` | a ``.npz`` | a point cloud or DEM."""
-    from . import scenes
-    from .io.gridding import check_resolution
-
-    check_resolution(resolution_m)  # whatever the terrain: --resolution nan is no resolution
-
-    if spec.startswith("scene:"):
-        name = spec[6:]
-        table = {"paper-low": ("low", 0), "paper-high": ("high", 0)}
-        if name.startswith("paper-") and name.count("-") == 2:  # scene:paper-high-3 (seed)
-            d, seed = name[6:].rsplit("-", 1)
-            if d in ("low", "high") and seed.isdigit():
-                return scenes.paper_scene(d, int(seed))
-        if name not in table:
-            raise ConfigError(f"unknown scene {spec!r}; choose scene:paper-low or scene:paper-high "
-                              "(optionally with a seed: scene:paper-high-3)")
-        return scenes.paper_scene(*table[name])
-    path = FsPath(spec)
-    if path.suffix.lower() == ".npz":
-        from .terrain import Terrain
-
-        return Terrain.load(path)
-    from .io import load_terrain_any
-
-    return load_terrain_any(path, resolution_m=resolution_m)
 
 
 def summary_lines(result, elapsed_s: float) -> list[str]:
@@ -104,62 +78,6 @@ def result_json(result, elapsed_s: float) -> dict:
     return d
 
 
-# --- the planner options shared by ``plan`` and ``batch`` ----------------------------------
-
-MAX_EXPANSIONS_OPT = typer.Option(None, "--max-expansions", help="Expansion budget per query "
-                                  "(default 200000); beyond it the query ends TIMED_OUT.")
-GOAL_TOLERANCE_OPT = typer.Option(None, "--goal-tolerance", help="Distance (m) within which the "
-                                  "goal counts as reached (default 0.5).")
-EPSILON_OPT = typer.Option(None, "--epsilon", help="Heuristic inflation >= 1 (default 3; 1 = "
-                           "optimal up to the discretisation, slower).")
-REVERSE_PENALTY_OPT = typer.Option(None, "--reverse-penalty", help="Multiplier >= 1 on the cost "
-                                   "of reverse motion (default: the planner's).")
-FORWARD_ONLY_OPT = typer.Option(None, "--forward-only/--allow-reverse", help="Plan without reverse "
-                                "motion, or allow it (default: the planner's, per task mode).",
-                                show_default=False)
-VEHICLE_OPT = typer.Option(None, "--vehicle", help="TOML or JSON file of Vehicle fields (see "
-                           "docs/vehicle.example.toml); default: the built-in UGV.")
-
-
-def planner_options(max_expansions=None, max_time=None, goal_tolerance=None, epsilon=None,
-                    reverse_penalty=None, forward_only=None, vehicle=None) -> dict:
-    """Planner keyword arguments from the command-line options, checked now (before the
-    terrain is loaded): only those given, so the planner's defaults hold for the rest."""
-    from .search import SearchOptions
-    from .vehicle import Vehicle
-
-    kw = {}
-    for key, value in (("max_expansions", max_expansions), ("max_time_s", max_time),
-                       ("goal_tolerance_m", goal_tolerance), ("epsilon", epsilon)):
-        if value is not None:
-            kw[key] = value
-    SearchOptions(**kw)  # ConfigError naming the option now
-    if reverse_penalty is not None:
-        if not (math.isfinite(reverse_penalty) and reverse_penalty >= 1.0):
-            raise ConfigError(f"--reverse-penalty must be a number >= 1, got {reverse_penalty:g}")
-        kw["reverse_penalty"] = float(reverse_penalty)
-    if forward_only is not None:
-        kw["forward_only"] = bool(forward_only)
-    if vehicle is not None:
-        kw["vehicle"] = v = Vehicle.from_file(vehicle)
-        kw.update(primitives_for(v))
-    return kw
-
-
-def primitives_for(vehicle) -> dict:
-    """``{"primitives": table}`` for a vehicle that cannot steer the default preset's 30
-    degrees: the preset's angles (0, +-1/3, +-2/3, +-1 of full lock) scaled to its
-    ``max_steer_rad``; ``{}`` when the default preset fits."""
-    from .primitives import PRESETS, PrimitiveTable
-
-    top = max(abs(a) for a in PRESETS["default"])
-    if math.degrees(vehicle.max_steer_rad) >= top - 1e-9:
-        return {}
-    scale = math.degrees(vehicle.max_steer_rad) / top
-    return {"primitives": PrimitiveTable.from_degrees([a * scale for a in PRESETS["default"]],
-                                                      name="default-scaled")}
-
-
 def options_json(planner) -> dict:
     """The options the planner searched with, for the result file."""
     import dataclasses
@@ -175,45 +93,8 @@ def options_json(planner) -> dict:
     return {k: v for k, v in d.items() if isinstance(v, (int, float, str, bool, dict, type(None)))}
 
 
-FIGURE_EXTS = (".png", ".pdf", ".svg")
-
-
-def check_output(path: Optional[FsPath], option: str, exts: tuple) -> Optional[FsPath]:
-    """Fail with one line (exit 2) unless ``path`` can be written as one of ``exts`` into
-    a folder that exists (a missing folder is refused, never created); done before any
-    work, writes nothing (a probe file is created and removed)."""
-    import os
-    import tempfile
-
-    if path is None:
-        return None
-    path = FsPath(path)
-    if path.suffix.lower() not in exts:
-        raise ConfigError(f"{option} must end in {', '.join(exts)}, got {path.name!r}")
-    if path.is_dir():
-        raise ConfigError(f"{option} {path} is a directory; give a file name ending in "
-                          f"{exts[0]}")
-    from .io.writers import output_target
-
-    output_target(path, option)  # a device, FIFO or socket: refused without opening it
-    parent = path.parent
-    if parent.exists() and not parent.is_dir():
-        raise ConfigError(f"{option} {path}: {parent} is not a directory")
-    if not parent.exists():
-        raise ConfigError(f"{option} {path}: the folder {parent} does not exist; create it "
-                          f"first (mkdir -p {parent}) or choose another path")
-    try:
-        fd, probe = tempfile.mkstemp(dir=parent, prefix=".adp_ti-write-check-")
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as exc:
-        raise ConfigError(f"{option} {path} cannot be written ({exc.strerror or exc}); choose "
-                          "a writable folder") from None
-    return path
-
-
 def _write_text_atomic(path: FsPath, text: str):
-    from .io.writers import write_text_atomic
+    from ..io.writers import write_text_atomic
 
     write_text_atomic(path, text, "--out")  # a full disk: a ConfigError, no partial file
 
@@ -241,13 +122,13 @@ def demo(
         raise ConfigError(f"--density must be low or high, got {density!r}")
     check_output(out, "--out", FIGURE_EXTS)
     if mode is not None:
-        from .weights import resolve_mode
+        from ..weights import resolve_mode
 
         resolve_mode(mode)
-    from . import runtime
-    from .planner import Planner
-    from .plotting.path import plot_plan
-    from .scenes import paper_scene
+    from .. import runtime
+    from ..planner import Planner
+    from ..plotting.path import plot_plan
+    from ..scenes import paper_scene
 
     runtime._import_taichi()
     times = {"imports (planner, Taichi, matplotlib)": time.perf_counter() - t_begin}
@@ -266,7 +147,7 @@ def demo(
     planner.prepare()
     times["set-up (Reeds-Shepp table)"] = time.perf_counter() - t0
     if mode is not None:  # once per process: torch and the fuzzy network
-        from .weights import _torch, shipped_net
+        from ..weights import _torch, shipped_net
 
         t0 = time.perf_counter()
         _torch()
@@ -336,7 +217,8 @@ def plan(
 ):
     """Plan one query and write the result as JSON (and optionally CSV and a figure).
     Every output's folder must exist (nothing is created); it is checked before any work."""
-    from .planner import Planner
+    from ..io.specs import load_terrain_spec
+    from ..planner import Planner
 
     kw = planner_options(max_expansions, max_time, goal_tolerance, epsilon, reverse_penalty,
                          forward_only, vehicle)
@@ -361,14 +243,14 @@ def plan(
     typer.echo("\n".join(lines))
     typer.echo(f"wrote {out}")
     if _has_path(result):
-        from .io.writers import atomic_output
+        from ..io.writers import atomic_output
 
         if csv is not None:
             with atomic_output(csv, "--csv") as tmp:  # no partial file on a full disk
                 result.path.write_csv(tmp)
             typer.echo(f"wrote {csv}")
         if plot is not None:
-            from .plotting.path import plot_plan
+            from ..plotting.path import plot_plan
 
             with atomic_output(plot, "--plot") as tmp:
                 plot_plan(t, result.path, planner.vehicle, tmp, title=f"{t.name}: {result.status.value}",
@@ -377,8 +259,8 @@ def plan(
             typer.echo(f"wrote {plot}")
     else:
         if plot is not None:  # no path: the map with the start, the goal and the reason
-            from .io.writers import atomic_output
-            from .plotting.path import plot_failed_plan
+            from ..io.writers import atomic_output
+            from ..plotting.path import plot_failed_plan
 
             with atomic_output(plot, "--plot") as tmp:
                 plot_failed_plan(t, s, g, tmp, planner.vehicle, status=result.status.value,
@@ -401,7 +283,7 @@ def bench_kernels(
     min_time: float = typer.Option(1.0, help="Seconds of timing per figure."),
 ):
     """Primitive evaluations per second on the paper scene (B parents x P primitives)."""
-    from .bench.kernels import run
+    from ..bench.kernels import run
 
     threads, batch = number_list(threads, "--threads"), number_list(batch, "--batch")
     run(threads=tuple(threads), batches=tuple(batch), density=density, min_time_s=min_time,
@@ -418,7 +300,7 @@ def bench_plan(
     repeats: int = typer.Option(3, help="Runs per query; the fastest counts."),
 ):
     """Median / p95 planning time and expansions per second on both paper scenes."""
-    from .bench.plan import run
+    from ..bench.plan import run
 
     threads, k = number_list(threads, "--threads"), number_list(k, "--k")
     run(threads=tuple(threads), n_queries=queries, ks=tuple(k), echo=typer.echo, repeats=repeats)
@@ -433,8 +315,8 @@ def bench_modes(
 ):
     """The four task modes on the same queries (paper Fig. 24): heading change, gear
     shifts, bump and hazard distances."""
-    from .bench.modes import measure
-    from .scenes import paper_scene
+    from ..bench.modes import measure
+    from ..scenes import paper_scene
 
     measure(paper_scene(density), n_queries=queries, seed=seed, echo=typer.echo)
 
@@ -447,6 +329,6 @@ def bench_primitives(
 ):
     """Path smoothness with the default primitive table (straight included) vs the
     paper's 12 primitives, on the same queries."""
-    from .bench.plan import compare_presets
+    from ..bench.plan import compare_presets
 
     compare_presets(queries, density, echo=typer.echo)

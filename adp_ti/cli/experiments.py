@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from .cli import app, fail, friendly
+from .common import app, fail, friendly
 
 
 @app.command("experiments")
@@ -32,7 +32,7 @@ def experiments(
 ):
     """Run the comparison (2-D A*, FMT*, Informed RRT*, ADP, ADP with fuzzy weights), the
     vehicle-model ablations and the task modes; write Markdown + CSV tables and figures."""
-    from .experiments import DEFAULT_REAL, ExperimentConfig, run_experiments
+    from ..experiments import DEFAULT_REAL, ExperimentConfig, run_experiments
 
     if real is not None and not Path(real).is_file():
         fail(f"--real {real}: no such file; give a point cloud or DEM, or pass --no-real")

@@ -24,7 +24,7 @@ from typing import Optional
 
 import typer
 
-from .cli import app, bench_app, fail, friendly
+from .common import FIGURE_EXTS, app, bench_app, check_output, fail, friendly
 
 
 @app.command("ingest")
@@ -68,9 +68,7 @@ def ingest_cmd(
     obstacles, uncertainty."""
     import warnings
 
-    from . import io as aio
-
-    from .cli_plan import FIGURE_EXTS, check_output
+    from .. import io as aio
 
     check_output(out, "--out", (".npz",))  # an existing, writable folder; before any work
     check_output(plot, "--plot", FIGURE_EXTS)
@@ -99,7 +97,7 @@ def ingest_cmd(
     written = []
     try:
         if plot is not None:
-            from .plotting.ingest import plot_layers
+            from ..plotting.ingest import plot_layers
 
             written.append(plot_layers(terrain, plot))
         written.append(terrain.save(out))
@@ -217,7 +215,7 @@ def run_stream_bench(points: int, resolution_m: float = 0.5, echo=print, tmpdir=
     RSS."""
     from tqdm.auto import tqdm
 
-    from .io import write_las_chunks
+    from ..io import write_las_chunks
 
     with tempfile.TemporaryDirectory(prefix="adp_ti_stream_", dir=tmpdir) as tmp:
         las = Path(tmp) / "stream.las"
@@ -268,8 +266,8 @@ def run_bench(points: int = 20_000_000, resolution_m: float = 0.5, repeat: int =
 
     import numpy as np
 
-    from . import io as tio
-    from .io import gridding
+    from .. import io as tio
+    from ..io import gridding
 
     echo(f"bench ingest: {points:,} synthetic points (20 per m^2), {resolution_m:g} m cells, "
          f"best/median of {repeat}; {os.cpu_count()} CPUs, {platform.machine()}, numpy {np.__version__}")

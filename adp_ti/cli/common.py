@@ -1,0 +1,185 @@
+"""What every command module of the ``adp-ti`` command line shares: the Typer apps the
+commands register on, the error handling (:func:`fail`, :func:`friendly`), list options
+(:func:`list_option`, :func:`number_list`), the planner options of ``plan`` and ``batch``
+and the output check run before any work.
+
+Every command turns an :class:`adp_ti.errors.AdpError` into one clear line on stderr
+and a non-zero exit code (2 for bad input, 1 for a planning failure); tracebacks are
+shown only with ``ADP_TI_DEBUG=1``.  The command modules import this module and never
+the package that assembles them (:mod:`adp_ti.cli`).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+from pathlib import Path as FsPath
+from typing import Optional
+
+import typer
+
+from ..errors import AdpError, ConfigError, PlannerError
+
+# Click's plain help: typer's rich panels show ``<bool>`` on plain flags (with Click >= 8.2)
+# and keep the docstrings' line breaks in the command list.
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    rich_markup_mode=None,
+    pretty_exceptions_enable=False,
+    help="adp_ti: terrain-aware hybrid A* path planning for UGVs (ADP, Zhang et al. 2025). "
+         "--arch and --threads are global options: write them before or after the command.",
+)
+bench_app = typer.Typer(no_args_is_help=True, rich_markup_mode=None,
+                        help="Benchmarks that print figures.")
+app.add_typer(bench_app, name="bench")
+
+
+def fail(message: str, code: int = 2):
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(code)
+
+
+LIST_HELP = " Repeat the option or give a comma list."
+
+
+def list_option(default: list, *names: str, help: str):
+    """A list option that takes ``-t 1 -t 2`` or ``-t 1,2`` (parse it with
+    :func:`number_list`); its default shows as the comma list it accepts."""
+    shown = ",".join(map(str, default))
+    return typer.Option(default, *names, help=f"{help}{LIST_HELP}  [default: {shown}]",
+                        metavar="V[,V...]", show_default=False)
+
+
+def number_list(values, option: str, kind=int) -> list:
+    """The values of a list option written repeated (``-t 1 -t 2``) or as a comma list
+    (``-t 1,2``, as the help shows defaults), converted by ``kind`` (int, float or
+    str); one line naming the option otherwise."""
+    out = []
+    for v in values:
+        for part in str(v).split(","):
+            part = part.strip()
+            if not part:
+                continue
+            try:
+                out.append(kind(part))
+            except ValueError:
+                what = {int: "whole numbers", float: "numbers"}.get(kind, "values")
+                raise ConfigError(f"{option} takes {what}, repeated or comma-separated (e.g. "
+                                  f"{option} 1,2), got {str(v)[:40]!r}") from None
+    if not out:
+        raise ConfigError(f"{option} needs at least one value")
+    return out
+
+
+def friendly(fn):
+    """Decorator: AdpError -> one line and exit code; KeyboardInterrupt -> exit 130."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except typer.Exit:
+            raise
+        except AdpError as exc:
+            if os.environ.get("ADP_TI_DEBUG"):
+                raise
+            fail(f"[{exc.code}] {exc}", 1 if isinstance(exc, PlannerError) else 2)
+        except KeyboardInterrupt:
+            fail("interrupted", 130)
+
+    return wrapper
+
+
+# --- the planner options shared by ``plan`` and ``batch`` ----------------------------------
+
+MAX_EXPANSIONS_OPT = typer.Option(None, "--max-expansions", help="Expansion budget per query "
+                                  "(default 200000); beyond it the query ends TIMED_OUT.")
+GOAL_TOLERANCE_OPT = typer.Option(None, "--goal-tolerance", help="Distance (m) within which the "
+                                  "goal counts as reached (default 0.5).")
+EPSILON_OPT = typer.Option(None, "--epsilon", help="Heuristic inflation >= 1 (default 3; 1 = "
+                           "optimal up to the discretisation, slower).")
+REVERSE_PENALTY_OPT = typer.Option(None, "--reverse-penalty", help="Multiplier >= 1 on the cost "
+                                   "of reverse motion (default: the planner's).")
+FORWARD_ONLY_OPT = typer.Option(None, "--forward-only/--allow-reverse", help="Plan without reverse "
+                                "motion, or allow it (default: the planner's, per task mode).",
+                                show_default=False)
+VEHICLE_OPT = typer.Option(None, "--vehicle", help="TOML or JSON file of Vehicle fields (see "
+                           "docs/vehicle.example.toml); default: the built-in UGV.")
+
+
+def planner_options(max_expansions=None, max_time=None, goal_tolerance=None, epsilon=None,
+                    reverse_penalty=None, forward_only=None, vehicle=None) -> dict:
+    """Planner keyword arguments from the command-line options, checked now (before the
+    terrain is loaded): only those given, so the planner's defaults hold for the rest."""
+    from ..search import SearchOptions
+    from ..vehicle import Vehicle
+
+    kw = {}
+    for key, value in (("max_expansions", max_expansions), ("max_time_s", max_time),
+                       ("goal_tolerance_m", goal_tolerance), ("epsilon", epsilon)):
+        if value is not None:
+            kw[key] = value
+    SearchOptions(**kw)  # ConfigError naming the option now
+    if reverse_penalty is not None:
+        if not (math.isfinite(reverse_penalty) and reverse_penalty >= 1.0):
+            raise ConfigError(f"--reverse-penalty must be a number >= 1, got {reverse_penalty:g}")
+        kw["reverse_penalty"] = float(reverse_penalty)
+    if forward_only is not None:
+        kw["forward_only"] = bool(forward_only)
+    if vehicle is not None:
+        kw["vehicle"] = v = Vehicle.from_file(vehicle)
+        kw.update(primitives_for(v))
+    return kw
+
+
+def primitives_for(vehicle) -> dict:
+    """``{"primitives": table}`` for a vehicle that cannot steer the default preset's 30
+    degrees: the preset's angles (0, +-1/3, +-2/3, +-1 of full lock) scaled to its
+    ``max_steer_rad``; ``{}`` when the default preset fits."""
+    from ..primitives import PRESETS, PrimitiveTable
+
+    top = max(abs(a) for a in PRESETS["default"])
+    if math.degrees(vehicle.max_steer_rad) >= top - 1e-9:
+        return {}
+    scale = math.degrees(vehicle.max_steer_rad) / top
+    return {"primitives": PrimitiveTable.from_degrees([a * scale for a in PRESETS["default"]],
+                                                      name="default-scaled")}
+
+
+FIGURE_EXTS = (".png", ".pdf", ".svg")
+
+
+def check_output(path: Optional[FsPath], option: str, exts: tuple) -> Optional[FsPath]:
+    """Fail with one line (exit 2) unless ``path`` can be written as one of ``exts`` into
+    a folder that exists (a missing folder is refused, never created); done before any
+    work, writes nothing (a probe file is created and removed)."""
+    import os
+    import tempfile
+
+    if path is None:
+        return None
+    path = FsPath(path)
+    if path.suffix.lower() not in exts:
+        raise ConfigError(f"{option} must end in {', '.join(exts)}, got {path.name!r}")
+    if path.is_dir():
+        raise ConfigError(f"{option} {path} is a directory; give a file name ending in "
+                          f"{exts[0]}")
+    from ..io.writers import output_target
+
+    output_target(path, option)  # a device, FIFO or socket: refused without opening it
+    parent = path.parent
+    if parent.exists() and not parent.is_dir():
+        raise ConfigError(f"{option} {path}: {parent} is not a directory")
+    if not parent.exists():
+        raise ConfigError(f"{option} {path}: the folder {parent} does not exist; create it "
+                          f"first (mkdir -p {parent}) or choose another path")
+    try:
+        fd, probe = tempfile.mkstemp(dir=parent, prefix=".adp_ti-write-check-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ConfigError(f"{option} {path} cannot be written ({exc.strerror or exc}); choose "
+                          "a writable folder") from None
+    return path
