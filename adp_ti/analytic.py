@@ -39,12 +39,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from numbers import Real
 
 import numpy as np
 
 from .errors import ConfigError
 from .geometry import wrap_angle
+from .validation import is_finite
 
 __all__ = [
     "ReedsSheppPath",
@@ -82,33 +82,15 @@ _STEER = {"L": 1, "S": 0, "R": -1}
 # --------------------------------------------------------------------------------------
 
 
-_wrap = wrap_angle  # one wrap for the package (adp_ti.geometry); re-exported here
-
-
 def _check_radius(turning_radius_m) -> float:
-    if isinstance(turning_radius_m, bool) or not isinstance(
-        turning_radius_m, Real | np.floating | np.integer
-    ):
-        raise ConfigError(
-            f"turning_radius_m must be a finite number > 0 (metres), got {turning_radius_m!r}",
-            field="turning_radius_m",
-        )
-    r = float(turning_radius_m)
-    if not math.isfinite(r) or r <= 0.0:
-        raise ConfigError(
-            f"turning_radius_m must be a finite number > 0 (metres), got {turning_radius_m!r}",
-            field="turning_radius_m",
-        )
-    return r
+    return _check_step(turning_radius_m, "turning_radius_m")
 
 
 def _check_step(step_m, name: str = "step_m") -> float:
-    if isinstance(step_m, bool) or not isinstance(step_m, Real | np.floating | np.integer):
+    """``step_m`` as a float > 0 (the package's rule: adp_ti.validation.is_finite)."""
+    if not is_finite(step_m) or float(step_m) <= 0.0:
         raise ConfigError(f"{name} must be a finite number > 0 (metres), got {step_m!r}", field=name)
-    s = float(step_m)
-    if not math.isfinite(s) or s <= 0.0:
-        raise ConfigError(f"{name} must be a finite number > 0 (metres), got {step_m!r}", field=name)
-    return s
+    return float(step_m)
 
 
 def _check_pose(pose, name: str) -> tuple[float, float, float]:
@@ -122,7 +104,7 @@ def _check_pose(pose, name: str) -> tuple[float, float, float]:
         raise ConfigError(
             f"{name} must be 3 finite numbers (x_m, y_m, yaw_rad), got {pose!r}", field=name
         )
-    return float(arr[0]), float(arr[1]), _wrap(float(arr[2]))
+    return float(arr[0]), float(arr[1]), wrap_angle(float(arr[2]))
 
 
 def _check_pose_array(poses, name: str) -> np.ndarray:
@@ -148,7 +130,7 @@ def _to_local(start, goal, radius):
     x0, y0, th0 = start
     dx, dy = goal[0] - x0, goal[1] - y0
     c, s = math.cos(th0), math.sin(th0)
-    return (c * dx + s * dy) / radius, (-s * dx + c * dy) / radius, _wrap(goal[2] - th0)
+    return (c * dx + s * dy) / radius, (-s * dx + c * dy) / radius, wrap_angle(goal[2] - th0)
 
 
 def _unit(c: float):
@@ -179,7 +161,7 @@ def _lsl(x, y, phi, sp, cp):
     # Gl - A = u e^{it};  phi = t + v
     a, b = x - sp, y - 1.0 + cp
     t = math.atan2(b, a)
-    return [("LSL", (t, math.hypot(a, b), _wrap(phi - t)))]
+    return [("LSL", (t, math.hypot(a, b), wrap_angle(phi - t)))]
 
 
 def _lsr(x, y, phi, sp, cp):
@@ -188,8 +170,8 @@ def _lsr(x, y, phi, sp, cp):
     u = _root(a * a + b * b - 4.0)
     if u is None:
         return []
-    t = _wrap(math.atan2(b, a) + math.atan2(2.0, u))
-    return [("LSR", (t, u, _wrap(t - phi)))]
+    t = wrap_angle(math.atan2(b, a) + math.atan2(2.0, u))
+    return [("LSR", (t, u, wrap_angle(t - phi)))]
 
 
 def _lrl(x, y, phi, sp, cp):
@@ -199,8 +181,8 @@ def _lrl(x, y, phi, sp, cp):
     if q is None:
         return []
     u = -2.0 * math.asin(q)
-    t = _wrap(math.atan2(b, a) + _PI + 0.5 * u)
-    return [("LRL", (t, u, _wrap(phi - t + u)))]
+    t = wrap_angle(math.atan2(b, a) + _PI + 0.5 * u)
+    return [("LRL", (t, u, wrap_angle(phi - t + u)))]
 
 
 def _lrlr_opposite(x, y, phi, sp, cp):
@@ -213,8 +195,8 @@ def _lrlr_opposite(x, y, phi, sp, cp):
         if c is None:
             continue
         u = math.acos(c)
-        t = _wrap(u + th + side)
-        out.append(("LRLR", (t, u, -u, _wrap(t - 2.0 * u - phi))))
+        t = wrap_angle(u + th + side)
+        out.append(("LRLR", (t, u, -u, wrap_angle(t - 2.0 * u - phi))))
     return out
 
 
@@ -225,8 +207,8 @@ def _lrlr_equal(x, y, phi, sp, cp):
     if c is None:
         return []
     s = -math.acos(c)
-    t = _wrap(math.atan2(b, a) + _HALF_PI - math.atan2(math.sin(s), 2.0 - math.cos(s)))
-    return [("LRLR", (t, s, s, _wrap(t - phi)))]
+    t = wrap_angle(math.atan2(b, a) + _HALF_PI - math.atan2(math.sin(s), 2.0 - math.cos(s)))
+    return [("LRLR", (t, s, s, wrap_angle(t - phi)))]
 
 
 def _lrsl(x, y, phi, sp, cp):
@@ -238,8 +220,8 @@ def _lrsl(x, y, phi, sp, cp):
     th = math.atan2(b, a)
     out = []
     for u in (2.0 - q, 2.0 + q):
-        t = _wrap(th - math.atan2(u - 2.0, -2.0))
-        out.append(("LRSL", (t, -_HALF_PI, u, _wrap(phi - t - _HALF_PI))))
+        t = wrap_angle(th - math.atan2(u - 2.0, -2.0))
+        out.append(("LRSL", (t, -_HALF_PI, u, wrap_angle(phi - t - _HALF_PI))))
     return out
 
 
@@ -249,8 +231,8 @@ def _lrsr(x, y, phi, sp, cp):
     r, th = math.hypot(a, b), math.atan2(b, a)
     out = []
     for u, t in ((2.0 - r, th + _HALF_PI), (2.0 + r, th - _HALF_PI)):
-        t = _wrap(t)
-        out.append(("LRSR", (t, -_HALF_PI, u, _wrap(t + _HALF_PI - phi))))
+        t = wrap_angle(t)
+        out.append(("LRSR", (t, -_HALF_PI, u, wrap_angle(t + _HALF_PI - phi))))
     return out
 
 
@@ -263,8 +245,8 @@ def _lrslr(x, y, phi, sp, cp):
     th = math.atan2(b, a)
     out = []
     for u in (4.0 - q, 4.0 + q):
-        t = _wrap(th - math.atan2(u - 4.0, -2.0))
-        out.append(("LRSLR", (t, -_HALF_PI, u, -_HALF_PI, _wrap(t - phi))))
+        t = wrap_angle(th - math.atan2(u - 4.0, -2.0))
+        out.append(("LRSLR", (t, -_HALF_PI, u, -_HALF_PI, wrap_angle(t - phi))))
     return out
 
 
@@ -336,7 +318,7 @@ def _reaches(segs, x, y, phi) -> bool:
     px = py = pth = 0.0
     for k, v in segs:
         px, py, pth = _advance(px, py, pth, k, v)
-    return abs(px - x) <= tol and abs(py - y) <= tol and abs(_wrap(pth - phi)) <= tol
+    return abs(px - x) <= tol and abs(py - y) <= tol and abs(wrap_angle(pth - phi)) <= tol
 
 
 def _tie_key(segs):
@@ -447,7 +429,7 @@ class ReedsSheppPath:
         out = [(x, y, th)]
         for k, v in self.segments:
             x, y, th = _advance(x, y, th, k, v, self.turning_radius_m)
-            out.append((x, y, _wrap(th)))
+            out.append((x, y, wrap_angle(th)))
         arr = np.array(out, dtype=np.float64)
         arr[-1] = self.goal
         return arr
@@ -596,6 +578,9 @@ def reeds_shepp_length(start, goal, turning_radius_m: float) -> float:
 # --------------------------------------------------------------------------------------
 
 
+# the wrap of the vectorised lengths, inline for speed (nearest multiple of 2 pi
+# subtracted: [-pi, pi], the ends as they fall; adp_ti.geometry.wrap_angle is the
+# package's wrap to [-pi, pi) everywhere else)
 def _vwrap_abs(a):
     """|wrap(a)| for arrays (shortest representative modulo 2 pi)."""
     return np.abs(a - _TWO_PI * np.rint(a * (1.0 / _TWO_PI)))

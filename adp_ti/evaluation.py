@@ -20,7 +20,7 @@ import numpy as np
 from .costs import CostParams, PASS_UNIT_COST, validate_weights, I_L
 from .errors import ConfigError
 from .geometry import to_local
-from .validation import MAX_UNDERBODY_SAMPLES, fmt, real_number
+from .validation import MAX_UNDERBODY_SAMPLES, fmt, is_integer, real_number
 from .kernels.layout import R_OK
 from .primitives import PrimitiveTable
 from .terrain import Terrain
@@ -289,7 +289,7 @@ class EvaluatorBase:
         from .softwalls import check_headings
 
         n = check_headings(n_headings)
-        if isinstance(tile, bool) or not isinstance(tile, (int, np.integer)) or tile < 1:
+        if not is_integer(tile) or tile < 1:
             raise ConfigError(f"tile must be a positive integer number of cells, got {tile!r}")
         H, W = self.terrain.shape
         out = np.empty((H, W), dtype=bool)

@@ -2,6 +2,7 @@
 
 * :func:`wrap_angle` — an angle (or array) wrapped to [-pi, pi);
 * :func:`vehicle_centre` — the rear-axle pose's vehicle centre, half a wheelbase ahead;
+  :func:`rear_axle` — the inverse (a centre pose's rear axle, half a wheelbase behind);
 * :func:`to_local` / :func:`to_world` — world poses <-> map-local poses (the map
   origin subtracted / added back; yaw unchanged), as the evaluators use them.
 """
@@ -31,6 +32,14 @@ def vehicle_centre(x, y, yaw, vehicle_or_wheelbase):
     L = getattr(vehicle_or_wheelbase, "wheelbase_m", vehicle_or_wheelbase)
     h = 0.5 * float(L)
     return x + h * np.cos(yaw), y + h * np.sin(yaw)
+
+
+def rear_axle(cx, cy, yaw, vehicle_or_wheelbase):
+    """(x, y): the rear-axle centre of a vehicle centred on (cx, cy) heading ``yaw``,
+    half a wheelbase behind (the inverse of :func:`vehicle_centre`)."""
+    L = getattr(vehicle_or_wheelbase, "wheelbase_m", vehicle_or_wheelbase)
+    h = 0.5 * float(L)
+    return cx - h * np.cos(yaw), cy - h * np.sin(yaw)
 
 
 def to_local(poses, origin) -> np.ndarray:

@@ -29,6 +29,7 @@ import math
 import numpy as np
 
 from .errors import ConfigError
+from .geometry import wrap_angle
 from .kernels.layout import REASON_NAMES, R_OK
 from .path import Path, curvature, path_metrics
 
@@ -89,7 +90,7 @@ def final_turn_radius(poses, segment_m: float = FINAL_SEGMENT_M) -> float:
     s = np.r_[0.0, np.cumsum(ds)]
     i0 = int(np.searchsorted(s, s[-1] - segment_m, side="right")) - 1
     i0 = max(0, min(i0, P.shape[0] - 2))
-    dyaw = (np.diff(P[i0:, 2]) + math.pi) % (2 * math.pi) - math.pi
+    dyaw = wrap_angle(np.diff(P[i0:, 2]))
     turn = abs(float(dyaw.sum()))
     arc = float(s[-1] - s[i0])
     return arc / turn if turn > 1e-9 else math.inf

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ConfigError
+from .geometry import wrap_angle
 from .validation import fmt, real_array, real_number
 
 PRESETS = {
@@ -109,6 +110,6 @@ def rollout(x: float, y: float, yaw: float, gear: float, steer_rad: float, step_
     for s in range(n_sub):
         x += gear * step_m * math.cos(yaw)
         y += gear * step_m * math.sin(yaw)
-        yaw = (yaw + gear * step_m * t / wheelbase_m + math.pi) % (2 * math.pi) - math.pi
+        yaw = wrap_angle(yaw + gear * step_m * t / wheelbase_m)
         out[s] = x, y, yaw
     return out

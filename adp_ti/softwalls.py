@@ -20,11 +20,12 @@ This module holds what they share: the heading table, the poses and the argument
 from __future__ import annotations
 
 import math
-import numbers
 
 import numpy as np
 
 from .errors import ConfigError
+from .geometry import rear_axle
+from .validation import is_integer
 
 #: Headings sampled per cell unless told otherwise (the planner's historical choice).
 DEFAULT_HEADINGS = 24
@@ -34,7 +35,7 @@ MAX_HEADINGS = 720
 
 def check_headings(n_headings) -> int:
     """``n_headings`` as an int in [1, MAX_HEADINGS], else a ConfigError."""
-    if isinstance(n_headings, bool) or not isinstance(n_headings, numbers.Integral):
+    if not is_integer(n_headings):
         raise ConfigError(f"n_headings must be an integer (e.g. {DEFAULT_HEADINGS}), got "
                           f"{n_headings!r}")
     n = int(n_headings)
@@ -54,8 +55,8 @@ def heading_table(n_headings, wheelbase_m: float) -> np.ndarray:
     """(n, 3) float64: per heading the rear-axle offset from the vehicle centre
     (-L/2 cos yaw, -L/2 sin yaw) and the yaw."""
     yaw = headings(n_headings)
-    half = 0.5 * float(wheelbase_m)
-    return np.stack([-half * np.cos(yaw), -half * np.sin(yaw), yaw], axis=1)
+    dx, dy = rear_axle(0.0, 0.0, yaw, wheelbase_m)
+    return np.stack([dx, dy, yaw], axis=1)
 
 
 def _as_index(a, name):
@@ -88,7 +89,7 @@ def check_tile(shape, i0, i1, j0, j1) -> tuple[int, int, int, int]:
     """Validated ints of a non-empty tile rows [i0, i1) x cols [j0, j1) on the map."""
     vals = []
     for name, v in (("i0", i0), ("i1", i1), ("j0", j0), ("j1", j1)):
-        if isinstance(v, bool) or not isinstance(v, numbers.Integral):
+        if not is_integer(v):
             raise ConfigError(f"tile bound {name} must be an integer, got {v!r}")
         vals.append(int(v))
     i0, i1, j0, j1 = vals

@@ -673,3 +673,25 @@ def test_the_evaluator_interface_declares_what_it_offers(monkeypatch):
     assert calls == ["warm"]  # on construction, whatever the evaluator
     r = pl.plan((5.0, 5.0, 0.0), (20.0, 8.0, 0.0))
     assert r.stats["fast_launch_failures"] == 3  # what the evaluator reports
+
+
+def test_one_helper_of_each_kind(rng):
+    """The rear axle <-> centre conversion and the angle wrap are the geometry module's:
+    ``rear_axle`` inverts ``vehicle_centre``, the soft-wall heading table is built from it,
+    and a rollout ends in [-pi, pi) even where the inline modulo rounds onto +pi."""
+    from adp_ti.geometry import rear_axle, vehicle_centre, wrap_angle
+    from adp_ti.primitives import rollout
+    from adp_ti.softwalls import heading_table, headings
+
+    x, y, yaw = rng.uniform(-100, 100, 50), rng.uniform(-100, 100, 50), rng.uniform(-4, 4, 50)
+    cx, cy = vehicle_centre(x, y, yaw, VEH)
+    np.testing.assert_allclose(rear_axle(cx, cy, yaw, VEH), (x, y), atol=1e-12)
+    assert rear_axle(0.0, 0.0, 0.0, 3.0) == pytest.approx((-1.5, 0.0))
+    tab = heading_table(24, VEH.wheelbase_m)
+    yaws = headings(24)
+    np.testing.assert_array_equal(tab[:, 2], yaws)
+    np.testing.assert_allclose(tab[:, :2], np.stack(rear_axle(0.0, 0.0, yaws, VEH), 1), atol=0)
+    edge = np.nextafter(np.pi, 0.0) - 2 * np.pi  # (edge + pi) % 2pi - pi rounds onto +pi
+    assert (edge + math.pi) % (2 * math.pi) - math.pi == math.pi
+    seg = rollout(0.0, 0.0, edge, 1.0, 0.0, 0.1, 3, VEH.wheelbase_m)  # straight: yaw stays put
+    assert np.all(seg[:, 2] == wrap_angle(edge)) and np.all(seg[:, 2] < math.pi)

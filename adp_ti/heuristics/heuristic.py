@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from ..costs import I_L, I_S
+from ..geometry import vehicle_centre, wrap_angle
 from ..vehicle import Vehicle
 from .cost_map import HolonomicCostMap
 from .rs_table import ReedsSheppTable
@@ -54,7 +55,7 @@ class Heuristic:
         gxw, gyw, self.gyaw = (float(v) for v in goal)
         self.gx_l, self.gy_l = gxw - ox, gyw - oy
         self.c, self.s = math.cos(self.gyaw), math.sin(self.gyaw)
-        self.half = 0.5 * vehicle.wheelbase_m
+        self.wheelbase = vehicle.wheelbase_m
         self.inv_res = 1.0 / terrain.resolution_m
         self.H, self.W = terrain.shape
         self.reach = rs.half_extent_m * math.sqrt(2.0)  # beyond it the table is Euclidean
@@ -89,14 +90,13 @@ class Heuristic:
         h_rs = self.wl * np.maximum(d - self.slack, 0.0)
         h = np.maximum(h_rs, self.holonomic(xl, yl, yaw))
         if self.turn_rate > 0:
-            dpsi = np.abs((yaw - self.gyaw + math.pi) % (2 * math.pi) - math.pi)
+            dpsi = np.abs(wrap_angle(yaw - self.gyaw))
             h = h + self.turn_rate * np.maximum(dpsi - self.yaw_tol, 0.0)
         return h
 
     def holonomic(self, xl, yl, yaw) -> np.ndarray:
         """h_hol of map-local rear-axle poses (the cost map is over vehicle centres)."""
-        cx = xl + self.half * np.cos(yaw)
-        cy = yl + self.half * np.sin(yaw)
+        cx, cy = vehicle_centre(xl, yl, yaw, self.wheelbase)
         inv = self.inv_res
         i = np.minimum(np.maximum((cy * inv).astype(np.int64), 0), self.H - 1)  # (not np.clip: slow)
         j = np.minimum(np.maximum((cx * inv).astype(np.int64), 0), self.W - 1)

@@ -40,6 +40,7 @@ import numpy as np
 from ..costs import DEFAULT_REVERSE_PENALTY, N_COSTS, check_reverse_penalty, step_costs
 from ..errors import ConfigError
 from ..kernels import layout as lay
+from ..validation import is_finite as _finite, is_integer as _int
 from .closed_set import BinGrid, ChunkedBins, DenseBins
 from .open_set import OpenSet
 
@@ -155,18 +156,6 @@ class SearchOptions:
         need(isinstance(self.forward_only, (bool, np.bool_)),
              f"forward_only must be True or False, got {self.forward_only!r}")
         self.forward_only = bool(self.forward_only)
-
-
-def _finite(v) -> bool:  # the package's one rule (adp_ti.validation)
-    from ..validation import is_finite
-
-    return is_finite(v)
-
-
-def _int(v) -> bool:
-    from ..validation import is_integer
-
-    return is_integer(v)
 
 
 @dataclass
@@ -474,6 +463,7 @@ class HybridAStar:
                 x_, y_, yaw_ = bx[k]
                 dx, dy = x_ - gx, y_ - gy
                 d2 = dx * dx + dy * dy
+                # |wrap_angle(yaw_ - gyaw)| inline (adp_ti.geometry): once per popped node
                 if d2 <= self.tol2 and abs((yaw_ - gyaw + math.pi) % TWO_PI - math.pi) <= opt.goal_tolerance_rad:
                     return self._finish("goal", nid)
                 # 4) analytic shot, at most one per launch, from the best node in range.
