@@ -405,7 +405,7 @@ def run_experiments(out, config: ExperimentConfig | None = None, progress: bool 
     scenes = [("low", make("low")), ("high", make("high"))]
     cfg = replace(cfg, real_terrain=_resolve_real_terrain(cfg, echo))
     if cfg.real_terrain:
-        from .terrain_io import load_terrain_any
+        from .io import load_terrain_any
 
         scenes.append(("real", load_terrain_any(cfg.real_terrain, resolution_m=cfg.real_resolution_m)))
     pairs = {}

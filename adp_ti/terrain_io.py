@@ -1,6 +1,7 @@
-"""Compatibility module: ingestion now lives in the :mod:`adp_ti.io` package (one module
-per job).  Everything public is re-exported here, so ``from adp_ti import terrain_io``
-and ``from adp_ti.terrain_io import load_terrain_any`` keep working."""
+"""Compatibility module (deprecated: import from :mod:`adp_ti.io`): ingestion lives in
+the :mod:`adp_ti.io` package (one module per job).  Everything public is re-exported
+here, so ``from adp_ti import terrain_io`` and ``from adp_ti.terrain_io import
+load_terrain_any`` keep working; nothing inside the package imports this module."""
 
 from .io import (  # noqa: F401
     DEM_EXTS,

@@ -41,7 +41,7 @@ def test_tile_and_licence_are_package_data():
 @pytest.fixture(scope="module")
 def tile_terrain():
     pytest.importorskip("laspy")
-    from adp_ti.terrain_io import ingest
+    from adp_ti.io import ingest
 
     return ingest(exp.default_real_terrain(), resolution_m=1.0)
 

@@ -1,4 +1,4 @@
-"""Terrain ingestion (adp_ti.terrain_io): loaders, gridding layers, DEMs, bad input, the
+"""Terrain ingestion (adp_ti.io): loaders, gridding layers, DEMs, bad input, the
 real Autzen tiles and the ``adp-ti ingest`` command.
 
 Analytic terrains have known answers (a plane, a noisy plane, a step, a box); property
@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from adp_ti import Terrain, Vehicle
-from adp_ti import terrain_io as tio
+from adp_ti import io as tio
 from adp_ti.errors import (
     ConfigError,
     DegenerateInput,
@@ -748,3 +748,29 @@ def test_cli_ingest_bad_input_is_one_line(tmp_path):
     assert len(err.splitlines()) == 1 and err.startswith("error: [READ_ERROR]")
     assert "Traceback" not in r.output
     assert not out.exists()
+
+
+def test_terrain_io_is_a_thin_deprecated_re_export_nothing_inside_uses():
+    """``adp_ti.terrain_io`` keeps older imports working (the same objects as
+    ``adp_ti.io``), and no module of the package, notebook or other test imports it."""
+    import ast
+    from pathlib import Path
+
+    import adp_ti.io
+    import adp_ti.terrain_io as old
+
+    assert old.__all__ and all(getattr(old, n) is getattr(adp_ti.io, n) for n in old.__all__)
+    assert "deprecated" in old.__doc__
+    repo = Path(__file__).resolve().parents[1]
+    users = []
+    for f in list((repo / "adp_ti").rglob("*.py")) + list((repo / "tests").glob("*.py")):
+        if f.name in ("terrain_io.py", Path(__file__).name):
+            continue
+        for node in ast.walk(ast.parse(f.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [f"{node.module}.{a.name}" for a in node.names] if isinstance(node, ast.ImportFrom)
+                     and node.module else [])
+            if any("terrain_io" in n for n in names):
+                users.append(f.relative_to(repo).as_posix())
+    users += [f.name for f in (repo / "notebooks").glob("*.ipynb") if "terrain_io" in f.read_text()]
+    assert not users, users

@@ -171,14 +171,6 @@ class BatchResult:
             d["poses"] = None
         return d
 
-    @classmethod
-    def from_record(cls, d: dict) -> "BatchResult":
-        p = d.get("poses")
-        return cls(d["id"], d["status"], d.get("error_msg"), float(d.get("time_s", 0.0)),
-                   int(d.get("expansions", 0)), d.get("length_m"), d.get("cost"),
-                   tuple(d.get("start") or ()), tuple(d.get("goal") or ()),
-                   None if p is None else np.asarray(p, dtype=np.float64).reshape(-1, 3))
-
 
 def _json_default(o):
     if isinstance(o, np.generic):
