@@ -522,3 +522,110 @@ def test_no_import_cycle_among_the_package_modules(tmp_path):
     assert _import_cycle(g) == ["pkg", "pkg.a", "pkg.sub.b", "pkg"]
     (pkg / "sub" / "b.py").write_text("def g():\n    from .. import f\n")
     assert _import_cycle(_module_import_graph({"pkg": pkg})) is None
+
+
+# ---- the command line sits on top: the library never imports it ------------------------
+
+
+def _package_imports(f: Path, mod: str, is_init: bool, known: set) -> set[str]:
+    """Every package module ``f`` (the module ``mod``) imports, lazy imports inside
+    functions included, as dotted names: ``from ..io import specs`` in ``adp_ti.cli.plan``
+    gives ``adp_ti.io`` and ``adp_ti.io.specs`` (an imported name counts when it is one
+    of the ``known`` modules)."""
+    package = mod if is_init else mod.rpartition(".")[0]
+    out = set()
+    for node in ast.walk(ast.parse(f.read_text())):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                parts = package.split(".")
+                base = ".".join(parts[:len(parts) - node.level + 1] + ([node.module] if node.module else []))
+            else:
+                base = node.module
+            out |= {base} | {f"{base}.{a.name}" for a in node.names} & known
+    return {m for m in out if m == "adp_ti" or m.startswith("adp_ti.")}
+
+
+def _modules(folder: Path, prefix: str):
+    """(dotted name, file, is a package's __init__) for every ``.py`` under ``folder``."""
+    for f in sorted(folder.rglob("*.py")):
+        parts = prefix.split(".") + list(f.relative_to(folder).with_suffix("").parts)
+        init = parts[-1] == "__init__"
+        yield ".".join(parts[:-1] if init else parts), f, init
+
+
+def _is_cli(name: str) -> bool:
+    """The command line's modules: the ``adp_ti.cli`` package, and the flat
+    ``adp_ti.cli_*.py`` modules it replaced."""
+    return name == "adp_ti.cli" or name.startswith(("adp_ti.cli.", "adp_ti.cli_"))
+
+
+def _library_imports_of_the_cli(roots: dict[str, Path]) -> list[tuple[str, str]]:
+    mods = [m for prefix, folder in roots.items() for m in _modules(folder, prefix)]
+    known = {m for m, _, _ in mods}
+    return [(mod, m) for mod, f, init in mods if not _is_cli(mod)
+            for m in sorted(_package_imports(f, mod, init, known)) if _is_cli(m)]
+
+
+def test_the_library_never_imports_the_cli(tmp_path):
+    """No module outside ``adp_ti/cli/`` imports the command line, not even inside a
+    function (``plan_many("scene:paper-low", ...)`` loads the terrain spec from
+    :mod:`adp_ti.io.specs`, not from a command module), and at run time the library
+    loads neither typer nor a CLI module."""
+    roots = {"adp_ti": REPO / "adp_ti", "adp_ti.kernels": REPO / "kernels"}
+    assert not _library_imports_of_the_cli(roots)
+    # the check can fail: a lazy relative import of a command module, or of the package
+    pkg = tmp_path / "adp_ti"
+    (pkg / "batch").mkdir(parents=True)
+    (pkg / "cli").mkdir()
+    (pkg / "cli" / "__init__.py").write_text("from . import plan\nfrom ..batch import pool\n")
+    (pkg / "batch" / "__init__.py").write_text("def f():\n    from ..cli.plan import g\n")
+    (pkg / "batch" / "pool.py").write_text("from .. import cli\n")
+    (pkg / "io.py").write_text("import adp_ti.cli_plan\nimport adp_ti.client\n")
+    assert _library_imports_of_the_cli({"adp_ti": pkg}) == [
+        ("adp_ti.batch", "adp_ti.cli.plan"), ("adp_ti.batch.pool", "adp_ti.cli"),
+        ("adp_ti.io", "adp_ti.cli_plan")]
+    code = ("import sys\n"
+            "import adp_ti.batch, adp_ti.io.specs\n"
+            "t = adp_ti.io.specs.load_terrain_spec('scene:paper-low')\n"
+            "assert t.name and t.width > 0\n"
+            "loaded = [m for m in sys.modules if m == 'typer' or m.startswith('adp_ti.cli')]\n"
+            "assert not loaded, loaded\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr[-2000:]
+
+
+#: The command line's modules, each a group of commands (or the shared ``common``).
+CLI_MODULES = {"common", "plan", "batch", "ingest", "weights", "experiments", "doctor", "bench"}
+
+
+def test_cli_command_modules_import_common_only_and_each_imports_alone():
+    """The imports inside the command line point one way: ``adp_ti.cli`` (the assembly)
+    imports the command modules, they import ``adp_ti.cli.common`` and nothing else of
+    the CLI (never the package's names, never each other), and ``common`` no CLI module.
+    Every one imports on its own in a fresh interpreter (``python -c "import
+    adp_ti.cli.plan"`` failed with a circular import when the CLI was flat modules)."""
+    folder = REPO / "adp_ti" / "cli"
+    mods = list(_modules(folder, "adp_ti.cli"))
+    known = {m for m, _, _ in mods}
+    found = {m.rpartition(".")[2]: (m, f, init) for m, f, init in mods}
+    assert CLI_MODULES <= set(found), sorted(found)
+    bad = []
+    for name, (mod, f, init) in found.items():
+        cli = {m for m in _package_imports(f, mod, init, known) if _is_cli(m)}
+        allowed = ({"adp_ti.cli"} | {f"adp_ti.cli.{n}" for n in found} if name == "cli"
+                   else set() if name == "common" else {"adp_ti.cli.common"})
+        if name == "__main__":
+            allowed = {"adp_ti.cli"}  # ``from . import main``
+        bad += [(name, m) for m in sorted(cli - allowed)]
+    assert not bad, bad
+    failed = {}
+    for name in sorted(set(found) - {"cli", "__main__"}):
+        p = subprocess.run([sys.executable, "-c", f"import adp_ti.cli.{name}"], capture_output=True,
+                           text=True)
+        if p.returncode:
+            failed[name] = p.stderr.strip().splitlines()[-1:]
+    assert not failed, failed
+    p = subprocess.run([sys.executable, "-m", "adp_ti.cli", "--version"], capture_output=True, text=True)
+    assert p.returncode == 0 and p.stdout.startswith("adp-ti "), p.stderr[-2000:]

@@ -257,10 +257,16 @@ def test_summary_accounts_for_the_checks_and_weights():
 
 
 def test_demo_time_line_names_the_fuzzy_weights_set_up(tmp_path):
-    r = runner.invoke(app, ["demo", "--density", "low", "--mode", "sweeping",
-                            "--out", str(tmp_path / "d.png")])
-    assert r.exit_code == 0, r.output
-    line = next(ln for ln in r.output.splitlines() if ln.startswith("time "))
+    import subprocess
+    import sys
+
+    # a fresh process: in this one an earlier test may have loaded torch and the network
+    p = subprocess.run([sys.executable, "-c", "from adp_ti.cli import main; main()", "demo",
+                        "--density", "low", "--mode", "sweeping", "--out", str(tmp_path / "d.png")],
+                       capture_output=True, text=True)
+    assert p.returncode == 0, p.stdout + p.stderr[-2000:]
+    output = p.stdout
+    line = next(ln for ln in output.splitlines() if ln.startswith("time "))
     assert "fuzzy weights (torch import, network)" in line
     import re
 
@@ -268,7 +274,7 @@ def test_demo_time_line_names_the_fuzzy_weights_set_up(tmp_path):
     parts = dict(p[:-2].rsplit(" ", 1) for p in re.split(r"(?<=\d s), ", line.split(": ", 1)[1]))
     assert float(parts["fuzzy weights (torch import, network)"]) > 0
     assert float(parts["other"]) < 0.25 * total  # the time is in the named parts
-    planning = next(ln for ln in r.output.splitlines() if ln.startswith("planning time"))
+    planning = next(ln for ln in output.splitlines() if ln.startswith("planning time"))
     assert "checks and weights" in planning
 
 
