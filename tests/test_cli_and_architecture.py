@@ -496,16 +496,12 @@ def _import_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 def test_no_import_cycle_among_the_package_modules(tmp_path):
     """The package's modules import in one direction: the module-level import graph
     (built from the source with ``ast``; imports inside functions are deliberate lazy
-    edges, e.g. ``Terrain.from_points`` importing ``adp_ti.io``) has no cycle.  While the
-    command line is still the flat ``cli.py`` + ``cli_*.py`` modules (which import each
-    other: the app and the commands), those modules are left out of the graph; once the
-    CLI is the ``adp_ti/cli/`` package it is checked like the rest."""
+    edges, e.g. ``Terrain.from_points`` importing ``adp_ti.io``) has no cycle, the
+    ``adp_ti/cli/`` package included."""
     graph = _module_import_graph({"adp_ti": REPO / "adp_ti", "adp_ti.kernels": REPO / "kernels"})
     assert {"adp_ti.planner", "adp_ti.search.astar", "adp_ti.kernels.layout"} <= set(graph)
     assert "adp_ti.terrain" in graph["adp_ti.evaluation"]  # edges are found
-    if (REPO / "adp_ti" / "cli.py").exists():  # the flat CLI layout
-        skip = {m for m in graph if m == "adp_ti.cli" or m.startswith("adp_ti.cli_")}
-        graph = {m: out - skip for m, out in graph.items() if m not in skip}
+    assert "adp_ti.cli.plan" in graph
     cycle = _import_cycle(graph)
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
 
