@@ -234,3 +234,17 @@ def make_query(pl):
         c = np.array([(x + 30.0, y, 0.0), (x, y, 0.0)])
         if pl.evaluator.evaluate_path(c).valid.all():
             return tuple(c[0]), tuple(c[1])
+
+
+def test_batch_records_carry_the_reverse_length():
+    """A batch record says how far its path drives in reverse (null on failure)."""
+    from adp_ti.batch import Query, plan_many
+
+    t = paper_scene("high")
+    qs = [Query("back", (10.0, 140.0, 0.0), (90.0, 10.0, math.radians(-90.0))),
+          Query("off", (10.0, 140.0, 0.0), (500.0, 10.0, 0.0))]
+    res = {r.id: r for r in plan_many(t, qs, driving="paper", progress=False)}
+    assert res["back"].ok and res["back"].reverse_m > 100.0  # the paper's costs back all the way
+    assert res["back"].reverse_m == pytest.approx(res["back"].path.reverse_length_m)
+    assert res["back"].to_record()["reverse_m"] == pytest.approx(res["back"].reverse_m, abs=1e-5)
+    assert not res["off"].ok and res["off"].to_record()["reverse_m"] is None

@@ -26,13 +26,15 @@
 A record (one line)::
 
     {"id": "q00007", "status": "SUCCESS", "error_code": null, "error_msg": null,
-     "time_s": 0.051, "expansions": 412, "length_m": 163.2, "cost": 201.7,
-     "start": [x, y, yaw_rad], "goal": [x, y, yaw_rad], "poses": [[x, y, yaw_rad], ...]}
+     "time_s": 0.051, "expansions": 412, "length_m": 163.2, "reverse_m": 0.0,
+     "cost": 201.7, "start": [x, y, yaw_rad], "goal": [x, y, yaw_rad],
+     "poses": [[x, y, yaw_rad], ...]}
 
 ``time_s`` is the planning time charged to the query (heuristic + search + analytic
 shots; engines that interleave queries share wall time between them, so the wall time
 of one query is not defined); ``cost`` is the path's cost under the weights the search
-used; ``poses`` is the path at sub-step spacing (``[]`` on failure; ``null`` when the
+used (reverse steps at its reverse penalty); ``reverse_m`` the length driven in
+reverse gear (``null`` on failure); ``poses`` is the path at sub-step spacing (``[]`` on failure; ``null`` when the
 writer was told not to store poses).
 """
 
@@ -124,6 +126,7 @@ class BatchResult:
     poses: Optional[np.ndarray] = None
     path: object = None
     stats: dict = field(default_factory=dict)
+    reverse_m: Optional[float] = None
 
     @property
     def ok(self) -> bool:
@@ -140,17 +143,18 @@ class BatchResult:
         status = _status_code(res.status)
         time_s = float(st.get("time_heuristic_s", 0.0) + st.get("time_search_s", 0.0)
                        + st.get("time_shot_s", 0.0))
-        length = cost = poses = None
+        length = cost = poses = reverse = None
         path = res.path
         if status == SUCCESS and path is not None:
             length = float(path.length_m)
+            reverse = float(path.reverse_length_m)
             cost = float(path.cost(res.weights))
             poses = np.asarray(path.poses, dtype=np.float64)
         elif path is not None and len(path):  # a partial path (time-out): its poses
             poses = np.asarray(path.poses, dtype=np.float64)
         return cls(query.id, status, res.message or None, time_s, int(st.get("expansions", 0)),
                    length, cost, tuple(query.start), tuple(query.goal), poses,
-                   path if keep_path else None, st)
+                   path if keep_path else None, st, reverse)
 
     def to_record(self, poses: bool = True) -> dict:
         d = {
@@ -161,6 +165,7 @@ class BatchResult:
             "time_s": round(self.time_s, 6),
             "expansions": self.expansions,
             "length_m": self.length_m,
+            "reverse_m": None if self.reverse_m is None else round(self.reverse_m, 6),
             "cost": self.cost,
             "start": [float(v) for v in self.start],
             "goal": [float(v) for v in self.goal],
