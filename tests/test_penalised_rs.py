@@ -67,3 +67,21 @@ def test_the_planner_uses_the_penalised_table_only_with_an_inflated_heuristic(tm
         pens[name] = adp_ti.Planner(t, **kw).heuristics.rs_table().reverse_penalty
     assert pens["default"] == adp_ti.costs.DEFAULT_REVERSE_PENALTY
     assert pens["paper"] == 1.0 and pens["eps1"] == 1.0 and math.isinf(pens["forward"])
+
+
+@pytest.mark.parametrize("kw", [dict(reverse_penalty=3.0), dict(forward_only=True)], ids=["penalty", "forward"])
+def test_at_epsilon_one_the_heuristic_stays_under_the_cost_left_with_the_driving_options(kw):
+    """With a reverse penalty or forward only, epsilon = 1 keeps the plain Reeds-Shepp
+    table and the cost map: h at every point of the path found stays under the cost
+    left (even counted without the penalty, which only adds)."""
+    from conftest import cost_left_and_h
+
+    t = adp_ti.scenes.paper_scene("low")
+    pl = adp_ti.Planner(t, epsilon=1.0, nodes_per_launch=1, max_time_s=60.0, goal_side_after=None,
+                        terrain_walls=False, **kw)
+    assert pl.heuristics.rs_table().reverse_penalty == 1.0
+    for s, g in (((68.26, 81.64, 0.1), (84.14, 83.93, -0.35)), ((72.71, 40.03, 1.17), (56.16, 52.67, 1.03))):
+        got = cost_left_and_h(pl, s, g)
+        assert got is not None
+        r, after, h = got
+        assert np.all(h <= after + 1e-6), (h - after).max()
