@@ -19,6 +19,7 @@ import numpy as np
 
 from .analytic import reeds_shepp_paths, sample_many
 from .costs import I_L, step_costs
+from .geometry import to_world
 
 
 @dataclass
@@ -66,7 +67,7 @@ class AnalyticExpansion:
     def __call__(self, state) -> Shot | None:
         """A valid shot from the node ``state`` (x, y, yaw map-local, gear, steer), or None."""
         x, y, yaw, gear0, steer0 = (float(v) for v in state[:5])
-        start = np.array([x + self.origin[0], y + self.origin[1], yaw])
+        start = to_world(np.array([x, y, yaw]), self.origin)
         if self.stats is not None:
             self.stats.shots_tried += 1
         straight = math.hypot(start[0] - self.goal[0], start[1] - self.goal[1])

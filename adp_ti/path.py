@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .costs import COST_NAMES, DEFAULT_WEIGHTS, check_reverse_penalty, step_costs, validate_weights
+from .costs import COST_NAMES, DEFAULT_WEIGHTS, I_B, check_reverse_penalty, step_costs, validate_weights
 from .evaluation import PathEvaluation, pass_rate, unit_cost
 from .geometry import vehicle_centre, wrap_angle
 
@@ -174,7 +174,7 @@ def path_metrics(path: Path, scoring_weights=None, terrain=None, wheelbase_m: fl
         "gear_shifts": path.gear_shifts,
         "reverse_length_m": path.reverse_length_m,
         "mean_unit_cost": float(np.nanmean(uc)) if len(path) else 0.0,
-        "bump": float(path.cost_terms[:, 7].sum()),
+        "bump": float(path.cost_terms[:, I_B].sum()),
     }
     if terrain is not None and terrain.hazards and len(path):
         d, m = hazard_distances(path, terrain, wheelbase_m if wheelbase_m is not None else 0.0)

@@ -167,13 +167,13 @@ class Planner:
                  evaluator: str = "taichi", arch: str | None = None, threads: int | None = None,
                  return_partial: bool = True, terrain_walls: bool = True, driving: str | None = None,
                  **options):
-        if not isinstance(terrain, Terrain):
-            raise E.ConfigError(f"terrain must be an adp_ti.Terrain, got {type(terrain).__name__}")
+        # the argument types (terrain first) and sizes, checked once here; the evaluator
+        # repeats them only because it is a public constructor too
+        check_planner_args(terrain, vehicle, cost_params, primitives)
         known = {f.name for f in fields(SearchOptions)}
         unknown = sorted(set(options) - known)
         if unknown:
             raise E.ConfigError(f"unknown planner option(s) {unknown}; valid options: {sorted(known)}")
-        check_planner_args(terrain, vehicle, cost_params, primitives)  # types, sizes
         # the driving preset fills the reverse options not given
         preset = driving_options(driving)
         self.options = SearchOptions(**{**preset, **options})

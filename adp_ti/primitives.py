@@ -24,7 +24,7 @@ import numpy as np
 
 from .errors import ConfigError
 from .geometry import wrap_angle
-from .validation import fmt, real_array, real_number
+from .validation import fmt, is_integer, real_array, real_number
 
 PRESETS = {
     "paper": (-30.0, -20.0, -10.0, 10.0, 20.0, 30.0),
@@ -53,10 +53,7 @@ class PrimitiveTable:
             raise ConfigError("PrimitiveTable needs equally long, non-empty steer_rad and gear")
         if not np.all(np.isfinite(s)):
             raise ConfigError("PrimitiveTable.steer_rad must be finite")
-        if not np.all(np.isin(g, (-1, 1))):
-            raise ConfigError("PrimitiveTable.gear values must be +1 (forward) or -1 (reverse)")
-        if (isinstance(self.n_sub, (bool, np.bool_)) or not isinstance(self.n_sub, (int, np.integer))
-                or not (1 <= self.n_sub <= 256)):
+        if not is_integer(self.n_sub) or not (1 <= self.n_sub <= 256):
             raise ConfigError(f"PrimitiveTable.n_sub must be an integer in 1..256, got {fmt(self.n_sub)}")
         if self.step_m is not None:
             step = real_number(self.step_m, "PrimitiveTable.step_m")

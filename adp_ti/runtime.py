@@ -26,6 +26,7 @@ import threading
 from pathlib import Path
 
 from .errors import ConfigError, GpuUnavailable
+from .validation import is_integer
 
 _lock = threading.Lock()
 _state = {"initialised": False, "arch": None, "threads": None, "requested": None}
@@ -143,8 +144,10 @@ def configure(arch: str | None = None, threads: int | None = None) -> None:
     arch = (arch or os.environ.get("ADP_TI_ARCH") or "cpu").lower()
     if arch not in ARCHES:
         raise ConfigError(f"unknown Taichi arch {arch!r}; choose one of {ARCHES}")
-    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+    if threads is not None and (not is_integer(threads) or threads < 1):
         raise ConfigError(f"threads must be a positive integer, got {threads!r}")
+    if threads is not None:
+        threads = int(threads)
     with _lock:
         if _state["initialised"]:
             want = (arch, threads if threads is not None else _state["threads"])

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import VehicleError
-from .validation import fmt, real_number
+from .validation import fmt, is_real, real_number
 
 GRAVITY = 9.80665
 
@@ -255,12 +255,12 @@ class Vehicle:
                 name = degree_names[key]
                 if name in data:
                     raise VehicleError(f"{source}: give {name} or {key}, not both")
-                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                if not is_real(value):
                     raise VehicleError(f"{source}: {key} must be a number (degrees), got "
                                        f"{value!r} ({type(value).__name__})")
                 kwargs[name] = math.radians(value)
             elif key in names:
-                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                if not is_real(value):
                     raise VehicleError(f"{source}: {key} must be a number, got {value!r} "
                                        f"({type(value).__name__})")
                 kwargs[key] = value

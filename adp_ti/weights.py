@@ -52,6 +52,7 @@ import numpy as np
 
 from .costs import COST_LABELS, COST_NAMES, DEFAULT_WEIGHTS, N_COSTS, validate_weights
 from .errors import AdpError, ConfigError, DependencyError
+from .validation import is_integer
 
 MODES: tuple[str, ...] = ("conveying", "reconnaissance", "sweeping", "takeoff_landing")
 FEATURES: tuple[str, ...] = ("obstacle_density", "unevenness", "energy", "health")
@@ -106,7 +107,7 @@ def resolve_mode(mode) -> int:
             mode = int(key)
         else:
             raise ConfigError(f"unknown task mode {mode!r}; valid modes: {valid}")
-    if isinstance(mode, (bool, np.bool_)) or not isinstance(mode, (int, np.integer)):
+    if not is_integer(mode):
         raise ConfigError(f"task mode must be a name or a number 1-4, got {mode!r}; "
                           f"valid modes: {valid}")
     if not 1 <= int(mode) <= N_MODES:
@@ -424,12 +425,13 @@ def train(epochs: int = DEFAULT_EPOCHS, seed: Optional[int] = None, lr: float = 
     the same machine.  ``on_epoch(epoch, train_loss, val_loss)`` is called after each."""
     torch = _torch()
     rules = rules or load_expert_rules()
-    if not (isinstance(epochs, int) and epochs >= 0):
+    if not (is_integer(epochs) and epochs >= 0):
         raise ConfigError(f"epochs must be an integer >= 0, got {epochs!r}")
     if not (0 < lr < 1):
         raise ConfigError(f"learning rate must be in (0, 1), got {lr!r}")
-    if not (isinstance(batch_size, int) and batch_size >= 1):
+    if not (is_integer(batch_size) and batch_size >= 1):
         raise ConfigError(f"batch_size must be an integer >= 1, got {batch_size!r}")
+    epochs, batch_size = int(epochs), int(batch_size)
     seed = rules.seed if seed is None else int(seed)
     train_set, val_set = rules.datasets(seed)
     threads = torch.get_num_threads()

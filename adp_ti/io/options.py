@@ -10,12 +10,11 @@ apply to point clouds are refused for a DEM (:meth:`IngestOptions.cloud_only_set
 from __future__ import annotations
 
 import dataclasses
-import math
-import numbers
 from dataclasses import dataclass
 from typing import Any, Iterable, Sequence
 
 from ..errors import ConfigError
+from ..validation import is_finite, is_integer
 from ..vehicle import Vehicle
 from .common import LAS_CHUNK_POINTS, MIN_POINTS
 
@@ -30,7 +29,7 @@ DEM_ONLY = ("band",)
 def _num(label: str, val, *, minimum: float = 0.0, strict: bool = False, allow_none: bool = False):
     if val is None and allow_none:
         return None
-    if isinstance(val, bool) or not isinstance(val, numbers.Real) or not math.isfinite(float(val)):
+    if not is_finite(val):
         raise ConfigError(f"{label} must be a finite number, got {val!r}")
     v = float(val)
     if v < minimum or (strict and v == minimum):
@@ -39,9 +38,7 @@ def _num(label: str, val, *, minimum: float = 0.0, strict: bool = False, allow_n
 
 
 def _int(label: str, val, minimum: int) -> int:
-    import numpy as np
-
-    if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or int(val) < minimum:
+    if not is_integer(val) or int(val) < minimum:
         raise ConfigError(f"{label} must be an integer >= {minimum}, got {val!r}")
     return int(val)
 
