@@ -26,8 +26,10 @@ from .query import Query, as_queries, make_queries, read_queries, write_queries
 from .records import (RETRY_STATUSES, BatchResult, OutputLock, PlanFailure, RecordWriter, make_manifest,
                       read_manifest, read_records)
 from .pool import Pool  # noqa: F401,E402  (a reusable pool of worker processes)
-
-ENGINES = ("local", "processes", "ray")
+from .engines import ENGINES
+# the engine modules register themselves in ENGINES (name -> engine function); a new
+# engine is one module with ``@ENGINES.register("name")`` and one import line here
+from . import local, processes, ray_engine  # noqa: F401,E402
 
 __all__ = ["plan_many", "Query", "BatchResult", "PlanFailure", "RecordWriter", "read_records",
            "read_manifest", "make_manifest", "OutputLock", "RETRY_STATUSES",
@@ -48,7 +50,8 @@ def plan_many(terrain, queries: Sequence, *, engine: str = "local", workers: Opt
             takes: ``scene:paper-high``, a ``.npz``, a point cloud or DEM).
         queries: :class:`Query` objects, or (start, goal) pairs of world poses
             (x_m, y_m, yaw_rad) whose ids become "0", "1", ...
-        engine: ``local``, ``processes`` or ``ray``.
+        engine: ``local``, ``processes`` or ``ray`` (or any engine registered in
+            :data:`ENGINES`, :mod:`adp_ti.batch.engines`).
         workers: worker processes / Ray actors (default: the cores of this machine, or
             of the Ray cluster); not for ``local``.
         address: the Ray cluster (``ray.init(address=...)``; default: a local one).
@@ -72,8 +75,7 @@ def plan_many(terrain, queries: Sequence, *, engine: str = "local", workers: Opt
     """
     from tqdm import tqdm
 
-    if engine not in ENGINES:
-        raise ConfigError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    run_engine = ENGINES.get(engine, "engine")  # an unknown name lists the registered ones
     qs = as_queries(queries)
     if isinstance(terrain, str):
         from ..io.specs import load_terrain_spec
@@ -116,28 +118,9 @@ def plan_many(terrain, queries: Sequence, *, engine: str = "local", workers: Opt
             on_result(br)
 
     try:
-        if engine == "local":
-            from .local import run_local
-
-            if planner is None:
-                from ..planner import Planner
-
-                planner = Planner(terrain, **planner_kwargs).prepare()
-            if on_started is not None:
-                on_started()
-            run_local(planner, qs, got, cancel=cancelled)
-        elif engine == "processes":
-            from .processes import run_processes
-
-            run_processes(terrain, qs, got, workers=workers, threads=threads, chunk_size=chunk_size,
-                          planner_kwargs=planner_kwargs, cancel=cancelled,
-                          start_together=start_together, on_started=on_started)
-        else:
-            from .ray_engine import run_ray
-
-            run_ray(terrain, qs, got, workers=workers, address=address, threads=threads,
-                    chunk_size=chunk_size, planner_kwargs=planner_kwargs, cancel=cancelled,
-                    start_together=start_together, on_started=on_started)
+        run_engine(terrain, qs, got, planner=planner, planner_kwargs=planner_kwargs, workers=workers,
+                   address=address, threads=threads, chunk_size=chunk_size, cancel=cancelled,
+                   start_together=start_together, on_started=on_started)
     finally:
         bar.close()
     for i, r in enumerate(results):

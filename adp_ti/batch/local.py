@@ -18,6 +18,8 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
+from .engines import ENGINES
+
 #: Queries searched side by side on a GPU (one launch scores up to this x
 #: nodes_per_launch parents).
 DEFAULT_ACTIVE = 32
@@ -131,3 +133,17 @@ def run_local(planner, queries: Sequence, on_result: Callable, *, cancel: Option
                     q.search.add_children(out[a:a + m])
                     a += m
             admit()
+
+
+@ENGINES.register("local")
+def _engine(terrain, queries, on_result, *, planner=None, planner_kwargs=None, cancel=None,
+            on_started=None, **_unused) -> None:
+    """The ``local`` engine of :func:`adp_ti.batch.plan_many`: ``planner`` or a new
+    :class:`~adp_ti.Planner` of ``terrain`` built from ``planner_kwargs``."""
+    if planner is None:
+        from ..planner import Planner
+
+        planner = Planner(terrain, **(planner_kwargs or {})).prepare()
+    if on_started is not None:
+        on_started()
+    run_local(planner, queries, on_result, cancel=cancel)

@@ -30,6 +30,7 @@ import numpy as np
 
 from ..errors import AdpError, ConfigError, WorkerDied
 from ..validation import positive_int
+from .engines import ENGINES
 
 LAYERS = ("elevation", "obstacles", "uncertainty", "valid", "variance", "count")
 
@@ -152,3 +153,12 @@ def run_processes(terrain, queries, on_result, *, workers=None, threads=None, ch
               **planner_kwargs) as pool:
         pool.run(queries, on_result, chunk_size=chunk_size, cancel=cancel, start_together=start_together,
                  on_started=on_started)
+
+
+@ENGINES.register("processes")
+def _engine(terrain, queries, on_result, *, workers=None, threads=None, chunk_size=None,
+            planner_kwargs=None, cancel=None, start_together=False, on_started=None, **_unused) -> None:
+    """The ``processes`` engine of :func:`adp_ti.batch.plan_many`."""
+    run_processes(terrain, queries, on_result, workers=workers, threads=threads, chunk_size=chunk_size,
+                  planner_kwargs=planner_kwargs, cancel=cancel, start_together=start_together,
+                  on_started=on_started)

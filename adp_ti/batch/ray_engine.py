@@ -24,6 +24,7 @@ from collections import deque
 
 from ..errors import ConfigError, DependencyError, WorkerDied
 from ..validation import positive_int
+from .engines import ENGINES
 from .processes import FAULT_ENV, _portable, split_chunks
 from .records import plan_failure, worker_died
 
@@ -357,3 +358,12 @@ def _kill(ray, actor):
 def _first_line(exc) -> str:
     text = str(exc).strip().splitlines()
     return text[0] if text else type(exc).__name__
+
+
+@ENGINES.register("ray")
+def _engine(terrain, queries, on_result, *, workers=None, address=None, threads=None, chunk_size=None,
+            planner_kwargs=None, cancel=None, start_together=False, on_started=None, **_unused) -> None:
+    """The ``ray`` engine of :func:`adp_ti.batch.plan_many`."""
+    run_ray(terrain, queries, on_result, workers=workers, address=address, threads=threads,
+            chunk_size=chunk_size, planner_kwargs=planner_kwargs, cancel=cancel,
+            start_together=start_together, on_started=on_started)
