@@ -6,6 +6,11 @@
   rows (XYZ) on a malformed row and only log it.  Binary PLY / PCD go through open3d.
 * LAS / LAZ through laspy in chunks, with the header's scales, offsets and record size
   checked first and the units from the CRS records (:mod:`adp_ti.io.units`).
+
+The reader of a file is chosen by its extension from :data:`READERS` (extension ->
+:class:`PointReader`); a new format is one function plus one
+``@register_reader(".ext", "fmt")`` line (the extension then passes
+:func:`~adp_ti.io.common.check_source` too).
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -28,6 +34,7 @@ from .common import (
     GROUND_CLASS,
     LAS_EXTS,
     NOISE_CLASSES,
+    OPEN3D_EXTS,
     POINT_EXTS,
     check_point_budget,
     check_source,
@@ -36,6 +43,7 @@ from .common import (
     memory_budget_bytes,
 )
 from .options import IngestOptions
+from ..registry import Registry
 from .units import las_units, parse_units
 
 
@@ -710,6 +718,62 @@ def _read_las(p: Path, fmt: str, opts: IngestOptions, budget: int, report: LoadR
     return out
 
 
+@dataclass(frozen=True)
+class PointReader:
+    """One point-cloud format's reader.
+
+    Attributes:
+        format: the format's short name (``ply``, ``las``, ...; ``LoadReport.format``).
+        read: ``read(path, format, options, budget_bytes, report) -> (N, 3) float64``
+            points in metres (an :class:`IngestOptions`, the memory budget in bytes, the
+            :class:`LoadReport` to fill: at least ``points_in_file``).
+        classified: the reader applies the classification filters (``ground_only``,
+            ``classes``, ``drop_noise``) and the file's units itself (LAS / LAZ); for the
+            others :func:`load_points` refuses the filters and applies ``units=``.
+    """
+
+    format: str
+    read: Callable
+    classified: bool = False
+
+
+#: extension (lower case, with the dot) -> :class:`PointReader`
+READERS: Registry = Registry("point-cloud reader")
+
+
+def register_reader(ext: str, fmt: str, *, classified: bool = False):
+    """Decorator: register ``read`` (see :class:`PointReader`) for files ending in
+    ``ext`` (``".ply"``); the extension is then a point cloud everywhere
+    (:data:`~adp_ti.io.common.POINT_EXTS`)."""
+    if not (isinstance(ext, str) and ext.startswith(".") and ext == ext.lower() and len(ext) > 1):
+        raise ConfigError(f"a reader's extension must be lower case with its dot ('.ply'), got {ext!r}")
+
+    def add(read):
+        READERS.register(ext, PointReader(fmt, read, classified))
+        POINT_EXTS[ext] = fmt
+        return read
+
+    return add
+
+
+def unregister_reader(ext: str) -> PointReader:
+    """Remove the reader of ``ext`` (the extension is no longer a point cloud)."""
+    reader = READERS.unregister(ext)
+    POINT_EXTS.pop(ext, None)
+    return reader
+
+
+def _read_plain(p: Path, fmt: str, opts: IngestOptions, budget: int, report: LoadReport) -> np.ndarray:
+    return _read_point_file(p, fmt, budget, report)
+
+
+for _ext, _fmt in OPEN3D_EXTS.items():
+    register_reader(_ext, _fmt)(_read_plain)
+for _ext, _fmt in LAS_EXTS.items():
+    register_reader(_ext, _fmt, classified=True)(_read_las)
+del _ext, _fmt
+
+
 def load_points(path, options: IngestOptions | None = None, *, return_report: bool = False, **kw):
     """Read a point cloud into an (N, 3) float64 array of x, y, z in metres.
 
@@ -746,20 +810,21 @@ def load_points(path, options: IngestOptions | None = None, *, return_report: bo
     opts = IngestOptions.from_kwargs(options, **kw)
     t0 = time.perf_counter()
     p, ext = check_source(path)
-    if ext not in POINT_EXTS:
+    if ext not in READERS:
         raise PointCloudReadError(f"{p} is not a point cloud ({ext}); point clouds are "
-                                  f"{', '.join(sorted(POINT_EXTS))}")
-    fmt = POINT_EXTS[ext]
+                                  f"{', '.join(sorted(READERS))}")
+    reader = READERS.get(ext)
+    fmt = reader.format
     budget = memory_budget_bytes(opts.memory_budget)
     report = LoadReport(path=p.name, format=fmt)
-    if fmt in LAS_EXTS.values():
-        pts = _read_las(p, fmt, opts, budget, report)
+    if reader.classified:
+        pts = reader.read(p, fmt, opts, budget, report)
         if opts.ground_only and pts.shape[0] == 0:
             raise DegenerateInput(f"{p} has no ground-class (2) points; drop ground_only")
     else:
         if opts.classes is not None or opts.ground_only:
             raise ConfigError(f"classification filters need LAS/LAZ; {p.name} is {fmt.upper()}")
-        pts = _read_point_file(p, fmt, budget, report)
+        pts = reader.read(p, fmt, opts, budget, report)
         if opts.units is not None or opts.z_units is not None:
             name, f = parse_units(opts.units) if opts.units is not None else ("metre", 1.0)
             name_z, fz = parse_units(opts.z_units) if opts.z_units is not None else (name, f)
