@@ -19,13 +19,12 @@ The weighted cost is ``terms @ weights``; the kernels never combine terms.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import ConfigError
-from .validation import fmt, real_array, real_number
+from .validation import fmt, is_finite, need_fields, real_array, real_fields
 
 COST_NAMES: tuple[str, ...] = ("u", "o", "l", "g", "s", "theta", "f", "b")
 COST_LABELS: tuple[str, ...] = (
@@ -91,8 +90,7 @@ def step_costs(terms, weights, gear=None, reverse_penalty: float = 1.0) -> np.nd
 
 def check_reverse_penalty(value, name: str = "reverse_penalty") -> float:
     """``value`` as a float >= 1 (a finite real number, not a bool) or ConfigError."""
-    if (isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating))
-            or not np.isfinite(value) or value < 1.0):
+    if not is_finite(value) or value < 1.0:
         raise ConfigError(f"{name} must be a finite number >= 1 (a multiplier on the cost of reverse "
                           f"motion; 1 = the paper's costs), got {value!r}")
     return float(value)
@@ -126,21 +124,10 @@ class CostParams:
     clearance_margin_m: float = 0.0
 
     def __post_init__(self):
-        for f in dataclasses.fields(self):  # NumPy scalars count; bool and str do not
-            object.__setattr__(self, f.name, real_number(getattr(self, f.name),
-                                                         f"CostParams.{f.name}"))
-        for name in ("obstacle_risk_A", "hazard_risk_F"):
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"CostParams.{name} must be > 0, got {fmt(getattr(self, name))}")
-        for name in (
-            "obstacle_collision_m",
-            "obstacle_near_m",
-            "obstacle_gain",
-            "hazard_gain",
-            "bump_gain",
-        ):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"CostParams.{name} must be >= 0, got {fmt(getattr(self, name))}")
+        real_fields(self, "CostParams")  # NumPy scalars count; bool and str do not
+        need_fields(self, ("obstacle_risk_A", "hazard_risk_F"), lambda v: v > 0, "> 0", "CostParams")
+        need_fields(self, ("obstacle_collision_m", "obstacle_near_m", "obstacle_gain", "hazard_gain",
+                           "bump_gain"), lambda v: v >= 0, ">= 0", "CostParams")
 
 
 #: Bounds that keep path costs (sums of weighted terms over thousands of steps) finite and

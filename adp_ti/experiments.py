@@ -42,6 +42,7 @@ import numpy as np
 
 from .costs import DEFAULT_WEIGHTS, I_F, I_U, CostParams
 from .errors import ConfigError, TerrainError
+from .validation import is_integer, need
 from .metrics import score_path, summarise
 from .vehicle import Vehicle
 
@@ -132,12 +133,11 @@ class ExperimentConfig:
     scene_size: str = "paper"
 
     def __post_init__(self):
-        if self.scene_size not in ("paper", "small"):
-            raise ConfigError(f"scene_size must be 'paper' or 'small', got {self.scene_size!r}")
-        if not (isinstance(self.runs, int) and self.runs >= 1):
-            raise ConfigError(f"runs must be an integer >= 1, got {self.runs!r}")
-        if not (isinstance(self.seed, int) and self.seed >= 1):
-            raise ConfigError(f"seed must be an integer >= 1, got {self.seed!r}")
+        need(self.scene_size in ("paper", "small"),
+             f"scene_size must be 'paper' or 'small', got {self.scene_size!r}")
+        need(is_integer(self.runs) and self.runs >= 1, f"runs must be an integer >= 1, got {self.runs!r}")
+        need(is_integer(self.seed) and self.seed >= 1, f"seed must be an integer >= 1, got {self.seed!r}")
+        self.runs, self.seed = int(self.runs), int(self.seed)
         if self.quick:
             self.runs = min(self.runs, 2)
             self.fmt_samples = min(self.fmt_samples, 1500)

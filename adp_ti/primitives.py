@@ -24,7 +24,7 @@ import numpy as np
 
 from .errors import ConfigError
 from .geometry import wrap_angle
-from .validation import fmt, is_integer, real_array, real_number
+from .validation import fmt, is_integer, need, real_array, real_number
 
 PRESETS = {
     "paper": (-30.0, -20.0, -10.0, 10.0, 20.0, 30.0),
@@ -46,19 +46,15 @@ class PrimitiveTable:
     def __post_init__(self):
         s = real_array(self.steer_rad, "PrimitiveTable.steer_rad").astype(np.float64).ravel()
         g = real_array(self.gear, "PrimitiveTable.gear").ravel()
-        if not np.all(np.isin(g, (-1, 1))):
-            raise ConfigError("PrimitiveTable.gear values must be +1 (forward) or -1 (reverse)")
+        need(np.all(np.isin(g, (-1, 1))), "PrimitiveTable.gear values must be +1 (forward) or -1 (reverse)")
         g = g.astype(np.int64)
-        if s.shape != g.shape or s.size == 0:
-            raise ConfigError("PrimitiveTable needs equally long, non-empty steer_rad and gear")
-        if not np.all(np.isfinite(s)):
-            raise ConfigError("PrimitiveTable.steer_rad must be finite")
-        if not is_integer(self.n_sub) or not (1 <= self.n_sub <= 256):
-            raise ConfigError(f"PrimitiveTable.n_sub must be an integer in 1..256, got {fmt(self.n_sub)}")
+        need(s.shape == g.shape and s.size > 0, "PrimitiveTable needs equally long, non-empty steer_rad and gear")
+        need(np.all(np.isfinite(s)), "PrimitiveTable.steer_rad must be finite")
+        need(is_integer(self.n_sub) and 1 <= self.n_sub <= 256,
+             f"PrimitiveTable.n_sub must be an integer in 1..256, got {fmt(self.n_sub)}")
         if self.step_m is not None:
             step = real_number(self.step_m, "PrimitiveTable.step_m")
-            if not step > 0:
-                raise ConfigError(f"PrimitiveTable.step_m must be > 0, got {fmt(step)}")
+            need(step > 0, f"PrimitiveTable.step_m must be > 0, got {fmt(step)}")
             object.__setattr__(self, "step_m", step)
         object.__setattr__(self, "steer_rad", s)
         object.__setattr__(self, "gear", g)

@@ -34,7 +34,7 @@ import numpy as np
 
 from .errors import PointCloudReadError, TerrainError
 from .geometry import wrap_angle
-from .validation import fmt, real_array, real_number
+from .validation import fmt, need, need_fields, real_array, real_fields, real_number
 
 UNKNOWN, MEASURED, FILLED = 0, 1, 2
 
@@ -66,18 +66,13 @@ class Hazard:
     sector_half_width_rad: float = math.pi
 
     def __post_init__(self):
-        for f in dataclasses.fields(self):  # NumPy scalars count; bool and str do not
-            object.__setattr__(self, f.name, real_number(getattr(self, f.name),
-                                                         f"Hazard.{f.name}", TerrainError))
-        if self.lethal_radius_m < 0:
-            raise TerrainError(f"Hazard.lethal_radius_m must be >= 0, got {fmt(self.lethal_radius_m)}")
-        if self.general_radius_m < self.lethal_radius_m:
-            raise TerrainError(
-                f"Hazard.general_radius_m ({fmt(self.general_radius_m)}) must be >= "
-                f"lethal_radius_m ({fmt(self.lethal_radius_m)})"
-            )
-        if not (0 < self.sector_half_width_rad <= math.pi):
-            raise TerrainError("Hazard.sector_half_width_rad must be in (0, pi]")
+        real_fields(self, "Hazard", TerrainError)  # NumPy scalars count; bool and str do not
+        need_fields(self, ("lethal_radius_m",), lambda v: v >= 0, ">= 0", "Hazard", TerrainError)
+        need(self.general_radius_m >= self.lethal_radius_m,
+             f"Hazard.general_radius_m ({fmt(self.general_radius_m)}) must be >= "
+             f"lethal_radius_m ({fmt(self.lethal_radius_m)})", TerrainError)
+        need(0 < self.sector_half_width_rad <= math.pi,
+             "Hazard.sector_half_width_rad must be in (0, pi]", TerrainError)
 
     def as_row(self) -> list[float]:
         return [getattr(self, f.name) for f in dataclasses.fields(self)]

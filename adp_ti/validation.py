@@ -1,5 +1,10 @@
 """Input checks shared by the parameter classes and the planner (no Taichi here).
 
+One style for every validated dataclass: ``__post_init__`` states each rule with
+:func:`need` (a condition and the message of its typed error), turns its number fields
+into floats with :func:`real_fields` and checks groups of fields against one bound with
+:func:`need_fields`.
+
 One rule for every scalar parameter: a real number (Python or NumPy int/float, never
 ``bool``, never a string), finite; one rule for every array: real numbers (no strings,
 no complex, no ragged lists).  Messages print numbers with :func:`fmt` (6 significant
@@ -8,6 +13,7 @@ digits), so a coordinate of 1e300 is 1e+300, not 300 digits.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import numbers
 
@@ -90,3 +96,26 @@ def _holds_bool(value) -> bool:
     if isinstance(value, (list, tuple)):
         return any(_holds_bool(v) for v in value)
     return isinstance(value, np.ndarray) and value.dtype.kind == "b"
+
+
+# ---- the validated dataclasses' style --------------------------------------------------
+
+
+def need(cond, message: str, error=ConfigError) -> None:
+    """Raise ``error(message)`` unless ``cond``: one rule of a ``__post_init__``."""
+    if not cond:
+        raise error(message)
+
+
+def real_fields(obj, prefix: str, error=ConfigError) -> None:
+    """Every field of the dataclass ``obj`` through :func:`real_number` (named
+    ``prefix.field``) and stored back as a float, frozen dataclasses included."""
+    for f in dataclasses.fields(obj):
+        object.__setattr__(obj, f.name, real_number(getattr(obj, f.name), f"{prefix}.{f.name}", error))
+
+
+def need_fields(obj, names, ok, rule: str, prefix: str, error=ConfigError) -> None:
+    """For each of ``names``: ``ok(value)`` or ``error("prefix.name must be RULE, got V")``."""
+    for name in names:
+        value = getattr(obj, name)
+        need(ok(value), f"{prefix}.{name} must be {rule}, got {fmt(value)}", error)

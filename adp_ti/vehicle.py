@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import VehicleError
-from .validation import fmt, is_real, real_number
+from .validation import fmt, is_real, need_fields, real_fields
 
 GRAVITY = 9.80665
 
@@ -81,9 +81,7 @@ class Vehicle:
     safety_margin_m: float = 0.2
 
     def __post_init__(self):
-        for f in dataclasses.fields(self):  # NumPy scalars count; bool and str do not
-            object.__setattr__(self, f.name, real_number(getattr(self, f.name),
-                                                         f"Vehicle.{f.name}", VehicleError))
+        real_fields(self, "Vehicle", VehicleError)  # NumPy scalars count; bool and str do not
         positive = (
             "wheelbase_m",
             "track_m",
@@ -95,19 +93,10 @@ class Vehicle:
             "max_pitch_rad",
             "max_roll_rad",
         )
-        for name in positive:
-            if getattr(self, name) <= 0:
-                raise VehicleError(f"Vehicle.{name} must be > 0, got {fmt(getattr(self, name))}")
-        for name in (
-            "front_overhang_m",
-            "rear_overhang_m",
-            "wheel_width_m",
-            "com_height_m",
-            "ground_clearance_m",
-            "safety_margin_m",
-        ):
-            if getattr(self, name) < 0:
-                raise VehicleError(f"Vehicle.{name} must be >= 0, got {fmt(getattr(self, name))}")
+        need_fields(self, positive, lambda v: v > 0, "> 0", "Vehicle", VehicleError)
+        need_fields(self, ("front_overhang_m", "rear_overhang_m", "wheel_width_m", "com_height_m",
+                           "ground_clearance_m", "safety_margin_m"),
+                    lambda v: v >= 0, ">= 0", "Vehicle", VehicleError)
         for name in SIZE_FIELDS:
             if getattr(self, name) > MAX_SIZE_M:
                 raise VehicleError(f"Vehicle.{name} must be <= {fmt(MAX_SIZE_M)} m, got "

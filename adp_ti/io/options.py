@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import Any, Iterable, Sequence
 
 from ..errors import ConfigError
-from ..validation import is_finite, is_integer
+from ..validation import is_finite, is_integer, need
 from ..vehicle import Vehicle
 from .common import LAS_CHUNK_POINTS, MIN_POINTS
 
@@ -107,10 +107,10 @@ class IngestOptions:
         import numpy as np
 
         for label in ("ground_only", "drop_noise", "remove_outliers", "fill_holes"):
-            if not isinstance(getattr(self, label), (bool, np.bool_)):
-                raise ConfigError(f"{label} must be True or False, got {getattr(self, label)!r}")
-        if self.stream not in (None, True, False):
-            raise ConfigError(f"stream must be True, False or None (automatic), got {self.stream!r}")
+            need(isinstance(getattr(self, label), (bool, np.bool_)),
+                 f"{label} must be True or False, got {getattr(self, label)!r}")
+        need(self.stream in (None, True, False),
+             f"stream must be True, False or None (automatic), got {self.stream!r}")
         self.outlier_neighbors = _int("outlier_neighbors", self.outlier_neighbors, 2)
         _num("outlier_std_ratio", self.outlier_std_ratio, strict=True)
         _num("voxel_m", self.voxel_m, strict=True, allow_none=True)
@@ -125,18 +125,16 @@ class IngestOptions:
         self.min_points = _int("min_points", self.min_points, 1)
         if self.memory_budget is not None:
             _num("memory_budget", self.memory_budget, strict=True)
-        if self.vehicle is not None and not isinstance(self.vehicle, Vehicle):
-            raise ConfigError(f"vehicle must be an adp_ti.Vehicle, got {type(self.vehicle).__name__}")
-        if not isinstance(self.name, str):
-            raise ConfigError(f"name must be a string, got {self.name!r}")
+        need(self.vehicle is None or isinstance(self.vehicle, Vehicle),
+             f"vehicle must be an adp_ti.Vehicle, got {type(self.vehicle).__name__}")
+        need(isinstance(self.name, str), f"name must be a string, got {self.name!r}")
         if self.classes is not None:
             try:
                 cl = tuple(int(c) for c in self.classes)
             except (TypeError, ValueError):
                 raise ConfigError(f"classes must be LAS class codes (integers 0..255), got "
                                   f"{self.classes!r}") from None
-            if any(not 0 <= c <= 255 for c in cl):
-                raise ConfigError(f"LAS class codes are 0..255, got {cl}")
+            need(all(0 <= c <= 255 for c in cl), f"LAS class codes are 0..255, got {cl}")
             self.classes = cl
 
     @classmethod

@@ -38,9 +38,8 @@ from typing import Callable, Optional
 import numpy as np
 
 from ..costs import DEFAULT_REVERSE_PENALTY, N_COSTS, check_reverse_penalty, step_costs
-from ..errors import ConfigError
 from ..kernels import layout as lay
-from ..validation import is_finite as _finite, is_integer as _int
+from ..validation import is_finite as _finite, is_integer as _int, need
 from .closed_set import BinGrid, ChunkedBins, DenseBins
 from .open_set import OpenSet
 
@@ -119,10 +118,6 @@ class SearchOptions:
     forward_only: bool = False
 
     def __post_init__(self):
-        def need(cond, msg):
-            if not cond:
-                raise ConfigError(msg)
-
         need(_int(self.heading_bins) and 4 <= self.heading_bins <= 720,
              f"heading_bins must be an integer in 4..720, got {self.heading_bins!r}")
         need(_finite(self.epsilon) and self.epsilon >= 1.0, f"epsilon must be >= 1, got {self.epsilon!r}")
