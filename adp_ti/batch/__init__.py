@@ -33,7 +33,36 @@ from . import local, processes, ray_engine  # noqa: F401,E402
 
 __all__ = ["plan_many", "Query", "BatchResult", "PlanFailure", "RecordWriter", "read_records",
            "read_manifest", "make_manifest", "OutputLock", "RETRY_STATUSES",
-           "read_queries", "write_queries", "make_queries", "as_queries", "ENGINES"]
+           "read_queries", "write_queries", "make_queries", "as_queries", "ENGINES",
+           "check_engine_args"]
+
+
+def check_engine_args(engine: str, *, workers=None, address=None, threads=None, chunk_size=None,
+                      cli: bool = False):
+    """The engine arguments of :func:`plan_many` checked before any work, the one check
+    ``adp-ti batch run`` uses too; returns the engine's function from :data:`ENGINES`.
+
+    An unknown ``engine`` lists the registered ones; ``workers`` / ``address`` do not
+    apply to ``local``, ``address`` only to ``ray``; ``workers``, ``threads`` and
+    ``chunk_size``, when given, are integers >= 1 (for every engine).  ``cli=True``: the
+    messages name the command's options (``--engine``, ``--workers``, ``--address``,
+    ``--worker-threads``), and ``--worker-threads`` is refused with the local engine too."""
+    run_engine = ENGINES.get(engine, "--engine" if cli else "engine")  # lists the registered ones
+    if cli:
+        if engine == "local" and (workers is not None or address is not None or threads is not None):
+            raise ConfigError("--workers, --address and --worker-threads apply to --engine processes or ray")
+        if engine == "processes" and address is not None:
+            raise ConfigError("--address applies to --engine ray only")
+    else:
+        if engine == "local" and (workers is not None or address is not None):
+            raise ConfigError("workers and address apply to the processes and ray engines; the local "
+                              "engine plans in this process")
+        if engine == "processes" and address is not None:
+            raise ConfigError("address applies to the ray engine only")
+    for name, value in (("workers", workers), ("threads", threads), ("chunk_size", chunk_size)):
+        if value is not None:  # checked for every engine, even one that does not use it
+            positive_int(value, name)
+    return run_engine
 
 
 def plan_many(terrain, queries: Sequence, *, engine: str = "local", workers: Optional[int] = None,
@@ -75,7 +104,8 @@ def plan_many(terrain, queries: Sequence, *, engine: str = "local", workers: Opt
     """
     from tqdm import tqdm
 
-    run_engine = ENGINES.get(engine, "engine")  # an unknown name lists the registered ones
+    run_engine = check_engine_args(engine, workers=workers, address=address, threads=threads,
+                                   chunk_size=chunk_size)
     qs = as_queries(queries)
     if isinstance(terrain, str):
         from ..io.specs import load_terrain_spec
@@ -89,14 +119,6 @@ def plan_many(terrain, queries: Sequence, *, engine: str = "local", workers: Opt
             raise ConfigError(f"pass either planner= or planner arguments, not both (got "
                               f"{sorted(planner_kwargs)})")
         terrain = planner.terrain
-    if engine == "local" and (workers is not None or address is not None):
-        raise ConfigError("workers and address apply to the processes and ray engines; the local "
-                          "engine plans in this process")
-    if engine == "processes" and address is not None:
-        raise ConfigError("address applies to the ray engine only")
-    for name, value in (("workers", workers), ("threads", threads), ("chunk_size", chunk_size)):
-        if value is not None:  # checked for every engine, even one that does not use it
-            positive_int(value, name)
 
     results: list[Optional[BatchResult]] = [None] * len(qs)
     bar = tqdm(total=len(qs), desc=f"batch ({engine})", unit="plan", disable=None if progress else True,

@@ -107,17 +107,14 @@ def batch_run(
     """Plan every query of QUERIES.csv and append one JSON line per result to --out as it
     completes; a re-run with the same --out and the same settings plans only the queries
     without a record (and those whose worker died)."""
-    from ..batch import ENGINES, plan_many, read_queries
+    from ..batch import check_engine_args, plan_many, read_queries
     from ..batch.records import (RETRY_STATUSES, SUCCESS, OutputLock, RecordWriter, check_manifest, drop_records,
                                 make_manifest, read_manifest, read_records, terrain_fingerprint)
     from ..io.specs import load_terrain_spec
 
-    if engine not in ENGINES:
-        raise ConfigError(f"--engine must be one of {', '.join(ENGINES)}, got {engine!r}")
-    if engine == "local" and (workers is not None or address is not None or worker_threads is not None):
-        raise ConfigError("--workers, --address and --worker-threads apply to --engine processes or ray")
-    if engine == "processes" and address is not None:
-        raise ConfigError("--address applies to --engine ray only")
+    # the library's engine check, in the command's words (before any work)
+    check_engine_args(engine, workers=workers, address=address, threads=worker_threads,
+                      chunk_size=chunk_size, cli=True)
     if engine == "ray":
         from ..batch.ray_engine import import_ray
 
