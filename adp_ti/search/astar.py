@@ -38,6 +38,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from ..costs import DEFAULT_REVERSE_PENALTY, N_COSTS, check_reverse_penalty, step_costs
+from ..geometry import to_world
 from ..kernels import layout as lay
 from ..validation import is_finite as _finite, is_integer as _int, need
 from .closed_set import BinGrid, ChunkedBins, DenseBins
@@ -240,10 +241,7 @@ class NodeChain:
     @property
     def world(self) -> np.ndarray:
         """(N, 3) world rear-axle poses (x, y, yaw)."""
-        out = self.local.copy()
-        out[:, 0] += self.origin_m[0]
-        out[:, 1] += self.origin_m[1]
-        return out
+        return to_world(self.local, self.origin_m)
 
     def __len__(self) -> int:
         return len(self.ids)

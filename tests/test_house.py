@@ -1,0 +1,276 @@
+"""One helper of each kind (issue 17): the shared checks of ``adp_ti.validation`` (one
+rule for numbers: bools refused, NumPy scalars accepted, the same messages), the one
+style of validated dataclass, local -> world through ``geometry.to_world``, the bump
+term read by name, the planner's and the batch engines' argument checks made once."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from adp_ti import ConfigError, CostParams, Terrain, Vehicle
+from adp_ti.costs import COST_NAMES, I_B, N_COSTS
+from adp_ti.errors import TerrainError, VehicleError
+from adp_ti.primitives import PrimitiveTable
+from adp_ti.validation import need, need_fields, real_fields
+
+
+# ---- the validated dataclasses' helpers ------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class _Box:
+    size_m: float = 1.0
+    mass_kg: float = 2.0
+
+
+def test_need_raises_the_typed_error_with_its_message_only_when_the_rule_fails():
+    need(True, "never raised")
+    with pytest.raises(ConfigError, match="^the rule failed$"):
+        need(False, "the rule failed")
+    with pytest.raises(TerrainError, match="^bad tile$"):
+        need(0, "bad tile", TerrainError)
+
+
+def test_real_fields_refuses_a_bool_and_takes_numpy_scalars_as_floats():
+    box = _Box(size_m=np.float32(0.5), mass_kg=np.int64(3))
+    real_fields(box, "Box")  # frozen: stored through object.__setattr__
+    assert box.size_m == 0.5 and type(box.size_m) is float and type(box.mass_kg) is float
+    with pytest.raises(ConfigError, match=r"^Box\.mass_kg must be a finite number, got True \(bool\)$"):
+        real_fields(_Box(mass_kg=True), "Box")
+    with pytest.raises(VehicleError, match=r"Box\.size_m must be a finite number, got 'x' \(str\)"):
+        real_fields(_Box(size_m="x"), "Box", VehicleError)
+    with pytest.raises(ConfigError, match=r"Box\.size_m must be a finite number, got inf"):
+        real_fields(_Box(size_m=math.inf), "Box")
+
+
+def test_need_fields_names_the_first_field_out_of_bounds():
+    need_fields(_Box(), ("size_m", "mass_kg"), lambda v: v > 0, "> 0", "Box")
+    with pytest.raises(ConfigError, match=r"^Box\.mass_kg must be > 0, got -1$"):
+        need_fields(_Box(mass_kg=-1.0), ("size_m", "mass_kg"), lambda v: v > 0, "> 0", "Box")
+
+
+def test_the_model_dataclasses_keep_their_messages():
+    with pytest.raises(ConfigError, match=r"^CostParams\.bump_gain must be a finite number, got True"):
+        CostParams(bump_gain=True)
+    with pytest.raises(ConfigError, match=r"^CostParams\.hazard_risk_F must be > 0, got 0$"):
+        CostParams(hazard_risk_F=0)
+    with pytest.raises(ConfigError, match=r"^CostParams\.obstacle_gain must be >= 0, got -0\.5$"):
+        CostParams(obstacle_gain=-0.5)
+    assert CostParams(bump_gain=np.float32(2.0)).bump_gain == 2.0
+    with pytest.raises(VehicleError, match=r"^Vehicle\.track_m must be > 0, got 0$"):
+        Vehicle(track_m=0.0)
+    with pytest.raises(VehicleError, match=r"^Vehicle\.com_height_m must be >= 0, got -1$"):
+        Vehicle(com_height_m=-1)
+    with pytest.raises(VehicleError, match=r"^Vehicle\.width_m must be a finite number, got False"):
+        Vehicle(width_m=False)
+    from adp_ti.terrain import Hazard
+
+    with pytest.raises(TerrainError, match=r"^Hazard\.lethal_radius_m must be >= 0, got -1$"):
+        Hazard(0.0, 0.0, -1.0, 2.0)
+    with pytest.raises(TerrainError, match=r"^Hazard\.general_radius_m \(1\) must be >= lethal_radius_m \(2\)$"):
+        Hazard(0.0, 0.0, 2.0, 1.0)
+    with pytest.raises(TerrainError, match=r"^Hazard\.x_m must be a finite number, got True"):
+        Hazard(True, 0.0, 1.0, 2.0)
+
+
+# ---- one rule for integers and reals ---------------------------------------------------
+
+
+def test_primitive_table_n_sub_refuses_a_bool_takes_a_numpy_int_and_checks_gear_once():
+    table = PrimitiveTable.preset(n_sub=np.int64(4))
+    assert table.n_sub == 4 and type(table.n_sub) is int
+    with pytest.raises(ConfigError, match=r"^PrimitiveTable\.n_sub must be an integer in 1\.\.256, got True$"):
+        PrimitiveTable.preset(n_sub=True)
+    with pytest.raises(ConfigError, match=r"^PrimitiveTable\.gear values must be \+1 \(forward\) or -1"):
+        PrimitiveTable(steer_rad=[0.0, 0.1], gear=[1, 0])
+
+
+def test_vehicle_from_dict_takes_numpy_numbers_and_refuses_bools():
+    v = Vehicle.from_dict({"wheelbase_m": np.float64(2.4), "max_steer_deg": np.int64(28)})
+    assert v.wheelbase_m == 2.4 and v.max_steer_rad == pytest.approx(math.radians(28))
+    with pytest.raises(VehicleError, match=r"^vehicle: wheelbase_m must be a number, got True \(bool\)$"):
+        Vehicle.from_dict({"wheelbase_m": True})
+    with pytest.raises(VehicleError, match=r"max_steer_deg must be a number \(degrees\), got '30'"):
+        Vehicle.from_dict({"max_steer_deg": "30"})
+
+
+def test_runtime_threads_take_a_numpy_int_and_refuse_a_bool(monkeypatch):
+    from adp_ti import runtime
+
+    monkeypatch.setattr(runtime, "_state", {"initialised": False, "arch": None, "threads": None,
+                                            "requested": None})
+    runtime.configure("cpu", threads=np.int64(3))
+    assert runtime._state["requested"] == ("cpu", 3) and type(runtime._state["requested"][1]) is int
+    with pytest.raises(ConfigError, match=r"^threads must be a positive integer, got True$"):
+        runtime.configure("cpu", threads=True)
+    with pytest.raises(ConfigError, match=r"^threads must be a positive integer, got 0$"):
+        runtime.configure("cpu", threads=0)
+
+
+def test_weights_mode_and_training_arguments_use_the_integer_rule():
+    from adp_ti.weights import resolve_mode, train
+
+    assert resolve_mode(np.int64(2)) == 1
+    with pytest.raises(ConfigError, match="task mode must be a name or a number 1-4, got True"):
+        resolve_mode(True)
+    with pytest.raises(ConfigError, match=r"^epochs must be an integer >= 0, got True$"):
+        train(epochs=True)
+    with pytest.raises(ConfigError, match=r"^batch_size must be an integer >= 1, got False$"):
+        train(epochs=1, batch_size=False)
+
+
+def test_ingest_options_keep_their_messages():
+    from adp_ti.io.options import IngestOptions
+
+    assert IngestOptions(outlier_neighbors=np.int64(8)).outlier_neighbors == 8
+    with pytest.raises(ConfigError, match=r"^outlier_neighbors must be an integer >= 2, got True$"):
+        IngestOptions(outlier_neighbors=True)
+    with pytest.raises(ConfigError, match=r"^voxel_m must be a finite number, got nan$"):
+        IngestOptions(voxel_m=float("nan"))
+    with pytest.raises(ConfigError, match=r"^ground_only must be True or False, got 1$"):
+        IngestOptions(ground_only=1)
+    with pytest.raises(ConfigError, match=r"^LAS class codes are 0\.\.255, got \(2, 300\)$"):
+        IngestOptions(classes=(2, 300))
+
+
+def test_experiment_config_runs_and_seed_refuse_bools():
+    from adp_ti.experiments import ExperimentConfig
+
+    assert ExperimentConfig(runs=np.int64(3)).runs == 3
+    with pytest.raises(ConfigError, match=r"^runs must be an integer >= 1, got True$"):
+        ExperimentConfig(runs=True)
+    with pytest.raises(ConfigError, match=r"^seed must be an integer >= 1, got 0$"):
+        ExperimentConfig(seed=0)
+
+
+# ---- local -> world, the bump term -----------------------------------------------------
+
+
+def test_local_to_world_goes_through_geometry_to_world(monkeypatch):
+    """The analytic shot and the search's node chain add the map origin with the one
+    helper (geometry.to_world), not by hand."""
+    from adp_ti import expansion, geometry
+    from adp_ti.search import astar
+
+    calls = []
+
+    def spy(poses, origin, out_dtype=np.float64):
+        calls.append(tuple(float(o) for o in origin[:2]))
+        return geometry.to_world(poses, origin, out_dtype)
+
+    monkeypatch.setattr(astar, "to_world", spy)
+    chain = astar.NodeChain(ids=np.arange(2), local=np.array([[1.0, 2.0, 0.5], [3.0, 4.0, -0.5]]),
+                            origin_m=(100.0, 200.0), primitive=np.array([-1, 0]),
+                            gear=np.zeros(2), steer=np.zeros(2), g=np.zeros(2))
+    np.testing.assert_array_equal(chain.world, [[101.0, 202.0, 0.5], [103.0, 204.0, -0.5]])
+    assert calls == [(100.0, 200.0)]
+
+    monkeypatch.setattr(expansion, "to_world", spy)
+    from types import SimpleNamespace
+
+    from adp_ti.search import SearchOptions
+
+    class NoShot:  # every candidate invalid: only the start pose matters here
+        terrain = SimpleNamespace(origin_m=(500.0, -40.0))
+        step_m = 0.5
+
+        def evaluate_path(self, poses, gear=None, steer=None):
+            poses = np.asarray(poses)
+            return SimpleNamespace(poses=poses, valid=np.zeros(len(poses), bool),
+                                   terms=np.zeros((len(poses), N_COSTS)), ds_m=np.zeros(len(poses)),
+                                   reason=np.ones(len(poses), np.int8), gear=gear, steer_rad=steer)
+
+    w = np.ones(N_COSTS)
+    veh = SimpleNamespace(min_turning_radius_m=3.0, max_steer_rad=0.5)
+    shot = expansion.AnalyticExpansion(NoShot(), veh, (510.0, -40.0, 0.0), w, SearchOptions())
+    calls.clear()
+    assert shot((0.0, 0.0, 0.0, 1.0, 0.0)) is None
+    assert calls == [(500.0, -40.0)]
+
+
+def test_path_metrics_bump_is_the_bump_column():
+    from adp_ti.path import Path, path_metrics
+
+    M = 5
+    terms = np.arange(M * N_COSTS, dtype=np.float64).reshape(M, N_COSTS)  # every column differs
+    poses = np.c_[np.arange(M, dtype=np.float64), np.zeros(M), np.zeros(M)]
+    z = np.zeros(M)
+    p = Path(poses=poses, gear=np.ones(M), steer_rad=z, z_m=z, pitch_rad=z, roll_rad=z,
+             clearance_m=np.ones(M), forces_n=np.zeros((M, 4)), obstacle_dist_m=np.full(M, 5.0),
+             cost_terms=terms, unit_cost=np.ones(M))
+    assert COST_NAMES[I_B] == "b"  # the bump term, the column path_metrics reports
+    assert path_metrics(p)["bump"] == pytest.approx(terms[:, I_B].sum())
+
+
+# ---- argument checks made once ---------------------------------------------------------
+
+
+def _flat(n=24, res=1.0):
+    return Terrain(elevation=np.zeros((n, n)), resolution_m=res)
+
+
+def test_the_planner_checks_its_arguments_with_one_call(monkeypatch):
+    from adp_ti import planner as planner_mod
+
+    with pytest.raises(ConfigError, match=r"^terrain must be an adp_ti\.Terrain, got str$"):
+        planner_mod.Planner("scene:paper-low")
+    # the terrain's type first, even beside an unknown option
+    with pytest.raises(ConfigError, match="terrain must be an adp_ti.Terrain"):
+        planner_mod.Planner(None, no_such_option=1)
+    calls = []
+    real = planner_mod.check_planner_args
+    monkeypatch.setattr(planner_mod, "check_planner_args",
+                        lambda *a: (calls.append(a), real(*a))[1])
+    with pytest.raises(ConfigError, match="terrain must be an adp_ti.Terrain"):
+        planner_mod.Planner(3)
+    assert len(calls) == 1  # the facade's one check (no inline isinstance before it)
+    calls.clear()
+    planner_mod.Planner(_flat(), evaluator="numpy")
+    assert len(calls) == 1
+
+
+def test_the_batch_command_uses_the_librarys_engine_check():
+    from adp_ti.batch import check_engine_args
+    from adp_ti.batch.engines import ENGINES
+
+    assert check_engine_args("local") is ENGINES.get("local")
+    with pytest.raises(ConfigError, match=r"^engine must be one of local, processes, ray"):
+        check_engine_args("threads")
+    with pytest.raises(ConfigError, match=r"^--engine must be one of local, processes, ray.*got 'x'$"):
+        check_engine_args("x", cli=True)
+    with pytest.raises(ConfigError, match="^workers and address apply to the processes and ray engines"):
+        check_engine_args("local", workers=2)
+    with pytest.raises(ConfigError, match=r"^--workers, --address and --worker-threads apply to --engine "
+                       "processes or ray$"):
+        check_engine_args("local", threads=2, cli=True)
+    check_engine_args("local", threads=2)  # plan_many's local engine does not refuse it
+    with pytest.raises(ConfigError, match=r"^--address applies to --engine ray only$"):
+        check_engine_args("processes", address="auto", cli=True)
+    with pytest.raises(ConfigError, match=r"^address applies to the ray engine only$"):
+        check_engine_args("processes", address="auto")
+    with pytest.raises(ConfigError, match=r"^chunk_size must be an integer >= 1, got 0$"):
+        check_engine_args("processes", chunk_size=0, cli=True)
+    with pytest.raises(ConfigError, match=r"^workers must be an integer >= 1, got True$"):
+        check_engine_args("ray", workers=True)
+
+
+def test_batch_run_refuses_bad_engine_arguments_before_reading_the_queries(tmp_path):
+    """The command checks --workers before any work: a queries file that does not exist
+    is not reached (plan_many's own check came only after the queries and the terrain)."""
+    from typer.testing import CliRunner
+
+    from adp_ti.cli import app
+
+    res = CliRunner().invoke(app, ["batch", "run", str(tmp_path / "missing.csv"), "--terrain",
+                                   "scene:paper-low", "--out", str(tmp_path / "r.jsonl"),
+                                   "--engine", "processes", "--workers", "0"])
+    assert res.exit_code != 0
+    assert "workers must be an integer >= 1, got 0" in res.output
+    res = CliRunner().invoke(app, ["batch", "run", str(tmp_path / "missing.csv"), "--terrain",
+                                   "scene:paper-low", "--out", str(tmp_path / "r.jsonl"),
+                                   "--engine", "bogus"])
+    assert res.exit_code != 0 and "--engine must be one of local, processes, ray" in res.output
