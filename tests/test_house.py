@@ -274,3 +274,24 @@ def test_batch_run_refuses_bad_engine_arguments_before_reading_the_queries(tmp_p
                                    "scene:paper-low", "--out", str(tmp_path / "r.jsonl"),
                                    "--engine", "bogus"])
     assert res.exit_code != 0 and "--engine must be one of local, processes, ray" in res.output
+
+
+# ---- docs/design.md's layout section matches the tree ------------------------------------
+
+
+def test_design_layout_section_lists_every_module_once_and_nothing_else():
+    """Every module of ``adp_ti/`` and ``kernels/`` has its one line in docs/design.md's
+    Layout section, and every line names a module that exists."""
+    import re
+    from pathlib import Path as FsPath
+
+    repo = FsPath(__file__).resolve().parents[1]
+    text = (repo / "docs" / "design.md").read_text(encoding="utf-8")
+    m = re.search(r"^## Layout\n(.*?)^## ", text, flags=re.S | re.M)
+    assert m, "docs/design.md has no '## Layout' section"
+    listed = re.findall(r"^- `([\w/]+\.py)` — \S", m.group(1), flags=re.M)
+    assert len(listed) == len(set(listed)), "a module listed twice"
+    tree = sorted(str(p.relative_to(repo)).replace("\\", "/") for top in ("adp_ti", "kernels")
+                  for p in (repo / top).rglob("*.py") if "__pycache__" not in p.parts)
+    assert sorted(listed) == tree, (f"missing: {sorted(set(tree) - set(listed))}; "
+                                    f"not in the tree: {sorted(set(listed) - set(tree))}")
