@@ -40,6 +40,7 @@ from pathlib import Path as FsPath
 
 import numpy as np
 
+from .baselines import BASELINES, make_baseline
 from .costs import DEFAULT_WEIGHTS, I_F, I_U, CostParams
 from .errors import ConfigError, TerrainError
 from .validation import is_integer, need
@@ -57,7 +58,21 @@ PAPER_TABLES = {
 #: The paper's pass rates (Fig. 14): ADP against the traditional A*.
 PAPER_PASS_RATE = {"ADP": 0.984, "A*": 0.816}
 
-COMPARISON = ("A*", "FMT*", "Informed RRT*", "ADP", "ADP (fuzzy)")
+#: The ADP planners of the comparison; the baselines are the registered ones
+#: (:data:`adp_ti.baselines.BASELINES`).
+ADP_COMPARED = ("ADP", "ADP (fuzzy)")
+
+
+def comparison() -> tuple:
+    """The planners of the comparison tables and figures, in order: every registered
+    baseline, then :data:`ADP_COMPARED` (the one list the experiments and
+    :mod:`adp_ti.plotting.experiments` use)."""
+    return (*BASELINES.names(), *ADP_COMPARED)
+
+
+#: The comparison's planners when this module was imported: A*, FMT*, Informed RRT*, ADP,
+#: ADP (fuzzy).
+COMPARISON = comparison()
 ABLATIONS = ("ADP", "ADP plane fit", "ADP no clearance", "ADP no u/f terms")
 MODES = ("conveying", "reconnaissance", "sweeping", "takeoff_landing")
 #: The real LiDAR tile shipped in ``adp_ti/data`` and ``ExperimentConfig.real_terrain``'s
@@ -393,7 +408,6 @@ def run_experiments(out, config: ExperimentConfig | None = None, progress: bool 
     {"files": [...], "tables": {...}, "config": {...}}."""
     from tqdm import tqdm
 
-    from .baselines import GridAStar, OmplPlanner
     from .evaluator import Evaluator
     from .scenes import paper_scene, small_scene
 
@@ -414,7 +428,8 @@ def run_experiments(out, config: ExperimentConfig | None = None, progress: bool 
         pairs[name] = make_pairs(t, n, cfg.seed, cfg.min_pair_dist_m)
     mode_pairs = make_pairs(scenes[1][1], cfg.runs, cfg.seed, cfg.min_pair_dist_m, hazard_pairs=True) \
         if cfg.modes else []
-    n_tasks = sum(len(p) * len(COMPARISON) for p in pairs.values())
+    compared = comparison()  # the registered baselines now, then ADP
+    n_tasks = sum(len(p) * len(compared) for p in pairs.values())
     if cfg.ablations:
         n_tasks += sum(len(pairs[s]) * (len(ABLATIONS) - 1) for s in ("low", "high"))
     n_tasks += len(mode_pairs) * len(MODES)
@@ -427,11 +442,9 @@ def run_experiments(out, config: ExperimentConfig | None = None, progress: bool 
     try:
         for name, t in scenes:
             ev = evaluators[name] = Evaluator(t)
-            base = [GridAStar(t),
-                    OmplPlanner(t, "fmt", seed=cfg.seed, fmt_samples=cfg.fmt_samples,
-                                time_limit_s=cfg.sampling_time_limit_s),
-                    OmplPlanner(t, "informed_rrt_star", seed=cfg.seed, rrt_iterations=cfg.rrt_iterations,
-                                time_limit_s=cfg.sampling_time_limit_s)]
+            base = [make_baseline(b, t, seed=cfg.seed, fmt_samples=cfg.fmt_samples,
+                                  rrt_iterations=cfg.rrt_iterations, time_limit_s=cfg.sampling_time_limit_s)
+                    for b in BASELINES.names()]
             for pl in base:
                 bar.set_postfix_str(f"{name}: {pl.name}")
                 for k, (s, g) in enumerate(pairs[name]):
@@ -444,7 +457,7 @@ def run_experiments(out, config: ExperimentConfig | None = None, progress: bool 
                 bar.set_postfix_str(f"{name}: {v}")
                 planner = adp_planner(t, v, cfg.adp_time_limit_s).prepare()
                 for k, (s, g) in enumerate(pairs[name]):
-                    if v in COMPARISON:
+                    if v in compared:
                         _run_adp(col, "comparison", name, k, v, planner, s, g, ev)
                         if v == "ADP" and cfg.ablations and name != "real":
                             r = col.runs[-1]
@@ -471,7 +484,7 @@ def run_experiments(out, config: ExperimentConfig | None = None, progress: bool 
               "real": f"Real terrain: {terrains['real'].name}" if "real" in terrains else ""}
     stems = {"low": "table2_low_density", "high": "table3_high_density", "real": "table_real_terrain"}
     for name, _ in scenes:
-        rows = tables[stems[name]] = _table_rows(col, "comparison", name, COMPARISON, COLUMNS)
+        rows = tables[stems[name]] = _table_rows(col, "comparison", name, compared, COLUMNS)
         files += write_table(rows, COLUMNS, out / stems[name], titles[name])
     if cfg.ablations:
         for name in ("low", "high"):

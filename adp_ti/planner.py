@@ -1,15 +1,16 @@
 """The planner facade: ``Planner(terrain, ...).plan(start, goal) -> PlanResult``.
 
 Poses are (x_m, y_m, yaw_rad) of the rear-axle centre in world coordinates.
-Failures come back as ``PlanResult.status`` (a :class:`Status` whose value is the
-error's stable code) and, for callers who prefer exceptions, as the typed error of
-:mod:`adp_ti.errors` from :meth:`PlanResult.raise_for_status` (or
-``plan(..., raise_on_failure=True)``).
+Failures come back as ``PlanResult.status`` (a :class:`~adp_ti.planning.Status`, a
+``str`` enum whose value and ``str()`` are the error's stable code) and, for callers who
+prefer exceptions, as the typed error of :mod:`adp_ti.errors` from
+:meth:`PlanResult.raise_for_status` (or ``plan(..., raise_on_failure=True)``).  The
+planner and its result satisfy :class:`~adp_ti.planning.PlannerProtocol` and
+:class:`~adp_ti.planning.PlanOutcome`, as the baselines do.
 """
 
 from __future__ import annotations
 
-import enum
 import math
 import threading
 import time
@@ -25,6 +26,7 @@ from .expansion import AnalyticExpansion
 from .heuristics import HeuristicBuilder
 from .kernels.layout import REASON_NAMES, R_OK
 from .path import Path, path_metrics
+from .planning import Status  # noqa: F401  (re-exported: adp_ti.planner.Status)
 from .primitives import PrimitiveTable, rollout
 from .geometry import wrap_angle
 from .validation import fmt, real_array
@@ -34,17 +36,6 @@ from .search import (
 )
 from .terrain import Terrain
 from .vehicle import Vehicle
-
-
-class Status(str, enum.Enum):
-    SUCCESS = "SUCCESS"
-    START_OUTSIDE_MAP = E.StartOutsideMap.code
-    GOAL_OUTSIDE_MAP = E.GoalOutsideMap.code
-    START_OCCUPIED = E.StartOccupied.code
-    GOAL_OCCUPIED = E.GoalOccupied.code
-    NO_VALID_PATH = E.NoValidPath.code
-    TIMED_OUT = E.PlannerTimedOut.code
-    CANCELLED = E.PlannerCancelled.code
 
 
 _ERRORS = {

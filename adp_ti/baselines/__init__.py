@@ -9,10 +9,16 @@ Every baseline returns a :class:`BaselineResult` with an (N, 2) polyline of rear
 positions from the start to the goal and no headings; :func:`adp_ti.metrics.score_path`
 resamples it at the sub-step spacing, takes the heading from the tangent and scores it with
 the same path evaluator as the ADP planner's paths.
+
+Every planner is registered by name in :data:`BASELINES` (:mod:`adp_ti.baselines.registry`;
+:func:`make_baseline` builds one), and each planner and result satisfies
+:class:`adp_ti.planning.PlannerProtocol` / :class:`~adp_ti.planning.PlanOutcome`.
 """
 
 from .astar import GridAStar
 from .common import BaselineResult, check_endpoints, point_mass_grid
+from .registry import BASELINES, make_baseline
 from .sampling import OmplPlanner
 
-__all__ = ["BaselineResult", "GridAStar", "OmplPlanner", "point_mass_grid", "check_endpoints"]
+__all__ = ["BaselineResult", "GridAStar", "OmplPlanner", "point_mass_grid", "check_endpoints",
+           "BASELINES", "make_baseline"]

@@ -23,6 +23,7 @@ import numpy as np
 from ..errors import NoValidPath
 from ..terrain import Terrain
 from .common import BaselineResult, check_endpoints, point_mass_grid
+from .registry import BASELINES
 
 SQRT2 = math.sqrt(2.0)
 
@@ -126,6 +127,13 @@ class GridAStar:
         info["cost_cells"] = float(gbest[g_idx])
         info["cost_m"] = float(gbest[g_idx]) * self.terrain.resolution_m
         return BaselineResult(self.name, True, _dedupe(xy), dt, "", info)
+
+
+
+@BASELINES.register(GridAStar.name)
+def _make(terrain, lethal_hazards: bool = True, max_expansions: int = 10_000_000, **_other) -> GridAStar:
+    """Grid A* (:class:`GridAStar`); the other planners' options are ignored."""
+    return GridAStar(terrain, lethal_hazards, max_expansions)
 
 
 def _dedupe(xy: np.ndarray) -> np.ndarray:

@@ -10,6 +10,7 @@ import numpy as np
 
 from ..errors import (ConfigError, GoalOccupied, GoalOutsideMap, NoValidPath, StartOccupied,
                       StartOutsideMap)
+from ..planning import Status, as_status
 from ..terrain import Terrain, hazard_in_sector
 
 
@@ -27,6 +28,9 @@ class BaselineResult:
         info: planner-specific figures (expansions, samples, validity checks, cost).
         error: on failure, the typed error (:mod:`adp_ti.errors`) that
             :meth:`raise_for_status` raises; its ``code`` is the stable failure code.
+
+    It is a :class:`~adp_ti.planning.PlanOutcome`, as ADP's ``PlanResult``: ``status``
+    (``"SUCCESS"`` or the code), ``path`` (``xy``, None on failure), ``metrics``.
     """
 
     planner: str
@@ -40,6 +44,26 @@ class BaselineResult:
     @property
     def error_code(self) -> str | None:
         return None if self.ok else getattr(self.error, "code", "NO_VALID_PATH")
+
+    # the PlanOutcome protocol (adp_ti.planning), shared with ADP's PlanResult
+    @property
+    def status(self) -> Status | str:
+        """``Status.SUCCESS`` or the failure's code (a :class:`~adp_ti.planning.Status`)."""
+        return Status.SUCCESS if self.ok else as_status(self.error_code)
+
+    @property
+    def path(self) -> np.ndarray | None:
+        """The (N, 2) polyline (``xy``) on success, else None."""
+        return self.xy if self.ok else None
+
+    @property
+    def metrics(self) -> dict:
+        """``length_m`` of the polyline on success (empty on failure); the experiments'
+        full figures come from :func:`adp_ti.metrics.score_path`."""
+        if not self.ok:
+            return {}
+        xy = np.asarray(self.xy, dtype=np.float64)
+        return {"length_m": float(np.hypot(*np.diff(xy[:, :2], axis=0).T).sum()) if len(xy) > 1 else 0.0}
 
     def raise_for_status(self) -> "BaselineResult":
         if not self.ok:

@@ -32,6 +32,7 @@ import numpy as np
 from ..errors import ConfigError, DependencyError, NoValidPath, PlannerTimedOut
 from ..terrain import Terrain
 from .common import BaselineResult, check_endpoints, point_mass_grid
+from .registry import BASELINES
 
 ALGORITHMS = {"fmt": "FMT*", "informed_rrt_star": "Informed RRT*"}
 #: Motions are checked every this fraction of the grid resolution (a segment may clip the
@@ -182,3 +183,19 @@ class OmplPlanner:
 def b_xy(p) -> np.ndarray:
     a = np.asarray(p, dtype=np.float64).ravel()
     return a[:2].copy()
+
+
+def _factory(algorithm: str):
+    def make(terrain, seed: int = 1, fmt_samples: int = 4000, rrt_iterations: int = 5000,
+             time_limit_s: float = 10.0, lethal_hazards: bool = True, **_other):
+        return OmplPlanner(terrain, algorithm, seed=seed, fmt_samples=fmt_samples,
+                           rrt_iterations=rrt_iterations, time_limit_s=time_limit_s,
+                           lethal_hazards=lethal_hazards)
+
+    make.__doc__ = f"{ALGORITHMS[algorithm]} through OMPL (:class:`OmplPlanner`, ``{algorithm}``)."
+    return make
+
+
+for _algorithm, _name in ALGORITHMS.items():  # FMT*, Informed RRT*
+    BASELINES.register(_name, _factory(_algorithm))
+del _algorithm, _name

@@ -103,7 +103,9 @@ def worker_died(detail: str) -> PlanFailure:
 
 
 def _status_code(s) -> str:
-    return s.value if hasattr(s, "value") else str(s)
+    """The plain string of a status: a :class:`~adp_ti.planning.Status` (whose ``str()`` is
+    its code) or a failure's code string."""
+    return str(s)
 
 
 @dataclass

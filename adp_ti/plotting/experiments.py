@@ -42,7 +42,6 @@ STYLES = {"A*": ("-", "s", 2.2), "FMT*": ("--", "^", 2.2), "Informed RRT*": ("-.
 
 def _style(name):
     return STYLES.get(name, ("-", None, 2.0))
-PLANNERS = ("A*", "FMT*", "Informed RRT*", "ADP", "ADP (fuzzy)")
 MODES = ("conveying", "reconnaissance", "sweeping", "takeoff_landing")
 #: Print quality: 200 dpi, maps at least 8 in (1600 px) wide, no text under MIN_FONT pt.
 DPI = 200
@@ -365,10 +364,13 @@ def plot_3d(terrain, paths: dict, out, title: str = "", stride: int = 4) -> FsPa
 
 def all_figures(out, col, terrains: dict, evaluators: dict, cfg) -> list[FsPath]:
     """Write every figure that the collected runs allow; returns the files written."""
+    from ..experiments import comparison  # the one list of compared planners
+
+    planners = comparison()
     out = FsPath(out)
     files = []
     for scene, t in terrains.items():
-        paths = {p: col.paths[("comparison", scene, p, 0)] for p in PLANNERS
+        paths = {p: col.paths[("comparison", scene, p, 0)] for p in planners
                  if ("comparison", scene, p, 0) in col.paths}
         if not paths:
             continue
@@ -376,17 +378,17 @@ def all_figures(out, col, terrains: dict, evaluators: dict, cfg) -> list[FsPath]
         files.append(plot_paths(t, paths, out / f"fig_paths_{scene}.png", f"{label}: pair 0"))
         files.append(plot_cost_profile(paths, out / f"fig_cost_{scene}.png", f"{label}: unit cost, pair 0"))
         rates = {}
-        for p in PLANNERS:
+        for p in planners:
             rs = [r for r in col.runs if r.block == "comparison" and r.scene == scene and r.planner == p and r.ok]
             if rs:
                 rates[p] = (float(np.mean([r.metrics["pass_rate"] for r in rs])),
                             float(np.mean([r.metrics["interference_share"] for r in rs])))
         files.append(plot_interference(t, paths, rates, out / f"fig_interference_{scene}.png",
                                        f"{label}: interference and pass rate"))
-        dists = {p: col.obst[("comparison", scene, p)] for p in PLANNERS if ("comparison", scene, p) in col.obst}
+        dists = {p: col.obst[("comparison", scene, p)] for p in planners if ("comparison", scene, p) in col.obst}
         files.append(plot_obstacle_hist(dists, out / f"fig_obstacle_hist_{scene}.png",
                                         f"{label}: obstacle distance of the path points, all pairs"))
-        steer = {p: col.steer[("comparison", scene, p)] for p in PLANNERS if ("comparison", scene, p) in col.steer}
+        steer = {p: col.steer[("comparison", scene, p)] for p in planners if ("comparison", scene, p) in col.steer}
         veh = evaluators[scene].vehicle
         files.append(plot_steering(steer, paths, out / f"fig_steering_{scene}.png",
                                    math.degrees(veh.max_steer_rad), f"{label}: steering, pair 0"))
