@@ -591,89 +591,9 @@ def _vwrap(a):
 
 
 def _lengths_block(x, y, phi):
-    """Shortest normalised lengths for 1-D arrays x, y, phi (goal in the start frame)."""
-    n = x.size
-    sphi, cphi = np.sin(phi), np.cos(phi)
-    xb = x * cphi + y * sphi
-    yb = x * sphi - y * cphi
-    # eight images: 4 symmetric images of the goal, then of its backwards image
-    X = np.concatenate([x, -x, x, -x, xb, -xb, xb, -xb])
-    Y = np.concatenate([y, y, -y, -y, yb, yb, -yb, -yb])
-    P = np.concatenate([phi, -phi, -phi, phi, phi, -phi, -phi, phi])
-    SP = np.concatenate([sphi, -sphi, -sphi, sphi, sphi, -sphi, -sphi, sphi])
-    CP = np.concatenate([cphi] * 8)
-    m4 = 4 * n
-    inf = np.inf
-    # centre differences: left (Gl - A) and right (Gr - A)
-    la, lb = X - SP, Y - 1.0 + CP
-    ra, rb = X + SP, Y - 1.0 - CP
-    lr2 = la * la + lb * lb
-    lth = np.arctan2(lb, la)
-    lr = np.sqrt(lr2)
-    rr2_8 = ra * ra + rb * rb
-    rr8 = np.sqrt(rr2_8)
-    rth8 = np.arctan2(rb, ra)
-    # the forward-only families need the first four images only
-    P4, rr2, rr, rth = P[:m4], rr2_8[:m4], rr8[:m4], rth8[:m4]
-
-    best = np.full(m4, inf)  # minima over the forward-only families, per image
-    # LSL (4 images)
-    cand = np.abs(lth[:m4]) + lr[:m4] + _vwrap_abs(P4 - lth[:m4])
-    np.minimum(best, cand, out=best)
-    # LSR
-    q2 = rr2 - 4.0
-    ok = q2 >= -_DOMAIN_EPS
-    u = np.sqrt(np.maximum(q2, 0.0))
-    t = _vwrap(rth + np.arctan2(2.0, u))
-    cand = np.abs(t) + u + _vwrap_abs(t - P4)
-    np.minimum(best, np.where(ok, cand, inf), out=best)
-    # CCu|CuC, two branches
-    for c, side in ((0.25 * (2.0 + rr), _HALF_PI), (0.25 * (2.0 - rr), -_HALF_PI)):
-        ok = np.abs(c) <= 1.0 + _DOMAIN_EPS
-        u = np.arccos(np.clip(c, -1.0, 1.0))
-        t = _vwrap(u + rth + side)
-        cand = np.abs(t) + 2.0 * u + _vwrap_abs(t - 2.0 * u - P4)
-        np.minimum(best, np.where(ok, cand, inf), out=best)
-    # C|CuCu|C
-    c = (20.0 - rr2) * (1.0 / 16.0)
-    ok = np.abs(c) <= 1.0 + _DOMAIN_EPS
-    s = -np.arccos(np.clip(c, -1.0, 1.0))
-    t = _vwrap(rth + _HALF_PI - np.arctan2(np.sin(s), 2.0 - np.cos(s)))
-    cand = np.abs(t) - 2.0 * s + _vwrap_abs(t - P4)
-    np.minimum(best, np.where(ok, cand, inf), out=best)
-    # C|C(pi/2)SC(pi/2)|C, two branches
-    q2 = rr2 - 4.0
-    ok = q2 >= -_DOMAIN_EPS
-    q = np.sqrt(np.maximum(q2, 0.0))
-    for sgn in (-1.0, 1.0):
-        u = 4.0 + sgn * q
-        t = _vwrap(rth - np.arctan2(sgn * q, -2.0))
-        cand = np.abs(t) + _PI + np.abs(u) + _vwrap_abs(t - P4)
-        np.minimum(best, np.where(ok, cand, inf), out=best)
-
-    best8 = np.full(8 * n, inf)  # families applied to forward and backwards images
-    # C|C|C and C|CC / CC|C
-    ok = lr <= 4.0 + _DOMAIN_EPS
-    u = -2.0 * np.arcsin(np.minimum(0.25 * lr, 1.0))
-    t = _vwrap(lth + _PI + 0.5 * u)
-    cand = np.abs(t) - u + _vwrap_abs(P - t + u)
-    np.minimum(best8, np.where(ok, cand, inf), out=best8)
-    # C|C(pi/2)SL and its backwards image, two branches
-    q2 = lr2 - 4.0
-    ok = q2 >= -_DOMAIN_EPS
-    q = np.sqrt(np.maximum(q2, 0.0))
-    for sgn in (-1.0, 1.0):
-        u = 2.0 + sgn * q
-        t = _vwrap(lth - np.arctan2(sgn * q, -2.0))
-        cand = np.abs(t) + _HALF_PI + np.abs(u) + _vwrap_abs(P - t - _HALF_PI)
-        np.minimum(best8, np.where(ok, cand, inf), out=best8)
-    # C|C(pi/2)SR and its backwards image, two branches
-    for u, t in ((2.0 - rr8, rth8 + _HALF_PI), (2.0 + rr8, rth8 - _HALF_PI)):
-        cand = _vwrap_abs(t) + _HALF_PI + np.abs(u) + _vwrap_abs(t + _HALF_PI - P)
-        np.minimum(best8, cand, out=best8)
-
-    out = np.minimum(best.reshape(4, n).min(axis=0), best8.reshape(8, n).min(axis=0))
-    return out
+    """Shortest normalised lengths for 1-D arrays x, y, phi (goal in the start frame):
+    :func:`_penalised_lengths_block` with every piece counted once."""
+    return _penalised_lengths_block(x, y, phi, 1.0)
 
 
 def reeds_shepp_lengths(starts, goals, turning_radius_m: float) -> np.ndarray:
@@ -806,8 +726,10 @@ def _penalised_lengths_block(x, y, phi, penalty: float):
     def cost(flip, *pieces):
         total = 0.0
         for s in pieces:
-            s = np.asarray(s, dtype=np.float64)
             a = np.abs(s)
+            if penalty == 1.0:
+                total = total + a
+                continue
             reverse = (s < 0) != flip
             rev = np.where(a < 1e-12, 0.0, a * penalty) if math.isinf(penalty) else a * penalty
             total = total + np.where(reverse, rev, a)

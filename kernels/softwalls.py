@@ -36,30 +36,37 @@ from .physics import func_check_pose, func_hazard_rate
 
 
 @ti.func
+def func_cell_poses(terr: ti.template(), prm: ti.template(), heads: ti.template(), i, j):
+    """(cx, cy, n): the centre of cell (i, j) and how many headings of ``heads`` need a
+    pose check there - none off the map or when a heading-free check already decides.
+    Two checks do not depend on the heading, so they decide a wall without checking a
+    single pose: a blocked cell centre nearer than the collision rectangle's half width
+    lies inside the rectangle at every heading (|dx|, |dy| <= d < half width <= half
+    length), and a centre inside a hazard's lethal radius is lethal at every heading."""
+    H = ti.cast(prm[K_H], ti.i32)
+    W = ti.cast(prm[K_W], ti.i32)
+    res = prm[K_RES]
+    cx = (ti.cast(j, ti.f32) + 0.5) * res
+    cy = (ti.cast(i, ti.f32) + 0.5) * res
+    n = 0
+    if 0 <= i < H and 0 <= j < W:
+        _rate, lethal = func_hazard_rate(prm, cx, cy)
+        if terr[L_DIST, i, j] >= prm[K_COLL_HW] and lethal == 0:
+            n = heads.shape[0]
+    return cx, cy, n
+
+
+@ti.func
 def func_cell_soft_wall(terr: ti.template(), prm: ti.template(), heads: ti.template(), i, j):
     """1 when every heading of ``heads`` is invalid for a vehicle centred on cell (i, j)."""
     wall = 1
-    H = ti.cast(prm[K_H], ti.i32)
-    W = ti.cast(prm[K_W], ti.i32)
-    if 0 <= i < H and 0 <= j < W:
-        res = prm[K_RES]
-        cx = (ti.cast(j, ti.f32) + 0.5) * res
-        cy = (ti.cast(i, ti.f32) + 0.5) * res
-        # Two checks do not depend on the heading, so they decide a wall without
-        # checking a single pose: a blocked cell centre nearer than the collision
-        # rectangle's half width lies inside the rectangle at every heading (|dx|, |dy|
-        # <= d < half width <= half length), and a centre inside a hazard's lethal
-        # radius is lethal at every heading.
-        _rate, lethal = func_hazard_rate(prm, cx, cy)
-        n_heads = heads.shape[0]
-        if terr[L_DIST, i, j] < prm[K_COLL_HW] or lethal != 0:
-            n_heads = 0
-        for k in range(n_heads):
-            r, _p, _r, _fl, _fr, _rl, _rr, _c, _d, _u, _o, _f = func_check_pose(
-                terr, prm, cx + heads[k, 0], cy + heads[k, 1], heads[k, 2], False)
-            if r == R_OK:
-                wall = 0
-                break
+    cx, cy, n_heads = func_cell_poses(terr, prm, heads, i, j)
+    for k in range(n_heads):
+        r, _p, _r, _fl, _fr, _rl, _rr, _c, _d, _u, _o, _f = func_check_pose(
+            terr, prm, cx + heads[k, 0], cy + heads[k, 1], heads[k, 2], False)
+        if r == R_OK:
+            wall = 0
+            break
     return wall
 
 
@@ -89,25 +96,16 @@ def func_cell_axis_mask(terr: ti.template(), prm: ti.template(), heads: ti.templ
     all covered already is not checked, and the loop stops once every axis (``full``)
     is: open ground costs two or three poses."""
     mask = 0
-    H = ti.cast(prm[K_H], ti.i32)
-    W = ti.cast(prm[K_W], ti.i32)
-    if 0 <= i < H and 0 <= j < W:
-        res = prm[K_RES]
-        cx = (ti.cast(j, ti.f32) + 0.5) * res
-        cy = (ti.cast(i, ti.f32) + 0.5) * res
-        _rate, lethal = func_hazard_rate(prm, cx, cy)  # heading-free verdicts first
-        n_heads = heads.shape[0]
-        if terr[L_DIST, i, j] < prm[K_COLL_HW] or lethal != 0:
-            n_heads = 0
-        for k in range(n_heads):
-            cover = ti.cast(heads[k, 3], ti.i32)
-            if (mask | cover) != mask:
-                r, _p, _r, _fl, _fr, _rl, _rr, _c, _d, _u, _o, _f = func_check_pose(
-                    terr, prm, cx + heads[k, 0], cy + heads[k, 1], heads[k, 2], False)
-                if r == R_OK:
-                    mask = mask | cover
-                    if mask == full:
-                        break
+    cx, cy, n_heads = func_cell_poses(terr, prm, heads, i, j)
+    for k in range(n_heads):
+        cover = ti.cast(heads[k, 3], ti.i32)
+        if (mask | cover) != mask:
+            r, _p, _r, _fl, _fr, _rl, _rr, _c, _d, _u, _o, _f = func_check_pose(
+                terr, prm, cx + heads[k, 0], cy + heads[k, 1], heads[k, 2], False)
+            if r == R_OK:
+                mask = mask | cover
+                if mask == full:
+                    break
     return mask
 
 
