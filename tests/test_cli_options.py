@@ -315,6 +315,21 @@ def test_bench_commands_accept_comma_lists(monkeypatch):
     assert "[default: 1,2]" in r.output  # the help shows what the option accepts
 
 
+def test_bench_density_lists_are_checked_alike(monkeypatch):
+    import adp_ti.bench.batch as bb
+    import adp_ti.bench.guidance as bg
+
+    seen = {}
+    monkeypatch.setattr(bb, "run", lambda **kw: seen.update(batch=kw))
+    monkeypatch.setattr(bg, "run", lambda **kw: seen.update(guidance=kw))
+    for cmd in ("batch", "guidance"):
+        r = runner.invoke(app, ["bench", cmd, "--density", "low,mid"])
+        assert r.exit_code == 2 and "--density must be low or high, got 'mid'" in r.output, r.output
+        r = runner.invoke(app, ["bench", cmd, "--density", "high,low"])
+        assert r.exit_code == 0, r.output
+        assert seen[cmd]["densities"] == ("high", "low")
+
+
 def test_ingest_units_line_reads_as_words(tmp_path):
     rng = np.random.default_rng(0)
     pts = np.column_stack([rng.uniform(0, 20, 4000), rng.uniform(0, 20, 4000),

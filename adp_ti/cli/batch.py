@@ -226,6 +226,15 @@ def batch_make_queries(
                f"seed {seed})")
 
 
+def _densities(values) -> list:
+    """The bench commands' ``--density`` list: each value low or high."""
+    density = number_list(values, "--density", str)
+    bad = [d for d in density if d not in ("low", "high")]
+    if bad:
+        raise ConfigError(f"--density must be low or high, got {bad[0]!r}")
+    return density
+
+
 @bench_app.command("batch")
 @friendly
 def bench_batch(
@@ -251,15 +260,12 @@ def bench_batch(
     queries with default options (no expansion cap)."""
     from ..bench.batch import run
 
-    density = number_list(density, "--density", str)
+    density = _densities(density)
     workers, sweep = number_list(workers, "--workers"), number_list(sweep, "--sweep")
     if plot is not None:
         check_out_path(plot, "--plot")
     if n < 1 or sweep_n < 1:
         raise ConfigError(f"-n and --sweep-n must be >= 1, got {n} and {sweep_n}")
-    bad = [d for d in density if d not in ("low", "high")]
-    if bad:
-        raise ConfigError(f"--density must be low or high, got {bad[0]!r}")
     run(n=n, densities=tuple(density), workers=tuple(w for w in workers if w > 0), ray_workers=ray_workers,
         sweep=tuple(k for k in sweep if k > 0), seed=seed, plot=plot, echo=typer.echo, sweep_n=sweep_n,
         max_expansions=max_expansions, default_options=default_options)
@@ -279,10 +285,7 @@ def bench_guidance(
     a ridge with a far pass and a 1.6 km query across hills."""
     from ..bench.guidance import run
 
-    density = number_list(density, "--density", str)
+    density = _densities(density)
     if n < 1:
         raise ConfigError(f"-n must be >= 1, got {n}")
-    bad = [d for d in density if d not in ("low", "high")]
-    if bad:
-        raise ConfigError(f"--density must be low or high, got {bad[0]!r}")
     run(n=n, densities=tuple(density), seed=seed, hills=hills, echo=typer.echo)

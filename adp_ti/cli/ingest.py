@@ -170,14 +170,18 @@ def synthetic_cloud(n: int, density_per_m2: float = 20.0, seed: int = 0):
     return pts
 
 
-_CHILD_STREAM = r"""
+#: what both benchmark children start with: imports and the resident-memory probe
+_CHILD_PROBE = r"""
 import json, resource, sys, time
-from adp_ti.io import terrain_from_las_streamed
 def rss():
     with open('/proc/self/status') as fh:
         for line in fh:
             if line.startswith('VmRSS:'):
                 return int(line.split()[1]) * 1024
+"""
+
+_CHILD_STREAM = _CHILD_PROBE + r"""
+from adp_ti.io import terrain_from_las_streamed
 base = rss()
 t0 = time.perf_counter()
 terr, rep = terrain_from_las_streamed(sys.argv[1], float(sys.argv[2]), progress=False)
@@ -188,15 +192,9 @@ print(json.dumps({"base": base, "peak": peak, "s": t1 - t0, "read1_s": rep.read_
                   "n": int(m['points_gridded']), "shape": list(terr.shape), "bands": m['bands']}))
 """
 
-_CHILD = r"""
-import json, resource, sys, time
+_CHILD = _CHILD_PROBE + r"""
 import numpy as np
 from adp_ti import io as tio
-def rss():
-    with open('/proc/self/status') as fh:
-        for line in fh:
-            if line.startswith('VmRSS:'):
-                return int(line.split()[1]) * 1024
 base = rss()
 t0 = time.perf_counter()
 pts, rep = tio.load_points(sys.argv[1], return_report=True)

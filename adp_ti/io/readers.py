@@ -439,6 +439,22 @@ class LasHeaderFacts:
     n_evlrs: int
 
 
+def _walk_records(fh, pos: int, n: int, header: int, length_fmt: str, limit: int):
+    """Step over ``n`` (extended) variable-length records from byte ``pos``, each a
+    ``header``-byte header whose record length (``length_fmt``) sits at byte 20; the index
+    of the first record that runs past byte ``limit`` (or is cut short), None when all
+    fit.  One read of ``header`` bytes a record: a corrupt count cannot grow memory."""
+    for k in range(n):
+        fh.seek(pos)
+        vh = fh.read(header)
+        if len(vh) != header:
+            return k
+        pos += header + struct.unpack_from(length_fmt, vh, 20)[0]
+        if pos > limit:
+            return k
+    return None
+
+
 def check_las_header(p: Path) -> LasHeaderFacts:
     """Validate a LAS/LAZ file's header block against the file size before laspy sees it.
 
@@ -483,16 +499,11 @@ def check_las_header(p: Path) -> LasHeaderFacts:
                 f"{bad}: the header declares {n_vlrs:,} variable-length records (at least "
                 f"{n_vlrs * _VLR_HEADER:,} bytes) but only {room:,} bytes lie between the header "
                 "and the points (the header is corrupted)")
-        pos = header_size
-        for k in range(n_vlrs):
-            fh.seek(pos)
-            vh = fh.read(_VLR_HEADER)
-            length = struct.unpack_from("<H", vh, 20)[0] if len(vh) == _VLR_HEADER else None
-            if length is None or pos + _VLR_HEADER + length > offset:
-                raise PointCloudReadError(
-                    f"{bad}: variable-length record {k + 1} of {n_vlrs} runs past the start of "
-                    f"the point data (byte {offset:,}): truncated or corrupted")
-            pos += _VLR_HEADER + length
+        k = _walk_records(fh, header_size, n_vlrs, _VLR_HEADER, "<H", offset)
+        if k is not None:
+            raise PointCloudReadError(
+                f"{bad}: variable-length record {k + 1} of {n_vlrs} runs past the start of "
+                f"the point data (byte {offset:,}): truncated or corrupted")
         compressed = bool(fmt_id & 0x80) and not fmt_id & 0x40
         base = fmt_id & 0x3F
         if base not in _LAS_RECORD_SIZES:
@@ -513,16 +524,11 @@ def check_las_header(p: Path) -> LasHeaderFacts:
                         f"{bad}: the header declares {n_evlrs:,} extended variable-length records "
                         f"from byte {evlr_start:,} but the file has {size:,} bytes (truncated or "
                         "corrupted)")
-                pos = evlr_start
-                for k in range(n_evlrs):
-                    fh.seek(pos)
-                    vh = fh.read(_EVLR_HEADER)
-                    length = struct.unpack_from("<Q", vh, 20)[0] if len(vh) == _EVLR_HEADER else None
-                    if length is None or pos + _EVLR_HEADER + length > size:
-                        raise PointCloudReadError(
-                            f"{bad}: extended variable-length record {k + 1} of {n_evlrs} runs "
-                            f"past the end of the file ({size:,} bytes): truncated or corrupted")
-                    pos += _EVLR_HEADER + length
+                k = _walk_records(fh, evlr_start, n_evlrs, _EVLR_HEADER, "<Q", size)
+                if k is not None:
+                    raise PointCloudReadError(
+                        f"{bad}: extended variable-length record {k + 1} of {n_evlrs} runs "
+                        f"past the end of the file ({size:,} bytes): truncated or corrupted")
         if compressed:
             fh.seek(offset)
             raw = fh.read(8)
