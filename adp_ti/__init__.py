@@ -8,7 +8,7 @@ Importing adp_ti is cheap: Taichi, torch and open3d load only when first used.
 """
 
 from ._version import __version__
-from .costs import COST_NAMES, DEFAULT_WEIGHTS, CostParams
+from .model.costs import COST_NAMES, DEFAULT_WEIGHTS, CostParams
 from .errors import (
     AdpError,
     ConfigError,
@@ -30,19 +30,19 @@ from .errors import (
     VehicleError,
     WorkerDied,
 )
-from .primitives import PrimitiveTable
-from .terrain import Hazard, Terrain
-from .vehicle import Vehicle
+from .model.primitives import PrimitiveTable
+from .model.terrain import Hazard, Terrain
+from .model.vehicle import Vehicle
 
 _LAZY = {
-    "Evaluator": ("adp_ti.evaluator", "Evaluator"),
+    "Evaluator": ("adp_ti.evaluation.taichi_evaluator", "Evaluator"),
     "NumpyEvaluator": ("adp_ti.reference.evaluator", "NumpyEvaluator"),
     "suspension_equilibrium": ("adp_ti.reference.physics", "suspension_equilibrium"),
     "scenes": ("adp_ti.scenes", None),
     "Planner": ("adp_ti.planner", "Planner"),
     "PlanResult": ("adp_ti.planner", "PlanResult"),
-    "reeds_shepp_path": ("adp_ti.analytic", "reeds_shepp_path"),
-    "cost_weights": ("adp_ti.weights", "cost_weights"),
+    "reeds_shepp_path": ("adp_ti.model.reeds_shepp", "reeds_shepp_path"),
+    "cost_weights": ("adp_ti.weights.fuzzy", "cost_weights"),
     "load_points": ("adp_ti.io", "load_points"),
     "plan_many": ("adp_ti.batch", "plan_many"),
     "Query": ("adp_ti.batch", "Query"),

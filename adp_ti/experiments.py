@@ -1,7 +1,7 @@
 """The paper's experiments (Section 4, Tables 2 and 3, Figs. 11-28), reproduced.
 
 :func:`run_experiments` plans the same seeded start/goal pairs with every planner and
-scores every path with one metric suite (:func:`adp_ti.metrics.score_path`: the same path
+scores every path with one metric suite (:func:`adp_ti.model.metrics.score_path`: the same path
 evaluator, vehicle model and scoring weights for all):
 
 * **comparison** on the low- and high-density paper scenes and on a real LiDAR tile (by
@@ -41,11 +41,11 @@ from pathlib import Path as FsPath
 import numpy as np
 
 from .baselines import BASELINES, make_baseline
-from .costs import DEFAULT_WEIGHTS, I_F, I_U, CostParams
+from .model.costs import DEFAULT_WEIGHTS, I_F, I_U, CostParams
 from .errors import ConfigError, TerrainError
 from .validation import is_integer, need
-from .metrics import score_path, summarise
-from .vehicle import Vehicle
+from .model.metrics import score_path, summarise
+from .model.vehicle import Vehicle
 
 #: The paper's Tables 2 and 3 (computation time in minutes, smoothness, obstacle distance
 #: in metres; mean +- std; the 95 % CI half-widths are the same in every cell of the paper).
@@ -288,7 +288,7 @@ def _run_baseline(col, block, scene, k, pl, s, g, ev):
         col.add(block, scene, k, pl.name, False, r.error_code or "FAILED", r.message)
         return
     m, path = score_path(ev, r.xy, r.time_s)
-    from .metrics import implied_steer
+    from .model.metrics import implied_steer
 
     col.add(block, scene, k, pl.name, True, "SUCCESS", "", m, path,
             implied_steer(path.poses, ev.vehicle.wheelbase_m))
@@ -408,7 +408,7 @@ def run_experiments(out, config: ExperimentConfig | None = None, progress: bool 
     {"files": [...], "tables": {...}, "config": {...}}."""
     from tqdm import tqdm
 
-    from .evaluator import Evaluator
+    from .evaluation.taichi_evaluator import Evaluator
     from .scenes import paper_scene, small_scene
 
     cfg = config or ExperimentConfig()

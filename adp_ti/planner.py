@@ -20,22 +20,22 @@ from typing import Optional
 import numpy as np
 
 from . import errors as E
-from .costs import DEFAULT_REVERSE_PENALTY, DEFAULT_WEIGHTS, CostParams, validate_weights
-from .evaluation import PathEvaluation, check_planner_args, rejection_summary
-from .expansion import AnalyticExpansion
+from .model.costs import DEFAULT_REVERSE_PENALTY, DEFAULT_WEIGHTS, CostParams, validate_weights
+from .evaluation.base import PathEvaluation, check_planner_args, rejection_summary
+from .search.expansion import AnalyticExpansion
 from .heuristics import HeuristicBuilder
 from .kernels.layout import REASON_NAMES, R_OK
-from .path import Path, path_metrics
+from .model.path import Path, path_metrics
 from .planning import Status  # noqa: F401  (re-exported: adp_ti.planner.Status)
-from .primitives import PrimitiveTable, rollout
-from .geometry import wrap_angle
+from .model.primitives import PrimitiveTable, rollout
+from .model.geometry import wrap_angle
 from .validation import fmt, real_array
 from .search import (
     FloodSpec, HybridAStar, SearchOptions, SearchProblem, SearchStats, goal_side_flood,
     start_side_flood,
 )
-from .terrain import Terrain
-from .vehicle import Vehicle
+from .model.terrain import Terrain
+from .model.vehicle import Vehicle
 
 
 _ERRORS = {
@@ -55,7 +55,7 @@ class PlanResult:
 
     Attributes:
         status: :class:`Status`; ``SUCCESS`` or the failure's stable code.
-        path: the :class:`~adp_ti.path.Path` (``None`` on failure, or the best partial
+        path: the :class:`~adp_ti.model.path.Path` (``None`` on failure, or the best partial
             path for a time-out when ``return_partial``).
         stats: expansions, primitive evaluations, kernel launches, time split, rejections.
         weights: the eight weights the search used (paper order).
@@ -176,14 +176,14 @@ class Planner:
         self.mode = mode
         self.energy, self.health = energy, health
         if mode is not None and self.explicit_weights is None:
-            from .weights import check_feature, resolve_mode
+            from .weights.fuzzy import check_feature, resolve_mode
 
             resolve_mode(mode)  # typed error now, not at the first query
             check_feature("energy", energy)
             check_feature("health", health)
         self.return_partial = bool(return_partial)
         if evaluator == "taichi":
-            from .evaluator import Evaluator
+            from .evaluation.taichi_evaluator import Evaluator
 
             self.evaluator = Evaluator(terrain, self.vehicle, primitives, self.cost_params,
                                        arch=arch, threads=threads)
@@ -211,7 +211,7 @@ class Planner:
             return self.explicit_weights, ""
         if self.mode is None:
             return DEFAULT_WEIGHTS.copy(), ""
-        from .weights import cost_weights
+        from .weights.fuzzy import cost_weights
 
         cw = cost_weights(self.mode, energy=self.energy, health=self.health, terrain=self.terrain,
                           start=start, goal=goal, vehicle=self.vehicle)

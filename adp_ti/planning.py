@@ -59,7 +59,7 @@ class PlanOutcome(Protocol):
         status: ``"SUCCESS"`` or the failure's stable code (a :class:`Status`, or a
             string equal to one).
         ok: ``status == "SUCCESS"``.
-        path: the path (ADP: a :class:`~adp_ti.path.Path`; a baseline: its (N, 2)
+        path: the path (ADP: a :class:`~adp_ti.model.path.Path`; a baseline: its (N, 2)
             polyline), None on failure.
         metrics: figures of the path (``length_m`` at least on success; empty on failure).
         message: one line naming the cause of a failure.

@@ -24,7 +24,7 @@ import math
 import numpy as np
 
 from .errors import ConfigError
-from .terrain import Hazard, Terrain
+from .model.terrain import Hazard, Terrain
 
 
 def _grid(width_m, height_m, res):

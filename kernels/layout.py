@@ -31,9 +31,9 @@ R_SKIPPED = -1
 #: Primitive tables up to this size can be masked (a float32 holds the bits exactly).
 MAX_SKIP_PRIMITIVES = 24
 
-# The cost order is fixed in adp_ti.costs (the one place); the kernels' column offsets
+# The cost order is fixed in adp_ti.model.costs (the one place); the kernels' column offsets
 # of the eight terms are derived from it here.
-from ..costs import COST_INDEX, N_COSTS  # noqa: E402  (costs imports no Taichi)
+from ..model.costs import COST_INDEX, N_COSTS  # noqa: E402  (costs imports no Taichi)
 
 T_U, T_O, T_L, T_G, T_S, T_TH, T_F, T_B = (COST_INDEX[n] for n in
                                           ("u", "o", "l", "g", "s", "theta", "f", "b"))

@@ -14,7 +14,7 @@ once per process whatever the terrain):
                                nearest blocked centre), L_UNC (uncertainty raster U),
                                L_GX, L_GY, L_RDEV (local plane slopes and the bound on
                                the terrain's rise above that plane, for the clearance
-                               fast path; built by ``adp_ti.evaluator.clearance_bound_layers``)
+                               fast path; built by ``adp_ti.evaluation.taichi_evaluator.clearance_bound_layers``)
     tab (N,) f32               scalar parameters (indices K_* in ``layout``, including
                                the underbody sample grid), then the hazards (x, y,
                                lethal, general, sector heading, sector half width) and

@@ -1,7 +1,7 @@
 """Per-map preparation kernels (run once when an evaluator uploads a terrain).
 
 :func:`kernel_rise_bound` — the clearance fast path's rise bound R (see
-``adp_ti.evaluator.clearance_bound_layers``, whose NumPy float64 loop is its reference):
+``adp_ti.evaluation.taichi_evaluator.clearance_bound_layers``, whose NumPy float64 loop is its reference):
 for every cell k, the largest (z_n - F_k(p_n)) over the cell centres n within a disc,
 F_k the plane through cell k with the slopes (g_x, g_y), plus the slope times one cell.
 One thread per cell; rows and columns beyond the map edge repeat the edge (clamped

@@ -4,7 +4,7 @@ A cell is a **soft wall** when a vehicle whose *centre* sits at the cell centre 
 invalid for every one of ``n`` sampled headings, by the vehicle model's verdict (bounds,
 collision, unknown terrain, lift-off, pitch, roll, clearance, hazard: the checks of
 ``physics.func_check_pose``).  The headings come in a table ``heads`` (n, 3) float32,
-built on the host in float64 (``adp_ti.evaluator.soft_wall_headings``): per heading the
+built on the host in float64 (``adp_ti.evaluation.taichi_evaluator.soft_wall_headings``): per heading the
 rear-axle offset from the centre (-L/2 cos yaw, -L/2 sin yaw) and the yaw itself, so
 that the pose a thread checks is the one the path evaluator would be given.
 
@@ -25,7 +25,7 @@ Both write one uint8 per cell (1 = soft wall, 0 = some heading is valid); cells 
 map are soft walls (no pose there is valid).
 
 :func:`kernel_axis_masks_cells` writes each cell's **axis mask** instead (which of the
-cost-map graph's 8 move axes some valid heading allows, ``adp_ti.softwalls``); its zero
+cost-map graph's 8 move axes some valid heading allows, ``adp_ti.evaluation.softwalls``); its zero
 masks are exactly the soft walls.
 """
 

@@ -25,7 +25,7 @@ def lidar_dir() -> Path:
 
 @pytest.fixture(scope="session", autouse=True)
 def _taichi_cpu():
-    from adp_ti import runtime
+    from adp_ti.evaluation import runtime
 
     runtime.configure(arch=os.environ.get("ADP_TI_ARCH", "cpu"))
     yield

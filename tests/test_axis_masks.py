@@ -18,7 +18,7 @@ from adp_ti import Terrain, scenes
 from adp_ti.heuristics.builder import HeuristicBuilder
 from adp_ti.heuristics.graph import MOVE_AXIS, MOVES
 from adp_ti.reference.evaluator import NumpyEvaluator
-from adp_ti.softwalls import (
+from adp_ti.evaluation.softwalls import (
     AXIS_ANGLES, FULL_MASK, axis_cover, axis_masks_by_path, axis_tolerance, headings,
 )
 

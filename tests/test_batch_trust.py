@@ -135,8 +135,8 @@ def test_planner_objects_in_the_manifest_compare_by_value():
     equal when rebuilt, and a change names the option."""
     import dataclasses
 
-    from adp_ti.primitives import PrimitiveTable
-    from adp_ti.vehicle import Vehicle
+    from adp_ti.model.primitives import PrimitiveTable
+    from adp_ti.model.vehicle import Vehicle
 
     def opts(steer):
         v = dataclasses.replace(Vehicle(), max_steer_rad=steer)
@@ -403,7 +403,7 @@ def test_a_full_disk_is_a_typed_error_and_leaves_no_partial_file(tmp_path):
 
 
 def test_plan_csv_and_plot_on_a_full_disk_leave_nothing(files, tmp_path, monkeypatch):
-    from adp_ti import path as path_mod
+    from adp_ti.model import path as path_mod
     from adp_ti.plotting import path as plot_mod
 
     def full(p, *a, **k):

@@ -27,7 +27,7 @@ def test_too_fine_a_map_is_refused_with_the_fix_named():
 
 def test_loose_clearance_bound_still_bounds(monkeypatch):
     """The square-filter bound used on very fine maps is never below the disc bound."""
-    import adp_ti.evaluator as E
+    import adp_ti.evaluation.taichi_evaluator as E
 
     rng = np.random.default_rng(4)
     z = rng.normal(0, 0.2, (60, 70)).cumsum(0) * 0.1

@@ -109,8 +109,8 @@ def test_kernels_package_maps_to_the_top_level_folder():
 
 #: Who may import each heavy dependency (anywhere in the file): a path or a folder/.
 ALLOWED = {
-    "taichi": {"adp_ti/evaluator.py", "adp_ti/runtime.py", "kernels/"},
-    "torch": {"adp_ti/weights.py", "adp_ti/cli/doctor.py"},  # the doctor probe
+    "taichi": {"adp_ti/evaluation/taichi_evaluator.py", "adp_ti/evaluation/runtime.py", "kernels/"},
+    "torch": {"adp_ti/weights/fuzzy.py", "adp_ti/cli/doctor.py"},  # the doctor probe
     "matplotlib": {"adp_ti/plotting/"},
     "open3d": {"adp_ti/io/", "adp_ti/cli/doctor.py"},
     "laspy": {"adp_ti/io/"},
@@ -218,7 +218,7 @@ def _adp_ti(*args, env=None, cwd=None):
 
 def test_gpu_request_without_a_gpu_is_one_line_not_a_crash():
     """With a failed probe, initialising never touches Taichi's GPU backend."""
-    code = ("from adp_ti import runtime\n"
+    code = ("from adp_ti.evaluation import runtime\n"
             "from adp_ti.errors import GpuUnavailable\n"
             "runtime._gpu_verdicts['gpu'] = (False, 'no CUDA driver (test)')\n"
             "runtime.configure(arch='gpu')\n"
@@ -237,7 +237,7 @@ def test_gpu_request_without_a_gpu_is_one_line_not_a_crash():
 def test_gpu_cli_on_this_machine_reports_or_runs():
     """`--arch gpu doctor`, `ADP_TI_ARCH=gpu demo` and `plan --arch gpu`: exit 2 and one
     line where no GPU is usable (they segfaulted before); skipped where a GPU works."""
-    from adp_ti import runtime
+    from adp_ti.evaluation import runtime
 
     ok, what = runtime.probe_gpu("gpu")
     if ok:
@@ -253,7 +253,7 @@ def test_gpu_cli_on_this_machine_reports_or_runs():
 
 
 def test_probe_verdict_is_cached_per_process(monkeypatch):
-    from adp_ti import runtime
+    from adp_ti.evaluation import runtime
 
     calls = []
     monkeypatch.setattr(runtime, "_gpu_verdicts", {})
@@ -270,7 +270,7 @@ def test_probe_verdict_is_cached_per_process(monkeypatch):
 
 
 def test_kernel_cache_lives_in_a_per_user_directory(monkeypatch, tmp_path):
-    from adp_ti import runtime
+    from adp_ti.evaluation import runtime
 
     monkeypatch.delenv("ADP_TI_CACHE_DIR", raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
@@ -285,7 +285,7 @@ def test_second_demo_compiles_nothing(tmp_path):
     """The first process fills the cache directory; a second one adds no kernel."""
     env = {"ADP_TI_CACHE_DIR": str(tmp_path / "cache"), "ADP_TI_THREADS": "1"}
     code = ("import numpy as np, adp_ti\n"
-            "from adp_ti.evaluator import Evaluator\n"
+            "from adp_ti.evaluation.taichi_evaluator import Evaluator\n"
             "Evaluator(adp_ti.Terrain(elevation=np.zeros((20, 20)), resolution_m=0.5)).warm_up()\n")
     import os
 
@@ -500,7 +500,7 @@ def test_no_import_cycle_among_the_package_modules(tmp_path):
     ``adp_ti/cli/`` package included."""
     graph = _module_import_graph({"adp_ti": REPO / "adp_ti", "adp_ti.kernels": REPO / "kernels"})
     assert {"adp_ti.planner", "adp_ti.search.astar", "adp_ti.kernels.layout"} <= set(graph)
-    assert "adp_ti.terrain" in graph["adp_ti.evaluation"]  # edges are found
+    assert "adp_ti.model.terrain" in graph["adp_ti.evaluation.base"]  # edges are found
     assert "adp_ti.cli.plan" in graph
     cycle = _import_cycle(graph)
     assert cycle is None, "import cycle: " + " -> ".join(cycle)

@@ -14,11 +14,11 @@ from typer.testing import CliRunner
 
 import adp_ti
 from adp_ti import planner as planner_mod
-from adp_ti import runtime
+from adp_ti.evaluation import runtime
 from adp_ti.cli import app
 from adp_ti.cli.common import number_list
 from adp_ti.errors import ConfigError, VehicleError
-from adp_ti.vehicle import Vehicle
+from adp_ti.model.vehicle import Vehicle
 
 REPO = Path(__file__).resolve().parents[1]
 EXAMPLE = REPO / "docs" / "vehicle.example.toml"

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from adp_ti import Planner
-from adp_ti.costs import DEFAULT_REVERSE_PENALTY, DEFAULT_WEIGHTS, I_G, N_COSTS, step_costs
+from adp_ti.model.costs import DEFAULT_REVERSE_PENALTY, DEFAULT_WEIGHTS, I_G, N_COSTS, step_costs
 from adp_ti.errors import ConfigError
-from adp_ti.expansion import AnalyticExpansion
+from adp_ti.search.expansion import AnalyticExpansion
 from adp_ti.planner import DRIVING_PRESETS, driving_options
 from adp_ti.scenes import paper_scene
 from adp_ti.search import SearchOptions
@@ -211,7 +211,7 @@ def test_a_forward_only_start_facing_the_map_edge_says_so():
 def test_forward_only_with_a_table_too_large_for_the_skip_mask():
     """Beyond MAX_SKIP_PRIMITIVES the reverse children are dropped after the launch."""
     from adp_ti.kernels.layout import MAX_SKIP_PRIMITIVES
-    from adp_ti.primitives import PrimitiveTable
+    from adp_ti.model.primitives import PrimitiveTable
 
     n = MAX_SKIP_PRIMITIVES // 2 + 1
     steer = np.radians(np.linspace(-30.0, 30.0, n))

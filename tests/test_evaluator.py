@@ -10,9 +10,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from adp_ti import CostParams, Hazard, PrimitiveTable, Terrain, Vehicle
-from adp_ti.costs import I_B, I_G, I_L, I_O, I_S, I_THETA, N_COSTS
+from adp_ti.model.costs import I_B, I_G, I_L, I_O, I_S, I_THETA, N_COSTS
 from adp_ti.errors import ConfigError
-from adp_ti.evaluator import Evaluator, clearance_bound_layers
+from adp_ti.evaluation.taichi_evaluator import Evaluator, clearance_bound_layers
 from adp_ti.kernels.layout import (
     REASON_NAMES, R_BOUNDS, R_CLEARANCE, R_COLLISION, R_HAZARD, R_LIFTOFF, R_OK, R_PITCH,
     R_ROLL, R_UNKNOWN,
@@ -457,7 +457,7 @@ RATE_RTOL = 1e-5            # cost rates g_o, g_f (pure float32 arithmetic)
 @pytest.fixture(scope="module")
 def stage_kernels():
     """Test-only kernels that run one stage of ``kernels.physics`` on a batch."""
-    from adp_ti import runtime
+    from adp_ti.evaluation import runtime
 
     ti = runtime.ensure_initialised()
     from adp_ti.kernels import physics as ph
@@ -535,7 +535,7 @@ def test_stage_clearance(stage_kernels, scene_pair, rng):
 
 
 def test_stage_collision(stage_kernels, scene_pair, rng):
-    from adp_ti.geometry import vehicle_centre
+    from adp_ti.model.geometry import vehicle_centre
     from adp_ti.reference.physics import rectangle_collision
 
     t, ev, _ = scene_pair
@@ -567,7 +567,7 @@ def test_stage_cost_rates(stage_kernels, rng):
 
 
 def test_kernel_cost_columns_follow_costs_order():
-    from adp_ti import costs
+    from adp_ti.model import costs
     from adp_ti.kernels import layout
 
     assert (layout.T_U, layout.T_O, layout.T_L, layout.T_G, layout.T_S, layout.T_TH,
@@ -577,7 +577,7 @@ def test_kernel_cost_columns_follow_costs_order():
 
 
 def test_fast_launch_self_check_failure_is_counted_and_warned_once(monkeypatch):
-    import adp_ti.evaluator as E
+    import adp_ti.evaluation.taichi_evaluator as E
 
     def wrong(self, a, b):
         b[...] = 1.0  # not what Taichi's own call writes
@@ -598,7 +598,7 @@ def test_fast_launch_self_check_failure_is_counted_and_warned_once(monkeypatch):
 
 
 def test_geometry_helpers(rng):
-    from adp_ti.geometry import to_local, to_world, vehicle_centre, wrap_angle
+    from adp_ti.model.geometry import to_local, to_world, vehicle_centre, wrap_angle
 
     a = rng.uniform(-50, 50, 1000)
     w = wrap_angle(a)
@@ -617,9 +617,9 @@ def test_geometry_helpers(rng):
 def test_rise_bound_kernel_matches_the_float64_loop(monkeypatch):
     """The Taichi rise bound (clearance fast path) is the NumPy float64 loop's value, up
     to float32 rounding and never below it beyond the rounding."""
-    import adp_ti.evaluator as E
-    from adp_ti.evaluator import RISE_MARGIN_M, clearance_bound_layers, clearance_bound_layers_fast
-    from adp_ti import runtime
+    import adp_ti.evaluation.taichi_evaluator as E
+    from adp_ti.evaluation.taichi_evaluator import RISE_MARGIN_M, clearance_bound_layers, clearance_bound_layers_fast
+    from adp_ti.evaluation import runtime
 
     monkeypatch.setattr(E, "SMALL_MAP_CELLS", 0)  # the kernel even on this small map
     calls = []
@@ -646,7 +646,7 @@ def test_the_evaluator_interface_declares_what_it_offers(monkeypatch):
     offers_axis_masks) instead of probing for Taichi-only attributes: the base class
     answers for an evaluator that has nothing to warm or mask."""
     from adp_ti import Planner
-    from adp_ti.evaluation import EvaluatorBase
+    from adp_ti.evaluation.base import EvaluatorBase
     from adp_ti.heuristics import HeuristicBuilder
     from adp_ti.search import SearchOptions
 
@@ -679,9 +679,9 @@ def test_one_helper_of_each_kind(rng):
     """The rear axle <-> centre conversion and the angle wrap are the geometry module's:
     ``rear_axle`` inverts ``vehicle_centre``, the soft-wall heading table is built from it,
     and a rollout ends in [-pi, pi) even where the inline modulo rounds onto +pi."""
-    from adp_ti.geometry import rear_axle, vehicle_centre, wrap_angle
-    from adp_ti.primitives import rollout
-    from adp_ti.softwalls import heading_table, headings
+    from adp_ti.model.geometry import rear_axle, vehicle_centre, wrap_angle
+    from adp_ti.model.primitives import rollout
+    from adp_ti.evaluation.softwalls import heading_table, headings
 
     x, y, yaw = rng.uniform(-100, 100, 50), rng.uniform(-100, 100, 50), rng.uniform(-4, 4, 50)
     cx, cy = vehicle_centre(x, y, yaw, VEH)

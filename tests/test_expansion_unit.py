@@ -11,9 +11,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from adp_ti.analytic import reeds_shepp_paths
-from adp_ti.costs import I_L, N_COSTS
-from adp_ti.expansion import AnalyticExpansion
+from adp_ti.model.reeds_shepp import reeds_shepp_paths
+from adp_ti.model.costs import I_L, N_COSTS
+from adp_ti.search.expansion import AnalyticExpansion
 from adp_ti.kernels import layout as lay
 from adp_ti.search import SearchOptions
 

@@ -76,7 +76,7 @@ def test_config_is_checked():
 
 
 def test_write_table_mean_std_ci(tmp_path):
-    from adp_ti.metrics import summarise
+    from adp_ti.model.metrics import summarise
 
     rows = [{"planner": "X", "solved": 3, "pairs": 3, "common": 3,
              **{k: summarise([1.0, 2.0, 3.0]) for k, _, _ in COLUMNS}}]

@@ -1,4 +1,4 @@
-"""Environment features read from the map (adp_ti.features) on terrains of known
+"""Environment features read from the map (adp_ti.weights.features) on terrains of known
 density and roughness."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from adp_ti import ConfigError, Terrain, Vehicle, scenes
-from adp_ti.features import (
+from adp_ti.weights.features import (
     A_SAT,
     constraint_distance_m,
     ground_unevenness,
@@ -17,7 +17,7 @@ from adp_ti.features import (
     query_region,
     unevenness_components,
 )
-from adp_ti.terrain import UNKNOWN
+from adp_ti.model.terrain import UNKNOWN
 
 RES = 0.5
 VEH = Vehicle()

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import adp_ti
-from adp_ti.path import Path
-from adp_ti.vehicle import Vehicle
+from adp_ti.model.path import Path
+from adp_ti.model.vehicle import Vehicle
 
 pytest.importorskip("matplotlib")
 

@@ -18,9 +18,9 @@ pytestmark = pytest.mark.gpu
 GPU_CODE = r"""
 import json, sys
 import numpy as np
-from adp_ti import runtime
+from adp_ti.evaluation import runtime
 from adp_ti.scenes import small_scene
-from adp_ti.evaluator import Evaluator
+from adp_ti.evaluation.taichi_evaluator import Evaluator
 ti = runtime.ensure_initialised()
 arch = runtime.info()["arch"]
 if arch in ("x64", "arm64"):
@@ -54,7 +54,7 @@ def gpu_result():
 
 
 def test_gpu_kernels_match_cpu(gpu_result):
-    from adp_ti.evaluator import Evaluator
+    from adp_ti.evaluation.taichi_evaluator import Evaluator
     from adp_ti.scenes import small_scene
 
     t = small_scene("high", seed=2)

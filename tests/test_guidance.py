@@ -157,7 +157,7 @@ def test_enclosed_names_its_sides():
 
 
 def test_length_factor_is_a_lower_bound_per_centre_metre():
-    from adp_ti.costs import I_L, I_S
+    from adp_ti.model.costs import I_L, I_S
     from adp_ti.heuristics import length_factor, turn_factor
 
     v = adp_ti.Vehicle()

@@ -328,7 +328,7 @@ def _corrupt(arrays, key, value):
 ])
 def test_corrupt_fuzzy_parameters_are_refused_on_load(tmp_path, key, value, match):
     pytest.importorskip("torch")
-    from adp_ti import weights as W
+    from adp_ti.weights import fuzzy as W
 
     arrays, meta = W.load_params()
     bad = W.save_params(tmp_path / "bad.npz", _corrupt(arrays, key, value), meta)
@@ -342,7 +342,7 @@ def test_corrupt_fuzzy_parameters_are_refused_on_load(tmp_path, key, value, matc
 
 
 def test_shipped_fuzzy_parameters_pass_the_checks():
-    from adp_ti import weights as W
+    from adp_ti.weights import fuzzy as W
 
     arrays, _ = W.load_params()
     checked = W.check_params(arrays)

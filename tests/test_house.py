@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from adp_ti import ConfigError, CostParams, Terrain, Vehicle
-from adp_ti.costs import COST_NAMES, I_B, N_COSTS
+from adp_ti.model.costs import COST_NAMES, I_B, N_COSTS
 from adp_ti.errors import TerrainError, VehicleError
-from adp_ti.primitives import PrimitiveTable
+from adp_ti.model.primitives import PrimitiveTable
 from adp_ti.validation import need, need_fields, real_fields
 
 
@@ -67,7 +67,7 @@ def test_the_model_dataclasses_keep_their_messages():
         Vehicle(com_height_m=-1)
     with pytest.raises(VehicleError, match=r"^Vehicle\.width_m must be a finite number, got False"):
         Vehicle(width_m=False)
-    from adp_ti.terrain import Hazard
+    from adp_ti.model.terrain import Hazard
 
     with pytest.raises(TerrainError, match=r"^Hazard\.lethal_radius_m must be >= 0, got -1$"):
         Hazard(0.0, 0.0, -1.0, 2.0)
@@ -99,7 +99,7 @@ def test_vehicle_from_dict_takes_numpy_numbers_and_refuses_bools():
 
 
 def test_runtime_threads_take_a_numpy_int_and_refuse_a_bool(monkeypatch):
-    from adp_ti import runtime
+    from adp_ti.evaluation import runtime
 
     monkeypatch.setattr(runtime, "_state", {"initialised": False, "arch": None, "threads": None,
                                             "requested": None})
@@ -112,7 +112,7 @@ def test_runtime_threads_take_a_numpy_int_and_refuse_a_bool(monkeypatch):
 
 
 def test_weights_mode_and_training_arguments_use_the_integer_rule():
-    from adp_ti.weights import resolve_mode, train
+    from adp_ti.weights.fuzzy import resolve_mode, train
 
     assert resolve_mode(np.int64(2)) == 1
     with pytest.raises(ConfigError, match="task mode must be a name or a number 1-4, got True"):
@@ -153,7 +153,8 @@ def test_experiment_config_runs_and_seed_refuse_bools():
 def test_local_to_world_goes_through_geometry_to_world(monkeypatch):
     """The analytic shot and the search's node chain add the map origin with the one
     helper (geometry.to_world), not by hand."""
-    from adp_ti import expansion, geometry
+    from adp_ti.search import expansion
+    from adp_ti.model import geometry
     from adp_ti.search import astar
 
     calls = []
@@ -193,7 +194,7 @@ def test_local_to_world_goes_through_geometry_to_world(monkeypatch):
 
 
 def test_path_metrics_bump_is_the_bump_column():
-    from adp_ti.path import Path, path_metrics
+    from adp_ti.model.path import Path, path_metrics
 
     M = 5
     terms = np.arange(M * N_COSTS, dtype=np.float64).reshape(M, N_COSTS)  # every column differs
@@ -295,3 +296,20 @@ def test_design_layout_section_lists_every_module_once_and_nothing_else():
                   for p in (repo / top).rglob("*.py") if "__pycache__" not in p.parts)
     assert sorted(listed) == tree, (f"missing: {sorted(set(tree) - set(listed))}; "
                                     f"not in the tree: {sorted(set(listed) - set(tree))}")
+
+
+def test_the_package_root_holds_only_the_shared_helpers_and_the_facade():
+    """The layout shows the architecture: the model, evaluation, weights, heuristics,
+    search, batch, ingestion, CLI ... live in their packages; the root keeps the public
+    API, the shared helpers, the facade and the compatibility shim, and nothing else."""
+    from pathlib import Path as FsPath
+
+    root = FsPath(__file__).resolve().parents[1] / "adp_ti"
+    flat = sorted(p.name for p in root.glob("*.py"))
+    assert flat == sorted([
+        "__init__.py", "_version.py", "errors.py", "validation.py", "registry.py", "scenes.py",
+        "planning.py", "planner.py", "experiments.py", "terrain_io.py",
+    ]), flat
+    packages = sorted(p.name for p in root.iterdir() if (p / "__init__.py").exists())
+    assert packages == ["baselines", "batch", "bench", "cli", "evaluation", "heuristics", "io",
+                        "model", "plotting", "reference", "search", "weights"], packages

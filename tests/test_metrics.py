@@ -9,9 +9,9 @@ import pytest
 from scipy import stats
 
 from adp_ti import ConfigError, Terrain, Vehicle
-from adp_ti.metrics import (final_turn_radius, implied_steer, reason_map, resample_polyline,
+from adp_ti.model.metrics import (final_turn_radius, implied_steer, reason_map, resample_polyline,
                             score_path, summarise, tangent_heading)
-from adp_ti.path import curvature
+from adp_ti.model.path import curvature
 from adp_ti.reference.evaluator import NumpyEvaluator
 
 
@@ -104,7 +104,7 @@ def test_distance_to_a_known_obstacle():
 
 
 def test_an_adp_path_is_scored_as_given(ev_flat):
-    from adp_ti.path import Path
+    from adp_ti.model.path import Path
 
     poses = np.array([[5.0 + 0.5 * k, 10.0, 0.0] for k in range(30)])
     gear = np.r_[np.ones(15), -np.ones(15)]
@@ -126,7 +126,7 @@ def test_summarise_mean_std_ci():
 
 def test_taichi_and_numpy_evaluators_score_alike():
     from adp_ti import scenes
-    from adp_ti.evaluator import Evaluator
+    from adp_ti.evaluation.taichi_evaluator import Evaluator
 
     t = scenes.small_scene("high", seed=2)
     xy = np.array([[3.0, 3.0], [15.0, 12.0], [26.0, 27.0]])

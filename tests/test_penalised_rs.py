@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import adp_ti
-from adp_ti.analytic import reeds_shepp_lengths, reeds_shepp_paths, reeds_shepp_penalised_lengths
+from adp_ti.model.reeds_shepp import reeds_shepp_lengths, reeds_shepp_paths, reeds_shepp_penalised_lengths
 from adp_ti.errors import ConfigError
 
 R = 3.3
@@ -65,7 +65,7 @@ def test_the_planner_uses_the_penalised_table_only_with_an_inflated_heuristic(tm
     for name, kw in (("default", {}), ("paper", dict(driving="paper")), ("eps1", dict(epsilon=1.0)),
                      ("forward", dict(forward_only=True))):
         pens[name] = adp_ti.Planner(t, **kw).heuristics.rs_table().reverse_penalty
-    assert pens["default"] == adp_ti.costs.DEFAULT_REVERSE_PENALTY
+    assert pens["default"] == adp_ti.model.costs.DEFAULT_REVERSE_PENALTY
     assert pens["paper"] == 1.0 and pens["eps1"] == 1.0 and math.isinf(pens["forward"])
 
 

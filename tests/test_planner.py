@@ -15,7 +15,7 @@ from adp_ti import (
 )
 from adp_ti.errors import PlannerCancelled
 from adp_ti.heuristics import HolonomicGraph
-from adp_ti.path import curvature
+from adp_ti.model.path import curvature
 from adp_ti.planner import Planner, Status
 from adp_ti.reference.evaluator import NumpyEvaluator
 from adp_ti.scenes import small_scene
@@ -356,7 +356,7 @@ def test_soft_walls_that_seal_the_goal_fall_back_to_hard_walls():
 
 
 def test_metrics_with_explicit_scoring_weights():
-    from adp_ti.path import path_metrics
+    from adp_ti.model.path import path_metrics
 
     t, yc = corridor()
     r = Planner(t).plan((3.0, yc, 0.0), (36.0, yc, 0.0), raise_on_failure=True)

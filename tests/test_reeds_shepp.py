@@ -1,4 +1,4 @@
-"""Reeds–Shepp module (adp_ti.analytic): optimality against OMPL, feasibility, sampling,
+"""Reeds–Shepp module (adp_ti.model.reeds_shepp): optimality against OMPL, feasibility, sampling,
 metric properties and input validation.
 
 Tolerances: lengths are compared to OMPL in absolute metres (1e-6 m; the measured
@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from adp_ti.analytic import (
+from adp_ti.model.reeds_shepp import (
     ReedsSheppPath,
     reeds_shepp_length,
     reeds_shepp_lengths,
@@ -463,7 +463,7 @@ def test_yaw_is_wrapped_to_minus_pi_pi():
 
 
 def test_candidate_limits_keep_the_shortest_prefix():
-    from adp_ti.analytic import reeds_shepp_paths
+    from adp_ti.model.reeds_shepp import reeds_shepp_paths
 
     rng = np.random.default_rng(5)
     for _ in range(50):
@@ -481,7 +481,7 @@ def test_candidate_limits_keep_the_shortest_prefix():
 def test_sample_many_equals_sampling_each_path():
     """The shot samples its candidates in one pass (sample_many): the same samples,
     gears and steering as each path's own sample()."""
-    from adp_ti.analytic import reeds_shepp_paths, sample_many
+    from adp_ti.model.reeds_shepp import reeds_shepp_paths, sample_many
 
     rng = np.random.default_rng(11)
     n = 0

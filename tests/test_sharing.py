@@ -56,7 +56,7 @@ def test_weights_of_a_mode_see_the_planners_vehicle():
     stiff = Vehicle(max_pitch_rad=0.15, max_roll_rad=0.15)  # unevenness is relative to these
     a = Planner(t, mode="conveying").weights_for((5, 5, 0), (25, 25, 0))[0]
     b = Planner(t, vehicle=stiff, mode="conveying").weights_for((5, 5, 0), (25, 25, 0))[0]
-    from adp_ti.weights import cost_weights
+    from adp_ti.weights.fuzzy import cost_weights
 
     want = cost_weights("conveying", terrain=t, start=(5, 5, 0), goal=(25, 25, 0), vehicle=stiff).vector
     np.testing.assert_allclose(b, want)
@@ -85,7 +85,7 @@ def test_local_engine_equals_planning_alone(paper_high, max_active):
 
 
 def test_local_engine_default_interleaves_on_a_gpu_only(monkeypatch):
-    from adp_ti import runtime
+    from adp_ti.evaluation import runtime
     from adp_ti.batch import local
 
     monkeypatch.setattr(runtime, "info", lambda: {"arch": "x64"})

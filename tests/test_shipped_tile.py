@@ -60,8 +60,8 @@ def test_shipped_tile_ingests_feet_as_metres(tile_terrain):
 
 def test_a_query_on_the_shipped_tile_plans(tile_terrain):
     from adp_ti import Planner
-    from adp_ti.evaluator import Evaluator
-    from adp_ti.metrics import score_path
+    from adp_ti.evaluation.taichi_evaluator import Evaluator
+    from adp_ti.model.metrics import score_path
 
     t, _ = tile_terrain
     (start, goal), = exp.make_pairs(t, 1, seed=2, min_dist_m=40.0)

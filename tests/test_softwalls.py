@@ -18,13 +18,13 @@ import pytest
 
 from adp_ti import CostParams, Hazard, Terrain, Vehicle
 from adp_ti.errors import ConfigError
-from adp_ti.evaluator import Evaluator
+from adp_ti.evaluation.taichi_evaluator import Evaluator
 from adp_ti.kernels.layout import R_BOUNDS, R_OK
 from adp_ti.reference import physics as ph
 from adp_ti.reference.evaluator import NumpyEvaluator
 from adp_ti.scenes import paper_scene, small_scene
-from adp_ti.softwalls import cell_poses, heading_table, soft_walls_by_path
-from adp_ti.terrain import UNKNOWN, MEASURED, hazard_in_sector
+from adp_ti.evaluation.softwalls import cell_poses, heading_table, soft_walls_by_path
+from adp_ti.model.terrain import UNKNOWN, MEASURED, hazard_in_sector
 
 #: A check within this many metres of its limit is a threshold case (bounds, collision
 #: rectangle, distance field, clearance, hazard radius).
@@ -397,9 +397,9 @@ def test_mirrored_bench_map_has_the_paper_features():
 GPU_SOFT_WALLS = r"""
 import json, sys
 import numpy as np
-from adp_ti import runtime
+from adp_ti.evaluation import runtime
 from adp_ti.scenes import paper_scene
-from adp_ti.evaluator import Evaluator
+from adp_ti.evaluation.taichi_evaluator import Evaluator
 ti = runtime.ensure_initialised()
 arch = runtime.info()["arch"]
 if arch in ("x64", "arm64"):

@@ -113,7 +113,7 @@ def test_kernel_suspension_matches_reference():
     """The Taichi func (through the path kernel on a terrain built to put given heights
     under the wheels) agrees with the float64 closed form at float32 tolerance."""
     from adp_ti import Terrain
-    from adp_ti.evaluator import Evaluator
+    from adp_ti.evaluation.taichi_evaluator import Evaluator
     from adp_ti.reference.evaluator import NumpyEvaluator
 
     rng = np.random.default_rng(7)

@@ -24,7 +24,7 @@ from adp_ti.errors import (
     InputTooLarge,
     PointCloudReadError,
 )
-from adp_ti.terrain import FILLED, MEASURED, UNKNOWN
+from adp_ti.model.terrain import FILLED, MEASURED, UNKNOWN
 
 # sparse test clouds (property tests, a few points per 0.5 m cell at most) rightly get the
 # "resolution far finer than the point spacing" warning; it is tested in test_ingest_io.py

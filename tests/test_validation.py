@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from adp_ti import CostParams, PrimitiveTable, Terrain, Vehicle
-from adp_ti.costs import validate_weights
+from adp_ti.model.costs import validate_weights
 from adp_ti.errors import ConfigError, VehicleError
-from adp_ti.evaluation import check_planner_args
+from adp_ti.evaluation.base import check_planner_args
 from adp_ti.validation import MAX_UNDERBODY_SAMPLES, fmt, real_array
 
 
@@ -110,7 +110,7 @@ def test_planner_arguments_get_typed_errors():
                       (dict(evaluator="numpy", cost_params=5), "cost_params must be")):
         with pytest.raises(ConfigError, match=match):
             Planner(t, **kw)
-    from adp_ti.evaluation import EvaluatorBase
+    from adp_ti.evaluation.base import EvaluatorBase
 
     with pytest.raises(ConfigError, match="underbody clearance samples .* coarser clearance_spacing_m"):
         EvaluatorBase(t, clearance_spacing_m=1e-3)
@@ -119,7 +119,7 @@ def test_planner_arguments_get_typed_errors():
 
 
 def test_weights_features_are_numbers_not_text():
-    from adp_ti.weights import check_feature
+    from adp_ti.weights.fuzzy import check_feature
 
     assert check_feature("energy", np.float32(50.0)) == 50.0
     for bad in ("50", True, None):

@@ -1,4 +1,4 @@
-"""The fuzzy weight network (adp_ti.weights): structure, normalisation, safety of the
+"""The fuzzy weight network (adp_ti.weights.fuzzy): structure, normalisation, safety of the
 outputs, training, the shipped parameters, the public entry point and the CLI."""
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from adp_ti import ConfigError, DependencyError, Terrain
-from adp_ti import features
-from adp_ti import weights as W
-from adp_ti.costs import COST_INDEX, COST_NAMES, DEFAULT_WEIGHTS
+from adp_ti.weights import features
+from adp_ti.weights import fuzzy as W
+from adp_ti.model.costs import COST_INDEX, COST_NAMES, DEFAULT_WEIGHTS
 
 torch = pytest.importorskip("torch")
 REPO = Path(__file__).resolve().parents[1]
@@ -298,8 +298,8 @@ def test_missing_torch_gives_dependency_error(monkeypatch):
 
 
 def test_importing_adp_ti_does_not_import_torch():
-    code = ("import sys, adp_ti, adp_ti.features, adp_ti.weights\n"
-            "adp_ti.weights.load_expert_rules().target([0], [[50, 50, 50, 50]])\n"
+    code = ("import sys, adp_ti, adp_ti.weights.features, adp_ti.weights.fuzzy\n"
+            "adp_ti.weights.fuzzy.load_expert_rules().target([0], [[50, 50, 50, 50]])\n"
             "assert 'torch' not in sys.modules, 'torch imported'\n"
             "assert 'matplotlib' not in sys.modules, 'matplotlib imported'\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)

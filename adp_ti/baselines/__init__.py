@@ -6,7 +6,7 @@
   same map, path-length objective, seeded (:mod:`adp_ti.baselines.sampling`).
 
 Every baseline returns a :class:`BaselineResult` with an (N, 2) polyline of rear-axle
-positions from the start to the goal and no headings; :func:`adp_ti.metrics.score_path`
+positions from the start to the goal and no headings; :func:`adp_ti.model.metrics.score_path`
 resamples it at the sub-step spacing, takes the heading from the tangent and scores it with
 the same path evaluator as the ADP planner's paths.
 

@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 from ..errors import NoValidPath
-from ..terrain import Terrain
+from ..model.terrain import Terrain
 from .common import BaselineResult, check_endpoints, point_mass_grid
 from .registry import BASELINES
 

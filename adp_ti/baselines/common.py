@@ -11,7 +11,7 @@ import numpy as np
 from ..errors import (ConfigError, GoalOccupied, GoalOutsideMap, NoValidPath, StartOccupied,
                       StartOutsideMap)
 from ..planning import Status, as_status
-from ..terrain import Terrain, hazard_in_sector
+from ..model.terrain import Terrain, hazard_in_sector
 
 
 @dataclass
@@ -59,7 +59,7 @@ class BaselineResult:
     @property
     def metrics(self) -> dict:
         """``length_m`` of the polyline on success (empty on failure); the experiments'
-        full figures come from :func:`adp_ti.metrics.score_path`."""
+        full figures come from :func:`adp_ti.model.metrics.score_path`."""
         if not self.ok:
             return {}
         xy = np.asarray(self.xy, dtype=np.float64)

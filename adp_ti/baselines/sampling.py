@@ -30,7 +30,7 @@ import time
 import numpy as np
 
 from ..errors import ConfigError, DependencyError, NoValidPath, PlannerTimedOut
-from ..terrain import Terrain
+from ..model.terrain import Terrain
 from .common import BaselineResult, check_endpoints, point_mass_grid
 from .registry import BASELINES
 

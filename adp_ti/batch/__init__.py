@@ -94,7 +94,7 @@ def plan_many(terrain, queries: Sequence, *, engine: str = "local", workers: Opt
             planned come back as ``CANCELLED``.
         planner: an existing :class:`~adp_ti.Planner` for the ``local`` engine (its
             terrain is used; ``planner_kwargs`` must then be empty).
-        keep_paths: keep each result's :class:`~adp_ti.path.Path` (``False``: only poses).
+        keep_paths: keep each result's :class:`~adp_ti.model.path.Path` (``False``: only poses).
         on_started: called once the planner(s) are built (every first worker ready), so
             that set-up and planning can be timed apart.
         start_together: hold the first chunk back until every first worker is ready

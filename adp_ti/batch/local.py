@@ -33,7 +33,7 @@ def default_active() -> int:
     docs/benchmarks.md):
     a query's Python work per node dominates, and the longest queries set the number of
     rounds, so most shared launches stay small."""
-    from .. import runtime
+    from ..evaluation import runtime
 
     return 1 if runtime.info()["arch"] in runtime.CPU_ARCH_NAMES else DEFAULT_ACTIVE
 

@@ -170,7 +170,7 @@ def _serve(conn, cfg) -> None:
 
     threading.Thread(target=_watchdog, args=(cfg,), daemon=True, name="adp-ti-watchdog").start()
     try:
-        from .. import runtime
+        from ..evaluation import runtime
         from ..planner import Planner
 
         try:

@@ -63,7 +63,7 @@ def share_terrain(terrain, folder) -> Path:
 
 def load_shared_terrain(folder):
     """The terrain written by :func:`share_terrain`, its layers memory-mapped read-only."""
-    from ..terrain import Hazard, Terrain
+    from ..model.terrain import Hazard, Terrain
 
     folder = Path(folder)
     meta = json.loads((folder / "meta.json").read_text())

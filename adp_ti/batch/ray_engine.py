@@ -114,7 +114,7 @@ class _PlannerActor:
         self.error = None
         self.planner = None
         try:
-            from .. import runtime
+            from ..evaluation import runtime
             from ..planner import Planner
 
             runtime.configure(threads=threads)

@@ -112,7 +112,7 @@ def _status_code(s) -> str:
 class BatchResult:
     """One query's outcome (see the module docstring for the fields' meaning).
 
-    ``path`` is the :class:`~adp_ti.path.Path` when the engine returned it (the
+    ``path`` is the :class:`~adp_ti.model.path.Path` when the engine returned it (the
     ``local`` and ``processes`` engines do; a record read back from a file has only
     ``poses``)."""
 

@@ -209,7 +209,7 @@ def print_pool(m, echo=print) -> None:
 
 def run(n=256, densities=("low", "high"), workers=(1, 2), ray_workers=2, sweep=(1, 2, 4, 8, 16, 32, 64),
         seed=0, plot=None, echo=print, sweep_n=64, max_expansions=20_000, default_options=True) -> list:
-    from .. import runtime
+    from ..evaluation import runtime
 
     info = runtime.info()
     out = []

@@ -95,7 +95,7 @@ def _one(planner, s, g) -> dict:
 
 
 def _ridge_scene():
-    from ..terrain import Terrain
+    from ..model.terrain import Terrain
 
     n, res = 200, 0.5
     X = (np.arange(n) + 0.5) * res
@@ -146,7 +146,7 @@ def cases(hills: bool = True, hills_size_m: float = 2000.0, hills_length_m: floa
 
 
 def run(n: int = 256, densities=("low", "high"), seed: int = 0, hills: bool = True, echo=print) -> dict:
-    from .. import runtime
+    from ..evaluation import runtime
 
     info = runtime.info()
     echo(f"guidance, default options; arch {info['arch_requested']}, {info['cpu_threads']} Taichi threads")

@@ -29,10 +29,10 @@ def _parents(terrain, B, seed=0):
 
 def measure(batches=(1, 64, 4096), density="high", min_time_s=1.0) -> dict:
     """Run in the current process: returns {B: {"us_per_call", "evals_per_s"}}."""
-    from ..evaluator import Evaluator
+    from ..evaluation.taichi_evaluator import Evaluator
     from ..kernels import layout as lay
     from ..scenes import paper_scene
-    from .. import runtime
+    from ..evaluation import runtime
 
     terrain = paper_scene(density)
     ev = Evaluator(terrain)

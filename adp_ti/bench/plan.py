@@ -18,7 +18,7 @@ from . import run_with_threads
 
 def random_queries(terrain, n, seed=0, min_dist_m=30.0):
     """n (start, goal) pairs of valid poses at least ``min_dist_m`` apart (seeded)."""
-    from ..evaluator import Evaluator
+    from ..evaluation.taichi_evaluator import Evaluator
 
     ev = Evaluator(terrain)
     rng = np.random.default_rng(seed)
@@ -37,10 +37,10 @@ def random_queries(terrain, n, seed=0, min_dist_m=30.0):
 def measure(n_queries=50, densities=("low", "high"), ks=(1, 8), seed=0, repeats=3, **options) -> dict:
     """Plan every query ``repeats`` times and keep, per query, the fastest run (the host of
     this VM adds noise of up to 2x between runs; the minimum is the reproducible figure)."""
-    from ..costs import DEFAULT_WEIGHTS
+    from ..model.costs import DEFAULT_WEIGHTS
     from ..planner import Planner
     from ..scenes import paper_scene
-    from .. import runtime
+    from ..evaluation import runtime
 
     rows = []
     for density in densities:
@@ -99,7 +99,7 @@ def compare_presets(n_queries=30, density="low", seed=0, echo=print) -> dict:
     """Smoothness and heading change of the paths found with the ``default`` primitive
     table (with straight driving) and the paper's 12 (without), same queries."""
     from ..planner import Planner
-    from ..primitives import PrimitiveTable
+    from ..model.primitives import PrimitiveTable
     from ..scenes import paper_scene
 
     terrain = paper_scene(density)

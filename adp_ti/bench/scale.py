@@ -58,7 +58,7 @@ def case(size_m: float, length_m: float, res: float = 0.5, seed: int = 0) -> dic
 
     from ..planner import Planner
     from ..scenes import relief_scene
-    from ..terrain import Terrain
+    from ..model.terrain import Terrain
 
     made = relief_scene(size_m, res, seed)  # the map's arrays (generation not timed)
     t0 = time.perf_counter()

@@ -28,7 +28,7 @@ def mirrored_scene(cells: int = 640_000, density: str = "high"):
     """The paper scene mirrored (numpy ``symmetric`` padding) to about ``cells`` cells
     (a square map), hazards mirrored with it."""
     from ..scenes import paper_scene
-    from ..terrain import Hazard, Terrain
+    from ..model.terrain import Hazard, Terrain
 
     base = paper_scene(density)
     side = int(round(math.sqrt(cells)))
@@ -65,10 +65,10 @@ def _best(fn, repeats=3):
 def measure(maps=("paper", "640k"), n_headings: int = 24, tile: int = 64,
             old_cells: int = 60_000) -> dict:
     """Run in the current process; returns the figures as a dict."""
-    from .. import runtime
-    from ..evaluator import Evaluator
+    from ..evaluation import runtime
+    from ..evaluation.taichi_evaluator import Evaluator
     from ..scenes import paper_scene
-    from ..softwalls import soft_walls_by_path
+    from ..evaluation.softwalls import soft_walls_by_path
 
     out = {"threads": runtime.info()["cpu_threads"], "rows": []}
     for name in maps:

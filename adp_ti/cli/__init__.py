@@ -43,7 +43,7 @@ def main_callback(
         envvar="ADP_TI_THREADS",
     ),
 ):
-    from .. import runtime
+    from ..evaluation import runtime
 
     try:
         runtime.configure(arch=arch, threads=threads)

@@ -114,7 +114,7 @@ def planner_options(max_expansions=None, max_time=None, goal_tolerance=None, eps
     """Planner keyword arguments from the command-line options, checked now (before the
     terrain is loaded): only those given, so the planner's defaults hold for the rest."""
     from ..search import SearchOptions
-    from ..vehicle import Vehicle
+    from ..model.vehicle import Vehicle
 
     kw = {}
     for key, value in (("max_expansions", max_expansions), ("max_time_s", max_time),
@@ -138,7 +138,7 @@ def primitives_for(vehicle) -> dict:
     """``{"primitives": table}`` for a vehicle that cannot steer the default preset's 30
     degrees: the preset's angles (0, +-1/3, +-2/3, +-1 of full lock) scaled to its
     ``max_steer_rad``; ``{}`` when the default preset fits."""
-    from ..primitives import PRESETS, PrimitiveTable
+    from ..model.primitives import PRESETS, PrimitiveTable
 
     top = max(abs(a) for a in PRESETS["default"])
     if math.degrees(vehicle.max_steer_rad) >= top - 1e-9:

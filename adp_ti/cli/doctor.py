@@ -21,7 +21,7 @@ def doctor(
     """Report the Taichi arch, CPU threads, the kernel cache and its state, the fast
     launch, which GPU backends are usable (probed safely in child processes, whatever
     --arch is), and whether torch, open3d and ray import (with the fix when not)."""
-    from .. import runtime
+    from ..evaluation import runtime
     from ..errors import GpuUnavailable
 
     lines = [f"adp-ti {__version__}", f"python {sys.version.split()[0]}"]
@@ -63,10 +63,10 @@ def gpu_archs() -> tuple:
 
 def _gpu_status() -> str:
     """Which GPU backends run a test kernel, probed in parallel child processes
-    (:func:`adp_ti.runtime.probe_gpu`), with the option that uses one."""
+    (:func:`adp_ti.evaluation.runtime.probe_gpu`), with the option that uses one."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from .. import runtime
+    from ..evaluation import runtime
 
     archs = gpu_archs()
     with ThreadPoolExecutor(len(archs)) as pool:
@@ -115,8 +115,8 @@ def _fast_launch_status() -> str:
     serves (it skips Taichi's per-call Python argument handling on the CPU)."""
     import numpy as np
 
-    from ..evaluator import Evaluator
-    from ..terrain import Terrain
+    from ..evaluation.taichi_evaluator import Evaluator
+    from ..model.terrain import Terrain
 
     ev = Evaluator(Terrain(elevation=np.zeros((40, 40)), resolution_m=0.5))
     ev.warm_up()

@@ -122,10 +122,10 @@ def demo(
         raise ConfigError(f"--density must be low or high, got {density!r}")
     check_output(out, "--out", FIGURE_EXTS)
     if mode is not None:
-        from ..weights import resolve_mode
+        from ..weights.fuzzy import resolve_mode
 
         resolve_mode(mode)
-    from .. import runtime
+    from ..evaluation import runtime
     from ..planner import Planner
     from ..plotting.path import plot_plan
     from ..scenes import paper_scene
@@ -147,7 +147,7 @@ def demo(
     planner.prepare()
     times["set-up (Reeds-Shepp table)"] = time.perf_counter() - t0
     if mode is not None:  # once per process: torch and the fuzzy network
-        from ..weights import _torch, shipped_net
+        from ..weights.fuzzy import _torch, shipped_net
 
         t0 = time.perf_counter()
         _torch()

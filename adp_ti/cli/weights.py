@@ -32,8 +32,8 @@ def train_weights(
     import numpy as np
     from tqdm import tqdm
 
-    from .. import weights as W
-    from ..costs import COST_NAMES
+    from ..weights import fuzzy as W
+    from ..model.costs import COST_NAMES
 
     n_epochs = W.DEFAULT_EPOCHS if epochs is None else epochs
     bar = tqdm(total=n_epochs, desc="train-weights", unit="epoch", leave=False,
@@ -95,11 +95,11 @@ def weights_cmd(
     """Print the cost weights of a task mode with the network's explanation."""
     import json
 
-    from .. import weights as W
+    from ..weights import fuzzy as W
 
     terr = None
     if terrain is not None:
-        from ..terrain import Terrain
+        from ..model.terrain import Terrain
 
         terr = Terrain.load(terrain)
     net = W.load_net(params) if params is not None else None

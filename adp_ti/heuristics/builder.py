@@ -8,10 +8,10 @@ import threading
 
 import numpy as np
 
-from ..costs import CostParams, I_L, I_S
-from ..geometry import vehicle_centre
-from ..softwalls import DEFAULT_HEADINGS, FULL_MASK, axis_tolerance
-from ..vehicle import Vehicle
+from ..model.costs import CostParams, I_L, I_S
+from ..model.geometry import vehicle_centre
+from ..evaluation.softwalls import DEFAULT_HEADINGS, FULL_MASK, axis_tolerance
+from ..model.vehicle import Vehicle
 from .graph import GRID_DETOUR, HolonomicGraph
 from .heuristic import Heuristic
 from .rates import GraphRates, _centres, hard_walls
@@ -34,7 +34,7 @@ class HeuristicBuilder:
       (``TILE`` x ``TILE`` cells, cached), at full resolution for windows up to
       ``SOFT_FULL_CELLS`` cells and at the coarse cells' centres beyond, with the same
       kernel launch as each cell's **axis mask** (which of the graph's move axes some
-      valid heading allows, :mod:`adp_ti.softwalls`; ``AXIS_MASKS``);
+      valid heading allows, :mod:`adp_ti.evaluation.softwalls`; ``AXIS_MASKS``);
     * the hard walls' regions (the "obstacles separate start and goal" verdict) come
       from the window first and from the whole map only when the window separates them.
 
@@ -106,7 +106,7 @@ class HeuristicBuilder:
         """(h, w) bool soft walls over ``window`` (i0, i1, j0, j1; default the map), or
         None when disabled: cells where a vehicle whose **centre** is at the cell centre
         is invalid for every one of ``DEFAULT_HEADINGS`` (24) headings (the vehicle
-        model's verdict, :mod:`adp_ti.softwalls`).  With
+        model's verdict, :mod:`adp_ti.evaluation.softwalls`).  With
         ``stride`` s > 1 only the cells whose row and column are s // 2 modulo s are
         evaluated (the others read False)."""
         if not self.terrain_walls:

@@ -9,10 +9,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..costs import CostParams, I_L
-from ..softwalls import AXIS_ANGLES, FULL_MASK
-from ..terrain import Terrain
-from ..vehicle import Vehicle
+from ..model.costs import CostParams, I_L
+from ..evaluation.softwalls import AXIS_ANGLES, FULL_MASK
+from ..model.terrain import Terrain
+from ..model.vehicle import Vehicle
 from .rates import GraphRates, _block_reduce, length_factor
 
 if TYPE_CHECKING:
@@ -32,7 +32,7 @@ MOVES = (
 #: (atan(1/2) = 26.6 degrees) from either, so the path is at most 1/cos(13.3 deg)
 #: longer (the 8-connected grid: 1/cos(22.5 deg) = 1.082).
 GRID_DETOUR = 1.0 / math.cos(0.5 * math.atan(0.5))
-#: The axis (index into :data:`adp_ti.softwalls.AXIS_ANGLES`) of each move.
+#: The axis (index into :data:`adp_ti.evaluation.softwalls.AXIS_ANGLES`) of each move.
 MOVE_AXIS = tuple(int(np.argmin(np.abs(AXIS_ANGLES - math.atan2(di, dj) % math.pi))) for di, dj, _ in MOVES)
 
 
@@ -50,7 +50,7 @@ class HolonomicGraph:
             ``coarsen`` are not required (coarse cells start at the window's corner).
         soft_walls: (i1 - i0, j1 - j0) bool over the window (or (H, W) without a window).
         axis_masks: uint8 of the same shape, the axes some valid heading allows at each
-            cell (:mod:`adp_ti.softwalls`; 0 where not sampled): a move is an edge only
+            cell (:mod:`adp_ti.evaluation.softwalls`; 0 where not sampled): a move is an edge only
             when its axis is allowed at both its ends (a coarse cell allows the axes any
             of its cells allows).  None: every axis everywhere.
         base: the graph of the same window and rates whose walls include this one's

@@ -6,9 +6,9 @@ import math
 
 import numpy as np
 
-from ..costs import I_L, I_S
-from ..geometry import vehicle_centre, wrap_angle
-from ..vehicle import Vehicle
+from ..model.costs import I_L, I_S
+from ..model.geometry import vehicle_centre, wrap_angle
+from ..model.vehicle import Vehicle
 from .cost_map import HolonomicCostMap
 from .rs_table import ReedsSheppTable
 

@@ -9,9 +9,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..costs import CostParams, I_F, I_L, I_O, I_S, I_U
-from ..terrain import Terrain
-from ..vehicle import Vehicle
+from ..model.costs import CostParams, I_F, I_L, I_O, I_S, I_U
+from ..model.terrain import Terrain
+from ..model.vehicle import Vehicle
 
 def cell_rates(terrain: Terrain, vehicle: Vehicle, params: CostParams, weights,
                window=None) -> tuple[np.ndarray, np.ndarray]:

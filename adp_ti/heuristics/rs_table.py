@@ -28,7 +28,7 @@ class ReedsSheppTable:
 
     def __init__(self, radius_m: float, cell_m: float = 0.5, half_extent_m: float = 12.0,
                  n_yaw: int = 72, table: np.ndarray | None = None, reverse_penalty: float = 1.0):
-        from ..analytic import reeds_shepp_lengths, reeds_shepp_penalised_lengths
+        from ..model.reeds_shepp import reeds_shepp_lengths, reeds_shepp_penalised_lengths
 
         self.radius_m, self.cell_m, self.n_yaw = radius_m, cell_m, n_yaw
         self.reverse_penalty = float(reverse_penalty)
@@ -75,7 +75,7 @@ RS_TABLE_VERSION = 1
 
 
 def _rs_table_file(radius_m: float, cell_m: float, reverse_penalty: float = 1.0):
-    from ..runtime import cache_dir
+    from ..evaluation.runtime import cache_dir
 
     pen = "" if reverse_penalty == 1.0 else f"-p{reverse_penalty:.9g}"
     return cache_dir() / "tables" / f"rs-v{RS_TABLE_VERSION}-R{radius_m:.9g}-c{cell_m:.9g}{pen}.npy"

@@ -1,4 +1,4 @@
-"""Terrain ingestion: point clouds and DEMs -> :class:`adp_ti.terrain.Terrain`.
+"""Terrain ingestion: point clouds and DEMs -> :class:`adp_ti.model.terrain.Terrain`.
 
 One module per job; this package is the only part of adp_ti that imports open3d, laspy,
 rasterio and pyproj, and it imports them inside the functions that need them, so

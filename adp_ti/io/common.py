@@ -7,7 +7,7 @@ import os
 from pathlib import Path
 
 from ..errors import ConfigError, DependencyError, InputTooLarge, PointCloudReadError
-from ..vehicle import Vehicle
+from ..model.vehicle import Vehicle
 
 
 class IngestWarning(UserWarning):

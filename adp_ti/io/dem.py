@@ -1,4 +1,4 @@
-"""DEM rasters (GeoTIFF or anything rasterio reads) to a :class:`~adp_ti.terrain.Terrain`."""
+"""DEM rasters (GeoTIFF or anything rasterio reads) to a :class:`~adp_ti.model.terrain.Terrain`."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 from ..errors import ConfigError, DegenerateInput, DependencyError, InputTooLarge, PointCloudReadError
-from ..terrain import Terrain
+from ..model.terrain import Terrain
 from .common import DEM_EXTS, GRID_BYTES_PER_CELL, check_source, memory_budget_bytes
 from .gridding import check_resolution
 from .layers import build_layers

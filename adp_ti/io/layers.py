@@ -8,8 +8,8 @@ import math
 import numpy as np
 
 from ..errors import ConfigError, DegenerateInput
-from ..terrain import FILLED, MEASURED, UNKNOWN
-from ..vehicle import Vehicle
+from ..model.terrain import FILLED, MEASURED, UNKNOWN
+from ..model.vehicle import Vehicle
 from .common import obstacle_height_m
 
 

@@ -15,7 +15,7 @@ from typing import Any, Iterable, Sequence
 
 from ..errors import ConfigError
 from ..validation import is_finite, is_integer, need
-from ..vehicle import Vehicle
+from ..model.vehicle import Vehicle
 from .common import LAS_CHUNK_POINTS, MIN_POINTS
 
 #: Fields that only mean something for a point cloud (refused for a DEM when changed).

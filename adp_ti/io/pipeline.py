@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import ConfigError, PointCloudReadError
-from ..terrain import FILLED, MEASURED, UNKNOWN, Terrain
+from ..model.terrain import FILLED, MEASURED, UNKNOWN, Terrain
 from .common import DEM_EXTS, GRID_BYTES_PER_POINT, LAS_EXTS, POINT_EXTS, check_source, memory_budget_bytes
 from .dem import terrain_from_dem
 from .gridding import check_resolution

@@ -1,4 +1,4 @@
-"""Points (an in-memory array) to a :class:`~adp_ti.terrain.Terrain`, and the last step
+"""Points (an in-memory array) to a :class:`~adp_ti.model.terrain.Terrain`, and the last step
 shared with the streamed path: per-cell grids to layers, warnings and metadata."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ import warnings
 import numpy as np
 
 from ..errors import ConfigError, DegenerateInput
-from ..terrain import Terrain
-from ..vehicle import Vehicle
+from ..model.terrain import Terrain
+from ..model.vehicle import Vehicle
 from .common import IngestWarning, memory_budget_bytes, obstacle_height_m
 from .gridding import Binned, CellGrids, bin_points, check_resolution, grid_frame, parse_statistic
 from .layers import build_layers, resolution_advice

@@ -1,6 +1,6 @@
 """Terrain specs: the strings the command line and :func:`adp_ti.batch.plan_many` accept
 for a terrain (``--terrain scene:paper-high``, ``--terrain map.npz``, a point cloud or a
-DEM), turned into a :class:`~adp_ti.terrain.Terrain`."""
+DEM), turned into a :class:`~adp_ti.model.terrain.Terrain`."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from ..errors import ConfigError
 def load_terrain_spec(spec: str, resolution_m: float = 0.5):
     """The terrain a spec names: ``scene:paper-low`` | ``scene:paper-high`` (optionally
     with a seed: ``scene:paper-high-3``) | a ``.npz`` written by
-    :meth:`~adp_ti.terrain.Terrain.save` | a point cloud or DEM (gridded at
+    :meth:`~adp_ti.model.terrain.Terrain.save` | a point cloud or DEM (gridded at
     ``resolution_m``); a :class:`~adp_ti.errors.ConfigError` naming the choices for an
     unknown scene."""
     from .. import scenes
@@ -33,7 +33,7 @@ def load_terrain_spec(spec: str, resolution_m: float = 0.5):
         return scenes.paper_scene(*table[name])
     path = FsPath(spec)
     if path.suffix.lower() == ".npz":
-        from ..terrain import Terrain
+        from ..model.terrain import Terrain
 
         return Terrain.load(path)
     from .pipeline import load_terrain_any

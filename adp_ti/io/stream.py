@@ -20,7 +20,7 @@ import time
 import numpy as np
 
 from ..errors import ConfigError, DegenerateInput, PointCloudReadError
-from ..terrain import Terrain
+from ..model.terrain import Terrain
 from .common import GRID_BYTES_PER_CELL, LAS_EXTS, check_source, memory_budget_bytes
 from .gridding import CellGrids, KeyMaker, check_resolution, frame_from_extent, parse_statistic
 from .options import IngestOptions

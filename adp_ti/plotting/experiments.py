@@ -406,7 +406,7 @@ def all_figures(out, col, terrains: dict, evaluators: dict, cfg) -> list[FsPath]
 
 
 def plot_reason_map(terrain, reasons: np.ndarray, out, stride: int = 1, title: str = "") -> FsPath:
-    """Map of the first rejection reason of :func:`adp_ti.metrics.reason_map`."""
+    """Map of the first rejection reason of :func:`adp_ti.model.metrics.reason_map`."""
     from matplotlib.colors import ListedColormap
 
     from ..kernels.layout import REASON_NAMES

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..terrain import FILLED, MEASURED, UNKNOWN, Terrain
+from ..model.terrain import FILLED, MEASURED, UNKNOWN, Terrain
 from .path import draw_enclosed
 
 

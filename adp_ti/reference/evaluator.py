@@ -8,16 +8,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..costs import I_G, I_THETA, N_COSTS
-from ..evaluation import EvaluatorBase, PathEvaluation, PrimitiveBatch
-from ..geometry import to_world
+from ..model.costs import I_G, I_THETA, N_COSTS
+from ..evaluation.base import EvaluatorBase, PathEvaluation, PrimitiveBatch
+from ..model.geometry import to_world
 from ..kernels.layout import R_OK, R_SKIPPED
 from . import physics as ph
 
 
 class NumpyEvaluator(EvaluatorBase):
     """Reference evaluator (float64).  Same constructor and methods as
-    :class:`adp_ti.evaluator.Evaluator`."""
+    :class:`adp_ti.evaluation.taichi_evaluator.Evaluator`."""
 
     offers_axis_masks = True  # warm_up, fast_launch_stats: the base's (nothing to load)
 
@@ -100,10 +100,10 @@ class NumpyEvaluator(EvaluatorBase):
         return out
 
     def soft_walls(self, rows, cols, n_headings: int = 24) -> np.ndarray:
-        """Float64 twin of :meth:`adp_ti.evaluator.Evaluator.soft_walls`: heading by
+        """Float64 twin of :meth:`adp_ti.evaluation.taichi_evaluator.Evaluator.soft_walls`: heading by
         heading (-pi + 2 pi k / n), the cells with no valid heading yet are checked with
         the path evaluator's per-pose checks; bool of the shape of ``rows``."""
-        from ..softwalls import check_cells, check_headings, heading_table
+        from ..evaluation.softwalls import check_cells, check_headings, heading_table
 
         n = check_headings(n_headings)
         r, c = check_cells(self.terrain.shape, rows, cols)
@@ -119,9 +119,9 @@ class NumpyEvaluator(EvaluatorBase):
         return wall.reshape(r.shape)
 
     def axis_masks(self, rows, cols, tol: float, n_headings: int = 24) -> np.ndarray:
-        """Float64 twin of :meth:`adp_ti.evaluator.Evaluator.axis_masks`: every heading
+        """Float64 twin of :meth:`adp_ti.evaluation.taichi_evaluator.Evaluator.axis_masks`: every heading
         of every cell checked, the mask the OR of the valid headings' axis covers."""
-        from ..softwalls import axis_cover, check_cells, check_headings, heading_table
+        from ..evaluation.softwalls import axis_cover, check_cells, check_headings, heading_table
 
         n = check_headings(n_headings)
         r, c = check_cells(self.terrain.shape, rows, cols)

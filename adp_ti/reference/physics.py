@@ -12,10 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..costs import CostParams, N_COSTS, I_U, I_O, I_L, I_S, I_F, I_B
-from ..geometry import vehicle_centre, wrap_angle  # noqa: F401  (re-exported: planner, tests)
-from ..terrain import Terrain, hazard_in_sector
-from ..vehicle import Vehicle
+from ..model.costs import CostParams, N_COSTS, I_U, I_O, I_L, I_S, I_F, I_B
+from ..model.geometry import vehicle_centre, wrap_angle  # noqa: F401  (re-exported: planner, tests)
+from ..model.terrain import Terrain, hazard_in_sector
+from ..model.vehicle import Vehicle
 
 # Rejection reasons, shared with the kernels (kernels/layout.py holds the same numbers).
 from ..kernels.layout import (  # noqa: F401  (re-exported for tests)

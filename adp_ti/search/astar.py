@@ -8,7 +8,7 @@ scores back (:meth:`HybridAStar.add_children`).  It never touches Taichi.
 
 Everything a query needs comes in one :class:`SearchProblem`: the evaluator, the
 :class:`~adp_ti.heuristics.Heuristic`, the
-:class:`~adp_ti.expansion.AnalyticExpansion` (or None), the options and the weights.
+:class:`~adp_ti.search.expansion.AnalyticExpansion` (or None), the options and the weights.
 
 * open set: (f = g + eps h, node id, slot) entries, a launch's children pushed as one
   sorted run (:class:`~adp_ti.search.open_set.OpenSet`);
@@ -37,8 +37,8 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from ..costs import DEFAULT_REVERSE_PENALTY, N_COSTS, check_reverse_penalty, step_costs
-from ..geometry import to_world
+from ..model.costs import DEFAULT_REVERSE_PENALTY, N_COSTS, check_reverse_penalty, step_costs
+from ..model.geometry import to_world
 from ..kernels import layout as lay
 from ..validation import is_finite as _finite, is_integer as _int, need
 from .closed_set import BinGrid, ChunkedBins, DenseBins
@@ -92,7 +92,7 @@ class SearchOptions:
             to its budget (:mod:`adp_ti.search.flood`).
         reverse_penalty: multiplier (>= 1) on the cost of reverse motion: a reverse
             primitive's and a reverse analytic-shot step's weighted cost, its gear-shift
-            term excepted, times this (:func:`adp_ti.costs.step_costs`; after Nav2 Smac's
+            term excepted, times this (:func:`adp_ti.model.costs.step_costs`; after Nav2 Smac's
             ``reverse_penalty``).  1 = the paper's costs (``Planner(driving="paper")``);
             default ``DEFAULT_REVERSE_PENALTY`` (docs/benchmarks.md, driving).
         forward_only: no reverse motion: reverse primitives are not expanded and analytic
@@ -256,7 +256,7 @@ class SearchProblem:
         heuristic: ``h(xl, yl, yaw) -> (n,)`` cost-to-go lower bounds of map-local
             rear-axle poses (a :class:`~adp_ti.heuristics.Heuristic`).
         expansion: ``expansion(state) -> Shot | None`` with ``state`` a node's (x, y, yaw
-            map-local, gear, steer) (an :class:`~adp_ti.expansion.AnalyticExpansion`), or
+            map-local, gear, steer) (an :class:`~adp_ti.search.expansion.AnalyticExpansion`), or
             None for no analytic shots.
         options: the :class:`SearchOptions`.
         weights: the eight cost weights.
@@ -456,7 +456,7 @@ class HybridAStar:
                 x_, y_, yaw_ = bx[k]
                 dx, dy = x_ - gx, y_ - gy
                 d2 = dx * dx + dy * dy
-                # |wrap_angle(yaw_ - gyaw)| inline (adp_ti.geometry): once per popped node
+                # |wrap_angle(yaw_ - gyaw)| inline (adp_ti.model.geometry): once per popped node
                 if d2 <= self.tol2 and abs((yaw_ - gyaw + math.pi) % TWO_PI - math.pi) <= opt.goal_tolerance_rad:
                     return self._finish("goal", nid)
                 # 4) analytic shot, at most one per launch, from the best node in range.

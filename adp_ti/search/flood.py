@@ -38,7 +38,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from ..geometry import wrap_angle
+from ..model.geometry import wrap_angle
 from ..kernels import layout as lay
 from .closed_set import BinGrid
 
@@ -172,7 +172,7 @@ class ReachabilityFlood:
         x = (parents[:, 0, None] + (step * np.cos(ang)).sum(axis=2)).ravel()
         y = (parents[:, 1, None] + (step * np.sin(ang)).sum(axis=2)).ravel()
         yaw = np.repeat(parents[:, 2:3], P, 1) + dpsi[:, :, 0] * n
-        yaw = (yaw.ravel() + np.pi) % (2 * np.pi) - np.pi  # wrap_angle inline (adp_ti.geometry): every launch
+        yaw = (yaw.ravel() + np.pi) % (2 * np.pi) - np.pi  # wrap_angle inline (adp_ti.model.geometry): every launch
         off = (x < 0) | (y < 0) | (x >= self._w_m) | (y >= self._h_m)
         fx, fy = x * g.inv_xy, y * g.inv_xy
         fa = (yaw + np.pi) * g.yaw_scale

@@ -25,8 +25,8 @@ import sys
 import threading
 from pathlib import Path
 
-from .errors import ConfigError, GpuUnavailable
-from .validation import is_integer
+from ..errors import ConfigError, GpuUnavailable
+from ..validation import is_integer
 
 _lock = threading.Lock()
 _state = {"initialised": False, "arch": None, "threads": None, "requested": None}

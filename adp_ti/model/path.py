@@ -2,7 +2,7 @@
 
 :class:`Path` holds per-point arrays at sub-step spacing.  :func:`path_metrics`
 computes the paper's metrics (section 4) plus the vehicle-model ones, from a
-:class:`~adp_ti.evaluation.PathEvaluation` produced by the one path evaluator.
+:class:`~adp_ti.evaluation.base.PathEvaluation` produced by the one path evaluator.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .costs import COST_NAMES, DEFAULT_WEIGHTS, I_B, check_reverse_penalty, step_costs, validate_weights
-from .evaluation import PathEvaluation, pass_rate, unit_cost
+from ..evaluation.base import PathEvaluation, pass_rate, unit_cost
 from .geometry import vehicle_centre, wrap_angle
 
 

@@ -2,10 +2,10 @@
 
 :class:`AnalyticExpansion` is built once per query (goal, weights) and called with a
 node's state ``(x, y, yaw map-local, gear, steer)``; it returns a :class:`Shot` or None.
-Candidate words (:func:`adp_ti.analytic.reeds_shepp_paths`) are sampled at the
+Candidate words (:func:`adp_ti.model.reeds_shepp.reeds_shepp_paths`) are sampled at the
 evaluator's sub-step spacing, validated and costed by the same path evaluator and the
 same eight costs as the primitives (gear shifts and steering included), reverse steps
-times the search's ``reverse_penalty`` (:func:`adp_ti.costs.step_costs`), and guarded by
+times the search's ``reverse_penalty`` (:func:`adp_ti.model.costs.step_costs`), and guarded by
 length and unit cost.  With ``forward_only`` a candidate with any reverse segment is
 rejected before it is scored.
 """
@@ -17,9 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .analytic import reeds_shepp_paths, sample_many
-from .costs import I_L, step_costs
-from .geometry import to_world
+from ..model.reeds_shepp import reeds_shepp_paths, sample_many
+from ..model.costs import I_L, step_costs
+from ..model.geometry import to_world
 
 
 @dataclass

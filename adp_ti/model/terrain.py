@@ -32,9 +32,9 @@ from typing import Sequence
 
 import numpy as np
 
-from .errors import PointCloudReadError, TerrainError
+from ..errors import PointCloudReadError, TerrainError
 from .geometry import wrap_angle
-from .validation import fmt, need, need_fields, real_array, real_fields, real_number
+from ..validation import fmt, need, need_fields, real_array, real_fields, real_number
 
 UNKNOWN, MEASURED, FILLED = 0, 1, 2
 
@@ -177,7 +177,7 @@ class Terrain:
                 n = int(np.count_nonzero(bad if valid is None else bad & (valid != UNKNOWN)))
                 raise TerrainError(
                     f"Terrain.elevation has {n} NaN/inf cells not marked unknown; mark them "
-                    "with valid=0 (adp_ti.terrain.UNKNOWN) or fill them"
+                    "with valid=0 (adp_ti.model.terrain.UNKNOWN) or fill them"
                 )
         if valid is not None and np.all(valid == UNKNOWN):
             raise TerrainError("Terrain.valid marks every cell unknown: there is no terrain")
@@ -367,7 +367,7 @@ class Terrain:
         if path.suffix != ".npz":
             path = path.with_suffix(".npz")
         meta = {
-            "format": "adp_ti.terrain/1",
+            "format": "adp_ti.model.terrain/1",
             "resolution_m": self.resolution_m,
             "origin_m": list(self.origin_m),
             "name": self.name,
@@ -479,15 +479,15 @@ class Terrain:
         """Grid an (N, 3) point array in metres; options as an
         :class:`adp_ti.io.IngestOptions` and/or its field names; see
         :func:`adp_ti.io.points.terrain_from_points`."""
-        from .io.gridding import check_resolution
-        from .io.points import terrain_from_points
+        from ..io.gridding import check_resolution
+        from ..io.points import terrain_from_points
 
         return terrain_from_points(points, check_resolution(resolution_m), options, **kw)
 
     @classmethod
     def from_dem(cls, path, options=None, **kw) -> "Terrain":
         """Read a DEM raster; see :func:`adp_ti.io.dem.terrain_from_dem`."""
-        from .io.dem import terrain_from_dem
+        from ..io.dem import terrain_from_dem
 
         return terrain_from_dem(path, options, **kw)
 

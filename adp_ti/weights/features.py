@@ -1,6 +1,6 @@
 """Environment features of a planning query, read from the map (no torch).
 
-The fuzzy weight network (:mod:`adp_ti.weights`, paper Section 2.1) takes the obstacle
+The fuzzy weight network (:mod:`adp_ti.weights.fuzzy`, paper Section 2.1) takes the obstacle
 density x2 and the ground unevenness x3 on a 0-100 scale.  When a caller does not give
 them, they are measured here over the region the query spans:
 
@@ -47,9 +47,9 @@ import math
 
 import numpy as np
 
-from .errors import ConfigError
-from .terrain import Terrain
-from .vehicle import Vehicle
+from ..errors import ConfigError
+from ..model.terrain import Terrain
+from ..model.vehicle import Vehicle
 
 #: Share of constrained area at which the obstacle density saturates at 100.
 A_SAT = 0.5

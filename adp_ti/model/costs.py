@@ -23,8 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ConfigError
-from .validation import fmt, is_finite, need_fields, real_array, real_fields
+from ..errors import ConfigError
+from ..validation import fmt, is_finite, need_fields, real_array, real_fields
 
 COST_NAMES: tuple[str, ...] = ("u", "o", "l", "g", "s", "theta", "f", "b")
 COST_LABELS: tuple[str, ...] = (
@@ -76,7 +76,7 @@ def step_costs(terms, weights, gear=None, reverse_penalty: float = 1.0) -> np.nd
     exactly ``terms @ weights``, the paper's cost.
 
     The one definition of a step's cost: the search's primitives, the analytic shot and
-    :meth:`adp_ti.path.Path.cost` all use it."""
+    :meth:`adp_ti.model.path.Path.cost` all use it."""
     w = np.asarray(weights, dtype=np.float64)
     c = np.asarray(terms) @ w
     if gear is None or reverse_penalty == 1.0:

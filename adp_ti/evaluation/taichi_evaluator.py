@@ -18,10 +18,10 @@ import math
 import numpy as np
 
 from . import runtime
-from .costs import N_COSTS
-from .evaluation import EvaluatorBase, PathEvaluation, PrimitiveBatch
-from .geometry import to_world
-from .kernels import layout as lay
+from ..model.costs import N_COSTS
+from .base import EvaluatorBase, PathEvaluation, PrimitiveBatch
+from ..model.geometry import to_world
+from ..kernels import layout as lay
 
 #: Below this many (parent, primitive) pairs the serial kernel is used: on the 2-core CI
 #: machine the parallel launch lost at every size up to ~1,800 pairs (docs/design.md).
@@ -42,7 +42,7 @@ class Evaluator(EvaluatorBase):
         cost_params: :class:`~adp_ti.CostParams`.
         clearance_spacing_m: underbody sample spacing (default and maximum: the
             terrain resolution).
-        arch, threads: passed to :func:`adp_ti.runtime.configure` before the first
+        arch, threads: passed to :func:`adp_ti.evaluation.runtime.configure` before the first
             kernel runs (``cpu`` default, ``gpu`` when asked).
         fast_launch: after :meth:`warm_up`, launch the primitive kernels through
             :class:`_FastLaunch` on the CPU (self-checked; False = always Taichi's call).
@@ -64,7 +64,7 @@ class Evaluator(EvaluatorBase):
         if arch is not None or threads is not None:
             runtime.configure(arch=arch, threads=threads)
         ti = runtime.ensure_initialised()
-        from .kernels import evaluate as kern
+        from ..kernels import evaluate as kern
 
         self._kern = kern
         t, v, cp = self.terrain, self.vehicle, self.cost_params
@@ -303,7 +303,7 @@ class Evaluator(EvaluatorBase):
         cells[:, 0], cells[:, 1] = r.ravel(), c.ravel()
         out = np.zeros(r.size, dtype=np.uint8)
         if r.size:
-            from .kernels import softwalls as swk
+            from ..kernels import softwalls as swk
 
             swk.kernel_soft_walls_cells(*self._fields, self._soft_wall_heads(n), cells, out)
             self.launches += 1
@@ -312,7 +312,7 @@ class Evaluator(EvaluatorBase):
     def axis_masks(self, rows, cols, tol: float, n_headings: int = 24) -> np.ndarray:
         """Axis masks of a list of cells: uint8 of the shape of ``rows``, bit a set when
         some one of ``n_headings`` headings within ``tol`` of the cost-map graph's axis a
-        (either way, :data:`adp_ti.softwalls.AXIS_ANGLES`) is valid for a vehicle whose
+        (either way, :data:`adp_ti.evaluation.softwalls.AXIS_ANGLES`) is valid for a vehicle whose
         centre is at the cell centre; 0 exactly where :meth:`soft_walls` is True.  One
         kernel launch (a heading whose axes are covered is not checked)."""
         from .softwalls import FULL_MASK, check_cells, check_headings, mask_heading_table
@@ -321,7 +321,7 @@ class Evaluator(EvaluatorBase):
         r, c = check_cells(self.terrain.shape, rows, cols)
         out = np.zeros(r.size, dtype=np.uint8)
         if r.size:
-            from .kernels import softwalls as swk
+            from ..kernels import softwalls as swk
 
             cache = self.__dict__.setdefault("_mask_heads", {})
             heads = cache.get((n, tol))
@@ -339,7 +339,7 @@ class Evaluator(EvaluatorBase):
         """Soft walls of the tile rows [i0, i1) x cols [j0, j1): (i1 - i0, j1 - j0) bool
         (see :meth:`soft_walls`), one kernel launch; ``soft_walls_tile(0, H, 0, W)`` is
         the whole map."""
-        from .kernels import softwalls as swk
+        from ..kernels import softwalls as swk
         from .softwalls import check_headings, check_tile
 
         n = check_headings(n_headings)
@@ -418,7 +418,7 @@ def clearance_bound_layers_fast(elev_rel: np.ndarray, res: float, radius_m: floa
     ``RISE_MARGIN_M``)."""
     from scipy import ndimage
 
-    from .kernels import prep
+    from ..kernels import prep
 
     z = np.ascontiguousarray(elev_rel, dtype=np.float32)
     zs = ndimage.gaussian_filter(z, sigma=max(1.0, 0.5 * radius_m / res), mode="nearest")

@@ -42,9 +42,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import ConfigError
+from ..errors import ConfigError
 from .geometry import wrap_angle
-from .validation import is_finite
+from ..validation import is_finite
 
 __all__ = [
     "ReedsSheppPath",
@@ -579,7 +579,7 @@ def reeds_shepp_length(start, goal, turning_radius_m: float) -> float:
 
 
 # the wrap of the vectorised lengths, inline for speed (nearest multiple of 2 pi
-# subtracted: [-pi, pi], the ends as they fall; adp_ti.geometry.wrap_angle is the
+# subtracted: [-pi, pi], the ends as they fall; adp_ti.model.geometry.wrap_angle is the
 # package's wrap to [-pi, pi) everywhere else)
 def _vwrap_abs(a):
     """|wrap(a)| for arrays (shortest representative modulo 2 pi)."""

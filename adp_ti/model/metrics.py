@@ -1,6 +1,6 @@
 """One metric suite for every planner's path (docs/model.md, docs/experiments.md).
 
-:func:`score_path` takes any planner's output -- an ADP :class:`~adp_ti.path.Path`, or a
+:func:`score_path` takes any planner's output -- an ADP :class:`~adp_ti.model.path.Path`, or a
 baseline's (N, 2) polyline without headings -- and
 
 1. resamples a polyline at the sub-step spacing (equal arc-length steps of at most the
@@ -12,7 +12,7 @@ baseline's (N, 2) polyline without headings -- and
    parameters, the default scoring weights of docs/model.md);
 4. computes the metrics: the paper's (computation time, smoothness = variance of the
    curvature change between adjacent points, mean / minimum obstacle distance, pass rate,
-   length) through :func:`adp_ti.path.path_metrics`, plus minimum hazard distance, gear
+   length) through :func:`adp_ti.model.path.path_metrics`, plus minimum hazard distance, gear
    shifts, the length driven in reverse, max |pitch| and |roll|, minimum clearance,
    interference (points where the vehicle model says the vehicle could not be: count, share
    and the reasons), the steering the path needs and the turning radius over the final
@@ -28,9 +28,9 @@ import math
 
 import numpy as np
 
-from .errors import ConfigError
+from ..errors import ConfigError
 from .geometry import wrap_angle
-from .kernels.layout import REASON_NAMES, R_OK
+from ..kernels.layout import REASON_NAMES, R_OK
 from .path import Path, curvature, path_metrics
 
 #: Length of the final path segment over which the turning radius is measured (m).
@@ -120,8 +120,8 @@ def as_poses(path_like, spacing_m: float, wheelbase_m: float):
 
 def score_path(evaluator, path_like, time_s: float | None = None, scoring_weights=None,
                final_segment_m: float = FINAL_SEGMENT_M) -> tuple[dict, Path]:
-    """Score any planner's path with ``evaluator`` (an :class:`~adp_ti.evaluator.Evaluator`
-    or the NumPy one).  Returns (metrics, the scored :class:`~adp_ti.path.Path`).
+    """Score any planner's path with ``evaluator`` (an :class:`~adp_ti.evaluation.taichi_evaluator.Evaluator`
+    or the NumPy one).  Returns (metrics, the scored :class:`~adp_ti.model.path.Path`).
 
     ``path_like``: an ADP :class:`Path` (its poses, gears and steering are kept), an
     (N, 3) pose array, or an (N, 2) polyline (resampled at the evaluator's sub-step spacing,

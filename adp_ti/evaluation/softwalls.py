@@ -7,7 +7,7 @@ clearance, hazard).  The heuristic treats them as walls.
 
 Three ways to compute them, which agree up to float32 threshold flips (tests):
 
-* :meth:`adp_ti.evaluator.Evaluator.soft_walls` / ``soft_walls_tile`` — the Taichi
+* :meth:`adp_ti.evaluation.taichi_evaluator.Evaluator.soft_walls` / ``soft_walls_tile`` — the Taichi
   kernel ``kernels/softwalls.py`` (validity only, one thread per cell, first valid
   heading wins);
 * :meth:`adp_ti.reference.evaluator.NumpyEvaluator.soft_walls` — the float64 twin;
@@ -23,9 +23,9 @@ import math
 
 import numpy as np
 
-from .errors import ConfigError
-from .geometry import rear_axle
-from .validation import is_integer
+from ..errors import ConfigError
+from ..model.geometry import rear_axle
+from ..validation import is_integer
 
 #: Headings sampled per cell unless told otherwise (the planner's historical choice).
 DEFAULT_HEADINGS = 24

@@ -22,9 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ConfigError
+from ..errors import ConfigError
 from .geometry import wrap_angle
-from .validation import fmt, is_integer, need, real_array, real_number
+from ..validation import fmt, is_integer, need, real_array, real_number
 
 PRESETS = {
     "paper": (-30.0, -20.0, -10.0, 10.0, 20.0, 30.0),

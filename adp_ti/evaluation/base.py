@@ -1,6 +1,6 @@
 """Evaluator interface and result types (no Taichi here).
 
-Two evaluators share this interface: :class:`adp_ti.evaluator.Evaluator` (Taichi,
+Two evaluators share this interface: :class:`adp_ti.evaluation.taichi_evaluator.Evaluator` (Taichi,
 fast) and :class:`adp_ti.reference.evaluator.NumpyEvaluator` (float64 oracle).
 
 * ``evaluate(poses, gear, steer, pitch, roll)`` scores a **batch** of B parent
@@ -17,14 +17,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .costs import CostParams, PASS_UNIT_COST, validate_weights, I_L
-from .errors import ConfigError
-from .geometry import to_local
-from .validation import MAX_UNDERBODY_SAMPLES, fmt, is_integer, real_number
-from .kernels.layout import R_OK
-from .primitives import PrimitiveTable
-from .terrain import Terrain
-from .vehicle import Vehicle
+from ..model.costs import CostParams, PASS_UNIT_COST, validate_weights, I_L
+from ..errors import ConfigError
+from ..model.geometry import to_local
+from ..validation import MAX_UNDERBODY_SAMPLES, fmt, is_integer, real_number
+from ..kernels.layout import R_OK
+from ..model.primitives import PrimitiveTable
+from ..model.terrain import Terrain
+from ..model.vehicle import Vehicle
 
 
 def check_planner_args(terrain, vehicle, cost_params, primitives) -> None:
@@ -264,10 +264,10 @@ class EvaluatorBase:
 
     def axis_masks(self, rows, cols, tol: float, n_headings: int = 24) -> np.ndarray:
         """uint8 of the shape of ``rows``: per cell (row, col) the axes some valid heading
-        allows (:mod:`adp_ti.softwalls`); only where :attr:`offers_axis_masks`."""
+        allows (:mod:`adp_ti.evaluation.softwalls`); only where :attr:`offers_axis_masks`."""
         raise NotImplementedError(f"{type(self).__name__} does not compute axis masks")
 
-    # ---- soft walls (adp_ti.softwalls) ---------------------------------------------------
+    # ---- soft walls (adp_ti.evaluation.softwalls) ---------------------------------------------------
     def soft_walls(self, rows, cols, n_headings: int = 24) -> np.ndarray:  # pragma: no cover
         """bool of the shape of ``rows``: True where cell (row, col) is a soft wall (no
         one of ``n_headings`` headings is valid for a vehicle centred on its centre)."""

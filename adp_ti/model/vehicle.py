@@ -27,8 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import VehicleError
-from .validation import fmt, is_real, need_fields, real_fields
+from ..errors import VehicleError
+from ..validation import fmt, is_real, need_fields, real_fields
 
 GRAVITY = 9.80665
 

@@ -1,7 +1,7 @@
 """Task-mode cost weights from a fuzzy neural network (paper Section 2.1, docs/weights.md).
 
 The only module of adp_ti that imports torch, and only when a network is built or
-used: ``import adp_ti.weights`` itself, the expert rule base and the sample generator
+used: ``import adp_ti.weights.fuzzy`` itself, the expert rule base and the sample generator
 need NumPy alone.
 
 Network (:class:`FuzzyWeightNet`), five layers:
@@ -50,9 +50,9 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .costs import COST_LABELS, COST_NAMES, DEFAULT_WEIGHTS, N_COSTS, validate_weights
-from .errors import AdpError, ConfigError, DependencyError
-from .validation import is_integer
+from ..model.costs import COST_LABELS, COST_NAMES, DEFAULT_WEIGHTS, N_COSTS, validate_weights
+from ..errors import AdpError, ConfigError, DependencyError
+from ..validation import is_integer
 
 MODES: tuple[str, ...] = ("conveying", "reconnaissance", "sweeping", "takeoff_landing")
 FEATURES: tuple[str, ...] = ("obstacle_density", "unevenness", "energy", "health")
@@ -125,7 +125,7 @@ _FEATURE_SCALE = {
 
 def check_feature(name: str, value) -> float:
     """``value`` as a float in [0, 100] or :class:`ConfigError` naming the valid range."""
-    from .validation import fmt, real_number
+    from ..validation import fmt, real_number
 
     try:
         v = real_number(value, name)  # NumPy numbers count; bool and strings do not
@@ -377,7 +377,7 @@ def _net_class():
 def __getattr__(name):  # FuzzyWeightNet is built (and torch imported) on first access
     if name == "FuzzyWeightNet":
         return _net_class()
-    raise AttributeError(f"module 'adp_ti.weights' has no attribute {name!r}")
+    raise AttributeError(f"module 'adp_ti.weights.fuzzy' has no attribute {name!r}")
 
 
 # ---- training ---------------------------------------------------------------------------------
@@ -652,7 +652,7 @@ def cost_weights(mode, obstacle_density=None, unevenness=None, energy=100, healt
     ``mode``: a name (``conveying``, ``reconnaissance``, ``sweeping``,
     ``takeoff_landing``) or a number 1-4.  ``obstacle_density`` and ``unevenness``
     (0-100) are measured on ``terrain`` over the region between ``start`` and ``goal``
-    (:mod:`adp_ti.features`) when not given, and are 50 (medium) when there is no
+    (:mod:`adp_ti.weights.features`) when not given, and are 50 (medium) when there is no
     terrain either.  ``energy`` (margin) and ``health`` are 0-100, 100 = full / healthy.
     ``net``: a :class:`FuzzyWeightNet` to use instead of the shipped one.
 
