@@ -31,12 +31,12 @@ R_SKIPPED = -1
 #: Primitive tables up to this size can be masked (a float32 holds the bits exactly).
 MAX_SKIP_PRIMITIVES = 24
 
-# The cost order is fixed in adp_ti.model.costs (the one place); the kernels' column offsets
-# of the eight terms are derived from it here.
-from ..model.costs import COST_INDEX, N_COSTS  # noqa: E402  (costs imports no Taichi)
+# The cost order is fixed in adp_ti.model.costs (the one place); the kernels' column offset
+# of each term, T_<NAME> (T_U, T_O, T_L, T_G, T_S, T_THETA, T_F, T_B), is generated from it.
+from ..model.costs import COST_INDEX, COST_PARAM_SLOTS, N_COSTS  # noqa: E402  (no Taichi)
 
-T_U, T_O, T_L, T_G, T_S, T_TH, T_F, T_B = (COST_INDEX[n] for n in
-                                          ("u", "o", "l", "g", "s", "theta", "f", "b"))
+globals().update({f"T_{name.upper()}": i for name, i in COST_INDEX.items()})
+T_TH = COST_INDEX["theta"]  # the steering-change column's short name
 
 # Packed primitive output, (B, P, PRIM_OUT) float32.
 PO_X, PO_Y, PO_YAW, PO_REASON, PO_FAIL_STEP, PO_PITCH, PO_ROLL, PO_CLEAR = range(8)
@@ -73,7 +73,8 @@ PATH_IN = 6
 # The parameter table, one (N,) float32 array: N_PARAMS scalars, then the hazards
 # (6 each) from K_OFF_HAZ and the primitives (steer, gear) from K_OFF_PRIM.  The
 # underbody samples are a regular NU x NV grid u = U0 + i DU, v = V0 + j DV (the same
-# points as Vehicle.underbody_samples).  Scalar indices:
+# points as Vehicle.underbody_samples).  The scalars: the terrain's and the vehicle's,
+# then the cost block, then the sampling and the offsets.  Indices:
 (
     K_RES,
     K_OX,
@@ -94,14 +95,18 @@ PATH_IN = 6
     K_COLL_HW,
     K_MAXP,
     K_MAXR,
-    K_A,
-    K_LA,
-    K_LB,
-    K_KO,
-    K_F,
-    K_KF,
-    K_SIGMA,
-    K_CMARGIN,
+) = range(19)
+# The cost block: one slot per cost parameter, in the order of the one table of them,
+# adp_ti.model.costs.CostParams, whose fields name their slots (K_A, K_LB, K_SIGMA, ...:
+# look a K_ name up there).  The Taichi evaluator uploads ``cost_param_values(params)``
+# into ``K_COST_PARAMS``; the kernels read ``prm[K_...]``.
+K_COST_PARAMS = slice(19, 19 + len(COST_PARAM_SLOTS))
+_COST_SLOTS = {slot: K_COST_PARAMS.start + i for i, (_, slot) in enumerate(COST_PARAM_SLOTS)}
+if len(_COST_SLOTS) < len(COST_PARAM_SLOTS) or set(_COST_SLOTS) & set(globals()):
+    raise ImportError(f"CostParams names a kernel slot twice or one of layout's own: "
+                      f"{[s for _, s in COST_PARAM_SLOTS]}")
+globals().update(_COST_SLOTS)
+(
     K_DS,
     K_NSUB,
     K_NUB,
@@ -115,8 +120,13 @@ PATH_IN = 6
     K_UB_DV,
     K_OFF_HAZ,
     K_OFF_PRIM,
-) = range(40)
-N_PARAMS = 40
+) = range(K_COST_PARAMS.stop, K_COST_PARAMS.stop + 13)
+N_PARAMS = K_OFF_PRIM + 1
+#: Every scalar slot's name in table order (the generated cost block included).
+PARAM_NAMES = tuple(sorted((k for k, v in globals().items() if k.startswith("K_") and isinstance(v, int)),
+                           key=lambda k: globals()[k]))
+if [globals()[k] for k in PARAM_NAMES] != list(range(N_PARAMS)):  # a cost slot named like a tail one
+    raise ImportError(f"the parameter table's slots overlap: {PARAM_NAMES}")
 
 # Layers of the packed terrain array, (N_LAYERS, H, W) float32.  L_GX, L_GY, L_RDEV
 # describe, per cell, a local plane of the terrain and a bound on how far the terrain

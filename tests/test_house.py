@@ -313,3 +313,100 @@ def test_the_package_root_holds_only_the_shared_helpers_and_the_facade():
     packages = sorted(p.name for p in root.iterdir() if (p / "__init__.py").exists())
     assert packages == ["baselines", "batch", "bench", "cli", "evaluation", "heuristics", "io",
                         "model", "plotting", "reference", "search", "weights"], packages
+
+
+# ---- the cost parameters: one table, the kernel's layout and upload generated --------------
+
+
+def test_the_kernels_cost_slots_are_generated_from_the_cost_params_table():
+    from adp_ti.kernels import layout as lay
+    from adp_ti.model.costs import COST_PARAM_SLOTS, cost_param_values
+
+    names = [f.name for f in dataclasses.fields(CostParams)]
+    assert [n for n, _ in COST_PARAM_SLOTS] == names  # every field, in order, has a slot
+    block = range(lay.K_COST_PARAMS.start, lay.K_COST_PARAMS.stop)
+    assert [getattr(lay, slot) for _, slot in COST_PARAM_SLOTS] == list(block)
+    # one name per slot, every slot of the scalar table named once, the offsets after them
+    assert [getattr(lay, k) for k in lay.PARAM_NAMES] == list(range(lay.N_PARAMS))
+    assert lay.PARAM_NAMES[lay.K_COST_PARAMS] == tuple(s for _, s in COST_PARAM_SLOTS)
+    assert lay.K_OFF_PRIM == lay.N_PARAMS - 1
+    cp = CostParams(*(1.5 + k for k in range(len(names))))
+    assert cost_param_values(cp) == tuple(1.5 + k for k in range(len(names)))
+    # a field's rule is checked from the table: > 0, >= 0, or any finite number
+    with pytest.raises(ConfigError, match=r"^CostParams\.hazard_risk_F must be > 0, got 0$"):
+        CostParams(hazard_risk_F=0.0, obstacle_gain=-1.0)  # the > 0 rule is checked first
+    with pytest.raises(ConfigError, match=r"^CostParams\.obstacle_gain must be >= 0, got -1$"):
+        CostParams(obstacle_gain=-1.0)
+    assert CostParams(clearance_margin_m=-1000.0).clearance_margin_m == -1000.0
+
+
+def test_the_evaluator_uploads_each_cost_parameter_into_its_slot():
+    from adp_ti.evaluation.taichi_evaluator import Evaluator
+    from adp_ti.kernels import layout as lay
+    from adp_ti.model.costs import COST_PARAM_SLOTS
+
+    cp = CostParams(*(0.25 + k for k in range(len(COST_PARAM_SLOTS))))  # every value differs
+    tab = Evaluator(_flat(), cost_params=cp)._tab.to_numpy()
+    for name, slot in COST_PARAM_SLOTS:
+        assert tab[getattr(lay, slot)] == np.float32(getattr(cp, name)), (name, slot)
+
+
+# each parameter moved so that the scene's primitives see it (a term or a rejection)
+_PERTURBED = {"obstacle_risk_A": 4.0, "obstacle_collision_m": 2.0, "obstacle_near_m": 2.5,
+              "obstacle_gain": 3.0, "hazard_risk_F": 3.0, "hazard_gain": 4.0, "bump_gain": 30.0,
+              "clearance_margin_m": 0.2}
+
+
+@pytest.fixture(scope="module")
+def _cost_scene():
+    from adp_ti.scenes import small_scene
+
+    t = small_scene("high", seed=2)
+    rng = np.random.default_rng(11)
+    x0, x1, y0, y1 = t.extent_m
+    n = 40
+    parents = np.stack([rng.uniform(x0 + 3, x1 - 3, n), rng.uniform(y0 + 3, y1 - 3, n),
+                        rng.uniform(-math.pi, math.pi, n)], 1)
+    h = t.hazards[0]  # and some around the hazard, inside its general radius
+    a = rng.uniform(-math.pi, math.pi, 12)
+    r = rng.uniform(h.lethal_radius_m + 1.0, h.general_radius_m, 12)
+    near = np.stack([h.x_m + r * np.cos(a), h.y_m + r * np.sin(a), rng.uniform(-3, 3, 12)], 1)
+    parents = np.concatenate([parents, near])
+    parents[:, 0] = np.clip(parents[:, 0], x0 + 3, x1 - 3)
+    parents[:, 1] = np.clip(parents[:, 1], y0 + 3, y1 - 3)
+    return t, parents
+
+
+def _outputs(ev, parents):
+    b = ev.evaluate(parents, np.ones(len(parents)), np.zeros(len(parents)),
+                    np.full(len(parents), 0.05), np.full(len(parents), -0.05))
+    return b.terms, b.reason
+
+
+@pytest.mark.parametrize("name", sorted(_PERTURBED))
+def test_a_cost_parameter_changes_the_kernel_as_it_changes_the_reference(_cost_scene, name):
+    """A parameter's upload lands where the kernel reads it: moving it moves the kernel's
+    terms and rejections as it moves the float64 reference's (a slot read for another
+    parameter would give other terms, or none)."""
+    from adp_ti.evaluation.taichi_evaluator import Evaluator
+    from adp_ti.model.costs import COST_PARAM_SLOTS
+    from adp_ti.reference.evaluator import NumpyEvaluator
+
+    assert set(_PERTURBED) == {n for n, _ in COST_PARAM_SLOTS}  # a new parameter is listed here
+    t, parents = _cost_scene
+    cp = dataclasses.replace(CostParams(), **{name: _PERTURBED[name]})
+    base_terms, base_reason = _outputs(NumpyEvaluator(t), parents)
+    ref_terms, ref_reason = _outputs(NumpyEvaluator(t, cost_params=cp), parents)
+    got_terms, got_reason = _outputs(Evaluator(t, cost_params=cp), parents)
+    kbase_terms, kbase_reason = _outputs(Evaluator(t), parents)
+    v = (ref_reason == 0) & (base_reason == 0)
+    ref_moved = (np.abs(ref_terms - base_terms)[v] > 1e-2).any(0)  # the term columns it moves
+    assert ref_moved.any() or (ref_reason != base_reason).sum() >= 5, "the scene does not see it"
+    # the kernel with the parameter agrees with the reference with it ...
+    assert (got_reason == ref_reason).mean() >= 0.99
+    both = (got_reason == 0) & (ref_reason == 0)
+    np.testing.assert_allclose(got_terms[both], ref_terms[both], rtol=1e-3, atol=2e-3)
+    # ... and moved the same term columns and rejections as the reference
+    kv = (got_reason == 0) & (kbase_reason == 0)
+    np.testing.assert_array_equal((np.abs(got_terms - kbase_terms)[kv] > 1e-2).any(0), ref_moved)
+    assert abs(int((got_reason != kbase_reason).sum()) - int((ref_reason != base_reason).sum())) <= 2

@@ -19,7 +19,7 @@ The weighted cost is ``terms @ weights``; the kernels never combine terms.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -96,9 +96,28 @@ def check_reverse_penalty(value, name: str = "reverse_penalty") -> float:
     return float(value)
 
 
+def cost_param(default: float, slot: str, rule: str | None = None):
+    """One cost parameter, one line of :class:`CostParams`: its ``default``, the name of
+    its slot in the kernels' scalar parameter table (``K_...``, generated in
+    ``kernels/layout.py``, uploaded by the Taichi evaluator, read by the kernels as
+    ``prm[K_...]``) and its ``rule`` (``"> 0"``, ``">= 0"`` or None: any finite number)."""
+    if rule not in _RULES:
+        raise ValueError(f"a cost parameter's rule must be one of {tuple(_RULES)}, got {rule!r}")
+    return field(default=default, metadata={"slot": slot, "rule": rule})
+
+
+#: The rules a cost parameter may state, checked in this order (the first failing field
+#: of the first failing rule is the one reported).
+_RULES = {"> 0": lambda v: v > 0, ">= 0": lambda v: v >= 0, None: None}
+
+
 @dataclass(frozen=True)
 class CostParams:
     """Parameters of the cost terms (docs/model.md, the eight costs).
+
+    Each field is one :func:`cost_param` line, the one table of the cost parameters: the
+    kernels' parameter layout and the Taichi evaluator's upload are generated from it
+    (:data:`COST_PARAM_SLOTS`), the NumPy reference reads the fields by name.
 
     Attributes:
         obstacle_risk_A: A, the risk level next to an obstacle (eq. 15); g_o <= A.
@@ -114,20 +133,34 @@ class CostParams:
             below this margin (0 = touching is allowed, below is scraping).
     """
 
-    obstacle_risk_A: float = 10.0
-    obstacle_collision_m: float = 0.0
-    obstacle_near_m: float = 1.0
-    obstacle_gain: float = 1.0
-    hazard_risk_F: float = 10.0
-    hazard_gain: float = 1.0
-    bump_gain: float = 10.0
-    clearance_margin_m: float = 0.0
+    #                                 default  kernel slot  rule
+    obstacle_risk_A: float = cost_param(10.0, "K_A", "> 0")
+    obstacle_collision_m: float = cost_param(0.0, "K_LA", ">= 0")
+    obstacle_near_m: float = cost_param(1.0, "K_LB", ">= 0")
+    obstacle_gain: float = cost_param(1.0, "K_KO", ">= 0")
+    hazard_risk_F: float = cost_param(10.0, "K_F", "> 0")
+    hazard_gain: float = cost_param(1.0, "K_KF", ">= 0")
+    bump_gain: float = cost_param(10.0, "K_SIGMA", ">= 0")
+    clearance_margin_m: float = cost_param(0.0, "K_CMARGIN")
 
     def __post_init__(self):
         real_fields(self, "CostParams")  # NumPy scalars count; bool and str do not
-        need_fields(self, ("obstacle_risk_A", "hazard_risk_F"), lambda v: v > 0, "> 0", "CostParams")
-        need_fields(self, ("obstacle_collision_m", "obstacle_near_m", "obstacle_gain", "hazard_gain",
-                           "bump_gain"), lambda v: v >= 0, ">= 0", "CostParams")
+        for rule, ok in _RULES.items():
+            if ok is not None:
+                need_fields(self, [f.name for f in fields(self) if f.metadata["rule"] == rule],
+                            ok, rule, "CostParams")
+
+
+#: (field name, kernel slot name) of every cost parameter, in the order of the fields: the
+#: order of the cost block of the kernels' parameter table (``kernels/layout.py``).
+COST_PARAM_SLOTS: tuple[tuple[str, str], ...] = tuple(
+    (f.name, f.metadata["slot"]) for f in fields(CostParams))
+
+
+def cost_param_values(params: CostParams) -> tuple[float, ...]:
+    """The parameters' values in :data:`COST_PARAM_SLOTS` order: what the Taichi evaluator
+    uploads into the cost block (``layout.K_COST_PARAMS``) of the parameter table."""
+    return tuple(getattr(params, name) for name, _ in COST_PARAM_SLOTS)
 
 
 #: Bounds that keep path costs (sums of weighted terms over thousands of steps) finite and
@@ -137,14 +170,14 @@ MAX_WEIGHT_RATIO = 1e9
 
 
 def validate_weights(weights) -> np.ndarray:
-    """Return ``weights`` as a float64 (8,) array or raise :class:`ConfigError`.
+    """Return ``weights`` as a float64 (N_COSTS,) array or raise :class:`ConfigError`.
 
     Weights must be finite and >= 0 and the length weight w_l must be > 0 (the unit
     cost divides by it)."""
-    w = real_array(weights, f"weights (8 numbers in the order {COST_NAMES})").astype(np.float64)
+    w = real_array(weights, f"weights ({N_COSTS} numbers in the order {COST_NAMES})").astype(np.float64)
     if w.shape != (N_COSTS,):
         raise ConfigError(
-            f"weights must have shape (8,) in the order {COST_NAMES}, got shape {w.shape}"
+            f"weights must have shape ({N_COSTS},) in the order {COST_NAMES}, got shape {w.shape}"
         )
     if not np.all(np.isfinite(w)):
         raise ConfigError(f"weights must be finite, got [{', '.join(fmt(v) for v in w)}]")
