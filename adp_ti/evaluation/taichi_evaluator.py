@@ -18,7 +18,7 @@ import math
 import numpy as np
 
 from . import runtime
-from ..model.costs import N_COSTS
+from ..model.costs import N_COSTS, cost_param_values
 from .base import EvaluatorBase, PathEvaluation, PrimitiveBatch
 from ..model.geometry import to_world
 from ..kernels import layout as lay
