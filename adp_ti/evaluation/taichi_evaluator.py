@@ -98,10 +98,7 @@ class Evaluator(EvaluatorBase):
         prm[lay.K_HALFW] = 0.5 * v.width_m
         prm[lay.K_COLL_R], prm[lay.K_COLL_HW] = v.collision_half_length_m, v.collision_half_width_m
         prm[lay.K_MAXP], prm[lay.K_MAXR] = v.max_pitch_rad, v.max_roll_rad
-        prm[lay.K_A], prm[lay.K_LA] = cp.obstacle_risk_A, cp.obstacle_collision_m
-        prm[lay.K_LB], prm[lay.K_KO] = cp.obstacle_near_m, cp.obstacle_gain
-        prm[lay.K_F], prm[lay.K_KF] = cp.hazard_risk_F, cp.hazard_gain
-        prm[lay.K_SIGMA], prm[lay.K_CMARGIN] = cp.bump_gain, cp.clearance_margin_m
+        prm[lay.K_COST_PARAMS] = cost_param_values(cp)  # the cost block, in CostParams order
         prm[lay.K_DS], prm[lay.K_NSUB] = self.step_m, self.n_sub
         prm[lay.K_NUB] = self.underbody.shape[0]
         g = self.underbody_grid
