@@ -58,7 +58,10 @@ class Heuristic:
         self.wheelbase = vehicle.wheelbase_m
         self.inv_res = 1.0 / terrain.resolution_m
         self.H, self.W = terrain.shape
-        self.reach = rs.half_extent_m * math.sqrt(2.0)  # beyond it the table is Euclidean
+        # inflated (epsilon > 1): the Reeds-Shepp estimate everywhere, its far field
+        # beyond the square table; exact: the table's bound, Euclidean beyond it
+        self.far = epsilon > 1.0
+        self.reach = np.inf if self.far else rs.half_extent_m * math.sqrt(2.0)
         i0, i1, j0, j1 = cost_map.graph.window
         self.window = (i0, i1, j0, j1)
         self.full = (i0, i1, j0, j1) == (0, self.H, 0, self.W)
@@ -84,7 +87,7 @@ class Heuristic:
             ry = c * dyw[near] - s * dxw[near]
             ryaw = yaw[near] - self.gyaw
             ryaw = ryaw - 2 * math.pi * np.floor((ryaw + math.pi) / (2 * math.pi))
-            d[near] = self.rs.lookup(rx, ry, ryaw)
+            d[near] = self.rs.lookup(rx, ry, ryaw, far=self.far)
         else:
             d = euclid
         h_rs = self.wl * np.maximum(d - self.slack, 0.0)
