@@ -27,14 +27,23 @@ from ..model.terrain import Terrain
 from ..model.vehicle import Vehicle
 
 
+#: How to get a Terrain, said when something else is given as one.
+TERRAIN_FIX = ("load one with adp_ti.io.load_terrain_any(path) or "
+               "adp_ti.io.load_terrain_spec('scene:paper-low'), or build adp_ti.Terrain(elevation, "
+               "resolution_m)")
+
+
 def check_planner_args(terrain, vehicle, cost_params, primitives) -> None:
-    """The checks ``Planner.__init__`` and the evaluators make on their arguments before
-    building anything: the types of ``terrain``, ``vehicle`` (``None`` allowed),
-    ``cost_params`` and ``primitives``, and that the vehicle fits the map and its
-    underbody sampling fits in memory.  It lives here, above the model classes it checks
-    (``adp_ti.validation`` stays a leaf that imports only the errors)."""
+    """The one check of a planner's or an evaluator's arguments before anything is built:
+    the types of ``terrain``, ``vehicle`` (``None`` allowed), ``cost_params`` and
+    ``primitives``, and that the vehicle fits the map and its underbody sampling fits in
+    memory.  ``Planner.__init__`` makes it first (before its options) and builds its
+    evaluator without repeating it; an evaluator built directly makes it itself.  It
+    lives here, above the model classes it checks (``adp_ti.validation`` stays a leaf
+    that imports only the errors)."""
     if not isinstance(terrain, Terrain):
-        raise ConfigError(f"terrain must be an adp_ti.Terrain, got {type(terrain).__name__}")
+        raise ConfigError(f"terrain must be an adp_ti.Terrain, got {type(terrain).__name__}; "
+                          f"{TERRAIN_FIX}")
     for name, value, cls in (("vehicle", vehicle, Vehicle), ("cost_params", cost_params,
                                                               CostParams),
                              ("primitives", primitives, PrimitiveTable)):
@@ -167,10 +176,13 @@ class EvaluatorBase:
         primitives: PrimitiveTable | None = None,
         cost_params: CostParams | None = None,
         clearance_spacing_m: float | None = None,
+        *,
+        _checked: bool = False,
     ):
         # types of every argument, the vehicle against the map and memory (typed errors,
-        # before anything is allocated)
-        check_planner_args(terrain, vehicle, cost_params, primitives)
+        # before anything is allocated); _checked: the Planner made this check already
+        if not _checked:
+            check_planner_args(terrain, vehicle, cost_params, primitives)
         self.terrain = terrain
         self.vehicle = vehicle if vehicle is not None else Vehicle()
         self.primitives = primitives if primitives is not None else PrimitiveTable.preset("default")
