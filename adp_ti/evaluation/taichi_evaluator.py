@@ -52,8 +52,9 @@ class Evaluator(EvaluatorBase):
 
     def __init__(self, terrain, vehicle=None, primitives=None, cost_params=None,
                  clearance_spacing_m=None, arch: str | None = None, threads: int | None = None,
-                 fast_launch: bool = True):
-        super().__init__(terrain, vehicle, primitives, cost_params, clearance_spacing_m)
+                 fast_launch: bool = True, *, _checked: bool = False):
+        super().__init__(terrain, vehicle, primitives, cost_params, clearance_spacing_m,
+                         _checked=_checked)
         v = self.vehicle
         # Every bilinear corner under the underbody lies within this radius of the centre
         # of the cell holding the vehicle centre: underbody half-diagonal + the centre's
