@@ -158,8 +158,8 @@ class Planner:
                  evaluator: str = "taichi", arch: str | None = None, threads: int | None = None,
                  return_partial: bool = True, terrain_walls: bool = True, driving: str | None = None,
                  **options):
-        # the argument types (terrain first) and sizes, checked once here; the evaluator
-        # repeats them only because it is a public constructor too
+        # the argument types (terrain first) and sizes, checked once, here (the evaluator
+        # is built with _checked=True: it checks them itself only when built directly)
         check_planner_args(terrain, vehicle, cost_params, primitives)
         known = {f.name for f in fields(SearchOptions)}
         unknown = sorted(set(options) - known)
@@ -186,11 +186,12 @@ class Planner:
             from .evaluation.taichi_evaluator import Evaluator
 
             self.evaluator = Evaluator(terrain, self.vehicle, primitives, self.cost_params,
-                                       arch=arch, threads=threads)
+                                       arch=arch, threads=threads, _checked=True)
         elif evaluator == "numpy":
             from .reference.evaluator import NumpyEvaluator
 
-            self.evaluator = NumpyEvaluator(terrain, self.vehicle, primitives, self.cost_params)
+            self.evaluator = NumpyEvaluator(terrain, self.vehicle, primitives, self.cost_params,
+                                            _checked=True)
         else:
             raise E.ConfigError(f"evaluator must be 'taichi' or 'numpy', got {evaluator!r}")
         self.evaluator.warm_up()

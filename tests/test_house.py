@@ -215,22 +215,36 @@ def _flat(n=24, res=1.0):
 
 
 def test_the_planner_checks_its_arguments_with_one_call(monkeypatch):
+    """Planner -> evaluator -> heuristics: the arguments (the terrain's type first) are
+    checked once, by the facade; a wrong terrain gives one typed error naming the fix."""
     from adp_ti import planner as planner_mod
+    from adp_ti.evaluation import base as base_mod
+    from adp_ti.reference.evaluator import NumpyEvaluator
 
-    with pytest.raises(ConfigError, match=r"^terrain must be an adp_ti\.Terrain, got str$"):
+    fix = r"; load one with adp_ti\.io\.load_terrain_any\(path\) or adp_ti\.io\.load_terrain_spec"
+    with pytest.raises(ConfigError, match=r"^terrain must be an adp_ti\.Terrain, got str" + fix):
         planner_mod.Planner("scene:paper-low")
     # the terrain's type first, even beside an unknown option
     with pytest.raises(ConfigError, match="terrain must be an adp_ti.Terrain"):
         planner_mod.Planner(None, no_such_option=1)
     calls = []
-    real = planner_mod.check_planner_args
-    monkeypatch.setattr(planner_mod, "check_planner_args",
-                        lambda *a: (calls.append(a), real(*a))[1])
-    with pytest.raises(ConfigError, match="terrain must be an adp_ti.Terrain"):
+    real = base_mod.check_planner_args
+    counting = lambda *a: (calls.append(a), real(*a))[1]  # noqa: E731
+    monkeypatch.setattr(planner_mod, "check_planner_args", counting)
+    monkeypatch.setattr(base_mod, "check_planner_args", counting)
+    with pytest.raises(ConfigError, match="terrain must be an adp_ti.Terrain") as err:
         planner_mod.Planner(3)
-    assert len(calls) == 1  # the facade's one check (no inline isinstance before it)
+    assert len(calls) == 1 and err.value.__cause__ is None and err.value.__context__ is None
     calls.clear()
     planner_mod.Planner(_flat(), evaluator="numpy")
+    assert len(calls) == 1  # the facade's check; its evaluator does not repeat it
+    calls.clear()
+    planner_mod.Planner(_flat())
+    assert len(calls) == 1  # nor does the Taichi one
+    # an evaluator built directly is a public constructor: it checks for itself
+    calls.clear()
+    with pytest.raises(ConfigError, match=r"^terrain must be an adp_ti\.Terrain, got list" + fix):
+        NumpyEvaluator([[0.0]])
     assert len(calls) == 1
 
 
