@@ -1,9 +1,11 @@
 """Input checks shared by the parameter classes and the planner (no Taichi here).
 
-One style for every validated dataclass: ``__post_init__`` states each rule with
-:func:`need` (a condition and the message of its typed error), turns its number fields
-into floats with :func:`real_fields` and checks groups of fields against one bound with
-:func:`need_fields`.
+One style for every validated dataclass (Vehicle, CostParams, Hazard, Terrain,
+SearchOptions, Query, ...): ``__post_init__`` states each rule with :func:`need` (a
+condition and the message of its typed error), turns its number fields into floats with
+:func:`real_fields` and checks groups of fields against one bound with
+:func:`need_fields`; a field that needs converting first (an array, a pose) goes through
+a helper that returns the converted value or fails the same way.
 
 One rule for every scalar parameter: a real number (Python or NumPy int/float, never
 ``bool``, never a string), finite; one rule for every array: real numbers (no strings,
@@ -101,10 +103,12 @@ def _holds_bool(value) -> bool:
 # ---- the validated dataclasses' style --------------------------------------------------
 
 
-def need(cond, message: str, error=ConfigError) -> None:
-    """Raise ``error(message)`` unless ``cond``: one rule of a ``__post_init__``."""
+def need(cond, message, error=ConfigError) -> None:
+    """Raise ``error(message)`` unless ``cond``: one rule of a ``__post_init__``.
+    ``message`` is a string, or a function of no arguments that returns it, for a message
+    that costs a pass over an array (or can only be written when the rule fails)."""
     if not cond:
-        raise error(message)
+        raise error(message() if callable(message) else message)
 
 
 def real_fields(obj, prefix: str, error=ConfigError) -> None:

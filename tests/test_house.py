@@ -77,6 +77,62 @@ def test_the_model_dataclasses_keep_their_messages():
         Hazard(True, 0.0, 1.0, 2.0)
 
 
+def test_need_writes_a_lazy_message_only_when_the_rule_fails():
+    need(True, lambda: 1 / 0)  # never called: a message may need the failure to exist
+    with pytest.raises(TerrainError, match="^min is -1$"):
+        need(False, lambda: f"min is {-1}", TerrainError)
+
+
+@pytest.mark.parametrize("module", ["adp_ti.batch.query", "adp_ti.model.terrain"])
+def test_query_and_terrain_state_their_rules_with_need(monkeypatch, module):
+    """Query and Terrain in the shared style: every rule of theirs fails through ``need``
+    (one place), with the messages they always had."""
+    import importlib
+
+    from adp_ti.batch.query import Query
+
+    mod = importlib.import_module(module)
+    failed = []
+    real = mod.need
+
+    def spy(cond, message, error=ConfigError):
+        if not cond:
+            failed.append(message() if callable(message) else message)
+        real(cond, message, error)
+
+    monkeypatch.setattr(mod, "need", spy)
+    if module.endswith("query"):
+        bad = {r"^Query\.id must be a non-empty string, got ''$": lambda: Query("", (0, 0, 0), (1, 1, 0)),
+               r"^Query 'q': start must be \(x_m, y_m, yaw_rad\), got \(True, 5, 0\)$":
+                   lambda: Query("q", (True, 5, 0), (1, 1, 0)),
+               r"^Query 'q': goal must be three finite numbers \(x_m, y_m, yaw_rad\), got \(0, 0\)$":
+                   lambda: Query("q", (0, 0, 0), (0, 0)),
+               r"^Query 'q': the start yaw must be within \+-25\.1327 rad \(four turns\), got 30\.0; ":
+                   lambda: Query("q", (0, 0, 30), (1, 1, 0)),
+               r"^Query 'q': max_time_s must be a number > 0, got True$":
+                   lambda: Query("q", (0, 0, 0), (1, 1, 0), True)}
+        error = ConfigError
+    else:
+        z = np.zeros((4, 5))
+        bad = {r"^Terrain\.resolution_m must lie in 0\.0001\.\.10000 m, got 0$":
+                   lambda: Terrain(elevation=z, resolution_m=0),
+               r"^Terrain\.origin_m must be \(x, y\), got 5$": lambda: Terrain(z, 1.0, origin_m=5),
+               r"^Terrain\.uncertainty must be >= 0, min is -1$":
+                   lambda: Terrain(z, 1.0, uncertainty=-np.ones((4, 5))),
+               r"^Terrain\.count values must lie in 0\.\.2147483647, got -1$":
+                   lambda: Terrain(z, 1.0, count=-np.ones((4, 5))),
+               r"^Terrain\.valid must hold whole numbers, got e\.g\. 1\.5$":
+                   lambda: Terrain(z, 1.0, valid=np.full((4, 5), 1.5)),
+               r"^Terrain\.hazards must be a list of Hazard": lambda: Terrain(z, 1.0, hazards=5),
+               r"^Terrain\.metadata must be a dict, got None$": lambda: Terrain(z, 1.0, metadata=None)}
+        error = TerrainError
+    for pattern, make in bad.items():
+        failed.clear()
+        with pytest.raises(error, match=pattern) as err:
+            make()
+        assert failed == [str(err.value)], pattern  # raised by need, nowhere else
+
+
 # ---- one rule for integers and reals ---------------------------------------------------
 
 

@@ -28,7 +28,7 @@ from typing import Iterable, Optional, Sequence
 import numpy as np
 
 from ..errors import ConfigError, QueryFileError
-from ..validation import is_finite, real_array
+from ..validation import is_finite, need, real_array
 
 COLUMNS = ("id", "start_x", "start_y", "start_yaw_deg", "goal_x", "goal_y", "goal_yaw_deg")
 OPTIONAL_COLUMNS = ("max_time_s",)
@@ -53,34 +53,44 @@ class Query:
     max_time_s: Optional[float] = None
 
     def __post_init__(self):
-        if not isinstance(self.id, str) or not self.id.strip():
-            raise ConfigError(f"Query.id must be a non-empty string, got {self.id!r}")
-        if "\0" in self.id:
-            raise ConfigError(f"Query.id must not contain NUL characters, got {self.id!r}")
-        try:
-            self.id.encode("utf-8")
-        except UnicodeEncodeError:
-            raise ConfigError(f"Query.id must be valid Unicode text (no lone surrogates), got "
-                              f"{self.id!r}") from None
+        need(isinstance(self.id, str) and self.id.strip(),
+             f"Query.id must be a non-empty string, got {self.id!r}")
+        need("\0" not in self.id, f"Query.id must not contain NUL characters, got {self.id!r}")
+        need(_is_text(self.id),
+             f"Query.id must be valid Unicode text (no lone surrogates), got {self.id!r}")
         for name in ("start", "goal"):
-            v = getattr(self, name)
-            try:
-                real_array(v, f"Query {self.id!r}: {name}")  # bool is no number: (True, 5, 0)
-                t = tuple(float(a) for a in np.asarray(v, dtype=np.float64).ravel())
-            except (TypeError, ValueError):
-                raise ConfigError(f"Query {self.id!r}: {name} must be (x_m, y_m, yaw_rad), got {v!r}") from None
-            if len(t) != 3 or not all(math.isfinite(a) for a in t):
-                raise ConfigError(f"Query {self.id!r}: {name} must be three finite numbers "
-                                  f"(x_m, y_m, yaw_rad), got {v!r}")
-            if abs(t[2]) > MAX_YAW_RAD + 1e-9:
-                raise ConfigError(f"Query {self.id!r}: the {name} yaw must be within +-{MAX_YAW_RAD:.4f} "
-                                  f"rad (four turns), got {t[2]!r}; yaw is in radians")
-            object.__setattr__(self, name, t)
+            object.__setattr__(self, name, _pose(self.id, name, getattr(self, name)))
         if self.max_time_s is not None:
             m = self.max_time_s
-            if not is_finite(m) or m <= 0:
-                raise ConfigError(f"Query {self.id!r}: max_time_s must be a number > 0, got {m!r}")
+            need(is_finite(m) and m > 0,
+                 f"Query {self.id!r}: max_time_s must be a number > 0, got {m!r}")
             object.__setattr__(self, "max_time_s", float(m))
+
+
+def _is_text(s: str) -> bool:
+    """True when ``s`` encodes to UTF-8 (no lone surrogates)."""
+    try:
+        s.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
+def _pose(qid: str, name: str, value) -> tuple:
+    """A query's ``start`` or ``goal`` as a tuple of three finite floats, yaw within
+    +-MAX_YAW_RAD, or ConfigError naming the query."""
+    try:
+        real_array(value, f"Query {qid!r}: {name}")  # bool is no number: (True, 5, 0)
+        t = tuple(float(a) for a in np.asarray(value, dtype=np.float64).ravel())
+    except (TypeError, ValueError):  # ConfigError is a ValueError: one message for all
+        t = None
+    need(t is not None, f"Query {qid!r}: {name} must be (x_m, y_m, yaw_rad), got {value!r}")
+    need(len(t) == 3 and all(math.isfinite(a) for a in t),
+         f"Query {qid!r}: {name} must be three finite numbers (x_m, y_m, yaw_rad), got {value!r}")
+    need(abs(t[2]) <= MAX_YAW_RAD + 1e-9,
+         f"Query {qid!r}: the {name} yaw must be within +-{MAX_YAW_RAD:.4f} rad (four turns), "
+         f"got {t[2]!r}; yaw is in radians")
+    return t
 
 
 def as_queries(queries: Iterable) -> list[Query]:

@@ -95,13 +95,10 @@ def _owned(arr: np.ndarray, source) -> np.ndarray:
 
 def _as_layer(name: str, value, shape, dtype, allow_bool: bool = False) -> np.ndarray:
     arr = real_array(value, f"Terrain.{name}", TerrainError, allow_bool=allow_bool)
-    if arr.ndim != 2:
-        raise TerrainError(f"Terrain.{name} must be a 2-D (H, W) array, got {arr.ndim}-D")
-    if shape is not None and arr.shape != shape:
-        raise TerrainError(
-            f"Terrain.{name} has shape {arr.shape} but elevation has {shape}; "
-            "every layer must have the elevation's (H, W)"
-        )
+    need(arr.ndim == 2, f"Terrain.{name} must be a 2-D (H, W) array, got {arr.ndim}-D", TerrainError)
+    need(shape is None or arr.shape == shape,
+         f"Terrain.{name} has shape {arr.shape} but elevation has {shape}; "
+         "every layer must have the elevation's (H, W)", TerrainError)
     return arr if dtype is None else np.ascontiguousarray(arr, dtype=dtype)
 
 
@@ -109,13 +106,26 @@ def _integer_layer(name: str, value, shape, lo: int, hi: int, dtype) -> np.ndarr
     """An integer-coded layer: every value a whole number in [lo, hi] (not truncated)."""
     arr = _as_layer(name, value, shape, None, allow_bool=True)
     if arr.dtype.kind == "f":
-        if not np.all(np.isfinite(arr)) or np.any(arr != np.round(arr)):
-            raise TerrainError(f"Terrain.{name} must hold whole numbers, got e.g. "
-                               f"{fmt(arr[~np.isfinite(arr) | (arr != np.round(arr))].flat[0])}")
-    if arr.size and (arr.min() < lo or arr.max() > hi):
-        bad = arr.min() if arr.min() < lo else arr.max()
-        raise TerrainError(f"Terrain.{name} values must lie in {lo}..{hi}, got {fmt(bad)}")
+        need(np.all(np.isfinite(arr)) and not np.any(arr != np.round(arr)),
+             lambda: f"Terrain.{name} must hold whole numbers, got e.g. "
+                     f"{fmt(arr[~np.isfinite(arr) | (arr != np.round(arr))].flat[0])}", TerrainError)
+    need(not (arr.size and (arr.min() < lo or arr.max() > hi)),
+         lambda: f"Terrain.{name} values must lie in {lo}..{hi}, got "
+                 f"{fmt(arr.min() if arr.min() < lo else arr.max())}", TerrainError)
     return np.ascontiguousarray(arr, dtype=dtype)
+
+
+def _hazard(k: int, h) -> Hazard:
+    """Terrain.hazards[k] as a Hazard: one already, a dict of its fields or a row."""
+    try:
+        if isinstance(h, Hazard):
+            return h
+        return Hazard(**h) if isinstance(h, dict) else Hazard(*h)
+    except TypeError as exc:
+        raise TerrainError(
+            f"Terrain.hazards[{k}] must be a Hazard, a dict of its fields or a row "
+            "(x_m, y_m, lethal_radius_m, general_radius_m[, sector_heading_rad, "
+            f"sector_half_width_rad]), got {fmt(h)} ({exc})") from None
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,33 +147,34 @@ class Terrain:
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
         res = real_number(self.resolution_m, "Terrain.resolution_m", TerrainError)
-        if not (MIN_RESOLUTION_M <= res <= MAX_RESOLUTION_M):
-            raise TerrainError(f"Terrain.resolution_m must lie in {fmt(MIN_RESOLUTION_M)}.."
-                               f"{fmt(MAX_RESOLUTION_M)} m, got {fmt(res)}")
+        need(MIN_RESOLUTION_M <= res <= MAX_RESOLUTION_M,
+             f"Terrain.resolution_m must lie in {fmt(MIN_RESOLUTION_M)}..{fmt(MAX_RESOLUTION_M)} m, "
+             f"got {fmt(res)}", TerrainError)
         set_("resolution_m", res)
         try:
             ox, oy = self.origin_m
+            pair = True
         except (TypeError, ValueError):
-            raise TerrainError(f"Terrain.origin_m must be (x, y), got {fmt(self.origin_m)}") from None
+            pair = False
+        need(pair, lambda: f"Terrain.origin_m must be (x, y), got {fmt(self.origin_m)}", TerrainError)
         ox = real_number(ox, "Terrain.origin_m[0]", TerrainError)
         oy = real_number(oy, "Terrain.origin_m[1]", TerrainError)
-        if max(abs(ox), abs(oy)) > MAX_ABS_ORIGIN_M:
-            raise TerrainError(f"Terrain.origin_m must lie within +-{fmt(MAX_ABS_ORIGIN_M)} m, "
-                               f"got ({fmt(ox)}, {fmt(oy)})")
+        need(max(abs(ox), abs(oy)) <= MAX_ABS_ORIGIN_M,
+             f"Terrain.origin_m must lie within +-{fmt(MAX_ABS_ORIGIN_M)} m, got ({fmt(ox)}, {fmt(oy)})",
+             TerrainError)
         set_("origin_m", (ox, oy))
 
         source = self.elevation
         elev = real_array(source, "Terrain.elevation", TerrainError)
-        if elev.ndim != 2 or elev.shape[0] < 2 or elev.shape[1] < 2:
-            raise TerrainError(
-                f"Terrain.elevation must be a 2-D (H, W) array with H, W >= 2, got shape {elev.shape}"
-            )
+        need(elev.ndim == 2 and elev.shape[0] >= 2 and elev.shape[1] >= 2,
+             f"Terrain.elevation must be a 2-D (H, W) array with H, W >= 2, got shape {elev.shape}",
+             TerrainError)
         shape = elev.shape
         with np.errstate(over="ignore", invalid="ignore"):
             elev = np.ascontiguousarray(elev, dtype=np.float32)
-        if np.isinf(elev).any() and np.any(np.isinf(elev) & np.isfinite(
-                np.asarray(source, dtype=np.float64))):
-            raise TerrainError("Terrain.elevation has values beyond float32's range (3.4e38 m)")
+        need(not (np.isinf(elev).any() and np.any(np.isinf(elev) & np.isfinite(
+                  np.asarray(source, dtype=np.float64)))),
+             "Terrain.elevation has values beyond float32's range (3.4e38 m)", TerrainError)
         elev = _owned(elev, source)
 
         if self.valid is not None:
@@ -173,14 +184,13 @@ class Terrain:
             valid = None
         bad = ~np.isfinite(elev)
         if np.any(bad):
-            if valid is None or np.any(bad & (valid != UNKNOWN)):
-                n = int(np.count_nonzero(bad if valid is None else bad & (valid != UNKNOWN)))
-                raise TerrainError(
-                    f"Terrain.elevation has {n} NaN/inf cells not marked unknown; mark them "
-                    "with valid=0 (adp_ti.model.terrain.UNKNOWN) or fill them"
-                )
-        if valid is not None and np.all(valid == UNKNOWN):
-            raise TerrainError("Terrain.valid marks every cell unknown: there is no terrain")
+            stray = bad if valid is None else bad & (valid != UNKNOWN)
+            need(not np.any(stray),
+                 lambda: f"Terrain.elevation has {int(np.count_nonzero(stray))} NaN/inf cells not "
+                         "marked unknown; mark them with valid=0 (adp_ti.model.terrain.UNKNOWN) or "
+                         "fill them", TerrainError)
+        need(valid is None or not np.all(valid == UNKNOWN),
+             "Terrain.valid marks every cell unknown: there is no terrain", TerrainError)
         set_("elevation", elev)
         set_("valid", valid)
 
@@ -189,8 +199,8 @@ class Terrain:
         else:
             obst = _as_layer("obstacles", self.obstacles, shape, None, allow_bool=True)
             if obst.dtype != bool:
-                if not np.all(np.isin(obst, (0, 1))):
-                    raise TerrainError("Terrain.obstacles must be boolean (or 0/1)")
+                need(np.all(np.isin(obst, (0, 1))), "Terrain.obstacles must be boolean (or 0/1)",
+                     TerrainError)
                 obst = obst.astype(bool)
         set_("obstacles", _owned(np.ascontiguousarray(obst), self.obstacles))
 
@@ -198,22 +208,18 @@ class Terrain:
             unc = np.zeros(shape, dtype=np.float32)
         else:
             unc = _as_layer("uncertainty", self.uncertainty, shape, np.float32)
-            if not np.all(np.isfinite(unc)):
-                raise TerrainError("Terrain.uncertainty must be finite (and within float32's "
-                                   "range)")
-            if np.any(unc < 0):
-                raise TerrainError(
-                    f"Terrain.uncertainty must be >= 0, min is {fmt(unc.min())}"
-                )
+            need(np.all(np.isfinite(unc)),
+                 "Terrain.uncertainty must be finite (and within float32's range)", TerrainError)
+            need(not np.any(unc < 0), lambda: f"Terrain.uncertainty must be >= 0, min is {fmt(unc.min())}",
+                 TerrainError)
         set_("uncertainty", _owned(unc, self.uncertainty))
         if self.variance is not None:
             var = _as_layer("variance", self.variance, shape, np.float32)
-            if np.any(var < 0):  # NaN (no samples) is allowed
-                raise TerrainError(f"Terrain.variance must be >= 0, min is {fmt(np.nanmin(var))}")
-            if np.isinf(var).any():
-                raise TerrainError("Terrain.variance must be finite where set (NaN marks a cell "
-                                   "without samples; inf, or beyond float32's range, is not "
-                                   "a variance)")
+            need(not np.any(var < 0),  # NaN (no samples) is allowed
+                 lambda: f"Terrain.variance must be >= 0, min is {fmt(np.nanmin(var))}", TerrainError)
+            need(not np.isinf(var).any(),
+                 "Terrain.variance must be finite where set (NaN marks a cell without samples; "
+                 "inf, or beyond float32's range, is not a variance)", TerrainError)
             set_("variance", _owned(var, self.variance))
         if self.count is not None:
             cnt = _integer_layer("count", self.count, shape, 0, np.iinfo(np.int32).max, np.int32)
@@ -222,26 +228,12 @@ class Terrain:
         hazards = self.hazards
         if isinstance(hazards, np.ndarray) and hazards.ndim == 2:
             hazards = [tuple(row) for row in hazards]
-        if isinstance(hazards, (Hazard, dict)) or not isinstance(hazards, (list, tuple)):
-            raise TerrainError(f"Terrain.hazards must be a list of Hazard (or of their fields "
-                               f"as a dict or a 4-6 number row), got {fmt(hazards)}")
-        hz = []
-        for k, h in enumerate(hazards):
-            try:
-                if isinstance(h, Hazard):
-                    hz.append(h)
-                elif isinstance(h, dict):
-                    hz.append(Hazard(**h))
-                else:
-                    hz.append(Hazard(*h))
-            except TypeError as exc:
-                raise TerrainError(
-                    f"Terrain.hazards[{k}] must be a Hazard, a dict of its fields or a row "
-                    "(x_m, y_m, lethal_radius_m, general_radius_m[, sector_heading_rad, "
-                    f"sector_half_width_rad]), got {fmt(h)} ({exc})") from None
-        set_("hazards", tuple(hz))
-        if not isinstance(self.metadata, dict):
-            raise TerrainError(f"Terrain.metadata must be a dict, got {fmt(self.metadata)}")
+        need(isinstance(hazards, (list, tuple)) and not isinstance(hazards, (Hazard, dict)),
+             lambda: f"Terrain.hazards must be a list of Hazard (or of their fields as a dict or a "
+                     f"4-6 number row), got {fmt(hazards)}", TerrainError)
+        set_("hazards", tuple(_hazard(k, h) for k, h in enumerate(hazards)))
+        need(isinstance(self.metadata, dict),
+             lambda: f"Terrain.metadata must be a dict, got {fmt(self.metadata)}", TerrainError)
         set_("metadata", dict(self.metadata))
         set_("name", str(self.name))
 
