@@ -200,9 +200,10 @@ def test_benchmark_commands_print_their_tables():
     r = runner.invoke(app, ["bench", "kernels", "-t", "1", "-b", "1", "-b", "64", "--min-time", "0.05"])
     assert r.exit_code == 0, r.output
     assert "evals/s" in r.output and len([l for l in r.output.splitlines() if l.strip().startswith("1 ")]) == 2
-    r = runner.invoke(app, ["bench", "plan", "-t", "1", "--queries", "2", "--k", "16", "--repeats", "1"])
+    r = runner.invoke(app, ["bench", "plan", "-t", "1", "--queries", "2", "--k", "16", "--repeats", "1",
+                            "--driving", "paper"])
     assert r.exit_code == 0, r.output
-    assert "median ms" in r.output and "2/2" in r.output
+    assert "median ms" in r.output and "2/2" in r.output and "driving paper" in r.output
 
 
 # ---- a new user's first hour: GPU guard, outputs checked first, CLI habits ------------

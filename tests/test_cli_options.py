@@ -304,6 +304,11 @@ def test_bench_commands_accept_comma_lists(monkeypatch):
     r = runner.invoke(app, ["bench", "plan", "-t", "1", "-t", "2", "--k", "1,16"])
     assert r.exit_code == 0, r.output
     assert tuple(seen["plan"]["threads"]) == (1, 2) and tuple(seen["plan"]["ks"]) == (1, 16)
+    assert seen["plan"]["driving"] == "default"
+    r = runner.invoke(app, ["bench", "plan", "--driving", "paper"])
+    assert r.exit_code == 0 and seen["plan"]["driving"] == "paper", r.output
+    r = runner.invoke(app, ["bench", "plan", "--driving", "backwards"])
+    assert r.exit_code != 0 and "driving must be one of" in r.output and "Traceback" not in r.output
     r = runner.invoke(app, ["bench", "batch", "--sweep", "1,4,16", "--workers", "1,2",
                             "--density", "low"])
     assert r.exit_code == 0, r.output

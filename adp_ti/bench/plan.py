@@ -84,7 +84,8 @@ def run(threads=(1, 2), n_queries=50, ks=(1, 16), echo=print, repeats=3, **optio
                                      f"measure({n_queries!r}, ks={tuple(ks)!r}, repeats={repeats!r}, **{options!r})"))
                for th in threads]
     echo(f"planning on the paper scenes, {n_queries} seeded queries each (>= 30 m apart), warm, "
-         f"fastest of {repeats} runs per query; arch {results[0]['arch']}")
+         f"fastest of {repeats} runs per query; driving {options.get('driving') or 'default'}; "
+         f"arch {results[0]['arch']}")
     echo(f"{'threads':>7} {'scene':>6} {'K':>4} {'ok':>6} {'median ms':>10} {'p95 ms':>8} "
          f"{'expansions':>11} {'exp/s':>9} {'cost':>7} {'length':>7}")
     for r in results:

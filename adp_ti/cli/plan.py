@@ -298,12 +298,17 @@ def bench_plan(
     queries: int = typer.Option(50, help="Seeded random queries per scene."),
     k: List[str] = list_option([1, 16], "--k", help="Nodes per kernel launch to compare."),
     repeats: int = typer.Option(3, help="Runs per query; the fastest counts."),
+    driving: str = typer.Option("default", help="Driving preset: default (reverse motion "
+                                "dearer), paper (the paper's costs) or forward_only."),
 ):
     """Median / p95 planning time and expansions per second on both paper scenes."""
     from ..bench.plan import run
+    from ..planner import driving_options
 
     threads, k = number_list(threads, "--threads"), number_list(k, "--k")
-    run(threads=tuple(threads), n_queries=queries, ks=tuple(k), echo=typer.echo, repeats=repeats)
+    driving_options(driving)  # an unknown preset: one line naming the valid ones
+    run(threads=tuple(threads), n_queries=queries, ks=tuple(k), echo=typer.echo, repeats=repeats,
+        driving=driving)
 
 
 @bench_app.command("modes")
