@@ -8,8 +8,15 @@
 * Each actor holds one Taichi runtime (its CPU threads set before the first kernel) and
   one :class:`~adp_ti.Planner` for its lifetime; chunks of queries are streamed to the
   idle actors and planned with :func:`adp_ti.batch.local.run_local`.
-* An actor that dies yields ``WORKER_DIED`` failures for the queries of its chunk, and a
-  replacement actor takes over the rest of the work.
+* An actor that dies on a node that stays up (a crash, SIGKILL, out of memory: the query
+  itself may be the cause) yields ``WORKER_DIED`` failures for the queries of its chunk,
+  and a replacement actor takes over the rest of the work.
+* An actor lost with its node (the node's raylet no longer answers, the head has marked
+  the node dead, or the actor became unreachable) costs nothing: its chunk is planned
+  again on the surviving actors (at most :data:`MAX_REPLANS` times per query), a
+  replacement actor is started where the cluster has room, and the batch goes on with
+  the survivors meanwhile.  Only when no actor is left and no live node can hold a new
+  one does the batch stop, with :class:`~adp_ti.errors.WorkerDied`.
 
 Ray is an optional extra: ``pip install "adp-ti[ray]"``.  On a cluster every node needs
 adp-ti (same version) installed in the Python that Ray's workers run.
@@ -17,10 +24,12 @@ adp-ti (same version) installed in the Python that Ray's workers run.
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
+import socket
 import time
-from collections import deque
+from collections import Counter, deque
 
 from ..errors import ConfigError, DependencyError, WorkerDied
 from ..validation import positive_int
@@ -32,6 +41,15 @@ START_TIMEOUT_S = 300.0
 #: Seconds to reach a cluster's address before ``ray.init`` (which otherwise retries
 #: an address where nothing listens for minutes).
 CONNECT_TIMEOUT_S = 5.0
+
+#: Times a query is planned again after its actor was lost with its node; one lost more
+#: often than that gets a ``WORKER_DIED`` record.
+MAX_REPLANS = 2
+#: Seconds to reach a node's raylet when its actor has failed: no answer means the node
+#: is gone (the head notices a dead node only after its health checks fail, ~15 s).
+NODE_PROBE_S = 1.0
+
+log = logging.getLogger(__name__)
 
 _ADDRESS_FORMS = ("HOST:PORT (the head's GCS address, `ray start --head` prints it; port 6379 by "
                   "default), ray://HOST:PORT (Ray Client, port 10001) or auto (a cluster started on this "
@@ -123,7 +141,11 @@ class _PlannerActor:
             self.error = _portable(exc)
 
     def ready(self):
-        return self.error if self.error is not None else os.getpid()
+        if self.error is not None:
+            return self.error
+        import ray
+
+        return os.getpid(), ray.get_runtime_context().get_node_id()
 
     def plan(self, items):
         from .local import run_local
@@ -239,6 +261,11 @@ def run_ray(terrain, queries, on_result, *, workers=None, address=None, threads=
     ray = import_ray()
     from ray.exceptions import RayActorError, RayTaskError
 
+    try:
+        from ray.exceptions import ActorUnavailableError
+    except ImportError:  # pragma: no cover - Ray before 2.10
+        ActorUnavailableError = ()  # noqa: N806
+
     planner_kwargs = dict(planner_kwargs or {})
     if "cancel" in planner_kwargs:
         raise ConfigError("the ray engine cannot send a cancel callable to its actors; pass cancel= "
@@ -268,17 +295,25 @@ def run_ray(terrain, queries, on_result, *, workers=None, address=None, threads=
         pending = deque(split_chunks(items, workers, chunk_size))
         workers = min(workers, len(pending))
         env = {k: v for k, v in os.environ.items() if k.startswith(("ADP_TI_", "TI_"))}
-        actor_cls = ray.remote(num_cpus=min(threads, total_cpus), max_restarts=0,
-                               max_task_retries=0)(_PlannerActor)
+        cpus = min(threads, total_cpus)
+        actor_cls = ray.remote(num_cpus=cpus, max_restarts=0, max_task_retries=0)(_PlannerActor)
         terrain_ref = ray.put(terrain)  # once; every actor reads it from the object store
 
         starting: dict = {}  # ready() ref -> actor
-        t_started = time.monotonic()
+        node_of: dict = {}  # ready actor -> its node's id
+        lost_nodes: set = set()
+        replans: Counter = Counter()  # query index -> times planned again after a lost node
+        t_started = time.monotonic()  # since when the batch waits for an actor to start
 
         def new_actor():
             a = actor_cls.remote(terrain_ref, planner_kwargs, threads, env)
             actors.append(a)
             starting[a.ready.remote()] = a
+
+        def replace():
+            """A new actor for one that is gone, while there is work and room for it."""
+            if pending and len(starting) + len(idle) + len(inflight) < workers:
+                new_actor()
 
         for _ in range(workers):
             new_actor()
@@ -289,45 +324,79 @@ def run_ray(terrain, queries, on_result, *, workers=None, address=None, threads=
         while pending or inflight:
             if cancel is not None and cancel():
                 return
-            if not starting and not inflight and not idle:  # pragma: no cover - guarded below
-                raise WorkerDied("no Ray actor is left to plan the remaining queries")
-            done, _ = ray.wait(list(starting) + list(inflight), num_returns=1, timeout=1.0)
+            if not starting and not inflight and not idle:
+                raise WorkerDied(f"no Ray actor is left to plan the remaining {_left(pending)} queries "
+                                 f"(actors died at start-up {start_failures} times); check the nodes' logs "
+                                 "and re-run")
+            refs = list(starting) + list(inflight)
+            if refs:
+                done = ray.wait(refs, num_returns=1, timeout=1.0)[0]
+            else:  # idle actors held back by start_together
+                done = []
+                time.sleep(0.05)
             for ref in done:
                 if ref in starting:
                     a = starting.pop(ref)
                     try:
                         v = ray.get(ref)
                     except RayActorError as exc:
+                        _kill(ray, a)
                         start_failures += 1
-                        if start_failures > max_start_failures:
+                        if start_failures <= max_start_failures:
+                            replace()
+                        elif not idle and not inflight:
                             raise WorkerDied(f"Ray actors keep dying at start-up ({start_failures} times): "
                                              f"{_first_line(exc)}") from None
-                        new_actor()
-                        continue
+                        continue  # beyond the limit: the batch goes on with the actors it has
                     if isinstance(v, BaseException):
                         raise v
+                    node_of[a] = v[1]
+                    log.debug("Ray actor (pid %s) ready on node %s", v[0], v[1])
                     idle.append(a)
                     continue
                 a, chunk = inflight.pop(ref)
                 try:
                     out = ray.get(ref)
                 except RayActorError as exc:
-                    detail = f"Ray actor died: {_first_line(exc)}"
-                    for i, _ in chunk:
-                        on_result(i, worker_died(detail))
+                    node = node_of.get(a)
                     _kill(ray, a)
-                    if pending:
-                        new_actor()
+                    if not (isinstance(exc, ActorUnavailableError) or _node_lost(ray, node, exc)):
+                        detail = f"Ray actor died: {_first_line(exc)}"
+                        for i, _ in chunk:
+                            on_result(i, worker_died(detail))
+                        replace()
+                        continue
+                    # lost with its node (or unreachable): not the queries' doing, plan them again
+                    if node is not None:
+                        lost_nodes.add(node)
+                    for b in [b for b in idle if node_of.get(b) in lost_nodes]:
+                        idle.remove(b)
+                        _kill(ray, b)
+                    again = [it for it in chunk if replans[it[0]] < MAX_REPLANS]
+                    for i, _ in chunk:
+                        if replans[i] >= MAX_REPLANS:
+                            on_result(i, worker_died(f"Ray actor lost with its node {MAX_REPLANS + 1} "
+                                                     f"times: {_first_line(exc)}"))
+                        replans[i] += 1
+                    if again:
+                        pending.appendleft(again)
+                    log.warning("Ray node %s lost (%s): its %d queries are planned again on the other "
+                                "actors", node, _first_line(exc), len(again))
+                    if not idle and not inflight:
+                        _check_room(ray, cpus, lost_nodes, pending)
+                        t_started = time.monotonic()
+                    replace()
                     continue
                 except RayTaskError as exc:  # pragma: no cover - run_local reports per query
                     for i, _ in chunk:
                         on_result(i, plan_failure(exc))
                     idle.append(a)
                     continue
+                log.debug("Ray node %s planned %d queries", node_of.get(a), len(out))
                 for i, res in out:
                     on_result(i, res)
                 idle.append(a)
-            if not announced and not starting:
+            if not announced and (not starting or (idle and time.monotonic() - t_started > START_TIMEOUT_S)):
                 announced, hold = True, False
                 if on_started is not None:
                     on_started()
@@ -338,7 +407,7 @@ def run_ray(terrain, queries, on_result, *, workers=None, address=None, threads=
             if starting and not idle and not inflight and time.monotonic() - t_started > START_TIMEOUT_S:
                 res = ray.cluster_resources()
                 raise WorkerDied(f"no Ray actor started within {START_TIMEOUT_S:.0f} s (each asks for "
-                                 f"{min(threads, total_cpus)} CPU(s); the cluster has {res.get('CPU', 0):g}); "
+                                 f"{cpus} CPU(s); the cluster has {res.get('CPU', 0):g}); "
                                  "lower --workers or the threads per worker")
     finally:
         for a in actors:
@@ -346,6 +415,50 @@ def run_ray(terrain, queries, on_result, *, workers=None, address=None, threads=
         if started:
             ray.shutdown()
         _stop_reaper(reaper)
+
+
+def _left(pending) -> int:
+    return sum(len(c) for c in pending)
+
+
+def _node_lost(ray, node, exc) -> bool:
+    """Whether an actor on ``node`` that failed with ``exc`` went with its node: the node
+    was pre-empted, the head no longer lists it alive, or its raylet does not answer
+    within :data:`NODE_PROBE_S` (the head notices a dead node only after its health
+    checks fail, some 15 s later)."""
+    if getattr(exc, "preempted", False):
+        return True
+    if node is None:
+        return False
+    try:
+        info = next((n for n in ray.nodes() if n.get("NodeID") == node), None)
+    except Exception:  # noqa: BLE001 - the head is unreachable: the error says it, not this
+        return False
+    if info is None or not info.get("Alive", False):
+        return True
+    try:
+        with socket.create_connection((info["NodeManagerAddress"], int(info["NodeManagerPort"])),
+                                      timeout=NODE_PROBE_S):
+            return False
+    except (KeyError, TypeError, ValueError):
+        return False
+    except OSError:
+        return True
+
+
+def _check_room(ray, cpus, lost_nodes, pending) -> None:
+    """With every actor lost: a :class:`WorkerDied` unless a live node can hold a new one."""
+    try:
+        nodes = ray.nodes()
+    except Exception:  # noqa: BLE001 - let the start time-out decide
+        return
+    room = [n for n in nodes if n.get("Alive") and n.get("NodeID") not in lost_nodes
+            and n.get("Resources", {}).get("CPU", 0) >= cpus]
+    if not room:
+        raise WorkerDied(f"every Ray actor was lost with its node ({len(lost_nodes)} node(s) gone) and no "
+                         f"node left in the cluster has the {cpus} CPU(s) an actor asks for: "
+                         f"{_left(pending)} queries are not planned; start a node (`ray start "
+                         "--address HEAD:PORT`) and re-run (a result file given to --out resumes)")
 
 
 def _kill(ray, actor):
