@@ -282,27 +282,37 @@ class _Collector:
                 self.steer[(block, scene, planner)] = steer
 
 
-def _run_baseline(col, block, scene, k, pl, s, g, ev):
-    r = pl.plan(s, g)
-    if not r.ok:
-        col.add(block, scene, k, pl.name, False, r.error_code or "FAILED", r.message)
-        return
-    m, path = score_path(ev, r.xy, r.time_s)
-    from .model.metrics import implied_steer
-
-    col.add(block, scene, k, pl.name, True, "SUCCESS", "", m, path,
-            implied_steer(path.poses, ev.vehicle.wheelbase_m))
+def make_planner(name: str, terrain, cfg: "ExperimentConfig"):
+    """Any planner of the experiments by name, as a :class:`~adp_ti.planning.PlannerProtocol`:
+    a registered baseline (:data:`adp_ti.baselines.BASELINES`, with the run's sampling
+    budgets and seed) or an ADP variant (:func:`adp_planner`, prepared)."""
+    if name in BASELINES:
+        return make_baseline(name, terrain, seed=cfg.seed, fmt_samples=cfg.fmt_samples,
+                             rrt_iterations=cfg.rrt_iterations, time_limit_s=cfg.sampling_time_limit_s)
+    return adp_planner(terrain, name, cfg.adp_time_limit_s).prepare()
 
 
-def _run_adp(col, block, scene, k, name, planner, s, g, ev):
+def _run(col, blocks, scene, k, label, planner, s, g, ev):
+    """One query of any planner through the planner protocol, scored by ``ev`` and
+    recorded in ``blocks[0]`` (its path kept for the figures) and as the same run in the
+    other ``blocks``.  The time is the planner's own when it reports one (a baseline's
+    ``time_s`` leaves out its map's graph, built once per map), else the wall clock of
+    ``plan``; the steering is the path's (ADP) or implied by the polyline."""
     t0 = time.perf_counter()
     r = planner.plan(s, g)
-    dt = time.perf_counter() - t0
+    wall = time.perf_counter() - t0
     if not r.ok:
-        col.add(block, scene, k, name, False, r.status.value, r.message)
-        return
-    m, path = score_path(ev, r.path, dt)
-    col.add(block, scene, k, name, True, "SUCCESS", "", m, path, np.asarray(r.path.steer_rad))
+        col.add(blocks[0], scene, k, label, False, str(r.status), r.message)
+    else:
+        m, path = score_path(ev, r.path, getattr(r, "time_s", wall))
+        steer = getattr(r.path, "steer_rad", None)
+        if steer is None:
+            from .model.metrics import implied_steer
+
+            steer = implied_steer(path.poses, ev.vehicle.wheelbase_m)
+        col.add(blocks[0], scene, k, label, True, str(r.status), "", m, path, np.asarray(steer))
+    first = col.runs[-1]
+    col.runs += [replace(first, block=block) for block in blocks[1:]]
 
 
 def _table_rows(col, block, scene, planners, columns):
@@ -429,10 +439,19 @@ def run_experiments(out, config: ExperimentConfig | None = None, progress: bool 
     mode_pairs = make_pairs(scenes[1][1], cfg.runs, cfg.seed, cfg.min_pair_dist_m, hazard_pairs=True) \
         if cfg.modes else []
     compared = comparison()  # the registered baselines now, then ADP
-    n_tasks = sum(len(p) * len(compared) for p in pairs.values())
-    if cfg.ablations:
-        n_tasks += sum(len(pairs[s]) * (len(ABLATIONS) - 1) for s in ("low", "high"))
-    n_tasks += len(mode_pairs) * len(MODES)
+    # every run, in order: (blocks, scene, label, planner name, pairs); ADP's comparison
+    # runs are the ablation tables' full-model row too
+    jobs = []
+    for name, _ in scenes:
+        ablate = cfg.ablations and name != "real"
+        for p in compared:
+            blocks = ("comparison", "ablation") if ablate and p == ABLATIONS[0] else ("comparison",)
+            jobs.append((blocks, name, p, p, pairs[name]))
+        if ablate:
+            jobs += [(("ablation",), name, p, p, pairs[name]) for p in ABLATIONS[1:]]
+    if cfg.modes:
+        jobs += [(("modes",), "high", mode, f"mode:{mode}", mode_pairs) for mode in MODES]
+    n_tasks = sum(len(job[4]) for job in jobs)
     col = _Collector()
     # disable=None: no bar where stderr is not a terminal (a log gets no \r updates)
     bar = tqdm(total=n_tasks, desc="experiments", disable=None if progress else True, unit="plan")
@@ -440,41 +459,15 @@ def run_experiments(out, config: ExperimentConfig | None = None, progress: bool 
     terrains = dict(scenes)
     evaluators = {}
     try:
-        for name, t in scenes:
-            ev = evaluators[name] = Evaluator(t)
-            base = [make_baseline(b, t, seed=cfg.seed, fmt_samples=cfg.fmt_samples,
-                                  rrt_iterations=cfg.rrt_iterations, time_limit_s=cfg.sampling_time_limit_s)
-                    for b in BASELINES.names()]
-            for pl in base:
-                bar.set_postfix_str(f"{name}: {pl.name}")
-                for k, (s, g) in enumerate(pairs[name]):
-                    _run_baseline(col, "comparison", name, k, pl, s, g, ev)
-                    bar.update()
-            variants = ["ADP", "ADP (fuzzy)"]
-            if cfg.ablations and name != "real":
-                variants += list(ABLATIONS[1:])
-            for v in variants:
-                bar.set_postfix_str(f"{name}: {v}")
-                planner = adp_planner(t, v, cfg.adp_time_limit_s).prepare()
-                for k, (s, g) in enumerate(pairs[name]):
-                    if v in compared:
-                        _run_adp(col, "comparison", name, k, v, planner, s, g, ev)
-                        if v == "ADP" and cfg.ablations and name != "real":
-                            r = col.runs[-1]
-                            col.runs.append(Run("ablation", name, k, v, r.ok, r.status, r.message, r.metrics))
-                    else:
-                        _run_adp(col, "ablation", name, k, v, planner, s, g, ev)
-                    bar.update()
-                del planner
-        if cfg.modes:
-            t = terrains["high"]
-            for mode in MODES:
-                bar.set_postfix_str(f"mode {mode}")
-                planner = adp_planner(t, f"mode:{mode}", cfg.adp_time_limit_s).prepare()
-                for k, (s, g) in enumerate(mode_pairs):
-                    _run_adp(col, "modes", "high", k, mode, planner, s, g, evaluators["high"])
-                    bar.update()
-                del planner
+        for blocks, name, label, planner_name, job_pairs in jobs:
+            if name not in evaluators:  # one scoring evaluator per scene, for every planner
+                evaluators[name] = Evaluator(terrains[name])
+            bar.set_postfix_str(f"mode {label}" if blocks == ("modes",) else f"{name}: {label}")
+            planner = make_planner(planner_name, terrains[name], cfg)
+            for k, (s, g) in enumerate(job_pairs):
+                _run(col, blocks, name, k, label, planner, s, g, evaluators[name])
+                bar.update()
+            del planner
     finally:
         bar.close()
 

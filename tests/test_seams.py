@@ -238,3 +238,36 @@ def test_plan_batch_and_baseline_statuses_compare_and_print_alike(flat, adp):
         assert b.status == r.status and str(b.status) == str(r.status) and b.ok == r.ok
     failure = BatchResult.from_plan(Query("w", START, GOAL), PlanFailure("WORKER_DIED", "gone"))
     assert failure.status == "WORKER_DIED" and str(failure.status) == "WORKER_DIED"
+
+
+# ---- the experiments: one loop over planners ------------------------------------------------
+
+
+def test_the_experiments_run_every_planner_through_one_loop(tmp_path, monkeypatch, flat):
+    """Baselines, ADP, its ablations and its task modes are all made by name by
+    ``make_planner`` and planned through the protocol in one loop: a fake planner standing
+    in for every one of them is run in every block, ADP's runs doubling as the ablation
+    tables' full-model row."""
+    from adp_ti import experiments as ex
+
+    assert isinstance(ex.make_planner("A*", flat, ex.ExperimentConfig()), GridAStar)
+    made = []
+
+    def fake(name, terrain, cfg):
+        made.append(name)
+        return _Straight(terrain)
+
+    monkeypatch.setattr(ex, "make_planner", fake)
+    monkeypatch.setattr("adp_ti.plotting.experiments.all_figures", lambda *a, **k: [])  # not tested here
+    cfg = ex.ExperimentConfig(runs=1, scene_size="small", real_terrain=None, min_pair_dist_m=8.0)
+    res = ex.run_experiments(tmp_path, cfg, progress=False, echo=lambda *a: None)
+    per_scene = [*COMPARISON, *ex.ABLATIONS[1:]]
+    assert made == per_scene + per_scene + [f"mode:{m}" for m in ex.MODES]
+    runs = [(r.block, r.scene, r.planner, r.status) for r in res["runs"]]
+    for scene in ("low", "high"):
+        assert [p for b, s, p, _ in runs if (b, s) == ("comparison", scene)] == list(COMPARISON)
+        assert [p for b, s, p, _ in runs if (b, s) == ("ablation", scene)] == list(ex.ABLATIONS)
+    assert [p for b, _, p, _ in runs if b == "modes"] == list(ex.MODES)
+    assert {st for *_, st in runs} == {"SUCCESS"}
+    rows = res["tables"]["table_ablation_low"]
+    assert [r["planner"] for r in rows] == list(ex.ABLATIONS) and rows[0]["solved"] == 1
