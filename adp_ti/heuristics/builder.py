@@ -113,6 +113,25 @@ class HeuristicBuilder:
             return None
         return self._layer(self._soft, window, stride)
 
+    def adopt_soft_walls(self, soft) -> bool:
+        """Take the whole map's soft walls computed by another builder of the same terrain,
+        vehicle and cost parameters (its :meth:`soft_walls`, e.g. in the process that
+        started this one) instead of computing them here; ``soft``: (H, W) bool.  Returns
+        False, and keeps nothing, when soft walls are off or axis masks are on (a mask
+        is made with its soft wall)."""
+        if not self.terrain_walls or self._mask is not None:
+            return False
+        soft = np.asarray(soft)
+        if soft.shape != self._soft.shape or soft.dtype != np.bool_:
+            from ..errors import ConfigError
+
+            raise ConfigError(f"the soft walls to adopt must be a {self._soft.shape} bool array (the "
+                              f"same terrain's soft_walls()), got {soft.shape} {soft.dtype}")
+        with self._lock:
+            self._soft[...] = soft
+            self._soft_done[...] = 1
+        return True
+
     def axis_masks(self, window=None, stride: int = 1):
         """(h, w) uint8 axis masks over ``window`` (see :meth:`soft_walls`; 0 on soft
         walls and on cells a stride leaves out), or None when they are off."""
