@@ -184,3 +184,11 @@ def test_ompl_planners_repeat_for_a_seed():
         return json.loads(p.stdout.strip().splitlines()[-1])
 
     assert run() == run()
+
+
+def test_a_baseline_given_no_terrain_names_the_fix():
+    from adp_ti.baselines.common import point_mass_grid
+    from adp_ti.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"got str; load one with adp_ti\.io\.load_terrain_any"):
+        point_mass_grid("terrain.npz")

@@ -81,7 +81,9 @@ def point_mass_grid(terrain: Terrain, lethal_hazards: bool = True) -> np.ndarray
     paper's baselines see the hazard zones of Fig. 11 as part of the 2-D map).  Height,
     slope and the vehicle's size are ignored, as the paper describes the baselines."""
     if not isinstance(terrain, Terrain):
-        raise ConfigError(f"terrain must be an adp_ti.Terrain, got {type(terrain).__name__}")
+        from ..evaluation.base import TERRAIN_FIX
+
+        raise ConfigError(f"terrain must be an adp_ti.Terrain, got {type(terrain).__name__}; {TERRAIN_FIX}")
     free = terrain.blocked == 0
     if lethal_hazards and terrain.hazards:
         xs, ys = terrain.cell_centres()
