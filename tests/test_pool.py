@@ -105,6 +105,46 @@ def test_a_pool_replaces_a_dead_worker(terrain, queries, sequential):
         assert pool.pids() and pool.pids() != [pid]
 
 
+def test_workers_take_the_parents_soft_walls(terrain, queries, sequential):
+    """This process runs Taichi on the CPU (the ``sequential`` planner), so a pool makes
+    the small map's soft walls once, here, and its workers adopt them instead of
+    loading the soft-wall kernel; the results stay the loop's."""
+    from adp_ti.batch.pool import _soft_walls_for_workers
+    from adp_ti.planner import Planner
+
+    with Pool(terrain, workers=1, **OPTS) as pool:
+        (info,) = pool.wait_ready().startup()
+        assert info["soft_walls_from_parent"] is True
+        assert info["startup_s"] > 0 and info["cpu_s"] > 0
+        same(sequential, pool.plan_many(queries, progress=False))
+        # the shared terrain's soft walls are the terrain's own
+        shipped = _soft_walls_for_workers(pool.folder, OPTS)
+        assert shipped is not None and shipped.any()
+        assert np.array_equal(shipped, Planner(terrain, **OPTS).soft_walls())
+    # no soft walls (terrain_walls=False), another arch or evaluator: the workers' own
+    with Pool(terrain, workers=1, terrain_walls=False, **OPTS) as pool:
+        (info,) = pool.wait_ready().startup()
+        assert info["soft_walls_from_parent"] is False
+        assert _soft_walls_for_workers(pool.folder, dict(OPTS, terrain_walls=False)) is None
+    assert _soft_walls_for_workers(pool.folder, dict(OPTS, arch="gpu")) is None
+    assert _soft_walls_for_workers(pool.folder, dict(OPTS, evaluator="numpy")) is None
+
+
+def test_a_builder_adopts_soft_walls(terrain, sequential):
+    from adp_ti.planner import Planner
+
+    ref = Planner(terrain, **OPTS).soft_walls()
+    p = Planner(terrain, **OPTS)
+    fake = ~ref  # any (H, W) bool array is taken as it is
+    assert p.heuristics.adopt_soft_walls(fake) is True
+    assert np.array_equal(p.soft_walls(), fake) and p.heuristics.soft_cells_evaluated == 0
+    with pytest.raises(ConfigError, match="bool array"):
+        p.heuristics.adopt_soft_walls(ref[:-1])
+    with pytest.raises(ConfigError, match="bool array"):
+        p.heuristics.adopt_soft_walls(ref.astype(np.uint8))
+    assert Planner(terrain, terrain_walls=False, **OPTS).heuristics.adopt_soft_walls(ref) is False
+
+
 def test_pool_arguments_are_checked(terrain):
     with pytest.raises(ConfigError, match="workers must be an integer"):
         Pool(terrain, workers=0)
@@ -126,6 +166,8 @@ pairs = [((3.0, 3.0, 0.0), (3.0, 3.0, 0.0)), ((3.0, 3.0, 0.0), (20.0, 3.0, 0.0))
 r = plan_many(t, pairs, engine="processes", workers=2, progress=False, max_expansions=4000)
 with Pool(t, workers=1, max_expansions=4000) as pool:
     r2 = pool.plan_many(pairs, progress=False)
+    from adp_ti.evaluation import runtime
+    print("PARENT TAICHI", runtime.info()["initialised"], pool.startup()[0]["soft_walls_from_parent"], flush=True)
 print("STATUS", [x.status for x in r], [x.status for x in r2], flush=True)
 """
 
@@ -140,6 +182,8 @@ def test_a_script_without_a_main_guard_runs(tmp_path):
     assert "Traceback" not in r.stderr, r.stderr[-3000:]
     assert r.stdout.count("MAIN RAN") == 1, r.stdout
     assert "STATUS ['SUCCESS', 'SUCCESS'] ['SUCCESS', 'SUCCESS']" in r.stdout, r.stdout
+    # a parent that never ran Taichi is not made to (its workers make their own soft walls)
+    assert "PARENT TAICHI False False" in r.stdout, r.stdout
 
 
 LONG_BATCH = """

@@ -46,6 +46,8 @@ from multiprocessing.connection import Connection, wait
 from pathlib import Path
 from typing import Callable, Optional, Sequence
 
+import numpy as np
+
 from ..errors import ConfigError, WorkerDied
 from ..validation import positive_int
 from .records import INTERNAL_ERROR, PlanFailure, worker_died
@@ -121,6 +123,46 @@ def _make_folder(terrain) -> Path:
     return folder
 
 
+def _soft_walls_for_workers(folder, planner_kwargs: dict):
+    """The whole map's soft walls as every worker's first query would compute them, or
+    None where this process should not make them.
+
+    Made here only where it is cheap and exact: a map small enough that each worker's
+    first query computes every cell (``HeuristicBuilder.SMALL_MAP_CELLS``: one whole-map
+    window), on the shared terrain itself, by a planner of the workers' arguments, and
+    only when this process already runs Taichi on the CPU and the workers will too (so
+    nothing here is initialised on a worker's behalf, and the kernel and its inputs are
+    the workers' own).  Each worker then loads neither the soft-wall kernel nor does
+    its work (about 0.2-0.3 s of its start-up on the 2-core VM, docs/benchmarks.md)."""
+    from ..evaluation import runtime
+
+    kw = dict(planner_kwargs)
+    info = runtime.info()
+    if (not info["initialised"] or info["arch"] not in runtime.CPU_ARCH_NAMES
+            or str(kw.pop("arch", None) or os.environ.get("ADP_TI_ARCH") or "cpu").lower() != "cpu"
+            or kw.get("evaluator", "taichi") != "taichi" or not kw.get("terrain_walls", True)):
+        return None
+    kw.pop("threads", None)  # the verdicts do not depend on it
+    from ..heuristics import HeuristicBuilder
+
+    if HeuristicBuilder.AXIS_MASKS:
+        return None
+    try:
+        from ..planner import Planner
+        from .processes import load_shared_terrain
+
+        terrain = load_shared_terrain(folder)
+        if terrain.shape[0] * terrain.shape[1] > HeuristicBuilder.SMALL_MAP_CELLS:
+            return None
+        planner = Planner(terrain, **kw)
+        if planner.heuristics.axis_masks_on:
+            return None
+        soft = planner.soft_walls()
+    except Exception:  # noqa: BLE001 - bad arguments: each worker raises its own typed error
+        return None
+    return None if soft is None else np.ascontiguousarray(soft, dtype=bool)
+
+
 # ---- the worker process ---------------------------------------------------------------------
 
 _WORKER_CODE = ("import sys; sys.path.insert(0, sys.argv[2]); "
@@ -185,10 +227,18 @@ def _serve(conn, cfg) -> None:
     except BaseException as exc:  # noqa: BLE001 - reported to the parent, which raises it
         conn.send(("init_error", _portable(exc)))
         return
+    # the parent's per-terrain preparation, sent once it is made (while this worker
+    # started): the whole map's soft walls, or None
+    soft = conn.recv()
+    try:
+        adopted = soft is not None and planner.heuristics.adopt_soft_walls(soft)
+    except Exception as exc:  # noqa: BLE001 - a bug: reported to the parent, which raises it
+        conn.send(("init_error", _portable(exc)))
+        return
     from .local import run_local
 
     fault = os.environ.get(FAULT_ENV)
-    conn.send(("ready", os.getpid()))
+    conn.send(("ready", os.getpid(), {"cpu_s": time.process_time(), "soft_walls_from_parent": bool(adopted)}))
     while True:
         msg = conn.recv()
         if msg is None:  # the parent's stop message
@@ -204,10 +254,16 @@ def _serve(conn, cfg) -> None:
         conn.send(("done", chunk_id))
 
 
+_PENDING = object()  # the parent's preparation is still being made
+
+
 class _Worker:
-    def __init__(self, folder, planner_kwargs: bytes, threads: int):
+    def __init__(self, folder, planner_kwargs: bytes, threads: int, prep=_PENDING):
         import adp_ti
 
+        self.t_start = time.perf_counter()
+        self.startup_s: Optional[float] = None  # from the start to its ready message
+        self.stats: dict = {}  # what its ready message said (cpu_s, soft_walls_from_parent)
         parent, child = _socketpair()
         root = str(Path(adp_ti.__file__).resolve().parent.parent)
         try:
@@ -227,6 +283,16 @@ class _Worker:
                                             "planner_kwargs": planner_kwargs}))
         except OSError:
             self.dead = True
+        if prep is not _PENDING:
+            self.send_prep(prep)
+
+    def send_prep(self, soft) -> None:
+        """The parent's preparation (:func:`_soft_walls_for_workers`), which the worker
+        waits for once its planner is built."""
+        try:
+            self.conn.send(soft)
+        except (OSError, ValueError):  # it died: its closed pipe tells the pool
+            pass
 
     def give(self, chunk_id, items) -> bool:
         try:
@@ -363,8 +429,13 @@ class Pool:
         self.folder = _make_folder(terrain)
         _live.add(self)
         _install_sigterm()
+        self._soft = _PENDING
         try:
             self._pool = [_Worker(self.folder, self._kwargs, self.threads) for _ in range(self.workers)]
+            # while the workers start: what they would each compute on their first query
+            self._soft = _soft_walls_for_workers(self.folder, planner_kwargs)
+            for w in self._pool:
+                w.send_prep(self._soft)
         except BaseException:
             self.close()
             raise
@@ -423,6 +494,14 @@ class Pool:
         """The process ids of the live workers."""
         return [w.proc.pid for w in self._pool if not w.dead]
 
+    def startup(self) -> list:
+        """One dict per live worker that is ready: ``pid``, ``startup_s`` (from its start
+        to its ready message, as this process saw it), ``cpu_s`` (the worker's CPU time
+        until then) and ``soft_walls_from_parent`` (whether it took this process's soft
+        walls instead of computing its own)."""
+        return [{"pid": w.proc.pid, "startup_s": w.startup_s, **w.stats}
+                for w in self._pool if w.ready and not w.dead]
+
     def wait_ready(self, timeout: Optional[float] = None) -> "Pool":
         """Wait until every worker is ready to plan (or raise the error of one that could
         not start)."""
@@ -472,7 +551,7 @@ class Pool:
             if not queries:
                 return
             while len(self._pool) < self.workers:  # workers lost after an earlier batch
-                self._pool.append(_Worker(self.folder, self._kwargs, self.threads))
+                self._pool.append(_Worker(self.folder, self._kwargs, self.threads, self._soft))
             pending = deque((next(_ids), c) for c in split_chunks(list(enumerate(queries)), self.workers,
                                                                     chunk_size))
             mine = {cid for cid, _ in pending}
@@ -529,7 +608,7 @@ class Pool:
                 continue
             w.stop(0.1)
             if needed and not self._closed:
-                alive.append(_Worker(self.folder, self._kwargs, self.threads))
+                alive.append(_Worker(self.folder, self._kwargs, self.threads, self._soft))
         self._pool = alive
 
     def _drain(self, w: _Worker, on_result, mine) -> None:
@@ -545,6 +624,8 @@ class Pool:
             kind = msg[0]
             if kind == "ready":
                 w.ready = True
+                w.startup_s = time.perf_counter() - w.t_start
+                w.stats = msg[2] if len(msg) > 2 else {}
             elif kind == "result":
                 _, chunk_id, index, res = msg
                 if chunk_id in mine and index in w.outstanding:
