@@ -501,3 +501,54 @@ def test_sample_many_equals_sampling_each_path():
             np.testing.assert_array_equal(S[a:b], ss)
             n += 1
     assert n > 200
+
+
+def test_ranked_paths_equal_their_reference():
+    """The shot's candidate words (verification cut short once no later word can be
+    among the cheapest by penalised length) are the reference's list, word for word."""
+    from adp_ti.model.reeds_shepp import ranked_paths, ranked_paths_reference
+
+    rng = np.random.default_rng(21)
+    n = 0
+    for i in range(250):
+        s = np.r_[rng.uniform(-15, 15, 2), rng.uniform(-3.1, 3.1)]
+        g = np.r_[rng.uniform(-3, 3, 2), rng.uniform(-3.1, 3.1)]
+        if i % 25 == 0:
+            g = s.copy()  # the zero-length path
+        max_len = 2.0 * float(np.hypot(*(s[:2] - g[:2]))) + np.pi * 4.0
+        for pen, fwd in ((1.0, False), (3.0, False), (1.5, False), (3.0, True), (1.0, True)):
+            ref = ranked_paths_reference(s, g, 4.0, max_len, 12, pen, fwd)
+            got = ranked_paths(s, g, 4.0, max_len, 12, pen, fwd)
+            assert got == ref
+            n += len(got)
+    assert n > 5000
+
+
+def test_sample_many_equals_its_reference_bit_for_bit():
+    """The sort-free sampler gives the first form's arrays exactly, segments that end
+    just past a multiple of the step (merged into their end) and empty paths included."""
+    from adp_ti.model.reeds_shepp import ReedsSheppPath, reeds_shepp_paths, sample_many, sample_many_reference
+
+    def same(a, b):
+        return all(x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y) for x, y in zip(a, b))
+
+    rng = np.random.default_rng(4)
+    for _ in range(150):
+        s = np.r_[rng.uniform(-10, 10, 2), rng.uniform(-3.1, 3.1)]
+        g = np.r_[rng.uniform(-10, 10, 2), rng.uniform(-3.1, 3.1)]
+        cands = reeds_shepp_paths(s, g, 3.1)[:12]
+        for step in (0.5, 0.13, 2.0):
+            for part in (cands[:1], cands[1:4], cands):
+                assert same(sample_many(part, step), sample_many_reference(part, step))
+    # straight segments of 1.5 m + a hair (merged), exactly 1.5 m, and a zero-length path
+    start = (1.0, 2.0, 0.3)
+    paths = []
+    for L in (1.5 + 1e-12, 1.5, 1.5 - 1e-12, 0.25, 3.0 + 4e-10):
+        c, sn = np.cos(0.3), np.sin(0.3)
+        paths.append(ReedsSheppPath(start=start, goal=(1.0 + L * c, 2.0 + L * sn, 0.3), turning_radius_m=3.0,
+                                    length_m=L, segments=[("S", L), ("L", -0.7)], word="S+L-"))
+    paths.append(ReedsSheppPath(start=start, goal=start, turning_radius_m=3.0, length_m=0.0))
+    for step in (0.5, 0.75, 1.5):
+        got, ref = sample_many(paths, step), sample_many_reference(paths, step)
+        assert same(got, ref)
+    assert same(sample_many(paths[-1:], 0.5), sample_many_reference(paths[-1:], 0.5))

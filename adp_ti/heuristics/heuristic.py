@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from ..model.costs import I_L, I_S
-from ..model.geometry import vehicle_centre, wrap_angle
+from ..model.geometry import wrap_angle
 from ..model.vehicle import Vehicle
 from .cost_map import HolonomicCostMap
 from .rs_table import ReedsSheppTable
@@ -66,6 +66,7 @@ class Heuristic:
         self.window = (i0, i1, j0, j1)
         self.full = (i0, i1, j0, j1) == (0, self.H, 0, self.W)
         self._fine = None
+        self._rs_flat = None  # the Reeds-Shepp table, flat (_rs_lookup)
         # map-local vehicle-centre positions of start and goal, for the window bounds
         self.ellipse = float(ellipse_m)
         # per metre lower bound for leaving paths (the turn factor: the centre travels
@@ -80,14 +81,19 @@ class Heuristic:
         dxw, dyw = xl - self.gx_l, yl - self.gy_l
         euclid = np.hypot(dxw, dyw)
         near = euclid < self.reach
-        if near.any():
+        n_near = int(np.count_nonzero(near))
+        c, s = self.c, self.s
+        if n_near == near.size:  # every pose within the table's reach: no masks
+            ryaw = yaw - self.gyaw
+            ryaw = ryaw - 2 * math.pi * np.floor((ryaw + math.pi) / (2 * math.pi))
+            d = self._rs_lookup(c * dxw + s * dyw, c * dyw - s * dxw, ryaw, self.far)
+        elif n_near:
             d = euclid.copy()
-            c, s = self.c, self.s
             rx = c * dxw[near] + s * dyw[near]
             ry = c * dyw[near] - s * dxw[near]
             ryaw = yaw[near] - self.gyaw
             ryaw = ryaw - 2 * math.pi * np.floor((ryaw + math.pi) / (2 * math.pi))
-            d[near] = self.rs.lookup(rx, ry, ryaw, far=self.far)
+            d[near] = self._rs_lookup(rx, ry, ryaw, self.far)
         else:
             d = euclid
         h_rs = self.wl * np.maximum(d - self.slack, 0.0)
@@ -97,9 +103,37 @@ class Heuristic:
             h = h + self.turn_rate * np.maximum(dpsi - self.yaw_tol, 0.0)
         return h
 
+    def _rs_lookup(self, dx, dy, dyaw, far: bool = False) -> np.ndarray:
+        """``self.rs.lookup(dx, dy, dyaw, far)`` (its reference, tested equal bit for bit)
+        with fewer array operations: the table read through one flat index, the bounds
+        checked as unsigned integers (a negative index wraps above the span)."""
+        rs = self.rs
+        n = rs.n
+        inv = 1.0 / rs.cell_m
+        ix = np.rint(dx * inv).astype(np.int64) + n
+        iy = np.rint(dy * inv).astype(np.int64) + n
+        iyaw = np.rint((dyaw + math.pi) * (rs.n_yaw / (2 * math.pi))).astype(np.int64) % rs.n_yaw
+        euclid = np.hypot(dx, dy)
+        span = 2 * n
+        inside = (ix.view(np.uint64) <= span) & (iy.view(np.uint64) <= span)
+        flat = self._rs_flat
+        if flat is None or flat.base is not rs.table:
+            flat = self._rs_flat = rs.table.reshape(-1)
+        side = span + 1
+        if inside.all():
+            return np.maximum(flat[(ix * side + iy) * rs.n_yaw + iyaw] - rs.slack_m, euclid)
+        out = euclid.copy()
+        if far:
+            out[~inside] += rs.far_excess(dx[~inside], dy[~inside], dyaw[~inside])
+        if inside.any():
+            t = flat[(ix[inside] * side + iy[inside]) * rs.n_yaw + iyaw[inside]] - rs.slack_m
+            out[inside] = np.maximum(t, euclid[inside])
+        return out
+
     def holonomic(self, xl, yl, yaw) -> np.ndarray:
         """h_hol of map-local rear-axle poses (the cost map is over vehicle centres)."""
-        cx, cy = vehicle_centre(xl, yl, yaw, self.wheelbase)
+        half = 0.5 * float(self.wheelbase)  # vehicle_centre, inline
+        cx, cy = xl + half * np.cos(yaw), yl + half * np.sin(yaw)
         inv = self.inv_res
         i = np.minimum(np.maximum((cy * inv).astype(np.int64), 0), self.H - 1)  # (not np.clip: slow)
         j = np.minimum(np.maximum((cx * inv).astype(np.int64), 0), self.W - 1)

@@ -37,6 +37,7 @@ Signed segment lengths are in metres: positive forward, negative reverse.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 
@@ -334,9 +335,11 @@ def _sorted_raw(x, y, phi):
     return raw
 
 
-def _verified_candidates(x, y, phi, max_total=math.inf, max_count=None):
+def _verified_candidates(x, y, phi, max_total=math.inf, max_count=None, stop=None):
     """Cleaned, de-duplicated, feasible candidates (total, segs), shortest first; with
-    ``max_total`` (in radii) or ``max_count`` the (costly) verification stops early.
+    ``max_total`` (in radii) or ``max_count`` the (costly) verification stops early, and
+    so it does where ``stop(total, result)`` (the next raw candidate's total, the
+    candidates kept so far) says no later candidate matters (:func:`ranked_paths`).
 
     The re-integration cannot fail for the exact formulas (tests check this on a million
     candidates); it guards against rounding at degenerate tangencies.  Paths whose lengths
@@ -347,6 +350,8 @@ def _verified_candidates(x, y, phi, max_total=math.inf, max_count=None):
         if total > max_total:
             break
         if max_count is not None and len(result) >= max_count and total - result[-1][0] > _TIE:
+            break
+        if stop is not None and stop(total, result):
             break
         segs = _clean(kinds, lens)
         if not _reaches(segs, x, y, phi):
@@ -537,6 +542,78 @@ def reeds_shepp_paths(start, goal, turning_radius_m: float, max_length_m: float 
     return [_make_path(s, g, radius, segs, None) for _, segs in cands]
 
 
+def _penalised_key(segments, penalty: float) -> float:
+    """Length of (kind, signed length) segments with each reverse metre counted
+    ``penalty`` times (the order the shot tries its words in)."""
+    return sum(abs(L) * (penalty if L < 0 else 1.0) for _, L in segments)
+
+
+def ranked_paths_reference(start, goal, turning_radius_m: float, max_length_m: float, count: int,
+                           reverse_penalty: float = 1.0, forward_only: bool = False) -> list[ReedsSheppPath]:
+    """The analytic shot's candidate words, the plain way (the reference of
+    :func:`ranked_paths`): every candidate within ``max_length_m``, forward-only words
+    alone with ``forward_only``, stably sorted by the penalised length
+    (:func:`_penalised_key`), the first ``count``; with penalty 1 and both gears, the
+    ``count`` shortest (:func:`reeds_shepp_paths`)."""
+    if reverse_penalty == 1.0 and not forward_only:
+        return reeds_shepp_paths(start, goal, turning_radius_m, max_length_m=max_length_m,
+                                 max_count=count)[:count]
+    cands = reeds_shepp_paths(start, goal, turning_radius_m, max_length_m=max_length_m)
+    if forward_only:
+        cands = [c for c in cands if all(L >= 0 for _, L in c.segments)]
+    p = reverse_penalty
+    return sorted(cands, key=lambda c: _penalised_key(c.segments, p))[:count]
+
+
+#: Metres by which a candidate's length must exceed the ``count``-th penalised length
+#: before :func:`ranked_paths` stops verifying (a penalised length is never below the
+#: plain one; the margin covers rounding, far above it).
+_RANK_MARGIN_M = 1e-6
+
+
+def ranked_paths(start, goal, turning_radius_m: float, max_length_m: float, count: int,
+                 reverse_penalty: float = 1.0, forward_only: bool = False) -> list[ReedsSheppPath]:
+    """:func:`ranked_paths_reference`, the same list, for less: candidates are verified
+    shortest first only while one could still be among the ``count`` cheapest by
+    penalised length (a word's penalised length is at least its length, so once a raw
+    candidate is longer than the ``count``-th penalised length found so far, none after
+    it can enter), and path objects are made for the ``count`` chosen only."""
+    if reverse_penalty == 1.0 and not forward_only:
+        radius, s, g, x, y, phi, same = _prepare(start, goal, turning_radius_m)
+        if same:
+            return [_make_path(s, g, radius, [], None)][:count]
+        cands = _verified_candidates(x, y, phi, max_length_m / radius, count)[:count]
+        return [_make_path(s, g, radius, segs, None) for _, segs in cands]
+    radius, s, g, x, y, phi, same = _prepare(start, goal, turning_radius_m)
+    if same:
+        return [_make_path(s, g, radius, [], None)][:count]
+    p = float(reverse_penalty)
+    keys: list[float] = []  # penalised lengths (metres) of the eligible candidates, sorted
+    seen = [0]  # candidates of ``result`` already keyed
+
+    def stop(total, result):
+        for i in range(seen[0], len(result)):
+            segs = result[i][1]
+            if forward_only and any(v < 0 for _, v in segs):
+                continue
+            bisect.insort(keys, _penalised_key([(k, v * radius) for k, v in segs], p))
+        seen[0] = len(result)
+        if len(keys) < count:
+            return False
+        kth = keys[count - 1]
+        return total * radius > kth + _RANK_MARGIN_M * max(1.0, kth)
+
+    cands = _verified_candidates(x, y, phi, max_length_m / radius, None, stop)
+    ranked = []
+    for _, segs in cands:
+        metres = [(k, v * radius) for k, v in segs]
+        if forward_only and not all(L >= 0 for _, L in metres):
+            continue
+        ranked.append((_penalised_key(metres, p), len(ranked), segs))
+    ranked.sort(key=lambda item: (item[0], item[1]))  # stable by key
+    return [_make_path(s, g, radius, segs, None) for _, _, segs in ranked[:count]]
+
+
 def reeds_shepp_path(
     start, goal, turning_radius_m: float, step_m: float | None = None
 ) -> ReedsSheppPath:
@@ -633,6 +710,101 @@ def reeds_shepp_lengths(starts, goals, turning_radius_m: float) -> np.ndarray:
 
 def sample_many(paths, step_m: float):
     """:meth:`ReedsSheppPath.sample` of several paths in one pass of array operations.
+
+    Returns ``(poses (N, 3), gear (N,), steer_sign (N,), offsets (len(paths) + 1,))``:
+    path ``i``'s samples are rows ``offsets[i]:offsets[i + 1]``, as its own ``sample``
+    gives them (to rounding: the arcs are evaluated by array functions).  The analytic
+    shot samples its candidates so, for one launch of the path kernel.  The same
+    samples, bit for bit, as :func:`sample_many_reference` (tested), with fewer array
+    operations: a segment's samples are k * step for k = 1 .. n - 1 (n = ceil(L / step);
+    the last of them dropped when it falls within ``_STEP_MERGE`` of the end), then its
+    end, already in order, so nothing is sorted."""
+    step = _check_step(step_m)
+    P = len(paths)
+    S_path, S_kind, S_len, S_sgn, S_x, S_y, S_th = [], [], [], [], [], [], []
+    starts, goals, first_gear, first_kind = [], [], [], []
+    for i, p in enumerate(paths):
+        x0, y0, th0 = (float(v) for v in p.start)
+        starts.append((x0, y0, th0))
+        goals.append(p.goal)
+        r = p.turning_radius_m
+        segs = p.segments
+        if segs:
+            first_gear.append(1.0 if segs[0][1] > 0 else -1.0)
+            first_kind.append(_STEER[segs[0][0]])
+        else:
+            first_gear.append(1.0)
+            first_kind.append(0)
+        for kind, v in segs:
+            sg = 1.0 if v > 0 else -1.0
+            S_path.append(i)
+            S_kind.append(_STEER[kind])
+            S_len.append(abs(v))
+            S_sgn.append(sg)
+            S_x.append(x0)
+            S_y.append(y0)
+            S_th.append(th0)
+            x0, y0, th0 = _advance(x0, y0, th0, kind, abs(v) * sg, r)
+    if not S_path:
+        poses = np.array([p.start for p in paths], dtype=np.float64).reshape(-1, 3)
+        poses[:, 2] = wrap_angle(poses[:, 2])
+        return poses, np.ones(P, np.int8), np.zeros(P, np.int8), np.arange(P + 1)
+    nseg = len(S_path)
+    sp = np.array(S_path)
+    kind = np.array(S_kind)
+    L, sgn = np.array(S_len), np.array(S_sgn)
+    x0, y0, th0 = np.array(S_x), np.array(S_y), np.array(S_th)
+    radius = np.array([p.turning_radius_m for p in paths], dtype=np.float64)
+    # each segment's samples: k * step (k = 1, 2, ...) short of its end, then its end;
+    # k = n (n = ceil(L / step)) is never short of the end: its slot takes the end
+    n = np.ceil(L / step).astype(np.int64)
+    ends = np.cumsum(n)
+    seg = np.repeat(np.arange(nseg), n)
+    k = np.arange(seg.size) - np.repeat(ends - n, n) + 1
+    d = k * step
+    d[ends - 1] = L
+    # k = n - 1 may fall within _STEP_MERGE of the end (then merged into it)
+    drop = (n >= 2) & ((n - 1) * step >= L - _STEP_MERGE * step)
+    if drop.any():
+        keep = np.ones(seg.size, dtype=bool)
+        keep[(ends - 2)[drop]] = False
+        seg, d = seg[keep], d[keep]
+    d = d * sgn[seg]
+    r = radius[sp[seg]]
+    kd, bx, by, bt = kind[seg], x0[seg], y0[seg], th0[seg]
+    straight = kd == 0
+    pth = np.where(straight, bt, bt + kd * d / r)
+    px = np.where(straight, bx + d * np.cos(bt), bx + kd * r * (np.sin(pth) - np.sin(bt)))
+    py = np.where(straight, by + d * np.sin(bt), by - kd * r * (np.cos(pth) - np.cos(bt)))
+    # every path: its start, then its segments' samples; its goal exactly at the end
+    per_path = np.bincount(sp[seg], minlength=P) + 1
+    offsets = np.zeros(P + 1, dtype=np.int64)
+    np.cumsum(per_path, out=offsets[1:])
+    N = int(offsets[-1])
+    # sample j of the body goes to row j + (its path's index + 1): one start row per path
+    body = np.arange(seg.size) + sp[seg] + 1
+    heads = offsets[:-1]
+    poses = np.empty((N, 3))
+    poses[body, 0], poses[body, 1] = px, py
+    poses[body, 2] = wrap_angle(pth)
+    gear = np.empty(N, dtype=np.int8)
+    steer = np.empty(N, dtype=np.int8)
+    gear[body] = sgn[seg].astype(np.int8)
+    steer[body] = kd.astype(np.int8)
+    gear[heads] = np.array(first_gear).astype(np.int8)
+    steer[heads] = np.array(first_kind, dtype=np.int8)
+    # the ends exactly as given (sample does not wrap them)
+    poses[heads] = starts
+    has = per_path > 1
+    if has.all():
+        poses[offsets[1:] - 1] = goals
+    else:
+        poses[(offsets[1:] - 1)[has]] = [gl for gl, h in zip(goals, has.tolist()) if h]
+    return poses, gear, steer, offsets
+
+
+def sample_many_reference(paths, step_m: float):
+    """The first form of :func:`sample_many` (its test reference): the same samples.
 
     Returns ``(poses (N, 3), gear (N,), steer_sign (N,), offsets (len(paths) + 1,))``:
     path ``i``'s samples are rows ``offsets[i]:offsets[i + 1]``, as its own ``sample``

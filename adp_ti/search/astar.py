@@ -210,6 +210,17 @@ class NodeStore:
         self.n += k
         return ids
 
+    def extend(self, k: int) -> tuple[int, np.ndarray]:
+        """Append ``k`` rows to be filled in place: (the first new id, the (k, COLS)
+        view of the new rows; valid until the next call)."""
+        n0 = self.n
+        if n0 + k > self.data.shape[0]:
+            new = np.zeros((max(2 * self.data.shape[0], n0 + k), self.data.shape[1]))
+            new[:n0] = self.data[:n0]
+            self.data = new
+        self.n = n0 + k
+        return n0, self.data[n0:n0 + k]
+
 
 C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_DIR, C_SKIP, C_G, C_PARENT, C_PRIM, C_SLOT = range(13)
 assert (C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_DIR, C_SKIP) == (
@@ -422,25 +433,13 @@ class HybridAStar:
             if opt.cancel is not None and opt.cancel():
                 return self._finish("cancelled", self.best_id)
             # 1) pop the K best live nodes, 2) close their bins
-            batch = []
-            closed, best_node, gen = bins.closed, bins.best_node, bins.gen
-            K = opt.nodes_per_launch
-            f_lim, band = math.inf, opt.launch_f_band
-            while heap and len(batch) < K:
-                if heap.min_f() > f_lim:
-                    break
-                f_, nid, b = heap.pop()
-                if nid < 0:  # the goal reached by the best analytic shot so far
-                    if not batch:
-                        return self._finish("shot", (self.best_shot[0], self.best_shot[1]))
-                    heap.push(self.best_shot[2], -1, -1)  # after this batch
-                    break
-                if closed[b] == gen or best_node[b] != nid:
-                    continue  # a stale entry: closed, or superseded in its bin
-                closed[b] = gen
-                if band is not None and not batch:
-                    f_lim = f_ + band * abs(f_)
-                batch.append(nid)
+            #    (stale entries, closed or superseded in their bin, are skipped)
+            batch, goal = heap.pop_live(opt.nodes_per_launch, bins.closed, bins.best_node, bins.gen,
+                                        opt.launch_f_band)
+            if goal:  # the goal reached by the best analytic shot so far
+                if not batch:
+                    return self._finish("shot", (self.best_shot[0], self.best_shot[1]))
+                heap.push(self.best_shot[2], -1, -1)  # after this batch
             if not batch:  # the open set ran dry
                 if self.best_shot is not None:
                     return self._finish("shot", (self.best_shot[0], self.best_shot[1]))
@@ -555,7 +554,8 @@ class HybridAStar:
         nb = ids.size
         st.kernel_launches += 1
         st.primitive_evaluations += nb * P
-        reason = out[..., lay.PO_REASON].astype(np.int64).ravel()
+        o = out.reshape(nb * P, lay.PRIM_OUT)
+        reason = o[:, lay.PO_REASON].astype(np.int64)
         if self.skip_mask:  # masked pairs (R_SKIPPED < 0) have no reason to count
             self.rejected += np.bincount(reason[reason >= 0], minlength=lay.N_REASONS)
         else:
@@ -563,13 +563,14 @@ class HybridAStar:
         valid = reason == lay.R_OK
         if self.opt.forward_only:
             valid &= np.tile(self.prim_forward, nb)
-        if not valid.any():
+        vi = np.flatnonzero(valid)
+        if vi.size == 0:
             return
         D = self.nodes.data
-        vi = np.flatnonzero(valid)
-        flat = out.reshape(nb * P, lay.PRIM_OUT)[vi].astype(np.float64)
-        par = ids[vi // P]
-        prim = vi % P
+        flat = o[vi].astype(np.float64)
+        k = vi // P
+        prim = vi - k * P
+        par = ids[k]
         # the step's cost, reverse primitives' times the reverse penalty (exactly
         # terms @ w with the paper's penalty 1)
         g = D[par, C_G] + step_costs(flat[:, lay.PO_TERMS:lay.PO_TERMS + N_COSTS], self.w,
@@ -579,20 +580,21 @@ class HybridAStar:
         gen = bins.gen
         keep = bins.closed[cb] != gen
         keep &= (bins.opened[cb] != gen) | (g < bins.best_g[cb] - 1e-9)
-        if not keep.any():
+        sel = np.flatnonzero(keep)
+        if sel.size == 0:
             return
         # costliest first: when children of this batch share a bin, the scatter below
         # leaves the cheapest as the bin's best and the others go stale
-        sel = np.flatnonzero(keep)
         sel = sel[np.argsort(-g[sel], kind="stable")]
         flat, par, prim, g, cb = flat[sel], par[sel], prim[sel], g[sel], cb[sel]
         h = self.h(flat[:, 0], flat[:, 1], flat[:, 2])
-        finite = np.isfinite(h)
-        if not finite.all():
+        if not np.isfinite(h).all():
+            finite = np.isfinite(h)
             flat, par, prim, g, cb, h = (a[finite] for a in (flat, par, prim, g, cb, h))
             if flat.shape[0] == 0:
                 return
-        rows = np.empty((flat.shape[0], len(NodeStore.COLS)))
+        m = flat.shape[0]
+        n0, rows = self.nodes.extend(m)  # the new nodes, filled in place
         rows[:, C_X:C_YAW + 1] = flat[:, 0:3]
         rows[:, C_GEAR] = self.prim_gear[prim]
         rows[:, C_STEER] = self.prim_steer[prim]
@@ -603,16 +605,15 @@ class HybridAStar:
         rows[:, C_PARENT] = par
         rows[:, C_PRIM] = prim
         rows[:, C_SLOT] = cb
-        new_ids = self.nodes.add(rows)
-        st.nodes_created += new_ids.size
+        st.nodes_created += m
         bins.opened[cb] = gen
         bins.best_g[cb] = g
-        bins.best_node[cb] = new_ids
+        bins.best_node[cb] = np.arange(n0, n0 + m)
         f = g + self.opt.epsilon * h
         hmin = int(np.argmin(h))
         if h[hmin] < self.best_h:
-            self.best_h, self.best_id = float(h[hmin]), int(new_ids[hmin])
-        self.heap.push_many(f, new_ids, cb)
+            self.best_h, self.best_id = float(h[hmin]), n0 + hmin
+        self.heap.push_run(f, n0, cb)
 
     # ---- driving it alone ----------------------------------------------------------------
     def run(self) -> tuple[str, object]:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..model.reeds_shepp import reeds_shepp_paths, sample_many
+from ..model.reeds_shepp import ranked_paths, sample_many
 from ..model.costs import I_L, step_costs
 from ..model.geometry import to_world
 
@@ -73,56 +73,66 @@ class AnalyticExpansion:
         straight = math.hypot(start[0] - self.goal[0], start[1] - self.goal[1])
         max_len = self.opt.shot_max_length_factor * straight + math.pi * self.R
         ev = self.ev
-        if self.reverse_penalty == 1.0 and not self.forward_only:  # the paper's costs
-            cands = reeds_shepp_paths(start, self.goal, self.R, max_length_m=max_len,
-                                      max_count=self.MAX_CANDIDATES)[: self.MAX_CANDIDATES]
-        else:
-            # every word within the length guard, cheapest first by the penalised length
-            # (a reverse metre counts reverse_penalty metres), forward-only words alone
-            # with forward_only: the shortest words mostly reverse somewhere
-            cands = reeds_shepp_paths(start, self.goal, self.R, max_length_m=max_len)
-            if self.forward_only:
-                cands = [c for c in cands if all(L >= 0 for _, L in c.segments)]
-            p = self.reverse_penalty
-            cands = sorted(cands, key=lambda c: sum(abs(L) * (p if L < 0 else 1.0) for _, L in c.segments))
-            cands = cands[: self.MAX_CANDIDATES]
+        # with the paper's costs the shortest words; else every word within the length
+        # guard, cheapest first by the penalised length (a reverse metre counts
+        # reverse_penalty metres), forward-only words alone with forward_only: the
+        # shortest words mostly reverse somewhere (ranked_paths_reference is the plain form)
+        cands = ranked_paths(start, self.goal, self.R, max_len, self.MAX_CANDIDATES,
+                             self.reverse_penalty, self.forward_only)
+        if not cands:
+            return None
         # candidates in growing groups, each group in one launch; a candidate's first
-        # point (the node) is only the reference of its second point
+        # point (the node) is only the reference of its second point.  The first group
+        # is sampled alone, the others in one pass (most shots that pass the first
+        # group's launch fail the second's too)
+        sampled = [sample_many(cands[:1], ev.step_m)]
         lo = 0
         for size in (1, 3, self.MAX_CANDIDATES - 4):
-            part = cands[lo:lo + size]
-            lo += size
-            if not part:
+            if lo >= len(cands):
                 break
-            # the group's candidates sampled in one pass, scored in one launch
-            allp, allg, alls, off = sample_many(part, ev.step_m)
-            group = []
-            for a, b in zip(off[:-1], off[1:]):
-                poses, gear, sign = allp[a:b], allg[a:b], alls[a:b]
-                g = np.concatenate([[gear0 if gear0 != 0 else gear[0]], gear[1:]]).astype(float)
-                s = np.concatenate([[steer0], sign[1:] * self.steer])
-                if self.forward_only and (g[1:] < 0).any():
-                    continue  # a reverse segment: not for a forward-only vehicle
-                group.append((poses, g, s))
+            if lo == 1:
+                sampled.append(sample_many(cands[1:], ev.step_m))
+            allp, allg, alls, off = sampled[-1]
+            base = 0 if lo == 0 else 1  # the first candidate of this sampling pass
+            a, b = lo - base, min(lo + size, len(cands)) - base
+            lo += size
+            r0, r1 = off[a], off[b]
+            poses = allp[r0:r1]
+            heads = off[a:b] - r0
+            # gear and steering of the motion arriving at each point: the candidate's
+            # first point carries the node's state (gear 0: the word's first gear)
+            g = allg[r0:r1].astype(float)
+            sg = alls[r0:r1] * self.steer
+            if gear0 != 0:
+                g[heads] = gear0
+            sg[heads] = steer0
+            bounds = np.append(heads, r1 - r0).tolist()
+            group = [(bounds[i], bounds[i + 1]) for i in range(b - a)]
+            if self.forward_only:  # a reverse segment: not for a forward-only vehicle
+                group = [(i0, i1) for i0, i1 in group if not (g[i0 + 1:i1] < 0).any()]
             if not group:
                 continue
             if self.stats is not None:
                 self.stats.shot_candidates += len(group)
-            pe = ev.evaluate_path(np.concatenate([c[0] for c in group]),
-                                  np.concatenate([c[1] for c in group]),
-                                  np.concatenate([c[2] for c in group]))
+            if len(group) == b - a:
+                pp, gg, ss = poses, g, sg
+            else:
+                pp = np.concatenate([poses[i0:i1] for i0, i1 in group])
+                gg = np.concatenate([g[i0:i1] for i0, i1 in group])
+                ss = np.concatenate([sg[i0:i1] for i0, i1 in group])
+                lens = [i1 - i0 for i0, i1 in group]
+                starts = np.concatenate([[0], np.cumsum(lens)]).tolist()
+                group = [(starts[i], starts[i + 1]) for i in range(len(lens))]
+            pe = ev.evaluate_path(pp, gg, ss)
             step_cost = pe.terms @ self.w
             # the cost the search compares: reverse steps penalised (the same as step_cost
             # with the paper's penalty 1)
             search_cost = step_costs(pe.terms, self.w, pe.gear, self.reverse_penalty)
             ok = pe.valid
-            i0 = 0
-            for poses, g, s in group:
-                i1 = i0 + poses.shape[0]
+            for i0, i1 in group:
                 if ok[i0:i1].all():
                     length = max(float(pe.ds_m[i0 + 1:i1].sum()), 1e-9)
                     cost = float(step_cost[i0 + 1:i1].sum())
                     if cost / length <= self.max_cost_per_m:
-                        return Shot(poses, g, s, float(search_cost[i0 + 1:i1].sum()))
-                i0 = i1
+                        return Shot(pp[i0:i1], gg[i0:i1], ss[i0:i1], float(search_cost[i0 + 1:i1].sum()))
         return None

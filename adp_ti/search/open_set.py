@@ -13,6 +13,7 @@ exactly the binary heap's: entries come out by (f, node id), and node ids are un
 from __future__ import annotations
 
 import heapq
+import math
 
 import numpy as np
 
@@ -46,6 +47,15 @@ class OpenSet:
         order = np.lexsort((nid, f))  # by f, then by node id
         self._add(f[order].tolist(), nid[order].tolist(), slot[order].tolist())
 
+    def push_run(self, f: np.ndarray, first_id: int, slot: np.ndarray) -> None:
+        """``push_many(f, first_id + arange(len(f)), slot)``: node ids that count up
+        from ``first_id`` (a launch's new nodes), so a stable sort by f alone gives the
+        (f, node id) order."""
+        if f.shape[0] == 0:
+            return
+        order = np.argsort(f, kind="stable")
+        self._add(f[order].tolist(), (order + first_id).tolist(), slot[order].tolist())
+
     def _add(self, fl, nl, sl) -> None:
         rid = self._next
         self._next += 1
@@ -55,6 +65,51 @@ class OpenSet:
 
     def min_f(self) -> float:
         return self._heads[0][0]
+
+    def pop_live(self, k: int, closed: np.ndarray, best_node: np.ndarray, gen: int, band=None):
+        """Pop entries in order until ``k`` live nodes are out; a node is live when its
+        slot is not closed (``closed[slot] != gen``) and it is still its slot's best
+        (``best_node[slot] == nid``); each live node's slot is closed as it comes out.
+        With ``band`` b, stop before an entry whose f exceeds the first live node's
+        f + b |f|.  Stops too at a goal entry (node id < 0), which is popped.
+
+        Returns ``(ids, goal)``: the live node ids in order, and whether a goal entry
+        came out (the search then ends on it when ``ids`` is empty, else pushes it
+        back).  The same as popping one by one with :meth:`pop` (tested)."""
+        heads, runs = self._heads, self._runs
+        out = []
+        f_lim = math.inf
+        goal = False
+        popped = 0
+        while heads and len(out) < k:
+            top = heads[0]
+            f = top[0]
+            if f > f_lim:
+                break
+            nid, rid = top[1], top[2]
+            run = runs[rid]
+            i = run[3]
+            b = run[2][i]
+            i += 1
+            fl = run[0]
+            if i < len(fl):
+                run[3] = i
+                heapq.heapreplace(heads, (fl[i], run[1][i], rid))
+            else:
+                heapq.heappop(heads)
+                del runs[rid]
+            popped += 1
+            if nid < 0:
+                goal = True
+                break
+            if closed[b] == gen or best_node[b] != nid:
+                continue  # a stale entry: closed, or superseded in its slot
+            closed[b] = gen
+            if band is not None and not out:
+                f_lim = f + band * abs(f)
+            out.append(nid)
+        self.n -= popped
+        return out, goal
 
     def pop(self) -> tuple:
         """(f, node id, slot) of the smallest entry, removed."""
