@@ -223,7 +223,9 @@ def _serve(conn, cfg) -> None:
                               "script") from None
         runtime.configure(threads=cfg["threads"])
         terrain = load_shared_terrain(cfg["folder"])
+        cpu0 = time.process_time()
         planner = Planner(terrain, **kwargs).prepare()
+        cpu_planner = time.process_time() - cpu0
     except BaseException as exc:  # noqa: BLE001 - reported to the parent, which raises it
         conn.send(("init_error", _portable(exc)))
         return
@@ -238,7 +240,8 @@ def _serve(conn, cfg) -> None:
     from .local import run_local
 
     fault = os.environ.get(FAULT_ENV)
-    conn.send(("ready", os.getpid(), {"cpu_s": time.process_time(), "soft_walls_from_parent": bool(adopted)}))
+    conn.send(("ready", os.getpid(), {"cpu_s": time.process_time(), "planner_cpu_s": cpu_planner,
+                                      "soft_walls_from_parent": bool(adopted)}))
     while True:
         msg = conn.recv()
         if msg is None:  # the parent's stop message
@@ -497,8 +500,10 @@ class Pool:
     def startup(self) -> list:
         """One dict per live worker that is ready: ``pid``, ``startup_s`` (from its start
         to its ready message, as this process saw it), ``cpu_s`` (the worker's CPU time
-        until then) and ``soft_walls_from_parent`` (whether it took this process's soft
-        walls instead of computing its own)."""
+        until then), ``planner_cpu_s`` (of which its planner's construction: Taichi's
+        start, the kernels from the offline cache, the terrain's upload) and
+        ``soft_walls_from_parent`` (whether it took this process's soft walls instead
+        of computing its own on its first query)."""
         return [{"pid": w.proc.pid, "startup_s": w.startup_s, **w.stats}
                 for w in self._pool if w.ready and not w.dead]
 

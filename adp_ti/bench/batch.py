@@ -183,6 +183,7 @@ def measure_pool(terrain, queries, opts, workers, seq, t_seq) -> list:
         res = pool.plan_many(queries, progress=None, on_started=lambda: mark.setdefault("s", time.perf_counter()))
         t1 = time.perf_counter()
         add("Pool, 1st call", t0, mark, res, t1)
+        rows[-1]["worker_startup"] = pool.startup()
         mark = {}
         res = pool.plan_many(queries, progress=None, on_started=lambda: mark.setdefault("s", time.perf_counter()))
         add("Pool, 2nd call", t1, mark, res, time.perf_counter())
@@ -205,6 +206,15 @@ def print_pool(m, echo=print) -> None:
              f"{r['plans_per_s']:>9.1f} {r['ratio']:>7.2f} {agree:>6}")
         for d in r.get("disagree", []):
             echo(f"  {r['engine']}: {d}")
+    for r in m["pool"]:
+        ws = r.get("worker_startup")
+        if ws:
+            def each(key, ws=ws):
+                return " / ".join(f"{w[key]:.2f}" for w in ws if w.get(key) is not None)
+
+            echo(f"{r['engine']}: each worker's start-up {each('startup_s')} s (its CPU {each('cpu_s')} s, of "
+                 f"which its planner {each('planner_cpu_s')} s); soft walls from this process: "
+                 + ("yes" if all(w.get("soft_walls_from_parent") for w in ws) else "no"))
 
 
 def run(n=256, densities=("low", "high"), workers=(1, 2), ray_workers=2, sweep=(1, 2, 4, 8, 16, 32, 64),
