@@ -32,6 +32,7 @@ ray = pytest.importorskip("ray")
 from adp_ti import scenes  # noqa: E402
 from adp_ti.batch import BatchResult, make_queries, plan_many  # noqa: E402
 from adp_ti.batch.ray_engine import check_address  # noqa: E402
+from adp_ti.errors import WorkerDied  # noqa: E402
 
 OPTS = dict(max_expansions=5000)  # deterministic budgets; ~0.1 s a query here
 RAY_BIN = Path(sys.executable).with_name("ray")
@@ -77,9 +78,10 @@ def _kill_session(sid: int, timeout_s: float = 20.0) -> list[int]:
 
 
 class Cluster:
-    """A head and a second node on this machine (one CPU each)."""
+    """A head (``head_cpus`` CPUs) and a second node (one CPU) on this machine."""
 
-    def __init__(self):
+    def __init__(self, head_cpus: int = 1):
+        self.head_cpus = head_cpus
         self.port = _free_port()
         self.address = f"127.0.0.1:{self.port}"
         self.dirs: list[str] = []
@@ -87,13 +89,13 @@ class Cluster:
         self.env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_ADDRESS")}
         self.env["RAY_USAGE_STATS_ENABLED"] = "0"
 
-    def _start(self, name: str, args: list[str], resources: dict) -> None:
+    def _start(self, name: str, args: list[str], resources: dict, cpus: int = 1) -> None:
         tmp = tempfile.mkdtemp(prefix=f"adp_ray_{name}_", dir="/tmp")  # short: Ray's socket paths
         self.dirs.append(tmp)
         ports = {k: _free_port() for k in ("node-manager-port", "object-manager-port", "metrics-export-port",
                                            "dashboard-agent-listen-port", "dashboard-agent-grpc-port",
                                            "runtime-env-agent-port")}
-        cmd = [str(RAY_BIN), "start", "--block", "--node-ip-address=127.0.0.1", "--num-cpus=1",
+        cmd = [str(RAY_BIN), "start", "--block", "--node-ip-address=127.0.0.1", f"--num-cpus={cpus}",
                "--resources", json.dumps(resources), f"--temp-dir={tmp}", "--disable-usage-stats",
                *[f"--{k}={v}" for k, v in ports.items()], *args]
         with open(os.path.join(tmp, "ray_start.log"), "w") as out:
@@ -103,7 +105,7 @@ class Cluster:
     def start(self) -> "Cluster":
         self._start("head", ["--head", f"--port={self.port}", "--include-dashboard=false",
                              f"--dashboard-port={_free_port()}"],
-                    {"head_node": 1})
+                    {"head_node": 1}, cpus=self.head_cpus)
         self._wait(self._head_answers, "the head to answer")
         self._start("node", [f"--address={self.address}"], {"second_node": 1})
         self._wait(self._node_joined, "the second node to join")
@@ -123,9 +125,11 @@ class Cluster:
         """The nodes the head lists alive (``ray.nodes()`` through a connection of this
         process, closed again so that the engine makes its own)."""
         assert not ray.is_initialized()
-        ray.init(address=self.address, include_dashboard=False, log_to_driver=False, logging_level="error")
         try:
+            ray.init(address=self.address, include_dashboard=False, log_to_driver=False, logging_level="error")
             return [n for n in ray.nodes() if n["Alive"]]
+        except Exception:  # noqa: BLE001 - not up yet: the caller's wait has a deadline
+            return []
         finally:
             ray.shutdown()
 
@@ -165,9 +169,31 @@ class Cluster:
         return left
 
 
+TEST_LIMIT_S = 180  # a test still running after this is stopped (its cluster is cleaned up)
+
+
+@pytest.fixture(autouse=True)
+def watchdog(monkeypatch):
+    """No hang: SIGALRM raises in the test after TEST_LIMIT_S, so the finalizers run;
+    the engine's own wait for an actor to start is cut from 300 s to 60 s."""
+    from adp_ti.batch import ray_engine
+
+    def expired(signum, frame):
+        raise TimeoutError(f"the test ran past {TEST_LIMIT_S} s")
+
+    monkeypatch.setattr(ray_engine, "START_TIMEOUT_S", 60.0)
+    old = signal.signal(signal.SIGALRM, expired)
+    signal.alarm(TEST_LIMIT_S)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+
+
 @pytest.fixture
-def cluster():
-    c = Cluster()
+def cluster(request):
+    c = Cluster(**getattr(request, "param", {}))
     try:
         c.start()
         yield c
@@ -230,7 +256,7 @@ def test_a_batch_across_two_nodes_equals_planning_each_query_alone(cluster, terr
     assert set(ids) == {"head", "node"}
     caplog.set_level(logging.DEBUG, logger=LOG)
     got = plan_many(terrain, queries, engine="ray", address=cluster.address, workers=2, chunk_size=2,
-                    progress=False, **OPTS)
+                    progress=False, start_together=True, **OPTS)  # both actors get a first chunk
     assert_same(alone, got)
     planned = _planned_on(caplog)
     assert planned.get(ids["node"], 0) > 0 and planned.get(ids["head"], 0) > 0, planned  # both nodes worked
@@ -271,3 +297,22 @@ def test_killing_the_second_node_mid_batch_loses_nothing(cluster, terrain, queri
 
 def _head_alive(c: Cluster) -> bool:
     return any("head_node" in n["Resources"] for n in c.alive_nodes())
+
+
+@pytest.mark.parametrize("cluster", [{"head_cpus": 0}], indirect=True)
+def test_a_batch_whose_only_node_dies_stops_with_worker_died(cluster, terrain, queries):
+    """The head has no CPU, so the one actor runs on the second node; when that node
+    dies no actor is left and no node can hold a new one: a WorkerDied naming that,
+    at once (not the 300 s start time-out), and the head lives on."""
+    def on_result(r):
+        if r.id == queries[0].id:
+            cluster.kill_node()
+
+    t0 = time.monotonic()
+    with pytest.raises(WorkerDied, match="every Ray actor was lost with its node") as info:
+        plan_many(terrain, queries, engine="ray", address=cluster.address, workers=1, chunk_size=2,
+                  progress=False, on_result=on_result, **OPTS)
+    assert time.monotonic() - t0 < START_S
+    assert "ray start --address" in str(info.value) and "\n" not in str(info.value)
+    assert not ray.is_initialized()
+    assert cluster.procs["head"].poll() is None and _head_alive(cluster)
