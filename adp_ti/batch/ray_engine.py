@@ -369,7 +369,8 @@ def run_ray(terrain, queries, on_result, *, workers=None, address=None, threads=
                     # lost with its node (or unreachable): not the queries' doing, plan them again
                     if node is not None:
                         lost_nodes.add(node)
-                    for b in [b for b in idle if node_of.get(b) in lost_nodes]:
+                    gone = [b for b in idle if node_of.get(b) in lost_nodes]
+                    for b in gone:  # idle on the lost node: dropped before they are handed work
                         idle.remove(b)
                         _kill(ray, b)
                     again = [it for it in chunk if replans[it[0]] < MAX_REPLANS]
@@ -385,7 +386,8 @@ def run_ray(terrain, queries, on_result, *, workers=None, address=None, threads=
                     if not idle and not inflight:
                         _check_room(ray, cpus, lost_nodes, pending)
                         t_started = time.monotonic()
-                    replace()
+                    for _ in range(1 + len(gone)):
+                        replace()
                     continue
                 except RayTaskError as exc:  # pragma: no cover - run_local reports per query
                     for i, _ in chunk:
