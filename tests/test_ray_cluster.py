@@ -36,6 +36,8 @@ from adp_ti.errors import WorkerDied  # noqa: E402
 
 OPTS = dict(max_expansions=5000)  # deterministic budgets; ~0.1 s a query here
 RAY_BIN = Path(sys.executable).with_name("ray")
+if not RAY_BIN.is_file() or not Path("/proc/self/stat").is_file():
+    pytest.skip("needs the `ray` command beside this Python and /proc (Linux)", allow_module_level=True)
 START_S = 90.0  # the most any wait for the cluster may take
 LOG = "adp_ti.batch.ray_engine"
 
@@ -112,7 +114,10 @@ class Cluster:
         return self
 
     def _node_joined(self) -> bool:
-        return len(self.alive_nodes()) == 2 or time.sleep(0.5)
+        if len(self.alive_nodes()) == 2:
+            return True
+        time.sleep(0.5)  # each look is a connection: not too often
+        return False
 
     def _head_answers(self) -> bool:
         try:
@@ -126,7 +131,8 @@ class Cluster:
         process, closed again so that the engine makes its own)."""
         assert not ray.is_initialized()
         try:
-            ray.init(address=self.address, include_dashboard=False, log_to_driver=False, logging_level="error")
+            ray.init(address=self.address, include_dashboard=False, log_to_driver=False,
+                     logging_level="error")
             return [n for n in ray.nodes() if n["Alive"]]
         except Exception:  # noqa: BLE001 - not up yet: the caller's wait has a deadline
             return []
@@ -145,6 +151,20 @@ class Cluster:
             time.sleep(0.2)
         raise TimeoutError(f"waited {START_S:.0f} s for {what}")
 
+    def _strays(self) -> list[int]:
+        """Live processes whose command line names one of this cluster's folders."""
+        out = []
+        for d in os.listdir("/proc"):
+            if d.isdigit() and int(d) != os.getpid():
+                try:
+                    cmd = Path(f"/proc/{d}/cmdline").read_bytes().decode(errors="replace")
+                    state = Path(f"/proc/{d}/stat").read_text().rsplit(")", 1)[-1].split()[0]
+                except OSError:
+                    continue
+                if state != "Z" and any(t in cmd for t in self.dirs):
+                    out.append(int(d))
+        return out
+
     def sids(self) -> list[int]:
         return [p.pid for p in self.procs.values()]  # each `ray start` leads its own session
 
@@ -159,6 +179,12 @@ class Cluster:
         left = []
         for sid in self.sids():
             left += _kill_session(sid)
+        for pid in self._strays():  # a process of this cluster outside its sessions
+            left.append(pid)
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
         for p in self.procs.values():
             try:
                 p.wait(timeout=10)
