@@ -291,12 +291,9 @@ def test_a_batch_across_two_nodes_equals_planning_each_query_alone(cluster, terr
     assert len(cluster.alive_nodes()) == 2
 
 
-def test_killing_the_second_node_mid_batch_loses_nothing(cluster, terrain, queries, alone, caplog):
-    """The node dies at the first result: the queries its actor held are planned again
-    on the head's actor, none is WORKER_DIED, and the head survives.  (The engine before
-    this test gave the lost chunk WORKER_DIED records.)"""
-    ids = _node_ids(cluster)
-    caplog.set_level(logging.DEBUG, logger=LOG)
+def _kill_the_node_at_the_first_result(cluster, terrain, queries):
+    """A two-actor batch during which the second node is killed at the first result:
+    (results, the ids reported in order, the seconds the batch took)."""
     seen = []
 
     def on_result(r):
@@ -309,16 +306,49 @@ def test_killing_the_second_node_mid_batch_loses_nothing(cluster, terrain, queri
     # node holds a chunk when it dies (or is handed one right after, if it answered first)
     got = plan_many(terrain, queries, engine="ray", address=cluster.address, workers=2, chunk_size=2,
                     progress=False, on_result=on_result, start_together=True, **OPTS)
-    wall = time.monotonic() - t0
+    return got, seen, time.monotonic() - t0
+
+
+def _lost(caplog):
+    return [r for r in caplog.records if r.name == LOG and r.levelno == logging.WARNING]
+
+
+def test_killing_the_second_node_mid_batch_loses_nothing(cluster, terrain, queries, alone, caplog):
+    """The node dies at the first result: the queries its actor held are planned again
+    on the head's actor, none is WORKER_DIED, and the head survives.  (The engine before
+    this test gave the lost chunk WORKER_DIED records.)"""
+    ids = _node_ids(cluster)
+    caplog.set_level(logging.DEBUG, logger=LOG)
+    got, seen, wall = _kill_the_node_at_the_first_result(cluster, terrain, queries)
     assert sorted(seen) == sorted(q.id for q in queries)  # each query reported exactly once
     assert [r.status for r in got].count("WORKER_DIED") == 0
     assert_same(alone, got)
-    lost = [r for r in caplog.records if r.name == LOG and r.levelno == logging.WARNING]
+    lost = _lost(caplog)
     assert lost and all(r.args[0] == ids["node"] for r in lost), [r.getMessage() for r in lost]
     assert sum(r.args[2] for r in lost) > 0  # the node held queries when it died: they were re-planned
     assert not _session(cluster.procs["node"].pid)
     assert cluster.procs["head"].poll() is None and _head_alive(cluster), "the head died with the node"
     assert wall < START_S
+
+
+@pytest.mark.slow
+def test_a_query_lost_with_its_node_past_the_limit_is_worker_died(cluster, terrain, queries, alone, caplog,
+                                                                  monkeypatch):
+    """With MAX_REPLANS = 0 the lost chunk is not planned again: WORKER_DIED records
+    that say why, the other queries as planned alone."""
+    from adp_ti.batch import ray_engine
+
+    monkeypatch.setattr(ray_engine, "MAX_REPLANS", 0)
+    caplog.set_level(logging.DEBUG, logger=LOG)
+    got, seen, _ = _kill_the_node_at_the_first_result(cluster, terrain, queries)
+    assert sorted(seen) == sorted(q.id for q in queries)
+    died = [r for r in got if r.status == "WORKER_DIED"]
+    assert len(died) == 2  # the one chunk (chunk_size=2) the node held
+    assert all("lost with its node" in r.error_msg and "MAX_REPLANS" in r.error_msg for r in died)
+    assert sum(r.args[2] for r in _lost(caplog)) == 0
+    by = {r.id: r for r in got}
+    assert_same([a for a in alone if by[a.id].status != "WORKER_DIED"],
+                [r for r in got if r.status != "WORKER_DIED"])
 
 
 def _head_alive(c: Cluster) -> bool:

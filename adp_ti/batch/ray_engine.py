@@ -376,8 +376,8 @@ def run_ray(terrain, queries, on_result, *, workers=None, address=None, threads=
                     again = [it for it in chunk if replans[it[0]] < MAX_REPLANS]
                     for i, _ in chunk:
                         if replans[i] >= MAX_REPLANS:
-                            on_result(i, worker_died(f"Ray actor lost with its node {MAX_REPLANS + 1} "
-                                                     f"times: {_first_line(exc)}"))
+                            on_result(i, worker_died(f"Ray actor lost with its node, after {MAX_REPLANS} "
+                                                     f"re-plans (ray_engine.MAX_REPLANS): {_first_line(exc)}"))
                         replans[i] += 1
                     if again:
                         pending.appendleft(again)
