@@ -97,7 +97,7 @@ def test_node_store_extend_fills_rows_in_place_like_add():
 
 def _heuristic_stub(rs):
     h = Heuristic.__new__(Heuristic)
-    h.rs, h._rs_flat = rs, None
+    h.rs, h._rs_flat, h._far_flat = rs, None, None
     return h
 
 
@@ -106,8 +106,10 @@ def test_flat_table_read_equals_the_tables_lookup():
     h = _heuristic_stub(rs)
     rng = np.random.default_rng(7)
     for n in (0, 1, 5, 200):
-        for spread in (3.0, 6.0, 30.0):  # inside the table, at its edge, mostly beyond
+        for spread in (3.0, 6.0, 20.0, 30.0):  # inside the table, at its edge, beyond
             dx, dy = rng.uniform(-spread, spread, n), rng.uniform(-spread, spread, n)
+            if spread == 30.0:  # every pose beyond the table (4 m): the far field alone
+                dx = np.where(dx < 0, dx - 5.0, dx + 5.0)
             dyaw = rng.uniform(-math.pi, math.pi, n)
             for far in (False, True):  # the far field beyond the table (epsilon > 1)
                 ref = rs.lookup(dx, dy, dyaw, far=far)
@@ -115,20 +117,36 @@ def test_flat_table_read_equals_the_tables_lookup():
                 assert got.dtype == ref.dtype and np.array_equal(got, ref)
 
 
+def _h_reference(h, xl, yl, yaw):
+    """The heuristic's Reeds-Shepp part as it was: masks, the table's own lookup."""
+    dxw, dyw = xl - h.gx_l, yl - h.gy_l
+    euclid = np.hypot(dxw, dyw)
+    near = euclid < h.reach
+    d = euclid.copy()
+    if near.any():
+        rx = h.c * dxw[near] + h.s * dyw[near]
+        ry = h.c * dyw[near] - h.s * dxw[near]
+        ryaw = yaw[near] - h.gyaw
+        ryaw = ryaw - 2 * math.pi * np.floor((ryaw + math.pi) / (2 * math.pi))
+        d[near] = h.rs.lookup(rx, ry, ryaw, far=h.far)
+    return np.maximum(h.wl * np.maximum(d - h.slack, 0.0), h.holonomic(xl, yl, yaw))
+
+
 def test_heuristic_call_equals_its_masked_form():
-    """The fast branch (every pose within the table's reach) gives what the masked
-    branch gives for the same poses."""
-    rs = ReedsSheppTable(3.2, cell_m=0.5, half_extent_m=4.0, n_yaw=24)
+    """Every branch (all poses within the table's reach, some, none; the far field's
+    shortcut) gives what the masked form with the table's lookup gives."""
+    rs = ReedsSheppTable(3.2, cell_m=0.5, half_extent_m=4.0, n_yaw=72)
     h = _heuristic_stub(rs)
     h.gx_l, h.gy_l, h.gyaw = 10.0, 12.0, 0.4
     h.c, h.s = math.cos(h.gyaw), math.sin(h.gyaw)
-    h.reach = rs.half_extent_m * math.sqrt(2.0)
-    h.wl, h.slack, h.turn_rate, h.far = 1.3, 0.2, 0.0, False
-    h.holonomic = lambda x, y, yaw: np.zeros_like(x)
+    h.wl, h.slack, h.turn_rate = 1.3, 0.2, 0.0
+    h.holonomic = lambda x, y, yaw: 0.5 * np.abs(x - 10.0)
     rng = np.random.default_rng(1)
-    x, y = rng.uniform(7, 13, 300), rng.uniform(9, 15, 300)
-    yaw = rng.uniform(-math.pi, math.pi, 300)
-    far = np.array([100.0]), np.array([100.0]), np.array([0.0])
-    both = h(np.r_[x, far[0]], np.r_[y, far[1]], np.r_[yaw, far[2]])  # masked branch
-    assert np.array_equal(h(x, y, yaw), both[:-1])  # the all-near branch
-    assert both[-1] == h(*far)[0]
+    for far in (False, True):
+        h.far = far
+        h.reach = np.inf if far else rs.half_extent_m * math.sqrt(2.0)
+        for spread in (2.0, 6.0, 40.0):
+            for n in (1, 300):
+                x, y = 10.0 + rng.uniform(-spread, spread, n), 12.0 + rng.uniform(-spread, spread, n)
+                yaw = rng.uniform(-math.pi, math.pi, n)
+                assert np.array_equal(h(x, y, yaw), _h_reference(h, x, y, yaw))

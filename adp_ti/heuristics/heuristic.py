@@ -10,7 +10,7 @@ from ..model.costs import I_L, I_S
 from ..model.geometry import wrap_angle
 from ..model.vehicle import Vehicle
 from .cost_map import HolonomicCostMap
-from .rs_table import ReedsSheppTable
+from .rs_table import FAR_BINS, ReedsSheppTable
 
 
 class Heuristic:
@@ -66,7 +66,7 @@ class Heuristic:
         self.window = (i0, i1, j0, j1)
         self.full = (i0, i1, j0, j1) == (0, self.H, 0, self.W)
         self._fine = None
-        self._rs_flat = None  # the Reeds-Shepp table, flat (_rs_lookup)
+        self._rs_flat = self._far_flat = None  # the Reeds-Shepp tables, flat (_rs_lookup)
         # map-local vehicle-centre positions of start and goal, for the window bounds
         self.ellipse = float(ellipse_m)
         # per metre lower bound for leaving paths (the turn factor: the centre travels
@@ -79,10 +79,14 @@ class Heuristic:
 
     def __call__(self, xl, yl, yaw) -> np.ndarray:
         dxw, dyw = xl - self.gx_l, yl - self.gy_l
+        c, s = self.c, self.s
+        if self.far:  # the table or its far field everywhere (reach = inf)
+            ryaw = yaw - self.gyaw
+            ryaw = ryaw - 2 * math.pi * np.floor((ryaw + math.pi) / (2 * math.pi))
+            return self._finish(self._rs_lookup(c * dxw + s * dyw, c * dyw - s * dxw, ryaw, True), xl, yl, yaw)
         euclid = np.hypot(dxw, dyw)
         near = euclid < self.reach
         n_near = int(np.count_nonzero(near))
-        c, s = self.c, self.s
         if n_near == near.size:  # every pose within the table's reach: no masks
             ryaw = yaw - self.gyaw
             ryaw = ryaw - 2 * math.pi * np.floor((ryaw + math.pi) / (2 * math.pi))
@@ -96,6 +100,10 @@ class Heuristic:
             d[near] = self._rs_lookup(rx, ry, ryaw, self.far)
         else:
             d = euclid
+        return self._finish(d, xl, yl, yaw)
+
+    def _finish(self, d, xl, yl, yaw) -> np.ndarray:
+        """h from the Reeds-Shepp distance estimates ``d`` of the poses."""
         h_rs = self.wl * np.maximum(d - self.slack, 0.0)
         h = np.maximum(h_rs, self.holonomic(xl, yl, yaw))
         if self.turn_rate > 0:
@@ -105,30 +113,51 @@ class Heuristic:
 
     def _rs_lookup(self, dx, dy, dyaw, far: bool = False) -> np.ndarray:
         """``self.rs.lookup(dx, dy, dyaw, far)`` (its reference, tested equal bit for bit)
-        with fewer array operations: the table read through one flat index, the bounds
-        checked as unsigned integers (a negative index wraps above the span)."""
+        with fewer array operations: the tables read through flat indices, the bounds
+        checked as unsigned integers (a negative index wraps above the span), no masks
+        when every pose is inside the square table or every one beyond it, and the far
+        field's distance and heading bin shared with the square table's."""
         rs = self.rs
-        n = rs.n
-        inv = 1.0 / rs.cell_m
+        flat = self._rs_flat
+        if flat is None:
+            flat = self._rs_flat = (rs.table.reshape(-1), 2 * rs.n + 1, 1.0 / rs.cell_m,
+                                    rs.n_yaw / (2 * math.pi))
+        table, side, inv, yaw_bin = flat
+        n, n_yaw = rs.n, rs.n_yaw
         ix = np.rint(dx * inv).astype(np.int64) + n
         iy = np.rint(dy * inv).astype(np.int64) + n
-        iyaw = np.rint((dyaw + math.pi) * (rs.n_yaw / (2 * math.pi))).astype(np.int64) % rs.n_yaw
+        iyaw = np.rint((dyaw + math.pi) * yaw_bin).astype(np.int64) % n_yaw
         euclid = np.hypot(dx, dy)
-        span = 2 * n
+        span = side - 1
         inside = (ix.view(np.uint64) <= span) & (iy.view(np.uint64) <= span)
-        flat = self._rs_flat
-        if flat is None or flat.base is not rs.table:
-            flat = self._rs_flat = rs.table.reshape(-1)
-        side = span + 1
-        if inside.all():
-            return np.maximum(flat[(ix * side + iy) * rs.n_yaw + iyaw] - rs.slack_m, euclid)
+        n_in = int(np.count_nonzero(inside))
+        if n_in == inside.size:
+            return np.maximum(table[(ix * side + iy) * n_yaw + iyaw] - rs.slack_m, euclid)
+        if far and n_in == 0:
+            return euclid + self._far_excess(dx, dy, dyaw, iyaw, euclid)
         out = euclid.copy()
         if far:
-            out[~inside] += rs.far_excess(dx[~inside], dy[~inside], dyaw[~inside])
-        if inside.any():
-            t = flat[(ix[inside] * side + iy[inside]) * rs.n_yaw + iyaw[inside]] - rs.slack_m
+            o = ~inside
+            out[o] += self._far_excess(dx[o], dy[o], dyaw[o], iyaw[o], euclid[o])
+        if n_in:
+            t = table[(ix[inside] * side + iy[inside]) * n_yaw + iyaw[inside]] - rs.slack_m
             out[inside] = np.maximum(t, euclid[inside])
         return out
+
+    def _far_excess(self, dx, dy, dyaw, iyaw, d) -> np.ndarray:
+        """``self.rs.far_excess(dx, dy, dyaw)`` given the square table's heading bins
+        ``iyaw`` of ``dyaw`` and the distances ``d`` = hypot(dx, dy) (the far table's
+        heading bins are the square table's when both have as many)."""
+        rs = self.rs
+        nb = FAR_BINS
+        if rs.n_yaw != nb:
+            return rs.far_excess(dx, dy, dyaw)
+        k = np.maximum(np.searchsorted(rs.far_shells, d, side="right") - 1, 0)
+        i = np.rint((np.arctan2(dy, dx) + math.pi) * (nb / (2 * math.pi))).astype(np.int64) % nb
+        far = self._far_flat
+        if far is None:
+            far = self._far_flat = rs.far.reshape(-1)
+        return np.maximum(far[(k * nb + i) * nb + iyaw] - rs.slack_m, 0.0)
 
     def holonomic(self, xl, yl, yaw) -> np.ndarray:
         """h_hol of map-local rear-axle poses (the cost map is over vehicle centres)."""

@@ -317,8 +317,16 @@ def _reaches(segs, x, y, phi) -> bool:
     """Whether the cleaned segments, integrated in closed form, reach (x, y, phi)."""
     tol = _END_TOL * max(1.0, math.hypot(x, y))
     px = py = pth = 0.0
-    for k, v in segs:
-        px, py, pth = _advance(px, py, pth, k, v)
+    sin, cos = math.sin, math.cos
+    for k, v in segs:  # _advance at radius 1, inline (the same arithmetic)
+        if k == "S":
+            px, py = px + v * cos(pth), py + v * sin(pth)
+        elif k == "L":
+            th1 = pth + v
+            px, py, pth = px + (sin(th1) - sin(pth)), py - (cos(th1) - cos(pth)), th1
+        else:
+            th1 = pth - v
+            px, py, pth = px - (sin(th1) - sin(pth)), py + (cos(th1) - cos(pth)), th1
     return abs(px - x) <= tol and abs(py - y) <= tol and abs(wrap_angle(pth - phi)) <= tol
 
 
@@ -374,7 +382,10 @@ def _verified_candidates(x, y, phi, max_total=math.inf, max_count=None, stop=Non
         j = i + 1
         while j < len(result) and result[j][0] - result[i][0] <= _TIE:
             j += 1
-        out.extend(sorted(result[i:j], key=lambda item: _tie_key(item[1])))
+        if j == i + 1:  # a word of its own length (most): nothing to order
+            out.append(result[i])
+        else:
+            out.extend(sorted(result[i:j], key=lambda item: _tie_key(item[1])))
         i = j
     return out
 

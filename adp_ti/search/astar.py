@@ -336,6 +336,9 @@ class HybridAStar:
         if opt.forward_only and self.P <= lay.MAX_SKIP_PRIMITIVES:
             self.skip_mask = float(sum(1 << p for p in range(self.P) if not self.prim_forward[p]))
         self.w = np.asarray(problem.weights, dtype=np.float64)
+        # a new node's gear and steering by primitive, its time direction and skip mask
+        self._prim_gear_steer = np.stack([self.prim_gear, self.prim_steer], 1)
+        self._dir_skip = np.array([0.0, self.skip_mask])
         self.h = problem.heuristic
         self.shot_fn = problem.expansion if opt.shot_distance_m > 0 else None
         self.tol2 = opt.goal_tolerance_m ** 2
@@ -575,7 +578,7 @@ class HybridAStar:
         # terms @ w with the paper's penalty 1)
         g = D[par, C_G] + step_costs(flat[:, lay.PO_TERMS:lay.PO_TERMS + N_COSTS], self.w,
                                      self.prim_gear[prim], self.reverse_penalty)
-        cb = self.slots(flat[:, 0], flat[:, 1], flat[:, 2])
+        cb = self.grid.slots_of(flat)
         # 6) keep children that improve an open (not closed) bin
         gen = bins.gen
         keep = bins.closed[cb] != gen
@@ -596,11 +599,11 @@ class HybridAStar:
         m = flat.shape[0]
         n0, rows = self.nodes.extend(m)  # the new nodes, filled in place
         rows[:, C_X:C_YAW + 1] = flat[:, 0:3]
-        rows[:, C_GEAR] = self.prim_gear[prim]
-        rows[:, C_STEER] = self.prim_steer[prim]
+        rows[:, C_GEAR:C_STEER + 1] = self._prim_gear_steer[prim]
         rows[:, C_PITCH:C_ROLL + 1] = flat[:, lay.PO_PITCH:lay.PO_ROLL + 1]
-        rows[:, C_DIR] = 0.0  # forward time (the floods search in reverse time)
-        rows[:, C_SKIP] = self.skip_mask  # every primitive (forward_only: the forward ones)
+        # forward time (the floods search in reverse time); every primitive
+        # (forward_only: the forward ones)
+        rows[:, C_DIR:C_SKIP + 1] = self._dir_skip
         rows[:, C_G] = g
         rows[:, C_PARENT] = par
         rows[:, C_PRIM] = prim
