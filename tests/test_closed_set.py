@@ -132,27 +132,3 @@ def test_goal_zone_bins_are_distinct_stable_and_apart_from_the_map_bins(table):
     assert len(set(key)) == len(set(s.tolist()))
     far = g.slots(np.array([20.0, 30.0]), np.array([5.0, 25.0]), np.array([0.0, 1.0]))
     assert not set(far.tolist()) & set(s.tolist())
-
-
-@pytest.mark.parametrize("table", ["chunked", "dense"])
-def test_slots_of_a_pose_block_equal_slots_of_its_columns(table):
-    """The launch's block form (``BinGrid.slots_of``, x and y binned together) gives
-    ``slots`` of the columns, the goal zone, the map's edges and beyond included."""
-    from adp_ti.search import SearchOptions
-    from adp_ti.search.closed_set import BinGrid
-
-    t = Terrain(elevation=np.zeros((60, 80)), resolution_m=0.5)
-    goal = (12.3, 20.1, 0.4)
-    make = DenseBins if table == "dense" else ChunkedBins
-    a, b = BinGrid(t, SearchOptions(), goal, make), BinGrid(t, SearchOptions(), goal, make)
-    rng = np.random.default_rng(2)
-    for n in (1, 7, 300):
-        for around in (goal[:2], (20.0, 15.0), (0.2, 29.8)):  # the zone, open map, a corner
-            poses = np.zeros((n, 16))  # a kernel output row: x, y, yaw first
-            poses[:, 0] = around[0] + rng.normal(0, 2.0, n)
-            poses[:, 1] = around[1] + rng.normal(0, 2.0, n)
-            poses[:, 2] = rng.uniform(-np.pi, np.pi, n)
-            poses[:, 3:] = rng.normal(size=(n, 13))
-            ref = a.slots(poses[:, 0], poses[:, 1], poses[:, 2])
-            got = b.slots_of(poses)
-            np.testing.assert_array_equal(got, ref)

@@ -578,7 +578,7 @@ class HybridAStar:
         # terms @ w with the paper's penalty 1)
         g = D[par, C_G] + step_costs(flat[:, lay.PO_TERMS:lay.PO_TERMS + N_COSTS], self.w,
                                      self.prim_gear[prim], self.reverse_penalty)
-        cb = self.grid.slots_of(flat)
+        cb = self.slots(flat[:, 0], flat[:, 1], flat[:, 2])
         # 6) keep children that improve an open (not closed) bin
         gen = bins.gen
         keep = bins.closed[cb] != gen

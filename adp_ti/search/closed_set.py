@@ -189,29 +189,6 @@ class BinGrid:
         # make_bins(nx, ny, nyaw, zone_bins) -> the table (default: a chunked one of its own)
         self.bins = (make_bins or ChunkedBins)(self.nx, self.ny, self.nyaw, zone_bins)
         self.z_base = self.bins.zone0
-        self._xy_hi = np.array([self.nx - 1, self.ny - 1], dtype=np.int64)  # slots_of
-        self._goal_xy = np.array(self.goal[:2], dtype=np.float64)
-
-    def slots_of(self, poses):
-        """``slots(poses[:, 0], poses[:, 1], poses[:, 2])`` (its reference, tested equal)
-        for an (n, >= 3) array of poses, x and y binned as one (n, 2) block."""
-        xy = poses[:, 0:2]
-        ixy = (xy * self.inv_xy).astype(np.int64)
-        np.maximum(ixy, 0, out=ixy)
-        np.minimum(ixy, self._xy_hi, out=ixy)
-        yaw = poses[:, 2]
-        iyaw = ((yaw + np.pi) * self.yaw_scale).astype(np.int64) % self.nyaw
-        out = self.bins.slots(ixy[:, 0], ixy[:, 1], iyaw)
-        d = xy - self._goal_xy
-        d *= d
-        zone = d[:, 0] + d[:, 1] <= self.zone_r2
-        if zone.any():
-            xl, yl = xy[zone, 0], xy[zone, 1]
-            zx = np.minimum(np.maximum(np.floor(xl * self.z_inv).astype(np.int64) - self.z_ox, 0), self.z_nx - 1)
-            zy = np.minimum(np.maximum(np.floor(yl * self.z_inv).astype(np.int64) - self.z_oy, 0), self.z_ny - 1)
-            zyaw = ((yaw[zone] + np.pi) * self.z_yaw_scale).astype(np.int64) % self.z_nyaw
-            out[zone] = self.z_base + (zy * self.z_nx + zx) * self.z_nyaw + zyaw
-        return out
 
     def slots(self, xl, yl, yaw):
         """Slots of map-local poses (vectorised; poses on the map).  Poses in the goal
