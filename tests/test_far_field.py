@@ -127,11 +127,15 @@ def test_the_inflated_search_turns_round_with_the_far_field_not_by_flooding(monk
 
 
 def test_the_exact_search_never_uses_the_far_field(monkeypatch):
+    """epsilon = 1: every heuristic the planner builds reads the table without its far
+    field (a bound); the inflated search's every one with it."""
+    from adp_ti.heuristics import heuristic as hm
+
     seen = []
-    orig = ReedsSheppTable.lookup
-    monkeypatch.setattr(ReedsSheppTable, "lookup",
-                        lambda self, *a, far=False: seen.append(far) or orig(self, *a, far=far))
+    orig = hm.Heuristic._finish
+    monkeypatch.setattr(hm.Heuristic, "_finish",
+                        lambda self, d, *a: seen.append((self.far, self.rs, d, a)) or orig(self, d, *a))
     exact = _plan(True, monkeypatch, epsilon=1.0, goal=(50.0, 45.0, 0.5))
-    assert exact.ok and seen and not any(seen)
+    assert exact.ok and seen and not any(far for far, *_ in seen)
     seen.clear()
-    assert _plan(True, monkeypatch).ok and all(seen)
+    assert _plan(True, monkeypatch).ok and seen and all(far for far, *_ in seen)
