@@ -117,10 +117,19 @@ def test_workers_take_the_parents_soft_walls(terrain, queries, sequential):
         assert info["soft_walls_from_parent"] is True
         assert info["startup_s"] > 0 and info["cpu_s"] > 0
         same(sequential, pool.plan_many(queries, progress=False))
-        # the shared terrain's soft walls are the terrain's own
-        shipped = _soft_walls_for_workers(pool.folder, OPTS)
-        assert shipped is not None and shipped.any()
+        # the shared terrain's soft walls, in the shared folder, are the terrain's own
+        name = _soft_walls_for_workers(pool.folder, OPTS)
+        shipped = np.load(pool.folder / name)
+        assert shipped.dtype == bool and shipped.any()
         assert np.array_equal(shipped, Planner(terrain, **OPTS).soft_walls())
+        # not from another thread (beside its kernels, perhaps)
+        import threading
+
+        got = []
+        th = threading.Thread(target=lambda: got.append(_soft_walls_for_workers(pool.folder, OPTS)))
+        th.start()
+        th.join()
+        assert got == [None]
     # no soft walls (terrain_walls=False), another arch or evaluator: the workers' own
     with Pool(terrain, workers=1, terrain_walls=False, **OPTS) as pool:
         (info,) = pool.wait_ready().startup()

@@ -123,24 +123,31 @@ def _make_folder(terrain) -> Path:
     return folder
 
 
-def _soft_walls_for_workers(folder, planner_kwargs: dict):
-    """The whole map's soft walls as every worker's first query would compute them, or
-    None where this process should not make them.
+SOFT_WALLS_FILE = "soft_walls.npy"
+_prep_lock = threading.Lock()  # pools made at once in several threads: one Taichi user at a time
+
+
+def _soft_walls_for_workers(folder, planner_kwargs: dict) -> Optional[str]:
+    """Write the whole map's soft walls, as every worker's first query would compute
+    them, into the shared ``folder`` and return the file's name; or None where this
+    process should not make them.
 
     Made here only where it is cheap and exact: a map small enough that each worker's
     first query computes every cell (``HeuristicBuilder.SMALL_MAP_CELLS``: one whole-map
     window), on the shared terrain itself, by a planner of the workers' arguments, and
     only when this process already runs Taichi on the CPU and the workers will too (so
     nothing here is initialised on a worker's behalf, and the kernel and its inputs are
-    the workers' own).  Each worker then loads neither the soft-wall kernel nor does
-    its work (about 0.2-0.3 s of its start-up on the 2-core VM, docs/benchmarks.md)."""
+    the workers' own), from the main thread (not beside another thread's kernels).  Each
+    worker then neither loads the soft-wall kernel nor does its work (about 0.25 s of
+    CPU on its first query on the 2-core VM, docs/benchmarks.md)."""
     from ..evaluation import runtime
 
     kw = dict(planner_kwargs)
     info = runtime.info()
     if (not info["initialised"] or info["arch"] not in runtime.CPU_ARCH_NAMES
             or str(kw.pop("arch", None) or os.environ.get("ADP_TI_ARCH") or "cpu").lower() != "cpu"
-            or kw.get("evaluator", "taichi") != "taichi" or not kw.get("terrain_walls", True)):
+            or kw.get("evaluator", "taichi") != "taichi" or not kw.get("terrain_walls", True)
+            or threading.current_thread() is not threading.main_thread()):
         return None
     kw.pop("threads", None)  # the verdicts do not depend on it
     from ..heuristics import HeuristicBuilder
@@ -154,13 +161,25 @@ def _soft_walls_for_workers(folder, planner_kwargs: dict):
         terrain = load_shared_terrain(folder)
         if terrain.shape[0] * terrain.shape[1] > HeuristicBuilder.SMALL_MAP_CELLS:
             return None
-        planner = Planner(terrain, **kw)
-        if planner.heuristics.axis_masks_on:
+        with _prep_lock:
+            planner = Planner(terrain, **kw)
+            if planner.heuristics.axis_masks_on:
+                return None
+            soft = planner.soft_walls()
+        if soft is None:
             return None
-        soft = planner.soft_walls()
+        np.save(Path(folder) / SOFT_WALLS_FILE, np.ascontiguousarray(soft, dtype=bool), allow_pickle=False)
     except Exception:  # noqa: BLE001 - bad arguments: each worker raises its own typed error
         return None
-    return None if soft is None else np.ascontiguousarray(soft, dtype=bool)
+    return SOFT_WALLS_FILE
+
+
+def _adopt_soft_walls(planner, folder, name) -> bool:
+    """A worker takes the soft walls its parent wrote (``name`` in the shared folder)."""
+    if name is None:
+        return False
+    soft = np.load(Path(folder) / name, allow_pickle=False)
+    return bool(planner.heuristics.adopt_soft_walls(soft))
 
 
 # ---- the worker process ---------------------------------------------------------------------
@@ -229,12 +248,12 @@ def _serve(conn, cfg) -> None:
     except BaseException as exc:  # noqa: BLE001 - reported to the parent, which raises it
         conn.send(("init_error", _portable(exc)))
         return
-    # the parent's per-terrain preparation, sent once it is made (while this worker
-    # started): the whole map's soft walls, or None
-    soft = conn.recv()
+    # the parent's per-terrain preparation, announced once it is made (while this worker
+    # started): the name of the soft walls' file in the shared folder, or None
+    name = conn.recv()
     try:
-        adopted = soft is not None and planner.heuristics.adopt_soft_walls(soft)
-    except Exception as exc:  # noqa: BLE001 - a bug: reported to the parent, which raises it
+        adopted = _adopt_soft_walls(planner, cfg["folder"], name)
+    except Exception as exc:  # noqa: BLE001 - reported to the parent, which raises it
         conn.send(("init_error", _portable(exc)))
         return
     from .local import run_local
@@ -286,14 +305,16 @@ class _Worker:
                                             "planner_kwargs": planner_kwargs}))
         except OSError:
             self.dead = True
+        self.prep_sent = False
         if prep is not _PENDING:
             self.send_prep(prep)
 
-    def send_prep(self, soft) -> None:
-        """The parent's preparation (:func:`_soft_walls_for_workers`), which the worker
-        waits for once its planner is built."""
+    def send_prep(self, name) -> None:
+        """The parent's preparation (:func:`_soft_walls_for_workers`: a file name in the
+        shared folder, or None), which the worker waits for once its planner is built."""
+        self.prep_sent = True
         try:
-            self.conn.send(soft)
+            self.conn.send(name)
         except (OSError, ValueError):  # it died: its closed pipe tells the pool
             pass
 
@@ -309,6 +330,8 @@ class _Worker:
 
     def stop(self, timeout=5.0) -> None:
         if self.proc.poll() is None:
+            if not self.prep_sent:  # stopped while the pool still prepared
+                self.send_prep(None)
             try:
                 self.conn.send(None)
             except (OSError, ValueError):
