@@ -18,7 +18,9 @@
   whose Taichi runtime is running.
 * The terrain is written once as ``.npy`` layers in a folder ``adp_ti_batch_<pid>_*``
   of the temporary directory, with an ``owner.json`` (the owner's pid and start time);
-  every worker memory-maps it read-only.  The folder is removed by :meth:`Pool.close`
+  every worker memory-maps it read-only.  Where the pool's process already runs Taichi
+  on the CPU, it adds the small map's soft walls (``soft_walls.npy``,
+  :func:`_soft_walls_for_workers`), which the workers adopt instead of computing them.  The folder is removed by :meth:`Pool.close`
   (after an error or Ctrl-C too), by the pool's SIGTERM handler, or, when the owner was
   killed with SIGKILL, by its workers, which notice the closed pipe or their new parent
   and exit quietly.  A new pool removes the folders of owners that no longer run.
