@@ -5,9 +5,7 @@ against ``ReedsSheppTable.lookup``), all equal bit for bit."""
 
 from __future__ import annotations
 
-import heapq
 import math
-from types import SimpleNamespace
 
 import numpy as np
 

@@ -16,7 +16,7 @@ import math
 import numpy as np
 import pytest
 
-from adp_ti import CostParams, Hazard, Terrain, Vehicle
+from adp_ti import Hazard, Terrain, Vehicle
 from adp_ti.errors import ConfigError
 from adp_ti.evaluation.taichi_evaluator import Evaluator
 from adp_ti.kernels.layout import R_BOUNDS, R_OK
@@ -24,7 +24,7 @@ from adp_ti.reference import physics as ph
 from adp_ti.reference.evaluator import NumpyEvaluator
 from adp_ti.scenes import paper_scene, small_scene
 from adp_ti.evaluation.softwalls import cell_poses, heading_table, soft_walls_by_path
-from adp_ti.model.terrain import UNKNOWN, MEASURED, hazard_in_sector
+from adp_ti.model.terrain import UNKNOWN, MEASURED
 
 #: A check within this many metres of its limit is a threshold case (bounds, collision
 #: rectangle, distance field, clearance, hazard radius).

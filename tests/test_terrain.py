@@ -8,7 +8,7 @@ import pytest
 from adp_ti import Hazard, Terrain
 from adp_ti.errors import TerrainError
 from adp_ti.scenes import paper_scene, small_scene
-from adp_ti.model.terrain import FAR_M, UNKNOWN, bilinear
+from adp_ti.model.terrain import FAR_M, UNKNOWN
 
 
 def test_bilinear_is_exact_on_a_plane_and_clamped_outside():
