@@ -347,8 +347,9 @@ class Planner:
         return QueryRun(start, goal, w, explanation, HybridAStar(problem, stats), stats)
 
     #: Parents per launch of the smaller flood when soft walls already separate start and
-    #: goal (the other gets a quarter of it).
-    FLOOD_PARENTS = 192
+    #: goal (the other gets a quarter of it): the closed pit decided in 58 launches, not
+    #: 214 at 192 (docs/design.md, reachability floods).
+    FLOOD_PARENTS = 768
     #: The largest goal-side pocket looked for when nothing hints at an enclosure.
     POCKET_STATES = 4096
 

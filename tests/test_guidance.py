@@ -313,3 +313,25 @@ def test_a_query_graph_derived_from_the_shared_one_equals_one_built_alone():
         if found >= 3:
             break
     assert found >= 3
+
+
+@pytest.mark.parametrize("flood_parents", [192, 1536])
+def test_a_flood_that_runs_dry_first_does_not_fail_a_query_the_search_solves(monkeypatch, flood_parents):
+    """A ring of obstacles around the goal with a 3.2 m gap: soft walls cut it (both
+    floods run from the first launch), both floods run dry, and the search still gets in
+    (its last piece an analytic shot).  With floods fast enough to run dry long before
+    that, neither side may claim an enclosure: the goal side's set shares bins with the
+    search's nodes, and the start side's comes within a shot of the goal."""
+    from adp_ti import Terrain
+    from adp_ti.planner import Planner
+
+    monkeypatch.setattr(Planner, "FLOOD_PARENTS", flood_parents)
+    res = 0.5
+    xs = (np.arange(60) + 0.5) * res
+    X, Y = np.meshgrid(xs, xs)
+    ring = np.abs(np.hypot(X - 20, Y - 20) - 4.5) < 0.6
+    gap = ring & (X > 20.0) & (np.abs(Y - 20.0) < 1.6)
+    t = Terrain(elevation=np.zeros(X.shape), resolution_m=res, obstacles=ring & ~gap)
+    r = Planner(t).plan((5.0, 5.0, 0.0), (20.0, 20.0, 0.0))
+    assert r.ok, r.message
+    assert r.stats["goal_side_outcome"] == "exhausted"  # it ran dry, and made no claim

@@ -497,7 +497,7 @@ class HybridAStar:
         for rank, (fl, per) in enumerate(order):
             rp = fl.next_parents(per if rank == 0 else max(1, per // 4))
             if rp is None:
-                if fl.outcome == "exhausted" and self.best_shot is None:
+                if fl.outcome == "exhausted" and self.best_shot is None and not self._meets(fl):
                     # every state on that side is closed and the other end is not among
                     # them: no chain of primitives joins start and goal
                     return f"{fl.side}_enclosed"
@@ -509,6 +509,29 @@ class HybridAStar:
             self._flood_rows.append((fl, m))
             a += m
         return None
+
+    def _meets(self, fl) -> bool:
+        """Whether a flood that ran dry may still be joined to the other end, so that its
+        verdict would not be a proof for this search:
+
+        * goal side: it shares a bin with this search's nodes.  The flood's poses (the
+          first of each bin, entered in reverse time) are not the search's, so its set
+          can miss the start's bin while the search, from the exact start pose, gets
+          into a bin the flood entered (a pit that nothing enters never meets it);
+        * start side: one of its states lies within the shot distance of the goal, from
+          where the search may still end on an analytic shot, a curve that no chain of
+          primitives follows (a pocket that far from the goal cannot be left by one)."""
+        n = self.nodes.n
+        if fl.side == "goal":
+            if n == 0:
+                return False
+            D = self.nodes.data[:n]
+            s = fl.grid.slots(D[:, C_X], D[:, C_Y], D[:, C_YAW])
+            return bool(np.any(fl.grid.bins.closed[s] == fl.grid.bins.gen))
+        P = fl.states()
+        gx, gy = float(self.problem.goal_local[0]), float(self.problem.goal_local[1])
+        reach = self.opt.shot_distance_m + self.opt.goal_tolerance_m
+        return bool(np.any(np.hypot(P[:, 0] - gx, P[:, 1] - gy) <= reach))
 
     def _maybe_shoot(self, nid, D):
         opt = self.opt

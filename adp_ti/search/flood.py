@@ -21,9 +21,12 @@ When a side runs dry without meeting the other end, no chain of primitives joins
 and goal: the query ends ``NO_VALID_PATH`` naming the enclosed side and what enclosed it
 (the flood's dominant rejections).  This is a verdict of the same kind as the A*'s own
 exhaustion, drawn from the vehicle model's checks of every pose, never from sampled soft
-walls.  One boundary: the A* may also end on an analytic Reeds-Shepp shot, a curve that
-is not a chain of primitives, so a query is declared enclosed only while the A* holds no
-valid shot.
+walls.  Two boundaries, where the A* could still join the ends though a flood ran dry
+(:meth:`~adp_ti.search.astar.HybridAStar._meets`): it may end on an analytic
+Reeds-Shepp shot, a curve that is not a chain of primitives, so no enclosure is claimed
+while it holds a valid shot or while the start side's states come within the shot
+distance of the goal; and a bin's representative pose differs between the floods and
+the A*, so the goal side claims none while it shares a bin with the A*'s nodes.
 
 Floods share the A*'s kernel launches: :class:`~adp_ti.search.astar.HybridAStar` appends
 ``per_launch`` parents of each running flood to every batch (:class:`FloodSpec`).
@@ -105,6 +108,10 @@ class ReachabilityFlood:
             self._poses = grown
         self._poses[self.n:self.n + k] = poses
         self.n += k
+
+    def states(self) -> np.ndarray:
+        """(n, 3) the poses of the states entered so far (one per bin, map-local)."""
+        return self._poses[:self.n]
 
     def next_parents(self, m: int) -> Optional[np.ndarray]:
         """Up to ``m`` parents (rows of the kernel's parent layout, a reused buffer) or
