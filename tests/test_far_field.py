@@ -90,7 +90,7 @@ def _plan(far: bool, monkeypatch, epsilon=3.0, goal=(100.0, 40.0, math.pi)):
 
             def no_far(self, *a, **k):
                 init(self, *a, **k)
-                self.far, self.reach = False, self.rs.half_extent_m * math.sqrt(2.0)
+                self.far = False
 
             m.setattr(hm.Heuristic, "__init__", no_far)
         flat = Terrain(elevation=np.zeros((160, 240)), resolution_m=0.5)
@@ -116,7 +116,7 @@ def test_the_inflated_search_turns_round_with_the_far_field_not_by_flooding(monk
 
     def no_far(self, *a, **k):
         init(self, *a, **k)
-        self.far, self.reach = False, self.rs.half_extent_m * math.sqrt(2.0)
+        self.far = False
 
     monkeypatch.setattr(hm.Heuristic, "__init__", no_far)
     without = [planner.plan(s, g) for s, g in TURN_ROUND]

@@ -14,7 +14,8 @@ from typer.core import TyperGroup
 
 from ..errors import ConfigError, ResultFileError
 from .common import (EPSILON_OPT, FIGURE_EXTS, FORWARD_ONLY_OPT, GOAL_TOLERANCE_OPT,
-                     MAX_EXPANSIONS_OPT, REVERSE_PENALTY_OPT, VEHICLE_OPT, app, bench_app,
+                     MAX_EXPANSIONS_OPT, MODE_OPT, RESOLUTION_OPT, REVERSE_PENALTY_OPT, VEHICLE_OPT,
+                     WEIGHTS_OPT, app, bench_app,
                      check_output, friendly, list_option, number_list, planner_options)
 
 
@@ -87,11 +88,11 @@ def batch_run(
     address: Optional[str] = typer.Option(None, help="Ray cluster address (default: a local Ray)."),
     worker_threads: Optional[int] = typer.Option(None, help="Taichi threads per worker (default: cores // workers)."),
     chunk_size: Optional[int] = typer.Option(None, help="Queries handed to a worker at a time."),
-    mode: Optional[str] = typer.Option(None, help="Task mode: conveying, reconnaissance, sweeping, takeoff_landing."),
-    weights: Optional[str] = typer.Option(None, help="Eight comma-separated weights (u,o,l,g,s,theta,f,b); override --mode."),
+    mode: Optional[str] = MODE_OPT,
+    weights: Optional[str] = WEIGHTS_OPT,
     max_time: float = typer.Option(60.0, "--max-time", help="Time budget per query (s); a "
                                    "max_time_s column overrides it."),
-    resolution: float = typer.Option(0.5, help="Grid resolution for point clouds / DEMs (m)."),
+    resolution: float = RESOLUTION_OPT,
     poses: bool = typer.Option(True, "--poses/--no-poses", help="Store each path's poses in its record."),
     retry_failed: bool = typer.Option(False, "--retry-failed", help="On resume, also plan again the queries "
                                       "whose record is a planning failure (NO_VALID_PATH, TIMED_OUT, ...)."),
@@ -208,7 +209,7 @@ def batch_make_queries(
     seed: int = typer.Option(0, help="Random seed."),
     min_dist: Optional[float] = typer.Option(None, help="Least start-goal distance (m); default 30 m, "
                                                        "at most 40 % of the map's diagonal."),
-    resolution: float = typer.Option(0.5, help="Grid resolution for point clouds / DEMs (m)."),
+    resolution: float = RESOLUTION_OPT,
 ):
     """Write N seeded random queries whose start and goal poses pass the planner's
     endpoint check (the vehicle fits; no pitch, roll, clearance or hazard violation)."""
@@ -235,12 +236,14 @@ def _densities(values) -> list:
     return density
 
 
+DENSITIES_OPT = list_option(["low", "high"], "--density", help="Paper scenes to plan on.")
+
+
 @bench_app.command("batch")
 @friendly
 def bench_batch(
     n: int = typer.Option(256, "-n", help="Seeded queries per scene."),
-    density: List[str] = list_option(["low", "high"], "--density",
-                                      help="Paper scenes to plan on."),
+    density: List[str] = DENSITIES_OPT,
     workers: List[str] = list_option([1, 2], "--workers", help="Worker counts for the processes "
                                       "engine (0: none)."),
     ray_workers: int = typer.Option(2, help="Ray actors (0 skips Ray)."),
@@ -275,8 +278,7 @@ def bench_batch(
 @friendly
 def bench_guidance(
     n: int = typer.Option(256, "-n", help="Seeded queries per paper scene."),
-    density: List[str] = list_option(["low", "high"], "--density",
-                                      help="Paper scenes to plan on."),
+    density: List[str] = DENSITIES_OPT,
     seed: int = typer.Option(0, help="Query seed."),
     hills: bool = typer.Option(True, help="Include the 2 km hills query (~30 s, 1.4 GiB)."),
 ):

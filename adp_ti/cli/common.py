@@ -107,6 +107,9 @@ FORWARD_ONLY_OPT = typer.Option(None, "--forward-only/--allow-reverse", help="Pl
                                 show_default=False)
 VEHICLE_OPT = typer.Option(None, "--vehicle", help="TOML or JSON file of Vehicle fields (see "
                            "docs/vehicle.example.toml); default: the built-in UGV.")
+MODE_OPT = typer.Option(None, help="Task mode: conveying, reconnaissance, sweeping, takeoff_landing.")
+WEIGHTS_OPT = typer.Option(None, help="Eight comma-separated weights (u,o,l,g,s,theta,f,b); override --mode.")
+RESOLUTION_OPT = typer.Option(0.5, help="Grid resolution for point clouds / DEMs (m).")
 
 
 def planner_options(max_expansions=None, max_time=None, goal_tolerance=None, epsilon=None,

@@ -207,6 +207,20 @@ print(json.dumps({"base": base, "peak": peak, "read_s": t1 - t0, "grid_s": t2 - 
 """
 
 
+def _run_child(code: str, las, resolution_m: float):
+    """Run a benchmark child (``code`` with the LAS file and resolution as arguments) in a
+    fresh Python: its last stdout line as a dict, and its wall time (s)."""
+    from ..bench import BenchmarkError
+
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", code, str(las), str(resolution_m)],
+                          capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise BenchmarkError(f"bench child failed: {proc.stderr.strip()[-2000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1]), wall
+
+
 def run_stream_bench(points: int, resolution_m: float = 0.5, echo=print, tmpdir=None) -> dict:
     """Write ``points`` synthetic points (20 per m^2) as LAS chunk by chunk, then stream
     the file to a terrain in a fresh process; print and return time, points/s and peak
@@ -233,13 +247,7 @@ def run_stream_bench(points: int, resolution_m: float = 0.5, echo=print, tmpdir=
             bar.close()
         write_s = time.perf_counter() - t0
         size = las.stat().st_size
-        t0 = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-c", _CHILD_STREAM, str(las), str(resolution_m)],
-                              capture_output=True, text=True)
-        wall = time.perf_counter() - t0
-        if proc.returncode != 0:
-            raise RuntimeError(f"bench child failed: {proc.stderr.strip()[-2000:]}")
-        r = json.loads(proc.stdout.strip().splitlines()[-1])
+        r, wall = _run_child(_CHILD_STREAM, las, resolution_m)
     H, W = r["shape"]
     res = {"stream_points": points, "stream_las_bytes": size, "stream_write_s": write_s,
            "stream_s": r["s"], "stream_wall_s": wall, "stream_mpts_per_s": points / r["s"] / 1e6,
@@ -313,13 +321,7 @@ def run_bench(points: int = 20_000_000, resolution_m: float = 0.5, repeat: int =
             size = las.stat().st_size
             runs = []
             for _ in range(max(1, repeat)):
-                t0 = time.perf_counter()
-                proc = subprocess.run([sys.executable, "-c", _CHILD, str(las), str(resolution_m)],
-                                      capture_output=True, text=True)
-                wall = time.perf_counter() - t0
-                if proc.returncode != 0:
-                    raise RuntimeError(f"bench child failed: {proc.stderr.strip()[-2000:]}")
-                r = json.loads(proc.stdout.strip().splitlines()[-1])
+                r, wall = _run_child(_CHILD, las, resolution_m)
                 r["wall_s"] = wall
                 runs.append(r)
             best = min(runs, key=lambda r: r["read_s"] + r["grid_s"])

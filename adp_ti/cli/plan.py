@@ -12,7 +12,8 @@ import typer
 
 from ..errors import ConfigError
 from .common import (EPSILON_OPT, FIGURE_EXTS, FORWARD_ONLY_OPT, GOAL_TOLERANCE_OPT,
-                     MAX_EXPANSIONS_OPT, REVERSE_PENALTY_OPT, VEHICLE_OPT, app, bench_app,
+                     MAX_EXPANSIONS_OPT, MODE_OPT, RESOLUTION_OPT, REVERSE_PENALTY_OPT, VEHICLE_OPT,
+                     WEIGHTS_OPT, app, bench_app,
                      check_output, friendly, list_option, number_list, planner_options)
 
 
@@ -201,11 +202,11 @@ def plan(
     start: str = typer.Option(..., help="x,y,yaw_deg"),
     goal: str = typer.Option(..., help="x,y,yaw_deg"),
     out: FsPath = typer.Option(..., "--out", help="JSON result to write."),
-    mode: Optional[str] = typer.Option(None, help="Task mode: conveying, reconnaissance, sweeping, takeoff_landing."),
-    weights: Optional[str] = typer.Option(None, help="Eight comma-separated weights (u,o,l,g,s,theta,f,b); override --mode."),
+    mode: Optional[str] = MODE_OPT,
+    weights: Optional[str] = WEIGHTS_OPT,
     csv: Optional[FsPath] = typer.Option(None, "--csv", help="Also write the per-point table."),
     plot: Optional[FsPath] = typer.Option(None, "--plot", help="Also write the figure."),
-    resolution: float = typer.Option(0.5, help="Grid resolution for point clouds / DEMs (m)."),
+    resolution: float = RESOLUTION_OPT,
     max_time: float = typer.Option(60.0, "--max-time", help="Time budget (s): checks, heuristic "
                                    "and search."),
     max_expansions: Optional[int] = MAX_EXPANSIONS_OPT,

@@ -61,7 +61,7 @@ class Heuristic:
         # inflated (epsilon > 1): the Reeds-Shepp estimate everywhere, its far field
         # beyond the square table; exact: the table's bound, Euclidean beyond it
         self.far = epsilon > 1.0
-        self.reach = np.inf if self.far else rs.half_extent_m * math.sqrt(2.0)
+        self.reach = rs.half_extent_m * math.sqrt(2.0)  # the square table's (exact search)
         i0, i1, j0, j1 = cost_map.graph.window
         self.window = (i0, i1, j0, j1)
         self.full = (i0, i1, j0, j1) == (0, self.H, 0, self.W)

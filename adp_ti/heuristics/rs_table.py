@@ -144,9 +144,9 @@ def _load_or_build_rs(radius_m: float, cell_m: float, reverse_penalty: float = 1
             stored[part] = None
     rs = ReedsSheppTable(radius_m, cell_m, table=stored["rs"], far=stored["rsfar"],
                          reverse_penalty=reverse_penalty)
-    for part, f in files.items():
-        if stored[part] is None or stored[part] is not (rs.table if part == "rs" else rs.far):
-            _store(f, rs.table if part == "rs" else rs.far)
+    for (part, f), built in zip(files.items(), (rs.table, rs.far)):
+        if built is not stored[part]:  # built here, not read from the file
+            _store(f, built)
     return rs
 
 
