@@ -57,6 +57,12 @@ class HeuristicBuilder:
     AXIS_MASKS = False
     #: With epsilon > 1, the Reeds-Shepp table counts reverse metres as the search does.
     RS_PENALISED = True
+    #: A query's own graph (soft walls cleared around its start and goal) made by
+    #: inserting the freed edges into the shared graph's arrays, sharing its regions, and
+    #: the cost map's seeds and soft-wall fill computed where they can change (False:
+    #: the earlier way, a sparse sum and whole-map passes; the same values, the
+    #: reference of tests/test_heuristic_build_reuse.py and of the timings).
+    FAST_BUILD = True
 
     def __init__(self, evaluator, vehicle: Vehicle, cost_params: CostParams, options,
                  terrain_walls: bool = True):
@@ -278,7 +284,7 @@ class HeuristicBuilder:
             base = self.graph(w, window, soft, ()) if (soft and clear) else None
             return HolonomicGraph(self.terrain, self.vehicle, self.cost_params, w, coarsen=c,
                                   soft_walls=sw, window=window, rates=rates, base=base,
-                                  axis_masks=am)
+                                  axis_masks=am, fast=self.FAST_BUILD)
 
         with self._lock:
             return self._lru(self._graphs, key, make)
@@ -321,7 +327,7 @@ class HeuristicBuilder:
                     limit = graph.min_rate * (1.5 * e + 30.0) * grow
                     key = (self._graph_key(wg, window, soft, cl), tuple(np.round(goal, 9)), round(limit, 6))
                     cmap = self._lru(self._cost_maps, key,
-                                     lambda: graph.cost_map(gc, radius, limit))
+                                     lambda: graph.cost_map(gc, radius, limit, fast=self.FAST_BUILD))
                     if cmap.reached(*sc):
                         break
                     cmap = None
@@ -335,7 +341,7 @@ class HeuristicBuilder:
                         cl = self._soft_discs(clear, full)
                         whole = self.graph(wg, full, True, cl)
                         key = (self._graph_key(wg, full, True, cl), tuple(np.round(goal, 9)), None)
-                        found = self._lru(self._cost_maps, key, lambda: whole.cost_map(gc, radius))
+                        found = self._lru(self._cost_maps, key, lambda: whole.cost_map(gc, radius, fast=self.FAST_BUILD))
                         if found.reached(*sc):
                             graph, cmap, window, soft = whole, found, full, True
                     soft_cut = self.terrain_walls and not soft
@@ -344,7 +350,7 @@ class HeuristicBuilder:
                     # even the whole map leaves the start beyond the limit: no limit
                     graph = self.graph(wg, full, False)
                     cmap = self._lru(self._cost_maps, (self._graph_key(wg, full, False), tuple(np.round(goal, 9)), None),
-                                     lambda: graph.cost_map(gc, radius))
+                                     lambda: graph.cost_map(gc, radius, fast=self.FAST_BUILD))
                     break
                 grow *= 2.0
             separated = self._separated(graph, sc, gc)

@@ -22,7 +22,8 @@ class HolonomicCostMap:
     ``limit`` (still a lower bound of its true cost-to-go, see :class:`Heuristic` for
     windows smaller than the map)."""
 
-    def __init__(self, graph: HolonomicGraph, goal_xy, goal_radius_m: float, limit: float = np.inf):
+    def __init__(self, graph: HolonomicGraph, goal_xy, goal_radius_m: float, limit: float = np.inf,
+                 fast: bool = True):
         from scipy.sparse.csgraph import dijkstra
 
         self.terrain = graph.terrain
@@ -30,11 +31,8 @@ class HolonomicCostMap:
         Hc, Wc = graph.rate.shape
         res = graph.res
         ox, oy = graph.origin()
-        xs = ox + (np.arange(Wc) + 0.5) * res
-        ys = oy + (np.arange(Hc) + 0.5) * res
-        X, Y = np.meshgrid(xs, ys)
-        near = np.hypot(X - goal_xy[0], Y - goal_xy[1]) <= goal_radius_m + 0.5 * math.sqrt(2) * res
-        seeds = np.flatnonzero(near & ~graph.wall)
+        reach = goal_radius_m + 0.5 * math.sqrt(2) * res
+        seeds = (_seeds if fast else _seeds_reference)(graph, goal_xy, reach)
         if seeds.size == 0:
             i = int(np.clip((goal_xy[1] - oy) // res, 0, Hc - 1))
             j = int(np.clip((goal_xy[0] - ox) // res, 0, Wc - 1))
@@ -44,21 +42,15 @@ class HolonomicCostMap:
         d = d.reshape(Hc, Wc)
         self.reached_mask = np.isfinite(d)  # coarse cells the Dijkstra settled
         if np.isfinite(limit):
-            d[~np.isfinite(d)] = lim
+            d[~self.reached_mask] = lim
         # a pose anywhere in a coarse cell: up to one cell diagonal at the open-ground
         # rate (a constant, so that adding an obstacle can never lower the map)
         shift = graph.base_rate * math.sqrt(2) * res
         d = np.maximum(d / GRID_DETOUR - shift, 0.0)
         self.limit_value = (max(lim / GRID_DETOUR - shift, 0.0)
                             if np.isfinite(lim) else np.inf)
-        soft_coarse = graph.wall & ~graph.hard
-        if soft_coarse.any():
-            # a soft-wall cell reads the cheapest finite value around it, never inf
-            from scipy import ndimage
-
-            fin = np.where(np.isfinite(d), d, np.inf)
-            around = ndimage.grey_erosion(fin, size=(3, 3), mode="nearest")
-            d = np.where(soft_coarse & ~np.isfinite(d), around, d)
+        # a soft-wall cell reads the cheapest finite value around it, never inf
+        d = (_fill_soft if fast else _fill_soft_reference)(d, graph.wall & ~graph.hard)
         self.coarse = np.ascontiguousarray(d)
         self._flat = self.coarse.ravel()
         self._cost_to_go = None
@@ -93,3 +85,65 @@ class HolonomicCostMap:
         if not (0 <= i < Hc and 0 <= j < Wc):
             return False
         return bool(self.reached_mask[int(i), int(j)])
+
+
+def _seeds_reference(graph: HolonomicGraph, goal_xy, reach: float) -> np.ndarray:
+    """Flat indices of the coarse cells that are not walls and whose centres lie within
+    ``reach`` of ``goal_xy``: every cell's distance (the plain form of :func:`_seeds`)."""
+    Hc, Wc = graph.rate.shape
+    res = graph.res
+    ox, oy = graph.origin()
+    xs = ox + (np.arange(Wc) + 0.5) * res
+    ys = oy + (np.arange(Hc) + 0.5) * res
+    X, Y = np.meshgrid(xs, ys)
+    near = np.hypot(X - goal_xy[0], Y - goal_xy[1]) <= reach
+    return np.flatnonzero(near & ~graph.wall)
+
+
+def _seeds(graph: HolonomicGraph, goal_xy, reach: float) -> np.ndarray:
+    """:func:`_seeds_reference`, the distances taken only over the rows and columns
+    whose centres lie within ``reach`` + one cell of the goal along that axis (the same
+    centre coordinates and arithmetic, so the same verdicts)."""
+    Hc, Wc = graph.rate.shape
+    res = graph.res
+    ox, oy = graph.origin()
+    xs = ox + (np.arange(Wc) + 0.5) * res
+    ys = oy + (np.arange(Hc) + 0.5) * res
+    cols = np.flatnonzero(np.abs(xs - goal_xy[0]) <= reach + res)
+    rows = np.flatnonzero(np.abs(ys - goal_xy[1]) <= reach + res)
+    if cols.size == 0 or rows.size == 0:
+        return np.zeros(0, dtype=np.intp)
+    a0, a1, b0, b1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    X, Y = np.meshgrid(xs[b0:b1], ys[a0:a1])
+    near = (np.hypot(X - goal_xy[0], Y - goal_xy[1]) <= reach) & ~graph.wall[a0:a1, b0:b1]
+    ii, jj = np.nonzero(near)
+    return (ii + a0) * Wc + (jj + b0)
+
+
+def _fill_soft_reference(d: np.ndarray, soft: np.ndarray) -> np.ndarray:
+    """Soft-wall cells (``soft``) the Dijkstra left at inf read the least finite value
+    of their 3 x 3 neighbourhood (edges repeated): a grey erosion of the whole map (the
+    plain form of :func:`_fill_soft`)."""
+    if soft.any():
+        from scipy import ndimage
+
+        fin = np.where(np.isfinite(d), d, np.inf)
+        around = ndimage.grey_erosion(fin, size=(3, 3), mode="nearest")
+        d = np.where(soft & ~np.isfinite(d), around, d)
+    return d
+
+
+def _fill_soft(d: np.ndarray, soft: np.ndarray) -> np.ndarray:
+    """:func:`_fill_soft_reference`, the minimum taken over the nine neighbours of the
+    cells it changes only (in place; ``d`` is the caller's own array)."""
+    i, j = np.nonzero(soft & ~np.isfinite(d))
+    if i.size:
+        Hc, Wc = d.shape
+        fin = np.where(np.isfinite(d), d, np.inf)
+        around = np.full(i.size, np.inf)
+        for di in (-1, 0, 1):
+            ii = np.clip(i + di, 0, Hc - 1)
+            for dj in (-1, 0, 1):
+                np.minimum(around, fin[ii, np.clip(j + dj, 0, Wc - 1)], out=around)
+        d[i, j] = around
+    return d

@@ -13,7 +13,7 @@ from ..model.costs import CostParams, I_L
 from ..evaluation.softwalls import AXIS_ANGLES, FULL_MASK
 from ..model.terrain import Terrain
 from ..model.vehicle import Vehicle
-from .rates import GraphRates, _block_reduce, length_factor
+from .rates import GraphRates, _block_reduce, _block_reduce_reference, length_factor
 
 if TYPE_CHECKING:
     from .cost_map import HolonomicCostMap
@@ -55,14 +55,22 @@ class HolonomicGraph:
             of its cells allows).  None: every axis everywhere.
         base: the graph of the same window and rates whose walls include this one's
             (soft walls cleared around a query's start and goal): this graph is built
-            as its edges plus the edges the cleared cells free (the same graph, faster).
+            as its edges plus the edges the cleared cells free (the same graph, faster),
+            inserted into a copy of the base's CSR arrays, and shares the base's
+            regions and length factor.
+        fast: False builds the graph the way it was before :func:`_csr_insert` (the
+            freed edges added by a sparse sum, block reductions over a reshape, the
+            regions labelled afresh): the same graph, slower; the reference the tests
+            and the timings compare with.
     """
 
     def __init__(self, terrain: Terrain, vehicle: Vehicle, params: CostParams, weights,
                  coarsen: int | None = None, soft_walls: np.ndarray | None = None, window=None,
                  rates: "GraphRates | None" = None, base: "HolonomicGraph | None" = None,
-                 axis_masks: np.ndarray | None = None):
+                 axis_masks: np.ndarray | None = None, fast: bool = True):
         from scipy.sparse import csr_matrix
+
+        block = _block_reduce if fast else _block_reduce_reference
 
         self.terrain = terrain
         H0, W0 = terrain.shape
@@ -84,7 +92,7 @@ class HolonomicGraph:
         self.hard = wall.copy()
         if soft_walls is not None:
             self.soft = np.asarray(soft_walls, dtype=bool) & ~fine_wall
-            wall = wall | _block_reduce(self.soft, c, np.any, False)
+            wall = wall | block(self.soft, c, np.any, False)
         self.fine_hard = fine_wall
         H, W = rate.shape
         res = terrain.resolution_m * c
@@ -92,15 +100,28 @@ class HolonomicGraph:
         if axis_masks is not None:
             # a coarse cell allows what any of its cells allows; cells that were not
             # sampled (0, and not soft walls) allow every axis
-            am = _block_reduce(np.asarray(axis_masks, dtype=np.uint8), c, np.bitwise_or.reduce, 0)
+            am = block(np.asarray(axis_masks, dtype=np.uint8), c, np.bitwise_or.reduce, 0)
             am = np.where(am == 0, np.uint8(FULL_MASK), am)
         else:
             am = np.full(wall.shape, FULL_MASK, dtype=np.uint8)
         self.axis_masks = am
         flat_rate, flat_wall, flat_mask = rate.ravel(), wall.ravel(), am.ravel()
         flat_soft = (wall & ~self.hard).ravel()
-        if (base is not None and base.window == self.window and base.c == c
-                and not np.any(wall & ~base.wall) and not np.any(base.axis_masks & ~am)):
+        weights = np.asarray(weights, dtype=np.float64)
+        derived = (base is not None and base.window == self.window and base.c == c
+                   and not np.any(wall & ~base.wall) and not np.any(base.axis_masks & ~am))
+        if derived and fast:
+            # the shared graph of this window with some soft walls and axis masks
+            # cleared: the edges the cleared cells free, inserted into its CSR arrays
+            base_wall, base_mask = base.wall.ravel(), base.axis_masks.ravel()
+            freed = _freed_cells(base_wall, base_mask, flat_wall, flat_mask)
+            if freed.size:
+                rows, cols, vals = _moves_near(H, W, flat_rate, flat_wall, flat_soft, res, flat_mask, freed,
+                                               (base_wall, (base.wall & ~base.hard).ravel(), base_mask))
+                self.graph = _csr_insert(base.graph, rows, cols, vals)
+            else:
+                self.graph = base.graph  # nothing freed: the same edges (never written to)
+        elif derived:
             # the shared graph of this window with some soft walls and axis masks
             # cleared (a query's start and goal discs): its edges plus those the cleared
             # cells free
@@ -117,11 +138,18 @@ class HolonomicGraph:
                                     shape=(H * W, H * W))
         self.rate = rate
         self.wall = wall
+        self.weights = weights
         self.min_rate = float(rate[~wall].min()) if np.any(~wall) else float(rate.min())
-        #: per-centre-metre cost on open ground over w_l (rates are per centre metre)
-        self.leave_factor = length_factor(vehicle, weights)
-        self.base_rate = float(np.asarray(weights, dtype=np.float64)[I_L]) * self.leave_factor
         self._regions = None
+        if derived and fast and np.array_equal(weights, base.weights) and np.array_equal(self.hard, base.hard):
+            # the same hard walls and weights: the base's regions and length factor
+            self._regions_of = base
+            self.leave_factor = base.leave_factor
+        else:
+            self._regions_of = None
+            #: per-centre-metre cost on open ground over w_l (rates are per centre metre)
+            self.leave_factor = length_factor(vehicle, weights)
+        self.base_rate = float(weights[I_L]) * self.leave_factor
 
     @property
     def regions(self) -> np.ndarray:
@@ -129,6 +157,8 @@ class HolonomicGraph:
         vehicle centres in different regions cannot reach each other inside the window
         (the centre moves continuously and cannot enter a cell where every pose
         collides)."""
+        if self._regions is None and self._regions_of is not None:
+            self._regions = self._regions_of.regions
         if self._regions is None:
             from scipy import ndimage
 
@@ -152,11 +182,64 @@ class HolonomicGraph:
         """Region label of the coarse cell holding world point (x, y) (0 = a wall)."""
         return int(self.regions[self.coarse_cell(x, y)])
 
-    def cost_map(self, goal_xy, goal_radius_m: float, limit: float = np.inf) -> "HolonomicCostMap":
-        """Cost-to-go towards the vehicle-centre position ``goal_xy``."""
+    def cost_map(self, goal_xy, goal_radius_m: float, limit: float = np.inf,
+                 fast: bool = True) -> "HolonomicCostMap":
+        """Cost-to-go towards the vehicle-centre position ``goal_xy`` (``fast``: see
+        :class:`HolonomicCostMap`)."""
         from .cost_map import HolonomicCostMap
 
-        return HolonomicCostMap(self, goal_xy, goal_radius_m, limit)
+        return HolonomicCostMap(self, goal_xy, goal_radius_m, limit, fast=fast)
+
+
+def _freed_cells(base_wall, base_mask, wall, mask) -> np.ndarray:
+    """Flat indices of the cells where a derived graph differs from its base (flat
+    arrays): a wall of the base that is free here, or another axis mask."""
+    return np.flatnonzero((base_wall & ~wall) | (base_mask != mask))
+
+
+def _csr_insert(G, rows, cols, vals):
+    """``G`` (CSR, sorted column indices, no duplicates) with the entries (rows, cols,
+    vals) added, none of which it holds: the matrix a sparse sum of G and a matrix of
+    them gives (explicit zeros kept).  The entries touch a few short runs of rows (the
+    cells around a query's start and goal), so only those runs are merged (one sort)
+    and the rest of G's arrays is copied in long slices."""
+    from scipy.sparse import csr_matrix
+
+    N = G.shape[0]
+    indptr, indices, data = G.indptr, G.indices, G.data
+    if rows.size == 0:
+        return G.copy()
+    touched = np.unique(rows)
+    cut = np.flatnonzero(np.diff(touched) != 1) + 1
+    r0 = touched[np.concatenate(([0], cut))]
+    r1 = touched[np.concatenate((cut - 1, [touched.size - 1]))] + 1
+    # the runs' rows and their entries in G
+    run_len = r1 - r0
+    run_rows = np.repeat(r0 - np.cumsum(np.concatenate(([0], run_len[:-1]))), run_len) + np.arange(run_len.sum())
+    per_row = (indptr[run_rows + 1] - indptr[run_rows]).astype(np.intp)
+    first = indptr[run_rows].astype(np.intp)
+    at = np.repeat(first - np.cumsum(np.concatenate(([0], per_row[:-1]))), per_row) + np.arange(per_row.sum())
+    m_rows = np.concatenate((np.repeat(run_rows, per_row), rows))
+    m_cols = np.concatenate((indices[at], cols.astype(indices.dtype)))
+    m_vals = np.concatenate((data[at], vals.astype(data.dtype)))
+    order = np.lexsort((m_cols, m_rows))
+    m_cols, m_vals = m_cols[order], m_vals[order]
+    # each run's merged entries lie together (runs ascending, rows sorted)
+    grown = np.bincount(np.searchsorted(r0, rows, side="right") - 1, minlength=r0.size)
+    s, e = indptr[r0].astype(np.intp), indptr[r1].astype(np.intp)
+    m_end = np.cumsum((e - s) + grown)
+    pieces_i, pieces_d, prev, m0 = [], [], 0, 0
+    for k in range(r0.size):
+        pieces_i += [indices[prev:s[k]], m_cols[m0:m_end[k]]]
+        pieces_d += [data[prev:s[k]], m_vals[m0:m_end[k]]]
+        prev, m0 = e[k], m_end[k]
+    pieces_i.append(indices[prev:])
+    pieces_d.append(data[prev:])
+    new_indptr = indptr.copy()
+    new_indptr[1:] += np.cumsum(np.bincount(rows, minlength=N)).astype(indptr.dtype)
+    out = csr_matrix((np.concatenate(pieces_d), np.concatenate(pieces_i), new_indptr), shape=G.shape, copy=False)
+    out.has_sorted_indices = True
+    return out
 
 
 def _move_edges(H, W, flat_rate, flat_wall, flat_soft, res, flat_mask, near=None, old=None):
@@ -204,3 +287,48 @@ def _move_edges(H, W, flat_rate, flat_wall, flat_soft, res, flat_mask, near=None
         cols += [b[ok], a[ok]]
         vals += [cost[ok], cost[ok]]
     return rows, cols, vals
+
+
+def _moves_near(H, W, flat_rate, flat_wall, flat_soft, res, flat_mask, near, old):
+    """:func:`_move_edges` with ``near`` and ``old`` (its reference), all moves in one
+    pass: the few edges a query's cleared cells free, as flat (rows, cols, costs)."""
+    HW = H * W
+    di = np.array([m[0] for m in MOVES])
+    dj = np.array([m[1] for m in MOVES])
+    diag = (np.abs(di) == 1) & (np.abs(dj) == 1)
+    # each move's cells as offsets from its first end: the other end, the crossed cells
+    # (the first end where a move crosses fewer than two), the corner's two sides
+    step = di * W + dj
+    x1 = np.array([m[2][0][0] * W + m[2][0][1] if m[2] else 0 for m in MOVES])
+    x2 = np.array([m[2][1][0] * W + m[2][1][1] if m[2] else 0 for m in MOVES])
+    move_of, offs = [], []
+    for k, (mi, mj, crossed) in enumerate(MOVES):
+        o = [0, mi * W + mj] + [ci * W + cj for ci, cj in crossed] + ([W, mj] if diag[k] else [])
+        offs += o
+        move_of += [k] * len(o)
+    move_of, offs = np.array(move_of), np.array(offs)
+    a = (near[:, None] - offs[None, :]).ravel()
+    m = np.broadcast_to(move_of, (near.size, move_of.size)).ravel()
+    ai, aj = np.divmod(a, W)
+    dim, djm = di[m], dj[m]
+    keep = (a >= 0) & (ai < H - dim) & (aj >= np.maximum(0, -djm)) & (aj < W - np.maximum(0, djm))
+    key = np.unique(m[keep] * HW + a[keep])
+    m, a = np.divmod(key, HW)
+    b = a + step[m]
+    c1, c2 = a + x1[m], a + x2[m]
+    d = diag[m]
+    s1, s2 = np.where(d, a + W, a), np.where(d, a + dj[m], a)
+    bit = (np.uint8(1) << np.array(MOVE_AXIS, dtype=np.uint8))[m]
+
+    def passable(wall, soft, mask):
+        ok = ((mask[a] & bit) != 0) & ((mask[b] & bit) != 0)
+        ok &= ~(wall[a] | wall[b] | wall[c1] | wall[c2])
+        ok &= ~(d & wall[s1] & wall[s2] & (soft[s1] | soft[s2]))
+        return ok
+
+    ok = passable(flat_wall, flat_soft, flat_mask) & ~passable(*old)
+    r = np.minimum(np.minimum(flat_rate[a], flat_rate[b]), np.minimum(flat_rate[c1], flat_rate[c2]))
+    length = np.array([res * math.hypot(mi, mj) for mi, mj, _ in MOVES])
+    cost = (length[m] * r)[ok]
+    a, b = a[ok], b[ok]
+    return np.concatenate((a, b)), np.concatenate((b, a)), np.concatenate((cost, cost))
