@@ -46,7 +46,12 @@ class HolonomicCostMap:
         # a pose anywhere in a coarse cell: up to one cell diagonal at the open-ground
         # rate (a constant, so that adding an obstacle can never lower the map)
         shift = graph.base_rate * math.sqrt(2) * res
-        d = np.maximum(d / GRID_DETOUR - shift, 0.0)
+        if fast:  # the same two roundings, in place
+            d /= GRID_DETOUR
+            d -= shift
+            d = np.maximum(d, 0.0, out=d)
+        else:
+            d = np.maximum(d / GRID_DETOUR - shift, 0.0)
         self.limit_value = (max(lim / GRID_DETOUR - shift, 0.0)
                             if np.isfinite(lim) else np.inf)
         # a soft-wall cell reads the cheapest finite value around it, never inf
@@ -109,13 +114,14 @@ def _seeds(graph: HolonomicGraph, goal_xy, reach: float) -> np.ndarray:
     ox, oy = graph.origin()
     xs = ox + (np.arange(Wc) + 0.5) * res
     ys = oy + (np.arange(Hc) + 0.5) * res
-    cols = np.flatnonzero(np.abs(xs - goal_xy[0]) <= reach + res)
-    rows = np.flatnonzero(np.abs(ys - goal_xy[1]) <= reach + res)
-    if cols.size == 0 or rows.size == 0:
+    # the centres ascend: the box's ends by bisection
+    b0, b1 = np.searchsorted(xs, (goal_xy[0] - reach - res, goal_xy[0] + reach + res))
+    a0, a1 = np.searchsorted(ys, (goal_xy[1] - reach - res, goal_xy[1] + reach + res))
+    if b0 >= b1 or a0 >= a1:
         return np.zeros(0, dtype=np.intp)
-    a0, a1, b0, b1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
-    X, Y = np.meshgrid(xs[b0:b1], ys[a0:a1])
-    near = (np.hypot(X - goal_xy[0], Y - goal_xy[1]) <= reach) & ~graph.wall[a0:a1, b0:b1]
+    # the same differences as the meshgrid's, broadcast
+    near = np.hypot(xs[None, b0:b1] - goal_xy[0], ys[a0:a1, None] - goal_xy[1]) <= reach
+    near &= ~graph.wall[a0:a1, b0:b1]
     ii, jj = np.nonzero(near)
     return (ii + a0) * Wc + (jj + b0)
 
