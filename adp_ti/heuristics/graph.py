@@ -142,11 +142,11 @@ class HolonomicGraph:
         self.min_rate = float(rate[~wall].min()) if np.any(~wall) else float(rate.min())
         self._regions = None
         if derived and fast and np.array_equal(weights, base.weights) and np.array_equal(self.hard, base.hard):
-            # the same hard walls and weights: the base's regions and length factor
-            self._regions_of = base
+            # the same hard walls and weights: the base's regions (labelled once, kept
+            # by the base; no reference to the base itself) and length factor
+            self._regions = base.regions
             self.leave_factor = base.leave_factor
         else:
-            self._regions_of = None
             #: per-centre-metre cost on open ground over w_l (rates are per centre metre)
             self.leave_factor = length_factor(vehicle, weights)
         self.base_rate = float(weights[I_L]) * self.leave_factor
@@ -157,8 +157,6 @@ class HolonomicGraph:
         vehicle centres in different regions cannot reach each other inside the window
         (the centre moves continuously and cannot enter a cell where every pose
         collides)."""
-        if self._regions is None and self._regions_of is not None:
-            self._regions = self._regions_of.regions
         if self._regions is None:
             from scipy import ndimage
 
