@@ -332,6 +332,29 @@ def test_a_flood_that_runs_dry_first_does_not_fail_a_query_the_search_solves(mon
     ring = np.abs(np.hypot(X - 20, Y - 20) - 4.5) < 0.6
     gap = ring & (X > 20.0) & (np.abs(Y - 20.0) < 1.6)
     t = Terrain(elevation=np.zeros(X.shape), resolution_m=res, obstacles=ring & ~gap)
-    r = Planner(t).plan((5.0, 5.0, 0.0), (20.0, 20.0, 0.0))
+    # no weight escalation: with it the search gets in before the goal side runs dry,
+    # and the race under test is not run
+    r = Planner(t, escalate_after=None).plan((5.0, 5.0, 0.0), (20.0, 20.0, 0.0))
     assert r.ok, r.message
     assert r.stats["goal_side_outcome"] == "exhausted"  # it ran dry, and made no claim
+
+
+def test_weight_escalation_cuts_a_wedged_goal_to_a_few_thousand_expansions():
+    """A paper-high query (seed 0's 116th) whose goal sits between two boxes, reached by a
+    loop and a short reverse: at epsilon 3 the search fills a 20 m disc around the goal
+    (57,883 expansions); escalating after 2,048 expansions ends it at epsilon 6 in a few
+    thousand, for a path a few per cent costlier and within the bound it reports."""
+    t = scenes.paper_scene("high")
+    start, goal = (19.978946, 123.469378, 1.0467140426339177), (87.072793, 70.509163, 2.5167945741461546)
+    r = adp_ti.Planner(t).plan(start, goal)
+    plain = adp_ti.Planner(t, escalate_after=None).plan(start, goal)
+    assert r.ok and plain.ok
+    assert plain.stats["epsilon_final"] == 3.0
+    assert r.stats["epsilon_final"] == 6.0 and r.stats["escalations"] == 1 and plain.stats["escalations"] == 0
+    from adp_ti.cli.plan import summary_lines
+
+    assert any("escalated to 6 " in line for line in summary_lines(r, 1.0))
+    assert not any("escalated" in line for line in summary_lines(plain, 1.0))
+    assert r.stats["expansions"] * 10 < plain.stats["expansions"]
+    c, c_plain = r.path.cost(r.weights), plain.path.cost(plain.weights)
+    assert c <= 1.1 * c_plain

@@ -188,7 +188,7 @@ def test_the_launch_band_takes_only_nodes_near_the_best_f():
         parents = s.next_parents()
         if parents is None:
             break
-        f = s.nodes.data[s._batch, C_G] + s.opt.epsilon * h(parents[:, 0], parents[:, 1], parents[:, 2])
+        f = s.nodes.data[s._batch, C_G] + s.eps * h(parents[:, 0], parents[:, 1], parents[:, 2])
         assert f.max() <= f[0] * 1.01 + 1e-9
         s.add_children(ev.evaluate_packed(parents))
     assert s.outcome == "goal"
@@ -229,3 +229,96 @@ def test_the_open_set_pops_in_the_order_of_a_binary_heap():
     while ref:
         assert o.pop() == heapq.heappop(ref)
     assert not o
+
+
+# ---- weight escalation ---------------------------------------------------------------------
+
+def _wall_problem(**opt):
+    """The start and the goal on either side of a wall that the Euclidean heuristic cannot
+    see: the search needs hundreds of expansions."""
+    ev = FakeEvaluator(free=lambda x, y: ~((np.abs(x - 15.0) < 1.0) & (y < 15.0)))
+    start, goal = (5.0, 5.0, 0.0), (25.0, 5.0, 0.0)
+    return ev, goal, problem(ev, start, goal, reverse_penalty=1.0, **opt)
+
+
+def _open_entries_agree(s, h) -> bool:
+    """Every node entry of the open set has f = g + eps h with the search's current eps."""
+    f, nid, _ = s.heap.entries()
+    node = nid >= 0
+    D = s.nodes.data[nid[node]]
+    want = D[:, C_G] + s.eps * h(D[:, 0], D[:, 1], D[:, 2])
+    return bool(np.allclose(f[node], want, rtol=1e-12, atol=1e-9))
+
+
+def test_escalation_doubles_the_inflation_at_doubling_expansions_and_rekeys_the_open_set():
+    ev, goal, prob = _wall_problem(epsilon=1.5, escalate_after=16, nodes_per_launch=4)
+    s = HybridAStar(prob)
+    h = euclid_h(goal)
+    seen = []
+    while True:
+        before = s.stats.expansions
+        parents = s.next_parents()
+        if parents is None:
+            break
+        # thresholds 16, 32 (then epsilon_max = 4 x 1.5 is reached): one escalation a call
+        seen.append((before, s.eps))
+        assert s.eps == min(1.5 * 2 ** sum(before >= t for t in (16, 32)), 6.0)
+        assert _open_entries_agree(s, h)
+        s.add_children(ev.evaluate_packed(parents))
+        assert _open_entries_agree(s, h)  # the children too, with the current eps
+    assert s.outcome == "goal"
+    assert s.stats.epsilon_final == 6.0
+    assert {e for _, e in seen} == {1.5, 3.0, 6.0}
+
+
+def test_escalation_that_never_triggers_changes_nothing_and_the_exact_search_keeps_its_bound():
+    runs = {}
+    for key, opt in (("none", {"escalate_after": None}), ("late", {"escalate_after": 10 ** 6})):
+        ev, goal, prob = _wall_problem(**opt)
+        s = HybridAStar(prob)
+        runs[key] = (s.run()[0], s.stats.expansions, s.nodes.data[:s.nodes.n].copy())
+    assert runs["none"][:2] == runs["late"][:2]
+    assert np.array_equal(runs["none"][2], runs["late"][2])
+    # epsilon = 1: no escalation unless epsilon_max asks for it
+    assert SearchOptions(epsilon=1.0).max_epsilon == 1.0
+    ev, goal, prob = _wall_problem(epsilon=1.0, escalate_after=16)
+    s = HybridAStar(prob)
+    assert s.run()[0] == "goal" and s.stats.expansions > 16 and s.stats.epsilon_final == 1.0
+    ev, goal, prob = _wall_problem(epsilon=1.0, escalate_after=16, epsilon_max=4.0)
+    s = HybridAStar(prob)
+    assert s.run()[0] == "goal" and s.stats.epsilon_final == 4.0
+    assert SearchOptions().max_epsilon == 4 * SearchOptions().epsilon
+
+
+@pytest.mark.parametrize("bad", [{"escalate_after": 0}, {"escalate_after": True}, {"escalate_after": 2.5},
+                                 {"epsilon_max": 2.0}, {"epsilon_max": float("nan")},
+                                 {"epsilon": 2.0, "epsilon_max": 1.5}])
+def test_escalation_options_are_checked(bad):
+    with pytest.raises(Exception, match="escalate_after|epsilon_max"):
+        SearchOptions(**bad)
+
+
+def test_the_open_set_keyed_anew_pops_as_a_heap_of_the_new_keys():
+    import heapq
+
+    from adp_ti.search.open_set import OpenSet
+
+    rng = np.random.default_rng(5)
+    o = OpenSet()
+    ref = []
+    for r in range(6):
+        f = rng.uniform(0, 10, 30)
+        o.push_run(f, 100 * r, np.arange(30))
+        ref += [(float(v), 100 * r + i, i) for i, v in enumerate(f)]
+    heapq.heapify(ref)
+    for _ in range(40):  # some out before re-keying
+        assert o.pop() == heapq.heappop(ref)
+    f, nid, slot = o.entries()
+    assert sorted(zip(f.tolist(), nid.tolist(), slot.tolist())) == sorted(ref)
+    f2 = f * 2.0 - nid * 1e-3
+    o.replace_all(f2, nid, slot)
+    ref = [(float(a), int(b), int(c)) for a, b, c in zip(f2, nid, slot)]
+    heapq.heapify(ref)
+    while ref:
+        assert o.pop() == heapq.heappop(ref)
+    assert not o and len(o) == 0

@@ -42,6 +42,9 @@ def summary_lines(result, elapsed_s: float) -> list[str]:
         f"expansions        {st['expansions']} ({st['kernel_launches']} kernel launches, "
         f"{st['primitive_evaluations']} primitive evaluations)",
     ]
+    if result.path is not None and st.get("escalations", 0):
+        eps = st["epsilon_final"]
+        lines.append(f"inflation         escalated to {eps:g} (the path costs at most {eps:g} x the optimum)")
     if result.path is not None and len(result.path) < 2:
         lines.append("path              none (the best partial path is its start point)")
     elif result.path is not None and m:

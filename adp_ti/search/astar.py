@@ -60,6 +60,16 @@ class SearchOptions:
         heading_bins: heading bins of the closed set (72 = 5 degrees).
         epsilon: heuristic inflation; 1 = admissible (optimal up to the discretisation),
             larger = faster and at most epsilon times costlier.
+        escalate_after: a query still searching after this many expansions has shown
+            that its heuristic underestimates badly (typically a goal that only a
+            maneuver among obstacles reaches): the inflation doubles then, and again
+            at 2x, 4x ... that many expansions, up to ``epsilon_max``; the open set is
+            re-keyed each time.  None: never.  The path then
+            costs at most ``stats["epsilon_final"]`` times the optimum (docs/design.md,
+            weight escalation).
+        epsilon_max: the largest inflation escalation reaches (>= epsilon); None = 4 x
+            epsilon when epsilon > 1, and no escalation at epsilon = 1 (the exact search
+            keeps its bound unless this is set).
         nodes_per_launch: K, open nodes expanded per kernel launch (1 = exact A*).
         launch_f_band: with a value b, a launch takes only the open nodes whose f is
             within (1 + b) x the best one's (at most K of them); None (default) takes the
@@ -101,6 +111,8 @@ class SearchOptions:
 
     heading_bins: int = 72
     epsilon: float = 3.0
+    escalate_after: Optional[int] = 2048
+    epsilon_max: Optional[float] = None
     nodes_per_launch: int = 16
     launch_f_band: Optional[float] = None
     shot_distance_m: float = 20.0
@@ -118,10 +130,26 @@ class SearchOptions:
     reverse_penalty: float = DEFAULT_REVERSE_PENALTY
     forward_only: bool = False
 
+    #: epsilon_max's default, times epsilon (two doublings)
+    ESCALATION_RANGE = 4.0
+
+    @property
+    def max_epsilon(self) -> float:
+        """The largest inflation a query may escalate to (``epsilon`` when it cannot)."""
+        if self.escalate_after is None:
+            return float(self.epsilon)
+        if self.epsilon_max is not None:
+            return float(self.epsilon_max)
+        return float(self.epsilon) * self.ESCALATION_RANGE if self.epsilon > 1.0 else float(self.epsilon)
+
     def __post_init__(self):
         need(_int(self.heading_bins) and 4 <= self.heading_bins <= 720,
              f"heading_bins must be an integer in 4..720, got {self.heading_bins!r}")
         need(_finite(self.epsilon) and self.epsilon >= 1.0, f"epsilon must be >= 1, got {self.epsilon!r}")
+        need(self.escalate_after is None or (_int(self.escalate_after) and self.escalate_after >= 1),
+             f"escalate_after must be a positive integer or None, got {self.escalate_after!r}")
+        need(self.epsilon_max is None or (_finite(self.epsilon_max) and self.epsilon_max >= self.epsilon),
+             f"epsilon_max must be None or a number >= epsilon ({self.epsilon!r}), got {self.epsilon_max!r}")
         need(_int(self.nodes_per_launch) and 1 <= self.nodes_per_launch <= 4096,
              f"nodes_per_launch must be an integer in 1..4096, got {self.nodes_per_launch!r}")
         need(self.launch_f_band is None or (_finite(self.launch_f_band) and self.launch_f_band >= 0),
@@ -171,6 +199,8 @@ class SearchStats:
     rejected: dict = field(default_factory=dict)
     recheck_failures: int = 0
     fast_launch_failures: int = 0  # kernels whose fast launch failed its self-check
+    epsilon_final: float = 0.0  # the inflation the search ended with
+    escalations: int = 0  # times the inflation was doubled (SearchOptions.escalate_after)
     # reachability floods (adp_ti.search.flood): states expanded and how each ended
     # ("" never ran, "stopped" with the query, "exhausted", "capped")
     goal_side_expansions: int = 0
@@ -340,6 +370,12 @@ class HybridAStar:
         self._prim_gear_steer = np.stack([self.prim_gear, self.prim_steer], 1)
         self._dir_skip = np.array([0.0, self.skip_mask])
         self.h = problem.heuristic
+        # the inflation, raised by escalation (_escalate) at the expansion counts in
+        # self._escalate_at
+        self.eps = float(opt.epsilon)
+        self.stats.epsilon_final = self.eps
+        self._eps_max = opt.max_epsilon
+        self._escalate_at = opt.escalate_after if self._eps_max > self.eps else None
         self.shot_fn = problem.expansion if opt.shot_distance_m > 0 else None
         self.tol2 = opt.goal_tolerance_m ** 2
         self.shot_d2 = opt.shot_distance_m ** 2
@@ -376,7 +412,7 @@ class HybridAStar:
         bins.best_g[b0] = 0.0
         bins.best_node[b0] = sid
         self.heap = OpenSet()  # (f, node id: unique, creation order, slot)
-        self.heap.push(opt.epsilon * h0, sid, b0)
+        self.heap.push(self.eps * h0, sid, b0)
         self.best_id, self.best_h = sid, h0
         self._charge(time.perf_counter() - t0)
 
@@ -435,6 +471,8 @@ class HybridAStar:
                 return self._finish("timeout", self.best_id)
             if opt.cancel is not None and opt.cancel():
                 return self._finish("cancelled", self.best_id)
+            if self._escalate_at is not None and st.expansions >= self._escalate_at:
+                self._escalate()
             # 1) pop the K best live nodes, 2) close their bins
             #    (stale entries, closed or superseded in their bin, are skipped)
             batch, goal = heap.pop_live(opt.nodes_per_launch, bins.closed, bins.best_node, bins.gen,
@@ -481,6 +519,22 @@ class HybridAStar:
                     return self._finish(proof, self.best_id)
                 nb += sum(m for _, m in self._flood_rows)
             return self._parents[:nb]
+
+    def _escalate(self) -> None:
+        """Double the inflation (at most to ``epsilon_max``) and re-key the open set:
+        a node's f = g + eps h becomes g + eps' h (its h is (f - g) / eps); an analytic
+        shot's goal entry, f = its path's whole cost, keeps it.  The next escalation
+        comes after twice as many expansions."""
+        new = min(2.0 * self.eps, self._eps_max)
+        f, nid, slot = self.heap.entries()
+        node = nid >= 0
+        g = self.nodes.data[nid[node], C_G]
+        f[node] = g + (new / self.eps) * (f[node] - g)
+        self.heap.replace_all(f, nid, slot)
+        self.eps = new
+        self.stats.epsilon_final = new
+        self.stats.escalations += 1
+        self._escalate_at = 2 * self._escalate_at if new < self._eps_max else None
 
     def _flood_step(self, a: int):
         """Start the floods that are due, append their parents to the launch buffer from
@@ -635,7 +689,7 @@ class HybridAStar:
         bins.opened[cb] = gen
         bins.best_g[cb] = g
         bins.best_node[cb] = np.arange(n0, n0 + m)
-        f = g + self.opt.epsilon * h
+        f = g + self.eps * h
         hmin = int(np.argmin(h))
         if h[hmin] < self.best_h:
             self.best_h, self.best_id = float(h[hmin]), n0 + hmin

@@ -63,6 +63,23 @@ class OpenSet:
         heapq.heappush(self._heads, (fl[0], nl[0], rid))
         self.n += len(fl)
 
+    def entries(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(f, node id, slot) arrays of every entry held (stale ones included), in no
+        particular order."""
+        F, I, S = [], [], []
+        for fl, nl, sl, pos in self._runs.values():
+            F += fl[pos:]
+            I += nl[pos:]
+            S += sl[pos:]
+        return np.array(F, dtype=np.float64), np.array(I, dtype=np.int64), np.array(S, dtype=np.int64)
+
+    def replace_all(self, f: np.ndarray, nid: np.ndarray, slot: np.ndarray) -> None:
+        """Hold exactly these entries (one sorted run): what re-keying the open set after
+        a change of the heuristic's inflation does (:meth:`entries`, new f, this)."""
+        self._heads, self._runs, self.n = [], {}, 0
+        self.push_many(np.asarray(f, dtype=np.float64), np.asarray(nid, dtype=np.int64),
+                       np.asarray(slot, dtype=np.int64))
+
     def min_f(self) -> float:
         return self._heads[0][0]
 
