@@ -68,7 +68,10 @@ def default_options_batch(density: str = "low", n: int = 256, seed: int = 0, unf
            "median_ms": 1000 * float(np.median(times)), "p95_ms": 1000 * float(np.percentile(times, 95)),
            "kernel_share": _stats_sum(res, "time_kernel_s") / max(plan_s, 1e-9),
            "heuristic_ms_per_query": 1000 * _stats_sum(res, "time_heuristic_s") / n,
-           "expansions": int(_stats_sum(res, "expansions"))}
+           "expansions": int(_stats_sum(res, "expansions")),
+           "path_cost": float(sum(r.path.cost(r.weights) for r in res if r.ok)),
+           "escalated": sum(1 for r in res if r.stats.get("escalations", 0)),
+           "escalated_s": float(sum(dt for r, dt in zip(res, times) if r.stats.get("escalations", 0)))}
     if echo is not None:
         print_batch(out, echo)
     return out
@@ -82,6 +85,9 @@ def print_batch(m: dict, echo) -> None:
          f"heuristic {m['heuristic_ms_per_query']:.1f} ms a query; {m['expansions']:,} expansions")
     for k, v in sorted(m["by_status"].items()):
         echo(f"  {k:<16} {v['count']:>5}  {v['time_s']:>8.2f} s  {100 * v['share']:>5.1f} % of the time")
+    echo(f"  escalated {m['escalated']} queries ({m['escalated_s']:.2f} s, "
+         f"{100 * m['escalated_s'] / max(m['total_s'], 1e-9):.1f} % of the time); "
+         f"summed cost of the paths found {m['path_cost']:,.1f}")
 
 
 def _one(planner, s, g) -> dict:
