@@ -53,8 +53,9 @@ def _vehicle_file(tmp_path, text, name="v.toml"):
 
 
 OPTIONS = ["--max-expansions", "4321", "--max-time", "25", "--goal-tolerance", "0.8",
-           "--epsilon", "2.5"]
-EXPECTED = {"max_expansions": 4321, "max_time_s": 25.0, "goal_tolerance_m": 0.8, "epsilon": 2.5}
+           "--epsilon", "2.5", "--escalate-after", "777"]
+EXPECTED = {"max_expansions": 4321, "max_time_s": 25.0, "goal_tolerance_m": 0.8, "epsilon": 2.5,
+            "escalate_after": 777}
 
 
 def test_plan_options_reach_the_planner(tmp_path, small_map, recorded):
@@ -141,6 +142,7 @@ def test_reverse_options_reach_the_planner(tmp_path, small_map, recorded, comman
     (["--goal-tolerance", "-1"], "goal_tolerance_m must be > 0"),
     (["--max-time", "0"], "max_time_s must be > 0"),
     (["--reverse-penalty", "0.5"], "--reverse-penalty must be a number >= 1"),
+    (["--escalate-after", "-3"], "--escalate-after must be an integer >= 0"),
     (["--vehicle", "VEH:trak_m = 1.4"], "unknown Vehicle field 'trak_m'; did you mean 'track_m'?"),
     (["--vehicle", "VEH:track_m = \"wide\""], "track_m must be a number, got 'wide' (str)"),
     (["--vehicle", "VEH:track_m = [1, 2]"], "track_m must be a number"),
@@ -447,3 +449,11 @@ def test_resume_summary_counts_the_whole_file(tmp_path, small_map):
     assert r.exit_code == 0, r.output
     assert "planned 1 queries" in r.output and "1 succeeded, 0 failed" in r.output
     assert f"{out} now holds 2 of 2 queries: 1 succeeded, 1 failed (GOAL_OUTSIDE_MAP 1)" in r.output
+
+
+def test_escalate_after_zero_turns_escalation_off():
+    from adp_ti.cli.common import planner_options
+
+    assert planner_options(escalate_after=0) == {"escalate_after": None}
+    assert planner_options(escalate_after=64) == {"escalate_after": 64}
+    assert "escalate_after" not in planner_options()

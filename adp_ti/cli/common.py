@@ -100,6 +100,9 @@ GOAL_TOLERANCE_OPT = typer.Option(None, "--goal-tolerance", help="Distance (m) w
                                   "goal counts as reached (default 0.5).")
 EPSILON_OPT = typer.Option(None, "--epsilon", help="Heuristic inflation >= 1 (default 3; 1 = "
                            "optimal up to the discretisation, slower).")
+ESCALATE_OPT = typer.Option(None, "--escalate-after", help="Expansions after which a query doubles "
+                            "its inflation, and again at twice that, up to 4 x epsilon (default "
+                            "2048; 0 = never, which keeps the epsilon bound).")
 REVERSE_PENALTY_OPT = typer.Option(None, "--reverse-penalty", help="Multiplier >= 1 on the cost "
                                    "of reverse motion (default: the planner's).")
 FORWARD_ONLY_OPT = typer.Option(None, "--forward-only/--allow-reverse", help="Plan without reverse "
@@ -113,7 +116,7 @@ RESOLUTION_OPT = typer.Option(0.5, help="Grid resolution for point clouds / DEMs
 
 
 def planner_options(max_expansions=None, max_time=None, goal_tolerance=None, epsilon=None,
-                    reverse_penalty=None, forward_only=None, vehicle=None) -> dict:
+                    reverse_penalty=None, forward_only=None, vehicle=None, escalate_after=None) -> dict:
     """Planner keyword arguments from the command-line options, checked now (before the
     terrain is loaded): only those given, so the planner's defaults hold for the rest."""
     from ..search import SearchOptions
@@ -124,6 +127,10 @@ def planner_options(max_expansions=None, max_time=None, goal_tolerance=None, eps
                        ("goal_tolerance_m", goal_tolerance), ("epsilon", epsilon)):
         if value is not None:
             kw[key] = value
+    if escalate_after is not None:
+        if isinstance(escalate_after, bool) or escalate_after < 0:
+            raise ConfigError(f"--escalate-after must be an integer >= 0 (0 = never), got {escalate_after}")
+        kw["escalate_after"] = int(escalate_after) or None
     SearchOptions(**kw)  # ConfigError naming the option now
     if reverse_penalty is not None:
         if not (math.isfinite(reverse_penalty) and reverse_penalty >= 1.0):
