@@ -582,9 +582,10 @@ def ranked_paths_reference(start, goal, turning_radius_m: float, max_length_m: f
 _RANK_MARGIN_M = 1e-6
 
 
-def ranked_paths(start, goal, turning_radius_m: float, max_length_m: float, count: int,
-                 reverse_penalty: float = 1.0, forward_only: bool = False) -> list[ReedsSheppPath]:
-    """:func:`ranked_paths_reference`, the same list, for less: candidates are verified
+def ranked_paths_pruned(start, goal, turning_radius_m: float, max_length_m: float, count: int,
+                        reverse_penalty: float = 1.0, forward_only: bool = False) -> list[ReedsSheppPath]:
+    """The second form of :func:`ranked_paths` (its exact reference, tested): the same
+    list as :func:`ranked_paths_reference`, for less: candidates are verified
     shortest first only while one could still be among the ``count`` cheapest by
     penalised length (a word's penalised length is at least its length, so once a raw
     candidate is longer than the ``count``-th penalised length found so far, none after
@@ -623,6 +624,368 @@ def ranked_paths(start, goal, turning_radius_m: float, max_length_m: float, coun
         ranked.append((_penalised_key(metres, p), len(ranked), segs))
     ranked.sort(key=lambda item: (item[0], item[1]))  # stable by key
     return [_make_path(s, g, radius, segs, None) for _, _, segs in ranked[:count]]
+
+
+# --------------------------------------------------------------------------------------
+# the analytic shot's ranking in plain floats (ranked_paths)
+# --------------------------------------------------------------------------------------
+#
+# The same arithmetic as the solvers, _raw_candidates, _clean, _reaches and
+# ranked_paths_pruned, operation for operation (so every length is bit-identical), with
+# the per-word objects left out: each image's quantities (the circles' centres, their
+# polar angles, distances and squared distances) are computed once for all its words, the
+# word tuples are made already time-flipped / reversed, kinds come from constant tables,
+# and the verification, the de-duplication and the ranking keys run in one loop.
+
+
+def _w(a):
+    """:func:`wrap_angle` of a Python float (the same operations)."""
+    r = (a + _PI) % _TWO_PI - _PI
+    return r - _TWO_PI if r >= _PI else r
+
+
+def _first(item):
+    return item[0]
+
+
+#: Kinds of the forward solvers' words in their order (LRLR twice: CCu|CuC, C|CuCu|C),
+#: plain and reflected; of the backward solvers' (LRL, LRSL, LRSR read in reverse).
+_KF = ("LSL", "LSR", "LRL", "LRLR", "LRLR", "LRSL", "LRSR", "LRSLR")
+_KF_REFL = tuple(k.translate(_SWAP_LR) for k in _KF)
+_KB = tuple(k[::-1] for k in ("LRL", "LRSL", "LRSR"))
+_KB_REFL = tuple(k.translate(_SWAP_LR)[::-1] for k in ("LRL", "LRSL", "LRSR"))
+
+
+def _forward_words(x, y, phi, flip, K, out):
+    """The eight forward solvers on one image, appending ``(total, kinds, lens)`` to
+    ``out`` in :func:`_raw_candidates`' order (lens negated for a time-flip image)."""
+    sp, cp = math.sin(phi), math.cos(phi)
+    atan2, hypot, sqrt = math.atan2, math.hypot, math.sqrt
+    app = out.append
+    # left circles (LSL, LRL, LRSL): Gl - A
+    a, b = x - sp, y - 1.0 + cp
+    thl = atan2(b, a)
+    rl = hypot(a, b)
+    r2l = a * a + b * b
+    # right circles (LSR, LRLR, LRSR, LRSLR): Gr - A
+    a, b = x + sp, y - 1.0 - cp
+    thr = atan2(b, a)
+    rr = hypot(a, b)
+    r2r = a * a + b * b
+    # LSL
+    v = _w(phi - thl)
+    L = (-thl, -rl, -v) if flip else (thl, rl, v)
+    app((sum(map(abs, L)), K[0], L))
+    # LSR (and LRSLR: the same root)
+    q = r2r - 4.0
+    qr = sqrt(q) if q >= 0.0 else (0.0 if q >= -_DOMAIN_EPS else None)
+    if qr is not None:
+        t = _w(thr + atan2(2.0, qr))
+        v = _w(t - phi)
+        L = (-t, -qr, -v) if flip else (t, qr, v)
+        app((sum(map(abs, L)), K[1], L))
+    # LRL
+    c = 0.25 * rl
+    if c > 1.0:
+        c = 1.0 if c <= 1.0 + _DOMAIN_EPS else None
+    elif c < -1.0:
+        c = -1.0 if c >= -1.0 - _DOMAIN_EPS else None
+    if c is not None:
+        u = -2.0 * math.asin(c)
+        t = _w(thl + _PI + 0.5 * u)
+        v = _w(phi - t + u)
+        L = (-t, -u, -v) if flip else (t, u, v)
+        app((sum(map(abs, L)), K[2], L))
+    # LRLR, middle arcs (u, -u)
+    for c, side in ((0.25 * (2.0 + rr), _HALF_PI), (0.25 * (2.0 - rr), -_HALF_PI)):
+        if c > 1.0:
+            if c > 1.0 + _DOMAIN_EPS:
+                continue
+            c = 1.0
+        elif c < -1.0:
+            if c < -1.0 - _DOMAIN_EPS:
+                continue
+            c = -1.0
+        u = math.acos(c)
+        t = _w(u + thr + side)
+        v = _w(t - 2.0 * u - phi)
+        L = (-t, -u, u, -v) if flip else (t, u, -u, v)
+        app((sum(map(abs, L)), K[3], L))
+    # LRLR, middle arcs (s, s)
+    c = (20.0 - r2r) / 16.0
+    if c > 1.0:
+        c = 1.0 if c <= 1.0 + _DOMAIN_EPS else None
+    elif c < -1.0:
+        c = -1.0 if c >= -1.0 - _DOMAIN_EPS else None
+    if c is not None:
+        s = -math.acos(c)
+        t = _w(thr + _HALF_PI - atan2(math.sin(s), 2.0 - math.cos(s)))
+        v = _w(t - phi)
+        L = (-t, -s, -s, -v) if flip else (t, s, s, v)
+        app((sum(map(abs, L)), K[4], L))
+    # LR(pi/2)SL
+    q = r2l - 4.0
+    ql = sqrt(q) if q >= 0.0 else (0.0 if q >= -_DOMAIN_EPS else None)
+    if ql is not None:
+        for u in (2.0 - ql, 2.0 + ql):
+            t = _w(thl - atan2(u - 2.0, -2.0))
+            v = _w(phi - t - _HALF_PI)
+            L = (-t, _HALF_PI, -u, -v) if flip else (t, -_HALF_PI, u, v)
+            app((sum(map(abs, L)), K[5], L))
+    # LR(pi/2)SR
+    for u, t in ((2.0 - rr, thr + _HALF_PI), (2.0 + rr, thr - _HALF_PI)):
+        t = _w(t)
+        v = _w(t + _HALF_PI - phi)
+        L = (-t, _HALF_PI, -u, -v) if flip else (t, -_HALF_PI, u, v)
+        app((sum(map(abs, L)), K[6], L))
+    # LR(pi/2)SL(pi/2)R
+    if qr is not None:
+        for u in (4.0 - qr, 4.0 + qr):
+            t = _w(thr - atan2(u - 4.0, -2.0))
+            v = _w(t - phi)
+            L = (-t, _HALF_PI, -u, _HALF_PI, -v) if flip else (t, -_HALF_PI, u, -_HALF_PI, v)
+            app((sum(map(abs, L)), K[7], L))
+
+
+def _backward_words(x, y, phi, flip, K, out):
+    """The three backward solvers (LRL, LRSL, LRSR) on one backwards image, their words
+    read in reverse, appended as :func:`_forward_words` does."""
+    sp, cp = math.sin(phi), math.cos(phi)
+    atan2, hypot = math.atan2, math.hypot
+    app = out.append
+    a, b = x - sp, y - 1.0 + cp
+    thl = atan2(b, a)
+    rl = hypot(a, b)
+    r2l = a * a + b * b
+    # LRL
+    c = 0.25 * rl
+    if c > 1.0:
+        c = 1.0 if c <= 1.0 + _DOMAIN_EPS else None
+    elif c < -1.0:
+        c = -1.0 if c >= -1.0 - _DOMAIN_EPS else None
+    if c is not None:
+        u = -2.0 * math.asin(c)
+        t = _w(thl + _PI + 0.5 * u)
+        v = _w(phi - t + u)
+        L = (-v, -u, -t) if flip else (v, u, t)
+        app((sum(map(abs, L)), K[0], L))
+    # LR(pi/2)SL
+    q = r2l - 4.0
+    ql = math.sqrt(q) if q >= 0.0 else (0.0 if q >= -_DOMAIN_EPS else None)
+    if ql is not None:
+        for u in (2.0 - ql, 2.0 + ql):
+            t = _w(thl - atan2(u - 2.0, -2.0))
+            v = _w(phi - t - _HALF_PI)
+            L = (-v, -u, _HALF_PI, -t) if flip else (v, u, -_HALF_PI, t)
+            app((sum(map(abs, L)), K[1], L))
+    # LR(pi/2)SR
+    a, b = x + sp, y - 1.0 - cp
+    thr = atan2(b, a)
+    rr = hypot(a, b)
+    for u, t in ((2.0 - rr, thr + _HALF_PI), (2.0 + rr, thr - _HALF_PI)):
+        t = _w(t)
+        v = _w(t + _HALF_PI - phi)
+        L = (-v, -u, _HALF_PI, -t) if flip else (v, u, -_HALF_PI, t)
+        app((sum(map(abs, L)), K[2], L))
+
+
+def _sorted_raw_fast(x, y, phi):
+    """:func:`_sorted_raw`, the same list: (total, kinds, lens) shortest first (stable)."""
+    out: list = []
+    _forward_words(x, y, phi, False, _KF, out)
+    _forward_words(-x, y, -phi, True, _KF, out)
+    _forward_words(x, -y, -phi, False, _KF_REFL, out)
+    _forward_words(-x, -y, phi, True, _KF_REFL, out)
+    cphi, sphi = math.cos(phi), math.sin(phi)
+    xb, yb = x * cphi + y * sphi, x * sphi - y * cphi
+    _backward_words(xb, yb, phi, False, _KB, out)
+    _backward_words(-xb, yb, -phi, True, _KB, out)
+    _backward_words(xb, -yb, -phi, False, _KB_REFL, out)
+    _backward_words(-xb, -yb, phi, True, _KB_REFL, out)
+    out.sort(key=_first)
+    return out
+
+
+def _pose_fast(pose, name):
+    """:func:`_check_pose` of a float64 (3,) array of finite values, without the array
+    round trip (the same floats); anything else goes to :func:`_check_pose`."""
+    if type(pose) is np.ndarray and pose.dtype == np.float64 and pose.shape == (3,):
+        x, y, th = pose.tolist()
+        if math.isfinite(x) and math.isfinite(y) and math.isfinite(th):
+            return x, y, wrap_angle(th)
+    return _check_pose(pose, name)
+
+
+def _path_of(start, goal, radius, segs):
+    """:func:`_make_path` without samples (the same path)."""
+    metres = [(k, v * radius) for k, v in segs]
+    return ReedsSheppPath(
+        start=start, goal=goal, turning_radius_m=radius,
+        length_m=sum([abs(v) for _, v in segs]) * radius, segments=metres,
+        word="".join([k + ("+" if v > 0 else "-") for k, v in metres]),
+    )
+
+
+#: The fast ranking's bound on |normalised goal coordinates| (their squares stay finite).
+_FAST_MAX = 1e150
+
+
+def ranked_paths(start, goal, turning_radius_m: float, max_length_m: float, count: int,
+                 reverse_penalty: float = 1.0, forward_only: bool = False) -> list[ReedsSheppPath]:
+    """The analytic shot's candidate words: every candidate within ``max_length_m``,
+    forward-only words alone with ``forward_only``, stably sorted by the penalised length
+    (:func:`_penalised_key`), the first ``count``; with penalty 1 and both gears the
+    ``count`` shortest.  The same list, bit for bit, as :func:`ranked_paths_pruned`
+    (tested; :func:`ranked_paths_reference` is the plain form), for less:
+
+    * the candidates come from :func:`_sorted_raw_fast` (plain floats, no per-word
+      objects), and one loop verifies them shortest first (:func:`_clean` and
+      :func:`_reaches` inline, a word's sines reused), drops duplicates (before the
+      re-integration: a duplicate is dropped whether it reaches the goal or not) and keeps
+      the penalised lengths sorted, until no later candidate can be among the ``count``
+      cheapest (its length exceeds the ``count``-th penalised length found, which no
+      penalised length is below);
+    * with a reverse penalty or forward only, a *cluster* of candidates (a run whose
+      consecutive lengths are within ``_TIE``, so more than ``_TIE`` from every other
+      candidate) none of which can be chosen — a reverse piece with ``forward_only``, or
+      a penalised length above the ``count``-th found so far, which only falls — is not
+      verified at all: it could change neither the ``count``-th length, nor which words
+      are duplicates, nor the groups of equal length whose order :func:`_tie_key` breaks.
+
+    Goals so far away that the squares of their normalised coordinates could overflow
+    take :func:`ranked_paths_pruned` (the fast form assumes finite arithmetic)."""
+    radius = _check_radius(turning_radius_m)
+    s = _pose_fast(start, "start")
+    g = _pose_fast(goal, "goal")
+    x, y, phi = _to_local(s, g, radius)
+    if abs(x) < _ZERO_LEN and abs(y) < _ZERO_LEN and abs(phi) < _ZERO_LEN:
+        return [_make_path(s, g, radius, [], None)][:count]
+    if not (abs(x) < _FAST_MAX and abs(y) < _FAST_MAX):
+        return ranked_paths_pruned(start, goal, turning_radius_m, max_length_m, count,
+                                   reverse_penalty, forward_only)
+    max_total = max_length_m / radius
+    paper = reverse_penalty == 1.0 and not forward_only
+    p = float(reverse_penalty)
+    tol = _END_TOL * max(1.0, math.hypot(x, y))
+    sin, cos = math.sin, math.cos
+    raw = _sorted_raw_fast(x, y, phi)
+    n = len(raw)
+    result: list = []  # (total, segs, penalised length or None)
+    known: dict = {}  # penalised lengths found by the cluster test, by index in raw
+    keys: list[float] = []  # penalised lengths (metres) of the eligible results, sorted
+    kth = math.inf  # keys[count - 1] once there are count keys
+    limit = math.inf  # a raw length (metres) above this ends the verification
+    done = False
+    i = 0
+    while i < n and not done:
+        # the cluster raw[i:j]
+        j = i + 1
+        while j < n and raw[j][0] - raw[j - 1][0] <= _TIE:
+            j += 1
+        if not paper and (forward_only or kth < math.inf):
+            skip = True
+            for m in range(i, j):
+                kinds, lens = raw[m][1], raw[m][2]
+                if min(map(abs, lens)) < _ZERO_LEN:
+                    lens = [v for _, v in _clean(kinds, lens)]
+                metres = [v * radius for v in lens]
+                if forward_only and any(L < 0 for L in metres):
+                    continue
+                key = sum([abs(L) * (p if L < 0 else 1.0) for L in metres])
+                if not key > kth:
+                    known[m] = key  # the key it will be given if it is verified
+                    skip = False
+                    break
+            if skip:
+                for m in range(i, j):
+                    total = raw[m][0]
+                    if total > max_total or total * radius > limit:
+                        done = True
+                        break
+                i = j
+                continue
+        for m in range(i, j):
+            total, kinds, lens = raw[m]
+            if total > max_total:
+                done = True
+                break
+            if paper:
+                if len(result) >= count and total - result[-1][0] > _TIE:
+                    done = True
+                    break
+            elif total * radius > limit:
+                done = True
+                break
+            # _clean: raw words never have two neighbours of a kind, so only a dropped
+            # zero-length piece needs the general form
+            if min(map(abs, lens)) < _ZERO_LEN:
+                segs = _clean(kinds, lens)
+            else:
+                segs = list(zip(kinds, lens))
+            if result and total - result[-1][0] <= _TIE:
+                dup = False
+                for other_total, other, _ in reversed(result):
+                    if total - other_total > _TIE:
+                        break
+                    if len(other) == len(segs) and all(
+                        a[0] == b[0] and abs(a[1] - b[1]) < _TIE for a, b in zip(other, segs)
+                    ):
+                        dup = True
+                        break
+                if dup:
+                    continue
+            # _reaches (sin and cos of the heading carried from one piece to the next)
+            px = py = pth = sp = 0.0
+            cp = 1.0
+            for k, v in segs:
+                if k == "S":
+                    px, py = px + v * cp, py + v * sp
+                elif k == "L":
+                    th1 = pth + v
+                    s1, c1 = sin(th1), cos(th1)
+                    px, py, pth, sp, cp = px + (s1 - sp), py - (c1 - cp), th1, s1, c1
+                else:
+                    th1 = pth - v
+                    s1, c1 = sin(th1), cos(th1)
+                    px, py, pth, sp, cp = px - (s1 - sp), py + (c1 - cp), th1, s1, c1
+            if not (abs(px - x) <= tol and abs(py - y) <= tol and abs(_w(pth - phi)) <= tol):
+                continue
+            if paper:
+                result.append((total, segs, None))
+                continue
+            if forward_only and any(v < 0 for _, v in segs):
+                result.append((total, segs, None))
+                continue
+            key = known.get(m)
+            if key is None:
+                key = sum([abs(L) * (p if L < 0 else 1.0) for L in [v * radius for _, v in segs]])
+            result.append((total, segs, key))
+            bisect.insort(keys, key)
+            if len(keys) >= count:
+                kth = keys[count - 1]
+                limit = kth + _RANK_MARGIN_M * max(1.0, kth)
+        i = j
+    # stable re-order inside groups of (nearly) equal length (_verified_candidates)
+    n = len(result)
+    i = 0
+    while i < n:
+        j = i + 1
+        while j < n and result[j][0] - result[i][0] <= _TIE:
+            j += 1
+        if j > i + 1:
+            result[i:j] = sorted(result[i:j], key=lambda item: _tie_key(item[1]))
+        i = j
+    if paper:
+        return [_path_of(s, g, radius, segs) for _, segs, _ in result[:count]]
+    ranked = []
+    for _, segs, key in result:
+        if forward_only and not all(v * radius >= 0 for _, v in segs):
+            continue
+        if key is None:  # not keyed (a reverse piece) yet eligible: none in practice
+            key = sum([abs(L) * (p if L < 0 else 1.0) for L in [v * radius for _, v in segs]])
+        ranked.append((key, len(ranked), segs))
+    ranked.sort(key=lambda item: (item[0], item[1]))  # stable by key
+    return [_path_of(s, g, radius, segs) for _, _, segs in ranked[:count]]
 
 
 def reeds_shepp_path(

@@ -1,0 +1,197 @@
+"""The analytic shot's candidate ranking in plain floats (``ranked_paths``) against its
+exact reference (``ranked_paths_pruned``, the earlier form) and the plain form
+(``ranked_paths_reference``): the same words in the same order with bit-identical
+segment lengths, on random poses and on degenerate ones (zero distance, pure rotation,
+straight lines, goals on the solvers' branch boundaries, headings at +-pi), for the
+settings the shot uses (paper costs, a reverse penalty, forward only) and others (other
+counts, length guards, radii); and a planner with the fast ranking against one with
+the reference (statuses, expansions, path bytes)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from adp_ti.model import reeds_shepp as rs
+
+#: (reverse_penalty, forward_only) as the shot passes them: the paper's costs, the
+#: default penalty, forward only (with the default penalty, and with penalty 1), others.
+SETTINGS = ((1.0, False), (3.0, False), (3.0, True), (1.0, True), (1.5, False), (100.0, False))
+
+
+def _key(paths):
+    """Everything of a list of paths, floats by their bits (so -0.0 != 0.0, NaN == NaN)."""
+    def bits(v):
+        return float(v).hex()
+
+    return [
+        (tuple(map(bits, p.start)), tuple(map(bits, p.goal)), bits(p.turning_radius_m), bits(p.length_m),
+         p.word, tuple((k, bits(v)) for k, v in p.segments), p.poses is None)
+        for p in paths
+    ]
+
+
+def _check(start, goal, radius, max_len, count, pen, fwd):
+    got = rs.ranked_paths(start, goal, radius, max_len, count, pen, fwd)
+    want = rs.ranked_paths_pruned(start, goal, radius, max_len, count, pen, fwd)
+    assert _key(got) == _key(want), (list(start), list(goal), radius, max_len, count, pen, fwd)
+    return got
+
+
+def _shot_length_guard(start, goal, radius):
+    """The shot's guard (expansion.py): 2 x the straight distance + pi R."""
+    return 2.0 * math.hypot(goal[0] - start[0], goal[1] - start[1]) + math.pi * radius
+
+
+def _goal_from_local(start, local, radius):
+    """The world goal whose normalised start-frame pose is ``local`` (x, y, phi)."""
+    x0, y0, th0 = start
+    lx, ly, lphi = local
+    c, s = math.cos(th0), math.sin(th0)
+    return np.array([x0 + radius * (c * lx - s * ly), y0 + radius * (s * lx + c * ly),
+                     rs.wrap_angle(th0 + lphi)])
+
+
+def test_random_poses_give_the_references_words_bit_for_bit():
+    """20,000 random pairs (half near, where the CCC and CCCC words win; goals up to
+    40 R away), each setting in turn, the shot's guard and count."""
+    rng = np.random.default_rng(7)
+    n = 0
+    words = 0
+    for i in range(20_000):
+        radius = (4.0, 0.5, 2.5, 7.0)[i % 4]
+        far = 3.0 if i % 2 else 40.0
+        start = np.r_[rng.uniform(-30, 30, 2), rng.uniform(-math.pi, math.pi)]
+        goal = np.r_[start[:2] + rng.uniform(-far, far, 2) * radius, rng.uniform(-math.pi, math.pi)]
+        pen, fwd = SETTINGS[i % len(SETTINGS)]
+        words += len(_check(start, goal, radius, _shot_length_guard(start, goal, radius), 12, pen, fwd))
+        n += 1
+    assert n == 20_000 and words > 150_000
+
+
+def test_other_counts_guards_and_input_types_agree():
+    """Counts from 1 to more than there are words, no length guard and a tight one,
+    poses given as lists or float32 arrays (the general pose check)."""
+    rng = np.random.default_rng(8)
+    for i in range(1500):
+        radius = 3.3
+        start = np.r_[rng.uniform(-10, 10, 2), rng.uniform(-math.pi, math.pi)]
+        goal = np.r_[start[:2] + rng.uniform(-12, 12, 2), rng.uniform(-math.pi, math.pi)]
+        pen, fwd = SETTINGS[i % len(SETTINGS)]
+        count = (1, 2, 5, 12, 60)[i % 5]
+        max_len = (math.inf, _shot_length_guard(start, goal, radius), 0.5 * math.hypot(*(goal[:2] - start[:2])))[i % 3]
+        if i % 7 == 0:
+            start, goal = list(start), goal.astype(np.float32)
+        _check(start, goal, radius, max_len, count, pen, fwd)
+
+
+def _degenerate_locals():
+    """Normalised goals on or beside the solvers' special cases."""
+    eps_set = (0.0, 1e-15, -1e-15, 1e-12, -1e-12, 1e-10, -1e-10, 1e-9, -1e-9, 1e-6, -1e-6)
+    out = []
+    # zero distance and tiny offsets (below and above the zero-length threshold)
+    for e in (0.0, 1e-13, -1e-13, 1e-11, -1e-11, 1e-9):
+        out += [(e, 0.0, 0.0), (0.0, e, 0.0), (0.0, 0.0, e), (e, e, e)]
+    # pure rotation, headings at and beside +-pi, +-pi/2
+    for phi in (math.pi, -math.pi, math.pi / 2, -math.pi / 2, 1.0, -2.5, math.pi - 1e-12, -math.pi + 1e-12,
+                math.nextafter(math.pi, 0.0), 1e-10):
+        out.append((0.0, 0.0, phi))
+    # straight ahead / behind, with and without a heading change
+    for d in (1e-6, 0.3, 1.0, 2.0, 4.0, 7.5):
+        for phi in (0.0, math.pi, -math.pi / 2, 1e-12):
+            out += [(d, 0.0, phi), (-d, 0.0, phi), (0.0, d, phi), (0.0, -d, phi)]
+    # the circles' centres at the distances where a solver's domain ends: |Gl - A| = 4
+    # (LRL), |Gl - A| = 2 and |Gr - A| = 2 (the CSC / CCSC roots; CCu|CuC at r = 2),
+    # |Gr - A| = 6 (CCu|CuC), |Gr - A|^2 = 4 or 36 (C|CuCu|C)
+    for r in (2.0, 4.0, 6.0):
+        for e in eps_set:
+            for a in (0.0, 0.7, math.pi / 2, -2.0, math.pi):
+                for phi in (0.0, 0.4, -1.3, math.pi / 2, math.pi):
+                    rr = r + e
+                    sp, cp = math.sin(phi), math.cos(phi)
+                    # Gr - A = rr e^{ia}
+                    out.append((rr * math.cos(a) - sp, 1.0 + rr * math.sin(a) + cp, phi))
+                    # Gl - A = rr e^{ia}
+                    out.append((rr * math.cos(a) + sp, 1.0 + rr * math.sin(a) - cp, phi))
+    return out
+
+
+@pytest.mark.parametrize("pen,fwd", SETTINGS)
+def test_degenerate_poses_give_the_references_words(pen, fwd):
+    rng = np.random.default_rng(9)
+    locs = _degenerate_locals()
+    assert len(locs) > 1500
+    for j, local in enumerate(locs):
+        radius = (1.0, 4.0, 0.37)[j % 3]
+        start = np.r_[rng.uniform(-20, 20, 2), rng.uniform(-math.pi, math.pi)] if j % 4 else np.zeros(3)
+        # the goal built in the start's frame (rounding moves it by ~1e-15), and the
+        # normalised local pose itself from the origin at radius 1 (exactly on the case)
+        goal = _goal_from_local(start, local, radius)
+        _check(start, goal, radius, _shot_length_guard(start, goal, radius), 12, pen, fwd)
+        _check(np.zeros(3), np.array(local, dtype=np.float64), 1.0, math.inf, 12, pen, fwd)
+
+
+def test_the_same_pose_gives_the_zero_length_path_and_far_goals_the_reference():
+    s = np.array([1.0, 2.0, 0.5])
+    for pen, fwd in SETTINGS:
+        got = _check(s, s.copy(), 4.0, 10.0, 12, pen, fwd)
+        assert len(got) == 1 and got[0].segments == [] and got[0].length_m == 0.0
+        assert _check(s, s.copy(), 4.0, 10.0, 0, pen, fwd) == []
+        # normalised coordinates beyond the fast form's bound: the reference itself
+        _check(s, np.array([3e150, -1e150, 0.1]), 1.0, math.inf, 12, pen, fwd)
+        _check(s, np.array([1e300, 1e300, 2.0]), 1e-3, math.inf, 12, pen, fwd)
+
+
+def test_the_fast_form_equals_the_plain_reference():
+    """The plain form (every candidate verified, then sorted) agrees too."""
+    rng = np.random.default_rng(10)
+    for i in range(600):
+        start = np.r_[rng.uniform(-15, 15, 2), rng.uniform(-3.1, 3.1)]
+        goal = np.r_[start[:2] + rng.uniform(-10, 10, 2), rng.uniform(-3.1, 3.1)]
+        pen, fwd = SETTINGS[i % len(SETTINGS)]
+        ml = _shot_length_guard(start, goal, 4.0)
+        got = rs.ranked_paths(start, goal, 4.0, ml, 12, pen, fwd)
+        assert _key(got) == _key(rs.ranked_paths_reference(start, goal, 4.0, ml, 12, pen, fwd))
+
+
+def test_sorted_raw_fast_is_the_solvers_list():
+    """Every raw candidate of the plain-float solvers is the solvers' one, in order."""
+    rng = np.random.default_rng(11)
+    locs = _degenerate_locals()[::7] + [tuple(v) for v in np.c_[rng.uniform(-9, 9, (3000, 2)),
+                                                                    rng.uniform(-math.pi, math.pi, 3000)]]
+    for x, y, phi in locs:
+        x, y, phi = float(x), float(y), rs.wrap_angle(float(phi))
+        got = [(t.hex(), k, tuple(v.hex() for v in L)) for t, k, L in rs._sorted_raw_fast(x, y, phi)]
+        want = [(t.hex(), k, tuple(float(v).hex() for v in L)) for t, k, L in rs._sorted_raw(x, y, phi)]
+        assert got == want, (x, y, phi)
+
+
+def test_a_planner_with_the_fast_ranking_plans_as_with_the_reference(monkeypatch, tmp_path):
+    """Default planner (reverse penalty) and paper driving on paper-scene queries: the
+    same statuses, expansions and path bytes with ranked_paths as with the reference."""
+    from adp_ti.batch import make_queries
+    from adp_ti.planner import Planner
+    from adp_ti.scenes import paper_scene
+    from adp_ti.search import expansion
+
+    monkeypatch.setenv("ADP_TI_CACHE_DIR", str(tmp_path))
+    t = paper_scene("low")
+    qs = make_queries(t, 10, seed=1)
+
+    def run(driving):
+        pl = Planner(t, driving=driving).prepare()
+        out = []
+        for q in qs:
+            r = pl.plan(q.start, q.goal)
+            out.append((r.status, r.stats["expansions"], None if r.path is None else r.path.poses.tobytes()))
+        return out
+
+    for driving in ("default", "paper"):
+        fast = run(driving)
+        monkeypatch.setattr(expansion, "ranked_paths", rs.ranked_paths_pruned)
+        ref = run(driving)
+        monkeypatch.setattr(expansion, "ranked_paths", rs.ranked_paths)
+        assert fast == ref
+        assert sum(p is not None for _, _, p in fast) >= 5
