@@ -70,8 +70,11 @@ def test_weights_of_a_mode_see_the_planners_vehicle():
 def test_local_engine_equals_planning_alone(paper_high, max_active):
     pl = Planner(paper_high)
     qs = valid_pairs(pl, 10, seed=11, min_dist=30.0)
+    # a query that escalates its inflation (tests/test_guidance.py, the wedged goal)
+    qs.append(((19.978946, 123.469378, 1.0467140426339177), (87.072793, 70.509163, 2.5167945741461546)))
     qs.append(((-5.0, 1.0, 0.0), (50.0, 50.0, 0.0)))  # a bad query among them (off the map)
     alone = [pl.plan(s, g) for s, g in qs]
+    assert alone[-2].stats["escalations"] >= 1
     got = {}
     run_local(pl, qs, lambda i, r: got.__setitem__(i, r), max_active=max_active)
     assert sorted(got) == list(range(len(qs)))
@@ -79,6 +82,7 @@ def test_local_engine_equals_planning_alone(paper_high, max_active):
         b = got[i]
         assert a.status == b.status
         assert a.stats["expansions"] == b.stats["expansions"]
+        assert a.stats["escalations"] == b.stats["escalations"]
         if a.ok:
             np.testing.assert_array_equal(a.path.poses, b.path.poses)
     assert got[len(qs) - 1].status is not Status.SUCCESS
