@@ -195,3 +195,56 @@ def test_a_planner_with_the_fast_ranking_plans_as_with_the_reference(monkeypatch
         monkeypatch.setattr(expansion, "ranked_paths", rs.ranked_paths)
         assert fast == ref
         assert sum(p is not None for _, _, p in fast) >= 5
+
+
+def test_crafted_candidate_lists_exercise_the_rules_the_random_poses_rarely_reach(monkeypatch):
+    """A candidate list made up for both forms (the solvers' list replaced): a word that
+    does not reach the goal (dropped), a near-duplicate pair B, C (lengths 1e-12 apart)
+    whose first, B, could not be chosen while its duplicate C, were B left unverified,
+    would be (so the pair must be verified together), and a word E whose raw length
+    exceeds the count-th penalised length by less than the rounding margin while its own
+    penalised length is below it (so it must still be verified)."""
+    x, y, phi = -2.0, 1.0, 2.0
+    p = 3.0
+
+    def key(lens):
+        return sum(abs(v) * (p if v < 0 else 1.0) for v in lens)
+
+    real = []
+    for _, kinds, lens in rs._sorted_raw(x, y, phi):
+        segs = rs._clean(kinds, lens)
+        if len(segs) == len(lens) and rs._reaches(segs, x, y, phi):
+            real.append((key(lens), kinds, tuple(lens)))
+    real.sort(key=lambda item: item[0])
+    k1, kinds1, lens1 = real[0]
+    kE, kindsE, lensE = next(r for r in real if r[0] > k1 + 1e-6)
+    rev = [r for r in real if any(v < 0 for v in r[2])]
+    _, kindsW, W = rev[-1]
+    i = next(i for i, v in enumerate(W) if v < 0)
+
+    def bump(eps):
+        return tuple(v - eps if j == i else v for j, v in enumerate(W))  # a longer reverse piece
+
+    A2, B, C = bump(0.5e-12), bump(1e-12), W
+    kA2 = key(A2)
+    assert k1 < kE < key(C) < kA2 < key(B) and kA2 > 3.5, (k1, kE, kA2)
+    lists = {
+        # the pair: verified together, C is B's duplicate; C alone would displace A2
+        "pair": ([(0.5, "LSL", (0.1, 0.2, 0.3)),  # does not reach the goal
+                  (1.0, kinds1, lens1), (2.0, kindsW, A2), (3.0, kindsW, B), (3.0 + 1e-12, kindsW, C),
+                  (kA2 + 1.0, kindsE, lensE)],  # beyond the count-th length: not verified
+                 [lens1, A2]),
+        # E's raw length within the margin above the count-th penalised length
+        "margin": ([(1.0, kinds1, lens1), (2.0, kindsW, A2), (kA2 + 0.5e-6, kindsE, lensE),
+                    (kA2 + 1.0, kindsW, C)],
+                   [lens1, lensE]),
+    }
+    goal = np.array([x, y, phi])
+    for name, (crafted, want) in lists.items():
+        monkeypatch.setattr(rs, "_sorted_raw", lambda *a: [tuple(c) for c in crafted])
+        monkeypatch.setattr(rs, "_sorted_raw_fast", lambda *a: [tuple(c) for c in crafted])
+        for count in (1, 2, 3, 4):
+            got = _check(np.zeros(3), goal, 1.0, math.inf, count, p, False)
+            assert all(q.segments != [("L", 0.1), ("S", 0.2), ("L", 0.3)] for q in got)
+        got = rs.ranked_paths(np.zeros(3), goal, 1.0, math.inf, 2, p, False)
+        assert [tuple(v for _, v in q.segments) for q in got] == want, name
