@@ -248,3 +248,17 @@ def test_crafted_candidate_lists_exercise_the_rules_the_random_poses_rarely_reac
             assert all(q.segments != [("L", 0.1), ("S", 0.2), ("L", 0.3)] for q in got)
         got = rs.ranked_paths(np.zeros(3), goal, 1.0, math.inf, 2, p, False)
         assert [tuple(v for _, v in q.segments) for q in got] == want, name
+
+
+def test_the_paths_made_without_the_dataclass_init_are_the_dataclass_paths():
+    """_path_of sets the fields directly: every field, the values __init__ gives."""
+    import dataclasses
+
+    segs = [("L", 0.3), ("R", -1.2), ("S", 2.0), ("L", 1e-12)]
+    for lens in (None, tuple(v for _, v in segs)):
+        p = rs._path_of((1.0, 2.0, 0.5), (3.0, -1.0, 2.0), 2.5, segs, lens)
+        want = rs._make_path((1.0, 2.0, 0.5), (3.0, -1.0, 2.0), 2.5, segs, None)
+        assert set(vars(p)) == {f.name for f in dataclasses.fields(rs.ReedsSheppPath)}
+        assert _key([p]) == _key([want]) and p == want and repr(p) == repr(want)
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            p.word = "x"

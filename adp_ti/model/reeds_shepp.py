@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import operator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -644,8 +645,8 @@ def _w(a):
     return r - _TWO_PI if r >= _PI else r
 
 
-def _first(item):
-    return item[0]
+#: The sort key of the raw candidates (their total length; the sort is stable).
+_first = operator.itemgetter(0)
 
 
 #: Kinds of the forward solvers' words in their order (LRLR twice: CCu|CuC, C|CuCu|C),
@@ -661,6 +662,7 @@ def _forward_words(x, y, phi, flip, K, out):
     ``out`` in :func:`_raw_candidates`' order (lens negated for a time-flip image)."""
     sp, cp = math.sin(phi), math.cos(phi)
     atan2, hypot, sqrt = math.atan2, math.hypot, math.sqrt
+    PI, TWO_PI = _PI, _TWO_PI
     app = out.append
     # left circles (LSL, LRL, LRSL): Gl - A
     a, b = x - sp, y - 1.0 + cp
@@ -673,15 +675,21 @@ def _forward_words(x, y, phi, flip, K, out):
     rr = hypot(a, b)
     r2r = a * a + b * b
     # LSL
-    v = _w(phi - thl)
+    v = (phi - thl + PI) % TWO_PI - PI  # wrap_angle, inline
+    if v >= PI:
+        v -= TWO_PI
     L = (-thl, -rl, -v) if flip else (thl, rl, v)
     app((sum(map(abs, L)), K[0], L))
     # LSR (and LRSLR: the same root)
     q = r2r - 4.0
     qr = sqrt(q) if q >= 0.0 else (0.0 if q >= -_DOMAIN_EPS else None)
     if qr is not None:
-        t = _w(thr + atan2(2.0, qr))
-        v = _w(t - phi)
+        t = (thr + atan2(2.0, qr) + PI) % TWO_PI - PI  # wrap_angle, inline
+        if t >= PI:
+            t -= TWO_PI
+        v = (t - phi + PI) % TWO_PI - PI  # wrap_angle, inline
+        if v >= PI:
+            v -= TWO_PI
         L = (-t, -qr, -v) if flip else (t, qr, v)
         app((sum(map(abs, L)), K[1], L))
     # LRL
@@ -692,8 +700,12 @@ def _forward_words(x, y, phi, flip, K, out):
         c = -1.0 if c >= -1.0 - _DOMAIN_EPS else None
     if c is not None:
         u = -2.0 * math.asin(c)
-        t = _w(thl + _PI + 0.5 * u)
-        v = _w(phi - t + u)
+        t = (thl + _PI + 0.5 * u + PI) % TWO_PI - PI  # wrap_angle, inline
+        if t >= PI:
+            t -= TWO_PI
+        v = (phi - t + u + PI) % TWO_PI - PI  # wrap_angle, inline
+        if v >= PI:
+            v -= TWO_PI
         L = (-t, -u, -v) if flip else (t, u, v)
         app((sum(map(abs, L)), K[2], L))
     # LRLR, middle arcs (u, -u)
@@ -707,8 +719,12 @@ def _forward_words(x, y, phi, flip, K, out):
                 continue
             c = -1.0
         u = math.acos(c)
-        t = _w(u + thr + side)
-        v = _w(t - 2.0 * u - phi)
+        t = (u + thr + side + PI) % TWO_PI - PI  # wrap_angle, inline
+        if t >= PI:
+            t -= TWO_PI
+        v = (t - 2.0 * u - phi + PI) % TWO_PI - PI  # wrap_angle, inline
+        if v >= PI:
+            v -= TWO_PI
         L = (-t, -u, u, -v) if flip else (t, u, -u, v)
         app((sum(map(abs, L)), K[3], L))
     # LRLR, middle arcs (s, s)
@@ -719,8 +735,12 @@ def _forward_words(x, y, phi, flip, K, out):
         c = -1.0 if c >= -1.0 - _DOMAIN_EPS else None
     if c is not None:
         s = -math.acos(c)
-        t = _w(thr + _HALF_PI - atan2(math.sin(s), 2.0 - math.cos(s)))
-        v = _w(t - phi)
+        t = (thr + _HALF_PI - atan2(math.sin(s), 2.0 - math.cos(s)) + PI) % TWO_PI - PI  # wrap_angle, inline
+        if t >= PI:
+            t -= TWO_PI
+        v = (t - phi + PI) % TWO_PI - PI  # wrap_angle, inline
+        if v >= PI:
+            v -= TWO_PI
         L = (-t, -s, -s, -v) if flip else (t, s, s, v)
         app((sum(map(abs, L)), K[4], L))
     # LR(pi/2)SL
@@ -728,21 +748,33 @@ def _forward_words(x, y, phi, flip, K, out):
     ql = sqrt(q) if q >= 0.0 else (0.0 if q >= -_DOMAIN_EPS else None)
     if ql is not None:
         for u in (2.0 - ql, 2.0 + ql):
-            t = _w(thl - atan2(u - 2.0, -2.0))
-            v = _w(phi - t - _HALF_PI)
+            t = (thl - atan2(u - 2.0, -2.0) + PI) % TWO_PI - PI  # wrap_angle, inline
+            if t >= PI:
+                t -= TWO_PI
+            v = (phi - t - _HALF_PI + PI) % TWO_PI - PI  # wrap_angle, inline
+            if v >= PI:
+                v -= TWO_PI
             L = (-t, _HALF_PI, -u, -v) if flip else (t, -_HALF_PI, u, v)
             app((sum(map(abs, L)), K[5], L))
     # LR(pi/2)SR
     for u, t in ((2.0 - rr, thr + _HALF_PI), (2.0 + rr, thr - _HALF_PI)):
-        t = _w(t)
-        v = _w(t + _HALF_PI - phi)
+        t = (t + PI) % TWO_PI - PI  # wrap_angle, inline
+        if t >= PI:
+            t -= TWO_PI
+        v = (t + _HALF_PI - phi + PI) % TWO_PI - PI  # wrap_angle, inline
+        if v >= PI:
+            v -= TWO_PI
         L = (-t, _HALF_PI, -u, -v) if flip else (t, -_HALF_PI, u, v)
         app((sum(map(abs, L)), K[6], L))
     # LR(pi/2)SL(pi/2)R
     if qr is not None:
         for u in (4.0 - qr, 4.0 + qr):
-            t = _w(thr - atan2(u - 4.0, -2.0))
-            v = _w(t - phi)
+            t = (thr - atan2(u - 4.0, -2.0) + PI) % TWO_PI - PI  # wrap_angle, inline
+            if t >= PI:
+                t -= TWO_PI
+            v = (t - phi + PI) % TWO_PI - PI  # wrap_angle, inline
+            if v >= PI:
+                v -= TWO_PI
             L = (-t, _HALF_PI, -u, _HALF_PI, -v) if flip else (t, -_HALF_PI, u, -_HALF_PI, v)
             app((sum(map(abs, L)), K[7], L))
 
@@ -752,6 +784,7 @@ def _backward_words(x, y, phi, flip, K, out):
     read in reverse, appended as :func:`_forward_words` does."""
     sp, cp = math.sin(phi), math.cos(phi)
     atan2, hypot = math.atan2, math.hypot
+    PI, TWO_PI = _PI, _TWO_PI
     app = out.append
     a, b = x - sp, y - 1.0 + cp
     thl = atan2(b, a)
@@ -765,8 +798,12 @@ def _backward_words(x, y, phi, flip, K, out):
         c = -1.0 if c >= -1.0 - _DOMAIN_EPS else None
     if c is not None:
         u = -2.0 * math.asin(c)
-        t = _w(thl + _PI + 0.5 * u)
-        v = _w(phi - t + u)
+        t = (thl + _PI + 0.5 * u + PI) % TWO_PI - PI  # wrap_angle, inline
+        if t >= PI:
+            t -= TWO_PI
+        v = (phi - t + u + PI) % TWO_PI - PI  # wrap_angle, inline
+        if v >= PI:
+            v -= TWO_PI
         L = (-v, -u, -t) if flip else (v, u, t)
         app((sum(map(abs, L)), K[0], L))
     # LR(pi/2)SL
@@ -774,8 +811,12 @@ def _backward_words(x, y, phi, flip, K, out):
     ql = math.sqrt(q) if q >= 0.0 else (0.0 if q >= -_DOMAIN_EPS else None)
     if ql is not None:
         for u in (2.0 - ql, 2.0 + ql):
-            t = _w(thl - atan2(u - 2.0, -2.0))
-            v = _w(phi - t - _HALF_PI)
+            t = (thl - atan2(u - 2.0, -2.0) + PI) % TWO_PI - PI  # wrap_angle, inline
+            if t >= PI:
+                t -= TWO_PI
+            v = (phi - t - _HALF_PI + PI) % TWO_PI - PI  # wrap_angle, inline
+            if v >= PI:
+                v -= TWO_PI
             L = (-v, -u, _HALF_PI, -t) if flip else (v, u, -_HALF_PI, t)
             app((sum(map(abs, L)), K[1], L))
     # LR(pi/2)SR
@@ -783,8 +824,12 @@ def _backward_words(x, y, phi, flip, K, out):
     thr = atan2(b, a)
     rr = hypot(a, b)
     for u, t in ((2.0 - rr, thr + _HALF_PI), (2.0 + rr, thr - _HALF_PI)):
-        t = _w(t)
-        v = _w(t + _HALF_PI - phi)
+        t = (t + PI) % TWO_PI - PI  # wrap_angle, inline
+        if t >= PI:
+            t -= TWO_PI
+        v = (t + _HALF_PI - phi + PI) % TWO_PI - PI  # wrap_angle, inline
+        if v >= PI:
+            v -= TWO_PI
         L = (-v, -u, _HALF_PI, -t) if flip else (v, u, -_HALF_PI, t)
         app((sum(map(abs, L)), K[2], L))
 
@@ -816,14 +861,19 @@ def _pose_fast(pose, name):
     return _check_pose(pose, name)
 
 
-def _path_of(start, goal, radius, segs):
-    """:func:`_make_path` without samples (the same path)."""
+def _path_of(start, goal, radius, segs, lens):
+    """:func:`_make_path` without samples (an equal path); ``lens`` the raw word's
+    lengths when ``segs`` are those (no piece dropped), else None.  The fields are set
+    directly: the frozen dataclass's ``__init__`` costs more than all the rest."""
     metres = [(k, v * radius) for k, v in segs]
-    return ReedsSheppPath(
-        start=start, goal=goal, turning_radius_m=radius,
-        length_m=sum([abs(v) for _, v in segs]) * radius, segments=metres,
+    total = sum([abs(v) for _, v in segs]) if lens is None else sum(map(abs, lens))
+    path = object.__new__(ReedsSheppPath)
+    path.__dict__.update(
+        start=start, goal=goal, turning_radius_m=radius, length_m=total * radius, segments=metres,
         word="".join([k + ("+" if v > 0 else "-") for k, v in metres]),
+        poses=None, gear=None, steer_sign=None,
     )
+    return path
 
 
 #: The fast ranking's bound on |normalised goal coordinates| (their squares stay finite).
@@ -870,7 +920,7 @@ def ranked_paths(start, goal, turning_radius_m: float, max_length_m: float, coun
     sin, cos = math.sin, math.cos
     raw = _sorted_raw_fast(x, y, phi)
     n = len(raw)
-    result: list = []  # (total, segs, penalised length or None)
+    result: list = []  # (total, segs, penalised length or None, lens or None: _path_of)
     known: dict = {}  # penalised lengths found by the cluster test, by index in raw
     keys: list[float] = []  # penalised lengths (metres) of the eligible results, sorted
     kth = math.inf  # keys[count - 1] once there are count keys
@@ -920,11 +970,13 @@ def ranked_paths(start, goal, turning_radius_m: float, max_length_m: float, coun
             # zero-length piece needs the general form
             if min(map(abs, lens)) < _ZERO_LEN:
                 segs = _clean(kinds, lens)
+                plain = None
             else:
                 segs = list(zip(kinds, lens))
+                plain = lens  # the same pieces
             if result and total - result[-1][0] <= _TIE:
                 dup = False
-                for other_total, other, _ in reversed(result):
+                for other_total, other, _, _ in reversed(result):
                     if total - other_total > _TIE:
                         break
                     if len(other) == len(segs) and all(
@@ -951,15 +1003,15 @@ def ranked_paths(start, goal, turning_radius_m: float, max_length_m: float, coun
             if not (abs(px - x) <= tol and abs(py - y) <= tol and abs(_w(pth - phi)) <= tol):
                 continue
             if paper:
-                result.append((total, segs, None))
+                result.append((total, segs, None, plain))
                 continue
             if forward_only and any(v < 0 for _, v in segs):
-                result.append((total, segs, None))
+                result.append((total, segs, None, plain))
                 continue
             key = known.get(m)
             if key is None:
                 key = sum([abs(L) * (p if L < 0 else 1.0) for L in [v * radius for _, v in segs]])
-            result.append((total, segs, key))
+            result.append((total, segs, key, plain))
             bisect.insort(keys, key)
             if len(keys) >= count:
                 kth = keys[count - 1]
@@ -976,16 +1028,16 @@ def ranked_paths(start, goal, turning_radius_m: float, max_length_m: float, coun
             result[i:j] = sorted(result[i:j], key=lambda item: _tie_key(item[1]))
         i = j
     if paper:
-        return [_path_of(s, g, radius, segs) for _, segs, _ in result[:count]]
+        return [_path_of(s, g, radius, segs, plain) for _, segs, _, plain in result[:count]]
     ranked = []
-    for _, segs, key in result:
+    for _, segs, key, plain in result:
         if forward_only and not all(v * radius >= 0 for _, v in segs):
             continue
         if key is None:  # not keyed (a reverse piece) yet eligible: none in practice
             key = sum([abs(L) * (p if L < 0 else 1.0) for L in [v * radius for _, v in segs]])
-        ranked.append((key, len(ranked), segs))
+        ranked.append((key, len(ranked), segs, plain))
     ranked.sort(key=lambda item: (item[0], item[1]))  # stable by key
-    return [_path_of(s, g, radius, segs) for _, _, segs in ranked[:count]]
+    return [_path_of(s, g, radius, segs, plain) for _, _, segs, plain in ranked[:count]]
 
 
 def reeds_shepp_path(
