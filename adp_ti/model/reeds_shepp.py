@@ -942,8 +942,8 @@ def ranked_paths(start, goal, turning_radius_m: float, max_length_m: float, coun
                 if forward_only and any(L < 0 for L in metres):
                     continue
                 key = sum([abs(L) * (p if L < 0 else 1.0) for L in metres])
+                known[m] = key  # the key it is given if the cluster is verified
                 if not key > kth:
-                    known[m] = key  # the key it will be given if it is verified
                     skip = False
                     break
             if skip:
