@@ -262,3 +262,15 @@ def test_the_paths_made_without_the_dataclass_init_are_the_dataclass_paths():
         assert _key([p]) == _key([want]) and p == want and repr(p) == repr(want)
         with pytest.raises(dataclasses.FrozenInstanceError):
             p.word = "x"
+
+
+def test_a_count_of_zero_gives_no_words_and_a_bad_count_is_refused():
+    from adp_ti.errors import ConfigError
+
+    s, g = np.zeros(3), np.array([3.0, 1.0, 0.5])
+    for pen, fwd in SETTINGS:
+        assert rs.ranked_paths(s, g, 4.0, 50.0, 0, pen, fwd) == []
+        assert rs.ranked_paths(s, g, 4.0, 50.0, np.int64(3), pen, fwd) == rs.ranked_paths(s, g, 4.0, 50.0, 3, pen, fwd)
+        for bad in (-1, 2.5, True, "12", None):
+            with pytest.raises(ConfigError, match="count must be an integer"):
+                rs.ranked_paths(s, g, 4.0, 50.0, bad, pen, fwd)

@@ -46,7 +46,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from .geometry import wrap_angle
-from ..validation import is_finite
+from ..validation import is_finite, is_integer
 
 __all__ = [
     "ReedsSheppPath",
@@ -903,13 +903,19 @@ def ranked_paths(start, goal, turning_radius_m: float, max_length_m: float, coun
       are duplicates, nor the groups of equal length whose order :func:`_tie_key` breaks.
 
     Goals so far away that the squares of their normalised coordinates could overflow
-    take :func:`ranked_paths_pruned` (the fast form assumes finite arithmetic)."""
+    take :func:`ranked_paths_pruned` (the fast form assumes finite arithmetic).  ``count``
+    must be an integer >= 0 (the earlier forms fail on 0 with an IndexError)."""
     radius = _check_radius(turning_radius_m)
     s = _pose_fast(start, "start")
     g = _pose_fast(goal, "goal")
+    if not is_integer(count) or count < 0:
+        raise ConfigError(f"count must be an integer >= 0 (how many words to return), got {count!r}",
+                          field="count")
     x, y, phi = _to_local(s, g, radius)
     if abs(x) < _ZERO_LEN and abs(y) < _ZERO_LEN and abs(phi) < _ZERO_LEN:
         return [_make_path(s, g, radius, [], None)][:count]
+    if count == 0:
+        return []
     if not (abs(x) < _FAST_MAX and abs(y) < _FAST_MAX):
         return ranked_paths_pruned(start, goal, turning_radius_m, max_length_m, count,
                                    reverse_penalty, forward_only)
