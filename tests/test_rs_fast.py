@@ -274,3 +274,13 @@ def test_a_count_of_zero_gives_no_words_and_a_bad_count_is_refused():
         for bad in (-1, 2.5, True, "12", None):
             with pytest.raises(ConfigError, match="count must be an integer"):
                 rs.ranked_paths(s, g, 4.0, 50.0, bad, pen, fwd)
+
+
+@pytest.mark.parametrize("pen,fwd", [(0.5, False), (math.inf, False), (math.inf, True), (1.0 + 1e-15, False)])
+def test_penalties_the_shot_never_passes_agree_too(pen, fwd):
+    """Below 1, infinite, or next to 1: the skip rule does not rest on the penalty."""
+    rng = np.random.default_rng(12)
+    for i in range(400):
+        s = np.r_[rng.uniform(-10, 10, 2), rng.uniform(-3.1, 3.1)]
+        g = np.r_[s[:2] + rng.uniform(-15, 15, 2), rng.uniform(-3.1, 3.1)]
+        _check(s, g, 3.0, _shot_length_guard(s, g, 3.0), (12, 3, 30)[i % 3], pen, fwd)
