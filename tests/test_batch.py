@@ -386,3 +386,20 @@ def test_bench_batch_prints_its_table_and_figure(tmp_path):
     rows = [l for l in rows if len(l) == 7 and l[0] in ("local", "processes")]
     assert len(rows) == 2 and all(l[-1] == "yes" for l in rows), r.output
     assert fig.is_file() and fig.stat().st_size > 1000
+
+
+def test_a_record_names_the_inflation_its_path_holds():
+    """``epsilon`` in a record: the planner's own where the query did not escalate, the
+    escalated one where it did, null where no search ran."""
+    from adp_ti.planner import Planner
+
+    t = scenes.small_scene()
+    q = Query("a", (4.0, 4.0, 0.0), (24.0, 20.0, math.pi / 2))
+    plain = Planner(t).plan(q.start, q.goal)
+    assert plain.ok and not plain.stats["escalations"]
+    assert BatchResult.from_plan(q, plain).to_record()["epsilon"] == 3.0
+    early = Planner(t, escalate_after=1).plan(q.start, q.goal)
+    assert early.ok and early.stats["escalations"] >= 1
+    assert BatchResult.from_plan(q, early).to_record()["epsilon"] == early.stats["epsilon_final"] > 3.0
+    off = Query("b", (-5.0, 4.0, 0.0), (24.0, 20.0, 0.0))  # off the map: no search
+    assert BatchResult.from_plan(off, Planner(t).plan(off.start, off.goal)).to_record()["epsilon"] is None

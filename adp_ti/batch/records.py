@@ -27,13 +27,15 @@ A record (one line)::
 
     {"id": "q00007", "status": "SUCCESS", "error_code": null, "error_msg": null,
      "time_s": 0.051, "expansions": 412, "length_m": 163.2, "reverse_m": 0.0,
-     "cost": 201.7, "start": [x, y, yaw_rad], "goal": [x, y, yaw_rad],
+     "cost": 201.7, "epsilon": 3.0, "start": [x, y, yaw_rad], "goal": [x, y, yaw_rad],
      "poses": [[x, y, yaw_rad], ...]}
 
 ``time_s`` is the planning time charged to the query (heuristic + search + analytic
 shots; engines that interleave queries share wall time between them, so the wall time
 of one query is not defined); ``cost`` is the path's cost under the weights the search
-used (reverse steps at its reverse penalty); ``reverse_m`` the length driven in
+used (reverse steps at its reverse penalty); ``epsilon`` the heuristic inflation the
+search ended with, the bound its path holds (above the planner's epsilon when the query
+escalated; ``null`` when no search ran); ``reverse_m`` the length driven in
 reverse gear (``null`` on failure); ``poses`` is the path at sub-step spacing (``[]`` on failure; ``null`` when the
 writer was told not to store poses).
 """
@@ -169,6 +171,7 @@ class BatchResult:
             "length_m": self.length_m,
             "reverse_m": None if self.reverse_m is None else round(self.reverse_m, 6),
             "cost": self.cost,
+            "epsilon": float(self.stats["epsilon_final"]) if self.stats.get("epsilon_final") else None,
             "start": [float(v) for v in self.start],
             "goal": [float(v) for v in self.goal],
         }
