@@ -343,8 +343,24 @@ class Planner:
             start_state=(float(both.pitch_rad[0]), float(both.roll_rad[0])),
             time_spent_s=time.perf_counter() - t_start, max_time_s=budget,
             bins=self._reusable_bins() if reuse_bins else None,
-            floods=self._floods(h, start_local, goal_local))
+            floods=self._floods(h, start_local, goal_local),
+            escalation_heuristic=self._escalation_heuristic(h, goal, w))
         return QueryRun(start, goal, w, explanation, HybridAStar(problem, stats), stats)
+
+    #: At a query's second escalation, switch to the heading-aware lattice cost-to-go near
+    #: the goal (:mod:`adp_ti.heuristics.lattice`; docs/design.md, weight escalation).
+    ESCALATION_LATTICE = True
+    #: Half the side of its box (m).
+    LATTICE_BOX_M = 30.0
+
+    def _escalation_heuristic(self, h, goal, w):
+        opt = self.options
+        if not self.ESCALATION_LATTICE or opt.escalate_after is None or opt.max_epsilon <= opt.epsilon:
+            return None
+        from .heuristics.lattice import HeadingLattice, LatticeHeuristic
+
+        ev, v, box = self.evaluator, self.vehicle, self.LATTICE_BOX_M
+        return lambda: LatticeHeuristic(h, HeadingLattice(ev, v, goal, w, opt.reverse_penalty, box_m=box))
 
     #: Parents per launch of the smaller flood when soft walls already separate start and
     #: goal (the other gets a quarter of it): the closed pit decided in 58 launches, not

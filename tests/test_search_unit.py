@@ -322,3 +322,24 @@ def test_the_open_set_keyed_anew_pops_as_a_heap_of_the_new_keys():
     while ref:
         assert o.pop() == heapq.heappop(ref)
     assert not o and len(o) == 0
+
+
+def test_the_second_escalation_switches_to_the_escalation_heuristic_and_rekeys_with_it():
+    import dataclasses
+
+    ev, goal, prob = _wall_problem(epsilon=1.5, escalate_after=16, nodes_per_launch=4)
+    base = euclid_h(goal)
+    strong = lambda x, y, yaw: 1.3 * base(x, y, yaw)  # noqa: E731
+    made = []
+    prob = dataclasses.replace(prob, escalation_heuristic=lambda: made.append(1) or strong)
+    s = HybridAStar(prob)
+    while True:
+        parents = s.next_parents()
+        if parents is None:
+            break
+        # the switch comes with the second escalation (eps 1.5 -> 3 -> 6)
+        assert (s.h is strong) == (s.stats.escalations >= 2)
+        assert _open_entries_agree(s, strong if s.stats.escalations >= 2 else base)
+        s.add_children(ev.evaluate_packed(parents))
+        assert _open_entries_agree(s, strong if s.stats.escalations >= 2 else base)
+    assert s.outcome == "goal" and s.stats.escalations == 2 and made == [1]

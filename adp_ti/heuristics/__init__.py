@@ -27,9 +27,10 @@ from .builder import HeuristicBuilder
 from .cost_map import HolonomicCostMap
 from .graph import GRID_DETOUR, HolonomicGraph
 from .heuristic import Heuristic
+from .lattice import HeadingLattice, LatticeHeuristic
 from .rates import GraphRates, cell_rates, hard_walls, length_factor, turn_factor
 from .rs_table import RS_TABLE_VERSION, ReedsSheppTable, reeds_shepp_table
 
-__all__ = ["GRID_DETOUR", "GraphRates", "Heuristic", "HeuristicBuilder", "HolonomicCostMap",
-           "HolonomicGraph", "RS_TABLE_VERSION", "ReedsSheppTable", "cell_rates", "hard_walls", "length_factor",
+__all__ = ["GRID_DETOUR", "GraphRates", "HeadingLattice", "Heuristic", "HeuristicBuilder", "HolonomicCostMap",
+           "HolonomicGraph", "LatticeHeuristic", "RS_TABLE_VERSION", "ReedsSheppTable", "cell_rates", "hard_walls", "length_factor",
            "reeds_shepp_table", "turn_factor"]

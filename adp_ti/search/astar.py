@@ -310,6 +310,10 @@ class SearchProblem:
         floods: :class:`~adp_ti.search.flood.FloodSpec` entries: reachability floods
             (the goal side's, the start side's) stepped beside the search in its launches;
             one that exhausts ends the query ``"start_enclosed"`` / ``"goal_enclosed"``.
+        escalation_heuristic: None, or a callable making the heuristic the search
+            switches to at its second escalation (``HybridAStar.SWITCH_AT``; built then,
+            its time counted as the heuristic's;
+            :class:`~adp_ti.heuristics.lattice.LatticeHeuristic`).
     """
 
     evaluator: object
@@ -324,6 +328,7 @@ class SearchProblem:
     max_time_s: Optional[float] = None
     bins: Optional[object] = None
     floods: tuple = ()
+    escalation_heuristic: Optional[Callable] = None
 
 
 class HybridAStar:
@@ -376,6 +381,7 @@ class HybridAStar:
         self.stats.epsilon_final = self.eps
         self._eps_max = opt.max_epsilon
         self._escalate_at = opt.escalate_after if self._eps_max > self.eps else None
+        self._switched = False  # to problem.escalation_heuristic (SWITCH_AT)
         self.shot_fn = problem.expansion if opt.shot_distance_m > 0 else None
         self.tol2 = opt.goal_tolerance_m ** 2
         self.shot_d2 = opt.shot_distance_m ** 2
@@ -520,6 +526,12 @@ class HybridAStar:
                 nb += sum(m for _, m in self._flood_rows)
             return self._parents[:nb]
 
+    #: The escalation (0 = the first) at which the search switches to
+    #: ``problem.escalation_heuristic``: the second, at 4,096 expansions by default (at
+    #: the first, the paper-low queries that escalate paid ~40 ms of lattice each for
+    #: nothing; docs/benchmarks.md, guidance, fourth round).
+    SWITCH_AT = 1
+
     def _escalate(self) -> None:
         """Double the inflation (at most to ``epsilon_max``) and re-key the open set:
         a node's f = g + eps h becomes g + eps' h (its h is (f - g) / eps); an analytic
@@ -528,8 +540,21 @@ class HybridAStar:
         new = min(2.0 * self.eps, self._eps_max)
         f, nid, slot = self.heap.entries()
         node = nid >= 0
-        g = self.nodes.data[nid[node], C_G]
-        f[node] = g + (new / self.eps) * (f[node] - g)
+        D = self.nodes.data[nid[node]]
+        g = D[:, C_G]
+        make = self.problem.escalation_heuristic
+        if make is not None and not self._switched and self.stats.escalations >= self.SWITCH_AT:
+            # switch to the stronger heuristic: every open node's h anew
+            self._switched = True
+            t0 = time.perf_counter()
+            self.h = make()
+            h = self.h(D[:, C_X], D[:, C_Y], D[:, C_YAW])
+            dt = time.perf_counter() - t0
+            self.stats.time_heuristic_s += dt
+            self.stats.time_search_s -= dt  # counted as the heuristic's (and in the budget)
+            f[node] = g + new * h
+        else:
+            f[node] = g + (new / self.eps) * (f[node] - g)
         self.heap.replace_all(f, nid, slot)
         self.eps = new
         self.stats.epsilon_final = new
