@@ -29,8 +29,6 @@ import heapq
 import math
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from ..kernels import layout as lay
 from ..model.costs import I_L
@@ -64,6 +62,9 @@ class HeadingLattice:
 
     def __init__(self, evaluator, vehicle, goal, weights, reverse_penalty: float = 1.0,
                  box_m: float = 30.0, cell_m: float = 1.0, turn_factor: float = 0.5):
+        from scipy.sparse import csr_matrix  # scipy loads on first use, not on import
+        from scipy.sparse.csgraph import dijkstra
+
         x0, x1, y0, y1 = evaluator.terrain.extent_m
         self.origin = evaluator.terrain.origin_m
         gx, gy, gyaw = (float(v) for v in goal)
