@@ -355,7 +355,7 @@ class Planner:
 
     def _escalation_heuristic(self, h, goal, w):
         opt = self.options
-        if not self.ESCALATION_LATTICE or opt.escalate_after is None or opt.max_epsilon <= opt.epsilon:
+        if not self.ESCALATION_LATTICE or opt.max_epsilon <= opt.epsilon:  # it never escalates
             return None
         from .heuristics.lattice import HeadingLattice, LatticeHeuristic
 

@@ -552,3 +552,16 @@ def test_sample_many_equals_its_reference_bit_for_bit():
         got, ref = sample_many(paths, step), sample_many_reference(paths, step)
         assert same(got, ref)
     assert same(sample_many(paths[-1:], 0.5), sample_many_reference(paths[-1:], 0.5))
+
+
+def test_a_count_of_zero_gives_no_words_and_a_bad_count_is_refused():
+    from adp_ti.errors import ConfigError
+    from adp_ti.model import reeds_shepp as rs
+
+    s, g = np.zeros(3), np.array([3.0, 1.0, 0.5])
+    for pen, fwd in ((1.0, False), (3.0, False), (3.0, True), (1.0, True)):
+        assert rs.ranked_paths(s, g, 4.0, 50.0, 0, pen, fwd) == []
+        assert rs.ranked_paths(s, g, 4.0, 50.0, np.int64(3), pen, fwd) == rs.ranked_paths(s, g, 4.0, 50.0, 3, pen, fwd)
+        for bad in (-1, 2.5, True, "12", None):
+            with pytest.raises(ConfigError, match="count must be an integer"):
+                rs.ranked_paths(s, g, 4.0, 50.0, bad, pen, fwd)

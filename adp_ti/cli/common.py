@@ -128,9 +128,9 @@ def planner_options(max_expansions=None, max_time=None, goal_tolerance=None, eps
         if value is not None:
             kw[key] = value
     if escalate_after is not None:
-        if isinstance(escalate_after, bool) or escalate_after < 0:
+        if escalate_after < 0:
             raise ConfigError(f"--escalate-after must be an integer >= 0 (0 = never), got {escalate_after}")
-        kw["escalate_after"] = int(escalate_after) or None
+        kw["escalate_after"] = escalate_after or None
     SearchOptions(**kw)  # ConfigError naming the option now
     if reverse_penalty is not None:
         if not (math.isfinite(reverse_penalty) and reverse_penalty >= 1.0):

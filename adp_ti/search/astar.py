@@ -540,15 +540,16 @@ class HybridAStar:
         new = min(2.0 * self.eps, self._eps_max)
         f, nid, slot = self.heap.entries()
         node = nid >= 0
-        D = self.nodes.data[nid[node]]
-        g = D[:, C_G]
+        D = self.nodes.data
+        g = D[nid[node], C_G]
         make = self.problem.escalation_heuristic
         if make is not None and not self._switched and self.stats.escalations >= self.SWITCH_AT:
             # switch to the stronger heuristic: every open node's h anew
             self._switched = True
             t0 = time.perf_counter()
             self.h = make()
-            h = self.h(D[:, C_X], D[:, C_Y], D[:, C_YAW])
+            x, y, yaw = D[nid[node], 0:3].T
+            h = self.h(x, y, yaw)
             dt = time.perf_counter() - t0
             self.stats.time_heuristic_s += dt
             self.stats.time_search_s -= dt  # counted as the heuristic's (and in the budget)
