@@ -133,3 +133,27 @@ if [globals()[k] for k in PARAM_NAMES] != list(range(N_PARAMS)):  # a cost slot 
 # rises above it nearby (the conservative clearance fast path, see physics).
 L_ELEV, L_BLOCKED, L_DIST, L_UNC, L_GX, L_GY, L_RDEV = range(7)
 N_LAYERS = 7
+
+# ---- child scoring (kernels/children.py) ---------------------------------------------------
+# Slots of the per-query float64 parameter array ``hq`` of kernel_add_children: constants,
+# the search's (inflation, generation, costs), the heuristic's (Reeds-Shepp table, cost
+# map, lattice) and the closed set's bin grid.  Filled by adp_ti.evaluation.child_kernel.
+(
+    H_PI, H_TWO_PI, H_INF, H_EPS, H_GEN, H_RP, H_FWD, H_SKIP,
+    H_GX, H_GY, H_GYAW, H_C, H_S, H_FAR, H_REACH, H_WL, H_SLACK, H_TURN, H_YAWTOL, H_HALF,
+    H_INVRES, H_HH, H_WW, H_FULL, H_I0, H_I1, H_J0, H_J1, H_LEAVE, H_GRAD, H_ELL,
+    H_SCX, H_SCY, H_GCX, H_GCY, H_CC, H_HC, H_WC, H_COFF,
+    H_RSN, H_RSSIDE, H_RSINV, H_RSNYAW, H_RSYAWBIN, H_RSSLACK, H_NSHELL, H_FARNB, H_FAROFF,
+    H_LAT, H_LOX, H_LOY, H_LBX0, H_LBY0, H_LCELL, H_LNX, H_LNY, H_LOFF, H_LNDIR,
+    H_INVXY, H_NX, H_NY, H_NYAW, H_YAWSC, H_ZGX, H_ZGY, H_ZR2, H_ZINV, H_ZOX, H_ZOY,
+    H_ZNX, H_ZNY, H_ZNYAW, H_ZYAWSC, H_ZBASE, H_DENSE, H_BASE, H_NCX, H_NYG,
+) = range(78)
+H_TIE = 78  # 1e-9: a child must beat its bin's best g by more than this
+H_W = 80  # the eight cost weights
+H_LANG = 88  # the lattice's 16 heading angles
+H_PSTEER = 104  # the primitives' steering angles (float64), P of them
+# Slots of its int64 in/out array ``io``: the first new node id, the nodes made, the
+# chunks allocated, the new node of least h, the launch's own rows, the capacity left
+# (nodes) and the rejection counts by reason from IO_REJ.
+IO_N0, IO_M, IO_NCHUNK, IO_HMIN, IO_NB, IO_ROOM = range(6)
+IO_REJ = 8

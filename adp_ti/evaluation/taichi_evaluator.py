@@ -213,6 +213,21 @@ class Evaluator(EvaluatorBase):
                      else self._kern.kernel_evaluate_primitives, pin, out)
         return out
 
+    def child_kernel(self, search):
+        """The fused child scoring for a search (a HybridAStar), or None where it does
+        not apply (:class:`~adp_ti.evaluation.child_kernel.ChildKernel`)."""
+        if not self._fast:  # the fast launch is checked on the first launch
+            self._launch_checks()
+        from .child_kernel import ChildKernel
+
+        return ChildKernel.make(self, search)
+
+    def _launch_checks(self) -> None:
+        if self.fast_launch and self._on_cpu:
+            for key in (True, False):
+                if key not in self._checked:
+                    self._enable_fast_launch((key,))
+
     def _launch(self, key, kernel, pin, out) -> None:
         """One launch: through the self-checked fast path when ``key`` has one (the
         self-check runs on the kernel's first use)."""

@@ -240,6 +240,13 @@ class NodeStore:
         self.n += k
         return ids
 
+    def reserve(self, k: int) -> None:
+        """Room for ``k`` more rows without a reallocation."""
+        if self.n + k > self.data.shape[0]:
+            new = np.zeros((max(2 * self.data.shape[0], self.n + k), self.data.shape[1]))
+            new[: self.n] = self.data[: self.n]
+            self.data = new
+
     def extend(self, k: int) -> tuple[int, np.ndarray]:
         """Append ``k`` rows to be filled in place: (the first new id, the (k, COLS)
         view of the new rows; valid until the next call)."""
@@ -420,7 +427,15 @@ class HybridAStar:
         self.heap = OpenSet()  # (f, node id: unique, creation order, slot)
         self.heap.push(self.eps * h0, sid, b0)
         self.best_id, self.best_h = sid, h0
+        # the evaluator's fused child scoring (one kernel for what _add_children does in
+        # NumPy), where it offers one for this search
+        make = getattr(ev, "child_kernel", None) if self.FUSED_CHILDREN else None
+        self._ck = make(self) if make is not None else None
         self._charge(time.perf_counter() - t0)
+
+    #: Score children with the evaluator's fused kernel where it has one
+    #: (``Evaluator.child_kernel``); False: always the NumPy code (its reference).
+    FUSED_CHILDREN = True
 
     # ---- bins --------------------------------------------------------------------------
     def slots(self, xl, yl, yaw):
@@ -450,6 +465,8 @@ class HybridAStar:
             fl.record(st)
         self.floods, self._flood_rows = [], []
         st.bins_allocated = int(self.bins.allocated)
+        if self._ck is not None:
+            self.rejected += self._ck.take_rejections()
         for i in range(1, lay.N_REASONS):
             if self.rejected[i]:
                 name = lay.REASON_NAMES[i]
@@ -548,6 +565,9 @@ class HybridAStar:
             self._switched = True
             t0 = time.perf_counter()
             self.h = make()
+            if self._ck is not None and not self._ck.set_heuristic(self.h):
+                self.rejected += self._ck.take_rejections()
+                self._ck = None  # the NumPy code from here
             x, y, yaw = D[nid[node], 0:3].T
             h = self.h(x, y, yaw)
             dt = time.perf_counter() - t0
@@ -660,6 +680,16 @@ class HybridAStar:
         nb = ids.size
         st.kernel_launches += 1
         st.primitive_evaluations += nb * P
+        if self._ck is not None:  # the fused kernel: the same steps as below
+            if not (out.flags.c_contiguous and out.dtype == np.float32):
+                out = np.ascontiguousarray(out, dtype=np.float32)
+            n0, m, f, imin, hmin = self._ck(ids, out)
+            if m:
+                st.nodes_created += m
+                if hmin < self.best_h:
+                    self.best_h, self.best_id = hmin, n0 + imin
+                self.heap.push_run(f, n0, self.nodes.data[n0:n0 + m, C_SLOT].astype(np.int64))
+            return
         o = out.reshape(nb * P, lay.PRIM_OUT)
         reason = o[:, lay.PO_REASON].astype(np.int64)
         if self.skip_mask:  # masked pairs (R_SKIPPED < 0) have no reason to count

@@ -50,8 +50,13 @@ class _BinsBase:
     def allocated(self) -> int:
         return self._base + self.n_chunks * self.CHUNK
 
-    def _grow(self):
-        need = self.allocated
+    def reserve_chunks(self, k: int) -> None:
+        """Room for ``k`` more chunks without a reallocation (the fused child scoring
+        allocates chunks itself)."""
+        self._grow(self.allocated + k * self.CHUNK)
+
+    def _grow(self, need=None):
+        need = self.allocated if need is None else need
         if need <= self.closed.shape[0]:
             return
         n = max(need, self._base + 4 * (self.closed.shape[0] - self._base))
@@ -145,8 +150,9 @@ class ChunkedBins(_BinsBase):
         key, local = self._key_local(ix, iy, iyaw, self.ncx, self.nyg)
         c = d[key]
         new = c < 0
-        if new.any():  # first touch: number the new chunks in key order
-            fresh = np.unique(key[new])
+        if new.any():  # first touch: number the new chunks in the order first touched
+            fresh, first = np.unique(key[new], return_index=True)
+            fresh = fresh[np.argsort(first)]
             d[fresh] = self.n_chunks + np.arange(fresh.size, dtype=np.int32)
             self.n_chunks += fresh.size
             self._grow()
