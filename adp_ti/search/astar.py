@@ -195,6 +195,8 @@ class SearchStats:
     time_search_s: float = 0.0
     time_shot_s: float = 0.0
     time_kernel_s: float = 0.0
+    time_children_s: float = 0.0  # the fused child-scoring kernel's launches (in time_search_s)
+    fused_launches: int = 0  # launches whose children the fused kernel scored
     bins_allocated: int = 0
     rejected: dict = field(default_factory=dict)
     recheck_failures: int = 0
@@ -683,7 +685,10 @@ class HybridAStar:
         if self._ck is not None:  # the fused kernel: the same steps as below
             if not (out.flags.c_contiguous and out.dtype == np.float32):
                 out = np.ascontiguousarray(out, dtype=np.float32)
+            tk = time.perf_counter()
             n0, m, f, imin, hmin = self._ck(ids, out)
+            st.time_children_s += time.perf_counter() - tk
+            st.fused_launches += 1
             if m:
                 st.nodes_created += m
                 if hmin < self.best_h:

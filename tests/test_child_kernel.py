@@ -1,0 +1,154 @@
+"""The fused child scoring (kernels/children.py) against its reference, the search's
+NumPy code: the same searches, node for node, in every configuration it applies to, and
+the NumPy code wherever it does not."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from adp_ti import scenes
+from adp_ti.batch import make_queries
+from adp_ti.planner import Planner
+from adp_ti.search import astar
+from adp_ti.search.astar import HybridAStar
+
+
+@pytest.fixture(scope="module")
+def low():
+    return scenes.paper_scene("low")
+
+
+@pytest.fixture(scope="module")
+def high():
+    return scenes.paper_scene("high")
+
+
+def _searches(make, queries, fused, monkeypatch):
+    """(results, node stores) of the queries planned by a new planner ``make()`` with
+    the fused kernel on or off."""
+    planner = make()
+    stores = []
+    real = HybridAStar._finish
+
+    def keep(self, outcome, payload):
+        stores.append(self.nodes.data[:self.nodes.n].copy())
+        return real(self, outcome, payload)
+
+    monkeypatch.setattr(HybridAStar, "FUSED_CHILDREN", fused)
+    monkeypatch.setattr(HybridAStar, "_finish", keep)
+    try:
+        out = [planner.plan(s, g) for s, g in queries]
+    finally:
+        monkeypatch.setattr(HybridAStar, "_finish", real)
+    return out, stores
+
+
+def _same(make, queries, monkeypatch, *, fused_everywhere=True):
+    ref, ref_nodes = _searches(make, queries, False, monkeypatch)
+    got, got_nodes = _searches(make, queries, True, monkeypatch)
+    assert all(r.stats["fused_launches"] == 0 for r in ref)
+    for a, b, na, nb in zip(ref, got, ref_nodes, got_nodes):
+        assert a.status == b.status
+        for k in ("expansions", "nodes_created", "kernel_launches", "rejected", "escalations",
+                  "epsilon_final", "bins_allocated"):
+            assert a.stats[k] == b.stats[k], k
+        # every node: pose, gear, parent, slot exactly; g to the last bits (the kernel
+        # sums the eight terms in order, NumPy's dot product in its own order)
+        assert na.shape == nb.shape
+        g = astar.C_G
+        np.testing.assert_array_equal(np.delete(na, g, axis=1), np.delete(nb, g, axis=1))
+        np.testing.assert_allclose(na[:, g], nb[:, g], rtol=1e-13, atol=0)
+        if a.ok:
+            np.testing.assert_array_equal(a.path.poses, b.path.poses)
+        if fused_everywhere:
+            assert b.stats["fused_launches"] == b.stats["kernel_launches"] > 0
+    return got
+
+
+def _queries(t, n, seed=0):
+    return [(q.start, q.goal) for q in make_queries(t, n, seed=seed)]
+
+
+def test_default_planner_dense_and_chunked_bins(low, monkeypatch):
+    """A planner's first query searches a chunked closed set, its later ones a dense
+    one: both, node for node."""
+    _same(lambda: Planner(low), _queries(low, 10), monkeypatch)
+
+
+def test_chunked_closed_set_on_the_high_scene(high, monkeypatch):
+    _same(lambda: Planner(high, closed_set="chunked"), _queries(high, 8, seed=3), monkeypatch)
+
+
+def test_exact_search_with_the_cornering_term(low, monkeypatch):
+    """epsilon = 1: the Reeds-Shepp table within its reach, Euclidean beyond, and the
+    cornering term (h only at epsilon 1)."""
+    got = _same(lambda: Planner(low, epsilon=1.0, max_expansions=1500), _queries(low, 4, seed=5), monkeypatch)
+    assert any(r.stats["expansions"] > 100 for r in got)
+
+
+@pytest.mark.parametrize("opts", [{"forward_only": True}, {"driving": "paper"},
+                                  {"nodes_per_launch": 3, "heading_bins": 36}])
+def test_driving_and_search_options(high, monkeypatch, opts):
+    _same(lambda: Planner(high, **opts), _queries(high, 4, seed=7), monkeypatch)
+
+
+def test_a_windowed_cost_map(monkeypatch):
+    """A map larger than the query: the cost map covers a window, h outside it is the
+    straight-line bound and inside it is capped by the ellipse."""
+    t = scenes.hills_scene(size_m=600.0, res=1.0, seed=2)
+    q = [((60.0, 60.0, 0.3), (170.0, 120.0, 0.0))]
+    seen = {}
+    real = HybridAStar.__init__
+
+    def spy(self, problem, stats=None):
+        real(self, problem, stats)
+        seen["full"] = self.h.full
+
+    monkeypatch.setattr(HybridAStar, "__init__", spy)
+    _same(lambda: Planner(t), q, monkeypatch)
+    assert seen["full"] is False
+
+
+def test_the_lattice_switch(high, monkeypatch):
+    """A query past its second escalation switches to max(h, lattice): the kernel reads
+    the lattice too (seed 0's 15th paper-high query, tests/test_lattice.py)."""
+    start, goal = (77.561438, 79.695429, -2.073523704706269), (24.979467, 120.733638, -2.200273808496057)
+    got = _same(lambda: Planner(high), [(start, goal)], monkeypatch)
+    assert got[0].stats["escalations"] == 2
+
+
+def test_the_numpy_evaluator_and_other_heuristics_keep_the_numpy_code(low, monkeypatch):
+    q = _queries(low, 2)
+    r = Planner(low, evaluator="numpy", max_expansions=40).plan(*q[0])
+    assert r.stats["fused_launches"] == 0 and r.stats["kernel_launches"] > 0
+    pl = Planner(low).prepare()
+    real = HybridAStar.__init__
+
+    def wrapped(self, problem, stats=None):
+        base = problem.heuristic
+        problem.heuristic = lambda x, y, yaw: base(x, y, yaw)  # not a Heuristic
+        real(self, problem, stats)
+
+    monkeypatch.setattr(HybridAStar, "__init__", wrapped)
+    ref = Planner(low).plan(*q[1])
+    r = pl.plan(*q[1])
+    assert r.stats["fused_launches"] == 0 and r.status == ref.status
+    assert r.stats["expansions"] == ref.stats["expansions"]
+
+
+def test_the_reference_is_what_the_comparison_reads(low, monkeypatch):
+    """The comparison can fail: one child's cost off by 1e-6 in the NumPy code shows."""
+    q = _queries(low, 1, seed=11)
+    real = astar.step_costs
+
+    def off(*a, **k):
+        c = real(*a, **k)
+        c[0] += 1e-6
+        return c
+
+    monkeypatch.setattr(astar, "step_costs", off)
+    with pytest.raises(AssertionError):
+        _same(lambda: Planner(low), q, monkeypatch)
