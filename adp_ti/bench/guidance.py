@@ -67,6 +67,8 @@ def default_options_batch(density: str = "low", n: int = 256, seed: int = 0, unf
            "solved_s": float(sum(solved)),
            "median_ms": 1000 * float(np.median(times)), "p95_ms": 1000 * float(np.percentile(times, 95)),
            "kernel_share": _stats_sum(res, "time_kernel_s") / max(plan_s, 1e-9),
+           "children_share": _stats_sum(res, "time_children_s") / max(plan_s, 1e-9),
+           "fused_share": _stats_sum(res, "fused_launches") / max(_stats_sum(res, "kernel_launches"), 1),
            "heuristic_ms_per_query": 1000 * _stats_sum(res, "time_heuristic_s") / n,
            "expansions": int(_stats_sum(res, "expansions")),
            "path_cost": float(sum(r.path.cost(r.weights) for r in res if r.ok)),
@@ -81,7 +83,9 @@ def print_batch(m: dict, echo) -> None:
     draw = "as drawn before the enclosure filter" if m["unfiltered"] else "as make_queries writes them"
     echo(f"{m['scene']}: {m['n']} seeded queries ({draw}), default options, one by one: "
          f"{m['total_s']:.2f} s, {m['plans_per_s']:.1f} plans/s; median {m['median_ms']:.1f} ms, "
-         f"p95 {m['p95_ms']:.1f} ms; kernel {100 * m['kernel_share']:.0f} % of planning time; "
+         f"p95 {m['p95_ms']:.1f} ms; kernels {100 * (m['kernel_share'] + m['children_share']):.0f} % of "
+         f"planning time (primitives {100 * m['kernel_share']:.0f} %, children "
+         f"{100 * m['children_share']:.0f} %, fused in {100 * m['fused_share']:.0f} % of the launches); "
          f"heuristic {m['heuristic_ms_per_query']:.1f} ms a query; {m['expansions']:,} expansions")
     for k, v in sorted(m["by_status"].items()):
         echo(f"  {k:<16} {v['count']:>5}  {v['time_s']:>8.2f} s  {100 * v['share']:>5.1f} % of the time")
