@@ -128,6 +128,7 @@ class ChildKernel:
         from ..search.closed_set import DenseBins
 
         dense = type(bins) is DenseBins
+        self._chunked = not dense
         hq[lay.H_DENSE] = float(dense)
         if not dense:
             hq[lay.H_BASE], hq[lay.H_NCX], hq[lay.H_NYG] = bins._base, bins.ncx, bins.nyg
@@ -217,36 +218,40 @@ class ChildKernel:
 
     def __call__(self, ids: np.ndarray, out: np.ndarray):
         """Score the children of parents ``ids`` (out: their (nb, P, PRIM_OUT) rows, C
-        contiguous float32).  Returns (first new id, count, f (count,), slots (count,),
-        index of the first of least h or -1, that h)."""
+        contiguous float32).  Returns (first new id, count, f (count,), index of the
+        first of least h or -1, that h)."""
         s = self.search
         nb = ids.size
-        nodes, bins = s.nodes, s.bins
-        nodes.reserve(nb * s.P)
-        if type(bins).__name__ == "ChunkedBins":
-            bins.reserve_chunks(nb * s.P)
-            self.io[lay.IO_NCHUNK] = bins.n_chunks
+        nodes, bins, io = s.nodes, s.bins, self.io
+        room = nb * s.P
+        n0 = nodes.n
+        if n0 + room > nodes.data.shape[0]:
+            nodes.reserve(room)
+        if self._chunked:
+            bins.reserve_chunks(room)
+            io[lay.IO_NCHUNK] = bins.n_chunks
         self.ids[:nb] = ids
-        io = self.io
-        io[lay.IO_N0] = n0 = nodes.n
+        io[lay.IO_N0] = n0
         io[lay.IO_NB] = nb
         self.hq[lay.H_EPS] = s.eps
         # the ndarray argument is consumed by a launch (Taichi 1.7): set it every time;
         # the external arrays stay bound until replaced
-        self.ctx.set_arg_ndarray((0,), self._tab_arr)
-        self._bind("out", out)
-        self._bind("nodes", nodes.data)
-        self._bind("closed", bins.closed)
-        self._bind("opened", bins.opened)
-        self._bind("best_g", bins.best_g)
-        self._bind("best_node", bins.best_node)
-        self.prog.launch_kernel(self.ckd, self.ctx)
+        ctx = self.ctx
+        ctx.set_arg_ndarray((0,), self._tab_arr)
+        ctx.set_arg_external_array_with_shape((1,), int(out.ctypes.data), out.nbytes, out.shape, 0)
+        if nodes.data is not self._bound["nodes"]:
+            self._bind("nodes", nodes.data)
+        if bins.closed is not self._bound["closed"]:
+            for k in ("closed", "opened", "best_g", "best_node"):
+                self._bind(k, getattr(bins, k))
+        self.prog.launch_kernel(self.ckd, ctx)
         m = int(io[lay.IO_M])
-        if self.hq[lay.H_DENSE] == 0.0:
+        if self._chunked:
             bins.n_chunks = int(io[lay.IO_NCHUNK])
         nodes.n = n0 + m
-        imin = int(io[lay.IO_HMIN])
-        return n0, m, self.work[:m, 1], imin, (float(self.work[0, 0]) if m else math.inf)
+        if m == 0:
+            return n0, 0, self.work[:0, 1], -1, math.inf
+        return n0, m, self.work[:m, 1], int(io[lay.IO_HMIN]), float(self.work[0, 0])
 
     def take_rejections(self) -> np.ndarray:
         """The rejection counts by reason since the last call."""

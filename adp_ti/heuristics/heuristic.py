@@ -31,6 +31,11 @@ class Heuristic:
             sampled heading; not a proof, so the search still runs).
     """
 
+    #: Calls with at most this many poses read the coarse cost map directly until a
+    #: larger call has expanded it to the terrain's cells (~0.2 ms on the paper map),
+    #: which a search whose children a kernel scores may never need.
+    FEW_POSES = 64
+
     def __init__(self, cost_map: HolonomicCostMap, rs: ReedsSheppTable, weights, goal,
                  vehicle: Vehicle, slack_m: float, separated: bool = False,
                  start_centre=None, goal_centre=None, ellipse_m: float = np.inf, leave_rate: float = 0.0,
@@ -168,6 +173,8 @@ class Heuristic:
         j = np.minimum(np.maximum((cx * inv).astype(np.int64), 0), self.W - 1)
         if self.full:
             if self._fine is None:  # the cost map at the terrain's cells (small maps)
+                if i.size <= self.FEW_POSES:  # the same values, without the expansion
+                    return self.cost_map.lookup(i, j)
                 self._fine = self.cost_map.cost_to_go.ravel()
             return self._fine[i * self.W + j]
         i0, i1, j0, j1 = self.window
