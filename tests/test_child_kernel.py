@@ -11,6 +11,8 @@ import pytest
 
 from adp_ti import scenes
 from adp_ti.batch import make_queries
+from adp_ti.evaluation import child_kernel
+from adp_ti.evaluation.taichi_evaluator import Evaluator
 from adp_ti.planner import Planner
 from adp_ti.search import astar
 from adp_ti.search.astar import HybridAStar
@@ -38,6 +40,7 @@ def _searches(make, queries, fused, monkeypatch):
         return real(self, outcome, payload)
 
     monkeypatch.setattr(HybridAStar, "FUSED_CHILDREN", fused)
+    monkeypatch.setattr(Evaluator, "FUSE_AFTER_LAUNCHES", 0)
     monkeypatch.setattr(HybridAStar, "_finish", keep)
     try:
         out = [planner.plan(s, g) for s, g in queries]
@@ -152,3 +155,24 @@ def test_the_reference_is_what_the_comparison_reads(low, monkeypatch):
     monkeypatch.setattr(astar, "step_costs", off)
     with pytest.raises(AssertionError):
         _same(lambda: Planner(low), q, monkeypatch)
+
+
+def test_the_kernel_starts_once_it_pays(low, monkeypatch):
+    """A process that has not made the kernel yet scores children in NumPy until its
+    evaluator has made FUSE_AFTER_LAUNCHES launches (a one-off query never pays the
+    kernel's materialisation); from then on, and in any later planner, it is fused."""
+    q = _queries(low, 3, seed=2)
+    monkeypatch.setattr(child_kernel, "_READY", False)
+    monkeypatch.setattr(Evaluator, "FUSE_AFTER_LAUNCHES", 10 ** 9)
+    pl = Planner(low)
+    first = pl.plan(*q[0])
+    assert first.stats["kernel_launches"] > 0 and first.stats["fused_launches"] == 0
+    n = pl.evaluator.launches
+    monkeypatch.setattr(Evaluator, "FUSE_AFTER_LAUNCHES", n)
+    second = pl.plan(*q[1])
+    assert second.stats["fused_launches"] == second.stats["kernel_launches"] > 0
+    assert child_kernel.materialised()
+    monkeypatch.setattr(Evaluator, "FUSE_AFTER_LAUNCHES", 10 ** 9)
+    other = Planner(low).plan(*q[2])  # made once: fused at once
+    assert other.stats["fused_launches"] == other.stats["kernel_launches"] > 0
+

@@ -28,6 +28,13 @@ import numpy as np
 from ..kernels import layout as lay
 
 _COMPILED: dict = {}  # id(evaluator) -> (evaluator, t_kernel, compiled kernel data, program)
+_READY = False  # the kernel has been materialised in this process
+
+
+def materialised() -> bool:
+    """Whether this process has made the child-scoring kernel (a further evaluator's
+    compile is then a cache lookup)."""
+    return _READY
 
 
 def _compiled(evaluator, args):
@@ -44,6 +51,8 @@ def _compiled(evaluator, args):
     t_kernel = primal.compiled_kernels[key]
     prog = impl.get_runtime().prog
     ckd = prog.compile_kernel(prog.config(), prog.get_device_caps(), t_kernel)
+    global _READY
+    _READY = True
     if len(_COMPILED) > 16:
         _COMPILED.clear()
     _COMPILED[id(evaluator)] = (evaluator, t_kernel, ckd, prog)

@@ -213,14 +213,24 @@ class Evaluator(EvaluatorBase):
                      else self._kern.kernel_evaluate_primitives, pin, out)
         return out
 
+    #: The fused child scoring starts once this evaluator has made this many launches
+    #: (or at once where the process has made its kernel before): Taichi materialises a
+    #: kernel in every process (0.2-0.37 s for this one, its Python source transformed
+    #: again even from the offline cache), which ~150 us saved a launch repays after
+    #: ~1,300-2,500 launches; a one-off query (``adp-ti plan``, ``demo``) never pays it.
+    FUSE_AFTER_LAUNCHES = 1500
+
     def child_kernel(self, search):
         """The fused child scoring for a search (a HybridAStar), or None where it does
-        not apply (:class:`~adp_ti.evaluation.child_kernel.ChildKernel`)."""
+        not apply or does not pay yet (:class:`~adp_ti.evaluation.child_kernel.ChildKernel`,
+        ``FUSE_AFTER_LAUNCHES``)."""
+        from . import child_kernel as ck
+
+        if not ck.materialised() and self.launches < self.FUSE_AFTER_LAUNCHES:
+            return None
         if not self._fast:  # the fast launch is checked on the first launch
             self._launch_checks()
-        from .child_kernel import ChildKernel
-
-        return ChildKernel.make(self, search)
+        return ck.ChildKernel.make(self, search)
 
     def _launch_checks(self) -> None:
         if self.fast_launch and self._on_cpu:
