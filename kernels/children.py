@@ -64,7 +64,7 @@ def func_fmod(a, m):
 
 
 @ti.func
-def func_rs_lookup(hq: ti.template(), rs: ti.template(), hmap: ti.template(), dx, dy, dyaw, far):
+def func_rs_lookup(hq, rs: ti.template(), hmap: ti.template(), dx, dy, dyaw, far):
     """Heuristic._rs_lookup of one pose (the square table, its far field beyond it)."""
     n = ti.cast(hq[H_RSN], ti.i64)
     side = ti.cast(hq[H_RSSIDE], ti.i64)
@@ -92,7 +92,7 @@ def func_rs_lookup(hq: ti.template(), rs: ti.template(), hmap: ti.template(), dx
 
 
 @ti.func
-def func_holonomic(hq: ti.template(), hmap: ti.template(), hard: ti.template(), xl, yl, yaw):
+def func_holonomic(hq, hmap: ti.template(), hard: ti.template(), xl, yl, yaw):
     """Heuristic.holonomic of one pose (the cost map over vehicle centres)."""
     half = hq[H_HALF]
     cx = xl + half * ti.cos(yaw)
@@ -136,7 +136,7 @@ def func_holonomic(hq: ti.template(), hmap: ti.template(), hard: ti.template(), 
 
 
 @ti.func
-def func_lattice(hq: ti.template(), hmap: ti.template(), xl, yl, yaw):
+def func_lattice(hq, hv: ti.template(), hmap: ti.template(), xl, yl, yaw):
     """HeadingLattice.lookup of one pose (0 outside its box)."""
     half = hq[H_HALF]
     X = xl + hq[H_LOX] + half * ti.cos(yaw)
@@ -149,7 +149,7 @@ def func_lattice(hq: ti.template(), hmap: ti.template(), xl, yl, yaw):
         best = hq[H_INF]
         d = ti.cast(0, ti.i64)
         for q in range(ti.cast(nd, ti.i32)):  # heading_index: the nearest lattice heading, the first on ties
-            a = ti.abs(func_fmod(yaw - hq[H_LANG + q] + hq[H_PI], hq[H_TWO_PI]) - hq[H_PI])
+            a = ti.abs(func_fmod(yaw - hv[H_LANG + q] + hq[H_PI], hq[H_TWO_PI]) - hq[H_PI])
             if a < best:
                 best = a
                 d = q
@@ -159,7 +159,7 @@ def func_lattice(hq: ti.template(), hmap: ti.template(), xl, yl, yaw):
 
 
 @ti.func
-def func_h(hq: ti.template(), rs: ti.template(), hmap: ti.template(), hard: ti.template(), xl, yl, yaw):
+def func_h(hq, hv: ti.template(), rs: ti.template(), hmap: ti.template(), hard: ti.template(), xl, yl, yaw):
     """Heuristic.__call__ (and LatticeHeuristic's max with the lattice) of one pose."""
     dxw = xl - hq[H_GX]
     dyw = yl - hq[H_GY]
@@ -184,12 +184,12 @@ def func_h(hq: ti.template(), rs: ti.template(), hmap: ti.template(), hard: ti.t
             r -= hq[H_TWO_PI]
         h = h + hq[H_TURN] * ti.max(ti.abs(r) - hq[H_YAWTOL], 0.0)
     if hq[H_LAT] != 0.0:
-        h = ti.max(h, func_lattice(hq, hmap, xl, yl, yaw))
+        h = ti.max(h, func_lattice(hq, hv, hmap, xl, yl, yaw))
     return h
 
 
 @ti.func
-def func_slot(hq: ti.template(), cdir: ti.template(), io: ti.template(), xl, yl, yaw):
+def func_slot(hq, cdir: ti.template(), io: ti.template(), xl, yl, yaw):
     """BinGrid.slots of one pose: the map bin's slot (a chunk numbered on first touch in
     a chunked table), or the goal zone's finer bin."""
     nx = ti.cast(hq[H_NX], ti.i64)
@@ -239,11 +239,14 @@ def kernel_add_children(tab: ti.types.ndarray(ndim=1), out: ti.types.ndarray(ndi
     at ``io[IO_HMIN]``, -1 for none, its h in ``work[0, 0]``).  ``work`` / ``iwork``: (nb * P, 2) scratch."""
     ti.loop_config(serialize=True)
     for _ in range(1):
+        # the per-query parameters read once into a local vector: the kernel's stores to
+        # other arrays would otherwise make every read of hq a load again
+        hp = ti.Vector([hq[i] for i in ti.static(range(H_W + N_COSTS))], dt=ti.f64)
         P = ti.cast(tab[K_NPRIM], ti.i64)
         po = ti.cast(tab[K_OFF_PRIM], ti.i64)
         nb = io[IO_NB]
-        gen = ti.cast(hq[H_GEN], ti.i32)
-        rp = hq[H_RP]
+        gen = ti.cast(hp[H_GEN], ti.i32)
+        rp = hp[H_RP]
         m = ti.cast(0, ti.i64)  # candidates: (g, pair index, slot), in pair order
         for q in range(ti.cast(nb * P, ti.i32)):
             b = q // P
@@ -252,19 +255,19 @@ def kernel_add_children(tab: ti.types.ndarray(ndim=1), out: ti.types.ndarray(ndi
             if reason >= 0:
                 io[IO_REJ + reason] += 1
             gear = ti.cast(tab[po + 2 * p + 1], ti.f64)
-            if reason == R_OK and (hq[H_FWD] == 0.0 or gear > 0.0):
+            if reason == R_OK and (hp[H_FWD] == 0.0 or gear > 0.0):
                 cst = ti.cast(0.0, ti.f64)
                 for k in ti.static(range(N_COSTS)):
-                    cst += ti.cast(out[b, p, PO_TERMS + k], ti.f64) * hq[H_W + k]
+                    cst += ti.cast(out[b, p, PO_TERMS + k], ti.f64) * hp[H_W + k]
                 if gear < 0.0 and rp != 1.0:
-                    shift = ti.cast(out[b, p, PO_TERMS + T_G], ti.f64) * hq[H_W + T_G]
+                    shift = ti.cast(out[b, p, PO_TERMS + T_G], ti.f64) * hp[H_W + T_G]
                     cst = shift + (cst - shift) * rp
                 g = nodes[ids[b], C_G] + cst
                 xl = ti.cast(out[b, p, PO_X], ti.f64)
                 yl = ti.cast(out[b, p, PO_Y], ti.f64)
                 yaw = ti.cast(out[b, p, PO_YAW], ti.f64)
-                s = func_slot(hq, cdir, io, xl, yl, yaw)
-                if closed[s] != gen and (opened[s] != gen or g < best_g[s] - hq[H_TIE]):
+                s = func_slot(hp, cdir, io, xl, yl, yaw)
+                if closed[s] != gen and (opened[s] != gen or g < best_g[s] - hp[H_TIE]):
                     # insert costliest first, after the candidates of equal g (stable)
                     k = m
                     while k > 0 and work[k - 1, 0] < g:
@@ -278,7 +281,7 @@ def kernel_add_children(tab: ti.types.ndarray(ndim=1), out: ti.types.ndarray(ndi
                     m += 1
         n0 = io[IO_N0]
         made = ti.cast(0, ti.i64)
-        hmin = hq[H_INF]
+        hmin = hp[H_INF]
         imin = ti.cast(-1, ti.i64)
         for k in range(ti.cast(m, ti.i32)):
             q = iwork[k, 0]
@@ -287,8 +290,8 @@ def kernel_add_children(tab: ti.types.ndarray(ndim=1), out: ti.types.ndarray(ndi
             xl = ti.cast(out[b, p, PO_X], ti.f64)
             yl = ti.cast(out[b, p, PO_Y], ti.f64)
             yaw = ti.cast(out[b, p, PO_YAW], ti.f64)
-            h = func_h(hq, rs, hmap, hard, xl, yl, yaw)
-            if h < hq[H_INF] and h == h:  # finite (h >= 0)
+            h = func_h(hp, hq, rs, hmap, hard, xl, yl, yaw)
+            if h < hp[H_INF] and h == h:  # finite (h >= 0)
                 nid = n0 + made
                 g = work[k, 0]
                 s = iwork[k, 1]
@@ -300,7 +303,7 @@ def kernel_add_children(tab: ti.types.ndarray(ndim=1), out: ti.types.ndarray(ndi
                 nodes[nid, C_PITCH] = ti.cast(out[b, p, PO_PITCH], ti.f64)
                 nodes[nid, C_ROLL] = ti.cast(out[b, p, PO_ROLL], ti.f64)
                 nodes[nid, C_DIR] = 0.0
-                nodes[nid, C_SKIP] = hq[H_SKIP]
+                nodes[nid, C_SKIP] = hp[H_SKIP]
                 nodes[nid, C_G] = g
                 nodes[nid, C_PARENT] = ti.cast(ids[b], ti.f64)
                 nodes[nid, C_PRIM] = ti.cast(p, ti.f64)
@@ -308,7 +311,7 @@ def kernel_add_children(tab: ti.types.ndarray(ndim=1), out: ti.types.ndarray(ndi
                 opened[s] = gen
                 best_g[s] = g
                 best_node[s] = nid
-                work[made, 1] = g + hq[H_EPS] * h
+                work[made, 1] = g + hp[H_EPS] * h
                 if h < hmin:
                     hmin = h
                     imin = made
