@@ -153,7 +153,7 @@ H_W = 80  # the eight cost weights
 H_LANG = 88  # the lattice's 16 heading angles
 H_PSTEER = 104  # the primitives' steering angles (float64), P of them
 # Slots of its int64 in/out array ``io``: the first new node id, the nodes made, the
-# chunks allocated, the new node of least h, the launch's own rows, the capacity left
-# (nodes) and the rejection counts by reason from IO_REJ.
-IO_N0, IO_M, IO_NCHUNK, IO_HMIN, IO_NB, IO_ROOM = range(6)
+# chunks allocated, the new node of least h, the launch's own rows, and the rejection
+# counts by reason from IO_REJ.
+IO_N0, IO_M, IO_NCHUNK, IO_HMIN, IO_NB = range(5)
 IO_REJ = 8

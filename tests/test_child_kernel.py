@@ -4,7 +4,6 @@ the NumPy code wherever it does not."""
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest
