@@ -175,3 +175,24 @@ def test_the_kernel_starts_once_it_pays(low, monkeypatch):
     other = Planner(low).plan(*q[2])  # made once: fused at once
     assert other.stats["fused_launches"] == other.stats["kernel_launches"] > 0
 
+
+
+def test_the_local_engine_with_the_fused_kernel_equals_numpy_alone(high, monkeypatch):
+    """Queries stepped side by side (their parents in one launch, each query's rows a
+    slice of the output) score their children with the kernel and come out as the NumPy
+    code gives them one by one."""
+    from adp_ti.batch.local import run_local
+
+    qs = _queries(high, 6, seed=13)
+    monkeypatch.setattr(HybridAStar, "FUSED_CHILDREN", False)
+    alone = [Planner(high).plan(s, g) for s, g in qs]
+    monkeypatch.setattr(HybridAStar, "FUSED_CHILDREN", True)
+    monkeypatch.setattr(Evaluator, "FUSE_AFTER_LAUNCHES", 0)
+    got = {}
+    run_local(Planner(high), qs, lambda i, r: got.__setitem__(i, r), max_active=4)
+    for i, a in enumerate(alone):
+        b = got[i]
+        assert a.status == b.status and a.stats["expansions"] == b.stats["expansions"]
+        assert b.stats["fused_launches"] == b.stats["kernel_launches"] > 0
+        if a.ok:
+            np.testing.assert_array_equal(a.path.poses, b.path.poses)
