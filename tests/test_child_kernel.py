@@ -48,7 +48,7 @@ def _searches(make, queries, fused, monkeypatch):
     return out, stores
 
 
-def _same(make, queries, monkeypatch, *, fused_everywhere=True):
+def _same(make, queries, monkeypatch):
     ref, ref_nodes = _searches(make, queries, False, monkeypatch)
     got, got_nodes = _searches(make, queries, True, monkeypatch)
     assert all(r.stats["fused_launches"] == 0 for r in ref)
@@ -65,8 +65,7 @@ def _same(make, queries, monkeypatch, *, fused_everywhere=True):
         np.testing.assert_allclose(na[:, g], nb[:, g], rtol=1e-13, atol=0)
         if a.ok:
             np.testing.assert_array_equal(a.path.poses, b.path.poses)
-        if fused_everywhere:
-            assert b.stats["fused_launches"] == b.stats["kernel_launches"] > 0
+        assert b.stats["fused_launches"] == b.stats["kernel_launches"] > 0
     return got
 
 
@@ -135,6 +134,7 @@ def test_the_numpy_evaluator_and_other_heuristics_keep_the_numpy_code(low, monke
         real(self, problem, stats)
 
     monkeypatch.setattr(HybridAStar, "__init__", wrapped)
+    monkeypatch.setattr(Evaluator, "FUSE_AFTER_LAUNCHES", 0)  # else NumPy for want of launches
     ref = Planner(low).plan(*q[1])
     r = pl.plan(*q[1])
     assert r.stats["fused_launches"] == 0 and r.status == ref.status

@@ -2,8 +2,9 @@
 :meth:`adp_ti.search.astar.HybridAStar.add_children`.
 
 A launch's ~200 children used to pass through ~40 NumPy calls (their cost, closed-set
-slots, the keep test, a sort, the heuristic, the node rows, the bins' scatter), ~330 us
-a launch on the paper scenes, as much as the primitive kernel itself.  Here one serial
+slots, the keep test, a sort, the heuristic, the node rows, the bins' scatter); with
+them the search spent 412-463 us a launch outside the primitive kernel on the paper
+scenes, as much as the kernel itself (245-283 us fused; docs/benchmarks.md).  Here one serial
 float64 kernel does it; the NumPy code stays the reference (``HybridAStar.FUSED_CHILDREN
 = False``) and the fallback wherever this does not apply.
 
@@ -90,14 +91,8 @@ class ChildKernel:
         if base is None or not cls._heuristic_ok(base):
             return None
         bins = search.bins
-        if type(bins) is DenseBins:
-            pass
-        elif type(bins) is ChunkedBins:
-            if bins._dir is None:
-                return None
-        else:
-            return None
-        if search.P > 64:
+        table_ok = type(bins) is DenseBins or (type(bins) is ChunkedBins and bins._dir is not None)
+        if not table_ok or search.P > 64:
             return None
         return cls(evaluator, search, base, lattice)
 
@@ -134,27 +129,26 @@ class ChildKernel:
         hq[lay.H_ZINV], hq[lay.H_ZOX], hq[lay.H_ZOY] = grid.z_inv, grid.z_ox, grid.z_oy
         hq[lay.H_ZNX], hq[lay.H_ZNY], hq[lay.H_ZNYAW] = grid.z_nx, grid.z_ny, grid.z_nyaw
         hq[lay.H_ZYAWSC], hq[lay.H_ZBASE] = grid.z_yaw_scale, grid.z_base
-        from ..search.closed_set import DenseBins
+        from ..search.closed_set import ChunkedBins
 
-        dense = type(bins) is DenseBins
-        self._chunked = not dense
-        hq[lay.H_DENSE] = float(dense)
-        if not dense:
+        self._chunked = type(bins) is ChunkedBins  # else dense (make)
+        hq[lay.H_DENSE] = float(not self._chunked)
+        if self._chunked:
             hq[lay.H_BASE], hq[lay.H_NCX], hq[lay.H_NYG] = bins._base, bins.ncx, bins.nyg
-        self.cdir = np.zeros(1, dtype=np.int32) if dense else bins._dir
+        self.cdir = bins._dir if self._chunked else np.zeros(1, dtype=np.int32)
         self.hq = hq
         self._set_heuristic(base, lattice)
-        self.args = {"tab": evaluator._tab, "ids": self.ids, "cdir": self.cdir, "hq": hq,
-                     "work": self.work, "iwork": self.iwork, "io": self.io}
-        self._bound = {}
-        self._arrays(None)
-        sample = [self.args[k] for k in self.ARGS]
-        self.t_kernel, self.ckd, self.prog = _compiled(evaluator, sample)
+        args = {"tab": evaluator._tab, "out": np.zeros((1, P, lay.PRIM_OUT), dtype=np.float32),
+                "ids": self.ids, "nodes": search.nodes.data, "closed": bins.closed,
+                "opened": bins.opened, "best_g": bins.best_g, "best_node": bins.best_node,
+                "cdir": self.cdir, "hq": hq, "rs": self.rs, "hmap": self.hmap, "hard": self.hard,
+                "work": self.work, "iwork": self.iwork, "io": self.io}
+        self.t_kernel, self.ckd, self.prog = _compiled(evaluator, [args[k] for k in self.ARGS])
         self.ctx = self.t_kernel.make_launch_context()
-        self._tab_arr = evaluator._tab.arr
+        self._tab_arr = evaluator._tab.arr  # set at every launch (__call__)
         self._bound = {"tab": evaluator._tab}
         for k in self.ARGS[1:]:
-            self._bind(k, self.args[k])
+            self._bind(k, args[k])
 
     def _set_heuristic(self, base, lattice) -> None:
         hq = self.hq
@@ -209,14 +203,6 @@ class ChildKernel:
         for k in ("rs", "hmap", "hard"):
             self._bind(k, getattr(self, k))
         return True
-
-    def _arrays(self, out):
-        s, bins = self.search, self.search.bins
-        a = self.args
-        a["out"] = out if out is not None else np.zeros((1, s.P, lay.PRIM_OUT), dtype=np.float32)
-        a["nodes"] = s.nodes.data
-        a["closed"], a["opened"], a["best_g"], a["best_node"] = bins.closed, bins.opened, bins.best_g, bins.best_node
-        a["rs"], a["hmap"], a["hard"] = self.rs, self.hmap, self.hard
 
     def _bind(self, k, arr) -> None:
         if self._bound.get(k) is arr:

@@ -228,15 +228,10 @@ class Evaluator(EvaluatorBase):
 
         if not ck.materialised() and self.launches < self.FUSE_AFTER_LAUNCHES:
             return None
-        if not self._fast:  # the fast launch is checked on the first launch
-            self._launch_checks()
+        unchecked = [k for k in (True, False) if k not in self._checked]
+        if unchecked and self.fast_launch and self._on_cpu:  # as a first launch would
+            self._enable_fast_launch(unchecked)
         return ck.ChildKernel.make(self, search)
-
-    def _launch_checks(self) -> None:
-        if self.fast_launch and self._on_cpu:
-            for key in (True, False):
-                if key not in self._checked:
-                    self._enable_fast_launch((key,))
 
     def _launch(self, key, kernel, pin, out) -> None:
         """One launch: through the self-checked fast path when ``key`` has one (the

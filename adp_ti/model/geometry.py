@@ -16,12 +16,18 @@ import numpy as np
 TWO_PI = 2.0 * math.pi
 
 
+def wrap_scalar(a: float) -> float:
+    """:func:`wrap_angle` of a Python float, without its type dispatch (for loops of
+    scalar math, such as the Reeds-Shepp word solvers)."""
+    r = (a + math.pi) % TWO_PI - math.pi
+    return r - TWO_PI if r >= math.pi else r
+
+
 def wrap_angle(a):
     """``a`` wrapped to [-pi, pi): a float for a Python/NumPy scalar, else an array.
     (Rounding can make the modulo land on +pi itself; that is mapped to -pi.)"""
     if isinstance(a, (int, float, np.floating, np.integer)) and not isinstance(a, bool):
-        r = (float(a) + math.pi) % TWO_PI - math.pi
-        return r - TWO_PI if r >= math.pi else r
+        return wrap_scalar(float(a))
     r = (np.asarray(a, dtype=np.float64) + np.pi) % TWO_PI - np.pi
     return np.where(r >= np.pi, r - TWO_PI, r)
 

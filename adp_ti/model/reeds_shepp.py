@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ConfigError
-from .geometry import wrap_angle
+from .geometry import wrap_angle, wrap_scalar
 from ..validation import is_finite, is_integer
 
 __all__ = [
@@ -81,13 +81,6 @@ _STEER = {"L": 1, "S": 0, "R": -1}
 # --------------------------------------------------------------------------------------
 # small helpers
 # --------------------------------------------------------------------------------------
-
-
-def _wrap(a: float) -> float:
-    """``wrap_angle`` of a Python float, without its type dispatch (the word solvers call
-    it ~400 times a shot; the same arithmetic, so the same values)."""
-    r = (a + math.pi) % _TWO_PI - math.pi
-    return r - _TWO_PI if r >= math.pi else r
 
 
 def _check_radius(turning_radius_m) -> float:
@@ -138,7 +131,7 @@ def _to_local(start, goal, radius):
     x0, y0, th0 = start
     dx, dy = goal[0] - x0, goal[1] - y0
     c, s = math.cos(th0), math.sin(th0)
-    return (c * dx + s * dy) / radius, (-s * dx + c * dy) / radius, _wrap(float(goal[2] - th0))
+    return (c * dx + s * dy) / radius, (-s * dx + c * dy) / radius, wrap_scalar(float(goal[2] - th0))
 
 
 def _unit(c: float):
@@ -169,7 +162,7 @@ def _lsl(x, y, phi, sp, cp):
     # Gl - A = u e^{it};  phi = t + v
     a, b = x - sp, y - 1.0 + cp
     t = math.atan2(b, a)
-    return [("LSL", (t, math.hypot(a, b), _wrap(phi - t)))]
+    return [("LSL", (t, math.hypot(a, b), wrap_scalar(phi - t)))]
 
 
 def _lsr(x, y, phi, sp, cp):
@@ -178,8 +171,8 @@ def _lsr(x, y, phi, sp, cp):
     u = _root(a * a + b * b - 4.0)
     if u is None:
         return []
-    t = _wrap(math.atan2(b, a) + math.atan2(2.0, u))
-    return [("LSR", (t, u, _wrap(t - phi)))]
+    t = wrap_scalar(math.atan2(b, a) + math.atan2(2.0, u))
+    return [("LSR", (t, u, wrap_scalar(t - phi)))]
 
 
 def _lrl(x, y, phi, sp, cp):
@@ -189,8 +182,8 @@ def _lrl(x, y, phi, sp, cp):
     if q is None:
         return []
     u = -2.0 * math.asin(q)
-    t = _wrap(math.atan2(b, a) + _PI + 0.5 * u)
-    return [("LRL", (t, u, _wrap(phi - t + u)))]
+    t = wrap_scalar(math.atan2(b, a) + _PI + 0.5 * u)
+    return [("LRL", (t, u, wrap_scalar(phi - t + u)))]
 
 
 def _lrlr_opposite(x, y, phi, sp, cp):
@@ -203,8 +196,8 @@ def _lrlr_opposite(x, y, phi, sp, cp):
         if c is None:
             continue
         u = math.acos(c)
-        t = _wrap(u + th + side)
-        out.append(("LRLR", (t, u, -u, _wrap(t - 2.0 * u - phi))))
+        t = wrap_scalar(u + th + side)
+        out.append(("LRLR", (t, u, -u, wrap_scalar(t - 2.0 * u - phi))))
     return out
 
 
@@ -215,8 +208,8 @@ def _lrlr_equal(x, y, phi, sp, cp):
     if c is None:
         return []
     s = -math.acos(c)
-    t = _wrap(math.atan2(b, a) + _HALF_PI - math.atan2(math.sin(s), 2.0 - math.cos(s)))
-    return [("LRLR", (t, s, s, _wrap(t - phi)))]
+    t = wrap_scalar(math.atan2(b, a) + _HALF_PI - math.atan2(math.sin(s), 2.0 - math.cos(s)))
+    return [("LRLR", (t, s, s, wrap_scalar(t - phi)))]
 
 
 def _lrsl(x, y, phi, sp, cp):
@@ -228,8 +221,8 @@ def _lrsl(x, y, phi, sp, cp):
     th = math.atan2(b, a)
     out = []
     for u in (2.0 - q, 2.0 + q):
-        t = _wrap(th - math.atan2(u - 2.0, -2.0))
-        out.append(("LRSL", (t, -_HALF_PI, u, _wrap(phi - t - _HALF_PI))))
+        t = wrap_scalar(th - math.atan2(u - 2.0, -2.0))
+        out.append(("LRSL", (t, -_HALF_PI, u, wrap_scalar(phi - t - _HALF_PI))))
     return out
 
 
@@ -239,8 +232,8 @@ def _lrsr(x, y, phi, sp, cp):
     r, th = math.hypot(a, b), math.atan2(b, a)
     out = []
     for u, t in ((2.0 - r, th + _HALF_PI), (2.0 + r, th - _HALF_PI)):
-        t = _wrap(t)
-        out.append(("LRSR", (t, -_HALF_PI, u, _wrap(t + _HALF_PI - phi))))
+        t = wrap_scalar(t)
+        out.append(("LRSR", (t, -_HALF_PI, u, wrap_scalar(t + _HALF_PI - phi))))
     return out
 
 
@@ -253,8 +246,8 @@ def _lrslr(x, y, phi, sp, cp):
     th = math.atan2(b, a)
     out = []
     for u in (4.0 - q, 4.0 + q):
-        t = _wrap(th - math.atan2(u - 4.0, -2.0))
-        out.append(("LRSLR", (t, -_HALF_PI, u, -_HALF_PI, _wrap(t - phi))))
+        t = wrap_scalar(th - math.atan2(u - 4.0, -2.0))
+        out.append(("LRSLR", (t, -_HALF_PI, u, -_HALF_PI, wrap_scalar(t - phi))))
     return out
 
 
@@ -334,7 +327,7 @@ def _reaches(segs, x, y, phi) -> bool:
         else:
             th1 = pth - v
             px, py, pth = px - (sin(th1) - sin(pth)), py + (cos(th1) - cos(pth)), th1
-    return abs(px - x) <= tol and abs(py - y) <= tol and abs(_wrap(pth - phi)) <= tol
+    return abs(px - x) <= tol and abs(py - y) <= tol and abs(wrap_scalar(pth - phi)) <= tol
 
 
 def _tie_key(segs):

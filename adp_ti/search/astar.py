@@ -233,10 +233,7 @@ class NodeStore:
 
     def add(self, rows: np.ndarray) -> np.ndarray:
         k = rows.shape[0]
-        if self.n + k > self.data.shape[0]:
-            new = np.zeros((max(2 * self.data.shape[0], self.n + k), self.data.shape[1]))
-            new[: self.n] = self.data[: self.n]
-            self.data = new
+        self.reserve(k)
         ids = np.arange(self.n, self.n + k)
         self.data[self.n:self.n + k] = rows
         self.n += k
@@ -253,10 +250,7 @@ class NodeStore:
         """Append ``k`` rows to be filled in place: (the first new id, the (k, COLS)
         view of the new rows; valid until the next call)."""
         n0 = self.n
-        if n0 + k > self.data.shape[0]:
-            new = np.zeros((max(2 * self.data.shape[0], n0 + k), self.data.shape[1]))
-            new[:n0] = self.data[:n0]
-            self.data = new
+        self.reserve(k)
         self.n = n0 + k
         return n0, self.data[n0:n0 + k]
 
