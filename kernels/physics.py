@@ -150,17 +150,37 @@ def func_rectangle_collision(terr: ti.template(), prm: ti.template(), cx, cy, ya
     return code
 
 
+#: |Newton step| (rad) after which func_solve_angle stops; at most NEWTON_MAX steps.
+NEWTON_TOL = 1.0e-4
+NEWTON_MAX = 5
+
+
 @ti.func
 def func_solve_angle(delta, arm, cst):
-    """Root of theta = delta / (2 arm) + cst sin(theta) (cst < 1).
+    """Root theta of theta = delta / (2 arm) + cst sin(theta) (0 <= cst < 1), and
+    sin(theta).
 
-    Starts from the root of the linearised equation, t0 / (1 - cst), whose error is
-    O(cst t^3 / 6); two Newton steps then reach float32 precision."""
+    Starts from the root of the linearised equation, t0 / (1 - cst), which lies on the
+    far side of the root (the residual cst (t - sin t) has the sign of t), so Newton's
+    steps on this convex-on-each-side function approach it monotonically.  A step d
+    leaves an error of about cst |sin t| d^2 / (2 (1 - cst cos t)), under 1e-8 rad once
+    |d| <= NEWTON_TOL for cst below ~2/3 (the default vehicle: one step up to ~12
+    degrees of roll and ~15 of pitch, two beyond), so the steps stop there: on most
+    ground one sine and cosine pair per angle (the loop ran three steps always before).  sin(theta) comes from the angle sum with the last step's cubic
+    series (error below |d|^5 / 120) instead of another library sine."""
     t0 = delta / (2.0 * arm)
     t = t0 / (1.0 - cst)
-    for _ in ti.static(range(2)):
-        t = t - (t - t0 - cst * ti.sin(t)) / (1.0 - cst * ti.cos(t))
-    return t
+    sn = ti.sin(t)
+    cs = ti.cos(t)
+    d = (t0 + cst * sn - t) / (1.0 - cst * cs)
+    for _ in ti.static(range(NEWTON_MAX - 1)):
+        if ti.abs(d) > NEWTON_TOL:
+            t = t + d
+            sn = ti.sin(t)
+            cs = ti.cos(t)
+            d = (t0 + cst * sn - t) / (1.0 - cst * cs)
+    d2 = d * d
+    return t + d, sn * (1.0 - 0.5 * d2) + cs * d * (1.0 - d2 / 6.0)
 
 
 @ti.func
@@ -176,10 +196,10 @@ def func_suspension_equilibrium(prm: ti.template(), zfl, zfr, zrl, zrr):
     D = k * (zfl + zrr - zfr - zrl)
     dp = (zfl - zrl) + (zfr - zrr)
     dr = (zfr - zfl) + (zrr - zrl)
-    roll = func_solve_angle(dr, T, S * zm / (k * T * T))
-    pitch = func_solve_angle(dp, L, S * zm / (k * L * L))
-    a = 2.0 * S * zm * ti.sin(roll) / T
-    b = -2.0 * S * zm * ti.sin(pitch) / L
+    roll, sin_roll = func_solve_angle(dr, T, S * zm / (k * T * T))
+    pitch, sin_pitch = func_solve_angle(dp, L, S * zm / (k * L * L))
+    a = 2.0 * S * zm * sin_roll / T
+    b = -2.0 * S * zm * sin_pitch / L
     pfl = (S + a + b + D) * 0.25
     pfr = (S - a + b - D) * 0.25
     prl = (S + a - b - D) * 0.25

@@ -517,6 +517,26 @@ def test_stage_suspension(stage_kernels, rng):
     np.testing.assert_allclose(out[:, 6], ref.mean_top_z, atol=HEIGHT_ATOL_M)
 
 
+@pytest.mark.parametrize("stiffness, free_length", [(20000.0, 0.45), (2000.0, 1.2), (1300.0, 1.5)])
+def test_stage_suspension_soft_springs_and_steep_ground(stage_kernels, rng, stiffness, free_length):
+    """The kernel's Newton steps stop after one on gentle ground; soft springs (the
+    angle equations' constant S z_m / (k T^2) at 0.05, 0.53, 0.81) and steep ground
+    (up to ~60 degrees) must still reach the float64 root."""
+    from adp_ti.reference.physics import suspension_equilibrium
+
+    veh = Vehicle(spring_stiffness_n_per_m=stiffness, spring_free_length_m=free_length)
+    ev = Evaluator(flat(20, 20), vehicle=veh)
+    z = rng.uniform(-0.6, 0.6, (2000, 4))
+    z[:200] *= 0.05  # gentle ground: one step
+    out = np.zeros((z.shape[0], 7), dtype=np.float32)
+    stage_kernels[0](ev._tab, z.astype(np.float32), out)
+    ref = suspension_equilibrium(z, veh)
+    assert np.abs(ref.roll_rad).max() > 0.7
+    np.testing.assert_allclose(out[:, 0], ref.pitch_rad, atol=ANGLE_ATOL_RAD)
+    np.testing.assert_allclose(out[:, 1], ref.roll_rad, atol=ANGLE_ATOL_RAD)
+    np.testing.assert_allclose(out[:, 2:6], ref.forces_n, atol=FORCE_RTOL_OF_WEIGHT * veh.weight_n)
+
+
 def test_stage_clearance(stage_kernels, scene_pair, rng):
     from adp_ti.reference.physics import suspension_equilibrium, wheel_heights
 
