@@ -343,11 +343,13 @@ def _sorted_raw(x, y, phi):
     return raw
 
 
-def _verified_candidates(x, y, phi, max_total=math.inf, max_count=None, stop=None):
+def _verified_candidates(x, y, phi, max_total=math.inf, max_count=None, stop=None, skip=None):
     """Cleaned, de-duplicated, feasible candidates (total, segs), shortest first; with
     ``max_total`` (in radii) or ``max_count`` the (costly) verification stops early, and
     so it does where ``stop(total, result)`` (the next raw candidate's total, the
-    candidates kept so far) says no later candidate matters (:func:`ranked_paths`).
+    candidates kept so far) says no later candidate matters (:func:`ranked_paths`);
+    a raw candidate for which ``skip(lens)`` is true is left out unverified (one the
+    caller would discard whatever it is).
 
     The re-integration cannot fail for the exact formulas (tests check this on a million
     candidates); it guards against rounding at degenerate tangencies.  Paths whose lengths
@@ -361,6 +363,8 @@ def _verified_candidates(x, y, phi, max_total=math.inf, max_count=None, stop=Non
             break
         if stop is not None and stop(total, result):
             break
+        if skip is not None and skip(lens):
+            continue
         segs = _clean(kinds, lens)
         if not _reaches(segs, x, y, phi):
             continue
@@ -620,7 +624,20 @@ def ranked_paths(start, goal, turning_radius_m: float, max_length_m: float, coun
         kth = keys[count - 1]
         return total * radius > kth + _RANK_MARGIN_M * max(1.0, kth)
 
-    cands = _verified_candidates(x, y, phi, max_length_m / radius, None, stop)
+    def skip(lens):
+        # a word that cannot be among the ``count`` cheapest (its penalised length, summed
+        # over the raw pieces, beyond the count-th found so far: that bound only falls) or
+        # that a forward-only vehicle cannot drive needs no verification; it would be
+        # verified and then dropped, so the list is the same
+        if forward_only and any(v < -_ZERO_LEN for v in lens):
+            return True
+        if len(keys) < count:
+            return False
+        kth = keys[count - 1]
+        key = sum(-v * p if v < 0 else v for v in lens) * radius
+        return key > kth + _RANK_MARGIN_M * max(1.0, kth)
+
+    cands = _verified_candidates(x, y, phi, max_length_m / radius, None, stop, skip)
     ranked = []
     for _, segs in cands:
         metres = [(k, v * radius) for k, v in segs]
