@@ -264,6 +264,33 @@ def test_bench_guidance_prints_its_tables():
     assert "as drawn before the enclosure filter" in r.output
 
 
+def test_the_floods_predicted_end_poses_are_the_sub_step_sums_and_the_kernels(closed_pit):
+    """The flood predicts each child's end pose in closed form (the parent's heading
+    rotating per-primitive sums): equal to summing the sub-steps one by one to 1e-9, and
+    to the kernel's float32 end poses well inside the margin the skip trusts."""
+    from adp_ti.kernels import layout as lay
+    from adp_ti.model.geometry import wrap_angle
+
+    ev, opt = closed_pit.evaluator, closed_pit.options
+    rng = np.random.default_rng(5)
+    k = 300
+    parents = np.stack([rng.uniform(10, 50, k), rng.uniform(10, 50, k), rng.uniform(-np.pi, np.pi, k)], 1)
+    goal = ev.to_local(np.array([[C, C, 0.0]]))[0]
+    for fl in (goal_side_flood(ev, opt, goal), start_side_flood(ev, opt, goal, goal)):
+        x, y, yaw = fl._end_poses(parents)
+        xr, yr, yawr = fl._end_poses_reference(parents)
+        np.testing.assert_allclose(x, xr, atol=1e-9)
+        np.testing.assert_allclose(y, yr, atol=1e-9)
+        np.testing.assert_allclose(wrap_angle(yaw - yawr), 0.0, atol=1e-12)
+        rows = np.zeros((k, lay.PARENT_IN), dtype=np.float32)
+        rows[:, 0:3] = parents
+        rows[:, lay.PI_DIR] = 1.0 if fl.reverse else 0.0
+        out = ev.evaluate_packed(rows).reshape(-1, lay.PRIM_OUT)
+        margin = ReachabilityFlood.BIN_MARGIN
+        assert np.abs(out[:, 0] - x).max() < 0.2 * margin and np.abs(out[:, 1] - y).max() < 0.2 * margin
+        assert np.abs(wrap_angle(out[:, 2] - yaw)).max() < 0.2 * margin
+
+
 def test_skipping_children_already_entered_changes_nothing(closed_pit, monkeypatch):
     """The flood's skip mask (children predicted in entered bins are not evaluated) enters
     exactly the bins the unmasked flood enters, with fewer evaluations."""

@@ -79,6 +79,16 @@ class ReachabilityFlood:
         self._steer = pr.steer_rad.astype(np.float64)[None, :]
         self._ds, self._n_sub = float(evaluator.step_m), int(evaluator.n_sub)
         self._L = float(evaluator.vehicle.wheelbase_m)
+        # a primitive's end pose from a parent at heading t0, in closed form: the heading
+        # turns by dpsi a sub-step and the position moves ds along the heading before
+        # (forward) or after (reverse time) the turn, so the displacement is
+        # gear ds sum_k (cos, sin)(t0 + k dpsi), the parent's heading rotating the sums
+        # (cos, sin) of k dpsi over the sub-steps, which depend on the primitive alone
+        dpsi = (self._gear * self._ds * np.tan(self._steer) / self._L)[0]
+        ks = np.arange(1, self._n_sub + 1) if self.reverse else np.arange(self._n_sub)
+        self._sum_cos = np.cos(np.outer(dpsi, ks)).sum(axis=1)[None, :]  # (1, P)
+        self._sum_sin = np.sin(np.outer(dpsi, ks)).sum(axis=1)[None, :]
+        self._turn = (dpsi * self._n_sub)[None, :]
         x0, x1, y0, y1 = evaluator.terrain.extent_m
         self._w_m, self._h_m = x1 - x0, y1 - y0
         self._poses = np.zeros((1024, 3))
@@ -169,17 +179,7 @@ class ReachabilityFlood:
         edges (or off the map), so that the kernel's child could add nothing."""
         g = self.grid
         P = self._gear.size
-        # the kernel's Euler sub-steps in closed form: the heading moves by dpsi a step,
-        # the position along the heading before (forward) or after (reverse time) it
-        n, ds = self._n_sub, self._ds
-        dpsi = (self._gear * ds * np.tan(self._steer) / self._L)[:, :, None]  # (1, P, 1)
-        k = np.arange(1, n + 1) if self.reverse else np.arange(n)
-        ang = parents[:, 2, None, None] + dpsi * k[None, None, :]  # (k, P, n)
-        step = (self._gear * ds)[:, :, None]
-        x = (parents[:, 0, None] + (step * np.cos(ang)).sum(axis=2)).ravel()
-        y = (parents[:, 1, None] + (step * np.sin(ang)).sum(axis=2)).ravel()
-        yaw = np.repeat(parents[:, 2:3], P, 1) + dpsi[:, :, 0] * n
-        yaw = (yaw.ravel() + np.pi) % (2 * np.pi) - np.pi  # wrap_angle inline (adp_ti.model.geometry): every launch
+        x, y, yaw = self._end_poses(parents)
         off = (x < 0) | (y < 0) | (x >= self._w_m) | (y >= self._h_m)
         fx, fy = x * g.inv_xy, y * g.inv_xy
         fa = (yaw + np.pi) * g.yaw_scale
@@ -194,6 +194,33 @@ class ReachabilityFlood:
             sl = g.slots(x[inside], y[inside], yaw[inside])
             ok[inside] = g.bins.closed[sl] == g.bins.gen
         return ok.reshape(-1, P)
+
+    def _end_poses(self, parents: np.ndarray):
+        """Flat (k P,) x, y, yaw of every primitive's end pose from the (k, 3) parents,
+        float64: the parent's heading rotates the primitive's sums (see __init__); two
+        sines and cosines a parent where the sub-step sums took 2 n a (parent,
+        primitive)."""
+        c0 = np.cos(parents[:, 2:3])
+        s0 = np.sin(parents[:, 2:3])
+        step = self._gear * self._ds
+        x = (parents[:, 0:1] + step * (c0 * self._sum_cos - s0 * self._sum_sin)).ravel()
+        y = (parents[:, 1:2] + step * (s0 * self._sum_cos + c0 * self._sum_sin)).ravel()
+        yaw = (parents[:, 2:3] + self._turn).ravel()
+        yaw = (yaw + np.pi) % (2 * np.pi) - np.pi  # wrap_angle inline (adp_ti.model.geometry): every launch
+        return x, y, yaw
+
+    def _end_poses_reference(self, parents: np.ndarray):
+        """:meth:`_end_poses` the plain way: the kernel's Euler sub-steps summed one by one
+        (k, P, n_sub), float64."""
+        n, ds = self._n_sub, self._ds
+        dpsi = (self._gear * ds * np.tan(self._steer) / self._L)[:, :, None]  # (1, P, 1)
+        k = np.arange(1, n + 1) if self.reverse else np.arange(n)
+        ang = parents[:, 2, None, None] + dpsi * k[None, None, :]  # (k, P, n)
+        step = (self._gear * ds)[:, :, None]
+        x = (parents[:, 0, None] + (step * np.cos(ang)).sum(axis=2)).ravel()
+        y = (parents[:, 1, None] + (step * np.sin(ang)).sum(axis=2)).ravel()
+        yaw = np.repeat(parents[:, 2:3], self._gear.size, 1) + dpsi[:, :, 0] * n
+        return x, y, (yaw.ravel() + np.pi) % (2 * np.pi) - np.pi
 
     def add_children(self, out: np.ndarray) -> None:
         """Consume the scores (k, P, PRIM_OUT) of the parents handed out last."""
