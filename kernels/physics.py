@@ -166,8 +166,9 @@ def func_solve_angle(delta, arm, cst):
     leaves an error of about cst |sin t| d^2 / (2 (1 - cst cos t)), under 1e-8 rad once
     |d| <= NEWTON_TOL for cst below ~2/3 (the default vehicle: one step up to ~12
     degrees of roll and ~15 of pitch, two beyond), so the steps stop there: on most
-    ground one sine and cosine pair per angle (the loop ran three steps always before).  sin(theta) comes from the angle sum with the last step's cubic
-    series (error below |d|^5 / 120) instead of another library sine."""
+    ground one sine and cosine pair per angle, where two fixed steps and the forces'
+    sine took three sines and two cosines.  sin(theta) comes from the angle sum with
+    the last step's cubic series (error below |d|^5 / 120)."""
     t0 = delta / (2.0 * arm)
     t = t0 / (1.0 - cst)
     sn = ti.sin(t)
