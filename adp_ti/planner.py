@@ -27,7 +27,7 @@ from .heuristics import HeuristicBuilder
 from .kernels.layout import REASON_NAMES, R_OK
 from .model.path import Path, path_metrics
 from .planning import Status  # noqa: F401  (re-exported: adp_ti.planner.Status)
-from .model.primitives import PrimitiveTable, rollout
+from .model.primitives import PrimitiveTable, rollout_many
 from .model.geometry import wrap_angle
 from .validation import fmt, real_array
 from .search import (
@@ -495,13 +495,13 @@ class Planner:
         W = chain.world
         L = self.vehicle.wheelbase_m
         parts, gears, steers = [start[None, :].copy()], [np.zeros(1)], [np.zeros(1)]
-        for a in range(len(chain) - 1):
-            d, delta = float(chain.gear[a + 1]), float(chain.steer[a + 1])
-            seg = rollout(W[a, 0], W[a, 1], W[a, 2], d, delta, ev.step_m, ev.n_sub, L)
-            seg[-1] = W[a + 1]  # the searched end pose
-            parts.append(seg)
-            gears.append(np.full(ev.n_sub, d))
-            steers.append(np.full(ev.n_sub, delta))
+        if len(chain) > 1:
+            d, delta = chain.gear[1:].astype(np.float64), chain.steer[1:].astype(np.float64)
+            segs = rollout_many(W[:-1, 0], W[:-1, 1], W[:-1, 2], d, delta, ev.step_m, ev.n_sub, L)
+            segs[:, -1] = W[1:]  # the searched end poses
+            parts.append(segs.reshape(-1, 3))
+            gears.append(np.repeat(d, ev.n_sub))
+            steers.append(np.repeat(delta, ev.n_sub))
         if rs_part is not None:
             p, g, s = rs_part
             parts.append(p[1:])

@@ -695,6 +695,22 @@ def test_the_evaluator_interface_declares_what_it_offers(monkeypatch):
     assert r.stats["fast_launch_failures"] == 3  # what the evaluator reports
 
 
+def test_rollout_many_is_rollout_primitive_by_primitive(rng):
+    from adp_ti.model.primitives import rollout, rollout_many
+
+    m = 200
+    x, y, yaw = rng.uniform(-50, 50, m), rng.uniform(-50, 50, m), rng.uniform(-np.pi, np.pi, m)
+    yaw[:3] = np.nextafter(np.pi, 0.0) - 2 * np.pi  # where the wrap's modulo rounds onto +pi
+    gear = rng.choice([-1.0, 1.0], m)
+    steer = rng.uniform(-0.5, 0.5, m)
+    steer[:3] = 0.0
+    got = rollout_many(x, y, yaw, gear, steer, 0.5, 8, VEH.wheelbase_m)
+    want = np.stack([rollout(x[i], y[i], yaw[i], gear[i], steer[i], 0.5, 8, VEH.wheelbase_m) for i in range(m)])
+    np.testing.assert_allclose(got[..., :2], want[..., :2], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got[..., 2], want[..., 2], rtol=0, atol=1e-12)
+    assert np.all(got[..., 2] < np.pi) and np.all(got[..., 2] >= -np.pi)
+
+
 def test_one_helper_of_each_kind(rng):
     """The rear axle <-> centre conversion and the angle wrap are the geometry module's:
     ``rear_axle`` inverts ``vehicle_centre``, the soft-wall heading table is built from it,

@@ -94,10 +94,30 @@ class PrimitiveTable:
         return self.n_sub * self.resolved_step(resolution_m)
 
 
+def rollout_many(x, y, yaw, gear, steer_rad, step_m: float, n_sub: int, wheelbase_m: float) -> np.ndarray:
+    """:func:`rollout` of many primitives at once: (m,) starts, gears and steering angles
+    -> (m, n_sub, 3) poses, the sub-steps taken together for every primitive (a chain's
+    path is assembled so, one array step per sub-step instead of one Python step per
+    sub-step and primitive)."""
+    x = np.array(x, dtype=np.float64)
+    y = np.array(y, dtype=np.float64)
+    yaw = np.array(yaw, dtype=np.float64)
+    move = np.asarray(gear, dtype=np.float64) * step_m
+    turn = move * np.tan(np.asarray(steer_rad, dtype=np.float64)) / wheelbase_m
+    out = np.empty((x.shape[0], n_sub, 3))
+    for s in range(n_sub):
+        x += move * np.cos(yaw)
+        y += move * np.sin(yaw)
+        yaw = wrap_angle(yaw + turn)
+        out[:, s, 0], out[:, s, 1], out[:, s, 2] = x, y, yaw
+    return out
+
+
 def rollout(x: float, y: float, yaw: float, gear: float, steer_rad: float, step_m: float,
             n_sub: int, wheelbase_m: float) -> np.ndarray:
     """(n_sub, 3) poses of a primitive driven from (x, y, yaw): the kinematic bicycle
-    (docs/model.md) integrated in sub-steps of ``step_m`` (yaw wrapped to [-pi, pi))."""
+    (docs/model.md) integrated in sub-steps of ``step_m`` (yaw wrapped to [-pi, pi));
+    the plain form of :func:`rollout_many` (tests)."""
     out = np.empty((n_sub, 3))
     t = math.tan(steer_rad)
     for s in range(n_sub):
