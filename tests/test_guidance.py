@@ -262,6 +262,7 @@ def test_bench_guidance_prints_its_tables():
     assert r.exit_code == 0, r.output
     assert "plans/s" in r.output and "closed pit" in r.output and "NO_VALID_PATH" in r.output
     assert "as drawn before the enclosure filter" in r.output
+    assert "primitive kernel" in r.output and "us of wall time a launch" in r.output
 
 
 def test_the_floods_predicted_end_poses_are_the_sub_step_sums_and_the_kernels(closed_pit):

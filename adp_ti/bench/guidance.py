@@ -70,6 +70,16 @@ def default_options_batch(density: str = "low", n: int = 256, seed: int = 0, unf
            "children_share": _stats_sum(res, "time_children_s") / max(plan_s, 1e-9),
            "fused_share": _stats_sum(res, "fused_launches") / max(_stats_sum(res, "kernel_launches"), 1),
            "heuristic_ms_per_query": 1000 * _stats_sum(res, "time_heuristic_s") / n,
+           # where the wall time went: time_total_s is set-up + heuristic + search + shots,
+           # and the search's time holds both kernels' (Planner stats)
+           "parts_s": {"primitive kernel": _stats_sum(res, "time_kernel_s"),
+                       "child kernel": _stats_sum(res, "time_children_s"),
+                       "search's Python": _stats_sum(res, "time_search_s") - _stats_sum(res, "time_kernel_s")
+                       - _stats_sum(res, "time_children_s"),
+                       "heuristic": _stats_sum(res, "time_heuristic_s"),
+                       "shots": _stats_sum(res, "time_shot_s"),
+                       "set-up, path and metrics": total - plan_s + _stats_sum(res, "time_setup_s")},
+           "launches": int(_stats_sum(res, "kernel_launches")),
            "expansions": int(_stats_sum(res, "expansions")),
            "path_cost": float(sum(r.path.cost(r.weights) for r in res if r.ok)),
            "escalated": sum(1 for r in res if r.stats.get("escalations", 0)),
@@ -87,6 +97,9 @@ def print_batch(m: dict, echo) -> None:
          f"planning time (primitives {100 * m['kernel_share']:.0f} %, children "
          f"{100 * m['children_share']:.0f} %, fused in {100 * m['fused_share']:.0f} % of the launches); "
          f"heuristic {m['heuristic_ms_per_query']:.1f} ms a query; {m['expansions']:,} expansions")
+    parts = ", ".join(f"{k} {100 * v / max(m['total_s'], 1e-9):.0f} %" for k, v in m["parts_s"].items())
+    echo(f"  time: {parts}; {m['launches']:,} launches, "
+         f"{1e6 * m['total_s'] / max(m['launches'], 1):.0f} us of wall time a launch")
     for k, v in sorted(m["by_status"].items()):
         echo(f"  {k:<16} {v['count']:>5}  {v['time_s']:>8.2f} s  {100 * v['share']:>5.1f} % of the time")
     echo(f"  escalated {m['escalated']} queries ({m['escalated_s']:.2f} s, "
