@@ -24,7 +24,7 @@ from .layout import (
 )
 
 # node store columns (adp_ti.search.astar.NodeStore.COLS)
-C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_DIR, C_SKIP, C_G, C_PARENT, C_PRIM, C_SLOT = range(13)
+C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_DIR, C_SKIP, C_G, C_PARENT, C_PRIM, C_SLOT, C_H = range(14)
 CHUNK_SHIFT = 2 * 2 + 3  # chunks of 4 x 4 cells x 8 headings (search.closed_set)
 
 
@@ -35,6 +35,15 @@ def func_rint(x):
     if r - x == 0.5 and ti.cast(r, ti.i64) % 2 != 0:
         r -= 1.0
     return ti.cast(r, ti.i64)
+
+
+@ti.func
+def func_rint_f(x):
+    """Round half to even (NumPy's rint) of a float64, as a float64."""
+    r = ti.floor(x + 0.5)
+    if r - x == 0.5 and ti.cast(r, ti.i64) % 2 != 0:
+        r -= 1.0
+    return r
 
 
 @ti.func
@@ -312,3 +321,173 @@ def kernel_add_children(tab: ti.types.ndarray(ndim=1), out: ti.types.ndarray(ndi
         io[lay.IO_HMIN] = imin
         if made > 0:
             work[0, 0] = hmin  # (the candidates' g are read)
+
+
+# per-primitive constants of the lazy expansion (adp_ti.search.lazy.LazyChildren), the
+# columns of ``pk``: sums of cos / sin (k dpsi), the step d ds, the turn n dpsi, the step
+# cost's lower bound without the steering change, the reverse penalty's factor
+PK_SC, PK_SS, PK_STEP, PK_TURN, PK_BASE, PK_RP = range(6)
+
+
+@ti.kernel
+def kernel_lazy_children(tab: ti.types.ndarray(ndim=1), out: ti.types.ndarray(ndim=3),
+                         ids: ti.types.ndarray(ndim=1), nodes: ti.types.ndarray(ndim=2),
+                         closed: ti.types.ndarray(ndim=1), opened: ti.types.ndarray(ndim=1),
+                         best_g: ti.types.ndarray(ndim=1), best_node: ti.types.ndarray(ndim=1),
+                         cdir: ti.types.ndarray(ndim=1), hq: ti.types.ndarray(ndim=1),
+                         rs: ti.types.ndarray(ndim=1), hmap: ti.types.ndarray(ndim=1),
+                         hard: ti.types.ndarray(ndim=2), work: ti.types.ndarray(ndim=2),
+                         iwork: ti.types.ndarray(ndim=2), io: ti.types.ndarray(ndim=1),
+                         rows: ti.types.ndarray(ndim=1), pk: ti.types.ndarray(ndim=2)):
+    """The lazy search's launch (``LazyChildren.consume``, ``order`` and ``expand``, its
+    reference): the popped proxies ``ids[:io[IO_K]]``, scored at ``out[rows[i], prim]``
+    -> the nodes that take a bin (``iwork[:io[IO_NW], 0]``, in order of f), the goal
+    node and the node to shoot from (``io[IO_GOAL]``, ``io[IO_SHOT]``), and, unless a
+    goal was found, their proxies from row ``io[IO_N0]`` (``io[IO_M]``; f in
+    ``work[:, 1]``, open-set slot in ``iwork[:, 1]``)."""
+    ti.loop_config(serialize=True)
+    for _ in range(1):
+        hp = ti.Vector([hq[i] for i in ti.static(range(lay.H_W + N_COSTS))], dt=ti.f64)
+        P = ti.cast(tab[K_NPRIM], ti.i64)
+        po = ti.cast(tab[K_OFF_PRIM], ti.i64)
+        k = io[lay.IO_K]
+        gen = ti.cast(hp[lay.H_GEN], ti.i32)
+        rp = hp[lay.H_RP]
+        eps = hp[lay.H_EPS]
+        # 1) the valid proxies, cheapest g first (stable: pop order on ties)
+        m = ti.cast(0, ti.i64)
+        for i in range(ti.cast(k, ti.i32)):
+            nid = ids[i]
+            r = rows[i]
+            p = ti.cast(nodes[nid, C_PRIM], ti.i64)
+            reason = ti.cast(out[r, p, PO_REASON], ti.i64)
+            if reason >= 0:
+                io[lay.IO_REJ + reason] += 1
+            if reason == R_OK:
+                gear = ti.cast(tab[po + 2 * p + 1], ti.f64)
+                cst = ti.cast(0.0, ti.f64)
+                for c in ti.static(range(N_COSTS)):
+                    cst += ti.cast(out[r, p, PO_TERMS + c], ti.f64) * hp[lay.H_W + c]
+                if gear < 0.0 and rp != 1.0:
+                    shift = ti.cast(out[r, p, PO_TERMS + T_G], ti.f64) * hp[lay.H_W + T_G]
+                    cst = shift + (cst - shift) * rp
+                g = nodes[ti.cast(nodes[nid, C_PARENT], ti.i64), C_G] + cst
+                s = func_slot(hp, cdir, io, ti.cast(out[r, p, PO_X], ti.f64), ti.cast(out[r, p, PO_Y], ti.f64),
+                              ti.cast(out[r, p, PO_YAW], ti.f64))
+                q = m
+                while q > 0 and work[q - 1, 0] > g:
+                    work[q, 0] = work[q - 1, 0]
+                    iwork[q, 0] = iwork[q - 1, 0]
+                    iwork[q, 1] = iwork[q - 1, 1]
+                    q -= 1
+                work[q, 0] = g
+                iwork[q, 0] = i
+                iwork[q, 1] = s
+                m += 1
+        # 2) one that improves a bin not closed takes it (closed: it is expanded now);
+        #    the new nodes kept in order of f (stable)
+        nw = ti.cast(0, ti.i64)
+        for j in range(ti.cast(m, ti.i32)):
+            g = work[j, 0]
+            i = iwork[j, 0]
+            s = iwork[j, 1]
+            if closed[s] != gen and (opened[s] != gen or g < best_g[s] - hp[lay.H_TIE]):
+                nid = ids[i]
+                r = rows[i]
+                p = ti.cast(nodes[nid, C_PRIM], ti.i64)
+                nodes[nid, C_X] = ti.cast(out[r, p, PO_X], ti.f64)
+                nodes[nid, C_Y] = ti.cast(out[r, p, PO_Y], ti.f64)
+                nodes[nid, C_YAW] = ti.cast(out[r, p, PO_YAW], ti.f64)
+                nodes[nid, C_PITCH] = ti.cast(out[r, p, PO_PITCH], ti.f64)
+                nodes[nid, C_ROLL] = ti.cast(out[r, p, PO_ROLL], ti.f64)
+                nodes[nid, C_G] = g
+                nodes[nid, C_SLOT] = ti.cast(s, ti.f64)
+                opened[s] = gen
+                best_g[s] = g
+                best_node[s] = nid
+                closed[s] = gen
+                f = g + eps * nodes[nid, C_H]
+                q = nw
+                while q > 0 and work[q - 1, 1] > f:
+                    work[q, 1] = work[q - 1, 1]
+                    iwork[q, 0] = iwork[q - 1, 0]
+                    q -= 1
+                work[q, 1] = f
+                iwork[q, 0] = nid
+                nw += 1
+        io[lay.IO_NW] = nw
+        # 3) the goal test and the node to shoot from (the first in range), in order of f
+        goal = ti.cast(-1, ti.i64)
+        shot = ti.cast(-1, ti.i64)
+        for j in range(ti.cast(nw, ti.i32)):
+            nid = iwork[j, 0]
+            dx = nodes[nid, C_X] - hq[lay.H_LGX]
+            dy = nodes[nid, C_Y] - hq[lay.H_LGY]
+            d2 = dx * dx + dy * dy
+            dyaw = ti.abs(func_fmod(nodes[nid, C_YAW] - hq[lay.H_LGYAW] + hp[lay.H_PI], hp[lay.H_TWO_PI]) - hp[lay.H_PI])
+            if goal < 0:
+                if d2 <= hq[lay.H_LTOL2] and dyaw <= hq[lay.H_LTOLR]:
+                    goal = nid
+                elif shot < 0 and d2 <= hq[lay.H_LSHOT2]:
+                    shot = nid
+        io[lay.IO_GOAL] = goal
+        io[lay.IO_SHOT] = shot
+        # 4) their proxies, node by node and primitive by primitive
+        n0 = io[lay.IO_N0]
+        made = ti.cast(0, ti.i64)
+        if goal < 0:
+            for j in range(ti.cast(nw, ti.i32)):
+                u = iwork[j, 0]
+                px = nodes[u, C_X]
+                py = nodes[u, C_Y]
+                pyaw = nodes[u, C_YAW]
+                pgear = nodes[u, C_GEAR]
+                psteer = nodes[u, C_STEER]
+                gu = nodes[u, C_G]
+                c0 = ti.cos(pyaw)
+                s0 = ti.sin(pyaw)
+                for p in range(ti.cast(P, ti.i32)):
+                    gear = ti.cast(tab[po + 2 * p + 1], ti.f64)
+                    if hp[lay.H_FWD] == 0.0 or gear > 0.0:
+                        st = pk[p, PK_STEP]
+                        x = px + st * (c0 * pk[p, PK_SC] - s0 * pk[p, PK_SS])
+                        y = py + st * (s0 * pk[p, PK_SC] + c0 * pk[p, PK_SS])
+                        yaw = func_fmod(pyaw + pk[p, PK_TURN] + hp[lay.H_PI], hp[lay.H_TWO_PI]) - hp[lay.H_PI]
+                        shift = 0.0
+                        if pgear != 0.0 and gear != pgear:
+                            shift = 1.0
+                        g = gu + (pk[p, PK_BASE] + pk[p, PK_RP] * hp[lay.H_W + lay.T_TH]
+                                  * ti.abs(hq[lay.H_PSTEER + p] - psteer) + hp[lay.H_W + T_G] * shift)
+                        s = func_slot(hp, cdir, io, x, y, yaw)
+                        # the bin is sure: clear of its edges, out of the goal zone
+                        fx = x * hp[lay.H_INVXY]
+                        fy = y * hp[lay.H_INVXY]
+                        fa = (yaw + hp[lay.H_PI]) * hp[lay.H_YAWSC]
+                        zx = x - hp[lay.H_ZGX]
+                        zy = y - hp[lay.H_ZGY]
+                        sure = (ti.abs(fx - func_rint_f(fx)) >= hq[lay.H_LMXY]
+                                and ti.abs(fy - func_rint_f(fy)) >= hq[lay.H_LMXY]
+                                and ti.abs(fa - func_rint_f(fa)) >= hq[lay.H_LMYAW]
+                                and zx * zx + zy * zy > hq[lay.H_LZR2])
+                        if not (sure and closed[s] == gen):
+                            h = func_h(hp, hq, rs, hmap, hard, x, y, yaw)
+                            if h < hp[lay.H_INF] and h == h:
+                                nid = n0 + made
+                                nodes[nid, C_X] = x
+                                nodes[nid, C_Y] = y
+                                nodes[nid, C_YAW] = yaw
+                                nodes[nid, C_GEAR] = gear
+                                nodes[nid, C_STEER] = hq[lay.H_PSTEER + p]
+                                nodes[nid, C_PITCH] = nodes[u, C_PITCH]
+                                nodes[nid, C_ROLL] = nodes[u, C_ROLL]
+                                nodes[nid, C_DIR] = 0.0
+                                nodes[nid, C_SKIP] = hp[lay.H_SKIP]
+                                nodes[nid, C_G] = g
+                                nodes[nid, C_PARENT] = ti.cast(u, ti.f64)
+                                nodes[nid, C_PRIM] = ti.cast(p, ti.f64)
+                                nodes[nid, C_SLOT] = ti.cast(s, ti.f64)
+                                nodes[nid, C_H] = h
+                                work[made, 1] = g + eps * h
+                                iwork[made, 1] = ti.select(sure, -2 - s, -1)
+                                made += 1
+        io[lay.IO_M] = made

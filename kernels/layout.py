@@ -151,9 +151,14 @@ N_LAYERS = 7
 H_TIE = 78  # 1e-9: a child must beat its bin's best g by more than this
 H_W = 80  # the eight cost weights
 H_LANG = 88  # the lattice's 16 heading angles
-H_PSTEER = 104  # the primitives' steering angles (float64), P of them
+# the lazy search's (kernel_lazy_children): the goal pose, its tolerances (squared
+# distance, heading), the squared shot distance (0: no shots), the sure-bin margins (xy
+# in bins, heading in bins) and the goal zone's squared radius with its margin
+H_LGX, H_LGY, H_LGYAW, H_LTOL2, H_LTOLR, H_LSHOT2, H_LMXY, H_LMYAW, H_LZR2 = range(104, 113)
+H_PSTEER = 120  # the primitives' steering angles (float64), P of them
 # Slots of its int64 in/out array ``io``: the first new node id, the nodes made, the
-# chunks allocated, the new node of least h, the launch's own rows, and the rejection
-# counts by reason from IO_REJ.
-IO_N0, IO_M, IO_NCHUNK, IO_HMIN, IO_NB = range(5)
-IO_REJ = 8
+# chunks allocated, the new node of least h, the launch's own rows; the lazy kernel's
+# popped proxies, the goal node (-1: none), the node to shoot from (-1: none), the nodes
+# that took a bin; and the rejection counts by reason from IO_REJ.
+IO_N0, IO_M, IO_NCHUNK, IO_HMIN, IO_NB, IO_K, IO_GOAL, IO_SHOT, IO_NW = range(9)
+IO_REJ = 12

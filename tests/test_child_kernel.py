@@ -58,11 +58,14 @@ def _same(make, queries, monkeypatch):
                   "epsilon_final", "bins_allocated"):
             assert a.stats[k] == b.stats[k], k
         # every node: pose, gear, parent, slot exactly; g to the last bits (the kernel
-        # sums the eight terms in order, NumPy's dot product in its own order)
+        # sums the eight terms in order, NumPy's dot product in its own order); the lazy
+        # search's h to the float32 Reeds-Shepp table's resolution (the kernel subtracts
+        # its slack in float64, NumPy in float32: up to ~2.5e-7 of ~20)
         assert na.shape == nb.shape
-        g = astar.C_G
-        np.testing.assert_array_equal(np.delete(na, g, axis=1), np.delete(nb, g, axis=1))
+        g, h = astar.C_G, astar.C_H
+        np.testing.assert_array_equal(np.delete(na, [g, h], axis=1), np.delete(nb, [g, h], axis=1))
         np.testing.assert_allclose(na[:, g], nb[:, g], rtol=1e-13, atol=0)
+        np.testing.assert_allclose(na[:, h], nb[:, h], rtol=2e-8, atol=5e-7)
         if a.ok:
             np.testing.assert_array_equal(a.path.poses, b.path.poses)
         assert b.stats["fused_launches"] == b.stats["kernel_launches"] > 0
@@ -77,6 +80,19 @@ def test_default_planner_dense_and_chunked_bins(low, monkeypatch):
     """A planner's first query searches a chunked closed set, its later ones a dense
     one: both, node for node."""
     _same(lambda: Planner(low), _queries(low, 10), monkeypatch)
+
+
+@pytest.mark.parametrize("scene, opts, n, seed", [("low", {}, 10, 0), ("high", {"closed_set": "chunked"}, 8, 3),
+                                                  ("high", {"forward_only": True}, 4, 7)])
+def test_the_eager_search_fused_and_numpy(low, high, monkeypatch, scene, opts, n, seed):
+    """The eager search (every child of an expanded node evaluated; lazy=False): its
+    fused child scoring node for node as its NumPy code."""
+    t = low if scene == "low" else high
+    got = _same(lambda: Planner(t, lazy=False, **opts), _queries(t, n, seed=seed), monkeypatch)
+    P = Planner(t).evaluator.n_primitives
+    # eager: every primitive of each launch's parents (the last batch may end on a goal unevaluated)
+    assert all(0 < r.stats["primitive_evaluations"] <= P * r.stats["expansions"]
+               and r.stats["primitive_evaluations"] % P == 0 for r in got)
 
 
 def test_chunked_closed_set_on_the_high_scene(high, monkeypatch):
@@ -151,9 +167,14 @@ def test_the_reference_is_what_the_comparison_reads(low, monkeypatch):
         c[0] += 1e-6
         return c
 
+    from adp_ti.search import lazy
+
     monkeypatch.setattr(astar, "step_costs", off)
+    monkeypatch.setattr(lazy, "step_costs", off)
     with pytest.raises(AssertionError):
         _same(lambda: Planner(low), q, monkeypatch)
+    with pytest.raises(AssertionError):
+        _same(lambda: Planner(low, lazy=False), q, monkeypatch)
 
 
 def test_the_kernel_starts_once_it_pays(low, monkeypatch):

@@ -110,8 +110,12 @@ def test_the_inflated_search_turns_round_with_the_far_field_not_by_flooding(monk
     from adp_ti.planner import Planner
     from adp_ti.scenes import paper_scene
 
-    planner = Planner(paper_scene("low"))
+    # the eager search (every child evaluated), where the figures were measured; the lazy
+    # one below
+    planner = Planner(paper_scene("low"), lazy=False)
+    lazy = Planner(paper_scene("low"))
     with_far = [planner.plan(s, g) for s, g in TURN_ROUND]
+    lazy_far = [lazy.plan(s, g) for s, g in TURN_ROUND]
     init = hm.Heuristic.__init__
 
     def no_far(self, *a, **k):
@@ -120,10 +124,14 @@ def test_the_inflated_search_turns_round_with_the_far_field_not_by_flooding(monk
 
     monkeypatch.setattr(hm.Heuristic, "__init__", no_far)
     without = [planner.plan(s, g) for s, g in TURN_ROUND]
+    lazy_without = [lazy.plan(s, g) for s, g in TURN_ROUND]
     for a, b in zip(with_far, without):
         assert a.ok and b.ok
         assert a.stats["expansions"] * 3 < b.stats["expansions"], (a.stats["expansions"], b.stats["expansions"])
         assert a.path.cost(a.weights) <= 1.05 * b.path.cost(b.weights)
+    for a, b in zip(lazy_far, lazy_without):
+        assert a.ok and b.ok
+        assert a.stats["expansions"] < b.stats["expansions"], (a.stats["expansions"], b.stats["expansions"])
 
 
 def test_the_exact_search_never_uses_the_far_field(monkeypatch):

@@ -12,7 +12,7 @@ import pytest
 from adp_ti.kernels import layout as lay
 from adp_ti.reference import physics as ph
 from adp_ti.search import (
-    C_G, C_PRIM, FloodSpec, HybridAStar, ReachabilityFlood, SearchOptions, SearchProblem, goal_side_flood,
+    C_G, C_H, C_PRIM, FloodSpec, HybridAStar, ReachabilityFlood, SearchOptions, SearchProblem, goal_side_flood,
     start_side_flood,
 )
 
@@ -182,19 +182,24 @@ def test_the_launch_band_takes_only_nodes_near_the_best_f():
     ev = FakeEvaluator(free=lambda x, y: ~((np.abs(x - 15.0) < 1.0) & (y < 30.0)))
     start, goal = (5.0, 5.0, 0.0), (25.0, 5.0, 0.0)
     # the paper's costs (reverse_penalty 1): the band's saving was measured with them
-    s = HybridAStar(problem(ev, start, goal, launch_f_band=0.01, reverse_penalty=1.0))
-    h = euclid_h(goal)
-    while True:
-        parents = s.next_parents()
-        if parents is None:
-            break
-        f = s.nodes.data[s._batch, C_G] + s.eps * h(parents[:, 0], parents[:, 1], parents[:, 2])
-        assert f.max() <= f[0] * 1.01 + 1e-9
-        s.add_children(ev.evaluate_packed(parents))
-    assert s.outcome == "goal"
-    k_best = HybridAStar(problem(FakeEvaluator(free=ev.free), start, goal, reverse_penalty=1.0))
-    assert k_best.run()[0] == "goal"
-    assert s.stats.expansions < k_best.stats.expansions
+    for lazy in (False, True):
+        s = HybridAStar(problem(ev, start, goal, launch_f_band=0.01, reverse_penalty=1.0, lazy=lazy))
+        h = euclid_h(goal)
+        while True:
+            parents = s.next_parents()
+            if parents is None:
+                break
+            D = s.nodes.data
+            if lazy:  # the popped proxies' keys
+                f = D[s._batch, C_G] + s.eps * D[s._batch, C_H]
+            else:  # the popped nodes' (the launch's parents)
+                f = D[s._batch, C_G] + s.eps * h(parents[:, 0], parents[:, 1], parents[:, 2])
+            assert f.max() <= f[0] * 1.01 + 1e-9
+            s.add_children(ev.evaluate_packed(parents))
+        assert s.outcome == "goal"
+        k_best = HybridAStar(problem(FakeEvaluator(free=ev.free), start, goal, reverse_penalty=1.0, lazy=lazy))
+        assert k_best.run()[0] == "goal"
+        assert s.stats.expansions < k_best.stats.expansions
     with pytest.raises(Exception, match="launch_f_band"):
         SearchOptions(launch_f_band=-1.0)
 

@@ -38,16 +38,16 @@ def materialised() -> bool:
     return _READY
 
 
-def _compiled(evaluator, args):
-    """The kernel compiled for these argument types, once per evaluator."""
-    hit = _COMPILED.get(id(evaluator))
+def _compiled(evaluator, args, name="kernel_add_children"):
+    """The kernel ``name`` compiled for these argument types, once per evaluator."""
+    hit = _COMPILED.get((id(evaluator), name))
     if hit is not None and hit[0] is evaluator:
         return hit[1:]
     from taichi.lang import impl
 
     from ..kernels import children as kern
 
-    primal = kern.kernel_add_children._primal
+    primal = getattr(kern, name)._primal
     key = primal.ensure_compiled(*args)
     t_kernel = primal.compiled_kernels[key]
     prog = impl.get_runtime().prog
@@ -56,7 +56,7 @@ def _compiled(evaluator, args):
     _READY = True
     if len(_COMPILED) > 16:
         _COMPILED.clear()
-    _COMPILED[id(evaluator)] = (evaluator, t_kernel, ckd, prog)
+    _COMPILED[(id(evaluator), name)] = (evaluator, t_kernel, ckd, prog)
     return t_kernel, ckd, prog
 
 
@@ -75,7 +75,8 @@ def _base_heuristic(h):
 class ChildKernel:
     """The fused child scoring of one search (see the module docstring)."""
 
-    #: argument order of kernel_add_children
+    #: the kernel and its argument order
+    KERNEL = "kernel_add_children"
     ARGS = ("tab", "out", "ids", "nodes", "closed", "opened", "best_g", "best_node", "cdir",
             "hq", "rs", "hmap", "hard", "work", "iwork", "io")
 
@@ -115,6 +116,7 @@ class ChildKernel:
         self.io = np.zeros(lay.IO_REJ + lay.N_REASONS, dtype=np.int64)
         self.ids = np.zeros(search._parents.shape[0], dtype=np.int64)
         hq = np.zeros(lay.H_PSTEER + P, dtype=np.float64)
+        self.hq = hq
         hq[lay.H_PI], hq[lay.H_TWO_PI], hq[lay.H_INF] = math.pi, 2.0 * math.pi, math.inf
         hq[lay.H_TIE] = 1e-9
         hq[lay.H_EPS], hq[lay.H_GEN] = search.eps, bins.gen
@@ -136,19 +138,22 @@ class ChildKernel:
         if self._chunked:
             hq[lay.H_BASE], hq[lay.H_NCX], hq[lay.H_NYG] = bins._base, bins.ncx, bins.nyg
         self.cdir = bins._dir if self._chunked else np.zeros(1, dtype=np.int32)
-        self.hq = hq
         self._set_heuristic(base, lattice)
         args = {"tab": evaluator._tab, "out": np.zeros((1, P, lay.PRIM_OUT), dtype=np.float32),
                 "ids": self.ids, "nodes": search.nodes.data, "closed": bins.closed,
                 "opened": bins.opened, "best_g": bins.best_g, "best_node": bins.best_node,
                 "cdir": self.cdir, "hq": hq, "rs": self.rs, "hmap": self.hmap, "hard": self.hard,
                 "work": self.work, "iwork": self.iwork, "io": self.io}
-        self.t_kernel, self.ckd, self.prog = _compiled(evaluator, [args[k] for k in self.ARGS])
+        args.update(self._extra_args(search))
+        self.t_kernel, self.ckd, self.prog = _compiled(evaluator, [args[k] for k in self.ARGS], self.KERNEL)
         self.ctx = self.t_kernel.make_launch_context()
         self._tab_arr = evaluator._tab.arr  # set at every launch (__call__)
         self._bound = {"tab": evaluator._tab}
         for k in self.ARGS[1:]:
             self._bind(k, args[k])
+
+    def _extra_args(self, search) -> dict:
+        return {}
 
     def _set_heuristic(self, base, lattice) -> None:
         hq = self.hq
@@ -253,6 +258,69 @@ class ChildKernel:
         r = self.io[lay.IO_REJ:lay.IO_REJ + lay.N_REASONS].copy()
         self.io[lay.IO_REJ:] = 0
         return r
+
+
+class LazyChildKernel(ChildKernel):
+    """The lazy search's launch, fused (``kernel_lazy_children``; its reference is
+    :class:`adp_ti.search.lazy.LazyChildren`'s ``consume`` then ``expand``)."""
+
+    KERNEL = "kernel_lazy_children"
+    ARGS = ChildKernel.ARGS + ("rows", "pk")
+
+    def _extra_args(self, search) -> dict:
+        from ..kernels import children as kern
+        from ..search.lazy import BIN_MARGIN
+
+        lz = search._lazy
+        self.rows = np.zeros(search._parents.shape[0], dtype=np.int64)
+        pk = np.zeros((search.P, 6), dtype=np.float64)
+        pk[:, kern.PK_SC], pk[:, kern.PK_SS] = lz.sum_cos, lz.sum_sin
+        pk[:, kern.PK_STEP], pk[:, kern.PK_TURN] = lz.step, lz.turn
+        pk[:, kern.PK_BASE], pk[:, kern.PK_RP] = lz.base, lz.rp
+        self.pk = pk
+        hq, grid = self.hq, search.grid
+        hq[lay.H_LGX], hq[lay.H_LGY], hq[lay.H_LGYAW] = search.goal
+        hq[lay.H_LTOL2], hq[lay.H_LTOLR] = search.tol2, search.opt.goal_tolerance_rad
+        hq[lay.H_LSHOT2] = search.shot_d2 if search.shot_fn is not None else -1.0
+        hq[lay.H_LMXY], hq[lay.H_LMYAW] = BIN_MARGIN * grid.inv_xy, BIN_MARGIN * grid.yaw_scale
+        hq[lay.H_LZR2] = lz.zone_r * lz.zone_r
+        return {"rows": self.rows, "pk": pk}
+
+    def launch(self, ids: np.ndarray, rows: np.ndarray, out: np.ndarray):
+        """The popped proxies ``ids``, scored at ``out[rows, prim]`` -> (first new id,
+        proxies made, the nodes that took a bin in order of f, the goal node or -1, the
+        node to shoot from or -1); the proxies' f and open-set slots are
+        ``self.work[:made, 1]`` and ``self.iwork[:made, 1]``."""
+        s = self.search
+        k = ids.size
+        nodes, bins, io = s.nodes, s.bins, self.io
+        room = k * s.P
+        n0 = nodes.n
+        if n0 + room > nodes.data.shape[0]:
+            nodes.reserve(room)
+        if self._chunked:
+            bins.reserve_chunks(room + k)
+            io[lay.IO_NCHUNK] = bins.n_chunks
+        self.ids[:k] = ids
+        self.rows[:k] = rows
+        io[lay.IO_N0] = n0
+        io[lay.IO_K] = k
+        self.hq[lay.H_EPS] = s.eps
+        ctx = self.ctx
+        ctx.set_arg_ndarray((0,), self._tab_arr)
+        ctx.set_arg_external_array_with_shape((1,), int(out.ctypes.data), out.nbytes, out.shape, 0)
+        if nodes.data is not self._bound["nodes"]:
+            self._bind("nodes", nodes.data)
+        if bins.closed is not self._bound["closed"]:
+            for name in ("closed", "opened", "best_g", "best_node"):
+                self._bind(name, getattr(bins, name))
+        self.prog.launch_kernel(self.ckd, ctx)
+        m = int(io[lay.IO_M])
+        if self._chunked:
+            bins.n_chunks = int(io[lay.IO_NCHUNK])
+        nodes.n = n0 + m
+        nw = int(io[lay.IO_NW])
+        return n0, m, self.iwork[:nw, 0].copy(), int(io[lay.IO_GOAL]), int(io[lay.IO_SHOT])
 
 
 _RS_FLAT: dict = {}

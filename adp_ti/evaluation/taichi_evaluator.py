@@ -231,7 +231,8 @@ class Evaluator(EvaluatorBase):
         unchecked = [k for k in (True, False) if k not in self._checked]
         if unchecked and self.fast_launch and self._on_cpu:  # as a first launch would
             self._enable_fast_launch(unchecked)
-        return ck.ChildKernel.make(self, search)
+        kind = ck.LazyChildKernel if getattr(search, "_lazy", None) is not None else ck.ChildKernel
+        return kind.make(self, search)
 
     def _launch(self, key, kernel, pin, out) -> None:
         """One launch: through the self-checked fast path when ``key`` has one (the

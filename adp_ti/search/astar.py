@@ -42,6 +42,7 @@ from ..model.geometry import to_world
 from ..kernels import layout as lay
 from ..validation import is_finite as _finite, is_integer as _int, need
 from .closed_set import BinGrid, ChunkedBins, DenseBins
+from .lazy import LazyChildren
 from .open_set import OpenSet
 
 TWO_PI = 2.0 * math.pi
@@ -107,6 +108,11 @@ class SearchOptions:
             default ``DEFAULT_REVERSE_PENALTY`` (docs/benchmarks.md, driving).
         forward_only: no reverse motion: reverse primitives are not expanded and analytic
             shots with any reverse segment are rejected.
+        lazy: evaluate a child only when the search pops it (:mod:`adp_ti.search.lazy`):
+            an expanded node's children enter the open set unevaluated, keyed by their
+            predicted end pose and a lower bound of their step cost, and a launch runs
+            the vehicle model on the popped ones alone.  False: every child of every
+            expanded node is evaluated (the eager search).
     """
 
     heading_bins: int = 72
@@ -129,6 +135,7 @@ class SearchOptions:
     goal_side_after: Optional[int] = 1024
     reverse_penalty: float = DEFAULT_REVERSE_PENALTY
     forward_only: bool = False
+    lazy: bool = True
 
     #: epsilon_max's default, times epsilon (two doublings)
     ESCALATION_RANGE = 4.0
@@ -180,6 +187,8 @@ class SearchOptions:
         need(isinstance(self.forward_only, (bool, np.bool_)),
              f"forward_only must be True or False, got {self.forward_only!r}")
         self.forward_only = bool(self.forward_only)
+        need(isinstance(self.lazy, (bool, np.bool_)), f"lazy must be True or False, got {self.lazy!r}")
+        self.lazy = bool(self.lazy)
 
 
 @dataclass
@@ -225,7 +234,8 @@ class NodeStore:
 
     # the first nine columns are the kernel's parent layout (x, y, yaw, gear, steer,
     # pitch, roll, time direction, skip mask), so a batch of parents is one gather
-    COLS = ("x", "y", "yaw", "gear", "steer", "pitch", "roll", "dir", "skip", "g", "parent", "prim", "slot")
+    # and h (written by the lazy search: a proxy's heuristic value, see .lazy)
+    COLS = ("x", "y", "yaw", "gear", "steer", "pitch", "roll", "dir", "skip", "g", "parent", "prim", "slot", "h")
 
     def __init__(self, capacity=1024):
         self.data = np.zeros((capacity, len(self.COLS)), dtype=np.float64)
@@ -255,7 +265,7 @@ class NodeStore:
         return n0, self.data[n0:n0 + k]
 
 
-C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_DIR, C_SKIP, C_G, C_PARENT, C_PRIM, C_SLOT = range(13)
+C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_DIR, C_SKIP, C_G, C_PARENT, C_PRIM, C_SLOT, C_H = range(14)
 assert (C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_DIR, C_SKIP) == (
     lay.PI_X, lay.PI_Y, lay.PI_YAW, lay.PI_GEAR, lay.PI_STEER, lay.PI_PITCH, lay.PI_ROLL, lay.PI_DIR, lay.PI_SKIP)
 
@@ -421,12 +431,20 @@ class HybridAStar:
         bins.best_g[b0] = 0.0
         bins.best_node[b0] = sid
         self.heap = OpenSet()  # (f, node id: unique, creation order, slot)
-        self.heap.push(self.eps * h0, sid, b0)
         self.best_id, self.best_h = sid, h0
+        # lazy: children are evaluated when popped (.lazy); not with more primitives
+        # than a skip mask holds
+        self._lazy = LazyChildren(self) if opt.lazy and self.P <= lay.MAX_SKIP_PRIMITIVES else None
+        if self._lazy is None:
+            self.heap.push(self.eps * h0, sid, b0)
         # the evaluator's fused child scoring (one kernel for what _add_children does in
         # NumPy), where it offers one for this search
         make = getattr(ev, "child_kernel", None) if self.FUSED_CHILDREN else None
         self._ck = make(self) if make is not None else None
+        if self._lazy is not None:  # the start is expanded at once
+            bins.closed[b0] = bins.gen
+            self.nodes.data[sid, C_H] = h0
+            self._lazy.expand(np.array([sid]))
         self._charge(time.perf_counter() - t0)
 
     #: Score children with the evaluator's fused kernel where it has one
@@ -484,6 +502,8 @@ class HybridAStar:
             self._charge(time.perf_counter() - t0)
 
     def _next_parents(self):
+        if self._lazy is not None:
+            return self._next_parents_lazy()
         opt, st, bins, heap = self.opt, self.stats, self.bins, self.heap
         while True:
             if st.expansions >= opt.max_expansions or self.time_used_s > self.max_time_s:
@@ -539,6 +559,90 @@ class HybridAStar:
                 nb += sum(m for _, m in self._flood_rows)
             return self._parents[:nb]
 
+    def _next_parents_lazy(self):
+        """:meth:`_next_parents` of the lazy search (:mod:`.lazy`): pop the K best live
+        proxies and hand out their parents, each masked to its popped primitives.  The
+        goal test and the shot come at expansion (:meth:`_add_children_lazy`)."""
+        opt, st, bins, heap = self.opt, self.stats, self.bins, self.heap
+        if st.expansions >= opt.max_expansions or self.time_used_s > self.max_time_s:
+            return self._finish("timeout", self.best_id)
+        if opt.cancel is not None and opt.cancel():
+            return self._finish("cancelled", self.best_id)
+        if self._escalate_at is not None and st.expansions >= self._escalate_at:
+            self._escalate()
+        batch, goal = heap.pop_lazy(opt.nodes_per_launch, bins.closed, bins.gen, opt.launch_f_band)
+        if goal:  # the goal reached by the best analytic shot so far
+            if not batch:
+                return self._finish("shot", (self.best_shot[0], self.best_shot[1]))
+            heap.push(self.best_shot[2], -1, -1)  # after this batch
+        if not batch:  # the open set ran dry
+            if self.best_shot is not None:
+                return self._finish("shot", (self.best_shot[0], self.best_shot[1]))
+            return self._finish("exhausted", self.best_id)
+        ids = np.asarray(batch, dtype=np.int64)
+        nb, self._lz_row, self._lz_prim = self._lazy.parents(ids, self._parents)
+        self._batch = ids
+        self._n_own = nb
+        if self._flood_specs or self.floods:
+            proof = self._flood_step(nb)
+            if proof is not None:
+                self._batch = None
+                return self._finish(proof, self.best_id)
+            nb += sum(m for _, m in self._flood_rows)
+        return self._parents[:nb]
+
+    def _add_children_lazy(self, ids, out):
+        """The popped proxies ``ids`` scored in ``out``: the nodes that take a bin
+        (:meth:`LazyChildren.consume`), best f first: the goal test, the shot from the
+        first in range, then their proxies."""
+        st, lz = self.stats, self._lazy
+        st.kernel_launches += 1
+        st.primitive_evaluations += ids.size
+        if self._ck is not None:  # the fused kernel: the same steps as below
+            if not (out.flags.c_contiguous and out.dtype == np.float32):
+                out = np.ascontiguousarray(out, dtype=np.float32)
+            tk = time.perf_counter()
+            n0, m, new, goal, shot = self._ck.launch(ids, self._lz_row, out)
+            st.time_children_s += time.perf_counter() - tk
+            st.fused_launches += 1
+            if new.size:
+                st.expansions += new.size
+                self._nearest(new)
+            if shot >= 0:
+                self._maybe_shoot(shot, self.nodes.data)
+            if goal >= 0:
+                self._finish("goal", goal)
+                return
+            if m:
+                st.nodes_created += m
+                self.heap.push_run(self._ck.work[:m, 1], n0, self._ck.iwork[:m, 1])
+            return
+        new = lz.order(lz.consume(ids, self._lz_row, self._lz_prim, out))
+        if new.size == 0:
+            return
+        st.expansions += new.size
+        D = self.nodes.data
+        self._nearest(new)
+        gx, gy, gyaw = self.goal
+        shot_tried = False
+        for nid, (x_, y_, yaw_) in zip(new.tolist(), D[new, 0:3].tolist()):
+            dx, dy = x_ - gx, y_ - gy
+            d2 = dx * dx + dy * dy
+            if d2 <= self.tol2 and abs((yaw_ - gyaw + math.pi) % TWO_PI - math.pi) <= self.opt.goal_tolerance_rad:
+                self._finish("goal", nid)
+                return
+            if self.shot_fn is not None and d2 <= self.shot_d2 and not shot_tried:
+                shot_tried = True
+                self._maybe_shoot(nid, D)
+        lz.expand(new)
+
+    def _nearest(self, new: np.ndarray) -> None:
+        """Keep the node of least h (the first such of ``new``) as the nearest."""
+        h = self.nodes.data[new, C_H]
+        k = int(np.argmin(h))
+        if h[k] < self.best_h:
+            self.best_h, self.best_id = float(h[k]), int(new[k])
+
     #: The escalation (0 = the first) at which the search switches to
     #: ``problem.escalation_heuristic``: the second, at 4,096 expansions by default (at
     #: the first, the paper-low queries that escalate paid ~40 ms of lattice each for
@@ -566,6 +670,7 @@ class HybridAStar:
                 self._ck = None  # the NumPy code from here
             x, y, yaw = D[nid[node], 0:3].T
             h = self.h(x, y, yaw)
+            D[nid[node], C_H] = h
             dt = time.perf_counter() - t0
             self.stats.time_heuristic_s += dt
             self.stats.time_search_s -= dt  # counted as the heuristic's (and in the budget)
@@ -622,6 +727,8 @@ class HybridAStar:
             if n == 0:
                 return False
             D = self.nodes.data[:n]
+            if self._lazy is not None:  # the evaluated nodes, not the proxies' predictions
+                D = D[self._lazy.evaluated()]
             s = fl.grid.slots(D[:, C_X], D[:, C_Y], D[:, C_YAW])
             return bool(np.any(fl.grid.bins.closed[s] == fl.grid.bins.gen))
         P = fl.states()
@@ -672,6 +779,8 @@ class HybridAStar:
             self._charge(time.perf_counter() - t0)
 
     def _add_children(self, ids, out):
+        if self._lazy is not None:
+            return self._add_children_lazy(ids, out)
         st, bins, P = self.stats, self.bins, self.P
         nb = ids.size
         st.kernel_launches += 1

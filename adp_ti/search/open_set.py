@@ -128,6 +128,44 @@ class OpenSet:
         self.n -= popped
         return out, goal
 
+    def pop_lazy(self, k: int, closed: np.ndarray, gen: int, band=None):
+        """The lazy search's pop (its entries are proxies, :mod:`adp_ti.search.lazy`):
+        entries in order until ``k`` live ones are out.  An entry whose slot is -1 is
+        always live, one whose slot is <= -2 while bin -2 - slot is not closed; nothing
+        is closed here.  ``band`` and the goal entry as in :meth:`pop_live`.  Returns
+        ``(ids, goal)``."""
+        heads, runs = self._heads, self._runs
+        out = []
+        f_lim = math.inf
+        goal = False
+        popped = 0
+        while heads and len(out) < k:
+            f, nid, rid = heads[0]
+            if f > f_lim:
+                break
+            run = runs[rid]
+            i = run[3]
+            b = run[2][i]
+            i += 1
+            fl = run[0]
+            if i < len(fl):
+                run[3] = i
+                heapq.heapreplace(heads, (fl[i], run[1][i], rid))
+            else:
+                heapq.heappop(heads)
+                del runs[rid]
+            popped += 1
+            if nid < 0:
+                goal = True
+                break
+            if b != -1 and closed[-2 - b] == gen:
+                continue  # stale: its bin is closed for sure
+            if band is not None and not out:
+                f_lim = f + band * abs(f)
+            out.append(nid)
+        self.n -= popped
+        return out, goal
+
     def pop(self) -> tuple:
         """(f, node id, slot) of the smallest entry, removed."""
         heads = self._heads

@@ -1,0 +1,225 @@
+"""Lazy child evaluation for the hybrid A* (``SearchOptions.lazy``): a child is run
+through the vehicle model only when the search pops it.
+
+The eager search evaluates all P primitives of every node it expands, but on the paper
+scenes only ~7 % of the children it scores are ever expanded (91,399 expansions of
+1.28 M evaluated children for 256 queries).  Here an expanded node's children enter the
+open set as **proxies**, unevaluated:
+
+* their end pose predicted in float64 closed form (a primitive turns the heading by a
+  constant each sub-step, so its displacement is the parent heading's rotation of
+  fixed sums of cosines and sines, the same as :mod:`adp_ti.search.flood` uses);
+* their g the parent's plus a **lower bound** of the step's weighted cost: the terms
+  the primitive and the parent fix alone (length, steering, gear shift, steering
+  change; the reverse penalty applied as :func:`adp_ti.model.costs.step_costs` does),
+  the terrain's (unevenness, obstacles, slope, bump) being >= 0;
+* their key f = g + eps h, h at the predicted pose.
+
+A launch pops the K best proxies and evaluates just their (parent, primitive) pairs (the
+other primitives of their parents masked off in the kernel's skip mask).  A valid one
+that improves a bin not closed, cheapest true g first, takes the bin as an eager child
+would and is expanded at once (bin closed, goal test, shot, its proxies pushed).  This
+is the immediate-expansion form of lazy weighted A* (B. Cohen, M. Phillips, M.
+Likhachev, "Planning single-arm manipulations with n-arm robots", RSS 2014): a key
+understates its node's true f by one step's terrain terms, so the order departs from
+the eager search's by that much.  Deferring a node whose true f exceeds the open set's
+least key (the exact form, which keeps the eager order) was measured and not kept: it
+made 25-33 % more launches than the eager search on the paper scenes, and narrower
+launches find costlier paths at epsilon 3 (docs/benchmarks.md).
+
+Dropping a proxy unevaluated because its bin is closed is done only where that is
+sure: the predicted pose lies clear of its bin's edges by :data:`BIN_MARGIN` (well above
+the float32 kernel's end-pose error) and outside the goal zone's finer bins.  Elsewhere
+it is evaluated and its true pose decides, so a run dry is still an exhaustion of the
+search's own discretisation (no reachable bin is skipped on a prediction).
+
+:class:`LazyChildren` holds the per-query constants and the NumPy code (the fused
+kernel's reference, ``kernels/children.py``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..kernels import layout as lay
+from ..model.costs import N_COSTS, step_costs
+
+#: How far (m, rad) a predicted end pose must lie from its bin's edges for its bin to be
+#: trusted (the float32 kernel's end pose differs by up to 2e-4 m, 1e-4 rad: tests).
+BIN_MARGIN = 2e-3
+#: Beyond the goal zone's radius by this much (m) a prediction is out of the zone for sure.
+ZONE_MARGIN = 0.05
+
+# node store columns (astar.NodeStore.COLS; the fused kernel repeats them)
+C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_DIR, C_SKIP, C_G, C_PARENT, C_PRIM, C_SLOT, C_H = range(14)
+
+
+class LazyChildren:
+    """The lazy expansion of one query's search (``search``: its HybridAStar)."""
+
+    def __init__(self, search):
+        self.s = search
+        ev = search.problem.evaluator
+        gear, steer = search.prim_gear, search.prim_steer
+        ds, n = float(ev.step_m), int(ev.n_sub)
+        dpsi = gear * ds * np.tan(steer) / float(ev.vehicle.wheelbase_m)
+        k = np.arange(n)  # forward time: each sub-step moves along the heading before its turn
+        #: (P,) sums of cos / sin (k dpsi), k = 0..n-1; the step d ds; the turn n dpsi
+        self.sum_cos = np.cos(np.outer(dpsi, k)).sum(axis=1)
+        self.sum_sin = np.sin(np.outer(dpsi, k)).sum(axis=1)
+        self.step = gear * ds
+        self.turn = dpsi * n
+        length = ds * n
+        w = search.w
+        rp = np.where(gear < 0, search.reverse_penalty, 1.0)
+        #: the lower bound of a step's cost: rp (w_l len + w_s |steer| len + w_th |steer -
+        #: parent steer|) + w_g [gear shift]
+        self.rp = rp
+        self.base = rp * (w[lay.T_L] * length + w[lay.T_S] * np.abs(steer) * length)
+        self.w_th = w[lay.T_TH]
+        self.w_g = w[lay.T_G]
+        self.forward = gear > 0
+        self.all_mask = float((1 << search.P) - 1)
+        g = search.grid
+        self.zone_r = math.sqrt(g.zone_r2) + ZONE_MARGIN
+
+    # ---- the reference: a node's proxies ----------------------------------------------
+    def end_poses(self, P: np.ndarray):
+        """Flat (k P,) x, y, yaw of every primitive's end pose from the (k, 3) poses."""
+        c0, s0 = np.cos(P[:, 2:3]), np.sin(P[:, 2:3])
+        x = (P[:, 0:1] + self.step * (c0 * self.sum_cos - s0 * self.sum_sin)).ravel()
+        y = (P[:, 1:2] + self.step * (s0 * self.sum_cos + c0 * self.sum_sin)).ravel()
+        yaw = (P[:, 2:3] + self.turn).ravel()
+        return x, y, (yaw + np.pi) % (2 * np.pi) - np.pi
+
+    def step_bound(self, pgear: np.ndarray, psteer: np.ndarray) -> np.ndarray:
+        """(k, P) lower bounds of the step costs from parents of gear / steering (k,)."""
+        s = self.s
+        shift = (pgear[:, None] != 0) & (s.prim_gear[None, :] != pgear[:, None])
+        return (self.base[None, :] + self.rp[None, :] * self.w_th * np.abs(s.prim_steer[None, :] - psteer[:, None])
+                + self.w_g * shift)
+
+    def sure(self, x, y, yaw) -> np.ndarray:
+        """Where a predicted pose's bin is certain (see the module docstring)."""
+        g = self.s.grid
+        fx, fy = x * g.inv_xy, y * g.inv_xy
+        fa = (yaw + np.pi) * g.yaw_scale
+        m = BIN_MARGIN
+        ok = (np.abs(fx - np.rint(fx)) >= m * g.inv_xy) & (np.abs(fy - np.rint(fy)) >= m * g.inv_xy)
+        ok &= np.abs(fa - np.rint(fa)) >= m * g.yaw_scale
+        ok &= (x - g.goal[0]) ** 2 + (y - g.goal[1]) ** 2 > self.zone_r * self.zone_r
+        return ok
+
+    def expand(self, ids: np.ndarray) -> None:
+        """Push the proxies of the nodes ``ids`` (their bins just closed), node by node
+        and primitive by primitive.  A proxy's open-set slot is -2 - its bin where sure
+        (stale once the bin is closed), -1 elsewhere (always evaluated)."""
+        s = self.s
+        D = s.nodes.data
+        P = s.P
+        nb = ids.size
+        x, y, yaw = self.end_poses(D[ids, 0:3])
+        g = (D[ids, C_G][:, None] + self.step_bound(D[ids, C_GEAR], D[ids, C_STEER])).ravel()
+        prim = np.tile(np.arange(P), nb)
+        par = np.repeat(ids, P)
+        if s.opt.forward_only:  # reverse children are not made (nor their bins' chunks)
+            fwd = np.flatnonzero(np.tile(self.forward, nb))
+            x, y, yaw, g, prim, par = x[fwd], y[fwd], yaw[fwd], g[fwd], prim[fwd], par[fwd]
+        cb = s.slots(x, y, yaw)
+        sure = self.sure(x, y, yaw)
+        sel = np.flatnonzero(~(sure & (s.bins.closed[cb] == s.bins.gen)))
+        if sel.size == 0:
+            return
+        h = s.h(x[sel], y[sel], yaw[sel])
+        fin = np.isfinite(h)
+        if not fin.all():
+            sel, h = sel[fin], h[fin]
+            if sel.size == 0:
+                return
+        m = sel.size
+        n0, rows = s.nodes.extend(m)
+        rows[:, C_X], rows[:, C_Y], rows[:, C_YAW] = x[sel], y[sel], yaw[sel]
+        rows[:, C_GEAR:C_STEER + 1] = s._prim_gear_steer[prim[sel]]
+        rows[:, C_PITCH:C_ROLL + 1] = D[par[sel], C_PITCH:C_ROLL + 1]
+        rows[:, C_DIR:C_SKIP + 1] = s._dir_skip
+        rows[:, C_G] = g[sel]
+        rows[:, C_PARENT] = par[sel]
+        rows[:, C_PRIM] = prim[sel]
+        rows[:, C_SLOT] = cb[sel]
+        rows[:, C_H] = h
+        s.stats.nodes_created += m
+        s.heap.push_run(g[sel] + s.eps * h, n0, np.where(sure[sel], -2 - cb[sel], -1))
+
+    # ---- a launch -----------------------------------------------------------------------
+    def parents(self, ids: np.ndarray, buf: np.ndarray):
+        """Write the launch's parent rows for the popped proxies ``ids`` into ``buf``:
+        each parent once, its skip mask leaving only its popped primitives.  Returns
+        (rows written, each proxy's row, each proxy's primitive)."""
+        D = self.s.nodes.data
+        par = D[ids, C_PARENT].astype(np.int64)
+        prim = D[ids, C_PRIM].astype(np.int64)
+        upar, row = np.unique(par, return_inverse=True)
+        nb = upar.size
+        buf[:nb] = D[upar, 0:lay.PARENT_IN]
+        # a (parent, primitive) pair is one proxy, so the bits are distinct: their sum is their OR
+        want = np.bincount(row, weights=np.ldexp(1.0, prim), minlength=nb)
+        buf[:nb, lay.PI_SKIP] = self.all_mask - want
+        return nb, row, prim
+
+    def consume(self, ids: np.ndarray, row: np.ndarray, prim: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """The popped proxies' scores (``out[row, prim]``), cheapest true g first (stable):
+        a valid one that improves a bin not closed (as an eager child must) takes it:
+        its row gets the kernel's pose, pitch, roll and its true g, and the bin is closed
+        (it is expanded at once).  Rejections are counted into the search's tally.
+        Returns the new nodes in order of true g."""
+        s = self.s
+        bins = s.bins
+        o = out[row, prim]
+        reason = o[:, lay.PO_REASON].astype(np.int64)
+        s.rejected += np.bincount(reason[reason >= 0], minlength=lay.N_REASONS)
+        vi = np.flatnonzero(reason == lay.R_OK)
+        if vi.size == 0:
+            return vi
+        D = s.nodes.data
+        o = o[vi].astype(np.float64)
+        nid = ids[vi]
+        g = D[D[nid, C_PARENT].astype(np.int64), C_G] + step_costs(
+            o[:, lay.PO_TERMS:lay.PO_TERMS + N_COSTS], s.w, s.prim_gear[prim[vi]], s.reverse_penalty)
+        cb = s.slots(o[:, 0], o[:, 1], o[:, 2])
+        gen = bins.gen
+        keep = []
+        for i in np.argsort(g, kind="stable").tolist():
+            b = cb[i]
+            if bins.closed[b] != gen and (bins.opened[b] != gen or g[i] < bins.best_g[b] - 1e-9):
+                bins.opened[b] = gen
+                bins.best_g[b] = g[i]
+                bins.best_node[b] = nid[i]
+                bins.closed[b] = gen
+                keep.append(i)
+        if not keep:
+            return np.zeros(0, dtype=np.int64)
+        w = np.array(keep)
+        n = nid[w]
+        D[n, C_X:C_YAW + 1] = o[w, 0:3]
+        D[n, C_PITCH] = o[w, lay.PO_PITCH]
+        D[n, C_ROLL] = o[w, lay.PO_ROLL]
+        D[n, C_G] = g[w]
+        D[n, C_SLOT] = cb[w]
+        return n
+
+    def order(self, nid: np.ndarray) -> np.ndarray:
+        """``nid`` in order of f = g + eps h (stable)."""
+        D = self.s.nodes.data
+        f = D[nid, C_G] + self.s.eps * D[nid, C_H]
+        return nid[np.argsort(f, kind="stable")]
+
+    def evaluated(self) -> np.ndarray:
+        """Ids of the search's nodes that are their bin's best (the start and every
+        evaluated node not superseded); the others are proxies or superseded."""
+        s = self.s
+        n = s.nodes.n
+        sl = s.nodes.data[:n, C_SLOT].astype(np.int64)
+        b = s.bins
+        return np.flatnonzero((b.best_node[sl] == np.arange(n)) & (b.opened[sl] == b.gen))
