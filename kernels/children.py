@@ -424,7 +424,8 @@ def kernel_lazy_children(tab: ti.types.ndarray(ndim=1), out: ti.types.ndarray(nd
             dx = nodes[nid, C_X] - hq[lay.H_LGX]
             dy = nodes[nid, C_Y] - hq[lay.H_LGY]
             d2 = dx * dx + dy * dy
-            dyaw = ti.abs(func_fmod(nodes[nid, C_YAW] - hq[lay.H_LGYAW] + hp[lay.H_PI], hp[lay.H_TWO_PI]) - hp[lay.H_PI])
+            dyaw = ti.abs(func_fmod(nodes[nid, C_YAW] - hq[lay.H_LGYAW] + hp[lay.H_PI], hp[lay.H_TWO_PI])
+                          - hp[lay.H_PI])
             if goal < 0:
                 if d2 <= hq[lay.H_LTOL2] and dyaw <= hq[lay.H_LTOLR]:
                     goal = nid

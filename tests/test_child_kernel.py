@@ -83,16 +83,16 @@ def test_default_planner_dense_and_chunked_bins(low, monkeypatch):
 
 
 @pytest.mark.parametrize("scene, opts, n, seed", [("low", {}, 10, 0), ("high", {"closed_set": "chunked"}, 8, 3),
-                                                  ("high", {"forward_only": True}, 4, 7)])
-def test_the_eager_search_fused_and_numpy(low, high, monkeypatch, scene, opts, n, seed):
-    """The eager search (every child of an expanded node evaluated; lazy=False): its
-    fused child scoring node for node as its NumPy code."""
+                                                  ("high", {"forward_only": True}, 4, 7),
+                                                  ("high", {"driving": "paper", "nodes_per_launch": 3}, 4, 7)])
+def test_the_lazy_search_fused_and_numpy(low, high, monkeypatch, scene, opts, n, seed):
+    """The lazy search (lazy=True: children evaluated when popped): its fused launch
+    (kernel_lazy_children) node for node as its NumPy code (search/lazy.py)."""
     t = low if scene == "low" else high
-    got = _same(lambda: Planner(t, lazy=False, **opts), _queries(t, n, seed=seed), monkeypatch)
+    got = _same(lambda: Planner(t, lazy=True, **opts), _queries(t, n, seed=seed), monkeypatch)
     P = Planner(t).evaluator.n_primitives
-    # eager: every primitive of each launch's parents (the last batch may end on a goal unevaluated)
-    assert all(0 < r.stats["primitive_evaluations"] <= P * r.stats["expansions"]
-               and r.stats["primitive_evaluations"] % P == 0 for r in got)
+    # lazy: one evaluation per popped child, far fewer than P per expansion
+    assert all(0 < r.stats["primitive_evaluations"] * 3 < P * r.stats["expansions"] for r in got)
 
 
 def test_chunked_closed_set_on_the_high_scene(high, monkeypatch):
@@ -174,7 +174,7 @@ def test_the_reference_is_what_the_comparison_reads(low, monkeypatch):
     with pytest.raises(AssertionError):
         _same(lambda: Planner(low), q, monkeypatch)
     with pytest.raises(AssertionError):
-        _same(lambda: Planner(low, lazy=False), q, monkeypatch)
+        _same(lambda: Planner(low, lazy=True), q, monkeypatch)
 
 
 def test_the_kernel_starts_once_it_pays(low, monkeypatch):

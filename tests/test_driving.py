@@ -29,9 +29,7 @@ def plans(high):
     """That query planned with the paper's costs, the penalty 1.0 given
     explicitly, the default penalty and forward only."""
     out = {}
-    # the paper's costs with the eager search (every child evaluated): where the
-    # reverse penalty's need was measured; the lazy search is checked below
-    for name, kw in (("paper", {"driving": "paper", "lazy": False}), ("one", {"reverse_penalty": 1.0, "lazy": False}),
+    for name, kw in (("paper", {"driving": "paper"}), ("one", {"reverse_penalty": 1.0}),
                      ("default", {}), ("forward", {"forward_only": True})):
         pl = Planner(high, **kw)
         out[name] = (pl, pl.plan(START, GOAL))
@@ -66,8 +64,8 @@ def test_the_default_penalty_drops_the_reverse_length(plans):
 def test_the_lazy_search_with_the_paper_costs_also_reverses_and_the_penalty_stops_it(high):
     """With the paper's costs the lazy search too drives part of the query in reverse;
     the default penalty brings that under 5 % of the path."""
-    paper = Planner(high, driving="paper").plan(START, GOAL)
-    default = Planner(high).plan(START, GOAL)
+    paper = Planner(high, driving="paper", lazy=True).plan(START, GOAL)
+    default = Planner(high, lazy=True).plan(START, GOAL)
     assert paper.ok and default.ok
     assert paper.path.reverse_length_m > 0.1 * paper.path.length_m
     assert default.path.reverse_length_m < 0.05 * default.path.length_m
@@ -181,7 +179,7 @@ def test_plan_many_takes_the_driving_options(high, plans):
 
     out = plan_many(high, [(START, GOAL)], forward_only=True, progress=False)
     assert out[0].ok and out[0].path.reverse_length_m == 0.0
-    out = plan_many(high, [(START, GOAL)], driving="paper", lazy=False, progress=False)
+    out = plan_many(high, [(START, GOAL)], driving="paper", progress=False)
     _, paper = plans["paper"]
     np.testing.assert_array_equal(out[0].poses, paper.path.poses)
     assert out[0].cost == paper.path.cost(paper.weights)
@@ -255,7 +253,7 @@ def test_batch_records_carry_the_reverse_length():
     t = paper_scene("high")
     qs = [Query("back", (10.0, 140.0, 0.0), (90.0, 10.0, math.radians(-90.0))),
           Query("off", (10.0, 140.0, 0.0), (500.0, 10.0, 0.0))]
-    res = {r.id: r for r in plan_many(t, qs, driving="paper", lazy=False, progress=False)}
+    res = {r.id: r for r in plan_many(t, qs, driving="paper", progress=False)}
     assert res["back"].ok and res["back"].reverse_m > 100.0  # the paper's costs back all the way
     assert res["back"].reverse_m == pytest.approx(res["back"].path.reverse_length_m)
     assert res["back"].to_record()["reverse_m"] == pytest.approx(res["back"].reverse_m, abs=1e-5)

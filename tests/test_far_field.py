@@ -110,10 +110,8 @@ def test_the_inflated_search_turns_round_with_the_far_field_not_by_flooding(monk
     from adp_ti.planner import Planner
     from adp_ti.scenes import paper_scene
 
-    # the eager search (every child evaluated), where the figures were measured; the lazy
-    # one below
-    planner = Planner(paper_scene("low"), lazy=False)
-    lazy = Planner(paper_scene("low"))
+    planner = Planner(paper_scene("low"))
+    lazy = Planner(paper_scene("low"), lazy=True)  # and the lazy search (fewer expansions to save)
     with_far = [planner.plan(s, g) for s, g in TURN_ROUND]
     lazy_far = [lazy.plan(s, g) for s, g in TURN_ROUND]
     init = hm.Heuristic.__init__

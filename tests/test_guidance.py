@@ -263,6 +263,9 @@ def test_bench_guidance_prints_its_tables():
     assert "plans/s" in r.output and "closed pit" in r.output and "NO_VALID_PATH" in r.output
     assert "as drawn before the enclosure filter" in r.output
     assert "primitive kernel" in r.output and "us of wall time a launch" in r.output
+    r = CliRunner().invoke(app, ["bench", "guidance", "-n", "2", "--density", "low", "--no-hills", "--lazy"])
+    assert r.exit_code == 0, r.output
+    assert "but lazy=True" in r.output and "closed pit" in r.output
 
 
 def test_the_floods_predicted_end_poses_are_the_sub_step_sums_and_the_kernels(closed_pit):
@@ -374,9 +377,8 @@ def test_weight_escalation_cuts_a_wedged_goal_to_a_few_thousand_expansions():
     thousand, for a path a few per cent costlier and within the bound it reports."""
     t = scenes.paper_scene("high")
     start, goal = (19.978946, 123.469378, 1.0467140426339177), (87.072793, 70.509163, 2.5167945741461546)
-    # the eager search (every child evaluated), where the figures were measured
-    r = adp_ti.Planner(t, lazy=False).plan(start, goal)
-    plain = adp_ti.Planner(t, escalate_after=None, lazy=False).plan(start, goal)
+    r = adp_ti.Planner(t).plan(start, goal)
+    plain = adp_ti.Planner(t, escalate_after=None).plan(start, goal)
     assert r.ok and plain.ok
     assert plain.stats["epsilon_final"] == 3.0
     assert r.stats["epsilon_final"] == 6.0 and r.stats["escalations"] == 1 and plain.stats["escalations"] == 0
@@ -388,8 +390,8 @@ def test_weight_escalation_cuts_a_wedged_goal_to_a_few_thousand_expansions():
     c, c_plain = r.path.cost(r.weights), plain.path.cost(plain.weights)
     assert c <= 1.1 * c_plain
     # the lazy search wedges less deep, and escalation still cuts it by 3 x or more
-    r = adp_ti.Planner(t).plan(start, goal)
-    plain = adp_ti.Planner(t, escalate_after=None).plan(start, goal)
+    r = adp_ti.Planner(t, lazy=True).plan(start, goal)
+    plain = adp_ti.Planner(t, escalate_after=None, lazy=True).plan(start, goal)
     assert r.ok and plain.ok and r.stats["escalations"] == 1
     assert r.stats["expansions"] * 3 < plain.stats["expansions"] < 57_883 // 2
     assert r.path.cost(r.weights) <= 1.1 * plain.path.cost(plain.weights)

@@ -31,7 +31,7 @@ def test_a_proxys_prediction_is_the_kernels_end_pose_and_a_lower_bound_of_its_co
     """For random parents and every primitive: the closed-form end pose is within a fifth
     of the trusted bin margin of the float32 kernel's, and the step-cost bound never
     exceeds the kernel's step cost (reverse penalty included) where the step is valid."""
-    pl = adp_ti.Planner(low, driving=driving).prepare()
+    pl = adp_ti.Planner(low, driving=driving, lazy=True).prepare()
     q = make_queries(low, 1, seed=3)[0]
     rng = np.random.default_rng(7)
     k = 200
@@ -85,7 +85,7 @@ def _plan_and_keep(pl, s, g):
 def test_sure_bins_keep_clear_of_edges_and_of_the_goal_zone(low):
     """Only predictions clear of their bin's edges and outside the goal zone are trusted
     to drop a proxy unevaluated."""
-    pl = adp_ti.Planner(low).prepare()
+    pl = adp_ti.Planner(low, lazy=True).prepare()
     q = make_queries(low, 1, seed=1)[0]
     _, s = _plan_and_keep(pl, q.start, q.goal)
     lz, g = s._lazy, s.grid
@@ -105,8 +105,8 @@ def test_lazy_and_eager_searches_agree_on_the_paper_scene(low):
     """The same statuses on 24 seeded queries; the lazy paths' summed cost within 1 % of
     the eager ones', with a tenth of the evaluations or fewer."""
     qs = make_queries(low, 24, seed=5)
-    lazy = adp_ti.Planner(low).prepare()
-    eager = adp_ti.Planner(low, lazy=False).prepare()
+    lazy = adp_ti.Planner(low, lazy=True).prepare()
+    eager = adp_ti.Planner(low).prepare()
     assert lazy.options.lazy and not eager.options.lazy
     cl = ce = 0.0
     el = ee = 0
@@ -126,13 +126,13 @@ def test_lazy_and_eager_searches_agree_on_the_paper_scene(low):
 def test_the_lazy_search_decides_the_pits(monkeypatch):
     """A closed pit ends NO_VALID_PATH both ways (goal side by the flood, start side by
     the search's own exhaustion), a pit with a gap succeeds both ways."""
-    closed = adp_ti.Planner(scenes.pit_scene(False)).prepare()
+    closed = adp_ti.Planner(scenes.pit_scene(False), lazy=True).prepare()
     assert closed.options.lazy
     r = closed.plan((5, 5, 0.3), (C, C, 0.0))
     assert r.status == Status.NO_VALID_PATH and "goal side is enclosed" in r.message
     r = closed.plan((C, C, 0.0), (5, 5, 0.3))
     assert r.status == Status.NO_VALID_PATH and "start side is enclosed" in r.message
-    opened = adp_ti.Planner(scenes.pit_scene(True)).prepare()
+    opened = adp_ti.Planner(scenes.pit_scene(True), lazy=True).prepare()
     for s, g in (((5, 5, 0.3), (C, C, 0.0)), ((C, C, 0.0), (5, 5, 0.3))):
         r = opened.plan(s, g)
         assert r.ok, r.message
@@ -144,7 +144,7 @@ def test_a_lazy_search_that_runs_dry_is_closed_under_every_valid_motion():
     every node it expanded, evaluated here by the kernel, lands in a closed bin; the
     children it skipped unevaluated were sure of their bins."""
     t = scenes.pit_scene(False)
-    pl = adp_ti.Planner(t, goal_side_after=None, max_expansions=50_000).prepare()
+    pl = adp_ti.Planner(t, goal_side_after=None, max_expansions=50_000, lazy=True).prepare()
     r, s = _plan_and_keep(pl, (C, C, 0.0), (5, 5, 0.3))
     assert r.status == Status.NO_VALID_PATH and "start side is enclosed" in r.message, r.message
     b = s.bins
@@ -162,8 +162,33 @@ def test_a_lazy_search_that_runs_dry_is_closed_under_every_valid_motion():
 
 
 def test_forward_only_lazy_paths_never_reverse(low):
-    pl = adp_ti.Planner(low, forward_only=True).prepare()
+    pl = adp_ti.Planner(low, forward_only=True, lazy=True).prepare()
     for q in make_queries(low, 6, seed=9):
         r = pl.plan(q.start, q.goal)
         if r.ok:
             assert np.all(r.path.gear >= 0)
+
+
+def test_the_local_engine_with_the_lazy_search_equals_planning_alone():
+    """Lazy queries stepped side by side (their proxies' parents in one launch) come out
+    as each planned alone."""
+    from adp_ti.batch.local import run_local
+
+    t = scenes.paper_scene("high")
+    qs = [(q.start, q.goal) for q in make_queries(t, 6, seed=13)]
+    alone = [adp_ti.Planner(t, lazy=True).plan(s, g) for s, g in qs]
+    got = {}
+    run_local(adp_ti.Planner(t, lazy=True), qs, lambda i, r: got.__setitem__(i, r), max_active=4)
+    for i, a in enumerate(alone):
+        b = got[i]
+        assert a.status == b.status and a.stats["expansions"] == b.stats["expansions"]
+        assert a.stats["primitive_evaluations"] == b.stats["primitive_evaluations"]
+        if a.ok:
+            np.testing.assert_array_equal(a.path.poses, b.path.poses)
+
+
+def test_the_command_line_asks_for_the_lazy_search():
+    from adp_ti.cli.common import planner_options
+
+    assert planner_options(lazy=True)["lazy"] is True
+    assert "lazy" not in planner_options()

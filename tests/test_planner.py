@@ -330,12 +330,12 @@ def test_bad_options_and_inputs_are_typed():
 
 def test_exact_astar_with_k_one_launches_once_per_expansion():
     t, yc = corridor(length_m=24.0)
-    r = Planner(t, nodes_per_launch=1, epsilon=1.0, lazy=False).plan((3.0, yc, 0.0), (20.0, yc, 0.0))
+    r = Planner(t, nodes_per_launch=1, epsilon=1.0).plan((3.0, yc, 0.0), (20.0, yc, 0.0))
     assert r.ok
     # one launch per expanded node; the node that ends the search is not expanded further
     assert r.stats["expansions"] - 1 <= r.stats["kernel_launches"] <= r.stats["expansions"]
     # the lazy search: one popped child evaluated a launch, which expands it when valid
-    r = Planner(t, nodes_per_launch=1, epsilon=1.0).plan((3.0, yc, 0.0), (20.0, yc, 0.0))
+    r = Planner(t, nodes_per_launch=1, epsilon=1.0, lazy=True).plan((3.0, yc, 0.0), (20.0, yc, 0.0))
     assert r.ok
     assert r.stats["primitive_evaluations"] == r.stats["kernel_launches"] >= r.stats["expansions"] > 1
 

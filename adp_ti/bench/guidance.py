@@ -28,9 +28,10 @@ def _stats_sum(results, key):
 
 
 def default_options_batch(density: str = "low", n: int = 256, seed: int = 0, unfiltered: bool = False,
-                          echo=None) -> dict:
-    """Plan ``n`` seeded paper-scene queries one by one with a default ``Planner``.
-    ``unfiltered``: the queries ``make_queries`` drew before it refused enclosed ends."""
+                          echo=None, **options) -> dict:
+    """Plan ``n`` seeded paper-scene queries one by one with a default ``Planner`` (or
+    one with these ``options``).  ``unfiltered``: the queries ``make_queries`` drew
+    before it refused enclosed ends."""
     from .. import search
     from ..batch import make_queries
     from ..planner import Planner
@@ -47,7 +48,7 @@ def default_options_batch(density: str = "low", n: int = 256, seed: int = 0, unf
     else:
         qs = make_queries(t, n + 1, seed=seed)
     warm, qs = qs[-1], qs[:-1]
-    pl = Planner(t).prepare()
+    pl = Planner(t, **options).prepare()
     pl.plan(warm.start, warm.goal)
     res, times = [], []
     t0 = time.perf_counter()
@@ -127,10 +128,15 @@ def _ridge_scene():
     return Terrain(elevation=z, resolution_m=res, name="ridge-pass-70m-off")
 
 
-def cases(hills: bool = True, hills_size_m: float = 2000.0, hills_length_m: float = 1600.0, echo=print) -> list:
-    from ..planner import Planner
+def cases(hills: bool = True, hills_size_m: float = 2000.0, hills_length_m: float = 1600.0, echo=print,
+          **options) -> list:
+    from functools import partial
+
+    from ..planner import Planner as _Planner
     from ..scenes import hills_scene, pit_scene
     from .scale import _poses
+
+    Planner = partial(_Planner, **options)
 
     rows = []
 
@@ -168,15 +174,19 @@ def cases(hills: bool = True, hills_size_m: float = 2000.0, hills_length_m: floa
     return rows
 
 
-def run(n: int = 256, densities=("low", "high"), seed: int = 0, hills: bool = True, echo=print) -> dict:
+def run(n: int = 256, densities=("low", "high"), seed: int = 0, hills: bool = True, echo=print,
+        lazy: bool = False) -> dict:
+    """The whole benchmark; ``lazy``: every planner with ``lazy=True``."""
     from ..evaluation import runtime
 
     info = runtime.info()
-    echo(f"guidance, default options; arch {info['arch_requested']}, {info['cpu_threads']} Taichi threads")
+    opts = {"lazy": True} if lazy else {}
+    echo(f"guidance, default options{' but lazy=True' if lazy else ''}; arch {info['arch_requested']}, "
+         f"{info['cpu_threads']} Taichi threads")
     out = {"batches": [], "cases": []}
     for density in densities:
         for unfiltered in (True, False):
-            out["batches"].append(default_options_batch(density, n, seed, unfiltered, echo=echo))
+            out["batches"].append(default_options_batch(density, n, seed, unfiltered, echo=echo, **opts))
     echo("cases (status, time, expansions, flood states, heuristic build, kernel share):")
-    out["cases"] = cases(hills=hills, echo=echo)
+    out["cases"] = cases(hills=hills, echo=echo, **opts)
     return out

@@ -13,7 +13,7 @@ import typer
 from typer.core import TyperGroup
 
 from ..errors import ConfigError, ResultFileError
-from .common import (EPSILON_OPT, ESCALATE_OPT, FIGURE_EXTS, FORWARD_ONLY_OPT, GOAL_TOLERANCE_OPT,
+from .common import (EPSILON_OPT, ESCALATE_OPT, FIGURE_EXTS, FORWARD_ONLY_OPT, LAZY_OPT, GOAL_TOLERANCE_OPT,
                      MAX_EXPANSIONS_OPT, MODE_OPT, RESOLUTION_OPT, REVERSE_PENALTY_OPT, VEHICLE_OPT,
                      WEIGHTS_OPT, app, bench_app,
                      check_output, friendly, list_option, number_list, planner_options)
@@ -102,6 +102,7 @@ def batch_run(
     escalate_after: Optional[int] = ESCALATE_OPT,
     reverse_penalty: Optional[float] = REVERSE_PENALTY_OPT,
     forward_only: Optional[bool] = FORWARD_ONLY_OPT,
+    lazy: bool = LAZY_OPT,
     vehicle: Optional[FsPath] = VEHICLE_OPT,
     plot: Optional[FsPath] = typer.Option(None, "--plot", help="Also write a figure of all the file's "
                                           "results: starts and goals by status, times (.png, .pdf, .svg)."),
@@ -123,7 +124,7 @@ def batch_run(
         import_ray()  # the install hint now, not after loading the terrain
     w = _weights_arg(weights)
     popts = planner_options(max_expansions, max_time, goal_tolerance, epsilon, reverse_penalty,
-                            forward_only, vehicle, escalate_after)  # checked before any work
+                            forward_only, vehicle, escalate_after, lazy)  # checked before any work
     qs = read_queries(queries)
     target = check_out_path(out)
     if plot is not None:
@@ -282,6 +283,7 @@ def bench_guidance(
     density: List[str] = DENSITIES_OPT,
     seed: int = typer.Option(0, help="Query seed."),
     hills: bool = typer.Option(True, help="Include the 2 km hills query (~30 s, 1.4 GiB)."),
+    lazy: bool = typer.Option(False, "--lazy", help="Plan with lazy=True (children evaluated when popped)."),
 ):
     """Default options on the queries the heuristic cannot see through: the paper scenes'
     seeded queries (per status count and time share, plans/s, kernel share), walled pits,
@@ -291,4 +293,4 @@ def bench_guidance(
     density = _densities(density)
     if n < 1:
         raise ConfigError(f"-n must be >= 1, got {n}")
-    run(n=n, densities=tuple(density), seed=seed, hills=hills, echo=typer.echo)
+    run(n=n, densities=tuple(density), seed=seed, hills=hills, echo=typer.echo, lazy=lazy)

@@ -108,6 +108,8 @@ REVERSE_PENALTY_OPT = typer.Option(None, "--reverse-penalty", help="Multiplier >
 FORWARD_ONLY_OPT = typer.Option(None, "--forward-only/--allow-reverse", help="Plan without reverse "
                                 "motion, or allow it (default: the planner's, per task mode).",
                                 show_default=False)
+LAZY_OPT = typer.Option(False, "--lazy", help="Evaluate a child only when the search pops it "
+                        "(faster; see docs/design.md, the search).")
 VEHICLE_OPT = typer.Option(None, "--vehicle", help="TOML or JSON file of Vehicle fields (see "
                            "docs/vehicle.example.toml); default: the built-in UGV.")
 MODE_OPT = typer.Option(None, help="Task mode: conveying, reconnaissance, sweeping, takeoff_landing.")
@@ -116,7 +118,8 @@ RESOLUTION_OPT = typer.Option(0.5, help="Grid resolution for point clouds / DEMs
 
 
 def planner_options(max_expansions=None, max_time=None, goal_tolerance=None, epsilon=None,
-                    reverse_penalty=None, forward_only=None, vehicle=None, escalate_after=None) -> dict:
+                    reverse_penalty=None, forward_only=None, vehicle=None, escalate_after=None,
+                    lazy=False) -> dict:
     """Planner keyword arguments from the command-line options, checked now (before the
     terrain is loaded): only those given, so the planner's defaults hold for the rest."""
     from ..search import SearchOptions
@@ -138,6 +141,8 @@ def planner_options(max_expansions=None, max_time=None, goal_tolerance=None, eps
         kw["reverse_penalty"] = float(reverse_penalty)
     if forward_only is not None:
         kw["forward_only"] = bool(forward_only)
+    if lazy:
+        kw["lazy"] = True
     if vehicle is not None:
         kw["vehicle"] = v = Vehicle.from_file(vehicle)
         kw.update(primitives_for(v))

@@ -11,7 +11,7 @@ from typing import List, Optional
 import typer
 
 from ..errors import ConfigError
-from .common import (EPSILON_OPT, ESCALATE_OPT, FIGURE_EXTS, FORWARD_ONLY_OPT, GOAL_TOLERANCE_OPT,
+from .common import (EPSILON_OPT, ESCALATE_OPT, FIGURE_EXTS, FORWARD_ONLY_OPT, LAZY_OPT, GOAL_TOLERANCE_OPT,
                      MAX_EXPANSIONS_OPT, MODE_OPT, RESOLUTION_OPT, REVERSE_PENALTY_OPT, VEHICLE_OPT,
                      WEIGHTS_OPT, app, bench_app,
                      check_output, friendly, list_option, number_list, planner_options)
@@ -218,6 +218,7 @@ def plan(
     escalate_after: Optional[int] = ESCALATE_OPT,
     reverse_penalty: Optional[float] = REVERSE_PENALTY_OPT,
     forward_only: Optional[bool] = FORWARD_ONLY_OPT,
+    lazy: bool = LAZY_OPT,
     vehicle: Optional[FsPath] = VEHICLE_OPT,
 ):
     """Plan one query and write the result as JSON (and optionally CSV and a figure).
@@ -226,7 +227,7 @@ def plan(
     from ..planner import Planner
 
     kw = planner_options(max_expansions, max_time, goal_tolerance, epsilon, reverse_penalty,
-                         forward_only, vehicle, escalate_after)
+                         forward_only, vehicle, escalate_after, lazy)
     check_output(out, "--out", (".json",))
     check_output(csv, "--csv", (".csv",))
     check_output(plot, "--plot", FIGURE_EXTS)

@@ -135,7 +135,7 @@ class SearchOptions:
     goal_side_after: Optional[int] = 1024
     reverse_penalty: float = DEFAULT_REVERSE_PENALTY
     forward_only: bool = False
-    lazy: bool = True
+    lazy: bool = False
 
     #: epsilon_max's default, times epsilon (two doublings)
     ESCALATION_RANGE = 4.0
