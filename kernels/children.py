@@ -65,6 +65,21 @@ def func_fmod(a, m):
 
 
 @ti.func
+def func_step_cost(hp, out: ti.template(), b, p, gear):
+    """A scored primitive's weighted step cost (``adp_ti.model.costs.step_costs``): its
+    eight terms times the weights, a reverse step's times the reverse penalty but for
+    its gear-shift term."""
+    cst = ti.cast(0.0, ti.f64)
+    for k in ti.static(range(N_COSTS)):
+        cst += ti.cast(out[b, p, PO_TERMS + k], ti.f64) * hp[lay.H_W + k]
+    rp = hp[lay.H_RP]
+    if gear < 0.0 and rp != 1.0:
+        shift = ti.cast(out[b, p, PO_TERMS + T_G], ti.f64) * hp[lay.H_W + T_G]
+        cst = shift + (cst - shift) * rp
+    return cst
+
+
+@ti.func
 def func_rs_lookup(hq, rs: ti.template(), hmap: ti.template(), dx, dy, dyaw, far):
     """Heuristic._rs_lookup of one pose (the square table, its far field beyond it)."""
     n = ti.cast(hq[lay.H_RSN], ti.i64)
@@ -247,7 +262,6 @@ def kernel_add_children(tab: ti.types.ndarray(ndim=1), out: ti.types.ndarray(ndi
         po = ti.cast(tab[K_OFF_PRIM], ti.i64)
         nb = io[lay.IO_NB]
         gen = ti.cast(hp[lay.H_GEN], ti.i32)
-        rp = hp[lay.H_RP]
         m = ti.cast(0, ti.i64)  # candidates: (g, pair index, slot), in pair order
         for q in range(ti.cast(nb * P, ti.i32)):
             b = q // P
@@ -257,13 +271,7 @@ def kernel_add_children(tab: ti.types.ndarray(ndim=1), out: ti.types.ndarray(ndi
                 io[lay.IO_REJ + reason] += 1
             gear = ti.cast(tab[po + 2 * p + 1], ti.f64)
             if reason == R_OK and (hp[lay.H_FWD] == 0.0 or gear > 0.0):
-                cst = ti.cast(0.0, ti.f64)
-                for k in ti.static(range(N_COSTS)):
-                    cst += ti.cast(out[b, p, PO_TERMS + k], ti.f64) * hp[lay.H_W + k]
-                if gear < 0.0 and rp != 1.0:
-                    shift = ti.cast(out[b, p, PO_TERMS + T_G], ti.f64) * hp[lay.H_W + T_G]
-                    cst = shift + (cst - shift) * rp
-                g = nodes[ids[b], C_G] + cst
+                g = nodes[ids[b], C_G] + func_step_cost(hp, out, b, p, gear)
                 xl = ti.cast(out[b, p, PO_X], ti.f64)
                 yl = ti.cast(out[b, p, PO_Y], ti.f64)
                 yaw = ti.cast(out[b, p, PO_YAW], ti.f64)
@@ -352,7 +360,6 @@ def kernel_lazy_children(tab: ti.types.ndarray(ndim=1), out: ti.types.ndarray(nd
         po = ti.cast(tab[K_OFF_PRIM], ti.i64)
         k = io[lay.IO_K]
         gen = ti.cast(hp[lay.H_GEN], ti.i32)
-        rp = hp[lay.H_RP]
         eps = hp[lay.H_EPS]
         # 1) the valid proxies, cheapest g first (stable: pop order on ties)
         m = ti.cast(0, ti.i64)
@@ -365,13 +372,7 @@ def kernel_lazy_children(tab: ti.types.ndarray(ndim=1), out: ti.types.ndarray(nd
                 io[lay.IO_REJ + reason] += 1
             if reason == R_OK:
                 gear = ti.cast(tab[po + 2 * p + 1], ti.f64)
-                cst = ti.cast(0.0, ti.f64)
-                for c in ti.static(range(N_COSTS)):
-                    cst += ti.cast(out[r, p, PO_TERMS + c], ti.f64) * hp[lay.H_W + c]
-                if gear < 0.0 and rp != 1.0:
-                    shift = ti.cast(out[r, p, PO_TERMS + T_G], ti.f64) * hp[lay.H_W + T_G]
-                    cst = shift + (cst - shift) * rp
-                g = nodes[ti.cast(nodes[nid, C_PARENT], ti.i64), C_G] + cst
+                g = nodes[ti.cast(nodes[nid, C_PARENT], ti.i64), C_G] + func_step_cost(hp, out, r, p, gear)
                 s = func_slot(hp, cdir, io, ti.cast(out[r, p, PO_X], ti.f64), ti.cast(out[r, p, PO_Y], ti.f64),
                               ti.cast(out[r, p, PO_YAW], ti.f64))
                 q = m

@@ -222,17 +222,26 @@ class ChildKernel:
         first of least h or -1, that h)."""
         s = self.search
         nb = ids.size
+        self.ids[:nb] = ids
+        self.io[lay.IO_NB] = nb
+        n0, m = self._launch(out, nb * s.P)
+        if m == 0:
+            return n0, 0, self.work[:0, 1], -1, math.inf
+        return n0, m, self.work[:m, 1], int(self.io[lay.IO_HMIN]), float(self.work[0, 0])
+
+    def _launch(self, out: np.ndarray, room: int) -> tuple[int, int]:
+        """One launch that may add ``room`` nodes (and chunks of bins): the node store and
+        the closed set grown first and re-bound when replaced.  Returns (the first new
+        id, the nodes made)."""
+        s = self.search
         nodes, bins, io = s.nodes, s.bins, self.io
-        room = nb * s.P
         n0 = nodes.n
         if n0 + room > nodes.data.shape[0]:
             nodes.reserve(room)
         if self._chunked:
             bins.reserve_chunks(room)
             io[lay.IO_NCHUNK] = bins.n_chunks
-        self.ids[:nb] = ids
         io[lay.IO_N0] = n0
-        io[lay.IO_NB] = nb
         self.hq[lay.H_EPS] = s.eps
         # the ndarray argument is consumed by a launch (Taichi 1.7): set it every time;
         # the external arrays stay bound until replaced
@@ -249,9 +258,7 @@ class ChildKernel:
         if self._chunked:
             bins.n_chunks = int(io[lay.IO_NCHUNK])
         nodes.n = n0 + m
-        if m == 0:
-            return n0, 0, self.work[:0, 1], -1, math.inf
-        return n0, m, self.work[:m, 1], int(io[lay.IO_HMIN]), float(self.work[0, 0])
+        return n0, m
 
     def take_rejections(self) -> np.ndarray:
         """The rejection counts by reason since the last call."""
@@ -291,36 +298,13 @@ class LazyChildKernel(ChildKernel):
         proxies made, the nodes that took a bin in order of f, the goal node or -1, the
         node to shoot from or -1); the proxies' f and open-set slots are
         ``self.work[:made, 1]`` and ``self.iwork[:made, 1]``."""
-        s = self.search
         k = ids.size
-        nodes, bins, io = s.nodes, s.bins, self.io
-        room = k * s.P
-        n0 = nodes.n
-        if n0 + room > nodes.data.shape[0]:
-            nodes.reserve(room)
-        if self._chunked:
-            bins.reserve_chunks(room + k)
-            io[lay.IO_NCHUNK] = bins.n_chunks
         self.ids[:k] = ids
         self.rows[:k] = rows
-        io[lay.IO_N0] = n0
-        io[lay.IO_K] = k
-        self.hq[lay.H_EPS] = s.eps
-        ctx = self.ctx
-        ctx.set_arg_ndarray((0,), self._tab_arr)
-        ctx.set_arg_external_array_with_shape((1,), int(out.ctypes.data), out.nbytes, out.shape, 0)
-        if nodes.data is not self._bound["nodes"]:
-            self._bind("nodes", nodes.data)
-        if bins.closed is not self._bound["closed"]:
-            for name in ("closed", "opened", "best_g", "best_node"):
-                self._bind(name, getattr(bins, name))
-        self.prog.launch_kernel(self.ckd, ctx)
-        m = int(io[lay.IO_M])
-        if self._chunked:
-            bins.n_chunks = int(io[lay.IO_NCHUNK])
-        nodes.n = n0 + m
-        nw = int(io[lay.IO_NW])
-        return n0, m, self.iwork[:nw, 0].copy(), int(io[lay.IO_GOAL]), int(io[lay.IO_SHOT])
+        self.io[lay.IO_K] = k
+        n0, m = self._launch(out, k * (self.search.P + 1))  # the proxies; the chunks of the new nodes' bins too
+        nw = int(self.io[lay.IO_NW])
+        return n0, m, self.iwork[:nw, 0].copy(), int(self.io[lay.IO_GOAL]), int(self.io[lay.IO_SHOT])
 
 
 _RS_FLAT: dict = {}

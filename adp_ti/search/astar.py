@@ -501,29 +501,50 @@ class HybridAStar:
         finally:
             self._charge(time.perf_counter() - t0)
 
+    def _ended(self) -> bool:
+        """Before a pop: end the search on a spent budget or a cancel (True), else
+        escalate the inflation when due."""
+        opt, st = self.opt, self.stats
+        if st.expansions >= opt.max_expansions or self.time_used_s > self.max_time_s:
+            self._finish("timeout", self.best_id)
+            return True
+        if opt.cancel is not None and opt.cancel():
+            self._finish("cancelled", self.best_id)
+            return True
+        if self._escalate_at is not None and st.expansions >= self._escalate_at:
+            self._escalate()
+        return False
+
+    def _popped_nothing(self, batch, goal) -> bool:
+        """After a pop: end the search when nothing live came out (True): on the best
+        analytic shot if it came out or the open set ran dry with one, else exhausted.
+        A shot's goal entry popped with live entries goes back, after them."""
+        if goal:  # the goal reached by the best analytic shot so far
+            if not batch:
+                self._finish("shot", (self.best_shot[0], self.best_shot[1]))
+                return True
+            self.heap.push(self.best_shot[2], -1, -1)  # after this batch
+        if not batch:  # the open set ran dry
+            if self.best_shot is not None:
+                self._finish("shot", (self.best_shot[0], self.best_shot[1]))
+            else:
+                self._finish("exhausted", self.best_id)
+            return True
+        return False
+
     def _next_parents(self):
         if self._lazy is not None:
             return self._next_parents_lazy()
         opt, st, bins, heap = self.opt, self.stats, self.bins, self.heap
         while True:
-            if st.expansions >= opt.max_expansions or self.time_used_s > self.max_time_s:
-                return self._finish("timeout", self.best_id)
-            if opt.cancel is not None and opt.cancel():
-                return self._finish("cancelled", self.best_id)
-            if self._escalate_at is not None and st.expansions >= self._escalate_at:
-                self._escalate()
+            if self._ended():
+                return None
             # 1) pop the K best live nodes, 2) close their bins
             #    (stale entries, closed or superseded in their bin, are skipped)
             batch, goal = heap.pop_live(opt.nodes_per_launch, bins.closed, bins.best_node, bins.gen,
                                         opt.launch_f_band)
-            if goal:  # the goal reached by the best analytic shot so far
-                if not batch:
-                    return self._finish("shot", (self.best_shot[0], self.best_shot[1]))
-                heap.push(self.best_shot[2], -1, -1)  # after this batch
-            if not batch:  # the open set ran dry
-                if self.best_shot is not None:
-                    return self._finish("shot", (self.best_shot[0], self.best_shot[1]))
-                return self._finish("exhausted", self.best_id)
+            if self._popped_nothing(batch, goal):
+                return None
             st.expansions += len(batch)
             D = self.nodes.data
             ids = np.asarray(batch)
@@ -563,22 +584,12 @@ class HybridAStar:
         """:meth:`_next_parents` of the lazy search (:mod:`.lazy`): pop the K best live
         proxies and hand out their parents, each masked to its popped primitives.  The
         goal test and the shot come at expansion (:meth:`_add_children_lazy`)."""
-        opt, st, bins, heap = self.opt, self.stats, self.bins, self.heap
-        if st.expansions >= opt.max_expansions or self.time_used_s > self.max_time_s:
-            return self._finish("timeout", self.best_id)
-        if opt.cancel is not None and opt.cancel():
-            return self._finish("cancelled", self.best_id)
-        if self._escalate_at is not None and st.expansions >= self._escalate_at:
-            self._escalate()
-        batch, goal = heap.pop_lazy(opt.nodes_per_launch, bins.closed, bins.gen, opt.launch_f_band)
-        if goal:  # the goal reached by the best analytic shot so far
-            if not batch:
-                return self._finish("shot", (self.best_shot[0], self.best_shot[1]))
-            heap.push(self.best_shot[2], -1, -1)  # after this batch
-        if not batch:  # the open set ran dry
-            if self.best_shot is not None:
-                return self._finish("shot", (self.best_shot[0], self.best_shot[1]))
-            return self._finish("exhausted", self.best_id)
+        opt, bins = self.opt, self.bins
+        if self._ended():
+            return None
+        batch, goal = self.heap.pop_lazy(opt.nodes_per_launch, bins.closed, bins.gen, opt.launch_f_band)
+        if self._popped_nothing(batch, goal):
+            return None
         ids = np.asarray(batch, dtype=np.int64)
         nb, self._lz_row, self._lz_prim = self._lazy.parents(ids, self._parents)
         self._batch = ids
