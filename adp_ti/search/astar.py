@@ -570,15 +570,21 @@ class HybridAStar:
             # 5) hand the batch out for one launch, with the floods' parents when they run
             nb = len(batch)
             self._parents[:nb] = D[ids, 0:lay.PARENT_IN]
-            self._batch = ids
-            self._n_own = nb
-            if self._flood_specs or self.floods:
-                proof = self._flood_step(nb)
-                if proof is not None:
-                    self._batch = None
-                    return self._finish(proof, self.best_id)
-                nb += sum(m for _, m in self._flood_rows)
-            return self._parents[:nb]
+            return self._hand_out(ids, nb)
+
+    def _hand_out(self, ids, nb):
+        """The launch's parent rows: this search's ``nb`` (for the popped ``ids``), then
+        the floods' when they run; None when a flood has run dry (a proof: the search
+        ends on it)."""
+        self._batch = ids
+        self._n_own = nb
+        if self._flood_specs or self.floods:
+            proof = self._flood_step(nb)
+            if proof is not None:
+                self._batch = None
+                return self._finish(proof, self.best_id)
+            nb += sum(m for _, m in self._flood_rows)
+        return self._parents[:nb]
 
     def _next_parents_lazy(self):
         """:meth:`_next_parents` of the lazy search (:mod:`.lazy`): pop the K best live
@@ -592,15 +598,7 @@ class HybridAStar:
             return None
         ids = np.asarray(batch, dtype=np.int64)
         nb, self._lz_row, self._lz_prim = self._lazy.parents(ids, self._parents)
-        self._batch = ids
-        self._n_own = nb
-        if self._flood_specs or self.floods:
-            proof = self._flood_step(nb)
-            if proof is not None:
-                self._batch = None
-                return self._finish(proof, self.best_id)
-            nb += sum(m for _, m in self._flood_rows)
-        return self._parents[:nb]
+        return self._hand_out(ids, nb)
 
     def _add_children_lazy(self, ids, out):
         """The popped proxies ``ids`` scored in ``out``: the nodes that take a bin
