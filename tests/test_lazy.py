@@ -192,3 +192,15 @@ def test_the_command_line_asks_for_the_lazy_search():
 
     assert planner_options(lazy=True)["lazy"] is True
     assert "lazy" not in planner_options()
+
+
+def test_the_process_engine_plans_lazy_queries_as_alone(low):
+    """``lazy=True`` reaches the workers: the same results and evaluations as alone."""
+    from adp_ti.batch import plan_many
+
+    qs = [(q.start, q.goal) for q in make_queries(low, 3, seed=21)]
+    alone = [adp_ti.Planner(low, lazy=True).plan(s, g) for s, g in qs]
+    got = plan_many(low, qs, engine="processes", workers=2, lazy=True, progress=False)
+    for a, b in zip(alone, got):
+        assert a.status.value == b.status and a.stats["expansions"] == b.expansions
+        assert a.stats["primitive_evaluations"] == b.stats["primitive_evaluations"]
