@@ -111,8 +111,9 @@ class SearchOptions:
         lazy: evaluate a child only when the search pops it (:mod:`adp_ti.search.lazy`):
             an expanded node's children enter the open set unevaluated, keyed by their
             predicted end pose and a lower bound of their step cost, and a launch runs
-            the vehicle model on the popped ones alone.  False: every child of every
-            expanded node is evaluated (the eager search).
+            the vehicle model on the popped ones alone (a primitive table of more than
+            24 primitives, more than a skip mask holds, searches eagerly).  False:
+            every child of every expanded node is evaluated (the eager search).
     """
 
     heading_bins: int = 72
