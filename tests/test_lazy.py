@@ -204,3 +204,10 @@ def test_the_process_engine_plans_lazy_queries_as_alone(low):
     for a, b in zip(alone, got):
         assert a.status.value == b.status and a.stats["expansions"] == b.expansions
         assert a.stats["primitive_evaluations"] == b.stats["primitive_evaluations"]
+
+
+def test_a_lazy_option_that_is_not_a_bool_is_refused(low):
+    from adp_ti.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="lazy must be True or False"):
+        adp_ti.Planner(low, lazy="yes")

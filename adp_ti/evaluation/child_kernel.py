@@ -281,8 +281,9 @@ class LazyChildKernel(ChildKernel):
         lz = search._lazy
         self.rows = np.zeros(search._parents.shape[0], dtype=np.int64)
         pk = np.zeros((search.P, 6), dtype=np.float64)
-        pk[:, kern.PK_SC], pk[:, kern.PK_SS] = lz.sum_cos, lz.sum_sin
-        pk[:, kern.PK_STEP], pk[:, kern.PK_TURN] = lz.step, lz.turn
+        ends = lz.end_poses
+        pk[:, kern.PK_SC], pk[:, kern.PK_SS] = ends.sum_cos, ends.sum_sin
+        pk[:, kern.PK_STEP], pk[:, kern.PK_TURN] = ends.step, ends.turn
         pk[:, kern.PK_BASE], pk[:, kern.PK_RP] = lz.base, lz.rp
         self.pk = pk
         hq, grid = self.hq, search.grid
@@ -290,7 +291,7 @@ class LazyChildKernel(ChildKernel):
         hq[lay.H_LTOL2], hq[lay.H_LTOLR] = search.tol2, search.opt.goal_tolerance_rad
         hq[lay.H_LSHOT2] = search.shot_d2 if search.shot_fn is not None else -1.0
         hq[lay.H_LMXY], hq[lay.H_LMYAW] = BIN_MARGIN * grid.inv_xy, BIN_MARGIN * grid.yaw_scale
-        hq[lay.H_LZR2] = lz.zone_r * lz.zone_r
+        hq[lay.H_LZR2] = grid.sure_zone_r2
         return {"rows": self.rows, "pk": pk}
 
     def launch(self, ids: np.ndarray, rows: np.ndarray, out: np.ndarray):

@@ -113,6 +113,37 @@ def rollout_many(x, y, yaw, gear, steer_rad, step_m: float, n_sub: int, wheelbas
     return out
 
 
+class ClosedFormEnds:
+    """Every primitive's end pose from many parents, in float64 closed form.
+
+    The heading turns by the same dpsi = gear ds tan(delta) / L each sub-step and the
+    position moves gear ds along the heading before the turn (forward time, as
+    :func:`rollout`) or after it (``reverse`` time), so a primitive's displacement from a
+    parent at heading t0 is gear ds sum_k (cos, sin)(t0 + k dpsi): the parent's heading
+    rotates the sums of cos and sin (k dpsi) over the sub-steps, which depend on the
+    primitive alone.  Two sines and cosines a parent instead of two a (parent, primitive,
+    sub-step)."""
+
+    def __init__(self, steer_rad, gear, step_m: float, n_sub: int, wheelbase_m: float, reverse: bool = False):
+        gear = np.asarray(gear, dtype=np.float64)
+        dpsi = gear * step_m * np.tan(np.asarray(steer_rad, dtype=np.float64)) / wheelbase_m
+        k = np.arange(1, n_sub + 1) if reverse else np.arange(n_sub)
+        #: (P,) the sums of cos / sin (k dpsi), the step gear ds and the turn n dpsi
+        self.sum_cos = np.cos(np.outer(dpsi, k)).sum(axis=1)
+        self.sum_sin = np.sin(np.outer(dpsi, k)).sum(axis=1)
+        self.step = gear * step_m
+        self.turn = dpsi * n_sub
+
+    def __call__(self, parents: np.ndarray):
+        """Flat (k P,) x, y, yaw (wrapped) of every primitive's end pose from the (k, 3)
+        parent poses, parent by parent and primitive by primitive."""
+        c0, s0 = np.cos(parents[:, 2:3]), np.sin(parents[:, 2:3])
+        x = (parents[:, 0:1] + self.step * (c0 * self.sum_cos - s0 * self.sum_sin)).ravel()
+        y = (parents[:, 1:2] + self.step * (s0 * self.sum_cos + c0 * self.sum_sin)).ravel()
+        yaw = (parents[:, 2:3] + self.turn).ravel()
+        return x, y, (yaw + np.pi) % (2 * np.pi) - np.pi  # wrap_angle inline: every launch
+
+
 def rollout(x: float, y: float, yaw: float, gear: float, steer_rad: float, step_m: float,
             n_sub: int, wheelbase_m: float) -> np.ndarray:
     """(n_sub, 3) poses of a primitive driven from (x, y, yaw): the kinematic bicycle

@@ -1,7 +1,7 @@
 """The search: the hybrid A* stepper (:mod:`.astar`), its closed-set tables
 (:mod:`.closed_set`), its lazy child evaluation (:mod:`.lazy`) and the reachability
-floods that decide enclosed queries (:mod:`.flood`).  It never imports Taichi: any evaluator with ``evaluate_packed``
-scores its parents."""
+floods that decide enclosed queries (:mod:`.flood`).  It never imports Taichi: any
+evaluator with ``evaluate_packed`` scores its parents."""
 
 from .astar import (
     C_DIR, C_G, C_GEAR, C_H, C_PARENT, C_PITCH, C_PRIM, C_ROLL, C_SLOT, C_STEER, C_X, C_Y, C_YAW,

@@ -195,6 +195,25 @@ class BinGrid:
         # make_bins(nx, ny, nyaw, zone_bins) -> the table (default: a chunked one of its own)
         self.bins = (make_bins or ChunkedBins)(self.nx, self.ny, self.nyaw, zone_bins)
         self.z_base = self.bins.zone0
+        #: the squared radius beyond which a pose is surely out of the zone (:meth:`sure`)
+        rs = r + self.ZONE_MARGIN
+        self.sure_zone_r2 = rs * rs
+
+    #: How far (m) beyond the goal zone's radius a pose lies for its bin to be a map bin
+    #: for sure.
+    ZONE_MARGIN = 0.05
+
+    def sure(self, x, y, yaw, margin: float) -> np.ndarray:
+        """Where flat map-local poses lie ``margin`` (m, rad) or more clear of their bins'
+        edges and outside the goal zone's finer bins, so that the same pose computed
+        another way to within ``margin`` (the float32 kernel's end pose against a float64
+        prediction) has the same bin."""
+        fx, fy = x * self.inv_xy, y * self.inv_xy
+        fa = (yaw + np.pi) * self.yaw_scale
+        ok = (np.abs(fx - np.rint(fx)) >= margin * self.inv_xy) & (np.abs(fy - np.rint(fy)) >= margin * self.inv_xy)
+        ok &= np.abs(fa - np.rint(fa)) >= margin * self.yaw_scale
+        ok &= (x - self.goal[0]) ** 2 + (y - self.goal[1]) ** 2 > self.sure_zone_r2
+        return ok
 
     def slots(self, xl, yl, yaw):
         """Slots of map-local poses (vectorised; poses on the map).  Poses in the goal

@@ -42,6 +42,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from ..model.geometry import wrap_angle
+from ..model.primitives import ClosedFormEnds
 from ..kernels import layout as lay
 from .closed_set import BinGrid
 
@@ -79,16 +80,8 @@ class ReachabilityFlood:
         self._steer = pr.steer_rad.astype(np.float64)[None, :]
         self._ds, self._n_sub = float(evaluator.step_m), int(evaluator.n_sub)
         self._L = float(evaluator.vehicle.wheelbase_m)
-        # a primitive's end pose from a parent at heading t0, in closed form: the heading
-        # turns by dpsi a sub-step and the position moves ds along the heading before
-        # (forward) or after (reverse time) the turn, so the displacement is
-        # gear ds sum_k (cos, sin)(t0 + k dpsi), the parent's heading rotating the sums
-        # (cos, sin) of k dpsi over the sub-steps, which depend on the primitive alone
-        dpsi = (self._gear * self._ds * np.tan(self._steer) / self._L)[0]
-        ks = np.arange(1, self._n_sub + 1) if self.reverse else np.arange(self._n_sub)
-        self._sum_cos = np.cos(np.outer(dpsi, ks)).sum(axis=1)[None, :]  # (1, P)
-        self._sum_sin = np.sin(np.outer(dpsi, ks)).sum(axis=1)[None, :]
-        self._turn = (dpsi * self._n_sub)[None, :]
+        # a primitive's end pose from a parent, in closed form (forward or reverse time)
+        self._end_poses = ClosedFormEnds(pr.steer_rad, pr.gear, self._ds, self._n_sub, self._L, self.reverse)
         x0, x1, y0, y1 = evaluator.terrain.extent_m
         self._w_m, self._h_m = x1 - x0, y1 - y0
         self._poses = np.zeros((1024, 3))
@@ -181,13 +174,7 @@ class ReachabilityFlood:
         P = self._gear.size
         x, y, yaw = self._end_poses(parents)
         off = (x < 0) | (y < 0) | (x >= self._w_m) | (y >= self._h_m)
-        fx, fy = x * g.inv_xy, y * g.inv_xy
-        fa = (yaw + np.pi) * g.yaw_scale
-        mg = self.BIN_MARGIN
-        clear = ((np.abs(fx - np.rint(fx)) >= mg * g.inv_xy) & (np.abs(fy - np.rint(fy)) >= mg * g.inv_xy)
-                 & (np.abs(fa - np.rint(fa)) >= mg * g.yaw_scale))
-        r = math.sqrt(g.zone_r2) + 0.05
-        clear &= (x - g.goal[0]) ** 2 + (y - g.goal[1]) ** 2 > r * r  # the zone's finer bins: always ask
+        clear = g.sure(x, y, yaw, self.BIN_MARGIN)  # (the zone's finer bins: always ask)
         ok = off.copy()
         inside = clear & ~off
         if inside.any():
@@ -195,22 +182,9 @@ class ReachabilityFlood:
             ok[inside] = g.bins.closed[sl] == g.bins.gen
         return ok.reshape(-1, P)
 
-    def _end_poses(self, parents: np.ndarray):
-        """Flat (k P,) x, y, yaw of every primitive's end pose from the (k, 3) parents,
-        float64: the parent's heading rotates the primitive's sums (see __init__); two
-        sines and cosines a parent where the sub-step sums took 2 n a (parent,
-        primitive)."""
-        c0 = np.cos(parents[:, 2:3])
-        s0 = np.sin(parents[:, 2:3])
-        step = self._gear * self._ds
-        x = (parents[:, 0:1] + step * (c0 * self._sum_cos - s0 * self._sum_sin)).ravel()
-        y = (parents[:, 1:2] + step * (s0 * self._sum_cos + c0 * self._sum_sin)).ravel()
-        yaw = (parents[:, 2:3] + self._turn).ravel()
-        yaw = (yaw + np.pi) % (2 * np.pi) - np.pi  # wrap_angle inline (adp_ti.model.geometry): every launch
-        return x, y, yaw
-
     def _end_poses_reference(self, parents: np.ndarray):
-        """:meth:`_end_poses` the plain way: the kernel's Euler sub-steps summed one by one
+        """``_end_poses`` (a :class:`~adp_ti.model.primitives.ClosedFormEnds`) the plain
+        way: the kernel's Euler sub-steps summed one by one
         (k, P, n_sub), float64."""
         n, ds = self._n_sub, self._ds
         dpsi = (self._gear * ds * np.tan(self._steer) / self._L)[:, :, None]  # (1, P, 1)

@@ -39,18 +39,15 @@ kernel's reference, ``kernels/children.py``).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from ..kernels import layout as lay
 from ..model.costs import N_COSTS, step_costs
+from ..model.primitives import ClosedFormEnds
 
 #: How far (m, rad) a predicted end pose must lie from its bin's edges for its bin to be
 #: trusted (the float32 kernel's end pose differs by up to 2e-4 m, 1e-4 rad: tests).
 BIN_MARGIN = 2e-3
-#: Beyond the goal zone's radius by this much (m) a prediction is out of the zone for sure.
-ZONE_MARGIN = 0.05
 
 # node store columns (astar.NodeStore.COLS; the fused kernel repeats them)
 C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_DIR, C_SKIP, C_G, C_PARENT, C_PRIM, C_SLOT, C_H = range(14)
@@ -64,13 +61,8 @@ class LazyChildren:
         ev = search.problem.evaluator
         gear, steer = search.prim_gear, search.prim_steer
         ds, n = float(ev.step_m), int(ev.n_sub)
-        dpsi = gear * ds * np.tan(steer) / float(ev.vehicle.wheelbase_m)
-        k = np.arange(n)  # forward time: each sub-step moves along the heading before its turn
-        #: (P,) sums of cos / sin (k dpsi), k = 0..n-1; the step d ds; the turn n dpsi
-        self.sum_cos = np.cos(np.outer(dpsi, k)).sum(axis=1)
-        self.sum_sin = np.sin(np.outer(dpsi, k)).sum(axis=1)
-        self.step = gear * ds
-        self.turn = dpsi * n
+        #: the proxies' end poses (forward time), in closed form
+        self.end_poses = ClosedFormEnds(steer, gear, ds, n, float(ev.vehicle.wheelbase_m))
         length = ds * n
         w = search.w
         rp = np.where(gear < 0, search.reverse_penalty, 1.0)
@@ -82,18 +74,8 @@ class LazyChildren:
         self.w_g = w[lay.T_G]
         self.forward = gear > 0
         self.all_mask = float((1 << search.P) - 1)
-        g = search.grid
-        self.zone_r = math.sqrt(g.zone_r2) + ZONE_MARGIN
 
     # ---- the reference: a node's proxies ----------------------------------------------
-    def end_poses(self, P: np.ndarray):
-        """Flat (k P,) x, y, yaw of every primitive's end pose from the (k, 3) poses."""
-        c0, s0 = np.cos(P[:, 2:3]), np.sin(P[:, 2:3])
-        x = (P[:, 0:1] + self.step * (c0 * self.sum_cos - s0 * self.sum_sin)).ravel()
-        y = (P[:, 1:2] + self.step * (s0 * self.sum_cos + c0 * self.sum_sin)).ravel()
-        yaw = (P[:, 2:3] + self.turn).ravel()
-        return x, y, (yaw + np.pi) % (2 * np.pi) - np.pi
-
     def step_bound(self, pgear: np.ndarray, psteer: np.ndarray) -> np.ndarray:
         """(k, P) lower bounds of the step costs from parents of gear / steering (k,)."""
         s = self.s
@@ -103,14 +85,7 @@ class LazyChildren:
 
     def sure(self, x, y, yaw) -> np.ndarray:
         """Where a predicted pose's bin is certain (see the module docstring)."""
-        g = self.s.grid
-        fx, fy = x * g.inv_xy, y * g.inv_xy
-        fa = (yaw + np.pi) * g.yaw_scale
-        m = BIN_MARGIN
-        ok = (np.abs(fx - np.rint(fx)) >= m * g.inv_xy) & (np.abs(fy - np.rint(fy)) >= m * g.inv_xy)
-        ok &= np.abs(fa - np.rint(fa)) >= m * g.yaw_scale
-        ok &= (x - g.goal[0]) ** 2 + (y - g.goal[1]) ** 2 > self.zone_r * self.zone_r
-        return ok
+        return self.s.grid.sure(x, y, yaw, BIN_MARGIN)
 
     def expand(self, ids: np.ndarray) -> None:
         """Push the proxies of the nodes ``ids`` (their bins just closed), node by node

@@ -134,37 +134,21 @@ class OpenSet:
         always live, one whose slot is <= -2 while bin -2 - slot is not closed; nothing
         is closed here.  ``band`` and the goal entry as in :meth:`pop_live`.  Returns
         ``(ids, goal)``."""
-        heads, runs = self._heads, self._runs
+        heads = self._heads
         out = []
         f_lim = math.inf
-        goal = False
-        popped = 0
         while heads and len(out) < k:
-            f, nid, rid = heads[0]
-            if f > f_lim:
+            if heads[0][0] > f_lim:
                 break
-            run = runs[rid]
-            i = run[3]
-            b = run[2][i]
-            i += 1
-            fl = run[0]
-            if i < len(fl):
-                run[3] = i
-                heapq.heapreplace(heads, (fl[i], run[1][i], rid))
-            else:
-                heapq.heappop(heads)
-                del runs[rid]
-            popped += 1
+            f, nid, b = self.pop()
             if nid < 0:
-                goal = True
-                break
+                return out, True
             if b != -1 and closed[-2 - b] == gen:
                 continue  # stale: its bin is closed for sure
             if band is not None and not out:
                 f_lim = f + band * abs(f)
             out.append(nid)
-        self.n -= popped
-        return out, goal
+        return out, False
 
     def pop(self) -> tuple:
         """(f, node id, slot) of the smallest entry, removed."""
