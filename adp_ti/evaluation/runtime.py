@@ -22,6 +22,7 @@ import io
 import os
 import subprocess
 import sys
+import textwrap
 import threading
 from pathlib import Path
 
@@ -161,6 +162,39 @@ def configure(arch: str | None = None, threads: int | None = None) -> None:
         _state["requested"] = (arch, threads if threads is not None else _default_threads())
 
 
+class OneLineWrapper(textwrap.TextWrapper):
+    """``textwrap.TextWrapper`` that answers a text fitting on one line without its
+    chunking: the same list, ``[text]`` less its trailing spaces (``[]`` for blanks).
+
+    Taichi builds a kernel by walking its Python AST, and for every node it formats a
+    debug message of the source line with a caret marker under the node, each through
+    ``TextWrapper(width=80).wrap``.  That wrapping was half of materialising a kernel
+    here (the fused child kernel: ~9,400 messages, 0.6 of 1.0 s in a profile); nearly
+    all of those lines fit in 80 columns.  The short cut applies only where the result
+    is certain (printable text, so no tabs or other whitespace to munge; no indents,
+    line cap or sentence fixing); everything else goes through TextWrapper itself.
+    """
+
+    def wrap(self, text):
+        if (len(text) <= self.width and text.isprintable() and not self.initial_indent
+                and self.max_lines is None and self.drop_whitespace and not self.fix_sentence_endings):
+            return [text.rstrip(" ")] if text.strip(" ") else []
+        return super().wrap(text)
+
+
+def _quicker_debug_info() -> bool:
+    """Let Taichi's AST builder wrap its debug lines with :class:`OneLineWrapper`
+    (the same messages, quicker); False where this Taichi has no such hook (a later
+    release), which then builds as it always did."""
+    try:
+        from taichi.lang.ast import ast_transformer_utils as atu
+    except ImportError:
+        return False
+    if getattr(atu, "TextWrapper", None) is textwrap.TextWrapper:
+        atu.TextWrapper = OneLineWrapper
+    return getattr(atu, "TextWrapper", None) is OneLineWrapper
+
+
 def _import_taichi():
     """Import Taichi without its side effects: Taichi imports torch (and paddle) when
     installed unless told not to (adp_ti keeps torch out of planning), and prints a
@@ -173,6 +207,7 @@ def _import_taichi():
     else:
         with contextlib.redirect_stdout(io.StringIO()):
             import taichi as ti
+    _quicker_debug_info()
     return ti
 
 
