@@ -53,9 +53,9 @@ def _vehicle_file(tmp_path, text, name="v.toml"):
 
 
 OPTIONS = ["--max-expansions", "4321", "--max-time", "25", "--goal-tolerance", "0.8",
-           "--epsilon", "2.5", "--escalate-after", "777"]
+           "--epsilon", "2.5", "--escalate-after", "777", "--escalate-stalled", "99"]
 EXPECTED = {"max_expansions": 4321, "max_time_s": 25.0, "goal_tolerance_m": 0.8, "epsilon": 2.5,
-            "escalate_after": 777}
+            "escalate_after": 777, "escalate_stalled": 99}
 
 
 def test_plan_options_reach_the_planner(tmp_path, small_map, recorded):
@@ -143,6 +143,7 @@ def test_reverse_options_reach_the_planner(tmp_path, small_map, recorded, comman
     (["--max-time", "0"], "max_time_s must be > 0"),
     (["--reverse-penalty", "0.5"], "--reverse-penalty must be a number >= 1"),
     (["--escalate-after", "-3"], "--escalate-after must be an integer >= 0"),
+    (["--escalate-stalled", "-1"], "--escalate-stalled must be an integer >= 0"),
     (["--vehicle", "VEH:trak_m = 1.4"], "unknown Vehicle field 'trak_m'; did you mean 'track_m'?"),
     (["--vehicle", "VEH:track_m = \"wide\""], "track_m must be a number, got 'wide' (str)"),
     (["--vehicle", "VEH:track_m = [1, 2]"], "track_m must be a number"),
@@ -457,3 +458,6 @@ def test_escalate_after_zero_turns_escalation_off():
     assert planner_options(escalate_after=0) == {"escalate_after": None}
     assert planner_options(escalate_after=64) == {"escalate_after": 64}
     assert "escalate_after" not in planner_options()
+    assert planner_options(escalate_stalled=0) == {"escalate_stalled": None}
+    assert planner_options(escalate_stalled=300) == {"escalate_stalled": 300}
+    assert "escalate_stalled" not in planner_options()

@@ -297,10 +297,77 @@ def test_escalation_that_never_triggers_changes_nothing_and_the_exact_search_kee
 
 @pytest.mark.parametrize("bad", [{"escalate_after": 0}, {"escalate_after": True}, {"escalate_after": 2.5},
                                  {"epsilon_max": 2.0}, {"epsilon_max": float("nan")},
-                                 {"epsilon": 2.0, "epsilon_max": 1.5}])
+                                 {"epsilon": 2.0, "epsilon_max": 1.5}, {"escalate_stalled": 0},
+                                 {"escalate_stalled": False}, {"escalate_stalled": 7.5}])
 def test_escalation_options_are_checked(bad):
-    with pytest.raises(Exception, match="escalate_after|epsilon_max"):
+    with pytest.raises(Exception, match="escalate_after|epsilon_max|escalate_stalled"):
         SearchOptions(**bad)
+
+
+class _OneShot:
+    """An analytic expansion whose third call finds a valid shot of cost ``cost`` and
+    whose other calls find none: the search holds a path it never betters.  ``at``: the
+    search's expansions when the shot was found (after the start, so the stall counts
+    from the shot, not from the start)."""
+
+    def __init__(self, cost):
+        self.cost, self.calls, self.search, self.at = cost, 0, None, None
+
+    def __call__(self, state):
+        self.calls += 1
+        if self.calls != 3:
+            return None
+        self.at = self.search.stats.expansions
+        p = np.asarray(state[:3], dtype=np.float64)[None, :]
+        return SimpleNamespace(poses=p, gear=np.ones(1), steer_rad=np.zeros(1), cost=self.cost)
+
+
+def _stall_run(**opt):
+    """The wall problem with a costly shot found at once (never popped: the goal is
+    reached by primitives first): (the expansions before each launch and the inflation
+    it ran with, the search, the fake expansion)."""
+    ev = FakeEvaluator(free=lambda x, y: ~((np.abs(x - 15.0) < 1.0) & (y < 15.0)))
+    start, goal = (5.0, 5.0, 0.0), (25.0, 5.0, 0.0)
+    w = np.zeros(8)
+    w[lay.T_L] = 1.0
+    shot = _OneShot(1e4)
+    o = SearchOptions(epsilon=1.5, nodes_per_launch=4, shot_distance_m=100.0, reverse_penalty=1.0, **opt)
+    prob = SearchProblem(evaluator=ev, heuristic=euclid_h(goal), expansion=shot, options=o, weights=w,
+                         start_local=np.asarray(start, float), goal_local=np.asarray(goal, float),
+                         max_time_s=60.0)
+    s = HybridAStar(prob)
+    shot.search = s
+    seen = []
+    while True:
+        before = s.stats.expansions
+        parents = s.next_parents()  # escalates first when due
+        seen.append((before, s.eps))
+        if parents is None:
+            break
+        s.add_children(ev.evaluate_packed(parents))
+    return seen, s, shot
+
+
+def test_a_shot_not_bettered_escalates_after_escalate_stalled_expansions():
+    seen, s, shot = _stall_run(escalate_after=10 ** 6, escalate_stalled=8)
+    assert s.outcome == "goal" and shot.at is not None and shot.at >= 8 and shot.calls > 3
+    # the inflation doubles at the first launch >= 8 expansions after the shot, and again
+    # 8 expansions after that, up to epsilon_max = 6
+    first = next(e for e, _ in seen if e >= shot.at + 8)
+    second = next(e for e, _ in seen if e >= first + 8)
+    for e, eps in seen:
+        assert eps == (1.5 if e < first else 3.0 if e < second else 6.0), (e, eps)
+    assert s.stats.escalations == s.stats.escalations_stalled == 2
+    assert s.stats.epsilon_final == 6.0
+    # off, or with escalation off, or without a shot: the inflation stays
+    for opt in ({"escalate_after": 10 ** 6, "escalate_stalled": None},
+                {"escalate_after": None, "escalate_stalled": 8}):
+        seen, s, shot = _stall_run(**opt)
+        assert s.outcome == "goal" and shot.at is not None
+        assert {eps for _, eps in seen} == {1.5} and s.stats.escalations == 0
+    ev, goal, prob = _wall_problem(epsilon=1.5, escalate_after=10 ** 6, escalate_stalled=8)
+    s = HybridAStar(prob)
+    assert s.run()[0] == "goal" and s.stats.expansions > 16 and s.stats.escalations == 0
 
 
 def test_the_open_set_keyed_anew_pops_as_a_heap_of_the_new_keys():

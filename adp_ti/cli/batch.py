@@ -13,7 +13,7 @@ import typer
 from typer.core import TyperGroup
 
 from ..errors import ConfigError, ResultFileError
-from .common import (EPSILON_OPT, ESCALATE_OPT, FIGURE_EXTS, FORWARD_ONLY_OPT, LAZY_OPT, GOAL_TOLERANCE_OPT,
+from .common import (EPSILON_OPT, ESCALATE_OPT, ESCALATE_STALLED_OPT, FIGURE_EXTS, FORWARD_ONLY_OPT, LAZY_OPT, GOAL_TOLERANCE_OPT,
                      MAX_EXPANSIONS_OPT, MODE_OPT, RESOLUTION_OPT, REVERSE_PENALTY_OPT, VEHICLE_OPT,
                      WEIGHTS_OPT, app, bench_app,
                      check_output, friendly, list_option, number_list, planner_options)
@@ -100,6 +100,7 @@ def batch_run(
     goal_tolerance: Optional[float] = GOAL_TOLERANCE_OPT,
     epsilon: Optional[float] = EPSILON_OPT,
     escalate_after: Optional[int] = ESCALATE_OPT,
+    escalate_stalled: Optional[int] = ESCALATE_STALLED_OPT,
     reverse_penalty: Optional[float] = REVERSE_PENALTY_OPT,
     forward_only: Optional[bool] = FORWARD_ONLY_OPT,
     lazy: bool = LAZY_OPT,
@@ -124,7 +125,8 @@ def batch_run(
         import_ray()  # the install hint now, not after loading the terrain
     w = _weights_arg(weights)
     popts = planner_options(max_expansions, max_time, goal_tolerance, epsilon, reverse_penalty,
-                            forward_only, vehicle, escalate_after, lazy)  # checked before any work
+                            forward_only, vehicle, escalate_after, lazy,
+                            escalate_stalled=escalate_stalled)  # checked before any work
     qs = read_queries(queries)
     target = check_out_path(out)
     if plot is not None:

@@ -103,6 +103,9 @@ EPSILON_OPT = typer.Option(None, "--epsilon", help="Heuristic inflation >= 1 (de
 ESCALATE_OPT = typer.Option(None, "--escalate-after", help="Expansions after which a query doubles "
                             "its inflation, and again at twice that, up to 4 x epsilon (default "
                             "2048; 0 = never, which keeps the epsilon bound).")
+ESCALATE_STALLED_OPT = typer.Option(None, "--escalate-stalled", help="Expansions after which a query "
+                                    "holding an analytic shot it has not bettered escalates too "
+                                    "(default 768; 0 = never).")
 REVERSE_PENALTY_OPT = typer.Option(None, "--reverse-penalty", help="Multiplier >= 1 on the cost "
                                    "of reverse motion (default: the planner's).")
 FORWARD_ONLY_OPT = typer.Option(None, "--forward-only/--allow-reverse", help="Plan without reverse "
@@ -119,7 +122,7 @@ RESOLUTION_OPT = typer.Option(0.5, help="Grid resolution for point clouds / DEMs
 
 def planner_options(max_expansions=None, max_time=None, goal_tolerance=None, epsilon=None,
                     reverse_penalty=None, forward_only=None, vehicle=None, escalate_after=None,
-                    lazy=False) -> dict:
+                    lazy=False, escalate_stalled=None) -> dict:
     """Planner keyword arguments from the command-line options, checked now (before the
     terrain is loaded): only those given, so the planner's defaults hold for the rest."""
     from ..search import SearchOptions
@@ -134,6 +137,10 @@ def planner_options(max_expansions=None, max_time=None, goal_tolerance=None, eps
         if escalate_after < 0:
             raise ConfigError(f"--escalate-after must be an integer >= 0 (0 = never), got {escalate_after}")
         kw["escalate_after"] = escalate_after or None
+    if escalate_stalled is not None:
+        if escalate_stalled < 0:
+            raise ConfigError(f"--escalate-stalled must be an integer >= 0 (0 = never), got {escalate_stalled}")
+        kw["escalate_stalled"] = escalate_stalled or None
     SearchOptions(**kw)  # ConfigError naming the option now
     if reverse_penalty is not None:
         if not (math.isfinite(reverse_penalty) and reverse_penalty >= 1.0):

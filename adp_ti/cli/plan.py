@@ -11,7 +11,7 @@ from typing import List, Optional
 import typer
 
 from ..errors import ConfigError
-from .common import (EPSILON_OPT, ESCALATE_OPT, FIGURE_EXTS, FORWARD_ONLY_OPT, LAZY_OPT, GOAL_TOLERANCE_OPT,
+from .common import (EPSILON_OPT, ESCALATE_OPT, ESCALATE_STALLED_OPT, FIGURE_EXTS, FORWARD_ONLY_OPT, LAZY_OPT, GOAL_TOLERANCE_OPT,
                      MAX_EXPANSIONS_OPT, MODE_OPT, RESOLUTION_OPT, REVERSE_PENALTY_OPT, VEHICLE_OPT,
                      WEIGHTS_OPT, app, bench_app,
                      check_output, friendly, list_option, number_list, planner_options)
@@ -216,6 +216,7 @@ def plan(
     goal_tolerance: Optional[float] = GOAL_TOLERANCE_OPT,
     epsilon: Optional[float] = EPSILON_OPT,
     escalate_after: Optional[int] = ESCALATE_OPT,
+    escalate_stalled: Optional[int] = ESCALATE_STALLED_OPT,
     reverse_penalty: Optional[float] = REVERSE_PENALTY_OPT,
     forward_only: Optional[bool] = FORWARD_ONLY_OPT,
     lazy: bool = LAZY_OPT,
@@ -227,7 +228,7 @@ def plan(
     from ..planner import Planner
 
     kw = planner_options(max_expansions, max_time, goal_tolerance, epsilon, reverse_penalty,
-                         forward_only, vehicle, escalate_after, lazy)
+                         forward_only, vehicle, escalate_after, lazy, escalate_stalled=escalate_stalled)
     check_output(out, "--out", (".json",))
     check_output(csv, "--csv", (".csv",))
     check_output(plot, "--plot", FIGURE_EXTS)

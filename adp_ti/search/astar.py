@@ -68,6 +68,11 @@ class SearchOptions:
             re-keyed each time.  None: never.  The path then
             costs at most ``stats["epsilon_final"]`` times the optimum (docs/design.md,
             weight escalation).
+        escalate_stalled: a query that holds a valid analytic shot which has not been
+            bettered for this many expansions escalates then too (the same doubling;
+            the count restarts after it): its search is proving the bound on a path it
+            already has (docs/design.md, weight escalation).  None: only
+            ``escalate_after`` escalates.  Inactive where escalation is.
         epsilon_max: the largest inflation escalation reaches (>= epsilon); None = 4 x
             epsilon when epsilon > 1, and no escalation at epsilon = 1 (the exact search
             keeps its bound unless this is set).
@@ -119,6 +124,7 @@ class SearchOptions:
     heading_bins: int = 72
     epsilon: float = 3.0
     escalate_after: Optional[int] = 2048
+    escalate_stalled: Optional[int] = 768
     epsilon_max: Optional[float] = None
     nodes_per_launch: int = 16
     launch_f_band: Optional[float] = None
@@ -156,6 +162,8 @@ class SearchOptions:
         need(_finite(self.epsilon) and self.epsilon >= 1.0, f"epsilon must be >= 1, got {self.epsilon!r}")
         need(self.escalate_after is None or (_int(self.escalate_after) and self.escalate_after >= 1),
              f"escalate_after must be a positive integer or None, got {self.escalate_after!r}")
+        need(self.escalate_stalled is None or (_int(self.escalate_stalled) and self.escalate_stalled >= 1),
+             f"escalate_stalled must be a positive integer or None, got {self.escalate_stalled!r}")
         need(self.epsilon_max is None or (_finite(self.epsilon_max) and self.epsilon_max >= self.epsilon),
              f"epsilon_max must be None or a number >= epsilon ({self.epsilon!r}), got {self.epsilon_max!r}")
         need(_int(self.nodes_per_launch) and 1 <= self.nodes_per_launch <= 4096,
@@ -213,6 +221,7 @@ class SearchStats:
     fast_launch_failures: int = 0  # kernels whose fast launch failed its self-check
     epsilon_final: float = 0.0  # the inflation the search ended with
     escalations: int = 0  # times the inflation was doubled (SearchOptions.escalate_after)
+    escalations_stalled: int = 0  # of them, for a shot not bettered (escalate_stalled)
     # reachability floods (adp_ti.search.flood): states expanded and how each ended
     # ("" never ran, "stopped" with the query, "exhausted", "capped")
     goal_side_expansions: int = 0
@@ -395,6 +404,8 @@ class HybridAStar:
         self.stats.epsilon_final = self.eps
         self._eps_max = opt.max_epsilon
         self._escalate_at = opt.escalate_after if self._eps_max > self.eps else None
+        self._stall = opt.escalate_stalled  # see _ended
+        self._shot_at = 0  # expansions when the best shot was last bettered
         self._switched = False  # to problem.escalation_heuristic (SWITCH_AT)
         self.shot_fn = problem.expansion if opt.shot_distance_m > 0 else None
         self.tol2 = opt.goal_tolerance_m ** 2
@@ -512,8 +523,17 @@ class HybridAStar:
         if opt.cancel is not None and opt.cancel():
             self._finish("cancelled", self.best_id)
             return True
-        if self._escalate_at is not None and st.expansions >= self._escalate_at:
-            self._escalate()
+        if self._escalate_at is not None:
+            if st.expansions >= self._escalate_at:
+                self._escalate()
+                self._shot_at = st.expansions
+            elif (self._stall is not None and self.best_shot is not None
+                  and st.expansions - self._shot_at >= self._stall):
+                # a path in hand, not bettered for that long: the search is spending its
+                # expansions on the inflation's proof
+                st.escalations_stalled += 1
+                self._escalate()
+                self._shot_at = st.expansions
         return False
 
     def _popped_nothing(self, batch, goal) -> bool:
@@ -762,6 +782,7 @@ class HybridAStar:
             total = g + shot.cost
             if self.best_shot is None or total < self.best_shot[2]:
                 self.best_shot = (nid, (shot.poses, shot.gear, shot.steer_rad), total)
+                self._shot_at = self.stats.expansions
                 self.heap.push(total, -1, -1)
                 improved = True
         # back off after a shot that fails or does not improve
