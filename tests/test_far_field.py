@@ -110,8 +110,10 @@ def test_the_inflated_search_turns_round_with_the_far_field_not_by_flooding(monk
     from adp_ti.planner import Planner
     from adp_ti.scenes import paper_scene
 
-    planner = Planner(paper_scene("low"))
-    lazy = Planner(paper_scene("low"), lazy=True)  # and the lazy search (fewer expansions to save)
+    # a shot in hand's escalation off (escalate_stalled): it would end the searches
+    # without the far field early on their shots, and the far field is under test
+    planner = Planner(paper_scene("low"), escalate_stalled=None)
+    lazy = Planner(paper_scene("low"), lazy=True, escalate_stalled=None)  # and the lazy search
     with_far = [planner.plan(s, g) for s, g in TURN_ROUND]
     lazy_far = [lazy.plan(s, g) for s, g in TURN_ROUND]
     init = hm.Heuristic.__init__
