@@ -220,7 +220,7 @@ class SearchStats:
     recheck_failures: int = 0
     fast_launch_failures: int = 0  # kernels whose fast launch failed its self-check
     epsilon_final: float = 0.0  # the inflation the search ended with
-    escalations: int = 0  # times the inflation was doubled (SearchOptions.escalate_after)
+    escalations: int = 0  # times the inflation was doubled (escalate_after, escalate_stalled)
     escalations_stalled: int = 0  # of them, for a shot not bettered (escalate_stalled)
     # reachability floods (adp_ti.search.flood): states expanded and how each ended
     # ("" never ran, "stopped" with the query, "exhausted", "capped")
