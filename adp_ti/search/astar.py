@@ -404,8 +404,7 @@ class HybridAStar:
         self.stats.epsilon_final = self.eps
         self._eps_max = opt.max_epsilon
         self._escalate_at = opt.escalate_after if self._eps_max > self.eps else None
-        self._stall = opt.escalate_stalled  # see _ended
-        self._shot_at = 0  # expansions when the best shot was last bettered
+        self._shot_at = 0  # expansions at the last better shot or escalation (_ended)
         self._switched = False  # to problem.escalation_heuristic (SWITCH_AT)
         self.shot_fn = problem.expansion if opt.shot_distance_m > 0 else None
         self.tol2 = opt.goal_tolerance_m ** 2
@@ -526,14 +525,12 @@ class HybridAStar:
         if self._escalate_at is not None:
             if st.expansions >= self._escalate_at:
                 self._escalate()
-                self._shot_at = st.expansions
-            elif (self._stall is not None and self.best_shot is not None
-                  and st.expansions - self._shot_at >= self._stall):
+            elif (opt.escalate_stalled is not None and self.best_shot is not None
+                  and st.expansions - self._shot_at >= opt.escalate_stalled):
                 # a path in hand, not bettered for that long: the search is spending its
                 # expansions on the inflation's proof
                 st.escalations_stalled += 1
                 self._escalate()
-                self._shot_at = st.expansions
         return False
 
     def _popped_nothing(self, batch, goal) -> bool:
@@ -712,6 +709,7 @@ class HybridAStar:
         self.stats.epsilon_final = new
         self.stats.escalations += 1
         self._escalate_at = 2 * self._escalate_at if new < self._eps_max else None
+        self._shot_at = self.stats.expansions  # a stall counts anew at the new inflation
 
     def _flood_step(self, a: int):
         """Start the floods that are due, append their parents to the launch buffer from
