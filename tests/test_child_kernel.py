@@ -198,6 +198,23 @@ def test_the_kernel_starts_once_it_pays(low, monkeypatch):
 
 
 
+def test_starting_the_fused_scoring_leaves_the_parallel_kernel_alone(low, monkeypatch):
+    """The switch to the fused scoring needs the serial primitive kernel's fast launch
+    alone: the parallel kernel, which a search does not use, is neither self-checked
+    nor launched by it (its materialisation cost ~0.2 s inside the query that switched)."""
+    q = _queries(low, 1, seed=4)
+    monkeypatch.setattr(Evaluator, "FUSE_AFTER_LAUNCHES", 0)
+    pl = Planner(low)
+    ev = pl.evaluator
+    ev._checked.discard(True)  # as an evaluator that was never warmed up
+    ev._fast.pop(True, None)
+    assert False not in ev._checked
+    r = pl.plan(*q[0])
+    assert r.stats["fused_launches"] == r.stats["kernel_launches"] > 0
+    assert True in ev._checked and True in ev._fast
+    assert False not in ev._checked and False not in ev._fast
+
+
 def test_the_local_engine_with_the_fused_kernel_equals_numpy_alone(high, monkeypatch):
     """Queries stepped side by side (their parents in one launch, each query's rows a
     slice of the output) score their children with the kernel and come out as the NumPy

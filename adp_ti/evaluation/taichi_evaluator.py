@@ -228,9 +228,12 @@ class Evaluator(EvaluatorBase):
 
         if not ck.materialised() and self.launches < self.FUSE_AFTER_LAUNCHES:
             return None
-        unchecked = [k for k in (True, False) if k not in self._checked]
-        if unchecked and self.fast_launch and self._on_cpu:  # as a first launch would
-            self._enable_fast_launch(unchecked)
+        # the fused scoring drives Taichi as the fast launch does: the serial primitive
+        # kernel's self-check (warm_up's, or here as its first launch would) vouches for
+        # it.  The parallel kernel is not asked for: a search does not use it, and its
+        # check would materialise it (~0.2 s) inside the query that starts the fusing
+        if True not in self._checked and self.fast_launch and self._on_cpu:
+            self._enable_fast_launch((True,))
         kind = ck.LazyChildKernel if getattr(search, "_lazy", None) is not None else ck.ChildKernel
         return kind.make(self, search)
 
