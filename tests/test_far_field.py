@@ -105,15 +105,17 @@ TURN_ROUND = [((72.05, 110.68, 0.7173), (84.87, 22.28, 1.3650)),
 def test_the_inflated_search_turns_round_with_the_far_field_not_by_flooding(monkeypatch):
     """Starts facing away from their goals: with the far field the inflated search
     expands a fraction of the nodes it needs with the Euclidean distance beyond the
-    square table (measured 530 / 241 against 4,099 / 2,607), for paths as good."""
+    square table (measured 460 / 240 against 4,111 / 2,607, escalation off), for paths as
+    good."""
     from adp_ti.heuristics import heuristic as hm
     from adp_ti.planner import Planner
     from adp_ti.scenes import paper_scene
 
-    # a shot in hand's escalation off (escalate_stalled): it would end the searches
-    # without the far field early on their shots, and the far field is under test
-    planner = Planner(paper_scene("low"), escalate_stalled=None)
-    lazy = Planner(paper_scene("low"), lazy=True, escalate_stalled=None)  # and the lazy search
+    # weight escalation off (both triggers): it would cut the searches without the far
+    # field short, at 1,024 expansions or on a shot in hand, and the far field is under test
+    off = dict(escalate_after=None, escalate_stalled=None)
+    planner = Planner(paper_scene("low"), **off)
+    lazy = Planner(paper_scene("low"), lazy=True, **off)  # and the lazy search
     with_far = [planner.plan(s, g) for s, g in TURN_ROUND]
     lazy_far = [lazy.plan(s, g) for s, g in TURN_ROUND]
     init = hm.Heuristic.__init__

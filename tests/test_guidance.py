@@ -400,13 +400,14 @@ def test_weight_escalation_cuts_a_wedged_goal_to_a_few_thousand_expansions():
 
 def test_a_query_holding_a_shot_it_cannot_better_escalates_before_the_schedule():
     """Paper-low, seed 0's second query: its shot at ~300 expansions is the path it ends
-    with, but at epsilon 3 the search goes on proving the bound until the scheduled
-    escalation at 2,048.  escalate_stalled (768 by default) escalates it 768 expansions
-    after the shot: the same path, in about half the expansions."""
+    with, but at epsilon 3 the search goes on proving the bound until a scheduled
+    escalation at 2,048 (the default before 1,024; set here, so that the schedule comes
+    late).  escalate_stalled (768 by default) escalates it 768 expansions after the
+    shot: the same path, in about half the expansions."""
     t = scenes.paper_scene("low")
     start, goal = (89.624535, 49.053862, 1.7188044710608057), (60.237034, 118.309321, 0.005893366018746652)
-    r = adp_ti.Planner(t).plan(start, goal)
-    plain = adp_ti.Planner(t, escalate_stalled=None).plan(start, goal)
+    r = adp_ti.Planner(t, escalate_after=2048).plan(start, goal)
+    plain = adp_ti.Planner(t, escalate_after=2048, escalate_stalled=None).plan(start, goal)
     assert r.ok and plain.ok
     assert r.stats["escalations_stalled"] == 1 and r.stats["epsilon_final"] == 6.0
     assert plain.stats["escalations_stalled"] == 0 and plain.stats["expansions"] > 2048

@@ -103,10 +103,15 @@ def test_sure_bins_keep_clear_of_edges_and_of_the_goal_zone(low):
 
 def test_lazy_and_eager_searches_agree_on_the_paper_scene(low):
     """The same statuses on 24 seeded queries; the lazy paths' summed cost within 1 % of
-    the eager ones', with a tenth of the evaluations or fewer."""
+    the eager ones', with a tenth of the evaluations or fewer.  Weight escalation is off:
+    its trigger counts expansions, which the two searches make differently, so one of
+    them may escalate a query the other does not (seed 5's 10th: the eager search at
+    1,024 expansions, for a path 10 % costlier) -- a difference of schedule, not of
+    search."""
     qs = make_queries(low, 24, seed=5)
-    lazy = adp_ti.Planner(low, lazy=True).prepare()
-    eager = adp_ti.Planner(low).prepare()
+    off = dict(escalate_after=None, escalate_stalled=None)
+    lazy = adp_ti.Planner(low, lazy=True, **off).prepare()
+    eager = adp_ti.Planner(low, **off).prepare()
     assert lazy.options.lazy and not eager.options.lazy
     cl = ce = 0.0
     el = ee = 0

@@ -102,7 +102,7 @@ EPSILON_OPT = typer.Option(None, "--epsilon", help="Heuristic inflation >= 1 (de
                            "optimal up to the discretisation, slower).")
 ESCALATE_OPT = typer.Option(None, "--escalate-after", help="Expansions after which a query doubles "
                             "its inflation, and again at twice that, up to 4 x epsilon (default "
-                            "2048; 0 = never, which keeps the epsilon bound).")
+                            "1024; 0 = never, which keeps the epsilon bound).")
 ESCALATE_STALLED_OPT = typer.Option(None, "--escalate-stalled", help="Expansions after which a query "
                                     "holding an analytic shot it has not bettered escalates too "
                                     "(default 768; 0 = never).")

@@ -18,7 +18,7 @@ at no heading that crosses it is a wall in the lattice.
 
 It is an estimate, not a lower bound (poses are checked at cell centres and headings a
 sector apart), so only the inflated search reads it: the planner hands it to the search
-as the heuristic to switch to at its second escalation, 4,096 expansions by default
+as the heuristic to switch to at its second escalation, 2,048 expansions by default
 (:attr:`adp_ti.search.SearchProblem.escalation_heuristic`); the open set is then re-keyed
 with it.  :func:`lattice_cost_to_go_reference` is its plain-Python Dijkstra twin.
 """

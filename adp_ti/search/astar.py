@@ -123,7 +123,7 @@ class SearchOptions:
 
     heading_bins: int = 72
     epsilon: float = 3.0
-    escalate_after: Optional[int] = 2048
+    escalate_after: Optional[int] = 1024
     escalate_stalled: Optional[int] = 768
     epsilon_max: Optional[float] = None
     nodes_per_launch: int = 16
@@ -671,7 +671,7 @@ class HybridAStar:
             self.best_h, self.best_id = float(h[k]), int(new[k])
 
     #: The escalation (0 = the first) at which the search switches to
-    #: ``problem.escalation_heuristic``: the second, at 4,096 expansions by default (at
+    #: ``problem.escalation_heuristic``: the second, at 2,048 expansions by default (at
     #: the first, the paper-low queries that escalate paid ~40 ms of lattice each for
     #: nothing; docs/benchmarks.md, guidance, fourth round).
     SWITCH_AT = 1
