@@ -373,8 +373,9 @@ def test_a_flood_that_runs_dry_first_does_not_fail_a_query_the_search_solves(mon
 def test_weight_escalation_cuts_a_wedged_goal_to_a_few_thousand_expansions():
     """A paper-high query (seed 0's 116th) whose goal sits between two boxes, reached by a
     loop and a short reverse: at epsilon 3 the search fills a 20 m disc around the goal
-    (57,883 expansions); escalating after 2,048 expansions ends it at epsilon 6 in a few
-    thousand, for a path a few per cent costlier and within the bound it reports."""
+    (57,883 expansions); escalating after 1,024 expansions (the default) ends it at
+    epsilon 6 in under two thousand (1,235 measured; 2,355 with the escalation at
+    2,048), for a path a few per cent costlier and within the bound it reports."""
     t = scenes.paper_scene("high")
     start, goal = (19.978946, 123.469378, 1.0467140426339177), (87.072793, 70.509163, 2.5167945741461546)
     r = adp_ti.Planner(t).plan(start, goal)
