@@ -14,6 +14,11 @@ Layers, all (H, W):
   Unknown cells are treated like obstacles by the planner (reason ``unknown``).
 * ``variance``, ``count`` (optional): per-cell statistics from ingestion.
 
+Georeference (optional): ``crs_wkt`` is the source's CRS as WKT (None: unknown) and
+``unit_m`` the metres per horizontal unit of that CRS (0.3048 for international feet).
+Coordinates inside a Terrain are metres whatever the source; a coordinate in the
+source CRS is ``metres / unit_m`` (see docs/ingestion.md, "CRS and GIS output").
+
 Derived once and cached: the obstacle distance field (distance from each cell
 centre to the nearest blocked cell centre) and the hazard distance field.
 """
@@ -143,6 +148,8 @@ class Terrain:
     count: np.ndarray | None = None
     name: str = ""
     metadata: dict = field(default_factory=dict)
+    crs_wkt: str | None = None
+    unit_m: float = 1.0
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
@@ -236,6 +243,7 @@ class Terrain:
              lambda: f"Terrain.metadata must be a dict, got {fmt(self.metadata)}", TerrainError)
         set_("metadata", dict(self.metadata))
         set_("name", str(self.name))
+        _check_georef(self, set_)
 
     # ---- geometry -----------------------------------------------------------------------
     @property
@@ -364,6 +372,8 @@ class Terrain:
             "origin_m": list(self.origin_m),
             "name": self.name,
             "metadata": self.metadata,
+            "crs_wkt": self.crs_wkt,
+            "unit_m": self.unit_m,
         }
         arrays = {
             "elevation": self.elevation,
@@ -436,6 +446,8 @@ class Terrain:
                 count=data.get("count"),
                 name=meta.get("name", ""),
                 metadata=meta.get("metadata", {}),
+                crs_wkt=meta.get("crs_wkt"),  # files written before the CRS was kept: None, 1.0
+                unit_m=meta.get("unit_m", 1.0),
             )
         except (ValueError, TypeError, KeyError, TerrainError) as exc:
             what = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)[:160]
@@ -456,6 +468,9 @@ class Terrain:
             "obstacle_share": float(self.obstacles.mean()),
             "unknown_share": float(self.unknown.mean()),
             "hazards": len(self.hazards),
+            "crs": crs_name(self.crs_wkt),
+            "crs_wkt": self.crs_wkt,
+            "unit_m": self.unit_m,
         }
 
     def __repr__(self) -> str:
@@ -482,6 +497,38 @@ class Terrain:
         from ..io.dem import terrain_from_dem
 
         return terrain_from_dem(path, options, **kw)
+
+
+#: Bounds on ``unit_m``: a micrometre to 1,000 km per CRS unit (anything else is a mistake).
+MIN_UNIT_M, MAX_UNIT_M = 1e-6, 1e6
+
+
+def _check_georef(t: "Terrain", set_) -> None:
+    """``crs_wkt`` (None or WKT text) and ``unit_m`` (metres per CRS unit), or a
+    TerrainError naming the field and the fix.  The WKT is not parsed here (pyproj
+    belongs to adp_ti.io); its writers parse it."""
+    wkt = t.crs_wkt
+    if wkt is not None:
+        need(isinstance(wkt, str) and wkt.strip() and "\0" not in wkt,
+             lambda: f"Terrain.crs_wkt must be the CRS as WKT text or None, got {fmt(wkt)}; "
+                     "pass pyproj.CRS(...).to_wkt() or leave it None", TerrainError)
+        need(len(wkt) <= 1 << 20, f"Terrain.crs_wkt is {len(wkt):,} characters, more than a CRS "
+             "takes (1 MiB); pass the CRS's WKT or None", TerrainError)
+        set_("crs_wkt", wkt.strip())
+    u = real_number(t.unit_m, "Terrain.unit_m", TerrainError)
+    need(MIN_UNIT_M <= u <= MAX_UNIT_M,
+         f"Terrain.unit_m must lie in {fmt(MIN_UNIT_M)}..{fmt(MAX_UNIT_M)} (metres per CRS unit: "
+         f"1 for metres, 0.3048 for feet), got {fmt(u)}", TerrainError)
+    set_("unit_m", u)
+
+
+def crs_name(wkt: str | None) -> str | None:
+    """The name a WKT gives its CRS (its first quoted string), or None."""
+    if not wkt:
+        return None
+    a = wkt.find('"')
+    b = wkt.find('"', a + 1) if a >= 0 else -1
+    return wkt[a + 1:b] if b > a else None
 
 
 def _meta_json(meta: dict) -> str:
