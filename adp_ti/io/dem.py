@@ -75,6 +75,7 @@ def terrain_from_dem(path, options: IngestOptions | None = None, *, resolution_m
         nx, ny = (ds.height, ds.width) if swapped else (ds.width, ds.height)
         crs = ds.crs
         crs_name = None
+        crs_wkt = None if crs is None or crs.is_geographic else crs.to_wkt()  # Terrain.crs_wkt
         if units is not None:
             uxy, fxy = parse_units(units)
             src = "override (units=)"
@@ -154,4 +155,4 @@ def terrain_from_dem(path, options: IngestOptions | None = None, *, resolution_m
             "total_s": round(time.perf_counter() - t0, 6), **info}
     return Terrain(elevation=elevation, resolution_m=res, origin_m=(x_left, y_bottom),
                    obstacles=obst, uncertainty=U, valid=valid, name=opts.name or p.stem,
-                   metadata={"ingest": meta})
+                   metadata={"ingest": meta}, crs_wkt=crs_wkt, unit_m=fxy)

@@ -151,4 +151,6 @@ def terrain_from_grids(grids: CellGrids, res: float, ox: float, oy: float, opts:
         meta["load"] = report.as_dict()
     return Terrain(elevation=elevation, resolution_m=res, origin_m=(ox, oy), obstacles=obst,
                    uncertainty=U, valid=valid, variance=var, count=count, name=opts.name,
-                   metadata={"ingest": meta})
+                   metadata={"ingest": meta},
+                   crs_wkt=None if report is None else report.crs_wkt,  # the source's CRS
+                   unit_m=1.0 if report is None else report.scale_xy_m)

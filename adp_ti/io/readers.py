@@ -44,7 +44,7 @@ from .common import (
 )
 from .options import IngestOptions
 from ..registry import Registry
-from .units import las_units, parse_units
+from .units import horizontal_wkt, las_units, parse_units
 
 
 @dataclass
@@ -71,6 +71,7 @@ class LoadReport:
     scale_z_m: float = 1.0
     units_source: str = "assumed"
     crs: str | None = None
+    crs_wkt: str | None = None  # the horizontal CRS as WKT (Terrain.crs_wkt); not in as_dict
     class_counts: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
     read_s: float = 0.0
@@ -82,6 +83,7 @@ class LoadReport:
 
     def as_dict(self) -> dict:
         d = dataclasses.asdict(self)
+        d.pop("crs_wkt")  # kept once, on the Terrain
         d["class_counts"] = {str(k): int(v) for k, v in self.class_counts.items()}
         d["dropped_total"] = self.dropped_total
         return d
@@ -596,6 +598,7 @@ class LasSource:
                 try:
                     c = h.parse_crs()
                     report.crs = c.name if c is not None else None
+                    report.crs_wkt = horizontal_wkt(c) if c is not None else None
                 except Exception:
                     pass
             else:

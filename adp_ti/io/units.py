@@ -82,6 +82,7 @@ def las_units(header, report: LoadReport) -> tuple[float, float]:
         report.crs = crs.name
         parts = list(crs.sub_crs_list) or [crs]
         horiz = parts[0]
+        report.crs_wkt = horizontal_wkt(crs)
         if horiz.is_geographic or (horiz.is_geocentric if hasattr(horiz, "is_geocentric") else False):
             raise DegenerateInput(
                 f"{report.path} uses the geographic CRS {crs.name!r} (coordinates in degrees); "
@@ -97,6 +98,7 @@ def las_units(header, report: LoadReport) -> tuple[float, float]:
         if geokeys.get(1024) == 2:
             raise DegenerateInput(f"{report.path} declares a geographic CRS (coordinates in degrees); "
                                   f"{REPROJECT_HINT}")
+        report.crs_wkt = _epsg_wkt(geokeys.get(3072))  # ProjectedCSTypeGeoKey, when pyproj knows it
         if geokeys.get(3076) in EPSG_UNITS:
             xy = EPSG_UNITS[geokeys[3076]]
             report.units_source = "GeoTIFF keys"
@@ -113,6 +115,31 @@ def las_units(header, report: LoadReport) -> tuple[float, float]:
     report.units_xy, report.scale_xy_m = unit_name(xy[0]), xy[1]
     report.units_z, report.scale_z_m = unit_name(z[0]), z[1]
     return xy[1], z[1]
+
+
+def horizontal_wkt(crs) -> str | None:
+    """The WKT of a pyproj CRS's horizontal part (a compound CRS's first member), or None
+    for a geographic or geocentric one (a Terrain is metres: its coordinates are not
+    in that CRS) or one pyproj cannot write."""
+    try:
+        horiz = (list(crs.sub_crs_list) or [crs])[0]
+        if horiz.is_geographic or getattr(horiz, "is_geocentric", False):
+            return None
+        return horiz.to_wkt()
+    except Exception:  # an unparsable record: no CRS rather than a failed ingest
+        return None
+
+
+def _epsg_wkt(code) -> str | None:
+    """WKT of a projected EPSG code from raw GeoTIFF keys (None when unknown)."""
+    if not code or code == 32767:  # 32767: user-defined
+        return None
+    try:
+        import pyproj
+
+        return horizontal_wkt(pyproj.CRS.from_epsg(int(code)))
+    except Exception:
+        return None
 
 
 def unit_name(name: str) -> str:
