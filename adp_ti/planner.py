@@ -280,7 +280,7 @@ class Planner:
                 return None
             from .search import DenseBins
 
-            res = opt.bin_size_m or self.terrain.resolution_m
+            res = opt.bin_size_m or self.evaluator.step_m
             x0, x1, y0, y1 = self.terrain.extent_m
             nx, ny = max(1, math.ceil((x1 - x0) / res)), max(1, math.ceil((y1 - y0) / res))
             if opt.closed_set == "auto" and nx * ny * opt.heading_bins > self.DENSE_REUSE_MAX_BINS:

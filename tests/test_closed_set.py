@@ -114,7 +114,7 @@ def test_goal_zone_bins_are_distinct_stable_and_apart_from_the_map_bins(table):
     t = Terrain(elevation=np.zeros((60, 80)), resolution_m=0.5)
     opt = SearchOptions()
     goal = (0.7, 20.3, 0.0)  # near the map's edge: the zone's square leaves the map
-    g = BinGrid(t, opt, goal, DenseBins if table == "dense" else ChunkedBins)
+    g = BinGrid(t, opt, goal, DenseBins if table == "dense" else ChunkedBins, step_m=0.5)
     rng = np.random.default_rng(1)
     r = np.sqrt(g.zone_r2)
     ang, rad = rng.uniform(-np.pi, np.pi, 4000), r * np.sqrt(rng.uniform(0, 1, 4000))

@@ -206,7 +206,7 @@ class EvaluatorBase:
                 f"{fmt(fine)} m or coarser, or pass a coarser clearance_spacing_m")
         #: (N, 2) body-frame underbody sample points (a regular grid, see underbody_grid).
         self.underbody = self.vehicle.underbody_samples(spacing)
-        self.step_m = self.primitives.resolved_step(terrain.resolution_m)
+        self.step_m = self.primitives.step_m
         self.n_sub = self.primitives.n_sub
 
     @property

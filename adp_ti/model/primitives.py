@@ -1,7 +1,8 @@
 """Motion-primitive tables (docs/model.md; Algorithm 1 lines 16-21).
 
 A primitive is a constant steering angle ``delta`` and a gear ``d`` (+1 forward,
--1 reverse) integrated in ``n_sub`` sub-steps of ``step_m`` along the kinematic
+-1 reverse) integrated in ``n_sub`` sub-steps of ``step_m`` (default
+:data:`DEFAULT_STEP_M`, 0.5 m: 8 sub-steps make a 4 m primitive) along the kinematic
 bicycle::
 
     x += d ds cos(yaw);  y += d ds sin(yaw);  yaw += d ds tan(delta) / L
@@ -26,6 +27,14 @@ from ..errors import ConfigError
 from .geometry import wrap_angle
 from ..validation import fmt, is_integer, need, real_array, real_number
 
+#: [choice] The sub-step, in metres of the vehicle's motion, whatever the terrain's grid.
+#: Algorithm 1 takes it equal to the cell size, which on the paper's 0.5 m maps is 0.5 m;
+#: tied to the grid, a 30 m DEM gave 240 m primitives (a straight 180 m query planned a
+#: 983 m path, 480 m of it in reverse, poses 30 m apart) and a 0.1 m survey 0.8 m ones.
+#: Heights, obstacles and uncertainty are read at any (x, y) (bilinear), so the motion
+#: needs no grid; the closed set's xy bins default to the same length.
+DEFAULT_STEP_M = 0.5
+
 PRESETS = {
     "paper": (-30.0, -20.0, -10.0, 10.0, 20.0, 30.0),
     "default": (-30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0),
@@ -35,7 +44,8 @@ PRESETS = {
 @dataclass(frozen=True, eq=False)
 class PrimitiveTable:
     """P primitives: ``steer_rad`` (P,), ``gear`` (P,) in {+1, -1}, ``n_sub`` sub-steps of
-    ``step_m`` each (``None`` = the terrain resolution, as in Algorithm 1)."""
+    ``step_m`` metres each (``None``: :data:`DEFAULT_STEP_M`, whatever the terrain's
+    resolution)."""
 
     steer_rad: np.ndarray
     gear: np.ndarray
@@ -52,10 +62,9 @@ class PrimitiveTable:
         need(np.all(np.isfinite(s)), "PrimitiveTable.steer_rad must be finite")
         need(is_integer(self.n_sub) and 1 <= self.n_sub <= 256,
              f"PrimitiveTable.n_sub must be an integer in 1..256, got {fmt(self.n_sub)}")
-        if self.step_m is not None:
-            step = real_number(self.step_m, "PrimitiveTable.step_m")
-            need(step > 0, f"PrimitiveTable.step_m must be > 0, got {fmt(step)}")
-            object.__setattr__(self, "step_m", step)
+        step = DEFAULT_STEP_M if self.step_m is None else real_number(self.step_m, "PrimitiveTable.step_m")
+        need(step > 0, f"PrimitiveTable.step_m must be > 0, got {fmt(step)}")
+        object.__setattr__(self, "step_m", float(step))
         object.__setattr__(self, "steer_rad", s)
         object.__setattr__(self, "gear", g)
         object.__setattr__(self, "n_sub", int(self.n_sub))
@@ -87,11 +96,10 @@ class PrimitiveTable:
                 f"max_steer_rad ({math.degrees(max_steer_rad):.1f} deg)"
             )
 
-    def resolved_step(self, resolution_m: float) -> float:
-        return float(self.step_m) if self.step_m is not None else float(resolution_m)
-
-    def length_m(self, resolution_m: float) -> float:
-        return self.n_sub * self.resolved_step(resolution_m)
+    @property
+    def length_m(self) -> float:
+        """The length of one primitive (m): ``n_sub`` sub-steps of ``step_m``."""
+        return self.n_sub * self.step_m
 
 
 def rollout_many(x, y, yaw, gear, steer_rad, step_m: float, n_sub: int, wheelbase_m: float) -> np.ndarray:

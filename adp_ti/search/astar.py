@@ -52,6 +52,16 @@ TWO_PI = 2.0 * math.pi
 #: is beyond any map.
 MAX_SHOT_DISTANCE_M = 1e7
 
+#: Bounds of the goal tolerance and the bin size: the goal zone's bins are half the
+#: tolerance wide and no wider in heading than its angle, and it reaches two bin diagonals
+#: beyond the tolerance, so each size the closed set allocates follows from these; within
+#: them, what would still exceed the memory budget is refused when a query's bins are laid
+#: out (:func:`adp_ti.search.closed_set.check_bins`).
+GOAL_TOLERANCE_M_RANGE = (1e-3, 1e3)
+#: 1e-4 rad makes 62,832 goal-zone heading bins
+MIN_GOAL_TOLERANCE_RAD = 1e-4
+BIN_SIZE_M_RANGE = (1e-3, 1e3)
+
 
 @dataclass
 class SearchOptions:
@@ -95,7 +105,7 @@ class SearchOptions:
         max_expansions, max_time_s: budgets; exceeding either gives PlannerTimedOut.
             ``max_time_s`` counts all of a query's time: checks, heuristic and search.
         cancel: a callable polled every step; returning True cancels the search.
-        bin_size_m: xy size of a closed-set bin (None = the terrain resolution).
+        bin_size_m: xy size of a closed-set bin (None = the primitives' sub-step).
         closed_set: ``"auto"`` (default: a planner's first query is chunked, its later
             one-at-a-time queries on maps of up to 8 M bins reuse one dense table),
             ``"chunked"`` (memory grows with the expansions) or ``"dense"`` (a map-sized
@@ -178,16 +188,19 @@ class SearchOptions:
              "shot_max_length_factor must be >= 1")
         need(_finite(self.shot_max_unit_cost) and self.shot_max_unit_cost > 0,
              "shot_max_unit_cost must be > 0")
-        need(_finite(self.goal_tolerance_m) and self.goal_tolerance_m > 0,
-             f"goal_tolerance_m must be > 0, got {self.goal_tolerance_m!r}")
-        need(_finite(self.goal_tolerance_rad) and 0 < self.goal_tolerance_rad <= math.pi,
-             f"goal_tolerance_rad must be in (0, pi], got {self.goal_tolerance_rad!r}")
+        lo, hi = GOAL_TOLERANCE_M_RANGE
+        need(_finite(self.goal_tolerance_m) and lo <= self.goal_tolerance_m <= hi,
+             f"goal_tolerance_m must be > 0, in {lo:g}..{hi:g} m, got {self.goal_tolerance_m!r}")
+        need(_finite(self.goal_tolerance_rad) and MIN_GOAL_TOLERANCE_RAD <= self.goal_tolerance_rad <= math.pi,
+             f"goal_tolerance_rad must be in (0, pi], at least {MIN_GOAL_TOLERANCE_RAD:g} rad, "
+             f"got {self.goal_tolerance_rad!r}")
         need(_int(self.max_expansions) and self.max_expansions >= 1,
              f"max_expansions must be a positive integer, got {self.max_expansions!r}")
         need(_finite(self.max_time_s) and self.max_time_s > 0, f"max_time_s must be > 0, got {self.max_time_s!r}")
         need(self.cancel is None or callable(self.cancel), "cancel must be a callable or None")
-        need(self.bin_size_m is None or (_finite(self.bin_size_m) and self.bin_size_m > 0),
-             "bin_size_m must be > 0")
+        lo, hi = BIN_SIZE_M_RANGE
+        need(self.bin_size_m is None or (_finite(self.bin_size_m) and lo <= self.bin_size_m <= hi),
+             f"bin_size_m must be > 0, in {lo:g}..{hi:g} m, or None, got {self.bin_size_m!r}")
         need(self.closed_set in ("auto", "chunked", "dense"),
              f"closed_set must be 'auto', 'chunked' or 'dense', got {self.closed_set!r}")
         need(self.goal_side_after is None or (_int(self.goal_side_after) and self.goal_side_after >= 0),
@@ -377,7 +390,7 @@ class HybridAStar:
             make_bins = lambda nx, ny, nyaw, zone_bins: problem.bins.new_query(zone_bins)  # noqa: E731
         else:
             make_bins = DenseBins if opt.closed_set == "dense" else ChunkedBins
-        self.grid = grid = BinGrid(t, opt, problem.goal_local, make_bins)
+        self.grid = grid = BinGrid(t, opt, problem.goal_local, make_bins, step_m=problem.evaluator.step_m)
         self.res_xy, self.nx, self.ny, self.nyaw = grid.res_xy, grid.nx, grid.ny, grid.nyaw
         self.bins = grid.bins
         self.goal = grid.goal

@@ -15,7 +15,26 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, InputTooLarge
+
+#: Bytes one bin costs in a table: the closed and opened flags (int32), best g (float64)
+#: and best node (int64).
+BYTES_PER_BIN = 24
+
+
+def check_bins(n_bins: int, what: str, fix: str) -> None:
+    """Refuse a table of ``n_bins`` bins that would exceed the memory budget
+    (:func:`adp_ti.io.common.memory_budget_bytes`, ``ADP_TI_MEMORY_BUDGET_MB``) with a
+    one-line :class:`InputTooLarge` naming ``what`` needs them and ``fix``."""
+    from ..io.common import memory_budget_bytes
+
+    budget = memory_budget_bytes()
+    need = int(n_bins) * BYTES_PER_BIN
+    if need > budget:
+        raise InputTooLarge(
+            f"{what} would need {int(n_bins):,} bins ({need / 1024**3:,.1f} GiB), over the memory "
+            f"budget of {budget / 1024**2:,.0f} MiB; {fix}, or raise the budget "
+            "(ADP_TI_MEMORY_BUDGET_MB)")
 
 
 class _BinsBase:
@@ -107,6 +126,8 @@ class DenseBins(_BinsBase):
             raise ConfigError(
                 f"the dense closed set would need {n:,} bins (> {self.MAX_BINS:,}); use "
                 "closed_set='chunked' (the default) for a map this large")
+        check_bins(n + zone_bins, "the dense closed set",
+                   "use closed_set='chunked' (the default), a coarser bin_size_m or fewer heading_bins")
         # the goal zone's block follows the map's bins
         super().__init__(nx, ny, nyaw, zone0=n, zone_bins=zone_bins, reserve_chunks=0)
 
@@ -161,18 +182,18 @@ class ChunkedBins(_BinsBase):
 
 
 class BinGrid:
-    """The bins of one query: (ix, iy, iyaw) cells of ``bin_size_m`` (default the terrain
-    resolution) and ``heading_bins`` headings, and around the goal a **goal zone** of
+    """The bins of one query: (ix, iy, iyaw) cells of ``bin_size_m`` (default ``step_m``,
+    the primitives' sub-step: metres of the vehicle's motion, not of the grid) and ``heading_bins`` headings, and around the goal a **goal zone** of
     finer bins (half the goal tolerance wide, no wider in heading than its angle, out to
     the tolerance + 2 bin diagonals), so that a bin lies wholly inside the tolerance and
     a search reaches the goal by itself, with or without analytic shots.  ``bins`` (a
     :class:`ChunkedBins` or :class:`DenseBins`) holds the per-bin state; the searches of
     one query (the A* and its reachability floods) bin alike."""
 
-    def __init__(self, terrain, options, goal_local, make_bins=None):
+    def __init__(self, terrain, options, goal_local, make_bins=None, *, step_m: float):
         import math
 
-        self.res_xy = options.bin_size_m or terrain.resolution_m
+        self.res_xy = options.bin_size_m or step_m
         x0, x1, y0, y1 = terrain.extent_m
         self.nx = max(1, int(math.ceil((x1 - x0) / self.res_xy)))
         self.ny = max(1, int(math.ceil((y1 - y0) / self.res_xy)))
@@ -192,6 +213,9 @@ class BinGrid:
         self.z_nx = math.floor((self.goal[0] + r) * self.z_inv) - self.z_ox + 1
         self.z_ny = math.floor((self.goal[1] + r) * self.z_inv) - self.z_oy + 1
         zone_bins = self.z_nx * self.z_ny * self.z_nyaw
+        check_bins(zone_bins, f"the goal zone ({r:.4g} m around the goal in bins {zb:.3g} m and "
+                              f"{360.0 / self.z_nyaw:.3g} deg wide: half goal_tolerance_m, at most goal_tolerance_rad)",
+                   "use a larger goal_tolerance_m or goal_tolerance_rad, or a smaller bin_size_m")
         # make_bins(nx, ny, nyaw, zone_bins) -> the table (default: a chunked one of its own)
         self.bins = (make_bins or ChunkedBins)(self.nx, self.ny, self.nyaw, zone_bins)
         self.z_base = self.bins.zone0

@@ -69,7 +69,7 @@ class ReachabilityFlood:
     def __init__(self, evaluator, options, seeds, goal_local, reverse: bool, side: str,
                  max_states: Optional[int] = None):
         self.side, self.reverse = side, bool(reverse)
-        self.grid = BinGrid(evaluator.terrain, options, goal_local)
+        self.grid = BinGrid(evaluator.terrain, options, goal_local, step_m=evaluator.step_m)
         self.max_states = max_states
         self.expansions = 0
         self.rejected = np.zeros(lay.N_REASONS, dtype=np.int64)
@@ -252,7 +252,7 @@ def goal_zone_poses(goal_local, options, bin_m: float) -> np.ndarray:
 def goal_side_flood(evaluator, options, goal_local, max_states: Optional[int] = None) -> ReachabilityFlood:
     """The reverse-time flood of a goal's zone (its valid poses as seeds; the goal itself,
     checked by the planner, always)."""
-    bin_m = options.bin_size_m or evaluator.terrain.resolution_m
+    bin_m = options.bin_size_m or evaluator.step_m
     P = goal_zone_poses(goal_local, options, bin_m)
     ox, oy = evaluator.terrain.origin_m
     ok = evaluator.evaluate_path(P + np.array([ox, oy, 0.0])).reason == lay.R_OK
