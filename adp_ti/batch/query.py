@@ -145,9 +145,12 @@ def _number(row, col, fname, rown, header) -> float:
     return x
 
 
-def read_queries(path) -> list[Query]:
+def read_queries(path, *, terrain=None, units=None) -> list[Query]:
     """Read a query file (see the module docstring); a :class:`QueryFileError` names the
-    row and column of the first problem."""
+    row and column of the first problem.  A ``.gpkg`` / ``.geojson`` point layer, or a
+    CSV in other units than metres (``units``), goes to :func:`read_query_layer`."""
+    if units is not None or Path(path).suffix.lower() in POINT_LAYER_EXTS:
+        return read_query_layer(path, terrain=terrain, units=units)
     path = Path(path)
     fname = str(path)
     if not path.exists():
@@ -202,6 +205,78 @@ def read_queries(path) -> list[Query]:
                          (vals["goal_x"], vals["goal_y"], math.radians(vals["goal_yaw_deg"])), mt))
     if not out:
         raise QueryFileError(f"{fname} has a header but no query rows")
+    return out
+
+
+#: Query files read as point layers (docs/batch.md, "Query point layers").
+POINT_LAYER_EXTS = (".gpkg", ".geojson")
+
+
+def read_query_layer(path, *, terrain=None, units=None) -> list[Query]:
+    """Queries from a point layer or from a CSV in the source CRS's own units.
+
+    * ``.gpkg`` (a point layer, read with pyogrio) or ``.geojson`` (WGS 84 lon/lat):
+      one point per start and per goal, attributes ``id``, ``role`` (``start`` /
+      ``goal``), ``yaw_deg`` and optionally ``max_time_s``; converted to the terrain's
+      metres by :func:`adp_ti.io.geo.read_query_points` (GeoJSON needs ``terrain`` with
+      a CRS).  Queries come in the order their first point appears.
+    * a CSV (the columns of the module docstring) whose x and y are in ``units``:
+      ``"crs"`` (the terrain's source units: x, y times ``terrain.unit_m``), a unit name
+      (``"ft"``, ``"us-ft"``, ...) or metres per unit; ``"m"`` is the plain CSV.  Yaws
+      stay degrees."""
+    ext = Path(path).suffix.lower()
+    if ext in POINT_LAYER_EXTS:
+        if units is not None and units != "crs":
+            raise QueryFileError(f"{path}: a {ext} query layer carries its own CRS; drop the query "
+                                 f"units ({units!r}), which apply to CSV files")
+        from ..io.geo import read_query_points
+
+        return _paired(read_query_points(path, terrain), str(path))
+    qs = read_queries(path)
+    if units is None:
+        return qs
+    if units == "crs":
+        if terrain is None:
+            raise ConfigError(f"{path}: query units 'crs' (the terrain's source units) need the "
+                              "terrain; pass terrain=")
+        f = float(terrain.unit_m)
+    else:
+        from ..io.units import parse_units
+
+        f = parse_units(units)[1]
+    if f == 1.0:
+        return qs
+    return [Query(q.id, (q.start[0] * f, q.start[1] * f, q.start[2]),
+                  (q.goal[0] * f, q.goal[1] * f, q.goal[2]), q.max_time_s) for q in qs]
+
+
+def _paired(points, fname: str) -> list[Query]:
+    """Start and goal points (:class:`adp_ti.io.geo.QueryPoint`) to queries: exactly one
+    of each per id, in the order the ids first appear."""
+    by_id: dict = {}
+    for pt in points:
+        ends = by_id.setdefault(pt.id, {})
+        if pt.role in ends:
+            raise QueryFileError(f"{fname}: feature {pt.n}: query {pt.id!r} has a second {pt.role} point "
+                                 f"(feature {ends[pt.role].n}); each query has one start and one goal")
+        ends[pt.role] = pt
+    out = []
+    for qid, ends in by_id.items():
+        missing = [r for r in ("start", "goal") if r not in ends]
+        if missing:
+            n = next(iter(ends.values())).n
+            raise QueryFileError(f"{fname}: query {qid!r} (feature {n}) has no {missing[0]} point; each "
+                                 "query has one start and one goal")
+        s, g = ends["start"], ends["goal"]
+        times = {t for t in (s.max_time_s, g.max_time_s) if t is not None}
+        if len(times) > 1:
+            raise QueryFileError(f"{fname}: query {qid!r}: its start and goal give different max_time_s "
+                                 f"({s.max_time_s!r}, {g.max_time_s!r}); give it on one of them")
+        try:
+            out.append(Query(qid, (s.x_m, s.y_m, math.radians(s.yaw_deg)),
+                             (g.x_m, g.y_m, math.radians(g.yaw_deg)), times.pop() if times else None))
+        except ConfigError as exc:
+            raise QueryFileError(f"{fname}: {exc}") from None
     return out
 
 
