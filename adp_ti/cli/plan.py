@@ -103,6 +103,24 @@ def _write_text_atomic(path: FsPath, text: str):
     write_text_atomic(path, text, "--out")  # a full disk: a ConfigError, no partial file
 
 
+def _layer_out(out: FsPath, terrain=None) -> bool:
+    """True for ``--out`` .gpkg / .geojson (the path as a line layer, :mod:`adp_ti.io.geo`):
+    pyogrio / pyproj present and, given the terrain, a CRS for GeoJSON, checked now."""
+    from ..io.geo import check_layer_target, geo_kind
+
+    if geo_kind(out) is None:
+        return False
+    check_layer_target(out, terrain, "--out")
+    return True
+
+
+def _write_layer(out: FsPath, result, elapsed_s: float, terrain) -> None:
+    from ..io.geo import plan_feature, write_path_layer
+
+    write_path_layer(out, [plan_feature(result, "plan", elapsed_s)], terrain, option="--out",
+                     note=lambda text: typer.echo(f"note: {text}", err=True))
+
+
 def _has_path(result) -> bool:
     return result.path is not None and len(result.path) >= 2
 
@@ -204,7 +222,8 @@ def plan(
     terrain: str = typer.Option(..., "--terrain", help="FILE (.npz, point cloud, DEM) or scene:paper-low|scene:paper-high"),
     start: str = typer.Option(..., help="x,y,yaw_deg"),
     goal: str = typer.Option(..., help="x,y,yaw_deg"),
-    out: FsPath = typer.Option(..., "--out", help="JSON result to write."),
+    out: FsPath = typer.Option(..., "--out", help="JSON result to write, or the path as a line "
+                               "layer: .gpkg (the terrain's CRS) or .geojson (WGS 84)."),
     mode: Optional[str] = MODE_OPT,
     weights: Optional[str] = WEIGHTS_OPT,
     csv: Optional[FsPath] = typer.Option(None, "--csv", help="Also write the per-point table."),
@@ -229,7 +248,8 @@ def plan(
 
     kw = planner_options(max_expansions, max_time, goal_tolerance, epsilon, reverse_penalty,
                          forward_only, vehicle, escalate_after, lazy, escalate_stalled=escalate_stalled)
-    check_output(out, "--out", (".json",))
+    check_output(out, "--out", (".json", ".gpkg", ".geojson"))  # .gpkg/.geojson: the path layer
+    layer = _layer_out(out)
     check_output(csv, "--csv", (".csv",))
     check_output(plot, "--plot", FIGURE_EXTS)
     s, g = _pose_arg(start, "start"), _pose_arg(goal, "goal")
@@ -240,12 +260,16 @@ def plan(
         except ValueError:
             raise ConfigError(f"--weights must be 8 comma-separated numbers, got {weights!r}") from None
     t = load_terrain_spec(terrain, resolution)
+    layer and _layer_out(out, t)  # GeoJSON needs the terrain's CRS: refused before planning
     planner = Planner(t, weights=w, mode=mode, **kw)
     t0 = time.perf_counter()
     result = planner.plan(s, g)
     elapsed = time.perf_counter() - t0
-    _write_text_atomic(out, json.dumps(dict(result_json(result, elapsed),
-                                            planner_options=options_json(planner)), indent=1))
+    if layer:
+        _write_layer(out, result, elapsed, t)
+    else:
+        _write_text_atomic(out, json.dumps(dict(result_json(result, elapsed),
+                                                planner_options=options_json(planner)), indent=1))
     lines = summary_lines(result, elapsed)
     typer.echo("\n".join(lines))
     typer.echo(f"wrote {out}")

@@ -154,12 +154,46 @@ def record_features(records: Iterable[dict]) -> list[PathFeature]:
 # ---- writing ------------------------------------------------------------------------------
 
 
+def _geojson_needs_crs(path, option: str) -> ConfigError:
+    return ConfigError(f"{option} {Path(path).name}: GeoJSON is WGS 84 longitude/latitude and the "
+                       "terrain has no CRS to convert from; write .gpkg instead, or ingest the "
+                       "terrain from a file that records its CRS")
+
+
+def check_layer_target(path, terrain=None, option: str = "--out") -> str:
+    """Before any work: ``path`` names a layer type (``"gpkg"`` or ``"geojson"``,
+    returned), its libraries are installed and, given the terrain, GeoJSON has a CRS to
+    convert from; else a one-line ConfigError / DependencyError naming the fix."""
+    kind = geo_kind(path)
+    if kind is None:
+        raise ConfigError(f"{option} must end in {', '.join(GEO_EXTS)} for a path layer, got "
+                          f"{Path(path).name!r}")
+    if kind == "gpkg":
+        import_pyogrio()
+    import_pyproj()
+    if kind == "geojson" and terrain is not None and terrain.crs_wkt is None:
+        raise _geojson_needs_crs(path, option)
+    return kind
+
+
 def write_path_layer(path, features: Sequence[PathFeature], terrain=None, *, crs_wkt=None,
-                     unit_m: Optional[float] = None, option: str = "--out") -> Path:
+                     unit_m: Optional[float] = None, option: str = "--out", note=None) -> Path:
     """Write ``features`` as a line layer, the type chosen by the extension of ``path``
     (``.gpkg`` or ``.geojson``); the CRS and unit factor come from ``terrain``
     (``crs_wkt``/``unit_m`` override it).  Atomic: a failed write leaves no partial file.
-    Returns the path written."""
+    A :class:`GeoWarning` (a GeoPackage without a CRS) goes to ``note(text)`` when given,
+    else to :func:`warnings.warn`.  Returns the path written."""
+    if note is not None:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", GeoWarning)
+            out = write_path_layer(path, features, terrain, crs_wkt=crs_wkt, unit_m=unit_m,
+                                   option=option)
+        for w in caught:
+            if issubclass(w.category, GeoWarning):
+                note(str(w.message))
+            else:
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        return out
     kind = geo_kind(path)
     if kind is None:
         raise ConfigError(f"{option} must end in {', '.join(GEO_EXTS)} for a path layer, got "
@@ -281,9 +315,7 @@ def write_geojson(path, features: Sequence[PathFeature], crs_wkt: Optional[str],
     from .writers import write_text_atomic
 
     if crs_wkt is None:
-        raise ConfigError(f"{option} {Path(path).name}: GeoJSON is WGS 84 longitude/latitude and the "
-                          "terrain has no CRS to convert from; write .gpkg instead, or ingest the "
-                          "terrain from a file that records its CRS")
+        raise _geojson_needs_crs(path, option)
     cols = _columns(features)
     feats, lo, hi = [], np.full(2, np.inf), np.full(2, -np.inf)
     for f in features:
