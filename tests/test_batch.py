@@ -265,7 +265,7 @@ def test_records_survive_a_torn_last_line(tmp_path):
         w.write(_result(4, "NO_VALID_PATH"))
     recs = read_records(out)
     assert [d["id"] for d in recs] == ["q0", "q1", "q2", "q4"]
-    assert recs[-1]["error_code"] == "NO_VALID_PATH" and recs[-1]["error_msg"] == "why"
+    assert recs[-1]["error_code"] == "NO_VALID_PATH" and recs[-1]["message"] == "why"
     assert out.read_bytes().endswith(b"\n")
     lines = out.read_text().splitlines()
     out.write_text("\n".join([lines[0], "garbage", lines[1]]) + "\n")

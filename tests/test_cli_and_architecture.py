@@ -55,7 +55,7 @@ def test_plan_command_failure_is_one_line_and_nonzero(tmp_path):
                             "--goal", "50,50,0", "--out", str(out)])
     assert r.exit_code == 1
     d = json.loads(out.read_text())
-    assert d["status"] == "START_OUTSIDE_MAP" and "outside the map" in d["error_msg"]
+    assert d["status"] == "START_OUTSIDE_MAP" and "outside the map" in d["message"]
 
 
 @pytest.mark.parametrize("args, match", [

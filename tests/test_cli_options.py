@@ -227,7 +227,7 @@ def test_outside_map_message_prints_metres_with_fixed_decimals(tmp_path):
     r = runner.invoke(app, ["plan", "--terrain", str(f), "--start", "512005,3999990,0",
                             "--goal", "512010,4000010,0", "--out", str(out)])
     assert r.exit_code == 1
-    msg = json.loads(out.read_text())["error_msg"]
+    msg = json.loads(out.read_text())["message"]
     assert "e+0" not in msg and "e+0" not in r.output
     assert "(512005.00, 3999990.00)" in msg and "y in [4000000.00, 4000020.00]" in msg
 

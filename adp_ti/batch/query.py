@@ -11,8 +11,10 @@ header) and the column.
 
 Ids are kept exactly as written (no trimming; quoted commas, quotes, newlines and any
 Unicode character survive :func:`write_queries` -> :func:`read_queries`).  Numbers are
-parsed strictly: decimal notation only (``1_0``, ``0x10``, ``nan``, ``inf`` are refused),
-and a yaw must lie within +-1440 degrees (four turns; anything larger is a unit mistake).
+parsed strictly, by the one parser of :mod:`adp_ti.batch.poses` that ``adp-ti plan
+--start/--goal`` uses too: decimal notation only (``1_0``, ``0x10``, ``nan``, ``inf`` are
+refused), a yaw within +-1440 degrees (four turns; anything larger is a unit mistake),
+x and y within +-1e9 m.
 """
 
 from __future__ import annotations
@@ -20,7 +22,6 @@ from __future__ import annotations
 import csv
 import io
 import math
-import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Optional, Sequence
@@ -29,14 +30,12 @@ import numpy as np
 
 from ..errors import ConfigError, QueryFileError
 from ..validation import is_finite, need, real_array
+from .poses import MAX_COORD_M, MAX_YAW_DEG, check_yaw_deg, parse_number  # one parser (plan too)
 
 COLUMNS = ("id", "start_x", "start_y", "start_yaw_deg", "goal_x", "goal_y", "goal_yaw_deg")
 OPTIONAL_COLUMNS = ("max_time_s",)
 #: the largest |yaw| a query may give: four turns (in degrees in the file, radians in a Query)
-MAX_YAW_DEG = 1440.0
 MAX_YAW_RAD = math.radians(MAX_YAW_DEG)
-# a decimal number as a person or a CSV writer types it (no "1_0", "0x1", "nan", "inf")
-_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?", re.ASCII)
 # the largest query file read (a query file of a million queries is ~70 MB)
 MAX_QUERY_FILE_BYTES = 1 << 30
 
@@ -126,22 +125,15 @@ def _cell(row, col, fname, rown, header, strip=True):
 
 
 def _number(row, col, fname, rown, header) -> float:
+    """A cell as a number under the rules of :mod:`adp_ti.batch.poses` (the parser of
+    ``adp-ti plan --start/--goal`` too)."""
     v = _cell(row, col, fname, rown, header)
-    if not _NUMBER.fullmatch(v):
-        try:
-            bad = not math.isfinite(float(v))  # nan, inf: a number, but not a finite one
-        except ValueError:
-            bad = False
-        if bad:
-            raise QueryFileError(f"{fname}: row {rown}, column {col!r} must be finite, got {v!r}")
-        raise QueryFileError(f"{fname}: row {rown}, column {col!r} must be a number, got {v!r} (decimal "
-                             "notation, like 12.5 or -3e2)")
-    x = float(v)
-    if not math.isfinite(x):
-        raise QueryFileError(f"{fname}: row {rown}, column {col!r} must be finite, got {v!r}")
-    if col.endswith("_yaw_deg") and abs(x) > MAX_YAW_DEG:
-        raise QueryFileError(f"{fname}: row {rown}, column {col!r} must be within +-{MAX_YAW_DEG:g} "
-                             f"degrees (four turns), got {v!r}; yaw is in degrees")
+    where = f"{fname}: row {rown}, column {col!r}"
+    x = parse_number(v, where, QueryFileError)
+    if col.endswith("_yaw_deg"):
+        check_yaw_deg(x, where, v, QueryFileError)
+    elif col[-2:] in ("_x", "_y") and abs(x) > MAX_COORD_M:
+        raise QueryFileError(f"{where} must lie within +-{MAX_COORD_M:g} m (map coordinates), got {v!r}")
     return x
 
 
@@ -304,7 +296,7 @@ def write_queries(path, queries: Sequence[Query]) -> Path:
 
 
 def make_queries(terrain, n: int, seed: int = 0, min_dist_m: Optional[float] = None,
-                 planner=None, max_tries: int = 200) -> list[Query]:
+                 planner=None, max_tries: int = 200, connected: bool = True) -> list[Query]:
     """``n`` seeded random queries whose start and goal pass the planner's endpoint check
     (inside the map, the vehicle fits, no pitch/roll/clearance/hazard violation) and lie at
     least ``min_dist_m`` apart (default: 30 m, at most 40 % of the map's diagonal).
@@ -314,13 +306,23 @@ def make_queries(terrain, n: int, seed: int = 0, min_dist_m: Optional[float] = N
     a start whose reachable states, or a goal whose zone's reverse-time states, run dry
     within 512 states (:func:`adp_ti.search.enclosed`: a pose boxed in by rejected
     terrain or obstacles, whose query could only end ``NO_VALID_PATH``) is drawn again.
-    Poses are rounded to what the query file stores (1e-6 m, 1e-6 deg)."""
+    Poses are rounded to what the query file stores (1e-6 m, 1e-6 deg).
+
+    ``connected`` (the default): a start and a goal are paired only when their vehicle
+    centres lie in the same region of the map's hard-wall-free cells (the regions whose
+    difference the planner reports as "obstacles separate the start from the goal",
+    :meth:`adp_ti.heuristics.HeuristicBuilder.regions`), so no query is spent on a
+    pair that can only end ``NO_VALID_PATH``; ``connected=False`` pairs any two valid
+    poses."""
     from ..planner import Planner
     from ..search import enclosed
 
-    if not isinstance(n, int) or n < 1:
+    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
         raise ConfigError(f"the number of queries must be an integer >= 1, got {n!r}")
+    if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
+        raise ConfigError(f"seed must be an integer >= 0, got {seed!r}")
     planner = planner or Planner(terrain, terrain_walls=False)
+    region = _region_of(planner) if connected else None
     x0, x1, y0, y1 = terrain.extent_m
     diag = math.hypot(x1 - x0, y1 - y0)
     if min_dist_m is None:
@@ -337,7 +339,9 @@ def make_queries(terrain, n: int, seed: int = 0, min_dist_m: Optional[float] = N
         if tries > max_tries:
             raise ConfigError(f"found only {len(out)} of {n} valid queries at least {min_dist_m:.1f} m "
                               f"apart after {max_tries} batches of candidates; the terrain has too few "
-                              "valid poses: lower min_dist_m or use another terrain")
+                              "valid poses" + (" in one connected region" if connected else "")
+                              + ": lower min_dist_m or use another terrain"
+                              + (" (or --any-pairs)" if connected else ""))
         c = np.stack([rng.uniform(x0 + margin, x1 - margin, 256), rng.uniform(y0 + margin, y1 - margin, 256),
                       rng.uniform(-180.0, 180.0, 256)], 1)
         c = np.round(c, 6)
@@ -350,12 +354,37 @@ def make_queries(terrain, n: int, seed: int = 0, min_dist_m: Optional[float] = N
             s, g = ok[k], ok[k + 1]
             if math.hypot(*(s[:2] - g[:2])) < min_dist_m:
                 continue
+            if region is not None:
+                rs, rg = region(s), region(g)
+                if rs != rg or rs == 0:
+                    continue
             sp, gp = planner_pose(s), planner_pose(g)
             st, _, _ = planner._check_endpoints(sp, gp)
             if st is None and not (enclosed(ev, planner.options, ev.to_local(sp[None, :])[0], "start")
                                    or enclosed(ev, planner.options, ev.to_local(gp[None, :])[0], "goal")):
                 out.append(Query(f"q{len(out):05d}", tuple(s), tuple(g)))
     return out
+
+
+def _region_of(planner):
+    """pose -> the label of the hard-wall-free region holding its vehicle centre (0: a
+    wall), from the planner's heuristic builder (the labels its separation test uses)."""
+    from ..model.geometry import vehicle_centre
+
+    lab = planner.heuristics.regions()
+    t = planner.terrain
+    ox, oy = t.origin_m
+    H, W = t.shape
+    res = t.resolution_m
+    v = planner.vehicle
+
+    def region(p) -> int:
+        cx, cy = vehicle_centre(float(p[0]), float(p[1]), float(p[2]), v)
+        i = int(np.clip((cy - oy) // res, 0, H - 1))
+        j = int(np.clip((cx - ox) // res, 0, W - 1))
+        return int(lab[i, j])
+
+    return region
 
 
 def planner_pose(p) -> np.ndarray:

@@ -25,7 +25,7 @@
 
 A record (one line)::
 
-    {"id": "q00007", "status": "SUCCESS", "error_code": null, "error_msg": null,
+    {"id": "q00007", "status": "SUCCESS", "error_code": null, "message": null,
      "time_s": 0.051, "expansions": 412, "length_m": 163.2, "reverse_m": 0.0,
      "cost": 201.7, "epsilon": 3.0, "start": [x, y, yaw_rad], "goal": [x, y, yaw_rad],
      "poses": [[x, y, yaw_rad], ...]}
@@ -37,11 +37,18 @@ used (reverse steps at its reverse penalty); ``epsilon`` the heuristic inflation
 search ended with, the bound its path holds (above the planner's epsilon when the query
 escalated; ``null`` when no search ran); ``reverse_m`` the length driven in
 reverse gear (``null`` on failure); ``poses`` is the path at sub-step spacing (``[]`` on failure; ``null`` when the
-writer was told not to store poses).
+writer was told not to store poses); ``message`` the failure's one-line reason (``null``
+on success), the word :class:`~adp_ti.planner.PlanResult` and ``adp-ti plan``'s JSON use
+too (files written before it was named so hold it as ``error_msg``: still read).
+
+Every record read back is checked (:func:`read_records`): an ``id`` that is not a
+string, a ``status`` adp-ti never writes, a field of the wrong type is a one-line
+:class:`ResultFileError` naming the line, never a record trusted as done.
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import math
@@ -120,7 +127,7 @@ class BatchResult:
 
     id: str
     status: str
-    error_msg: Optional[str]
+    message: Optional[str]
     time_s: float
     expansions: int
     length_m: Optional[float]
@@ -139,6 +146,11 @@ class BatchResult:
     @property
     def error_code(self) -> Optional[str]:
         return None if self.ok else self.status
+
+    @property
+    def error_msg(self) -> Optional[str]:
+        """The former name of :attr:`message` (kept for existing code)."""
+        return self.message
 
     @classmethod
     def from_plan(cls, query, res, keep_path: bool = True) -> "BatchResult":
@@ -165,7 +177,7 @@ class BatchResult:
             "id": self.id,
             "status": self.status,
             "error_code": self.error_code,
-            "error_msg": self.error_msg,
+            "message": self.message,
             "time_s": round(self.time_s, 6),
             "expansions": self.expansions,
             "length_m": self.length_m,
@@ -277,6 +289,116 @@ def is_manifest(d) -> bool:
     return isinstance(d, dict) and MANIFEST_KEY in d
 
 
+def _loads(raw: bytes):
+    """``json.loads`` of one line, or the sentinel :data:`_BAD` when it is no JSON (a
+    deeply nested line, ``[[[[...``, is no JSON either: no RecursionError)."""
+    try:
+        return json.loads(raw)
+    except (ValueError, UnicodeDecodeError, RecursionError):
+        return _BAD
+
+
+_BAD = object()
+
+#: what each manifest field may be (a manifest that fails these was not written by us)
+_MANIFEST_TYPES = {"version": (str,), "terrain": (str, type(None)), "queries": (str, type(None)),
+                   "planner": (dict,), "poses": (bool,)}
+
+
+def check_manifest_line(path, d: dict) -> dict:
+    """``d`` when it is a manifest of this format with well-typed fields, else a one-line
+    :class:`ResultFileError` (another format version, or a manifest changed by hand)."""
+    fmt = d.get(MANIFEST_KEY)
+    if fmt != MANIFEST_FORMAT or isinstance(fmt, bool):
+        raise ResultFileError(f"{path} is a batch result file of format {_short(fmt)}; this adp_ti reads "
+                              f"format {MANIFEST_FORMAT} only: resume it with the adp_ti that wrote it, or "
+                              "choose another --out (the file is left untouched)")
+    for k, types in _MANIFEST_TYPES.items():
+        if k in d and not isinstance(d[k], types):
+            raise ResultFileError(f"{path}: the manifest's {k!r} is {_short(d[k])}, which adp-ti batch "
+                                  "never writes (the file was changed by hand?); choose another --out, "
+                                  "or delete the file to start over (it is left untouched)")
+    return d
+
+
+_STATUSES: Optional[frozenset] = None
+
+
+def known_statuses() -> frozenset:
+    """Every status a record may hold: the :class:`~adp_ti.planning.Status` outcomes,
+    the code of every :class:`~adp_ti.errors.AdpError` (a query's own error) and the
+    batch machinery's (:data:`RETRY_STATUSES`)."""
+    global _STATUSES
+    if _STATUSES is None:
+        from ..planning import Status
+
+        codes, todo = set(), [AdpError]
+        while todo:
+            c = todo.pop()
+            codes.add(c.code)
+            todo += c.__subclasses__()
+        _STATUSES = frozenset({s.value for s in Status} | codes | RETRY_STATUSES
+                              | {SUCCESS, INTERNAL_ERROR, WORKER_DIED, CANCELLED})
+    return _STATUSES
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _is_pose(v) -> bool:
+    return isinstance(v, list) and len(v) == 3 and all(_is_num(a) for a in v)
+
+
+def _field_error(k: str, v) -> Optional[str]:
+    """Why the record field ``k`` holding ``v`` is not what a writer writes (None: fine)."""
+    if k in ("time_s", "length_m", "reverse_m", "cost", "epsilon"):
+        return None if v is None or _is_num(v) else "a number or null"
+    if k == "expansions":
+        return None if v is None or (isinstance(v, int) and not isinstance(v, bool)) else "an integer"
+    if k in ("start", "goal"):
+        return None if _is_pose(v) else "[x, y, yaw_rad]"
+    if k in ("message", "error_code"):
+        return None if v is None or isinstance(v, str) else "a string or null"
+    if k == "poses":
+        if v is None:
+            return None
+        if isinstance(v, list) and all(_is_pose(p) for p in v):
+            return None
+        return "a list of [x, y, yaw_rad] or null"
+    return None
+
+
+def check_record(path, n: int, d, fields=None) -> dict:
+    """``d`` (line ``n`` of ``path``) when it is a record as :class:`RecordWriter` writes
+    them -- an ``id`` string, a known status (:func:`known_statuses`), well-typed fields
+    (only ``fields`` and the id and status are checked when given) -- else a one-line
+    :class:`ResultFileError`.  A record of an older file holding ``error_msg`` gets it
+    as ``message``."""
+    if not isinstance(d, dict) or "id" not in d or "status" not in d:
+        raise ResultFileError(f"{path}: line {n} is not a batch record (no 'id'/'status'); choose "
+                              "another --out, or delete it to start over")
+    if "message" not in d and "error_msg" in d:
+        d["message"] = d.pop("error_msg")
+    qid, status = d["id"], d["status"]
+    if not isinstance(qid, str) or not qid:
+        raise ResultFileError(f"{path}: line {n}: the record's id is {_short(qid)}, not a query id (the "
+                              "file was changed by hand?); choose another --out, or delete the line or "
+                              "the file to plan it again")
+    if not isinstance(status, str) or status not in known_statuses():
+        raise ResultFileError(f"{path}: line {n} (id {_short(qid)}): status {_short(status)} is not a "
+                              "status adp-ti writes (the file was changed by hand?); delete the line to "
+                              "plan the query again, or choose another --out")
+    for k in (d if fields is None else fields):
+        if k in d:
+            why = _field_error(k, d[k])
+            if why is not None:
+                raise ResultFileError(f"{path}: line {n} (id {_short(qid)}): {k!r} is {_short(d[k])}, "
+                                      f"not {why} (the file was changed by hand?); delete the line to plan "
+                                      "the query again, or choose another --out")
+    return d
+
+
 def _short(v) -> str:
     s = json.dumps(v)
     return s if len(s) <= 40 else s[:37] + "..."
@@ -371,13 +493,10 @@ def read_manifest(path) -> Optional[dict]:
     if path.is_dir():
         raise ResultFileError(f"{path} is a directory; --out must be a file (results.jsonl)")
     for n, raw, whole in _lines(path):
-        try:
-            d = json.loads(raw)
-        except (ValueError, UnicodeDecodeError):
-            d = None
+        d = _loads(raw)
         if not whole or not is_manifest(d):
             raise _not_ours(path)
-        return d
+        return check_manifest_line(path, d)
     return None
 
 
@@ -402,16 +521,14 @@ def read_records(path, *, tolerate_torn: bool = True, fields=None) -> list[dict]
             break
         if not raw.strip():
             continue
-        try:
-            d = json.loads(raw)
-        except (ValueError, UnicodeDecodeError):
+        d = _loads(raw)
+        if d is _BAD:
             raise ResultFileError(f"{path}: line {n} is not a JSON record; this is not a batch result "
-                                  "file (choose another --out, or delete it to start over)") from None
+                                  "file (choose another --out, or delete it to start over)")
         if n == 1 and is_manifest(d):
+            check_manifest_line(path, d)
             continue
-        if not isinstance(d, dict) or "id" not in d or "status" not in d:
-            raise ResultFileError(f"{path}: line {n} is not a batch record (no 'id'/'status'); choose "
-                                  "another --out, or delete it to start over")
+        d = check_record(path, n, d, fields)
         out.append(d if fields is None else {k: d.get(k) for k in fields})
     return out
 
@@ -433,11 +550,8 @@ def drop_records(path, ids) -> int:
                 if not whole:
                     break
                 if n > 1 and raw.strip():
-                    try:
-                        d = json.loads(raw)
-                    except (ValueError, UnicodeDecodeError):
-                        d = None
-                    if isinstance(d, dict) and d.get("id") in ids:
+                    d = _loads(raw)
+                    if isinstance(d, dict) and isinstance(d.get("id"), str) and d["id"] in ids:
                         dropped += 1
                         continue
                 fh.write(raw + b"\n")
@@ -445,54 +559,116 @@ def drop_records(path, ids) -> int:
 
 
 class OutputLock:
-    """One writer per result file: ``<file>.lock`` beside it, ``flock``-ed by its owner.
+    """One writer per result file: ``<file>.lock`` beside it, ``flock``-ed by its owner,
+    and an ``flock`` on the result file itself.
 
     The lock file holds the owner's pid, host and start time (for the message).  The
     kernel releases an ``flock`` when its owner dies, however it dies, so a lock file
     left by a dead batch (SIGKILL, power cut) is stale and simply taken over; a live one
-    makes :meth:`acquire` raise a one-line :class:`ResultFileError`.  Where ``fcntl`` is
-    missing (Windows) the lock is the file's existence, and a lock whose pid no longer
-    runs on this host is stale."""
+    makes :meth:`acquire` raise a one-line :class:`ResultFileError`.  The lock on the
+    result file (:meth:`hold_file`, re-taken whenever the file is replaced) ties the
+    lock to the file, not its name: a batch on a hard link of a file another batch
+    writes is refused too.  Only our own lock is ever written or removed: a symbolic
+    link, a FIFO, a device, a file with other links or other content at the lock's name
+    is refused untouched (``O_NOFOLLOW``).  Where ``fcntl`` is missing (Windows) the
+    lock is the file's existence, and a lock whose pid no longer runs on this host is
+    stale."""
 
     def __init__(self, path):
         self.path = Path(path)
         self.lock_path = self.path.with_name(self.path.name + ".lock")
         self._fd: Optional[int] = None
+        self._file_fd: Optional[int] = None  # the flock on the result file itself
 
     def _owner(self) -> str:
         try:
-            with open(self.lock_path, "rb") as fh:
-                d = json.loads(fh.read(4096) or b"{}")
+            fd = os.open(self.lock_path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOFOLLOW", 0))
+            try:
+                d = json.loads(os.read(fd, 4096) or b"{}")
+            finally:
+                os.close(fd)
             since = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(float(d.get("since", 0))))
             return f"pid {int(d['pid'])} on {d.get('host', '?')}, since {since}"
-        except (OSError, ValueError, KeyError, TypeError):
+        except (OSError, ValueError, KeyError, TypeError, AttributeError, OverflowError, RecursionError):
             return "owner unknown"
 
-    def _busy(self) -> ResultFileError:
+    def _busy(self, other_name: bool = False) -> ResultFileError:
+        if other_name:
+            return ResultFileError(f"{self.path} is being written by another batch under another name (a "
+                                   "hard link of the same file); wait for it to finish or choose another "
+                                   "--out")
         return ResultFileError(f"{self.path} is being written by another batch ({self._owner()}); wait for "
                                f"it to finish or choose another --out (a lock of a batch that no longer "
                                f"runs is taken over: {self.lock_path})")
 
+    def _foreign(self, what: str) -> ResultFileError:
+        return ResultFileError(f"{self.lock_path} is {what}, not a lock of adp-ti batch; it is left "
+                               "untouched: move it away or choose another --out")
+
+    def _check_lock_file(self, st) -> None:
+        """A ResultFileError when ``st`` (an lstat or fstat) is not a lock we may use."""
+        from ..io.writers import _kind
+
+        if stat.S_ISLNK(st.st_mode):
+            raise self._foreign("a symbolic link")
+        if not stat.S_ISREG(st.st_mode):
+            raise self._foreign(_kind(st.st_mode))
+        if st.st_nlink > 1:
+            raise self._foreign(f"a file with {st.st_nlink} names (hard links)")
+
+    def _ours(self, fd: int) -> bool:
+        """True when the open lock file is empty or holds a lock stamp (pid, host, since)."""
+        raw = os.pread(fd, 4097, 0)
+        if not raw:
+            return True
+        if len(raw) > 4096:
+            return False
+        d = _loads(raw)
+        return isinstance(d, dict) and set(d) == {"pid", "host", "since"}
+
     def _stamp(self, fd: int) -> None:
-        os.ftruncate(fd, 0)
-        os.lseek(fd, 0, os.SEEK_SET)
-        os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
-                                 "since": time.time()}).encode() + b"\n")
+        try:
+            os.ftruncate(fd, 0)
+            os.lseek(fd, 0, os.SEEK_SET)
+            os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                                     "since": time.time()}).encode() + b"\n")
+        except OSError as exc:
+            raise ResultFileError(f"cannot write the lock {self.lock_path}: {exc.strerror or exc}; choose "
+                                  "a writable --out") from None
 
     def acquire(self) -> "OutputLock":
         if self._fd is not None:
             return self
-        self.lock_path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self.lock_path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ResultFileError(f"cannot create the folder of {self.lock_path}: {exc.strerror or exc}") from None
         try:
             import fcntl
         except ImportError:  # pragma: no cover - Windows
             return self._acquire_by_pid()
+        flags = (os.O_RDWR | os.O_CREAT | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0)
+                 | getattr(os, "O_NOFOLLOW", 0))
         for _ in range(20):
             try:
-                fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+                self._check_lock_file(os.lstat(self.lock_path))
+            except FileNotFoundError:
+                pass
             except OSError as exc:
+                raise ResultFileError(f"cannot use the lock {self.lock_path}: {exc.strerror or exc}; "
+                                      "choose another --out") from None
+            try:
+                fd = os.open(self.lock_path, flags, 0o644)
+            except OSError as exc:
+                if exc.errno == errno.ELOOP:  # a link put there since the lstat
+                    raise self._foreign("a symbolic link") from None
                 raise ResultFileError(f"cannot create the lock {self.lock_path}: {exc.strerror or exc}; "
                                       "choose a writable --out") from None
+            try:
+                self._check_lock_file(os.fstat(fd))
+            except ResultFileError:
+                os.close(fd)
+                raise
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:
@@ -505,10 +681,58 @@ class OutputLock:
             if not same:
                 os.close(fd)
                 continue
-            self._stamp(fd)
+            try:
+                ours = self._ours(fd)
+            except OSError:
+                ours = False
+            if not ours:
+                os.close(fd)
+                raise self._foreign("a file with other content")
+            try:
+                self._stamp(fd)
+            except ResultFileError:
+                os.close(fd)
+                raise
             self._fd = fd
+            try:
+                self.hold_file()
+            except BaseException:
+                self.release()
+                raise
             return self
         raise self._busy()  # pragma: no cover - a lock file replaced 20 times in a row
+
+    def hold_file(self) -> None:
+        """Hold an ``flock`` on the result file as it is now (call again after the file
+        was replaced); a ResultFileError when another batch holds it under another name.
+        A missing or non-regular result file holds nothing (other checks refuse it)."""
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - Windows
+            return
+        if self._fd is None:
+            return
+        try:
+            fd = os.open(self.path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0))
+        except OSError:
+            fd = None
+        if fd is not None:
+            st = os.fstat(fd)
+            if not stat.S_ISREG(st.st_mode):
+                os.close(fd)
+                fd = None
+            elif self._file_fd is not None and os.fstat(self._file_fd).st_ino == st.st_ino:
+                os.close(fd)
+                return  # already held
+        if fd is not None:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                os.close(fd)
+                raise self._busy(other_name=True) from None
+        if self._file_fd is not None:
+            os.close(self._file_fd)
+        self._file_fd = fd
 
     def _acquire_by_pid(self) -> "OutputLock":  # pragma: no cover - Windows
         for _ in range(3):
@@ -531,6 +755,9 @@ class OutputLock:
         raise self._busy()
 
     def release(self) -> None:
+        if self._file_fd is not None:
+            os.close(self._file_fd)
+            self._file_fd = None
         if self._fd is None:
             return
         try:
@@ -570,17 +797,23 @@ class RecordWriter:
     fsyncs the file (``fsync=False`` skips the fsync: faster, and a power cut may then
     lose the last lines, never corrupt earlier ones); a write that fails (a full disk)
     is cut back to the last whole record and raised as a one-line
-    :class:`ResultFileError`.  ``lock=True`` holds an :class:`OutputLock` while open.
+    :class:`ResultFileError`.  ``lock=True`` holds an :class:`OutputLock` while open;
+    ``lock`` may also be an :class:`OutputLock` the caller holds (it is told when the
+    file is replaced, and the caller releases it).  ``created`` says whether this writer
+    made the file (it was missing) and ``written`` counts its records, so that
+    a run that fails before its first record can remove what it made (:meth:`discard`).
     A symbolic link is written through; a device, FIFO or directory is refused."""
 
     def __init__(self, path, *, poses: bool = True, fsync: bool = True,
-                 manifest: Optional[dict] = None, lock: bool = True):
+                 manifest: Optional[dict] = None, lock=True):
         from ..io.writers import atomic_output, output_target
 
         self.path = output_target(path, "the result file", ResultFileError)
         self.poses, self.fsync = poses, fsync
         self._fd: Optional[int] = None
-        self._lock = OutputLock(self.path) if lock else None
+        self.created, self.written = False, 0
+        self._held = lock if isinstance(lock, OutputLock) else None
+        self._lock = OutputLock(self.path) if lock is True else None
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -588,6 +821,7 @@ class RecordWriter:
         if self._lock is not None:
             self._lock.acquire()
         try:
+            existed = os.path.lexists(self.path)
             old = read_manifest(self.path)
             if old is None:
                 m = manifest if manifest is not None else make_manifest(poses=poses)
@@ -595,9 +829,14 @@ class RecordWriter:
                 with atomic_output(self.path, "the result file", ResultFileError) as tmp:
                     with open(tmp, "wb") as fh:
                         fh.write(line)
+                self.created = not existed
             elif manifest is not None:
                 check_manifest(self.path, old, manifest)
+            for lk in (self._lock, self._held):
+                if lk is not None:
+                    lk.hold_file()  # the file as it is now (a new one was renamed into place)
             self._fd = _open_regular(self.path, os.O_RDWR | os.O_APPEND)
+            self._ino = os.fstat(self._fd).st_ino
             end = _valid_end(self._fd)
             if end != os.fstat(self._fd).st_size:
                 os.ftruncate(self._fd, end)
@@ -619,6 +858,7 @@ class RecordWriter:
                 view = view[k:]
             if self.fsync:
                 os.fsync(fd)
+            self.written += 1
         except OSError as exc:
             try:
                 os.ftruncate(fd, end)  # no torn line left behind
@@ -634,6 +874,20 @@ class RecordWriter:
             self._fd = None
         if self._lock is not None:
             self._lock.release()
+
+    def discard(self) -> bool:
+        """Remove the file when this writer created it and wrote no record into it (a run
+        that failed before its first result leaves nothing behind); True when removed.
+        Call before :meth:`close` (while the lock is held)."""
+        if not (self.created and self.written == 0 and self._fd is not None):
+            return False
+        try:
+            if os.stat(self.path).st_ino != self._ino:
+                return False
+            os.unlink(self.path)
+        except OSError:
+            return False
+        return True
 
     def __enter__(self):
         return self

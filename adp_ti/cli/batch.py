@@ -16,23 +16,33 @@ from ..errors import ConfigError, ResultFileError
 from .common import (EPSILON_OPT, ESCALATE_OPT, ESCALATE_STALLED_OPT, FIGURE_EXTS, FORWARD_ONLY_OPT, LAZY_OPT, GOAL_TOLERANCE_OPT,
                      MAX_EXPANSIONS_OPT, MODE_OPT, RESOLUTION_OPT, REVERSE_PENALTY_OPT, VEHICLE_OPT,
                      WEIGHTS_OPT, app, bench_app,
-                     check_output, friendly, list_option, number_list, planner_options)
+                     check_output, fail, friendly, list_option, number_list, planner_options)
 
 
 class _BatchGroup(TyperGroup):
-    """``adp-ti batch QUERIES.csv ...`` runs the ``run`` subcommand; ``adp-ti batch
-    make-queries ...`` the other one."""
+    """``adp-ti batch QUERIES.csv ...`` runs the ``run`` subcommand (the word ``run`` may
+    be left out); ``adp-ti batch make-queries ...`` the other one.  The usage line says
+    so."""
 
     def parse_args(self, ctx, args):
         if args and args[0] not in self.commands and args[0] not in ("--help", "-h"):
             args = ["run", *args]
         return super().parse_args(ctx, args)
 
+    def format_usage(self, ctx, formatter):
+        formatter.write_usage(ctx.command_path, "[run] QUERIES.csv --terrain SPEC --out RESULTS.jsonl "
+                                                "[OPTIONS]")
+        formatter.write_usage(ctx.command_path, "make-queries --terrain SPEC -n N --out QUERIES.csv "
+                                                "[OPTIONS]", prefix="   or: ")
+
 
 batch_app = typer.Typer(
     cls=_BatchGroup, no_args_is_help=True,
-    help="Plan a file of queries (adp-ti batch QUERIES.csv --terrain ... --out results.jsonl), "
-         "or write one (adp-ti batch make-queries).")
+    help="Plan a file of queries (adp-ti batch QUERIES.csv --terrain ... --out results.jsonl, "
+         "the same as adp-ti batch run QUERIES.csv ...), or write one (adp-ti batch "
+         "make-queries). Exit codes: 0 done (failed queries are results, recorded in the "
+         "file); 2 bad input or a result file that cannot be resumed (one line naming it); "
+         "130 interrupted (the results so far are kept: re-run the same command to resume).")
 app.add_typer(batch_app, name="batch")
 
 
@@ -42,9 +52,16 @@ def check_out_path(out: FsPath, what: str = "--out") -> FsPath:
     ``/dev/full``), FIFO or socket is refused without being opened."""
     from ..io.writers import output_target
 
-    if out.exists() and out.is_dir():
+    check_name_lengths(out, what)
+    try:
+        is_dir = out.is_dir()
+    except OSError as exc:
+        raise ResultFileError(f"{what} {out} cannot be used ({exc.strerror or exc}); choose another "
+                              "path") from None
+    if is_dir:
         raise ResultFileError(f"{what} {out} is a directory; give a file name (e.g. {out / 'results.jsonl'})")
     target = output_target(out, what, ResultFileError)
+    check_name_lengths(target, what)
     parent = target.parent if str(target.parent) else FsPath(".")
     if parent.exists() and not parent.is_dir():
         raise ResultFileError(f"{what} {out}: {parent} is a file, not a folder")
@@ -62,6 +79,68 @@ def check_out_path(out: FsPath, what: str = "--out") -> FsPath:
         raise ResultFileError(f"{what} {out} cannot be written ({exc.strerror or exc}); choose "
                               "another path") from None
     return target
+
+
+#: the longest suffixes put after an output's name: ``<name>.lock`` (the batch lock) and
+#: ``<stem>.<pid>.part<suffix>`` (an atomic write; a pid has at most 7 digits on Linux)
+LOCK_SUFFIX, PART_EXTRA = ".lock", len(".4194304.part")
+
+
+def check_name_lengths(out: FsPath, what: str = "--out") -> None:
+    """A typed error, before any work, when a name of ``out`` -- or the lock or
+    temporary file written beside it -- is longer than the file system allows
+    (``NAME_MAX``, 255 bytes on most), instead of ENAMETOOLONG after the work."""
+    import os
+
+    parent = out.parent if str(out.parent) else FsPath(".")
+    try:
+        limit = os.pathconf(parent if parent.is_dir() else ".", "PC_NAME_MAX")
+    except (OSError, ValueError):
+        limit = 255
+    if len(os.fsencode(str(out))) + PART_EXTRA > 4095:  # PATH_MAX
+        raise ResultFileError(f"{what}: the path {str(out)[:40]!r}... is {len(os.fsencode(str(out)))} bytes, "
+                              "longer than a path may be; choose a shorter path")
+    for part in out.parts[:-1]:
+        if len(os.fsencode(part)) > limit:
+            raise ResultFileError(f"{what}: the folder name {part[:40]!r}... is {len(os.fsencode(part))} bytes, "
+                                  f"longer than the {limit} bytes a name may have; choose a shorter path")
+    name = os.fsencode(out.name)
+    need_len = max(len(name) + len(LOCK_SUFFIX), len(name) + PART_EXTRA)
+    if need_len > limit:
+        raise ResultFileError(f"{what}: the file name {out.name[:40]!r}... is {len(name)} bytes; with the "
+                              f"lock and temporary files written beside it ({out.name[:8]}...{LOCK_SUFFIX}) "
+                              f"it must be at most {limit - max(len(LOCK_SUFFIX), PART_EXTRA)} bytes: choose "
+                              "a shorter name")
+
+
+#: seconds between two progress lines when the output is not a terminal (a log file)
+PROGRESS_EVERY_S = 5.0
+
+
+class _Progress:
+    """A progress line on stderr every :data:`PROGRESS_EVERY_S` seconds, when stderr is
+    not a terminal (the tqdm bar shows on a terminal; a log would stay silent until
+    the end)."""
+
+    def __init__(self, total: int, done_before: int = 0):
+        import sys
+
+        self.total, self.before = total, done_before
+        self.n = self.ok = 0
+        self.t0 = self.last = time.monotonic()
+        self.on = not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty())
+
+    def __call__(self, result) -> None:
+        self.n += 1
+        self.ok += bool(result.ok)
+        now = time.monotonic()
+        if not self.on or self.n >= self.total or now - self.last < PROGRESS_EVERY_S:
+            return
+        self.last = now
+        rate = self.n / max(now - self.t0, 1e-9)
+        left = (self.total - self.n) / max(rate, 1e-9)
+        typer.echo(f"progress: {self.n} of {self.total} queries planned ({self.ok} succeeded), "
+                   f"{rate:.1f} plans/s, about {left:.0f} s left", err=True)
 
 
 #: plan_many arguments that choose how results are computed, not what they are
@@ -139,7 +218,7 @@ def batch_run(
     # the manifest: what the records depend on (not how they are computed: the engines agree)
     manifest = make_manifest(queries=qs, poses=poses,
                              planner={k: v for k, v in kw.items() if k not in ENGINE_OPTIONS})
-    with OutputLock(target):  # one batch per --out; held until the last record is written
+    with OutputLock(target) as lock:  # one batch per --out; held until the last record is written
         old = read_manifest(target)  # None: a new file; a file that is not ours: refused untouched
         if old is not None:  # the cheap checks before the terrain is loaded
             check_manifest(out, old, manifest, keys=("version", "queries", "planner", "poses"))
@@ -147,16 +226,21 @@ def batch_run(
         manifest["terrain"] = terrain_fingerprint(t)
         if old is not None:
             check_manifest(out, old, manifest)
-        done = read_records(target, fields=("id", "status"))
+        done = read_records(target, fields=("id", "status"))  # each checked: id, a known status
         ids = {q.id for q in qs}
         foreign = [d["id"] for d in done if d["id"] not in ids]
         if foreign:
             raise ResultFileError(f"{out} holds results for {len(foreign)} id(s) that {queries} lacks (e.g. "
                                   f"{foreign[0]!r}): it belongs to another batch; choose another --out")
+        seen = Counter(d["id"] for d in done)
+        twice = {i for i, c in seen.items() if c > 1}  # one query, several records: trust none
         redo = Counter(d["status"] for d in done
-                       if d["status"] in RETRY_STATUSES or (retry_failed and d["status"] != SUCCESS))
-        have = {d["id"] for d in done
-                if not (d["status"] in RETRY_STATUSES or (retry_failed and d["status"] != SUCCESS))}
+                       if d["id"] not in twice and (d["status"] in RETRY_STATUSES
+                                                    or (retry_failed and d["status"] != SUCCESS)))
+        have = {d["id"] for d in done if d["id"] not in twice
+                and not (d["status"] in RETRY_STATUSES or (retry_failed and d["status"] != SUCCESS))}
+        if twice:
+            redo["duplicate records"] = len(twice)
         todo = [q for q in qs if q.id not in have]
         if not todo:
             typer.echo(f"all {len(qs)} queries already have results in {out}; nothing to do")
@@ -164,14 +248,30 @@ def batch_run(
             return
         if redo:
             drop_records(target, {d["id"] for d in done if d["id"] not in have})
+            lock.hold_file()  # the rewritten file is a new one
         if have or redo:
             again = (f" ({sum(redo.values())} planned again: "
                      + ", ".join(f"{c} {n}" for c, n in redo.most_common()) + ")") if redo else ""
             typer.echo(f"resuming: {len(have)} of {len(qs)} queries already in {out}, {len(todo)} to plan"
                        + again)
         t0 = time.perf_counter()
-        with RecordWriter(target, poses=poses, manifest=manifest, lock=False) as writer:
-            results = plan_many(t, todo, engine=engine, on_result=writer.write, keep_paths=False, **kw)
+        progress = _Progress(len(todo))
+        with RecordWriter(target, poses=poses, manifest=manifest, lock=lock) as writer:
+            def on_result(r):
+                writer.write(r)
+                progress(r)
+
+            try:
+                results = plan_many(t, todo, engine=engine, on_result=on_result, keep_paths=False, **kw)
+            except KeyboardInterrupt:
+                kept = len(have) + writer.written
+                fail(f"interrupted: {kept} of {len(qs)} queries have their results kept in {out} "
+                     f"({writer.written} planned in this run); re-run the same command to resume with "
+                     f"the other {len(qs) - kept}", 130)
+            except BaseException:
+                if writer.discard():  # the engine failed before any result: leave no file behind
+                    typer.echo(f"removed {out}: no query was planned", err=True)
+                raise
     elapsed = time.perf_counter() - t0
     codes = Counter(r.status for r in results if not r.ok)
     ok = sum(r.ok for r in results)
@@ -180,10 +280,12 @@ def batch_run(
                f"plans/s, engine {engine}): {ok} succeeded, {len(results) - ok} failed"
                + (f" ({fails})" if fails else ""))
     if have:  # a resume: the whole file's tally, not only this run's
-        held = Counter(d["status"] for d in read_records(target, fields=("id", "status")))
-        bad = ", ".join(f"{c} {n}" for c, n in held.most_common() if c != SUCCESS)
-        typer.echo(f"{out} now holds {sum(held.values())} of {len(qs)} queries: {held[SUCCESS]} "
-                   f"succeeded, {sum(held.values()) - held[SUCCESS]} failed" + (f" ({bad})" if bad else ""))
+        held = {d["id"]: d["status"] for d in read_records(target, fields=("id", "status"))
+                if d["id"] in ids}  # one per query: never more records than queries
+        tally = Counter(held.values())
+        bad = ", ".join(f"{c} {n}" for c, n in tally.most_common() if c != SUCCESS)
+        typer.echo(f"{out} now holds {len(held)} of {len(qs)} queries: {tally[SUCCESS]} "
+                   f"succeeded, {len(held) - tally[SUCCESS]} failed" + (f" ({bad})" if bad else ""))
     typer.echo(f"wrote {out}")
     _batch_plot(plot, t, target)
 
@@ -209,26 +311,78 @@ def _batch_plot(plot, terrain, target) -> None:
 def batch_make_queries(
     terrain: str = typer.Option(..., "--terrain", help="FILE (.npz, point cloud, DEM) or scene:paper-low|scene:paper-high"),
     n: int = typer.Option(..., "-n", help="Number of queries."),
-    out: FsPath = typer.Option(..., "--out", help="Query CSV to write."),
-    seed: int = typer.Option(0, help="Random seed."),
+    out: FsPath = typer.Option(..., "--out", help="Query CSV to write (an existing file is replaced "
+                                                  "only when it is a query file, or with --force)."),
+    seed: int = typer.Option(0, help="Random seed (>= 0)."),
     min_dist: Optional[float] = typer.Option(None, help="Least start-goal distance (m); default 30 m, "
                                                        "at most 40 % of the map's diagonal."),
     resolution: float = RESOLUTION_OPT,
+    any_pairs: bool = typer.Option(False, "--any-pairs", help="Also pair a start and a goal that "
+                                   "obstacles separate (such queries end NO_VALID_PATH); default: "
+                                   "connected pairs only."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out that is not a query "
+                               "file (never the terrain file itself)."),
 ):
     """Write N seeded random queries whose start and goal poses pass the planner's
-    endpoint check (the vehicle fits; no pitch, roll, clearance or hazard violation)."""
+    endpoint check (the vehicle fits; no pitch, roll, clearance or hazard violation) and
+    lie in one region that no obstacles cut (unless --any-pairs)."""
     from ..batch import make_queries, write_queries
     from ..io.specs import load_terrain_spec
 
     if n < 1:
         raise ConfigError(f"-n must be >= 1, got {n}")
-    check_out_path(out)
+    if seed < 0:
+        raise ConfigError(f"--seed must be >= 0, got {seed}")
+    target = check_out_path(out)
+    _check_not_clobbering(target, out, terrain, force)
     t = load_terrain_spec(terrain, resolution)
-    qs = make_queries(t, n, seed=seed, min_dist_m=min_dist)
+    qs = make_queries(t, n, seed=seed, min_dist_m=min_dist, connected=not any_pairs)
     write_queries(out, qs)
     d = [math.hypot(q.start[0] - q.goal[0], q.start[1] - q.goal[1]) for q in qs]
     typer.echo(f"wrote {len(qs)} queries to {out} (start-goal distance {min(d):.1f}-{max(d):.1f} m, "
-               f"seed {seed})")
+               f"seed {seed}{', any pairs' if any_pairs else ', connected pairs'})")
+
+
+def _looks_like_query_file(path: FsPath) -> bool:
+    """True when ``path`` is empty or its first line is a query file's header (what
+    ``make-queries`` writes)."""
+    from ..batch.query import COLUMNS
+
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4096)
+    except OSError:
+        return False
+    if not head:
+        return True
+    first = head.split(b"\n", 1)[0].rstrip(b"\r").lstrip(b"\xef\xbb\xbf")
+    cols = [c.strip() for c in first.decode("utf-8", "replace").split(",")]
+    return all(c in cols for c in COLUMNS)
+
+
+def _check_not_clobbering(target: FsPath, out: FsPath, terrain: str, force: bool) -> None:
+    """``make-queries --out`` replaces nothing it did not write: the terrain file (its
+    input) never; another existing file (a terrain, a point cloud, a result file) only
+    with ``--force``."""
+    import os
+
+    try:
+        st = os.stat(target)
+    except OSError:
+        return  # nothing there yet
+    if not terrain.startswith("scene:"):
+        try:
+            same = os.path.samefile(terrain, target)
+        except OSError:
+            same = False
+        if same:
+            raise ConfigError(f"--out {out} is the terrain file --terrain {terrain}: writing the queries "
+                              "there would destroy the terrain; choose another --out (e.g. queries.csv)")
+    if force or _looks_like_query_file(target):
+        return
+    raise ConfigError(f"--out {out} exists and is not a query file ({st.st_size} bytes; a terrain, a point "
+                      "cloud or a batch result file?): it is left untouched; choose another --out, or "
+                      "add --force to replace it")
 
 
 def _densities(values) -> list:

@@ -18,16 +18,11 @@ from .common import (EPSILON_OPT, ESCALATE_OPT, ESCALATE_STALLED_OPT, FIGURE_EXT
 
 
 def _pose_arg(text: str, name: str):
-    try:
-        parts = [float(v) for v in text.replace(" ", "").split(",")]
-    except ValueError:
-        raise ConfigError(f"--{name} must be x,y,yaw_deg (three numbers), got {text!r}") from None
-    if len(parts) != 3 or not all(math.isfinite(v) for v in parts):
-        raise ConfigError(f"--{name} must be x,y,yaw_deg (three finite numbers), got {text[:80]!r}")
-    if max(abs(parts[0]), abs(parts[1])) > 1e9:
-        raise ConfigError(f"--{name} x, y must lie within +-1e9 m (map coordinates), got "
-                          f"{parts[0]:.6g}, {parts[1]:.6g}")
-    return parts[0], parts[1], math.radians(parts[2])
+    """``--start`` / ``--goal`` through the one parser of poses (the query files' too):
+    :func:`adp_ti.batch.poses.parse_pose`."""
+    from ..batch.poses import parse_pose
+
+    return parse_pose(text, f"--{name}")
 
 
 def summary_lines(result, elapsed_s: float) -> list[str]:
@@ -64,11 +59,15 @@ def summary_lines(result, elapsed_s: float) -> list[str]:
     return lines
 
 
-def result_json(result, elapsed_s: float) -> dict:
-    d = {
+def result_json(result, elapsed_s: float, query: Optional[dict] = None) -> dict:
+    """The plan's JSON: its query first (``start`` and ``goal`` as (x_m, y_m, yaw_rad),
+    the ``terrain`` spec, as a batch record holds them), then the outcome; ``message``
+    is :attr:`PlanResult.message`, the word batch records use too."""
+    d = dict(query or {})
+    d.update({
         "status": result.status.value,
         "error_code": result.error_code,
-        "error_msg": result.message or None,
+        "message": result.message or None,
         "planning_time_s": elapsed_s,
         "expansions": result.stats["expansions"],
         "stats": result.stats,
@@ -76,7 +75,7 @@ def result_json(result, elapsed_s: float) -> dict:
         "metrics": result.metrics if _has_path(result) else {},  # none for a lone start point
         "explanation": result.explanation or None,
         "poses": [],
-    }
+    })
     if result.path is not None:
         d.update(result.path.to_dict())
     return d
@@ -186,7 +185,7 @@ def demo(
         t0 = time.perf_counter()
         fig = plot_plan(terrain, result.path, planner.vehicle, out,
                         title=f"adp_ti on {terrain.name}: {result.status.value}",
-                        summary=figure_summary(result, elapsed, mode or "default weights"))
+                        summary=figure_summary(result, elapsed, mode or "default weights"), goal=goal)
         times["figure"] = time.perf_counter() - t0
         typer.echo(f"figure            {fig}")
     else:
@@ -242,7 +241,11 @@ def plan(
     vehicle: Optional[FsPath] = VEHICLE_OPT,
 ):
     """Plan one query and write the result as JSON (and optionally CSV and a figure).
-    Every output's folder must exist (nothing is created); it is checked before any work."""
+    Every output's folder must exist (nothing is created); it is checked before any work.
+    The JSON holds the query (start, goal as x, y, yaw_rad; the terrain), the status and
+    its message. Exit code: 0 a path was found; 1 a planning failure (no path, time-out,
+    an endpoint outside the map or blocked: the JSON and figure are still written); 2
+    bad input (one line naming it); 130 interrupted."""
     from ..io.specs import load_terrain_spec
     from ..planner import Planner
 
@@ -265,10 +268,12 @@ def plan(
     t0 = time.perf_counter()
     result = planner.plan(s, g)
     elapsed = time.perf_counter() - t0
+    query = {"start": [float(v) for v in s], "goal": [float(v) for v in g], "terrain": terrain,
+             "resolution_m": resolution}
     if layer:
         _write_layer(out, result, elapsed, t)
     else:
-        _write_text_atomic(out, json.dumps(dict(result_json(result, elapsed),
+        _write_text_atomic(out, json.dumps(dict(result_json(result, elapsed, query),
                                                 planner_options=options_json(planner)), indent=1))
     lines = summary_lines(result, elapsed)
     typer.echo("\n".join(lines))
@@ -284,9 +289,11 @@ def plan(
             from ..plotting.path import plot_plan
 
             with atomic_output(plot, "--plot") as tmp:
+                # the query's own goal: a partial path (TIMED_OUT) does not end there
                 plot_plan(t, result.path, planner.vehicle, tmp, title=f"{t.name}: {result.status.value}",
                           summary=figure_summary(result, elapsed, mode or ("given weights" if w else
-                                                                           "default weights")))
+                                                                           "default weights")),
+                          goal=g)
             typer.echo(f"wrote {plot}")
     else:
         if plot is not None:  # no path: the map with the start, the goal and the reason

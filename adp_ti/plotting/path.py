@@ -174,8 +174,11 @@ def elevation_colorbar(fig, ax, im):
 
 
 def draw_path(ax, path, vehicle, footprint_every_m: float = 6.0, color="#d62728", label=None,
-              offset=(0.0, 0.0)):
-    """The path (forward solid, reverse dashed) with vehicle footprints along it."""
+              offset=(0.0, 0.0), goal=None, partial: bool = False):
+    """The path (forward solid, reverse dashed) with vehicle footprints along it, its
+    start and the goal: ``goal`` (x, y, ...) when given -- the query's goal, which a
+    partial path (``partial``: a time-out's best path) does not reach; its end is then
+    marked apart -- else the path's last pose."""
     P = np.array(path.poses, dtype=np.float64, copy=True)
     P[:, 0] -= offset[0]
     P[:, 1] -= offset[1]
@@ -201,7 +204,11 @@ def draw_path(ax, path, vehicle, footprint_every_m: float = 6.0, color="#d62728"
     ax.add_collection(PolyCollection(polys, facecolors="none", edgecolors=color, linewidths=0.7,
                                      alpha=0.8))
     ax.plot(*P[0, :2], "o", color="#2ca02c", ms=7, label="start")
-    ax.plot(*P[-1, :2], "*", color="#ffbf00", mec="k", ms=12, label="goal")
+    if partial:
+        ax.plot(*P[-1, :2], "X", color=color, mec="k", ms=9, label="end of the partial path")
+    gx, gy = (P[-1, 0], P[-1, 1]) if goal is None else (float(goal[0]) - offset[0],
+                                                          float(goal[1]) - offset[1])
+    ax.plot(gx, gy, "*", color="#ffbf00", mec="k", ms=12, label="goal")
 
 
 #: Styles of the profile panels' reference lines (drawn and in the legend alike).
@@ -230,14 +237,15 @@ def save_figure(fig, out, dpi: int = 110) -> FsPath:
     return out
 
 
-def plan_figure(terrain, path, vehicle, title: str = "", summary: Sequence[str] = ()):
+def plan_figure(terrain, path, vehicle, title: str = "", summary: Sequence[str] = (), goal=None):
     """The plan figure (a matplotlib Figure, not yet written): the map with the path (axes
     in the map's own coordinates, legend below it) and the profiles of height, pitch,
     roll and clearance along the path (beside a tall map, below a wide one).  The legend
     names every mark: path, start, goal, the map's layers, the vehicle limits (red
     dashed), the ground clearance on flat ground (grey dotted) and reverse gear (orange
     bands).  ``summary`` lines (status, time, expansions, mode, metrics) are printed
-    above the map."""
+    above the map.  ``goal``: the query's goal pose; a path that ends more than a metre
+    from it is drawn as a partial path (its end marked apart from the goal)."""
     import matplotlib.patches as mpatches
     from matplotlib.lines import Line2D
 
@@ -260,7 +268,9 @@ def plan_figure(terrain, path, vehicle, title: str = "", summary: Sequence[str] 
         slots = [gs[k, 1] for k in range(4)]
     im = draw_map(ax, terrain)
     elevation_colorbar(fig, ax, im)
-    draw_path(ax, path, vehicle, label="path")
+    partial = goal is not None and len(path) > 0 and math.hypot(
+        float(path.poses[-1][0]) - float(goal[0]), float(path.poses[-1][1]) - float(goal[1])) > 1.0
+    draw_path(ax, path, vehicle, label="partial path" if partial else "path", goal=goal, partial=partial)
     rev = np.asarray(path.gear) < 0
     if rev.any():
         ax.add_line(Line2D([], [], color="#d62728", ls="--", lw=1.6, label="path (reverse)"))
@@ -304,9 +314,10 @@ def plan_figure(terrain, path, vehicle, title: str = "", summary: Sequence[str] 
     return fig
 
 
-def plot_plan(terrain, path, vehicle, out, title: str = "", summary: Sequence[str] = ()) -> FsPath:
+def plot_plan(terrain, path, vehicle, out, title: str = "", summary: Sequence[str] = (),
+              goal=None) -> FsPath:
     """Write :func:`plan_figure` to ``out`` (PNG/PDF/SVG by extension); returns the file."""
-    return save_figure(plan_figure(terrain, path, vehicle, title, summary), out)
+    return save_figure(plan_figure(terrain, path, vehicle, title, summary, goal=goal), out)
 
 
 def _pose_marks(ax, pose, vehicle, color, marker, label, ms, length):
