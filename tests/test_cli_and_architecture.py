@@ -117,6 +117,7 @@ ALLOWED = {
     "laspy": {"adp_ti/io/"},
     "rasterio": {"adp_ti/io/"},
     "pyproj": {"adp_ti/io/"},
+    "pyogrio": {"adp_ti/io/"},
 }
 #: Who may import them at import time (module level): only the kernels, which the
 #: evaluator imports lazily; everything else imports them inside functions, so that
@@ -595,7 +596,8 @@ def test_the_library_never_imports_the_cli(tmp_path):
 
 
 #: The command line's modules, each a group of commands (or the shared ``common``).
-CLI_MODULES = {"common", "plan", "batch", "ingest", "weights", "experiments", "doctor", "bench"}
+CLI_MODULES = {"common", "plan", "batch", "ingest", "weights", "experiments", "doctor", "bench",
+               "export"}
 
 
 def test_cli_command_modules_import_common_only_and_each_imports_alone():

@@ -58,6 +58,7 @@ from . import plan  # noqa: E402,F401  (demo, plan, bench kernels, plan, modes, 
 from . import weights  # noqa: E402,F401  (train-weights, weights)
 from . import ingest  # noqa: E402,F401  (ingest, bench ingest)
 from . import batch  # noqa: E402,F401  (batch, batch make-queries, bench batch, guidance)
+from . import export  # noqa: E402,F401  (export: a result file to a GIS line layer)
 from . import experiments  # noqa: E402,F401  (experiments)
 from . import bench  # noqa: E402,F401  (bench softwalls, bench scale)
 
