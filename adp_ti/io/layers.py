@@ -13,6 +13,45 @@ from ..model.vehicle import Vehicle
 from .common import obstacle_height_m
 
 
+def _box_sums(Ep: np.ndarray, Mp: np.ndarray, pad: int, h: int, idx):
+    """Sums of ``Ep`` (float64) and ``Mp`` (counts) over the (2h+1)^2 box around each cell
+    (``idx`` = (rows, cols) of the cells in the unpadded frame, or None for every cell);
+    ``Ep``/``Mp`` are zero-padded by ``pad >= h``.
+
+    Row sums first (offsets -h..h in order), then the column sum of those (the same order),
+    so a cell's sums are the same floating-point operations whatever array or window holds
+    it: the gathered form (few cells) and the sliced form (every cell) agree bit for bit."""
+    H, W = Ep.shape[0] - 2 * pad, Ep.shape[1] - 2 * pad
+    if idx is not None:
+        ii, jj = idx
+        s = np.zeros(ii.shape[0])
+        c = np.zeros(ii.shape[0], dtype=np.int32)
+        for di in range(-h, h + 1):
+            r = ii + (pad + di)
+            rs = np.zeros(ii.shape[0])
+            rc = np.zeros(ii.shape[0], dtype=np.int32)
+            for dj in range(-h, h + 1):
+                q = jj + (pad + dj)
+                rs += Ep[r, q]
+                rc += Mp[r, q]
+            s += rs
+            c += rc
+        return s, c
+    rows = slice(pad - h, pad + H + h)
+    R = np.zeros((H + 2 * h, W))
+    Rc = np.zeros((H + 2 * h, W), dtype=np.int32)
+    for dj in range(-h, h + 1):
+        cols = slice(pad + dj, pad + dj + W)
+        R += Ep[rows, cols]
+        Rc += Mp[rows, cols]
+    s = np.zeros((H, W))
+    c = np.zeros((H, W), dtype=np.int32)
+    for di in range(-h, h + 1):
+        s += R[h + di:h + di + H]
+        c += Rc[h + di:h + di + H]
+    return s, c
+
+
 def _fill_levels(E: np.ndarray, measured: np.ndarray, max_half: int):
     """Hole filling by progressive normalised box filtering.
 
@@ -20,6 +59,11 @@ def _fill_levels(E: np.ndarray, measured: np.ndarray, max_half: int):
     half-width h = 1, 2, 4, ... cells (``max_half`` always among them) that holds any.
     Cells still empty after ``max_half`` get their nearest measured cell's value (a
     working value for the ground filter and gradients only; they stay UNKNOWN).
+
+    The box sums are taken in a fixed order of offsets (:func:`_box_sums`), only around
+    the empty cells when they are few: a cell's value depends on its (2 max_half + 1)^2
+    neighbourhood alone, bit for bit, so windows of a map (plus a halo) fill as the whole
+    map does.
 
     Returns (values filled everywhere, level), level = the half-width that filled each
     cell: 0 for measured cells, ``max_half + 1`` for nearest-neighbour values."""
@@ -31,33 +75,132 @@ def _fill_levels(E: np.ndarray, measured: np.ndarray, max_half: int):
     if not todo.any():
         return out, level
     if max_half >= 1:
-        ref = float(np.mean(E[measured]))
-        num0 = np.where(measured, E - ref, 0.0)
-        den0 = measured.astype(np.float64)
+        H, W = E.shape
+        pad = max_half
+        Ep = np.zeros((H + 2 * pad, W + 2 * pad))
+        Ep[pad:pad + H, pad:pad + W] = np.where(measured, E, 0.0)
+        Mp = np.zeros((H + 2 * pad, W + 2 * pad), dtype=np.int32)
+        Mp[pad:pad + H, pad:pad + W] = measured
         halves = sorted({*(2**k for k in range(0, max(1, max_half).bit_length()) if 2**k < max_half),
                          max_half})
+        ii, jj = np.nonzero(todo)
         for h in halves:
             size = 2 * h + 1
-            den = ndimage.uniform_filter(den0, size=size, mode="constant")
-            hit = todo & (den > 0.5 / size**2)
+            if ii.shape[0] * size <= H * W:  # few cells: gather around them
+                s, c = _box_sums(Ep, Mp, pad, h, (ii, jj))
+            else:
+                S, C = _box_sums(Ep, Mp, pad, h, None)
+                s, c = S[ii, jj], C[ii, jj]
+                del S, C
+            hit = c > 0
             if hit.any():
-                num = ndimage.uniform_filter(num0, size=size, mode="constant")
-                out[hit] = num[hit] / den[hit] + ref
-                level[hit] = h
-                todo &= ~hit
-            if not todo.any():
+                hi, hj = ii[hit], jj[hit]
+                out[hi, hj] = s[hit] / c[hit]
+                level[hi, hj] = h
+                ii, jj = ii[~hit], jj[~hit]
+            if ii.shape[0] == 0:
                 return out, level
-    _, (ii, jj) = ndimage.distance_transform_edt(np.where(level >= 0, False, True),
-                                                 return_indices=True)
+        del Ep, Mp
     rest = level < 0
-    out[rest] = out[ii[rest], jj[rest]]
-    level[rest] = max_half + 1
+    _nearest_fill(out, level, rest, max_half + 1)
     return out, level
+
+
+#: Above this many separate regions of far holes, :func:`_nearest_fill` runs one feature
+#: transform over their common box instead of one per region.
+NEAREST_FILL_REGIONS = 4096
+
+
+def _nearest_fill(out: np.ndarray, level: np.ndarray, rest: np.ndarray, code: int) -> None:
+    """``out[rest]`` = the value of the nearest cell outside ``rest`` (Euclidean, scipy's
+    feature transform).  Each 8-connected region of ``rest`` is solved on its bounding box
+    plus a margin of half its size and two cells, which holds its nearest outside cells
+    (the region's rim is outside ``rest``, no farther than the box's half size); many
+    regions share one transform over their common box."""
+    from scipy import ndimage
+
+    H, W = rest.shape
+    lab, n = ndimage.label(rest, structure=np.ones((3, 3), bool))
+    boxes = ndimage.find_objects(lab)
+    if n > NEAREST_FILL_REGIONS:
+        r0 = min(b[0].start for b in boxes)
+        r1 = max(b[0].stop for b in boxes)
+        c0 = min(b[1].start for b in boxes)
+        c1 = max(b[1].stop for b in boxes)
+        m = max(r1 - r0, c1 - c0) // 2 + 2
+        todo = [(None, max(0, r0 - m), min(H, r1 + m), max(0, c0 - m), min(W, c1 + m))]
+    else:
+        todo = []
+        for k, b in enumerate(boxes, start=1):
+            m = max(b[0].stop - b[0].start, b[1].stop - b[1].start) // 2 + 2
+            todo.append((k, max(0, b[0].start - m), min(H, b[0].stop + m),
+                         max(0, b[1].start - m), min(W, b[1].stop + m)))
+    for k, r0, r1, c0, c1 in todo:
+        sub = rest[r0:r1, c0:c1]
+        _, (ii, jj) = ndimage.distance_transform_edt(sub, return_indices=True)
+        mine = sub if k is None else (lab[r0:r1, c0:c1] == k)
+        o = out[r0:r1, c0:c1]
+        o[mine] = o[ii[mine], jj[mine]]
+        level[r0:r1, c0:c1][mine] = code
 
 
 #: The ground filter runs on cells of at least this size (min-pooled from finer grids):
 #: it looks for objects metres across, and a 4x smaller raster makes it 4x cheaper.
 PMF_CELL_M = 1.0
+
+
+def _run_extreme(a: np.ndarray, w: int, axis: int, op) -> np.ndarray:
+    """``op`` (np.minimum / np.maximum) over the centred run of ``w`` (odd) cells along
+    ``axis``, edges extended (scipy's mode="nearest"): log2(w) + 1 whole-array passes
+    (runs of 1, 2, 4, ... cells, then two overlapping runs), exact like any min / max."""
+    r = w // 2
+    n = a.shape[axis]
+    widths = [(0, 0), (0, 0)]
+    widths[axis] = (r, r)
+    m = np.pad(a, widths, mode="edge")
+    span = 1
+    while span * 2 <= w:
+        lo = [slice(None), slice(None)]
+        hi = [slice(None), slice(None)]
+        lo[axis] = slice(0, m.shape[axis] - span)
+        hi[axis] = slice(span, None)
+        m = op(m[tuple(lo)], m[tuple(hi)])
+        span *= 2
+    if span == w:
+        lo = [slice(None), slice(None)]
+        lo[axis] = slice(0, n)
+        return np.ascontiguousarray(m[tuple(lo)])
+    lo = [slice(None), slice(None)]
+    hi = [slice(None), slice(None)]
+    lo[axis] = slice(0, n)
+    hi[axis] = slice(w - span, w - span + n)
+    return op(m[tuple(lo)], m[tuple(hi)])
+
+
+def _opening(a: np.ndarray, w: int) -> np.ndarray:
+    """Grey opening with a w x w square, edges extended: equal to
+    ``scipy.ndimage.grey_opening(a, size=(w, w), mode="nearest")`` (w odd), a few times
+    quicker (separable runs of doubling length instead of scipy's sliding-window lists)."""
+    e = _run_extreme(_run_extreme(a, w, 1, np.minimum), w, 0, np.minimum)
+    return _run_extreme(_run_extreme(e, w, 1, np.maximum), w, 0, np.maximum)
+
+
+def pmf_windows(res: float, max_object_m: float, cell_m: float = None) -> tuple[int, list[int]]:
+    """(pooling factor f, the opening windows in pooled cells) of :func:`_pmf_nonground`."""
+    cell_m = PMF_CELL_M if cell_m is None else cell_m
+    f = max(1, int(math.floor(cell_m / res + 1e-9)))
+    c = res * f
+    w_max = max(3, 2 * int(max_object_m / c / 2) + 1)
+    windows = []
+    k = 0
+    while True:
+        w = 2 * 2**k + 1
+        if w >= w_max:
+            windows.append(w_max)
+            break
+        windows.append(w)
+        k += 1
+    return f, windows
 
 
 def _pmf_nonground(A: np.ndarray, res: float, dh0: float, slope: float, dh_max: float,
@@ -81,21 +224,12 @@ def _pmf_nonground(A: np.ndarray, res: float, dh0: float, slope: float, dh_max: 
     else:
         work = A.astype(np.float32)
     c = res * f
-    w_max = max(3, 2 * int(max_object_m / c / 2) + 1)
-    windows = []
-    k = 0
-    while True:
-        w = 2 * 2**k + 1
-        if w >= w_max:
-            windows.append(w_max)
-            break
-        windows.append(w)
-        k += 1
+    _, windows = pmf_windows(res, max_object_m, cell_m)
     prev = work
     nonground = np.zeros(work.shape, dtype=bool)
     w_prev = None
     for w in windows:
-        opened = ndimage.grey_opening(prev, size=(w, w), mode="nearest")
+        opened = _opening(prev, w)
         dh = dh0 if w_prev is None else min(dh_max, dh0 + slope * (w - w_prev) * c)
         nonground |= (prev - opened) > dh
         prev = opened
@@ -151,13 +285,21 @@ def _robust_gradient(E: np.ndarray, res: float) -> np.ndarray:
     return g2
 
 
-def _obstacles(E_all, known, res, thr, climb, pmf=None, within=None):
+def _obstacles(E_all, known, res, thr, climb, pmf=None, within=None, region_cells=None):
     """Combine the three obstacle tests (see :func:`terrain_from_points`).
 
     ``climb`` is tan(max pitch), the slope allowance of the step test.  ``pmf`` is
-    (nonground, ground surface) from :func:`_pmf_nonground`: cells standing more than ``thr`` above the filter's ground
-    are obstacles if their connected non-ground region touches a step or within-cell
-    obstacle (openings also cut smooth hill tops, which have no such edge)."""
+    (nonground, ground surface) from :func:`_pmf_nonground`: cells standing more than ``thr``
+    above the filter's ground are obstacles if their connected non-ground region touches a
+    step or within-cell obstacle (openings also cut smooth hill tops, which have no such
+    edge).
+
+    ``region_cells`` = L (cells) keeps that test local: a region whose bounding box spans
+    at most L cells on both axes counts whole, as above; a larger one (a ridge, a wide
+    raised area: no object the filter looks for) only within L / 2 steps (8-connected,
+    inside the region) of a seed.  A cell's result then depends on its neighbourhood of
+    about 1.5 L cells alone, so windows of a map with that halo agree with the whole map.
+    None: regions of any size count whole (the test is global)."""
     from scipy import ndimage
 
     step = _neighbour_step(E_all, known, res, thr, climb)
@@ -169,11 +311,54 @@ def _obstacles(E_all, known, res, thr, climb, pmf=None, within=None):
             above = (E_all - ground) > thr
         nonground = nonground & known
         if nonground.any() and seed.any():
-            lab, nlab = ndimage.label(nonground, structure=np.ones((3, 3), bool))
+            eight = np.ones((3, 3), bool)
+            lab, nlab = ndimage.label(nonground, structure=eight)
             hit = np.bincount(lab[seed], minlength=nlab + 1) > 0
             hit[0] = False
+            if region_cells is not None:
+                boxes = ndimage.find_objects(lab)
+                ext = np.zeros(nlab + 1, dtype=np.int64)
+                for k in np.flatnonzero(hit[1:]) + 1:
+                    b = boxes[k - 1]
+                    ext[k] = max(b[0].stop - b[0].start, b[1].stop - b[1].start)
+                big = hit & (ext > int(region_cells))
+                hit &= ~big
+                for k in np.flatnonzero(big):
+                    b = boxes[k - 1]
+                    reg = lab[b] == k
+                    grown = ndimage.binary_dilation(seed[b] & reg, structure=eight,
+                                                    iterations=max(1, int(region_cells) // 2),
+                                                    mask=reg)
+                    obst[b] |= grown & above[b]
             obst |= hit[lab] & above
     return obst & known
+
+
+def layers_halo(res: float, *, fill_holes: bool = True, max_fill_m: float | None = None,
+                max_object_m: float = 40.0, points: bool = False) -> int:
+    """Cells of halo a window needs for :func:`build_layers` to give its cells exactly the
+    values the whole map gives them (``region_cells`` as build_layers sets it).
+
+    The reach adds up as: the hole fill's box (``max_half`` cells); the ground filter's
+    openings, Rc = f * sum(w_k - 1) + f pooled cells (f the pooling factor); the
+    nearest-cell values holes beyond ``max_half`` get, whose source lies up to
+    sqrt(2) (Rc + max_half) cells away; the region test's L + L / 2 cells (a region
+    must be seen whole to be sized); a few cells for the step and within-cell tests."""
+    if max_fill_m is None:
+        max_fill_m = max(2.0, 3.0 * res)
+    max_half = int(math.floor(max_fill_m / res + 1e-9)) if fill_holes else 0
+    reach = 3 + (3 if points else 0)
+    if max_object_m and max_object_m > 0:
+        f, windows = pmf_windows(res, max_object_m)
+        rc = f * sum(w - 1 for w in windows) + f
+        L = region_cells(res, max_object_m)
+        reach += L + L // 2 + rc + int(math.ceil(math.sqrt(2.0) * (rc + max_half + 2)))
+    return int(reach + 2 * max_half + 2)
+
+
+def region_cells(res: float, max_object_m: float) -> int:
+    """L of :func:`_obstacles`: 1.5 times the largest object, in cells."""
+    return max(4, int(math.ceil(1.5 * max_object_m / res)))
 
 
 def _uncertainty(valid, count, var, fill_level, max_fill_half, sigma_ref, n_ref):
@@ -231,7 +416,8 @@ def build_layers(E, count, var, res, *, fill_holes, max_fill_m, vehicle, obstacl
         slope = ndimage.minimum_filter(_robust_gradient(E_all, res), size=3, mode="nearest")
         np.minimum(slope, np.float32(climb), out=slope)
         within = within_fn(E_all, thr + slope * (res * math.sqrt(2.0)))
-    obst = _obstacles(E_all, known, res, thr, climb, pmf, within)
+    obst = _obstacles(E_all, known, res, thr, climb, pmf, within,
+                      region_cells(res, max_object_m) if pmf is not None else None)
     U = _uncertainty(valid, count, var, level_all, max(max_half, 1), sigma_ref_m, density_ref)
     info = {
         "obstacle_height_m": thr,
