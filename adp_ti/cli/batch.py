@@ -186,6 +186,10 @@ def batch_run(
     vehicle: Optional[FsPath] = VEHICLE_OPT,
     plot: Optional[FsPath] = typer.Option(None, "--plot", help="Also write a figure of all the file's "
                                           "results: starts and goals by status, times (.png, .pdf, .svg)."),
+    query_units: Optional[str] = typer.Option(None, "--query-units", help="Units of a query CSV's x "
+                                              "and y: crs (the terrain's source CRS units), ft, us-ft, "
+                                              "... (default m). QUERIES may also be a .gpkg / .geojson "
+                                              "point layer (docs/batch.md)."),
 ):
     """Plan every query of QUERIES.csv and append one JSON line per result to --out as it
     completes; a re-run with the same --out and the same settings plans only the queries
@@ -206,7 +210,12 @@ def batch_run(
     popts = planner_options(max_expansions, max_time, goal_tolerance, epsilon, reverse_penalty,
                             forward_only, vehicle, escalate_after, lazy,
                             escalate_stalled=escalate_stalled)  # checked before any work
-    qs = read_queries(queries)
+    from ..batch.query import POINT_LAYER_EXTS
+
+    # point layers and CRS units are placed on the terrain: it is loaded first for them
+    early = queries.suffix.lower() in POINT_LAYER_EXTS or query_units == "crs"
+    t_early = load_terrain_spec(terrain, resolution) if early else None
+    qs = read_queries(queries, terrain=t_early, units=query_units)
     target = check_out_path(out)
     if plot is not None:
         check_output(plot, "--plot", FIGURE_EXTS)
@@ -222,11 +231,13 @@ def batch_run(
         old = read_manifest(target)  # None: a new file; a file that is not ours: refused untouched
         if old is not None:  # the cheap checks before the terrain is loaded
             check_manifest(out, old, manifest, keys=("version", "queries", "planner", "poses"))
-        t = load_terrain_spec(terrain, resolution)
+        t = t_early if t_early is not None else load_terrain_spec(terrain, resolution)
         manifest["terrain"] = terrain_fingerprint(t)
         if old is not None:
             check_manifest(out, old, manifest)
-        done = read_records(target, fields=("id", "status"))  # each checked: id, a known status
+        # each record checked: an id, a known status (and what the figure draws, for --plot)
+        done = read_records(target, fields=("id", "status"),
+                            check=None if plot is None else ("id", "status", "time_s", "start", "goal", "poses"))
         ids = {q.id for q in qs}
         foreign = [d["id"] for d in done if d["id"] not in ids]
         if foreign:

@@ -25,7 +25,7 @@ def export(
     resolution: float = RESOLUTION_OPT,
 ):
     """Write the paths of a batch result file as a line layer: one feature per query
-    (id, status, error code and message, cost, length_m, reverse_length_m, expansions,
+    (id, status, error_code, message, cost, length_m, reverse_length_m, expansions,
     time_s, epsilon); queries without a path (failures, or --no-poses records) get a
     null geometry."""
     from ..batch.records import read_manifest, read_records, terrain_fingerprint

@@ -12,7 +12,7 @@ extension names:
   written here with :mod:`json`.  GeoJSON has no other CRS, so a terrain without one
   is refused (:class:`~adp_ti.errors.ConfigError` naming the fix).
 
-Every feature carries the query ``id``, ``status``, ``error_code``, ``error_msg``,
+Every feature carries the query ``id``, ``status``, ``error_code``, ``message``,
 ``cost``, ``length_m``, ``reverse_length_m``, ``expansions``, ``time_s`` and
 ``epsilon`` (null where unknown); ``adp-ti plan``'s feature adds the scalar path
 metrics of its JSON.  A query without a path (any status but SUCCESS, or a path of
@@ -49,10 +49,10 @@ LAYER = "paths"
 #: Decimal places of a GeoJSON longitude/latitude (1e-7 degree: about 1 cm).
 LONLAT_DECIMALS = 7
 #: The attributes every feature has, in this order (then any extra ones).
-FIELDS = ("id", "status", "error_code", "error_msg", "cost", "length_m", "reverse_length_m",
+FIELDS = ("id", "status", "error_code", "message", "cost", "length_m", "reverse_length_m",
           "expansions", "time_s", "epsilon")
 _INT_FIELDS = {"expansions", "gear_shifts", "points"}
-_STR_FIELDS = {"id", "status", "error_code", "error_msg"}
+_STR_FIELDS = {"id", "status", "error_code", "message"}
 #: The scalar metrics of ``adp-ti plan``'s JSON that its feature also carries.
 PLAN_METRICS = ("points", "gear_shifts", "smoothness", "pass_rate", "max_abs_pitch_deg",
                 "max_abs_roll_deg", "min_clearance_m", "mean_obstacle_dist_m",
@@ -89,6 +89,10 @@ def _num(v):
     return f if math.isfinite(f) else None
 
 
+def _text(v) -> Optional[str]:
+    return v if isinstance(v, str) and v else None
+
+
 def _line(poses) -> Optional[np.ndarray]:
     if poses is None:
         return None
@@ -108,7 +112,7 @@ def plan_feature(result, query_id: str = "plan", time_s: Optional[float] = None)
     props = {
         "id": str(query_id), "status": status,
         "error_code": None if status == "SUCCESS" else (result.error_code or status),
-        "error_msg": result.message or None,
+        "message": result.message or None,
         "cost": _num(result.path.cost(result.weights)) if ok else None,
         "length_m": _num(result.path.length_m) if ok else None,
         "reverse_length_m": _num(result.path.reverse_length_m) if ok else None,
@@ -136,7 +140,7 @@ def record_features(records: Iterable[dict]) -> list[PathFeature]:
         props = {
             "id": str(r.get("id")), "status": status,
             "error_code": None if ok else (r.get("error_code") or status),
-            "error_msg": r.get("error_msg") if isinstance(r.get("error_msg"), str) else None,
+            "message": _text(r.get("message", r.get("error_msg"))),  # error_msg: older files
             "cost": _num(r.get("cost")), "length_m": _num(r.get("length_m")),
             "reverse_length_m": _num(r.get("reverse_m")),
             "expansions": int(exp) if isinstance(exp, (int, float)) and not isinstance(exp, bool)
@@ -263,9 +267,10 @@ def write_gpkg(path, features: Sequence[PathFeature], crs_wkt: Optional[str], un
     if crs_wkt is not None:
         _crs(import_pyproj(), crs_wkt, "the terrain's CRS")  # one line now, not GDAL's words later
     else:
-        warnings.warn(f"{Path(path).name}: the terrain has no CRS, so the GeoPackage has none; its "
-                      f"coordinates are the source's units (metres x {1 / unit_m:g}); ingest from a "
-                      "file that records its CRS to place the paths", GeoWarning, stacklevel=3)
+        units = "metres" if unit_m == 1.0 else f"the source's units ({unit_m:g} m each)"
+        warnings.warn(f"{Path(path).name}: no CRS is known (the terrain has none, or none was given), "
+                      f"so the GeoPackage has none; its coordinates are {units}. Ingest the terrain "
+                      "from a file that records its CRS to place the paths", GeoWarning, stacklevel=3)
     geom = np.empty(len(features), dtype=object)
     for k, f in enumerate(features):
         geom[k] = None if f.poses is None else _wkb_line(np.asarray(f.poses)[:, :2] / unit_m)
@@ -287,6 +292,7 @@ def write_gpkg(path, features: Sequence[PathFeature], crs_wkt: Optional[str], un
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # GDAL's notes on null geometries
+                warnings.simplefilter("ignore", UserWarning)  # "'crs' was not provided": said above
                 raw.write(str(tmp), geom, data, cols, field_mask=masks, layer=LAYER, driver="GPKG",
                           geometry_type="LineString", crs=crs_wkt, promote_to_multi=False)
         except (pyogrio.errors.DataSourceError, pyogrio.errors.DataLayerError,
@@ -457,7 +463,9 @@ def _read_gpkg_points(p: Path, fname: str):
     from pyogrio import raw
 
     try:
-        layers = pyogrio.list_layers(str(p))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # GDAL's own words on a bad file
+            layers = pyogrio.list_layers(str(p))
     except Exception as exc:  # pyogrio's DataSourceError and GDAL's others
         raise _bad(fname, f"is not a readable GeoPackage ({str(exc).splitlines()[0][:120]}); write "
                           "the query points with a GIS (QGIS, ogr2ogr) or as CSV") from None
@@ -469,8 +477,10 @@ def _read_gpkg_points(p: Path, fname: str):
         raise _bad(fname, f"has {len(names)} layers ({', '.join(names[:5])}) and none is named "
                           "'queries'; name the query point layer 'queries'")
     try:
-        info = pyogrio.read_info(str(p), layer=layer)
-        meta, _, geom, data = raw.read(str(p), layer=layer)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            info = pyogrio.read_info(str(p), layer=layer)
+            meta, _, geom, data = raw.read(str(p), layer=layer)
     except Exception as exc:
         raise _bad(fname, f"layer {layer!r} cannot be read ({str(exc).splitlines()[0][:120]}); the "
                           "file is corrupted or not a GeoPackage") from None
