@@ -500,12 +500,14 @@ def read_manifest(path) -> Optional[dict]:
     return None
 
 
-def read_records(path, *, tolerate_torn: bool = True, fields=None) -> list[dict]:
+def read_records(path, *, tolerate_torn: bool = True, fields=None, check=None) -> list[dict]:
     """The records of a result file, in file order (the manifest line is skipped).
 
     A last line without its newline (a write cut by SIGKILL or a full disk) is dropped;
     any other line that is not a record is a :class:`ResultFileError` naming the line.
-    ``fields`` keeps only those keys of each record (less memory for a large file).
+    ``fields`` keeps only those keys of each record (less memory for a large file);
+    ``check`` names the fields checked (:func:`check_record`; default: ``fields``, or
+    all when None), so that fields not kept can be checked too.
     The file is read line by line: a device, FIFO or other non-regular file is refused
     without reading it, and a line longer than :data:`MAX_LINE_BYTES` is an error."""
     path = Path(path)
@@ -528,7 +530,7 @@ def read_records(path, *, tolerate_torn: bool = True, fields=None) -> list[dict]
         if n == 1 and is_manifest(d):
             check_manifest_line(path, d)
             continue
-        d = check_record(path, n, d, fields)
+        d = check_record(path, n, d, fields if check is None else check)
         out.append(d if fields is None else {k: d.get(k) for k in fields})
     return out
 

@@ -235,7 +235,9 @@ def batch_run(
         manifest["terrain"] = terrain_fingerprint(t)
         if old is not None:
             check_manifest(out, old, manifest)
-        done = read_records(target, fields=("id", "status"))  # each checked: id, a known status
+        # each record checked: an id, a known status (and what the figure draws, for --plot)
+        done = read_records(target, fields=("id", "status"),
+                            check=None if plot is None else ("id", "status", "time_s", "start", "goal", "poses"))
         ids = {q.id for q in qs}
         foreign = [d["id"] for d in done if d["id"] not in ids]
         if foreign:
