@@ -3,7 +3,10 @@
 ``adp-ti ingest CLOUD_OR_DEM --resolution 0.5 --out terrain.npz [--plot terrain.png]``
 reads a point cloud (PLY, PCD, XYZ, PTS, LAS, LAZ) or a DEM raster, builds the terrain
 layers (:mod:`adp_ti.io`), prints a summary and writes the ``.npz`` (and the
-figure) only when everything succeeded.
+figure) only when everything succeeded.  ``--out DIR`` (no suffix, or an existing
+directory) or ``--store DIR`` writes a tiled terrain store instead, in bounded memory: a
+LAS/LAZ streamed band by band, a DEM / VRT / COG block by block
+(:mod:`adp_ti.io.store_ingest`).
 
 ``adp-ti bench ingest`` prints gridding throughput (points per second, parsing
 excluded) and the time and peak memory of a synthetic cloud written as LAS and ingested
@@ -32,7 +35,17 @@ from .common import FIGURE_EXTS, app, bench_app, check_output, fail, friendly
 def ingest_cmd(
     source: Path = typer.Argument(..., help="Point cloud (.ply .pcd .xyz .pts .las .laz) or DEM "
                                             "(.tif .tiff .asc .vrt .img).", show_default=False),
-    out: Path = typer.Option(..., "--out", "-o", help="Terrain file to write (.npz)."),
+    out: Optional[Path] = typer.Option(
+        None, "--out", "-o",
+        help="Terrain file to write (.npz), or a directory (a name without a suffix, or an "
+             "existing directory) for a tiled terrain store (--terrain opens it like a DEM)."),
+    store: Optional[Path] = typer.Option(
+        None, "--store", help="Write a tiled terrain store into this directory (same as --out DIR)."),
+    tile: int = typer.Option(512, "--tile", min=16, help="Store: cells a tile side."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Store: replace an existing store."),
+    workers: Optional[int] = typer.Option(None, "--workers", min=1,
+                                          help="Store from a DEM: processes (default: the CPUs, "
+                                               "at most 4)."),
     resolution: Optional[float] = typer.Option(
         None, "--resolution", "-r",
         help="Cell size in metres (default 0.5 for clouds; a DEM keeps its pixel size)."),
@@ -70,6 +83,21 @@ def ingest_cmd(
 
     from .. import io as aio
 
+    if store is None and out is not None and (out.is_dir() or out.suffix == ""):
+        store, out = out, None
+    if store is not None and out is not None:
+        fail("give --out FILE.npz or a store directory (--store DIR / --out DIR), not both")
+    if store is None and out is None:
+        fail("give --out FILE.npz, or --store DIR / --out DIR for a tiled terrain store")
+    if store is not None:
+        if plot is not None:
+            fail("--plot draws a whole-map terrain; it does not apply to a tiled store")
+        return _ingest_store(source, store, resolution, tile=tile, overwrite=overwrite,
+                             workers=workers, statistic=statistic, ground_only=ground_only,
+                             units=units, z_units=z_units, keep_noise=keep_noise,
+                             remove_outliers=remove_outliers, voxel=voxel, no_fill=no_fill,
+                             max_fill=max_fill, obstacle_m=obstacle_m,
+                             memory_budget_mb=memory_budget_mb, stream=stream, as_json=as_json)
     check_output(out, "--out", (".npz",))  # an existing, writable folder; before any work
     check_output(plot, "--plot", FIGURE_EXTS)
     src, ext = aio.check_source(source)
@@ -118,6 +146,59 @@ def ingest_cmd(
     typer.echo(f"time      {elapsed:.2f} s")
     for w in written:
         typer.echo(f"wrote     {w}")
+
+
+def _ingest_store(source, store, resolution, *, tile, overwrite, workers, statistic, ground_only,
+                  units, z_units, keep_noise, remove_outliers, voxel, no_fill, max_fill,
+                  obstacle_m, memory_budget_mb, stream, as_json):
+    """``adp-ti ingest SOURCE --store DIR``: a LAS/LAZ streamed, or a DEM block by block,
+    into a tiled terrain store (adp_ti.io.tilestore)."""
+    from .. import io as aio
+    from ..io import store_ingest
+
+    src, ext = aio.check_source(source)
+    is_dem = ext in aio.DEM_EXTS
+    if not is_dem and ext not in aio.LAS_EXTS:
+        fail(f"a store is made from a LAS/LAZ or a DEM; {src.name} is {ext}: ingest it to .npz")
+    if remove_outliers or voxel is not None:
+        fail("--remove-outliers and --voxel need all points in memory; a store is streamed")
+    if is_dem and (ground_only or keep_noise or stream is not None or statistic != "p10"):
+        fail("--ground-only, --keep-noise, --statistic and --stream/--no-stream apply to point "
+             "clouds, not to a DEM")
+    parent = Path(store).resolve().parent
+    if not parent.is_dir():
+        fail(f"--store {store}: the folder {parent} does not exist; create it first")
+    kw = dict(fill_holes=not no_fill, max_fill_m=max_fill, obstacle_m=obstacle_m, units=units,
+              z_units=z_units)
+    if memory_budget_mb is not None:
+        kw["memory_budget"] = memory_budget_mb * 1024**2
+    t0 = time.perf_counter()
+    if is_dem:
+        st = store_ingest.dem_to_store(src, store, aio.IngestOptions(**kw), tile=tile,
+                                       workers=workers, overwrite=overwrite,
+                                       resolution_m=resolution)
+        report = None
+    else:
+        kw.update(statistic=statistic, ground_only=ground_only, drop_noise=not keep_noise)
+        st, report = store_ingest.las_to_store(src, store, 0.5 if resolution is None else resolution,
+                                               aio.IngestOptions(**kw), tile=tile,
+                                               overwrite=overwrite)
+    elapsed = time.perf_counter() - t0
+    H, W = st.info.shape
+    meta = st.info.metadata.get("ingest", {})
+    if as_json:
+        typer.echo(json.dumps({"store": str(st.path), "shape": [H, W],
+                               "resolution_m": st.info.resolution_m, "tile": st.tile,
+                               "origin_m": list(st.info.origin_m), "ingest": meta,
+                               "seconds": round(elapsed, 3)}, indent=1, default=str))
+        return
+    typer.echo(f"store     {st.path} ({st.tiles_present()} tiles of {st.tile} cells)")
+    typer.echo(f"grid      {H:,} x {W:,} cells at {st.info.resolution_m:g} m, origin "
+               f"({st.info.origin_m[0]:.3f}, {st.info.origin_m[1]:.3f}) m")
+    if report is not None:
+        typer.echo(f"points    {report.points_in_file:,} in the file, {report.points_kept:,} kept, "
+                   f"{meta.get('points_gridded', 0):,} gridded in {meta.get('bands')} band(s)")
+    typer.echo(f"time      {elapsed:.2f} s ({H * W / max(elapsed, 1e-9) / 1e6:.1f} M cells/s)")
 
 
 # ---------------------------------------------------------------------------------------

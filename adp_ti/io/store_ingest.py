@@ -1,0 +1,265 @@
+"""Ingest into a tile store (:mod:`adp_ti.io.tilestore`) in bounded memory.
+
+* :func:`las_to_store` -- a LAS/LAZ of any size: pass 1 reads the file for the exact
+  bounds of the kept points (so the grid frame and the z quantisation are those of
+  :func:`~adp_ti.io.stream.terrain_from_las_streamed`); pass 2 turns each chunk into the
+  same 64-bit sort keys and appends them to one temporary file per *band* of whole rows
+  (the band plus its halo, so keys of halo rows go to two bands); then each band is
+  sorted, gridded (:class:`~adp_ti.io.gridding.CellGrids`), its layers built
+  (:func:`~adp_ti.io.layers.build_layers` on band + halo, cropped) and its tiles written.
+  Memory: one band's keys and rasters (``band_mb``); disk: the keys once more (8 B per
+  point, a little more for the halo rows).
+* :func:`dem_to_store` -- a DEM / VRT / COG through :class:`~adp_ti.io.dem_source.DemSource`
+  compute blocks, in ``workers`` processes.
+
+Both give the layers of the whole-map path cell for cell (tested).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ConfigError, DegenerateInput, PointCloudReadError
+from ..model.tiles import RasterInfo, Window
+from ..model.vehicle import Vehicle
+from .common import LAS_EXTS, check_source, obstacle_height_m
+from .gridding import Binned, CellGrids, KeyMaker, check_resolution, frame_from_extent, parse_statistic
+from .layers import build_layers, layers_halo, pmf_windows
+from .options import IngestOptions
+from .readers import LasSource, LoadReport
+from .tilestore import TILE, TileStoreSource, TileStoreWriter, store_from_source
+
+#: Default memory a band may take (MiB): its sort keys plus its rasters and the layer
+#: computation's working set.
+BAND_MB = 384
+#: Bytes per band cell: the grids (E f8, count i4, var f4, zmax f8 = 24 B) plus the
+#: layers' working rasters (about 96 B, docs/ingestion.md).
+BAND_BYTES_PER_CELL = 120
+
+
+def _bar(total: int, progress, desc: str, unit: str = "pt"):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, unit=unit, unit_scale=True, desc=desc, leave=False,
+                disable=(None if progress is None else not progress))
+
+
+def point_layers(grids: CellGrids, res: float, opts: IngestOptions, binned: Binned | None):
+    """(elevation, valid, obstacles, uncertainty, info) of gridded points, as
+    :func:`~adp_ti.io.points.terrain_from_grids` makes them (the same within-cell test and
+    uncertainty references), without building a Terrain."""
+    E, count, var, zmax = grids.rasters()
+    H, W = grids.H, grids.W
+    v = opts.vehicle or Vehicle()
+    sig = (obstacle_height_m(v) / 3.0) if opts.sigma_ref_m is None else float(opts.sigma_ref_m)
+    min_pts = opts.obstacle_min_points
+
+    def within_fn(E_all, h_cell):
+        thr_z = E_all + h_cell
+        with np.errstate(invalid="ignore"):
+            hit = zmax > thr_z
+        if min_pts > 1 and hit.any():
+            runs = np.flatnonzero(hit.ravel()[binned.cells])
+            n_above = binned.count_above(runs, thr_z.ravel()[binned.cells[runs]])
+            hit = np.zeros(H * W, dtype=bool)
+            hit[binned.cells[runs[n_above >= min_pts]]] = True
+            hit = hit.reshape(H, W)
+        return hit
+
+    return build_layers(E, count, var, res, fill_holes=opts.fill_holes, max_fill_m=opts.max_fill_m,
+                        vehicle=v, obstacle_m=opts.obstacle_m, ground_slope=opts.ground_slope,
+                        dh_max_m=opts.dh_max_m, max_object_m=opts.max_object_m, sigma_ref_m=sig,
+                        density_ref=opts.density_ref, within_fn=within_fn)
+
+
+def _plan_bands(H: int, W: int, res: float, opts: IngestOptions, tile: int, band_rows, band_mb,
+                points_per_cell: float):
+    f, _ = pmf_windows(res, opts.max_object_m or 1.0)
+    unit = tile * f // math.gcd(tile, f)
+    halo = layers_halo(res, fill_holes=opts.fill_holes, max_fill_m=opts.max_fill_m,
+                       max_object_m=opts.max_object_m, points=True)
+    halo = -(-halo // f) * f
+    if band_rows is None:
+        per_row = W * (BAND_BYTES_PER_CELL + 8.0 * points_per_cell)
+        rows = int((float(band_mb) * 2**20) // max(per_row, 1.0)) - 2 * halo
+        band_rows = max(unit, (rows // unit) * unit)
+    else:
+        if not (isinstance(band_rows, (int, np.integer)) and band_rows >= 1):
+            raise ConfigError(f"band_rows must be a positive integer, got {band_rows!r}")
+        band_rows = max(unit, -(-int(band_rows) // unit) * unit)
+    bands = [(r, min(H, r + band_rows)) for r in range(0, H, band_rows)]
+    return bands, halo, band_rows
+
+
+def las_to_store(path, out, resolution_m: float = 0.5, options: IngestOptions | None = None, *,
+                 tile: int = TILE, band_rows: int | None = None, band_mb: float = BAND_MB,
+                 overwrite: bool = False, progress: bool | None = None, tmpdir=None,
+                 **kw) -> tuple[TileStoreSource, LoadReport]:
+    """Stream a LAS/LAZ into a tile store at ``out`` (see the module docstring).
+
+    Options as for :func:`~adp_ti.io.stream.terrain_from_las_streamed` (no open3d
+    filters); ``band_rows`` forces the band height (cells; default: what ``band_mb`` MiB
+    holds), ``tmpdir`` the folder of the temporary key files (default: inside ``out``).
+    Returns (the store opened, the load report)."""
+    opts = IngestOptions.from_kwargs(options, **kw)
+    if opts.remove_outliers or opts.voxel_m is not None:
+        raise ConfigError("remove_outliers and voxel_m need all points in memory; they cannot be "
+                          "streamed into a store: drop the filters")
+    t0 = time.perf_counter()
+    res = check_resolution(resolution_m)
+    kind, pct = parse_statistic(opts.statistic)
+    p, ext = check_source(path)
+    if ext not in LAS_EXTS:
+        raise PointCloudReadError(f"a store is streamed from LAS/LAZ; {p.name} is {ext}")
+    if not (isinstance(band_mb, (int, float)) and math.isfinite(band_mb) and band_mb > 0):
+        raise ConfigError(f"band_mb must be > 0 MiB, got {band_mb!r}")
+    report = LoadReport(path=p.name, format=LAS_EXTS[ext])
+    src = LasSource(p, LAS_EXTS[ext], opts, report)
+    name = opts.name or p.stem
+    bar = _bar(2 * src.n, progress, f"ingest {p.name} -> store")
+    try:
+        for _ in src.chunks(count=True, progress=bar):
+            pass
+        n = src.kept
+        if n == 0:
+            raise DegenerateInput(f"all {report.points_in_file:,} points of {p.name} are filtered "
+                                  "out: nothing to build a terrain from")
+        if n < opts.min_points:
+            raise DegenerateInput(f"{p.name} gives {n} usable points; at least {opts.min_points} "
+                                  "are needed")
+        report.points_kept = n
+        report.read_s = time.perf_counter() - t0
+        ox, oy, H, W = frame_from_extent(src.lo, src.hi, 0, res, opts.bounds, 1 << 62)
+        km = KeyMaker(ox, oy, res, H, W, src.lo[2], src.hi[2])
+        bands, halo, band_rows = _plan_bands(H, W, res, opts, tile, band_rows, band_mb,
+                                             n / float(H * W))
+        ext_rows = [(max(0, a - halo), min(H, b + halo)) for a, b in bands]
+        info = RasterInfo(shape=(H, W), resolution_m=res, origin_m=(ox, oy),
+                          crs_wkt=report.crs_wkt, unit_m=float(report.scale_xy_m or 1.0),
+                          block=tile, name=name, metadata={})
+        writer = TileStoreWriter(out, info, tile=tile, overwrite=overwrite)
+        tmp = Path(tempfile.mkdtemp(prefix=".keys_", dir=str(tmpdir or writer.path)))
+        try:
+            files = [open(tmp / f"band{b}.keys", "wb") for b in range(len(bands))]
+            counts = np.zeros(len(bands), dtype=np.int64)
+            zb = km.zbits
+            lims = [(np.int64(a * W) << zb, np.int64(b * W) << zb) for a, b in ext_rows]
+            buf = np.empty(0, dtype=np.int64)
+            try:
+                for blk in src.chunks(count=False, progress=bar):
+                    if buf.shape[0] < blk.shape[0]:
+                        buf = np.empty(blk.shape[0], dtype=np.int64)
+                    k = km.keys(blk, buf)
+                    kk = buf[:k]
+                    if len(bands) == 1:
+                        files[0].write(kk.tobytes())
+                        counts[0] += k
+                        continue
+                    for b, (lo, hi) in enumerate(lims):
+                        sel = kk[(kk >= lo) & (kk < hi)]
+                        if sel.shape[0]:
+                            files[b].write(sel.tobytes())
+                            counts[b] += sel.shape[0]
+            finally:
+                for fh in files:
+                    fh.close()
+            bar.close()
+            gridded = _grid_bands(tmp, bands, ext_rows, counts, km, W, res, opts, kind, pct,
+                                  writer, progress)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    finally:
+        bar.close()
+    if gridded < opts.min_points:
+        raise DegenerateInput(f"only {gridded} points lie in the grid; at least {opts.min_points} "
+                              "are needed")
+    meta = {"ingest": {"source": "points", "file": p.name, "streamed": True, "store": True,
+                       "passes": 2, "bands": len(bands), "band_rows": band_rows,
+                       "halo_cells": halo, "statistic": kind, "points_given": int(n),
+                       "points_gridded": int(gridded), "dropped_nonfinite": int(km.nonfinite),
+                       "dropped_outside": int(km.outside), "crs": report.crs,
+                       "total_s": round(time.perf_counter() - t0, 6), "load": report.as_dict(),
+                       **{k: getattr(opts, k) for k in ("fill_holes", "max_fill_m", "obstacle_m",
+                                                         "ground_slope", "dh_max_m",
+                                                         "max_object_m")}}}
+    writer.close(meta)
+    return TileStoreSource(writer.path), report
+
+
+def _grid_bands(tmp: Path, bands, ext_rows, counts, km: KeyMaker, W: int, res: float,
+                opts: IngestOptions, kind, pct, writer: TileStoreWriter, progress) -> int:
+    """Sort, grid, build and write each band; returns the points gridded (core rows)."""
+    zb = km.zbits
+    gridded = 0
+    bar = _bar(int(sum(b - a for a, b in bands)) * W, progress, "layers -> tiles", unit="cell")
+    try:
+        for b, ((r0, r1), (e0, e1)) in enumerate(zip(bands, ext_rows)):
+            f = tmp / f"band{b}.keys"
+            if counts[b] == 0:
+                f.unlink(missing_ok=True)
+                bar.update((r1 - r0) * W)
+                continue
+            key = np.fromfile(f, dtype=np.int64)
+            f.unlink()
+            if key.shape[0] != counts[b]:
+                raise PointCloudReadError(f"the temporary key file of band {b} holds {key.shape[0]:,} "
+                                          f"keys, {int(counts[b]):,} written: the disk is full or "
+                                          "the folder was changed; free space and retry")
+            key -= np.int64(e0 * W) << zb
+            binned = Binned.from_keys(key, zb, km.z0, km.q)
+            # points in the core rows (the halo rows' points belong to their own bands)
+            c_lo, c_hi = (r0 - e0) * W, (r1 - e0) * W
+            inside = (binned.cells >= c_lo) & (binned.cells < c_hi)
+            gridded += int(binned.counts[inside].sum())
+            grids = CellGrids.empty(e1 - e0, W)
+            grids.add(binned, kind, pct)
+            if opts.obstacle_min_points == 1:
+                binned = None
+                del key
+            try:
+                elev, valid, obst, U, _ = point_layers(grids, res, opts, binned)
+            except DegenerateInput:  # no finite cell in the band and its halo: UNKNOWN tiles
+                bar.update((r1 - r0) * W)
+                continue
+            del grids, binned
+            s = slice(r0 - e0, r1 - e0)
+            writer.write(r0, 0, Window(elevation=elev[s], valid=valid[s], obstacles=obst[s],
+                                       uncertainty=U[s]))
+            bar.update((r1 - r0) * W)
+    finally:
+        bar.close()
+    return gridded
+
+
+def dem_to_store(path, out, options: IngestOptions | None = None, *, tile: int = TILE,
+                 workers: int | None = None, compute_block: int | None = None,
+                 overwrite: bool = False, progress: bool | None = None, **kw) -> TileStoreSource:
+    """A DEM / VRT / COG into a tile store, compute block by compute block (each a whole
+    number of tiles), in ``workers`` processes (default: the CPUs, at most 4)."""
+    from .dem_source import COMPUTE_BLOCK, DemSource
+
+    cb = compute_block or max(tile, (COMPUTE_BLOCK // tile) * tile)
+    if cb % tile:
+        cb = -(-cb // tile) * tile
+    src = DemSource(path, options, compute_block=cb, cache_blocks=1, **kw)
+    if src.compute_block % tile:
+        raise ConfigError(f"the compute block ({src.compute_block}) must be a multiple of the tile "
+                          f"({tile}); pick a tile that divides it")
+    if workers is None:
+        workers = max(1, min(4, os.cpu_count() or 1))
+    t0 = time.perf_counter()
+    H, W = src.info.shape
+    st = store_from_source(src, out, tile=tile, overwrite=overwrite, band_rows=src.compute_block,
+                           workers=workers, progress=progress,
+                           metadata={"ingest": {**src.info.metadata.get("ingest", {}),
+                                                "store": True, "workers": int(workers)}})
+    st.ingest_s = time.perf_counter() - t0
+    st.cells_per_s = H * W / max(st.ingest_s, 1e-9)
+    return st
