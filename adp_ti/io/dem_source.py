@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError, DegenerateInput, DependencyError, PointCloudReadError
-from ..model.terrain import MEASURED, UNKNOWN
+from ..model.terrain import MEASURED, UNKNOWN  # noqa: F401 (MEASURED: re-export)
 from ..model.tiles import RasterInfo, Window
 from .common import DEM_EXTS, check_source
 from .layers import build_layers, layers_halo, pmf_windows
@@ -116,7 +116,84 @@ def _check_vrt_tiles(ds, p: Path) -> None:
                                       f"({type(exc).__name__}: {exc}); fix or replace the tile") from None
 
 
-class DemSource:
+class BlockedSource:
+    """Shared reading machinery: a subclass sets ``info``, ``compute_block`` and
+    ``_cache_n`` and implements :meth:`compute` (the layers of a compute block plus halo,
+    cropped); :meth:`read` assembles windows from cached compute blocks, so a cell is
+    always computed the same way whatever window asks for it."""
+
+    def _init_cache(self, cache_blocks: int) -> None:
+        if not (isinstance(cache_blocks, (int, np.integer)) and cache_blocks >= 1):
+            raise ConfigError(f"cache_blocks must be an integer >= 1, got {cache_blocks!r}")
+        self._lock = threading.Lock()
+        self._cache: OrderedDict = OrderedDict()
+        self._cache_n = int(cache_blocks)
+
+    def compute(self, i0: int, i1: int, j0: int, j1: int) -> Window:  # pragma: no cover
+        raise NotImplementedError
+
+    def _block(self, bi: int, bj: int) -> Window:
+        key = (bi, bj)
+        with self._lock:
+            hit = self._cache.get(key)
+            if hit is not None:
+                self._cache.move_to_end(key)
+                return hit
+        win = self.compute(bi * self.compute_block, (bi + 1) * self.compute_block,
+                           bj * self.compute_block, (bj + 1) * self.compute_block)
+        with self._lock:
+            self._cache[key] = win
+            while len(self._cache) > self._cache_n:
+                self._cache.popitem(last=False)
+        return win
+
+    def read(self, i0: int, i1: int, j0: int, j1: int) -> Window:
+        """The base layers of rows [i0, i1) x columns [j0, j1) (Terrain frame)."""
+        i0, i1, j0, j1 = check_window(self.info, i0, i1, j0, j1)
+        B = self.compute_block
+        bi0, bi1, bj0, bj1 = i0 // B, (i1 - 1) // B, j0 // B, (j1 - 1) // B
+        if bi0 == bi1 and bj0 == bj1:
+            blk = self._block(bi0, bj0)
+            s = (slice(i0 - bi0 * B, i1 - bi0 * B), slice(j0 - bj0 * B, j1 - bj0 * B))
+            return Window(elevation=blk.elevation[s].copy(), valid=blk.valid[s].copy(),
+                          obstacles=blk.obstacles[s].copy(), uncertainty=blk.uncertainty[s].copy())
+        out = unknown_window(i1 - i0, j1 - j0)
+        for bi in range(bi0, bi1 + 1):
+            for bj in range(bj0, bj1 + 1):
+                blk = self._block(bi, bj)
+                r0, r1 = max(i0, bi * B), min(i1, (bi + 1) * B)
+                c0, c1 = max(j0, bj * B), min(j1, (bj + 1) * B)
+                src = (slice(r0 - bi * B, r1 - bi * B), slice(c0 - bj * B, c1 - bj * B))
+                dst = (slice(r0 - i0, r1 - i0), slice(c0 - j0, c1 - j0))
+                out.elevation[dst] = blk.elevation[src]
+                out.valid[dst] = blk.valid[src]
+                out.obstacles[dst] = blk.obstacles[src]
+                out.uncertainty[dst] = blk.uncertainty[src]
+        return out
+
+    def _close_handle(self) -> None:
+        pass
+
+    def close(self) -> None:
+        """Close the file handle (a later read opens it again) and drop the cache."""
+        with self._lock:
+            self._close_handle()
+            self._cache.clear()
+
+    def __getstate__(self):  # picklable: the handle, the lock and the cache stay behind
+        d = dict(self.__dict__)
+        d["_cache"], d["_lock"] = OrderedDict(), None
+        for k in list(d):
+            if k in ("_ds", "_reader"):
+                d[k] = None
+        return d
+
+    def __setstate__(self, d):
+        self.__dict__.update(d)
+        self._lock = threading.Lock()
+
+
+class DemSource(BlockedSource):
     """A DEM, COG or VRT mosaic as a :class:`~adp_ti.model.tiles.TileSource`.
 
     Args:
@@ -147,12 +224,8 @@ class DemSource:
                                       f"{', '.join(sorted(DEM_EXTS))}")
         if not (isinstance(compute_block, (int, np.integer)) and compute_block >= 16):
             raise ConfigError(f"compute_block must be an integer >= 16 cells, got {compute_block!r}")
-        if not (isinstance(cache_blocks, (int, np.integer)) and cache_blocks >= 1):
-            raise ConfigError(f"cache_blocks must be an integer >= 1, got {cache_blocks!r}")
         self.path, self.options = p, opts
-        self._lock = threading.Lock()
-        self._cache: OrderedDict = OrderedDict()
-        self._cache_n = int(cache_blocks)
+        self._init_cache(cache_blocks)
         self._ds = None
         geo = self._open_geometry(p, opts, resolution_m)
         self._geo = geo
@@ -290,21 +363,6 @@ class DemSource:
 
     # -- layers ---------------------------------------------------------------------------
 
-    def _block(self, bi: int, bj: int) -> Window:
-        key = (bi, bj)
-        with self._lock:
-            hit = self._cache.get(key)
-            if hit is not None:
-                self._cache.move_to_end(key)
-                return hit
-        win = self.compute(bi * self.compute_block, (bi + 1) * self.compute_block,
-                           bj * self.compute_block, (bj + 1) * self.compute_block)
-        with self._lock:
-            self._cache[key] = win
-            while len(self._cache) > self._cache_n:
-                self._cache.popitem(last=False)
-        return win
-
     def compute(self, i0: int, i1: int, j0: int, j1: int) -> Window:
         """The layers of rows [i0, i1) x columns [j0, j1) (clipped to the map) from the
         pixels plus :attr:`halo`, uncached.  ``i0`` / ``j0`` must be multiples of the
@@ -324,51 +382,15 @@ class DemSource:
                       obstacles=np.ascontiguousarray(obst[crop]),
                       uncertainty=np.ascontiguousarray(U[crop]))
 
-    def read(self, i0: int, i1: int, j0: int, j1: int) -> Window:
-        """The base layers of rows [i0, i1) x columns [j0, j1) (Terrain frame)."""
-        i0, i1, j0, j1 = check_window(self.info, i0, i1, j0, j1)
-        B = self.compute_block
-        bi0, bi1, bj0, bj1 = i0 // B, (i1 - 1) // B, j0 // B, (j1 - 1) // B
-        if bi0 == bi1 and bj0 == bj1:
-            blk = self._block(bi0, bj0)
-            s = (slice(i0 - bi0 * B, i1 - bi0 * B), slice(j0 - bj0 * B, j1 - bj0 * B))
-            return Window(elevation=blk.elevation[s].copy(), valid=blk.valid[s].copy(),
-                          obstacles=blk.obstacles[s].copy(), uncertainty=blk.uncertainty[s].copy())
-        out = unknown_window(i1 - i0, j1 - j0)
-        for bi in range(bi0, bi1 + 1):
-            for bj in range(bj0, bj1 + 1):
-                blk = self._block(bi, bj)
-                r0, r1 = max(i0, bi * B), min(i1, (bi + 1) * B)
-                c0, c1 = max(j0, bj * B), min(j1, (bj + 1) * B)
-                src = (slice(r0 - bi * B, r1 - bi * B), slice(c0 - bj * B, c1 - bj * B))
-                dst = (slice(r0 - i0, r1 - i0), slice(c0 - j0, c1 - j0))
-                out.elevation[dst] = blk.elevation[src]
-                out.valid[dst] = blk.valid[src]
-                out.obstacles[dst] = blk.obstacles[src]
-                out.uncertainty[dst] = blk.uncertainty[src]
-        return out
-
     def spec(self) -> str:
         """A string :func:`open_source` opens this source again from (in any process)."""
         return make_spec("dem", self.path, self.options,
                          compute_block=self.compute_block, cache_blocks=self._cache_n)
 
-    def close(self) -> None:
-        """Close the file handle (a later read opens it again)."""
-        with self._lock:
-            if self._ds is not None:
-                self._ds.close()
-                self._ds = None
-            self._cache.clear()
-
-    def __getstate__(self):  # picklable: the handle and the cache stay behind
-        d = dict(self.__dict__)
-        d["_ds"], d["_cache"], d["_lock"] = None, OrderedDict(), None
-        return d
-
-    def __setstate__(self, d):
-        self.__dict__.update(d)
-        self._lock = threading.Lock()
+    def _close_handle(self) -> None:
+        if self._ds is not None:
+            self._ds.close()
+            self._ds = None
 
     def __repr__(self) -> str:
         H, W = self.info.shape
