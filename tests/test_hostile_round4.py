@@ -496,3 +496,33 @@ def test_the_one_parser_reads_what_both_read(files, tmp_path):
         q = tmp_path / "q.csv"
         q.write_text(HEADER + f"a,{x},{y},{yaw},8,3,0\n")
         assert read_queries(q)[0].start == parse_pose(typed, "--start") == _pose_arg(typed, "start")
+
+
+def test_the_experiment_paths_figure_reads_like_the_plan_figure_and_its_legend_clears_the_x_label(tmp_path):
+    """fig_paths_real: absolute eastings as the plan figure (not "x - 512000"), and the
+    legend under the tilted tick labels and the x label, not over them."""
+    from types import SimpleNamespace
+
+    from adp_ti.plotting.experiments import _save, paths_figure
+    from adp_ti.plotting.path import draw_map
+
+    t = Terrain(elevation=np.zeros((160, 220)), resolution_m=0.5, origin_m=(512000.0, 4000000.0))
+    P = np.c_[np.linspace(512010, 512100, 50), np.linspace(4000010, 4000070, 50), np.zeros(50)]
+    fig = paths_figure(t, {"ADP": SimpleNamespace(poses=P), "A*": SimpleNamespace(poses=P + [0.0, 3.0, 0.0]),
+                           "FMT*": SimpleNamespace(poses=P + [0.0, 6.0, 0.0])})
+    _save(fig, tmp_path / "fig_paths_real.png")
+    ax = fig.axes[0]
+    plt = __import__("matplotlib.pyplot").pyplot
+    _, ref = plt.subplots()
+    draw_map(ref, t)  # the plan figure's map
+    assert ax.get_xlabel() == ref.get_xlabel() and ax.get_ylabel() == ref.get_ylabel()
+    assert np.allclose(ax.get_xlim(), t.extent_m[:2]) and np.allclose(ax.get_ylim(), t.extent_m[2:])
+    plt.close("all")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = FigureCanvasAgg(fig)  # the saved figure's layout, drawn again
+    canvas.draw()
+    r = canvas.get_renderer()
+    legend = ax.get_legend().get_window_extent(r)
+    axis = ax.xaxis.get_tightbbox(r)  # the tick labels and the x label
+    assert legend.y1 <= axis.y0, (legend, axis)

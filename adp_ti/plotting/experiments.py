@@ -78,6 +78,7 @@ def _save(fig, path) -> FsPath:
     plt = _plt()
     path = FsPath(path)
     readable(fig)
+    place_legends_below(fig)
     bb = fig.get_tightbbox(fig.canvas.get_renderer()).padded(0.1)
     if bb.width < MIN_WIDTH_IN:
         grow = 0.5 * (MIN_WIDTH_IN - bb.width)
@@ -88,8 +89,10 @@ def _save(fig, path) -> FsPath:
 
 
 def _offset(terrain):
-    x0, _, y0, _ = terrain.extent_m
-    return (math.floor(x0), math.floor(y0)) if max(abs(x0), abs(y0)) > 1e4 else (0.0, 0.0)
+    """(0, 0): the experiments' maps use the map's own coordinates, absolute eastings and
+    northings included, as the plan figure does (:func:`adp_ti.plotting.path.draw_map`
+    tilts and thins the labels of large coordinates), so a point reads the same in both."""
+    return (0.0, 0.0)
 
 
 def _s(path):
@@ -139,8 +142,27 @@ def _map_figure(terrain, width_in: float = 10.0):
 
 
 def _legend_below(ax, handles, ncol=3):
-    return ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.07), ncol=ncol,
-                     fontsize=10, frameon=False)
+    """A legend under the map; :func:`_save` moves it below the x axis' tick labels and
+    label once their sizes are final, so that they never overlap."""
+    leg = ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.07), ncol=ncol,
+                    fontsize=10, frameon=False)
+    leg._adp_below = True
+    return leg
+
+
+def place_legends_below(fig, gap_in: float = 0.12) -> None:
+    """Anchor every legend made by :func:`_legend_below` ``gap_in`` inches under its axes'
+    x tick labels and x label (as drawn now: tilted large-coordinate labels included)."""
+    renderer = fig.canvas.get_renderer()
+    for ax in fig.axes:
+        leg = ax.get_legend()
+        if leg is None or not getattr(leg, "_adp_below", False):
+            continue
+        box = ax.xaxis.get_tightbbox(renderer)
+        if box is None:
+            continue
+        y = ax.transAxes.inverted().transform((0.0, box.y0 - gap_in * fig.dpi))[1]
+        leg.set_bbox_to_anchor((0.5, min(y, -0.02)), transform=ax.transAxes)
 
 
 def paths_figure(terrain, paths: dict, title: str = ""):
