@@ -1,4 +1,4 @@
-"""The geo round trip (issue 29, item 4): a Terrain keeps its source CRS and unit factor,
+"""The geo round trip: a Terrain keeps its source CRS and unit factor,
 ingestion records them, planned paths go out as GeoPackage (source CRS, source units)
 and GeoJSON (WGS 84) line layers, batch results are exported, query files may be point
 layers or CSVs in the source's units, and bad input gets one typed line."""

@@ -118,7 +118,7 @@ def plan_feature(result, query_id: str = "plan", time_s: Optional[float] = None)
         "reverse_length_m": _num(result.path.reverse_length_m) if ok else None,
         "expansions": int(st.get("expansions", 0)),
         "time_s": _num(time_s),
-        "epsilon": _num(st.get("epsilon_final")),
+        "epsilon": _num(st.get("epsilon_final")) or None,  # 0: no search ran (as records)
     }
     for k in PLAN_METRICS:
         props[k] = (m.get(k) if k in _INT_FIELDS else _num(m.get(k))) if ok else None
