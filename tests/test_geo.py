@@ -429,3 +429,26 @@ def test_bad_query_layers_are_one_typed_line(autzen, tmp_path):
                                str(tmp_path / "r.jsonl")])
     assert r.exit_code == 2 and "not a readable GeoPackage" in r.output
     assert len(r.output.strip().splitlines()) == 1 and "Traceback" not in r.output
+
+
+def test_batch_csv_in_the_source_units(autzen, autzen_npz, tmp_path):
+    """``--query-units crs``: a CSV in feet is planned in metres (x, y times unit_m); the
+    queries start off the map, so nothing is searched and the records hold the poses."""
+    t = autzen["terrain"]
+    x0, _, y0, _ = t.extent_m
+    csv = tmp_path / "q.csv"
+    xs = [(x0 - 30.0) / FT, (x0 - 60.0) / FT]
+    csv.write_text("id,start_x,start_y,start_yaw_deg,goal_x,goal_y,goal_yaw_deg\n"
+                   + "".join(f"q{k},{x:.4f},{(y0 + 20.0) / FT:.4f},0,{(x0 + 40.0) / FT:.4f},"
+                             f"{(y0 + 20.0) / FT:.4f},0\n" for k, x in enumerate(xs)))
+    res = tmp_path / "r.jsonl"
+    r = runner.invoke(_cli(), ["batch", str(csv), "--terrain", str(autzen_npz), "--out", str(res),
+                               "--query-units", "crs"])
+    assert r.exit_code in (0, 1), r.output  # planning failures are records (docs/batch.md)
+    recs = [json.loads(line) for line in res.read_text().splitlines()[1:]]
+    assert [d["status"] for d in recs] == ["START_OUTSIDE_MAP"] * 2
+    assert np.allclose([d["start"][0] for d in recs], np.array(xs) * FT, atol=1e-4)
+    assert np.allclose([d["goal"][1] for d in recs], y0 + 20.0, atol=1e-4)
+    r = runner.invoke(_cli(), ["batch", str(csv), "--terrain", str(autzen_npz), "--out",
+                               str(tmp_path / "x.jsonl"), "--query-units", "furlongs"])
+    assert r.exit_code == 2 and "unknown units" in r.output
