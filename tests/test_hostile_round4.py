@@ -244,6 +244,10 @@ def _tamper(rows, case):
         rows[1]["poses"] = [[1.0, 2.0, 0.0], [1.0, 2.0]]
     elif case == "time_s fast":
         rows[1]["time_s"] = "fast"
+    elif case == "time_s NaN":
+        rows[1]["time_s"] = float("nan")  # json writes NaN, which json reads back
+    elif case == "a 400-digit start":
+        rows[1]["start"] = [10 ** 400, 0.0, 0.0]
     return rows
 
 
@@ -251,7 +255,8 @@ def _tamper(rows, case):
     ("planner 5", False), ("planner [[1]]", False), ('planner "abc"', False), ('manifest poses "abc"', False),
     ('id ["a"]', False), ('id {"a": 1}', False), ('status ["SUCCESS"]', False), ('status {"s": 1}', False),
     ("100000 nested [", False),
-    ("poses abc", True), ("ragged poses", True), ("time_s fast", True)])
+    ("poses abc", True), ("ragged poses", True), ("time_s fast", True), ("time_s NaN", True),
+    ("a 400-digit start", True)])
 def test_a_tampered_result_file_is_one_typed_line(done, files, tmp_path, case, plot):
     out = tmp_path / "r.jsonl"
     raw = _write(out, _tamper(_lines(done), case))
@@ -526,3 +531,15 @@ def test_the_experiment_paths_figure_reads_like_the_plan_figure_and_its_legend_c
     legend = ax.get_legend().get_window_extent(r)
     axis = ax.xaxis.get_tightbbox(r)  # the tick labels and the x label
     assert legend.y1 <= axis.y0, (legend, axis)
+
+
+def test_make_queries_on_the_autzen_tile_spends_no_query_on_separated_pairs(lidar_dir):
+    """On the Autzen tile, 21 of 40 queries of today's make-queries ended "obstacles
+    separate the start from the goal"; connected pairs end so none."""
+    from adp_ti.batch import plan_many
+    from adp_ti.io.specs import load_terrain_spec
+
+    t = load_terrain_spec(str(lidar_dir / "autzen_trim.las"), 0.5)
+    qs = make_queries(t, 40, seed=0)
+    res = plan_many(t, qs, progress=False, max_expansions=1)  # the verdict comes before the search
+    assert not [r.id for r in res if "obstacles separate" in (r.message or "")]

@@ -343,7 +343,13 @@ def known_statuses() -> frozenset:
 
 
 def _is_num(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
+    """A number as a writer writes one: a finite float or an int64 (JSON's NaN, Infinity
+    and 400-digit integers are not)."""
+    if isinstance(v, bool):
+        return False
+    if isinstance(v, int):
+        return -(1 << 63) <= v < (1 << 63)
+    return isinstance(v, float) and math.isfinite(v)
 
 
 def _is_pose(v) -> bool:
