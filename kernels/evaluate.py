@@ -99,7 +99,7 @@ def func_evaluate_primitive(terr: ti.template(), prm: ti.template(), parents: ti
 
 
 @ti.kernel
-def kernel_evaluate_primitives(terr: ti.types.ndarray(ndim=3), prm: ti.types.ndarray(ndim=1),
+def kernel_evaluate_primitives(terr: ti.types.ndarray(), prm: ti.types.ndarray(ndim=1),
                                parents: ti.types.ndarray(ndim=2), out: ti.types.ndarray(ndim=3)):
     """parents (B, PARENT_IN) -> out (B, P, PRIM_OUT); one thread per (parent, primitive)."""
     n_prim = ti.cast(prm[K_NPRIM], ti.i32)
@@ -108,7 +108,7 @@ def kernel_evaluate_primitives(terr: ti.types.ndarray(ndim=3), prm: ti.types.nda
 
 
 @ti.kernel
-def kernel_evaluate_primitives_serial(terr: ti.types.ndarray(ndim=3),
+def kernel_evaluate_primitives_serial(terr: ti.types.ndarray(),
                                       prm: ti.types.ndarray(ndim=1),
                                       parents: ti.types.ndarray(ndim=2),
                                       out: ti.types.ndarray(ndim=3)):
@@ -138,7 +138,7 @@ def func_path_point(terr: ti.template(), prm: ti.template(), path: ti.template()
     out[m, QO_F0 + 3] = prr
     out[m, QO_CLEAR] = clear
     inv_res, wm1, hm1 = func_grid(prm)
-    out[m, QO_Z] = func_bilinear(terr, L_ELEV, inv_res, wm1, hm1, x, y)
+    out[m, QO_Z] = func_bilinear(terr, prm, L_ELEV, inv_res, wm1, hm1, x, y)
     out[m, QO_DIST] = dis
     ds = path[m, 5]
     out[m, QO_TERMS + T_U] = ur * ds
@@ -171,7 +171,7 @@ def func_path_step_terms(prm: ti.template(), path: ti.template(), out: ti.templa
 
 
 @ti.kernel
-def kernel_evaluate_path(terr: ti.types.ndarray(ndim=3), prm: ti.types.ndarray(ndim=1),
+def kernel_evaluate_path(terr: ti.types.ndarray(), prm: ti.types.ndarray(ndim=1),
                          path: ti.types.ndarray(ndim=2), out: ti.types.ndarray(ndim=2)):
     """path (M, PATH_IN: x, y, yaw, gear, steer, ds) -> out (M, PATH_OUT).
 
@@ -184,7 +184,7 @@ def kernel_evaluate_path(terr: ti.types.ndarray(ndim=3), prm: ti.types.ndarray(n
 
 
 @ti.kernel
-def kernel_evaluate_path_serial(terr: ti.types.ndarray(ndim=3), prm: ti.types.ndarray(ndim=1),
+def kernel_evaluate_path_serial(terr: ti.types.ndarray(), prm: ti.types.ndarray(ndim=1),
                                 path: ti.types.ndarray(ndim=2), out: ti.types.ndarray(ndim=2)):
     """:func:`kernel_evaluate_path` on one thread, for short sequences."""
     ti.loop_config(serialize=True)

@@ -120,15 +120,22 @@ globals().update(_COST_SLOTS)
     K_UB_DV,
     K_OFF_HAZ,
     K_OFF_PRIM,
-) = range(K_COST_PARAMS.stop, K_COST_PARAMS.stop + 13)
-N_PARAMS = K_OFF_PRIM + 1
+    K_TSH,
+    K_NTX,
+    K_OFF_PAGE,
+) = range(K_COST_PARAMS.stop, K_COST_PARAMS.stop + 16)
+N_PARAMS = K_OFF_PAGE + 1
+# K_TSH, K_NTX, K_OFF_PAGE: a paged terrain (``terr`` of shape (slots, N_LAYERS, T + 1,
+# T + 1), tiles of T = 2**K_TSH cells) keeps its page table in ``tab`` from K_OFF_PAGE,
+# one slot number per map tile, row-major with K_NTX tiles a row (physics.func_locate).
 #: Every scalar slot's name in table order (the generated cost block included).
 PARAM_NAMES = tuple(sorted((k for k, v in globals().items() if k.startswith("K_") and isinstance(v, int)),
                            key=lambda k: globals()[k]))
 if [globals()[k] for k in PARAM_NAMES] != list(range(N_PARAMS)):  # a cost slot named like a tail one
     raise ImportError(f"the parameter table's slots overlap: {PARAM_NAMES}")
 
-# Layers of the packed terrain array, (N_LAYERS, H, W) float32.  L_GX, L_GY, L_RDEV
+# Layers of the packed terrain array, (N_LAYERS, H, W) float32, or, paged, one
+# (N_LAYERS, T + 1, T + 1) block a slot (adp_ti.evaluation.atlas).  L_GX, L_GY, L_RDEV
 # describe, per cell, a local plane of the terrain and a bound on how far the terrain
 # rises above it nearby (the conservative clearance fast path, see physics).
 L_ELEV, L_BLOCKED, L_DIST, L_UNC, L_GX, L_GY, L_RDEV = range(7)

@@ -6,9 +6,14 @@ heights relative to a reference level) so float32 keeps millimetre precision on
 UTM-sized coordinates.
 
 Two arrays describe a problem (``ti.types.ndarray`` arguments, so a kernel compiles
-once per process whatever the terrain):
+once per process whatever the terrain, once for each of terr's two forms):
 
-    terr (N_LAYERS, H, W) f32  layers L_ELEV (heights, unknown cells filled with their
+    terr (N_LAYERS, H, W) f32  (dense: the whole map) or (slots, N_LAYERS, T + 1, T + 1)
+                               (paged: an atlas of tiles, ``adp_ti.evaluation.atlas``;
+                               :func:`func_locate` finds a cell's slot through the page
+                               table in tab; a tile holds one row and column of its
+                               neighbours, so the four corners of a bilinear lookup lie
+                               in one slot).  The layers L_ELEV (heights, unknown cells filled with their
                                nearest known height), L_BLOCKED (0 free, 1 obstacle,
                                2 unknown), L_DIST (distance from each cell centre to the
                                nearest blocked centre), L_UNC (uncertainty raster U),
@@ -26,7 +31,8 @@ import taichi as ti
 from .layout import (
     K_RES, K_H, K_W, K_L, K_T, K_K, K_L0, K_S, K_ZM, K_E, K_CF, K_CR, K_HALFW,
     K_COLL_R, K_COLL_HW, K_MAXP, K_MAXR, K_A, K_LA, K_LB, K_KO, K_F, K_KF,
-    K_CMARGIN, K_NHAZ, K_UB_NU, K_UB_NV, K_UB_U0, K_UB_DU, K_UB_V0, K_UB_DV, K_OFF_HAZ, L_ELEV, L_BLOCKED, L_DIST, L_UNC, L_GX, L_GY, L_RDEV,
+    K_CMARGIN, K_NHAZ, K_UB_NU, K_UB_NV, K_UB_U0, K_UB_DU, K_UB_V0, K_UB_DV, K_OFF_HAZ, K_TSH, K_NTX,
+    K_OFF_PAGE, L_ELEV, L_BLOCKED, L_DIST, L_UNC, L_GX, L_GY, L_RDEV,
     R_OK, R_BOUNDS, R_COLLISION, R_UNKNOWN, R_LIFTOFF, R_PITCH, R_ROLL, R_CLEARANCE, R_HAZARD,
 )
 
@@ -55,7 +61,42 @@ def func_grid(prm: ti.template()):
 
 
 @ti.func
-def func_bilinear(terr: ti.template(), layer: ti.template(), inv_res, wm1, hm1, x, y):
+def func_locate(terr: ti.template(), prm: ti.template(), i, j):
+    """(slot, row, column) of map cell (i, j) in ``terr``: (0, i, j) on a dense terrain;
+    on a paged one the slot of the cell's tile from the page table and the cell's place
+    in it (slot 0 is a sentinel of unknown terrain, for tiles never loaded)."""
+    s = 0
+    li = i
+    lj = j
+    if ti.static(len(terr.shape) == 4):
+        sh = ti.cast(prm[K_TSH], ti.i32)
+        ti_ = i >> sh
+        tj = j >> sh
+        s = ti.cast(prm[ti.cast(prm[K_OFF_PAGE], ti.i32) + ti_ * ti.cast(prm[K_NTX], ti.i32) + tj], ti.i32)
+        li = i - (ti_ << sh)
+        lj = j - (tj << sh)
+    return s, li, lj
+
+
+@ti.func
+def func_at(terr: ti.template(), layer: ti.template(), s, li, lj):
+    """``layer`` at a place found by :func:`func_locate`."""
+    if ti.static(len(terr.shape) == 4):
+        return terr[s, layer, li, lj]
+    else:
+        return terr[layer, li, lj]
+
+
+@ti.func
+def func_cell(terr: ti.template(), prm: ti.template(), layer: ti.template(), i, j):
+    """``layer`` at map cell (i, j), dense or paged."""
+    s, li, lj = func_locate(terr, prm, i, j)
+    return func_at(terr, layer, s, li, lj)
+
+
+@ti.func
+def func_bilinear(terr: ti.template(), prm: ti.template(), layer: ti.template(), inv_res, wm1, hm1,
+                  x, y):
     """Bilinear lookup of a cell-centred layer, clamped to the centres' span."""
     fx = ti.min(ti.max(x * inv_res - 0.5, 0.0), wm1)
     fy = ti.min(ti.max(y * inv_res - 0.5, 0.0), hm1)
@@ -63,8 +104,9 @@ def func_bilinear(terr: ti.template(), layer: ti.template(), inv_res, wm1, hm1, 
     i0 = ti.min(ti.cast(fy, ti.i32), ti.cast(hm1, ti.i32) - 1)
     tx = fx - j0
     ty = fy - i0
-    return (1.0 - ty) * ((1.0 - tx) * terr[layer, i0, j0] + tx * terr[layer, i0, j0 + 1]) + ty * (
-        (1.0 - tx) * terr[layer, i0 + 1, j0] + tx * terr[layer, i0 + 1, j0 + 1]
+    s, li, lj = func_locate(terr, prm, i0, j0)
+    return (1.0 - ty) * ((1.0 - tx) * func_at(terr, layer, s, li, lj) + tx * func_at(terr, layer, s, li, lj + 1)) + ty * (
+        (1.0 - tx) * func_at(terr, layer, s, li + 1, lj) + tx * func_at(terr, layer, s, li + 1, lj + 1)
     )
 
 
@@ -127,7 +169,7 @@ def func_rectangle_collision(terr: ti.template(), prm: ti.template(), cx, cy, ya
         py = cy + s * u
         ci = ti.min(ti.max(ti.cast(ti.floor(py / res), ti.i32), 0), H - 1)
         cj = ti.min(ti.max(ti.cast(ti.floor(px / res), ti.i32), 0), W - 1)
-        if terr[L_DIST, ci, cj] < rho:
+        if func_cell(terr, prm, L_DIST, ci, cj) < rho:
             free = False
     code = 0
     if not free:
@@ -139,7 +181,7 @@ def func_rectangle_collision(terr: ti.template(), prm: ti.template(), cx, cy, ya
         i_hi = ti.min(ti.cast(ti.floor((cy + ey) / res - 0.5), ti.i32), H - 1)
         for i in range(i_lo, i_hi + 1):
             for j in range(j_lo, j_hi + 1):
-                b = ti.cast(terr[L_BLOCKED, i, j], ti.i32)
+                b = ti.cast(func_cell(terr, prm, L_BLOCKED, i, j), ti.i32)
                 if b != 0 and code != 1:
                     ox = (j + 0.5) * res - cx
                     oy = (i + 0.5) * res - cy
@@ -230,7 +272,7 @@ def func_underbody_clearance(terr: ti.template(), prm: ti.template(), inv_res, w
             px = x + c * u - s * v
             py = y + s * u + c * v
             plane = base + u * pitch - v * roll
-            best = ti.min(best, plane - func_bilinear(terr, L_ELEV, inv_res, wm1, hm1, px, py))
+            best = ti.min(best, plane - func_bilinear(terr, prm, L_ELEV, inv_res, wm1, hm1, px, py))
     return best
 
 
@@ -249,9 +291,10 @@ def func_clearance_lower_bound(terr: ti.template(), prm: ti.template(), inv_res,
     j = ti.min(ti.max(ti.cast(ti.floor(cx * inv_res), ti.i32), 0), ti.cast(wm1, ti.i32))
     xk = (j + 0.5) * res
     yk = (i + 0.5) * res
-    zk = terr[L_ELEV, i, j]
-    gx = terr[L_GX, i, j]
-    gy = terr[L_GY, i, j]
+    sl, li, lj = func_locate(terr, prm, i, j)
+    zk = func_at(terr, L_ELEV, sl, li, lj)
+    gx = func_at(terr, L_GX, sl, li, lj)
+    gy = func_at(terr, L_GY, sl, li, lj)
     c = ti.cos(yaw)
     s = ti.sin(yaw)
     base = top - prm[K_E] - 0.5 * prm[K_L] * pitch
@@ -267,7 +310,7 @@ def func_clearance_lower_bound(terr: ti.template(), prm: ti.template(), inv_res,
         py = y + s * u + c * v
         gap = base + u * pitch - v * roll - (zk + gx * (px - xk) + gy * (py - yk))
         best = ti.min(best, gap)
-    return best - terr[L_RDEV, i, j]
+    return best - func_at(terr, L_RDEV, sl, li, lj)
 
 
 @ti.func
@@ -330,7 +373,7 @@ def func_check_pose(terr: ti.template(), prm: ti.template(), x, y, yaw, full: ti
     inv_res, wm1, hm1 = func_grid(prm)
     if not func_footprint_in_bounds(prm, x, y, yaw):
         reason = R_BOUNDS
-    dis = func_bilinear(terr, L_DIST, inv_res, wm1, hm1, cx, cy)
+    dis = func_bilinear(terr, prm, L_DIST, inv_res, wm1, hm1, cx, cy)
     if ti.static(full) or reason == R_OK:
         code = func_rectangle_collision(terr, prm, cx, cy, yaw)
         if code == 0 and dis < prm[K_LA]:
@@ -345,10 +388,10 @@ def func_check_pose(terr: ti.template(), prm: ti.template(), x, y, yaw, full: ti
         s = ti.sin(yaw)
         L = prm[K_L]
         ht = 0.5 * prm[K_T]
-        zfl = func_bilinear(terr, L_ELEV, inv_res, wm1, hm1, x + c * L - s * ht, y + s * L + c * ht)
-        zfr = func_bilinear(terr, L_ELEV, inv_res, wm1, hm1, x + c * L + s * ht, y + s * L - c * ht)
-        zrl = func_bilinear(terr, L_ELEV, inv_res, wm1, hm1, x - s * ht, y + c * ht)
-        zrr = func_bilinear(terr, L_ELEV, inv_res, wm1, hm1, x + s * ht, y - c * ht)
+        zfl = func_bilinear(terr, prm, L_ELEV, inv_res, wm1, hm1, x + c * L - s * ht, y + s * L + c * ht)
+        zfr = func_bilinear(terr, prm, L_ELEV, inv_res, wm1, hm1, x + c * L + s * ht, y + s * L - c * ht)
+        zrl = func_bilinear(terr, prm, L_ELEV, inv_res, wm1, hm1, x - s * ht, y + c * ht)
+        zrr = func_bilinear(terr, prm, L_ELEV, inv_res, wm1, hm1, x + s * ht, y - c * ht)
         pitch, roll, pfl, pfr, prl, prr, top = func_suspension_equilibrium(prm, zfl, zfr, zrl, zrr)
         if reason == R_OK:
             if pfl < 0.0 or pfr < 0.0 or prl < 0.0 or prr < 0.0:
@@ -376,5 +419,5 @@ def func_check_pose(terr: ti.template(), prm: ti.template(), x, y, yaw, full: ti
             reason = R_HAZARD
         f_rate = prm[K_KF] * hr
         o_rate = prm[K_KO] * func_obstacle_rate(prm, dis)
-        u_rate = func_bilinear(terr, L_UNC, inv_res, wm1, hm1, cx, cy)
+        u_rate = func_bilinear(terr, prm, L_UNC, inv_res, wm1, hm1, cx, cy)
     return reason, pitch, roll, pfl, pfr, prl, prr, clear, dis, u_rate, o_rate, f_rate

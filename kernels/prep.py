@@ -1,4 +1,5 @@
-"""Per-map preparation kernels (run once when an evaluator uploads a terrain).
+"""Per-map preparation kernels (run once when an evaluator uploads a terrain, or per tile of
+a paged one).
 
 :func:`kernel_rise_bound` — the clearance fast path's rise bound R (see
 ``adp_ti.evaluation.taichi_evaluator.clearance_bound_layers``, whose NumPy float64 loop is its reference):
@@ -31,3 +32,18 @@ def kernel_rise_bound(z: ti.types.ndarray(ndim=2), gx: ti.types.ndarray(ndim=2),
             v = z[ii, jj] - zk - a * (ti.cast(dj, ti.f32) * res) - b * (ti.cast(di, ti.f32) * res)
             m = ti.max(m, v)
         out[i, j] = m + (ti.abs(a) + ti.abs(b)) * res + margin
+
+
+@ti.kernel
+def kernel_put_slot(atlas: ti.types.ndarray(ndim=4), slot: ti.i32, block: ti.types.ndarray(ndim=3)):
+    """Write one tile's (N_LAYERS, T + 1, T + 1) block into slot ``slot`` of a paged
+    terrain (adp_ti.evaluation.atlas)."""
+    for k, i, j in block:
+        atlas[slot, k, i, j] = block[k, i, j]
+
+
+@ti.kernel
+def kernel_copy_slots(src: ti.types.ndarray(ndim=4), dst: ti.types.ndarray(ndim=4), n: ti.i32):
+    """Copy the first ``n`` slots of an atlas into a larger one (the atlas grew)."""
+    for s, k, i, j in ti.ndrange(n, src.shape[1], src.shape[2], src.shape[3]):
+        dst[s, k, i, j] = src[s, k, i, j]

@@ -32,7 +32,7 @@ masks are exactly the soft walls.
 import taichi as ti
 
 from .layout import K_COLL_HW, K_H, K_RES, K_W, L_DIST, R_OK
-from .physics import func_check_pose, func_hazard_rate
+from .physics import func_cell, func_check_pose, func_hazard_rate
 
 
 @ti.func
@@ -51,7 +51,7 @@ def func_cell_poses(terr: ti.template(), prm: ti.template(), heads: ti.template(
     n = 0
     if 0 <= i < H and 0 <= j < W:
         _rate, lethal = func_hazard_rate(prm, cx, cy)
-        if terr[L_DIST, i, j] >= prm[K_COLL_HW] and lethal == 0:
+        if func_cell(terr, prm, L_DIST, i, j) >= prm[K_COLL_HW] and lethal == 0:
             n = heads.shape[0]
     return cx, cy, n
 
@@ -71,7 +71,7 @@ def func_cell_soft_wall(terr: ti.template(), prm: ti.template(), heads: ti.templ
 
 
 @ti.kernel
-def kernel_soft_walls_cells(terr: ti.types.ndarray(ndim=3), prm: ti.types.ndarray(ndim=1),
+def kernel_soft_walls_cells(terr: ti.types.ndarray(), prm: ti.types.ndarray(ndim=1),
                             heads: ti.types.ndarray(ndim=2),
                             cells: ti.types.ndarray(dtype=ti.i32, ndim=2),
                             out: ti.types.ndarray(dtype=ti.u8, ndim=1)):
@@ -81,7 +81,7 @@ def kernel_soft_walls_cells(terr: ti.types.ndarray(ndim=3), prm: ti.types.ndarra
 
 
 @ti.kernel
-def kernel_soft_walls_tile(terr: ti.types.ndarray(ndim=3), prm: ti.types.ndarray(ndim=1),
+def kernel_soft_walls_tile(terr: ti.types.ndarray(), prm: ti.types.ndarray(ndim=1),
                            heads: ti.types.ndarray(ndim=2), i0: ti.i32, j0: ti.i32,
                            out: ti.types.ndarray(dtype=ti.u8, ndim=2)):
     """out (h, w) uint8 for the cells (i0 + a, j0 + b), 1 = soft wall."""
@@ -110,7 +110,7 @@ def func_cell_axis_mask(terr: ti.template(), prm: ti.template(), heads: ti.templ
 
 
 @ti.kernel
-def kernel_axis_masks_cells(terr: ti.types.ndarray(ndim=3), prm: ti.types.ndarray(ndim=1),
+def kernel_axis_masks_cells(terr: ti.types.ndarray(), prm: ti.types.ndarray(ndim=1),
                             heads: ti.types.ndarray(ndim=2), full: ti.i32,
                             cells: ti.types.ndarray(dtype=ti.i32, ndim=2),
                             out: ti.types.ndarray(dtype=ti.u8, ndim=1)):

@@ -41,9 +41,11 @@ def check_planner_args(terrain, vehicle, cost_params, primitives) -> None:
     evaluator without repeating it; an evaluator built directly makes it itself.  It
     lives here, above the model classes it checks (``adp_ti.validation`` stays a leaf
     that imports only the errors)."""
-    if not isinstance(terrain, Terrain):
-        raise ConfigError(f"terrain must be an adp_ti.Terrain, got {type(terrain).__name__}; "
-                          f"{TERRAIN_FIX}")
+    from ..model.tiled import TiledTerrain
+
+    if not isinstance(terrain, (Terrain, TiledTerrain)):
+        raise ConfigError(f"terrain must be an adp_ti.Terrain or TiledTerrain, got "
+                          f"{type(terrain).__name__}; {TERRAIN_FIX}")
     for name, value, cls in (("vehicle", vehicle, Vehicle), ("cost_params", cost_params,
                                                               CostParams),
                              ("primitives", primitives, PrimitiveTable)):

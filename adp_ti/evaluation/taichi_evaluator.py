@@ -70,19 +70,14 @@ class Evaluator(EvaluatorBase):
         self._kern = kern
         t, v, cp = self.terrain, self.vehicle, self.cost_params
         H, W = t.shape
-        elev = t.elevation_filled  # float32
-        # the reference level: a float32 value (so that float32 differences are exact
-        # roundings), the median of the map or, beyond a million cells, of a sample
-        step = max(1, int(math.ceil(math.sqrt(H * W / 1_000_000))))
-        self.z_ref = float(np.float32(np.median(elev[::step, ::step])))
+        from ..model.tiled import TiledTerrain
+        from ..model.tiles import median_level
 
-        terr = np.empty((lay.N_LAYERS, H, W), dtype=np.float32)
-        np.subtract(elev, np.float32(self.z_ref), out=terr[lay.L_ELEV], dtype=np.float32)
-        terr[lay.L_BLOCKED] = t.blocked
-        terr[lay.L_DIST] = t.obstacle_distance_m
-        terr[lay.L_UNC] = t.uncertainty
-        terr[lay.L_GX], terr[lay.L_GY], terr[lay.L_RDEV] = clearance_bound_layers_fast(
-            terr[lay.L_ELEV], t.resolution_m, self.clearance_bound_radius_m)
+        #: the paged form (an atlas of tiles, adp_ti.evaluation.atlas) for a tiled terrain
+        self.paged = isinstance(t, TiledTerrain)
+        # the reference level: a float32 value (so that float32 differences are exact
+        # roundings) near the map's median
+        self.z_ref = t.z_reference() if self.paged else median_level(t.elevation_filled)
         haz = t.hazard_array()
         if haz.shape[0]:
             haz = haz.copy()
@@ -110,15 +105,37 @@ class Evaluator(EvaluatorBase):
         prm[lay.K_NPRIM] = self.n_primitives
         prm[lay.K_OFF_HAZ] = lay.N_PARAMS
         prm[lay.K_OFF_PRIM] = lay.N_PARAMS + haz.size
-        tab = np.concatenate([prm, haz.ravel(), prims.ravel()])
+        tail = [haz.ravel(), prims.ravel()]
+        prm[lay.K_OFF_PAGE] = lay.N_PARAMS + haz.size + prims.size
+        if self.paged:
+            from .atlas import Atlas
+
+            self._atlas = Atlas(self, t, self.z_ref, self.clearance_bound_radius_m)
+            tail.append(self._atlas.params(prm, haz.size + prims.size))
+        self._tab_host = np.concatenate([prm, *tail]).astype(np.float32)
+        #: how far from a parent (map-local rear-axle point) a launch reads terrain: a
+        #: primitive's length plus the body's reach (the paged form's coverage test)
+        self.body_reach_m = body_reach_m(v, t.resolution_m)
+        self.primitive_reach_m = self.n_sub * self.step_m + self.body_reach_m
 
         def upload(arr):
             nd = ti.ndarray(ti.f32, shape=arr.shape)
             nd.from_numpy(np.ascontiguousarray(arr, dtype=np.float32))
             return nd
 
-        self._terr = upload(terr)
-        self._tab = upload(tab)
+        if self.paged:
+            self._terr = self._atlas.allocate(ti)
+        else:
+            terr = np.empty((lay.N_LAYERS, H, W), dtype=np.float32)
+            np.subtract(t.elevation_filled, np.float32(self.z_ref), out=terr[lay.L_ELEV], dtype=np.float32)
+            terr[lay.L_BLOCKED] = t.blocked
+            terr[lay.L_DIST] = t.obstacle_distance_m
+            terr[lay.L_UNC] = t.uncertainty
+            terr[lay.L_GX], terr[lay.L_GY], terr[lay.L_RDEV] = clearance_bound_layers_fast(
+                terr[lay.L_ELEV], t.resolution_m, self.clearance_bound_radius_m)
+            self._terr = upload(terr)
+            del terr
+        self._tab = upload(self._tab_host)
         self._fields = (self._terr, self._tab)
         self._fast: dict = {}  # serial? -> _FastLaunch (see warm_up)
         # the serial kernels are a CPU device; a GPU always gets the parallel ones
@@ -208,9 +225,15 @@ class Evaluator(EvaluatorBase):
         B = parents_local.shape[0]
         pin, out = self._buffers(B)
         pin[...] = parents_local
-        serial = self._on_cpu and B * self.n_primitives < SERIAL_BELOW
-        self._launch(serial, self._kern.kernel_evaluate_primitives_serial if serial
-                     else self._kern.kernel_evaluate_primitives, pin, out)
+        parts = [(0, B)]
+        if self.paged:
+            parts = self._atlas.ranges(pin[:, 0], pin[:, 1], self.primitive_reach_m)
+        for a, b in parts:
+            if len(parts) > 1:
+                self._atlas.ensure(pin[a:b, 0], pin[a:b, 1], self.primitive_reach_m)
+            serial = self._on_cpu and (b - a) * self.n_primitives < SERIAL_BELOW
+            self._launch(serial, self._kern.kernel_evaluate_primitives_serial if serial
+                         else self._kern.kernel_evaluate_primitives, pin[a:b], out[a:b])
         return out
 
     #: The fused child scoring starts once this evaluator has made this many launches
@@ -281,9 +304,19 @@ class Evaluator(EvaluatorBase):
         pin[:, 0:3] = self.to_local(p)
         pin[:, 3], pin[:, 4], pin[:, 5] = g, s, ds
         out = np.zeros((p.shape[0], lay.PATH_OUT), dtype=np.float32)
-        serial = self._on_cpu and p.shape[0] < SERIAL_PATH_BELOW
-        self._launch(("path", serial), self._kern.kernel_evaluate_path_serial if serial
-                     else self._kern.kernel_evaluate_path, pin, out)
+        parts = [(0, p.shape[0])]
+        if self.paged:  # a point's step terms need the previous point: chunks overlap by one
+            parts = self._atlas.ranges(pin[:, 0], pin[:, 1], self.body_reach_m, room=9)
+        for a, b in parts:
+            a0 = max(a - 1, 0) if len(parts) > 1 else a
+            if len(parts) > 1:
+                self._atlas.ensure(pin[a0:b, 0], pin[a0:b, 1], self.body_reach_m)
+            o = out[a0:b] if a0 == a else np.zeros((b - a0, lay.PATH_OUT), dtype=np.float32)
+            serial = self._on_cpu and (b - a0) < SERIAL_PATH_BELOW
+            self._launch(("path", serial), self._kern.kernel_evaluate_path_serial if serial
+                         else self._kern.kernel_evaluate_path, pin[a0:b], o)
+            if a0 != a:
+                out[a:b] = o[1:]
         o = out.astype(np.float64)
         return PathEvaluation(
             poses=p,
@@ -327,7 +360,8 @@ class Evaluator(EvaluatorBase):
         if r.size:
             from ..kernels import softwalls as swk
 
-            swk.kernel_soft_walls_cells(*self._fields, self._soft_wall_heads(n), cells, out)
+            for a, b in self._cell_parts(cells):
+                swk.kernel_soft_walls_cells(*self._fields, self._soft_wall_heads(n), cells[a:b], out[a:b])
             self.launches += 1
         return out.reshape(r.shape).astype(bool)
 
@@ -352,7 +386,8 @@ class Evaluator(EvaluatorBase):
                     mask_heading_table(n, self.vehicle.wheelbase_m, tol), dtype=np.float32)
             cells = np.empty((r.size, 2), dtype=np.int32)
             cells[:, 0], cells[:, 1] = r.ravel(), c.ravel()
-            swk.kernel_axis_masks_cells(*self._fields, heads, FULL_MASK, cells, out)
+            for a, b in self._cell_parts(cells):
+                swk.kernel_axis_masks_cells(*self._fields, heads, FULL_MASK, cells[a:b], out[a:b])
             self.launches += 1
         return out.reshape(r.shape)
 
@@ -367,9 +402,76 @@ class Evaluator(EvaluatorBase):
         n = check_headings(n_headings)
         i0, i1, j0, j1 = check_tile(self.terrain.shape, i0, i1, j0, j1)
         out = np.zeros((i1 - i0, j1 - j0), dtype=np.uint8)
-        swk.kernel_soft_walls_tile(*self._fields, self._soft_wall_heads(n), i0, j0, out)
+        if self.paged and out.size:  # block by block, each paged in
+            T = self._atlas.T
+            for r0 in range(i0, i1, T):
+                for c0 in range(j0, j1, T):
+                    r1, c1 = min(i1, r0 + T), min(j1, c0 + T)
+                    rr, cc = np.meshgrid([r0, r1 - 1], [c0, c1 - 1], indexing="ij")
+                    self._cover_cells(rr, cc)
+                    sub = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
+                    swk.kernel_soft_walls_tile(*self._fields, self._soft_wall_heads(n), r0, c0, sub)
+                    out[r0 - i0:r1 - i0, c0 - j0:c1 - j0] = sub
+        else:
+            swk.kernel_soft_walls_tile(*self._fields, self._soft_wall_heads(n), i0, j0, out)
         self.launches += 1
         return out.astype(bool)
+
+
+    # ---- the paged form (adp_ti.evaluation.atlas) ---------------------------------------------
+    def _cell_parts(self, cells: np.ndarray):
+        """Ranges of ``cells`` (n, 2: row, col) to launch the soft-wall kernels on, each
+        paged in as it is handed out (one range, all of them, on a dense terrain)."""
+        n = cells.shape[0]
+        if not self.paged:
+            yield 0, n
+            return
+        res, reach = self.terrain.resolution_m, self.body_reach_m + self.vehicle.wheelbase_m
+        x, y = (cells[:, 1] + 0.5) * res, (cells[:, 0] + 0.5) * res
+        parts = self._atlas.ranges(x, y, reach)
+        for a, b in parts:
+            if len(parts) > 1:
+                self._atlas.ensure(x[a:b], y[a:b], reach)
+            yield a, b
+
+    def _cover_cells(self, rows, cols) -> None:
+        """Page in what the soft-wall kernels read around cells (rows, cols) (they must
+        fit in the atlas at once)."""
+        if self.paged and np.size(rows):
+            res = self.terrain.resolution_m
+            self._atlas.ensure((np.ravel(cols) + 0.5) * res, (np.ravel(rows) + 0.5) * res,
+                               self.body_reach_m + self.vehicle.wheelbase_m)
+
+    def _upload_pages(self) -> None:
+        """Write the atlas's page table into the parameter table (in place: the fast
+        launches and the child kernels hold the same ndarray)."""
+        off = int(self._tab_host[lay.K_OFF_PAGE])
+        self._tab_host[off:] = self._atlas.page_table()
+        self._tab.from_numpy(self._tab_host)
+
+    def _rebind_terrain(self, arr) -> None:
+        """The atlas grew into a new ndarray: launch with it from now on."""
+        self._terr = arr
+        self._fields = (arr, self._tab)
+        for fast in self._fast.values():
+            fast.fixed[0] = arr.arr
+
+    def paging_stats(self) -> dict:
+        """The atlas's figures (tiles paged in and evicted, slots, seconds), or {} when dense."""
+        if not self.paged:
+            return {}
+        a = self._atlas
+        return {**a.stats, "slots": int(a.arr.shape[0]), "slot_mb": a.slot_bytes / 1024**2}
+
+
+def body_reach_m(vehicle, res: float) -> float:
+    """How far from the rear-axle point a pose check reads terrain: every wheel, underbody
+    sample and collision-rectangle corner, plus the cells a lookup there touches."""
+    v = vehicle
+    half = 0.5 * v.wheelbase_m
+    along = max(half + v.front_overhang_m, half + v.rear_overhang_m, v.collision_half_length_m)
+    across = max(0.5 * v.width_m, v.collision_half_width_m, 0.5 * v.track_m, v.underbody_half_width_m)
+    return half + math.hypot(along, across) + 2.0 * math.sqrt(2.0) * res
 
 
 _fast_launch_warned = False
@@ -431,13 +533,15 @@ SMALL_MAP_CELLS = 250_000
 RISE_MARGIN_M = 1e-4
 
 
-def clearance_bound_layers_fast(elev_rel: np.ndarray, res: float, radius_m: float):
+def clearance_bound_layers_fast(elev_rel: np.ndarray, res: float, radius_m: float,
+                                method: str | None = None):
     """:func:`clearance_bound_layers` with the disc loop in one Taichi kernel
     (``kernels/prep.py``; one thread per cell) and the smoothing in float32: O(cells x
     disc) work in parallel instead of a NumPy pass per disc offset (13.5 s -> about a
     second on a 4 M-cell map).  ``elev_rel``: heights relative to a reference level.
     Returns float32 (g_x, g_y, R); R is at least the float64 loop's value (plus up to
-    ``RISE_MARGIN_M``)."""
+    ``RISE_MARGIN_M``).  ``method``: ``"numpy"`` or ``"kernel"`` forces one (a tile of a
+    tiled map computes what the whole map would); None chooses by the grid's size."""
     from scipy import ndimage
 
     from ..kernels import prep
@@ -448,7 +552,9 @@ def clearance_bound_layers_fast(elev_rel: np.ndarray, res: float, radius_m: floa
     gx = np.ascontiguousarray(gx, dtype=np.float32)
     gy = np.ascontiguousarray(gy, dtype=np.float32)
     n = int(np.ceil(radius_m / res))
-    if (2 * n + 1) ** 2 > MAX_DISC_OFFSETS or z.size <= SMALL_MAP_CELLS:
+    if method is None:
+        method = "numpy" if (2 * n + 1) ** 2 > MAX_DISC_OFFSETS or z.size <= SMALL_MAP_CELLS else "kernel"
+    if method == "numpy":
         # very fine maps: the loose bound; small maps: the NumPy loop is as quick as
         # loading the kernel (paper map: ~60 ms vs ~0.2 s once per process)
         return clearance_bound_layers(z, res, radius_m)

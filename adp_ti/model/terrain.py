@@ -48,8 +48,17 @@ UNKNOWN, MEASURED, FILLED = 0, 1, 2
 MIN_RESOLUTION_M, MAX_RESOLUTION_M = 1e-4, 1e4
 MAX_ABS_ORIGIN_M = 1e9
 
-#: Distance reported where no obstacle exists on the map (finite for float32 kernels).
+#: Distance reported where no obstacle lies within the horizon (finite for float32 kernels).
 FAR_M = 1.0e6
+
+#: [choice] The obstacle distance field is measured out to this distance; beyond it a cell
+#: reads ``FAR_M``, as on a map without obstacles.  The obstacle cost there is below
+#: 1 / (74^3) per metre (l_b = 1 m), and a horizon makes the field local: a tile of the
+#: map computes it exactly from its own cells and a halo of the horizon
+#: (:class:`adp_ti.model.tiled.TiledTerrain`), so a map too large to hold plans the same
+#: as one held whole.  75 m exceeds every distance on the paper scenes (68.5 m at most),
+#: which are unchanged.
+OBSTACLE_HORIZON_M = 75.0
 
 
 @dataclass(frozen=True)
@@ -285,14 +294,9 @@ class Terrain:
     @cached_property
     def elevation_filled(self) -> np.ndarray:
         """Elevation with unknown cells set to their nearest known cell (for lookups)."""
-        elev = self.elevation
         if self.valid is None or not np.any(self.valid == UNKNOWN):
-            return elev
-        from scipy import ndimage
-
-        unknown = self.valid == UNKNOWN
-        _, (ii, jj) = ndimage.distance_transform_edt(unknown, return_indices=True)
-        return np.ascontiguousarray(elev[ii, jj], dtype=np.float32)
+            return self.elevation
+        return fill_unknown(self.elevation, self.valid == UNKNOWN)
 
     @cached_property
     def unknown(self) -> np.ndarray:
@@ -303,10 +307,7 @@ class Terrain:
     @cached_property
     def blocked(self) -> np.ndarray:
         """(H, W) int8 codes: 0 free, 1 obstacle, 2 unknown terrain."""
-        b = np.zeros(self.shape, dtype=np.int8)
-        b[self.unknown] = 2
-        b[self.obstacles] = 1
-        return b
+        return blocked_codes(self.obstacles, self.unknown)
 
     def height_at(self, x, y) -> np.ndarray:
         """Bilinear terrain height (float64) at world points; held constant past the
@@ -323,14 +324,9 @@ class Terrain:
     @cached_property
     def obstacle_distance_m(self) -> np.ndarray:
         """(H, W) float32: distance from each cell centre to the nearest blocked cell
-        centre (0 on blocked cells, ``FAR_M`` when the map has none)."""
-        blocked = self.blocked != 0
-        if not np.any(blocked):
-            return np.full(self.shape, FAR_M, dtype=np.float32)
-        from scipy import ndimage
-
-        d = ndimage.distance_transform_edt(~blocked) * self.resolution_m
-        return np.ascontiguousarray(d, dtype=np.float32)
+        centre (0 on blocked cells), ``FAR_M`` where none lies within
+        ``OBSTACLE_HORIZON_M``."""
+        return obstacle_distance(self.blocked, self.resolution_m)
 
     @cached_property
     def hazard_distance_m(self) -> np.ndarray:
@@ -536,6 +532,42 @@ def _meta_json(meta: dict) -> str:
         return json.dumps(meta)
     except (TypeError, ValueError) as exc:
         raise TerrainError(f"Terrain.metadata must be JSON-serialisable to save: {exc}") from None
+
+
+def fill_unknown(elevation: np.ndarray, unknown: np.ndarray) -> np.ndarray:
+    """float32 ``elevation`` with each ``unknown`` cell set to its nearest known cell's
+    height (ties as scipy's Euclidean distance transform breaks them)."""
+    if not np.any(unknown):
+        return elevation
+    if np.all(unknown):
+        return np.zeros(elevation.shape, np.float32)
+    from scipy import ndimage
+
+    _, (ii, jj) = ndimage.distance_transform_edt(unknown, return_indices=True)
+    return np.ascontiguousarray(elevation[ii, jj], dtype=np.float32)
+
+
+def blocked_codes(obstacles: np.ndarray, unknown: np.ndarray) -> np.ndarray:
+    """int8 codes: 0 free, 1 obstacle, 2 unknown terrain (an obstacle wins)."""
+    b = np.zeros(obstacles.shape, dtype=np.int8)
+    b[unknown] = 2
+    b[obstacles] = 1
+    return b
+
+
+def obstacle_distance(blocked: np.ndarray, res: float, horizon_m: float = OBSTACLE_HORIZON_M) -> np.ndarray:
+    """float32 distance from each cell centre to the nearest blocked (non-zero) cell
+    centre, ``FAR_M`` beyond ``horizon_m``.  On a window of a map that extends at least
+    ``horizon_m`` beyond the cells wanted (or reaches the map's edge), those cells read
+    exactly what the whole map gives them."""
+    mask = blocked != 0
+    if not np.any(mask):
+        return np.full(blocked.shape, FAR_M, dtype=np.float32)
+    from scipy import ndimage
+
+    d = ndimage.distance_transform_edt(~mask) * res
+    d[d > horizon_m] = FAR_M
+    return np.ascontiguousarray(d, dtype=np.float32)
 
 
 def hazard_in_sector(h: Hazard, x, y) -> np.ndarray:

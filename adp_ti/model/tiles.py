@@ -23,6 +23,7 @@ The contract a source keeps (tested for every source in ``tests/test_tiles*.py``
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -111,5 +112,18 @@ class ArraySource:
         return Window(elevation=t.elevation[s], valid=None if t.valid is None else t.valid[s],
                       obstacles=t.obstacles[s], uncertainty=t.uncertainty[s])
 
+    def z_reference(self) -> float:
+        """The kernels' reference level of the whole map (:func:`median_level`)."""
+        return median_level(self.terrain.elevation_filled)
+
     def spec(self) -> str:
         raise NotImplementedError("an in-memory terrain has no spec; save it first")
+
+
+def median_level(elevation_filled: np.ndarray) -> float:
+    """A float32 height near the median of a filled (H, W) height grid: the median of the
+    grid or, beyond a million cells, of a regular sample of about a million.  The
+    kernels store heights relative to it so that float32 keeps millimetres."""
+    H, W = elevation_filled.shape
+    step = max(1, int(math.ceil(math.sqrt(H * W / 1_000_000))))
+    return float(np.float32(np.median(elevation_filled[::step, ::step])))

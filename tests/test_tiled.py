@@ -1,0 +1,147 @@
+"""A terrain read by tiles plans exactly as the same map held whole.
+
+:class:`~adp_ti.model.tiled.TiledTerrain` derives its layers tile by tile (with halos)
+and the Taichi evaluator reads it through an atlas of tiles with a page table
+(:mod:`adp_ti.evaluation.atlas`).  These tests hold the two forms to the same numbers:
+layers cell for cell, kernel outputs bit for bit, and whole searches (paths, costs,
+expansions, statuses) on the paper scenes and a hilly map, with a cache small enough to
+evict."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from adp_ti import Planner, Terrain
+from adp_ti.batch.query import make_queries
+from adp_ti.errors import InputTooLarge
+from adp_ti.model.terrain import FAR_M, OBSTACLE_HORIZON_M, UNKNOWN, bilinear
+from adp_ti.model.tiled import TiledTerrain
+from adp_ti.scenes import hills_scene, paper_scene
+
+
+def _rough_map(seed=0, H=150, W=230, res=0.5) -> Terrain:
+    """Hills, obstacles, a hole of unknown cells, uncertainty: every layer non-trivial."""
+    rng = np.random.default_rng(seed)
+    y, x = np.mgrid[0:H, 0:W] * res
+    z = 2.0 * np.sin(x / 9.0) * np.cos(y / 13.0) + 0.05 * rng.standard_normal((H, W))
+    obst = np.zeros((H, W), bool)
+    obst[40:46, 60:90] = True
+    obst[100:104, 150:153] = True
+    valid = np.ones((H, W), np.uint8)
+    valid[10:30, 180:215] = UNKNOWN
+    z[valid == UNKNOWN] = np.nan
+    unc = np.clip(rng.uniform(0, 0.4, (H, W)), 0, 1).astype(np.float32)
+    return Terrain(z.astype(np.float32), res, origin_m=(500_000.0, 4_200_000.0), obstacles=obst,
+                   uncertainty=unc, valid=valid, name="rough")
+
+
+def test_layers_equal_the_whole_map_cell_for_cell():
+    t = _rough_map()
+    tt = TiledTerrain(t, tile_cells=32)
+    for name in ("elevation_filled", "blocked", "obstacle_distance_m", "uncertainty", "obstacles"):
+        whole = np.asarray(getattr(t, name))
+        np.testing.assert_array_equal(np.asarray(getattr(tt, name)), whole, err_msg=name)
+        np.testing.assert_array_equal(getattr(tt, name)[17:101, 33:190], whole[17:101, 33:190])
+    rng = np.random.default_rng(3)
+    r, c = rng.integers(0, t.height, 500), rng.integers(0, t.width, 500)
+    np.testing.assert_array_equal(tt.blocked[r, c], t.blocked[r, c])
+    x0, x1, y0, y1 = t.extent_m
+    px, py = rng.uniform(x0 - 3, x1 + 3, 800), rng.uniform(y0 - 3, y1 + 3, 800)
+    np.testing.assert_array_equal(tt.height_at(px, py), t.height_at(px, py))
+    np.testing.assert_array_equal(tt.obstacle_distance_at(px, py), t.obstacle_distance_at(px, py))
+    # the tiles were made on demand, each once
+    assert tt.cache_info()["tiles_made"] == tt.n_tiles[0] * tt.n_tiles[1]
+
+
+def test_obstacle_distance_has_a_horizon():
+    """Beyond OBSTACLE_HORIZON_M a cell reads FAR_M, whole or tiled."""
+    n = int(2 * OBSTACLE_HORIZON_M / 1.0) + 40
+    obst = np.zeros((20, n), bool)
+    obst[:, 0] = True
+    t = Terrain(np.zeros((20, n), np.float32), 1.0, obstacles=obst)
+    d = t.obstacle_distance_m[0]
+    assert d[10] == pytest.approx(10.0)
+    assert d[int(OBSTACLE_HORIZON_M)] == pytest.approx(OBSTACLE_HORIZON_M)
+    assert np.all(d[int(OBSTACLE_HORIZON_M) + 1:] == FAR_M)
+    np.testing.assert_array_equal(np.asarray(TiledTerrain(t, tile_cells=16).obstacle_distance_m),
+                                  t.obstacle_distance_m)
+
+
+def test_paged_kernels_equal_dense_bit_for_bit():
+    from adp_ti.evaluation.taichi_evaluator import Evaluator
+
+    t = _rough_map(1)
+    dense, paged = Evaluator(t), Evaluator(TiledTerrain(t, tile_cells=32))
+    assert paged.paged and not dense.paged and paged.z_ref == dense.z_ref
+    rng = np.random.default_rng(5)
+    x0, x1, y0, y1 = t.extent_m
+    P = np.stack([rng.uniform(x0, x1, 300), rng.uniform(y0, y1, 300), rng.uniform(-3.1, 3.1, 300)], 1)
+    g, s = rng.choice([-1.0, 1.0], 300), rng.uniform(-0.5, 0.5, 300)
+    a = dense.evaluate(P, gear=g, steer=s, reverse=P[:, 0] > 0.5 * (x0 + x1))
+    b = paged.evaluate(P, gear=g, steer=s, reverse=P[:, 0] > 0.5 * (x0 + x1))
+    assert a.valid.any() and (~a.valid).any()
+    for f in ("end_poses", "reason", "fail_step", "end_pitch", "end_roll", "min_clearance", "terms"):
+        np.testing.assert_array_equal(getattr(b, f), getattr(a, f), err_msg=f)
+    pa, pb = dense.evaluate_path(P), paged.evaluate_path(P)
+    for f in ("reason", "z_m", "pitch_rad", "roll_rad", "forces_n", "clearance_m", "obstacle_dist_m", "terms"):
+        np.testing.assert_array_equal(getattr(pb, f), getattr(pa, f), err_msg=f)
+    rows, cols = rng.integers(0, t.height, 400), rng.integers(0, t.width, 400)
+    np.testing.assert_array_equal(paged.soft_walls(rows, cols), dense.soft_walls(rows, cols))
+    np.testing.assert_array_equal(paged.soft_walls_tile(3, 90, 40, 200), dense.soft_walls_tile(3, 90, 40, 200))
+    assert paged.paging_stats()["tiles_paged"] > 4
+
+
+def _same_plans(whole: Terrain, tiled: TiledTerrain, queries, **kw):
+    pa, pb = Planner(whole, **kw), Planner(tiled, **kw)
+    for s, g in queries:
+        a, b = pa.plan(s, g), pb.plan(s, g)
+        assert (a.status, a.stats["expansions"]) == (b.status, b.stats["expansions"]), (s, g)
+        if a.path is None:
+            assert b.path is None
+            continue
+        np.testing.assert_array_equal(b.path.poses, a.path.poses)
+        assert b.path.cost(a.weights) == a.path.cost(a.weights)
+    return pb
+
+
+@pytest.mark.parametrize("density", ["low", "high"])
+def test_tiled_planner_equals_whole_map_on_the_paper_scenes(density):
+    t = paper_scene(density=density)
+    qs = make_queries(t, 6, seed=4)
+    queries = [(q.start, q.goal) for q in qs]
+    queries.append(((6.0, 6.0, math.radians(45)), (92.0, 142.0, math.radians(90))))
+    # tiny tiles and a budget of ~0.6 MiB: the atlas and the tile cache both evict
+    tt = TiledTerrain(t, tile_cells=32, cache_mb=0.6)
+    pb = _same_plans(t, tt, queries)
+    assert pb.evaluator.paging_stats()["tiles_evicted"] > 0
+    assert tt.cache_info()["tiles_evicted"] > 0
+
+
+def test_tiled_planner_equals_whole_map_on_a_hilly_map():
+    t = hills_scene(size_m=600.0, res=1.0, seed=2)
+    queries = [((50.0, 60.0, 0.3), (520.0, 480.0, 1.2)), ((300.0, 40.0, 1.57), (310.0, 560.0, 1.57))]
+    _same_plans(t, TiledTerrain(t, tile_cells=64), queries, max_expansions=4000)
+
+
+@pytest.mark.slow
+def test_tiled_planner_equals_whole_map_on_the_2km_hills():
+    t = hills_scene()
+    queries = [((100.0, 100.0, 0.5), (1700.0, 1650.0, 0.8))]
+    _same_plans(t, TiledTerrain(t), queries)
+
+
+def test_a_budget_smaller_than_one_tile_is_refused():
+    t = paper_scene()
+    with pytest.raises(InputTooLarge, match="tile-cache budget"):
+        TiledTerrain(t, tile_cells=256, cache_mb=0.5)
+
+
+def test_whole_layer_refused_beyond_the_budget():
+    t = paper_scene()
+    tt = TiledTerrain(t, tile_cells=32, cache_mb=0.1)
+    with pytest.raises(InputTooLarge, match="read a window"):
+        np.asarray(tt.elevation_filled)
+    assert tt.elevation_filled[0:10, 0:10].shape == (10, 10)
