@@ -41,6 +41,11 @@ START_TIMEOUT_S = 300.0
 #: Seconds to reach a cluster's address before ``ray.init`` (which otherwise retries
 #: an address where nothing listens for minutes).
 CONNECT_TIMEOUT_S = 5.0
+#: Seconds ``ray.init(address=...)`` may take to join a cluster.  A peer that answers the
+#: connection check and then goes silent makes Ray retry for ever ("Failed to get cluster
+#: ID"): ``ray.init`` runs in a daemon thread and the batch stops with a
+#: :class:`ConfigError` when it has not returned by then (:func:`_init_within`).
+INIT_TIMEOUT_S = 60.0
 
 #: Times a query is planned again after its actor was lost with its node; one lost more
 #: often than that gets a ``WORKER_DIED`` record.
@@ -279,7 +284,7 @@ def run_ray(terrain, queries, on_result, *, workers=None, address=None, threads=
         if address is not None:
             address = check_address(address)
         try:
-            ray.init(address=address, **kw) if address else ray.init(**kw)
+            _init_within(ray, address, kw, INIT_TIMEOUT_S) if address else ray.init(**kw)
         except (ConnectionError, ValueError) as exc:
             raise ConfigError(f"cannot connect to the Ray cluster at {address!r}: {_first_line(exc)}; start "
                               "one with `ray start --head`, or drop --address for a local Ray") from None
@@ -417,6 +422,34 @@ def run_ray(terrain, queries, on_result, *, workers=None, address=None, threads=
         if started:
             ray.shutdown()
         _stop_reaper(reaper)
+
+
+def _init_within(ray, address, kw, timeout_s: float) -> None:
+    """``ray.init(address=address, **kw)`` with a deadline that holds whatever the peer
+    does: Ray's connect runs in a daemon thread (one that never returns does not keep
+    the process alive), and a :class:`ConfigError` is raised when it has not returned
+    in ``timeout_s``; its own errors are raised here."""
+    import threading
+
+    box: dict = {}
+
+    def connect():
+        try:
+            ray.init(address=address, **kw)
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller
+            box["exc"] = exc
+
+    th = threading.Thread(target=connect, name="adp_ti-ray-init", daemon=True)
+    th.start()
+    th.join(timeout_s)
+    if th.is_alive():
+        raise ConfigError(
+            f"cannot connect to the Ray cluster at {address!r}: it accepts the connection but Ray "
+            f"could not join it within {timeout_s:g} s; check that the address is the head's GCS "
+            "port (`ray status` on the head prints it) and that the head is healthy, or drop "
+            "--address for a local Ray")
+    if "exc" in box:
+        raise box["exc"]
 
 
 def _left(pending) -> int:

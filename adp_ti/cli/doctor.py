@@ -33,6 +33,8 @@ def doctor(
                      f"cpu threads={info['cpu_threads']} (set with --threads or ADP_TI_THREADS)")
         lines.append(f"kernel cache      {info['cache_dir']} (set with ADP_TI_CACHE_DIR): "
                      f"{_cache_state(info['cache_dir'])}")
+        if info.get("cache_note"):
+            lines.append(f"cache environment {info['cache_note']}")
         lines.append(f"fast launch       {_fast_launch_status()}")
     except GpuUnavailable as exc:
         code = 2
@@ -82,6 +84,9 @@ def _gpu_status() -> str:
 def _cache_state(path) -> str:
     """How many compiled kernels the offline cache holds, and their size."""
     p = Path(path)
+    if p.exists() and not p.is_dir():
+        return ("NOT a directory: kernels are compiled in every process (set ADP_TI_CACHE_DIR "
+                "to a writable folder)")
     if not p.is_dir():
         return "empty (the first command compiles the kernels, then they are reused)"
     files = [f for f in p.rglob("*") if f.is_file()]

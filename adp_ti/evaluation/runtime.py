@@ -12,7 +12,16 @@ request fails with :class:`GpuUnavailable` instead of a segfault.
 
 Compiled kernels are kept in Taichi's offline cache under a per-user directory
 (:func:`cache_dir`: ``$ADP_TI_CACHE_DIR``, else ``$XDG_CACHE_HOME/adp_ti/taichi``,
-else ``~/.cache/adp_ti/taichi``), so a second process compiles nothing.
+else ``~/.cache/adp_ti/taichi``), so a second process compiles nothing.  Taichi's C++
+core needs a cache directory of its own (``$XDG_CACHE_HOME``, else ``$HOME/.cache``): with
+``HOME`` unset it aborts, with ``XDG_CACHE_HOME`` a file or ``/dev/null`` it crashes at
+exit.  Before Taichi starts (:func:`prepare_environment`) such an environment is detected
+and this process is given a private temporary cache instead, with a
+:class:`CacheWarning`; ``doctor`` reports it (``info()["cache_note"]``).
+
+The CPU thread count is at most :func:`max_threads` (a few times the CPUs), and the
+threads are tried before Taichi starts its pool (:func:`check_threads_start`): a failed
+thread start is a :class:`ConfigError`, not a hang.
 """
 
 from __future__ import annotations
@@ -22,8 +31,10 @@ import io
 import os
 import subprocess
 import sys
+import tempfile
 import textwrap
 import threading
+import warnings
 from pathlib import Path
 
 from ..errors import ConfigError, GpuUnavailable
@@ -40,14 +51,139 @@ GPU_PROBE_TIMEOUT_S = 120.0
 _gpu_verdicts: dict = {}  # requested arch -> (usable, arch name or reason); per process
 
 
+class CacheWarning(RuntimeWarning):
+    """The environment gives Taichi no usable cache directory; this process uses a
+    private temporary one (the message names the variable and the fix)."""
+
+
+#: At most this many CPU threads per CPU (:func:`max_threads`).
+THREADS_PER_CPU = 4
+#: ... and at least this many allowed on any machine.
+MIN_MAX_THREADS = 16
+
+
+def max_threads() -> int:
+    """The most CPU threads Taichi may be given here: ``THREADS_PER_CPU`` x the CPUs
+    (at least ``MIN_MAX_THREADS``); more only oversubscribes the cores, and tens of
+    thousands never start."""
+    return max(MIN_MAX_THREADS, THREADS_PER_CPU * (os.cpu_count() or 1))
+
+
+def check_threads(n, what: str = "threads") -> int:
+    """``n`` as an int in 1..:func:`max_threads`, else a one-line :class:`ConfigError`."""
+    if not is_integer(n) or int(n) < 1:
+        raise ConfigError(f"{what} must be a positive integer, got {n!r}")
+    cap = max_threads()
+    if int(n) > cap:
+        raise ConfigError(
+            f"{what} must be at most {cap} ({THREADS_PER_CPU} x the {os.cpu_count() or 1} "
+            f"CPU(s) here), got {int(n)}; use {os.cpu_count() or 1} (one per CPU) or leave it unset")
+    return int(n)
+
+
+def check_threads_start(n: int) -> None:
+    """Start ``n`` idle threads and join them, before Taichi's pool of ``n`` threads: a
+    thread that cannot start (an address-space or process limit) is a one-line
+    :class:`ConfigError` here, where inside Taichi it hangs."""
+    stop = threading.Event()
+    started = []
+    try:
+        for _ in range(int(n)):
+            t = threading.Thread(target=stop.wait, daemon=True)
+            t.start()
+            started.append(t)
+    except (RuntimeError, MemoryError, OSError) as exc:
+        raise ConfigError(
+            f"cannot start {n} CPU threads here (thread {len(started) + 1} failed: {exc}); "
+            "use fewer (--threads / ADP_TI_THREADS) or raise the memory or process limit") from None
+    finally:
+        stop.set()
+        for t in started:
+            t.join()
+
+
+def _home() -> Path | None:
+    try:
+        return Path.home()
+    except (RuntimeError, KeyError):  # no HOME and no password entry
+        return None
+
+
 def cache_dir() -> Path:
     """The per-user directory of Taichi's offline cache (see the module docstring)."""
     env = os.environ.get("ADP_TI_CACHE_DIR")
     if env:
         return Path(env).expanduser()
     xdg = os.environ.get("XDG_CACHE_HOME")
-    base = Path(xdg).expanduser() if xdg else Path.home() / ".cache"
+    home = _home()
+    if not xdg and home is None:  # nowhere per-user: a private folder of this process
+        return Path(_private_cache()) / "adp_ti" / "taichi"
+    base = Path(xdg).expanduser() if xdg else home / ".cache"
     return base / "adp_ti" / "taichi"
+
+
+_private: dict = {}  # the private temporary cache, found or made once a process
+
+
+def _private_cache() -> str:
+    """A temporary folder of this user's alone: ``adp_ti-cache-<uid>`` in the temporary
+    directory (made with mode 0700; reused only where it is a real directory this user
+    owns that nobody else may write), else a fresh one of this process."""
+    if "dir" not in _private:
+        path = None
+        getuid = getattr(os, "getuid", None)
+        if getuid is not None:
+            cand = Path(tempfile.gettempdir()) / f"adp_ti-cache-{getuid()}"
+            try:
+                cand.mkdir(mode=0o700, exist_ok=True)
+                st = os.lstat(cand)
+                import stat
+
+                if (stat.S_ISDIR(st.st_mode) and st.st_uid == getuid()
+                        and not st.st_mode & (stat.S_IWGRP | stat.S_IWOTH)):
+                    path = str(cand)
+            except OSError:
+                pass
+        _private["dir"] = path or tempfile.mkdtemp(prefix="adp_ti-cache-")
+    return _private["dir"]
+
+
+def _usable_dir(path: Path) -> bool:
+    """Whether ``path`` is (or can be made) a writable directory."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except (OSError, ValueError):
+        return False
+    return path.is_dir() and os.access(path, os.W_OK | os.X_OK)
+
+
+def prepare_environment() -> str | None:
+    """Before Taichi starts in this process (or a probe's child): where ``HOME`` is unset
+    or ``XDG_CACHE_HOME`` (or ``$HOME/.cache``) is no usable directory, point
+    ``XDG_CACHE_HOME`` at a private temporary folder, so that Taichi's C++ core neither
+    aborts nor crashes at exit; warn (:class:`CacheWarning`) once.  Returns the note
+    (None where the environment is fine); ``info()["cache_note"]`` keeps it."""
+    if "note" in _state:
+        return _state["note"]
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    home = os.environ.get("HOME")
+    note = None
+    if xdg is not None:
+        if not xdg or not _usable_dir(Path(xdg) / "taichi"):
+            note = f"XDG_CACHE_HOME={xdg!r} is not a writable directory"
+    elif not home:
+        note = "HOME is not set (Taichi needs it for its cache)"
+    elif not _usable_dir(Path(home) / ".cache" / "taichi"):
+        note = f"HOME={home!r} has no writable .cache directory"
+    if note is not None:
+        tmp = _private_cache()
+        os.environ["XDG_CACHE_HOME"] = tmp
+        note = (f"{note}: Taichi's cache goes to a private temporary folder ({tmp}); set "
+                "XDG_CACHE_HOME (or HOME) to a writable directory, or ADP_TI_CACHE_DIR for "
+                "adp_ti's kernels")
+        warnings.warn(note, CacheWarning, stacklevel=3)
+    _state["note"] = note
+    return note
 
 
 #: The probe, run from a file: Taichi reads a kernel's source code, which code given
@@ -85,8 +221,8 @@ def probe_gpu(arch: str = "gpu") -> tuple[bool, str]:
         return _gpu_verdicts[arch]
     if arch not in ARCHES or arch == "cpu":
         raise ConfigError(f"probe_gpu takes a GPU arch ({', '.join(ARCHES[1:])}), got {arch!r}")
+    prepare_environment()  # the child inherits a usable cache folder
     env = dict(os.environ, TI_ENABLE_PYBUF="0")
-    import tempfile
 
     try:
         with tempfile.TemporaryDirectory(prefix="adp_ti-gpu-probe-") as tmp:
@@ -136,7 +272,7 @@ def _default_threads() -> int:
             raise ConfigError(f"ADP_TI_THREADS must be an integer, got {env!r}") from None
         if n < 1:
             raise ConfigError(f"ADP_TI_THREADS must be >= 1, got {n}")
-        return n
+        return check_threads(n, "ADP_TI_THREADS")
     return os.cpu_count() or 1
 
 
@@ -145,10 +281,8 @@ def configure(arch: str | None = None, threads: int | None = None) -> None:
     arch = (arch or os.environ.get("ADP_TI_ARCH") or "cpu").lower()
     if arch not in ARCHES:
         raise ConfigError(f"unknown Taichi arch {arch!r}; choose one of {ARCHES}")
-    if threads is not None and (not is_integer(threads) or threads < 1):
-        raise ConfigError(f"threads must be a positive integer, got {threads!r}")
     if threads is not None:
-        threads = int(threads)
+        threads = check_threads(threads)
     with _lock:
         if _state["initialised"]:
             want = (arch, threads if threads is not None else _state["threads"])
@@ -199,6 +333,7 @@ def _import_taichi():
     """Import Taichi without its side effects: Taichi imports torch (and paddle) when
     installed unless told not to (adp_ti keeps torch out of planning), and prints a
     banner (shown with ADP_TI_DEBUG=1)."""
+    prepare_environment()  # Taichi's core reads HOME / XDG_CACHE_HOME from the start
     os.environ.setdefault("TI_ENABLE_TORCH", "0")
     os.environ.setdefault("TI_ENABLE_PADDLE", "0")
     os.environ.setdefault("TI_ENABLE_PYBUF", "0")  # no stdout wrapping (no kernel prints)
@@ -228,15 +363,27 @@ def ensure_initialised():
             check_gpu(arch_name)  # before Taichi touches the GPU in this process
         arch = {"cpu": ti.cpu, "gpu": ti.gpu, "cuda": ti.cuda, "vulkan": ti.vulkan,
                 "metal": ti.metal}[arch_name]
-        kwargs = dict(arch=arch, default_fp=ti.f32, log_level=ti.WARN, offline_cache=True)
+        # fast_math off: LLVM may then not reassociate or contract float arithmetic, so a
+        # kernel's results depend on its source alone, not on the code around it (the
+        # dense and paged terrain forms, adp_ti.evaluation.atlas, agree bit for bit; with
+        # fast math they differed by float32 roundings).  No slower on the CI VM
+        # (serial primitive launch, alternating: 360-424 vs 379-477 us).
+        kwargs = dict(arch=arch, default_fp=ti.f32, log_level=ti.WARN, offline_cache=True,
+                      fast_math=False)
         cdir = cache_dir()
-        try:
+        if not _usable_dir(cdir):  # unwritable: a private folder of this process
+            bad = cdir
+            cdir = Path(_private_cache()) / "adp_ti"
             cdir.mkdir(parents=True, exist_ok=True)
-            kwargs["offline_cache_file_path"] = str(cdir)
-        except OSError:  # unwritable: Taichi's own default location
-            pass
+            note = (f"the kernel cache {str(bad)!r} is not a writable directory: compiled kernels "
+                    f"go to a private temporary folder ({cdir}); set ADP_TI_CACHE_DIR to a "
+                    "writable directory")
+            _state["note"] = "; ".join(n for n in (_state.get("note"), note) if n)
+            warnings.warn(note, CacheWarning, stacklevel=2)
+        kwargs["offline_cache_file_path"] = str(cdir)
         if arch_name == "cpu":
             kwargs["cpu_max_num_threads"] = threads
+            check_threads_start(threads)
         if os.environ.get("ADP_TI_DEBUG"):
             ti.init(**kwargs)
         else:
@@ -261,4 +408,5 @@ def info() -> dict:
         "arch": _state["arch"],
         "cpu_threads": req[1],
         "cache_dir": _state.get("cache_dir") or str(cache_dir()),
+        "cache_note": _state.get("note"),
     }

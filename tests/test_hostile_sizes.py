@@ -1,0 +1,261 @@
+"""Hostile sizes and environments (issue 31): every size derived from an option is
+bounded or refused against the memory budget, thread counts are capped and a failed
+thread start is an error, a Ray peer that goes silent cannot hang a batch, an environment
+without a usable cache folder neither aborts nor crashes Taichi, and nonsense physical
+parameters (vehicle files, fuzzy parameters, yaw, uncertainty) end in one-line typed
+errors.  Whatever could hang or eat memory runs in a child process under a timeout and
+an address-space limit set in the test itself."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import resource
+import socket
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from adp_ti.errors import AdpError, ConfigError, InputTooLarge
+
+REPO = Path(__file__).resolve().parents[1]
+#: The address-space limit of the bounded child processes (Taichi reserves ~1 GiB).
+CHILD_AS_BYTES = 4 * 1024**3
+PAPER = ["--terrain", "scene:paper-high", "--start", "15.84,33.6,69.7", "--goal", "31.94,69.63,139.58"]
+
+
+def one_line(exc_or_text) -> str:
+    msg = str(exc_or_text).strip()
+    assert msg and "\n" not in msg, f"not a one-line message: {msg!r}"
+    return msg
+
+
+def _limit_as():
+    resource.setrlimit(resource.RLIMIT_AS, (CHILD_AS_BYTES, CHILD_AS_BYTES))
+
+
+def bounded(argv, *, timeout=120, env=None, cwd=None, limit=True):
+    """Run ``argv`` (after ``python``) in a child under ``timeout`` s and, with ``limit``,
+    the address-space limit; a hang fails the test instead of the suite."""
+    full_env = dict(os.environ, ADP_TI_ARCH="cpu") if env is None else env
+    try:
+        return subprocess.run([sys.executable, *argv], capture_output=True, text=True, timeout=timeout,
+                              env=full_env, cwd=cwd, preexec_fn=_limit_as if limit else None)
+    except subprocess.TimeoutExpired as exc:
+        pytest.fail(f"still running after {timeout} s: {argv!r} (a hang)\n{(exc.stderr or b'')[-2000:]!r}")
+
+
+def cli(*args, **kw):
+    return bounded(["-c", "from adp_ti.cli import main; main()", *args], **kw)
+
+
+def error_line(p) -> str:
+    """The one ``error:`` line of a refused command (rc 2, no traceback)."""
+    assert p.returncode == 2, (p.returncode, p.stdout[-1500:], p.stderr[-1500:])
+    assert "Traceback" not in p.stderr, p.stderr[-3000:]
+    lines = [ln for ln in (p.stdout + p.stderr).splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1, (p.stdout, p.stderr)
+    return lines[0]
+
+
+# ---------------------------------------------------------------------------------------
+# sizes derived from search options
+# ---------------------------------------------------------------------------------------
+
+
+def test_a_fine_goal_tolerance_is_refused_against_the_budget_not_grown_into(tmp_path):
+    # 0.001 m makes the goal zone's bins 0.5 mm wide: tens of GiB of closed set
+    p = cli("plan", *PAPER, "--out", str(tmp_path / "o.json"), "--goal-tolerance", "0.001",
+            "--max-time", "60")
+    line = error_line(p)
+    assert "INPUT_TOO_LARGE" in line and "goal zone" in line and "budget" in line
+    assert "goal_tolerance_m" in line and "ADP_TI_MEMORY_BUDGET_MB" in line
+    assert not (tmp_path / "o.json").exists() or json.loads((tmp_path / "o.json").read_text())
+
+
+@pytest.mark.parametrize("tol", ["1e-9", "1e4", "1e300"])
+def test_absurd_goal_tolerances_are_one_line_errors(tmp_path, tol):
+    p = cli("plan", *PAPER, "--out", str(tmp_path / "o.json"), "--goal-tolerance", tol)
+    assert "goal_tolerance_m" in error_line(p)
+
+
+@pytest.mark.parametrize("field, value", [("goal_tolerance_rad", 1e-9), ("goal_tolerance_rad", 1e-320),
+                                          ("bin_size_m", 1e-6), ("bin_size_m", 1e6),
+                                          ("goal_tolerance_m", 1e-9), ("goal_tolerance_m", 1e300)])
+def test_search_option_sizes_are_bounded(field, value):
+    from adp_ti.search import SearchOptions
+
+    with pytest.raises(ConfigError, match=field) as info:
+        SearchOptions(**{field: value})
+    one_line(info.value)
+
+
+def test_the_goal_zone_and_dense_table_are_checked_against_the_budget(monkeypatch):
+    from adp_ti import Terrain
+    from adp_ti.search import SearchOptions
+    from adp_ti.search.closed_set import BinGrid, DenseBins
+
+    t = Terrain(elevation=np.zeros((40, 40)), resolution_m=0.5)
+    monkeypatch.setenv("ADP_TI_MEMORY_BUDGET_MB", "1")
+    # within the static bounds, but a coarse bin makes a wide zone of fine bins
+    opt = SearchOptions(bin_size_m=500.0, goal_tolerance_m=0.01)
+    kw = {"step_m": 0.5} if "step_m" in BinGrid.__init__.__code__.co_varnames else {}
+    with pytest.raises(InputTooLarge, match="goal zone") as info:
+        BinGrid(t, opt, (10.0, 10.0, 0.0), **kw)
+    one_line(info.value)
+    with pytest.raises(InputTooLarge, match="dense closed set"):
+        DenseBins(400, 400, 72)
+    monkeypatch.delenv("ADP_TI_MEMORY_BUDGET_MB")
+    BinGrid(t, SearchOptions(), (10.0, 10.0, 0.0), **kw)  # the defaults pass
+
+
+# ---------------------------------------------------------------------------------------
+# threads
+# ---------------------------------------------------------------------------------------
+
+
+def test_a_huge_thread_count_is_refused_at_once(tmp_path):
+    p = cli("--threads", "100000", "plan", *PAPER, "--out", str(tmp_path / "o.json"), timeout=60)
+    line = error_line(p)
+    assert "threads" in line and "CPU" in line and "100000" in line
+
+
+def test_thread_cap_follows_the_machine(monkeypatch):
+    from adp_ti.evaluation import runtime
+
+    cap = runtime.max_threads()
+    assert cap >= (os.cpu_count() or 1)
+    with pytest.raises(ConfigError, match="at most") as info:
+        runtime.check_threads(cap + 1)
+    one_line(info.value)
+    assert runtime.check_threads(cap) == cap
+    monkeypatch.setenv("ADP_TI_THREADS", str(cap * 10))
+    with pytest.raises(ConfigError, match="ADP_TI_THREADS"):
+        runtime._default_threads()
+
+
+def test_a_thread_that_cannot_start_is_an_error_not_a_hang():
+    # the fourth thread start fails (as under an address-space or process limit): Taichi's
+    # pool would hang; the runtime tries the threads first and refuses
+    code = textwrap.dedent("""
+        import threading
+        from adp_ti.evaluation import runtime
+        from adp_ti.errors import ConfigError
+        runtime._import_taichi()
+        real, n = threading.Thread.start, [0]
+        def start(self):
+            n[0] += 1
+            if n[0] > 3:
+                raise RuntimeError("can't start new thread")
+            real(self)
+        threading.Thread.start = start
+        runtime.configure(threads=8)
+        try:
+            runtime.ensure_initialised()
+        except ConfigError as exc:
+            print("REFUSED", exc)
+        else:
+            print("INITIALISED")
+    """)
+    p = bounded(["-c", code], timeout=120)
+    assert "REFUSED" in p.stdout and "cannot start 8 CPU threads" in p.stdout, (p.stdout, p.stderr[-2000:])
+
+
+# ---------------------------------------------------------------------------------------
+# environment: HOME and XDG_CACHE_HOME
+# ---------------------------------------------------------------------------------------
+
+
+def _env(**changes):
+    env = dict(os.environ, ADP_TI_ARCH="cpu")
+    env.pop("ADP_TI_CACHE_DIR", None)
+    for k, v in changes.items():
+        if v is None:
+            env.pop(k, None)
+        else:
+            env[k] = v
+    return env
+
+
+@pytest.mark.parametrize("case", ["no-home", "xdg-file", "xdg-devnull"])
+def test_no_usable_cache_folder_neither_aborts_nor_crashes(tmp_path, case):
+    (tmp_path / "afile").write_text("x")
+    env = {"no-home": _env(HOME=None, XDG_CACHE_HOME=None),
+           "xdg-file": _env(XDG_CACHE_HOME=str(tmp_path / "afile")),
+           "xdg-devnull": _env(XDG_CACHE_HOME="/dev/null")}[case]
+    p = cli("doctor", "--no-gpu", env=env, cwd=tmp_path, timeout=180)
+    assert p.returncode == 0, (p.returncode, p.stdout[-2000:], p.stderr[-2000:])
+    assert "CacheWarning" in p.stderr
+    cache = [ln for ln in p.stdout.splitlines() if ln.startswith("cache environment")]
+    assert cache and ("HOME" in cache[0] or "XDG_CACHE_HOME" in cache[0]), p.stdout
+    assert (tmp_path / "afile").read_text() == "x"
+    # and a plan finishes with rc 0 (no abort, no crash at exit)
+    q = cli("plan", *PAPER, "--out", str(tmp_path / "o.json"), "--max-expansions", "200",
+            env=env, cwd=tmp_path, timeout=180)
+    assert q.returncode in (0, 1), (q.returncode, q.stdout[-2000:], q.stderr[-2000:])
+    assert json.loads((tmp_path / "o.json").read_text())
+
+
+def test_doctor_says_when_the_kernel_cache_is_not_a_directory(tmp_path):
+    from adp_ti.cli.doctor import _cache_state
+
+    f = tmp_path / "f"
+    f.write_text("x")
+    assert "NOT a directory" in _cache_state(f)
+    assert "NOT a directory" in _cache_state("/dev/null")
+
+
+# ---------------------------------------------------------------------------------------
+# Ray: a peer that answers the connection check and then goes silent
+# ---------------------------------------------------------------------------------------
+
+
+def test_a_silent_ray_peer_cannot_hang_a_batch():
+    pytest.importorskip("ray")
+    code = textwrap.dedent("""
+        import socket, threading, time
+        import numpy as np
+        srv = socket.socket(); srv.bind(("127.0.0.1", 0)); srv.listen(16); srv.settimeout(0.2)
+        port = srv.getsockname()[1]
+        def serve(until):  # one HTTP/2 SETTINGS frame per connection, then silence; stops by itself
+            conns = []
+            while time.time() < until:
+                try:
+                    c, _ = srv.accept()
+                except OSError:
+                    continue
+                try:
+                    c.sendall(b"\\x00\\x00\\x00\\x04\\x00\\x00\\x00\\x00\\x00")
+                except OSError:
+                    pass
+                conns.append(c)
+            for c in conns:
+                c.close()
+            srv.close()
+        threading.Thread(target=serve, args=(time.time() + 90,), daemon=True).start()
+        from adp_ti import Terrain
+        from adp_ti.batch import ray_engine
+        from adp_ti.errors import ConfigError
+        ray_engine.INIT_TIMEOUT_S = 8.0
+        t = Terrain(elevation=np.zeros((40, 40)), resolution_m=0.5)
+        t0 = time.time()
+        try:
+            ray_engine.run_ray(t, [((5.0, 5.0, 0.0), (15.0, 15.0, 0.0))], lambda i, r: None,
+                               address=f"127.0.0.1:{port}", workers=1)
+        except ConfigError as exc:
+            print("REFUSED", round(time.time() - t0), "|", exc)
+        else:
+            print("RAN")
+    """)
+    p = bounded(["-c", code], timeout=100, limit=False)  # Ray reserves much address space
+    out = [ln for ln in p.stdout.splitlines() if ln.startswith("REFUSED")]
+    assert out, (p.returncode, p.stdout[-2000:], p.stderr[-2000:])
+    assert "within 8 s" in out[0] and "--address" in out[0]
+    assert int(out[0].split()[1]) < 60
