@@ -81,8 +81,13 @@ class CopcSource(BlockedSource):
         except Exception as exc:
             raise PointCloudReadError(f"cannot read {p.name} as COPC ({type(exc).__name__}: {exc}); "
                                       "is it a COPC file (a LAZ 1.4 with a copc info VLR)?") from None
-        with reader:
-            h = reader.header
+        reader.__exit__(None, None, None)
+        try:  # laspy.open reads the EVLRs too, where COPC writers put the WKT
+            full = laspy.open(str(p))
+        except Exception as exc:
+            raise PointCloudReadError(f"cannot read {p.name}'s header ({exc})") from None
+        with full:
+            h = full.header
             report = LoadReport(path=p.name, format="copc")
             report.points_in_file = int(h.point_count)
             if opts.units is not None:
@@ -135,7 +140,7 @@ class CopcSource(BlockedSource):
 
     def _close_handle(self) -> None:
         if self._reader is not None:
-            self._reader.close()
+            self._reader.__exit__(None, None, None)
             self._reader = None
 
     def points(self, x0: float, x1: float, y0: float, y1: float) -> np.ndarray:
