@@ -661,8 +661,23 @@ class LasSource:
                     dst[:, 2] += oz * f_z
                     if count and k:
                         self.kept += k
-                        np.minimum(self.lo, dst.min(axis=0), out=self.lo)
-                        np.maximum(self.hi, dst.max(axis=0), out=self.hi)
+                        if sx > 0 and sy > 0 and sz > 0 and f_xy > 0 and f_z > 0:
+                            # the extremes of the integers, scaled as above: the same
+                            # floats as the extremes of dst (x * s + o is monotonic in x),
+                            # a contiguous int32 reduction instead of a strided float one
+                            for c, (Q, s, o) in enumerate(((X, sx * f_xy, ox * f_xy),
+                                                           (Y, sy * f_xy, oy * f_xy),
+                                                           (Z, sz * f_z, oz * f_z))):
+                                q = np.asarray(Q)
+                                lo_c = np.float64(q.min()) * s + o
+                                hi_c = np.float64(q.max()) * s + o
+                                if lo_c < self.lo[c]:
+                                    self.lo[c] = lo_c
+                                if hi_c > self.hi[c]:
+                                    self.hi[c] = hi_c
+                        else:
+                            np.minimum(self.lo, dst.min(axis=0), out=self.lo)
+                            np.maximum(self.hi, dst.max(axis=0), out=self.hi)
                     yield dst
         except (PointCloudReadError, DegenerateInput):
             raise
