@@ -167,25 +167,28 @@ def las_file(tmp_path_factory):
     return td.write_las(d / "p.las", 120_000, (110, 80), (x0, y0), seed=3, progress=False)
 
 
-@pytest.mark.parametrize("kw", [dict(band_rows=32), dict(band_rows=48, obstacle_min_points=2),
-                                dict(band_rows=1000, statistic="mean")])
+@pytest.mark.parametrize("kw", [dict(band_rows=33), dict(band_rows=48, obstacle_min_points=2),
+                                dict(band_rows=1000, statistic="mean"), dict(band_mb=2)])
 def test_las_streamed_into_a_store_equals_the_whole_map(las_file, tmp_path, kw):
     from adp_ti.io import terrain_from_las_streamed
     from adp_ti.io.store_ingest import las_to_store
 
     kw = dict(kw)
-    band_rows = kw.pop("band_rows")
+    band = {k: kw.pop(k) for k in ("band_rows", "band_mb") if k in kw}
     opts = dict(max_object_m=4.0, **kw)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         T, _ = terrain_from_las_streamed(las_file, 0.5, progress=False, **opts)
     assert T.obstacles.any() and (T.valid == FILLED).any()
-    st, rep = las_to_store(las_file, tmp_path / "s", 0.5, tile=32, band_rows=band_rows,
-                           progress=False, **opts)
+    st, rep = las_to_store(las_file, tmp_path / "s", 0.5, tile=32, progress=False, **band, **opts)
     meta = st.info.metadata["ingest"]
-    rows = meta["band_rows"]  # rounded up to whole tiles (and pooled cells)
-    assert rows % 32 == 0 and band_rows <= rows < band_rows + 32
-    assert meta["bands"] == math.ceil(T.shape[0] / rows) and meta["halo_cells"] > 0
+    rows, cols = meta["band_rows"], meta["band_cols"]
+    H, W = T.shape
+    if "band_rows" in band:  # rounded up to pooled cells (2 at 0.5 m), or to whole tiles
+        assert band["band_rows"] <= rows < band["band_rows"] + 32 and cols == W
+    else:  # a tiny budget: square blocks, the map cut both ways
+        assert rows == cols == 128 and cols < W
+    assert meta["bands"] == math.ceil(H / rows) * math.ceil(W / cols) and meta["halo_cells"] > 0
     assert meta["points_gridded"] == rep.points_kept == 120_000
     assert st.info.shape == T.shape and st.info.origin_m == T.origin_m
     assert st.info.crs_wkt is not None and "UTM zone 10N" in st.info.crs_wkt

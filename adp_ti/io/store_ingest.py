@@ -38,7 +38,7 @@ from .tilestore import TILE, TileStoreSource, TileStoreWriter, store_from_source
 
 #: Default memory a band may take (MiB): its sort keys plus its rasters and the layer
 #: computation's working set.
-BAND_MB = 384
+BAND_MB = 640
 #: Bytes per band cell: the grids (E f8, count i4, var f4, zmax f8 = 24 B) plus the
 #: layers' working rasters (about 96 B, docs/ingestion.md).
 BAND_BYTES_PER_CELL = 120
@@ -138,41 +138,28 @@ def las_to_store(path, out, resolution_m: float = 0.5, options: IngestOptions | 
         report.read_s = time.perf_counter() - t0
         ox, oy, H, W = frame_from_extent(src.lo, src.hi, 0, res, opts.bounds, 1 << 62)
         km = KeyMaker(ox, oy, res, H, W, src.lo[2], src.hi[2])
-        bands, halo, band_rows = _plan_bands(H, W, res, opts, tile, band_rows, band_mb,
-                                             n / float(H * W))
-        ext_rows = [(max(0, a - halo), min(H, b + halo)) for a, b in bands]
+        grid_mode = opts.obstacle_min_points == 1
+        if grid_mode:
+            blocks, halo, band_rows, band_cols = _plan_blocks(H, W, res, opts, tile, band_rows,
+                                                              band_mb)
+            bands = blocks
+        else:
+            bands, halo, band_rows = _plan_bands(H, W, res, opts, tile, band_rows, band_mb,
+                                                 n / float(H * W))
+        if not grid_mode:
+            ext_rows = [(max(0, a - halo), min(H, b + halo)) for a, b in bands]
         info = RasterInfo(shape=(H, W), resolution_m=res, origin_m=(ox, oy),
                           crs_wkt=report.crs_wkt, unit_m=float(report.scale_xy_m or 1.0),
                           block=tile, name=name, metadata={})
         writer = TileStoreWriter(out, info, tile=tile, overwrite=overwrite)
         tmp = Path(tempfile.mkdtemp(prefix=".keys_", dir=str(tmpdir or writer.path)))
         try:
-            files = [open(tmp / f"band{b}.keys", "wb") for b in range(len(bands))]
-            counts = np.zeros(len(bands), dtype=np.int64)
-            zb = km.zbits
-            lims = [(np.int64(a * W) << zb, np.int64(b * W) << zb) for a, b in ext_rows]
-            buf = np.empty(0, dtype=np.int64)
-            try:
-                for blk in src.chunks(count=False, progress=bar):
-                    if buf.shape[0] < blk.shape[0]:
-                        buf = np.empty(blk.shape[0], dtype=np.int64)
-                    k = km.keys(blk, buf)
-                    kk = buf[:k]
-                    if len(bands) == 1:
-                        files[0].write(kk.tobytes())
-                        counts[0] += k
-                        continue
-                    for b, (lo, hi) in enumerate(lims):
-                        sel = kk[(kk >= lo) & (kk < hi)]
-                        if sel.shape[0]:
-                            files[b].write(sel.tobytes())
-                            counts[b] += sel.shape[0]
-            finally:
-                for fh in files:
-                    fh.close()
-            bar.close()
-            gridded = _grid_bands(tmp, bands, ext_rows, counts, km, W, res, opts, kind, pct,
-                                  writer, progress)
+            if grid_mode:
+                gridded = _spill_grid_layer(src, bar, tmp, blocks, band_rows, band_cols, halo, km,
+                                            H, W, res, opts, kind, pct, writer, progress)
+            else:
+                gridded = _spill_bands(src, bar, tmp, bands, ext_rows, km, W, res, opts, kind,
+                                       pct, writer, progress)
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
     finally:
@@ -182,6 +169,7 @@ def las_to_store(path, out, resolution_m: float = 0.5, options: IngestOptions | 
                               "are needed")
     meta = {"ingest": {"source": "points", "file": p.name, "streamed": True, "store": True,
                        "passes": 2, "bands": len(bands), "band_rows": band_rows,
+                       "band_cols": band_cols if grid_mode else W,
                        "halo_cells": halo, "statistic": kind, "points_given": int(n),
                        "points_gridded": int(gridded), "dropped_nonfinite": int(km.nonfinite),
                        "dropped_outside": int(km.outside), "crs": report.crs,
@@ -191,6 +179,184 @@ def las_to_store(path, out, resolution_m: float = 0.5, options: IngestOptions | 
                                                          "max_object_m")}}}
     writer.close(meta)
     return TileStoreSource(writer.path), report
+
+
+def _spill_bands(src, bar, tmp, bands, ext_rows, km, W, res, opts, kind, pct, writer, progress):
+    """obstacle_min_points > 1 (the within-cell test needs each halo cell's keys): every
+    band's keys with its halo rows go to its own file, then each band is gridded whole."""
+    files = [open(tmp / f"band{b}.keys", "wb") for b in range(len(bands))]
+    counts = np.zeros(len(bands), dtype=np.int64)
+    zb = km.zbits
+    lims = [(np.int64(a * W) << zb, np.int64(b * W) << zb) for a, b in ext_rows]
+    buf = np.empty(0, dtype=np.int64)
+    try:
+        for blk in src.chunks(count=False, progress=bar):
+            if buf.shape[0] < blk.shape[0]:
+                buf = np.empty(blk.shape[0], dtype=np.int64)
+            k = km.keys(blk, buf)
+            kk = buf[:k]
+            if len(bands) == 1:
+                files[0].write(kk.tobytes())
+                counts[0] += k
+                continue
+            for b, (lo, hi) in enumerate(lims):
+                sel = kk[(kk >= lo) & (kk < hi)]
+                if sel.shape[0]:
+                    files[b].write(sel.tobytes())
+                    counts[b] += sel.shape[0]
+    finally:
+        for fh in files:
+            fh.close()
+    bar.close()
+    return _grid_bands(tmp, bands, ext_rows, counts, km, W, res, opts, kind, pct,
+                       writer, progress)
+
+
+def _plan_blocks(H, W, res, opts, tile, band_rows, band_mb):
+    """Core blocks whose region (the block plus the halo) holds at most ``band_mb`` MiB of
+    rasters: full-width bands of as many rows as fit (the halo costs rows only), else,
+    on a map too wide for that, square blocks.  Sizes are multiples of the ground filter's
+    pooling factor (tiles cut by a block edge are merged on disk).  Returns
+    ([(r0, r1, c0, c1)], halo, block rows, block columns)."""
+    f, _ = pmf_windows(res, opts.max_object_m or 1.0)
+    halo = layers_halo(res, fill_holes=opts.fill_holes, max_fill_m=opts.max_fill_m,
+                       max_object_m=opts.max_object_m, points=True)
+    halo = -(-halo // f) * f
+    floor_ = max(f, (MIN_BLOCK // f) * f)
+    cells = float(band_mb) * 2**20 / BAND_BYTES_PER_CELL  # region cells that fit
+    if band_rows is not None:
+        if not (isinstance(band_rows, (int, np.integer)) and band_rows >= 1):
+            raise ConfigError(f"band_rows must be a positive integer, got {band_rows!r}")
+        rows, cols = -(-int(band_rows) // f) * f, W
+    else:
+        rows = (int(cells // W) - 2 * halo) // f * f
+        if rows >= floor_ or 2 * halo >= H:
+            rows, cols = max(rows, floor_), W
+        else:
+            b = (int(math.sqrt(cells)) - 2 * halo) // f * f
+            rows = cols = max(b, floor_)
+            if cols >= W:
+                cols = W
+    blocks = [(r, min(H, r + rows), c, min(W, c + cols))
+              for r in range(0, H, rows) for c in range(0, W, cols)]
+    return blocks, halo, rows, cols
+
+
+#: The smallest block side :func:`_plan_blocks` makes (cells), whatever the budget says.
+MIN_BLOCK = 128
+
+
+def _spill_grid_layer(src, bar, tmp: Path, blocks, rows: int, cols: int, halo: int, km: KeyMaker,
+                      H: int, W: int, res: float, opts: IngestOptions, kind, pct,
+                      writer: TileStoreWriter, progress) -> int:
+    """Pass 2 spills every key once, to its core block's file; each block is then sorted
+    and gridded alone (its cells' points are all there) and its grids saved; last, each
+    block's layers are built on the block plus halo, assembled from its neighbours'
+    grids, and its tiles written.  Returns the points gridded."""
+    zb = km.zbits
+    nbr, nbc = -(-H // rows), -(-W // cols)
+    files = {}
+    counts = np.zeros((nbr, nbc), dtype=np.int64)
+    buf = np.empty(0, dtype=np.int64)
+    try:
+        for blk in src.chunks(count=False, progress=bar):
+            if buf.shape[0] < blk.shape[0]:
+                buf = np.empty(blk.shape[0], dtype=np.int64)
+            k = km.keys(blk, buf)
+            kk = buf[:k]
+            cell = kk >> zb
+            if nbr * nbc == 1:
+                bid = np.zeros(k, dtype=np.int64)
+            else:
+                bid = (cell // W) // rows * nbc + (cell % W) // cols
+            if nbr * nbc == 1:
+                groups = [(0, kk)]
+            else:
+                order = np.argsort(bid, kind="stable")
+                sb = bid[order]
+                cuts = np.flatnonzero(np.diff(sb)) + 1
+                starts = np.r_[0, cuts]
+                groups = [(int(sb[a]), kk[order[a:b]]) for a, b in zip(starts, np.r_[cuts, k])]
+            for b, sel in groups:
+                fh = files.get(b)
+                if fh is None:
+                    fh = files[b] = open(tmp / f"block{b}.keys", "wb")
+                fh.write(sel.tobytes())
+                counts.flat[b] += sel.shape[0]
+    finally:
+        for fh in files.values():
+            fh.close()
+    bar.close()
+    # grid each block alone
+    gbar = _bar(H * W, progress, "gridding", unit="cell")
+    gridded = 0
+    for bi in range(nbr):
+        for bj in range(nbc):
+            r0, r1, c0, c1 = bi * rows, min(H, (bi + 1) * rows), bj * cols, min(W, (bj + 1) * cols)
+            b = bi * nbc + bj
+            h, w = r1 - r0, c1 - c0
+            g = np.zeros(h * w, dtype=_GRID_DTYPE)
+            g["E"] = np.nan
+            g["zmax"] = -np.inf
+            if counts[bi, bj]:
+                f = tmp / f"block{b}.keys"
+                key = np.fromfile(f, dtype=np.int64)
+                f.unlink()
+                if key.shape[0] != counts[bi, bj]:
+                    raise PointCloudReadError(f"the temporary key file of block {b} holds "
+                                              f"{key.shape[0]:,} keys, {int(counts[bi, bj]):,} "
+                                              "written: the disk is full or the folder was "
+                                              "changed; free space and retry")
+                cell = key >> zb
+                rr, cc = cell // W - r0, cell % W - c0
+                key = ((rr * w + cc) << zb) | (key & km.zmask)
+                del cell, rr, cc
+                grids = CellGrids.empty(h, w)
+                binned = Binned.from_keys(key, zb, km.z0, km.q)
+                grids.add(binned, kind, pct)
+                gridded += int(key.shape[0])
+                del key, binned
+                g["E"], g["count"], g["var"], g["zmax"] = grids.E, grids.count, grids.var, grids.zmax
+                del grids
+            np.save(tmp / f"block{b}.grid.npy", g.reshape(h, w), allow_pickle=False)
+            del g
+            gbar.update(h * w)
+    gbar.close()
+    # layers per block, on the block plus halo
+    lbar = _bar(H * W, progress, "layers -> tiles", unit="cell")
+    for (r0, r1, c0, c1) in blocks:
+        a0, a1, b0, b1 = max(0, r0 - halo), min(H, r1 + halo), max(0, c0 - halo), min(W, c1 + halo)
+        reg = np.empty((a1 - a0, b1 - b0), dtype=_GRID_DTYPE)
+        for bi in range(a0 // rows, (a1 - 1) // rows + 1):
+            for bj in range(b0 // cols, (b1 - 1) // cols + 1):
+                g = np.load(tmp / f"block{bi * nbc + bj}.grid.npy", mmap_mode="r")
+                s0, s1 = max(a0, bi * rows), min(a1, (bi + 1) * rows)
+                t0_, t1_ = max(b0, bj * cols), min(b1, (bj + 1) * cols)
+                reg[s0 - a0:s1 - a0, t0_ - b0:t1_ - b0] = g[s0 - bi * rows:s1 - bi * rows,
+                                                          t0_ - bj * cols:t1_ - bj * cols]
+                del g
+        grids = CellGrids(a1 - a0, b1 - b0, np.ascontiguousarray(reg["E"]).ravel(),
+                          np.ascontiguousarray(reg["count"]).ravel(),
+                          np.ascontiguousarray(reg["var"]).ravel(),
+                          np.ascontiguousarray(reg["zmax"]).ravel())
+        del reg
+        try:
+            elev, valid, obst, U, _ = point_layers(grids, res, opts, None)
+        except DegenerateInput:  # no finite cell in the region: UNKNOWN tiles
+            lbar.update((r1 - r0) * (c1 - c0))
+            continue
+        del grids
+        s = (slice(r0 - a0, r1 - a0), slice(c0 - b0, c1 - b0))
+        writer.write(r0, c0, Window(elevation=elev[s], valid=valid[s], obstacles=obst[s],
+                                    uncertainty=U[s]))
+        del elev, valid, obst, U
+        lbar.update((r1 - r0) * (c1 - c0))
+    lbar.close()
+    return gridded
+
+
+#: Per-cell grids of a block on disk: the statistic, the count, the variance, the highest z.
+_GRID_DTYPE = np.dtype([("E", "<f8"), ("count", "<i4"), ("var", "<f4"), ("zmax", "<f8")])
 
 
 def _grid_bands(tmp: Path, bands, ext_rows, counts, km: KeyMaker, W: int, res: float,
