@@ -122,10 +122,10 @@ class _Progress:
     not a terminal (the tqdm bar shows on a terminal; a log would stay silent until
     the end)."""
 
-    def __init__(self, total: int, done_before: int = 0):
+    def __init__(self, total: int):
         import sys
 
-        self.total, self.before = total, done_before
+        self.total = total
         self.n = self.ok = 0
         self.t0 = self.last = time.monotonic()
         self.on = not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty())
