@@ -259,3 +259,103 @@ def test_a_silent_ray_peer_cannot_hang_a_batch():
     assert out, (p.returncode, p.stdout[-2000:], p.stderr[-2000:])
     assert "within 8 s" in out[0] and "--address" in out[0]
     assert int(out[0].split()[1]) < 60
+
+
+# ---------------------------------------------------------------------------------------
+# ingestion: filter and fill sizes clamped to the grid, absurd pixels refused
+# ---------------------------------------------------------------------------------------
+
+_PEAK = """
+import resource, time
+def peak_mib():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+"""
+
+
+def _bounded_python(body: str, timeout=60):
+    p = bounded(["-c", _PEAK + textwrap.dedent(body)], timeout=timeout)
+    assert p.returncode == 0, (p.returncode, p.stdout[-2000:], p.stderr[-3000:])
+    return p.stdout
+
+
+@pytest.mark.parametrize("kw", ["max_object_m=1e9", "max_object_m=1e300"])
+def test_huge_filter_sizes_cost_no_more_than_the_grid(kw):
+    out = _bounded_python(f"""
+        import numpy as np
+        from adp_ti import Terrain
+        rng = np.random.default_rng(0)
+        P = np.c_[rng.random(4000) * 50, rng.random(4000) * 50, rng.random(4000) * 0.2]
+        P = P[np.hypot(P[:, 0] - 25, P[:, 1] - 25) > 8]  # a hole to fill
+        m0, t0 = peak_mib(), time.time()
+        t = Terrain.from_points(P, 1.0, {kw})
+        print("RESULT", t.elevation.shape, time.time() - t0, peak_mib() - m0)
+    """)
+    line = [ln for ln in out.splitlines() if ln.startswith("RESULT")][0].split(")")[1].split()
+    assert float(line[0]) < 20 and float(line[1]) < 200, line  # seconds, MiB
+
+
+def test_a_clamped_fill_gives_the_same_layers(rng):
+    """The fill's clamp changes nothing: on a 50 x 50 grid a box of half-width 49 holds
+    every cell, and a fill radius of 10 km gives what 49 m (no clamp) gives."""
+    from adp_ti import Terrain
+
+    P = np.c_[rng.random(3000) * 50, rng.random(3000) * 50, rng.random(3000) * 0.5]
+    P = P[np.hypot(P[:, 0] - 25, P[:, 1] - 25) > 10]
+    a, b = Terrain.from_points(P, 1.0, max_fill_m=1e4), Terrain.from_points(P, 1.0, max_fill_m=49.0)
+    assert a.elevation.shape == (50, 50)
+    for k in ("elevation", "obstacles", "valid"):
+        assert np.array_equal(np.asarray(getattr(a, k)), np.asarray(getattr(b, k)), equal_nan=True), k
+
+
+def _tif(path, px, h=60, w=80):
+    rasterio = pytest.importorskip("rasterio")
+    from rasterio.transform import from_origin
+
+    z = (np.random.default_rng(0).random((h, w)) * 0.01).astype(np.float32)
+    with rasterio.open(path, "w", driver="GTiff", height=h, width=w, count=1, dtype="float32",
+                       crs="EPSG:32610", transform=from_origin(1000.0, 2000.0, px, px)) as ds:
+        ds.write(z, 1)
+    return path
+
+
+def test_a_fine_geotiff_pools_within_the_grid(tmp_path):
+    f = _tif(tmp_path / "fine.tif", 1e-4)
+    out = _bounded_python(f"""
+        from adp_ti import io as aio
+        m0, t0 = peak_mib(), time.time()
+        t = aio.terrain_from_dem({str(f)!r})
+        print("RESULT", t.elevation.shape[0], t.elevation.shape[1], time.time() - t0, peak_mib() - m0)
+    """)
+    line = [ln for ln in out.splitlines() if ln.startswith("RESULT")][0].split()
+    assert (int(line[1]), int(line[2])) == (60, 80)
+    assert float(line[4]) < 200, line  # MiB (today's code: ~870)
+
+
+def test_a_nanometre_dem_pixel_is_refused(tmp_path):
+    from adp_ti import io as aio
+    from adp_ti.errors import DegenerateInput
+
+    f = _tif(tmp_path / "nano.tif", 1e-9)
+    with pytest.raises(DegenerateInput, match="pixel size") as info:
+        aio.terrain_from_dem(f)
+    one_line(info.value)
+
+
+# ---------------------------------------------------------------------------------------
+# a terrain too large for a planner
+# ---------------------------------------------------------------------------------------
+
+
+def test_a_terrain_too_large_for_the_budget_is_refused_before_allocating(monkeypatch):
+    from adp_ti import Planner, Terrain
+    from adp_ti.evaluation.base import PLANNER_BYTES_PER_CELL, check_terrain_size
+
+    t = Terrain(elevation=np.zeros((1000, 1000), np.float32), resolution_m=0.5)
+    mib = int(1000 * 1000 * PLANNER_BYTES_PER_CELL / 1024**2)
+    monkeypatch.setenv("ADP_TI_MEMORY_BUDGET_MB", str(mib - 8))
+    with pytest.raises(InputTooLarge, match="1,000 x 1,000 cells") as info:
+        Planner(t)
+    msg = one_line(info.value)
+    assert "budget" in msg and "ADP_TI_MEMORY_BUDGET_MB" in msg and "TiledTerrain" in msg
+    monkeypatch.setenv("ADP_TI_MEMORY_BUDGET_MB", str(mib + 8))
+    check_terrain_size(t)  # within the budget: no error

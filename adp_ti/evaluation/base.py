@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..model.costs import CostParams, PASS_UNIT_COST, validate_weights, I_L
-from ..errors import ConfigError
+from ..errors import ConfigError, InputTooLarge
 from ..model.geometry import to_local
 from ..validation import MAX_UNDERBODY_SAMPLES, fmt, is_integer, real_number
 from ..kernels.layout import R_OK
@@ -31,6 +31,31 @@ from ..model.vehicle import Vehicle
 TERRAIN_FIX = ("load one with adp_ti.io.load_terrain_any(path) or "
                "adp_ti.io.load_terrain_spec('scene:paper-low'), or build adp_ti.Terrain(elevation, "
                "resolution_m)")
+
+
+#: Bytes a planner holds per cell of a dense :class:`Terrain` (its evaluator's fields, the
+#: heuristic's and the obstacle distance's rasters): about 73 B measured on a 3000 x 3000
+#: map; a 20000 x 20000 one failed with a 10.4 GiB MemoryError part way.
+PLANNER_BYTES_PER_CELL = 72
+
+
+def check_terrain_size(terrain) -> None:
+    """Refuse, before anything is allocated, a dense :class:`Terrain` whose planner would
+    need more than the memory budget (:func:`adp_ti.io.common.memory_budget_bytes`,
+    ``ADP_TI_MEMORY_BUDGET_MB``): a one-line :class:`InputTooLarge` naming the size, the
+    budget and the fixes.  A TiledTerrain pages its cells and is not checked here."""
+    from ..io.common import memory_budget_bytes
+
+    if not isinstance(terrain, Terrain):
+        return
+    H, W = terrain.elevation.shape[:2]
+    need = H * W * PLANNER_BYTES_PER_CELL
+    budget = memory_budget_bytes()
+    if need > budget:
+        raise InputTooLarge(
+            f"the terrain is {H:,} x {W:,} cells: a planner on it needs about {need / 1024**3:,.1f} GiB, "
+            f"over the memory budget of {budget / 1024**2:,.0f} MiB; crop it or resample it coarser, "
+            "plan on a TiledTerrain (adp_ti.model.tiled), or raise the budget (ADP_TI_MEMORY_BUDGET_MB)")
 
 
 def check_planner_args(terrain, vehicle, cost_params, primitives) -> None:
@@ -46,6 +71,7 @@ def check_planner_args(terrain, vehicle, cost_params, primitives) -> None:
     if not isinstance(terrain, (Terrain, TiledTerrain)):
         raise ConfigError(f"terrain must be an adp_ti.Terrain or TiledTerrain, got "
                           f"{type(terrain).__name__}; {TERRAIN_FIX}")
+    check_terrain_size(terrain)
     for name, value, cls in (("vehicle", vehicle, Vehicle), ("cost_params", cost_params,
                                                               CostParams),
                              ("primitives", primitives, PrimitiveTable)):

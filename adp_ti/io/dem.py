@@ -13,6 +13,11 @@ from .common import DEM_EXTS, GRID_BYTES_PER_CELL, check_source, memory_budget_b
 from .gridding import check_resolution
 from .layers import build_layers
 from .options import IngestOptions
+
+#: The finest DEM pixel accepted, in metres (0.1 mm: finer than any terrain survey; a
+#: pixel of 1e-9 m is a geotransform in the wrong unit, and its ground filter and hole
+#: fill would size their windows in billions of cells).
+MIN_PIXEL_M = 1e-4
 from .units import REPROJECT_HINT, parse_units, unit_name
 
 
@@ -101,6 +106,11 @@ def terrain_from_dem(path, options: IngestOptions | None = None, *, resolution_m
                 f"{p.name}: the raster's pixel size is {abs(dx)!r} x {abs(dy)!r}; it must be finite "
                 "and > 0 (the geotransform is corrupted); fix it with `gdal_edit.py -tr` or "
                 "rewrite the file")
+        if min(px, py) < MIN_PIXEL_M:
+            raise DegenerateInput(
+                f"{p.name}: the raster's pixel size is {px:.3g} x {py:.3g} m, below {MIN_PIXEL_M:g} m "
+                "(the geotransform or its unit is probably wrong); fix the transform "
+                "(`gdal_edit.py -tr`) or pass units= with the raster's true unit")
         if not (math.isfinite(T.c) and math.isfinite(T.f)):
             raise PointCloudReadError(f"{p.name}: the raster's origin ({T.c!r}, {T.f!r}) is not "
                                       "finite (the geotransform is corrupted)")

@@ -76,7 +76,11 @@ def _fill_levels(E: np.ndarray, measured: np.ndarray, max_half: int):
         return out, level
     if max_half >= 1:
         H, W = E.shape
-        pad = max_half
+        # a box of half-width max(H, W) - 1 already holds every cell of the grid from any
+        # cell: larger ones sum the same cells (plus zeros, in the same order), so the
+        # boxes are clamped there (a fill radius of 1e9 cells costs no more than the grid)
+        cap = max(1, max(H, W) - 1)
+        pad = min(max_half, cap)
         Ep = np.zeros((H + 2 * pad, W + 2 * pad))
         Ep[pad:pad + H, pad:pad + W] = np.where(measured, E, 0.0)
         Mp = np.zeros((H + 2 * pad, W + 2 * pad), dtype=np.int32)
@@ -85,11 +89,12 @@ def _fill_levels(E: np.ndarray, measured: np.ndarray, max_half: int):
                          max_half})
         ii, jj = np.nonzero(todo)
         for h in halves:
-            size = 2 * h + 1
+            he = min(h, cap)
+            size = 2 * he + 1
             if ii.shape[0] * size <= H * W:  # few cells: gather around them
-                s, c = _box_sums(Ep, Mp, pad, h, (ii, jj))
+                s, c = _box_sums(Ep, Mp, pad, he, (ii, jj))
             else:
-                S, C = _box_sums(Ep, Mp, pad, h, None)
+                S, C = _box_sums(Ep, Mp, pad, he, None)
                 s, c = S[ii, jj], C[ii, jj]
                 del S, C
             hit = c > 0
@@ -217,26 +222,38 @@ def _pmf_nonground(A: np.ndarray, res: float, dh0: float, slope: float, dh_max: 
 
     H, W = A.shape
     f = max(1, int(math.floor(cell_m / res + 1e-9)))
-    if f > 1:
-        Hc, Wc = -(-H // f), -(-W // f)
-        pad = np.pad(A.astype(np.float32), ((0, Hc * f - H), (0, Wc * f - W)), mode="edge")
-        work = pad.reshape(Hc, f, Wc, f).min(axis=(1, 3))
+    # pooling by more than the grid's larger side makes one pooled cell whatever the
+    # factor: pool (and repeat back) by at most that, not by a factor of 1 / res (a
+    # 60 x 80 grid at 0.1 mm was padded to 10,000 x 10,000 cells); c keeps the true factor
+    fp = min(f, max(H, W))
+    if fp > 1:
+        Hc, Wc = -(-H // fp), -(-W // fp)
+        pad = np.pad(A.astype(np.float32), ((0, Hc * fp - H), (0, Wc * fp - W)), mode="edge")
+        work = pad.reshape(Hc, fp, Wc, fp).min(axis=(1, 3))
     else:
         work = A.astype(np.float32)
     c = res * f
     _, windows = pmf_windows(res, max_object_m, cell_m)
+    # a window of 2 n - 1 cells or more reaches every cell of the (pooled) grid from any
+    # cell (edges extended): its opening is the grid's minimum everywhere, as for any
+    # larger window, and the windows after it lower nothing more.  So an opening's window
+    # is clamped there and the loop ends at it (the same result; the thresholds keep the
+    # true windows): max_object_m = 1e9 costs no more than the grid
+    cap = 2 * max(work.shape) - 1
     prev = work
     nonground = np.zeros(work.shape, dtype=bool)
     w_prev = None
     for w in windows:
-        opened = _opening(prev, w)
+        opened = _opening(prev, min(w, cap))
         dh = dh0 if w_prev is None else min(dh_max, dh0 + slope * (w - w_prev) * c)
         nonground |= (prev - opened) > dh
         prev = opened
         w_prev = w
+        if w >= cap:
+            break
 
     def up(a):
-        return np.repeat(np.repeat(a, f, axis=0), f, axis=1)[:H, :W] if f > 1 else a
+        return np.repeat(np.repeat(a, fp, axis=0), fp, axis=1)[:H, :W] if fp > 1 else a
 
     return up(nonground), up(prev)
 
@@ -413,7 +430,9 @@ def build_layers(E, count, var, res, *, fill_holes, max_fill_m, vehicle, obstacl
         # within-cell slope allowance: the smallest robust slope in the 3 x 3
         # neighbourhood (a cell half on an object borrows the flat ground beside it), at
         # most the pitch limit, over a whole cell diagonal
-        slope = ndimage.minimum_filter(_robust_gradient(E_all, res), size=3, mode="nearest")
+        # (a 3 x 3 minimum, edges extended: scipy's minimum_filter, by exact runs)
+        slope = _run_extreme(_run_extreme(_robust_gradient(E_all, res), 3, 1, np.minimum), 3, 0,
+                             np.minimum)
         np.minimum(slope, np.float32(climb), out=slope)
         within = within_fn(E_all, thr + slope * (res * math.sqrt(2.0)))
     obst = _obstacles(E_all, known, res, thr, climb, pmf, within,
