@@ -615,7 +615,10 @@ class LasSource:
         self.lo = np.full(3, np.inf)
         self.hi = np.full(3, -np.inf)
 
-    def chunks(self, count: bool = True, progress=None):
+    def chunks(self, count: bool = True, progress=None, points: bool = True):
+        """Yield the kept points chunk by chunk ((m, 3) float64 metres); ``count`` also
+        gathers the bounds, class counts and drops; ``points=False`` (with ``count``)
+        yields None per chunk, skipping the conversion to metres (a bounds-only pass)."""
         laspy = import_laspy()
         p, n, report = self.p, self.n, self.report
         sx, sy, sz = self.scales
@@ -652,16 +655,21 @@ class LasSource:
                     if mask is not None and not mask.all():
                         X, Y, Z = X[mask], Y[mask], Z[mask]
                     k = len(X)
-                    dst = np.empty((k, 3), dtype=np.float64)
-                    np.multiply(X, sx * f_xy, out=dst[:, 0])
-                    dst[:, 0] += ox * f_xy
-                    np.multiply(Y, sy * f_xy, out=dst[:, 1])
-                    dst[:, 1] += oy * f_xy
-                    np.multiply(Z, sz * f_z, out=dst[:, 2])
-                    dst[:, 2] += oz * f_z
+                    scaled_ok = sx > 0 and sy > 0 and sz > 0 and f_xy > 0 and f_z > 0
+                    if count and not points and scaled_ok:
+                        dst = None
+                    else:
+                        dst = np.empty((k, 3), dtype=np.float64)
+                    if dst is not None:
+                        np.multiply(X, sx * f_xy, out=dst[:, 0])
+                        dst[:, 0] += ox * f_xy
+                        np.multiply(Y, sy * f_xy, out=dst[:, 1])
+                        dst[:, 1] += oy * f_xy
+                        np.multiply(Z, sz * f_z, out=dst[:, 2])
+                        dst[:, 2] += oz * f_z
                     if count and k:
                         self.kept += k
-                        if sx > 0 and sy > 0 and sz > 0 and f_xy > 0 and f_z > 0:
+                        if scaled_ok:
                             # the extremes of the integers, scaled as above: the same
                             # floats as the extremes of dst (x * s + o is monotonic in x),
                             # a contiguous int32 reduction instead of a strided float one

@@ -125,7 +125,7 @@ def las_to_store(path, out, resolution_m: float = 0.5, options: IngestOptions | 
     name = opts.name or p.stem
     bar = _bar(2 * src.n, progress, f"ingest {p.name} -> store")
     try:
-        for _ in src.chunks(count=True, progress=bar):
+        for _ in src.chunks(count=True, progress=bar, points=False):
             pass
         n = src.kept
         if n == 0:
@@ -258,20 +258,26 @@ def _spill_grid_layer(src, bar, tmp: Path, blocks, rows: int, cols: int, halo: i
     files = {}
     counts = np.zeros((nbr, nbc), dtype=np.int64)
     buf = np.empty(0, dtype=np.int64)
+    lims = [(np.int64(bi * rows * W) << zb, np.int64(min(H, (bi + 1) * rows) * W) << zb)
+            for bi in range(nbr)]
     try:
         for blk in src.chunks(count=False, progress=bar):
             if buf.shape[0] < blk.shape[0]:
                 buf = np.empty(blk.shape[0], dtype=np.int64)
             k = km.keys(blk, buf)
             kk = buf[:k]
-            cell = kk >> zb
-            if nbr * nbc == 1:
-                bid = np.zeros(k, dtype=np.int64)
-            else:
-                bid = (cell // W) // rows * nbc + (cell % W) // cols
             if nbr * nbc == 1:
                 groups = [(0, kk)]
+            elif nbc == 1:  # full-width bands: a band is a range of keys
+                groups = []
+                for b, (lo, hi) in enumerate(lims):
+                    sel = kk[(kk >= lo) & (kk < hi)]
+                    if sel.shape[0]:
+                        groups.append((b, sel))
             else:
+                cell = kk >> zb
+                bid = (cell // W) // rows * nbc + (cell % W) // cols
+                del cell
                 order = np.argsort(bid, kind="stable")
                 sb = bid[order]
                 cuts = np.flatnonzero(np.diff(sb)) + 1
