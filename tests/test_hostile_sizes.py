@@ -359,3 +359,38 @@ def test_a_terrain_too_large_for_the_budget_is_refused_before_allocating(monkeyp
     assert "budget" in msg and "ADP_TI_MEMORY_BUDGET_MB" in msg and "TiledTerrain" in msg
     monkeypatch.setenv("ADP_TI_MEMORY_BUDGET_MB", str(mib + 8))
     check_terrain_size(t)  # within the budget: no error
+
+
+# ---------------------------------------------------------------------------------------
+# vehicle files
+# ---------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name, text, match", [
+    ("tiny.toml", "wheelbase_m = 1e-300\n", "wheelbase_m must be >= "),
+    ("light.toml", "sprung_mass_kg = 1e-300\n", "sprung_mass_kg must be in "),
+    ("heavy.toml", "sprung_mass_kg = 1e300\n", "sprung_mass_kg must be in "),
+    ("steer.toml", "max_steer_rad = 1e-300\n", "max_steer_rad must be at least"),
+    ("spring.toml", "spring_free_length_m = 1e-300\n", "spring_free_length_m must be >= "),
+    ("digits.json", '{"wheelbase_m": ' + "9" * 5000 + "}", "4,300 digits"),
+    ("digits.toml", "wheelbase_m = " + "9" * 5000 + "\n", "4,300 digits"),
+    ("big.json", '{"max_steer_deg": ' + "9" * 400 + "}", "400 digits"),
+    ("nested.json", "[" * 100000 + "]" * 100000, "nests too deeply"),
+    ("nested2.json", '{"vehicle": ' * 50000 + "1" + "}" * 50000, "nests too deeply"),
+])
+def test_hostile_vehicle_files_are_one_line_vehicle_errors(tmp_path, name, text, match):
+    from adp_ti.errors import VehicleError
+    from adp_ti.model.vehicle import Vehicle
+
+    f = tmp_path / name
+    f.write_text(text)
+    with pytest.raises(VehicleError, match=match) as info:
+        Vehicle.from_file(f)
+    one_line(info.value)
+
+
+def test_the_example_and_default_vehicles_pass_the_bounds():
+    from adp_ti.model.vehicle import Vehicle
+
+    Vehicle()
+    Vehicle.from_file(REPO / "docs" / "vehicle.example.toml")

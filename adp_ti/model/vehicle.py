@@ -37,6 +37,19 @@ GRAVITY = 9.80665
 #: unit mistakes and would make per-pose sampling explode.
 MAX_SIZE_M = 100.0
 
+#: Physical lower bounds (and the mass's upper one): below them a number is a unit mistake
+#: or a hostile file (a 1e-300 m wheelbase divided by zero in the turning radius; a
+#: 1e-300 kg mass made a weightless vehicle).  The smallest wheeled robots are ~5 cm
+#: across and ~0.1 kg; the heaviest haul trucks ~600 t.
+MIN_BODY_M = 0.05
+#: Fields bounded below by :data:`MIN_BODY_M`.
+BODY_FIELDS = ("wheelbase_m", "track_m", "width_m")
+MIN_SPRING_LENGTH_M = 1e-3
+MASS_RANGE_KG = (0.1, 1e6)
+STIFFNESS_RANGE_N_PER_M = (1.0, 1e9)
+#: The smallest steering and pitch / roll limits (0.5 degrees).
+MIN_ANGLE_RAD = math.radians(0.5)
+
 #: Dimensions bounded by :data:`MAX_SIZE_M`.
 SIZE_FIELDS = ("wheelbase_m", "track_m", "width_m", "front_overhang_m", "rear_overhang_m",
                "wheel_width_m", "spring_free_length_m", "com_height_m", "ground_clearance_m",
@@ -101,7 +114,22 @@ class Vehicle:
             if getattr(self, name) > MAX_SIZE_M:
                 raise VehicleError(f"Vehicle.{name} must be <= {fmt(MAX_SIZE_M)} m, got "
                                    f"{fmt(getattr(self, name))} (metres expected)")
+        for name in BODY_FIELDS:
+            if getattr(self, name) < MIN_BODY_M:
+                raise VehicleError(f"Vehicle.{name} must be >= {fmt(MIN_BODY_M)} m, got "
+                                   f"{fmt(getattr(self, name))} (metres expected)")
+        if self.spring_free_length_m < MIN_SPRING_LENGTH_M:
+            raise VehicleError(f"Vehicle.spring_free_length_m must be >= {fmt(MIN_SPRING_LENGTH_M)} m, "
+                               f"got {fmt(self.spring_free_length_m)} (metres expected)")
+        for name, (lo, hi), unit in (("sprung_mass_kg", MASS_RANGE_KG, "kg"),
+                                     ("spring_stiffness_n_per_m", STIFFNESS_RANGE_N_PER_M, "N/m")):
+            if not lo <= getattr(self, name) <= hi:
+                raise VehicleError(f"Vehicle.{name} must be in {fmt(lo)}..{fmt(hi)} {unit}, got "
+                                   f"{fmt(getattr(self, name))}")
         for name in ("max_steer_rad", "max_pitch_rad", "max_roll_rad"):
+            if getattr(self, name) < MIN_ANGLE_RAD:
+                raise VehicleError(f"Vehicle.{name} must be at least 0.5 degrees ({MIN_ANGLE_RAD:.5f} rad), "
+                                   f"got {fmt(getattr(self, name))} rad (radians expected)")
             if getattr(self, name) >= math.radians(89.0):
                 raise VehicleError(f"Vehicle.{name} must be below 89 degrees (1.553 rad), got "
                                    f"{fmt(getattr(self, name))} rad (radians expected)")
@@ -247,12 +275,12 @@ class Vehicle:
                 if not is_real(value):
                     raise VehicleError(f"{source}: {key} must be a number (degrees), got "
                                        f"{value!r} ({type(value).__name__})")
-                kwargs[name] = math.radians(value)
+                kwargs[name] = math.radians(_as_float(value, key, source))
             elif key in names:
                 if not is_real(value):
                     raise VehicleError(f"{source}: {key} must be a number, got {value!r} "
                                        f"({type(value).__name__})")
-                kwargs[key] = value
+                kwargs[key] = _as_float(value, key, source)
             else:
                 near = difflib.get_close_matches(str(key), names + sorted(degree_names), n=1)
                 hint = f"did you mean {near[0]!r}? " if near else ""
@@ -264,6 +292,20 @@ class Vehicle:
             raise VehicleError(f"{source}: {exc}") from None
 
 
+def _as_float(value, key: str, source: str) -> float:
+    """A file's number as a float; an integer too large for one (``10**400``) is a
+    one-line :class:`VehicleError`."""
+    try:
+        return float(value)
+    except OverflowError:
+        raise VehicleError(f"{source}: {key} is an integer of {len(str(abs(int(value)))):,} digits, "
+                           "too large for any vehicle; give it in SI units") from None
+
+
+#: Largest vehicle file read (a vehicle is a dozen numbers).
+MAX_FILE_BYTES = 1 << 20
+
+
 def _read_vehicle_file(path) -> dict:
     import json
     from pathlib import Path
@@ -273,6 +315,9 @@ def _read_vehicle_file(path) -> dict:
     if suffix not in (".toml", ".json"):
         raise VehicleError(f"vehicle file {p.name!r} must end in .toml or .json")
     try:
+        if p.is_file() and p.stat().st_size > MAX_FILE_BYTES:
+            raise VehicleError(f"vehicle file {p} is {p.stat().st_size:,} bytes; a vehicle file is a "
+                               f"few lines (at most {MAX_FILE_BYTES:,} bytes read)")
         raw = p.read_bytes()
     except FileNotFoundError:
         raise VehicleError(f"vehicle file {p} not found") from None
@@ -288,9 +333,25 @@ def _read_vehicle_file(path) -> dict:
         try:
             return tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
-            raise VehicleError(f"vehicle file {p} is not valid TOML: {exc}") from None
+            raise VehicleError(f"vehicle file {p} is not valid TOML: {_one_line(exc)}") from None
+        except (ValueError, RecursionError) as exc:  # a huge integer, deep nesting
+            raise VehicleError(f"vehicle file {p} cannot be read as a vehicle: {_too_much(exc)}") from None
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
         raise VehicleError(f"vehicle file {p} is not valid JSON: {exc.msg} (line {exc.lineno}, "
                            f"column {exc.colno})") from None
+    except (ValueError, RecursionError) as exc:  # a huge integer, deep nesting
+        raise VehicleError(f"vehicle file {p} cannot be read as a vehicle: {_too_much(exc)}") from None
+
+
+def _one_line(exc) -> str:
+    return " ".join(str(exc).split())
+
+
+def _too_much(exc) -> str:
+    if isinstance(exc, RecursionError):
+        return "it nests too deeply (a vehicle file is one flat table of numbers)"
+    if "integer string conversion" in str(exc):
+        return "it holds an integer of more than 4,300 digits; give the fields as plain numbers in SI units"
+    return f"{_one_line(exc)} (a vehicle file holds a dozen plain numbers in SI units)"
