@@ -394,3 +394,57 @@ def test_the_example_and_default_vehicles_pass_the_bounds():
 
     Vehicle()
     Vehicle.from_file(REPO / "docs" / "vehicle.example.toml")
+
+
+# ---------------------------------------------------------------------------------------
+# fuzzy parameters
+# ---------------------------------------------------------------------------------------
+
+
+def _npz(path, **arrays):
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+    return path
+
+
+def test_a_fuzzy_file_whose_meta_is_no_json_object_is_refused(tmp_path):
+    from adp_ti.weights import fuzzy as W
+
+    arrays, meta = W.load_params()
+    for i, bad_meta in enumerate((np.array([1, 2]), np.array("[1, 2]"), np.array("5"),
+                                  np.array("[" * 100000))):
+        f = _npz(tmp_path / f"m{i}.npz", meta=bad_meta, **arrays)
+        with pytest.raises(ConfigError, match="meta") as info:
+            W.load_params(f)
+        one_line(info.value)
+
+
+def test_rule_weights_that_make_every_output_uniform_are_refused(tmp_path):
+    from adp_ti.weights import fuzzy as W
+
+    arrays, meta = W.load_params()
+    # within every range check (varied, some > 0), but the same for every cost: z equal
+    # across the eight costs for any input, so every query gets the uniform vector
+    row = np.random.default_rng(3).uniform(-2.0, 2.0, arrays["w"].shape[1])
+    bad = dict(arrays, w=np.tile(row, (arrays["w"].shape[0], 1)))
+    f = W.save_params(tmp_path / "uniform.npz", bad, meta)
+    with pytest.raises(ConfigError, match="uniform weights") as info:
+        W.load_params(f)
+    one_line(info.value)
+
+
+def test_complex_fuzzy_parameters_are_refused_not_cast(tmp_path):
+    import warnings
+
+    from adp_ti.weights import fuzzy as W
+
+    arrays, meta = W.load_params()
+    bad = dict(arrays, c=arrays["c"].astype(np.complex128) + 1e-3j)
+    f = _npz(tmp_path / "complex.npz", meta=np.array(json.dumps(meta, sort_keys=True)), **bad)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a ComplexWarning is no answer
+        with pytest.raises(ConfigError, match="complex128") as info:
+            W.load_params(f)
+    one_line(info.value)
+    with pytest.raises(ConfigError, match="not real numbers"):
+        W.check_params(dict(arrays, w=arrays["w"] > 0))

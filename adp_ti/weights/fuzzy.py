@@ -515,8 +515,13 @@ def check_params(arrays: dict, source: str = "fuzzy weight parameters") -> dict:
     for k, shape in _PARAM_SHAPES.items():
         if k not in arrays:
             raise ConfigError(f"{source} lack {k!r}{fix}")
+        raw = arrays[k]
+        kind = getattr(getattr(raw, "dtype", None), "kind", None)
+        if kind is not None and kind not in "fiu":  # complex, bool, str, object ...
+            raise ConfigError(f"{source}: parameter {k!r} holds {raw.dtype} values, not real "
+                              f"numbers{fix}")
         try:
-            a = np.array(arrays[k], dtype=np.float64)
+            a = np.array(raw, dtype=np.float64)
         except (TypeError, ValueError):
             raise ConfigError(f"{source}: {k!r} is not an array of numbers{fix}") from None
         if a.shape != shape:
@@ -541,7 +546,39 @@ def check_params(arrays: dict, source: str = "fuzzy weight parameters") -> dict:
                           f"the same uniform weights (untrained or zeroed){fix}")
     if w.max() <= 0:
         raise ConfigError(f"{source}: no rule weight is > 0 (max {w.max():.6g}; corrupt){fix}")
+    spread = _probe_spread(c, sig, w)
+    if spread <= UNIFORM_SPREAD:
+        raise ConfigError(f"{source}: every probed query gets the uniform weights (the rule weights "
+                          f"are the same for every cost; largest spread {spread:.3g}), which no "
+                          f"trained network gives (untrained or corrupt){fix}")
     return out
+
+
+#: Below this spread (largest - smallest weight of an output, the largest over the probes)
+#: the network gives every query the uniform weights.
+UNIFORM_SPREAD = 1e-9
+
+
+def _probe_spread(c, sig, w) -> float:
+    """The network's output (NumPy, float64, as ``FuzzyWeightNet.forward``) at every mode
+    and the features on 0, 25, ..., 100: the largest spread of an output vector."""
+    levels = np.linspace(0.0, 1.0, 5)
+    X = np.stack(np.meshgrid(*([levels] * N_FEATURES), indexing="ij"), -1).reshape(-1, N_FEATURES)
+    s = np.maximum(np.abs(sig), SIGMA_MIN)
+    lm = -0.5 * ((X[:, :, None] - c[None]) / s[None]) ** 2  # (n, 4, 3)
+    lr = (lm[:, 0, :, None, None, None] + lm[:, 1, None, :, None, None]
+          + lm[:, 2, None, None, :, None] + lm[:, 3, None, None, None, :]).reshape(len(X), -1)
+    lr -= lr.max(axis=1, keepdims=True)
+    within = np.exp(lr)
+    within /= within.sum(axis=1, keepdims=True)  # (n, 81)
+    spread = 0.0
+    for m in range(N_MODES):
+        z = within @ w[:, m * RULES_PER_MODE:(m + 1) * RULES_PER_MODE].T  # (n, 8)
+        y = np.logaddexp(0.0, z) + 1e-12
+        share = y / y.sum(axis=1, keepdims=True)
+        out = MIN_WEIGHT + (OUTPUT_SUM - N_COSTS * MIN_WEIGHT) * share
+        spread = max(spread, float(np.ptp(out, axis=1).max()))
+    return spread
 
 
 def load_params(path=None) -> tuple[dict, dict]:
@@ -555,10 +592,19 @@ def load_params(path=None) -> tuple[dict, dict]:
                           "`adp-ti train-weights`") from None
     except Exception as exc:
         raise ConfigError(f"cannot read fuzzy weight parameters {src}: {exc}") from None
-    try:
-        meta = json.loads(str(data.pop("meta")))
-    except Exception:
-        raise ConfigError(f"{src} is not an adp_ti fuzzy weight file (no 'meta')") from None
+    if "meta" not in data:
+        raise ConfigError(f"{src} is not an adp_ti fuzzy weight file (no 'meta')")
+    raw = data.pop("meta")
+    meta = None
+    if raw.shape == () and raw.dtype.kind == "U":  # save_params writes one JSON string
+        try:
+            meta = json.loads(str(raw))
+        except (ValueError, RecursionError):
+            meta = None
+    if not isinstance(meta, dict):
+        raise ConfigError(f"{src} is not an adp_ti fuzzy weight file: its 'meta' is "
+                          f"{raw.dtype} {raw.shape}, not the JSON object save_params writes; "
+                          "retrain with `adp-ti train-weights` or use the shipped parameters")
     if meta.get("format") != PARAMS_FORMAT:
         raise ConfigError(f"{src} has format {meta.get('format')!r}, expected {PARAMS_FORMAT!r}")
     data.update(check_params(data, f"fuzzy weight parameters {src}"))
