@@ -84,6 +84,8 @@ def test_dem_windows_equal_the_whole_map(hilly_tif, block):
         win = src.read(i0, i1, j0, j1)
         assert win.elevation.dtype == np.float32 and win.valid.dtype == np.uint8
         assert not _same(win, T, (slice(i0, i1), slice(j0, j1))), (i0, i1, j0, j1)
+    # blocks near far holes took the full halo, the others the small one: both were used
+    assert src.blocks_small > 0 and src.blocks_full > 0 and src.halo_small < src.halo
 
 
 def test_a_cell_reads_the_same_whatever_window_holds_it(hilly_tif):

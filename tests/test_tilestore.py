@@ -162,9 +162,15 @@ def las_file(tmp_path_factory):
     pytest.importorskip("laspy")
     from adp_ti.bench import terrain_data as td
 
+    from adp_ti.io import write_las_chunks
+
     d = tmp_path_factory.mktemp("las")
     x0, y0 = td.ORIGIN_M[0] + 200.0, td.ORIGIN_M[1]  # a lattice cell with an obstacle block
-    return td.write_las(d / "p.las", 120_000, (110, 80), (x0, y0), seed=3, progress=False)
+    pts = np.concatenate(list(td.las_chunks(124_000, (110, 80), (x0, y0), seed=3)))
+    # a 15 m x 12 m gap: cells farther than the fill reach from data (nearest-cell values)
+    gap = (pts[:, 0] > x0 + 10) & (pts[:, 0] < x0 + 25) & (pts[:, 1] > y0 + 5) & (pts[:, 1] < y0 + 17)
+    pts = pts[~gap][:120_000]
+    return write_las_chunks(d / "p.las", [pts], offset=(x0, y0, 0.0), epsg=32610)
 
 
 @pytest.mark.parametrize("kw", [dict(band_rows=33), dict(band_rows=48, obstacle_min_points=2),
@@ -189,6 +195,9 @@ def test_las_streamed_into_a_store_equals_the_whole_map(las_file, tmp_path, kw):
     else:  # a tiny budget: square blocks, the map cut both ways
         assert rows == cols == 128 and cols < W
     assert meta["bands"] == math.ceil(H / rows) * math.ceil(W / cols) and meta["halo_cells"] > 0
+    if kw.get("obstacle_min_points", 1) == 1 and meta["bands"] > 2:
+        # blocks near the gap took the full halo, the others the small one
+        assert meta["blocks_small_halo"] > 0 and meta["blocks_full_halo"] > 0
     assert meta["points_gridded"] == rep.points_kept == 120_000
     assert st.info.shape == T.shape and st.info.origin_m == T.origin_m
     assert st.info.crs_wkt is not None and "UTM zone 10N" in st.info.crs_wkt

@@ -33,7 +33,7 @@ from ..model.tiles import RasterInfo, Window
 from .common import GROUND_CLASS, NOISE_CLASSES, check_source, import_laspy
 from .dem_source import COMPUTE_BLOCK, CACHE_BLOCKS, BlockedSource, make_spec, unknown_window
 from .gridding import Binned, CellGrids, KeyMaker, check_resolution, frame_from_extent, parse_statistic
-from .layers import layers_halo, pmf_windows
+from .layers import pmf_windows
 from .options import IngestOptions
 from .readers import LoadReport
 from .units import las_units, parse_units
@@ -117,14 +117,12 @@ class CopcSource(BlockedSource):
         fpool, _ = pmf_windows(self.res, opts.max_object_m or 1.0)
         B = int(compute_block)
         self.compute_block = B - B % fpool if B % fpool else B
-        halo = layers_halo(self.res, fill_holes=opts.fill_holes, max_fill_m=opts.max_fill_m,
-                           max_object_m=opts.max_object_m, points=True)
-        self.halo = -(-halo // fpool) * fpool
+        self._set_halos(self.res, opts, fpool, points=True)
         self.report = report
         meta = {"source": "points", "format": "copc", "file": p.name, "crs": report.crs,
                 "points_in_file": report.points_in_file, "statistic": self.kind,
                 "compute_block": self.compute_block, "halo_cells": self.halo,
-                "frame_from": "header bounds"}
+                "halo_small_cells": self.halo_small, "frame_from": "header bounds"}
         self.info = RasterInfo(shape=(H, W), resolution_m=self.res, origin_m=(ox, oy),
                                crs_wkt=report.crs_wkt, unit_m=self.f_xy, block=self.compute_block,
                                name=opts.name or p.name[:-len(".copc.laz")], metadata={"ingest": meta})
@@ -206,6 +204,18 @@ class CopcSource(BlockedSource):
         grids.add(binned, self.kind, self.pct)
         if self.options.obstacle_min_points == 1:
             binned = None
+            # the small halo where no far hole is near (the keys, needed for
+            # obstacle_min_points > 1, are those of the whole region)
+            rs, cs = self.layer_box(grids.count.reshape(hh, ww) > 0, (a0, a1, b0, b1),
+                                    (i0, i1, j0, j1))
+            if rs.start is not None:
+                E, cnt, var, zmax = grids.rasters()
+                a0, b0 = a0 + rs.start, b0 + cs.start
+                grids = CellGrids(rs.stop - rs.start, cs.stop - cs.start,
+                                  np.ascontiguousarray(E[rs, cs]).ravel(),
+                                  np.ascontiguousarray(cnt[rs, cs]).ravel(),
+                                  np.ascontiguousarray(var[rs, cs]).ravel(),
+                                  np.ascontiguousarray(zmax[rs, cs]).ravel())
         try:
             elev, valid, obst, U, _ = point_layers(grids, res, self.options, binned)
         except DegenerateInput:

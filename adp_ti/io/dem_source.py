@@ -31,7 +31,7 @@ from ..errors import ConfigError, DegenerateInput, DependencyError, PointCloudRe
 from ..model.terrain import MEASURED, UNKNOWN  # noqa: F401 (MEASURED: re-export)
 from ..model.tiles import RasterInfo, Window
 from .common import DEM_EXTS, check_source
-from .layers import build_layers, layers_halo, pmf_windows
+from .layers import build_layers, far_holes_near, halo_parts, layers_halo, pmf_windows
 from .options import IngestOptions
 from .units import REPROJECT_HINT, parse_units, unit_name
 
@@ -131,6 +131,41 @@ class BlockedSource:
 
     def compute(self, i0: int, i1: int, j0: int, j1: int) -> Window:  # pragma: no cover
         raise NotImplementedError
+
+    def _set_halos(self, res: float, opts: IngestOptions, f: int, points: bool) -> None:
+        """``halo`` (always enough), ``halo_small`` (enough when no far hole is near the
+        block, :func:`~adp_ti.io.layers.far_holes_near`), both multiples of the pooling
+        factor ``f`` so pooled blocks keep the map's alignment."""
+        dep, small, full = halo_parts(res, fill_holes=opts.fill_holes, max_fill_m=opts.max_fill_m,
+                                      max_object_m=opts.max_object_m, points=points)
+        mf = opts.max_fill_m if opts.max_fill_m is not None else max(2.0, 3.0 * res)
+        self.max_half = int(math.floor(mf / res + 1e-9)) if opts.fill_holes else 0
+        self.halo = -(-full // f) * f
+        self.halo_small = min(self.halo, -(-small // f) * f)
+        self.halo_dep = dep
+        self.blocks_small = self.blocks_full = 0
+
+    def layer_box(self, measured: np.ndarray, region, block):
+        """The part of a region (``region`` = (a0, a1, b0, b1) map cells, the block plus
+        :attr:`halo`, clipped; ``measured`` its mask) to build the block's layers on: the
+        block plus :attr:`halo_small` when no cell within ``halo_dep`` of the block is a
+        far hole (then no nearest-cell value reaches the block, and the smaller region
+        gives the same cells), else the whole region.  Region-relative slices."""
+        a0, a1, b0, b1 = region
+        i0, i1, j0, j1 = block
+        if self.halo_small >= self.halo:
+            self.blocks_full += 1
+            return slice(None), slice(None)
+        d = self.halo_dep
+        box = (slice(max(a0, i0 - d) - a0, min(a1, i1 + d) - a0),
+               slice(max(b0, j0 - d) - b0, min(b1, j1 + d) - b0))
+        if far_holes_near(measured, box, self.max_half):
+            self.blocks_full += 1
+            return slice(None), slice(None)
+        self.blocks_small += 1
+        h = self.halo_small
+        return (slice(max(a0, i0 - h) - a0, min(a1, i1 + h) - a0),
+                slice(max(b0, j0 - h) - b0, min(b1, j1 + h) - b0))
 
     def _block(self, bi: int, bj: int) -> Window:
         key = (bi, bj)
@@ -233,13 +268,12 @@ class DemSource(BlockedSource):
         f, _ = pmf_windows(res, opts.max_object_m or 1.0)
         B = int(compute_block)
         self.compute_block = B - B % f if B % f else B
-        halo = layers_halo(res, fill_holes=opts.fill_holes, max_fill_m=opts.max_fill_m,
-                           max_object_m=opts.max_object_m)
-        self.halo = -(-halo // f) * f  # a multiple of f: pooled blocks keep the map's alignment
+        self._set_halos(res, opts, f, points=False)
         meta = {"source": "dem", "file": p.name, "band": opts.band, "crs": geo["crs_name"],
                 "units_xy": geo["uxy"], "units_z": geo["uz"], "scale_xy_m": geo["fxy"],
                 "scale_z_m": geo["fz"], "units_source": geo["src"], "notes": geo["notes"],
                 "compute_block": self.compute_block, "halo_cells": self.halo,
+                "halo_small_cells": self.halo_small,
                 **{k: getattr(opts, k) for k in LAYER_FIELDS}}
         self.info = RasterInfo(shape=(geo["H"], geo["W"]), resolution_m=res,
                                origin_m=(geo["x_left"], geo["y_bottom"]), crs_wkt=geo["crs_wkt"],
@@ -372,10 +406,17 @@ class DemSource(BlockedSource):
         h = self.halo
         a0, a1, b0, b1 = max(0, i0 - h), min(H, i1 + h), max(0, j0 - h), min(W, j1 + h)
         E = self.read_elevation(a0, a1, b0, b1)
+        measured = np.isfinite(E)
+        if not measured.any():
+            return unknown_window(i1 - i0, j1 - j0)
+        rs, cs = self.layer_box(measured, (a0, a1, b0, b1), (i0, i1, j0, j1))
+        E = E[rs, cs]
+        a0, b0 = a0 + (rs.start or 0), b0 + (cs.start or 0)
         crop = (slice(i0 - a0, i1 - a0), slice(j0 - b0, j1 - b0))
         if not np.isfinite(E).any():
             return unknown_window(i1 - i0, j1 - j0)
-        elev, valid, obst, U, _ = build_layers(E, None, None, self.info.resolution_m,
+        elev, valid, obst, U, _ = build_layers(np.ascontiguousarray(E), None, None,
+                                               self.info.resolution_m,
                                                **layer_options(self.options))
         return Window(elevation=np.ascontiguousarray(elev[crop]),
                       valid=np.ascontiguousarray(valid[crop]),

@@ -373,6 +373,45 @@ def layers_halo(res: float, *, fill_holes: bool = True, max_fill_m: float | None
     return int(reach + 2 * max_half + 2)
 
 
+def halo_parts(res: float, *, fill_holes: bool = True, max_fill_m: float | None = None,
+               max_object_m: float = 40.0, points: bool = False) -> tuple[int, int, int]:
+    """(dep, small, full) halos of :func:`build_layers` (cells).
+
+    ``full`` is :func:`layers_halo`, enough in every case.  ``dep`` is how far a cell's
+    layers reach into the working heights when no cell near it lies farther than
+    ``max_half`` from data (no nearest-cell values involved); then the layers of a block
+    need only ``small`` = dep + max_half + 2 cells of halo.  :func:`far_holes_near` tells
+    whether that holds for a block."""
+    if max_fill_m is None:
+        max_fill_m = max(2.0, 3.0 * res)
+    max_half = int(math.floor(max_fill_m / res + 1e-9)) if fill_holes else 0
+    dep = 3 + (3 if points else 0)
+    if max_object_m and max_object_m > 0:
+        f, windows = pmf_windows(res, max_object_m)
+        rc = f * sum(w - 1 for w in windows) + f
+        L = region_cells(res, max_object_m)
+        dep += L + L // 2 + rc
+    return dep, dep + max_half + 2, layers_halo(res, fill_holes=fill_holes, max_fill_m=max_fill_m,
+                                                 max_object_m=max_object_m, points=points)
+
+
+def far_holes_near(measured: np.ndarray, box, max_half: int) -> bool:
+    """Whether any cell of ``measured[box]`` (a (rows, cols) slice pair) has no measured
+    cell within Chebyshev distance ``max_half`` -- a cell that would take a nearest-cell
+    value.  ``measured`` must hold ``max_half`` cells around the box (or the map's edge)."""
+    r, c = box
+    H, W = measured.shape
+    a0, a1 = max(0, r.start - max_half), min(H, r.stop + max_half)
+    b0, b1 = max(0, c.start - max_half), min(W, c.stop + max_half)
+    m = measured[a0:a1, b0:b1]
+    if max_half > 0:
+        m = m.view(np.uint8)
+        w = 2 * max_half + 1
+        m = _run_extreme(_run_extreme(m, w, 1, np.maximum), w, 0, np.maximum)
+    sub = m[r.start - a0:r.stop - a0, c.start - b0:c.stop - b0]
+    return not bool(sub.all())
+
+
 def region_cells(res: float, max_object_m: float) -> int:
     """L of :func:`_obstacles`: 1.5 times the largest object, in cells."""
     return max(4, int(math.ceil(1.5 * max_object_m / res)))

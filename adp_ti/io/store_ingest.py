@@ -170,6 +170,8 @@ def las_to_store(path, out, resolution_m: float = 0.5, options: IngestOptions | 
     meta = {"ingest": {"source": "points", "file": p.name, "streamed": True, "store": True,
                        "passes": 2, "bands": len(bands), "band_rows": band_rows,
                        "band_cols": band_cols if grid_mode else W,
+                       "blocks_small_halo": getattr(writer, "blocks_small", None),
+                       "blocks_full_halo": getattr(writer, "blocks_full", None),
                        "halo_cells": halo, "statistic": kind, "points_given": int(n),
                        "points_gridded": int(gridded), "dropped_nonfinite": int(km.nonfinite),
                        "dropped_outside": int(km.outside), "crs": report.crs,
@@ -328,7 +330,13 @@ def _spill_grid_layer(src, bar, tmp: Path, blocks, rows: int, cols: int, halo: i
             del g
             gbar.update(h * w)
     gbar.close()
-    # layers per block, on the block plus halo
+    # layers per block, on the block plus halo (the small halo where no far hole is near)
+    from .dem_source import BlockedSource
+
+    halos = BlockedSource()
+    f, _ = pmf_windows(res, opts.max_object_m or 1.0)
+    halos._set_halos(res, opts, f, points=True)
+    assert halos.halo == halo
     lbar = _bar(H * W, progress, "layers -> tiles", unit="cell")
     for (r0, r1, c0, c1) in blocks:
         a0, a1, b0, b1 = max(0, r0 - halo), min(H, r1 + halo), max(0, c0 - halo), min(W, c1 + halo)
@@ -341,7 +349,10 @@ def _spill_grid_layer(src, bar, tmp: Path, blocks, rows: int, cols: int, halo: i
                 reg[s0 - a0:s1 - a0, t0_ - b0:t1_ - b0] = g[s0 - bi * rows:s1 - bi * rows,
                                                           t0_ - bj * cols:t1_ - bj * cols]
                 del g
-        grids = CellGrids(a1 - a0, b1 - b0, np.ascontiguousarray(reg["E"]).ravel(),
+        rs, cs = halos.layer_box(reg["count"] > 0, (a0, a1, b0, b1), (r0, r1, c0, c1))
+        reg = reg[rs, cs]
+        a0, b0 = a0 + (rs.start or 0), b0 + (cs.start or 0)
+        grids = CellGrids(reg.shape[0], reg.shape[1], np.ascontiguousarray(reg["E"]).ravel(),
                           np.ascontiguousarray(reg["count"]).ravel(),
                           np.ascontiguousarray(reg["var"]).ravel(),
                           np.ascontiguousarray(reg["zmax"]).ravel())
@@ -358,6 +369,7 @@ def _spill_grid_layer(src, bar, tmp: Path, blocks, rows: int, cols: int, halo: i
         del elev, valid, obst, U
         lbar.update((r1 - r0) * (c1 - c0))
     lbar.close()
+    writer.blocks_small, writer.blocks_full = halos.blocks_small, halos.blocks_full
     return gridded
 
 
