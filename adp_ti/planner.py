@@ -110,13 +110,33 @@ def driving_options(driving=None) -> dict:
     return dict(DRIVING_PRESETS[driving])
 
 
+#: The largest |yaw| of a pose, in radians: the batch's four turns
+#: (``adp_ti.batch.poses.MAX_YAW_DEG`` = 1440 degrees); anything larger is a unit mistake.
+MAX_YAW_RAD = math.radians(1440.0)
+
+
 def _pose(p, name):
     a = real_array(p, f"{name} (x_m, y_m, yaw_rad)").astype(np.float64).ravel()
     if a.shape != (3,) or not np.all(np.isfinite(a)):
         shown = ", ".join(fmt(v) for v in a[:4]) if a.dtype.kind == "f" else repr(p)
         raise E.ConfigError(f"{name} must be three finite numbers (x_m, y_m, yaw_rad), got ({shown})")
+    if abs(a[2]) > MAX_YAW_RAD:
+        raise E.ConfigError(f"{name} yaw must be within +-{MAX_YAW_RAD:.4f} rad (+-1440 degrees, four "
+                            f"turns), got {fmt(a[2])}; yaw is in radians")
     a[2] = wrap_angle(a[2])
     return a
+
+
+def _tilt_message(what: str, way: str, angle_rad: float, limit_rad: float) -> str:
+    """Why a pose's pitch or roll is refused.  The suspension model's angles are small-angle
+    ones (height difference over the wheelbase or track, docs/model.md): past ~1 rad they
+    are no angle at all (a 79-degree slope gave "roll 283.6 deg"), so a steep tilt is told
+    as the ground's, atan of the model's value."""
+    a, lim = float(angle_rad), math.degrees(limit_rad)
+    if abs(a) <= 1.0:
+        return f"{what} {math.degrees(a):.1f} deg exceeds the limit {lim:.1f} deg"
+    return (f"{what} exceeds the limit {lim:.1f} deg: the ground tilts about "
+            f"{math.degrees(math.atan(abs(a))):.0f} deg {way} the vehicle")
 
 
 class Planner:
@@ -476,10 +496,8 @@ class Planner:
                 "collision": "the vehicle rectangle overlaps an obstacle",
                 "unknown_terrain": "the vehicle overlaps unknown terrain",
                 "lift_off": "a wheel lifts off (the terrain twists the chassis)",
-                "pitch": f"pitch {math.degrees(pe.pitch_rad[k]):.1f} deg exceeds the limit "
-                         f"{math.degrees(self.vehicle.max_pitch_rad):.1f} deg",
-                "roll": f"roll {math.degrees(pe.roll_rad[k]):.1f} deg exceeds the limit "
-                        f"{math.degrees(self.vehicle.max_roll_rad):.1f} deg",
+                "pitch": _tilt_message("pitch", "along", pe.pitch_rad[k], self.vehicle.max_pitch_rad),
+                "roll": _tilt_message("roll", "across", pe.roll_rad[k], self.vehicle.max_roll_rad),
                 "clearance": f"the underbody scrapes (clearance {pe.clearance_m[k]:.3f} m)",
                 "hazard": "it lies inside a hazard's lethal radius",
             }[REASON_NAMES[r]]

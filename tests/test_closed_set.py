@@ -77,7 +77,7 @@ def test_dense_closed_set_refuses_huge_maps_with_the_fix_named():
 def test_flat_empty_map_is_solved_without_the_shot(kw):
     unc = kw.pop("uncertainty", None)
     t = Terrain(elevation=np.zeros((40, 40)), resolution_m=1.0,
-                uncertainty=np.full((40, 40), 9.0) if unc else None)
+                uncertainty=np.full((40, 40), 1.0) if unc else None)  # U's largest value
     r = Planner(t, **kw).plan((5, 5, 0), (30, 30, 1))
     assert r.ok, r.message
     end = r.path.poses[-1]

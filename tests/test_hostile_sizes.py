@@ -448,3 +448,78 @@ def test_complex_fuzzy_parameters_are_refused_not_cast(tmp_path):
     one_line(info.value)
     with pytest.raises(ConfigError, match="not real numbers"):
         W.check_params(dict(arrays, w=arrays["w"] > 0))
+
+
+# ---------------------------------------------------------------------------------------
+# nonsense accepted: yaw, uncertainty, PCD counts, steep-slope messages
+# ---------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def flat_planner():
+    from adp_ti import Planner, Terrain
+
+    return Planner(Terrain(elevation=np.zeros((60, 60)), resolution_m=0.5))
+
+
+@pytest.mark.parametrize("which", ["start", "goal"])
+def test_a_yaw_beyond_four_turns_is_refused_by_the_api(flat_planner, which):
+    good, bad = (6.0, 6.0, 0.3), (6.0, 6.0, 1e300)
+    args = (bad, (20.0, 20.0, 0.0)) if which == "start" else (good, (20.0, 20.0, -1e300))
+    with pytest.raises(ConfigError, match=f"{which} yaw must be within") as info:
+        flat_planner.plan(*args)
+    one_line(info.value)
+    assert flat_planner.plan((6.0, 6.0, 0.3 - 7.9 * math.pi), (20.0, 20.0, 0.0)).ok  # within four turns
+
+
+def test_the_api_yaw_bound_is_the_batchs():
+    from adp_ti import planner
+    from adp_ti.batch.poses import MAX_YAW_DEG
+
+    assert planner.MAX_YAW_RAD == pytest.approx(math.radians(MAX_YAW_DEG))
+
+
+def test_plan_refuses_a_huge_yaw_on_the_command_line(tmp_path):
+    p = cli("plan", "--terrain", "scene:paper-high", "--start", "6,6,1e300", "--goal", "92,142,90",
+            "--out", str(tmp_path / "o.json"), timeout=120)
+    assert "1440" in error_line(p)
+
+
+@pytest.mark.parametrize("u", [2.0, 1.0 + 1e-6])
+def test_uncertainty_above_one_is_refused(u):
+    from adp_ti import Terrain
+    from adp_ti.errors import TerrainError
+
+    U = np.zeros((4, 5))
+    U[2, 3] = u
+    with pytest.raises(TerrainError, match=r"\[0, 1\]") as info:
+        Terrain(elevation=np.zeros((4, 5)), resolution_m=1.0, uncertainty=U)
+    one_line(info.value)
+    Terrain(elevation=np.zeros((4, 5)), resolution_m=1.0, uncertainty=np.ones((4, 5)))
+
+
+@pytest.mark.parametrize("width, height, points", [(5, 1, 3), (2, 2, 3), (3, 2, 3)])
+def test_a_pcd_whose_width_times_height_is_not_points_is_refused(tmp_path, width, height, points):
+    from adp_ti import io as aio
+    from adp_ti.errors import PointCloudReadError
+
+    rows = "".join(f"{i} {i % 2} 0.5\n" for i in range(max(points, width * height)))
+    f = tmp_path / "c.pcd"
+    f.write_text(f"VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {width}\n"
+                 f"HEIGHT {height}\nPOINTS {points}\nDATA ascii\n" + rows)
+    with pytest.raises(PointCloudReadError, match="WIDTH") as info:
+        aio.load_points(f, min_points=1)
+    one_line(info.value)
+
+
+@pytest.mark.parametrize("yaw, word", [(0.0, "roll"), (math.pi / 2, "pitch")])
+def test_a_steep_slope_is_told_as_its_tilt_not_a_wrapped_angle(yaw, word):
+    from adp_ti import Planner, Terrain
+
+    X, Y = np.meshgrid(np.arange(80) * 0.5, np.arange(80) * 0.5)
+    t = Terrain(elevation=math.tan(math.radians(79.0)) * Y, resolution_m=0.5)
+    r = Planner(t).plan((20.0, 20.0, yaw), (30.0, 20.0, 0.0))
+    assert not r.ok and word in r.message
+    assert "79 deg" in r.message, r.message
+    shown = [float(w) for w in r.message.replace(",", " ").split() if w.lstrip("-").replace(".", "", 1).isdigit()]
+    assert all(abs(v) <= 90.0 for v in shown), r.message  # no 283.6-degree "angle"

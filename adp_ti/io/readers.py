@@ -202,12 +202,18 @@ def _check_pcd(p: Path) -> tuple[int, dict]:
     try:
         sizes = [int(s) for s in fields.get("SIZE", [])]
         counts = [int(c) for c in fields.get("COUNT", ["1"] * len(sizes))]
+        wh = None
+        if "WIDTH" in fields:
+            wh = (int(fields["WIDTH"][0]), int(fields.get("HEIGHT", ["1"])[0]))
         if "POINTS" in fields:
             n = int(fields["POINTS"][0])
         else:
-            n = int(fields["WIDTH"][0]) * int(fields.get("HEIGHT", ["1"])[0])
-    except (ValueError, IndexError, KeyError):
+            n = wh[0] * wh[1]
+    except (ValueError, IndexError, KeyError, TypeError):
         raise PointCloudReadError(f"{p}: malformed PCD header (SIZE/COUNT/POINTS)") from None
+    if wh is not None and wh[0] * wh[1] != n:  # PCD v0.7: POINTS = WIDTH x HEIGHT
+        raise PointCloudReadError(f"{p}: PCD header declares WIDTH {wh[0]:,} x HEIGHT {wh[1]:,} = "
+                                  f"{wh[0] * wh[1]:,} points but POINTS {n:,} (corrupted); fix the header")
     if n < 0 or not sizes or len(sizes) != len(counts):
         raise PointCloudReadError(f"{p}: malformed PCD header (SIZE/COUNT/POINTS)")
     row = sum(s * c for s, c in zip(sizes, counts))

@@ -228,6 +228,8 @@ class Terrain:
                  "Terrain.uncertainty must be finite (and within float32's range)", TerrainError)
             need(not np.any(unc < 0), lambda: f"Terrain.uncertainty must be >= 0, min is {fmt(unc.min())}",
                  TerrainError)
+            need(not np.any(unc > 1), lambda: f"Terrain.uncertainty must lie in [0, 1] (1 = unknown), "
+                 f"max is {fmt(unc.max())}; rescale it (U / U.max())", TerrainError)
         set_("uncertainty", _owned(unc, self.uncertainty))
         if self.variance is not None:
             var = _as_layer("variance", self.variance, shape, np.float32)
