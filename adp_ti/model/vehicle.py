@@ -75,6 +75,13 @@ class Vehicle:
         max_steer_rad: largest steering angle.
         max_pitch_rad, max_roll_rad: limits on |pitch| and |roll|.
         safety_margin_m: d_safe, added around the body for the collision rectangle.
+        max_steer_rate_rad_per_m: largest |d steer / ds|, steering change per metre driven
+            (the smoother's limit; 0.35 rad/m = 20 deg/m: lock to lock in 3 m).
+        clearance_margin_m, pitch_margin_rad, roll_margin_rad, obstacle_inflation_m: the
+            user's safety margins (all 0 by default): the planner checks every pose against
+            an underbody clearance of at least ``clearance_margin_m``, the pitch and roll
+            limits lowered by their margins, and the collision rectangle widened by
+            ``obstacle_inflation_m`` on every side (:meth:`with_margins_applied`).
     """
 
     wheelbase_m: float = 1.8
@@ -92,6 +99,11 @@ class Vehicle:
     max_pitch_rad: float = math.radians(25.0)
     max_roll_rad: float = math.radians(20.0)
     safety_margin_m: float = 0.2
+    max_steer_rate_rad_per_m: float = 0.35
+    clearance_margin_m: float = 0.0
+    pitch_margin_rad: float = 0.0
+    roll_margin_rad: float = 0.0
+    obstacle_inflation_m: float = 0.0
 
     def __post_init__(self):
         real_fields(self, "Vehicle", VehicleError)  # NumPy scalars count; bool and str do not
@@ -133,6 +145,7 @@ class Vehicle:
             if getattr(self, name) >= math.radians(89.0):
                 raise VehicleError(f"Vehicle.{name} must be below 89 degrees (1.553 rad), got "
                                    f"{fmt(getattr(self, name))} rad (radians expected)")
+        self._check_margins()
         if self.wheel_width_m >= self.track_m:
             raise VehicleError(
                 f"Vehicle.wheel_width_m ({fmt(self.wheel_width_m)}) must be smaller than "
@@ -156,6 +169,48 @@ class Vehicle:
                 f"{roll_s:.3f}, S z_m/(k L^2) = {pitch_s:.3f} (both must be < 1); "
                 "stiffen the springs, lower com_height_m or widen the track"
             )
+
+    def _check_margins(self) -> None:
+        """The steering rate and the user's margins (docs/model.md, margins)."""
+        if not 1e-3 <= self.max_steer_rate_rad_per_m <= 100.0:
+            raise VehicleError(f"Vehicle.max_steer_rate_rad_per_m must be in 0.001..100 rad/m, got "
+                               f"{fmt(self.max_steer_rate_rad_per_m)} (radians of steering per metre driven)")
+        for name in ("clearance_margin_m", "pitch_margin_rad", "roll_margin_rad", "obstacle_inflation_m"):
+            if not getattr(self, name) >= 0:
+                raise VehicleError(f"Vehicle.{name} must be >= 0, got {fmt(getattr(self, name))} "
+                                   "(a margin tightens a limit; 0 = none)")
+        if self.obstacle_inflation_m > MAX_SIZE_M:
+            raise VehicleError(f"Vehicle.obstacle_inflation_m must be <= {fmt(MAX_SIZE_M)} m, got "
+                               f"{fmt(self.obstacle_inflation_m)} (metres expected)")
+        if self.clearance_margin_m >= self.ground_clearance_m:
+            raise VehicleError(f"Vehicle.clearance_margin_m ({fmt(self.clearance_margin_m)} m) must be below "
+                               f"ground_clearance_m ({fmt(self.ground_clearance_m)} m): flat ground would "
+                               "fail it; lower the margin")
+        for margin, limit in (("pitch_margin_rad", "max_pitch_rad"), ("roll_margin_rad", "max_roll_rad")):
+            left = getattr(self, limit) - getattr(self, margin)
+            if left < MIN_ANGLE_RAD:
+                raise VehicleError(
+                    f"Vehicle.{margin} ({math.degrees(getattr(self, margin)):.2f} deg) leaves "
+                    f"{limit[:-4]} {math.degrees(left):.2f} deg; keep at least 0.5 deg under the limit "
+                    f"({math.degrees(getattr(self, limit)):.2f} deg): lower the margin")
+
+    @property
+    def has_margins(self) -> bool:
+        return bool(self.clearance_margin_m or self.pitch_margin_rad or self.roll_margin_rad
+                    or self.obstacle_inflation_m)
+
+    def with_margins_applied(self) -> "Vehicle":
+        """The vehicle the model checks poses against: the pitch and roll limits lowered by
+        their margins and the safety margin widened by the obstacle inflation, the margin
+        fields then 0 (the clearance margin goes into the cost parameters' clearance margin,
+        see :meth:`adp_ti.Planner`).  ``self`` when it has no margins (bit for bit)."""
+        if not self.has_margins:
+            return self
+        return self.replace(max_pitch_rad=self.max_pitch_rad - self.pitch_margin_rad,
+                            max_roll_rad=self.max_roll_rad - self.roll_margin_rad,
+                            safety_margin_m=self.safety_margin_m + self.obstacle_inflation_m,
+                            clearance_margin_m=0.0, pitch_margin_rad=0.0, roll_margin_rad=0.0,
+                            obstacle_inflation_m=0.0)
 
     # ---- derived quantities -------------------------------------------------------------
     @property

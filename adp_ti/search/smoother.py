@@ -1,0 +1,357 @@
+"""The smoother after the search (docs/design.md, smoothing).
+
+The search's path is a chain of constant-steering primitives: the steering jumps between
+the lattice's angles every primitive, so the curvature is a staircase.  :func:`smooth`
+turns each forward or reverse *piece* of the path (a maximal run of sub-steps in one
+gear; the gear changes stay where the search put them) into a continuous steering profile
+and keeps it only where the full vehicle model still accepts every pose and the weighted
+cost does not rise:
+
+* the profile is piecewise linear in arc length, one knot every ``knot_m`` (curvature
+  continuous, the steering rate piecewise constant), the path its kinematic-bicycle
+  rollout from the piece's first pose with the sub-steps' own lengths (the Euler steps of
+  :func:`adp_ti.model.primitives.rollout_many`, so the lattice's own profile reproduces
+  the search's poses);
+* the knots minimise a least-squares sum (Levenberg-Marquardt, analytic Jacobian): the
+  steering rate (smoothness), the distance of the knots' poses from the search's (the
+  search's path is known valid: stay near it), hinges on ``|steer| <= max_steer_rad`` and
+  ``|d steer / ds| <= max_steer_rate_rad_per_m``, and the end-pose error, which a few
+  minimum-norm Gauss-Newton steps then close (the piece ends exactly where the search's
+  did: where pieces join, at the goal);
+* every sub-step pose of the smoothed piece is re-evaluated with the planner's evaluator
+  (collision, suspension, clearance, hazards: ``evaluate_path``) with one point of context
+  on each side (the bump and steering-change terms of the first and last step); it is
+  accepted only if every pose is valid, the steering and rate limits hold and the weighted
+  cost (:func:`adp_ti.model.costs.step_costs`, the search's weights and reverse penalty)
+  is at most the original's times ``1 + cost_tolerance``.  A piece that fails is retried
+  once nearer the search's path (a ten times heavier deviation term), then in two halves
+  (pinned at the middle pose); what still fails keeps the search's sub-steps.
+
+:func:`smooth` returns the new :class:`~adp_ti.evaluation.base.PathEvaluation` and a
+report (pieces, segments smoothed / kept and why, cost, smoothness and steering rate
+before and after, time).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..model.costs import step_costs
+from ..model.geometry import wrap_angle
+from ..validation import fmt, is_finite
+
+
+@dataclass(frozen=True)
+class SmootherOptions:
+    """Settings of :func:`smooth`.
+
+    Attributes:
+        knot_m: arc length between the steering profile's knots (m).
+        deviation_weight: weight of a knot's distance (m) from the search's pose, against
+            the steering rate (rad/m).
+        cost_tolerance: a smoothed piece may cost at most ``1 + cost_tolerance`` times the
+            search's (0: the cost must not rise).
+        iterations: Levenberg-Marquardt iterations per attempt.
+        min_steps: pieces of fewer sub-steps are kept as they are.
+        split_depth: how many times a failing piece is halved and retried.
+        end_tolerance_m, end_tolerance_rad: the largest end-pose error a smoothed piece
+            may have before its last pose is set to the search's (else it is kept).
+    """
+
+    knot_m: float = 1.0
+    deviation_weight: float = 0.3
+    cost_tolerance: float = 0.0
+    iterations: int = 12
+    min_steps: int = 4
+    split_depth: int = 1
+    end_tolerance_m: float = 1e-4
+    end_tolerance_rad: float = 1e-4
+
+    def __post_init__(self):
+        for name in ("knot_m", "deviation_weight", "cost_tolerance", "end_tolerance_m", "end_tolerance_rad"):
+            v = getattr(self, name)
+            ok = is_finite(v) and (v >= 0 if name == "cost_tolerance" else v > 0)
+            if not ok:
+                rule = ">= 0" if name == "cost_tolerance" else "> 0"
+                raise ConfigError(f"SmootherOptions.{name} must be a finite number {rule}, got {fmt(v)}")
+        for name, lo in (("iterations", 1), ("min_steps", 2), ("split_depth", 0)):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and lo <= v <= 1000):
+                raise ConfigError(f"SmootherOptions.{name} must be an integer in {lo}..1000, got {v!r}")
+
+
+def steering_rate(poses, steer, gear=None) -> np.ndarray:
+    """(M-1,) |d steer / ds| of each step (rad/m) within a gear; a step that changes gear
+    (the vehicle stops: the wheels may turn in place) counts 0."""
+    P = np.asarray(poses, dtype=np.float64)
+    s = np.asarray(steer, dtype=np.float64)
+    if P.shape[0] < 2:
+        return np.zeros(0)
+    ds = np.hypot(*np.diff(P[:, :2], axis=0).T)
+    rate = np.abs(np.diff(s)) / np.maximum(ds, 1e-9)
+    if gear is not None:
+        g = np.asarray(gear)
+        rate[g[1:] != g[:-1]] = 0.0
+    rate[0] = 0.0  # the start: the wheels may be set before the vehicle moves
+    return rate
+
+
+def _rollout(p0, d, ds, delta, L):
+    """(n+1, 3) Euler rollout of a piece (position before turn, as rollout_many)."""
+    n = delta.shape[0]
+    turn = d * ds * np.tan(delta) / L
+    yaw = p0[2] + np.r_[0.0, np.cumsum(turn)]
+    mv = d * ds
+    x = p0[0] + np.r_[0.0, np.cumsum(mv * np.cos(yaw[:n]))]
+    y = p0[1] + np.r_[0.0, np.cumsum(mv * np.sin(yaw[:n]))]
+    return np.stack([x, y, yaw], axis=1)
+
+
+class _Piece:
+    """One segment's least-squares problem."""
+
+    def __init__(self, p0, target, d, ds, delta0, L, max_steer, max_rate, knot_m, w_dev, delta_prev):
+        self.p0, self.target, self.d, self.ds, self.L = p0, target, d, ds, L
+        n = ds.shape[0]
+        self.n = n
+        s = np.cumsum(ds)  # arc length at each step's end point (points 1..n)
+        m = max(2, int(math.ceil(s[-1] / knot_m - 1e-9)) + 1)
+        self.knot_s = np.linspace(s[0], s[-1], m)
+        # delta = B theta: linear interpolation of the knots at each step's end
+        idx = np.clip(np.searchsorted(self.knot_s, s, side="right") - 1, 0, m - 2)
+        t = (s - self.knot_s[idx]) / np.maximum(self.knot_s[idx + 1] - self.knot_s[idx], 1e-12)
+        B = np.zeros((n, m))
+        B[np.arange(n), idx] = 1.0 - t
+        B[np.arange(n), idx + 1] += t
+        self.B = B
+        # knots' poses: the step ends nearest each knot
+        self.kp = np.clip(np.searchsorted(s, self.knot_s - 1e-9), 0, n - 1) + 1
+        self.h = np.diff(self.knot_s)
+        self.max_steer, self.max_rate = max_steer, max_rate
+        self.w_dev, self.delta_prev = w_dev, delta_prev
+        self.ds_prev = ds[0]
+        self.theta0 = np.interp(self.knot_s, s, delta0)
+
+    def residuals(self, theta, with_jac=True, w_end=1e3):
+        delta = self.B @ theta
+        P = _rollout(self.p0, self.d, self.ds, delta, self.L)
+        n, L = self.n, self.L
+        m = theta.shape[0]
+        rate = np.diff(theta) / self.h
+        parts = [rate]
+        if self.delta_prev is not None:
+            parts.append(np.array([(theta[0] - self.delta_prev) / self.ds_prev]))
+        over_r = np.abs(np.concatenate(parts)) - self.max_rate
+        over_s = np.abs(theta) - self.max_steer
+        dev = (P[self.kp, :2] - self.target[self.kp - 1, :2]).ravel()
+        e = P[n] - self.target[-1]
+        e[2] = wrap_angle(e[2]) * L
+        r = np.concatenate([np.concatenate(parts), 30.0 * np.maximum(over_r, 0.0),
+                            30.0 * np.maximum(over_s, 0.0), self.w_dev * dev, w_end * e])
+        if not with_jac:
+            return r, P, delta
+        # d p_k / d delta_j = c_j perp(p_k - p_{j-1}) for j <= k (steps j = 1..n, points 0..n)
+        c = self.d * self.ds / (L * np.cos(delta) ** 2)
+        Jr = np.zeros((rate.shape[0], m))
+        ar = np.arange(rate.shape[0])
+        Jr[ar, ar] = -1.0 / self.h
+        Jr[ar, ar + 1] = 1.0 / self.h
+        rows = [Jr]
+        if self.delta_prev is not None:
+            j0 = np.zeros((1, m))
+            j0[0, 0] = 1.0 / self.ds_prev
+            rows.append(j0)
+        Jrate = np.vstack(rows)
+        sgn_r = np.sign(np.concatenate(parts)) * (over_r > 0)
+        Jhr = 30.0 * sgn_r[:, None] * Jrate
+        Jhs = 30.0 * np.diag(np.sign(theta) * (over_s > 0))
+        # position Jacobians at the knot poses and at the end
+        kk = np.r_[self.kp, n]
+        D = P[kk, None, :2] - P[None, :n, :2]  # (K, n, 2): p_k - p_{j-1}
+        mask = (np.arange(1, n + 1)[None, :] <= kk[:, None])
+        Jx = -D[..., 1] * c[None, :] * mask
+        Jy = D[..., 0] * c[None, :] * mask
+        Jx_t, Jy_t = Jx @ self.B, Jy @ self.B
+        K = self.kp.shape[0]
+        Jdev = np.empty((2 * K, m))
+        Jdev[0::2], Jdev[1::2] = Jx_t[:K], Jy_t[:K]
+        Jend = np.vstack([Jx_t[K], Jy_t[K], L * (c @ self.B)])
+        J = np.vstack([Jrate, Jhr, Jhs, self.w_dev * Jdev, w_end * Jend])
+        return r, P, delta, J, Jend
+
+    def solve(self, iterations):
+        theta = self.theta0.copy()
+        r, P, delta, J, _ = self.residuals(theta)
+        f = r @ r
+        lam = 1e-3
+        for _ in range(iterations):
+            A = J.T @ J
+            g = J.T @ r
+            try:
+                step = np.linalg.solve(A + lam * (np.diag(np.diag(A)) + 1e-9 * np.eye(A.shape[0])), -g)
+            except np.linalg.LinAlgError:
+                break
+            cand = theta + step
+            r2, P2, d2, J2, _ = self.residuals(cand)
+            f2 = r2 @ r2
+            if f2 < f:
+                theta, r, P, delta, J, f = cand, r2, P2, d2, J2, f2
+                lam = max(lam / 3.0, 1e-9)
+                if np.abs(step).max() < 1e-7:
+                    break
+            else:
+                lam *= 4.0
+                if lam > 1e8:
+                    break
+        # close the end pose: minimum-norm Gauss-Newton steps on its error alone
+        for _ in range(4):
+            _, P, delta, _, Jend = self.residuals(theta)
+            e = P[self.n] - self.target[-1]
+            e[2] = wrap_angle(e[2]) * self.L
+            if np.abs(e).max() < 1e-9:
+                break
+            try:
+                theta = theta - Jend.T @ np.linalg.solve(Jend @ Jend.T, e)
+            except np.linalg.LinAlgError:
+                break
+        _, P, delta = self.residuals(theta, with_jac=False)
+        return P, delta, theta
+
+
+def _smoothness(poses) -> float:
+    from ..model.path import curvature
+
+    dk = np.diff(curvature(poses))
+    return float(np.var(dk)) if dk.size else 0.0
+
+
+def smooth(evaluator, vehicle, pe, weights, reverse_penalty: float = 1.0,
+           options: SmootherOptions | None = None, _check=None):
+    """Smooth the path ``pe`` (a :class:`~adp_ti.evaluation.base.PathEvaluation` of the
+    search's path at sub-step spacing, every pose valid).  Returns (PathEvaluation, report
+    dict).  ``_check`` (tests): a function (start, end, candidate poses) -> poses that may
+    alter a candidate before it is evaluated (to hand the smoother an invalid piece)."""
+    opt = options or SmootherOptions()
+    t0 = time.perf_counter()
+    w = np.asarray(weights, dtype=np.float64)
+    poses = np.array(pe.poses, dtype=np.float64)
+    gear = np.array(pe.gear, dtype=np.float64)
+    steer = np.array(pe.steer_rad, dtype=np.float64)
+    M = poses.shape[0]
+    L = vehicle.wheelbase_m
+    max_steer = vehicle.max_steer_rad
+    max_rate = vehicle.max_steer_rate_rad_per_m
+    cost_before = float(step_costs(pe.terms, w, pe.gear, reverse_penalty).sum())
+    report = {
+        "pieces": 0, "segments_smoothed": 0, "segments_kept": 0, "kept_reasons": {},
+        "cost_before": cost_before, "cost_after": cost_before,
+        "smoothness_before": _smoothness(poses), "smoothness_after": _smoothness(poses),
+        "max_steer_rate_before": float(steering_rate(poses, steer, gear).max(initial=0.0)),
+        "max_steer_rate_after": None, "steer_rate_limit": float(max_rate), "time_s": 0.0,
+    }
+    if M < 3:
+        report["max_steer_rate_after"] = report["max_steer_rate_before"]
+        report["time_s"] = time.perf_counter() - t0
+        return pe, report
+    # pieces: maximal runs of steps 1..M-1 in one gear
+    g = gear[1:]
+    cuts = np.flatnonzero(g[1:] != g[:-1]) + 1
+    bounds = np.r_[0, cuts, g.size]
+    # the current path's per-point state (terms updated as windows are accepted)
+    terms = np.array(pe.terms, dtype=np.float64)
+    state = {"reason": np.array(pe.reason), "z": np.array(pe.z_m), "pitch": np.array(pe.pitch_rad),
+             "roll": np.array(pe.roll_rad), "forces": np.array(pe.forces_n),
+             "clear": np.array(pe.clearance_m), "dist": np.array(pe.obstacle_dist_m)}
+
+    def keep(why):
+        report["segments_kept"] += 1
+        report["kept_reasons"][why] = report["kept_reasons"].get(why, 0) + 1
+
+    def attempt(a, b, w_dev, depth):
+        """Smooth points a..b (steps arriving at a..b, a >= 1) pinned at poses a-1 and b."""
+        n = b - a + 1
+        if n < opt.min_steps:
+            keep("short")
+            return
+        d = float(gear[a])
+        ds = np.hypot(*np.diff(poses[a - 1:b + 1, :2], axis=0).T)
+        delta_prev = steer[a - 1] if (a >= 2 and gear[a - 1] == gear[a]) else None
+        prob = _Piece(poses[a - 1], poses[a:b + 1], d, ds, steer[a:b + 1], L, max_steer, max_rate,
+                      opt.knot_m, w_dev, delta_prev)
+        P, delta, theta = prob.solve(opt.iterations)
+        why = _verdict(P, delta, theta, delta_prev, prob, b)
+        if why is None:
+            P = P.copy()
+            P[-1] = poses[b]
+            if _check is not None:
+                P = np.array(_check(a, b, P), dtype=np.float64)
+            lo, hi = a - 1, min(b + 1, M - 1)
+            win = np.concatenate([poses[lo:a], P[1:], poses[b + 1:hi + 1]])
+            wst = np.concatenate([steer[lo:a], delta, steer[b + 1:hi + 1]])
+            wg = gear[lo:hi + 1]
+            ev = evaluator.evaluate_path(win, wg, wst)
+            if not bool(np.all(ev.reason[1:] == 0)):
+                why = "invalid"
+            else:
+                old = step_costs(terms[lo + 1:hi + 1], w, gear[lo + 1:hi + 1], reverse_penalty).sum()
+                new = step_costs(ev.terms[1:], w, wg[1:], reverse_penalty).sum()
+                if new > old * (1.0 + opt.cost_tolerance) + 1e-9:
+                    why = "cost"
+                else:
+                    poses[a:b + 1] = P[1:]
+                    steer[a:b + 1] = delta
+                    sl = slice(lo + 1, hi + 1)
+                    terms[sl] = ev.terms[1:]
+                    for key, arr in (("reason", ev.reason), ("z", ev.z_m), ("pitch", ev.pitch_rad),
+                                     ("roll", ev.roll_rad), ("forces", ev.forces_n),
+                                     ("clear", ev.clearance_m), ("dist", ev.obstacle_dist_m)):
+                        state[key][sl] = arr[1:]
+                    report["segments_smoothed"] += 1
+                    return
+        if why in ("invalid", "cost") and w_dev == opt.deviation_weight:
+            return attempt(a, b, 10.0 * w_dev, depth)
+        if depth < opt.split_depth and n >= 2 * opt.min_steps:
+            mid = a + n // 2
+            attempt(a, mid, opt.deviation_weight, depth + 1)
+            attempt(mid + 1, b, opt.deviation_weight, depth + 1)
+            return
+        keep(why)
+
+    def _verdict(P, delta, theta, delta_prev, prob, b):
+        if not (np.all(np.isfinite(P)) and np.all(np.isfinite(delta))):
+            return "diverged"
+        e = P[-1] - poses[b]
+        if math.hypot(e[0], e[1]) > opt.end_tolerance_m or abs(wrap_angle(e[2])) > opt.end_tolerance_rad:
+            return "end pose"
+        if np.abs(delta).max() > max_steer + 1e-9:
+            return "steering"
+        rate = np.abs(np.diff(theta)) / prob.h
+        if delta_prev is not None:
+            rate = np.r_[rate, abs(theta[0] - delta_prev) / prob.ds_prev]
+        if rate.max(initial=0.0) > max_rate * (1.0 + 1e-6):
+            return "steering rate"
+        return None
+
+    for k in range(bounds.size - 1):
+        a, b = int(bounds[k]) + 1, int(bounds[k + 1])  # points a..b arrive by this piece's steps
+        report["pieces"] += 1
+        attempt(a, b, opt.deviation_weight, 0)
+    from ..evaluation.base import PathEvaluation
+
+    ds_all = np.zeros(M)
+    ds_all[1:] = np.hypot(*np.diff(poses[:, :2], axis=0).T)
+    out = PathEvaluation(poses=poses, gear=gear, steer_rad=steer, ds_m=ds_all,
+                         reason=state["reason"].astype(np.int8), z_m=state["z"], pitch_rad=state["pitch"],
+                         roll_rad=state["roll"], forces_n=state["forces"], clearance_m=state["clear"],
+                         obstacle_dist_m=state["dist"], terms=terms)
+    report["cost_after"] = float(step_costs(terms, w, gear, reverse_penalty).sum())
+    report["smoothness_after"] = _smoothness(poses)
+    report["max_steer_rate_after"] = float(steering_rate(poses, steer, gear).max(initial=0.0))
+    report["time_s"] = time.perf_counter() - t0
+    return out, report
+
