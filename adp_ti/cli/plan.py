@@ -59,6 +59,22 @@ def summary_lines(result, elapsed_s: float) -> list[str]:
     return lines
 
 
+def setup_line(open_s: float, build_s: float, terrain, planner) -> str:
+    """Where the set-up before the query went: opening the terrain, building the planner
+    (kernels loaded or compiled, the map's layers uploaded) and, on a terrain read by
+    tiles, the tiles made from the source and paged into the kernels (during the plan)."""
+    line = f"set-up            open {open_s:.2f} s, planner {build_s:.2f} s"
+    info = getattr(terrain, "cache_info", None)
+    if info is not None:
+        c = info()
+        line += (f"; {c['tiles_made']} tiles of {terrain.tile} x {terrain.tile} made "
+                 f"({c['time_tiles_s']:.2f} s, {c['tiles_evicted']} evicted)")
+        pg = planner.evaluator.paging_stats() if hasattr(planner.evaluator, "paging_stats") else {}
+        if pg:
+            line += f", {pg['tiles_paged']} paged into the kernels ({pg['time_s']:.2f} s)"
+    return line
+
+
 def result_json(result, elapsed_s: float, query: Optional[dict] = None) -> dict:
     """The plan's JSON: its query first (``start`` and ``goal`` as (x_m, y_m, yaw_rad),
     the ``terrain`` spec, as a batch record holds them), then the outcome; ``message``
@@ -262,10 +278,13 @@ def plan(
             w = [float(v) for v in weights.split(",")]
         except ValueError:
             raise ConfigError(f"--weights must be 8 comma-separated numbers, got {weights!r}") from None
+    t_open = time.perf_counter()
     t = load_terrain_spec(terrain, resolution)
     layer and _layer_out(out, t)  # GeoJSON needs the terrain's CRS: refused before planning
+    t_build = time.perf_counter()
     planner = Planner(t, weights=w, mode=mode, **kw)
     t0 = time.perf_counter()
+    setup = (t_build - t_open, t0 - t_build)
     result = planner.plan(s, g)
     elapsed = time.perf_counter() - t0
     query = {"start": [float(v) for v in s], "goal": [float(v) for v in g], "terrain": terrain,
@@ -275,7 +294,7 @@ def plan(
     else:
         _write_text_atomic(out, json.dumps(dict(result_json(result, elapsed, query),
                                                 planner_options=options_json(planner)), indent=1))
-    lines = summary_lines(result, elapsed)
+    lines = summary_lines(result, elapsed) + [setup_line(*setup, t, planner)]
     typer.echo("\n".join(lines))
     typer.echo(f"wrote {out}")
     if _has_path(result):

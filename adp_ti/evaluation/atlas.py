@@ -119,7 +119,7 @@ class Atlas:
     def ranges(self, x, y, reach_m: float, room: int = 0) -> list[tuple[int, int]]:
         """Split the points (x, y) into consecutive ranges whose tiles (within
         ``reach_m``) fit in the atlas at once, ``room`` slots spare; usually one range,
-        ``[(0, n)]``, already resident.  The caller :meth:`ensure`\ s each range before
+        ``[(0, n)]``, already resident.  The caller pages each range in (:meth:`ensure`) before
         launching on it."""
         n = int(np.size(x))
         if n == 0:

@@ -352,6 +352,23 @@ class TiledTerrain:
     def hazard_distance_m(self) -> np.ndarray:
         return self.to_terrain().hazard_distance_m
 
+    def __getstate__(self):
+        """Picklable for the batch engines: the source (a file source pickles as its path
+        and options; an in-memory one whole) and the options travel, the cache does not."""
+        d = dict(self.__dict__)
+        d["_tiles"], d["_bytes"], d["_lock"] = OrderedDict(), 0, None
+        d["stats"] = {k: 0 if isinstance(v, int) else 0.0 for k, v in self.stats.items()}
+        for name_ in (*TILE_LAYERS, "unknown"):
+            d.pop(name_, None)
+        return d
+
+    def __setstate__(self, d):
+        self.__dict__.update(d)
+        self._lock = threading.RLock()
+        for name_ in TILE_LAYERS:
+            setattr(self, name_, LazyLayer(self, name_))
+        self.unknown = LazyLayer(self, "unknown")
+
     def summary(self) -> dict:
         return {"name": self.name, "shape": list(self._shape), "resolution_m": self.resolution_m,
                 "extent_m": list(self.extent_m), "tiled": True, "tile_cells": self.tile,
