@@ -31,14 +31,14 @@ from ..model.tiles import RasterInfo, Window
 from ..model.vehicle import Vehicle
 from .common import LAS_EXTS, check_source, obstacle_height_m
 from .gridding import Binned, CellGrids, KeyMaker, check_resolution, frame_from_extent, parse_statistic
-from .layers import build_layers, layers_halo, pmf_windows
+from .layers import build_layers, halo_parts, layers_halo, pmf_windows
 from .options import IngestOptions
 from .readers import LasSource, LoadReport
 from .tilestore import TILE, TileStoreSource, TileStoreWriter, store_from_source
 
 #: Default memory a band may take (MiB): its sort keys plus its rasters and the layer
 #: computation's working set.
-BAND_MB = 640
+BAND_MB = 560
 #: Bytes per band cell: the grids (E f8, count i4, var f4, zmax f8 = 24 B) plus the
 #: layers' working rasters (about 96 B, docs/ingestion.md).
 BAND_BYTES_PER_CELL = 120
@@ -214,6 +214,51 @@ def _spill_bands(src, bar, tmp, bands, ext_rows, km, W, res, opts, kind, pct, wr
                        writer, progress)
 
 
+def _prefetch(gen, depth: int = 2):
+    """Iterate ``gen`` in a thread, ``depth`` items ahead (reading and decoding the next
+    chunk while this one is keyed and spilled); its exceptions are raised here."""
+    import queue
+    import threading
+
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    END = object()
+
+    def run():
+        try:
+            for item in gen:
+                while not stop.is_set():
+                    try:
+                        q.put(item, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    break
+            q.put(END)
+        except BaseException as exc:  # handed to the consumer
+            q.put(exc)
+
+    t = threading.Thread(target=run, name="adp-ti-prefetch", daemon=True)
+    t.start()
+    try:
+        while True:
+            item = q.get()
+            if item is END:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        while t.is_alive():
+            try:
+                q.get(timeout=0.05)
+            except Exception:
+                pass
+        t.join()
+
+
 def _plan_blocks(H, W, res, opts, tile, band_rows, band_mb):
     """Core blocks whose region (the block plus the halo) holds at most ``band_mb`` MiB of
     rasters: full-width bands of as many rows as fit (the halo costs rows only), else,
@@ -221,9 +266,12 @@ def _plan_blocks(H, W, res, opts, tile, band_rows, band_mb):
     pooling factor (tiles cut by a block edge are merged on disk).  Returns
     ([(r0, r1, c0, c1)], halo, block rows, block columns)."""
     f, _ = pmf_windows(res, opts.max_object_m or 1.0)
-    halo = layers_halo(res, fill_holes=opts.fill_holes, max_fill_m=opts.max_fill_m,
-                       max_object_m=opts.max_object_m, points=True)
+    _, small, halo = halo_parts(res, fill_holes=opts.fill_holes, max_fill_m=opts.max_fill_m,
+                                max_object_m=opts.max_object_m, points=True)
     halo = -(-halo // f) * f
+    # sized for the small halo, which most blocks take; a block near a far hole builds on
+    # the full one, up to ((b + 2 halo) / (b + 2 small)) times the budget
+    plan = -(-small // f) * f
     floor_ = max(f, (MIN_BLOCK // f) * f)
     cells = float(band_mb) * 2**20 / BAND_BYTES_PER_CELL  # region cells that fit
     if band_rows is not None:
@@ -231,11 +279,11 @@ def _plan_blocks(H, W, res, opts, tile, band_rows, band_mb):
             raise ConfigError(f"band_rows must be a positive integer, got {band_rows!r}")
         rows, cols = -(-int(band_rows) // f) * f, W
     else:
-        rows = (int(cells // W) - 2 * halo) // f * f
-        if rows >= floor_ or 2 * halo >= H:
+        rows = (int(cells // W) - 2 * plan) // f * f
+        if rows >= floor_ or 2 * plan >= H:
             rows, cols = max(rows, floor_), W
         else:
-            b = (int(math.sqrt(cells)) - 2 * halo) // f * f
+            b = (int(math.sqrt(cells)) - 2 * plan) // f * f
             rows = cols = max(b, floor_)
             if cols >= W:
                 cols = W
@@ -263,7 +311,7 @@ def _spill_grid_layer(src, bar, tmp: Path, blocks, rows: int, cols: int, halo: i
     lims = [(np.int64(bi * rows * W) << zb, np.int64(min(H, (bi + 1) * rows) * W) << zb)
             for bi in range(nbr)]
     try:
-        for blk in src.chunks(count=False, progress=bar):
+        for blk in _prefetch(src.chunks(count=False, progress=bar)):
             if buf.shape[0] < blk.shape[0]:
                 buf = np.empty(blk.shape[0], dtype=np.int64)
             k = km.keys(blk, buf)
@@ -295,41 +343,48 @@ def _spill_grid_layer(src, bar, tmp: Path, blocks, rows: int, cols: int, halo: i
         for fh in files.values():
             fh.close()
     bar.close()
-    # grid each block alone
-    gbar = _bar(H * W, progress, "gridding", unit="cell")
-    gridded = 0
-    for bi in range(nbr):
-        for bj in range(nbc):
-            r0, r1, c0, c1 = bi * rows, min(H, (bi + 1) * rows), bj * cols, min(W, (bj + 1) * cols)
-            b = bi * nbc + bj
-            h, w = r1 - r0, c1 - c0
-            g = np.zeros(h * w, dtype=_GRID_DTYPE)
-            g["E"] = np.nan
-            g["zmax"] = -np.inf
-            if counts[bi, bj]:
-                f = tmp / f"block{b}.keys"
-                key = np.fromfile(f, dtype=np.int64)
-                f.unlink()
-                if key.shape[0] != counts[bi, bj]:
-                    raise PointCloudReadError(f"the temporary key file of block {b} holds "
-                                              f"{key.shape[0]:,} keys, {int(counts[bi, bj]):,} "
-                                              "written: the disk is full or the folder was "
-                                              "changed; free space and retry")
-                cell = key >> zb
-                rr, cc = cell // W - r0, cell % W - c0
-                key = ((rr * w + cc) << zb) | (key & km.zmask)
-                del cell, rr, cc
-                grids = CellGrids.empty(h, w)
-                binned = Binned.from_keys(key, zb, km.z0, km.q)
-                grids.add(binned, kind, pct)
-                gridded += int(key.shape[0])
-                del key, binned
-                g["E"], g["count"], g["var"], g["zmax"] = grids.E, grids.count, grids.var, grids.zmax
-                del grids
-            np.save(tmp / f"block{b}.grid.npy", g.reshape(h, w), allow_pickle=False)
-            del g
-            gbar.update(h * w)
-    gbar.close()
+    # grid each block alone, in a thread that runs ahead of the layers (NumPy's sorts and
+    # reductions release the GIL: the two share the machine's cores)
+    def grid_block(bi: int, bj: int) -> int:
+        r0, r1, c0, c1 = bi * rows, min(H, (bi + 1) * rows), bj * cols, min(W, (bj + 1) * cols)
+        b = bi * nbc + bj
+        h, w = r1 - r0, c1 - c0
+        g = np.zeros(h * w, dtype=_GRID_DTYPE)
+        g["E"] = np.nan
+        g["zmax"] = -np.inf
+        n_pts = 0
+        if counts[bi, bj]:
+            f = tmp / f"block{b}.keys"
+            key = np.fromfile(f, dtype=np.int64)
+            f.unlink()
+            if key.shape[0] != counts[bi, bj]:
+                raise PointCloudReadError(f"the temporary key file of block {b} holds "
+                                          f"{key.shape[0]:,} keys, {int(counts[bi, bj]):,} "
+                                          "written: the disk is full or the folder was "
+                                          "changed; free space and retry")
+            if w == W:  # a full-width band: the block's cells are a range of the map's
+                key -= np.int64(r0 * W) << zb
+            else:  # in chunks, in place (no key-sized temporaries)
+                for s0 in range(0, key.shape[0], 1 << 20):
+                    kk = key[s0:s0 + (1 << 20)]
+                    cell = kk >> zb
+                    kk &= km.zmask
+                    kk |= ((cell // W - r0) * w + (cell % W - c0)) << zb
+                del kk, cell
+            grids = CellGrids.empty(h, w)
+            binned = Binned.from_keys(key, zb, km.z0, km.q)
+            grids.add(binned, kind, pct)
+            n_pts = int(key.shape[0])
+            del key, binned
+            g["E"], g["count"], g["var"], g["zmax"] = grids.E, grids.count, grids.var, grids.zmax
+            del grids
+        np.save(tmp / f"block{b}.grid.npy", g.reshape(h, w), allow_pickle=False)
+        return n_pts
+
+    import concurrent.futures as cf
+
+    pool = cf.ThreadPoolExecutor(max_workers=1)
+    futs = {(bi, bj): pool.submit(grid_block, bi, bj) for bi in range(nbr) for bj in range(nbc)}
     # layers per block, on the block plus halo (the small halo where no far hole is near)
     from .dem_source import BlockedSource
 
@@ -337,25 +392,48 @@ def _spill_grid_layer(src, bar, tmp: Path, blocks, rows: int, cols: int, halo: i
     f, _ = pmf_windows(res, opts.max_object_m or 1.0)
     halos._set_halos(res, opts, f, points=True)
     assert halos.halo == halo
-    lbar = _bar(H * W, progress, "layers -> tiles", unit="cell")
-    for (r0, r1, c0, c1) in blocks:
-        a0, a1, b0, b1 = max(0, r0 - halo), min(H, r1 + halo), max(0, c0 - halo), min(W, c1 + halo)
-        reg = np.empty((a1 - a0, b1 - b0), dtype=_GRID_DTYPE)
+    lbar = _bar(H * W, progress, "grids, layers -> tiles", unit="cell")
+    try:
+        _layer_blocks(blocks, futs, rows, cols, nbc, halo, halos, tmp, H, W, res, opts, writer, lbar)
+        gridded = sum(f.result() for f in futs.values())
+    finally:
+        for f in futs.values():
+            f.cancel()
+        pool.shutdown(wait=True)
+        lbar.close()
+    writer.blocks_small, writer.blocks_full = halos.blocks_small, halos.blocks_full
+    return gridded
+
+
+def _layer_blocks(blocks, futs, rows, cols, nbc, halo, halos, tmp, H, W, res, opts, writer, lbar):
+    """Each block's layers on the block plus halo, from its neighbours' saved grids
+    (waiting for the gridding thread where it has not got there yet)."""
+    def assemble(a0, a1, b0, b1, fields):
+        out = {k: np.empty((a1 - a0, b1 - b0), dtype=_GRID_DTYPE[k]) for k in fields}
         for bi in range(a0 // rows, (a1 - 1) // rows + 1):
             for bj in range(b0 // cols, (b1 - 1) // cols + 1):
+                futs[(bi, bj)].result()  # its grids are on disk (or its error is raised)
                 g = np.load(tmp / f"block{bi * nbc + bj}.grid.npy", mmap_mode="r")
                 s0, s1 = max(a0, bi * rows), min(a1, (bi + 1) * rows)
                 t0_, t1_ = max(b0, bj * cols), min(b1, (bj + 1) * cols)
-                reg[s0 - a0:s1 - a0, t0_ - b0:t1_ - b0] = g[s0 - bi * rows:s1 - bi * rows,
-                                                          t0_ - bj * cols:t1_ - bj * cols]
-                del g
-        rs, cs = halos.layer_box(reg["count"] > 0, (a0, a1, b0, b1), (r0, r1, c0, c1))
-        reg = reg[rs, cs]
-        a0, b0 = a0 + (rs.start or 0), b0 + (cs.start or 0)
-        grids = CellGrids(reg.shape[0], reg.shape[1], np.ascontiguousarray(reg["E"]).ravel(),
-                          np.ascontiguousarray(reg["count"]).ravel(),
-                          np.ascontiguousarray(reg["var"]).ravel(),
-                          np.ascontiguousarray(reg["zmax"]).ravel())
+                part = g[s0 - bi * rows:s1 - bi * rows, t0_ - bj * cols:t1_ - bj * cols]
+                for k in fields:
+                    out[k][s0 - a0:s1 - a0, t0_ - b0:t1_ - b0] = part[k]
+                del g, part
+        return out
+
+    for (r0, r1, c0, c1) in blocks:
+        a0, a1, b0, b1 = max(0, r0 - halo), min(H, r1 + halo), max(0, c0 - halo), min(W, c1 + halo)
+        # the counts of the full region decide how much of it the layers need; only that
+        # part's grids are assembled
+        cnt = assemble(a0, a1, b0, b1, ("count",))["count"]
+        rs, cs = halos.layer_box(cnt > 0, (a0, a1, b0, b1), (r0, r1, c0, c1))
+        del cnt
+        a0, a1 = a0 + (rs.start or 0), a0 + (rs.stop if rs.stop is not None else a1 - a0)
+        b0, b1 = b0 + (cs.start or 0), b0 + (cs.stop if cs.stop is not None else b1 - b0)
+        reg = assemble(a0, a1, b0, b1, ("E", "count", "var", "zmax"))
+        grids = CellGrids(a1 - a0, b1 - b0, reg["E"].ravel(), reg["count"].ravel(),
+                          reg["var"].ravel(), reg["zmax"].ravel())
         del reg
         try:
             elev, valid, obst, U, _ = point_layers(grids, res, opts, None)
@@ -368,9 +446,6 @@ def _spill_grid_layer(src, bar, tmp: Path, blocks, rows: int, cols: int, halo: i
                                     uncertainty=U[s]))
         del elev, valid, obst, U
         lbar.update((r1 - r0) * (c1 - c0))
-    lbar.close()
-    writer.blocks_small, writer.blocks_full = halos.blocks_small, halos.blocks_full
-    return gridded
 
 
 #: Per-cell grids of a block on disk: the statistic, the count, the variance, the highest z.
@@ -422,14 +497,20 @@ def _grid_bands(tmp: Path, bands, ext_rows, counts, km: KeyMaker, W: int, res: f
     return gridded
 
 
+#: dem_to_store's compute block (cells): larger than DemSource's default, so the halo
+#: (201 cells at 1 m where no far hole is near) adds 1.6x the cells instead of 1.9x;
+#: about 0.4 GiB a worker.
+DEM_STORE_BLOCK = 1536
+
+
 def dem_to_store(path, out, options: IngestOptions | None = None, *, tile: int = TILE,
                  workers: int | None = None, compute_block: int | None = None,
                  overwrite: bool = False, progress: bool | None = None, **kw) -> TileStoreSource:
     """A DEM / VRT / COG into a tile store, compute block by compute block (each a whole
     number of tiles), in ``workers`` processes (default: the CPUs, at most 4)."""
-    from .dem_source import COMPUTE_BLOCK, DemSource
+    from .dem_source import DemSource
 
-    cb = compute_block or max(tile, (COMPUTE_BLOCK // tile) * tile)
+    cb = compute_block or max(tile, (DEM_STORE_BLOCK // tile) * tile)
     if cb % tile:
         cb = -(-cb // tile) * tile
     src = DemSource(path, options, compute_block=cb, cache_blocks=1, **kw)
