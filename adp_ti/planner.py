@@ -139,6 +139,21 @@ def _tilt_message(what: str, way: str, angle_rad: float, limit_rad: float) -> st
             f"{math.degrees(math.atan(abs(a))):.0f} deg {way} the vehicle")
 
 
+def _smoother_options(smooth, driving):
+    """The :class:`~adp_ti.search.smoother.SmootherOptions` of ``Planner(smooth=...)``, or
+    None (no smoothing)."""
+    from .search.smoother import SmootherOptions
+
+    if smooth is None:
+        smooth = driving != "paper"
+    if isinstance(smooth, SmootherOptions):
+        return smooth
+    if not isinstance(smooth, (bool, np.bool_)):
+        raise E.ConfigError(f"smooth must be True, False, None (on unless driving='paper') or a "
+                            f"SmootherOptions, got {smooth!r}")
+    return SmootherOptions() if smooth else None
+
+
 class Planner:
     """Terrain-aware hybrid A* (the ADP planner).
 
@@ -164,6 +179,9 @@ class Planner:
         terrain_walls: let the heuristic's cost map route around cells where the vehicle
             model rejects every sampled heading (ridges, steep flanks, deep ditches), not
             only around obstacles.
+        smooth: smooth the found path (:mod:`adp_ti.search.smoother`; docs/design.md,
+            smoothing): True, False, or a :class:`~adp_ti.search.smoother.SmootherOptions`;
+            None: on, except in the ``paper`` preset (whose paths stay the paper's).
         **options: :class:`~adp_ti.search.SearchOptions` fields (heading_bins, epsilon,
             nodes_per_launch, shot_distance_m, goal_tolerance_m, max_expansions,
             max_time_s, reverse_penalty, forward_only, cancel, ...).
@@ -177,7 +195,7 @@ class Planner:
                  primitives: PrimitiveTable | None = None, cost_params: CostParams | None = None,
                  evaluator: str = "taichi", arch: str | None = None, threads: int | None = None,
                  return_partial: bool = True, terrain_walls: bool = True, driving: str | None = None,
-                 **options):
+                 smooth=None, **options):
         # the argument types (terrain first) and sizes, checked once, here (the evaluator
         # is built with _checked=True: it checks them itself only when built directly)
         check_planner_args(terrain, vehicle, cost_params, primitives)
@@ -192,6 +210,16 @@ class Planner:
         self.terrain = terrain
         self.vehicle = vehicle or Vehicle()
         self.cost_params = cost_params or CostParams()
+        self.smoother_options = _smoother_options(smooth, driving)
+        # the user's margins (Vehicle.clearance_margin_m, ...) tighten the limits the model
+        # checks: the evaluator, the heuristic, the shot and the smoother get these
+        self.model_vehicle = self.vehicle.with_margins_applied()
+        model_params = self.cost_params
+        if self.vehicle.clearance_margin_m:
+            from dataclasses import replace as _replace
+
+            model_params = _replace(self.cost_params, clearance_margin_m=self.cost_params.clearance_margin_m
+                                    + self.vehicle.clearance_margin_m)
         self.explicit_weights = None if weights is None else validate_weights(weights)
         self.mode = mode
         self.energy, self.health = energy, health
@@ -205,17 +233,17 @@ class Planner:
         if evaluator == "taichi":
             from .evaluation.taichi_evaluator import Evaluator
 
-            self.evaluator = Evaluator(terrain, self.vehicle, primitives, self.cost_params,
+            self.evaluator = Evaluator(terrain, self.model_vehicle, primitives, model_params,
                                        arch=arch, threads=threads, _checked=True)
         elif evaluator == "numpy":
             from .reference.evaluator import NumpyEvaluator
 
-            self.evaluator = NumpyEvaluator(terrain, self.vehicle, primitives, self.cost_params,
+            self.evaluator = NumpyEvaluator(terrain, self.model_vehicle, primitives, model_params,
                                             _checked=True)
         else:
             raise E.ConfigError(f"evaluator must be 'taichi' or 'numpy', got {evaluator!r}")
         self.evaluator.warm_up()
-        self.heuristics = HeuristicBuilder(self.evaluator, self.vehicle, self.cost_params,
+        self.heuristics = HeuristicBuilder(self.evaluator, self.model_vehicle, model_params,
                                            self.options, terrain_walls=bool(terrain_walls))
         self._lock = threading.RLock()
         self._dense_bins = None
@@ -354,7 +382,7 @@ class Planner:
             return self._fail(Status.TIMED_OUT,
                               f"no path yet: time budget of {budget:g} s spent before the search "
                               f"(checks and heuristic took {spent:.3g} s)", stats, w, explanation=explanation)
-        shot = AnalyticExpansion(self.evaluator, self.vehicle, goal, w, opt, stats=stats)
+        shot = AnalyticExpansion(self.evaluator, self.model_vehicle, goal, w, opt, stats=stats)
         start_local = self.evaluator.to_local(start[None, :])[0]
         goal_local = self.evaluator.to_local(goal[None, :])[0]
         problem = SearchProblem(
@@ -379,7 +407,7 @@ class Planner:
             return None
         from .heuristics.lattice import HeadingLattice, LatticeHeuristic
 
-        ev, v, box = self.evaluator, self.vehicle, self.LATTICE_BOX_M
+        ev, v, box = self.evaluator, self.model_vehicle, self.LATTICE_BOX_M
         return lambda: LatticeHeuristic(h, HeadingLattice(ev, v, goal, w, opt.reverse_penalty, box_m=box))
 
     #: Parents per launch of the smaller flood when soft walls already separate start and
@@ -421,9 +449,18 @@ class Planner:
             nid, rs_part = (payload, None) if outcome == "goal" else payload
             path_eval = self._assemble(search, nid, rs_part, q.start)
             if path_eval.all_valid:
+                report = None
+                if self.smoother_options is not None:
+                    from .search.smoother import smooth
+
+                    path_eval, report = smooth(self.evaluator, self.model_vehicle, path_eval, w,
+                                               opt.reverse_penalty, self.smoother_options)
                 path = Path.from_evaluation(path_eval, reverse_penalty=opt.reverse_penalty)
-                return PlanResult(Status.SUCCESS, path, stats.as_dict(), w, "", explanation,
-                                  self._metrics(path))
+                sd = stats.as_dict()
+                if report is not None:
+                    sd["smoother"] = report
+                    sd["time_smooth_s"] = report["time_s"]
+                return PlanResult(Status.SUCCESS, path, sd, w, "", explanation, self._metrics(path))
             stats.recheck_failures += 1
             bad = REASON_NAMES[int(path_eval.reason[~path_eval.valid][0])]
             return self._fail(Status.NO_VALID_PATH,
@@ -467,6 +504,11 @@ class Planner:
     def _metrics(self, path):
         return path_metrics(path, terrain=self.terrain, wheelbase_m=self.vehicle.wheelbase_m)
 
+    @property
+    def smooth(self) -> bool:
+        """Whether found paths are smoothed (the ``smooth`` argument)."""
+        return self.smoother_options is not None
+
     def _fail(self, status, msg, stats, w, path=None, explanation=""):
         return PlanResult(status, path, stats.as_dict(), w, msg, explanation,
                           self._metrics(path) if path is not None and len(path) > 1 else {})
@@ -496,8 +538,8 @@ class Planner:
                 "collision": "the vehicle rectangle overlaps an obstacle",
                 "unknown_terrain": "the vehicle overlaps unknown terrain",
                 "lift_off": "a wheel lifts off (the terrain twists the chassis)",
-                "pitch": _tilt_message("pitch", "along", pe.pitch_rad[k], self.vehicle.max_pitch_rad),
-                "roll": _tilt_message("roll", "across", pe.roll_rad[k], self.vehicle.max_roll_rad),
+                "pitch": _tilt_message("pitch", "along", pe.pitch_rad[k], self.model_vehicle.max_pitch_rad),
+                "roll": _tilt_message("roll", "across", pe.roll_rad[k], self.model_vehicle.max_roll_rad),
                 "clearance": f"the underbody scrapes (clearance {pe.clearance_m[k]:.3f} m)",
                 "hazard": "it lies inside a hazard's lethal radius",
             }[REASON_NAMES[r]]

@@ -52,10 +52,18 @@ class SmootherOptions:
 
     Attributes:
         knot_m: arc length between the steering profile's knots (m).
+        segment_m: a piece is smoothed in segments of at most this length, one after the
+            other (each pinned at the search's poses at its ends, its first steering rate
+            taken from the previous segment's last steering): small least-squares problems,
+            and a failing segment keeps only its own sub-steps.
         deviation_weight: weight of a knot's distance (m) from the search's pose, against
             the steering rate (rad/m).
+        retry_deviation_weight: the same for the second attempt at a piece that failed.
         cost_tolerance: a smoothed piece may cost at most ``1 + cost_tolerance`` times the
             search's (0: the cost must not rise).
+        segment_cost_tolerance: a segment of a piece may cost up to ``1 +
+            segment_cost_tolerance`` times the search's when the piece as a whole keeps
+            within ``cost_tolerance`` (else the whole piece keeps the search's sub-steps).
         iterations: Levenberg-Marquardt iterations per attempt.
         min_steps: pieces of fewer sub-steps are kept as they are.
         split_depth: how many times a failing piece is halved and retried.
@@ -64,20 +72,25 @@ class SmootherOptions:
     """
 
     knot_m: float = 1.0
+    segment_m: float = 20.0
     deviation_weight: float = 0.3
+    retry_deviation_weight: float = 3.0
     cost_tolerance: float = 0.0
-    iterations: int = 12
+    segment_cost_tolerance: float = 0.01
+    iterations: int = 3
     min_steps: int = 4
     split_depth: int = 1
-    end_tolerance_m: float = 1e-4
-    end_tolerance_rad: float = 1e-4
+    end_tolerance_m: float = 1e-3
+    end_tolerance_rad: float = 1e-3
 
     def __post_init__(self):
-        for name in ("knot_m", "deviation_weight", "cost_tolerance", "end_tolerance_m", "end_tolerance_rad"):
+        for name in ("knot_m", "segment_m", "deviation_weight", "retry_deviation_weight", "cost_tolerance",
+                     "segment_cost_tolerance", "end_tolerance_m", "end_tolerance_rad"):
             v = getattr(self, name)
-            ok = is_finite(v) and (v >= 0 if name == "cost_tolerance" else v > 0)
+            zero_ok = name.endswith("cost_tolerance")
+            ok = is_finite(v) and (v >= 0 if zero_ok else v > 0)
             if not ok:
-                rule = ">= 0" if name == "cost_tolerance" else "> 0"
+                rule = ">= 0" if zero_ok else "> 0"
                 raise ConfigError(f"SmootherOptions.{name} must be a finite number {rule}, got {fmt(v)}")
         for name, lo in (("iterations", 1), ("min_steps", 2), ("split_depth", 0)):
             v = getattr(self, name)
@@ -137,58 +150,67 @@ class _Piece:
         self.ds_prev = ds[0]
         self.theta0 = np.interp(self.knot_s, s, delta0)
 
+    def _prepare(self):
+        m, n = self.theta0.shape[0], self.n
+        rows = m - 1 + (self.delta_prev is not None)
+        R = np.zeros((rows, m))  # the steering rates, a linear map of the knots
+        ar = np.arange(m - 1)
+        R[ar, ar], R[ar, ar + 1] = -1.0 / self.h, 1.0 / self.h
+        if self.delta_prev is not None:
+            R[-1, 0] = 1.0 / self.ds_prev
+        self.R = R
+        self.r0 = np.zeros(rows)
+        if self.delta_prev is not None:
+            self.r0[-1] = -self.delta_prev / self.ds_prev
+        self.kk = np.r_[self.kp, n]
+        self.mask = (np.arange(1, n + 1)[None, :] <= self.kk[:, None])
+
     def residuals(self, theta, with_jac=True, w_end=1e3):
         delta = self.B @ theta
         P = _rollout(self.p0, self.d, self.ds, delta, self.L)
-        n, L = self.n, self.L
-        m = theta.shape[0]
-        rate = np.diff(theta) / self.h
-        parts = [rate]
-        if self.delta_prev is not None:
-            parts.append(np.array([(theta[0] - self.delta_prev) / self.ds_prev]))
-        over_r = np.abs(np.concatenate(parts)) - self.max_rate
-        over_s = np.abs(theta) - self.max_steer
+        n, L, m = self.n, self.L, theta.shape[0]
+        rate = self.R @ theta + self.r0
+        over_r = np.abs(rate) - self.max_rate
         dev = (P[self.kp, :2] - self.target[self.kp - 1, :2]).ravel()
         e = P[n] - self.target[-1]
         e[2] = wrap_angle(e[2]) * L
-        r = np.concatenate([np.concatenate(parts), 30.0 * np.maximum(over_r, 0.0),
-                            30.0 * np.maximum(over_s, 0.0), self.w_dev * dev, w_end * e])
+        hw = 100.0
+        r = np.concatenate([rate, hw * np.maximum(over_r, 0.0), self.w_dev * dev, w_end * e])
         if not with_jac:
             return r, P, delta
         # d p_k / d delta_j = c_j perp(p_k - p_{j-1}) for j <= k (steps j = 1..n, points 0..n)
         c = self.d * self.ds / (L * np.cos(delta) ** 2)
-        Jr = np.zeros((rate.shape[0], m))
-        ar = np.arange(rate.shape[0])
-        Jr[ar, ar] = -1.0 / self.h
-        Jr[ar, ar + 1] = 1.0 / self.h
-        rows = [Jr]
-        if self.delta_prev is not None:
-            j0 = np.zeros((1, m))
-            j0[0, 0] = 1.0 / self.ds_prev
-            rows.append(j0)
-        Jrate = np.vstack(rows)
-        sgn_r = np.sign(np.concatenate(parts)) * (over_r > 0)
-        Jhr = 30.0 * sgn_r[:, None] * Jrate
-        Jhs = 30.0 * np.diag(np.sign(theta) * (over_s > 0))
-        # position Jacobians at the knot poses and at the end
-        kk = np.r_[self.kp, n]
-        D = P[kk, None, :2] - P[None, :n, :2]  # (K, n, 2): p_k - p_{j-1}
-        mask = (np.arange(1, n + 1)[None, :] <= kk[:, None])
-        Jx = -D[..., 1] * c[None, :] * mask
-        Jy = D[..., 0] * c[None, :] * mask
+        Jhr = (hw * np.sign(rate) * (over_r > 0))[:, None] * self.R
+        kk = self.kk
+        cm = c[None, :] * self.mask
+        Jx = -(P[kk, None, 1] - P[None, :n, 1]) * cm
+        Jy = (P[kk, None, 0] - P[None, :n, 0]) * cm
         Jx_t, Jy_t = Jx @ self.B, Jy @ self.B
         K = self.kp.shape[0]
         Jdev = np.empty((2 * K, m))
         Jdev[0::2], Jdev[1::2] = Jx_t[:K], Jy_t[:K]
         Jend = np.vstack([Jx_t[K], Jy_t[K], L * (c @ self.B)])
-        J = np.vstack([Jrate, Jhr, Jhs, self.w_dev * Jdev, w_end * Jend])
+        J = np.vstack([self.R, Jhr, self.w_dev * Jdev, w_end * Jend])
         return r, P, delta, J, Jend
 
+    def _end(self, theta):
+        """(end error (3,), its Jacobian (3, m)) of the knots ``theta``."""
+        delta = self.B @ theta
+        P = _rollout(self.p0, self.d, self.ds, delta, self.L)
+        c = self.d * self.ds / (self.L * np.cos(delta) ** 2)
+        n = self.n
+        D = P[n, :2] - P[:n, :2]
+        Jend = np.vstack([(-D[:, 1] * c) @ self.B, (D[:, 0] * c) @ self.B, self.L * (c @ self.B)])
+        e = P[n] - self.target[-1]
+        e[2] = wrap_angle(e[2]) * self.L
+        return e, Jend
+
     def solve(self, iterations):
+        self._prepare()
         theta = self.theta0.copy()
         r, P, delta, J, _ = self.residuals(theta)
         f = r @ r
-        lam = 1e-3
+        lam = 1e-4
         for _ in range(iterations):
             A = J.T @ J
             g = J.T @ r
@@ -196,30 +218,32 @@ class _Piece:
                 step = np.linalg.solve(A + lam * (np.diag(np.diag(A)) + 1e-9 * np.eye(A.shape[0])), -g)
             except np.linalg.LinAlgError:
                 break
-            cand = theta + step
+            cand = np.clip(theta + step, -self.max_steer, self.max_steer)  # projected: |steer| <= max
             r2, P2, d2, J2, _ = self.residuals(cand)
             f2 = r2 @ r2
             if f2 < f:
                 theta, r, P, delta, J, f = cand, r2, P2, d2, J2, f2
-                lam = max(lam / 3.0, 1e-9)
-                if np.abs(step).max() < 1e-7:
+                lam = max(lam / 10.0, 1e-9)
+                if np.abs(step).max() < 1e-6:
                     break
             else:
-                lam *= 4.0
-                if lam > 1e8:
-                    break
+                lam *= 10.0
         # close the end pose: minimum-norm Gauss-Newton steps on its error alone
-        for _ in range(4):
-            _, P, delta, _, Jend = self.residuals(theta)
-            e = P[self.n] - self.target[-1]
-            e[2] = wrap_angle(e[2]) * self.L
+        for _ in range(8):
+            e, Jend = self._end(theta)
             if np.abs(e).max() < 1e-9:
                 break
+            free = np.abs(theta) < self.max_steer - 1e-12  # knots at the steering limit stay there
+            if free.sum() < 3:
+                break
+            Jf = Jend[:, free]
             try:
-                theta = theta - Jend.T @ np.linalg.solve(Jend @ Jend.T, e)
+                theta[free] -= Jf.T @ np.linalg.solve(Jf @ Jf.T, e)
             except np.linalg.LinAlgError:
                 break
-        _, P, delta = self.residuals(theta, with_jac=False)
+            theta = np.clip(theta, -self.max_steer, self.max_steer)
+        delta = self.B @ theta
+        P = _rollout(self.p0, self.d, self.ds, delta, self.L)
         return P, delta, theta
 
 
@@ -248,7 +272,7 @@ def smooth(evaluator, vehicle, pe, weights, reverse_penalty: float = 1.0,
     max_rate = vehicle.max_steer_rate_rad_per_m
     cost_before = float(step_costs(pe.terms, w, pe.gear, reverse_penalty).sum())
     report = {
-        "pieces": 0, "segments_smoothed": 0, "segments_kept": 0, "kept_reasons": {},
+        "pieces": 0, "segments_smoothed": 0, "segments_kept": 0, "segments_straight": 0, "kept_reasons": {},
         "cost_before": cost_before, "cost_after": cost_before,
         "smoothness_before": _smoothness(poses), "smoothness_after": _smoothness(poses),
         "max_steer_rate_before": float(steering_rate(poses, steer, gear).max(initial=0.0)),
@@ -272,11 +296,15 @@ def smooth(evaluator, vehicle, pe, weights, reverse_penalty: float = 1.0,
         report["segments_kept"] += 1
         report["kept_reasons"][why] = report["kept_reasons"].get(why, 0) + 1
 
-    def attempt(a, b, w_dev, depth):
+    def attempt(a, b, w_dev, depth, retried=False):
         """Smooth points a..b (steps arriving at a..b, a >= 1) pinned at poses a-1 and b."""
         n = b - a + 1
         if n < opt.min_steps:
             keep("short")
+            return
+        first = a - 1 if (a >= 2 and gear[a - 1] == gear[a]) else a
+        if np.all(steer[first:b + 1] == steer[a]):
+            report["segments_straight"] += 1  # one steering angle throughout: nothing to smooth
             return
         d = float(gear[a])
         ds = np.hypot(*np.diff(poses[a - 1:b + 1, :2], axis=0).T)
@@ -300,7 +328,7 @@ def smooth(evaluator, vehicle, pe, weights, reverse_penalty: float = 1.0,
             else:
                 old = step_costs(terms[lo + 1:hi + 1], w, gear[lo + 1:hi + 1], reverse_penalty).sum()
                 new = step_costs(ev.terms[1:], w, wg[1:], reverse_penalty).sum()
-                if new > old * (1.0 + opt.cost_tolerance) + 1e-9:
+                if new > old * (1.0 + opt.segment_cost_tolerance) + 1e-6 * abs(old):
                     why = "cost"
                 else:
                     poses[a:b + 1] = P[1:]
@@ -313,8 +341,8 @@ def smooth(evaluator, vehicle, pe, weights, reverse_penalty: float = 1.0,
                         state[key][sl] = arr[1:]
                     report["segments_smoothed"] += 1
                     return
-        if why in ("invalid", "cost") and w_dev == opt.deviation_weight:
-            return attempt(a, b, 10.0 * w_dev, depth)
+        if why in ("invalid", "cost") and not retried:
+            return attempt(a, b, opt.retry_deviation_weight, depth, True)
         if depth < opt.split_depth and n >= 2 * opt.min_steps:
             mid = a + n // 2
             attempt(a, mid, opt.deviation_weight, depth + 1)
@@ -340,7 +368,30 @@ def smooth(evaluator, vehicle, pe, weights, reverse_penalty: float = 1.0,
     for k in range(bounds.size - 1):
         a, b = int(bounds[k]) + 1, int(bounds[k + 1])  # points a..b arrive by this piece's steps
         report["pieces"] += 1
-        attempt(a, b, opt.deviation_weight, 0)
+        length = float(np.hypot(*np.diff(poses[a - 1:b + 1, :2], axis=0).T).sum())
+        nseg = max(1, int(math.ceil(length / opt.segment_m - 1e-9)))
+        edges = np.linspace(a - 1, b, nseg + 1).round().astype(int)
+        hi = min(b + 1, M - 1)
+        before = step_costs(terms[a:hi + 1], w, gear[a:hi + 1], reverse_penalty).sum()
+        done = report["segments_smoothed"]
+        for lo_, hi_ in zip(edges[:-1], edges[1:]):
+            if hi_ > lo_:
+                attempt(int(lo_) + 1, int(hi_), opt.deviation_weight, 0)
+        after = step_costs(terms[a:hi + 1], w, gear[a:hi + 1], reverse_penalty).sum()
+        if report["segments_smoothed"] > done and after > before * (1.0 + opt.cost_tolerance) + 1e-6 * abs(before):
+            # the piece as a whole costs more: it keeps the search's sub-steps
+            poses[a:b + 1], steer[a:b + 1] = pe.poses[a:b + 1], pe.steer_rad[a:b + 1]
+            ev = evaluator.evaluate_path(poses[a - 1:hi + 1], gear[a - 1:hi + 1], steer[a - 1:hi + 1])
+            sl = slice(a, hi + 1)
+            terms[sl] = ev.terms[1:]
+            for key, arr in (("reason", ev.reason), ("z", ev.z_m), ("pitch", ev.pitch_rad),
+                             ("roll", ev.roll_rad), ("forces", ev.forces_n),
+                             ("clear", ev.clearance_m), ("dist", ev.obstacle_dist_m)):
+                state[key][sl] = arr[1:]
+            n_back = report["segments_smoothed"] - done
+            report["segments_smoothed"] = done
+            report["segments_kept"] += n_back
+            report["kept_reasons"]["piece cost"] = report["kept_reasons"].get("piece cost", 0) + n_back
     from ..evaluation.base import PathEvaluation
 
     ds_all = np.zeros(M)
