@@ -358,6 +358,10 @@ def test_copc_windows_equal_the_las_read_of_the_same_points(cloud):
     assert isinstance(again, CopcSource)
     assert not _same(again.read(0, 40, 0, 60), T, (slice(0, 40), slice(0, 60)))
     assert isinstance(open_source(copc, resolution_m=0.5), CopcSource)
+    src.read(0, 10, 0, 10)  # an open reader and a cached block do not travel
+    back = pickle.loads(pickle.dumps(src))
+    assert back._reader is None and not back._cache
+    assert not _same(back.read(20, 70, 30, 90), T, (slice(20, 70), slice(30, 90)))
 
 
 def test_copc_query_reads_only_the_block_and_its_halo(cloud, monkeypatch):

@@ -152,6 +152,9 @@ def test_store_spec_and_open_source(tmp_path):
     again = open_source(st.spec())
     assert isinstance(again, TileStoreSource) and not _same(again.read(0, 50, 0, 60), T)
     assert isinstance(open_source(tmp_path / "s"), TileStoreSource)
+    import pickle
+
+    assert not _same(pickle.loads(pickle.dumps(st)).read(3, 40, 5, 60), T, (slice(3, 40), slice(5, 60)))
 
 
 # -- ingest into a store ----------------------------------------------------------------
@@ -417,3 +420,16 @@ def test_dem_ingest_throughput_is_reported(dem_file, tmp_path):
 
     st = dem_to_store(dem_file, tmp_path / "s", tile=64, workers=1, progress=False)
     assert st.cells_per_s > 0 and st.ingest_s > 0
+
+
+@pytest.mark.slow
+def test_bench_store_prints_its_figures(tmp_path):
+    from typer.testing import CliRunner
+
+    from adp_ti.cli import app
+
+    r = CliRunner().invoke(app, ["bench", "store", "--points", "30000", "--dem-side", "300", "--json"])
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.output[r.output.index("{"):])
+    assert d["las_points"] == 30000 and d["las_store_s"] > 0 and d["las_store_peak_rss_bytes"] > 0
+    assert d["dem_cells"] == 90000 and d["dem_store_mcells_per_s"] > 0

@@ -217,3 +217,65 @@ def write_las(path, n: int, extent_m=None, origin=ORIGIN_M, *, density_per_m2: f
                                 epsg=epsg)
     finally:
         bar.close()
+
+
+def _timed_child(args, env=None) -> dict:
+    """Run ``adp-ti`` with ``args`` in a fresh process: wall and CPU seconds (the child's
+    and its workers'), its peak RSS (bytes) and its stdout."""
+    import resource
+    import subprocess
+    import sys
+    import time
+
+    code = "import sys; from adp_ti.cli import main; sys.argv = ['adp-ti'] + sys.argv[1:]; main()"
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", code, *map(str, args)], capture_output=True,
+                          text=True, env=env)
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode != 0:
+        from . import BenchmarkError
+
+        raise BenchmarkError(f"adp-ti {' '.join(map(str, args))} failed: {proc.stderr.strip()[-2000:]}")
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    return {"wall_s": wall, "cpu_s": cpu, "peak_rss_bytes": r1.ru_maxrss * 1024,
+            "stdout": proc.stdout}
+
+
+def run_store_bench(points: int = 40_000_000, dem_side: int = 10_000, tmpdir=None,
+                    echo=print) -> dict:
+    """Write a ``points``-point LAS and a ``dem_side``² 1 m GeoTIFF (0 skips either) in a
+    temporary folder, ingest each into a tile store in a fresh process (``adp-ti ingest
+    ... --store``) and print and return wall time, CPU time and peak RSS.  The peak RSS is
+    the largest of this process's children so far (run it from a fresh process)."""
+    import json
+    import os
+    import tempfile
+
+    res = {}
+    with tempfile.TemporaryDirectory(prefix="adp_ti_store_", dir=tmpdir) as tmp:
+        d = Path(tmp)
+        if points:
+            las = write_las(d / "bench.las", points)
+            r = _timed_child(["ingest", las, "--store", d / "las_store", "--json"])
+            r["s"] = json.loads(r["stdout"])["seconds"]
+            res.update({"las_points": points, "las_store_s": r["s"], "las_store_wall_s": r["wall_s"],
+                        "las_store_cpu_s": r["cpu_s"], "las_store_peak_rss_bytes": r["peak_rss_bytes"]})
+            echo(f"LAS -> store  {points:,} points: {r['s']:.1f} s ({r['wall_s']:.1f} s with start-up), "
+                 f"{r['cpu_s']:.1f} s CPU, "
+                 f"peak RSS {r['peak_rss_bytes'] / 2**20:,.0f} MiB (target <= 10 s, <= 1 GiB)")
+            las.unlink()
+        if dem_side:
+            dem = write_dem(d / "bench.tif", (dem_side, dem_side), 1.0)
+            r = _timed_child(["ingest", dem, "--store", d / "dem_store", "--json"])
+            r["s"] = json.loads(r["stdout"])["seconds"]
+            cells = float(dem_side) ** 2
+            res.update({"dem_cells": cells, "dem_store_s": r["s"], "dem_store_wall_s": r["wall_s"],
+                        "dem_store_cpu_s": r["cpu_s"],
+                        "dem_store_mcells_per_s": cells / r["s"] / 1e6,
+                        "dem_store_peak_rss_bytes": r["peak_rss_bytes"]})
+            echo(f"DEM -> store  {dem_side:,}^2 cells: {r['s']:.1f} s = "
+                 f"{cells / r['s'] / 1e6:.1f} M cells/s ({r['cpu_s']:.1f} s CPU, "
+                 f"{os.cpu_count()} CPUs; target >= 20 M cells/s)")
+    return res

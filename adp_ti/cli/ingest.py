@@ -452,3 +452,23 @@ def bench_ingest(
         res.update(run_stream_bench(stream_points, resolution, echo=typer.echo))
     if as_json:
         typer.echo(json.dumps(res, indent=1))
+
+
+@bench_app.command("store")
+@friendly
+def bench_store(
+    points: int = typer.Option(40_000_000, "--points", "-n", min=0,
+                               help="Synthetic LAS points to stream into a store (0 skips)."),
+    dem_side: int = typer.Option(10_000, "--dem-side", min=0,
+                                 help="Side (cells, 1 m) of the synthetic GeoTIFF ingested into a "
+                                      "store (0 skips)."),
+    as_json: bool = typer.Option(False, "--json", help="Also print the figures as JSON."),
+):
+    """Ingest into a tiled store: a synthetic LAS streamed (time, CPU, peak RSS) and a
+    synthetic 1 m GeoTIFF (cells/s), each in a fresh process.  Needs disk in the temp
+    directory (about 20 B a point and 14 B a cell)."""
+    from ..bench.terrain_data import run_store_bench
+
+    res = run_store_bench(points=points, dem_side=dem_side, echo=typer.echo)
+    if as_json:
+        typer.echo(json.dumps(res, indent=1))
