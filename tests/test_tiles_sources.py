@@ -399,3 +399,16 @@ def test_copc_window_without_points_unknown_or_error(cloud):
         CopcSource(copc, on_empty="skip")
     with pytest.raises(PointCloudReadError, match="not a COPC"):
         CopcSource(cloud[1])
+
+
+def test_threads_reading_one_source_get_the_same_cells(hilly_tif):
+    import concurrent.futures as cf
+
+    T = terrain_from_dem(hilly_tif, **SMALL)
+    src = DemSource(hilly_tif, compute_block=64, cache_blocks=2, **SMALL)
+    wins = [(i, i + 70, j, j + 80) for i in (0, 60, 120, 180) for j in (0, 75, 150)]
+    with cf.ThreadPoolExecutor(4) as ex:
+        outs = list(ex.map(lambda w: src.read(*w), wins * 2))
+    for (i0, i1, j0, j1), w in zip(wins * 2, outs):
+        i1, j1 = min(i1, 260), min(j1, 230)
+        assert not _same(w, T, (slice(i0, i1), slice(j0, j1)))

@@ -151,7 +151,9 @@ class CopcSource(BlockedSource):
         qx0, qx1 = x0 / self.f_xy - 2 * sx, x1 / self.f_xy + 2 * sx
         qy0, qy1 = y0 / self.f_xy - 2 * sy, y1 / self.f_xy + 2 * sy
         try:
-            rec = self._open().query(bounds=laspy.copc.Bounds(np.array([qx0, qy0]), np.array([qx1, qy1])))
+            with self._io_lock:  # one query at a time on the shared file handle
+                rec = self._open().query(bounds=laspy.copc.Bounds(np.array([qx0, qy0]),
+                                                                  np.array([qx1, qy1])))
         except Exception as exc:
             raise PointCloudReadError(f"cannot read the points of {self.path.name} "
                                       f"({type(exc).__name__}: {exc}): truncated or corrupted") from None

@@ -126,6 +126,7 @@ class BlockedSource:
         if not (isinstance(cache_blocks, (int, np.integer)) and cache_blocks >= 1):
             raise ConfigError(f"cache_blocks must be an integer >= 1, got {cache_blocks!r}")
         self._lock = threading.Lock()
+        self._io_lock = threading.Lock()  # a file handle serves one read at a time
         self._cache: OrderedDict = OrderedDict()
         self._cache_n = int(cache_blocks)
 
@@ -211,13 +212,13 @@ class BlockedSource:
 
     def close(self) -> None:
         """Close the file handle (a later read opens it again) and drop the cache."""
-        with self._lock:
+        with self._lock, self._io_lock:
             self._close_handle()
             self._cache.clear()
 
     def __getstate__(self):  # picklable: the handle, the lock and the cache stay behind
         d = dict(self.__dict__)
-        d["_cache"], d["_lock"] = OrderedDict(), None
+        d["_cache"], d["_lock"], d["_io_lock"] = OrderedDict(), None, None
         for k in list(d):
             if k in ("_ds", "_reader"):
                 d[k] = None
@@ -226,6 +227,7 @@ class BlockedSource:
     def __setstate__(self, d):
         self.__dict__.update(d)
         self._lock = threading.Lock()
+        self._io_lock = threading.Lock()
 
 
 class DemSource(BlockedSource):
@@ -379,7 +381,8 @@ class DemSource(BlockedSource):
         else:
             win = RWindow(xa, ya, xb - xa, yb - ya)
         try:
-            arr = self._dataset().read(self.options.band, window=win, masked=True)
+            with self._io_lock:  # GDAL datasets are not safe for concurrent reads
+                arr = self._dataset().read(self.options.band, window=win, masked=True)
         except Exception as exc:
             raise PointCloudReadError(f"cannot read the pixels of {self.path.name} "
                                       f"({type(exc).__name__}: {exc}): truncated or corrupted, or a "
