@@ -27,9 +27,10 @@ def high():
 @pytest.fixture(scope="module")
 def plans(high):
     """That query planned with the paper's costs, the penalty 1.0 given
-    explicitly, the default penalty and forward only."""
+    explicitly (and no smoother, as the paper preset has none), the default penalty and
+    forward only."""
     out = {}
-    for name, kw in (("paper", {"driving": "paper"}), ("one", {"reverse_penalty": 1.0}),
+    for name, kw in (("paper", {"driving": "paper"}), ("one", {"reverse_penalty": 1.0, "smooth": False}),
                      ("default", {}), ("forward", {"forward_only": True})):
         pl = Planner(high, **kw)
         out[name] = (pl, pl.plan(START, GOAL))

@@ -13,7 +13,8 @@ import typer
 from typer.core import TyperGroup
 
 from ..errors import ConfigError, ResultFileError
-from .common import (EPSILON_OPT, ESCALATE_OPT, ESCALATE_STALLED_OPT, FIGURE_EXTS, FORWARD_ONLY_OPT, LAZY_OPT, GOAL_TOLERANCE_OPT,
+from .common import (CLEARANCE_MARGIN_OPT, INFLATION_OPT, PITCH_MARGIN_OPT, ROLL_MARGIN_OPT, SMOOTH_OPT,
+                     EPSILON_OPT, ESCALATE_OPT, ESCALATE_STALLED_OPT, FIGURE_EXTS, FORWARD_ONLY_OPT, LAZY_OPT, GOAL_TOLERANCE_OPT,
                      MAX_EXPANSIONS_OPT, MODE_OPT, RESOLUTION_OPT, REVERSE_PENALTY_OPT, VEHICLE_OPT,
                      WEIGHTS_OPT, app, bench_app,
                      check_output, fail, friendly, list_option, number_list, planner_options)
@@ -184,6 +185,11 @@ def batch_run(
     forward_only: Optional[bool] = FORWARD_ONLY_OPT,
     lazy: bool = LAZY_OPT,
     vehicle: Optional[FsPath] = VEHICLE_OPT,
+    smooth: Optional[bool] = SMOOTH_OPT,
+    clearance_margin: Optional[float] = CLEARANCE_MARGIN_OPT,
+    pitch_margin: Optional[float] = PITCH_MARGIN_OPT,
+    roll_margin: Optional[float] = ROLL_MARGIN_OPT,
+    obstacle_inflation: Optional[float] = INFLATION_OPT,
     plot: Optional[FsPath] = typer.Option(None, "--plot", help="Also write a figure of all the file's "
                                           "results: starts and goals by status, times (.png, .pdf, .svg)."),
     query_units: Optional[str] = typer.Option(None, "--query-units", help="Units of a query CSV's x "
@@ -209,7 +215,10 @@ def batch_run(
     w = _weights_arg(weights)
     popts = planner_options(max_expansions, max_time, goal_tolerance, epsilon, reverse_penalty,
                             forward_only, vehicle, escalate_after, lazy,
-                            escalate_stalled=escalate_stalled)  # checked before any work
+                            escalate_stalled=escalate_stalled, smooth=smooth,
+                            clearance_margin=clearance_margin, pitch_margin=pitch_margin,
+                            roll_margin=roll_margin,
+                            obstacle_inflation=obstacle_inflation)  # checked before any work
     from ..batch.query import POINT_LAYER_EXTS
 
     # point layers and CRS units are placed on the terrain: it is loaded first for them
@@ -290,6 +299,9 @@ def batch_run(
     typer.echo(f"planned {len(results)} queries in {elapsed:.1f} s ({len(results) / max(elapsed, 1e-9):.1f} "
                f"plans/s, engine {engine}): {ok} succeeded, {len(results) - ok} failed"
                + (f" ({fails})" if fails else ""))
+    sm = [r.stats["smoother"] for r in results if r.ok and isinstance(r.stats.get("smoother"), dict)]
+    if sm:
+        typer.echo(smoother_tally(sm))
     if have:  # a resume: the whole file's tally, not only this run's
         held = {d["id"]: d["status"] for d in read_records(target, fields=("id", "status"))
                 if d["id"] in ids}  # one per query: never more records than queries
@@ -299,6 +311,20 @@ def batch_run(
                    f"succeeded, {len(held) - tally[SUCCESS]} failed" + (f" ({bad})" if bad else ""))
     typer.echo(f"wrote {out}")
     _batch_plot(plot, t, target)
+
+
+def smoother_tally(reports) -> str:
+    """One line over the paths' smoother reports (``PlanResult.stats["smoother"]``)."""
+    n = len(reports)
+    seg = sum(r["segments_smoothed"] for r in reports)
+    kept = sum(r["segments_kept"] for r in reports)
+    before = sum(r["cost_before"] for r in reports) / n
+    after = sum(r["cost_after"] for r in reports) / n
+    sb = sum(r["smoothness_before"] for r in reports) / n
+    sa = sum(r["smoothness_after"] for r in reports) / n
+    t = sum(r["time_s"] for r in reports)
+    return (f"smoother: {seg} segments smoothed, {kept} kept, over {n} paths; mean cost {before:.2f} -> "
+            f"{after:.2f}, mean smoothness {sb:.4f} -> {sa:.4f} 1/m^2, {t:.2f} s in all")
 
 
 def _batch_plot(plot, terrain, target) -> None:

@@ -115,6 +115,18 @@ LAZY_OPT = typer.Option(False, "--lazy", help="Evaluate a child only when the se
                         "(faster; see docs/design.md, the search).")
 VEHICLE_OPT = typer.Option(None, "--vehicle", help="TOML or JSON file of Vehicle fields (see "
                            "docs/vehicle.example.toml); default: the built-in UGV.")
+SMOOTH_OPT = typer.Option(None, "--smooth/--no-smooth", help="Smooth the found path (a continuous "
+                          "steering profile re-checked by the full vehicle model; docs/design.md, "
+                          "smoothing). Default: on, off with the paper's driving preset.",
+                          show_default=False)
+CLEARANCE_MARGIN_OPT = typer.Option(None, "--clearance-margin", help="Underbody clearance (m) every "
+                                    "pose must keep (default: the vehicle's, 0).")
+PITCH_MARGIN_OPT = typer.Option(None, "--pitch-margin", help="Degrees below the vehicle's pitch "
+                                "limit that every pose must keep (default: the vehicle's, 0).")
+ROLL_MARGIN_OPT = typer.Option(None, "--roll-margin", help="Degrees below the vehicle's roll limit "
+                               "that every pose must keep (default: the vehicle's, 0).")
+INFLATION_OPT = typer.Option(None, "--obstacle-inflation", help="Metres added on every side of the "
+                             "vehicle's collision rectangle (default: the vehicle's, 0).")
 MODE_OPT = typer.Option(None, help="Task mode: conveying, reconnaissance, sweeping, takeoff_landing.")
 WEIGHTS_OPT = typer.Option(None, help="Eight comma-separated weights (u,o,l,g,s,theta,f,b); override --mode.")
 RESOLUTION_OPT = typer.Option(0.5, help="Grid resolution for point clouds / DEMs (m).")
@@ -122,7 +134,8 @@ RESOLUTION_OPT = typer.Option(0.5, help="Grid resolution for point clouds / DEMs
 
 def planner_options(max_expansions=None, max_time=None, goal_tolerance=None, epsilon=None,
                     reverse_penalty=None, forward_only=None, vehicle=None, escalate_after=None,
-                    lazy=False, escalate_stalled=None) -> dict:
+                    lazy=False, escalate_stalled=None, smooth=None, clearance_margin=None,
+                    pitch_margin=None, roll_margin=None, obstacle_inflation=None) -> dict:
     """Planner keyword arguments from the command-line options, checked now (before the
     terrain is loaded): only those given, so the planner's defaults hold for the rest."""
     from ..search import SearchOptions
@@ -150,10 +163,41 @@ def planner_options(max_expansions=None, max_time=None, goal_tolerance=None, eps
         kw["forward_only"] = bool(forward_only)
     if lazy:
         kw["lazy"] = True
+    if smooth is not None:
+        kw["smooth"] = bool(smooth)
     if vehicle is not None:
         kw["vehicle"] = v = Vehicle.from_file(vehicle)
         kw.update(primitives_for(v))
+    margins = margin_fields(clearance_margin, pitch_margin, roll_margin, obstacle_inflation)
+    if margins:
+        from ..errors import VehicleError
+
+        try:
+            kw["vehicle"] = kw.get("vehicle", Vehicle()).replace(**margins)
+        except VehicleError as exc:
+            names = {"clearance_margin_m": "--clearance-margin", "pitch_margin_rad": "--pitch-margin",
+                     "roll_margin_rad": "--roll-margin", "obstacle_inflation_m": "--obstacle-inflation"}
+            given = ", ".join(names[k] for k in margins)
+            raise VehicleError(f"{given}: {exc}") from None
     return kw
+
+
+def margin_fields(clearance_margin=None, pitch_margin=None, roll_margin=None,
+                  obstacle_inflation=None) -> dict:
+    """The Vehicle margin fields of the margin options given (degrees to radians); each
+    a finite number >= 0 or a one-line ConfigError naming the option."""
+    out = {}
+    for opt, field, value, deg in (("--clearance-margin", "clearance_margin_m", clearance_margin, False),
+                                   ("--pitch-margin", "pitch_margin_rad", pitch_margin, True),
+                                   ("--roll-margin", "roll_margin_rad", roll_margin, True),
+                                   ("--obstacle-inflation", "obstacle_inflation_m", obstacle_inflation, False)):
+        if value is None:
+            continue
+        if not (math.isfinite(value) and value >= 0):
+            unit = "degrees" if deg else "metres"
+            raise ConfigError(f"{opt} must be a number >= 0 ({unit}), got {value:g}")
+        out[field] = math.radians(value) if deg else float(value)
+    return out
 
 
 def primitives_for(vehicle) -> dict:

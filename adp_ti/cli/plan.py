@@ -11,7 +11,8 @@ from typing import List, Optional
 import typer
 
 from ..errors import ConfigError
-from .common import (EPSILON_OPT, ESCALATE_OPT, ESCALATE_STALLED_OPT, FIGURE_EXTS, FORWARD_ONLY_OPT, LAZY_OPT, GOAL_TOLERANCE_OPT,
+from .common import (CLEARANCE_MARGIN_OPT, INFLATION_OPT, PITCH_MARGIN_OPT, ROLL_MARGIN_OPT, SMOOTH_OPT,
+                     EPSILON_OPT, ESCALATE_OPT, ESCALATE_STALLED_OPT, FIGURE_EXTS, FORWARD_ONLY_OPT, LAZY_OPT, GOAL_TOLERANCE_OPT,
                      MAX_EXPANSIONS_OPT, MODE_OPT, RESOLUTION_OPT, REVERSE_PENALTY_OPT, VEHICLE_OPT,
                      WEIGHTS_OPT, app, bench_app,
                      check_output, friendly, list_option, number_list, planner_options)
@@ -46,17 +47,53 @@ def summary_lines(result, elapsed_s: float) -> list[str]:
         lines += [
             f"length            {m['length_m']:.1f} m ({m['points']} points)",
             f"smoothness        {m['smoothness']:.4f} 1/m^2 (variance of curvature change)",
-            f"obstacle distance mean {m['mean_obstacle_dist_m']:.2f} m, min {m['min_obstacle_dist_m']:.2f} m",
-            f"pass rate         {100 * m['pass_rate']:.1f} % (unit cost < 1.6, no interference)",
+            f"obstacle distance {obstacle_text(m)}",
+            f"pass rate         {100 * m['pass_rate']:.1f} % (unit cost < 1.6, no interference)"
+            + (f"; {explain_pass_rate(m)}" if m.get("pass_fail_by_term") else ""),
             f"max |pitch|       {m['max_abs_pitch_deg']:.1f} deg, max |roll| {m['max_abs_roll_deg']:.1f} deg",
             f"min clearance     {m['min_clearance_m']:.3f} m",
             f"gear shifts       {m['gear_shifts']}",
             f"reverse           {m.get('reverse_length_m', 0.0):.1f} m "
             f"({100 * m.get('reverse_length_m', 0.0) / max(m['length_m'], 1e-9):.1f} % of the length)",
         ]
+    sm = st.get("smoother")
+    if result.path is not None and sm:
+        lines.append(f"smoother          {smoother_text(sm)}")
     if result.message:
         lines.append(f"message           {result.message}")
     return lines
+
+
+def obstacle_text(m: dict) -> str:
+    """The obstacle distances of a path's metrics, or that none was within the distance
+    field's horizon ("no obstacle within 75 m")."""
+    from ..model.path import NO_OBSTACLE_TEXT
+
+    if m.get("min_obstacle_dist_m") is None:
+        return NO_OBSTACLE_TEXT
+    text = f"mean {m['mean_obstacle_dist_m']:.2f} m, min {m['min_obstacle_dist_m']:.2f} m"
+    free = m.get("obstacle_free_share", 0.0)
+    if free > 0:
+        text += f" (over the {100 * (1 - free):.0f} % of points with an obstacle within 75 m)"
+    return text
+
+
+def explain_pass_rate(m: dict) -> str:
+    from ..model.path import explain_pass_rate as explain
+
+    return explain(m)
+
+
+def smoother_text(sm: dict) -> str:
+    """One line of what the smoother did (``PlanResult.stats["smoother"]``)."""
+    kept = sm["segments_kept"]
+    why = ", ".join(f"{k} {v}" for k, v in sm.get("kept_reasons", {}).items())
+    rate = sm.get("max_steer_rate_after")
+    return (f"{sm['segments_smoothed']} of {sm['segments_smoothed'] + kept + sm.get('segments_straight', 0)} "
+            f"segments smoothed ({kept} kept{': ' + why if why else ''}), cost {sm['cost_before']:.2f} -> "
+            f"{sm['cost_after']:.2f}, smoothness {sm['smoothness_before']:.4f} -> {sm['smoothness_after']:.4f} "
+            f"1/m^2, max steering rate {rate:.2f} rad/m (limit {sm['steer_rate_limit']:.2f}), "
+            f"{1e3 * sm['time_s']:.1f} ms")
 
 
 def setup_line(open_s: float, build_s: float, terrain, planner) -> str:
@@ -224,8 +261,9 @@ def figure_summary(result, elapsed_s: float, mode: str) -> list[str]:
            f"weights: {mode}"]  # first line: status, time, expansions, mode
     if m and _has_path(result):
         out.append(f"length {m['length_m']:.1f} m, pass rate {100 * m['pass_rate']:.0f} %, "
-                   f"gear shifts {m['gear_shifts']}, min obstacle distance "
-                   f"{m['min_obstacle_dist_m']:.2f} m")
+                   f"gear shifts {m['gear_shifts']}, "
+                   + (f"min obstacle distance {m['min_obstacle_dist_m']:.2f} m"
+                      if m.get("min_obstacle_dist_m") is not None else obstacle_text(m)))
         out.append(f"max |pitch| {m['max_abs_pitch_deg']:.1f} deg, max |roll| "
                    f"{m['max_abs_roll_deg']:.1f} deg, min clearance {m['min_clearance_m']:.2f} m")
     return out
@@ -255,6 +293,11 @@ def plan(
     forward_only: Optional[bool] = FORWARD_ONLY_OPT,
     lazy: bool = LAZY_OPT,
     vehicle: Optional[FsPath] = VEHICLE_OPT,
+    smooth: Optional[bool] = SMOOTH_OPT,
+    clearance_margin: Optional[float] = CLEARANCE_MARGIN_OPT,
+    pitch_margin: Optional[float] = PITCH_MARGIN_OPT,
+    roll_margin: Optional[float] = ROLL_MARGIN_OPT,
+    obstacle_inflation: Optional[float] = INFLATION_OPT,
 ):
     """Plan one query and write the result as JSON (and optionally CSV and a figure).
     Every output's folder must exist (nothing is created); it is checked before any work.
@@ -266,7 +309,9 @@ def plan(
     from ..planner import Planner
 
     kw = planner_options(max_expansions, max_time, goal_tolerance, epsilon, reverse_penalty,
-                         forward_only, vehicle, escalate_after, lazy, escalate_stalled=escalate_stalled)
+                         forward_only, vehicle, escalate_after, lazy, escalate_stalled=escalate_stalled,
+                         smooth=smooth, clearance_margin=clearance_margin, pitch_margin=pitch_margin,
+                         roll_margin=roll_margin, obstacle_inflation=obstacle_inflation)
     check_output(out, "--out", (".json", ".gpkg", ".geojson"))  # .gpkg/.geojson: the path layer
     layer = _layer_out(out)
     check_output(csv, "--csv", (".csv",))

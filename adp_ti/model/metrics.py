@@ -143,7 +143,7 @@ def score_path(evaluator, path_like, time_s: float | None = None, scoring_weight
     m["max_steer_deg"] = float(np.degrees(steer_abs.max())) if steer_abs.size else 0.0
     m["steer_over_limit_share"] = float(np.mean(steer_abs > veh.max_steer_rad + 1e-9)) if steer_abs.size else 0.0
     m["final_turn_radius_m"] = final_turn_radius(poses, final_segment_m)
-    m.setdefault("min_hazard_dist_m", math.inf)
+    m.setdefault("min_hazard_dist_m", None)  # no hazard covers the path: nothing to measure
     m["resampled"] = resampled
     return m, path
 

@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .costs import COST_NAMES, DEFAULT_WEIGHTS, I_B, check_reverse_penalty, step_costs, validate_weights
+from .costs import (COST_LABELS, COST_NAMES, DEFAULT_WEIGHTS, I_B, I_L, PASS_UNIT_COST, check_reverse_penalty,
+                    step_costs, validate_weights)
 from ..evaluation.base import PathEvaluation, pass_rate, unit_cost
 from .geometry import vehicle_centre, wrap_angle
 
@@ -105,17 +106,88 @@ class Path:
         }
 
     def write_csv(self, path) -> None:
+        """The path point by point.  ``obstacle_dist_m`` is empty where no obstacle lies
+        within the distance field's horizon (``adp_ti.model.terrain.OBSTACLE_HORIZON_M``,
+        75 m): nothing to measure, not a distance."""
         header = ["x_m", "y_m", "yaw_rad", "gear", "steer_rad", "z_m", "pitch_rad", "roll_rad",
                   "clearance_m", "obstacle_dist_m", "unit_cost"] + [f"cost_{n}" for n in COST_NAMES]
         with open(path, "w", newline="") as fh:
             wr = csv.writer(fh)
             wr.writerow(header)
             for i in range(len(self)):
+                od = self.obstacle_dist_m[i]
                 wr.writerow([f"{v:.6f}" for v in self.poses[i]] + [int(self.gear[i])] + [
                     f"{v:.6f}" for v in (self.steer_rad[i], self.z_m[i], self.pitch_rad[i],
-                                         self.roll_rad[i], self.clearance_m[i],
-                                         self.obstacle_dist_m[i], self.unit_cost[i])
-                ] + [f"{v:.6f}" for v in self.cost_terms[i]])
+                                         self.roll_rad[i], self.clearance_m[i])
+                ] + [f"{od:.6f}" if measured_distance(od) else ""] + [f"{self.unit_cost[i]:.6f}"]
+                  + [f"{v:.6f}" for v in self.cost_terms[i]])
+
+
+#: Obstacle distances at or beyond this are the distance field's "nothing within its
+#: horizon" (``FAR_M`` = 1e6, 75 m horizon: ``adp_ti.model.terrain``), not distances.
+NO_OBSTACLE_M = 1e5
+
+#: What the outputs say where no obstacle lies within the horizon.
+NO_OBSTACLE_TEXT = "no obstacle within 75 m"
+
+
+def measured_distance(d) -> np.ndarray:
+    """True where an obstacle distance is one (finite, below :data:`NO_OBSTACLE_M`)."""
+    d = np.asarray(d, dtype=np.float64)
+    return np.isfinite(d) & (d < NO_OBSTACLE_M)
+
+
+def pass_rate_explained(unit_costs, valid, cost_terms, ds_m, weights,
+                        threshold: float = PASS_UNIT_COST) -> dict:
+    """Why points fail the pass rate: ``{term: share of the path's points}`` where a
+    failing point (unit cost >= ``threshold`` or interference) is counted once, under
+    ``"interference"`` when the vehicle model rejects it, else under the cost term
+    (``COST_NAMES``) that adds most to its unit cost above the length's 1.0.  The shares
+    sum to the failing share, 1 - pass rate.  Terms with no failing point are left out."""
+    uc = np.asarray(unit_costs, dtype=np.float64)
+    M = uc.shape[0]
+    if M == 0:
+        return {}
+    valid = np.asarray(valid, dtype=bool) if valid is not None else np.ones(M, dtype=bool)
+    per_m = per_metre_terms(cost_terms, ds_m, weights)
+    fail = ~((uc < threshold) & valid)
+    others = per_m.copy()
+    others[:, I_L] = -np.inf  # length is the 1.0 every point has
+    top = np.argmax(others, axis=1)
+    out = {}
+    n_int = int(np.count_nonzero(fail & ~valid))
+    if n_int:
+        out["interference"] = n_int / M
+    cost_fail = fail & valid
+    for k in np.unique(top[cost_fail]):
+        out[COST_NAMES[int(k)]] = int(np.count_nonzero(cost_fail & (top == k))) / M
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
+def per_metre_terms(cost_terms, ds_m, weights) -> np.ndarray:
+    """(M, 8) each term's weighted cost per metre / w_l of the step arriving at each point
+    (the unit cost's parts; the first point takes the second's)."""
+    w = validate_weights(weights)
+    t = np.asarray(cost_terms, dtype=np.float64) * w
+    ds = np.asarray(ds_m, dtype=np.float64)
+    out = np.where(ds[:, None] > 1e-9, t / np.maximum(ds, 1e-9)[:, None] / w[I_L], np.nan)
+    if out.shape[0] > 1 and np.isnan(out[0]).all():
+        out[0] = out[1]
+    return np.nan_to_num(out, nan=0.0)
+
+
+def explain_pass_rate(metrics: dict, top: int = 3) -> str:
+    """One line: the failing share and the terms that push points over the threshold
+    (``metrics["pass_fail_by_term"]``), e.g. ``"79.3 % fail: terrain uncertainty 41.1 %,
+    bump 35.2 %"``."""
+    by = metrics.get("pass_fail_by_term") or {}
+    failing = 1.0 - float(metrics.get("pass_rate", 1.0))
+    if not by:
+        return "no point fails"
+    labels = dict(zip(COST_NAMES, COST_LABELS), interference="interference")
+    parts = [f"{labels.get(k, k)} {100 * v:.1f} %" for k, v in list(by.items())[:top]]
+    more = len(by) - top
+    return f"{100 * failing:.1f} % fail: " + ", ".join(parts) + (f", {more} more" if more > 0 else "")
 
 
 def curvature(poses: np.ndarray) -> np.ndarray:
@@ -130,7 +202,8 @@ def curvature(poses: np.ndarray) -> np.ndarray:
 def hazard_distances(path: Path, terrain, wheelbase_m: float) -> tuple[np.ndarray, np.ndarray]:
     """(M,) distance from the vehicle centre to the nearest hazard point, and (M,) the
     smallest margin outside a lethal radius (distance - lethal radius), sectors respected;
-    inf when the terrain has no hazard covering the point."""
+    inf when the terrain has no hazard covering the point (:func:`path_metrics` reports
+    None for a path that no hazard covers)."""
     from .terrain import hazard_in_sector
 
     P = path.poses
@@ -149,25 +222,42 @@ def path_metrics(path: Path, scoring_weights=None, terrain=None, wheelbase_m: fl
     """The metric suite of the experiments (docs/experiments.md), for any planner's path.
 
     smoothness: variance of the curvature change between adjacent steps (1/m^2);
-    obstacle distance: mean and minimum distance of the points to the nearest obstacle;
-    pass rate: share of points with unit cost < 1.6 and no interference."""
+    obstacle distance: mean and minimum distance of the points to the nearest obstacle
+    over the points with one within the 75 m horizon (None when no point has:
+    :data:`NO_OBSTACLE_TEXT`; ``obstacle_free_share`` is the share of points without);
+    pass rate: share of points with unit cost < 1.6 and no interference, and
+    ``pass_fail_by_term`` the terms that make the others fail (:func:`pass_rate_explained`:
+    the shares sum to 1 - pass rate), ``unit_cost_by_term`` each term's mean share of the
+    unit cost; ``max_steer_rate_rad_per_m``: the largest steering change per metre within
+    a gear (:func:`adp_ti.search.smoother.steering_rate`).  Hazard distances are None when
+    no hazard covers the path."""
+    from ..search.smoother import steering_rate
+
     kappa = curvature(path.poses)
     dk = np.diff(kappa)
+    ds = np.r_[0.0, np.hypot(*np.diff(path.poses[:, :2], axis=0).T)] if len(path) else np.zeros(0)
+    w = DEFAULT_WEIGHTS if scoring_weights is None else validate_weights(scoring_weights)
     if scoring_weights is None:
         uc = path.unit_cost
     else:
-        ds = np.r_[0.0, np.hypot(*np.diff(path.poses[:, :2], axis=0).T)] if len(path) else np.zeros(0)
         uc = unit_cost(path.cost_terms, ds, scoring_weights)
     heading_change = float(np.abs(wrap_angle(np.diff(path.poses[:, 2]))).sum()) if len(path) > 1 else 0.0
-    finite = np.isfinite(path.obstacle_dist_m) & (path.obstacle_dist_m < 1e5)
+    finite = measured_distance(path.obstacle_dist_m)
+    valid = path.valid if path.valid is not None else np.ones(len(path), dtype=bool)
+    parts = per_metre_terms(path.cost_terms, ds, w) if len(path) else np.zeros((0, len(COST_NAMES)))
     out = {
         "length_m": path.length_m,
         "points": len(path),
         "smoothness": float(np.var(dk)) if dk.size else 0.0,
         "total_heading_change_rad": heading_change,
-        "mean_obstacle_dist_m": float(path.obstacle_dist_m[finite].mean()) if finite.any() else math.inf,
-        "min_obstacle_dist_m": float(path.obstacle_dist_m[finite].min()) if finite.any() else math.inf,
+        "mean_obstacle_dist_m": float(path.obstacle_dist_m[finite].mean()) if finite.any() else None,
+        "min_obstacle_dist_m": float(path.obstacle_dist_m[finite].min()) if finite.any() else None,
+        "obstacle_free_share": float(1.0 - finite.mean()) if len(path) else 0.0,
         "pass_rate": pass_rate(uc, path.valid),
+        "pass_fail_by_term": pass_rate_explained(uc, valid, path.cost_terms, ds, w) if len(path) else {},
+        "unit_cost_by_term": ({n: float(parts[:, i].mean()) for i, n in enumerate(COST_NAMES)}
+                              if len(path) else {}),
+        "max_steer_rate_rad_per_m": float(steering_rate(path.poses, path.steer_rad, path.gear).max(initial=0.0)),
         "max_abs_pitch_deg": float(np.degrees(np.abs(path.pitch_rad).max())) if len(path) else 0.0,
         "max_abs_roll_deg": float(np.degrees(np.abs(path.roll_rad).max())) if len(path) else 0.0,
         "min_clearance_m": float(path.clearance_m.min()) if len(path) else 0.0,
@@ -178,7 +268,8 @@ def path_metrics(path: Path, scoring_weights=None, terrain=None, wheelbase_m: fl
     }
     if terrain is not None and terrain.hazards and len(path):
         d, m = hazard_distances(path, terrain, wheelbase_m if wheelbase_m is not None else 0.0)
-        out["min_hazard_dist_m"] = float(d.min())
-        out["mean_hazard_dist_m"] = float(d[np.isfinite(d)].mean()) if np.isfinite(d).any() else math.inf
-        out["min_lethal_margin_m"] = float(m.min())
+        fd = np.isfinite(d)
+        out["min_hazard_dist_m"] = float(d.min()) if fd.any() else None
+        out["mean_hazard_dist_m"] = float(d[fd].mean()) if fd.any() else None
+        out["min_lethal_margin_m"] = float(m.min()) if np.isfinite(m).any() else None
     return out
