@@ -182,12 +182,40 @@ def _run_extreme(a: np.ndarray, w: int, axis: int, op) -> np.ndarray:
     return op(m[tuple(lo)], m[tuple(hi)])
 
 
+#: Rows per strip of :func:`_run_strips` (a strip's passes stay in the CPU caches).
+STRIP_ROWS = 128
+
+
+def _run_strips(a: np.ndarray, w: int, axis: int, op) -> np.ndarray:
+    """:func:`_run_extreme` on strips of :data:`STRIP_ROWS` rows (plus, along axis 0, the
+    w // 2 rows either side each output row needs): the same values, with the doubling
+    passes working in cache instead of streaming the whole array each time."""
+    H = a.shape[0]
+    if H <= 2 * STRIP_ROWS:
+        return _run_extreme(a, w, axis, op)
+    out = np.empty_like(a)
+    r = w // 2
+    S = STRIP_ROWS
+    for r0 in range(0, H, S):
+        r1 = min(H, r0 + S)
+        if axis == 1:
+            out[r0:r1] = _run_extreme(a[r0:r1], w, 1, op)
+        else:
+            # rows [r0 - r, r1 + r) hold every row these outputs reach; edge extension
+            # inside the strip only touches outputs the strip does not keep, except at
+            # the array's own edges, where it is the true one
+            lo, hi = max(0, r0 - r), min(H, r1 + r)
+            out[r0:r1] = _run_extreme(a[lo:hi], w, 0, op)[r0 - lo:r1 - lo]
+    return out
+
+
 def _opening(a: np.ndarray, w: int) -> np.ndarray:
     """Grey opening with a w x w square, edges extended: equal to
     ``scipy.ndimage.grey_opening(a, size=(w, w), mode="nearest")`` (w odd), a few times
-    quicker (separable runs of doubling length instead of scipy's sliding-window lists)."""
-    e = _run_extreme(_run_extreme(a, w, 1, np.minimum), w, 0, np.minimum)
-    return _run_extreme(_run_extreme(e, w, 1, np.maximum), w, 0, np.maximum)
+    quicker (separable runs of doubling length instead of scipy's sliding-window lists,
+    strip by strip)."""
+    e = _run_strips(_run_strips(a, w, 1, np.minimum), w, 0, np.minimum)
+    return _run_strips(_run_strips(e, w, 1, np.maximum), w, 0, np.maximum)
 
 
 def pmf_windows(res: float, max_object_m: float, cell_m: float = None) -> tuple[int, list[int]]:
