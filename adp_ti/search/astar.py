@@ -60,7 +60,7 @@ MAX_SHOT_DISTANCE_M = 1e7
 GOAL_TOLERANCE_M_RANGE = (1e-3, 1e3)
 #: 1e-4 rad makes 62,832 goal-zone heading bins
 MIN_GOAL_TOLERANCE_RAD = 1e-4
-BIN_SIZE_M_RANGE = (1e-3, 1e3)
+BIN_SIZE_M_RANGE = (1e-2, 1e3)  # 1 cm: the goal zone and its flood seeds grow as 1 / bin^2
 
 
 @dataclass
