@@ -307,7 +307,8 @@ def test_opening_equals_scipy_grey_opening(w):
     from scipy import ndimage
 
     rng = np.random.default_rng(w)
-    for shape in ((37, 53), (5, 90), (64, 3)):
+    # (300, 41) and (530, 17): taller than two strips, so the strip-wise runs are used
+    for shape in ((37, 53), (5, 90), (64, 3), (300, 41), (530, 17)):
         a = rng.normal(size=shape).astype(np.float32)
         a[rng.random(shape) < 0.05] = np.inf
         assert np.array_equal(layers._opening(a, w),
