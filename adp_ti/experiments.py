@@ -60,7 +60,7 @@ PAPER_PASS_RATE = {"ADP": 0.984, "A*": 0.816}
 
 #: The ADP planners of the comparison; the baselines are the registered ones
 #: (:data:`adp_ti.baselines.BASELINES`).
-ADP_COMPARED = ("ADP", "ADP (fuzzy)")
+ADP_COMPARED = ("ADP", "ADP (fuzzy)", "ADP (smoothed)")
 
 
 def comparison() -> tuple:
@@ -191,6 +191,8 @@ def adp_planner(terrain, variant: str, time_limit_s: float):
         return Planner(terrain, **opts)
     if variant == "ADP (fuzzy)":
         return Planner(terrain, mode="conveying", **opts)
+    if variant == "ADP (smoothed)":  # the paper's costs and the smoother (docs/design.md, smoothing)
+        return Planner(terrain, smooth=True, **opts)
     if variant == "ADP plane fit":
         return Planner(terrain, vehicle=plane_fit_vehicle(), **opts)
     if variant == "ADP no clearance":
