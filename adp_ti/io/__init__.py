@@ -18,6 +18,14 @@ rasterio and pyproj, and it imports them inside the functions that need them, so
   :func:`summary_lines`.
 * :mod:`~adp_ti.io.specs` -- :func:`~adp_ti.io.specs.load_terrain_spec` (``scene:paper-high``,
   a ``.npz``, a cloud or DEM: the command line's ``--terrain``).
+* :mod:`~adp_ti.io.dem_source` -- :class:`~adp_ti.io.dem_source.DemSource` (a DEM, COG or
+  VRT read by window) and :func:`~adp_ti.io.dem_source.open_source` (any windowed source
+  from a path or a spec).
+* :mod:`~adp_ti.io.copc` -- :class:`~adp_ti.io.copc.CopcSource` (a COPC gridded by
+  spatial query), :func:`~adp_ti.io.copc.write_copc`.
+* :mod:`~adp_ti.io.tilestore` -- the tiled on-disk store (``TileStoreWriter``,
+  ``TileStoreSource``); :mod:`~adp_ti.io.store_ingest` -- a LAS/LAZ or a DEM into one
+  in bounded memory (``adp-ti ingest SOURCE --store DIR``).
 
 The formulas, thresholds and their rationale are in ``docs/ingestion.md``.
 """
