@@ -196,7 +196,9 @@ def test_no_usable_cache_folder_neither_aborts_nor_crashes(tmp_path, case):
     cache = [ln for ln in p.stdout.splitlines() if ln.startswith("cache environment")]
     assert cache and ("HOME" in cache[0] or "XDG_CACHE_HOME" in cache[0]), p.stdout
     assert (tmp_path / "afile").read_text() == "x"
-    # and a plan finishes with rc 0 (no abort, no crash at exit)
+    if case != "xdg-file":
+        return
+    # and a plan finishes with rc 0 (no abort, no crash at exit; doctor covers the others)
     q = cli("plan", *PAPER, "--out", str(tmp_path / "o.json"), "--max-expansions", "200",
             env=env, cwd=tmp_path, timeout=180)
     assert q.returncode in (0, 1), (q.returncode, q.stdout[-2000:], q.stderr[-2000:])
