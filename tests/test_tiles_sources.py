@@ -412,3 +412,17 @@ def test_threads_reading_one_source_get_the_same_cells(hilly_tif):
     for (i0, i1, j0, j1), w in zip(wins * 2, outs):
         i1, j1 = min(i1, 260), min(j1, 230)
         assert not _same(w, T, (slice(i0, i1), slice(j0, j1)))
+
+
+def test_non_finite_pixels_read_unknown_like_the_whole_map(tmp_path):
+    from rasterio.transform import Affine
+
+    a = _hilly(90, 100, holes=False)
+    a[10:14, 20:30] = np.inf
+    a[50:53, 60:62] = np.nan
+    x0, y0 = td.ORIGIN_M
+    p = _write(tmp_path / "inf.tif", a, Affine(1.0, 0, x0, 0, -1.0, y0 + 90), nodata=None)
+    T = terrain_from_dem(p, **SMALL)
+    w = DemSource(p, compute_block=32, **SMALL).read(0, 90, 0, 100)
+    assert not _same(w, T) and (w.valid != MEASURED).sum() == 4 * 10 + 3 * 2
+    assert np.isfinite(w.elevation[w.valid != UNKNOWN]).all()

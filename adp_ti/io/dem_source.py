@@ -387,11 +387,17 @@ class DemSource(BlockedSource):
             raise PointCloudReadError(f"cannot read the pixels of {self.path.name} "
                                       f"({type(exc).__name__}: {exc}): truncated or corrupted, or a "
                                       "tile of the mosaic is missing") from None
-        data = np.ma.getdata(arr).astype(np.float64)
-        mask = np.ma.getmaskarray(arr) | ~np.isfinite(data)
+        # the values of terrain_from_dem (float64 pixels times the z factor, NaN where
+        # masked or not finite), with one float64 copy instead of three
+        E = np.ma.getdata(arr).astype(np.float64)
+        mask = np.ma.getmaskarray(arr) | ~np.isfinite(E)
+        del arr
+        if g["fz"] != 1.0:
+            E *= g["fz"]
+        E[mask] = np.nan
+        del mask
         if g["swapped"]:
-            data, mask = data.T, mask.T
-        E = np.where(mask, np.nan, data * g["fz"])
+            E = E.T
         if g["dy"] < 0:
             E = E[::-1]
         if g["dx"] < 0:
