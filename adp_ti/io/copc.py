@@ -22,7 +22,6 @@ level 2.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np

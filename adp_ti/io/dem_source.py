@@ -28,10 +28,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError, DegenerateInput, DependencyError, PointCloudReadError
-from ..model.terrain import MEASURED, UNKNOWN  # noqa: F401 (MEASURED: re-export)
+from ..model.terrain import UNKNOWN
 from ..model.tiles import RasterInfo, Window
 from .common import DEM_EXTS, check_source
-from .layers import build_layers, far_holes_near, halo_parts, layers_halo, pmf_windows
+from .layers import build_layers, far_holes_near, halo_parts, pmf_windows
 from .options import IngestOptions
 from .units import REPROJECT_HINT, parse_units, unit_name
 
