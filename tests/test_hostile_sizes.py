@@ -525,3 +525,13 @@ def test_a_steep_slope_is_told_as_its_tilt_not_a_wrapped_angle(yaw, word):
     assert "79 deg" in r.message, r.message
     shown = [float(w) for w in r.message.replace(",", " ").split() if w.lstrip("-").replace(".", "", 1).isdigit()]
     assert all(abs(v) <= 90.0 for v in shown), r.message  # no 283.6-degree "angle"
+
+
+@pytest.mark.parametrize("res", [5e-324, 1e-9, 1e300])
+def test_a_gridding_resolution_outside_a_terrains_bounds_is_one_line(rng, res):
+    from adp_ti import Terrain
+
+    P = np.c_[rng.random(400) * 50, rng.random(400) * 50, rng.random(400) * 0.2]
+    with pytest.raises(ConfigError, match="resolution_m must lie in") as info:
+        Terrain.from_points(P, res)
+    one_line(info.value)

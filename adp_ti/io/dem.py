@@ -8,16 +8,16 @@ import time
 import numpy as np
 
 from ..errors import ConfigError, DegenerateInput, DependencyError, InputTooLarge, PointCloudReadError
-from ..model.terrain import Terrain
+from ..model.terrain import MIN_RESOLUTION_M, Terrain
 from .common import DEM_EXTS, GRID_BYTES_PER_CELL, check_source, memory_budget_bytes
 from .gridding import check_resolution
 from .layers import build_layers
 from .options import IngestOptions
 
-#: The finest DEM pixel accepted, in metres (0.1 mm: finer than any terrain survey; a
-#: pixel of 1e-9 m is a geotransform in the wrong unit, and its ground filter and hole
-#: fill would size their windows in billions of cells).
-MIN_PIXEL_M = 1e-4
+#: The finest DEM pixel accepted, in metres: a Terrain's finest resolution (0.1 mm, finer
+#: than any terrain survey; a pixel of 1e-9 m is a geotransform in the wrong unit, and its
+#: ground filter and hole fill would size their windows in billions of cells).
+MIN_PIXEL_M = MIN_RESOLUTION_M
 from .units import REPROJECT_HINT, parse_units, unit_name
 
 

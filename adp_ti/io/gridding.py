@@ -471,6 +471,11 @@ def check_resolution(resolution_m) -> float:
     res = float(resolution_m)
     if not res > 0:
         raise ConfigError(f"resolution_m must be finite and > 0, got {fmt(resolution_m)}")
+    from ..model.terrain import MAX_RESOLUTION_M, MIN_RESOLUTION_M
+
+    if not MIN_RESOLUTION_M <= res <= MAX_RESOLUTION_M:  # a Terrain's bounds (5e-324 overflowed)
+        raise ConfigError(f"resolution_m must lie in {fmt(MIN_RESOLUTION_M)}..{fmt(MAX_RESOLUTION_M)} m "
+                          f"(a Terrain's bounds), got {fmt(resolution_m)}; resolution is in metres")
     return res
 
 
