@@ -434,3 +434,26 @@ def test_bench_store_prints_its_figures(tmp_path):
     d = json.loads(r.output[r.output.index("{"):])
     assert d["las_points"] == 30000 and d["las_store_s"] > 0 and d["las_store_peak_rss_bytes"] > 0
     assert d["dem_cells"] == 90000 and d["dem_store_mcells_per_s"] > 0
+
+
+def test_a_tile_write_that_dies_leaves_the_old_tile(tmp_path, monkeypatch):
+    T = _terrain(64, 64)
+    src = ArraySource(T)
+    with TileStoreWriter(tmp_path / "s", src.info, tile=32) as wr:
+        wr.write(0, 0, src.read(0, 64, 0, 64))
+    before = np.load(tmp_path / "s" / "tiles" / "r0_c0.npy")
+
+    def dying_save(fh, arr, allow_pickle=False):
+        fh.write(b"\x93NUMPY half a tile")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(np, "save", dying_save)
+    other = Window(np.zeros((32, 32), np.float32), np.full((32, 32), MEASURED, np.uint8),
+                   np.ones((32, 32), bool), np.zeros((32, 32), np.float32))
+    with pytest.raises(OSError, match="disk full"):
+        TileStoreWriter.attach(tmp_path / "s").write(0, 0, other)
+    monkeypatch.undo()
+    after = np.load(tmp_path / "s" / "tiles" / "r0_c0.npy")
+    assert before.tobytes() == after.tobytes()
+    assert not [f for f in (tmp_path / "s" / "tiles").iterdir() if f.suffix != ".npy"]
+    assert not _same(TileStoreSource(tmp_path / "s").read(0, 64, 0, 64), T)

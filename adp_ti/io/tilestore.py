@@ -190,9 +190,13 @@ class TileStoreWriter:
 
     def _save(self, p: Path, rec: np.ndarray) -> None:
         tmp = p.with_name(f".{p.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-        with open(tmp, "wb") as fh:
-            np.save(fh, rec, allow_pickle=False)
-        os.replace(tmp, p)
+        try:
+            with open(tmp, "wb") as fh:
+                np.save(fh, rec, allow_pickle=False)
+            os.replace(tmp, p)  # atomic: readers see the old tile or the new one
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
         with self._lock:
             self.tiles_written += 1
 
