@@ -49,15 +49,17 @@ def measure(n_queries=50, densities=("low", "high"), ks=(1, 8), seed=0, repeats=
         for K in ks:
             planner = Planner(terrain, nodes_per_launch=K, **options)
             planner.plan(*queries[0])  # warm-up (compile, tables)
-            times, exps, search_s, ok, costs, lengths = [], [], [], 0, [], []
+            times, exps, search_s, ok, costs, lengths, smooth_s = [], [], [], 0, [], [], []
             for s, g in tqdm(queries, desc=f"{density} K={K}", leave=False, disable=None):
-                best_t, best_search = math.inf, math.inf
+                best_t, best_search, best_smooth = math.inf, math.inf, math.inf
                 for _ in range(repeats):
                     t0 = time.perf_counter()
                     r = planner.plan(s, g)
                     best_t = min(best_t, time.perf_counter() - t0)
                     best_search = min(best_search, r.stats["time_search_s"])
+                    best_smooth = min(best_smooth, r.stats.get("time_smooth_s", 0.0))
                 times.append(best_t)
+                smooth_s.append(best_smooth)
                 exps.append(r.stats["expansions"])  # deterministic: the same every run
                 search_s.append(best_search)
                 ok += r.ok
@@ -68,6 +70,7 @@ def measure(n_queries=50, densities=("low", "high"), ks=(1, 8), seed=0, repeats=
             rows.append({
                 "density": density, "K": K, "n": len(queries), "success": ok,
                 "median_ms": float(np.median(times) * 1e3), "p95_ms": float(np.percentile(times, 95) * 1e3),
+                "median_smooth_ms": float(np.median(smooth_s) * 1e3),
                 "mean_expansions": float(np.mean(exps)),
                 "expansions_per_s": float(np.sum(exps) / max(np.sum(search_s), 1e-9)),
                 "mean_cost": float(np.mean(costs)) if costs else float("nan"),
@@ -87,12 +90,13 @@ def run(threads=(1, 2), n_queries=50, ks=(1, 16), echo=print, repeats=3, **optio
          f"fastest of {repeats} runs per query; driving {options.get('driving') or 'default'}; "
          f"arch {results[0]['arch']}")
     echo(f"{'threads':>7} {'scene':>6} {'K':>4} {'ok':>6} {'median ms':>10} {'p95 ms':>8} "
-         f"{'expansions':>11} {'exp/s':>9} {'cost':>7} {'length':>7}")
+         f"{'expansions':>11} {'exp/s':>9} {'cost':>7} {'length':>7} {'smoother ms':>11}")
     for r in results:
         for row in r["rows"]:
             echo(f"{r['threads']:>7} {row['density']:>6} {row['K']:>4} {row['success']:>3}/{row['n']:<2} "
                  f"{row['median_ms']:>10.1f} {row['p95_ms']:>8.1f} {row['mean_expansions']:>11.0f} "
-                 f"{row['expansions_per_s']:>9.0f} {row['mean_cost']:>7.1f} {row['mean_length_m']:>7.1f}")
+                 f"{row['expansions_per_s']:>9.0f} {row['mean_cost']:>7.1f} {row['mean_length_m']:>7.1f} "
+                 f"{row.get('median_smooth_ms', 0.0):>11.1f}")
     return results
 
 

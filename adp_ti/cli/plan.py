@@ -402,6 +402,7 @@ def bench_plan(
     repeats: int = typer.Option(3, help="Runs per query; the fastest counts."),
     driving: str = typer.Option("default", help="Driving preset: default (reverse motion "
                                 "dearer), paper (the paper's costs) or forward_only."),
+    smooth: Optional[bool] = SMOOTH_OPT,
 ):
     """Median / p95 planning time and expansions per second on both paper scenes."""
     from ..bench.plan import run
@@ -409,8 +410,9 @@ def bench_plan(
 
     threads, k = number_list(threads, "--threads"), number_list(k, "--k")
     driving_options(driving)  # an unknown preset: one line naming the valid ones
+    extra = {} if smooth is None else {"smooth": bool(smooth)}
     run(threads=tuple(threads), n_queries=queries, ks=tuple(k), echo=typer.echo, repeats=repeats,
-        driving=driving)
+        driving=driving, **extra)
 
 
 @bench_app.command("modes")

@@ -117,12 +117,17 @@ def steering_rate(poses, steer, gear=None) -> np.ndarray:
 def _rollout(p0, d, ds, delta, L):
     """(n+1, 3) Euler rollout of a piece (position before turn, as rollout_many)."""
     n = delta.shape[0]
-    turn = d * ds * np.tan(delta) / L
-    yaw = p0[2] + np.r_[0.0, np.cumsum(turn)]
     mv = d * ds
-    x = p0[0] + np.r_[0.0, np.cumsum(mv * np.cos(yaw[:n]))]
-    y = p0[1] + np.r_[0.0, np.cumsum(mv * np.sin(yaw[:n]))]
-    return np.stack([x, y, yaw], axis=1)
+    out = np.empty((n + 1, 3))
+    out[0] = p0
+    np.cumsum(mv * np.tan(delta) / L, out=out[1:, 2])
+    out[1:, 2] += p0[2]
+    yaw = out[:n, 2]
+    np.cumsum(mv * np.cos(yaw), out=out[1:, 0])
+    np.cumsum(mv * np.sin(yaw), out=out[1:, 1])
+    out[1:, 0] += p0[0]
+    out[1:, 1] += p0[1]
+    return out
 
 
 class _Piece:
@@ -205,6 +210,21 @@ class _Piece:
         e[2] = wrap_angle(e[2]) * self.L
         return e, Jend
 
+    def _project(self, theta):
+        """``theta`` clipped to the steering limit and passed through a rate limiter
+        (forward, from the previous segment's steering, then backward), so that every knot
+        interval keeps ``|d steer / ds| <= max_rate``."""
+        th = np.clip(theta, -self.max_steer, self.max_steer)
+        step = self.max_rate * self.h * (1.0 - 1e-9)
+        if self.delta_prev is not None:
+            d0 = self.max_rate * self.ds_prev * (1.0 - 1e-9)
+            th[0] = min(max(th[0], self.delta_prev - d0), self.delta_prev + d0)
+        for i in range(1, th.shape[0]):
+            th[i] = min(max(th[i], th[i - 1] - step[i - 1]), th[i - 1] + step[i - 1])
+        for i in range(th.shape[0] - 2, -1, -1):
+            th[i] = min(max(th[i], th[i + 1] - step[i]), th[i + 1] + step[i])
+        return th
+
     def solve(self, iterations):
         self._prepare()
         theta = self.theta0.copy()
@@ -218,7 +238,7 @@ class _Piece:
                 step = np.linalg.solve(A + lam * (np.diag(np.diag(A)) + 1e-9 * np.eye(A.shape[0])), -g)
             except np.linalg.LinAlgError:
                 break
-            cand = np.clip(theta + step, -self.max_steer, self.max_steer)  # projected: |steer| <= max
+            cand = self._project(theta + step)  # projected: |steer| <= max, the rate limit
             r2, P2, d2, J2, _ = self.residuals(cand)
             f2 = r2 @ r2
             if f2 < f:
@@ -229,9 +249,9 @@ class _Piece:
             else:
                 lam *= 10.0
         # close the end pose: minimum-norm Gauss-Newton steps on its error alone
-        for _ in range(8):
+        for _ in range(10):
             e, Jend = self._end(theta)
-            if np.abs(e).max() < 1e-9:
+            if np.abs(e).max() < 1e-7:
                 break
             free = np.abs(theta) < self.max_steer - 1e-12  # knots at the steering limit stay there
             if free.sum() < 3:
@@ -241,7 +261,7 @@ class _Piece:
                 theta[free] -= Jf.T @ np.linalg.solve(Jf @ Jf.T, e)
             except np.linalg.LinAlgError:
                 break
-            theta = np.clip(theta, -self.max_steer, self.max_steer)
+            theta = self._project(theta)
         delta = self.B @ theta
         P = _rollout(self.p0, self.d, self.ds, delta, self.L)
         return P, delta, theta
@@ -292,6 +312,8 @@ def smooth(evaluator, vehicle, pe, weights, reverse_penalty: float = 1.0,
              "roll": np.array(pe.roll_rad), "forces": np.array(pe.forces_n),
              "clear": np.array(pe.clearance_m), "dist": np.array(pe.obstacle_dist_m)}
 
+    accepted = []  # (a, b, cost change) of the current piece's smoothed segments
+
     def keep(why):
         report["segments_kept"] += 1
         report["kept_reasons"][why] = report["kept_reasons"].get(why, 0) + 1
@@ -340,6 +362,7 @@ def smooth(evaluator, vehicle, pe, weights, reverse_penalty: float = 1.0,
                                      ("clear", ev.clearance_m), ("dist", ev.obstacle_dist_m)):
                         state[key][sl] = arr[1:]
                     report["segments_smoothed"] += 1
+                    accepted.append((a, b, new - old))
                     return
         if why in ("invalid", "cost") and not retried:
             return attempt(a, b, opt.retry_deviation_weight, depth, True)
@@ -374,24 +397,34 @@ def smooth(evaluator, vehicle, pe, weights, reverse_penalty: float = 1.0,
         hi = min(b + 1, M - 1)
         before = step_costs(terms[a:hi + 1], w, gear[a:hi + 1], reverse_penalty).sum()
         done = report["segments_smoothed"]
+        accepted.clear()
         for lo_, hi_ in zip(edges[:-1], edges[1:]):
             if hi_ > lo_:
                 attempt(int(lo_) + 1, int(hi_), opt.deviation_weight, 0)
+        limit = before * (1.0 + opt.cost_tolerance) + 1e-6 * abs(before)
         after = step_costs(terms[a:hi + 1], w, gear[a:hi + 1], reverse_penalty).sum()
-        if report["segments_smoothed"] > done and after > before * (1.0 + opt.cost_tolerance) + 1e-6 * abs(before):
-            # the piece as a whole costs more: it keeps the search's sub-steps
-            poses[a:b + 1], steer[a:b + 1] = pe.poses[a:b + 1], pe.steer_rad[a:b + 1]
-            ev = evaluator.evaluate_path(poses[a - 1:hi + 1], gear[a - 1:hi + 1], steer[a - 1:hi + 1])
-            sl = slice(a, hi + 1)
-            terms[sl] = ev.terms[1:]
-            for key, arr in (("reason", ev.reason), ("z", ev.z_m), ("pitch", ev.pitch_rad),
-                             ("roll", ev.roll_rad), ("forces", ev.forces_n),
-                             ("clear", ev.clearance_m), ("dist", ev.obstacle_dist_m)):
-                state[key][sl] = arr[1:]
-            n_back = report["segments_smoothed"] - done
-            report["segments_smoothed"] = done
-            report["segments_kept"] += n_back
-            report["kept_reasons"]["piece cost"] = report["kept_reasons"].get("piece cost", 0) + n_back
+        if report["segments_smoothed"] > done and after > limit:
+            # the piece as a whole costs more: first the segments that cost more go back to
+            # the search's sub-steps, then, if the piece still costs more, all of them
+            for back in ([s_ for s_ in accepted if s_[2] > 0], accepted):
+                for a_, b_, _ in back:
+                    poses[a_:b_ + 1], steer[a_:b_ + 1] = pe.poses[a_:b_ + 1], pe.steer_rad[a_:b_ + 1]
+                ev = evaluator.evaluate_path(poses[a - 1:hi + 1], gear[a - 1:hi + 1], steer[a - 1:hi + 1])
+                sl = slice(a, hi + 1)
+                terms[sl] = ev.terms[1:]
+                for key, arr in (("reason", ev.reason), ("z", ev.z_m), ("pitch", ev.pitch_rad),
+                                 ("roll", ev.roll_rad), ("forces", ev.forces_n),
+                                 ("clear", ev.clearance_m), ("dist", ev.obstacle_dist_m)):
+                    state[key][sl] = arr[1:]
+                n_back = len(back)
+                report["segments_smoothed"] -= n_back
+                report["segments_kept"] += n_back
+                report["kept_reasons"]["piece cost"] = report["kept_reasons"].get("piece cost", 0) + n_back
+                after = step_costs(terms[a:hi + 1], w, gear[a:hi + 1], reverse_penalty).sum()
+                if after <= limit and bool(np.all(ev.reason[1:] == 0)):
+                    break
+                if back is not accepted:  # the rest go back too: do not count them twice
+                    accepted[:] = [s_ for s_ in accepted if s_[2] <= 0]
     from ..evaluation.base import PathEvaluation
 
     ds_all = np.zeros(M)
