@@ -535,3 +535,34 @@ def test_a_gridding_resolution_outside_a_terrains_bounds_is_one_line(rng, res):
     with pytest.raises(ConfigError, match="resolution_m must lie in") as info:
         Terrain.from_points(P, res)
     one_line(info.value)
+
+
+def test_taichi_that_cannot_reserve_its_memory_is_a_one_line_error():
+    # under an address-space limit a little above what is mapped, Taichi's 1 GiB memory
+    # pool cannot be reserved: a ConfigError naming the limit, not Taichi's RuntimeError
+    code = textwrap.dedent("""
+        import resource
+        from adp_ti.evaluation import runtime
+        from adp_ti.errors import ConfigError
+        runtime._import_taichi()
+        vm = [int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmSize:")][0] * 1024
+        lim = vm + 300 * 1024**2
+        resource.setrlimit(resource.RLIMIT_AS, (lim, lim))
+        runtime.configure(threads=1)
+        try:
+            runtime.ensure_initialised()
+        except ConfigError as exc:
+            print("REFUSED", exc)
+        except Exception as exc:
+            print("OTHER", type(exc).__name__, exc)
+        else:
+            print("INITIALISED")
+    """)
+    if not Path("/proc/self/status").exists():
+        pytest.skip("needs /proc")
+    p = bounded(["-c", code], timeout=120, limit=False)
+    out = [ln for ln in p.stdout.splitlines() if ln[:1].isupper()]
+    assert out and (out[-1].startswith("REFUSED") or out[-1] == "INITIALISED"), (p.stdout, p.stderr[-2000:])
+    if out[-1].startswith("REFUSED"):
+        one_line(out[-1])
+        assert "ulimit" in out[-1] or "cannot start" in out[-1]

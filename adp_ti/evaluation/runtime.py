@@ -384,11 +384,16 @@ def ensure_initialised():
         if arch_name == "cpu":
             kwargs["cpu_max_num_threads"] = threads
             check_threads_start(threads)
-        if os.environ.get("ADP_TI_DEBUG"):
-            ti.init(**kwargs)
-        else:
-            with contextlib.redirect_stdout(io.StringIO()):
+        try:
+            if os.environ.get("ADP_TI_DEBUG"):
                 ti.init(**kwargs)
+            else:
+                with contextlib.redirect_stdout(io.StringIO()):
+                    ti.init(**kwargs)
+        except (RuntimeError, MemoryError) as exc:  # e.g. its 1 GiB pool under `ulimit -v`
+            why = " ".join(str(exc).split())[:200] or type(exc).__name__
+            raise ConfigError(f"Taichi could not start ({why}); raise the memory limit (`ulimit -v`) "
+                              "or use fewer threads (--threads / ADP_TI_THREADS)") from None
         _state["initialised"] = True
         _state["arch"] = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
         _state["threads"] = threads
