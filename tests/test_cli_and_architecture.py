@@ -116,6 +116,7 @@ ALLOWED = {
     "open3d": {"adp_ti/io/", "adp_ti/cli/doctor.py"},
     "laspy": {"adp_ti/io/"},
     "rasterio": {"adp_ti/io/"},
+    "copclib": {"adp_ti/io/"},  # writes COPC files (tests, benchmarks)
     "pyproj": {"adp_ti/io/"},
     "pyogrio": {"adp_ti/io/"},
 }
