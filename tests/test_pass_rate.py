@@ -90,6 +90,15 @@ def test_no_obstacles_in_every_output(tmp_path):
     with open(csv_out) as fh:
         rows = list(csv.DictReader(fh))
     assert rows and all(row["obstacle_dist_m"] == "" for row in rows)
+    # the batch record: null, the failing terms and the smoother's report, valid JSON
+    from adp_ti.batch import plan_many
+
+    recs = plan_many(_uncertain_field(), [((5.0, 10.0, 0.0), (45.0, 10.0, 0.0))], progress=False)
+    rec = recs[0].to_record()
+    assert rec["status"] == "SUCCESS" and rec["min_obstacle_dist_m"] is None
+    assert sum(rec["pass_fail_by_term"].values()) == pytest.approx(1.0 - rec["pass_rate"], abs=1e-12)
+    assert "u" in rec["pass_fail_by_term"] and "cost_after" in rec["smoother"]
+    json.dumps(rec, allow_nan=False)
     # a map with obstacles: distances, and no empty cell
     t = paper_scene("high")
     r2 = Planner(t).plan((10.0, 10.0, 0.0), (60.0, 40.0, math.pi / 2))

@@ -156,6 +156,9 @@ class BatchResult:
     def from_plan(cls, query, res, keep_path: bool = True) -> "BatchResult":
         """From a :class:`~adp_ti.planner.PlanResult` or a :class:`PlanFailure`."""
         st = dict(res.stats or {})
+        for k in ("pass_rate", "pass_fail_by_term", "min_obstacle_dist_m"):  # for the record
+            if k in (res.metrics or {}):
+                st[k] = res.metrics[k]
         status = _status_code(res.status)
         time_s = float(st.get("time_heuristic_s", 0.0) + st.get("time_search_s", 0.0)
                        + st.get("time_shot_s", 0.0))
@@ -187,6 +190,15 @@ class BatchResult:
             "start": [float(v) for v in self.start],
             "goal": [float(v) for v in self.goal],
         }
+        if self.ok and "pass_rate" in self.stats:  # the pass rate and what fails it (docs/model.md)
+            d["pass_rate"] = float(self.stats["pass_rate"])
+            d["pass_fail_by_term"] = {k: float(v) for k, v in self.stats.get("pass_fail_by_term", {}).items()}
+            d["min_obstacle_dist_m"] = self.stats.get("min_obstacle_dist_m")  # None: no obstacle within 75 m
+        sm = self.stats.get("smoother")
+        if self.ok and isinstance(sm, dict):  # what the smoother did (docs/design.md, smoothing)
+            d["smoother"] = {k: sm[k] for k in ("segments_smoothed", "segments_kept", "cost_before", "cost_after",
+                                                "smoothness_before", "smoothness_after",
+                                                "max_steer_rate_after", "time_s") if k in sm}
         if poses:
             d["poses"] = [] if self.poses is None else np.round(self.poses, 6).tolist()
         else:
