@@ -143,11 +143,13 @@ def test_ray_engine_equals_the_sequential_loop_and_survives_a_dead_actor(terrain
 
 def test_a_killed_worker_costs_only_its_queries(terrain, queries, monkeypatch):
     """The worker SIGKILLs itself right after reporting 'here' (fault injection): the rest
-    of its chunk gets WORKER_DIED records, a replacement plans the other chunks."""
+    of its chunk gets WORKER_DIED records, a replacement plans the other chunks.  (The
+    workers alone, caller_plans=False: this process would plan 'here' itself.)"""
     good = [q for q in queries if q.id.startswith("q")]
     batch = [Query("here", (3.0, 3.0, 0.0), (3.0, 3.0, 0.0))] + good[:5]
     monkeypatch.setenv(FAULT_ENV, "here")
-    got = plan_many(terrain, batch, engine="processes", workers=1, chunk_size=3, progress=False, **OPTS)
+    got = plan_many(terrain, batch, engine="processes", workers=1, chunk_size=3, progress=False,
+                    caller_plans=False, **OPTS)
     status = {r.id: r.status for r in got}
     assert status["here"] == "SUCCESS"
     died = [r for r in got[1:3]]

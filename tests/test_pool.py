@@ -171,12 +171,15 @@ from adp_ti import scenes
 from adp_ti.batch import Pool, plan_many
 t = scenes.small_scene("low", 1)
 pairs = [((3.0, 3.0, 0.0), (3.0, 3.0, 0.0)), ((3.0, 3.0, 0.0), (20.0, 3.0, 0.0))]
-r = plan_many(t, pairs, engine="processes", workers=2, progress=False, max_expansions=4000)
-with Pool(t, workers=1, max_expansions=4000) as pool:
+r = plan_many(t, pairs, engine="processes", workers=2, progress=False, max_expansions=4000, caller_plans=False)
+with Pool(t, workers=1, max_expansions=4000, caller_plans=False) as pool:
     r2 = pool.plan_many(pairs, progress=False)
     from adp_ti.evaluation import runtime
-    print("PARENT TAICHI", runtime.info()["initialised"], pool.startup()[0]["soft_walls_from_parent"], flush=True)
+    print("PARENT TAICHI", runtime.info()["initialised"], pool.wait_ready().startup()[0]["soft_walls_from_parent"],
+          flush=True)
 print("STATUS", [x.status for x in r], [x.status for x in r2], flush=True)
+r3 = plan_many(t, pairs, engine="processes", workers=2, progress=False, max_expansions=4000)  # this process plans too
+print("HYBRID", [x.status for x in r3], flush=True)
 """
 
 
@@ -190,8 +193,10 @@ def test_a_script_without_a_main_guard_runs(tmp_path):
     assert "Traceback" not in r.stderr, r.stderr[-3000:]
     assert r.stdout.count("MAIN RAN") == 1, r.stdout
     assert "STATUS ['SUCCESS', 'SUCCESS'] ['SUCCESS', 'SUCCESS']" in r.stdout, r.stdout
-    # a parent that never ran Taichi is not made to (its workers make their own soft walls)
+    # with caller_plans=False a parent that never ran Taichi is not made to (its workers
+    # make their own soft walls); by default it plans too, also without a main guard
     assert "PARENT TAICHI False False" in r.stdout, r.stdout
+    assert "HYBRID ['SUCCESS', 'SUCCESS']" in r.stdout, r.stdout
 
 
 LONG_BATCH = """

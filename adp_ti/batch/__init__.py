@@ -71,7 +71,7 @@ def plan_many(terrain, queries: Sequence, *, engine: str = "local", workers: Opt
               on_result: Optional[Callable[[BatchResult], None]] = None,
               cancel: Optional[Callable[[], bool]] = None, planner=None, keep_paths: bool = True,
               on_started: Optional[Callable[[], None]] = None, start_together: bool = False,
-              **planner_kwargs) -> list[BatchResult]:
+              caller_plans: Optional[bool] = None, **planner_kwargs) -> list[BatchResult]:
     """Plan every query on ``terrain``; results in query order.
 
     Args:
@@ -82,7 +82,9 @@ def plan_many(terrain, queries: Sequence, *, engine: str = "local", workers: Opt
         engine: ``local``, ``processes`` or ``ray`` (or any engine registered in
             :data:`ENGINES`, :mod:`adp_ti.batch.engines`).
         workers: worker processes / Ray actors (default: the cores of this machine, or
-            of the Ray cluster); not for ``local``.
+            of the Ray cluster); not for ``local``.  For ``processes``, where this process
+            plans too (``caller_plans``), the most workers to start: only those whose
+            start-up the batch can repay are started (none for a short batch).
         address: the Ray cluster (``ray.init(address=...)``; default: a local one).
         threads: Taichi CPU threads per worker (default: cores // workers).
         chunk_size: queries handed to a worker at a time (default: chunks that shrink
@@ -98,7 +100,11 @@ def plan_many(terrain, queries: Sequence, *, engine: str = "local", workers: Opt
         on_started: called once the planner(s) are built (every first worker ready), so
             that set-up and planning can be timed apart.
         start_together: hold the first chunk back until every first worker is ready
-            (``processes`` / ``ray``; for benchmarks).
+            (``processes`` / ``ray``; for benchmarks; this process then does not plan).
+        caller_plans: ``processes``: this process builds its own planner and plans at
+            once, beside the workers, which join as they become ready (default: yes,
+            unless its Taichi runtime already runs on another arch); False: the workers
+            alone, as many as ``workers``, all started at once.
         **planner_kwargs: :class:`~adp_ti.Planner` arguments (weights, mode, vehicle,
             max_time_s, nodes_per_launch, ...), the same for every worker.
     """
@@ -142,7 +148,7 @@ def plan_many(terrain, queries: Sequence, *, engine: str = "local", workers: Opt
     try:
         run_engine(terrain, qs, got, planner=planner, planner_kwargs=planner_kwargs, workers=workers,
                    address=address, threads=threads, chunk_size=chunk_size, cancel=cancelled,
-                   start_together=start_together, on_started=on_started)
+                   start_together=start_together, on_started=on_started, caller_plans=caller_plans)
     finally:
         bar.close()
     for i, r in enumerate(results):

@@ -176,6 +176,30 @@ def _soft_walls_for_workers(folder, planner_kwargs: dict) -> Optional[str]:
     return SOFT_WALLS_FILE
 
 
+def _soft_walls_from(planner, folder, planner_kwargs: dict) -> Optional[str]:
+    """As :func:`_soft_walls_for_workers`, from this process's own ``planner`` of the same
+    terrain and arguments (the caller of a hybrid batch): its whole-map soft walls,
+    which it has made or will make anyway, written for the workers to adopt."""
+    from ..evaluation import runtime
+    from ..heuristics import HeuristicBuilder
+
+    kw = dict(planner_kwargs)
+    info = runtime.info()
+    if (not info["initialised"] or info["arch"] not in runtime.CPU_ARCH_NAMES
+            or kw.get("evaluator", "taichi") != "taichi" or not kw.get("terrain_walls", True)
+            or threading.current_thread() is not threading.main_thread() or HeuristicBuilder.AXIS_MASKS
+            or planner.heuristics.axis_masks_on):
+        return None
+    H, W = planner.terrain.shape
+    if H * W > HeuristicBuilder.SMALL_MAP_CELLS:
+        return None
+    soft = planner.soft_walls()
+    if soft is None:
+        return None
+    np.save(Path(folder) / SOFT_WALLS_FILE, np.ascontiguousarray(soft, dtype=bool), allow_pickle=False)
+    return SOFT_WALLS_FILE
+
+
 def _adopt_soft_walls(planner, folder, name) -> bool:
     """A worker takes the soft walls its parent wrote (``name`` in the shared folder)."""
     if name is None:
@@ -260,6 +284,7 @@ def _serve(conn, cfg) -> None:
         return
     from .local import run_local
 
+    _start_fault()
     fault = os.environ.get(FAULT_ENV)
     conn.send(("ready", os.getpid(), {"cpu_s": time.process_time(), "planner_cpu_s": cpu_planner,
                                       "soft_walls_from_parent": bool(adopted)}))
@@ -276,6 +301,22 @@ def _serve(conn, cfg) -> None:
 
         run_local(planner, [q for _, q in items], on_result)
         conn.send(("done", chunk_id))
+
+
+def _start_fault() -> None:
+    """Testing hook (fault injection): with ``$ADP_TI_BATCH_FAULT_AT_START`` naming a
+    file, the first worker that removes it SIGKILLs itself just before it would report
+    ready, as a worker that crashes during its start-up."""
+    from .processes import START_FAULT_ENV
+
+    flag = os.environ.get(START_FAULT_ENV)
+    if not flag:
+        return
+    try:
+        os.remove(flag)
+    except OSError:
+        return
+    os.kill(os.getpid(), signal.SIGKILL)
 
 
 _PENDING = object()  # the parent's preparation is still being made
@@ -430,7 +471,8 @@ class Pool:
     """
 
     def __init__(self, terrain, workers: Optional[int] = None, *, threads: Optional[int] = None,
-                 max_start_failures: int = 3, **planner_kwargs):
+                 max_start_failures: int = 3, start: bool = True, caller_plans: Optional[bool] = None,
+                 **planner_kwargs):
         self.workers = (max(1, os.cpu_count() or 1) if workers is None
                         else positive_int(workers, "workers"))
         self.threads = (max(1, (os.cpu_count() or 1) // self.workers) if threads is None
@@ -449,15 +491,25 @@ class Pool:
             terrain = load_terrain_spec(terrain)
         self.terrain = terrain
         self.max_start_failures = max_start_failures
+        self.caller_plans = caller_plans
+        #: the cores this process and the workers share: this process plans beside the
+        #: workers while fewer ready workers than this are planning
+        self.cores = max(1, os.cpu_count() or 1)
+        self._planner_kwargs = dict(planner_kwargs)
+        self._caller = None  # this process's own planner (built at the first call that plans here)
+        self.last_run: dict = {}  # how the last call went (see run)
         self._pool: list[_Worker] = []
         self._error: Optional[BaseException] = None
         self._start_failures = 0
         self._closed = False
         self._lock = threading.Lock()
-        self.folder = _make_folder(terrain)
+        self.folder: Optional[Path] = None
+        self._soft = _PENDING
         _live.add(self)
         _install_sigterm()
-        self._soft = _PENDING
+        if not start:  # workers started by run(), when a batch can repay them
+            return
+        self.folder = _make_folder(terrain)
         try:
             self._pool = [_Worker(self.folder, self._kwargs, self.threads) for _ in range(self.workers)]
             # while the workers start: what they would each compute on their first query
@@ -492,7 +544,8 @@ class Pool:
             return
         self._closed = True
         interrupted = None
-        shutil.rmtree(self.folder, ignore_errors=True)  # first: the workers hold it mapped
+        if self.folder is not None:
+            shutil.rmtree(self.folder, ignore_errors=True)  # first: the workers hold it mapped
         for w in list(self._pool):
             try:
                 w.stop(timeout if w.chunk is None else 0.2)
@@ -510,7 +563,8 @@ class Pool:
         if self._closed:
             return
         self._closed = True
-        shutil.rmtree(self.folder, ignore_errors=True)
+        if self.folder is not None:
+            shutil.rmtree(self.folder, ignore_errors=True)
         for w in self._pool:
             try:
                 w.proc.kill()
@@ -547,9 +601,11 @@ class Pool:
     def plan_many(self, queries: Sequence, *, chunk_size: Optional[int] = None, progress: bool = True,
                   on_result: Optional[Callable] = None, cancel: Optional[Callable[[], bool]] = None,
                   keep_paths: bool = True, on_started: Optional[Callable[[], None]] = None,
-                  start_together: bool = False) -> list:
+                  start_together: bool = False, caller_plans: Optional[bool] = None) -> list:
         """Plan ``queries`` on the pool's workers: the arguments and the results are those
-        of :func:`adp_ti.batch.plan_many` (one :class:`BatchResult` per query, in order)."""
+        of :func:`adp_ti.batch.plan_many` (one :class:`BatchResult` per query, in order).
+        ``caller_plans`` (default: the pool's, else yes): this process plans too while
+        fewer ready workers than cores are planning (a new pool's first call)."""
         from . import plan_many
 
         if self._closed:
@@ -559,15 +615,35 @@ class Pool:
             return plan_many(self.terrain, queries, engine="processes", workers=self.workers,
                              threads=self.threads, chunk_size=chunk_size, progress=progress,
                              on_result=on_result, cancel=cancel, keep_paths=keep_paths,
-                             on_started=on_started, start_together=start_together)
+                             on_started=on_started, start_together=start_together,
+                             caller_plans=self.caller_plans if caller_plans is None else caller_plans)
         finally:
             _current.reset(token)
 
+    def _ensure_folder(self) -> Path:
+        if self.folder is None:
+            self.folder = _make_folder(self.terrain)
+        return self.folder
+
+    def caller_planner(self):
+        """This process's own planner of the pool's terrain and arguments (built once)."""
+        if self._caller is None:
+            from ..planner import Planner
+
+            self._caller = Planner(self.terrain, **self._planner_kwargs).prepare()
+        return self._caller
+
     def run(self, queries, on_result, *, chunk_size=None, cancel=None, start_together=False,
-            on_started=None) -> None:
+            on_started=None, caller_plans=None, caller=None, sizer=None) -> None:
         """The engine's loop (:func:`adp_ti.batch.processes.run_processes`):
-        ``on_result(index, PlanResult | PlanFailure)`` as results arrive."""
-        from .processes import split_chunks
+        ``on_result(index, PlanResult | PlanFailure)`` as results arrive.
+
+        ``caller``: a planner of this process that plans chunks too (the hybrid loop,
+        :meth:`_run_hybrid`); by default this pool's own (:meth:`caller_planner`) unless
+        ``caller_plans`` is False, ``start_together`` is set or this process's Taichi
+        runs on another arch.  ``sizer``: a :class:`~adp_ti.batch.processes.Sizer` that
+        decides how many workers to start (a pool made with ``start=False``)."""
+        from .processes import caller_can_plan, region_order, split_chunks
 
         if not self._lock.acquire(blocking=False):
             raise ConfigError("this Pool is already planning a batch (from another thread); one "
@@ -575,17 +651,28 @@ class Pool:
         try:
             if self._closed:
                 raise ConfigError("this Pool is closed; make a new one")
-            if self._error is not None:
-                raise self._error
             queries = list(queries)
+            if caller is None and caller_plans is not False and not start_together \
+                    and threading.current_thread() is threading.main_thread() \
+                    and caller_can_plan(self._planner_kwargs):
+                caller = self.caller_planner()
+            if caller is None and self._error is not None:
+                raise self._error
             if not queries:
                 return
+            order = region_order(self.terrain, queries)
+            pending = deque((next(_ids), c) for c in split_chunks([(i, queries[i]) for i in order],
+                                                                    self.workers + (caller is not None),
+                                                                    chunk_size))
+            if caller is not None:
+                self._run_hybrid(queries, pending, on_result, caller, sizer, cancel, on_started)
+                return
+            self._ensure_folder()
             while len(self._pool) < self.workers:  # workers lost after an earlier batch
                 self._pool.append(_Worker(self.folder, self._kwargs, self.threads, self._soft))
-            pending = deque((next(_ids), c) for c in split_chunks(list(enumerate(queries)), self.workers,
-                                                                    chunk_size))
             mine = {cid for cid, _ in pending}
             hold, announced = start_together, False
+            t0 = time.perf_counter()
             while True:
                 if cancel is not None and cancel():
                     return  # the workers finish their chunks; their results are dropped
@@ -603,11 +690,178 @@ class Pool:
                     break
                 self._poll(on_result, mine, 1.0)
                 self._replace(bool(pending))
+            self.last_run = {"caller_queries": 0, "worker_queries": len(queries), "workers": len(self._pool),
+                             "wall_s": time.perf_counter() - t0, "startup_hidden_s": 0.0}
         except BaseException:
             self.close(0.2)  # Ctrl-C or an error: no waiting for chunks in progress
             raise
         finally:
             self._lock.release()
+
+    def _run_hybrid(self, queries, pending, on_result, caller, sizer, cancel, on_started) -> None:
+        """This process plans chunks from ``pending`` with ``caller`` while a thread
+        serves the workers (starts those the ``sizer`` asks for, or the pool's own, hands
+        them chunks from the same queue, collects their results).  Every result is
+        reported from this thread, once; a worker that cannot start (it dies, or its
+        planner fails) is no loss: this process plans what the workers do not."""
+        import queue as _queue
+
+        from .local import run_local
+        from .processes import note_startup
+
+        n = len(queries)
+        lk = threading.Lock()
+        inbox: "_queue.SimpleQueue" = _queue.SimpleQueue()
+        stop = threading.Event()
+        mine = {cid for cid, _ in pending}
+        done: set = set()
+        wanted = [self.workers if sizer is None else 0]
+        blocked = [self._error is not None]  # no (more) workers for this call
+        problems: list = []
+        crashed = threading.Event()
+        stats = {"caller_queries": 0, "worker_queries": 0, "caller_busy_s": 0.0, "spawned": [],
+                 "sizer": None}
+        t0 = time.perf_counter()
+
+        def serve():
+            try:
+                while not stop.is_set():
+                    want = wanted[0]
+                    if not blocked[0] and not self._closed and len(self._pool) < want:
+                        try:
+                            self._ensure_folder()
+                            while len(self._pool) < want:
+                                self._pool.append(_Worker(self.folder, self._kwargs, self.threads, self._soft))
+                                stats["spawned"].append(time.perf_counter())
+                        except Exception as exc:  # noqa: BLE001 - no folder, no process: plan here
+                            blocked[0] = True
+                            problems.append(exc)
+                    with lk:
+                        for w in self._pool:
+                            if w.ready and not w.dead and w.chunk is None and pending:
+                                chunk = pending.popleft()
+                                if not w.give(*chunk):
+                                    pending.appendleft(chunk)
+                    if not any(not w.dead for w in self._pool):
+                        stop.wait(0.02)
+                    else:
+                        try:
+                            self._poll(lambda i, r: inbox.put((i, r, "worker")), mine, 0.05)
+                        except Exception as exc:  # noqa: BLE001 - a worker that cannot start
+                            blocked[0] = True
+                            problems.append(exc)
+                    for w in self._pool:
+                        if w.ready and w.startup_s is not None and not getattr(w, "noted", False):
+                            w.noted = True
+                            note_startup(w.stats.get("cpu_s"))
+                    with lk:
+                        more = bool(pending)
+                    self._replace(more and not blocked[0])
+            except BaseException as exc:  # noqa: BLE001 - the caller plans what is left
+                problems.append(exc)
+                crashed.set()
+
+        def report(i, res, who) -> None:
+            if i in done:
+                return
+            done.add(i)
+            stats["worker_queries" if who == "worker" else "caller_queries"] += 1
+            on_result(i, res)
+
+        def deliver() -> None:
+            while True:
+                try:
+                    i, res, who = inbox.get_nowait()
+                except _queue.Empty:
+                    return
+                report(i, res, who)
+
+        def cancelled() -> bool:
+            deliver()
+            return cancel is not None and cancel()
+
+        def caller_may_plan() -> bool:
+            ready = sum(1 for w in list(self._pool) if w.ready and not w.dead)
+            return crashed.is_set() or ready < self.cores or (blocked[0] and ready == 0)
+
+        if sizer is not None:
+            sizer.start(time.perf_counter())
+        th = threading.Thread(target=serve, name="adp-ti-pool-server", daemon=True)
+        th.start()
+        try:
+            if on_started is not None:
+                on_started()
+            while len(done) < n:
+                if cancelled():
+                    return
+                chunk = None
+                if caller_may_plan():
+                    with lk:
+                        chunk = pending.popleft() if pending else None
+                if chunk is not None:
+                    _, items = chunk
+                    tc = time.perf_counter()
+
+                    def own(k, res, items=items):
+                        if sizer is not None:  # first: a worker to start starts now
+                            with lk:
+                                left = sum(len(c) for _, c in pending)
+                            want = sizer.update(time.perf_counter(), left)
+                            if want > wanted[0]:
+                                self._prepare_for_workers(caller)
+                                wanted[0] = want
+                        report(items[k][0], res, "caller")
+                        deliver()
+
+                    run_local(caller, [q for _, q in items], own, cancel=cancelled)
+                    stats["caller_busy_s"] += time.perf_counter() - tc
+                    if cancel is not None and cancel():
+                        return
+                    continue
+                if crashed.is_set():  # the server is gone: what it held is planned here
+                    with lk:
+                        held = {i for _, c in pending for i, _ in c}
+                        rest = [(i, queries[i]) for i in range(n) if i not in done and i not in held]
+                        if rest:
+                            pending.append((next(_ids), rest))
+                    continue
+                try:
+                    i, res, who = inbox.get(timeout=0.05)
+                except _queue.Empty:
+                    continue
+                report(i, res, who)
+        finally:
+            stop.set()
+            th.join(5.0)
+            t_end = time.perf_counter()
+            hidden = 0.0
+            for w in self._pool:
+                if w.ready and w.startup_s is not None:
+                    hidden += max(0.0, min(w.startup_s, t_end - w.t_start))
+            stats.update(wall_s=t_end - t0, workers=len(self._pool), startup_hidden_s=hidden,
+                         worker_startup=[w.startup_s for w in self._pool if w.startup_s is not None],
+                         spawned=[round(t - t0, 3) for t in stats["spawned"]],
+                         sizer=None if sizer is None else list(sizer.decisions),
+                         problems=[f"{type(e).__name__}: {e}" for e in problems])
+            self.last_run = stats
+        if problems:
+            import warnings
+
+            warnings.warn(f"batch workers could not start or serve ({stats['problems'][0]}); this process "
+                          "planned their share of the batch", RuntimeWarning, stacklevel=4)
+
+    def _prepare_for_workers(self, caller) -> None:
+        """Before the first worker of a lazily started pool: the shared folder, and the
+        soft walls of this process's planner for the workers to adopt (the
+        small-map rule of :func:`_soft_walls_for_workers`)."""
+        if self._soft is not _PENDING:
+            return
+        self._soft = None
+        try:
+            folder = self._ensure_folder()
+            self._soft = _soft_walls_from(caller, folder, self._planner_kwargs)
+        except Exception:  # noqa: BLE001 - the workers make their own
+            self._soft = None
 
     def _poll(self, on_result, mine, timeout) -> None:
         by = {w.conn: w for w in self._pool if not w.dead}

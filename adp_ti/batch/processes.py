@@ -37,15 +37,44 @@ LAYERS = ("elevation", "obstacles", "uncertainty", "valid", "variance", "count")
 # testing hook (fault injection): a worker kills itself with SIGKILL right after it has
 # sent the result of the query with this id, as a crashing worker would
 FAULT_ENV = "ADP_TI_BATCH_FAULT_AFTER"
+# testing hook: the first worker to remove the file this names SIGKILLs itself during its
+# start-up, just before it would report ready (adp_ti.batch.pool._start_fault)
+START_FAULT_ENV = "ADP_TI_BATCH_FAULT_AT_START"
 
 
 # ---- the shared terrain ----------------------------------------------------------------
 
 
+TILED_FILE = "tiled.pkl"
+
+
+def _is_tiled(terrain) -> bool:
+    from ..model.tiled import TiledTerrain
+
+    return isinstance(terrain, TiledTerrain)
+
+
 def share_terrain(terrain, folder) -> Path:
-    """Write ``terrain`` as memory-mappable ``.npy`` layers + ``meta.json`` in ``folder``."""
+    """Write ``terrain`` in ``folder`` for the workers: an in-memory
+    :class:`~adp_ti.Terrain` as memory-mappable ``.npy`` layers + ``meta.json``; a
+    :class:`~adp_ti.model.tiled.TiledTerrain` as its pickle (``tiled.pkl``: the source's
+    path and options, no cells, no cache), so that every worker opens the same DEM, VRT,
+    tile store or COPC itself and reads only the tiles its queries reach.  A tiled
+    terrain over an in-memory map (:class:`~adp_ti.model.tiles.ArraySource`) shares
+    that map's layers as ``.npy`` files and pickles the rest."""
+    import pickle
+
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
+    if _is_tiled(terrain):
+        from ..model.tiles import ArraySource
+
+        shell = terrain.__getstate__()
+        if isinstance(terrain.source, ArraySource):
+            share_terrain(terrain.source.terrain, folder)
+            shell["source"] = None  # rebuilt around the memory-mapped layers
+        (folder / TILED_FILE).write_bytes(pickle.dumps(shell))
+        return folder
     for name in LAYERS:
         arr = getattr(terrain, name)
         if arr is not None:
@@ -56,23 +85,68 @@ def share_terrain(terrain, folder) -> Path:
         "hazards": terrain.hazard_array().tolist(),
         "name": terrain.name,
         "metadata": terrain.metadata,
+        "crs_wkt": getattr(terrain, "crs_wkt", None),
+        "unit_m": float(getattr(terrain, "unit_m", 1.0)),
     }
     (folder / "meta.json").write_text(json.dumps(meta, default=str))
     return folder
 
 
 def load_shared_terrain(folder):
-    """The terrain written by :func:`share_terrain`, its layers memory-mapped read-only."""
+    """The terrain written by :func:`share_terrain`: its layers memory-mapped read-only,
+    or the tiled terrain unpickled (its source reopened by path, an empty cache)."""
     from ..model.terrain import Hazard, Terrain
 
     folder = Path(folder)
+    if (folder / TILED_FILE).exists():
+        import pickle
+
+        from ..model.tiled import TiledTerrain
+        from ..model.tiles import ArraySource
+
+        shell = pickle.loads((folder / TILED_FILE).read_bytes())
+        if shell.get("source") is None:
+            shell["source"] = ArraySource(_load_arrays(folder, Hazard, Terrain))
+        tiled = TiledTerrain.__new__(TiledTerrain)
+        tiled.__setstate__(shell)
+        return tiled
+    return _load_arrays(folder, Hazard, Terrain)
+
+
+def _load_arrays(folder, Hazard, Terrain):
     meta = json.loads((folder / "meta.json").read_text())
     layers = {name: np.load(folder / f"{name}.npy", mmap_mode="r", allow_pickle=False)
               for name in LAYERS if (folder / f"{name}.npy").exists()}
     hz = np.asarray(meta["hazards"], dtype=float).reshape(-1, 6)
+    extra = {k: meta[k] for k in ("crs_wkt", "unit_m") if meta.get(k) is not None}
     return Terrain(resolution_m=meta["resolution_m"], origin_m=tuple(meta["origin_m"]),
                    hazards=tuple(Hazard(*row) for row in hz), name=meta["name"],
-                   metadata=meta["metadata"], **layers)
+                   metadata=meta["metadata"], **layers, **extra)
+
+
+def region_order(terrain, queries) -> list:
+    """The order in which a batch hands out ``queries``: on a
+    :class:`~adp_ti.model.tiled.TiledTerrain`, by the tile of each query's start-goal
+    midpoint (tiles row by row, in serpentine order; query order within a tile), so that
+    a chunk's queries, and a worker's consecutive chunks, read the same tiles from its
+    cache; on an in-memory terrain, query order.  A permutation of ``range(len(queries))``
+    (results still come back by index)."""
+    n = len(queries)
+    if not _is_tiled(terrain) or n < 2:
+        return list(range(n))
+    x0, y0 = terrain.origin_m
+    res, T = terrain.resolution_m, terrain.tile
+    H, W = terrain.shape
+
+    def key(k):
+        q = queries[k]
+        x = 0.5 * (float(q.start[0]) + float(q.goal[0]))
+        y = 0.5 * (float(q.start[1]) + float(q.goal[1]))
+        i = min(max(int((y - y0) / res), 0), H - 1) // T
+        j = min(max(int((x - x0) / res), 0), W - 1) // T
+        return (i, j if i % 2 == 0 else -j, k)
+
+    return sorted(range(n), key=key)
 
 
 # ---- the workers (adp_ti.batch.pool) ----------------------------------------------------
@@ -118,28 +192,160 @@ def split_chunks(items: list, workers: int, chunk_size=None) -> list:
     return out
 
 
+#: A worker's start-up before this process has seen one (seconds from its start to its
+#: first result on a free core: interpreter, imports, Taichi, kernels from the offline
+#: cache, the planner, its first query's set-up; 2-core VM, docs/batch.md).
+DEFAULT_STARTUP_S = 2.0
+#: A worker is started only where the model says it shortens the batch by this much.
+REPAY_MARGIN = 0.9
+#: The caller decides on workers once it has planned this many queries (or two, the
+#: second taking :data:`SIZE_AFTER_S` seconds), from its own pace.
+SIZE_AFTER_QUERIES = 3
+SIZE_AFTER_S = 0.3
+
+#: How the last hybrid batch of this process went (``Pool.last_run``: queries planned
+#: here and by the workers, workers started and when, start-up hidden, ...).
+last_stats: dict = {}
+_seen_startup: list = []  # start-ups of this process's workers (s), the latest last
+
+
+def note_startup(seconds) -> None:
+    """Record a worker's measured start-up for :func:`startup_estimate`."""
+    if seconds is not None and math.isfinite(seconds) and seconds > 0:
+        _seen_startup.append(float(seconds))
+        del _seen_startup[:-8]
+
+
+def startup_estimate() -> float:
+    """Seconds a new worker takes to be of use: the median of this process's last
+    start-ups (as if alone on a core), else :data:`DEFAULT_STARTUP_S`."""
+    if not _seen_startup:
+        return DEFAULT_STARTUP_S
+    return float(np.median(_seen_startup))
+
+
+def finish_time(work_s: float, k: int, startup_s: float, cores: int) -> float:
+    """The modelled wall time of ``work_s`` seconds of planning (at the caller's pace)
+    with the caller and ``k`` new workers on ``cores`` cores: while the workers start,
+    the caller plans with its share of the cores (all of one, or cores / (k + 1) when
+    the processes outnumber them) and each worker's start-up stretches by as much;
+    then min(k + 1, cores) processes plan what is left."""
+    if k <= 0:
+        return work_s
+    share = min(1.0, cores / (k + 1))
+    ready = startup_s / share
+    left = work_s - ready * share
+    if left <= 0:  # the batch is done before a worker is ready: it only slowed the caller
+        return work_s / share
+    return ready + left / max(1, min(k + 1, cores))
+
+
+def workers_to_start(work_s: float, max_workers: int, startup_s: float, cores: int) -> int:
+    """The number of workers (0 .. ``max_workers``) whose start-up the remaining
+    ``work_s`` seconds of planning repay: the one that minimises :func:`finish_time`,
+    and 0 unless it beats the caller alone by :data:`REPAY_MARGIN`."""
+    best, t_best = 0, work_s
+    for k in range(1, max_workers + 1):
+        t = finish_time(work_s, k, startup_s, cores)
+        if t < t_best - 1e-9:
+            best, t_best = k, t
+    return best if best and t_best < REPAY_MARGIN * work_s else 0
+
+
+class Sizer:
+    """The worker count of a batch whose caller plans too: asked after each of the
+    caller's results, it says how many workers should be running by now (never fewer
+    than before).  Its pace is the caller's own mean time per query, the first query
+    (the caller planner's first-query set-up) left out once there are more."""
+
+    def __init__(self, n_queries: int, max_workers: int, cores=None, startup_s=None):
+        self.n = int(n_queries)
+        self.max = int(max_workers)
+        self.cores = max(1, int(cores or os.cpu_count() or 1))
+        self.startup_s = startup_estimate() if startup_s is None else float(startup_s)
+        self.t0 = None
+        self.first = None
+        self.done = 0
+        self.wanted = 0
+        self.decisions: list = []  # (caller's queries done, remaining work s, workers wanted)
+
+    def start(self, now: float) -> None:
+        self.t0 = now
+
+    def pace(self, now: float) -> float:
+        if self.done >= 2 and self.first is not None:
+            return (now - self.first) / (self.done - 1)
+        return (now - self.t0) / max(1, self.done)
+
+    def update(self, now: float, remaining: int) -> int:
+        """The caller finished one more query at ``now``; ``remaining`` queries are not
+        yet handed out.  Returns the workers wanted."""
+        self.done += 1
+        if self.first is None:
+            self.first = now
+        if self.wanted >= self.max or remaining <= 0:
+            return self.wanted
+        # the first query (the caller planner's own first-query set-up) is no pace
+        if self.done < 2 or (self.done < SIZE_AFTER_QUERIES and now - self.first < SIZE_AFTER_S):
+            return self.wanted
+        work = remaining * self.pace(now)
+        k = workers_to_start(work, self.max, self.startup_s, self.cores)
+        if k > self.wanted:
+            self.decisions.append((self.done, round(work, 3), k))
+            self.wanted = k
+        return self.wanted
+
+
+def caller_can_plan(planner_kwargs) -> bool:
+    """Whether this process should plan a ``processes`` batch beside its workers: yes,
+    unless its Taichi runtime already runs on another arch than the one the planner
+    arguments ask for (its results would not be the workers')."""
+    from ..evaluation import runtime
+
+    kw = planner_kwargs or {}
+    if kw.get("evaluator", "taichi") != "taichi":
+        return True
+    info = runtime.info()
+    if not info["initialised"]:
+        return True
+    want = str(kw.get("arch") or os.environ.get("ADP_TI_ARCH") or "cpu").lower()
+    cpu = info["arch"] in runtime.CPU_ARCH_NAMES
+    return cpu == (want == "cpu")
+
+
 def run_processes(terrain, queries, on_result, *, workers=None, threads=None, chunk_size=None,
                   planner_kwargs=None, cancel=None, max_start_failures: int = 3,
-                  start_together: bool = False, on_started=None) -> None:
-    """Plan ``queries`` (a sequence of :class:`~adp_ti.batch.Query`) on ``workers``
-    worker processes; ``on_result(index, result)`` is called in this process as results
-    arrive (a PlanResult, or a PlanFailure for an error or a dead worker).  ``threads``:
-    Taichi CPU threads per worker (default: cores // workers).  ``on_started()`` is
-    called once every first worker is ready; ``start_together`` holds the first chunk
-    back until then (for benchmarks: the set-up and the planning are timed apart).
+                  start_together: bool = False, on_started=None, caller_plans=None) -> None:
+    """Plan ``queries`` (a sequence of :class:`~adp_ti.batch.Query`) on worker processes
+    and, unless ``caller_plans`` is False, in this process too; ``on_result(index,
+    result)`` is called in this process as results arrive (a PlanResult, or a
+    PlanFailure for an error or a dead worker).
+
+    * This process builds its own planner and plans at once, taking chunks from the
+      same queue as the workers.  Workers are started only when the batch can repay
+      their start-up (:class:`Sizer`, from this process's own pace; at most
+      ``workers``, default the machine's cores), join as they become ready, and this
+      process stops taking chunks while the ready workers fill the cores.
+    * ``caller_plans=False``, or ``start_together`` (the benchmarks' mode: the first
+      chunk held back until every first worker is ready), or a Taichi runtime on
+      another arch here: the ``workers`` processes alone, all started at once.
+
+    ``threads``: Taichi CPU threads per worker (default: cores // workers).
+    ``on_started()`` is called once planning starts: at once when this process plans,
+    else when every first worker is ready.  On a tiled terrain the queries are handed
+    out by region (:func:`region_order`).
 
     Inside :meth:`adp_ti.batch.Pool.plan_many` the pool's warm workers plan; otherwise a
-    :class:`~adp_ti.batch.Pool` is made for this call (at most one worker per chunk) and
-    closed at its end."""
+    :class:`~adp_ti.batch.Pool` is made for this call and closed at its end."""
     from .pool import Pool, current_pool
 
     queries = list(queries)
     pool = current_pool()
     if pool is not None:
         pool.run(queries, on_result, chunk_size=chunk_size, cancel=cancel, start_together=start_together,
-                 on_started=on_started)
+                 on_started=on_started, caller_plans=caller_plans)
         return
-    workers = default_workers() if workers is None else positive_int(workers, "workers")
+    max_workers = default_workers() if workers is None else positive_int(workers, "workers")
     planner_kwargs = dict(planner_kwargs or {})
     if "cancel" in planner_kwargs:
         raise ConfigError("the processes engine cannot send a cancel callable to its workers; pass "
@@ -147,18 +353,37 @@ def run_processes(terrain, queries, on_result, *, workers=None, threads=None, ch
     if not queries:
         return
     if threads is None:
-        threads = max(1, (os.cpu_count() or 1) // workers)
-    workers = min(workers, len(split_chunks(list(queries), workers, chunk_size)))
-    with Pool(terrain, workers, threads=threads, max_start_failures=max_start_failures,
+        threads = max(1, (os.cpu_count() or 1) // max_workers)
+    hybrid = (caller_plans is not False and not start_together and caller_can_plan(planner_kwargs))
+    if caller_plans and not hybrid and not start_together:
+        raise ConfigError("caller_plans=True, but this process's Taichi runtime runs on another arch than "
+                          "the planner arguments ask for; drop caller_plans or the arch")
+    if hybrid:
+        from ..planner import Planner
+
+        caller = Planner(terrain, **planner_kwargs).prepare()  # a bad argument raises here, typed
+        sizer = Sizer(len(queries), max_workers)
+        with Pool(terrain, max_workers, threads=threads, max_start_failures=max_start_failures,
+                  start=False, **planner_kwargs) as pool:
+            try:
+                pool.run(queries, on_result, chunk_size=chunk_size, cancel=cancel, on_started=on_started,
+                         caller=caller, sizer=sizer)
+            finally:
+                last_stats.clear()
+                last_stats.update(pool.last_run)
+        return
+    max_workers = min(max_workers, len(split_chunks(list(queries), max_workers, chunk_size)))
+    with Pool(terrain, max_workers, threads=threads, max_start_failures=max_start_failures,
               **planner_kwargs) as pool:
         pool.run(queries, on_result, chunk_size=chunk_size, cancel=cancel, start_together=start_together,
-                 on_started=on_started)
+                 on_started=on_started, caller_plans=False)
 
 
 @ENGINES.register("processes")
 def _engine(terrain, queries, on_result, *, workers=None, threads=None, chunk_size=None,
-            planner_kwargs=None, cancel=None, start_together=False, on_started=None, **_unused) -> None:
+            planner_kwargs=None, cancel=None, start_together=False, on_started=None, caller_plans=None,
+            **_unused) -> None:
     """The ``processes`` engine of :func:`adp_ti.batch.plan_many`."""
     run_processes(terrain, queries, on_result, workers=workers, threads=threads, chunk_size=chunk_size,
                   planner_kwargs=planner_kwargs, cancel=cancel, start_together=start_together,
-                  on_started=on_started)
+                  on_started=on_started, caller_plans=caller_plans)

@@ -4,7 +4,12 @@
   ``ray.init(address=...)`` joins an existing cluster; a Ray this engine started is
   shut down when the batch ends, one that was running is left running.
 * The terrain is put in Ray's object store once (``ray.put``); every actor receives the
-  reference and reads the arrays from the store (zero-copy on the actor's node).
+  reference and reads the arrays from the store (zero-copy on the actor's node).  A
+  :class:`~adp_ti.model.tiled.TiledTerrain` travels as its source's path and options:
+  every actor opens the same DEM / VRT / tile store / COPC and reads only its tiles, so
+  the nodes must reach it at the same path (a shared filesystem, or a GDAL remote path
+  such as ``/vsis3/...`` for a COG); queries are handed out by region
+  (:func:`~adp_ti.batch.processes.region_order`).
 * Each actor holds one Taichi runtime (its CPU threads set before the first kernel) and
   one :class:`~adp_ti.Planner` for its lifetime; chunks of queries are streamed to the
   idle actors and planned with :func:`adp_ti.batch.local.run_local`.
@@ -34,7 +39,7 @@ from collections import Counter, deque
 from ..errors import ConfigError, DependencyError, WorkerDied
 from ..validation import positive_int
 from .engines import ENGINES
-from .processes import FAULT_ENV, _portable, split_chunks
+from .processes import FAULT_ENV, _portable, region_order, split_chunks
 from .records import plan_failure, worker_died
 
 START_TIMEOUT_S = 300.0
@@ -296,13 +301,17 @@ def run_ray(terrain, queries, on_result, *, workers=None, address=None, threads=
         workers = total_cpus if workers is None else positive_int(workers, "workers")
         if threads is None:
             threads = max(1, total_cpus // workers)
-        items = list(enumerate(queries))
+        # by region on a tiled terrain (an actor's tile cache serves its next chunk too)
+        items = [(i, queries[i]) for i in region_order(terrain, queries)]
         pending = deque(split_chunks(items, workers, chunk_size))
         workers = min(workers, len(pending))
         env = {k: v for k, v in os.environ.items() if k.startswith(("ADP_TI_", "TI_"))}
         cpus = min(threads, total_cpus)
         actor_cls = ray.remote(num_cpus=cpus, max_restarts=0, max_task_retries=0)(_PlannerActor)
-        terrain_ref = ray.put(terrain)  # once; every actor reads it from the object store
+        # once; every actor reads it from the object store.  A TiledTerrain pickles as its
+        # source's path and options (no cells, no cache): each actor opens the same file
+        # or store itself, so every node must see it at that path (docs/batch.md)
+        terrain_ref = ray.put(terrain)
 
         starting: dict = {}  # ready() ref -> actor
         node_of: dict = {}  # ready actor -> its node's id
