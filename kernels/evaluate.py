@@ -61,7 +61,7 @@ def func_evaluate_primitive(terr: ti.template(), prm: ti.template(), parents: ti
         yaw = func_wrap_angle(yaw + dpsi)
         if reason == R_OK:
             r, pitch, roll, _pfl, _pfr, _prl, _prr, clear, _dis, ur, orate, fr = func_check_pose(
-                terr, prm, x, y, yaw, False)
+                terr, prm, x, y, yaw, False, True)
             if r != R_OK:
                 reason = r
                 fail = s + 1
@@ -128,7 +128,7 @@ def func_path_point(terr: ti.template(), prm: ti.template(), path: ti.template()
     y = path[m, 1]
     yaw = path[m, 2]
     r, pitch, roll, pfl, pfr, prl, prr, clear, dis, ur, orate, fr = func_check_pose(
-        terr, prm, x, y, yaw, True)
+        terr, prm, x, y, yaw, True, False)
     out[m, QO_REASON] = ti.cast(r, ti.f32)
     out[m, QO_PITCH] = pitch
     out[m, QO_ROLL] = roll

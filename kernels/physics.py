@@ -349,11 +349,16 @@ def func_obstacle_rate(prm: ti.template(), dis):
 
 
 @ti.func
-def func_check_pose(terr: ti.template(), prm: ti.template(), x, y, yaw, full: ti.template()):
+def func_check_pose(terr: ti.template(), prm: ti.template(), x, y, yaw, full: ti.template(),
+                    bound: ti.template()):
     """Every check of docs/model.md (feasibility) in order, and the per-metre cost rates.
 
     With ``full`` False the checks stop at the first failure (the search's fast path);
-    with ``full`` True every quantity is computed for every pose (path profiles).
+    with ``full`` True every quantity is computed for every pose (path profiles).  With
+    ``bound`` (and not ``full``) the clearance is first bounded from the L_GX, L_GY,
+    L_RDEV layers and computed exactly only when the bound does not clear the margin;
+    without it always exactly (the same verdict; a paged terrain's soft walls do so, so
+    that their tiles need no bound layers).
     Returns reason, pitch, roll, P_fl, P_fr, P_rl, P_rr, clearance, obstacle distance,
     uncertainty rate, obstacle rate (k_o g_o), hazard rate (k_f g_f)."""
     reason = R_OK
@@ -402,7 +407,7 @@ def func_check_pose(terr: ti.template(), prm: ti.template(), x, y, yaw, full: ti
                 reason = R_ROLL
         if ti.static(full) or reason == R_OK:
             exact = True
-            if ti.static(not full):
+            if ti.static(not full and bound):
                 # Fast path: a bound that already clears the margin decides validity; the
                 # primitive then reports the bound (a lower bound) instead of the minimum.
                 clear = func_clearance_lower_bound(terr, prm, inv_res, wm1, hm1, x, y, yaw,

@@ -63,7 +63,8 @@ def func_cell_soft_wall(terr: ti.template(), prm: ti.template(), heads: ti.templ
     cx, cy, n_heads = func_cell_poses(terr, prm, heads, i, j)
     for k in range(n_heads):
         r, _p, _r, _fl, _fr, _rl, _rr, _c, _d, _u, _o, _f = func_check_pose(
-            terr, prm, cx + heads[k, 0], cy + heads[k, 1], heads[k, 2], False)
+            terr, prm, cx + heads[k, 0], cy + heads[k, 1], heads[k, 2], False,
+            ti.static(len(terr.shape) == 3))
         if r == R_OK:
             wall = 0
             break
@@ -101,7 +102,8 @@ def func_cell_axis_mask(terr: ti.template(), prm: ti.template(), heads: ti.templ
         cover = ti.cast(heads[k, 3], ti.i32)
         if (mask | cover) != mask:
             r, _p, _r, _fl, _fr, _rl, _rr, _c, _d, _u, _o, _f = func_check_pose(
-                terr, prm, cx + heads[k, 0], cy + heads[k, 1], heads[k, 2], False)
+                terr, prm, cx + heads[k, 0], cy + heads[k, 1], heads[k, 2], False,
+            ti.static(len(terr.shape) == 3))
             if r == R_OK:
                 mask = mask | cover
                 if mask == full:

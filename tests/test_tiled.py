@@ -113,8 +113,9 @@ def test_tiled_planner_equals_whole_map_on_the_paper_scenes(density):
     qs = make_queries(t, 6, seed=4)
     queries = [(q.start, q.goal) for q in qs]
     queries.append(((6.0, 6.0, math.radians(45)), (92.0, 142.0, math.radians(90))))
-    # tiny tiles and a budget of ~0.6 MiB: the atlas and the tile cache both evict
-    tt = TiledTerrain(t, tile_cells=32, cache_mb=0.6)
+    # tiny tiles and budgets: the atlas (0.5 MiB, 17 slots) and the tile cache (0.6 MiB,
+    # 43 of the 70 tiles) both evict
+    tt = TiledTerrain(t, tile_cells=32, cache_mb=0.6, atlas_mb=0.5)
     pb = _same_plans(t, tt, queries)
     assert pb.evaluator.paging_stats()["tiles_evicted"] > 0
     assert tt.cache_info()["tiles_evicted"] > 0

@@ -49,19 +49,22 @@ class Atlas:
         self.sh = terrain.tile_shift
         self.nty, self.ntx = terrain.n_tiles
         self.slot_bytes = lay.N_LAYERS * (self.T + 1) ** 2 * 4
-        self.max_slots = max(2, terrain.budget_bytes // self.slot_bytes)
+        self.budget_bytes = terrain.atlas_budget_bytes
+        self.max_slots = max(2, self.budget_bytes // self.slot_bytes)
         if self.max_slots < 5:
             raise InputTooLarge(
-                f"the kernels' atlas holds {self.max_slots} tiles of {self.T} x {self.T} cells in the "
-                f"tile-cache budget of {terrain.budget_bytes / 1024**2:,.0f} MiB; a launch may need 4 "
-                "and a sentinel: raise the budget (ADP_TI_TILE_CACHE_MB) or use smaller tiles")
+                f"the kernels' atlas holds {self.max_slots} tiles of {self.T} x {self.T} cells in "
+                f"{self.budget_bytes / 1024**2:,.1f} MiB (TiledTerrain(atlas_mb=)); a launch "
+                "may need 4 and a sentinel: raise the budget (ADP_TI_TILE_CACHE_MB) or use smaller tiles")
         self.slot_of = np.zeros((self.nty, self.ntx), dtype=np.int32)  # 0: not loaded
         self.loaded = np.zeros((self.nty, self.ntx), dtype=bool)
+        self.bounded = np.zeros((self.nty, self.ntx), dtype=bool)  # its bound layers made
         self.tile_at = [(-1, -1)]  # slot -> tile (slot 0: the sentinel)
         self.last_use = [0]
         self.clock = 0
         self.free: list[int] = []
-        self.stats = {"tiles_paged": 0, "tiles_evicted": 0, "grows": 0, "time_s": 0.0}
+        self.stats = {"tiles_paged": 0, "tiles_bounded": 0, "tiles_evicted": 0, "grows": 0,
+                      "time_s": 0.0}
         res = terrain.resolution_m
         # the clearance-bound layers of a tile need this many cells of heights around it
         sigma = max(1.0, 0.5 * self.radius_m / res)
@@ -98,10 +101,12 @@ class Atlas:
         hi_i = np.clip(np.floor((y + reach_m) / span), 0, self.nty - 1).astype(np.int64)
         return lo_i, hi_i, lo_j, hi_j
 
-    def _resident(self, lo_i, hi_i, lo_j, hi_j) -> bool:
-        """True (and the tiles' use stamped) when the bounding box of the spans is loaded."""
+    def _resident(self, lo_i, hi_i, lo_j, hi_j, bound: bool) -> bool:
+        """True (and the tiles' use stamped) when the bounding box of the spans is loaded
+        (with its bound layers, when ``bound``)."""
         a0, a1, b0, b1 = lo_i.min(), hi_i.max(), lo_j.min(), hi_j.max()
-        if self.loaded[a0:a1 + 1, b0:b1 + 1].all():
+        box = (slice(a0, a1 + 1), slice(b0, b1 + 1))
+        if (self.bounded if bound else self.loaded)[box].all():
             self._touch(self.slot_of[a0:a1 + 1, b0:b1 + 1].ravel())
             return True
         return False
@@ -116,7 +121,7 @@ class Atlas:
                 need.update(zip(ii[ok].tolist(), jj[ok].tolist()))
         return need
 
-    def ranges(self, x, y, reach_m: float, room: int = 0) -> list[tuple[int, int]]:
+    def ranges(self, x, y, reach_m: float, room: int = 0, bound: bool = False) -> list[tuple[int, int]]:
         """Split the points (x, y) into consecutive ranges whose tiles (within
         ``reach_m``) fit in the atlas at once, ``room`` slots spare; usually one range,
         ``[(0, n)]``, already resident.  The caller pages each range in (:meth:`ensure`) before
@@ -126,12 +131,12 @@ class Atlas:
             return []
         self.clock += 1
         spans = self._spans(x, y, reach_m)
-        if self._resident(*spans):
+        if self._resident(*spans, bound):
             return [(0, n)]
         cap = self.max_slots - 1 - room
         need = self._needed(*spans)
         if len(need) <= cap:
-            self._page_in(need)
+            self._page_in(need, bound)
             return [(0, n)]
         lo_i, hi_i, lo_j, hi_j = (a.tolist() for a in spans)
         out, start, cur = [], 0, set()
@@ -140,7 +145,7 @@ class Atlas:
             if len(tiles) > cap:
                 raise InputTooLarge(
                     f"one pose reads {len(tiles)} terrain tiles, more than the kernels' atlas holds "
-                    f"({cap} in the tile-cache budget of {self.t.budget_bytes / 1024**2:,.1f} MiB); "
+                    f"({cap} in {self.budget_bytes / 1024**2:,.1f} MiB, TiledTerrain(atlas_mb=)); "
                     "raise ADP_TI_TILE_CACHE_MB or use larger tiles")
             if k > start and len(cur | tiles) > cap:
                 out.append((start, k))
@@ -149,21 +154,24 @@ class Atlas:
         out.append((start, n))
         return out
 
-    def ensure(self, x, y, reach_m: float) -> None:
+    def ensure(self, x, y, reach_m: float, bound: bool = False) -> None:
         """Make every tile within ``reach_m`` of the map-local points (x, y) resident
-        (they must fit: see :meth:`ranges`)."""
+        (they must fit: see :meth:`ranges`), with the clearance-bound layers when
+        ``bound`` (the primitive kernels' fast path reads them; the path and soft-wall
+        kernels do not, and a tile without them reads a rise bound of 1e6 m, which sends
+        any pose to the exact clearance)."""
         if not np.size(x):
             return
         self.clock += 1
         spans = self._spans(x, y, reach_m)
-        if not self._resident(*spans):
-            self._page_in(self._needed(*spans))
+        if not self._resident(*spans, bound):
+            self._page_in(self._needed(*spans), bound)
 
     def _touch(self, slots) -> None:
         for s in np.unique(slots).tolist():
             self.last_use[s] = self.clock
 
-    def _page_in(self, need: set) -> None:
+    def _page_in(self, need: set, bound: bool = False) -> None:
         import time
 
         t0 = time.perf_counter()
@@ -171,20 +179,27 @@ class Atlas:
         if len(need) + 1 > self.max_slots:  # the callers split launches (ranges) first
             raise InputTooLarge(
                 f"one launch needs {len(need)} terrain tiles, more than the kernels' atlas holds "
-                f"({self.max_slots - 1} in the tile-cache budget of "
-                f"{self.t.budget_bytes / 1024**2:,.1f} MiB); raise ADP_TI_TILE_CACHE_MB")
+                f"({self.max_slots - 1} in {self.budget_bytes / 1024**2:,.1f} MiB, TiledTerrain(atlas_mb=)"
+                "); raise ADP_TI_TILE_CACHE_MB")
         for k in need:
             if self.loaded[k]:
-                self.last_use[self.slot_of[k]] = self.clock
+                s = self.slot_of[k]
+                self.last_use[s] = self.clock
+                if bound and not self.bounded[k]:
+                    self._put(s, self._tile_block(*k, bound=True))
+                    self.bounded[k] = True
+                    self.stats["tiles_bounded"] += 1
         changed = False
         for k in missing:
             s = self._free_slot(need)
-            self._put(s, self._tile_block(*k))
+            self._put(s, self._tile_block(*k, bound=bound))
             self.slot_of[k] = s
             self.loaded[k] = True
+            self.bounded[k] = bound
             self.tile_at[s] = k
             self.last_use[s] = self.clock
             self.stats["tiles_paged"] += 1
+            self.stats["tiles_bounded"] += int(bound)
             changed = True
         if changed:
             self.ev._upload_pages()
@@ -206,6 +221,7 @@ class Atlas:
             k = self.tile_at[s]
             if k not in need:
                 self.loaded[k] = False
+                self.bounded[k] = False
                 self.slot_of[k] = 0
                 self.tile_at[s] = (-1, -1)
                 self.stats["tiles_evicted"] += 1
@@ -236,20 +252,26 @@ class Atlas:
         prep.kernel_put_slot(self.arr, slot, np.ascontiguousarray(block, dtype=np.float32))
 
     # ---- one tile's kernel layers ---------------------------------------------------------
-    def _tile_block(self, ti_: int, tj: int) -> np.ndarray:
+    def _tile_block(self, ti_: int, tj: int, bound: bool = True) -> np.ndarray:
         """(N_LAYERS, T + 1, T + 1) float32: the kernel layers of tile (ti, tj) and one
-        row and column beyond it (edge values repeated past the map's edge)."""
+        row and column beyond it (edge values repeated past the map's edge); without
+        ``bound`` the clearance-bound layers read a plane of slope 0 and a rise of 1e6 m
+        (nothing is decided by them)."""
         from .taichi_evaluator import clearance_bound_layers_fast
 
         t, T = self.t, self.T
         H, W = t.shape
         i0, j0 = ti_ * T, tj * T
         i1, j1 = min(i0 + T + 1, H), min(j0 + T + 1, W)
-        h = self.halo
+        h = self.halo if bound else 0
         a0, a1, b0, b1 = max(0, i0 - h), min(H, i1 + h), max(0, j0 - h), min(W, j1 + h)
         z = np.subtract(t.window("elevation_filled", a0, a1, b0, b1), np.float32(self.z_ref),
                         dtype=np.float32)
-        gx, gy, rdev = clearance_bound_layers_fast(z, t.resolution_m, self.radius_m, method=self.method)
+        if bound:
+            gx, gy, rdev = clearance_bound_layers_fast(z, t.resolution_m, self.radius_m, method=self.method)
+        else:
+            gx = gy = np.zeros_like(z)
+            rdev = np.full_like(z, 1.0e6)
         core = (slice(i0 - a0, i1 - a0), slice(j0 - b0, j1 - b0))
         block = np.empty((lay.N_LAYERS, T + 1, T + 1), dtype=np.float32)
         parts = {

@@ -227,10 +227,10 @@ class Evaluator(EvaluatorBase):
         pin[...] = parents_local
         parts = [(0, B)]
         if self.paged:
-            parts = self._atlas.ranges(pin[:, 0], pin[:, 1], self.primitive_reach_m)
+            parts = self._atlas.ranges(pin[:, 0], pin[:, 1], self.primitive_reach_m, bound=True)
         for a, b in parts:
             if len(parts) > 1:
-                self._atlas.ensure(pin[a:b, 0], pin[a:b, 1], self.primitive_reach_m)
+                self._atlas.ensure(pin[a:b, 0], pin[a:b, 1], self.primitive_reach_m, bound=True)
             serial = self._on_cpu and (b - a) * self.n_primitives < SERIAL_BELOW
             self._launch(serial, self._kern.kernel_evaluate_primitives_serial if serial
                          else self._kern.kernel_evaluate_primitives, pin[a:b], out[a:b])

@@ -162,16 +162,33 @@ class GraphRates:
     rate: np.ndarray
     hard: np.ndarray
 
+    #: Fine cells per band of rows when the rates are made (bounded working memory: the
+    #: float64 temporaries of a 73 M-cell window were several GiB made whole).
+    BAND_CELLS = 4_000_000
+
     @classmethod
     def make(cls, terrain, vehicle, params, weights, window, c) -> "GraphRates":
-        fine_rate, fine_wall = cell_rates(terrain, vehicle, params, weights, window)
-        # per metre of the vehicle centre: the length part at the length factor, the
-        # rest (evaluated at the centre, per rear-axle metre) at the turn factor
+        """The rates of ``window`` at cell factor ``c``, made in bands of rows (a multiple
+        of ``c`` rows each): the same numbers as the window made at once."""
+        i0, i1, j0, j1 = (int(v) for v in window)
         wl = float(np.asarray(weights, dtype=np.float64)[I_L])
-        fine_rate = wl * length_factor(vehicle, weights) + (fine_rate - wl) * turn_factor(vehicle)
-        rate = _block_reduce(fine_rate, c, np.min, np.inf)
-        rate = np.where(np.isfinite(rate), rate, fine_rate.max())
-        hard = _block_reduce(fine_wall, c, np.all, True)
-        for a in (fine_wall, rate, hard):
-            a.setflags(write=False)
-        return cls(tuple(int(v) for v in window), int(c), fine_wall, rate, hard)
+        lf, tf = length_factor(vehicle, weights), turn_factor(vehicle)
+        rows = max(c, (cls.BAND_CELLS // max(1, j1 - j0)) // c * c)
+        fine_wall = np.empty((i1 - i0, j1 - j0), dtype=bool)
+        rates, hards, top = [], [], -np.inf
+        for a in range(i0, i1, rows):
+            b = min(i1, a + rows)
+            fine_rate, fine_wall[a - i0:b - i0] = cell_rates(terrain, vehicle, params, weights, (a, b, j0, j1))
+            # per metre of the vehicle centre: the length part at the length factor, the
+            # rest (evaluated at the centre, per rear-axle metre) at the turn factor
+            fine_rate = wl * lf + (fine_rate - wl) * tf
+            top = max(top, float(fine_rate.max()))
+            rates.append(_block_reduce(fine_rate, c, np.min, np.inf))
+            hards.append(_block_reduce(fine_wall[a - i0:b - i0], c, np.all, True))
+            del fine_rate
+        rate = np.concatenate(rates) if len(rates) > 1 else rates[0]
+        rate = np.where(np.isfinite(rate), rate, top)
+        hard = np.concatenate(hards) if len(hards) > 1 else hards[0]
+        for arr in (fine_wall, rate, hard):
+            arr.setflags(write=False)
+        return cls((i0, i1, j0, j1), int(c), fine_wall, rate, hard)

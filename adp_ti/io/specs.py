@@ -63,8 +63,11 @@ def load_terrain_spec(spec: str, resolution_m: float = 0.5):
     if path.suffix.lower() in DEM_EXTS and path.is_file():
         from .dem_source import DemSource
 
-        src = DemSource(path)
-        if src.info.shape[0] * src.info.shape[1] > TILED_ABOVE_CELLS:
+        try:
+            src = DemSource(path)
+        except ConfigError:  # not windowable (non-square pixels): read whole, resampled
+            src = None
+        if src is not None and src.info.shape[0] * src.info.shape[1] > TILED_ABOVE_CELLS:
             from ..model.tiled import TiledTerrain
 
             return TiledTerrain(src)

@@ -48,12 +48,15 @@ DEFAULT_TILE_CACHE_MB = 1024.0
 #: Cells that fill_unknown may look beyond a tile for the nearest known height.
 FILL_HALO_CELLS = 8
 
-#: The layers a tile holds, with their dtypes (bytes per cell: 19).
-TILE_LAYERS = {
-    "elevation": np.float32, "valid": np.uint8, "obstacles": np.bool_, "uncertainty": np.float32,
-    "elevation_filled": np.float32, "blocked": np.int8, "obstacle_distance_m": np.float32,
+#: The layers a tile holds, with their dtypes (bytes per cell: 14).
+STORED_LAYERS = {
+    "valid": np.uint8, "uncertainty": np.float32, "elevation_filled": np.float32,
+    "blocked": np.int8, "obstacle_distance_m": np.float32,
 }
-BYTES_PER_CELL = sum(np.dtype(d).itemsize for d in TILE_LAYERS.values())
+BYTES_PER_CELL = sum(np.dtype(d).itemsize for d in STORED_LAYERS.values())
+#: Every layer a tiled terrain offers: the stored ones and three derived from them
+#: (``elevation``: NaN where unknown; ``obstacles``: blocked code 1; ``unknown``).
+TILE_LAYERS = {**STORED_LAYERS, "elevation": np.float32, "obstacles": np.bool_, "unknown": np.bool_}
 
 
 def tile_cache_bytes(cache_mb: float | None = None) -> int:
@@ -105,12 +108,15 @@ class TiledTerrain:
         tile_cells: tile side in cells, a power of two (default
             :func:`default_tile_cells`).
         cache_mb: the budget of the tile cache (MiB; default :func:`tile_cache_bytes`).
-            The kernels' atlas of tiles (:class:`adp_ti.evaluation.atlas.Atlas`) has the
-            same budget again.
+        atlas_mb: the budget of the kernels' atlas of tiles
+            (:class:`adp_ti.evaluation.atlas.Atlas`), default a quarter of ``cache_mb``
+            (it holds what the search reaches; the tile cache also what the heuristic's
+            window reads).
     """
 
     def __init__(self, source, hazards: Sequence = (), *, tile_cells: int | None = None,
-                 cache_mb: float | None = None, name: str | None = None):
+                 cache_mb: float | None = None, atlas_mb: float | None = None,
+                 name: str | None = None):
         if isinstance(source, Terrain):
             if not hazards:
                 hazards = source.hazards
@@ -138,6 +144,10 @@ class TiledTerrain:
         self.n_tiles = (-(-H // T), -(-W // T))
         self.halo = max(math.ceil(OBSTACLE_HORIZON_M / self.resolution_m) + 1, FILL_HALO_CELLS)
         self.budget_bytes = tile_cache_bytes(cache_mb)
+        #: the kernels' atlas's budget (adp_ti.evaluation.atlas; default a quarter of the
+        #: tile cache's)
+        self.atlas_budget_bytes = (self.budget_bytes // 4 if atlas_mb is None
+                                   else tile_cache_bytes(atlas_mb))
         if T * T * BYTES_PER_CELL > self.budget_bytes:
             raise InputTooLarge(
                 f"one tile of {T} x {T} cells needs {T * T * BYTES_PER_CELL / 1024**2:,.1f} MiB, over "
@@ -149,7 +159,6 @@ class TiledTerrain:
         self.stats = {"tiles_made": 0, "tiles_evicted": 0, "time_tiles_s": 0.0, "cells_read": 0}
         for name_ in TILE_LAYERS:
             setattr(self, name_, LazyLayer(self, name_))
-        self.unknown = LazyLayer(self, "unknown")
 
     # ---- frame (as Terrain's) ---------------------------------------------------------------
     @property
@@ -231,11 +240,25 @@ class TiledTerrain:
         core = (slice(i0 - a0, i1 - a0), slice(j0 - b0, j1 - b0))
         full_valid = valid if valid is not None else np.ones(shape, np.uint8)
         out = {
-            "elevation": elev[core], "valid": full_valid[core], "obstacles": obst[core],
-            "uncertainty": unc[core], "elevation_filled": filled[core], "blocked": blocked[core],
-            "obstacle_distance_m": dist[core],
+            "valid": full_valid[core], "uncertainty": unc[core], "elevation_filled": filled[core],
+            "blocked": blocked[core], "obstacle_distance_m": dist[core],
         }
-        return {k: np.ascontiguousarray(v, dtype=TILE_LAYERS[k]) for k, v in out.items()}
+        return {k: np.ascontiguousarray(v, dtype=STORED_LAYERS[k]) for k, v in out.items()}
+
+    @staticmethod
+    def _derive(layer: str, get):
+        """``layer`` from the stored layers (``get(name)`` reads one)."""
+        if layer == "unknown":
+            return get("valid") == UNKNOWN
+        if layer == "obstacles":
+            return get("blocked") == 1
+        if layer == "elevation":
+            e = get("elevation_filled").copy()
+            e[get("valid") == UNKNOWN] = np.nan
+            return e
+        if layer not in STORED_LAYERS:
+            raise TerrainError(f"a tiled terrain has no layer {layer!r}; layers are {', '.join(TILE_LAYERS)}")
+        return get(layer)
 
     def cache_info(self) -> dict:
         """Tiles held, their bytes and the budget; tiles made and evicted so far."""
@@ -245,13 +268,23 @@ class TiledTerrain:
 
     # ---- windows --------------------------------------------------------------------------
     def window(self, layer: str, i0: int, i1: int, j0: int, j1: int) -> np.ndarray:
-        """Rows [i0, i1) x columns [j0, j1) of ``layer`` (inside the map)."""
+        """Rows [i0, i1) x columns [j0, j1) of ``layer`` (inside the map; refused with
+        :class:`InputTooLarge` when the window alone would exceed the budget)."""
         H, W = self._shape
         if not (0 <= i0 <= i1 <= H and 0 <= j0 <= j1 <= W):
             raise TerrainError(f"window rows {i0}:{i1}, columns {j0}:{j1} is outside the map's "
                                f"{H} x {W} cells")
-        name = "valid" if layer == "unknown" else layer
-        out = np.empty((i1 - i0, j1 - j0), dtype=TILE_LAYERS[name])
+        need = (i1 - i0) * (j1 - j0) * np.dtype(TILE_LAYERS.get(layer, np.float32)).itemsize
+        if need > self.budget_bytes:
+            raise InputTooLarge(
+                f"a {i1 - i0:,} x {j1 - j0:,}-cell window of the {layer} layer needs "
+                f"{need / 1024**2:,.0f} MiB, over the tile-cache budget of "
+                f"{self.budget_bytes / 1024**2:,.0f} MiB; this operation needs that much of the map "
+                "at once (raise ADP_TI_TILE_CACHE_MB, or use a smaller area)")
+        return self._derive(layer, lambda name: self._window(name, i0, i1, j0, j1))
+
+    def _window(self, name: str, i0: int, i1: int, j0: int, j1: int) -> np.ndarray:
+        out = np.empty((i1 - i0, j1 - j0), dtype=STORED_LAYERS[name])
         if out.size:
             sh = self.tile_shift
             for ti in range((i0 >> sh), ((i1 - 1) >> sh) + 1):
@@ -260,7 +293,7 @@ class TiledTerrain:
                     a0, a1, b0, b1 = max(i0, r0), min(i1, r1), max(j0, c0), min(j1, c1)
                     src = self.tile_layers(ti, tj)[name]
                     out[a0 - i0:a1 - i0, b0 - j0:b1 - j0] = src[a0 - r0:a1 - r0, b0 - c0:b1 - c0]
-        return out == UNKNOWN if layer == "unknown" else out
+        return out
 
     def cells(self, layer: str, rows, cols) -> np.ndarray:
         """``layer`` at cells (rows, cols) (integer arrays of one shape, on the map)."""
@@ -270,8 +303,10 @@ class TiledTerrain:
         H, W = self._shape
         if r.size and (r.min() < 0 or c.min() < 0 or r.max() >= H or c.max() >= W):
             raise TerrainError(f"cell indices outside the map's {H} x {W} cells")
-        name = "valid" if layer == "unknown" else layer
-        out = np.empty(r.shape, dtype=TILE_LAYERS[name])
+        return self._derive(layer, lambda name: self._cells(name, r, c))
+
+    def _cells(self, name: str, r: np.ndarray, c: np.ndarray) -> np.ndarray:
+        out = np.empty(r.shape, dtype=STORED_LAYERS[name])
         if r.size:
             sh = self.tile_shift
             key = (r >> sh) * self.n_tiles[1] + (c >> sh)
@@ -285,7 +320,7 @@ class TiledTerrain:
                 ti, tj = divmod(k, self.n_tiles[1])
                 src = self.tile_layers(ti, tj)[name]
                 flat[grp] = src[flat_r[grp] - ti * self.tile, flat_c[grp] - tj * self.tile]
-        return out == UNKNOWN if layer == "unknown" else out
+        return out
 
     def bilinear(self, layer: str, x, y) -> np.ndarray:
         """Bilinear ``layer`` at world points (float64), as :func:`adp_ti.model.terrain.bilinear`
@@ -330,8 +365,7 @@ class TiledTerrain:
     def materialise(self, layer: str) -> np.ndarray:
         """The whole of ``layer`` (refused beyond the budget)."""
         H, W = self._shape
-        name = "valid" if layer == "unknown" else layer
-        need = H * W * np.dtype(TILE_LAYERS[name]).itemsize
+        need = H * W * np.dtype(TILE_LAYERS[layer]).itemsize
         if need > self.budget_bytes:
             raise InputTooLarge(
                 f"the whole {layer} layer of this {H:,} x {W:,}-cell terrain needs "
@@ -358,7 +392,7 @@ class TiledTerrain:
         d = dict(self.__dict__)
         d["_tiles"], d["_bytes"], d["_lock"] = OrderedDict(), 0, None
         d["stats"] = {k: 0 if isinstance(v, int) else 0.0 for k, v in self.stats.items()}
-        for name_ in (*TILE_LAYERS, "unknown"):
+        for name_ in TILE_LAYERS:
             d.pop(name_, None)
         return d
 
@@ -367,7 +401,6 @@ class TiledTerrain:
         self._lock = threading.RLock()
         for name_ in TILE_LAYERS:
             setattr(self, name_, LazyLayer(self, name_))
-        self.unknown = LazyLayer(self, "unknown")
 
     def summary(self) -> dict:
         return {"name": self.name, "shape": list(self._shape), "resolution_m": self.resolution_m,
@@ -385,7 +418,7 @@ class LazyLayer:
     def __init__(self, terrain: TiledTerrain, name: str):
         self._t = terrain
         self.name = name
-        self.dtype = np.dtype(bool if name == "unknown" else TILE_LAYERS[name])
+        self.dtype = np.dtype(TILE_LAYERS[name])
 
     @property
     def shape(self):
