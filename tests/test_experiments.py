@@ -113,13 +113,13 @@ def test_quick_run_writes_every_table_and_figure(tmp_path):
         assert (out / f).stat().st_size > 500, f
     with open(out / "runs.csv") as fh:
         runs = list(csv.DictReader(fh))
-    # 2 pairs x (5 planners x 2 scenes + 3 ablations x 2 scenes + ADP copied) + 2 x 4 modes
-    assert len(runs) == 2 * (5 * 2 + 4 * 2) + 2 * 4
+    # 2 pairs x (6 planners x 2 scenes + 3 ablations x 2 scenes + ADP copied) + 2 x 4 modes
+    assert len(runs) == 2 * (6 * 2 + 4 * 2) + 2 * 4
     ok = [r for r in runs if r["ok"] == "1"]
     assert len(ok) >= 0.8 * len(runs)
     assert all(0.0 <= float(r["pass_rate"]) <= 1.0 for r in ok)
     # every ADP variant's path is valid under the full vehicle model (0 interference),
     # except the ablations, which are planned with a reduced one
     for row in ok:
-        if row["planner"] in ("ADP", "ADP (fuzzy)") or row["block"] == "modes":
+        if row["planner"] in ("ADP", "ADP (fuzzy)", "ADP (smoothed)") or row["block"] == "modes":
             assert float(row["interference_share"]) == 0.0, row

@@ -167,8 +167,8 @@ def test_a_registered_baseline_is_found_by_name_used_and_compared(flat, fake_bas
     assert isinstance(pl, _Straight) and pl.options == {"seed": 3}
     r = pl.plan(START, GOAL)
     assert r.status == "SUCCESS" and r.metrics == {"length_m": pytest.approx(np.hypot(9.0, 1.0))}
-    assert comparison() == ("A*", "FMT*", "Informed RRT*", "Straight", "ADP", "ADP (fuzzy)")
-    assert COMPARISON == ("A*", "FMT*", "Informed RRT*", "ADP", "ADP (fuzzy)")  # the built-ins
+    assert comparison() == ("A*", "FMT*", "Informed RRT*", "Straight", "ADP", "ADP (fuzzy)", "ADP (smoothed)")
+    assert COMPARISON == ("A*", "FMT*", "Informed RRT*", "ADP", "ADP (fuzzy)", "ADP (smoothed)")  # the built-ins
 
 
 def test_an_unknown_baseline_lists_the_registered_ones(flat):
