@@ -146,3 +146,55 @@ def test_whole_layer_refused_beyond_the_budget():
     with pytest.raises(InputTooLarge, match="read a window"):
         np.asarray(tt.elevation_filled)
     assert tt.elevation_filled[0:10, 0:10].shape == (10, 10)
+
+
+def test_a_tiled_terrain_pickles_without_its_cache():
+    import pickle
+
+    t = paper_scene()
+    tt = TiledTerrain(t, tile_cells=64)
+    _ = tt.blocked[0:100, 0:100]
+    assert tt.cache_info()["tiles"] > 0
+    back = pickle.loads(pickle.dumps(tt))
+    assert back.cache_info()["tiles"] == 0
+    np.testing.assert_array_equal(back.blocked[10:250, 5:190], t.blocked[10:250, 5:190])
+
+
+@pytest.fixture
+def small_dem(tmp_path):
+    pytest.importorskip("rasterio")
+    from adp_ti.bench.terrain_data import write_dem
+
+    return write_dem(tmp_path / "dem.tif", (300, 340), 1.0, (500000.0, 4200000.0), block=128,
+                     progress=False)
+
+
+def test_specs_open_large_dems_by_tiles_and_plan_alike(small_dem, monkeypatch):
+    from adp_ti.io import specs
+
+    whole = specs.load_terrain_spec(str(small_dem))
+    assert isinstance(whole, Terrain)
+    monkeypatch.setattr(specs, "TILED_ABOVE_CELLS", 1000)
+    tiled = specs.load_terrain_spec(str(small_dem))
+    assert isinstance(tiled, TiledTerrain) and tiled.crs_wkt and tiled.shape == whole.shape
+    s, g = (500040.0, 4200050.0, 0.4), (500290.0, 4200240.0, 1.2)
+    a, b = Planner(whole).plan(s, g), Planner(tiled).plan(s, g)
+    assert a.ok and (a.status, a.stats["expansions"]) == (b.status, b.stats["expansions"])
+    np.testing.assert_array_equal(b.path.poses, a.path.poses)
+
+
+def test_plan_prints_where_the_set_up_went_and_doctor_the_budget(small_dem, monkeypatch, tmp_path):
+    from typer.testing import CliRunner
+
+    from adp_ti.cli import app
+    from adp_ti.io import specs
+
+    monkeypatch.setattr(specs, "TILED_ABOVE_CELLS", 1000)
+    r = CliRunner().invoke(app, ["plan", "--terrain", str(small_dem), "--start", "500040,4200050,20",
+                                 "--goal", "500290,4200240,70", "--out", str(tmp_path / "p.json")])
+    assert r.exit_code == 0, r.output
+    line = next(ln for ln in r.output.splitlines() if ln.startswith("set-up"))
+    assert "open" in line and "planner" in line and "tiles of 256 x 256 made" in line and "paged" in line
+    monkeypatch.setenv("ADP_TI_TILE_CACHE_MB", "300")
+    d = CliRunner().invoke(app, ["doctor"])
+    assert "tile cache        300 MiB" in d.output

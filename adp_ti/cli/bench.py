@@ -1,4 +1,5 @@
-"""Benchmark commands of no other command group: ``bench softwalls``, ``bench scale``
+"""Benchmark commands of no other command group: ``bench softwalls``, ``bench scale``,
+``bench terrain``
 (``bench kernels``, ``plan``, ``modes`` and ``primitives`` live with planning, ``bench
 ingest`` with ingestion, ``bench batch`` and ``guidance`` with the batch commands)."""
 
@@ -57,3 +58,25 @@ def bench_scale(
         fail(f"--plot must end in .png, .pdf or .svg, got {plot.name!r}")
     run(sizes=tuple(sizes), lengths=tuple(lengths), query_m=query, threads=threads, echo=typer.echo,
         plot=str(plot) if plot else None)
+
+
+@bench_app.command("terrain")
+@friendly
+def bench_terrain(
+    cases: list[str] = list_option(["coarse", "tile"], "--case", "-c",
+                                    help="coarse (30 m DEM), tile (10 km 1 m GeoTIFF), mosaic (n x n VRT)."),
+    data: Optional[Path] = typer.Option(None, help="Folder of the synthetic rasters (written once, "
+                                                  "reused; default ./bench-terrain or $ADP_TI_BENCH_DATA)."),
+    mosaic: int = typer.Option(2, help="Tiles a side of the mosaic case."),
+):
+    """`adp-ti plan` on terrain of any size and resolution, each in a fresh process: wall
+    time (start-up included), peak memory, the path, where the set-up went."""
+    from ..bench.terrain import run
+
+    cases = number_list(cases, "--case", str)
+    bad = [c for c in cases if c not in ("coarse", "tile", "mosaic")]
+    if bad:
+        fail(f"--case must be coarse, tile or mosaic, got {bad[0]!r}")
+    if not 1 <= mosaic <= 8:
+        fail(f"--mosaic must be 1..8 tiles a side, got {mosaic}")
+    run(cases=tuple(cases), data=str(data) if data else None, mosaic=mosaic, echo=typer.echo)

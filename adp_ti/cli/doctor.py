@@ -53,6 +53,7 @@ def doctor(
                      "(needed only for task-mode weights)")
     lines.append(_open3d_status())
     lines.append(_ray_status())
+    lines.append(_tile_cache_status())
     typer.echo("\n".join(lines))
     if code:
         raise typer.Exit(code)
@@ -147,3 +148,16 @@ def _open3d_status() -> str:
         return f"open3d: not available ({msg}); install with `pip install open3d`"
     except Exception as exc:  # pragma: no cover
         return f"open3d: FAILS to import ({exc})"
+
+
+def _tile_cache_status() -> str:
+    """The memory budget of a terrain read by tiles (docs/design.md, terrain at scale)."""
+    from ..errors import ConfigError
+    from ..model.tiled import tile_cache_bytes
+
+    try:
+        b = tile_cache_bytes()
+    except ConfigError as exc:
+        return f"tile cache        {exc}"
+    return (f"tile cache        {b / 1024**2:,.0f} MiB for the tiles of a terrain read by window, a "
+            f"quarter of it for the kernels' atlas (set with ADP_TI_TILE_CACHE_MB)")
