@@ -546,7 +546,7 @@ def test_taichi_that_cannot_reserve_its_memory_is_a_one_line_error():
         from adp_ti.errors import ConfigError
         runtime._import_taichi()
         vm = [int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmSize:")][0] * 1024
-        lim = vm + 300 * 1024**2
+        lim = vm + 700 * 1024**2  # room for LLVM (at +300 MiB it can abort), not for the pool
         resource.setrlimit(resource.RLIMIT_AS, (lim, lim))
         runtime.configure(threads=1)
         try:
