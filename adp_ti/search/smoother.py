@@ -12,12 +12,13 @@ cost does not rise:
   rollout from the piece's first pose with the sub-steps' own lengths (the Euler steps of
   :func:`adp_ti.model.primitives.rollout_many`, so the lattice's own profile reproduces
   the search's poses);
-* the knots minimise a least-squares sum (Levenberg-Marquardt, analytic Jacobian): the
-  steering rate (smoothness), the distance of the knots' poses from the search's (the
-  search's path is known valid: stay near it), hinges on ``|steer| <= max_steer_rad`` and
-  ``|d steer / ds| <= max_steer_rate_rad_per_m``, and the end-pose error, which a few
-  minimum-norm Gauss-Newton steps then close (the piece ends exactly where the search's
-  did: where pieces join, at the goal);
+* the knots minimise a least-squares sum (Gauss-Newton, analytic Jacobian, the end pose a
+  linear equality constraint of each step): the steering rate (smoothness) and the
+  distance of the knots' poses from the search's (the search's path is known valid: stay
+  near it); every step is projected onto ``|steer| <= max_steer_rad`` and
+  ``|d steer / ds| <= max_steer_rate_rad_per_m`` (a clip and a rate limiter), and a few
+  minimum-norm steps close the end pose (the piece ends where the search's did: where
+  pieces join, at the goal);
 * every sub-step pose of the smoothed piece is re-evaluated with the planner's evaluator
   (collision, suspension, clearance, hazards: ``evaluate_path``) with one point of context
   on each side (the bump and steering-change terms of the first and last step); it is
@@ -52,7 +53,8 @@ class SmootherOptions:
 
     Attributes:
         knot_m: arc length between the steering profile's knots (m).
-        segment_m: a piece is smoothed in segments of at most this length, one after the
+        segment_m: a piece is smoothed in segments of at most this length (40 m: about 41
+            knots, below the sizes where OpenBLAS threads its products), one after the
             other (each pinned at the search's poses at its ends, its first steering rate
             taken from the previous segment's last steering): small least-squares problems,
             and a failing segment keeps only its own sub-steps.
@@ -64,7 +66,7 @@ class SmootherOptions:
         segment_cost_tolerance: a segment of a piece may cost up to ``1 +
             segment_cost_tolerance`` times the search's when the piece as a whole keeps
             within ``cost_tolerance`` (else the whole piece keeps the search's sub-steps).
-        iterations: Levenberg-Marquardt iterations per attempt.
+        iterations: Gauss-Newton iterations per attempt.
         min_steps: pieces of fewer sub-steps are kept as they are.
         split_depth: how many times a failing piece is halved and retried.
         end_tolerance_m, end_tolerance_rad: the largest end-pose error a smoothed piece
@@ -72,7 +74,7 @@ class SmootherOptions:
     """
 
     knot_m: float = 1.0
-    segment_m: float = 20.0
+    segment_m: float = 40.0
     deviation_weight: float = 0.3
     retry_deviation_weight: float = 3.0
     cost_tolerance: float = 0.0
@@ -164,6 +166,7 @@ class _Piece:
         if self.delta_prev is not None:
             R[-1, 0] = 1.0 / self.ds_prev
         self.R = R
+        self._step = self.max_rate * self.h * (1.0 - 1e-9)
         self.r0 = np.zeros(rows)
         if self.delta_prev is not None:
             self.r0[-1] = -self.delta_prev / self.ds_prev
@@ -215,10 +218,12 @@ class _Piece:
         (forward, from the previous segment's steering, then backward), so that every knot
         interval keeps ``|d steer / ds| <= max_rate``."""
         th = np.clip(theta, -self.max_steer, self.max_steer)
-        step = self.max_rate * self.h * (1.0 - 1e-9)
+        step = self._step
         if self.delta_prev is not None:
             d0 = self.max_rate * self.ds_prev * (1.0 - 1e-9)
             th[0] = min(max(th[0], self.delta_prev - d0), self.delta_prev + d0)
+        if np.all(np.abs(np.diff(th)) <= step):  # within the rate limit already
+            return th
         for i in range(1, th.shape[0]):
             th[i] = min(max(th[i], th[i - 1] - step[i - 1]), th[i - 1] + step[i - 1])
         for i in range(th.shape[0] - 2, -1, -1):
@@ -226,32 +231,35 @@ class _Piece:
         return th
 
     def solve(self, iterations):
+        """Gauss-Newton steps on the least-squares sum with the end pose as a linear
+        equality constraint (the KKT system of each linearisation), each step projected
+        onto the steering and rate limits; then minimum-norm steps on the end error alone
+        (the projection may have moved it)."""
         self._prepare()
         theta = self.theta0.copy()
-        r, P, delta, J, _ = self.residuals(theta)
-        f = r @ r
-        lam = 1e-4
+        m = theta.shape[0]
+        K = np.zeros((m + 3, m + 3))
+        rhs = np.empty(m + 3)
         for _ in range(iterations):
+            r, P, delta, J, Jend = self.residuals(theta, w_end=0.0)
+            e = P[self.n] - self.target[-1]
+            e[2] = wrap_angle(e[2]) * self.L
             A = J.T @ J
-            g = J.T @ r
+            K[:m, :m] = A
+            K[np.arange(m), np.arange(m)] += 1e-4 * np.diag(A) + 1e-9
+            K[:m, m:], K[m:, :m] = Jend.T, Jend
+            rhs[:m], rhs[m:] = -(J.T @ r), -e
             try:
-                step = np.linalg.solve(A + lam * (np.diag(np.diag(A)) + 1e-9 * np.eye(A.shape[0])), -g)
+                step = np.linalg.solve(K, rhs)[:m]
             except np.linalg.LinAlgError:
                 break
-            cand = self._project(theta + step)  # projected: |steer| <= max, the rate limit
-            r2, P2, d2, J2, _ = self.residuals(cand)
-            f2 = r2 @ r2
-            if f2 < f:
-                theta, r, P, delta, J, f = cand, r2, P2, d2, J2, f2
-                lam = max(lam / 10.0, 1e-9)
-                if np.abs(step).max() < 1e-6:
-                    break
-            else:
-                lam *= 10.0
+            theta = self._project(theta + step)  # |steer| <= max, the rate limit
+            if np.abs(step).max() < 1e-6:
+                break
         # close the end pose: minimum-norm Gauss-Newton steps on its error alone
-        for _ in range(10):
+        for _ in range(4):
             e, Jend = self._end(theta)
-            if np.abs(e).max() < 1e-7:
+            if np.abs(e).max() < 1e-6:
                 break
             free = np.abs(theta) < self.max_steer - 1e-12  # knots at the steering limit stay there
             if free.sum() < 3:
