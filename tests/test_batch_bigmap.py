@@ -134,6 +134,7 @@ def test_processes_workers_open_the_mosaic_and_equal_the_loop(vrt, queries, refe
 
 def test_the_hybrid_engine_on_the_mosaic_equals_the_loop(vrt, queries, reference, monkeypatch):
     monkeypatch.setattr(P, "workers_to_start", lambda work, k, s, c: k)  # a worker joins
+    monkeypatch.setattr(P, "STOP_LATE_WORKERS", False)
     got = plan_many(tiled(vrt), queries, engine="processes", workers=1, chunk_size=1, progress=False, **OPTS)
     same(reference, got)
     assert P.last_stats["caller_queries"] >= 1

@@ -82,6 +82,7 @@ def test_workers_started_during_the_batch_join_it(terrain, queries, alone, monke
     """A pool made for the call: the sizer asks for workers after the first query (forced
     here), they start while this process plans, and join when ready."""
     monkeypatch.setattr(P, "workers_to_start", lambda work, k, s, c: k)
+    monkeypatch.setattr(P, "STOP_LATE_WORKERS", False)
     seen = []
     got = plan_many(terrain, queries, engine="processes", workers=2, chunk_size=1,
                     progress=False, on_result=seen.append, **OPTS)
@@ -99,6 +100,7 @@ def test_a_worker_that_dies_at_start_up_loses_nothing(terrain, queries, alone, m
     flag.write_text("x")
     monkeypatch.setenv(START_FAULT_ENV, str(flag))
     monkeypatch.setattr(P, "workers_to_start", lambda work, k, s, c: k)
+    monkeypatch.setattr(P, "STOP_LATE_WORKERS", False)
     import time
 
     calls = []
@@ -124,12 +126,24 @@ def test_workers_that_never_start_leave_this_process_planning(terrain, queries, 
 
     monkeypatch.setattr(pool_mod, "_WORKER_CODE", "import sys; sys.exit(3)")
     monkeypatch.setattr(P, "workers_to_start", lambda work, k, s, c: k)
+    monkeypatch.setattr(P, "STOP_LATE_WORKERS", False)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         got = plan_many(terrain, queries, engine="processes", workers=2, chunk_size=1, progress=False, **OPTS)
     same(alone, got)
     assert P.last_stats["caller_queries"] == len(queries)
     assert any("planned their share" in str(w.message) for w in caught), [str(w.message) for w in caught]
+
+
+def test_a_worker_the_batch_cannot_wait_for_is_stopped(terrain, queries, alone, monkeypatch):
+    """Started (forced here) on a batch that ends, at this process's pace, before its
+    start-up could: it is stopped, and nothing is lost."""
+    monkeypatch.setattr(P, "workers_to_start", lambda work, k, s, c: k)
+    monkeypatch.setattr(P, "startup_estimate", lambda: 1000.0)  # a start-up no batch here outlasts
+    got = plan_many(terrain, queries, engine="processes", workers=1, chunk_size=1, progress=False, **OPTS)
+    same(alone, got)
+    st = P.last_stats
+    assert st.get("stopped_late") == 1 and st["caller_queries"] == len(queries), st
 
 
 def test_a_bad_planner_argument_is_this_process_s_typed_error(terrain):

@@ -706,8 +706,11 @@ class Pool:
         planner fails) is no loss: this process plans what the workers do not."""
         import queue as _queue
 
+        from . import processes as _processes
         from .local import run_local
         from .processes import note_startup
+
+        stop_late = _processes.STOP_LATE_WORKERS
 
         n = len(queries)
         lk = threading.Lock()
@@ -726,6 +729,10 @@ class Pool:
         def serve():
             try:
                 while not stop.is_set():
+                    doomed = [w for w in self._pool if getattr(w, "doomed", False) and not w.ready]
+                    for w in doomed:  # started, but the batch will end before they are ready
+                        w.stop(0.1)
+                        self._pool.remove(w)
                     want = wanted[0]
                     if not blocked[0] and not self._closed and len(self._pool) < want:
                         try:
@@ -753,7 +760,7 @@ class Pool:
                     for w in self._pool:
                         if w.ready and w.startup_s is not None and not getattr(w, "noted", False):
                             w.noted = True
-                            note_startup(w.stats.get("cpu_s"))
+                            note_startup(w.startup_s)
                     with lk:
                         more = bool(pending)
                     self._replace(more and not blocked[0])
@@ -806,15 +813,28 @@ class Pool:
                         if sizer is not None:  # first: a worker to start starts now
                             with lk:
                                 left = sum(len(c) for _, c in pending)
-                            want = sizer.update(time.perf_counter(), left)
+                            now = time.perf_counter()
+                            want = sizer.update(now, left)
                             if want > wanted[0]:
                                 self._prepare_for_workers(caller)
                                 wanted[0] = want
+                            elif sizer.done >= 2 and stop_late:
+                                # a worker that cannot be ready before this process would
+                                # finish the rest alone only takes CPU from it: stopped
+                                late = [w for w in list(self._pool) if not w.ready and not w.dead
+                                        and not getattr(w, "doomed", False)
+                                        and left * sizer.pace(now) < sizer.startup_s - (now - w.t_start)]
+                                for w in late:
+                                    w.doomed = True
+                                if late:
+                                    sizer.max = sizer.wanted = wanted[0] = max(0, wanted[0] - len(late))
+                                    stats["stopped_late"] = stats.get("stopped_late", 0) + len(late)
                         report(items[k][0], res, "caller")
                         deliver()
 
                     run_local(caller, [q for _, q in items], own, cancel=cancelled)
                     stats["caller_busy_s"] += time.perf_counter() - tc
+                    stats["caller_last"] = time.perf_counter()
                     if cancel is not None and cancel():
                         return
                     continue
@@ -834,10 +854,14 @@ class Pool:
             stop.set()
             th.join(5.0)
             t_end = time.perf_counter()
+            # the workers' start-up that ran while this process planned: from the call's
+            # start (or the worker's) to its ready message (or the call's end), up to the
+            # end of this process's last chunk
             hidden = 0.0
+            planned_until = stats.pop("caller_last", t0)
             for w in self._pool:
-                if w.ready and w.startup_s is not None:
-                    hidden += max(0.0, min(w.startup_s, t_end - w.t_start))
+                ready_at = w.t_start + w.startup_s if w.startup_s is not None else t_end
+                hidden += max(0.0, min(ready_at, planned_until) - max(w.t_start, t0))
             stats.update(wall_s=t_end - t0, workers=len(self._pool), startup_hidden_s=hidden,
                          worker_startup=[w.startup_s for w in self._pool if w.startup_s is not None],
                          spawned=[round(t - t0, 3) for t in stats["spawned"]],

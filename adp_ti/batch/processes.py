@@ -192,12 +192,18 @@ def split_chunks(items: list, workers: int, chunk_size=None) -> list:
     return out
 
 
-#: A worker's start-up before this process has seen one (seconds from its start to its
-#: first result on a free core: interpreter, imports, Taichi, kernels from the offline
-#: cache, the planner, its first query's set-up; 2-core VM, docs/batch.md).
-DEFAULT_STARTUP_S = 2.0
+#: A worker's start-up before this process has seen one: seconds from its start to its
+#: ready message (interpreter, imports, Taichi, kernels from the offline cache, the
+#: planner; 1.7-2.9 s on the 2-core VM, docs/batch.md).
+DEFAULT_STARTUP_S = 2.5
+#: What a worker's first query costs beyond a warm process's (first imports of SciPy's
+#: graph code, first launches): about 0.3 s of CPU on the 2-core VM.
+FIRST_QUERY_S = 0.3
 #: A worker is started only where the model says it shortens the batch by this much.
-REPAY_MARGIN = 0.9
+REPAY_MARGIN = 0.85
+#: Stop a started worker that is not ready when the rest of the batch, at this process's
+#: pace, would end before its start-up does (it would only take CPU from this process).
+STOP_LATE_WORKERS = True
 #: The caller decides on workers once it has planned this many queries (or two, the
 #: second taking :data:`SIZE_AFTER_S` seconds), from its own pace.
 SIZE_AFTER_QUERIES = 3
@@ -218,10 +224,10 @@ def note_startup(seconds) -> None:
 
 def startup_estimate() -> float:
     """Seconds a new worker takes to be of use: the median of this process's last
-    start-ups (as if alone on a core), else :data:`DEFAULT_STARTUP_S`."""
-    if not _seen_startup:
-        return DEFAULT_STARTUP_S
-    return float(np.median(_seen_startup))
+    workers' start-ups (wall time, so a loaded machine counts), else
+    :data:`DEFAULT_STARTUP_S`; plus :data:`FIRST_QUERY_S`."""
+    base = float(np.median(_seen_startup)) if _seen_startup else DEFAULT_STARTUP_S
+    return base + FIRST_QUERY_S
 
 
 def finish_time(work_s: float, k: int, startup_s: float, cores: int) -> float:

@@ -8,9 +8,10 @@ For each scene, the same seeded queries (``adp_ti.batch.make_queries``) are plan
   threads);
 * the ``ray`` engine with 2 actors on a local Ray (skipped, with a note, when Ray is not
   installed);
-* start-up included: the ``processes`` engine (a pool per call) and a reused
-  :class:`~adp_ti.batch.Pool` (first and second call) with the largest worker count,
-  against the loop (:func:`measure_pool`).
+* start-up included: the ``processes`` engine (a pool per call; this process plans
+  too, and alone: ``caller_plans=False``) and a reused :class:`~adp_ti.batch.Pool`
+  (first and second call) with the largest worker count, against the loop, with the
+  start-up hidden behind this process's own planning (:func:`measure_pool`).
 
 Every planner gets the same deterministic budget, ``max_expansions`` (default 20,000,
 about 50 times a typical query's) and no binding time budget: a few random queries
@@ -156,37 +157,61 @@ def measure_scene(density="high", n=256, seed=0, workers=(1, 2), ray_workers=2, 
 
 
 def measure_pool(terrain, queries, opts, workers, seq, t_seq) -> list:
-    """Start-up included, on a warm kernel cache: the ``processes`` engine as
-    ``plan_many`` runs it (a pool made and closed per call) and a reused
-    :class:`~adp_ti.batch.Pool` (its first call counts the pool's creation, its second
-    call starts nothing), against the sequential loop on a warm planner (``t_seq``, its
-    set-up not counted).  Rows: engine, workers, start-up s (until every worker is
-    ready, or the first chunk is handed out), total s, agreement with ``seq``."""
+    """Start-up included, on a warm kernel cache, against the sequential loop on a warm
+    planner (``t_seq``, its set-up not counted):
+
+    * ``plan_many(processes)``: the hybrid engine as ``plan_many`` runs it (this process
+      plans at once, at most ``workers`` workers are started where the batch repays them
+      and join when ready; a pool made and closed per call);
+    * ``... workers alone``: ``caller_plans=False``, the ``workers`` processes alone
+      (the engine before this process planned too);
+    * a reused :class:`~adp_ti.batch.Pool` of ``workers``: its first call counts the
+      pool's creation (its workers start while this process plans), its second call
+      starts nothing.
+
+    Rows: engine, workers, start-up s (until planning starts: at once where this process
+    plans, else until every worker is ready), total s, agreement with ``seq``; a hybrid
+    row's ``split`` says who planned what, which workers started and how much of their
+    start-up ran while this process planned (``startup_hidden_s``)."""
     from ..batch import Pool, plan_many
+    from ..batch import processes as P
 
     n = len(queries)
     rows = [{"engine": "sequential loop", "workers": None, "startup_s": 0.0, "total_s": t_seq, "agree": None}]
 
-    def add(engine, t0, mark, res, t1):
+    def add(engine, t0, mark, res, t1, split=None):
         bad = _agree(seq, res)
         rows.append({"engine": engine, "workers": workers, "startup_s": mark.get("s", t1) - t0,
-                     "total_s": t1 - t0, "agree": not bad, "disagree": bad[:3], "n_disagree": len(bad)})
+                     "total_s": t1 - t0, "agree": not bad, "disagree": bad[:3], "n_disagree": len(bad),
+                     "split": split})
+
+    def split_of(st):
+        return {k: st.get(k) for k in ("caller_queries", "worker_queries", "workers", "startup_hidden_s",
+                                      "spawned", "worker_startup")}
+
+    def started(mark):
+        return lambda: mark.setdefault("s", time.perf_counter())
 
     mark: dict = {}
     t0 = time.perf_counter()
     res = plan_many(terrain, queries, engine="processes", workers=workers, progress=None,
-                    on_started=lambda: mark.setdefault("s", time.perf_counter()), **opts)
-    add("plan_many(processes)", t0, mark, res, time.perf_counter())
+                    on_started=started(mark), **opts)
+    add("plan_many(processes)", t0, mark, res, time.perf_counter(), split_of(P.last_stats))
+    mark = {}
+    t0 = time.perf_counter()
+    res = plan_many(terrain, queries, engine="processes", workers=workers, progress=None, caller_plans=False,
+                    on_started=started(mark), **opts)
+    add("... workers alone", t0, mark, res, time.perf_counter())
     mark = {}
     t0 = time.perf_counter()
     with Pool(terrain, workers, **opts) as pool:
-        res = pool.plan_many(queries, progress=None, on_started=lambda: mark.setdefault("s", time.perf_counter()))
+        res = pool.plan_many(queries, progress=None, on_started=started(mark))
         t1 = time.perf_counter()
-        add("Pool, 1st call", t0, mark, res, t1)
+        add("Pool, 1st call", t0, mark, res, t1, split_of(pool.last_run))
         rows[-1]["worker_startup"] = pool.startup()
         mark = {}
-        res = pool.plan_many(queries, progress=None, on_started=lambda: mark.setdefault("s", time.perf_counter()))
-        add("Pool, 2nd call", t1, mark, res, time.perf_counter())
+        res = pool.plan_many(queries, progress=None, on_started=started(mark))
+        add("Pool, 2nd call", t1, mark, res, time.perf_counter(), split_of(pool.last_run))
     for r in rows:
         r["plans_per_s"] = n / max(r["total_s"], 1e-9)
         r["ratio"] = t_seq / max(r["total_s"], 1e-9)
@@ -206,6 +231,13 @@ def print_pool(m, echo=print) -> None:
              f"{r['plans_per_s']:>9.1f} {r['ratio']:>7.2f} {agree:>6}")
         for d in r.get("disagree", []):
             echo(f"  {r['engine']}: {d}")
+    for r in m["pool"]:
+        sp = r.get("split")
+        if sp:
+            echo(f"{r['engine']}: this process planned {sp['caller_queries']}, the workers "
+                 f"{sp['worker_queries']} ({sp['workers']} started"
+                 + (f" at {', '.join(f'{t:.2f}' for t in sp['spawned'])} s" if sp.get("spawned") else "")
+                 + f"); start-up hidden behind this process's planning: {sp['startup_hidden_s'] or 0:.2f} s")
     for r in m["pool"]:
         ws = r.get("worker_startup")
         if ws:
