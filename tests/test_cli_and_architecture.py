@@ -427,7 +427,7 @@ def test_map_figure_legend_axes_and_uncertainty_outline():
     block = np.zeros((H, W))
     block[20:40, 20:40] = 1.0
     fig, ax = plt.subplots()
-    draw_map(ax, t.replace(uncertainty=block + 0.3 * unc))
+    draw_map(ax, t.replace(uncertainty=np.minimum(block + 0.3 * unc, 1.0)))  # U lies in [0, 1]
     assert any(h.get_label().startswith("uncertainty") for h in map_handles(ax))
     plt.close(fig)
 
