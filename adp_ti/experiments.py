@@ -95,6 +95,7 @@ COLUMNS = (
     ("max_abs_roll_deg", "max |roll| [°]", "{:.1f}"),
     ("min_clearance_m", "min clearance [m]", "{:.3f}"),
     ("max_steer_deg", "max steer [°]", "{:.1f}"),
+    ("max_steer_rate_rad_per_m", "max steer rate [rad/m]", "{:.2f}"),
     ("final_turn_radius_m", "final turn radius [m]", "{:.1f}"),
 )
 MODE_COLUMNS = (

@@ -147,3 +147,24 @@ def test_bad_smoother_settings_are_one_line_errors(high):
                       ({"iterations": 0}, "iterations"), ({"segment_m": math.nan}, "segment_m")):
         with pytest.raises(ConfigError, match=match):
             SmootherOptions(**kw)
+
+
+def test_plan_smooth_options(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from adp_ti.cli import app
+
+    runner = CliRunner()
+    s, g = QUERIES[0]
+    args = ["plan", "--terrain", "scene:paper-high", "--start", ",".join(map(str, s)),
+            "--goal", ",".join(map(str, g))]
+    on = runner.invoke(app, args + ["--out", str(tmp_path / "on.json")])
+    off = runner.invoke(app, args + ["--out", str(tmp_path / "off.json"), "--no-smooth"])
+    assert on.exit_code == 0 and off.exit_code == 0, on.output + off.output
+    assert "smoother          " in on.output and "segments smoothed" in on.output
+    assert "smoother" not in off.output
+    a, b = (json.loads((tmp_path / f"{n}.json").read_text()) for n in ("on", "off"))
+    assert "smoother" in a["stats"] and "smoother" not in b["stats"]
+    assert a["stats"]["smoother"]["cost_after"] <= a["stats"]["smoother"]["cost_before"] * (1 + 1e-6)
