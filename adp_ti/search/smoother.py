@@ -79,7 +79,7 @@ class SmootherOptions:
     retry_deviation_weight: float = 3.0
     cost_tolerance: float = 0.0
     segment_cost_tolerance: float = 0.01
-    iterations: int = 3
+    iterations: int = 2
     min_steps: int = 4
     split_depth: int = 1
     end_tolerance_m: float = 1e-3
