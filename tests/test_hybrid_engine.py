@@ -185,3 +185,20 @@ def test_workers_are_started_only_where_the_batch_repays_them():
     short = Sizer(10, 2, cores=2, startup_s=2.0)
     short.start(0.0)
     assert [short.update(0.1 * k, 10 - k) for k in range(1, 6)] == [0] * 5
+
+
+def test_this_process_keeps_its_planner_for_the_next_batch(terrain, queries, alone):
+    P.forget_caller_planner()
+    first = P.caller_planner(terrain, dict(OPTS))
+    assert P.caller_planner(terrain, dict(OPTS)) is first  # same terrain, same arguments
+    assert P.caller_planner(terrain, dict(OPTS, max_expansions=3999)) is not first
+    same(alone[:3], plan_many(terrain, queries[:3], engine="processes", workers=2, progress=False, **OPTS))
+    kept = P._caller_cache["entry"][1]
+    same(alone[:3], plan_many(terrain, queries[:3], engine="processes", workers=2, progress=False, **OPTS))
+    assert P._caller_cache["entry"][1] is kept
+    from adp_ti import scenes
+
+    other = scenes.small_scene("low", 2)
+    assert P.caller_planner(other, dict(OPTS)).terrain is other
+    P.forget_caller_planner()
+    assert not P._caller_cache

@@ -319,6 +319,61 @@ def caller_can_plan(planner_kwargs) -> bool:
     return cpu == (want == "cpu")
 
 
+_caller_cache: dict = {}  # the last hybrid batch's planner of this process: key -> Planner
+
+
+def caller_planner(terrain, planner_kwargs):
+    """This process's planner for a hybrid batch: the last batch's when it was made for
+    the same terrain object and the same arguments (its kernels, soft walls and cost
+    maps warm: a second batch on one map pays no planner set-up here), else a new one,
+    which replaces it.  :func:`forget_caller_planner` drops it."""
+    import pickle
+
+    from ..planner import Planner
+
+    try:
+        key = (id(terrain), _fingerprint(terrain), pickle.dumps(sorted(planner_kwargs.items())))
+    except Exception:  # noqa: BLE001 - unpicklable arguments: the Pool's check says so
+        key = None
+    hit = _caller_cache.get("entry")
+    if key is not None and hit is not None and hit[0] == key and hit[1].terrain is terrain:
+        return hit[1]
+    _caller_cache.pop("entry", None)
+    planner = Planner(terrain, **planner_kwargs).prepare()  # a bad argument raises here, typed
+    if key is not None:
+        _caller_cache["entry"] = (key, planner)
+    return planner
+
+
+def _fingerprint(terrain) -> str:
+    """A digest of an in-memory terrain's layers and frame (a map changed in place between
+    two batches gets a new planner); a tiled terrain: its source's spec and tiling."""
+    import hashlib
+
+    h = hashlib.blake2b(digest_size=16)
+    if _is_tiled(terrain):
+        try:
+            h.update(str(terrain.source.spec()).encode())
+        except Exception:  # noqa: BLE001 - an in-memory source
+            src = terrain.source.terrain
+            h.update(_fingerprint(src).encode())
+        h.update(repr((terrain.tile, terrain.budget_bytes, terrain.hazards)).encode())
+        return h.hexdigest()
+    for name in LAYERS:
+        arr = getattr(terrain, name, None)
+        if arr is not None:
+            a = np.ascontiguousarray(arr)
+            h.update(repr((name, a.dtype.str, a.shape)).encode())
+            h.update(memoryview(a).cast("B"))
+    h.update(repr((terrain.resolution_m, tuple(terrain.origin_m), terrain.hazard_array().tolist())).encode())
+    return h.hexdigest()
+
+
+def forget_caller_planner() -> None:
+    """Drop the planner :func:`caller_planner` keeps for the next batch."""
+    _caller_cache.clear()
+
+
 def run_processes(terrain, queries, on_result, *, workers=None, threads=None, chunk_size=None,
                   planner_kwargs=None, cancel=None, max_start_failures: int = 3,
                   start_together: bool = False, on_started=None, caller_plans=None) -> None:
@@ -327,7 +382,8 @@ def run_processes(terrain, queries, on_result, *, workers=None, threads=None, ch
     result)`` is called in this process as results arrive (a PlanResult, or a
     PlanFailure for an error or a dead worker).
 
-    * This process builds its own planner and plans at once, taking chunks from the
+    * This process plans at once with its own planner (:func:`caller_planner`: the
+      previous batch's, for the same terrain and arguments), taking chunks from the
       same queue as the workers.  Workers are started only when the batch can repay
       their start-up (:class:`Sizer`, from this process's own pace; at most
       ``workers``, default the machine's cores), join as they become ready, and this
@@ -365,9 +421,7 @@ def run_processes(terrain, queries, on_result, *, workers=None, threads=None, ch
         raise ConfigError("caller_plans=True, but this process's Taichi runtime runs on another arch than "
                           "the planner arguments ask for; drop caller_plans or the arch")
     if hybrid:
-        from ..planner import Planner
-
-        caller = Planner(terrain, **planner_kwargs).prepare()  # a bad argument raises here, typed
+        caller = caller_planner(terrain, planner_kwargs)
         sizer = Sizer(len(queries), max_workers)
         with Pool(terrain, max_workers, threads=threads, max_start_failures=max_start_failures,
                   start=False, **planner_kwargs) as pool:
