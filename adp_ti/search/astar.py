@@ -572,7 +572,9 @@ class HybridAStar:
                 return None
             # 1) pop the K best live nodes, 2) close their bins
             #    (stale entries, closed or superseded in their bin, are skipped)
-            batch, goal = heap.pop_live(opt.nodes_per_launch, bins.closed, bins.best_node, bins.gen,
+            # never past the budget: the last launch pops only what is left of it
+            k = min(opt.nodes_per_launch, opt.max_expansions - st.expansions)
+            batch, goal = heap.pop_live(k, bins.closed, bins.best_node, bins.gen,
                                         opt.launch_f_band)
             if self._popped_nothing(batch, goal):
                 return None
@@ -624,7 +626,8 @@ class HybridAStar:
         opt, bins = self.opt, self.bins
         if self._ended():
             return None
-        batch, goal = self.heap.pop_lazy(opt.nodes_per_launch, bins.closed, bins.gen, opt.launch_f_band)
+        k = min(opt.nodes_per_launch, opt.max_expansions - self.stats.expansions)  # never past the budget
+        batch, goal = self.heap.pop_lazy(k, bins.closed, bins.gen, opt.launch_f_band)
         if self._popped_nothing(batch, goal):
             return None
         ids = np.asarray(batch, dtype=np.int64)
