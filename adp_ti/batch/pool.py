@@ -864,6 +864,8 @@ class Pool:
                 hidden += max(0.0, min(ready_at, planned_until) - max(w.t_start, t0))
             stats.update(wall_s=t_end - t0, workers=len(self._pool), startup_hidden_s=hidden,
                          worker_startup=[w.startup_s for w in self._pool if w.startup_s is not None],
+                         soft_walls_from_parent=[bool(w.stats.get("soft_walls_from_parent"))
+                                                 for w in self._pool if w.ready],
                          spawned=[round(t - t0, 3) for t in stats["spawned"]],
                          sizer=None if sizer is None else list(sizer.decisions),
                          problems=[f"{type(e).__name__}: {e}" for e in problems])
