@@ -257,6 +257,12 @@ class _Piece:
             if np.abs(step).max() < 1e-6:
                 break
         # close the end pose: minimum-norm Gauss-Newton steps on its error alone
+        delta = self.B @ theta
+        P = _rollout(self.p0, self.d, self.ds, delta, self.L)
+        e = P[self.n] - self.target[-1]
+        e[2] = wrap_angle(e[2]) * self.L
+        if np.abs(e).max() < 1e-6:  # closed already: no Jacobian needed
+            return P, delta, theta
         for _ in range(4):
             e, Jend = self._end(theta)
             if np.abs(e).max() < 1e-6:
