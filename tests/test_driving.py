@@ -50,7 +50,7 @@ def test_the_paper_costs_drive_the_query_in_reverse(plans):
     assert p.reverse_length_m > 0.9 * p.length_m  # the behaviour a vehicle engineer would not accept
 
 
-def test_the_default_penalty_drops_the_reverse_length(plans):
+def test_the_default_penalty_drops_the_reverse_length(plans, high):
     _, paper = plans["paper"]
     pl, r = plans["default"]
     assert pl.options.reverse_penalty == DEFAULT_REVERSE_PENALTY > 1.0
@@ -58,8 +58,11 @@ def test_the_default_penalty_drops_the_reverse_length(plans):
     assert r.path.reverse_length_m < 0.05 * r.path.length_m
     assert r.path.reverse_length_m < 0.05 * paper.path.reverse_length_m
     assert r.metrics["reverse_length_m"] == pytest.approx(r.path.reverse_length_m)
-    # the paper cost of the forward route is higher: the penalty, not a better route
-    assert r.path.cost(r.weights, reverse_penalty=1.0) >= paper.path.cost(paper.weights) - 1e-6
+    # the paper cost of the forward route the search found is higher: the penalty, not a
+    # better route (the smoother may then take it below: a continuous path is no lattice's)
+    found = Planner(high, smooth=False).plan(START, GOAL)
+    assert found.path.cost(found.weights, reverse_penalty=1.0) >= paper.path.cost(paper.weights) - 1e-6
+    assert r.path.cost(r.weights) <= found.path.cost(found.weights) * (1 + 1e-6)
 
 
 def test_the_lazy_search_with_the_paper_costs_also_reverses_and_the_penalty_stops_it(high):
