@@ -164,6 +164,8 @@ def test_plan_smooth_options(tmp_path):
     off = runner.invoke(app, args + ["--out", str(tmp_path / "off.json"), "--no-smooth"])
     assert on.exit_code == 0 and off.exit_code == 0, on.output + off.output
     assert "smoother          " in on.output and "segments smoothed" in on.output
+    timing = next(l for l in on.output.splitlines() if l.startswith("planning time"))
+    assert "smoother " in timing and "path and metrics" in timing
     assert "smoother" not in off.output
     a, b = (json.loads((tmp_path / f"{n}.json").read_text()) for n in ("on", "off"))
     assert "smoother" in a["stats"] and "smoother" not in b["stats"]

@@ -29,12 +29,14 @@ def _pose_arg(text: str, name: str):
 def summary_lines(result, elapsed_s: float) -> list[str]:
     st, m = result.stats, result.metrics
     setup = st.get("time_setup_s", 0.0)  # endpoint checks and the weights (the fuzzy network)
-    rest = max(0.0, elapsed_s - setup - st["time_heuristic_s"] - st["time_search_s"] - st["time_shot_s"])
+    sm_s = st.get("time_smooth_s", 0.0)
+    rest = max(0.0, elapsed_s - setup - st["time_heuristic_s"] - st["time_search_s"] - st["time_shot_s"] - sm_s)
     lines = [
         f"status            {result.status.value}",
         f"planning time     {elapsed_s * 1e3:.1f} ms (checks and weights {setup * 1e3:.1f} ms, "
         f"heuristic {st['time_heuristic_s'] * 1e3:.1f} ms, search {st['time_search_s'] * 1e3:.1f} ms, "
-        f"shot {st['time_shot_s'] * 1e3:.1f} ms, path and metrics {rest * 1e3:.1f} ms)",
+        f"shot {st['time_shot_s'] * 1e3:.1f} ms, " + (f"smoother {sm_s * 1e3:.1f} ms, " if "smoother" in st else "")
+        + f"path and metrics {rest * 1e3:.1f} ms)",
         f"expansions        {st['expansions']} ({st['kernel_launches']} kernel launches, "
         f"{st['primitive_evaluations']} primitive evaluations)",
     ]
