@@ -161,7 +161,7 @@ class BatchResult:
                 st[k] = res.metrics[k]
         status = _status_code(res.status)
         time_s = float(st.get("time_heuristic_s", 0.0) + st.get("time_search_s", 0.0)
-                       + st.get("time_shot_s", 0.0))
+                       + st.get("time_shot_s", 0.0) + st.get("time_smooth_s", 0.0))
         length = cost = poses = reverse = None
         path = res.path
         if status == SUCCESS and path is not None:
