@@ -202,3 +202,17 @@ def test_this_process_keeps_its_planner_for_the_next_batch(terrain, queries, alo
     assert P.caller_planner(other, dict(OPTS)).terrain is other
     P.forget_caller_planner()
     assert not P._caller_cache
+
+
+def test_a_loaded_machine_has_fewer_spare_cores(monkeypatch):
+    import os
+
+    monkeypatch.setattr(os, "getloadavg", lambda: (1.0, 1.0, 1.0))  # this process alone
+    assert P.spare_cores(2) == 2.0
+    monkeypatch.setattr(os, "getloadavg", lambda: (2.5, 1.0, 1.0))
+    assert P.spare_cores(2) == 1.0  # others keep a core and a half busy
+    assert P.spare_cores(8) == 6.5
+    assert workers_to_start(10.0, 2, 2.0, P.spare_cores(2)) == 0  # no core to start a worker on
+    s = Sizer(100, 2, startup_s=2.0)  # cores from the load
+    s.start(0.0)
+    assert [s.update(t, 100 - k) for k, t in enumerate((0.5, 0.6, 0.7), 1)] == [0, 0, 0]

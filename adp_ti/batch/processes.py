@@ -230,7 +230,19 @@ def startup_estimate() -> float:
     return base + FIRST_QUERY_S
 
 
-def finish_time(work_s: float, k: int, startup_s: float, cores: int) -> float:
+def spare_cores(cores=None) -> float:
+    """The cores this batch may count on: the machine's, less what other processes keep
+    busy (the 1-minute load average, less this process itself), at least 1.  A worker
+    started on a machine with no spare core takes its CPU from this process."""
+    cores = max(1, int(cores or os.cpu_count() or 1))
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):  # pragma: no cover - no load average here
+        return float(cores)
+    return float(min(cores, max(1.0, cores - max(0.0, load - 1.0))))
+
+
+def finish_time(work_s: float, k: int, startup_s: float, cores: float) -> float:
     """The modelled wall time of ``work_s`` seconds of planning (at the caller's pace)
     with the caller and ``k`` new workers on ``cores`` cores: while the workers start,
     the caller plans with its share of the cores (all of one, or cores / (k + 1) when
@@ -243,10 +255,10 @@ def finish_time(work_s: float, k: int, startup_s: float, cores: int) -> float:
     left = work_s - ready * share
     if left <= 0:  # the batch is done before a worker is ready: it only slowed the caller
         return work_s / share
-    return ready + left / max(1, min(k + 1, cores))
+    return ready + left / max(1.0, min(k + 1, cores))
 
 
-def workers_to_start(work_s: float, max_workers: int, startup_s: float, cores: int) -> int:
+def workers_to_start(work_s: float, max_workers: int, startup_s: float, cores: float) -> int:
     """The number of workers (0 .. ``max_workers``) whose start-up the remaining
     ``work_s`` seconds of planning repay: the one that minimises :func:`finish_time`,
     and 0 unless it beats the caller alone by :data:`REPAY_MARGIN`."""
@@ -262,12 +274,13 @@ class Sizer:
     """The worker count of a batch whose caller plans too: asked after each of the
     caller's results, it says how many workers should be running by now (never fewer
     than before).  Its pace is the caller's own mean time per query, the first query
-    (the caller planner's first-query set-up) left out once there are more."""
+    (the caller planner's first-query set-up) left out once there are more; its cores
+    are :func:`spare_cores` at each decision (``cores`` fixes them)."""
 
     def __init__(self, n_queries: int, max_workers: int, cores=None, startup_s=None):
         self.n = int(n_queries)
         self.max = int(max_workers)
-        self.cores = max(1, int(cores or os.cpu_count() or 1))
+        self.cores = float(cores) if cores is not None else None  # None: spare_cores() at each decision
         self.startup_s = startup_estimate() if startup_s is None else float(startup_s)
         self.t0 = None
         self.first = None
@@ -295,9 +308,10 @@ class Sizer:
         if self.done < 2 or (self.done < SIZE_AFTER_QUERIES and now - self.first < SIZE_AFTER_S):
             return self.wanted
         work = remaining * self.pace(now)
-        k = workers_to_start(work, self.max, self.startup_s, self.cores)
+        cores = spare_cores() if self.cores is None else self.cores
+        k = workers_to_start(work, self.max, self.startup_s, cores)
         if k > self.wanted:
-            self.decisions.append((self.done, round(work, 3), k))
+            self.decisions.append((self.done, round(work, 3), k, round(cores, 2)))
             self.wanted = k
         return self.wanted
 
