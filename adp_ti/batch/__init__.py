@@ -4,8 +4,9 @@
 in query order, whatever the engine:
 
 * ``local``: every query in this process (:func:`adp_ti.batch.local.run_local`);
-* ``processes``: a pool of spawn-started worker processes on this machine, the terrain
-  memory-mapped read-only (:mod:`adp_ti.batch.processes`);
+* ``processes``: this process and a pool of spawn-started worker processes on this
+  machine, started where the batch repays them, the terrain memory-mapped read-only
+  (a tiled terrain: opened by each worker from its source) (:mod:`adp_ti.batch.processes`);
 * ``ray``: long-lived Ray actors, locally or on a cluster (:mod:`adp_ti.batch.ray_engine`,
   the optional extra ``pip install "adp-ti[ray]"``).
 

@@ -1,4 +1,11 @@
-"""The ``processes`` engine: worker processes on this machine (:class:`adp_ti.batch.Pool`).
+"""The ``processes`` engine: this process and worker processes on this machine
+(:class:`adp_ti.batch.Pool`).
+
+* This process plans at once, with its own planner, from the same queue of chunks as the
+  workers (:meth:`adp_ti.batch.Pool._run_hybrid`); workers are started only where the
+  batch can repay their start-up (:class:`Sizer`), join as they become ready, and a
+  worker that dies or fails during its start-up costs nothing.  ``caller_plans=False``:
+  the workers alone, as below.
 
 * Each worker is a fresh interpreter that runs the package's own entry point
   (:mod:`adp_ti.batch.pool`: it never imports the caller's main module, and it is never
@@ -7,7 +14,9 @@
   divided among the workers).
 * The terrain is written once, uncompressed, as ``.npy`` files in a temporary folder;
   every worker memory-maps them read-only (the page cache holds one copy), so nothing
-  of the terrain is pickled per task.
+  of the terrain is pickled per task.  A :class:`~adp_ti.model.tiled.TiledTerrain` is
+  written as its pickle (its source's path and options): every worker opens the same
+  source and reads its own tiles; queries go out by region (:func:`region_order`).
 * Queries go to the workers in small chunks that shrink as the batch drains
   (:func:`split_chunks`), one chunk per worker at a time, and each
   worker plans its chunk with :func:`adp_ti.batch.local.run_local`, sending every
