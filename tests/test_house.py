@@ -278,7 +278,7 @@ def test_the_planner_checks_its_arguments_with_one_call(monkeypatch):
     from adp_ti.reference.evaluator import NumpyEvaluator
 
     fix = r"; load one with adp_ti\.io\.load_terrain_any\(path\) or adp_ti\.io\.load_terrain_spec"
-    with pytest.raises(ConfigError, match=r"^terrain must be an adp_ti\.Terrain, got str" + fix):
+    with pytest.raises(ConfigError, match=r"^terrain must be an adp_ti\.Terrain or TiledTerrain, got str" + fix):
         planner_mod.Planner("scene:paper-low")
     # the terrain's type first, even beside an unknown option
     with pytest.raises(ConfigError, match="terrain must be an adp_ti.Terrain"):
@@ -299,7 +299,7 @@ def test_the_planner_checks_its_arguments_with_one_call(monkeypatch):
     assert len(calls) == 1  # nor does the Taichi one
     # an evaluator built directly is a public constructor: it checks for itself
     calls.clear()
-    with pytest.raises(ConfigError, match=r"^terrain must be an adp_ti\.Terrain, got list" + fix):
+    with pytest.raises(ConfigError, match=r"^terrain must be an adp_ti\.Terrain or TiledTerrain, got list" + fix):
         NumpyEvaluator([[0.0]])
     assert len(calls) == 1
 
@@ -399,7 +399,7 @@ def test_the_kernels_cost_slots_are_generated_from_the_cost_params_table():
     # one name per slot, every slot of the scalar table named once, the offsets after them
     assert [getattr(lay, k) for k in lay.PARAM_NAMES] == list(range(lay.N_PARAMS))
     assert lay.PARAM_NAMES[lay.K_COST_PARAMS] == tuple(s for _, s in COST_PARAM_SLOTS)
-    assert lay.K_OFF_PRIM == lay.N_PARAMS - 1
+    assert lay.K_OFF_PAGE == lay.N_PARAMS - 1  # the tail: hazards, primitives, the page table
     cp = CostParams(*(1.5 + k for k in range(len(names))))
     assert cost_param_values(cp) == tuple(1.5 + k for k in range(len(names)))
     # a field's rule is checked from the table: > 0, >= 0, or any finite number
