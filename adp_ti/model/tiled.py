@@ -48,7 +48,8 @@ DEFAULT_TILE_CACHE_MB = 1024.0
 #: Cells that fill_unknown may look beyond a tile for the nearest known height.
 FILL_HALO_CELLS = 8
 
-#: The layers a tile holds, with their dtypes (bytes per cell: 14).
+#: The layers a tile holds, with their dtypes (bytes per cell: at most 14; a layer whose
+#: cells are all alike is held as one value).
 STORED_LAYERS = {
     "valid": np.uint8, "uncertainty": np.float32, "elevation_filled": np.float32,
     "blocked": np.int8, "obstacle_distance_m": np.float32,
@@ -205,7 +206,7 @@ class TiledTerrain:
 
         t0 = time.perf_counter()
         layers = self._make_tile(ti, tj)
-        nbytes = sum(a.nbytes for a in layers.values())
+        nbytes = sum(_held_bytes(a) for a in layers.values())
         with self._lock:
             if key not in self._tiles:
                 self._tiles[key] = _Tile(layers, nbytes)
@@ -243,7 +244,7 @@ class TiledTerrain:
             "valid": full_valid[core], "uncertainty": unc[core], "elevation_filled": filled[core],
             "blocked": blocked[core], "obstacle_distance_m": dist[core],
         }
-        return {k: np.ascontiguousarray(v, dtype=STORED_LAYERS[k]) for k, v in out.items()}
+        return {k: _compact(np.ascontiguousarray(v, dtype=STORED_LAYERS[k])) for k, v in out.items()}
 
     @staticmethod
     def _derive(layer: str, get):
@@ -410,6 +411,21 @@ class TiledTerrain:
     def __repr__(self) -> str:
         return (f"TiledTerrain(name={self.name!r}, shape={self._shape}, resolution_m={self.resolution_m}, "
                 f"origin_m={self.origin_m}, tile={self.tile}, hazards={len(self.hazards)})")
+
+
+def _compact(a: np.ndarray) -> np.ndarray:
+    """A layer whose cells are all alike (a DEM's validity and uncertainty, a distance
+    field with no obstacle within the horizon) held as one value broadcast to the tile's
+    shape (read-only, reads as the full array)."""
+    flat = a.reshape(-1)
+    if flat.size and np.all(flat == flat[0]) and not (a.dtype.kind == "f" and np.isnan(flat[0])):
+        return np.broadcast_to(flat[:1].copy().reshape(1, 1), a.shape)
+    return a
+
+
+def _held_bytes(a: np.ndarray) -> int:
+    """Bytes a tile layer holds (one value for a broadcast one)."""
+    return a.itemsize if a.size and a.strides == (0, 0) else a.nbytes
 
 
 class LazyLayer:
