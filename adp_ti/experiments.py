@@ -34,6 +34,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path as FsPath
@@ -336,31 +337,48 @@ def _table_rows(col, block, scene, planners, columns):
     return rows
 
 
+#: Seconds between two progress lines of a run whose output is not a terminal.
+PROGRESS_EVERY_S = 5.0
+#: The 95 % CI half-width is shown from this many values on (at n = 2 the t quantile
+#: makes it ~9 std: "399.6 ± 545.3 (CI ± 4899.0)" said nothing).
+CI_MIN_N = 5
+
+
 def _fmt_cell(s: dict, fmt: str) -> str:
     if s["n"] == 0:
         return "–"
+    if s["n"] == 1:
+        return fmt.format(s["mean"])
     txt = f"{fmt.format(s['mean'])} ± {fmt.format(s['std'])}"
-    if np.isfinite(s["ci95"]):
+    if np.isfinite(s["ci95"]) and s["n"] >= CI_MIN_N:
         txt += f" (CI ± {fmt.format(s['ci95'])})"
     return txt
 
 
+#: A markdown table shows at most this many metric columns; wider ones are split.
+TABLE_COLUMNS = 8
+
+
 def write_table(rows, columns, stem: FsPath, title: str) -> list[FsPath]:
-    """``stem``.md and ``stem``.csv of the rows."""
-    md = [f"### {title}", "",
-          "| planner | solved | " + " | ".join(lab for _, lab, _ in columns) + " |",
-          "|---|---|" + "---|" * len(columns)]
-    for r in rows:
-        cells = []
-        for key, _, fmt in columns:
-            s = r[key]
-            cell = _fmt_cell(s, fmt)
-            if 0 < s["n"] < r["common"]:
-                cell += f" [n={s['n']}]"
-            cells.append(cell)
-        md.append(f"| {r['planner']} | {r['solved']}/{r['pairs']} | " + " | ".join(cells) + " |")
+    """``stem``.md and ``stem``.csv of the rows (the markdown in tables of at most
+    :data:`TABLE_COLUMNS` metrics, so that each stays readable)."""
+    md = [f"### {title}", ""]
+    for c0 in range(0, len(columns), TABLE_COLUMNS):
+        part = columns[c0:c0 + TABLE_COLUMNS]
+        md += ["| planner | solved | " + " | ".join(lab for _, lab, _ in part) + " |",
+               "|---|---|" + "---|" * len(part)]
+        for r in rows:
+            cells = []
+            for key, _, fmt in part:
+                s = r[key]
+                cell = _fmt_cell(s, fmt)
+                if 0 < s["n"] < r["common"]:
+                    cell += f" [n={s['n']}]"
+                cells.append(cell)
+            md.append(f"| {r['planner']} | {r['solved']}/{r['pairs']} | " + " | ".join(cells) + " |")
+        md.append("")
     common = rows[0]["common"] if rows else 0
-    md += ["", f"Mean ± std (95 % CI half-width) over the {common} pairs every planner in the "
+    md += [f"Mean ± std (95 % CI half-width, from {CI_MIN_N} values on) over the {common} pairs every planner in the "
            "table solved; [n=k]: only k of them have a finite value (a straight final segment "
            "has an infinite turning radius; a path that never enters a hazard's general "
            "radius has no hazard distance).", ""]
@@ -461,6 +479,9 @@ def run_experiments(out, config: ExperimentConfig | None = None, progress: bool 
     files: list[FsPath] = []
     terrains = dict(scenes)
     evaluators = {}
+    # off a terminal (a log) a line every PROGRESS_EVERY_S instead of the bar
+    lines = progress and not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty())
+    t_last, done = time.perf_counter(), 0
     try:
         for blocks, name, label, planner_name, job_pairs in jobs:
             if name not in evaluators:  # one scoring evaluator per scene, for every planner
@@ -470,9 +491,16 @@ def run_experiments(out, config: ExperimentConfig | None = None, progress: bool 
             for k, (s, g) in enumerate(job_pairs):
                 _run(col, blocks, name, k, label, planner, s, g, evaluators[name])
                 bar.update()
+                done += 1
+                if lines and time.perf_counter() - t_last >= PROGRESS_EVERY_S:
+                    t_last = time.perf_counter()
+                    echo(f"experiments: {done} of {n_tasks} plans ({name}: {label}), "
+                         f"{t_last - t_start:.0f} s")
             del planner
     finally:
         bar.close()
+    if progress:
+        echo(f"experiments: all {n_tasks} plans done; writing the tables and figures")
 
     tables = {}
     titles = {"low": "Table 2 analogue: low-density paper scene",
