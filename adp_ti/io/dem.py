@@ -125,7 +125,8 @@ def terrain_from_dem(path, options: IngestOptions | None = None, *, resolution_m
         if need > budget:
             raise InputTooLarge(
                 f"{p.name} at {res:g} m is {Hn:,} x {Wn:,} cells (about {need / 1024**2:,.0f} MiB), "
-                f"over the memory budget of {budget / 1024**2:,.0f} MiB; use a coarser resolution")
+                f"over the memory budget of {budget / 1024**2:,.0f} MiB to hold whole; open it by tiles "
+                f"(--terrain {p.name}, or adp_ti.io.specs.open_tiled(path)) or use a coarser resolution")
         if Hn < 2 or Wn < 2:
             raise DegenerateInput(f"{p.name} at {res:g} m is only {Hn} x {Wn} cells; a terrain needs 2 x 2")
         resample = (Hn, Wn) != (ny, nx) or abs(px - py) > 1e-9 * max(px, py)
