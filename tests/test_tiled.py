@@ -198,3 +198,33 @@ def test_plan_prints_where_the_set_up_went_and_doctor_the_budget(small_dem, monk
     monkeypatch.setenv("ADP_TI_TILE_CACHE_MB", "300")
     d = CliRunner().invoke(app, ["doctor"])
     assert "tile cache        300 MiB" in d.output
+
+
+def test_the_crs_survives_a_store_a_tiled_plan_and_a_geopackage(small_dem, tmp_path):
+    """DEM -> tile store -> --terrain STORE -> GeoPackage in the DEM's CRS; the store plans
+    as the DEM read whole."""
+    pyogrio = pytest.importorskip("pyogrio")
+    from typer.testing import CliRunner
+
+    from adp_ti.cli import app
+    from adp_ti.io import specs
+    from adp_ti.io.dem_source import DemSource
+    from adp_ti.io.tilestore import store_from_source
+
+    store = tmp_path / "store"
+    store_from_source(DemSource(small_dem), store, progress=False)
+    tiled = specs.load_terrain_spec(str(store))
+    assert isinstance(tiled, TiledTerrain)
+    whole = specs.load_terrain_spec(str(small_dem))
+    s, g = (500040.0, 4200050.0, 0.4), (500290.0, 4200240.0, 1.2)
+    a, b = Planner(whole).plan(s, g), Planner(tiled).plan(s, g)
+    assert a.ok and a.stats["expansions"] == b.stats["expansions"]
+    np.testing.assert_array_equal(b.path.poses, a.path.poses)
+    out = tmp_path / "p.gpkg"
+    r = CliRunner().invoke(app, ["plan", "--terrain", str(store), "--start", "500040,4200050,20",
+                                 "--goal", "500290,4200240,70", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "tiles of" in r.output
+    from pyproj import CRS
+
+    assert CRS.from_user_input(pyogrio.read_info(str(out))["crs"]) == CRS.from_wkt(whole.crs_wkt)
