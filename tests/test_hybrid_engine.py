@@ -216,3 +216,26 @@ def test_a_loaded_machine_has_fewer_spare_cores(monkeypatch):
     s = Sizer(100, 2, startup_s=2.0)  # cores from the load
     s.start(0.0)
     assert [s.update(t, 100 - k) for k, t in enumerate((0.5, 0.6, 0.7), 1)] == [0, 0, 0]
+
+
+def test_the_tail_of_a_worker_s_chunk_is_planned_here_too(terrain, queries, alone):
+    """With the queue empty this process plans the last unplanned queries of a worker's
+    chunk too: the first result counts, each query is reported once, all equal
+    planning alone."""
+    from types import SimpleNamespace
+
+    w = SimpleNamespace(dead=False, chunk=7, order=[4, 2, 9, 5], outstanding={2, 9, 5})
+    pool = Pool.__new__(Pool)
+    pool._pool = [w]
+    assert pool._tail_query({7}, done=set(), stolen=set()) == 5  # the last it would plan
+    assert pool._tail_query({7}, done={5}, stolen={9}) == 2
+    assert pool._tail_query({8}, done=set(), stolen=set()) is None  # another call's chunk
+    with Pool(terrain, workers=1, **OPTS) as pool:
+        pool.wait_ready()
+        pool.cores = 3
+        seen = []
+        got = pool.plan_many(queries, progress=False, chunk_size=len(queries) // 2, on_result=seen.append)
+        same(alone, got)
+        assert sorted(r.id for r in seen) == sorted(q.id for q in queries)
+        st = pool.last_run
+        assert st["caller_queries"] + st["worker_queries"] == len(queries), st

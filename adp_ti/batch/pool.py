@@ -52,7 +52,7 @@ import numpy as np
 
 from ..errors import ConfigError, WorkerDied
 from ..validation import positive_int
-from .records import INTERNAL_ERROR, PlanFailure, worker_died
+from .records import INTERNAL_ERROR, WORKER_DIED, PlanFailure, worker_died
 
 TEMP_PREFIX = "adp_ti_batch_"
 OWNER_FILE = "owner.json"
@@ -368,6 +368,7 @@ class _Worker:
             self.dead = True
             return False
         self.chunk = chunk_id
+        self.order = [i for i, _ in items]  # the order the worker plans them in
         self.outstanding = {i for i, _ in items}
         return True
 
@@ -711,6 +712,7 @@ class Pool:
         from .processes import note_startup
 
         stop_late = _processes.STOP_LATE_WORKERS
+        steal = _processes.PLAN_WORKERS_TAIL
 
         n = len(queries)
         lk = threading.Lock()
@@ -768,9 +770,13 @@ class Pool:
                 problems.append(exc)
                 crashed.set()
 
+        stolen: set = set()  # queries of a worker's chunk this process plans too (the tail)
+
         def report(i, res, who) -> None:
             if i in done:
                 return
+            if who == "worker" and i in stolen and getattr(res, "status", None) == WORKER_DIED:
+                return  # this process is planning it: its result counts
             done.add(i)
             stats["worker_queries" if who == "worker" else "caller_queries"] += 1
             on_result(i, res)
@@ -838,6 +844,20 @@ class Pool:
                     if cancel is not None and cancel():
                         return
                     continue
+                if chunk is None and caller_may_plan() and steal:
+                    i = self._tail_query(mine, done, stolen)
+                    if i is not None:
+                        # nothing left in the queue, a worker still holds unplanned queries:
+                        # this process plans the last of them too (first result counts; both
+                        # equal planning alone), rather than wait idle for that worker
+                        stolen.add(i)
+                        tc = time.perf_counter()
+                        run_local(caller, [queries[i]], lambda k, res, i=i: report(i, res, "caller"),
+                                  cancel=cancelled)
+                        stats["caller_busy_s"] += time.perf_counter() - tc
+                        stats["caller_last"] = time.perf_counter()
+                        stats["tail_taken"] = stats.get("tail_taken", 0) + 1
+                        continue
                 if crashed.is_set():  # the server is gone: what it held is planned here
                     with lk:
                         held = {i for _, c in pending for i, _ in c}
@@ -875,6 +895,20 @@ class Pool:
 
             warnings.warn(f"batch workers could not start or serve ({stats['problems'][0]}); this process "
                           "planned their share of the batch", RuntimeWarning, stacklevel=4)
+
+    def _tail_query(self, mine, done, stolen):
+        """The last query (in the order it would plan them) of a worker's chunk of this
+        call that has no result yet and that this process is not planning: from the
+        worker with the most such queries; None when there is none."""
+        best, best_n = None, 0
+        for w in list(self._pool):
+            if w.dead or w.chunk not in mine:
+                continue
+            left = [i for i in list(getattr(w, "order", ())) if i in w.outstanding and i not in done
+                    and i not in stolen]
+            if len(left) > best_n:
+                best, best_n = left[-1], len(left)
+        return best
 
     def _prepare_for_workers(self, caller) -> None:
         """Before the first worker of a lazily started pool: the shared folder, and the

@@ -213,6 +213,10 @@ REPAY_MARGIN = 0.85
 #: Stop a started worker that is not ready when the rest of the batch, at this process's
 #: pace, would end before its start-up does (it would only take CPU from this process).
 STOP_LATE_WORKERS = True
+#: With the queue empty, this process plans the last unplanned queries of a worker's
+#: chunk too instead of waiting for it (the first result counts: both equal planning
+#: the query alone).
+PLAN_WORKERS_TAIL = True
 #: The caller decides on workers once it has planned this many queries (or two, the
 #: second taking :data:`SIZE_AFTER_S` seconds), from its own pace.
 SIZE_AFTER_QUERIES = 3
