@@ -228,3 +228,25 @@ def test_the_crs_survives_a_store_a_tiled_plan_and_a_geopackage(small_dem, tmp_p
     from pyproj import CRS
 
     assert CRS.from_user_input(pyogrio.read_info(str(out))["crs"]) == CRS.from_wkt(whole.crs_wkt)
+
+
+def test_the_float64_reference_reads_a_tiled_terrain_as_the_whole_map():
+    """The NumPy reference evaluator (adp_ti/reference) on a TiledTerrain equals itself on
+    the Terrain held whole, so it is the paged kernels' reference as it is the dense ones'
+    (and paged = dense bit for bit, test_paged_kernels_equal_dense_bit_for_bit)."""
+    from adp_ti.reference.evaluator import NumpyEvaluator
+
+    t = _rough_map(2)
+    a, b = NumpyEvaluator(t), NumpyEvaluator(TiledTerrain(t, tile_cells=32))
+    rng = np.random.default_rng(7)
+    x0, x1, y0, y1 = t.extent_m
+    P = np.stack([rng.uniform(x0, x1, 40), rng.uniform(y0, y1, 40), rng.uniform(-3.1, 3.1, 40)], 1)
+    ra, rb = a.evaluate(P), b.evaluate(P)
+    assert ra.valid.any() and (~ra.valid).any()
+    for f in ("end_poses", "reason", "end_pitch", "end_roll", "min_clearance", "terms"):
+        np.testing.assert_array_equal(getattr(rb, f), getattr(ra, f), err_msg=f)
+    pa, pb = a.evaluate_path(P), b.evaluate_path(P)
+    for f in ("reason", "z_m", "pitch_rad", "roll_rad", "clearance_m", "obstacle_dist_m", "terms"):
+        np.testing.assert_array_equal(getattr(pb, f), getattr(pa, f), err_msg=f)
+    r, c = rng.integers(0, t.height, 60), rng.integers(0, t.width, 60)
+    np.testing.assert_array_equal(b.soft_walls(r, c), a.soft_walls(r, c))
