@@ -250,3 +250,30 @@ def test_the_float64_reference_reads_a_tiled_terrain_as_the_whole_map():
         np.testing.assert_array_equal(getattr(pb, f), getattr(pa, f), err_msg=f)
     r, c = rng.integers(0, t.height, 60), rng.integers(0, t.width, 60)
     np.testing.assert_array_equal(b.soft_walls(r, c), a.soft_walls(r, c))
+
+
+def test_a_path_across_mosaic_seams_equals_the_one_raster(tmp_path, monkeypatch):
+    """A 2 x 2 VRT mosaic of an analytic surface and the same surface as one raster plan
+    the same path across both seams (tiles read by window, layers made per tile)."""
+    pytest.importorskip("rasterio")
+    from adp_ti.bench import terrain_data as td
+    from adp_ti.io import specs
+
+    ox, oy = td.ORIGIN_M
+    vrt = td.write_mosaic(tmp_path / "m", n=2, tile_shape=(160, 160), res=1.0, block=64, progress=False)
+    one = td.write_dem(tmp_path / "one.tif", (320, 320), 1.0, td.ORIGIN_M, block=64, progress=False)
+    monkeypatch.setattr(specs, "TILED_ABOVE_CELLS", 1000)
+    a_t, b_t = specs.load_terrain_spec(str(vrt)), specs.load_terrain_spec(str(one))
+    assert isinstance(a_t, TiledTerrain) and a_t.shape == b_t.shape == (320, 320)
+    s, g = (ox + 40.0, oy + 50.0, 0.7), (ox + 280.0, oy + 270.0, 0.8)
+    a, b = Planner(a_t).plan(s, g), Planner(b_t).plan(s, g)
+    assert a.ok, a.message
+    xs = a.path.poses[:, 0] - ox
+    assert xs.min() < 160.0 < xs.max()  # it crosses the seams
+    assert a.stats["expansions"] == b.stats["expansions"]
+    np.testing.assert_array_equal(a.path.poses, b.path.poses)
+    np.testing.assert_array_equal(a.path.z_m, b.path.z_m)
+    # away from the obstacle blocks the heights are the surface's (bilinear of 1 m cells)
+    far = td.blocks_z(a.path.poses[:, 0], a.path.poses[:, 1]) == 0
+    z = td.surface_z(a.path.poses[far, 0], a.path.poses[far, 1])
+    assert np.abs(a.path.z_m[far] - z).max() < 0.05
