@@ -464,6 +464,11 @@ class Pool:
         terrain: an :class:`~adp_ti.Terrain` or a spec as ``adp-ti plan --terrain`` takes.
         workers: worker processes (default: the cores of this machine).
         threads: Taichi CPU threads per worker (default: cores // workers).
+        start: start the workers now (default); False: none until a call asks for them
+            (the pool ``plan_many(engine="processes")`` makes for one call, whose
+            :class:`~adp_ti.batch.processes.Sizer` decides).
+        caller_plans: whether this process plans beside the workers while fewer ready
+            workers than cores plan (default yes; False: the workers alone).
         **planner_kwargs: :class:`~adp_ti.Planner` arguments (weights, mode, vehicle,
             max_time_s, max_expansions, ...), the same for every worker and every call.
 
