@@ -82,7 +82,8 @@ def test_write_table_mean_std_ci(tmp_path):
              **{k: summarise([1.0, 2.0, 3.0]) for k, _, _ in COLUMNS}}]
     md, cs = write_table(rows, COLUMNS, tmp_path / "t", "T")
     text = md.read_text()
-    assert "| X | 3/3 |" in text and "2.000 ± 1.000 (CI ± 2.484)" in text
+    # three values: mean and std (the CI is shown from CI_MIN_N values on; the CSV has it)
+    assert "| X | 3/3 |" in text and "2.000 ± 1.000 |" in text and "CI ±" not in text
     with open(cs) as fh:
         r = list(csv.DictReader(fh))
     assert float(r[0]["time_s_mean"]) == 2.0 and float(r[0]["time_s_ci95"]) == pytest.approx(2.4841, abs=1e-4)

@@ -70,11 +70,12 @@ def test_a_goal_behind_a_heading_dependent_barrier_is_found_with_the_lattice():
     see; escalation alone still fills a plateau east of it (24,745 expansions)."""
     t = scenes.paper_scene("high")
     start, goal = (77.561438, 79.695429, -2.073523704706269), (24.979467, 120.733638, -2.200273808496057)
-    r = Planner(t).plan(start, goal)
+    # the search's paths compared (the smoother, after the search, is not what this tests)
+    r = Planner(t, smooth=False).plan(start, goal)
     assert r.ok and r.stats["escalations"] == 2
     try:
         Planner.ESCALATION_LATTICE = False
-        plain = Planner(t).plan(start, goal)
+        plain = Planner(t, smooth=False).plan(start, goal)
     finally:
         Planner.ESCALATION_LATTICE = True
     assert plain.ok
