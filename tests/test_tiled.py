@@ -277,3 +277,22 @@ def test_a_path_across_mosaic_seams_equals_the_one_raster(tmp_path, monkeypatch)
     far = td.blocks_z(a.path.poses[:, 0], a.path.poses[:, 1]) == 0
     z = td.surface_z(a.path.poses[far, 0], a.path.poses[far, 1])
     assert np.abs(a.path.z_m[far] - z).max() < 0.05
+
+
+def test_the_windowed_dem_reader_refuses_what_the_whole_read_refuses(tmp_path):
+    """One frame check for both DEM readers (adp_ti.io.dem.raster_frame): a 1e-9 m pixel
+    is one line from either, not a halo of billions of cells."""
+    rasterio = pytest.importorskip("rasterio")
+    from rasterio.transform import from_origin
+
+    from adp_ti.errors import DegenerateInput
+    from adp_ti.io.dem import terrain_from_dem
+    from adp_ti.io.dem_source import DemSource
+
+    p = tmp_path / "tiny.tif"
+    with rasterio.open(p, "w", driver="GTiff", width=20, height=20, count=1, dtype="float32",
+                       crs="EPSG:32610", transform=from_origin(500000, 4200000, 1e-9, 1e-9)) as ds:
+        ds.write(np.zeros((1, 20, 20), np.float32))
+    for read in (DemSource, terrain_from_dem):
+        with pytest.raises(DegenerateInput, match="pixel size is 1e-09 x 1e-09 m"):
+            read(p)

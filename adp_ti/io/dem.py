@@ -65,52 +65,10 @@ def terrain_from_dem(path, options: IngestOptions | None = None, *, resolution_m
     with ds:
         if not (1 <= band <= ds.count):
             raise ConfigError(f"{p.name} has {ds.count} band(s); band {band} does not exist")
-        T = ds.transform
-        # Axis-aligned: x along columns and y along rows (b = d = 0; a or e negative
-        # mirrors that axis), or x along rows and y along columns (a = e = 0, a
-        # transposed raster).  Anything else is rotated or sheared.
-        on, off = max(abs(T.a), abs(T.e)), max(abs(T.b), abs(T.d))
-        if off <= 1e-12 * on:
-            swapped, dx, dy = False, T.a, T.e  # x per column, y per row
-        elif on <= 1e-12 * off:
-            swapped, dx, dy = True, T.b, T.d  # x per row, y per column
-        else:
-            raise DegenerateInput(f"{p.name} is rotated or sheared (transform {tuple(T)[:6]}); "
-                                  "warp it north-up first (`gdalwarp`)")
-        nx, ny = (ds.height, ds.width) if swapped else (ds.width, ds.height)
-        crs = ds.crs
-        crs_name = None
-        crs_wkt = None if crs is None or crs.is_geographic else crs.to_wkt()  # Terrain.crs_wkt
-        if units is not None:
-            uxy, fxy = parse_units(units)
-            src = "override (units=)"
-        elif crs is not None:
-            crs_name = crs.to_string()
-            if crs.is_geographic:
-                raise DegenerateInput(f"{p.name} uses the geographic CRS {crs_name} (degrees); "
-                                      f"{REPROJECT_HINT}")
-            uname, f = crs.linear_units_factor
-            uxy, fxy, src = unit_name(uname), float(f), "CRS"
-        else:
-            uxy, fxy, src = "metre", 1.0, "assumed"
-            notes.append("no CRS: metres assumed (pass units= to override)")
-        if z_units is not None:
-            uz, fz = parse_units(z_units)
-        else:
-            uz, fz = uxy, fxy
-            if fxy != 1.0:
-                notes.append(f"no vertical unit on record: z taken in the horizontal unit ({uxy})")
-        px, py = abs(dx) * fxy, abs(dy) * fxy
-        if not (math.isfinite(px) and math.isfinite(py) and px > 0 and py > 0):
-            raise PointCloudReadError(
-                f"{p.name}: the raster's pixel size is {abs(dx)!r} x {abs(dy)!r}; it must be finite "
-                "and > 0 (the geotransform is corrupted); fix it with `gdal_edit.py -tr` or "
-                "rewrite the file")
-        if min(px, py) < MIN_PIXEL_M:
-            raise DegenerateInput(
-                f"{p.name}: the raster's pixel size is {px:.3g} x {py:.3g} m, below {MIN_PIXEL_M:g} m "
-                "(the geotransform or its unit is probably wrong); fix the transform "
-                "(`gdal_edit.py -tr`) or pass units= with the raster's true unit")
+        g = raster_frame(ds, p, units, z_units)
+        T, swapped, dx, dy, nx, ny = g["T"], g["swapped"], g["dx"], g["dy"], g["nx"], g["ny"]
+        crs_name, crs_wkt, notes = g["crs_name"], g["crs_wkt"], g["notes"]
+        uxy, fxy, uz, fz, src, px, py = g["uxy"], g["fxy"], g["uz"], g["fz"], g["src"], g["px"], g["py"]
         if not (math.isfinite(T.c) and math.isfinite(T.f)):
             raise PointCloudReadError(f"{p.name}: the raster's origin ({T.c!r}, {T.f!r}) is not "
                                       "finite (the geotransform is corrupted)")
@@ -167,3 +125,61 @@ def terrain_from_dem(path, options: IngestOptions | None = None, *, resolution_m
     return Terrain(elevation=elevation, resolution_m=res, origin_m=(x_left, y_bottom),
                    obstacles=obst, uncertainty=U, valid=valid, name=opts.name or p.stem,
                    metadata={"ingest": meta}, crs_wkt=crs_wkt, unit_m=fxy)
+
+
+def raster_frame(ds, p, units=None, z_units=None) -> dict:
+    """The frame of an open rasterio dataset in the Terrain's terms, shared by the whole
+    read (:func:`terrain_from_dem`) and the windowed one
+    (:class:`~adp_ti.io.dem_source.DemSource`): the axes (x along columns and y along
+    rows, b = d = 0, a or e negative mirroring that axis; or transposed, x along rows,
+    a = e = 0; anything else is rotated or sheared and refused), the CRS (WKT, name),
+    the horizontal and vertical units (``units`` / ``z_units`` override; a geographic
+    CRS is refused; no CRS: metres) and the pixel size in metres (finite, > 0 and at
+    least ``MIN_PIXEL_M``, else a one-line error naming the fix).  Returns a dict: ``T``,
+    ``swapped``, ``dx``, ``dy``, ``nx``, ``ny``, ``crs_name``, ``crs_wkt``, ``uxy``,
+    ``fxy``, ``uz``, ``fz``, ``src``, ``px``, ``py``, ``notes``."""
+    T = ds.transform
+    on, off = max(abs(T.a), abs(T.e)), max(abs(T.b), abs(T.d))
+    if off <= 1e-12 * on:
+        swapped, dx, dy = False, T.a, T.e  # x per column, y per row
+    elif on <= 1e-12 * off:
+        swapped, dx, dy = True, T.b, T.d  # x per row, y per column
+    else:
+        raise DegenerateInput(f"{p.name} is rotated or sheared (transform {tuple(T)[:6]}); "
+                              "warp it north-up first (`gdalwarp`)")
+    nx, ny = (ds.height, ds.width) if swapped else (ds.width, ds.height)
+    crs, notes = ds.crs, []
+    crs_name = None if crs is None else crs.to_string()
+    crs_wkt = None if crs is None or crs.is_geographic else crs.to_wkt()  # Terrain.crs_wkt
+    if units is not None:
+        uxy, fxy = parse_units(units)
+        src = "override (units=)"
+    elif crs is not None:
+        if crs.is_geographic:
+            raise DegenerateInput(f"{p.name} uses the geographic CRS {crs_name} (degrees); "
+                                  f"{REPROJECT_HINT}")
+        uname, f = crs.linear_units_factor
+        uxy, fxy, src = unit_name(uname), float(f), "CRS"
+    else:
+        uxy, fxy, src = "metre", 1.0, "assumed"
+        notes.append("no CRS: metres assumed (pass units= to override)")
+    if z_units is not None:
+        uz, fz = parse_units(z_units)
+    else:
+        uz, fz = uxy, fxy
+        if fxy != 1.0:
+            notes.append(f"no vertical unit on record: z taken in the horizontal unit ({uxy})")
+    px, py = abs(dx) * fxy, abs(dy) * fxy
+    if not (math.isfinite(px) and math.isfinite(py) and px > 0 and py > 0):
+        raise PointCloudReadError(
+            f"{p.name}: the raster's pixel size is {abs(dx)!r} x {abs(dy)!r}; it must be finite "
+            "and > 0 (the geotransform is corrupted); fix it with `gdal_edit.py -tr` or "
+            "rewrite the file")
+    if min(px, py) < MIN_PIXEL_M:
+        raise DegenerateInput(
+            f"{p.name}: the raster's pixel size is {px:.3g} x {py:.3g} m, below {MIN_PIXEL_M:g} m "
+            "(the geotransform or its unit is probably wrong); fix the transform "
+            "(`gdal_edit.py -tr`) or pass units= with the raster's true unit")
+    return dict(T=T, swapped=swapped, dx=dx, dy=dy, nx=nx, ny=ny, crs_name=crs_name,
+                crs_wkt=crs_wkt, uxy=uxy, fxy=fxy, uz=uz, fz=fz, src=src, px=px, py=py,
+                notes=notes)

@@ -33,7 +33,6 @@ from ..model.tiles import RasterInfo, Window
 from .common import DEM_EXTS, check_source
 from .layers import build_layers, far_holes_near, halo_parts, pmf_windows
 from .options import IngestOptions
-from .units import REPROJECT_HINT, parse_units, unit_name
 
 #: Spec strings of sources that are not a bare path start with this.
 SPEC_PREFIX = "adp-ti-source:"
@@ -296,43 +295,12 @@ class DemSource(BlockedSource):
             band = opts.band
             if not (1 <= band <= ds.count):
                 raise ConfigError(f"{p.name} has {ds.count} band(s); band {band} does not exist")
-            T = ds.transform
-            on, off = max(abs(T.a), abs(T.e)), max(abs(T.b), abs(T.d))
-            if off <= 1e-12 * on:
-                swapped, dx, dy = False, T.a, T.e
-            elif on <= 1e-12 * off:
-                swapped, dx, dy = True, T.b, T.d
-            else:
-                raise DegenerateInput(f"{p.name} is rotated or sheared (transform {tuple(T)[:6]}); "
-                                      "warp it north-up first (`gdalwarp`)")
-            nx, ny = (ds.height, ds.width) if swapped else (ds.width, ds.height)
-            crs, crs_name, crs_wkt, notes = ds.crs, None, None, []
-            if crs is not None:
-                crs_name = crs.to_string()
-                crs_wkt = crs.to_wkt()
-            if opts.units is not None:
-                uxy, fxy = parse_units(opts.units)
-                src = "override (units=)"
-            elif crs is not None:
-                if crs.is_geographic:
-                    raise DegenerateInput(f"{p.name} uses the geographic CRS {crs_name} (degrees); "
-                                          f"{REPROJECT_HINT}")
-                uname, fct = crs.linear_units_factor
-                uxy, fxy, src = unit_name(uname), float(fct), "CRS"
-            else:
-                uxy, fxy, src = "metre", 1.0, "assumed"
-                notes.append("no CRS: metres assumed (pass units= to override)")
-            if opts.z_units is not None:
-                uz, fz = parse_units(opts.z_units)
-            else:
-                uz, fz = uxy, fxy
-                if fxy != 1.0:
-                    notes.append(f"no vertical unit on record: z taken in the horizontal unit ({uxy})")
-            px, py = abs(dx) * fxy, abs(dy) * fxy
-            if not (math.isfinite(px) and math.isfinite(py) and px > 0 and py > 0):
-                raise PointCloudReadError(
-                    f"{p.name}: the raster's pixel size is {abs(dx)!r} x {abs(dy)!r}; it must be "
-                    "finite and > 0 (the geotransform is corrupted); fix it with `gdal_edit.py -tr`")
+            from .dem import raster_frame
+
+            g = raster_frame(ds, p, opts.units, opts.z_units)  # the whole read's frame, shared
+            T, swapped, dx, dy, nx, ny = g["T"], g["swapped"], g["dx"], g["dy"], g["nx"], g["ny"]
+            crs_name, crs_wkt, notes = g["crs_name"], g["crs_wkt"], g["notes"]
+            uxy, fxy, uz, fz, src, px, py = g["uxy"], g["fxy"], g["uz"], g["fz"], g["src"], g["px"], g["py"]
             if not (math.isfinite(T.c) and math.isfinite(T.f)):
                 raise PointCloudReadError(f"{p.name}: the raster's origin ({T.c!r}, {T.f!r}) is not "
                                           "finite (the geotransform is corrupted)")
