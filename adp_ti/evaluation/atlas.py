@@ -60,7 +60,7 @@ class Atlas:
         self.loaded = np.zeros((self.nty, self.ntx), dtype=bool)
         self.bounded = np.zeros((self.nty, self.ntx), dtype=bool)  # its bound layers made
         self.tile_at = [(-1, -1)]  # slot -> tile (slot 0: the sentinel)
-        self.last_use = [0]
+        self.last_use = np.zeros(1, dtype=np.int64)  # slot -> the launch clock of its last use
         self.clock = 0
         self.free: list[int] = []
         self.stats = {"tiles_paged": 0, "tiles_bounded": 0, "tiles_evicted": 0, "grows": 0,
@@ -85,7 +85,7 @@ class Atlas:
         self.arr = ti.ndarray(ti.f32, shape=(INITIAL_SLOTS, lay.N_LAYERS, self.T + 1, self.T + 1))
         self.free = list(range(INITIAL_SLOTS - 1, 0, -1))
         self.tile_at = [(-1, -1)] * INITIAL_SLOTS
-        self.last_use = [0] * INITIAL_SLOTS
+        self.last_use = np.zeros(INITIAL_SLOTS, dtype=np.int64)
         self._put(0, _sentinel(self.T))
         return self.arr
 
@@ -107,7 +107,7 @@ class Atlas:
         a0, a1, b0, b1 = lo_i.min(), hi_i.max(), lo_j.min(), hi_j.max()
         box = (slice(a0, a1 + 1), slice(b0, b1 + 1))
         if (self.bounded if bound else self.loaded)[box].all():
-            self._touch(self.slot_of[a0:a1 + 1, b0:b1 + 1].ravel())
+            self.last_use[self.slot_of[box]] = self.clock
             return True
         return False
 
@@ -167,10 +167,6 @@ class Atlas:
         if not self._resident(*spans, bound):
             self._page_in(self._needed(*spans), bound)
 
-    def _touch(self, slots) -> None:
-        for s in np.unique(slots).tolist():
-            self.last_use[s] = self.clock
-
     def _page_in(self, need: set, bound: bool = False) -> None:
         import time
 
@@ -216,8 +212,7 @@ class Atlas:
             self._grow(min(2 * n, self.max_slots))
             return self.free.pop()
         # evict the least recently used tile that this launch does not need
-        order = sorted(range(1, n), key=lambda s: self.last_use[s])
-        for s in order:
+        for s in (np.argsort(self.last_use[1:n], kind="stable") + 1).tolist():
             k = self.tile_at[s]
             if k not in need:
                 self.loaded[k] = False
@@ -241,7 +236,7 @@ class Atlas:
         n_old = old.shape[0]
         self.free.extend(range(n_new - 1, n_old - 1, -1))
         self.tile_at.extend([(-1, -1)] * (n_new - n_old))
-        self.last_use.extend([0] * (n_new - n_old))
+        self.last_use = np.concatenate([self.last_use, np.zeros(n_new - n_old, dtype=np.int64)])
         self.arr = new
         self.stats["grows"] += 1
         self.ev._rebind_terrain(new)

@@ -366,8 +366,8 @@ def ensure_initialised():
         # fast_math off: LLVM may then not reassociate or contract float arithmetic, so a
         # kernel's results depend on its source alone, not on the code around it (the
         # dense and paged terrain forms, adp_ti.evaluation.atlas, agree bit for bit; with
-        # fast math they differed by float32 roundings).  No slower on the CI VM
-        # (serial primitive launch, alternating: 360-424 vs 379-477 us).
+        # fast math they differed by float32 roundings); no slower (docs/benchmarks.md,
+        # "Terrain at scale").
         kwargs = dict(arch=arch, default_fp=ti.f32, log_level=ti.WARN, offline_cache=True,
                       fast_math=False)
         cdir = cache_dir()

@@ -188,7 +188,8 @@ class GraphRates:
             del fine_rate
         rate = np.concatenate(rates) if len(rates) > 1 else rates[0]
         rate = np.where(np.isfinite(rate), rate, top)
-        hard = np.concatenate(hards) if len(hards) > 1 else hards[0]
+        # c = 1: the coarse cells are the fine ones (one array, as made at once)
+        hard = fine_wall if c == 1 else np.concatenate(hards) if len(hards) > 1 else hards[0]
         for arr in (fine_wall, rate, hard):
             arr.setflags(write=False)
         return cls((i0, i1, j0, j1), int(c), fine_wall, rate, hard)

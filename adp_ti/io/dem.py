@@ -61,17 +61,11 @@ def terrain_from_dem(path, options: IngestOptions | None = None, *, resolution_m
         ds = rasterio.open(str(p))
     except Exception as exc:
         raise PointCloudReadError(f"cannot read {p} as a raster: {exc}") from None
-    notes = []
     with ds:
-        if not (1 <= band <= ds.count):
-            raise ConfigError(f"{p.name} has {ds.count} band(s); band {band} does not exist")
-        g = raster_frame(ds, p, units, z_units)
+        g = raster_frame(ds, p, band, units, z_units)
         T, swapped, dx, dy, nx, ny = g["T"], g["swapped"], g["dx"], g["dy"], g["nx"], g["ny"]
         crs_name, crs_wkt, notes = g["crs_name"], g["crs_wkt"], g["notes"]
         uxy, fxy, uz, fz, src, px, py = g["uxy"], g["fxy"], g["uz"], g["fz"], g["src"], g["px"], g["py"]
-        if not (math.isfinite(T.c) and math.isfinite(T.f)):
-            raise PointCloudReadError(f"{p.name}: the raster's origin ({T.c!r}, {T.f!r}) is not "
-                                      "finite (the geotransform is corrupted)")
         if resolution_m is not None:
             res = check_resolution(resolution_m)
         else:
@@ -127,7 +121,7 @@ def terrain_from_dem(path, options: IngestOptions | None = None, *, resolution_m
                    metadata={"ingest": meta}, crs_wkt=crs_wkt, unit_m=fxy)
 
 
-def raster_frame(ds, p, units=None, z_units=None) -> dict:
+def raster_frame(ds, p, band: int = 1, units=None, z_units=None) -> dict:
     """The frame of an open rasterio dataset in the Terrain's terms, shared by the whole
     read (:func:`terrain_from_dem`) and the windowed one
     (:class:`~adp_ti.io.dem_source.DemSource`): the axes (x along columns and y along
@@ -137,7 +131,10 @@ def raster_frame(ds, p, units=None, z_units=None) -> dict:
     CRS is refused; no CRS: metres) and the pixel size in metres (finite, > 0 and at
     least ``MIN_PIXEL_M``, else a one-line error naming the fix).  Returns a dict: ``T``,
     ``swapped``, ``dx``, ``dy``, ``nx``, ``ny``, ``crs_name``, ``crs_wkt``, ``uxy``,
-    ``fxy``, ``uz``, ``fz``, ``src``, ``px``, ``py``, ``notes``."""
+    ``fxy``, ``uz``, ``fz``, ``src``, ``px``, ``py``, ``notes``; ``band`` must exist and the
+    origin be finite."""
+    if not (1 <= band <= ds.count):
+        raise ConfigError(f"{p.name} has {ds.count} band(s); band {band} does not exist")
     T = ds.transform
     on, off = max(abs(T.a), abs(T.e)), max(abs(T.b), abs(T.d))
     if off <= 1e-12 * on:
@@ -180,6 +177,9 @@ def raster_frame(ds, p, units=None, z_units=None) -> dict:
             f"{p.name}: the raster's pixel size is {px:.3g} x {py:.3g} m, below {MIN_PIXEL_M:g} m "
             "(the geotransform or its unit is probably wrong); fix the transform "
             "(`gdal_edit.py -tr`) or pass units= with the raster's true unit")
+    if not (math.isfinite(T.c) and math.isfinite(T.f)):
+        raise PointCloudReadError(f"{p.name}: the raster's origin ({T.c!r}, {T.f!r}) is not "
+                                  "finite (the geotransform is corrupted)")
     return dict(T=T, swapped=swapped, dx=dx, dy=dy, nx=nx, ny=ny, crs_name=crs_name,
                 crs_wkt=crs_wkt, uxy=uxy, fxy=fxy, uz=uz, fz=fz, src=src, px=px, py=py,
                 notes=notes)

@@ -292,18 +292,13 @@ class DemSource(BlockedSource):
         with ds:
             if p.suffix.lower() == ".vrt":
                 _check_vrt_tiles(ds, p)
-            band = opts.band
-            if not (1 <= band <= ds.count):
-                raise ConfigError(f"{p.name} has {ds.count} band(s); band {band} does not exist")
             from .dem import raster_frame
 
-            g = raster_frame(ds, p, opts.units, opts.z_units)  # the whole read's frame, shared
+            band = opts.band
+            g = raster_frame(ds, p, band, opts.units, opts.z_units)  # the whole read's frame, shared
             T, swapped, dx, dy, nx, ny = g["T"], g["swapped"], g["dx"], g["dy"], g["nx"], g["ny"]
             crs_name, crs_wkt, notes = g["crs_name"], g["crs_wkt"], g["notes"]
             uxy, fxy, uz, fz, src, px, py = g["uxy"], g["fxy"], g["uz"], g["fz"], g["src"], g["px"], g["py"]
-            if not (math.isfinite(T.c) and math.isfinite(T.f)):
-                raise PointCloudReadError(f"{p.name}: the raster's origin ({T.c!r}, {T.f!r}) is not "
-                                          "finite (the geotransform is corrupted)")
             if abs(px - py) > 1e-9 * max(px, py):
                 raise ConfigError(f"{p.name} has non-square pixels ({px:g} x {py:g} m); a windowed "
                                   "source does not resample: resample it first (`gdalwarp -tr`) or "

@@ -112,8 +112,32 @@ def terrain_from_grids(grids: CellGrids, res: float, ox: float, oy: float, opts:
     """Per-cell grids to the Terrain (layers, resolution warning, metadata).  ``binned``
     holds the sort keys when ``obstacle_min_points > 1`` needs them (else None)."""
     t0 = time.perf_counter() if t0 is None else t0
+    elevation, valid, obst, U, info = point_layers(grids, res, opts, binned)
+    _, count, var, _ = grids.rasters()
+    advice = resolution_advice(count, res)
+    warn = [advice] if advice else []
+    for w in warn:
+        warnings.warn(w, IngestWarning, stacklevel=3)
+    meta = {**meta, "statistic": kind, "obstacle_min_points": int(opts.obstacle_min_points),
+            "total_s": round(time.perf_counter() - t0, 6), **info, "warnings": warn}
+    if report is not None:
+        meta["load"] = report.as_dict()
+    return Terrain(elevation=elevation, resolution_m=res, origin_m=(ox, oy), obstacles=obst,
+                   uncertainty=U, valid=valid, variance=var, count=count, name=opts.name,
+                   metadata={"ingest": meta},
+                   crs_wkt=None if report is None else report.crs_wkt,  # the source's CRS
+                   unit_m=1.0 if report is None else report.scale_xy_m)
+
+
+def point_layers(grids: CellGrids, res: float, opts: IngestOptions, binned: Binned | None):
+    """(elevation, valid, obstacles, uncertainty, info) of gridded points: the layers of
+    :func:`~adp_ti.io.layers.build_layers` with the within-cell obstacle test (a cell
+    whose highest point, or its ``obstacle_min_points``-th highest, stands more than the
+    allowance above the cell's elevation) and the uncertainty references.  The whole-map
+    ingestion (:func:`terrain_from_grids`) and the tile store's bands
+    (:mod:`adp_ti.io.store_ingest`) both make their layers here.  ``binned`` holds the
+    sort keys when ``obstacle_min_points > 1`` needs them (else None)."""
     H, W = grids.H, grids.W
-    ncell = H * W
     E, count, var, zmax = grids.rasters()
     v = opts.vehicle or Vehicle()
     sig = (obstacle_height_m(v) / 3.0) if opts.sigma_ref_m is None else float(opts.sigma_ref_m)
@@ -131,26 +155,12 @@ def terrain_from_grids(grids: CellGrids, res: float, ox: float, oy: float, opts:
         if min_pts > 1 and hit.any():
             runs = np.flatnonzero(hit.ravel()[binned.cells])
             n_above = binned.count_above(runs, thr_z.ravel()[binned.cells[runs]])
-            hit = np.zeros(ncell, dtype=bool)
+            hit = np.zeros(H * W, dtype=bool)
             hit[binned.cells[runs[n_above >= min_pts]]] = True
             hit = hit.reshape(H, W)
         return hit
 
-    elevation, valid, obst, U, info = build_layers(
-        E, count, var, res, fill_holes=opts.fill_holes, max_fill_m=opts.max_fill_m, vehicle=v,
-        obstacle_m=opts.obstacle_m, ground_slope=opts.ground_slope, dh_max_m=opts.dh_max_m,
-        max_object_m=opts.max_object_m, sigma_ref_m=sig, density_ref=opts.density_ref,
-        within_fn=within_fn)
-    advice = resolution_advice(count, res)
-    warn = [advice] if advice else []
-    for w in warn:
-        warnings.warn(w, IngestWarning, stacklevel=3)
-    meta = {**meta, "statistic": kind, "obstacle_min_points": int(min_pts),
-            "total_s": round(time.perf_counter() - t0, 6), **info, "warnings": warn}
-    if report is not None:
-        meta["load"] = report.as_dict()
-    return Terrain(elevation=elevation, resolution_m=res, origin_m=(ox, oy), obstacles=obst,
-                   uncertainty=U, valid=valid, variance=var, count=count, name=opts.name,
-                   metadata={"ingest": meta},
-                   crs_wkt=None if report is None else report.crs_wkt,  # the source's CRS
-                   unit_m=1.0 if report is None else report.scale_xy_m)
+    return build_layers(E, count, var, res, fill_holes=opts.fill_holes, max_fill_m=opts.max_fill_m,
+                        vehicle=v, obstacle_m=opts.obstacle_m, ground_slope=opts.ground_slope,
+                        dh_max_m=opts.dh_max_m, max_object_m=opts.max_object_m, sigma_ref_m=sig,
+                        density_ref=opts.density_ref, within_fn=within_fn)

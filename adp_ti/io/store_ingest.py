@@ -28,12 +28,12 @@ import numpy as np
 
 from ..errors import ConfigError, DegenerateInput, PointCloudReadError
 from ..model.tiles import RasterInfo, Window
-from ..model.vehicle import Vehicle
-from .common import LAS_EXTS, check_source, obstacle_height_m
-from .gridding import Binned, CellGrids, KeyMaker, check_resolution, frame_from_extent, parse_statistic
-from .layers import build_layers, halo_parts, layers_halo, pmf_windows
+from .gridding import Binned, CellGrids, KeyMaker, frame_from_extent
+from .layers import halo_parts, layers_halo, pmf_windows
 from .options import IngestOptions
-from .readers import LasSource, LoadReport
+from .points import point_layers
+from .readers import LoadReport
+from .stream import open_las_stream
 from .tilestore import TILE, TileStoreSource, TileStoreWriter, store_from_source
 
 #: Default memory a band may take (MiB): its sort keys plus its rasters and the layer
@@ -49,34 +49,6 @@ def _bar(total: int, progress, desc: str, unit: str = "pt"):
 
     return tqdm(total=total, unit=unit, unit_scale=True, desc=desc, leave=False,
                 disable=(None if progress is None else not progress))
-
-
-def point_layers(grids: CellGrids, res: float, opts: IngestOptions, binned: Binned | None):
-    """(elevation, valid, obstacles, uncertainty, info) of gridded points, as
-    :func:`~adp_ti.io.points.terrain_from_grids` makes them (the same within-cell test and
-    uncertainty references), without building a Terrain."""
-    E, count, var, zmax = grids.rasters()
-    H, W = grids.H, grids.W
-    v = opts.vehicle or Vehicle()
-    sig = (obstacle_height_m(v) / 3.0) if opts.sigma_ref_m is None else float(opts.sigma_ref_m)
-    min_pts = opts.obstacle_min_points
-
-    def within_fn(E_all, h_cell):
-        thr_z = E_all + h_cell
-        with np.errstate(invalid="ignore"):
-            hit = zmax > thr_z
-        if min_pts > 1 and hit.any():
-            runs = np.flatnonzero(hit.ravel()[binned.cells])
-            n_above = binned.count_above(runs, thr_z.ravel()[binned.cells[runs]])
-            hit = np.zeros(H * W, dtype=bool)
-            hit[binned.cells[runs[n_above >= min_pts]]] = True
-            hit = hit.reshape(H, W)
-        return hit
-
-    return build_layers(E, count, var, res, fill_holes=opts.fill_holes, max_fill_m=opts.max_fill_m,
-                        vehicle=v, obstacle_m=opts.obstacle_m, ground_slope=opts.ground_slope,
-                        dh_max_m=opts.dh_max_m, max_object_m=opts.max_object_m, sigma_ref_m=sig,
-                        density_ref=opts.density_ref, within_fn=within_fn)
 
 
 def _plan_bands(H: int, W: int, res: float, opts: IngestOptions, tile: int, band_rows, band_mb,
@@ -109,19 +81,11 @@ def las_to_store(path, out, resolution_m: float = 0.5, options: IngestOptions | 
     holds), ``tmpdir`` the folder of the temporary key files (default: inside ``out``).
     Returns (the store opened, the load report)."""
     opts = IngestOptions.from_kwargs(options, **kw)
-    if opts.remove_outliers or opts.voxel_m is not None:
-        raise ConfigError("remove_outliers and voxel_m need all points in memory; they cannot be "
-                          "streamed into a store: drop the filters")
-    t0 = time.perf_counter()
-    res = check_resolution(resolution_m)
-    kind, pct = parse_statistic(opts.statistic)
-    p, ext = check_source(path)
-    if ext not in LAS_EXTS:
-        raise PointCloudReadError(f"a store is streamed from LAS/LAZ; {p.name} is {ext}")
     if not (isinstance(band_mb, (int, float)) and math.isfinite(band_mb) and band_mb > 0):
         raise ConfigError(f"band_mb must be > 0 MiB, got {band_mb!r}")
-    report = LoadReport(path=p.name, format=LAS_EXTS[ext])
-    src = LasSource(p, LAS_EXTS[ext], opts, report)
+    t0 = time.perf_counter()
+    res, kind, pct, p, report, src = open_las_stream(path, resolution_m, opts,
+                                                     "drop the filters (a store is streamed)")
     name = opts.name or p.stem
     bar = _bar(2 * src.n, progress, f"ingest {p.name} -> store")
     try:

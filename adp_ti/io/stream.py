@@ -38,6 +38,23 @@ def _bar(total: int, progress):
                 disable=(None if progress is None else not progress), leave=False)
 
 
+def open_las_stream(path, resolution_m, opts: IngestOptions, fix: str):
+    """What every streamed LAS/LAZ ingestion checks and opens first (into memory here,
+    into a tile store in :mod:`adp_ti.io.store_ingest`): no filter that needs all points
+    (``fix`` says what to do instead), the resolution and statistic, a LAS/LAZ file.
+    Returns (resolution, statistic kind, percentile, path, LoadReport, LasSource)."""
+    if opts.remove_outliers or opts.voxel_m is not None:
+        raise ConfigError(f"remove_outliers and voxel_m need all points in memory; they cannot be "
+                          f"streamed: {fix}")
+    res = check_resolution(resolution_m)
+    kind, pct = parse_statistic(opts.statistic)
+    p, ext = check_source(path)
+    if ext not in LAS_EXTS:
+        raise PointCloudReadError(f"streaming reads LAS/LAZ; {p.name} is {ext}")
+    report = LoadReport(path=p.name, format=LAS_EXTS[ext])
+    return res, kind, pct, p, report, LasSource(p, LAS_EXTS[ext], opts, report)
+
+
 def terrain_from_las_streamed(path, resolution_m: float = 0.5, options: IngestOptions | None = None,
                               *, progress: bool | None = None, max_band_points: int | None = None,
                               **kw) -> tuple[Terrain, LoadReport]:
@@ -52,19 +69,10 @@ def terrain_from_las_streamed(path, resolution_m: float = 0.5, options: IngestOp
     budget leaves after the rasters) at a time; beyond that, bands of rows.  A progress
     bar shows on a terminal (``progress=True``/``False`` forces it)."""
     opts = IngestOptions.from_kwargs(options, **kw)
-    if opts.remove_outliers or opts.voxel_m is not None:
-        raise ConfigError("remove_outliers and voxel_m need all points in memory; they cannot be "
-                          "streamed: load the points (stream=False) or drop the filters")
     t0 = time.perf_counter()
-    res = check_resolution(resolution_m)
-    kind, pct = parse_statistic(opts.statistic)
-    p, ext = check_source(path)
-    if ext not in LAS_EXTS:
-        raise PointCloudReadError(f"streaming reads LAS/LAZ; {p.name} is {ext}")
-    fmt = LAS_EXTS[ext]
+    res, kind, pct, p, report, src = open_las_stream(
+        path, resolution_m, opts, "load the points (stream=False) or drop the filters")
     budget = memory_budget_bytes(opts.memory_budget)
-    report = LoadReport(path=p.name, format=fmt)
-    src = LasSource(p, fmt, opts, report)
     if not opts.name:
         opts = IngestOptions.from_kwargs(opts, name=p.stem)
 

@@ -20,7 +20,8 @@ Coordinates inside a Terrain are metres whatever the source; a coordinate in the
 source CRS is ``metres / unit_m`` (see docs/ingestion.md, "CRS and GIS output").
 
 Derived once and cached: the obstacle distance field (distance from each cell
-centre to the nearest blocked cell centre) and the hazard distance field.
+centre to the nearest blocked cell centre, ``FAR_M`` beyond ``OBSTACLE_HORIZON_M``) and
+the hazard distance field.
 """
 
 from __future__ import annotations

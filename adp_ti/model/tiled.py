@@ -184,10 +184,6 @@ class TiledTerrain:
     cell_centres = Terrain.cell_centres
     hazard_array = Terrain.hazard_array
 
-    @property
-    def valid_present(self) -> bool:
-        return True
-
     # ---- tiles ----------------------------------------------------------------------------
     def tile_bounds(self, ti: int, tj: int) -> tuple[int, int, int, int]:
         """(i0, i1, j0, j1): the cells of tile (ti, tj)."""
