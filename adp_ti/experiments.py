@@ -66,8 +66,8 @@ ADP_COMPARED = ("ADP", "ADP (fuzzy)", "ADP (smoothed)")
 
 def comparison() -> tuple:
     """The planners of the comparison tables and figures, in order: every registered
-    baseline, then :data:`ADP_COMPARED` (the one list the experiments and
-    :mod:`adp_ti.plotting.experiments` use)."""
+    baseline, then :data:`ADP_COMPARED` (the one list; the experiments hand it to
+    :mod:`adp_ti.plotting.experiments`)."""
     return (*BASELINES.names(), *ADP_COMPARED)
 
 
@@ -525,7 +525,7 @@ def run_experiments(out, config: ExperimentConfig | None = None, progress: bool 
 
     from .plotting import experiments as figs
 
-    files += figs.all_figures(out, col, terrains, evaluators, cfg)
+    files += figs.all_figures(out, col, terrains, evaluators, cfg, comparison())
     report = ["# adp-ti experiments", "",
               f"Settings: {json.dumps(_cfg_dict(cfg))}", ""]
     for f in files:

@@ -384,11 +384,9 @@ def plot_3d(terrain, paths: dict, out, title: str = "", stride: int = 4) -> FsPa
     return _save(fig, out)
 
 
-def all_figures(out, col, terrains: dict, evaluators: dict, cfg) -> list[FsPath]:
-    """Write every figure that the collected runs allow; returns the files written."""
-    from ..experiments import comparison  # the one list of compared planners
-
-    planners = comparison()
+def all_figures(out, col, terrains: dict, evaluators: dict, cfg, planners) -> list[FsPath]:
+    """Write every figure that the collected runs allow; returns the files written.
+    ``planners`` names the compared planners in order (the experiments' one list)."""
     out = FsPath(out)
     files = []
     for scene, t in terrains.items():
