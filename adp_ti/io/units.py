@@ -3,12 +3,8 @@
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 from ..errors import ConfigError, DegenerateInput
-
-if TYPE_CHECKING:  # readers imports this module
-    from .readers import LoadReport
 
 UNIT_ALIASES = {
     "m": ("metre", 1.0),
@@ -60,8 +56,13 @@ def parse_units(units) -> tuple[str, float]:
         f"unknown units {units!r}; use one of m, ft (international foot), us-ft (US survey foot), "
         "cm, mm, km, or a number of metres per unit"
     )
-def las_units(header, report: LoadReport) -> tuple[float, float]:
+
+
+def las_units(header, report) -> tuple[float, float]:
     """Horizontal and vertical metres-per-unit from the LAS CRS records; refuses degrees.
+    Fills ``report`` (the reader's :class:`~adp_ti.io.readers.LoadReport`, which this
+    module does not import: readers imports it) with the CRS, its WKT, the units' source
+    and notes.
 
     Order: the CRS that laspy parses (WKT VLR or GeoTIFF keys, via pyproj); then the raw
     GeoTIFF keys (GTModelType 1024, ProjLinearUnits 3076, VerticalUnits 4099); else
