@@ -14,10 +14,10 @@ For each scene, the same seeded queries (``adp_ti.batch.make_queries``) are plan
   start-up hidden behind this process's own planning (:func:`measure_pool`).
 
 Every planner gets the same deterministic budget, ``max_expansions`` (default 20,000,
-about 50 times a typical query's) and no binding time budget: a few random queries
-(about 2 % on the paper scenes) spend the default 200,000 expansions without reaching
-the goal, so that they, not the engines, would set the figures; and a time-out by the
-clock would differ between engines.
+many times a typical query's) and no binding time budget: the few queries that search
+long would otherwise set the figures rather than the engines, and a time-out by the
+clock would differ between engines (``--default-options`` then plans the same queries
+with no expansion cap).
 
 Plans per second count the planning only: the engines' set-up (spawning workers,
 Taichi start-up, kernel compilation, the planner's soft walls) is timed apart and
