@@ -1,4 +1,13 @@
-"""The ``local`` batch engine: many queries' searches interleaved in one process.
+"""The ``local`` batch engine: many queries' searches interleaved in one process; and
+the one worker entry that every engine runs where it plans.
+
+The worker entry: :func:`start_planner` sets up a process's planner once (the runtime
+configured, the planner built and prepared), :func:`plan_chunk` plans a chunk of
+``(batch index, Query)`` pairs with it through :func:`run_local` (each query's error
+its own failure record), and :func:`portable_error` turns a start-up error into one the
+engine's process can receive and raise.  The ``local`` engine, every worker process of
+the ``processes`` engine (:mod:`adp_ti.batch.pool`) and every Ray actor
+(:mod:`adp_ti.batch.ray_engine`) plan through these three.
 
 Every round asks each active query's :class:`~adp_ti.search.HybridAStar` stepper for
 the parents of its next launch, scores all of them with **one** kernel launch, and
@@ -13,12 +22,19 @@ heuristic work of one query overlaps with the others' searches.
 
 from __future__ import annotations
 
+import os
+import signal
 import time
 from typing import Callable, Optional, Sequence
 
 import numpy as np
 
+from ..errors import AdpError, WorkerDied
 from .engines import ENGINES
+
+# testing hook (fault injection): a worker kills itself with SIGKILL right after it has
+# sent the result of the query with this id, as a crashing worker would
+FAULT_ENV = "ADP_TI_BATCH_FAULT_AFTER"
 
 #: Queries searched side by side on a GPU (one launch scores up to this x
 #: nodes_per_launch parents).
@@ -135,15 +151,84 @@ def run_local(planner, queries: Sequence, on_result: Callable, *, cancel: Option
             admit()
 
 
+# ---- the worker entry ------------------------------------------------------------------
+
+
+def start_planner(terrain, planner_kwargs=None, *, threads: Optional[int] = None,
+                  env: Optional[dict] = None):
+    """The planner a batch plans with in this process, for its lifetime: ``env`` (the
+    caller's ``ADP_TI_*`` / ``TI_*`` variables, for a worker that does not inherit
+    them) set first, then Taichi's CPU ``threads`` (before the first kernel; None: left
+    as configured), then ``Planner(terrain, **planner_kwargs).prepare()``.  A bad
+    argument raises its own typed error; a worker process hands
+    :func:`portable_error` of it to its engine."""
+    if env:
+        os.environ.update(env)
+    if threads is not None:
+        from ..evaluation import runtime
+
+        runtime.configure(threads=threads)
+    from ..planner import Planner
+
+    return Planner(terrain, **(planner_kwargs or {})).prepare()
+
+
+def plan_chunk(planner, items: Sequence, on_result: Callable, *, cancel: Optional[Callable[[], bool]] = None,
+               fault_hook: bool = False) -> None:
+    """Plan ``items``, ``(batch index, Query)`` pairs, with ``planner``
+    (:func:`run_local`): ``on_result(batch index, result)`` as each query finishes, a
+    query that raises getting its own failure record.  ``fault_hook``: a worker
+    process's testing hook (:data:`FAULT_ENV` names a query id after whose result the
+    process kills itself)."""
+    fault = os.environ.get(FAULT_ENV) if fault_hook else None
+
+    def report(k, res):
+        on_result(items[k][0], res)
+        if fault is not None and items[k][1].id == fault:
+            os.kill(os.getpid(), signal.SIGKILL)
+
+    run_local(planner, [q for _, q in items], report, cancel=cancel)
+
+
+def portable_error(exc):
+    """An exception the engine's process can unpickle and raise (AdpErrors keep their type)."""
+    if isinstance(exc, AdpError):
+        try:
+            import pickle
+
+            pickle.loads(pickle.dumps(exc))
+            return exc
+        except Exception:  # noqa: BLE001
+            pass
+        return WorkerDied(f"[{exc.code}] {exc}")
+    return WorkerDied(f"a batch worker failed to start: {type(exc).__name__}: {exc}")
+
+
+def caller_can_plan(planner_kwargs) -> bool:
+    """Whether this process should plan a ``processes`` batch beside its workers: yes,
+    unless its Taichi runtime already runs on another arch than the one the planner
+    arguments ask for (its results would not be the workers')."""
+    from ..evaluation import runtime
+
+    kw = planner_kwargs or {}
+    if kw.get("evaluator", "taichi") != "taichi":
+        return True
+    info = runtime.info()
+    if not info["initialised"]:
+        return True
+    want = str(kw.get("arch") or os.environ.get("ADP_TI_ARCH") or "cpu").lower()
+    cpu = info["arch"] in runtime.CPU_ARCH_NAMES
+    return cpu == (want == "cpu")
+
+
 @ENGINES.register("local")
 def _engine(terrain, queries, on_result, *, planner=None, planner_kwargs=None, cancel=None,
             on_started=None, **_unused) -> None:
     """The ``local`` engine of :func:`adp_ti.batch.plan_many`: ``planner`` or a new
-    :class:`~adp_ti.Planner` of ``terrain`` built from ``planner_kwargs``."""
+    :class:`~adp_ti.Planner` of ``terrain`` built from ``planner_kwargs``
+    (:func:`start_planner`)."""
     if planner is None:
-        from ..planner import Planner
-
-        planner = Planner(terrain, **(planner_kwargs or {})).prepare()
+        planner = start_planner(terrain, planner_kwargs)
     if on_started is not None:
         on_started()
-    run_local(planner, queries, on_result, cancel=cancel)
+    plan_chunk(planner, list(enumerate(queries)), on_result, cancel=cancel)

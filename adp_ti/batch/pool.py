@@ -52,12 +52,19 @@ import numpy as np
 
 from ..errors import ConfigError, WorkerDied
 from ..validation import positive_int
+from .chunks import region_order, split_chunks
+from .local import caller_can_plan, plan_chunk, portable_error, start_planner
 from .records import INTERNAL_ERROR, WORKER_DIED, PlanFailure, worker_died
+from .run import plan_many as _plan_many
+from .shared_terrain import load_shared_terrain, share_terrain
 
 TEMP_PREFIX = "adp_ti_batch_"
 OWNER_FILE = "owner.json"
 #: Seconds between a worker's checks that its parent still runs.
 WATCHDOG_S = 0.5
+# testing hook: the first worker to remove the file this names SIGKILLs itself during its
+# start-up, just before it would report ready (_start_fault)
+START_FAULT_ENV = "ADP_TI_BATCH_FAULT_AT_START"
 
 _current = contextvars.ContextVar("adp_ti_pool", default=None)  # the pool plan_many runs on
 _live: "weakref.WeakSet[Pool]" = weakref.WeakSet()
@@ -112,8 +119,6 @@ def clean_stale_folders(base=None) -> list:
 
 
 def _make_folder(terrain) -> Path:
-    from .processes import share_terrain
-
     clean_stale_folders()
     folder = Path(tempfile.mkdtemp(prefix=f"{TEMP_PREFIX}{os.getpid()}_"))
     try:
@@ -158,7 +163,6 @@ def _soft_walls_for_workers(folder, planner_kwargs: dict) -> Optional[str]:
         return None
     try:
         from ..planner import Planner
-        from .processes import load_shared_terrain
 
         terrain = load_shared_terrain(folder)
         if terrain.shape[0] * terrain.shape[1] > HeuristicBuilder.SMALL_MAP_CELLS:
@@ -253,26 +257,20 @@ def _watchdog(cfg) -> None:
 
 
 def _serve(conn, cfg) -> None:
-    from .processes import FAULT_ENV, _portable, load_shared_terrain
-
     threading.Thread(target=_watchdog, args=(cfg,), daemon=True, name="adp-ti-watchdog").start()
     try:
-        from ..evaluation import runtime
-        from ..planner import Planner
-
         try:
             kwargs = pickle.loads(cfg["planner_kwargs"])
         except Exception as exc:  # noqa: BLE001 - a class of the caller's main script, ...
             raise ConfigError(f"the planner arguments cannot be read in a worker process ({type(exc).__name__}: "
                               f"{exc}); define their classes in an importable module, not in the main "
                               "script") from None
-        runtime.configure(threads=cfg["threads"])
         terrain = load_shared_terrain(cfg["folder"])
         cpu0 = time.process_time()
-        planner = Planner(terrain, **kwargs).prepare()
+        planner = start_planner(terrain, kwargs, threads=cfg["threads"])
         cpu_planner = time.process_time() - cpu0
     except BaseException as exc:  # noqa: BLE001 - reported to the parent, which raises it
-        conn.send(("init_error", _portable(exc)))
+        conn.send(("init_error", portable_error(exc)))
         return
     # the parent's per-terrain preparation, announced once it is made (while this worker
     # started): the name of the soft walls' file in the shared folder, or None
@@ -280,12 +278,9 @@ def _serve(conn, cfg) -> None:
     try:
         adopted = _adopt_soft_walls(planner, cfg["folder"], name)
     except Exception as exc:  # noqa: BLE001 - reported to the parent, which raises it
-        conn.send(("init_error", _portable(exc)))
+        conn.send(("init_error", portable_error(exc)))
         return
-    from .local import run_local
-
     _start_fault()
-    fault = os.environ.get(FAULT_ENV)
     conn.send(("ready", os.getpid(), {"cpu_s": time.process_time(), "planner_cpu_s": cpu_planner,
                                       "soft_walls_from_parent": bool(adopted)}))
     while True:
@@ -293,13 +288,8 @@ def _serve(conn, cfg) -> None:
         if msg is None:  # the parent's stop message
             return
         chunk_id, items = msg
-
-        def on_result(i, res, items=items, chunk_id=chunk_id):
-            conn.send(("result", chunk_id, items[i][0], res))
-            if fault is not None and items[i][1].id == fault:
-                os.kill(os.getpid(), signal.SIGKILL)
-
-        run_local(planner, [q for _, q in items], on_result)
+        plan_chunk(planner, items, lambda index, res, chunk_id=chunk_id: conn.send(("result", chunk_id, index, res)),
+                   fault_hook=True)
         conn.send(("done", chunk_id))
 
 
@@ -307,8 +297,6 @@ def _start_fault() -> None:
     """Testing hook (fault injection): with ``$ADP_TI_BATCH_FAULT_AT_START`` naming a
     file, the first worker that removes it SIGKILLs itself just before it would report
     ready, as a worker that crashes during its start-up."""
-    from .processes import START_FAULT_ENV
-
     flag = os.environ.get(START_FAULT_ENV)
     if not flag:
         return
@@ -612,13 +600,11 @@ class Pool:
         of :func:`adp_ti.batch.plan_many` (one :class:`BatchResult` per query, in order).
         ``caller_plans`` (default: the pool's, else yes): this process plans too while
         fewer ready workers than cores are planning (a new pool's first call)."""
-        from . import plan_many
-
         if self._closed:
             raise ConfigError("this Pool is closed; make a new one (with Pool(terrain) as pool: ...)")
         token = _current.set(self)
         try:
-            return plan_many(self.terrain, queries, engine="processes", workers=self.workers,
+            return _plan_many(self.terrain, queries, engine="processes", workers=self.workers,
                              threads=self.threads, chunk_size=chunk_size, progress=progress,
                              on_result=on_result, cancel=cancel, keep_paths=keep_paths,
                              on_started=on_started, start_together=start_together,
@@ -634,13 +620,12 @@ class Pool:
     def caller_planner(self):
         """This process's own planner of the pool's terrain and arguments (built once)."""
         if self._caller is None:
-            from ..planner import Planner
-
-            self._caller = Planner(self.terrain, **self._planner_kwargs).prepare()
+            self._caller = start_planner(self.terrain, self._planner_kwargs)
         return self._caller
 
     def run(self, queries, on_result, *, chunk_size=None, cancel=None, start_together=False,
-            on_started=None, caller_plans=None, caller=None, sizer=None) -> None:
+            on_started=None, caller_plans=None, caller=None, sizer=None, stop_late: bool = True,
+            plan_tail: bool = True, on_startup: Optional[Callable[[float], None]] = None) -> None:
         """The engine's loop (:func:`adp_ti.batch.processes.run_processes`):
         ``on_result(index, PlanResult | PlanFailure)`` as results arrive.
 
@@ -648,9 +633,11 @@ class Pool:
         :meth:`_run_hybrid`); by default this pool's own (:meth:`caller_planner`) unless
         ``caller_plans`` is False, ``start_together`` is set or this process's Taichi
         runs on another arch.  ``sizer``: a :class:`~adp_ti.batch.processes.Sizer` that
-        decides how many workers to start (a pool made with ``start=False``)."""
-        from .processes import caller_can_plan, region_order, split_chunks
-
+        decides how many workers to start (a pool made with ``start=False``).  The
+        engine's rules for the hybrid loop: ``stop_late`` (stop a starting worker that
+        cannot be ready before this process would finish alone), ``plan_tail`` (with
+        the queue empty, plan the last queries of a worker's chunk here too) and
+        ``on_startup(seconds)`` (told each worker's measured start-up)."""
         if not self._lock.acquire(blocking=False):
             raise ConfigError("this Pool is already planning a batch (from another thread); one "
                               "plan_many at a time, or one Pool per thread")
@@ -671,7 +658,8 @@ class Pool:
                                                                     self.workers + (caller is not None),
                                                                     chunk_size))
             if caller is not None:
-                self._run_hybrid(queries, pending, on_result, caller, sizer, cancel, on_started)
+                self._run_hybrid(queries, pending, on_result, caller, sizer, cancel, on_started,
+                                 stop_late=stop_late, steal=plan_tail, on_startup=on_startup)
                 return
             self._ensure_folder()
             while len(self._pool) < self.workers:  # workers lost after an earlier batch
@@ -704,20 +692,14 @@ class Pool:
         finally:
             self._lock.release()
 
-    def _run_hybrid(self, queries, pending, on_result, caller, sizer, cancel, on_started) -> None:
+    def _run_hybrid(self, queries, pending, on_result, caller, sizer, cancel, on_started, *,
+                    stop_late: bool, steal: bool, on_startup) -> None:
         """This process plans chunks from ``pending`` with ``caller`` while a thread
         serves the workers (starts those the ``sizer`` asks for, or the pool's own, hands
         them chunks from the same queue, collects their results).  Every result is
         reported from this thread, once; a worker that cannot start (it dies, or its
         planner fails) is no loss: this process plans what the workers do not."""
         import queue as _queue
-
-        from . import processes as _processes
-        from .local import run_local
-        from .processes import note_startup
-
-        stop_late = _processes.STOP_LATE_WORKERS
-        steal = _processes.PLAN_WORKERS_TAIL
 
         n = len(queries)
         lk = threading.Lock()
@@ -767,7 +749,8 @@ class Pool:
                     for w in self._pool:
                         if w.ready and w.startup_s is not None and not getattr(w, "noted", False):
                             w.noted = True
-                            note_startup(w.startup_s)
+                            if on_startup is not None:
+                                on_startup(w.startup_s)
                     with lk:
                         more = bool(pending)
                     self._replace(more and not blocked[0])
@@ -820,7 +803,7 @@ class Pool:
                     _, items = chunk
                     tc = time.perf_counter()
 
-                    def own(k, res, items=items):
+                    def own(i, res):
                         if sizer is not None:  # first: a worker to start starts now
                             with lk:
                                 left = sum(len(c) for _, c in pending)
@@ -840,10 +823,10 @@ class Pool:
                                 if late:
                                     sizer.max = sizer.wanted = wanted[0] = max(0, wanted[0] - len(late))
                                     stats["stopped_late"] = stats.get("stopped_late", 0) + len(late)
-                        report(items[k][0], res, "caller")
+                        report(i, res, "caller")
                         deliver()
 
-                    run_local(caller, [q for _, q in items], own, cancel=cancelled)
+                    plan_chunk(caller, items, own, cancel=cancelled)
                     stats["caller_busy_s"] += time.perf_counter() - tc
                     stats["caller_last"] = time.perf_counter()
                     if cancel is not None and cancel():
@@ -857,8 +840,8 @@ class Pool:
                         # equal planning alone), rather than wait idle for that worker
                         stolen.add(i)
                         tc = time.perf_counter()
-                        run_local(caller, [queries[i]], lambda k, res, i=i: report(i, res, "caller"),
-                                  cancel=cancelled)
+                        plan_chunk(caller, [(i, queries[i])], lambda j, res: report(j, res, "caller"),
+                                   cancel=cancelled)
                         stats["caller_busy_s"] += time.perf_counter() - tc
                         stats["caller_last"] = time.perf_counter()
                         stats["tail_taken"] = stats.get("tail_taken", 0) + 1

@@ -16,11 +16,13 @@
   every worker memory-maps them read-only (the page cache holds one copy), so nothing
   of the terrain is pickled per task.  A :class:`~adp_ti.model.tiled.TiledTerrain` is
   written as its pickle (its source's path and options): every worker opens the same
-  source and reads its own tiles; queries go out by region (:func:`region_order`).
+  source and reads its own tiles (:mod:`adp_ti.batch.shared_terrain`); queries go out
+  by region (:func:`~adp_ti.batch.chunks.region_order`).
 * Queries go to the workers in small chunks that shrink as the batch drains
-  (:func:`split_chunks`), one chunk per worker at a time, and each
-  worker plans its chunk with :func:`adp_ti.batch.local.run_local`, sending every
-  result back as soon as it is found.
+  (:func:`~adp_ti.batch.chunks.split_chunks`), one chunk per worker at a time, and each
+  worker plans its chunk through the worker entry every engine shares
+  (:func:`adp_ti.batch.local.start_planner`, :func:`~adp_ti.batch.local.plan_chunk`),
+  sending every result back as soon as it is found.
 * A worker that dies (SIGKILL, a segfault, out of memory) yields a ``WORKER_DIED``
   failure for each query of its chunk that had no result yet; a replacement worker is
   started and the batch goes on.
@@ -30,175 +32,31 @@
 
 from __future__ import annotations
 
-import json
 import math
 import os
-from pathlib import Path
 
 import numpy as np
 
-from ..errors import AdpError, ConfigError, WorkerDied
+from ..errors import ConfigError
 from ..validation import positive_int
 from .engines import ENGINES
+from .local import caller_can_plan, start_planner
+from .pool import Pool, current_pool
+from .shared_terrain import LAYERS, is_tiled
 
-LAYERS = ("elevation", "obstacles", "uncertainty", "valid", "variance", "count")
-
-# testing hook (fault injection): a worker kills itself with SIGKILL right after it has
-# sent the result of the query with this id, as a crashing worker would
-FAULT_ENV = "ADP_TI_BATCH_FAULT_AFTER"
-# testing hook: the first worker to remove the file this names SIGKILLs itself during its
-# start-up, just before it would report ready (adp_ti.batch.pool._start_fault)
-START_FAULT_ENV = "ADP_TI_BATCH_FAULT_AT_START"
-
-
-# ---- the shared terrain ----------------------------------------------------------------
+# the engine's parts that live below the pool (which imports none of this module), named
+# here too for callers and tests that know them from this engine
+from .chunks import default_chunk_size, region_order, split_chunks  # noqa: F401,E402
+from .local import FAULT_ENV  # noqa: F401,E402
+from .pool import START_FAULT_ENV  # noqa: F401,E402
+from .shared_terrain import TILED_FILE, load_shared_terrain, share_terrain  # noqa: F401,E402
 
 
-TILED_FILE = "tiled.pkl"
-
-
-def _is_tiled(terrain) -> bool:
-    from ..model.tiled import TiledTerrain
-
-    return isinstance(terrain, TiledTerrain)
-
-
-def share_terrain(terrain, folder) -> Path:
-    """Write ``terrain`` in ``folder`` for the workers: an in-memory
-    :class:`~adp_ti.Terrain` as memory-mappable ``.npy`` layers + ``meta.json``; a
-    :class:`~adp_ti.model.tiled.TiledTerrain` as its pickle (``tiled.pkl``: the source's
-    path and options, no cells, no cache), so that every worker opens the same DEM, VRT,
-    tile store or COPC itself and reads only the tiles its queries reach.  A tiled
-    terrain over an in-memory map (:class:`~adp_ti.model.tiles.ArraySource`) shares
-    that map's layers as ``.npy`` files and pickles the rest."""
-    import pickle
-
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    if _is_tiled(terrain):
-        from ..model.tiles import ArraySource
-
-        shell = terrain.__getstate__()
-        if isinstance(terrain.source, ArraySource):
-            share_terrain(terrain.source.terrain, folder)
-            shell["source"] = None  # rebuilt around the memory-mapped layers
-        (folder / TILED_FILE).write_bytes(pickle.dumps(shell))
-        return folder
-    for name in LAYERS:
-        arr = getattr(terrain, name)
-        if arr is not None:
-            np.save(folder / f"{name}.npy", np.ascontiguousarray(arr), allow_pickle=False)
-    meta = {
-        "resolution_m": terrain.resolution_m,
-        "origin_m": list(terrain.origin_m),
-        "hazards": terrain.hazard_array().tolist(),
-        "name": terrain.name,
-        "metadata": terrain.metadata,
-        "crs_wkt": getattr(terrain, "crs_wkt", None),
-        "unit_m": float(getattr(terrain, "unit_m", 1.0)),
-    }
-    (folder / "meta.json").write_text(json.dumps(meta, default=str))
-    return folder
-
-
-def load_shared_terrain(folder):
-    """The terrain written by :func:`share_terrain`: its layers memory-mapped read-only,
-    or the tiled terrain unpickled (its source reopened by path, an empty cache)."""
-    from ..model.terrain import Hazard, Terrain
-
-    folder = Path(folder)
-    if (folder / TILED_FILE).exists():
-        import pickle
-
-        from ..model.tiled import TiledTerrain
-        from ..model.tiles import ArraySource
-
-        shell = pickle.loads((folder / TILED_FILE).read_bytes())
-        if shell.get("source") is None:
-            shell["source"] = ArraySource(_load_arrays(folder, Hazard, Terrain))
-        tiled = TiledTerrain.__new__(TiledTerrain)
-        tiled.__setstate__(shell)
-        return tiled
-    return _load_arrays(folder, Hazard, Terrain)
-
-
-def _load_arrays(folder, Hazard, Terrain):
-    meta = json.loads((folder / "meta.json").read_text())
-    layers = {name: np.load(folder / f"{name}.npy", mmap_mode="r", allow_pickle=False)
-              for name in LAYERS if (folder / f"{name}.npy").exists()}
-    hz = np.asarray(meta["hazards"], dtype=float).reshape(-1, 6)
-    extra = {k: meta[k] for k in ("crs_wkt", "unit_m") if meta.get(k) is not None}
-    return Terrain(resolution_m=meta["resolution_m"], origin_m=tuple(meta["origin_m"]),
-                   hazards=tuple(Hazard(*row) for row in hz), name=meta["name"],
-                   metadata=meta["metadata"], **layers, **extra)
-
-
-def region_order(terrain, queries) -> list:
-    """The order in which a batch hands out ``queries``: on a
-    :class:`~adp_ti.model.tiled.TiledTerrain`, by the tile of each query's start-goal
-    midpoint (tiles row by row, in serpentine order; query order within a tile), so that
-    a chunk's queries, and a worker's consecutive chunks, read the same tiles from its
-    cache; on an in-memory terrain, query order.  A permutation of ``range(len(queries))``
-    (results still come back by index)."""
-    n = len(queries)
-    if not _is_tiled(terrain) or n < 2:
-        return list(range(n))
-    x0, y0 = terrain.origin_m
-    res, T = terrain.resolution_m, terrain.tile
-    H, W = terrain.shape
-
-    def key(k):
-        q = queries[k]
-        x = 0.5 * (float(q.start[0]) + float(q.goal[0]))
-        y = 0.5 * (float(q.start[1]) + float(q.goal[1]))
-        i = min(max(int((y - y0) / res), 0), H - 1) // T
-        j = min(max(int((x - x0) / res), 0), W - 1) // T
-        return (i, j if i % 2 == 0 else -j, k)
-
-    return sorted(range(n), key=key)
-
-
-# ---- the workers (adp_ti.batch.pool) ----------------------------------------------------
-
-
-def _portable(exc):
-    """An exception the parent can unpickle and raise (AdpErrors keep their type)."""
-    if isinstance(exc, AdpError):
-        try:
-            import pickle
-
-            pickle.loads(pickle.dumps(exc))
-            return exc
-        except Exception:  # noqa: BLE001
-            pass
-        return WorkerDied(f"[{exc.code}] {exc}")
-    return WorkerDied(f"a batch worker failed to start: {type(exc).__name__}: {exc}")
+# ---- how many workers a batch repays ----------------------------------------------------
 
 
 def default_workers() -> int:
     return max(1, os.cpu_count() or 1)
-
-
-def default_chunk_size(n_queries: int, workers: int) -> int:
-    """Small chunks: about four per worker, at most 16 queries each."""
-    return int(min(16, max(1, math.ceil(n_queries / (4 * workers)))))
-
-
-def split_chunks(items: list, workers: int, chunk_size=None) -> list:
-    """``items`` cut into the chunks handed to workers, in order.  A given
-    ``chunk_size`` cuts them evenly; by default the chunks shrink as the batch drains
-    (guided scheduling: each holds a quarter of the remaining queries per worker, at
-    most 16), so that the last ones are single queries and no worker waits long for
-    another's final chunk: a few queries cost 50 times the median."""
-    if chunk_size is not None:
-        chunk_size = positive_int(chunk_size, "chunk_size")
-        return [items[a:a + chunk_size] for a in range(0, len(items), chunk_size)]
-    out, a = [], 0
-    while a < len(items):
-        k = default_chunk_size(len(items) - a, workers)
-        out.append(items[a:a + k])
-        a += k
-    return out
 
 
 #: A worker's start-up before this process has seen one: seconds from its start to its
@@ -329,23 +187,6 @@ class Sizer:
         return self.wanted
 
 
-def caller_can_plan(planner_kwargs) -> bool:
-    """Whether this process should plan a ``processes`` batch beside its workers: yes,
-    unless its Taichi runtime already runs on another arch than the one the planner
-    arguments ask for (its results would not be the workers')."""
-    from ..evaluation import runtime
-
-    kw = planner_kwargs or {}
-    if kw.get("evaluator", "taichi") != "taichi":
-        return True
-    info = runtime.info()
-    if not info["initialised"]:
-        return True
-    want = str(kw.get("arch") or os.environ.get("ADP_TI_ARCH") or "cpu").lower()
-    cpu = info["arch"] in runtime.CPU_ARCH_NAMES
-    return cpu == (want == "cpu")
-
-
 _caller_cache: dict = {}  # the last hybrid batch's planner of this process: key -> Planner
 
 
@@ -356,8 +197,6 @@ def caller_planner(terrain, planner_kwargs):
     which replaces it.  :func:`forget_caller_planner` drops it."""
     import pickle
 
-    from ..planner import Planner
-
     try:
         key = (id(terrain), _fingerprint(terrain), pickle.dumps(sorted(planner_kwargs.items())))
     except Exception:  # noqa: BLE001 - unpicklable arguments: the Pool's check says so
@@ -366,7 +205,7 @@ def caller_planner(terrain, planner_kwargs):
     if key is not None and hit is not None and hit[0] == key and hit[1].terrain is terrain:
         return hit[1]
     _caller_cache.pop("entry", None)
-    planner = Planner(terrain, **planner_kwargs).prepare()  # a bad argument raises here, typed
+    planner = start_planner(terrain, planner_kwargs)  # a bad argument raises here, typed
     if key is not None:
         _caller_cache["entry"] = (key, planner)
     return planner
@@ -378,7 +217,7 @@ def _fingerprint(terrain) -> str:
     import hashlib
 
     h = hashlib.blake2b(digest_size=16)
-    if _is_tiled(terrain):
+    if is_tiled(terrain):
         try:
             h.update(str(terrain.source.spec()).encode())
         except Exception:  # noqa: BLE001 - an in-memory source
@@ -426,13 +265,11 @@ def run_processes(terrain, queries, on_result, *, workers=None, threads=None, ch
 
     Inside :meth:`adp_ti.batch.Pool.plan_many` the pool's warm workers plan; otherwise a
     :class:`~adp_ti.batch.Pool` is made for this call and closed at its end."""
-    from .pool import Pool, current_pool
-
     queries = list(queries)
     pool = current_pool()
     if pool is not None:
         pool.run(queries, on_result, chunk_size=chunk_size, cancel=cancel, start_together=start_together,
-                 on_started=on_started, caller_plans=caller_plans)
+                 on_started=on_started, caller_plans=caller_plans, **_rules())
         return
     max_workers = default_workers() if workers is None else positive_int(workers, "workers")
     planner_kwargs = dict(planner_kwargs or {})
@@ -454,7 +291,7 @@ def run_processes(terrain, queries, on_result, *, workers=None, threads=None, ch
                   start=False, **planner_kwargs) as pool:
             try:
                 pool.run(queries, on_result, chunk_size=chunk_size, cancel=cancel, on_started=on_started,
-                         caller=caller, sizer=sizer)
+                         caller=caller, sizer=sizer, **_rules())
             finally:
                 last_stats.clear()
                 last_stats.update(pool.last_run)
@@ -463,7 +300,14 @@ def run_processes(terrain, queries, on_result, *, workers=None, threads=None, ch
     with Pool(terrain, max_workers, threads=threads, max_start_failures=max_start_failures,
               **planner_kwargs) as pool:
         pool.run(queries, on_result, chunk_size=chunk_size, cancel=cancel, start_together=start_together,
-                 on_started=on_started, caller_plans=False)
+                 on_started=on_started, caller_plans=False, **_rules())
+
+
+def _rules() -> dict:
+    """This engine's rules for the pool's hybrid loop (:meth:`adp_ti.batch.Pool.run`),
+    read at each batch: :data:`STOP_LATE_WORKERS`, :data:`PLAN_WORKERS_TAIL`, and
+    :func:`note_startup` for each worker's measured start-up."""
+    return {"stop_late": STOP_LATE_WORKERS, "plan_tail": PLAN_WORKERS_TAIL, "on_startup": note_startup}
 
 
 @ENGINES.register("processes")

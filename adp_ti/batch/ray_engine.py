@@ -9,10 +9,10 @@
   every actor opens the same DEM / VRT / tile store / COPC and reads only its tiles, so
   the nodes must reach it at the same path (a shared filesystem, or a GDAL remote path
   such as ``/vsis3/...`` for a COG); queries are handed out by region
-  (:func:`~adp_ti.batch.processes.region_order`).
+  (:func:`~adp_ti.batch.chunks.region_order`).
 * Each actor holds one Taichi runtime (its CPU threads set before the first kernel) and
   one :class:`~adp_ti.Planner` for its lifetime; chunks of queries are streamed to the
-  idle actors and planned with :func:`adp_ti.batch.local.run_local`.
+  idle actors and planned with :func:`adp_ti.batch.local.plan_chunk`.
 * An actor that dies on a node that stays up (a crash, SIGKILL, out of memory: the query
   itself may be the cause) yields ``WORKER_DIED`` failures for the queries of its chunk,
   and a replacement actor takes over the rest of the work.
@@ -31,15 +31,15 @@ from __future__ import annotations
 
 import logging
 import os
-import signal
 import socket
 import time
 from collections import Counter, deque
 
 from ..errors import ConfigError, DependencyError, WorkerDied
 from ..validation import positive_int
+from .chunks import region_order, split_chunks
 from .engines import ENGINES
-from .processes import FAULT_ENV, _portable, region_order, split_chunks
+from .local import plan_chunk, portable_error, start_planner
 from .records import plan_failure, worker_died
 
 START_TIMEOUT_S = 300.0
@@ -138,17 +138,12 @@ class _PlannerActor:
     ``ray.remote`` at run time, so that importing this module never imports Ray)."""
 
     def __init__(self, terrain, planner_kwargs, threads, env):
-        os.environ.update(env)
         self.error = None
         self.planner = None
         try:
-            from ..evaluation import runtime
-            from ..planner import Planner
-
-            runtime.configure(threads=threads)
-            self.planner = Planner(terrain, **planner_kwargs).prepare()
+            self.planner = start_planner(terrain, planner_kwargs, threads=threads, env=env)
         except BaseException as exc:  # noqa: BLE001 - reported by ready(), raised by the driver
-            self.error = _portable(exc)
+            self.error = portable_error(exc)
 
     def ready(self):
         if self.error is not None:
@@ -158,17 +153,8 @@ class _PlannerActor:
         return os.getpid(), ray.get_runtime_context().get_node_id()
 
     def plan(self, items):
-        from .local import run_local
-
-        fault = os.environ.get(FAULT_ENV)
         out = []
-
-        def on_result(i, res):
-            out.append((items[i][0], res))
-            if fault is not None and items[i][1].id == fault:
-                os.kill(os.getpid(), signal.SIGKILL)
-
-        run_local(self.planner, [q for _, q in items], on_result)
+        plan_chunk(self.planner, items, lambda index, res: out.append((index, res)), fault_hook=True)
         return out
 
 
