@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections import Counter
@@ -13,11 +14,9 @@ import typer
 from typer.core import TyperGroup
 
 from ..errors import ConfigError, ResultFileError
-from .common import (CLEARANCE_MARGIN_OPT, INFLATION_OPT, PITCH_MARGIN_OPT, ROLL_MARGIN_OPT, SMOOTH_OPT,
-                     EPSILON_OPT, ESCALATE_OPT, ESCALATE_STALLED_OPT, FIGURE_EXTS, FORWARD_ONLY_OPT, LAZY_OPT, GOAL_TOLERANCE_OPT,
-                     MAX_EXPANSIONS_OPT, MODE_OPT, RESOLUTION_OPT, REVERSE_PENALTY_OPT, VEHICLE_OPT,
-                     WEIGHTS_OPT, app, bench_app,
-                     check_output, fail, friendly, list_option, number_list, planner_options)
+from .common import (FIGURE_EXTS, PLANNER_ARGS, RESOLUTION_OPT, TERRAIN_OPT, WEIGHT_ARGS, OptionGroup,
+                     PlannerArgs, WeightArgs, app, bench_app, check_output, fail, friendly, list_option,
+                     number_list, option_groups)
 
 
 class _BatchGroup(TyperGroup):
@@ -148,48 +147,65 @@ class _Progress:
 ENGINE_OPTIONS = ("workers", "threads", "chunk_size", "address")
 
 
-def _weights_arg(weights: Optional[str]):
-    if weights is None:
-        return None
-    try:
-        return [float(v) for v in weights.split(",")]
-    except ValueError:
-        raise ConfigError(f"--weights must be 8 comma-separated numbers, got {weights!r}") from None
+@dataclasses.dataclass(frozen=True)
+class EngineArgs:
+    """The engine options of ``batch run`` as given (:data:`ENGINE_ARGS`)."""
+
+    engine: str = "local"
+    workers: Optional[int] = None
+    address: Optional[str] = None
+    worker_threads: Optional[int] = None
+    chunk_size: Optional[int] = None
+
+    def check(self):
+        """The library's engine check in the command's words (before any work); with
+        ``ray``, Ray's install hint now, not after the terrain is loaded."""
+        from ..batch import check_engine_args
+
+        check_engine_args(self.engine, workers=self.workers, address=self.address, threads=self.worker_threads,
+                          chunk_size=self.chunk_size, cli=True)
+        if self.engine == "ray":
+            from ..batch.ray_engine import import_ray
+
+            import_ray()
+
+    def plan_many_kwargs(self) -> dict:
+        """The :func:`adp_ti.batch.plan_many` arguments of the options that apply to the engine."""
+        kw = {}
+        if self.engine != "local":
+            kw.update(workers=self.workers, threads=self.worker_threads, chunk_size=self.chunk_size)
+        if self.engine == "ray":
+            kw.update(address=self.address)
+        return kw
+
+
+#: ``--engine`` and how it runs: ``--workers``, ``--address``, ``--worker-threads``, ``--chunk-size``.
+ENGINE_ARGS = OptionGroup(EngineArgs, (
+    ("engine", str, typer.Option("local", help="local | processes | ray")),
+    ("workers", Optional[int], typer.Option(None, help="Worker processes / Ray actors (default: the cores).")),
+    ("address", Optional[str], typer.Option(None, help="Ray cluster address (default: a local Ray).")),
+    ("worker_threads", Optional[int], typer.Option(None, help="Taichi threads per worker (default: cores "
+                                                               "// workers).")),
+    ("chunk_size", Optional[int], typer.Option(None, help="Queries handed to a worker at a time.")),
+))
 
 
 @batch_app.command("run")
 @friendly
+@option_groups
 def batch_run(
     queries: FsPath = typer.Argument(..., help="Query CSV: id,start_x,start_y,start_yaw_deg,goal_x,goal_y,goal_yaw_deg"),
-    terrain: str = typer.Option(..., "--terrain", help="FILE (.npz, point cloud, DEM) or scene:paper-low|scene:paper-high"),
+    terrain: str = TERRAIN_OPT,
     out: FsPath = typer.Option(..., "--out", help="Result file (JSON lines); an existing one is resumed."),
-    engine: str = typer.Option("local", help="local | processes | ray"),
-    workers: Optional[int] = typer.Option(None, help="Worker processes / Ray actors (default: the cores)."),
-    address: Optional[str] = typer.Option(None, help="Ray cluster address (default: a local Ray)."),
-    worker_threads: Optional[int] = typer.Option(None, help="Taichi threads per worker (default: cores // workers)."),
-    chunk_size: Optional[int] = typer.Option(None, help="Queries handed to a worker at a time."),
-    mode: Optional[str] = MODE_OPT,
-    weights: Optional[str] = WEIGHTS_OPT,
+    engine_args: EngineArgs = ENGINE_ARGS,
+    weighting: WeightArgs = WEIGHT_ARGS,
     max_time: float = typer.Option(60.0, "--max-time", help="Time budget per query (s); a "
                                    "max_time_s column overrides it."),
     resolution: float = RESOLUTION_OPT,
     poses: bool = typer.Option(True, "--poses/--no-poses", help="Store each path's poses in its record."),
     retry_failed: bool = typer.Option(False, "--retry-failed", help="On resume, also plan again the queries "
                                       "whose record is a planning failure (NO_VALID_PATH, TIMED_OUT, ...)."),
-    max_expansions: Optional[int] = MAX_EXPANSIONS_OPT,
-    goal_tolerance: Optional[float] = GOAL_TOLERANCE_OPT,
-    epsilon: Optional[float] = EPSILON_OPT,
-    escalate_after: Optional[int] = ESCALATE_OPT,
-    escalate_stalled: Optional[int] = ESCALATE_STALLED_OPT,
-    reverse_penalty: Optional[float] = REVERSE_PENALTY_OPT,
-    forward_only: Optional[bool] = FORWARD_ONLY_OPT,
-    lazy: bool = LAZY_OPT,
-    vehicle: Optional[FsPath] = VEHICLE_OPT,
-    smooth: Optional[bool] = SMOOTH_OPT,
-    clearance_margin: Optional[float] = CLEARANCE_MARGIN_OPT,
-    pitch_margin: Optional[float] = PITCH_MARGIN_OPT,
-    roll_margin: Optional[float] = ROLL_MARGIN_OPT,
-    obstacle_inflation: Optional[float] = INFLATION_OPT,
+    planner_args: PlannerArgs = PLANNER_ARGS,
     plot: Optional[FsPath] = typer.Option(None, "--plot", help="Also write a figure of all the file's "
                                           "results: starts and goals by status, times (.png, .pdf, .svg)."),
     query_units: Optional[str] = typer.Option(None, "--query-units", help="Units of a query CSV's x "
@@ -200,25 +216,15 @@ def batch_run(
     """Plan every query of QUERIES.csv and append one JSON line per result to --out as it
     completes; a re-run with the same --out and the same settings plans only the queries
     without a record (and those whose worker died)."""
-    from ..batch import check_engine_args, plan_many, read_queries
+    from ..batch import plan_many, read_queries
     from ..batch.records import (RETRY_STATUSES, SUCCESS, OutputLock, RecordWriter, check_manifest, drop_records,
                                 make_manifest, read_manifest, read_records, terrain_fingerprint)
     from ..io.specs import load_terrain_spec
 
-    # the library's engine check, in the command's words (before any work)
-    check_engine_args(engine, workers=workers, address=address, threads=worker_threads,
-                      chunk_size=chunk_size, cli=True)
-    if engine == "ray":
-        from ..batch.ray_engine import import_ray
-
-        import_ray()  # the install hint now, not after loading the terrain
-    w = _weights_arg(weights)
-    popts = planner_options(max_expansions, max_time, goal_tolerance, epsilon, reverse_penalty,
-                            forward_only, vehicle, escalate_after, lazy,
-                            escalate_stalled=escalate_stalled, smooth=smooth,
-                            clearance_margin=clearance_margin, pitch_margin=pitch_margin,
-                            roll_margin=roll_margin,
-                            obstacle_inflation=obstacle_inflation)  # checked before any work
+    engine_args.check()
+    engine = engine_args.engine
+    w = weighting.values()
+    popts = planner_args.planner_kwargs(max_time)  # checked before any work
     from ..batch.query import POINT_LAYER_EXTS
 
     # point layers and CRS units are placed on the terrain: it is loaded first for them
@@ -228,11 +234,7 @@ def batch_run(
     target = check_out_path(out)
     if plot is not None:
         check_output(plot, "--plot", FIGURE_EXTS)
-    kw = dict(weights=w, mode=mode, **popts)
-    if engine != "local":
-        kw.update(workers=workers, threads=worker_threads, chunk_size=chunk_size)
-    if engine == "ray":
-        kw.update(address=address)
+    kw = dict(weights=w, mode=weighting.mode, **popts, **engine_args.plan_many_kwargs())
     # the manifest: what the records depend on (not how they are computed: the engines agree)
     manifest = make_manifest(queries=qs, poses=poses,
                              planner={k: v for k, v in kw.items() if k not in ENGINE_OPTIONS})
@@ -346,7 +348,7 @@ def _batch_plot(plot, terrain, target) -> None:
 @batch_app.command("make-queries")
 @friendly
 def batch_make_queries(
-    terrain: str = typer.Option(..., "--terrain", help="FILE (.npz, point cloud, DEM) or scene:paper-low|scene:paper-high"),
+    terrain: str = TERRAIN_OPT,
     n: int = typer.Option(..., "-n", help="Number of queries."),
     out: FsPath = typer.Option(..., "--out", help="Query CSV to write (an existing file is replaced "
                                                   "only when it is a query file, or with --force)."),

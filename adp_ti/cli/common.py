@@ -1,7 +1,8 @@
 """What every command module of the ``adp-ti`` command line shares: the Typer apps the
 commands register on, the error handling (:func:`fail`, :func:`friendly`), list options
-(:func:`list_option`, :func:`number_list`), the planner options of ``plan`` and ``batch``
-and the output check run before any work.
+(:func:`list_option`, :func:`number_list`), the options that ``plan`` and ``batch``
+share, each declared once (option groups: :func:`option_groups`, :data:`PLANNER_ARGS`,
+:data:`WEIGHT_ARGS`), and the output check run before any work.
 
 Every command turns an :class:`adp_ti.errors.AdpError` into one clear line on stderr
 and a non-zero exit code (2 for bad input, 1 for a planning failure); tracebacks are
@@ -11,9 +12,12 @@ the package that assembles them (:mod:`adp_ti.cli`).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import inspect
 import math
 import os
+import typing
 from pathlib import Path as FsPath
 from typing import Optional
 
@@ -130,6 +134,131 @@ INFLATION_OPT = typer.Option(None, "--obstacle-inflation", help="Metres added on
 MODE_OPT = typer.Option(None, help="Task mode: conveying, reconnaissance, sweeping, takeoff_landing.")
 WEIGHTS_OPT = typer.Option(None, help="Eight comma-separated weights (u,o,l,g,s,theta,f,b); override --mode.")
 RESOLUTION_OPT = typer.Option(0.5, help="Grid resolution for point clouds / DEMs (m).")
+TERRAIN_OPT = typer.Option(..., "--terrain", help="FILE (.npz, point cloud, DEM) or "
+                           "scene:paper-low|scene:paper-high")
+
+
+# --- option groups: options declared once, taken by several commands ------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class OptionGroup:
+    """Options declared once for every command that takes them.  A command's parameter
+    whose default is a group (``planner: PlannerArgs = PLANNER_ARGS``) stands for the
+    group's options, in its place (the same flags, help and order in every command);
+    :func:`option_groups` hands the command one ``cls`` object of their values."""
+
+    cls: type
+    options: tuple  # (parameter name, annotation, typer.Option), in the order shown
+
+    def __post_init__(self):
+        names = [name for name, _, _ in self.options]
+        if names != [f.name for f in dataclasses.fields(self.cls)]:
+            raise TypeError(f"the options {names} are not the fields of {self.cls.__name__}")
+
+
+def option_groups(fn):
+    """Decorator of a command: each parameter whose default is an :class:`OptionGroup`
+    becomes the group's options in the signature Typer reads, and the command is called
+    with the group's dataclass in that parameter."""
+    sig = inspect.signature(fn)
+    hints = typing.get_type_hints(fn)
+    params, annotations, groups = [], {}, {}
+    for p in sig.parameters.values():
+        if isinstance(p.default, OptionGroup):
+            groups[p.name] = p.default
+            expanded = [inspect.Parameter(name, p.kind, default=opt, annotation=ann)
+                        for name, ann, opt in p.default.options]
+        else:
+            expanded = [p.replace(annotation=hints.get(p.name, p.annotation))]
+        for q in expanded:
+            if q.name in annotations:
+                raise TypeError(f"{fn.__name__}: the option {q.name!r} is declared twice")
+            params.append(q)
+            annotations[q.name] = q.annotation
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        for name, group in groups.items():
+            kwargs[name] = group.cls(**{n: kwargs.pop(n) for n, _, _ in group.options})
+        return fn(*args, **kwargs)
+
+    wrapper.__signature__ = sig.replace(parameters=params)
+    wrapper.__annotations__ = annotations
+    return wrapper
+
+
+@dataclasses.dataclass(frozen=True)
+class WeightArgs:
+    """``--mode`` and ``--weights`` as given (:data:`WEIGHT_ARGS`)."""
+
+    mode: Optional[str] = None
+    weights: Optional[str] = None
+
+    def values(self) -> Optional[list]:
+        """``--weights`` as a list of numbers (None when not given), or one line naming it."""
+        return weights_arg(self.weights)
+
+
+def weights_arg(weights: Optional[str]) -> Optional[list]:
+    """``--weights`` as a list of numbers (None when not given); a one-line ConfigError
+    when a value is not a number (the planner checks the count)."""
+    if weights is None:
+        return None
+    try:
+        return [float(v) for v in weights.split(",")]
+    except ValueError:
+        raise ConfigError(f"--weights must be 8 comma-separated numbers, got {weights!r}") from None
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerArgs:
+    """The search and vehicle options of ``plan`` and ``batch`` as given
+    (:data:`PLANNER_ARGS`); None: the planner's default."""
+
+    max_expansions: Optional[int] = None
+    goal_tolerance: Optional[float] = None
+    epsilon: Optional[float] = None
+    escalate_after: Optional[int] = None
+    escalate_stalled: Optional[int] = None
+    reverse_penalty: Optional[float] = None
+    forward_only: Optional[bool] = None
+    lazy: bool = False
+    vehicle: Optional[FsPath] = None
+    smooth: Optional[bool] = None
+    clearance_margin: Optional[float] = None
+    pitch_margin: Optional[float] = None
+    roll_margin: Optional[float] = None
+    obstacle_inflation: Optional[float] = None
+
+    def planner_kwargs(self, max_time: Optional[float] = None) -> dict:
+        """The planner's keyword arguments, checked now (:func:`planner_options`)."""
+        return planner_options(max_time=max_time,
+                               **{f.name: getattr(self, f.name) for f in dataclasses.fields(self)})
+
+
+#: ``--mode`` and ``--weights``.
+WEIGHT_ARGS = OptionGroup(WeightArgs, (
+    ("mode", Optional[str], MODE_OPT),
+    ("weights", Optional[str], WEIGHTS_OPT),
+))
+#: The search and vehicle options, in the order ``--help`` lists them.
+PLANNER_ARGS = OptionGroup(PlannerArgs, (
+    ("max_expansions", Optional[int], MAX_EXPANSIONS_OPT),
+    ("goal_tolerance", Optional[float], GOAL_TOLERANCE_OPT),
+    ("epsilon", Optional[float], EPSILON_OPT),
+    ("escalate_after", Optional[int], ESCALATE_OPT),
+    ("escalate_stalled", Optional[int], ESCALATE_STALLED_OPT),
+    ("reverse_penalty", Optional[float], REVERSE_PENALTY_OPT),
+    ("forward_only", Optional[bool], FORWARD_ONLY_OPT),
+    ("lazy", bool, LAZY_OPT),
+    ("vehicle", Optional[FsPath], VEHICLE_OPT),
+    ("smooth", Optional[bool], SMOOTH_OPT),
+    ("clearance_margin", Optional[float], CLEARANCE_MARGIN_OPT),
+    ("pitch_margin", Optional[float], PITCH_MARGIN_OPT),
+    ("roll_margin", Optional[float], ROLL_MARGIN_OPT),
+    ("obstacle_inflation", Optional[float], INFLATION_OPT),
+))
 
 
 def planner_options(max_expansions=None, max_time=None, goal_tolerance=None, epsilon=None,

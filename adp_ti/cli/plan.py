@@ -11,11 +11,9 @@ from typing import List, Optional
 import typer
 
 from ..errors import ConfigError
-from .common import (CLEARANCE_MARGIN_OPT, INFLATION_OPT, PITCH_MARGIN_OPT, ROLL_MARGIN_OPT, SMOOTH_OPT,
-                     EPSILON_OPT, ESCALATE_OPT, ESCALATE_STALLED_OPT, FIGURE_EXTS, FORWARD_ONLY_OPT, LAZY_OPT, GOAL_TOLERANCE_OPT,
-                     MAX_EXPANSIONS_OPT, MODE_OPT, RESOLUTION_OPT, REVERSE_PENALTY_OPT, VEHICLE_OPT,
-                     WEIGHTS_OPT, app, bench_app,
-                     check_output, friendly, list_option, number_list, planner_options)
+from .common import (FIGURE_EXTS, PLANNER_ARGS, RESOLUTION_OPT, SMOOTH_OPT, TERRAIN_OPT, WEIGHT_ARGS, PlannerArgs,
+                     WeightArgs, app, bench_app, check_output, friendly, list_option, number_list,
+                     option_groups)
 
 
 def _pose_arg(text: str, name: str):
@@ -273,33 +271,20 @@ def figure_summary(result, elapsed_s: float, mode: str) -> list[str]:
 
 @app.command()
 @friendly
+@option_groups
 def plan(
-    terrain: str = typer.Option(..., "--terrain", help="FILE (.npz, point cloud, DEM) or scene:paper-low|scene:paper-high"),
+    terrain: str = TERRAIN_OPT,
     start: str = typer.Option(..., help="x,y,yaw_deg"),
     goal: str = typer.Option(..., help="x,y,yaw_deg"),
     out: FsPath = typer.Option(..., "--out", help="JSON result to write, or the path as a line "
                                "layer: .gpkg (the terrain's CRS) or .geojson (WGS 84)."),
-    mode: Optional[str] = MODE_OPT,
-    weights: Optional[str] = WEIGHTS_OPT,
+    weighting: WeightArgs = WEIGHT_ARGS,
     csv: Optional[FsPath] = typer.Option(None, "--csv", help="Also write the per-point table."),
     plot: Optional[FsPath] = typer.Option(None, "--plot", help="Also write the figure."),
     resolution: float = RESOLUTION_OPT,
     max_time: float = typer.Option(60.0, "--max-time", help="Time budget (s): checks, heuristic "
                                    "and search."),
-    max_expansions: Optional[int] = MAX_EXPANSIONS_OPT,
-    goal_tolerance: Optional[float] = GOAL_TOLERANCE_OPT,
-    epsilon: Optional[float] = EPSILON_OPT,
-    escalate_after: Optional[int] = ESCALATE_OPT,
-    escalate_stalled: Optional[int] = ESCALATE_STALLED_OPT,
-    reverse_penalty: Optional[float] = REVERSE_PENALTY_OPT,
-    forward_only: Optional[bool] = FORWARD_ONLY_OPT,
-    lazy: bool = LAZY_OPT,
-    vehicle: Optional[FsPath] = VEHICLE_OPT,
-    smooth: Optional[bool] = SMOOTH_OPT,
-    clearance_margin: Optional[float] = CLEARANCE_MARGIN_OPT,
-    pitch_margin: Optional[float] = PITCH_MARGIN_OPT,
-    roll_margin: Optional[float] = ROLL_MARGIN_OPT,
-    obstacle_inflation: Optional[float] = INFLATION_OPT,
+    planner_args: PlannerArgs = PLANNER_ARGS,
 ):
     """Plan one query and write the result as JSON (and optionally CSV and a figure).
     Every output's folder must exist (nothing is created); it is checked before any work.
@@ -310,21 +295,14 @@ def plan(
     from ..io.specs import load_terrain_spec
     from ..planner import Planner
 
-    kw = planner_options(max_expansions, max_time, goal_tolerance, epsilon, reverse_penalty,
-                         forward_only, vehicle, escalate_after, lazy, escalate_stalled=escalate_stalled,
-                         smooth=smooth, clearance_margin=clearance_margin, pitch_margin=pitch_margin,
-                         roll_margin=roll_margin, obstacle_inflation=obstacle_inflation)
+    kw = planner_args.planner_kwargs(max_time)
+    mode = weighting.mode
     check_output(out, "--out", (".json", ".gpkg", ".geojson"))  # .gpkg/.geojson: the path layer
     layer = _layer_out(out)
     check_output(csv, "--csv", (".csv",))
     check_output(plot, "--plot", FIGURE_EXTS)
     s, g = _pose_arg(start, "start"), _pose_arg(goal, "goal")
-    w = None
-    if weights is not None:
-        try:
-            w = [float(v) for v in weights.split(",")]
-        except ValueError:
-            raise ConfigError(f"--weights must be 8 comma-separated numbers, got {weights!r}") from None
+    w = weighting.values()
     t_open = time.perf_counter()
     t = load_terrain_spec(terrain, resolution)
     layer and _layer_out(out, t)  # GeoJSON needs the terrain's CRS: refused before planning
