@@ -4,27 +4,10 @@ Rejection reasons (first failing check, in the order of docs/model.md) and the c
 layout of the packed kernel outputs.
 """
 
-R_OK = 0
-R_BOUNDS = 1
-R_COLLISION = 2
-R_UNKNOWN = 3
-R_LIFTOFF = 4
-R_PITCH = 5
-R_ROLL = 6
-R_CLEARANCE = 7
-R_HAZARD = 8
-REASON_NAMES = (
-    "ok",
-    "bounds",
-    "collision",
-    "unknown_terrain",
-    "lift_off",
-    "pitch",
-    "roll",
-    "clearance",
-    "hazard",
-)
-N_REASONS = len(REASON_NAMES)
+# The rejection reasons are the model's (adp_ti.model.reasons, which the model's metrics
+# read too); named here for the kernels.
+from ..model.reasons import (N_REASONS, R_BOUNDS, R_CLEARANCE, R_COLLISION, R_HAZARD,  # noqa: F401
+                             R_LIFTOFF, R_OK, R_PITCH, R_ROLL, R_UNKNOWN, REASON_NAMES)
 #: PO_REASON of a (parent, primitive) pair the parent's PI_SKIP mask excluded: not
 #: evaluated (no reason; the reachability floods skip children they already hold).
 R_SKIPPED = -1

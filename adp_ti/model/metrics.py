@@ -30,8 +30,8 @@ import numpy as np
 
 from ..errors import ConfigError
 from .geometry import wrap_angle
-from ..kernels.layout import REASON_NAMES, R_OK
 from .path import Path, curvature, path_metrics
+from .reasons import REASON_NAMES, R_OK
 
 #: Length of the final path segment over which the turning radius is measured (m).
 FINAL_SEGMENT_M = 10.0
