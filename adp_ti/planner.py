@@ -23,7 +23,7 @@ from . import errors as E
 from .model.costs import DEFAULT_REVERSE_PENALTY, DEFAULT_WEIGHTS, CostParams, validate_weights
 from .evaluation.base import PathEvaluation, check_planner_args, rejection_summary
 from .search.expansion import AnalyticExpansion
-from .heuristics import HeuristicBuilder
+from .heuristics import HEURISTICS, HeuristicBuilder
 from .kernels.layout import REASON_NAMES, R_OK
 from .model.path import Path, path_metrics
 from .planning import Status  # noqa: F401  (re-exported: adp_ti.planner.Status)
@@ -182,6 +182,8 @@ class Planner:
         smooth: smooth the found path (:mod:`adp_ti.search.smoother`; docs/design.md,
             smoothing): True, False, or a :class:`~adp_ti.search.smoother.SmootherOptions`;
             None: on, except in the ``paper`` preset (whose paths stay the paper's).
+        heuristic: the name of a heuristic in :data:`adp_ti.heuristics.HEURISTICS`
+            (default ``"default"``: max of Reeds-Shepp and the cost map).
         **options: :class:`~adp_ti.search.SearchOptions` fields (heading_bins, epsilon,
             nodes_per_launch, shot_distance_m, goal_tolerance_m, max_expansions,
             max_time_s, reverse_penalty, forward_only, cancel, ...).
@@ -195,7 +197,7 @@ class Planner:
                  primitives: PrimitiveTable | None = None, cost_params: CostParams | None = None,
                  evaluator: str = "taichi", arch: str | None = None, threads: int | None = None,
                  return_partial: bool = True, terrain_walls: bool = True, driving: str | None = None,
-                 smooth=None, **options):
+                 smooth=None, heuristic: str = "default", **options):
         # the argument types (terrain first) and sizes, checked once, here (the evaluator
         # is built with _checked=True: it checks them itself only when built directly)
         check_planner_args(terrain, vehicle, cost_params, primitives)
@@ -245,6 +247,8 @@ class Planner:
         self.evaluator.warm_up()
         self.heuristics = HeuristicBuilder(self.evaluator, self.model_vehicle, model_params,
                                            self.options, terrain_walls=bool(terrain_walls))
+        self.heuristic_name = heuristic
+        self._make_heuristic = HEURISTICS.get(heuristic, "heuristic")
         self._lock = threading.RLock()
         self._dense_bins = None
         self._had_query = False  # closed_set='auto': the first one-at-a-time query is chunked
@@ -288,7 +292,7 @@ class Planner:
         goal = _pose(goal, "goal")
         pose = _pose(pose, "pose")
         w = validate_weights(weights) if weights is not None else self.weights_for(pose, goal)[0]
-        h = self.heuristics.build(pose, goal, w)
+        h = self._make_heuristic(self.heuristics, pose, goal, w)
         p = self.evaluator.to_local(pose[None, :])
         return float(h(p[:, 0], p[:, 1], p[:, 2])[0])
 
@@ -315,10 +319,9 @@ class Planner:
         query, nothing cleared).  ``"auto"``: the same from the planner's *second*
         one-at-a-time query on, on maps of up to ``DENSE_REUSE_MAX_BINS`` bins; the first
         query searches with a chunked table.  A reused dense table plans warm queries
-        5-8 % faster than the chunked one (paper maps, 50 queries, best of 3: median
-        12.1-12.4 vs 13.2-13.3 ms), but its first touches cost up to +250 ms of page
-        faults on this project's VMs (104 MB on the paper maps), which a planner that
-        answers one query (``adp-ti demo``, a fresh map) should not pay."""
+        faster than the chunked one, but its first touches cost page faults over the
+        whole table, which a planner that answers one query (``adp-ti demo``, a fresh
+        map) should not pay."""
         opt = self.options
         if opt.closed_set == "chunked":
             return None
@@ -370,7 +373,7 @@ class Planner:
             return PlanResult(Status.SUCCESS, path, stats.as_dict(), w, "", explanation, self._metrics(path))
         th = time.perf_counter()
         stats.time_setup_s = th - t_start
-        h = self.heuristics.build(start, goal, w)
+        h = self._make_heuristic(self.heuristics, start, goal, w)
         stats.time_heuristic_s = time.perf_counter() - th
         if h.separated:
             return self._fail(Status.NO_VALID_PATH,
@@ -395,15 +398,14 @@ class Planner:
             escalation_heuristic=self._escalation_heuristic(h, goal, w))
         return QueryRun(start, goal, w, explanation, HybridAStar(problem, stats), stats)
 
-    #: At a query's second escalation, switch to the heading-aware lattice cost-to-go near
-    #: the goal (:mod:`adp_ti.heuristics.lattice`; docs/design.md, weight escalation).
-    ESCALATION_LATTICE = True
-    #: Half the side of its box (m).
+    #: Half the side of the box of the heading-aware lattice cost-to-go that a query
+    #: switches to at its second escalation (:mod:`adp_ti.heuristics.lattice`;
+    #: docs/design.md, weight escalation), in metres.
     LATTICE_BOX_M = 30.0
 
     def _escalation_heuristic(self, h, goal, w):
         opt = self.options
-        if not self.ESCALATION_LATTICE or opt.max_epsilon <= opt.epsilon:  # it never escalates
+        if opt.max_epsilon <= opt.epsilon:  # it never escalates
             return None
         from .heuristics.lattice import HeadingLattice, LatticeHeuristic
 
@@ -411,8 +413,7 @@ class Planner:
         return lambda: LatticeHeuristic(h, HeadingLattice(ev, v, goal, w, opt.reverse_penalty, box_m=box))
 
     #: Parents per launch of the smaller flood when soft walls already separate start and
-    #: goal (the other gets a quarter of it): the closed pit decided in 58 launches, not
-    #: 214 at 192 (docs/design.md, reachability floods).
+    #: goal (the other gets a quarter of it; docs/design.md, reachability floods).
     FLOOD_PARENTS = 768
     #: The largest goal-side pocket looked for when nothing hints at an enclosure.
     POCKET_STATES = 4096

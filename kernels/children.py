@@ -18,6 +18,7 @@ It runs on one thread: a launch has ~200 children, less work than a thread-pool 
 import taichi as ti
 
 from . import layout as lay  # the slots of hq (lay.H_*) and io (lay.IO_*)
+from .layout import PK_BASE, PK_RP, PK_SC, PK_SS, PK_STEP, PK_TURN
 from .layout import (
     K_OFF_PRIM, K_NPRIM, N_COSTS, PO_X, PO_Y, PO_YAW, PO_REASON, PO_PITCH, PO_ROLL, PO_TERMS,
     R_OK, T_G,
@@ -331,10 +332,6 @@ def kernel_add_children(tab: ti.types.ndarray(ndim=1), out: ti.types.ndarray(ndi
             work[0, 0] = hmin  # (the candidates' g are read)
 
 
-# per-primitive constants of the lazy expansion (adp_ti.search.lazy.LazyChildren), the
-# columns of ``pk``: sums of cos / sin (k dpsi), the step d ds, the turn n dpsi, the step
-# cost's lower bound without the steering change, the reverse penalty's factor
-PK_SC, PK_SS, PK_STEP, PK_TURN, PK_BASE, PK_RP = range(6)
 
 
 @ti.kernel

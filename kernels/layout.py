@@ -127,7 +127,8 @@ N_LAYERS = 7
 # ---- child scoring (kernels/children.py) ---------------------------------------------------
 # Slots of the per-query float64 parameter array ``hq`` of kernel_add_children: constants,
 # the search's (inflation, generation, costs), the heuristic's (Reeds-Shepp table, cost
-# map, lattice) and the closed set's bin grid.  Filled by adp_ti.evaluation.child_kernel.
+# map, lattice) and the closed set's bin grid.  Filled by adp_ti.search.fused (the
+# heuristic's slots from its ``kernel_params()``).
 (
     H_PI, H_TWO_PI, H_INF, H_EPS, H_GEN, H_RP, H_FWD, H_SKIP,
     H_GX, H_GY, H_GYAW, H_C, H_S, H_FAR, H_REACH, H_WL, H_SLACK, H_TURN, H_YAWTOL, H_HALF,
@@ -152,3 +153,7 @@ H_PSTEER = 120  # the primitives' steering angles (float64), P of them
 # that took a bin; and the rejection counts by reason from IO_REJ.
 IO_N0, IO_M, IO_NCHUNK, IO_HMIN, IO_NB, IO_K, IO_GOAL, IO_SHOT, IO_NW = range(9)
 IO_REJ = 12
+# per-primitive constants of the lazy expansion (adp_ti.search.lazy.LazyExpander), the
+# columns of ``pk``: sums of cos / sin (k dpsi), the step d ds, the turn n dpsi, the step
+# cost's lower bound without the steering change, the reverse penalty's factor
+PK_SC, PK_SS, PK_STEP, PK_TURN, PK_BASE, PK_RP = range(6)

@@ -1,6 +1,6 @@
-"""The fused child scoring (kernels/children.py) against its reference, the search's
-NumPy code: the same searches, node for node, in every configuration it applies to, and
-the NumPy code wherever it does not."""
+"""The fused child scoring (kernels/children.py, driven by adp_ti.search.fused) against
+its reference, the expanders' NumPy code: the same searches, node for node, in every
+configuration it applies to, and the NumPy code wherever it does not."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ import pytest
 
 from adp_ti import scenes
 from adp_ti.batch import make_queries
-from adp_ti.evaluation import child_kernel
+from adp_ti.evaluation import taichi_evaluator
 from adp_ti.evaluation.taichi_evaluator import Evaluator
 from adp_ti.planner import Planner
-from adp_ti.search import astar
+from adp_ti.search import astar, expander
 from adp_ti.search.astar import HybridAStar
 
 
@@ -32,26 +32,30 @@ def _searches(make, queries, fused, monkeypatch):
     the fused kernel on or off."""
     planner = make()
     stores = []
-    real = HybridAStar._finish
+    real, real_init = HybridAStar.finish, HybridAStar.__init__
 
     def keep(self, outcome, payload):
         stores.append(self.nodes.data[:self.nodes.n].copy())
         return real(self, outcome, payload)
 
-    monkeypatch.setattr(HybridAStar, "FUSED_CHILDREN", fused)
+    def init(self, problem, stats=None, fused_=True):
+        real_init(self, problem, stats, fused=fused)
+
     monkeypatch.setattr(Evaluator, "FUSE_AFTER_LAUNCHES", 0)
-    monkeypatch.setattr(HybridAStar, "_finish", keep)
+    monkeypatch.setattr(HybridAStar, "finish", keep)
+    monkeypatch.setattr(HybridAStar, "__init__", init)
     try:
         out = [planner.plan(s, g) for s, g in queries]
     finally:
-        monkeypatch.setattr(HybridAStar, "_finish", real)
+        monkeypatch.setattr(HybridAStar, "finish", real)
+        monkeypatch.setattr(HybridAStar, "__init__", real_init)
     return out, stores
 
 
 def _same(make, queries, monkeypatch):
     ref, ref_nodes = _searches(make, queries, False, monkeypatch)
     got, got_nodes = _searches(make, queries, True, monkeypatch)
-    assert all(r.stats["fused_launches"] == 0 for r in ref)
+    assert all(r.stats["fused_launches"] == 0 and r.stats["children"] == "numpy" for r in ref)
     for a, b, na, nb in zip(ref, got, ref_nodes, got_nodes):
         assert a.status == b.status
         for k in ("expansions", "nodes_created", "kernel_launches", "rejected", "escalations",
@@ -69,6 +73,7 @@ def _same(make, queries, monkeypatch):
         if a.ok:
             np.testing.assert_array_equal(a.path.poses, b.path.poses)
         assert b.stats["fused_launches"] == b.stats["kernel_launches"] > 0
+        assert b.stats["children"] == "fused" and b.stats["children_note"] == ""
     return got
 
 
@@ -120,8 +125,8 @@ def test_a_windowed_cost_map(monkeypatch):
     seen = {}
     real = HybridAStar.__init__
 
-    def spy(self, problem, stats=None):
-        real(self, problem, stats)
+    def spy(self, problem, stats=None, **k):
+        real(self, problem, stats, **k)
         seen["full"] = self.h.full
 
     monkeypatch.setattr(HybridAStar, "__init__", spy)
@@ -137,10 +142,11 @@ def test_the_lattice_switch(high, monkeypatch):
     assert got[0].stats["escalations"] == 2
 
 
-def test_the_numpy_evaluator_and_other_heuristics_keep_the_numpy_code(low, monkeypatch):
+def test_the_numpy_evaluator_and_other_heuristics_keep_the_numpy_code_and_say_why(low, monkeypatch):
     q = _queries(low, 2)
     r = Planner(low, evaluator="numpy", max_expansions=40).plan(*q[0])
     assert r.stats["fused_launches"] == 0 and r.stats["kernel_launches"] > 0
+    assert r.stats["children"] == "numpy" and "NumpyEvaluator" in r.stats["children_note"]
     pl = Planner(low).prepare()
     real = HybridAStar.__init__
 
@@ -154,13 +160,14 @@ def test_the_numpy_evaluator_and_other_heuristics_keep_the_numpy_code(low, monke
     ref = Planner(low).plan(*q[1])
     r = pl.plan(*q[1])
     assert r.stats["fused_launches"] == 0 and r.status == ref.status
+    assert r.stats["children"] == "numpy" and "kernel_params" in r.stats["children_note"]
     assert r.stats["expansions"] == ref.stats["expansions"]
 
 
 def test_the_reference_is_what_the_comparison_reads(low, monkeypatch):
     """The comparison can fail: one child's cost off by 1e-6 in the NumPy code shows."""
     q = _queries(low, 1, seed=11)
-    real = astar.step_costs
+    real = expander.step_costs
 
     def off(*a, **k):
         c = real(*a, **k)
@@ -169,7 +176,7 @@ def test_the_reference_is_what_the_comparison_reads(low, monkeypatch):
 
     from adp_ti.search import lazy
 
-    monkeypatch.setattr(astar, "step_costs", off)
+    monkeypatch.setattr(expander, "step_costs", off)
     monkeypatch.setattr(lazy, "step_costs", off)
     with pytest.raises(AssertionError):
         _same(lambda: Planner(low), q, monkeypatch)
@@ -182,16 +189,17 @@ def test_the_kernel_starts_once_it_pays(low, monkeypatch):
     evaluator has made FUSE_AFTER_LAUNCHES launches (a one-off query never pays the
     kernel's materialisation); from then on, and in any later planner, it is fused."""
     q = _queries(low, 3, seed=2)
-    monkeypatch.setattr(child_kernel, "_READY", False)
+    monkeypatch.setattr(taichi_evaluator, "_MATERIALISED", False)
     monkeypatch.setattr(Evaluator, "FUSE_AFTER_LAUNCHES", 10 ** 9)
     pl = Planner(low)
     first = pl.plan(*q[0])
     assert first.stats["kernel_launches"] > 0 and first.stats["fused_launches"] == 0
+    assert "launches" in first.stats["children_note"]
     n = pl.evaluator.launches
     monkeypatch.setattr(Evaluator, "FUSE_AFTER_LAUNCHES", n)
     second = pl.plan(*q[1])
     assert second.stats["fused_launches"] == second.stats["kernel_launches"] > 0
-    assert child_kernel.materialised()
+    assert taichi_evaluator.child_kernels_materialised()
     monkeypatch.setattr(Evaluator, "FUSE_AFTER_LAUNCHES", 10 ** 9)
     other = Planner(low).plan(*q[2])  # made once: fused at once
     assert other.stats["fused_launches"] == other.stats["kernel_launches"] > 0
@@ -222,9 +230,11 @@ def test_the_local_engine_with_the_fused_kernel_equals_numpy_alone(high, monkeyp
     from adp_ti.batch.local import run_local
 
     qs = _queries(high, 6, seed=13)
-    monkeypatch.setattr(HybridAStar, "FUSED_CHILDREN", False)
+    real_init = HybridAStar.__init__
+    monkeypatch.setattr(HybridAStar, "__init__", lambda self, p, stats=None: real_init(self, p, stats, fused=False))
     alone = [Planner(high).plan(s, g) for s, g in qs]
-    monkeypatch.setattr(HybridAStar, "FUSED_CHILDREN", True)
+    assert all(a.stats["fused_launches"] == 0 for a in alone)
+    monkeypatch.setattr(HybridAStar, "__init__", real_init)
     monkeypatch.setattr(Evaluator, "FUSE_AFTER_LAUNCHES", 0)
     got = {}
     run_local(Planner(high), qs, lambda i, r: got.__setitem__(i, r), max_active=4)

@@ -109,7 +109,7 @@ def test_kernels_package_maps_to_the_top_level_folder():
 
 #: Who may import each heavy dependency (anywhere in the file): a path or a folder/.
 ALLOWED = {
-    "taichi": {"adp_ti/evaluation/taichi_evaluator.py", "adp_ti/evaluation/child_kernel.py",
+    "taichi": {"adp_ti/evaluation/taichi_evaluator.py",
                "adp_ti/evaluation/runtime.py", "kernels/"},
     "torch": {"adp_ti/weights/fuzzy.py", "adp_ti/cli/doctor.py"},  # the doctor probe
     "matplotlib": {"adp_ti/plotting/"},

@@ -55,7 +55,7 @@ def _queries():
     ]
 
 
-def _plan_all():
+def _plan_all(seen=None):
     from adp_ti import Planner
 
     out = {}
@@ -64,6 +64,8 @@ def _plan_all():
         for k, (s, g) in enumerate(queries):
             r = pl.plan(s, g)
             key = f"{name}_{k}"
+            if seen is not None:
+                seen[key] = (r.stats.get("children"), r.stats["fused_launches"], r.stats["kernel_launches"])
             out[f"{key}/status"] = np.array(r.status.value)
             out[f"{key}/stats"] = np.array([float(r.stats[s_]) for s_ in STATS])
             if r.path is not None:
@@ -74,12 +76,20 @@ def _plan_all():
     return out
 
 
-@pytest.fixture(scope="module")
-def planned():
-    return _plan_all()
+@pytest.mark.parametrize("fused", [False, True], ids=["as-planned", "fused"])
+def test_golden_queries_are_unchanged(fused, monkeypatch):
+    """As a planner plans them (the fused child scoring starts after some launches), and
+    with the fused scoring from the first launch of every Taichi query."""
+    from adp_ti.evaluation.taichi_evaluator import Evaluator
 
-
-def test_golden_queries_are_unchanged(planned):
+    if fused:
+        monkeypatch.setattr(Evaluator, "FUSE_AFTER_LAUNCHES", 0)
+    seen = {}
+    planned = _plan_all(seen)
+    if fused:
+        for key, (children, n_fused, n) in seen.items():
+            if "numpy" not in key:
+                assert children == "fused" and n_fused == n, key
     want = dict(np.load(DATA))
     assert sorted(planned) == sorted(want)
     statuses = {k: str(v) for k, v in want.items() if k.endswith("/status")}

@@ -211,7 +211,7 @@ def test_local_to_world_goes_through_geometry_to_world(monkeypatch):
     helper (geometry.to_world), not by hand."""
     from adp_ti.search import expansion
     from adp_ti.model import geometry
-    from adp_ti.search import astar
+    from adp_ti.search import astar, nodes
 
     calls = []
 
@@ -219,7 +219,7 @@ def test_local_to_world_goes_through_geometry_to_world(monkeypatch):
         calls.append(tuple(float(o) for o in origin[:2]))
         return geometry.to_world(poses, origin, out_dtype)
 
-    monkeypatch.setattr(astar, "to_world", spy)
+    monkeypatch.setattr(nodes, "to_world", spy)
     chain = astar.NodeChain(ids=np.arange(2), local=np.array([[1.0, 2.0, 0.5], [3.0, 4.0, -0.5]]),
                             origin_m=(100.0, 200.0), primitive=np.array([-1, 0]),
                             gear=np.zeros(2), steer=np.zeros(2), g=np.zeros(2))

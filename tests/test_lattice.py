@@ -73,11 +73,10 @@ def test_a_goal_behind_a_heading_dependent_barrier_is_found_with_the_lattice():
     # the search's paths compared (the smoother, after the search, is not what this tests)
     r = Planner(t, smooth=False).plan(start, goal)
     assert r.ok and r.stats["escalations"] == 2
-    try:
-        Planner.ESCALATION_LATTICE = False
-        plain = Planner(t, smooth=False).plan(start, goal)
-    finally:
-        Planner.ESCALATION_LATTICE = True
+    # without the switch: the same search with no escalation heuristic
+    pl = Planner(t, smooth=False)
+    pl._escalation_heuristic = lambda *a: None
+    plain = pl.plan(start, goal)
     assert plain.ok
     assert r.stats["expansions"] * 3 < plain.stats["expansions"]
     assert r.path.cost(r.weights) <= plain.path.cost(plain.weights) * 1.05

@@ -45,8 +45,8 @@ def test_a_proxys_prediction_is_the_kernels_end_pose_and_a_lower_bound_of_its_co
     out = ev.evaluate_packed(rows).copy()  # the evaluator's buffer: the search below reuses it
     # a search of this planner supplies the per-query constants
     _, search = _plan_and_keep(pl, q.start, q.goal)
-    lz = search._lazy
-    assert lz is not None
+    lz = search.expander
+    assert lz.name == "lazy"
     Pr = rows.astype(np.float64)[:, 0:3]
     x, y, yaw = lz.end_poses(Pr)
     o = out.reshape(-1, lay.PRIM_OUT)
@@ -88,7 +88,7 @@ def test_sure_bins_keep_clear_of_edges_and_of_the_goal_zone(low):
     pl = adp_ti.Planner(low, lazy=True).prepare()
     q = make_queries(low, 1, seed=1)[0]
     _, s = _plan_and_keep(pl, q.start, q.goal)
-    lz, g = s._lazy, s.grid
+    lz, g = s.expander, s.grid
     r = g.res_xy
     gx, gy = g.goal[0], g.goal[1]
     i = int((gx + 30.0 if gx + 30.0 < 0.9 * g.nx * r else gx - 30.0) / r)

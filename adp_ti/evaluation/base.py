@@ -293,6 +293,11 @@ class EvaluatorBase:
     #: True where :meth:`axis_masks` is implemented (the heuristic's heading-aware walls).
     offers_axis_masks: bool = False
 
+    def fused_children_refusal(self) -> str:
+        """Why a search may not score its children with a fused kernel ("" when it may,
+        then :meth:`kernel_launch` makes the launch)."""
+        return f"{type(self).__name__} has no fused child kernel"
+
     def warm_up(self) -> None:
         """Get ready for the first query (compile or load kernels); the planner calls it
         once on construction.  Nothing to do here."""

@@ -238,27 +238,35 @@ class Evaluator(EvaluatorBase):
 
     #: The fused child scoring starts once this evaluator has made this many launches
     #: (or at once where the process has made its kernel before): Taichi materialises a
-    #: kernel in every process (0.2-0.37 s for this one, its Python source transformed
-    #: again even from the offline cache), which ~150 us saved a launch repays after
-    #: ~1,300-2,500 launches; a one-off query (``adp-ti plan``, ``demo``) never pays it.
+    #: kernel in every process (its Python source transformed again even from the
+    #: offline cache), which the time saved a launch repays only after many launches; a
+    #: one-off query (``adp-ti plan``, ``demo``) never pays it.
     FUSE_AFTER_LAUNCHES = 1500
 
-    def child_kernel(self, search):
-        """The fused child scoring for a search (a HybridAStar), or None where it does
-        not apply or does not pay yet (:class:`~adp_ti.evaluation.child_kernel.ChildKernel`,
-        ``FUSE_AFTER_LAUNCHES``)."""
-        from . import child_kernel as ck
-
-        if not ck.materialised() and self.launches < self.FUSE_AFTER_LAUNCHES:
-            return None
-        # the fused scoring drives Taichi as the fast launch does: the serial primitive
-        # kernel's self-check (warm_up's, or here as its first launch would) vouches for
-        # it.  The parallel kernel is not asked for: a search does not use it, and its
-        # check would materialise it (~0.2 s) inside the query that starts the fusing
-        if True not in self._checked and self.fast_launch and self._on_cpu:
+    def fused_children_refusal(self) -> str:
+        """Why a search may not score its children with the fused kernel now ("" when it
+        may): the fused scoring drives Taichi as the fast launch does, so it needs the
+        CPU backend and the serial primitive kernel's fast launch (self-checked here if
+        it was not yet); and it waits for ``FUSE_AFTER_LAUNCHES``."""
+        if not self._on_cpu:
+            return "not on the CPU backend"
+        if not self.fast_launch:
+            return "the evaluator's fast launch is off"
+        if not _MATERIALISED and self.launches < self.FUSE_AFTER_LAUNCHES:
+            return f"fused after {self.FUSE_AFTER_LAUNCHES} launches of this evaluator"
+        # the parallel kernel is not asked for: a search does not use it, and its check
+        # would materialise it inside the query that starts the fusing
+        if True not in self._checked:
             self._enable_fast_launch((True,))
-        kind = ck.LazyChildKernel if getattr(search, "_lazy", None) is not None else ck.ChildKernel
-        return kind.make(self, search)
+        if True not in self._fast:
+            return "the serial primitive kernel's fast launch failed its self-check"
+        return ""
+
+    def kernel_launch(self, name: str, arrays: dict) -> "KernelLaunch":
+        """A kept launch context of the child-scoring kernel ``name``
+        (``kernels/children.py``) whose first argument is this evaluator's parameter
+        table and whose others are the NumPy arrays ``arrays`` (in the kernel's order)."""
+        return KernelLaunch(self, name, arrays)
 
     def _launch(self, key, kernel, pin, out) -> None:
         """One launch: through the self-checked fast path when ``key`` has one (the
@@ -462,6 +470,70 @@ class Evaluator(EvaluatorBase):
             return {}
         a = self._atlas
         return {**a.stats, "slots": int(a.arr.shape[0]), "slot_mb": a.slot_bytes / 1024**2}
+
+
+_MATERIALISED = False  # this process has made a child-scoring kernel
+_COMPILED: dict = {}  # (id(evaluator), kernel name) -> (evaluator, t_kernel, compiled kernel data, program)
+
+
+def child_kernels_materialised() -> bool:
+    """Whether this process has made a child-scoring kernel (a further evaluator's
+    compile is then a cache lookup)."""
+    return _MATERIALISED
+
+
+class KernelLaunch:
+    """The launch context of one child-scoring kernel kept across launches: Taichi's own
+    call would set every argument at every launch; here an external array is re-bound
+    only when it was replaced (:meth:`bind`), and the parameter table and the output
+    buffer (arguments 0 and 1) are set at each :meth:`launch`."""
+
+    def __init__(self, evaluator, name: str, arrays: dict):
+        from taichi.lang import impl
+
+        from ..kernels import children as kern
+
+        global _MATERIALISED
+        self.names = ("tab",) + tuple(arrays)
+        hit = _COMPILED.get((id(evaluator), name))
+        if hit is not None and hit[0] is evaluator:
+            self.t_kernel, self.ckd, self.prog = hit[1:]
+        else:
+            primal = getattr(kern, name)._primal
+            key = primal.ensure_compiled(evaluator._tab, *arrays.values())
+            self.t_kernel = primal.compiled_kernels[key]
+            self.prog = impl.get_runtime().prog
+            self.ckd = self.prog.compile_kernel(self.prog.config(), self.prog.get_device_caps(), self.t_kernel)
+            _MATERIALISED = True
+            if len(_COMPILED) > 16:
+                _COMPILED.clear()
+            _COMPILED[(id(evaluator), name)] = (evaluator, self.t_kernel, self.ckd, self.prog)
+        self.ctx = self.t_kernel.make_launch_context()
+        self._tab_arr = evaluator._tab.arr
+        self._bound: dict = {}
+        for k, a in arrays.items():
+            if k != "out":
+                self.bind(k, a)
+
+    def bound(self, name: str):
+        """The array bound to argument ``name``."""
+        return self._bound.get(name)
+
+    def bind(self, name: str, arr: np.ndarray) -> None:
+        """Bind ``arr`` (C contiguous) to argument ``name`` unless it is bound already."""
+        if self._bound.get(name) is arr:
+            return
+        i = self.names.index(name)
+        self.ctx.set_arg_external_array_with_shape((i,), int(arr.ctypes.data), arr.nbytes, arr.shape, 0)
+        self._bound[name] = arr
+
+    def launch(self, out: np.ndarray) -> None:
+        """One launch on the output buffer ``out`` (C contiguous float32)."""
+        ctx = self.ctx
+        # the ndarray argument is consumed by a launch (Taichi 1.7): set it every time
+        ctx.set_arg_ndarray((0,), self._tab_arr)
+        ctx.set_arg_external_array_with_shape((1,), int(out.ctypes.data), out.nbytes, out.shape, 0)
+        self.prog.launch_kernel(self.ckd, ctx)
 
 
 def body_reach_m(vehicle, res: float) -> float:

@@ -26,11 +26,11 @@ the search is (empirically, tests/test_planner.py) admissible.
 from .builder import HeuristicBuilder
 from .cost_map import HolonomicCostMap
 from .graph import GRID_DETOUR, HolonomicGraph
-from .heuristic import Heuristic
+from .heuristic import HEURISTICS, Heuristic, KernelParams
 from .lattice import HeadingLattice, LatticeHeuristic
 from .rates import GraphRates, cell_rates, hard_walls, length_factor, turn_factor
 from .rs_table import RS_TABLE_VERSION, ReedsSheppTable, reeds_shepp_table
 
-__all__ = ["GRID_DETOUR", "GraphRates", "HeadingLattice", "Heuristic", "HeuristicBuilder", "HolonomicCostMap",
+__all__ = ["GRID_DETOUR", "GraphRates", "HEURISTICS", "HeadingLattice", "Heuristic", "KernelParams", "HeuristicBuilder", "HolonomicCostMap",
            "HolonomicGraph", "LatticeHeuristic", "RS_TABLE_VERSION", "ReedsSheppTable", "cell_rates", "hard_walls", "length_factor",
            "reeds_shepp_table", "turn_factor"]

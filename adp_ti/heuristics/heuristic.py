@@ -1,16 +1,49 @@
-"""One query's heuristic: max(Reeds-Shepp, cost map) plus the cornering bound."""
+"""One query's heuristic: max(Reeds-Shepp, cost map) plus the cornering bound; the
+parameters a heuristic hands the fused child kernel; the table of heuristics by name.
+
+A heuristic is ``h(xl, yl, yaw) -> (n,)`` over map-local rear-axle poses.  The search's
+fused child scoring (``kernels/children.py``) computes h inside the kernel from the
+heuristic's own :meth:`Heuristic.kernel_params`; a heuristic without it (or whose form
+the kernel does not compute) is scored by the NumPy code, and the search's stats say so
+(``children``, ``children_note``).  :data:`HEURISTICS` maps a name to a maker
+``make(builder, start, goal, weights) -> heuristic``: ``Planner(heuristic=name)``.
+"""
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
+from ..kernels import layout as lay
 from ..model.costs import I_L, I_S
 from ..model.geometry import wrap_angle
 from ..model.vehicle import Vehicle
+from ..registry import Registry
 from .cost_map import HolonomicCostMap
 from .rs_table import FAR_BINS, ReedsSheppTable
+
+
+@dataclass(frozen=True)
+class KernelParams:
+    """What the fused child kernel reads of a heuristic (``func_h`` of
+    ``kernels/children.py``).
+
+    Attributes:
+        slots: values of the kernel's parameter vector by layout index (``H_*`` of
+            ``kernels/layout.py``).
+        rs: the Reeds-Shepp square and far tables, one flat float32 array.
+        hmap: float64 blocks: the far table's shells, the coarse cost map, and the
+            lattice's cost-to-go when ``slots[H_LAT]`` is 1 (offsets ``H_COFF``,
+            ``H_LOFF``).
+        hard: (H, W) uint8 hard walls of the cost map's fine cells.
+    """
+
+    slots: dict
+    rs: np.ndarray
+    hmap: np.ndarray
+    hard: np.ndarray
 
 
 class Heuristic:
@@ -81,6 +114,32 @@ class Heuristic:
         if start_centre is not None:
             self.sc = (start_centre[0] - ox, start_centre[1] - oy)
             self.gc = (goal_centre[0] - ox, goal_centre[1] - oy)
+
+    def kernel_params(self) -> KernelParams:
+        """This heuristic's parameters for the fused child kernel; NotImplementedError
+        where the kernel does not compute its form."""
+        rs, cm = self.rs, self.cost_map
+        if self.far and rs.n_yaw != FAR_BINS:
+            raise NotImplementedError(f"a far field of {rs.n_yaw} heading bins (the kernel reads {FAR_BINS})")
+        if not self.full and not hasattr(self, "sc"):
+            raise NotImplementedError("a windowed cost map without the start's and goal's centres")
+        i0, i1, j0, j1 = self.window
+        v = {lay.H_GX: self.gx_l, lay.H_GY: self.gy_l, lay.H_GYAW: self.gyaw, lay.H_C: self.c, lay.H_S: self.s,
+             lay.H_FAR: float(self.far), lay.H_REACH: self.reach, lay.H_WL: self.wl, lay.H_SLACK: self.slack,
+             lay.H_TURN: self.turn_rate, lay.H_YAWTOL: self.yaw_tol, lay.H_HALF: 0.5 * float(self.wheelbase),
+             lay.H_INVRES: self.inv_res, lay.H_HH: self.H, lay.H_WW: self.W, lay.H_FULL: float(self.full),
+             lay.H_I0: i0, lay.H_I1: i1, lay.H_J0: j0, lay.H_J1: j1,
+             lay.H_CC: cm.graph.c, lay.H_HC: cm.coarse.shape[0], lay.H_WC: cm.coarse.shape[1],
+             lay.H_RSN: rs.n, lay.H_RSSIDE: 2 * rs.n + 1, lay.H_RSNYAW: rs.n_yaw, lay.H_RSINV: 1.0 / rs.cell_m,
+             lay.H_RSYAWBIN: rs.n_yaw / (2 * math.pi), lay.H_RSSLACK: rs.slack_m,
+             lay.H_NSHELL: rs.far_shells.size, lay.H_FARNB: FAR_BINS, lay.H_FAROFF: rs.table.size,
+             lay.H_COFF: rs.far_shells.size, lay.H_LAT: 0.0}
+        if not self.full:
+            v.update({lay.H_LEAVE: self.leave_rate, lay.H_GRAD: self.goal_radius, lay.H_ELL: self.ellipse,
+                      lay.H_SCX: self.sc[0], lay.H_SCY: self.sc[1], lay.H_GCX: self.gc[0], lay.H_GCY: self.gc[1]})
+        hmap = np.ascontiguousarray(np.concatenate([rs.far_shells.astype(np.float64), cm.coarse.ravel()]),
+                                    dtype=np.float64)
+        return KernelParams(v, rs.flat(), hmap, np.ascontiguousarray(cm.graph.fine_hard).view(np.uint8))
 
     def __call__(self, xl, yl, yaw) -> np.ndarray:
         dxw, dyw = xl - self.gx_l, yl - self.gy_l
@@ -189,3 +248,16 @@ class Heuristic:
             # a hard wall stays inf
             out[inside] = np.where(np.isinf(v), np.inf, out[inside])
         return out
+
+
+#: Heuristics by name: ``make(builder, start, goal, weights) -> heuristic`` with
+#: ``builder`` the planner's :class:`~adp_ti.heuristics.builder.HeuristicBuilder` and
+#: ``start``, ``goal`` world poses.  A new heuristic is a maker and one registration line,
+#: ``@HEURISTICS.register("name")``; ``Planner(heuristic="name")`` plans with it.
+HEURISTICS: Registry = Registry("heuristic")
+
+
+@HEURISTICS.register("default")
+def default_heuristic(builder, start, goal, weights) -> Heuristic:
+    """max(Reeds-Shepp, cost map) plus the cornering bound (:class:`Heuristic`)."""
+    return builder.build(start, goal, weights)

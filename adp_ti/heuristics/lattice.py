@@ -194,3 +194,18 @@ class LatticeHeuristic:
 
     def __call__(self, xl, yl, yaw) -> np.ndarray:
         return np.maximum(self.base(xl, yl, yaw), self.lattice.lookup(xl, yl, yaw))
+
+    def kernel_params(self):
+        """The base heuristic's kernel parameters with the lattice's added (raises as the
+        base's does)."""
+        from dataclasses import replace
+
+        p = self.base.kernel_params()
+        lat = self.lattice
+        v = dict(p.slots)
+        v.update({lay.H_LAT: 1.0, lay.H_LOX: lat.origin[0], lay.H_LOY: lat.origin[1], lay.H_LBX0: lat.bx0,
+                  lay.H_LBY0: lat.by0, lay.H_LCELL: lat.cell, lay.H_LNX: lat.nx, lay.H_LNY: lat.ny,
+                  lay.H_LNDIR: len(ANGLES), lay.H_LOFF: p.hmap.size})
+        v.update({lay.H_LANG + k: float(a) for k, a in enumerate(ANGLES)})
+        hmap = np.ascontiguousarray(np.concatenate([p.hmap, np.asarray(lat.cost, dtype=np.float64).ravel()]))
+        return replace(p, slots=v, hmap=hmap)

@@ -79,6 +79,14 @@ class ReedsSheppTable:
             return reeds_shepp_lengths(starts, np.zeros(3), self.radius_m)
         return reeds_shepp_penalised_lengths(starts, np.zeros(3), self.radius_m, self.reverse_penalty)
 
+    def flat(self) -> np.ndarray:
+        """The square table and the far table, one flat float32 array (made once)."""
+        f = self.__dict__.get("_flat")
+        if f is None:
+            f = self._flat = np.ascontiguousarray(np.concatenate([self.table.ravel(), self.far.ravel()]),
+                                                  dtype=np.float32)
+        return f
+
     def far_excess(self, dx, dy, dyaw) -> np.ndarray:
         """The far-field table's excess over the Euclidean distance (metres, >= 0, the
         lookup slack taken off) for goal-frame relative poses outside the square table."""

@@ -69,6 +69,11 @@ class _BinsBase:
     def allocated(self) -> int:
         return self._base + self.n_chunks * self.CHUNK
 
+    @property
+    def base(self) -> int:
+        """The first slot of the chunks (the goal zone's bins end there)."""
+        return self._base
+
     def reserve_chunks(self, k: int) -> None:
         """Room for ``k`` more chunks without a reallocation (the fused child scoring
         allocates chunks itself)."""
@@ -163,6 +168,12 @@ class ChunkedBins(_BinsBase):
         self.nyg = -(-nyaw // (1 << self._YAW_SHIFT))
         n_keys = self.ncx * -(-ny // (1 << self._CELL_SHIFT)) * self.nyg
         self._dir = np.full(n_keys, -1, dtype=np.int32) if n_keys <= self.DIRECTORY_MAX else None
+
+    @property
+    def directory(self):
+        """The chunk directory (int32, -1 for a chunk not allocated), or None on maps
+        beyond ``DIRECTORY_MAX`` chunks (a dict then)."""
+        return self._dir
 
     def slots(self, ix, iy, iyaw):
         d = self._dir

@@ -22,13 +22,13 @@ and goal: the query ends ``NO_VALID_PATH`` naming the enclosed side and what enc
 (the flood's dominant rejections).  This is a verdict of the same kind as the A*'s own
 exhaustion, drawn from the vehicle model's checks of every pose, never from sampled soft
 walls.  Two boundaries, where the A* could still join the ends though a flood ran dry
-(:meth:`~adp_ti.search.astar.HybridAStar._meets`): it may end on an analytic
+(:meth:`Floods.meets`): it may end on an analytic
 Reeds-Shepp shot, a curve that is not a chain of primitives, so no enclosure is claimed
 while it holds a valid shot or while the start side's states come within the shot
 distance of the goal; and a bin's representative pose differs between the floods and
 the A*, so the goal side claims none while it shares a bin with the A*'s nodes.
 
-Floods share the A*'s kernel launches: :class:`~adp_ti.search.astar.HybridAStar` appends
+Floods share the A*'s kernel launches: the search's :class:`Floods` appends
 ``per_launch`` parents of each running flood to every batch (:class:`FloodSpec`).
 """
 
@@ -224,6 +224,89 @@ class ReachabilityFlood:
             if p is None:
                 return self.outcome
             self.add_children(evaluator.evaluate_packed(p))
+
+
+class Floods:
+    """The floods stepped beside one search (its ``problem.floods`` specs): started when
+    due, their parents appended to the search's launches, their scores consumed."""
+
+    def __init__(self, specs):
+        self.specs = list(specs)  # not started yet
+        self.running: list = []  # (flood, parents per launch)
+        self.rows: list = []  # (flood, rows) of the pending launch
+        #: the most rows they add to a launch
+        self.per_launch = sum(f.per_launch for f in self.specs)
+
+    @property
+    def active(self) -> bool:
+        return bool(self.specs or self.running)
+
+    def step(self, search, buf: np.ndarray, a: int):
+        """Start the floods that are due, append their parents to ``buf`` from row
+        ``a``; the outcome when one has run dry (a proof), else None.  Returns (the
+        outcome or None, the rows after theirs)."""
+        st = search.stats
+        for spec in list(self.specs):
+            if st.expansions >= spec.after:
+                self.specs.remove(spec)
+                self.running.append((spec.make(), spec.per_launch))
+        self.rows = []
+        # the side that has entered fewer states is the likelier to be enclosed (an
+        # enclosed side stops growing): it gets its full share, the others a quarter
+        order = sorted(self.running, key=lambda e: e[0].n)
+        for rank, (fl, per) in enumerate(order):
+            rp = fl.next_parents(per if rank == 0 else max(1, per // 4))
+            if rp is None:
+                if fl.outcome == "exhausted" and search.best_shot is None and not self.meets(search, fl):
+                    # every state on that side is closed and the other end is not among
+                    # them: no chain of primitives joins start and goal
+                    return f"{fl.side}_enclosed", a
+                fl.record(st)
+                self.running.remove((fl, per))  # it ended without a proof
+                continue
+            m = rp.shape[0]
+            buf[a:a + m] = rp
+            self.rows.append((fl, m))
+            a += m
+        return None, a
+
+    def add_children(self, out: np.ndarray, a: int) -> None:
+        """The floods' share of the launch's scores, from row ``a``."""
+        for fl, m in self.rows:
+            fl.add_children(out[a:a + m])
+            a += m
+        self.rows = []
+
+    def stop(self, stats) -> None:
+        """Record every running flood's outcome; none runs after this."""
+        for fl, _ in self.running:
+            fl.record(stats)
+        self.specs, self.running, self.rows = [], [], []
+
+    @staticmethod
+    def meets(search, fl) -> bool:
+        """Whether a flood that ran dry may still be joined to the other end, so that its
+        verdict would not be a proof for ``search``:
+
+        * goal side: it shares a bin with the search's nodes.  The flood's poses (the
+          first of each bin, entered in reverse time) are not the search's, so its set
+          can miss the start's bin while the search, from the exact start pose, gets
+          into a bin the flood entered (a pit that nothing enters never meets it);
+        * start side: one of its states lies within the shot distance of the goal, from
+          where the search may still end on an analytic shot, a curve that no chain of
+          primitives follows (a pocket that far from the goal cannot be left by one)."""
+        if fl.side == "goal":
+            n = search.nodes.n
+            if n == 0:
+                return False
+            # the evaluated nodes, not the lazy search's proxies' predictions
+            D = search.nodes.data[search.expander.evaluated()]
+            s = fl.grid.slots(D[:, 0], D[:, 1], D[:, 2])
+            return bool(np.any(fl.grid.bins.closed[s] == fl.grid.bins.gen))
+        P = fl.states()
+        gx, gy = float(search.problem.goal_local[0]), float(search.problem.goal_local[1])
+        reach = search.opt.shot_distance_m + search.opt.goal_tolerance_m
+        return bool(np.any(np.hypot(P[:, 0] - gx, P[:, 1] - gy) <= reach))
 
 
 def goal_zone_poses(goal_local, options, bin_m: float) -> np.ndarray:

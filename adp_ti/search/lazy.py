@@ -1,9 +1,8 @@
 """Lazy child evaluation for the hybrid A* (``SearchOptions.lazy``): a child is run
 through the vehicle model only when the search pops it.
 
-The eager search evaluates all P primitives of every node it expands, but on the paper
-scenes only ~7 % of the children it scores are ever expanded (91,399 expansions of
-1.28 M evaluated children for 256 queries).  Here an expanded node's children enter the
+The eager search evaluates all P primitives of every node it expands, though few of
+the children it scores are ever expanded.  Here an expanded node's children enter the
 open set as **proxies**, unevaluated:
 
 * their end pose predicted in float64 closed form (a primitive turns the heading by a
@@ -22,10 +21,8 @@ would and is expanded at once (bin closed, goal test, shot, its proxies pushed).
 is the immediate-expansion form of lazy weighted A* (B. Cohen, M. Phillips, M.
 Likhachev, "Planning single-arm manipulations with n-arm robots", RSS 2014): a key
 understates its node's true f by one step's terrain terms, so the order departs from
-the eager search's by that much.  Deferring a node whose true f exceeds the open set's
-least key (the exact form, which keeps the eager order) was measured and not kept: it
-made 25-33 % more launches than the eager search on the paper scenes, and narrower
-launches find costlier paths at epsilon 3 (docs/benchmarks.md).
+the eager search's by that much (the exact form, which defers a node whose true f
+exceeds the open set's least key, makes more and narrower launches).
 
 Dropping a proxy unevaluated because its bin is closed is done only where that is
 sure: the predicted pose lies clear of its bin's edges by :data:`BIN_MARGIN` (well above
@@ -33,8 +30,8 @@ the float32 kernel's end-pose error) and outside the goal zone's finer bins.  El
 it is evaluated and its true pose decides, so a run dry is still an exhaustion of the
 search's own discretisation (no reachable bin is skipped on a prediction).
 
-:class:`LazyChildren` holds the per-query constants and the NumPy code (the fused
-kernel's reference, ``kernels/children.py``).
+:class:`LazyExpander` holds the per-query constants, the NumPy code (the reference)
+and the fused kernel (:class:`~adp_ti.search.fused.FusedLazy`, ``kernels/children.py``).
 """
 
 from __future__ import annotations
@@ -44,19 +41,22 @@ import numpy as np
 from ..kernels import layout as lay
 from ..model.costs import N_COSTS, step_costs
 from ..model.primitives import ClosedFormEnds
+from .expander import Expander
+from .fused import FusedLazy
+from .nodes import C_DIR, C_G, C_GEAR, C_H, C_PARENT, C_PITCH, C_PRIM, C_ROLL, C_SKIP, C_SLOT, C_STEER, C_X, C_Y, C_YAW
 
 #: How far (m, rad) a predicted end pose must lie from its bin's edges for its bin to be
 #: trusted (the float32 kernel's end pose differs by up to 2e-4 m, 1e-4 rad: tests).
 BIN_MARGIN = 2e-3
 
-# node store columns (astar.NodeStore.COLS; the fused kernel repeats them)
-C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_DIR, C_SKIP, C_G, C_PARENT, C_PRIM, C_SLOT, C_H = range(14)
 
-
-class LazyChildren:
+class LazyExpander(Expander):
     """The lazy expansion of one query's search (``search``: its HybridAStar)."""
 
-    def __init__(self, search):
+    name = "lazy"
+    FUSED = FusedLazy
+
+    def __init__(self, search, fused: bool = True):
         self.s = search
         ev = search.problem.evaluator
         gear, steer = search.prim_gear, search.prim_steer
@@ -74,6 +74,54 @@ class LazyChildren:
         self.w_g = w[lay.T_G]
         self.forward = gear > 0
         self.all_mask = float((1 << search.P) - 1)
+        self._row = self._prim = None  # the pending launch's proxies' rows and primitives
+        super().__init__(search, fused)
+
+    # ---- the loop's calls ---------------------------------------------------------------
+    def seed(self, sid, h0):
+        """The start is expanded at once."""
+        s = self.s
+        s.bins.closed[int(s.nodes.data[sid, C_SLOT])] = s.bins.gen
+        s.nodes.data[sid, C_H] = h0
+        self.expand(np.array([sid]))
+
+    def pop(self, k):
+        s, bins = self.s, self.s.bins
+        return s.heap.pop_lazy(k, bins.closed, bins.gen, s.opt.launch_f_band)
+
+    def parents(self, ids, buf):
+        nb, self._row, self._prim = self.launch_rows(ids, buf)
+        return nb
+
+    def add(self, ids, out):
+        """The popped proxies ``ids`` scored in ``out``: the nodes that take a bin
+        (:meth:`consume`), best f first: the goal test, the shot from the first in
+        range, then their proxies."""
+        s = self.s
+        st = s.stats
+        st.primitive_evaluations += ids.size
+        if self.fused is not None:  # the same steps as below
+            n0, m, new, goal, shot = self._fused_call(ids, self._row, out)
+            if new.size:
+                st.expansions += new.size
+                s.nearest(new)
+            if shot >= 0:
+                s.shoot(shot)
+            if goal >= 0:
+                s.finish("goal", goal)
+                return
+            if m:
+                st.nodes_created += m
+                s.heap.push_run(self.fused.work[:m, 1], n0, self.fused.iwork[:m, 1])
+            return
+        new = self.order(self.consume(ids, self._row, self._prim, out))
+        if new.size == 0:
+            return
+        st.expansions += new.size
+        s.nearest(new)
+        if s.arrive(new):
+            return
+        self.expand(new)
 
     # ---- the reference: a node's proxies ----------------------------------------------
     def step_bound(self, pgear: np.ndarray, psteer: np.ndarray) -> np.ndarray:
@@ -116,9 +164,9 @@ class LazyChildren:
         m = sel.size
         n0, rows = s.nodes.extend(m)
         rows[:, C_X], rows[:, C_Y], rows[:, C_YAW] = x[sel], y[sel], yaw[sel]
-        rows[:, C_GEAR:C_STEER + 1] = s._prim_gear_steer[prim[sel]]
+        rows[:, C_GEAR:C_STEER + 1] = s.prim_gear_steer[prim[sel]]
         rows[:, C_PITCH:C_ROLL + 1] = D[par[sel], C_PITCH:C_ROLL + 1]
-        rows[:, C_DIR:C_SKIP + 1] = s._dir_skip
+        rows[:, C_DIR:C_SKIP + 1] = s.dir_skip
         rows[:, C_G] = g[sel]
         rows[:, C_PARENT] = par[sel]
         rows[:, C_PRIM] = prim[sel]
@@ -128,7 +176,7 @@ class LazyChildren:
         s.heap.push_run(g[sel] + s.eps * h, n0, np.where(sure[sel], -2 - cb[sel], -1))
 
     # ---- a launch -----------------------------------------------------------------------
-    def parents(self, ids: np.ndarray, buf: np.ndarray):
+    def launch_rows(self, ids: np.ndarray, buf: np.ndarray):
         """Write the launch's parent rows for the popped proxies ``ids`` into ``buf``:
         each parent once, its skip mask leaving only its popped primitives.  Returns
         (rows written, each proxy's row, each proxy's primitive)."""
