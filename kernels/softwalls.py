@@ -24,9 +24,6 @@ Two kernels, the same per-cell ``func``:
 Both write one uint8 per cell (1 = soft wall, 0 = some heading is valid); cells off the
 map are soft walls (no pose there is valid).
 
-:func:`kernel_axis_masks_cells` writes each cell's **axis mask** instead (which of the
-cost-map graph's 8 move axes some valid heading allows, ``adp_ti.evaluation.softwalls``); its zero
-masks are exactly the soft walls.
 """
 
 import taichi as ti
@@ -88,34 +85,3 @@ def kernel_soft_walls_tile(terr: ti.types.ndarray(), prm: ti.types.ndarray(ndim=
     """out (h, w) uint8 for the cells (i0 + a, j0 + b), 1 = soft wall."""
     for a, b in ti.ndrange(out.shape[0], out.shape[1]):
         out[a, b] = ti.cast(func_cell_soft_wall(terr, prm, heads, i0 + a, j0 + b), ti.u8)
-
-
-@ti.func
-def func_cell_axis_mask(terr: ti.template(), prm: ti.template(), heads: ti.template(), full, i, j):
-    """Axis mask of a vehicle centred on cell (i, j): the OR of the cover bits
-    (``heads[k, 3]``) of its valid headings; 0 = a soft wall.  A heading whose axes are
-    all covered already is not checked, and the loop stops once every axis (``full``)
-    is: open ground costs two or three poses."""
-    mask = 0
-    cx, cy, n_heads = func_cell_poses(terr, prm, heads, i, j)
-    for k in range(n_heads):
-        cover = ti.cast(heads[k, 3], ti.i32)
-        if (mask | cover) != mask:
-            r, _p, _r, _fl, _fr, _rl, _rr, _c, _d, _u, _o, _f = func_check_pose(
-                terr, prm, cx + heads[k, 0], cy + heads[k, 1], heads[k, 2], False,
-            ti.static(len(terr.shape) == 3))
-            if r == R_OK:
-                mask = mask | cover
-                if mask == full:
-                    break
-    return mask
-
-
-@ti.kernel
-def kernel_axis_masks_cells(terr: ti.types.ndarray(), prm: ti.types.ndarray(ndim=1),
-                            heads: ti.types.ndarray(ndim=2), full: ti.i32,
-                            cells: ti.types.ndarray(dtype=ti.i32, ndim=2),
-                            out: ti.types.ndarray(dtype=ti.u8, ndim=1)):
-    """cells (N, 2) int32 (row, column) -> out (N,) uint8 axis masks (0 = soft wall)."""
-    for q in range(cells.shape[0]):
-        out[q] = ti.cast(func_cell_axis_mask(terr, prm, heads, full, cells[q, 0], cells[q, 1]), ti.u8)

@@ -680,11 +680,12 @@ def test_the_evaluator_interface_declares_what_it_offers(monkeypatch):
     with pytest.raises(NotImplementedError, match="Minimal does not compute axis masks"):
         m.axis_masks(np.array([1]), np.array([1]), 0.3)
     ref = NumpyEvaluator(t)
-    assert ref.offers_axis_masks and Evaluator.offers_axis_masks
+    assert not ref.offers_axis_masks and not Evaluator.offers_axis_masks  # no evaluator computes them
     assert ref.fast_launch_stats() == m.fast_launch_stats()
+    assert "Minimal" in m.fused_children_refusal() and "NumpyEvaluator" in ref.fused_children_refusal()
     monkeypatch.setattr(HeuristicBuilder, "AXIS_MASKS", True)
     assert not HeuristicBuilder(m, VEH, CostParams(), SearchOptions()).axis_masks_on
-    assert HeuristicBuilder(ref, VEH, CostParams(), SearchOptions()).axis_masks_on
+    assert not HeuristicBuilder(ref, VEH, CostParams(), SearchOptions()).axis_masks_on
     calls = []
     monkeypatch.setattr(NumpyEvaluator, "warm_up", lambda self: calls.append("warm"))
     monkeypatch.setattr(NumpyEvaluator, "fast_launch_stats",

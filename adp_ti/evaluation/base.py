@@ -290,7 +290,7 @@ class EvaluatorBase:
         return p, np.asarray(g, dtype=np.float64), np.asarray(s, dtype=np.float64), ds
 
     # ---- what an evaluator offers beyond scoring (the planner asks, never sniffs) ---------
-    #: True where :meth:`axis_masks` is implemented (the heuristic's heading-aware walls).
+    #: No evaluator computes the heuristic builder's heading-aware axis masks (it asks).
     offers_axis_masks: bool = False
 
     def fused_children_refusal(self) -> str:
@@ -308,8 +308,7 @@ class EvaluatorBase:
         return {"eligible": False, "active": 0, "failed": 0}
 
     def axis_masks(self, rows, cols, tol: float, n_headings: int = 24) -> np.ndarray:
-        """uint8 of the shape of ``rows``: per cell (row, col) the axes some valid heading
-        allows (:mod:`adp_ti.evaluation.softwalls`); only where :attr:`offers_axis_masks`."""
+        """Not computed (:attr:`offers_axis_masks` is False)."""
         raise NotImplementedError(f"{type(self).__name__} does not compute axis masks")
 
     # ---- soft walls (adp_ti.evaluation.softwalls) ---------------------------------------------------

@@ -133,7 +133,7 @@ def soft_walls_by_path(evaluator, rows, cols, n_headings=DEFAULT_HEADINGS,
     return out.reshape(r.shape)
 
 
-# ---- axis masks: which directions a vehicle centred on a cell can drive ---------------------
+# ---- the cost-map graph's move axes (adp_ti.heuristics.graph) ----------------------------
 
 #: The cost-map graph's move axes (radians in [0, pi)): its 16 moves (8 neighbours and 8
 #: knight moves) point along these 8 axes, one way or the other.
@@ -145,7 +145,7 @@ FULL_MASK = (1 << N_AXES) - 1
 
 
 def axis_tolerance(vehicle) -> float:
-    """Radians within which a valid heading allows a graph axis (:func:`axis_cover`).
+    """Radians within which a valid heading allows a graph axis.
 
     A straight piece of the vehicle centre's path splits into the two graph moves that
     bracket its direction, each at most atan(1/2) (26.6 deg, the widest angle between
@@ -155,33 +155,3 @@ def axis_tolerance(vehicle) -> float:
     path only where some heading within their sum of a is driven: 42.7 deg for the
     default vehicle."""
     return math.atan(0.5) + math.atan(0.5 * math.tan(float(vehicle.max_steer_rad)))
-
-
-def axis_cover(yaw, tol: float) -> np.ndarray:
-    """Bit masks (int64, the shape of ``yaw``): bit a set when axis a lies within ``tol``
-    of the heading, either way (an axis is a line: a heading and its reverse cover the
-    same axes)."""
-    yaw = np.asarray(yaw, dtype=np.float64)
-    d = np.abs((yaw[..., None] - AXIS_ANGLES + 0.5 * math.pi) % math.pi - 0.5 * math.pi)
-    bits = (d <= tol + 1e-12).astype(np.int64) << np.arange(N_AXES)
-    return bits.sum(axis=-1)
-
-
-def mask_heading_table(n_headings, wheelbase_m: float, tol: float) -> np.ndarray:
-    """(n, 4) float64: :func:`heading_table` with each heading's axis cover bits as a
-    fourth column (exact in float32: 8 bits)."""
-    t = heading_table(n_headings, wheelbase_m)
-    return np.concatenate([t, axis_cover(t[:, 2], tol)[:, None].astype(np.float64)], axis=1)
-
-
-def axis_masks_by_path(evaluator, rows, cols, tol: float, n_headings=DEFAULT_HEADINGS) -> np.ndarray:
-    """The definition of a cell's axis mask: every heading of every cell scored by
-    ``evaluator.evaluate_path`` (Taichi or NumPy), the mask the OR of the valid
-    headings' :func:`axis_cover` (0: a soft wall).  uint8 of the shape of ``rows``."""
-    n = check_headings(n_headings)
-    r, c = check_cells(evaluator.terrain.shape, rows, cols)
-    poses = cell_poses(evaluator.terrain, evaluator.vehicle.wheelbase_m, r.ravel(), c.ravel(), n)
-    ok = evaluator.evaluate_path(poses).valid.reshape(-1, n)
-    cover = axis_cover(headings(n), tol)
-    return (np.bitwise_or.reduce(np.where(ok, cover[None, :], 0), axis=1)
-            .astype(np.uint8).reshape(r.shape))

@@ -48,7 +48,6 @@ class Evaluator(EvaluatorBase):
             :class:`_FastLaunch` on the CPU (self-checked; False = always Taichi's call).
     """
 
-    offers_axis_masks = True
 
     def __init__(self, terrain, vehicle=None, primitives=None, cost_params=None,
                  clearance_spacing_m=None, arch: str | None = None, threads: int | None = None,
@@ -372,32 +371,6 @@ class Evaluator(EvaluatorBase):
                 swk.kernel_soft_walls_cells(*self._fields, self._soft_wall_heads(n), cells[a:b], out[a:b])
             self.launches += 1
         return out.reshape(r.shape).astype(bool)
-
-    def axis_masks(self, rows, cols, tol: float, n_headings: int = 24) -> np.ndarray:
-        """Axis masks of a list of cells: uint8 of the shape of ``rows``, bit a set when
-        some one of ``n_headings`` headings within ``tol`` of the cost-map graph's axis a
-        (either way, :data:`adp_ti.evaluation.softwalls.AXIS_ANGLES`) is valid for a vehicle whose
-        centre is at the cell centre; 0 exactly where :meth:`soft_walls` is True.  One
-        kernel launch (a heading whose axes are covered is not checked)."""
-        from .softwalls import FULL_MASK, check_cells, check_headings, mask_heading_table
-
-        n = check_headings(n_headings)
-        r, c = check_cells(self.terrain.shape, rows, cols)
-        out = np.zeros(r.size, dtype=np.uint8)
-        if r.size:
-            from ..kernels import softwalls as swk
-
-            cache = self.__dict__.setdefault("_mask_heads", {})
-            heads = cache.get((n, tol))
-            if heads is None:
-                heads = cache[(n, tol)] = np.ascontiguousarray(
-                    mask_heading_table(n, self.vehicle.wheelbase_m, tol), dtype=np.float32)
-            cells = np.empty((r.size, 2), dtype=np.int32)
-            cells[:, 0], cells[:, 1] = r.ravel(), c.ravel()
-            for a, b in self._cell_parts(cells):
-                swk.kernel_axis_masks_cells(*self._fields, heads, FULL_MASK, cells[a:b], out[a:b])
-            self.launches += 1
-        return out.reshape(r.shape)
 
     def soft_walls_tile(self, i0: int, i1: int, j0: int, j1: int,
                         n_headings: int = 24) -> np.ndarray:

@@ -19,8 +19,6 @@ class NumpyEvaluator(EvaluatorBase):
     """Reference evaluator (float64).  Same constructor and methods as
     :class:`adp_ti.evaluation.taichi_evaluator.Evaluator`."""
 
-    offers_axis_masks = True  # warm_up, fast_launch_stats: the base's (nothing to load)
-
     def _check(self, x, y, yaw):
         return ph.check_poses(
             self.terrain, self.vehicle, self.cost_params, self.underbody, x, y, yaw
@@ -117,21 +115,6 @@ class NumpyEvaluator(EvaluatorBase):
             chk = self._check(cx[todo] + dx, cy[todo] + dy, np.full(todo.size, yaw))
             wall[todo[chk.reason == R_OK]] = False
         return wall.reshape(r.shape)
-
-    def axis_masks(self, rows, cols, tol: float, n_headings: int = 24) -> np.ndarray:
-        """Float64 twin of :meth:`adp_ti.evaluation.taichi_evaluator.Evaluator.axis_masks`: every heading
-        of every cell checked, the mask the OR of the valid headings' axis covers."""
-        from ..evaluation.softwalls import axis_cover, check_cells, check_headings, heading_table
-
-        n = check_headings(n_headings)
-        r, c = check_cells(self.terrain.shape, rows, cols)
-        xs, ys = self.terrain.cell_centres()
-        cx, cy = xs[c.ravel()], ys[r.ravel()]
-        mask = np.zeros(r.size, dtype=np.int64)
-        for dx, dy, yaw in heading_table(n, self.vehicle.wheelbase_m):
-            chk = self._check(cx + dx, cy + dy, np.full(r.size, yaw))
-            mask[chk.reason == R_OK] |= int(axis_cover(yaw, tol))
-        return mask.astype(np.uint8).reshape(r.shape)
 
     def evaluate_path(self, poses, gear=None, steer=None) -> PathEvaluation:
         p, g, s, ds = self._path(poses, gear, steer)
