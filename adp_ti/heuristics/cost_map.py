@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from .graph import GRID_DETOUR, HolonomicGraph
+from .rates import GRID_DETOUR  # the graph (adp_ti.heuristics.graph) makes cost maps: not imported
 
 
 class HolonomicCostMap:
@@ -22,7 +22,7 @@ class HolonomicCostMap:
     ``limit`` (still a lower bound of its true cost-to-go, see :class:`Heuristic` for
     windows smaller than the map)."""
 
-    def __init__(self, graph: HolonomicGraph, goal_xy, goal_radius_m: float, limit: float = np.inf,
+    def __init__(self, graph, goal_xy, goal_radius_m: float, limit: float = np.inf,
                  fast: bool = True):
         from scipy.sparse.csgraph import dijkstra
 
@@ -92,7 +92,7 @@ class HolonomicCostMap:
         return bool(self.reached_mask[int(i), int(j)])
 
 
-def _seeds_reference(graph: HolonomicGraph, goal_xy, reach: float) -> np.ndarray:
+def _seeds_reference(graph, goal_xy, reach: float) -> np.ndarray:
     """Flat indices of the coarse cells that are not walls and whose centres lie within
     ``reach`` of ``goal_xy``: every cell's distance (the plain form of :func:`_seeds`)."""
     Hc, Wc = graph.rate.shape
@@ -105,7 +105,7 @@ def _seeds_reference(graph: HolonomicGraph, goal_xy, reach: float) -> np.ndarray
     return np.flatnonzero(near & ~graph.wall)
 
 
-def _seeds(graph: HolonomicGraph, goal_xy, reach: float) -> np.ndarray:
+def _seeds(graph, goal_xy, reach: float) -> np.ndarray:
     """:func:`_seeds_reference`, the distances taken only over the rows and columns
     whose centres lie within ``reach`` + one cell of the goal along that axis (the same
     centre coordinates and arithmetic, so the same verdicts)."""

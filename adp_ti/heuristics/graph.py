@@ -5,7 +5,6 @@ it (:mod:`.cost_map`)."""
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -13,10 +12,7 @@ from ..model.costs import CostParams, I_L
 from ..evaluation.softwalls import AXIS_ANGLES, FULL_MASK
 from ..model.terrain import Terrain
 from ..model.vehicle import Vehicle
-from .rates import GraphRates, _block_reduce, _block_reduce_reference, length_factor
-
-if TYPE_CHECKING:
-    from .cost_map import HolonomicCostMap
+from .rates import GRID_DETOUR, GraphRates, _block_reduce, _block_reduce_reference, length_factor  # noqa: F401
 
 #: The graph's moves: the 8 neighbours and the 8 knight moves (16-connected), each with
 #: the cells its segment crosses between its ends (a move is blocked when any of them
@@ -27,11 +23,8 @@ MOVES = (
     (1, 2, ((0, 1), (1, 1))), (1, -2, ((0, -1), (1, -1))),
     (2, 1, ((1, 0), (1, 1))), (2, -1, ((1, 0), (1, -1))),
 )
-#: Longest grid path over the straight line: a straight segment splits into the two
-#: moves that bracket its direction, at most half the widest angle between moves
-#: (atan(1/2) = 26.6 degrees) from either, so the path is at most 1/cos(13.3 deg)
-#: longer (the 8-connected grid: 1/cos(22.5 deg) = 1.082).
-GRID_DETOUR = 1.0 / math.cos(0.5 * math.atan(0.5))
+# GRID_DETOUR, the longest grid path over the straight line with these moves, lives in
+# adp_ti.heuristics.rates, below this module and the cost maps.
 #: The axis (index into :data:`adp_ti.evaluation.softwalls.AXIS_ANGLES`) of each move.
 MOVE_AXIS = tuple(int(np.argmin(np.abs(AXIS_ANGLES - math.atan2(di, dj) % math.pi))) for di, dj, _ in MOVES)
 
@@ -181,9 +174,9 @@ class HolonomicGraph:
         return int(self.regions[self.coarse_cell(x, y)])
 
     def cost_map(self, goal_xy, goal_radius_m: float, limit: float = np.inf,
-                 fast: bool = True) -> "HolonomicCostMap":
-        """Cost-to-go towards the vehicle-centre position ``goal_xy`` (``fast``: see
-        :class:`HolonomicCostMap`)."""
+                 fast: bool = True):
+        """A :class:`~adp_ti.heuristics.cost_map.HolonomicCostMap`: cost-to-go towards the
+        vehicle-centre position ``goal_xy`` (``fast``: see that class)."""
         from .cost_map import HolonomicCostMap
 
         return HolonomicCostMap(self, goal_xy, goal_radius_m, limit, fast=fast)

@@ -13,6 +13,13 @@ from ..model.costs import CostParams, I_F, I_L, I_O, I_S, I_U
 from ..model.terrain import Terrain
 from ..model.vehicle import Vehicle
 
+#: Longest grid path over the straight line: a straight segment splits into the two
+#: moves that bracket its direction, at most half the widest angle between moves
+#: (atan(1/2) = 26.6 degrees) from either, so the path is at most 1/cos(13.3 deg)
+#: longer (the 8-connected grid: 1/cos(22.5 deg) = 1.082).  Here, below the graph
+#: (:data:`adp_ti.heuristics.graph.MOVES`) and its cost maps, which both use it.
+GRID_DETOUR = 1.0 / math.cos(0.5 * math.atan(0.5))
+
 def cell_rates(terrain: Terrain, vehicle: Vehicle, params: CostParams, weights,
                window=None) -> tuple[np.ndarray, np.ndarray]:
     """(rate, wall bool) for **vehicle-centre** positions, (H, W) or over ``window`` =
