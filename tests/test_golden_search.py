@@ -13,7 +13,6 @@ Record anew (only when a change is meant to change the search's results):
 
 from __future__ import annotations
 
-import math
 import sys
 from pathlib import Path
 

@@ -274,6 +274,7 @@ def test_the_floods_predicted_end_poses_are_the_sub_step_sums_and_the_kernels(cl
     to the kernel's float32 end poses well inside the margin the skip trusts."""
     from adp_ti.kernels import layout as lay
     from adp_ti.model.geometry import wrap_angle
+    from adp_ti.reference.search import end_poses_reference
 
     ev, opt = closed_pit.evaluator, closed_pit.options
     rng = np.random.default_rng(5)
@@ -282,7 +283,9 @@ def test_the_floods_predicted_end_poses_are_the_sub_step_sums_and_the_kernels(cl
     goal = ev.to_local(np.array([[C, C, 0.0]]))[0]
     for fl in (goal_side_flood(ev, opt, goal), start_side_flood(ev, opt, goal, goal)):
         x, y, yaw = fl._end_poses(parents)
-        xr, yr, yawr = fl._end_poses_reference(parents)
+        pr = ev.primitives
+        xr, yr, yawr = end_poses_reference(parents, pr.steer_rad, pr.gear, ev.step_m, ev.n_sub,
+                                           ev.vehicle.wheelbase_m, fl.reverse)
         np.testing.assert_allclose(x, xr, atol=1e-9)
         np.testing.assert_allclose(y, yr, atol=1e-9)
         np.testing.assert_allclose(wrap_angle(yaw - yawr), 0.0, atol=1e-12)

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from adp_ti import scenes
-from adp_ti.heuristics.lattice import (ANGLES, STEPS, HeadingLattice, LatticeHeuristic, heading_index,
-                                       lattice_cost_to_go_reference, lattice_edges)
+from adp_ti.heuristics.lattice import ANGLES, STEPS, HeadingLattice, LatticeHeuristic, heading_index, lattice_edges
+from adp_ti.reference.search import lattice_cost_to_go_reference
 from adp_ti.planner import Planner
 
 

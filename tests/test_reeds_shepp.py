@@ -506,7 +506,8 @@ def test_sample_many_equals_sampling_each_path():
 def test_ranked_paths_equal_their_reference():
     """The shot's candidate words (verification cut short once no later word can be
     among the cheapest by penalised length) are the reference's list, word for word."""
-    from adp_ti.model.reeds_shepp import ranked_paths, ranked_paths_reference
+    from adp_ti.model.reeds_shepp import ranked_paths
+    from adp_ti.reference.reeds_shepp import ranked_paths_reference
 
     rng = np.random.default_rng(21)
     n = 0
@@ -527,7 +528,8 @@ def test_ranked_paths_equal_their_reference():
 def test_sample_many_equals_its_reference_bit_for_bit():
     """The sort-free sampler gives the first form's arrays exactly, segments that end
     just past a multiple of the step (merged into their end) and empty paths included."""
-    from adp_ti.model.reeds_shepp import ReedsSheppPath, reeds_shepp_paths, sample_many, sample_many_reference
+    from adp_ti.model.reeds_shepp import ReedsSheppPath, reeds_shepp_paths, sample_many
+    from adp_ti.reference.reeds_shepp import sample_many_reference
 
     def same(a, b):
         return all(x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y) for x, y in zip(a, b))

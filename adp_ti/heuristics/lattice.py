@@ -20,12 +20,12 @@ It is an estimate, not a lower bound (poses are checked at cell centres and head
 sector apart), so only the inflated search reads it: the planner hands it to the search
 as the heuristic to switch to at its second escalation, 2,048 expansions by default
 (:attr:`adp_ti.search.SearchProblem.escalation_heuristic`); the open set is then re-keyed
-with it.  :func:`lattice_cost_to_go_reference` is its plain-Python Dijkstra twin.
+with it.  :func:`adp_ti.reference.search.lattice_cost_to_go_reference` is its plain-Python
+Dijkstra twin.
 """
 
 from __future__ import annotations
 
-import heapq
 import math
 
 import numpy as np
@@ -142,44 +142,6 @@ def lattice_edges(valid, cell_m, w_l, reverse_penalty, turn_cost_per_rad):
             dst.append(idx[:, :, t][ok])
             cost.append(np.full(int(ok.sum()), turn_cost_per_rad * dth))
     return (np.concatenate(src), np.concatenate(dst), np.concatenate(cost))
-
-
-def lattice_cost_to_go_reference(valid, cell_m, w_l, reverse_penalty, turn_cost_per_rad, goal_node):
-    """The lattice's cost-to-go by a plain-Python Dijkstra over the same moves, written
-    out node by node (float64): the twin :class:`HeadingLattice` is tested against."""
-    nx, ny, nd = valid.shape
-    incoming = {}  # node -> [(predecessor, cost)]: edges into each node
-
-    def add(a, b, c):
-        incoming.setdefault(b, []).append((a, c))
-
-    for i in range(nx):
-        for j in range(ny):
-            for d, (dx, dy) in enumerate(STEPS):
-                if not valid[i, j, d]:
-                    continue
-                a = (i * ny + j) * nd + d
-                step = cell_m * math.hypot(dx, dy) * w_l
-                for sgn, c in ((1, step), (-1, step * reverse_penalty)):
-                    k, m = i + sgn * dx, j + sgn * dy
-                    if 0 <= k < nx and 0 <= m < ny and valid[k, m, d]:
-                        add(a, (k * ny + m) * nd + d, c)
-                for e in ((d + 1) % nd, (d - 1) % nd):
-                    if valid[i, j, e]:
-                        dth = abs((ANGLES[e] - ANGLES[d] + math.pi) % (2 * math.pi) - math.pi)
-                        add(a, (i * ny + j) * nd + e, turn_cost_per_rad * dth)
-    dist = np.full(valid.size, np.inf)
-    dist[goal_node] = 0.0
-    heap = [(0.0, goal_node)]
-    while heap:
-        g, b = heapq.heappop(heap)
-        if g > dist[b]:
-            continue
-        for a, c in incoming.get(b, ()):
-            if g + c < dist[a]:
-                dist[a] = g + c
-                heapq.heappush(heap, (g + c, a))
-    return dist.reshape(valid.shape)
 
 
 class LatticeHeuristic:

@@ -76,7 +76,8 @@ class AnalyticExpansion:
         # with the paper's costs the shortest words; else every word within the length
         # guard, cheapest first by the penalised length (a reverse metre counts
         # reverse_penalty metres), forward-only words alone with forward_only: the
-        # shortest words mostly reverse somewhere (ranked_paths_reference is the plain form)
+        # shortest words mostly reverse somewhere (the plain form is
+        # adp_ti.reference.reeds_shepp.ranked_paths_reference)
         cands = ranked_paths(start, self.goal, self.R, max_len, self.MAX_CANDIDATES,
                              self.reverse_penalty, self.forward_only)
         if not cands:

@@ -182,20 +182,6 @@ class ReachabilityFlood:
             ok[inside] = g.bins.closed[sl] == g.bins.gen
         return ok.reshape(-1, P)
 
-    def _end_poses_reference(self, parents: np.ndarray):
-        """``_end_poses`` (a :class:`~adp_ti.model.primitives.ClosedFormEnds`) the plain
-        way: the kernel's Euler sub-steps summed one by one
-        (k, P, n_sub), float64."""
-        n, ds = self._n_sub, self._ds
-        dpsi = (self._gear * ds * np.tan(self._steer) / self._L)[:, :, None]  # (1, P, 1)
-        k = np.arange(1, n + 1) if self.reverse else np.arange(n)
-        ang = parents[:, 2, None, None] + dpsi * k[None, None, :]  # (k, P, n)
-        step = (self._gear * ds)[:, :, None]
-        x = (parents[:, 0, None] + (step * np.cos(ang)).sum(axis=2)).ravel()
-        y = (parents[:, 1, None] + (step * np.sin(ang)).sum(axis=2)).ravel()
-        yaw = np.repeat(parents[:, 2:3], self._gear.size, 1) + dpsi[:, :, 0] * n
-        return x, y, (yaw.ravel() + np.pi) % (2 * np.pi) - np.pi
-
     def add_children(self, out: np.ndarray) -> None:
         """Consume the scores (k, P, PRIM_OUT) of the parents handed out last."""
         flat = out.reshape(-1, lay.PRIM_OUT)
