@@ -55,8 +55,6 @@ class HeuristicBuilder:
     #: paper batches and the 1.6 km hills query they changed expansions by under 0.3 %
     #: for a 30 % dearer first build (docs/design.md, heading).
     AXIS_MASKS = False
-    #: With epsilon > 1, the Reeds-Shepp table counts reverse metres as the search does.
-    RS_PENALISED = True
     #: A query's own graph (soft walls cleared around its start and goal) made by
     #: inserting the freed edges into the shared graph's arrays, sharing its regions, and
     #: the cost map's seeds and soft-wall fill computed where they can change (False:
@@ -89,11 +87,11 @@ class HeuristicBuilder:
         """The Reeds-Shepp table of the planner's options: plain lengths (a lower bound)
         at epsilon = 1, and with epsilon > 1 lengths penalised as the search counts them
         (reverse metres times ``reverse_penalty``; forward only: Dubins lengths), which
-        tells the inflated search that a reverse approach is dear (``RS_PENALISED``)."""
+        tells the inflated search that a reverse approach is dear."""
         if self._rs is None:
             opt = self.options
             pen = 1.0
-            if self.RS_PENALISED and opt.epsilon > 1.0:
+            if opt.epsilon > 1.0:
                 pen = math.inf if getattr(opt, "forward_only", False) else float(getattr(opt, "reverse_penalty", 1.0))
             self._rs = reeds_shepp_table(self.vehicle.min_turning_radius_m,
                                          min(0.5, self.terrain.resolution_m), pen)
