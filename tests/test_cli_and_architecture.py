@@ -145,12 +145,58 @@ def _matches(rel: str, allowed) -> bool:
     return any(rel == a or (a.endswith("/") and rel.startswith(a)) for a in allowed)
 
 
-def test_import_boundaries():
+#: The package's layers, lowest first: a module imports only from its own package and
+#: from packages of lower layers (the package root ``adp_ti/__init__.py``, the public
+#: facade, is on top).  Imports inside functions count.
+LAYERS = (
+    {"_version", "errors"},
+    {"validation", "registry", "planning"},
+    {"model"},
+    {"kernels", "scenes", "weights"},
+    {"io", "plotting"},
+    {"evaluation"},
+    {"heuristics"},
+    {"reference"},
+    {"search"},
+    {"planner", "baselines"},
+    {"batch", "terrain_io"},
+    {"bench"},
+    {"experiments"},
+    {"cli"},
+    {""},  # adp_ti/__init__.py
+)
+#: The imports that still point up a layer (each a part of a cycle in KNOWN_CYCLES):
+#: the test fails when one is gone (drop it here) or a new one appears.
+KNOWN_UPWARD = {
+    ("adp_ti.model.terrain", "adp_ti.io.dem"), ("adp_ti.model.terrain", "adp_ti.io.gridding"),
+    ("adp_ti.model.terrain", "adp_ti.io.points"),  # Terrain.from_points / from_dem
+    ("adp_ti.model.path", "adp_ti.evaluation.base"),  # Path.from_evaluation
+    ("adp_ti.model.path", "adp_ti.search.smoother"),  # path_metrics: steering_rate
+}
+
+
+def _layer_of(module: str) -> int:
+    parts = module.split(".")
+    name = parts[1] if len(parts) > 1 else ""
+    found = [i for i, layer in enumerate(LAYERS) if name in layer]
+    assert found, f"{module}: its package {name!r} is in no layer of LAYERS"
+    return found[0]
+
+
+def _upward_imports(graph: dict[str, set[str]]) -> set[tuple[str, str]]:
+    """(importer, imported) for every import of ``graph`` from a package to another one
+    of the same or a higher layer."""
+    return {(a, b) for a, targets in graph.items() for b in targets
+            if a.split(".")[:2] != b.split(".")[:2] and _layer_of(b) >= _layer_of(a)}
+
+
+def test_import_boundaries(tmp_path):
     """One table of import rules (replaces three AST tests): taichi only in the
     evaluator, runtime and kernels (so never in the search driver); torch only in
     weights (and doctor); matplotlib only in plotting; open3d / laspy / rasterio / pyproj
     only in the ingestion module; and none of them, nor scipy, at import time outside
-    the kernels."""
+    the kernels.  And imports point down :data:`LAYERS`, lazy ones inside functions
+    included (beyond :data:`KNOWN_UPWARD`)."""
     files = list((REPO / "adp_ti").rglob("*.py")) + list((REPO / "kernels").rglob("*.py"))
     bad = []
     for f in files:
@@ -161,6 +207,18 @@ def test_import_boundaries():
             if at_import and mod in HEAVY_AT_IMPORT and not _matches(rel, AT_IMPORT.get(mod, ())):
                 bad.append((rel, mod, "at import time"))
     assert not bad, bad
+    up = _upward_imports(_module_import_graph({"adp_ti": REPO / "adp_ti", "adp_ti.kernels": REPO / "kernels"}))
+    assert not up - KNOWN_UPWARD, f"imports up a layer: {sorted(up - KNOWN_UPWARD)}"
+    assert not KNOWN_UPWARD - up, f"no longer up a layer (drop them from KNOWN_UPWARD): {sorted(KNOWN_UPWARD - up)}"
+    # the layer rule can fail: a lazy import of the search from the model
+    pkg = tmp_path / "adp_ti"
+    (pkg / "model").mkdir(parents=True)
+    (pkg / "search").mkdir()
+    (pkg / "model" / "path.py").write_text("def f():\n    from ..search import astar\n")
+    (pkg / "search" / "astar.py").write_text("from ..model import path\n")
+    for init in (pkg, pkg / "model", pkg / "search"):
+        (init / "__init__.py").write_text("")
+    assert _upward_imports(_module_import_graph({"adp_ti": pkg})) == {("adp_ti.model.path", "adp_ti.search.astar")}
 
 
 def test_import_boundaries_test_sees_violations(tmp_path):
@@ -433,43 +491,39 @@ def test_map_figure_legend_axes_and_uncertainty_outline():
 
 
 def _module_import_graph(roots: dict[str, Path]) -> dict[str, set[str]]:
-    """{module: the package modules it imports at import time}, from the source with
-    ``ast``.  ``roots`` maps a dotted prefix to its folder (``adp_ti.kernels`` lives in the
-    top-level ``kernels/``).  Module level only: an import inside a function (or under
-    ``if TYPE_CHECKING:``) is a deliberate lazy edge and not counted; ``from . import x``
-    counts ``x`` when ``x`` is a submodule."""
+    """{module: the package modules it imports}, from the source with ``ast``: every
+    import statement counts, wherever it is (module level, inside a function or a class,
+    under ``if TYPE_CHECKING:``), so a lazy import is an edge like any other.  ``roots``
+    maps a dotted prefix to its folder (``adp_ti.kernels`` lives in the top-level
+    ``kernels/``).  ``from P import x`` counts ``P.x`` when ``x`` is a submodule and
+    ``P`` itself when some name is not one (a name of ``P``'s ``__init__``):
+    ``from . import features`` in ``adp_ti.weights.fuzzy`` needs the submodule, not the
+    package's ``__init__`` to have run."""
     files = {}
     for prefix, folder in roots.items():
         for f in folder.rglob("*.py"):
             parts = prefix.split(".") + list(f.relative_to(folder).with_suffix("").parts)
             files[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = f
 
-    def module_level(body):
-        for node in body:
-            if isinstance(node, (ast.Import, ast.ImportFrom)):
-                yield node
-            elif isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
-                yield from module_level(node.orelse)
-            elif isinstance(node, (ast.If, ast.Try, ast.With, ast.For, ast.While)):
-                for name in ("body", "orelse", "finalbody"):
-                    yield from module_level(getattr(node, name, []))
-                for h in getattr(node, "handlers", []):
-                    yield from module_level(h.body)
-
     graph = {}
     for mod, f in files.items():
         package = mod if f.name == "__init__.py" else mod.rpartition(".")[0]
         out = set()
-        for node in module_level(ast.parse(f.read_text()).body):
+        for node in ast.walk(ast.parse(f.read_text())):
             if isinstance(node, ast.Import):
                 targets = [a.name for a in node.names]
-            else:
+            elif isinstance(node, ast.ImportFrom):
                 if node.level:
                     base = package.split(".")[:len(package.split(".")) - node.level + 1]
                     target = ".".join(base + ([node.module] if node.module else []))
                 else:
                     target = node.module
-                targets = [target] + [f"{target}.{a.name}" for a in node.names]
+                subs = [f"{target}.{a.name}" for a in node.names]
+                targets = [t for t in subs if t in files]
+                if len(targets) < len(subs):  # a name of the package itself
+                    targets.append(target)
+            else:
+                continue
             out |= {t for t in targets if t in files and t != mod}
         graph[mod] = out
     return graph
@@ -497,20 +551,59 @@ def _import_cycle(graph: dict[str, set[str]]) -> list[str] | None:
     return None
 
 
+def _import_cycles(graph: dict[str, set[str]]) -> set[frozenset]:
+    """Every import cycle of ``graph``: the modules of each strongly connected component
+    of more than one module (each module with those it reaches and that reach it)."""
+    reach = {m: _reachable(graph, m) for m in graph}
+    return {frozenset({m} | {n for n in reach[m] if m in reach.get(n, ())}) for m in graph
+            if any(m in reach.get(n, ()) for n in reach[m] if n != m)}
+
+
+def _reachable(graph: dict[str, set[str]], start: str) -> set[str]:
+    seen, todo = set(), [start]
+    while todo:
+        for n in graph.get(todo.pop(), ()):
+            if n not in seen:
+                seen.add(n)
+                todo.append(n)
+    return seen
+
+
+#: The import cycles that remain (imports inside functions counted), each with what makes
+#: it: the test fails when one of them is gone (drop it here) or a new one appears.
+KNOWN_CYCLES = {
+    frozenset({"adp_ti.model.terrain", "adp_ti.io.dem", "adp_ti.io.gridding", "adp_ti.io.layers",
+               "adp_ti.io.points"}):
+        "Terrain.from_points / Terrain.from_dem hand over to the ingestion, which builds Terrains",
+    frozenset({"adp_ti.io.copc", "adp_ti.io.dem_source", "adp_ti.io.store_ingest", "adp_ti.io.tilestore"}):
+        "dem_source.open_source opens stores and COPC files, whose modules use dem_source's windows",
+    frozenset({"adp_ti.evaluation.atlas", "adp_ti.evaluation.taichi_evaluator"}):
+        "the evaluator makes the atlas, which reads the evaluator's clearance-bound function",
+    frozenset({"adp_ti.model.path", "adp_ti.search.smoother"}):
+        "path_metrics reads the smoother's steering_rate, the smoother the path's curvature",
+    frozenset({"adp_ti.search.expander", "adp_ti.search.fused", "adp_ti.search.lazy"}):
+        "make_expander builds the lazy expander (an Expander); the fused driver reads lazy's BIN_MARGIN",
+}
+
+
 def test_no_import_cycle_among_the_package_modules(tmp_path):
-    """The package's modules import in one direction: the module-level import graph
-    (built from the source with ``ast``; imports inside functions are deliberate lazy
-    edges, e.g. ``Terrain.from_points`` importing ``adp_ti.io``) has no cycle, the
-    ``adp_ti/cli/`` package included."""
+    """The package's modules import in one direction: the import graph (built from the
+    source with ``ast``, every import counted, lazy ones inside functions included) has
+    no cycle beyond :data:`KNOWN_CYCLES`, the ``adp_ti/cli/`` and ``adp_ti/batch/``
+    packages included."""
     graph = _module_import_graph({"adp_ti": REPO / "adp_ti", "adp_ti.kernels": REPO / "kernels"})
     assert {"adp_ti.planner", "adp_ti.search.astar", "adp_ti.kernels.layout"} <= set(graph)
     assert "adp_ti.model.terrain" in graph["adp_ti.evaluation.base"]  # edges are found
+    assert "adp_ti.batch.local" in graph["adp_ti.batch.ray_engine"]  # lazy ones too
     assert "adp_ti.cli.plan" in graph
-    cycle = _import_cycle(graph)
-    assert cycle is None, "import cycle: " + " -> ".join(cycle)
+    cycles = _import_cycles(graph)
+    new = [sorted(c) for c in cycles - set(KNOWN_CYCLES)]
+    assert not new, f"import cycles: {new}"
+    gone = [sorted(c) for c in set(KNOWN_CYCLES) - cycles]
+    assert not gone, f"no longer cycles (drop them from KNOWN_CYCLES): {gone}"
 
     # the check can fail: a package whose __init__ re-exports a submodule that imports the
-    # package back is a cycle; the same import inside a function is not
+    # package back is a cycle, and so is the same import inside a function or for typing
     pkg = tmp_path / "pkg"
     (pkg / "sub").mkdir(parents=True)
     (pkg / "__init__.py").write_text("from .a import f\n")
@@ -518,10 +611,19 @@ def test_no_import_cycle_among_the_package_modules(tmp_path):
     (pkg / "sub" / "__init__.py").write_text("")
     (pkg / "sub" / "b.py").write_text("from .. import f\ndef g():\n    from ..a import f\n")
     g = _module_import_graph({"pkg": pkg})
-    assert g["pkg.a"] == {"pkg.sub", "pkg.sub.b"} and g["pkg.sub.b"] == {"pkg"}
+    assert g["pkg.a"] == {"pkg.sub.b"} and g["pkg.sub.b"] == {"pkg", "pkg.a"}
     assert _import_cycle(g) == ["pkg", "pkg.a", "pkg.sub.b", "pkg"]
+    assert _import_cycles(g) == {frozenset({"pkg", "pkg.a", "pkg.sub.b"})}
     (pkg / "sub" / "b.py").write_text("def g():\n    from .. import f\n")
-    assert _import_cycle(_module_import_graph({"pkg": pkg})) is None
+    assert _import_cycle(_module_import_graph({"pkg": pkg})) == ["pkg", "pkg.a", "pkg.sub.b", "pkg"]
+    (pkg / "sub" / "b.py").write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
+                                      "    from ..a import f\n")
+    assert _import_cycle(_module_import_graph({"pkg": pkg})) == ["pkg.a", "pkg.sub.b", "pkg.a"]
+    # a submodule of the package, not its __init__: no edge to the package
+    (pkg / "sub" / "b.py").write_text("def g():\n    from . import c\n")
+    (pkg / "sub" / "c.py").write_text("")
+    g = _module_import_graph({"pkg": pkg})
+    assert g["pkg.sub.b"] == {"pkg.sub.c"} and _import_cycle(g) is None
 
 
 # ---- the command line sits on top: the library never imports it ------------------------

@@ -312,13 +312,11 @@ _PENDING = object()  # the parent's preparation is still being made
 
 class _Worker:
     def __init__(self, folder, planner_kwargs: bytes, threads: int, prep=_PENDING):
-        import adp_ti
-
         self.t_start = time.perf_counter()
         self.startup_s: Optional[float] = None  # from the start to its ready message
         self.stats: dict = {}  # what its ready message said (cpu_s, soft_walls_from_parent)
         parent, child = _socketpair()
-        root = str(Path(adp_ti.__file__).resolve().parent.parent)
+        root = str(Path(__file__).resolve().parents[2])  # the folder holding the adp_ti package
         try:
             self.proc = subprocess.Popen([sys.executable, "-c", _WORKER_CODE, str(child.fileno()), root],
                                          pass_fds=(child.fileno(),), stdin=subprocess.DEVNULL,
