@@ -461,3 +461,35 @@ def test_escalate_after_zero_turns_escalation_off():
     assert planner_options(escalate_stalled=0) == {"escalate_stalled": None}
     assert planner_options(escalate_stalled=300) == {"escalate_stalled": 300}
     assert "escalate_stalled" not in planner_options()
+
+
+def test_plan_and_batch_take_one_declaration_of_their_shared_options():
+    """The options plan and batch share are declared once (cli.common's option groups):
+    the same flags, help, defaults and order in both commands, handed to each as one
+    object; a group whose options are not its dataclass's fields is refused."""
+    import inspect
+
+    import typer.main
+
+    from adp_ti.cli.batch import batch_run
+    from adp_ti.cli.common import PLANNER_ARGS, WEIGHT_ARGS, OptionGroup, PlannerArgs
+    from adp_ti.cli.plan import plan
+
+    cmd = typer.main.get_command(app)
+    plan_cmd, run_cmd = cmd.commands["plan"], cmd.commands["batch"].commands["run"]
+    for group in (WEIGHT_ARGS, PLANNER_ARGS):
+        names = [n for n, _, _ in group.options]
+        for c in (plan_cmd, run_cmd):
+            order = [p.name for p in c.params]
+            assert order[order.index(names[0]):order.index(names[0]) + len(names)] == names, c.name
+        a, b = ({p.name: p for p in c.params} for c in (plan_cmd, run_cmd))
+        for n in names:
+            assert (a[n].opts, a[n].secondary_opts, a[n].help, a[n].default) == \
+                   (b[n].opts, b[n].secondary_opts, b[n].help, b[n].default), n
+    assert [p.name for p in run_cmd.params if p.name == "terrain"] == ["terrain"]
+    assert len(inspect.signature(inspect.unwrap(batch_run)).parameters) == 12
+    assert len(inspect.signature(inspect.unwrap(plan)).parameters) == 10
+    assert PlannerArgs(lazy=True, epsilon=2.0).planner_kwargs(5.0) == {"max_time_s": 5.0, "epsilon": 2.0,
+                                                                         "lazy": True}
+    with pytest.raises(TypeError, match="not the fields"):
+        OptionGroup(PlannerArgs, PLANNER_ARGS.options[:-1])
