@@ -21,7 +21,7 @@ import numpy as np
 
 from . import errors as E
 from .model.costs import DEFAULT_REVERSE_PENALTY, DEFAULT_WEIGHTS, CostParams, validate_weights
-from .evaluation.base import PathEvaluation, check_planner_args, rejection_summary
+from .evaluation.base import check_planner_args, rejection_summary
 from .search.expansion import AnalyticExpansion
 from .heuristics import HEURISTICS, HeuristicBuilder
 from .kernels.layout import REASON_NAMES, R_OK
@@ -515,7 +515,7 @@ class Planner:
                           self._metrics(path) if path is not None and len(path) > 1 else {})
 
     def _check_endpoints(self, start, goal):
-        """(status, message, PathEvaluation of [start, goal]) - status None when both are valid."""
+        """(status, message, the evaluated Path [start, goal]) - status None when both are valid."""
         t = self.terrain
         x0, x1, y0, y1 = t.extent_m
         for which, pose in (("start", start), ("goal", goal)):
@@ -548,7 +548,7 @@ class Planner:
                         f"is invalid: {detail}")
         return None, ""
 
-    def _assemble(self, search: HybridAStar, nid: int, rs_part, start) -> PathEvaluation:
+    def _assemble(self, search: HybridAStar, nid: int, rs_part, start) -> Path:
         """Poses at sub-step spacing from the start to node ``nid`` (plus a shot), scored
         by the path evaluator."""
         ev = self.evaluator

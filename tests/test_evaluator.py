@@ -232,7 +232,7 @@ def test_flat_open_ground():
     np.testing.assert_allclose(pe.forces_n, VEH.weight_n / 4, rtol=1e-5)
     np.testing.assert_allclose(pe.clearance_m, VEH.ground_clearance_m, atol=1e-5)
     # unit cost on flat, certain, open ground driving straight is 1.0
-    np.testing.assert_allclose(pe.unit_cost(np.ones(8)), 1.0, atol=1e-6)
+    np.testing.assert_allclose(pe.unit_costs(np.ones(8)), 1.0, atol=1e-6)
     # primitive end poses follow the bicycle model: straight forward moves 4 m
     k = int(np.flatnonzero((ev.primitives.steer_rad == 0) & (ev.primitives.gear == 1))[0])
     np.testing.assert_allclose(r.end_poses[0, k], [15 + L * math.cos(0.3), 15 + L * math.sin(0.3), 0.3],

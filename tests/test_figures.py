@@ -48,11 +48,13 @@ def _path(n=40, reverse=True, x0=2.0, y0=2.0, dx=0.4, dy=0.5):
     if reverse:
         gear[n // 2:] = -1
     z = np.zeros(n)
-    return Path(poses=P, gear=gear, steer_rad=z.copy(), z_m=0.1 * np.arange(n),
-                pitch_rad=np.radians(np.linspace(-5, 5, n)), roll_rad=np.radians(np.linspace(3, -3, n)),
-                clearance_m=np.full(n, 0.28), forces_n=np.zeros((n, 4)),
-                obstacle_dist_m=np.full(n, 5.0), cost_terms=np.zeros((n, 8)), unit_cost=np.ones(n),
-                valid=np.ones(n, bool))
+    ds = np.r_[0.0, np.hypot(*np.diff(P[:, :2], axis=0).T)]
+    terms = np.zeros((n, 8))
+    terms[:, 2] = ds  # length only: unit cost 1
+    return Path(poses=P, gear=gear, steer_rad=z.copy(), ds_m=ds, reason=np.zeros(n, np.int8),
+                z_m=0.1 * np.arange(n), pitch_rad=np.radians(np.linspace(-5, 5, n)),
+                roll_rad=np.radians(np.linspace(3, -3, n)), clearance_m=np.full(n, 0.28),
+                forces_n=np.zeros((n, 4)), obstacle_dist_m=np.full(n, 5.0), terms=terms)
 
 
 # ---------------------------------------------------------------------------------------

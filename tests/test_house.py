@@ -256,9 +256,9 @@ def test_path_metrics_bump_is_the_bump_column():
     terms = np.arange(M * N_COSTS, dtype=np.float64).reshape(M, N_COSTS)  # every column differs
     poses = np.c_[np.arange(M, dtype=np.float64), np.zeros(M), np.zeros(M)]
     z = np.zeros(M)
-    p = Path(poses=poses, gear=np.ones(M), steer_rad=z, z_m=z, pitch_rad=z, roll_rad=z,
-             clearance_m=np.ones(M), forces_n=np.zeros((M, 4)), obstacle_dist_m=np.full(M, 5.0),
-             cost_terms=terms, unit_cost=np.ones(M))
+    p = Path(poses=poses, gear=np.ones(M), steer_rad=z, ds_m=np.r_[0.0, np.ones(M - 1)],
+             reason=np.zeros(M, np.int8), z_m=z, pitch_rad=z, roll_rad=z, clearance_m=np.ones(M),
+             forces_n=np.zeros((M, 4)), obstacle_dist_m=np.full(M, 5.0), terms=terms)
     assert COST_NAMES[I_B] == "b"  # the bump term, the column path_metrics reports
     assert path_metrics(p)["bump"] == pytest.approx(terms[:, I_B].sum())
 

@@ -7,7 +7,7 @@ fast) and :class:`adp_ti.reference.evaluator.NumpyEvaluator` (float64 oracle).
   states against all P primitives: shapes (B, 3) and (B,) in, :class:`PrimitiveBatch`
   with (B, P, ...) arrays out.
 * ``evaluate_path(poses, gear, steer)`` scores any pose sequence (M, 3) — a
-  Reeds-Shepp shot, a baseline's path — point by point: :class:`PathEvaluation`.
+  Reeds-Shepp shot, a baseline's path — point by point: a :class:`~adp_ti.model.path.Path`.
 """
 
 from __future__ import annotations
@@ -17,11 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..model.costs import CostParams, PASS_UNIT_COST, validate_weights, I_L
+from ..model.costs import CostParams
 from ..errors import ConfigError, InputTooLarge
 from ..model.geometry import to_local
 from ..validation import MAX_UNDERBODY_SAMPLES, fmt, is_integer, real_number
-from ..kernels.layout import R_OK
+from ..model.path import Path, pass_rate, unit_cost  # noqa: F401  (re-exported)
 from ..model.primitives import PrimitiveTable
 from ..model.terrain import Terrain
 from ..model.vehicle import Vehicle
@@ -118,75 +118,6 @@ class PrimitiveBatch:
     end_roll: np.ndarray
     min_clearance: np.ndarray
     terms: np.ndarray
-
-
-@dataclass
-class PathEvaluation:
-    """Per-point scores of a pose sequence of M points.
-
-    Attributes:
-        poses: (M, 3) world (x, y, yaw); gear (M,) and steer_rad (M,) as given.
-        ds_m: (M,) distance from the previous point (0 for the first).
-        reason: (M,) int8 first failing check per point (0 = valid); valid (M,) bool.
-        z_m: (M,) terrain height at the rear-axle centre.
-        pitch_rad, roll_rad: (M,).  forces_n: (M, 4) fl, fr, rl, rr.
-        clearance_m: (M,) minimum underbody clearance.
-        obstacle_dist_m: (M,) distance from the vehicle centre to the nearest obstacle.
-        terms: (M, 8) cost terms of the step arriving at each point (0 for the first).
-    """
-
-    poses: np.ndarray
-    gear: np.ndarray
-    steer_rad: np.ndarray
-    ds_m: np.ndarray
-    reason: np.ndarray
-    z_m: np.ndarray
-    pitch_rad: np.ndarray
-    roll_rad: np.ndarray
-    forces_n: np.ndarray
-    clearance_m: np.ndarray
-    obstacle_dist_m: np.ndarray
-    terms: np.ndarray
-
-    @property
-    def valid(self) -> np.ndarray:
-        return self.reason == R_OK
-
-    @property
-    def all_valid(self) -> bool:
-        return bool(np.all(self.valid))
-
-    @property
-    def length_m(self) -> float:
-        return float(self.ds_m.sum())
-
-    def unit_cost(self, weights) -> np.ndarray:
-        """(M,) weighted cost per metre / w_l of the step arriving at each point
-        (docs/model.md, unit cost); the first point takes the second's value."""
-        return unit_cost(self.terms, self.ds_m, weights)
-
-    def pass_rate(self, weights, threshold: float = PASS_UNIT_COST) -> float:
-        """Share of points with unit cost < threshold and no interference."""
-        return pass_rate(self.unit_cost(weights), self.valid, threshold)
-
-
-def pass_rate(unit_costs, valid, threshold: float = PASS_UNIT_COST) -> float:
-    """The pass rate of docs/model.md: share of points whose unit cost is below
-    ``threshold`` and that have no interference (``valid``); 0 for no points."""
-    ok = (np.asarray(unit_costs) < threshold) & np.asarray(valid, dtype=bool)
-    return float(ok.mean()) if ok.size else 0.0
-
-
-def unit_cost(terms: np.ndarray, ds_m: np.ndarray, weights) -> np.ndarray:
-    """(M,) weighted cost per metre / w_l of the steps (M, 8) of lengths ds_m (M,); a
-    zero-length step (the first point) takes its successor's value, 1.0 if it has none."""
-    w = validate_weights(weights)
-    step = np.asarray(terms) @ w
-    ds = np.asarray(ds_m, dtype=np.float64)
-    uc = np.where(ds > 1e-9, step / np.maximum(ds, 1e-9) / w[I_L], np.nan)
-    if uc.size > 1 and np.isnan(uc[0]):
-        uc[0] = uc[1]
-    return np.nan_to_num(uc, nan=1.0)
 
 
 def rejection_summary(counts: dict[str, int], top: int = 3) -> str:

@@ -19,7 +19,8 @@ import numpy as np
 
 from . import runtime
 from ..model.costs import N_COSTS, cost_param_values
-from .base import EvaluatorBase, PathEvaluation, PrimitiveBatch
+from ..model.path import Path
+from .base import EvaluatorBase, PrimitiveBatch
 from ..model.geometry import to_world
 from ..kernels import layout as lay
 
@@ -304,8 +305,8 @@ class Evaluator(EvaluatorBase):
         out = self.evaluate_packed(packed).astype(np.float64)
         return decode_primitives(out, self.origin)
 
-    def evaluate_path(self, poses, gear=None, steer=None) -> PathEvaluation:
-        """Score a pose sequence (M, 3) point by point (see :class:`PathEvaluation`)."""
+    def evaluate_path(self, poses, gear=None, steer=None) -> Path:
+        """Score a pose sequence (M, 3) point by point (a :class:`~adp_ti.model.path.Path`)."""
         p, g, s, ds = self._path(poses, gear, steer)
         pin = np.empty((p.shape[0], lay.PATH_IN), dtype=np.float32)
         pin[:, 0:3] = self.to_local(p)
@@ -325,7 +326,7 @@ class Evaluator(EvaluatorBase):
             if a0 != a:
                 out[a:b] = o[1:]
         o = out.astype(np.float64)
-        return PathEvaluation(
+        return Path(
             poses=p,
             gear=g,
             steer_rad=s,

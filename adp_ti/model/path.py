@@ -1,67 +1,115 @@
-"""The planned path and the metric suite that scores any planner's path.
+"""The path type and the metric suite that scores any planner's path.
 
-:class:`Path` holds per-point arrays at sub-step spacing.  :func:`path_metrics`
-computes the paper's metrics (section 4) plus the vehicle-model ones, from a
-:class:`~adp_ti.evaluation.base.PathEvaluation` produced by the one path evaluator.
+:class:`Path` is a pose sequence scored point by point: what the path evaluator returns
+(``evaluate_path``), what the planner returns and the batch records read, and what
+:func:`adp_ti.model.metrics.score_path` makes of a baseline's polyline.  :func:`path_metrics`
+computes the paper's metrics (section 4) plus the vehicle-model ones from it.
 """
 
 from __future__ import annotations
 
 import csv
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
+from functools import cached_property
+from typing import Optional
 
 import numpy as np
 
 from .costs import (COST_LABELS, COST_NAMES, DEFAULT_WEIGHTS, I_B, I_L, PASS_UNIT_COST, check_reverse_penalty,
                     step_costs, validate_weights)
-from ..evaluation.base import PathEvaluation, pass_rate, unit_cost
 from .geometry import vehicle_centre, wrap_angle
+from .reasons import R_OK
+
+
+def pass_rate(unit_costs, valid, threshold: float = PASS_UNIT_COST) -> float:
+    """The pass rate of docs/model.md: share of points whose unit cost is below
+    ``threshold`` and that have no interference (``valid``); 0 for no points."""
+    ok = (np.asarray(unit_costs) < threshold) & np.asarray(valid, dtype=bool)
+    return float(ok.mean()) if ok.size else 0.0
+
+
+def unit_cost(terms: np.ndarray, ds_m: np.ndarray, weights) -> np.ndarray:
+    """(M,) weighted cost per metre / w_l of the steps (M, 8) of lengths ds_m (M,); a
+    zero-length step (the first point) takes its successor's value, 1.0 if it has none."""
+    w = validate_weights(weights)
+    step = np.asarray(terms) @ w
+    ds = np.asarray(ds_m, dtype=np.float64)
+    uc = np.where(ds > 1e-9, step / np.maximum(ds, 1e-9) / w[I_L], np.nan)
+    if uc.size > 1 and np.isnan(uc[0]):
+        uc[0] = uc[1]
+    return np.nan_to_num(uc, nan=1.0)
 
 
 @dataclass
 class Path:
-    """A path of M points (the frames of docs/model.md).
+    """A pose sequence of M points scored point by point (the frames of docs/model.md).
 
     Attributes:
-        poses: (M, 3) x, y, yaw of the rear-axle centre.
+        poses: (M, 3) world x, y, yaw of the rear-axle centre.
         gear: (M,) +1 forward / -1 reverse of the motion arriving at each point.
         steer_rad: (M,) steering angle of that motion.
+        ds_m: (M,) distance from the previous point (0 for the first).
+        reason: (M,) int8 first failing check per point (0 = valid, ``REASON_NAMES``).
         z_m, pitch_rad, roll_rad, clearance_m: (M,) vehicle state from the evaluator.
         forces_n: (M, 4) spring forces fl, fr, rl, rr.
         obstacle_dist_m: (M,) distance from the vehicle centre to the nearest obstacle.
-        cost_terms: (M, 8) the eight cost terms of the step arriving at each point.
-        unit_cost: (M,) weighted cost per metre / w_l (scoring weights; no reverse
-            penalty: the paper's unit cost).
+        terms: (M, 8) the eight cost terms of the step arriving at each point (0 for the
+            first; also ``cost_terms``).
         reverse_penalty: the multiplier on reverse steps' cost that :meth:`cost` applies
             by default (the planner sets the one its search used; 1 = the paper's costs).
+        scoring_weights: the weights of :attr:`unit_cost` (None: ``DEFAULT_WEIGHTS``).
     """
 
     poses: np.ndarray
     gear: np.ndarray
     steer_rad: np.ndarray
+    ds_m: np.ndarray
+    reason: np.ndarray
     z_m: np.ndarray
     pitch_rad: np.ndarray
     roll_rad: np.ndarray
-    clearance_m: np.ndarray
     forces_n: np.ndarray
+    clearance_m: np.ndarray
     obstacle_dist_m: np.ndarray
-    cost_terms: np.ndarray
-    unit_cost: np.ndarray
-    valid: np.ndarray = field(default=None)
+    terms: np.ndarray
     reverse_penalty: float = 1.0
+    scoring_weights: Optional[np.ndarray] = None
 
     @classmethod
-    def from_evaluation(cls, ev: PathEvaluation, scoring_weights=None,
-                        reverse_penalty: float = 1.0) -> "Path":
-        w = DEFAULT_WEIGHTS if scoring_weights is None else validate_weights(scoring_weights)
-        return cls(
-            poses=ev.poses, gear=ev.gear.astype(np.int8), steer_rad=ev.steer_rad, z_m=ev.z_m,
-            pitch_rad=ev.pitch_rad, roll_rad=ev.roll_rad, clearance_m=ev.clearance_m,
-            forces_n=ev.forces_n, obstacle_dist_m=ev.obstacle_dist_m, cost_terms=ev.terms,
-            unit_cost=ev.unit_cost(w), valid=ev.valid,
-            reverse_penalty=check_reverse_penalty(reverse_penalty),
-        )
+    def from_evaluation(cls, ev: "Path", scoring_weights=None, reverse_penalty: float = 1.0) -> "Path":
+        """``ev`` (an evaluator's path) as a planned path: integer gears, these scoring
+        weights and this reverse penalty."""
+        w = None if scoring_weights is None else validate_weights(scoring_weights)
+        return replace(ev, gear=np.asarray(ev.gear).astype(np.int8), scoring_weights=w,
+                       reverse_penalty=check_reverse_penalty(reverse_penalty))
+
+    @property
+    def cost_terms(self) -> np.ndarray:
+        """The cost terms (:attr:`terms`)."""
+        return self.terms
+
+    @property
+    def valid(self) -> np.ndarray:
+        return self.reason == R_OK
+
+    @property
+    def all_valid(self) -> bool:
+        return bool(np.all(self.valid))
+
+    @cached_property
+    def unit_cost(self) -> np.ndarray:
+        """(M,) weighted cost per metre / w_l under the scoring weights (no reverse
+        penalty: the paper's unit cost)."""
+        return self.unit_costs(DEFAULT_WEIGHTS if self.scoring_weights is None else self.scoring_weights)
+
+    def unit_costs(self, weights) -> np.ndarray:
+        """(M,) weighted cost per metre / w_l of the step arriving at each point under
+        ``weights`` (docs/model.md, unit cost); the first point takes the second's value."""
+        return unit_cost(self.terms, self.ds_m, weights)
+
+    def pass_rate(self, weights, threshold: float = PASS_UNIT_COST) -> float:
+        """Share of points with unit cost < threshold and no interference."""
+        return pass_rate(self.unit_costs(weights), self.valid, threshold)
 
     def __len__(self) -> int:
         return self.poses.shape[0]
@@ -199,6 +247,22 @@ def curvature(poses: np.ndarray) -> np.ndarray:
     return np.where(ds > 1e-9, dyaw / np.maximum(ds, 1e-9), 0.0)
 
 
+def steering_rate(poses, steer, gear=None) -> np.ndarray:
+    """(M-1,) |d steer / ds| of each step (rad/m) within a gear; a step that changes gear
+    (the vehicle stops: the wheels may turn in place) counts 0."""
+    P = np.asarray(poses, dtype=np.float64)
+    s = np.asarray(steer, dtype=np.float64)
+    if P.shape[0] < 2:
+        return np.zeros(0)
+    ds = np.hypot(*np.diff(P[:, :2], axis=0).T)
+    rate = np.abs(np.diff(s)) / np.maximum(ds, 1e-9)
+    if gear is not None:
+        g = np.asarray(gear)
+        rate[g[1:] != g[:-1]] = 0.0
+    rate[0] = 0.0  # the start: the wheels may be set before the vehicle moves
+    return rate
+
+
 def hazard_distances(path: Path, terrain, wheelbase_m: float) -> tuple[np.ndarray, np.ndarray]:
     """(M,) distance from the vehicle centre to the nearest hazard point, and (M,) the
     smallest margin outside a lethal radius (distance - lethal radius), sectors respected;
@@ -229,10 +293,8 @@ def path_metrics(path: Path, scoring_weights=None, terrain=None, wheelbase_m: fl
     ``pass_fail_by_term`` the terms that make the others fail (:func:`pass_rate_explained`:
     the shares sum to 1 - pass rate), ``unit_cost_by_term`` each term's mean share of the
     unit cost; ``max_steer_rate_rad_per_m``: the largest steering change per metre within
-    a gear (:func:`adp_ti.search.smoother.steering_rate`).  Hazard distances are None when
-    no hazard covers the path."""
-    from ..search.smoother import steering_rate
-
+    a gear (:func:`steering_rate`).  Hazard distances are None when no hazard covers the
+    path."""
     kappa = curvature(path.poses)
     dk = np.diff(kappa)
     ds = np.r_[0.0, np.hypot(*np.diff(path.poses[:, :2], axis=0).T)] if len(path) else np.zeros(0)

@@ -9,7 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..model.costs import I_G, I_THETA, N_COSTS
-from ..evaluation.base import EvaluatorBase, PathEvaluation, PrimitiveBatch
+from ..evaluation.base import EvaluatorBase, PrimitiveBatch
+from ..model.path import Path
 from ..model.geometry import to_world
 from ..kernels.layout import R_OK, R_SKIPPED
 from . import physics as ph
@@ -116,7 +117,7 @@ class NumpyEvaluator(EvaluatorBase):
             wall[todo[chk.reason == R_OK]] = False
         return wall.reshape(r.shape)
 
-    def evaluate_path(self, poses, gear=None, steer=None) -> PathEvaluation:
+    def evaluate_path(self, poses, gear=None, steer=None) -> Path:
         p, g, s, ds = self._path(poses, gear, steer)
         chk = self._check(p[:, 0], p[:, 1], p[:, 2])
         M = p.shape[0]
@@ -127,7 +128,7 @@ class NumpyEvaluator(EvaluatorBase):
             terms[1:, I_G] = ((g[1:] != g[:-1]) & (g[1:] != 0) & (g[:-1] != 0)).astype(float)
             terms[1:, I_THETA] = np.abs(s[1:] - s[:-1])
         terms[0] = 0.0
-        return PathEvaluation(
+        return Path(
             poses=p,
             gear=g,
             steer_rad=s,

@@ -5,10 +5,10 @@ store (:mod:`.nodes`), the child expansion it calls (:mod:`.expander`, :mod:`.la
 (:mod:`.flood`).  It never imports Taichi: any evaluator with ``evaluate_packed`` scores
 its parents."""
 
-from .astar import HybridAStar, SearchProblem
+from .astar import HybridAStar, SearchProblem, make_expander
 from .closed_set import BinGrid, ChunkedBins, DenseBins
 from .escalation import Escalation
-from .expander import EagerExpander, Expander, make_expander
+from .expander import EagerExpander, Expander
 from .flood import (
     Floods, FloodSpec, ReachabilityFlood, enclosed, goal_side_flood, goal_zone_poses, start_side_flood,
 )

@@ -35,8 +35,9 @@ import numpy as np
 from ..kernels import layout as lay
 from .closed_set import BinGrid, ChunkedBins, DenseBins
 from .escalation import Escalation
-from .expander import make_expander
+from .expander import EagerExpander, Expander
 from .flood import Floods
+from .lazy import LazyExpander
 from .nodes import (  # noqa: F401  (re-exported)
     C_DIR, C_G, C_GEAR, C_H, C_PARENT, C_PITCH, C_PRIM, C_ROLL, C_SKIP, C_SLOT, C_STEER, C_X, C_Y, C_YAW,
     NodeChain, NodeStore,
@@ -48,6 +49,15 @@ from .options import (  # noqa: F401  (re-exported)
 )
 
 TWO_PI = 2.0 * math.pi
+
+
+def make_expander(search, fused: bool = True) -> Expander:
+    """The expander of ``search``, chosen once: lazy where ``options.lazy`` and the
+    primitive table fits a skip mask, else eager; fused where it applies (``fused``
+    False: the NumPy code, the reference)."""
+    if search.opt.lazy and search.P <= lay.MAX_SKIP_PRIMITIVES:
+        return LazyExpander(search, fused)
+    return EagerExpander(search, fused)
 
 
 @dataclass

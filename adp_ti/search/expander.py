@@ -2,7 +2,8 @@
 made: :class:`EagerExpander` (every child of an expanded node scored) and
 :class:`~adp_ti.search.lazy.LazyExpander` (a child scored when popped).  Each holds its
 NumPy code (the reference) and its fused kernel (:mod:`adp_ti.search.fused`) together,
-and :func:`make_expander` chooses one once per query; the search's stats say which
+and the search chooses one once per query
+(:func:`adp_ti.search.astar.make_expander`); the search's stats say which
 (``children``: ``"fused"`` or ``"numpy"``, ``children_note``: why not fused).
 
 The loop (:class:`~adp_ti.search.astar.HybridAStar`) calls, per step: :meth:`Expander.pop`
@@ -197,14 +198,3 @@ class EagerExpander(Expander):
         if h[hmin] < s.best_h:
             s.best_h, s.best_id = float(h[hmin]), n0 + hmin
         s.heap.push_run(f, n0, cb)
-
-
-def make_expander(search, fused: bool = True) -> Expander:
-    """The expander of ``search``, chosen once: lazy where ``options.lazy`` and the
-    primitive table fits a skip mask, else eager; fused where it applies (``fused``
-    False: the NumPy code, the reference)."""
-    from .lazy import LazyExpander
-
-    if search.opt.lazy and search.P <= lay.MAX_SKIP_PRIMITIVES:
-        return LazyExpander(search, fused)
-    return EagerExpander(search, fused)

@@ -181,8 +181,6 @@ class FusedLazy(FusedChildren):
     KERNEL = "kernel_lazy_children"
 
     def _extra_args(self, lz) -> dict:
-        from .lazy import BIN_MARGIN
-
         search = self.search
         self.rows = np.zeros(search.launch_capacity, dtype=np.int64)
         pk = np.zeros((search.P, 6), dtype=np.float64)
@@ -195,7 +193,7 @@ class FusedLazy(FusedChildren):
         hq[lay.H_LGX], hq[lay.H_LGY], hq[lay.H_LGYAW] = search.goal
         hq[lay.H_LTOL2], hq[lay.H_LTOLR] = search.tol2, search.opt.goal_tolerance_rad
         hq[lay.H_LSHOT2] = search.shot_d2 if search.shot_fn is not None else -1.0
-        hq[lay.H_LMXY], hq[lay.H_LMYAW] = BIN_MARGIN * grid.inv_xy, BIN_MARGIN * grid.yaw_scale
+        hq[lay.H_LMXY], hq[lay.H_LMYAW] = lz.bin_margin * grid.inv_xy, lz.bin_margin * grid.yaw_scale
         hq[lay.H_LZR2] = grid.sure_zone_r2
         return {"rows": self.rows, "pk": pk}
 

@@ -55,6 +55,7 @@ class LazyExpander(Expander):
 
     name = "lazy"
     FUSED = FusedLazy
+    bin_margin = BIN_MARGIN
 
     def __init__(self, search, fused: bool = True):
         self.s = search
