@@ -170,8 +170,6 @@ LAYERS = (
 KNOWN_UPWARD = {
     ("adp_ti.model.terrain", "adp_ti.io.dem"), ("adp_ti.model.terrain", "adp_ti.io.gridding"),
     ("adp_ti.model.terrain", "adp_ti.io.points"),  # Terrain.from_points / from_dem
-    ("adp_ti.model.path", "adp_ti.evaluation.base"),  # Path.from_evaluation
-    ("adp_ti.model.path", "adp_ti.search.smoother"),  # path_metrics: steering_rate
 }
 
 
@@ -579,10 +577,6 @@ KNOWN_CYCLES = {
         "dem_source.open_source opens stores and COPC files, whose modules use dem_source's windows",
     frozenset({"adp_ti.evaluation.atlas", "adp_ti.evaluation.taichi_evaluator"}):
         "the evaluator makes the atlas, which reads the evaluator's clearance-bound function",
-    frozenset({"adp_ti.model.path", "adp_ti.search.smoother"}):
-        "path_metrics reads the smoother's steering_rate, the smoother the path's curvature",
-    frozenset({"adp_ti.search.expander", "adp_ti.search.fused", "adp_ti.search.lazy"}):
-        "make_expander builds the lazy expander (an Expander); the fused driver reads lazy's BIN_MARGIN",
 }
 
 
