@@ -1,6 +1,7 @@
 """The smoother after the search (adp_ti.search.smoother): smoothed paths valid by the
 float64 reference at sub-step spacing, no costlier than the search's, within the steering
-limits; an invalid improvement is refused; the paper preset keeps the search's path."""
+and steering-rate limits (a jump the segments leave is smoothed in a window); an invalid
+improvement is refused; the paper preset keeps the search's path."""
 
 from __future__ import annotations
 
@@ -88,6 +89,58 @@ def test_smoothed_segments_keep_the_steering_rate_limit(planners, pairs):
         assert a.metrics["max_steer_rate_rad_per_m"] == pytest.approx(rate.max())
 
 
+def test_the_smoothed_paths_keep_the_steering_rate_limit_everywhere(planners, pairs):
+    """On these queries the search's paths break the rate limit (the lattice's jumps of 20
+    degrees and more in one sub-step); the smoothed paths keep it at every step, and the
+    report counts the steps over it before and after as the path metric sees them."""
+    on, _ = planners
+    lim = on.vehicle.max_steer_rate_rad_per_m
+    for a, b in pairs:
+        rep = a.stats["smoother"]
+        before = steering_rate(b.path.poses, b.path.steer_rad, b.path.gear)
+        after = steering_rate(a.path.poses, a.path.steer_rad, a.path.gear)
+        assert (before > lim * (1 + 1e-9)).sum() == rep["steer_rate_violations_before"] > 0
+        assert rep["steer_rate_violations"] == 0
+        assert after.max() <= lim * (1 + 1e-9)
+        assert a.metrics["max_steer_rate_rad_per_m"] <= lim * (1 + 1e-9)
+        assert np.abs(a.path.steer_rad).max() <= on.vehicle.max_steer_rad + 1e-9
+
+
+def test_a_jump_the_segments_leave_is_smoothed_in_a_rate_window(high, planners):
+    """Refuse every long candidate (the segments and their halves): the jumps over the
+    rate limit are then smoothed in short windows of their own, valid by the float64
+    reference at sub-step spacing, no costlier, within the steering limits."""
+    on, off = planners
+    lim = on.vehicle.max_steer_rate_rad_per_m
+    ref = NumpyEvaluator(high, off.model_vehicle, cost_params=off.evaluator.cost_params)
+    s, g = QUERIES[0]
+    r = off.plan(_rad(s), _rad(g))
+    pe = off.evaluator.evaluate_path(r.path.poses, r.path.gear, r.path.steer_rad)
+    windows = []
+
+    def refuse_long(a, b, P):
+        P = P.copy()
+        if b - a + 1 > 24:  # a segment or a half: off the map (the bounds check refuses it)
+            P[len(P) // 2, :2] = -50.0
+        else:
+            windows.append((a, b))
+        return P
+
+    out, rep = smooth(off.evaluator, off.model_vehicle, pe, r.weights, off.options.reverse_penalty,
+                      _check=refuse_long)
+    assert rep["segments_smoothed"] == 0 and windows
+    assert rep["rate_fixes"] > 0
+    assert rep["steer_rate_violations"] < rep["steer_rate_violations_before"]
+    rate = steering_rate(out.poses, out.steer_rad, out.gear)
+    assert (rate > lim * (1 + 1e-9)).sum() == rep["steer_rate_violations"]
+    changed = np.flatnonzero(np.any(out.poses != pe.poses, axis=1))
+    assert changed.size and all(any(a <= k <= b for a, b in windows) for k in changed)
+    ev = ref.evaluate_path(out.poses, out.gear, out.steer_rad)
+    assert ev.all_valid, np.flatnonzero(~ev.valid)
+    assert rep["cost_after"] <= rep["cost_before"] * (1 + 1e-6)
+    assert np.abs(out.steer_rad).max() <= off.vehicle.max_steer_rad + 1e-9
+
+
 def test_an_invalid_improvement_keeps_the_search_piece(planners):
     """Hand the smoother a candidate with a pose driven into the map's corner (off the
     map): that segment keeps the search's sub-steps exactly, the path stays valid."""
@@ -144,7 +197,9 @@ def test_bad_smoother_settings_are_one_line_errors(high):
     with pytest.raises(ConfigError, match="smooth must be"):
         Planner(high, smooth="yes")
     for kw, match in (({"knot_m": 0.0}, "knot_m"), ({"cost_tolerance": -1.0}, "cost_tolerance"),
-                      ({"iterations": 0}, "iterations"), ({"segment_m": math.nan}, "segment_m")):
+                      ({"iterations": 0}, "iterations"), ({"segment_m": math.nan}, "segment_m"),
+                      ({"steer_weight": -1.0}, "steer_weight"), ({"rate_window_scales": ()}, "rate_window_scales"),
+                      ({"rate_window_scales": (1.0, 0.0)}, "rate_window_scales")):
         with pytest.raises(ConfigError, match=match):
             SmootherOptions(**kw)
 
