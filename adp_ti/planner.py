@@ -95,8 +95,8 @@ DRIVING_PRESETS = {
 }
 
 #: [choice] The task modes drive the ``default`` preset too: with the paper's costs each
-#: mode drove 24-36 % of its length in reverse on the paper scene, with the default penalty
-#: 0.4-2 % (docs/benchmarks.md, driving), so no mode is given a preset of its own.
+#: mode drove a large share of its length in reverse on the paper scene, with the default
+#: penalty little (docs/benchmarks.md, driving), so no mode is given a preset of its own.
 
 
 def driving_options(driving=None) -> dict:

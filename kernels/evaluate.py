@@ -113,7 +113,7 @@ def kernel_evaluate_primitives_serial(terr: ti.types.ndarray(),
                                       parents: ti.types.ndarray(ndim=2),
                                       out: ti.types.ndarray(ndim=3)):
     """Same as :func:`kernel_evaluate_primitives` on one thread: for small batches the
-    thread-pool wake-up (~100 us) costs more than the work."""
+    thread-pool wake-up costs more than the work."""
     n_prim = ti.cast(prm[K_NPRIM], ti.i32)
     ti.loop_config(serialize=True)
     for q in range(parents.shape[0] * n_prim):

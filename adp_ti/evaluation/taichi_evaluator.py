@@ -25,11 +25,11 @@ from ..model.geometry import to_world
 from ..kernels import layout as lay
 
 #: Below this many (parent, primitive) pairs the serial kernel is used: on the 2-core CI
-#: machine the parallel launch lost at every size up to ~1,800 pairs (docs/design.md).
+#: machine the parallel launch lost at the sizes below this (docs/design.md).
 SERIAL_BELOW = 2048
 #: Below this many poses the serial path kernel is used: the analytic shot's candidate
 #: groups (up to ~1,000 poses) stay serial, so a single query never loads the parallel
-#: path kernel (~0.2 s once per process); a serial pose costs under a microsecond.
+#: path kernel (a load once per process).
 SERIAL_PATH_BELOW = 1024
 
 
@@ -152,7 +152,7 @@ class Evaluator(EvaluatorBase):
         cache's load) and enable their fast launch where its self-check passes: the
         serial primitive kernel and both path kernels.  The parallel primitive kernel
         (batches of 2,048 pairs and more: the batch engines) loads and self-checks on its
-        first use, so that a single query does not wait for it (about 0.2 s).  The
+        first use, so that a single query does not wait for its load.  The
         planner calls this on construction."""
         self.evaluate_packed(np.zeros((1, lay.PARENT_IN), dtype=np.float32))
         self.evaluate_path(np.zeros((1, 3)))
@@ -533,13 +533,13 @@ def _warn_fast_launch_once(failures) -> None:
 
     warnings.warn(f"adp_ti: the fast kernel launch failed its self-check for {len(failures)} "
                   f"kernel(s) ({failures[0]}); those use Taichi's normal call (same answers, "
-                  "~100 us slower per launch)", RuntimeWarning, stacklevel=3)
+                  "slower per launch)", RuntimeWarning, stacklevel=3)
 
 
 class _FastLaunch:
     """Launch one compiled kernel whose first two arguments are fixed ``ti.ndarray``s and
     whose last two are C-contiguous NumPy arrays, without Taichi's per-call Python
-    argument handling (about 100 us of its ~150 us launch cost on this machine).
+    argument handling (most of its launch cost).
 
     It drives the same compiled kernel through the launch-context calls Taichi's own
     ``Kernel.launch_kernel`` makes (Taichi 1.7, which the package pins).  It is used only
@@ -583,8 +583,7 @@ def clearance_bound_layers_fast(elev_rel: np.ndarray, res: float, radius_m: floa
                                 method: str | None = None):
     """:func:`clearance_bound_layers` with the disc loop in one Taichi kernel
     (``kernels/prep.py``; one thread per cell) and the smoothing in float32: O(cells x
-    disc) work in parallel instead of a NumPy pass per disc offset (13.5 s -> about a
-    second on a 4 M-cell map).  ``elev_rel``: heights relative to a reference level.
+    disc) work in parallel instead of a NumPy pass per disc offset.  ``elev_rel``: heights relative to a reference level.
     Returns float32 (g_x, g_y, R); R is at least the float64 loop's value (plus up to
     ``RISE_MARGIN_M``).  ``method``: ``"numpy"`` or ``"kernel"`` forces one (a tile of a
     tiled map computes what the whole map would); None chooses by the grid's size."""
@@ -602,7 +601,7 @@ def clearance_bound_layers_fast(elev_rel: np.ndarray, res: float, radius_m: floa
         method = "numpy" if (2 * n + 1) ** 2 > MAX_DISC_OFFSETS or z.size <= SMALL_MAP_CELLS else "kernel"
     if method == "numpy":
         # very fine maps: the loose bound; small maps: the NumPy loop is as quick as
-        # loading the kernel (paper map: ~60 ms vs ~0.2 s once per process)
+        # loading the kernel once per process
         return clearance_bound_layers(z, res, radius_m)
     di, dj = np.meshgrid(np.arange(-n, n + 1), np.arange(-n, n + 1), indexing="ij")
     inside = (di * di + dj * dj) * res * res <= radius_m * radius_m

@@ -65,8 +65,7 @@ class Heuristic:
     """
 
     #: Calls with at most this many poses read the coarse cost map directly until a
-    #: larger call has expanded it to the terrain's cells (~0.2 ms on the paper map),
-    #: which a search whose children a kernel scores may never need.
+    #: larger call has expanded it to the terrain's cells, which a search whose children a kernel scores may never need.
     FEW_POSES = 64
 
     def __init__(self, cost_map: HolonomicCostMap, rs: ReedsSheppTable, weights, goal,
@@ -83,8 +82,8 @@ class Heuristic:
         # and the goal's heading must be met within its tolerance
         # - used by the exact search (epsilon = 1) only: inflated (f = g + eps h) it pulls
         # the path into the goal's heading early and changed the task modes' paths
-        # (tests/test_modes.py, measured at eps = 3 and with the term divided by eps);
-        # at eps = 1 it cut a flood query from 22,471 to 8,556 expansions (docs/design.md)
+        # (tests/test_modes.py, at eps = 3 and with the term divided by eps); at eps = 1
+        # it cuts the expansions of queries that must turn (docs/design.md)
         self.turn_rate = (float(w[I_S]) * vehicle.min_turning_radius_m * vehicle.max_steer_rad
                           if epsilon <= 1.0 else 0.0)
         self.yaw_tol = float(yaw_tolerance_rad)

@@ -131,7 +131,7 @@ def _rs_table_file(radius_m: float, cell_m: float, reverse_penalty: float = 1.0,
 
 def reeds_shepp_table(radius_m: float, cell_m: float = 0.5, reverse_penalty: float = 1.0) -> ReedsSheppTable:
     """Lookup tables (goal-independent), cached per process and on disk next to the
-    kernel cache (``runtime.cache_dir() / "tables"``: 0.25 s to build, 5 ms to load); a
+    kernel cache (``runtime.cache_dir() / "tables"``: loaded far faster than built); a
     file that does not hold the expected table is rebuilt, an unwritable cache ignored.
     ``reverse_penalty``: see :class:`ReedsSheppTable` (one table per penalty)."""
     key = (round(radius_m, 9), round(cell_m, 9), float(reverse_penalty))

@@ -162,7 +162,7 @@ class ChunkedBins(_BinsBase):
     def __init__(self, nx, ny, nyaw, zone_bins: int = 0):
         # the goal zone's block first, then the chunks; a small first reserve that grows
         # 4x at a time: a fresh multi-megabyte reserve per query was zero-filled (the
-        # allocator reuses freed heap memory) and cost ~1 ms a query
+        # allocator reuses freed heap memory) at every query
         super().__init__(nx, ny, nyaw, zone0=0, zone_bins=zone_bins, reserve_chunks=256)
         self.ncx = -(-nx // (1 << self._CELL_SHIFT))
         self.nyg = -(-nyaw // (1 << self._YAW_SHIFT))
@@ -254,7 +254,7 @@ class BinGrid:
         """Slots of map-local poses (vectorised; poses on the map).  Poses in the goal
         zone get the zone's finer bins."""
         xl, yl, yaw = np.asarray(xl), np.asarray(yl), np.asarray(yaw)
-        # np.minimum / np.maximum: np.clip costs ~9 us a call (numpy 2), this runs per launch
+        # np.minimum / np.maximum: np.clip is slower a call (numpy 2), this runs per launch
         ix = np.minimum(np.maximum((xl * self.inv_xy).astype(np.int64), 0), self.nx - 1)
         iy = np.minimum(np.maximum((yl * self.inv_xy).astype(np.int64), 0), self.ny - 1)
         iyaw = ((yaw + np.pi) * self.yaw_scale).astype(np.int64) % self.nyaw

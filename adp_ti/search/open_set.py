@@ -2,8 +2,7 @@
 takes a launch's children in one call.
 
 A launch pushes ~150 children and pops ~16 nodes.  A binary heap of tuples paid one
-``heappush`` per child (~130 us a launch on the paper scenes, a quarter of the Python per
-launch); here a launch's children become one **sorted run** (a NumPy sort, three
+``heappush`` per child; here a launch's children become one **sorted run** (a NumPy sort, three
 ``tolist`` calls) and a small heap holds each run's head, so a push costs one heap
 operation per launch and a pop one per node popped (a k-way merge).  The pop order is
 exactly the binary heap's: entries come out by (f, node id), and node ids are unique
