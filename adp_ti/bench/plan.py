@@ -50,6 +50,7 @@ def measure(n_queries=50, densities=("low", "high"), ks=(1, 8), seed=0, repeats=
             planner = Planner(terrain, nodes_per_launch=K, **options)
             planner.plan(*queries[0])  # warm-up (compile, tables)
             times, exps, search_s, ok, costs, lengths, smooth_s = [], [], [], 0, [], [], []
+            rate_ok, lim = 0, planner.vehicle.max_steer_rate_rad_per_m
             for s, g in tqdm(queries, desc=f"{density} K={K}", leave=False, disable=None):
                 best_t, best_search, best_smooth = math.inf, math.inf, math.inf
                 for _ in range(repeats):
@@ -66,11 +67,13 @@ def measure(n_queries=50, densities=("low", "high"), ks=(1, 8), seed=0, repeats=
                 if r.ok:
                     costs.append(r.path.cost(DEFAULT_WEIGHTS))
                     lengths.append(r.path.length_m)
+                    rate_ok += r.metrics["max_steer_rate_rad_per_m"] <= lim * (1 + 1e-9)
             times = np.array(times)
             rows.append({
                 "density": density, "K": K, "n": len(queries), "success": ok,
                 "median_ms": float(np.median(times) * 1e3), "p95_ms": float(np.percentile(times, 95) * 1e3),
                 "median_smooth_ms": float(np.median(smooth_s) * 1e3),
+                "steer_rate_ok": rate_ok,  # successful paths whose steering rate keeps the vehicle's limit
                 "mean_expansions": float(np.mean(exps)),
                 "expansions_per_s": float(np.sum(exps) / max(np.sum(search_s), 1e-9)),
                 "mean_cost": float(np.mean(costs)) if costs else float("nan"),
@@ -82,7 +85,9 @@ def measure(n_queries=50, densities=("low", "high"), ks=(1, 8), seed=0, repeats=
 
 def run(threads=(1, 2), n_queries=50, ks=(1, 16), echo=print, repeats=3, **options):
     """Run :func:`measure` in a fresh process per thread count and print the table
-    (cost: the path's cost under the default weights; length in metres)."""
+    (cost: the path's cost under the default weights; length in metres; smoother ms: the
+    median of the per-query fastest smoother times; rate ok: the found paths whose
+    steering rate keeps the vehicle's limit)."""
     results = [run_with_threads(th, ("from adp_ti.bench.plan import measure",
                                      f"measure({n_queries!r}, ks={tuple(ks)!r}, repeats={repeats!r}, **{options!r})"))
                for th in threads]
@@ -90,13 +95,13 @@ def run(threads=(1, 2), n_queries=50, ks=(1, 16), echo=print, repeats=3, **optio
          f"fastest of {repeats} runs per query; driving {options.get('driving') or 'default'}; "
          f"arch {results[0]['arch']}")
     echo(f"{'threads':>7} {'scene':>6} {'K':>4} {'ok':>6} {'median ms':>10} {'p95 ms':>8} "
-         f"{'expansions':>11} {'exp/s':>9} {'cost':>7} {'length':>7} {'smoother ms':>11}")
+         f"{'expansions':>11} {'exp/s':>9} {'cost':>7} {'length':>7} {'smoother ms':>11} {'rate ok':>7}")
     for r in results:
         for row in r["rows"]:
             echo(f"{r['threads']:>7} {row['density']:>6} {row['K']:>4} {row['success']:>3}/{row['n']:<2} "
                  f"{row['median_ms']:>10.1f} {row['p95_ms']:>8.1f} {row['mean_expansions']:>11.0f} "
                  f"{row['expansions_per_s']:>9.0f} {row['mean_cost']:>7.1f} {row['mean_length_m']:>7.1f} "
-                 f"{row.get('median_smooth_ms', 0.0):>11.1f}")
+                 f"{row.get('median_smooth_ms', 0.0):>11.1f} {row.get('steer_rate_ok', 0):>3}/{row['success']:<3}")
     return results
 
 
