@@ -575,8 +575,6 @@ KNOWN_CYCLES = {
         "Terrain.from_points / Terrain.from_dem hand over to the ingestion, which builds Terrains",
     frozenset({"adp_ti.io.copc", "adp_ti.io.dem_source", "adp_ti.io.store_ingest", "adp_ti.io.tilestore"}):
         "dem_source.open_source opens stores and COPC files, whose modules use dem_source's windows",
-    frozenset({"adp_ti.evaluation.atlas", "adp_ti.evaluation.taichi_evaluator"}):
-        "the evaluator makes the atlas, which reads the evaluator's clearance-bound function",
 }
 
 

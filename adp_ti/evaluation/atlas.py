@@ -40,8 +40,13 @@ INITIAL_SLOTS = 16
 class Atlas:
     """The paged terrain of one evaluator (see the module docstring)."""
 
-    def __init__(self, evaluator, terrain, z_ref: float, radius_m: float):
+    def __init__(self, evaluator, terrain, z_ref: float, radius_m: float, bound, method: str):
+        """``bound``: the evaluator's clearance-bound function (its
+        ``clearance_bound_layers_fast``), run on each tile with ``method``, the one the
+        whole map would use; both handed over by the evaluator, which this module does
+        not import (it makes the atlas)."""
         self.ev = evaluator
+        self.bound = bound
         self.t = terrain
         self.z_ref = float(z_ref)
         self.radius_m = float(radius_m)
@@ -69,7 +74,7 @@ class Atlas:
         # the clearance-bound layers of a tile need this many cells of heights around it
         sigma = max(1.0, 0.5 * self.radius_m / res)
         self.halo = int(4.0 * sigma + 0.5) + 2 + int(math.ceil(self.radius_m / res)) + 1
-        self.method = _bound_method(terrain, res, self.radius_m)
+        self.method = method
         self.arr = None
 
     # ---- the page table in the parameter table ----------------------------------------------
@@ -252,8 +257,6 @@ class Atlas:
         row and column beyond it (edge values repeated past the map's edge); without
         ``bound`` the clearance-bound layers read a plane of slope 0 and a rise of 1e6 m
         (nothing is decided by them)."""
-        from .taichi_evaluator import clearance_bound_layers_fast
-
         t, T = self.t, self.T
         H, W = t.shape
         i0, j0 = ti_ * T, tj * T
@@ -263,7 +266,7 @@ class Atlas:
         z = np.subtract(t.window("elevation_filled", a0, a1, b0, b1), np.float32(self.z_ref),
                         dtype=np.float32)
         if bound:
-            gx, gy, rdev = clearance_bound_layers_fast(z, t.resolution_m, self.radius_m, method=self.method)
+            gx, gy, rdev = self.bound(z, t.resolution_m, self.radius_m, method=self.method)
         else:
             gx = gy = np.zeros_like(z)
             rdev = np.full_like(z, 1.0e6)
@@ -292,14 +295,3 @@ def _sentinel(T: int) -> np.ndarray:
     b[lay.L_RDEV] = 1.0e6
     return b
 
-
-def _bound_method(terrain, res: float, radius_m: float) -> str:
-    """Which clearance-bound computation the whole map would use (so that a tile
-    computes exactly what the map held whole would): see clearance_bound_layers_fast."""
-    from .taichi_evaluator import MAX_DISC_OFFSETS, SMALL_MAP_CELLS
-
-    n = int(np.ceil(radius_m / res))
-    H, W = terrain.shape
-    if (2 * n + 1) ** 2 > MAX_DISC_OFFSETS or H * W <= SMALL_MAP_CELLS:
-        return "numpy"
-    return "kernel"

@@ -110,7 +110,9 @@ class Evaluator(EvaluatorBase):
         if self.paged:
             from .atlas import Atlas
 
-            self._atlas = Atlas(self, t, self.z_ref, self.clearance_bound_radius_m)
+            radius = self.clearance_bound_radius_m
+            self._atlas = Atlas(self, t, self.z_ref, radius, bound=clearance_bound_layers_fast,
+                                method=bound_method(t.shape, t.resolution_m, radius))
             tail.append(self._atlas.params(prm, haz.size + prims.size))
         self._tab_host = np.concatenate([prm, *tail]).astype(np.float32)
         #: how far from a parent (map-local rear-axle point) a launch reads terrain: a
@@ -577,6 +579,17 @@ SMALL_MAP_CELLS = 250_000
 #: Added to the Taichi rise bound: covers its float32 rounding (heights relative to the
 #: map's median, so a few ulps of metres), keeping the bound a bound.
 RISE_MARGIN_M = 1e-4
+
+
+def bound_method(shape, res: float, radius_m: float) -> str:
+    """Which clearance-bound computation a whole map of ``shape`` uses (what
+    :func:`clearance_bound_layers_fast` chooses; a tiled map's atlas computes each tile
+    with it, so that a tile holds what the map held whole would)."""
+    n = int(np.ceil(radius_m / res))
+    H, W = shape
+    if (2 * n + 1) ** 2 > MAX_DISC_OFFSETS or H * W <= SMALL_MAP_CELLS:
+        return "numpy"
+    return "kernel"
 
 
 def clearance_bound_layers_fast(elev_rel: np.ndarray, res: float, radius_m: float,
