@@ -573,8 +573,6 @@ KNOWN_CYCLES = {
     frozenset({"adp_ti.model.terrain", "adp_ti.io.dem", "adp_ti.io.gridding", "adp_ti.io.layers",
                "adp_ti.io.points"}):
         "Terrain.from_points / Terrain.from_dem hand over to the ingestion, which builds Terrains",
-    frozenset({"adp_ti.io.copc", "adp_ti.io.dem_source", "adp_ti.io.store_ingest", "adp_ti.io.tilestore"}):
-        "dem_source.open_source opens stores and COPC files, whose modules use dem_source's windows",
 }
 
 

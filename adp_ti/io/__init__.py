@@ -49,6 +49,7 @@ from .readers import LoadReport, load_points
 from .stream import terrain_from_las_streamed
 from .units import parse_units
 from .writers import write_las_chunks, write_points
+from . import copc, tilestore  # noqa: F401,E402  (they register their source kinds for open_source)
 
 __all__ = [
     "DEM_EXTS", "LAS_EXTS", "MIN_POINTS", "OPEN3D_EXTS", "POINT_EXTS", "IngestOptions",

@@ -8,6 +8,12 @@ from pathlib import Path
 
 from ..errors import ConfigError, DependencyError, InputTooLarge, PointCloudReadError
 from ..model.vehicle import Vehicle
+from ..registry import Registry
+
+#: Source kind -> the TileSource class that opens it ("store": the tile store, "copc": a
+#: COPC file), registered by their modules (imported by :mod:`adp_ti.io`), which
+#: :func:`adp_ti.io.dem_source.open_source` opens by kind: the DEM reader imports neither.
+SOURCE_KINDS: Registry = Registry("source kind")
 
 
 class IngestWarning(UserWarning):

@@ -5,7 +5,7 @@ points are stored in an octree) window by window: each compute block asks laspy'
 ``CopcReader.query`` for the points of the block plus the layers' halo only, turns them
 into the sort keys of the whole map's frame (:class:`~adp_ti.io.gridding.KeyMaker`),
 keeps the keys of the block's cells and builds the layers as the whole-map path does
-(:func:`~adp_ti.io.store_ingest.point_layers`).  A window's layers therefore equal those
+(:func:`~adp_ti.io.points.point_layers`).  A window's layers therefore equal those
 of the LAS path on the same points (:func:`~adp_ti.io.stream.terrain_from_las_streamed`),
 provided the header's bounds are the points' bounds -- the grid frame and the z
 quantisation come from the header here (reading every point for them would defeat the
@@ -29,7 +29,7 @@ import numpy as np
 from ..errors import ConfigError, DegenerateInput, DependencyError, PointCloudReadError
 from ..model.terrain import MEASURED
 from ..model.tiles import RasterInfo, Window
-from .common import GROUND_CLASS, NOISE_CLASSES, check_source, import_laspy
+from .common import GROUND_CLASS, NOISE_CLASSES, SOURCE_KINDS, check_source, import_laspy
 from .dem_source import COMPUTE_BLOCK, CACHE_BLOCKS, BlockedSource, make_spec, unknown_window
 from .gridding import Binned, CellGrids, KeyMaker, check_resolution, frame_from_extent, parse_statistic
 from .layers import pmf_windows
@@ -40,6 +40,7 @@ from .units import las_units, parse_units
 ON_EMPTY = ("unknown", "error")
 
 
+@SOURCE_KINDS.register("copc")
 class CopcSource(BlockedSource):
     """A ``.copc.laz`` as a :class:`~adp_ti.model.tiles.TileSource` (see the module docstring).
 
@@ -177,7 +178,7 @@ class CopcSource(BlockedSource):
         return out
 
     def compute(self, i0: int, i1: int, j0: int, j1: int) -> Window:
-        from .store_ingest import point_layers
+        from .points import point_layers
 
         H, W = self.info.shape
         i1, j1 = min(i1, H), min(j1, W)

@@ -30,7 +30,7 @@ import numpy as np
 from ..errors import ConfigError, DegenerateInput, DependencyError, PointCloudReadError
 from ..model.terrain import UNKNOWN
 from ..model.tiles import RasterInfo, Window
-from .common import DEM_EXTS, check_source
+from .common import DEM_EXTS, SOURCE_KINDS, check_source
 from .layers import build_layers, far_holes_near, halo_parts, pmf_windows
 from .options import IngestOptions
 
@@ -473,24 +473,16 @@ def open_source(path_or_spec, options: IngestOptions | None = None, **kw):
         if kind == "dem":
             return DemSource(p, o, **extra)
         if kind == "store":
-            from .tilestore import TileStoreSource
-
-            return TileStoreSource(p, **extra)
+            return SOURCE_KINDS.get("store")(p, **extra)
         if kind == "copc":
-            from .copc import CopcSource
-
-            return CopcSource(p, o, **extra)
+            return SOURCE_KINDS.get("copc")(p, o, **extra)
         raise ConfigError(f"unknown source kind {kind!r} in the spec; kinds are dem, store, copc")
     p = Path(path_or_spec)
     if p.is_dir():
-        from .tilestore import TileStoreSource
-
-        return TileStoreSource(p)
+        return SOURCE_KINDS.get("store")(p)
     name = p.name.lower()
     if name.endswith(".copc.laz"):
-        from .copc import CopcSource
-
-        return CopcSource(p, options, **kw)
+        return SOURCE_KINDS.get("copc")(p, options, **kw)
     if p.suffix.lower() in DEM_EXTS:
         return DemSource(p, options, **kw)
     if not p.exists():

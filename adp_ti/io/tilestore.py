@@ -34,6 +34,7 @@ import numpy as np
 from ..errors import ConfigError, PointCloudReadError
 from ..model.terrain import UNKNOWN
 from ..model.tiles import RasterInfo, Window
+from .common import SOURCE_KINDS
 
 FORMAT = "adp-ti-tilestore"
 VERSION = 1
@@ -238,6 +239,7 @@ def _info_from_manifest(man: dict) -> RasterInfo:
                                   "ingest") from None
 
 
+@SOURCE_KINDS.register("store")
 class TileStoreSource:
     """A tile store as a :class:`~adp_ti.model.tiles.TileSource`: a read loads (memory-maps)
     only the tiles the window overlaps; tiles never written read as UNKNOWN.
