@@ -305,7 +305,7 @@ class _Batch:
         for _ in range(iterations):
             P, delta = self.rollout(theta)
             c = self._c(delta)
-            rate = np.einsum("bij,bj->bi", self.R, theta) + self.r0
+            rate = _mv(self.R, theta) + self.r0
             over = np.maximum(np.abs(rate) - self.max_rate, 0.0)
             # d p_k / d theta = sum_{j<k} c_j perp(p_k - p_j) B_j: prefix sums over the steps
             cB = c[:, :, None] * self.B
@@ -324,8 +324,7 @@ class _Batch:
             dev = wk * (Pk[:, :Mk, :2] - self.tgt)
             u = rate + hw2 * np.sign(rate) * over
             A = np.swapaxes(J, 1, 2) @ J
-            g = (np.einsum("bji,bj->bi", self.R, u) + np.einsum("bji,bj->bi", J[:, Mk:2 * Mk], dev[:, :, 0])
-                 + np.einsum("bji,bj->bi", J[:, 2 * Mk:], dev[:, :, 1]))
+            g = _tv(self.R, u) + _tv(J[:, Mk:2 * Mk], dev[:, :, 0]) + _tv(J[:, 2 * Mk:], dev[:, :, 1])
             Jend = np.stack([Jx[:, Mk], Jy[:, Mk], self.L * C[:, N]], axis=1)
             A[:, ii, ii] += self.w2_steer
             g += self.w2_steer * theta
@@ -347,7 +346,7 @@ class _Batch:
             rmask = np.concatenate([self.rv, self.has_prev[:, None]], axis=1)
             for _pass in range(self.ACTIVE):
                 new = theta + step
-                rnew = np.einsum("bij,bj->bi", self.R, new) + self.r0
+                rnew = _mv(self.R, new) + self.r0
                 add_r = (np.abs(rnew) > self.lim * (1 + 1e-6)) & rmask & ~hit_r
                 add_s = (np.abs(new) > self.max_steer * (1 + 1e-9)) & ~self.fixed & ~hit_s
                 if not (add_r.any() or add_s.any()):
@@ -361,9 +360,17 @@ class _Batch:
                 hit_s |= add_s
                 wr = hw2 * hit_r
                 K2 = K.copy()
-                K2[:, :Mk, :Mk] += Rt @ (wr[:, :, None] * self.R)
+                # R' diag(wr) R: tridiagonal (a knot interval's rate couples its two knots)
+                a_ = wr[:, :Mk - 1] * self.rv / self.h ** 2
+                dg = np.zeros((nb, Mk))
+                dg[:, :-1] += a_
+                dg[:, 1:] += a_
+                dg[:, 0] += np.where(self.has_prev, wr[:, Mk - 1] / self.ds_prev ** 2, 0.0)
+                K2[:, ii, ii] += dg
+                K2[:, ii[:-1], ii[1:]] -= a_
+                K2[:, ii[1:], ii[:-1]] -= a_
                 rhs2 = rhs.copy()
-                rhs2[:, :Mk] -= np.einsum("bji,bj->bi", self.R, wr * (rate - tr))
+                rhs2[:, :Mk] -= _tv(self.R, wr * (rate - tr))
                 hb, hi_ = np.nonzero(self.fixed | hit_s)
                 K2[hb, hi_, :] = 0.0
                 K2[hb, hi_, hi_] = 1.0
@@ -392,8 +399,8 @@ class _Batch:
                 sing = ~todo | (free.sum(axis=1) < 3)
                 S[sing] = eye3
                 S += 1e-12 * eye3
-                x = _solve(S, np.where(sing[:, None], 0.0, e), ok)
-                step = -np.einsum("bji,bj->bi", Jf, x) * alpha[:, None]
+                x = _solve3(S, np.where(sing[:, None], 0.0, e))
+                step = -_tv(Jf, x) * alpha[:, None]
                 out = (np.abs(theta) >= self.max_steer - 1e-12) & (step * np.sign(theta) > 0)
                 if _pass or not (out & free).any():
                     break
@@ -411,6 +418,29 @@ class _Batch:
             err = np.where(better, err2, err)
         P[~ok] = np.nan
         return P, delta
+
+
+def _mv(M, x):
+    """(nb, i) ``M @ x`` per item (M (nb, i, j), x (nb, j))."""
+    return (M @ x[:, :, None])[:, :, 0]
+
+
+def _tv(M, x):
+    """(nb, j) ``M.T @ x`` per item (M (nb, i, j), x (nb, i))."""
+    return (x[:, None, :] @ M)[:, 0, :]
+
+
+def _solve3(S, e):
+    """(nb, 3) solutions of the 3 x 3 systems ``S x = e`` (Cramer's rule; the callers keep
+    S well conditioned: identity where nothing is solved, a small ridge otherwise)."""
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = np.moveaxis(S, (1, 2), (0, 1))
+    # the inverse's columns are the rows' cross products over the determinant
+    bc = np.stack([b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0], axis=1)
+    ca = np.stack([c1 * a2 - c2 * a1, c2 * a0 - c0 * a2, c0 * a1 - c1 * a0], axis=1)
+    ab = np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
+    det = a0 * bc[:, 0] + a1 * bc[:, 1] + a2 * bc[:, 2]
+    det = np.where(np.abs(det) > 1e-300, det, 1e-300)
+    return (bc * e[:, 0:1] + ca * e[:, 1:2] + ab * e[:, 2:3]) / det[:, None]
 
 
 def _solve(K, rhs, ok, many=False):
