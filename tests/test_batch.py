@@ -219,6 +219,42 @@ def test_an_unexpected_exception_is_an_internal_error_record():
     assert r.to_record()["error_code"] == "NO_VALID_PATH" and r.to_record()["poses"] == []
 
 
+def test_the_worker_entry_every_engine_shares(terrain, planner, queries, sequential):
+    """The local engine, the pool's workers and the Ray actors plan through one entry
+    (adp_ti.batch.local): start_planner builds the planner, plan_chunk reports each
+    (batch index, Query) pair's result under its batch index, a query that raises
+    getting its own record, and portable_error keeps a typed error's type."""
+    from adp_ti.batch.local import plan_chunk, portable_error, start_planner
+    from adp_ti.errors import WorkerDied
+
+    built = start_planner(terrain, OPTS)
+    assert built.options.max_expansions == OPTS["max_expansions"]
+    with pytest.raises(ConfigError, match="unknown planner option"):  # typed, raised as is
+        start_planner(terrain, {"no_such_option": 1})
+
+    class Raising:  # the planner, but one query's set-up raises
+        def __getattr__(self, name):
+            return getattr(planner, name)
+
+        def begin(self, start, goal, **kw):
+            if start[0] == 3.125:
+                raise KeyError("boom")
+            return planner.begin(start, goal, **kw)
+
+    got = {}
+    chunk = [(10 + k, q) for k, q in enumerate(queries) if q.max_time_s is None][:6]
+    chunk.append((99, Query("raises", (3.125, 3.0, 0.0), (4.0, 4.0, 0.0))))
+    plan_chunk(Raising(), chunk, lambda i, r: got.setdefault(i, r))
+    assert sorted(got) == sorted(i for i, _ in chunk)
+    assert_same([sequential[queries.index(q)] for _, q in chunk[:-1]],
+                [BatchResult.from_plan(q, got[i]) for i, q in chunk[:-1]])
+    assert got[99].status == "INTERNAL_ERROR" and "KeyError" in got[99].message
+    err = ConfigError("bad")
+    assert portable_error(err) is err
+    died = portable_error(ValueError("boom"))
+    assert isinstance(died, WorkerDied) and "ValueError: boom" in str(died)
+
+
 # ---- files ---------------------------------------------------------------------------
 
 
