@@ -349,6 +349,8 @@ class _Batch:
                 rnew = _mv(self.R, new) + self.r0
                 add_r = (np.abs(rnew) > self.lim * (1 + 1e-6)) & rmask & ~hit_r
                 add_s = (np.abs(new) > self.max_steer * (1 + 1e-9)) & ~self.fixed & ~hit_s
+                # at least three knots stay free (the end pose has three conditions)
+                add_s &= ((~(self.fixed | hit_s | add_s)).sum(axis=1) >= 3)[:, None]
                 if not (add_r.any() or add_s.any()):
                     break
                 if _pass == 0:
@@ -375,7 +377,9 @@ class _Batch:
                 K2[hb, hi_, :] = 0.0
                 K2[hb, hi_, hi_] = 1.0
                 rhs2[hb, hi_] = np.where(self.fixed, self.fixval, ts)[hb, hi_] - theta[hb, hi_]
-                step = _solve(K2, rhs2, ok)[:, :Mk]
+                ok2 = np.ones(nb, dtype=bool)
+                step2 = _solve(K2, rhs2, ok2)[:, :Mk]
+                step = np.where(ok2[:, None], step2, step)  # a singular pass keeps the last step
             theta = self.project(theta + step)
             if np.abs(step).max() < 1e-6:
                 break
