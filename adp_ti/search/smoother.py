@@ -175,7 +175,7 @@ class _Batch:
         k_lo, k_hi = ks[bi, idx], ks[bi, idx + 1]
         t = np.where(real, (s - k_lo) / np.maximum(k_hi - k_lo, 1e-12), 0.0)
         idx = np.where(real, idx, 0)
-        self.idx, self.t = idx, t
+        self.idx, self.t, self.bi = idx, t, bi
         B = np.zeros((nb, N, Mk))
         ji = np.arange(N)[None, :]
         B[bi, ji, idx] = np.where(real, 1.0 - t, 0.0)
@@ -231,8 +231,8 @@ class _Batch:
         self.step = self.lim * h
 
     def rollout(self, theta):
-        th_lo = np.take_along_axis(theta, self.idx, axis=1)
-        th_hi = np.take_along_axis(theta, self.idx + 1, axis=1)
+        th_lo = theta[self.bi, self.idx]
+        th_hi = theta[self.bi, self.idx + 1]
         delta = (1.0 - self.t) * th_lo + self.t * th_hi  # exact at a knot
         mv = self.d[:, None] * self.ds
         nb, N = mv.shape
@@ -271,7 +271,7 @@ class _Batch:
         d0 = self.lim * self.ds_prev
         hp = self.has_prev
         th[hp, 0] = np.clip(th[hp, 0], (self.prev - d0)[hp], (self.prev + d0)[hp])
-        bad = np.any((np.abs(np.diff(th, axis=1)) > self.step) & self.rv, axis=1)
+        bad = ((np.abs(th[:, 1:] - th[:, :-1]) > self.step) & self.rv).any(axis=1)
         for b in np.flatnonzero(bad):
             m = int(self.ms[b])
             t = th[b, :m].tolist()
@@ -301,7 +301,7 @@ class _Batch:
         fb, fi = np.nonzero(self.fixed)
         ok = np.ones(nb, dtype=bool)
         Rt = np.swapaxes(self.R, 1, 2)
-        kk = self.kk[:, :, None]
+        kk, bi = self.kk, self.bi
         for _ in range(iterations):
             P, delta = self.rollout(theta)
             c = self._c(delta)
@@ -314,10 +314,10 @@ class _Batch:
             np.cumsum(cB, axis=1, out=C[:, 1:])
             np.cumsum(P[:, :N, 0:1] * cB, axis=1, out=CX[:, 1:])
             np.cumsum(P[:, :N, 1:2] * cB, axis=1, out=CY[:, 1:])
-            Ck = np.take_along_axis(C, kk, axis=1)
-            Pk = np.take_along_axis(P, kk, axis=1)  # (nb, Mk+1, 3)
-            Jx = np.take_along_axis(CY, kk, axis=1) - Pk[:, :, 1:2] * Ck
-            Jy = Pk[:, :, 0:1] * Ck - np.take_along_axis(CX, kk, axis=1)
+            Ck = C[bi, kk]
+            Pk = P[bi, kk]  # (nb, Mk+1, 3)
+            Jx = CY[bi, kk] - Pk[:, :, 1:2] * Ck
+            Jy = Pk[:, :, 0:1] * Ck - CX[bi, kk]
             wk = self.wk[:, :, None]
             J = np.concatenate([np.sqrt(1.0 + hw2 * (over > 0))[:, :, None] * self.R,
                                 wk * Jx[:, :Mk], wk * Jy[:, :Mk]], axis=1)
