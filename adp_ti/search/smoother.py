@@ -256,9 +256,10 @@ class _Batch:
         return e
 
     def _jend(self, P, c):
-        """(nb, 3, Mk) Jacobian of the end pose: d p_N / d delta_j = c_j perp(p_N - p_j)."""
+        """(nb, 3, Mk) Jacobian of the end pose: d p_N / d delta_j = c_j perp(p_N - p_(j+1))
+        (step j turns the heading that the steps after it drive on)."""
         N = self.N
-        D = P[:, N:N + 1, :2] - P[:, :N, :2]
+        D = P[:, N:N + 1, :2] - P[:, 1:, :2]
         rows = np.stack([-D[:, :, 1] * c, D[:, :, 0] * c, self.L * c], axis=1)  # (nb, 3, N)
         return rows @ self.B
 
@@ -307,13 +308,13 @@ class _Batch:
             c = self._c(delta)
             rate = _mv(self.R, theta) + self.r0
             over = np.maximum(np.abs(rate) - self.max_rate, 0.0)
-            # d p_k / d theta = sum_{j<k} c_j perp(p_k - p_j) B_j: prefix sums over the steps
+            # d p_k / d theta = sum_{j<k} c_j perp(p_k - p_(j+1)) B_j: prefix sums over the steps
             cB = c[:, :, None] * self.B
             C = np.zeros((nb, N + 1, Mk))
             CX, CY = np.zeros_like(C), np.zeros_like(C)
             np.cumsum(cB, axis=1, out=C[:, 1:])
-            np.cumsum(P[:, :N, 0:1] * cB, axis=1, out=CX[:, 1:])
-            np.cumsum(P[:, :N, 1:2] * cB, axis=1, out=CY[:, 1:])
+            np.cumsum(P[:, 1:, 0:1] * cB, axis=1, out=CX[:, 1:])
+            np.cumsum(P[:, 1:, 1:2] * cB, axis=1, out=CY[:, 1:])
             Ck = C[bi, kk]
             Pk = P[bi, kk]  # (nb, Mk+1, 3)
             Jx = CY[bi, kk] - Pk[:, :, 1:2] * Ck
@@ -397,17 +398,23 @@ class _Batch:
                 break
             Jend = self._jend(P, self._c(delta))
             free = ~self.fixed & todo[:, None]
-            for _pass in range(2):
+            held = np.zeros((nb, Mk))  # the steps of the knots held at the steering limit
+            target = alpha[:, None] * e
+            for _pass in range(self.ACTIVE):
                 Jf = Jend * free[:, None, :]
                 S = Jf @ np.swapaxes(Jf, 1, 2)
                 sing = ~todo | (free.sum(axis=1) < 3)
                 S[sing] = eye3
                 S += 1e-12 * eye3
-                x = _solve3(S, np.where(sing[:, None], 0.0, e))
-                step = -_tv(Jf, x) * alpha[:, None]
-                out = (np.abs(theta) >= self.max_steer - 1e-12) & (step * np.sign(theta) > 0)
-                if _pass or not (out & free).any():
+                rest = target + _mv(Jend, held)  # what the free knots still have to close
+                x = _solve3(S, np.where(sing[:, None], 0.0, rest))
+                step = held - _tv(Jf, x)
+                # a knot the step takes past the limit goes to the limit and is held there
+                out = free & (np.abs(theta + step) > self.max_steer) & (step * np.sign(theta + step) > 0)
+                out &= ((free & ~out).sum(axis=1) >= 3)[:, None]
+                if not out.any():
                     break
+                held = np.where(out, np.sign(theta + step) * self.max_steer - theta, held)
                 free &= ~out
             new = self.project(theta + step)
             P2, d2 = self.rollout(new)
