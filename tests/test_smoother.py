@@ -141,6 +141,30 @@ def test_a_jump_the_segments_leave_is_smoothed_in_a_rate_window(high, planners):
     assert np.abs(out.steer_rad).max() <= off.vehicle.max_steer_rad + 1e-9
 
 
+@pytest.mark.parametrize("gear", [1.0, -1.0])
+def test_the_solver_s_end_jacobian_matches_finite_differences(gear):
+    """The Gauss-Newton steps and the end closing use d p_end / d knots; a wrong pivot
+    (the pose before the step instead of after it) stalls the closing a few mm short."""
+    from adp_ti.search.smoother import _Batch
+
+    rng = np.random.default_rng(3)
+    n = 30
+    ds = np.full(n, 0.5)
+    ds[-1] = 0.31
+    item = (np.array([1.0, 2.0, 0.3]), np.ones((n, 3)), gear, ds, rng.uniform(-0.4, 0.4, n), 0.3, None, None)
+    bt = _Batch([item], 2.8, 0.52, 0.35, 1.0, 1.0)
+    theta = bt.theta0 + rng.normal(0.0, 0.05, bt.theta0.shape)
+    P, delta = bt.rollout(theta)
+    J = bt._jend(P, bt._c(delta))[0]
+    num = np.zeros_like(J)
+    for m in range(bt.Mk):
+        t2 = theta.copy()
+        t2[0, m] += 1e-6
+        dp = (bt.rollout(t2)[0][0, -1] - P[0, -1]) / 1e-6
+        num[:, m] = dp * np.array([1.0, 1.0, bt.L])
+    np.testing.assert_allclose(J, num, atol=1e-5 * np.abs(num).max())
+
+
 def test_an_invalid_improvement_keeps_the_search_piece(planners):
     """Hand the smoother a candidate with a pose driven into the map's corner (off the
     map): that segment keeps the search's sub-steps exactly, the path stays valid."""
