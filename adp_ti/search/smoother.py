@@ -200,7 +200,7 @@ class _Batch:
             if hwin:
                 left = d0[0] if it[6] is None else it[6]
                 right = d0[-1]
-                d0 = np.convolve(np.r_[np.full(hwin, left), d0, np.full(hwin, right)], box, mode="valid")
+                d0 = np.convolve(np.concatenate([np.full(hwin, left), d0, np.full(hwin, right)]), box, mode="valid")
             theta0[b, :ms[b]] = np.interp(ks[b, :ms[b]], s[b, :ns[b]], d0)
         self.p0 = np.array([it[0] for it in items], dtype=np.float64)
         self.d = np.array([it[2] for it in items], dtype=np.float64)
@@ -625,16 +625,16 @@ def smooth(evaluator, vehicle, pe, weights, reverse_penalty: float = 1.0,
                 off += n[i] + 1
                 win_p.append(Pc)
                 win_g.append(gear[p:q + 1])
-                win_s.append(np.r_[steer[p], delta[i, :n[i]]])
+                win_s.append(np.concatenate([steer[p:p + 1], delta[i, :n[i]]]))
         if not spans:
             return out
         ev = evaluator.evaluate_path(np.concatenate(win_p), np.concatenate(win_g), np.concatenate(win_s))
         gcat = np.concatenate(win_g)
         pc = step_costs(ev.terms, w, gcat, reverse_penalty)
         badp = (ev.reason != 0).astype(np.int64)
-        cpc = np.r_[0.0, np.cumsum(pc)]
-        cbad = np.r_[0, np.cumsum(badp)]
-        cold = np.r_[0.0, np.cumsum(pt_cost)]
+        cpc = np.concatenate([[0.0], np.cumsum(pc)])
+        cbad = np.concatenate([[0], np.cumsum(badp)])
+        cold = np.concatenate([[0.0], np.cumsum(pt_cost)])
         for i, o in spans:
             p, q = cands[i][0][:2]
             a_, b_ = o + 1, o + 1 + q - p
