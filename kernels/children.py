@@ -2,7 +2,7 @@
 primitive kernel's packed output into new search nodes.
 
 For the launch's parents (node ids ``ids``) and their (B, P, PRIM_OUT) scores it does what
-``HybridAStar._add_children`` does in NumPy (its reference, tested equal): count the
+``adp_ti.search.expander.EagerExpander`` does in NumPy (its reference, tested equal): count the
 rejections, take the valid children, their cost g (the parent's g plus the step's
 weighted terms, reverse steps times the reverse penalty), their closed-set slots
 (allocating chunks of a chunked table on first touch), keep those that improve a bin
@@ -24,7 +24,7 @@ from .layout import (
     R_OK, T_G,
 )
 
-# node store columns (adp_ti.search.astar.NodeStore.COLS)
+# node store columns (adp_ti.search.nodes.NodeStore.COLS)
 C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_DIR, C_SKIP, C_G, C_PARENT, C_PRIM, C_SLOT, C_H = range(14)
 CHUNK_SHIFT = 2 * 2 + 3  # chunks of 4 x 4 cells x 8 headings (search.closed_set)
 
@@ -344,7 +344,7 @@ def kernel_lazy_children(tab: ti.types.ndarray(ndim=1), out: ti.types.ndarray(nd
                          hard: ti.types.ndarray(ndim=2), work: ti.types.ndarray(ndim=2),
                          iwork: ti.types.ndarray(ndim=2), io: ti.types.ndarray(ndim=1),
                          rows: ti.types.ndarray(ndim=1), pk: ti.types.ndarray(ndim=2)):
-    """The lazy search's launch (``LazyChildren.consume``, ``order`` and ``expand``, its
+    """The lazy search's launch (``LazyExpander.consume``, ``order`` and ``expand``, its
     reference): the popped proxies ``ids[:io[IO_K]]``, scored at ``out[rows[i], prim]``
     -> the nodes that take a bin (``iwork[:io[IO_NW], 0]``, in order of f), the goal
     node and the node to shoot from (``io[IO_GOAL]``, ``io[IO_SHOT]``), and, unless a
