@@ -264,6 +264,12 @@ class Evaluator(EvaluatorBase):
             return "the serial primitive kernel's fast launch failed its self-check"
         return ""
 
+    @property
+    def param_table(self):
+        """The kernels' parameter table (a Taichi ndarray: the vehicle, the costs, the
+        primitives, the hazards and, when paged, the page table)."""
+        return self._tab
+
     def kernel_launch(self, name: str, arrays: dict) -> "KernelLaunch":
         """A kept launch context of the child-scoring kernel ``name``
         (``kernels/children.py``) whose first argument is this evaluator's parameter
@@ -476,7 +482,7 @@ class KernelLaunch:
             self.t_kernel, self.ckd, self.prog = hit[1:]
         else:
             primal = getattr(kern, name)._primal
-            key = primal.ensure_compiled(evaluator._tab, *arrays.values())
+            key = primal.ensure_compiled(evaluator.param_table, *arrays.values())
             self.t_kernel = primal.compiled_kernels[key]
             self.prog = impl.get_runtime().prog
             self.ckd = self.prog.compile_kernel(self.prog.config(), self.prog.get_device_caps(), self.t_kernel)
@@ -485,7 +491,7 @@ class KernelLaunch:
                 _COMPILED.clear()
             _COMPILED[(id(evaluator), name)] = (evaluator, self.t_kernel, self.ckd, self.prog)
         self.ctx = self.t_kernel.make_launch_context()
-        self._tab_arr = evaluator._tab.arr
+        self._tab_arr = evaluator.param_table.arr
         self._bound: dict = {}
         for k, a in arrays.items():
             if k != "out":
