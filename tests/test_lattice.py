@@ -73,10 +73,13 @@ def test_a_goal_behind_a_heading_dependent_barrier_is_found_with_the_lattice():
     # the search's paths compared (the smoother, after the search, is not what this tests)
     r = Planner(t, smooth=False).plan(start, goal)
     assert r.ok and r.stats["escalations"] == 2
-    # without the switch: the same search with no escalation heuristic
+    # without the switch: the same search, its escalation given no heuristic to switch to
     pl = Planner(t, smooth=False)
-    pl._escalation_heuristic = lambda *a: None
-    plain = pl.plan(start, goal)
-    assert plain.ok
+    q = pl.begin(start, goal)
+    assert q.search.escalation.make is not None
+    q.search.escalation.make = None
+    q.search.run()
+    plain = pl.finish(q)
+    assert plain.ok and plain.stats["escalations"] == 2
     assert r.stats["expansions"] * 3 < plain.stats["expansions"]
     assert r.path.cost(r.weights) <= plain.path.cost(plain.weights) * 1.05
