@@ -53,7 +53,8 @@ assert (C_X, C_Y, C_YAW, C_GEAR, C_STEER, C_PITCH, C_ROLL, C_DIR, C_SKIP) == (
 
 @dataclass(frozen=True)
 class NodeChain:
-    """A chain of search nodes from the start to one node (:meth:`HybridAStar.node_chain`).
+    """A chain of search nodes from the start to one node
+    (:meth:`adp_ti.search.astar.HybridAStar.node_chain`).
 
     Attributes:
         ids: (N,) node ids, the start first.
