@@ -92,6 +92,23 @@ def test_astar_goes_through_the_gap():
     assert r.info["cost_cells"] == pytest.approx(ref, rel=1e-12)
 
 
+def test_a_baseline_path_is_scored_into_the_planners_path_type():
+    """A baseline's polyline becomes the same Path that ADP's planner returns."""
+    from adp_ti import Planner
+    from adp_ti.model.path import Path
+
+    t = grid_terrain(wall_with_gap())
+    r = GridAStar(t).plan((3.0, 3.0, 0.0), (27.0, 3.0, 0.0))
+    ev = Planner(t).evaluator
+    metrics, path = r.scored(ev)
+    assert type(path) is Path and len(path) > len(r.xy)
+    assert np.allclose(path.poses[0, :2], r.xy[0]) and np.allclose(path.poses[-1, :2], r.xy[-1])
+    assert metrics["length_m"] == pytest.approx(path.length_m)
+    from adp_ti.baselines.common import BaselineResult
+
+    assert BaselineResult.failure("A*", NoValidPath("no path")).scored(ev) is None
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_astar_cost_matches_dijkstra_on_random_maps(seed):
     rng = np.random.default_rng(seed)

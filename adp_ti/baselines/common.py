@@ -65,6 +65,16 @@ class BaselineResult:
         xy = np.asarray(self.xy, dtype=np.float64)
         return {"length_m": float(np.hypot(*np.diff(xy[:, :2], axis=0).T).sum()) if len(xy) > 1 else 0.0}
 
+    def scored(self, evaluator, scoring_weights=None):
+        """(metrics, :class:`~adp_ti.model.path.Path`) of the polyline, resampled at the
+        evaluator's sub-step spacing and scored by it (the path type ADP's planner returns;
+        :func:`adp_ti.model.metrics.score_path`); None on failure."""
+        if not self.ok:
+            return None
+        from ..model.metrics import score_path
+
+        return score_path(evaluator, self.xy, self.time_s, scoring_weights)
+
     def raise_for_status(self) -> "BaselineResult":
         if not self.ok:
             raise self.error if self.error is not None else NoValidPath(self.message)
