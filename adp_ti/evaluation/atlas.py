@@ -12,7 +12,7 @@ over a tile never loaded is rejected, never accepted).
 Before each launch the evaluator asks :meth:`Atlas.ensure` for the tiles within reach of
 the launch's poses (a primitive's length plus the body's reach): present tiles cost one
 bounding-box test; missing ones are made (from the terrain's tile cache), written into
-free slots and paged in.  Slots grow by doubling up to the budget; past it the least
+free slots and paged in.  Slots grow by half (at least 8) up to the budget; past it the least
 recently used tiles not needed by the launch are evicted.  The kernels read a paged
 cell at the same map coordinates as a dense one, so the two give bit-identical results
 (``tests/test_tiled.py``).
@@ -33,7 +33,7 @@ import numpy as np
 from ..errors import InputTooLarge
 from ..kernels import layout as lay
 
-#: Slots of a new atlas (grown by doubling up to the budget).
+#: Slots of a new atlas (grown by half, at least 8, up to the budget).
 INITIAL_SLOTS = 16
 
 
@@ -209,7 +209,7 @@ class Atlas:
             return self.free.pop()
         n = self.arr.shape[0]
         if n < self.max_slots:
-            self._grow(min(2 * n, self.max_slots))
+            self._grow(min(n + max(8, n // 2), self.max_slots))
             return self.free.pop()
         # evict the least recently used tile that this launch does not need
         for s in (np.argsort(self.last_use[1:n], kind="stable") + 1).tolist():

@@ -14,8 +14,13 @@ from ..evaluation.softwalls import DEFAULT_HEADINGS, FULL_MASK, axis_tolerance
 from ..model.vehicle import Vehicle
 from .graph import GRID_DETOUR, HolonomicGraph
 from .heuristic import Heuristic
-from .rates import GraphRates, _centres, hard_walls
+from .rates import GraphRates, _block_reduce, _centres, hard_walls
 from .rs_table import ReedsSheppTable, reeds_shepp_table
+
+
+def _block_any(a: np.ndarray, T: int) -> np.ndarray:
+    """Which T x T tiles of a bool array hold a True."""
+    return _block_reduce(a, T, np.any, False)
 
 
 class HeuristicBuilder:
@@ -49,6 +54,11 @@ class HeuristicBuilder:
     #: paper map)
     SMALL_MAP_CELLS = 250_000
     MAX_GRAPH_NODES = 400_000
+    #: Queries whose ellipse window would exceed this many cells take the regional
+    #: heuristic (:meth:`_build_regional`): the cost map over a box of ``NEAR_CELLS``
+    #: cells around the goal, the straight-line bound beyond.
+    REGIONAL_CELLS = 16_000_000
+    NEAR_CELLS = 1_000_000
     CACHE = 8
     #: Direction-masked edges: a graph move only along an axis some valid heading allows
     #: at both its ends (False: soft walls only, every axis elsewhere).  Off: on the
@@ -70,7 +80,9 @@ class HeuristicBuilder:
         self.vehicle, self.cost_params, self.options = vehicle, cost_params, options
         self.terrain_walls = terrain_walls
         H, W = self.terrain.shape
-        self._soft = np.zeros((H, W), dtype=bool) if terrain_walls else None
+        # soft walls by TILE x TILE tile: (ti, tj) -> bool array, only for tiles that hold
+        # one (a big map's builder holds what its queries asked for, not the map)
+        self._soft: dict = {}
         self.axis_masks_on = bool(self.AXIS_MASKS and terrain_walls and evaluator.offers_axis_masks)
         self._mask = np.full((H, W), FULL_MASK, dtype=np.uint8) if self.axis_masks_on else None
         self._axis_tol = axis_tolerance(vehicle)
@@ -117,7 +129,7 @@ class HeuristicBuilder:
         evaluated (the others read False)."""
         if not self.terrain_walls:
             return None
-        return self._layer(self._soft, window, stride)
+        return self._layer(None, window, stride)
 
     def adopt_soft_walls(self, soft) -> bool:
         """Take the whole map's soft walls computed by another builder of the same terrain,
@@ -128,13 +140,17 @@ class HeuristicBuilder:
         if not self.terrain_walls or self._mask is not None:
             return False
         soft = np.asarray(soft)
-        if soft.shape != self._soft.shape or soft.dtype != np.bool_:
+        shape = tuple(self.terrain.shape)
+        if soft.shape != shape or soft.dtype != np.bool_:
             from ..errors import ConfigError
 
-            raise ConfigError(f"the soft walls to adopt must be a {self._soft.shape} bool array (the "
+            raise ConfigError(f"the soft walls to adopt must be a {shape} bool array (the "
                               f"same terrain's soft_walls()), got {soft.shape} {soft.dtype}")
+        T = self.TILE
         with self._lock:
-            self._soft[...] = soft
+            self._soft.clear()
+            for ti, tj in np.argwhere(_block_any(soft, T)).tolist():
+                self._soft[(ti, tj)] = soft[ti * T:(ti + 1) * T, tj * T:(tj + 1) * T].copy()
             self._soft_done[...] = 1
         return True
 
@@ -146,6 +162,8 @@ class HeuristicBuilder:
         return self._layer(self._mask, window, stride)
 
     def _layer(self, layer, window, stride):
+        """``layer`` (the axis masks; None: the soft walls, assembled from their tiles)
+        over ``window``, its tiles computed first where they are not yet."""
         H, W = self.terrain.shape
         i0, i1, j0, j1 = window if window is not None else (0, H, 0, W)
         T = self.TILE
@@ -154,7 +172,17 @@ class HeuristicBuilder:
             todo = np.argwhere((done != 1) & (done != stride))
             if todo.size:
                 self._compute_tiles(todo + (i0 // T, j0 // T), stride)
-            return layer[i0:i1, j0:j1]
+            if layer is not None:
+                return layer[i0:i1, j0:j1]
+            out = np.zeros((i1 - i0, j1 - j0), dtype=bool)
+            for (ti, tj), a in self._soft.items():
+                r0, c0 = ti * T, tj * T
+                if r0 >= i1 or r0 + T <= i0 or c0 >= j1 or c0 + T <= j0:
+                    continue
+                a0, a1 = max(r0, i0), min(r0 + a.shape[0], i1)
+                b0, b1 = max(c0, j0), min(c0 + a.shape[1], j1)
+                out[a0 - i0:a1 - i0, b0 - j0:b1 - j0] = a[a0 - r0:a1 - r0, b0 - c0:b1 - c0]
+            return out
 
     #: Cells per soft-wall kernel launch (the tiles of a window are batched).
     SOFT_BATCH = 1 << 20
@@ -163,13 +191,13 @@ class HeuristicBuilder:
         """Soft walls of the (ti, tj) tiles, all their cells in a few launches."""
         t, T = self.terrain, self.TILE
         H, W = t.shape
-        rows, cols = [], []
+        rows, cols, parts = [], [], []
         for ti, tj in tiles.tolist():
             r = np.arange(ti * T, min((ti + 1) * T, H))
             c = np.arange(tj * T, min((tj + 1) * T, W))
             if stride > 1:
                 r, c = r[r % stride == stride // 2], c[c % stride == stride // 2]
-            self._soft[ti * T:(ti + 1) * T, tj * T:(tj + 1) * T] = False
+            self._soft.pop((ti, tj), None)
             if self._mask is not None:  # cells a stride leaves out read 0 (not sampled)
                 self._mask[ti * T:(ti + 1) * T, tj * T:(tj + 1) * T] = FULL_MASK if stride == 1 else 0
             self._soft_done[ti, tj] = stride
@@ -177,18 +205,30 @@ class HeuristicBuilder:
                 I, J = np.meshgrid(r, c, indexing="ij")
                 rows.append(I.ravel())
                 cols.append(J.ravel())
+                parts.append((ti, tj, r.size, c.size))
         if not rows:
             return
         rows, cols = np.concatenate(rows), np.concatenate(cols)
+        soft = np.empty(rows.size, dtype=bool)
         for a in range(0, rows.size, self.SOFT_BATCH):
             sl = slice(a, a + self.SOFT_BATCH)
             if self._mask is not None:
                 m = np.asarray(self.ev.axis_masks(rows[sl], cols[sl], self._axis_tol, DEFAULT_HEADINGS),
                                dtype=np.uint8)
                 self._mask[rows[sl], cols[sl]] = m
-                self._soft[rows[sl], cols[sl]] = m == 0
+                soft[sl] = m == 0
             else:
-                self._soft[rows[sl], cols[sl]] = self._soft_cells(rows[sl], cols[sl])
+                soft[sl] = self._soft_cells(rows[sl], cols[sl])
+        # keep the tiles that hold a soft wall
+        o = 0
+        for ti, tj, nr, nc in parts:
+            n = nr * nc
+            v = soft[o:o + n]
+            if v.any():
+                a = np.zeros((min((ti + 1) * T, H) - ti * T, min((tj + 1) * T, W) - tj * T), dtype=bool)
+                a[(rows[o:o + n] - ti * T), (cols[o:o + n] - tj * T)] = v
+                self._soft[(ti, tj)] = a
+            o += n
         self.soft_cells_evaluated += rows.size
 
     def _soft_cells(self, rows, cols) -> np.ndarray:
@@ -310,6 +350,9 @@ class HeuristicBuilder:
         near = radius + 2.0 * math.sqrt(2.0) * max(1.0, self.terrain.resolution_m)
         clear = ((sc[0], sc[1], near), (gc[0], gc[1], near))
         soft_cut = False
+        S0 = (1.5 * e + 30.0) * GRID_DETOUR + 2.0 * radius
+        if H * W > self.SMALL_MAP_CELLS and _cells(self._window(sc, gc, S0)) > self.REGIONAL_CELLS:
+            return self._build_regional(start, goal, w, wg, sc, gc, radius, clear)
         with self._lock:
             grow = 1.0
             while True:
@@ -360,6 +403,64 @@ class HeuristicBuilder:
                           goal_radius_m=radius, yaw_tolerance_rad=opt.goal_tolerance_rad,
                           epsilon=opt.epsilon)
             h.soft_cut = soft_cut
+            return h
+
+    def _build_regional(self, start, goal, w, wg, sc, gc, radius, clear) -> Heuristic:
+        """The heuristic of a query whose ellipse window would exceed ``REGIONAL_CELLS``
+        cells (a long query on a big map): the cost map over a square **goal box** of
+        about ``NEAR_CELLS`` cells around the goal's centre, the straight-line bound
+        beyond it.
+
+        Inside the box a pose reads max(straight line, min(the box's Dijkstra value, the
+        leaving bound)): a path that leaves the box crosses one of its inner sides, each
+        at least ``R`` from the goal's centre, and comes back, so it is at least
+        2 R - |c - g| - r long (the ellipse bound of :class:`Heuristic` with both foci at
+        the goal, sum 2 R - r), and the Dijkstra (limited to the box, so the cells it
+        cannot reach from inside the box read its limit, never inf) bounds the paths that
+        stay.  Only the box's tiles are read: the search's own corridor is all the rest
+        of the map the query touches.  ``separated``: the goal's hard-wall region inside
+        the box touches no inner side and the start lies outside it (hard walls are
+        certain collisions: a proof)."""
+        opt, v = self.options, self.vehicle
+        t = self.terrain
+        H, W = t.shape
+        res = t.resolution_m
+        ox, oy = t.origin_m
+        R = 0.5 * math.sqrt(self.NEAR_CELLS) * res
+        gx, gy = gc[0] - ox, gc[1] - oy
+        box = (int(np.clip(math.floor((gy - R) / res), 0, H - 1)), int(np.clip(math.ceil((gy + R) / res), 1, H)),
+               int(np.clip(math.floor((gx - R) / res), 0, W - 1)), int(np.clip(math.ceil((gx + R) / res), 1, W)))
+        box = (box[0], max(box[1], box[0] + 1), box[2], max(box[3], box[2] + 1))
+        S = 2.0 * R - radius
+        start_in = box[0] * res <= sc[1] - oy < box[1] * res and box[2] * res <= sc[0] - ox < box[3] * res
+        soft_cut = False
+        with self._lock:
+            cmap = graph = None
+            for soft in ((True, False) if self.terrain_walls else (False,)):
+                cl = self._soft_discs(clear, box) if soft else ()
+                graph = self.graph(wg, box, soft, cl)
+                # a limit beyond every leaving bound: the cells the box's Dijkstra does not
+                # reach read it (and then the leaving bound), not inf
+                limit = graph.min_rate * 4.0 * S + 1.0
+                key = (self._graph_key(wg, box, soft, cl), tuple(np.round(goal, 9)), round(limit, 6))
+                cmap = self._lru(self._cost_maps, key,
+                                 lambda: graph.cost_map(gc, radius, limit, fast=self.FAST_BUILD))
+                if (cmap.reached(*sc) if start_in else _reaches_inner_side(cmap, box, (H, W))):
+                    break
+                soft_cut = self.terrain_walls and soft
+            separated = False
+            rg = graph.region_of(*gc)
+            if rg != 0 and not start_in:
+                lab = graph.regions
+                separated = not _label_on_inner_side(lab, rg, box, (H, W))
+            slack = opt.goal_tolerance_m + v.min_turning_radius_m * opt.goal_tolerance_rad
+            h = Heuristic(cmap, self.rs_table(), w, goal, v, slack, separated=separated,
+                          start_centre=gc if not start_in else sc, goal_centre=gc,
+                          ellipse_m=S if not start_in else S + math.hypot(sc[0] - gc[0], sc[1] - gc[1]),
+                          leave_rate=float(w[I_L]), goal_radius_m=radius,
+                          yaw_tolerance_rad=opt.goal_tolerance_rad, epsilon=opt.epsilon)
+            h.soft_cut = soft_cut and not separated
+            h.regional = True
             return h
 
     def _soft_stride(self, window) -> int:
@@ -415,3 +516,37 @@ class HeuristicBuilder:
         H, W = t.shape
         return (int(np.clip((y - oy) // t.resolution_m, 0, H - 1)),
                 int(np.clip((x - ox) // t.resolution_m, 0, W - 1)))
+
+
+def _cells(window) -> int:
+    return (window[1] - window[0]) * (window[3] - window[2])
+
+
+def _inner_sides(box, shape):
+    """Which sides of a window are inside the map (not the map's own edges): bottom
+    row, top row, left column, right column."""
+    i0, i1, j0, j1 = box
+    H, W = shape
+    return i0 > 0, i1 < H, j0 > 0, j1 < W
+
+
+def _edge_cells(a: np.ndarray, sides) -> np.ndarray:
+    """The values of the coarse cells along the inner sides of a window."""
+    bottom, top, left, right = sides
+    parts = [a[0, :]] if bottom else []
+    if top:
+        parts.append(a[-1, :])
+    if left:
+        parts.append(a[:, 0])
+    if right:
+        parts.append(a[:, -1])
+    return np.concatenate(parts) if parts else np.zeros(0, dtype=a.dtype)
+
+
+def _reaches_inner_side(cmap, box, shape) -> bool:
+    """Whether the cost map's Dijkstra settled a coarse cell on an inner side of its box."""
+    return bool(_edge_cells(cmap.reached_mask, _inner_sides(box, shape)).any())
+
+
+def _label_on_inner_side(lab: np.ndarray, label: int, box, shape) -> bool:
+    return bool(np.any(_edge_cells(lab, _inner_sides(box, shape)) == label))

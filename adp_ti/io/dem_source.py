@@ -39,7 +39,7 @@ SPEC_PREFIX = "adp-ti-source:"
 #: Default compute block (cells): the layers are made for blocks of this size plus halo.
 COMPUTE_BLOCK = 1024
 #: Compute blocks a DemSource keeps (most recently used first).
-CACHE_BLOCKS = 4
+CACHE_BLOCKS = 8
 
 #: The IngestOptions fields a DEM's layers depend on (the others are refused or unused).
 LAYER_FIELDS = ("fill_holes", "max_fill_m", "obstacle_m", "ground_slope", "dh_max_m",
@@ -115,6 +115,23 @@ def _check_vrt_tiles(ds, p: Path) -> None:
                                       f"({type(exc).__name__}: {exc}); fix or replace the tile") from None
 
 
+def _compact_window(win: Window) -> Window:
+    """The same window with each layer whose cells are all alike held as one value
+    broadcast to its shape (read-only; reads copy out of it): a cached compute block of
+    a DEM without holes keeps its heights and obstacle mask only."""
+    def one(a):
+        a = np.asarray(a)
+        if a.size and a.ndim == 2:
+            flat = a.reshape(-1)
+            v = flat[0]
+            if (np.array_equal(flat, np.full_like(flat, v), equal_nan=True)
+                    if a.dtype.kind == "f" else not np.any(flat != v)):
+                return np.broadcast_to(a[:1, :1].copy(), a.shape)
+        return a
+    return Window(elevation=one(win.elevation), valid=one(win.valid), obstacles=one(win.obstacles),
+                  uncertainty=one(win.uncertainty))
+
+
 class BlockedSource:
     """Shared reading machinery: a subclass sets ``info``, ``compute_block`` and
     ``_cache_n`` and implements :meth:`compute` (the layers of a compute block plus halo,
@@ -174,8 +191,8 @@ class BlockedSource:
             if hit is not None:
                 self._cache.move_to_end(key)
                 return hit
-        win = self.compute(bi * self.compute_block, (bi + 1) * self.compute_block,
-                           bj * self.compute_block, (bj + 1) * self.compute_block)
+        win = _compact_window(self.compute(bi * self.compute_block, (bi + 1) * self.compute_block,
+                                           bj * self.compute_block, (bj + 1) * self.compute_block))
         with self._lock:
             self._cache[key] = win
             while len(self._cache) > self._cache_n:
@@ -366,6 +383,22 @@ class DemSource(BlockedSource):
         if g["dx"] < 0:
             E = E[:, ::-1]
         return np.ascontiguousarray(E)
+
+    def z_reference(self) -> float:
+        """A height near the map's median (the kernels' reference level, float32) from
+        nine 32 x 32 samples of the raw pixels (no layers are made): any level serves,
+        the kernels only store heights relative to it."""
+        H, W = self.info.shape
+        vals = []
+        for fy in (0.5, 0.25, 0.75):
+            for fx in (0.5, 0.25, 0.75):
+                i, j = int(fy * (H - 1)), int(fx * (W - 1))
+                e = self.read_elevation(max(0, i - 16), min(H, i + 16), max(0, j - 16), min(W, j + 16))
+                vals.append(e[np.isfinite(e)])
+            if sum(v.size for v in vals):
+                break
+        allv = np.concatenate(vals)
+        return float(np.float32(np.median(allv))) if allv.size else 0.0
 
     # -- layers ---------------------------------------------------------------------------
 
