@@ -6,7 +6,8 @@ resident memory (the child's ``ru_maxrss``) and what the plan printed:
 
 * ``tile``: a 10 km x 10 km GeoTIFF at 1 m (10,000 x 10,000 cells, deflate, 512 x 512
   blocks, UTM), a 7.4 km query (the issue's standard 1 m LiDAR tile);
-* ``mosaic``: an n x n VRT of such tiles, a query across the seams;
+* ``mosaic``: an n x n VRT of such tiles, a 14 km query across the seams at 10 km (the
+  same query whatever n, n >= 2);
 * ``coarse``: a flat 300 m map at 30 m cells (an SRTM-class DEM), a straight 180 m query:
   the path's length, reverse length and largest pose spacing.
 
@@ -25,9 +26,13 @@ import sys
 import time
 from pathlib import Path
 
-#: The tile case's query (the issue's): UTM metres and degrees.
+#: The tile case's query: UTM metres and degrees.
 TILE_START = (501000.0, 4201000.0, 45.0)
 TILE_GOAL = (506000.0, 4206500.0, 0.0)
+#: The mosaic case's query, metres from the mosaic's south-west corner along its
+#: diagonal: 14 km, across the seams at 10 km of every mosaic of 2 x 2 tiles or more (the
+#: same query on a larger mosaic: what it costs must not grow with the map).
+MOSAIC_FROM_M, MOSAIC_TO_M = 5050.0, 14950.0
 
 
 def _plan(terrain: str, start, goal, out: Path, extra=(), timeout_s: float = 1800.0) -> dict:
@@ -119,11 +124,10 @@ def run(cases=("coarse", "tile"), data: str | None = None, mosaic: int = 2, echo
             vrt = td.write_mosaic(folder / f"mosaic_{n}x{n}", n=n, progress=None)
             echo(f"(wrote the {n} x {n} mosaic: {time.perf_counter() - t0:.0f} s, once)")
         ox, oy = td.ORIGIN_M
-        span = 10_000.0 * n
-        s = (ox + 0.15 * span, oy + 0.15 * span, 45.0)
-        g = (ox + 0.85 * span, oy + 0.85 * span, 45.0)
-        r = _plan(str(vrt), s, g, folder / "mosaic.json")
-        _report(f"mosaic ({n} x {n} VRT, {10 * n} km square, {0.7 * span * math.sqrt(2) / 1000:.1f} km "
-                "query across the seams)", r, echo)
+        s, g = (ox + MOSAIC_FROM_M, oy + MOSAIC_FROM_M, 45.0), (ox + MOSAIC_TO_M, oy + MOSAIC_TO_M, 45.0)
+        r = _plan(str(vrt), s, g, folder / f"mosaic_{n}x{n}.json")
+        km = (MOSAIC_TO_M - MOSAIC_FROM_M) * math.sqrt(2) / 1000
+        _report(f"mosaic ({n} x {n} VRT, {10 * n} km square, {km:.1f} km query across the seams at "
+                "10 km)", r, echo)
         out["mosaic"] = r
     return out
