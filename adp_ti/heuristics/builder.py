@@ -14,7 +14,7 @@ from ..evaluation.softwalls import DEFAULT_HEADINGS, FULL_MASK, axis_tolerance
 from ..model.vehicle import Vehicle
 from .graph import GRID_DETOUR, HolonomicGraph
 from .heuristic import Heuristic
-from .rates import GraphRates, _block_reduce, _centres, hard_walls
+from .rates import GraphRates, _block_reduce, _centres, far_walls, hard_walls, length_factor
 from .rs_table import ReedsSheppTable, reeds_shepp_table
 
 
@@ -55,8 +55,8 @@ class HeuristicBuilder:
     SMALL_MAP_CELLS = 250_000
     MAX_GRAPH_NODES = 400_000
     #: Queries whose ellipse window would exceed this many cells take the regional
-    #: heuristic (:meth:`_build_regional`): the cost map over a box of ``NEAR_CELLS``
-    #: cells around the goal, the straight-line bound beyond.
+    #: heuristic (:meth:`_build_regional`): the window's layers only in a box of
+    #: ``NEAR_CELLS`` cells around the goal, walls of the raw heights beyond.
     REGIONAL_CELLS = 16_000_000
     NEAR_CELLS = 1_000_000
     CACHE = 8
@@ -91,6 +91,7 @@ class HeuristicBuilder:
         self._cost_maps: dict = {}
         self._rs = None
         self._regions = None
+        self._plane_limit = None
         self._lock = threading.RLock()
         self.soft_cells_evaluated = 0
 
@@ -350,7 +351,7 @@ class HeuristicBuilder:
         soft_cut = False
         S0 = (1.5 * e + 30.0) * GRID_DETOUR + 2.0 * radius
         if H * W > self.SMALL_MAP_CELLS and _cells(self._window(sc, gc, S0)) > self.REGIONAL_CELLS:
-            return self._build_regional(start, goal, w, wg, sc, gc, radius, clear)
+            return self._build_regional(start, goal, w, wg, sc, gc, radius, clear, S0)
         with self._lock:
             grow = 1.0
             while True:
@@ -403,60 +404,135 @@ class HeuristicBuilder:
             h.soft_cut = soft_cut
             return h
 
-    def _build_regional(self, start, goal, w, wg, sc, gc, radius, clear) -> Heuristic:
-        """The heuristic of a query whose ellipse window would exceed ``REGIONAL_CELLS``
-        cells (a long query on a big map): the cost map over a square **goal box** of
-        about ``NEAR_CELLS`` cells around the goal's centre, the straight-line bound
-        beyond it.
+    #: Plane bands of the slope-limit calibration (:meth:`plane_slope_limit`), per pass.
+    PLANE_BANDS = 96
 
-        Inside the box a pose reads max(straight line, min(the box's Dijkstra value, the
-        leaving bound)): a path that leaves the box crosses one of its inner sides, each
-        at least ``R`` from the goal's centre, and comes back, so it is at least
-        2 R - |c - g| - r long (the ellipse bound of :class:`Heuristic` with both foci at
-        the goal, sum 2 R - r), and the Dijkstra (limited to the box, so the cells it
-        cannot reach from inside the box read its limit, never inf) bounds the paths that
-        stay.  Only the box's tiles are read: the search's own corridor is all the rest
-        of the map the query touches.  ``separated``: the goal's hard-wall region inside
-        the box touches no inner side and the start lies outside it (hard walls are
-        certain collisions: a proof)."""
+    def plane_slope_limit(self) -> float:
+        """The steepest plane (rise over run) on which a vehicle whose centre is at a
+        cell's centre is valid at one of the soft walls' sampled headings, by the
+        vehicle model itself: the planner's evaluator kind on a map of plane bands of
+        rising slope (each wide enough to hold the vehicle), bisected in two passes to
+        within 1/96 of the first bracket's width squared.  Computed once per builder."""
+        if self._plane_limit is None:
+            from ..model.terrain import Terrain
+
+            t, v = self.terrain, self.vehicle
+            res = t.resolution_m
+            reach = math.hypot(0.5 * v.wheelbase_m + max(v.front_overhang_m, v.rear_overhang_m),
+                               0.5 * max(v.width_m, v.track_m + v.wheel_width_m))
+            band = max(4, int(math.ceil(2.5 * reach / res)))  # cells across a band
+            lo, hi = 0.0, 3.0
+            for _ in range(2):
+                n = self.PLANE_BANDS
+                slopes = np.linspace(lo, hi, n)
+                y = (np.arange(band) + 0.5) * res
+                elev = np.concatenate([np.tile((sl * y)[:, None], (1, band)) for sl in slopes], axis=1)
+                plane = Terrain(elevation=elev.astype(np.float32), resolution_m=res, name="plane bands")
+                ev = type(self.ev)(plane, v, cost_params=self.cost_params, _checked=True)
+                walled = np.asarray(ev.soft_walls(np.full(n, band // 2), band // 2 + band * np.arange(n),
+                                                  DEFAULT_HEADINGS), dtype=bool)
+                first = int(np.argmax(walled)) if walled.any() else n
+                if first == 0:
+                    lo = hi = 0.0
+                    break
+                lo, hi = float(slopes[first - 1]), float(slopes[min(first, n - 1)])
+                if first == n:
+                    break  # valid on every plane tried: no slope walls below the bracket
+            self._plane_limit = lo
+        return self._plane_limit
+
+    def _build_regional(self, start, goal, w, wg, sc, gc, radius, clear, S) -> Heuristic:
+        """The heuristic of a query whose ellipse window exceeds ``REGIONAL_CELLS`` cells
+        (a long query on a big map): the window's graph at its coarse cells, made
+        without the window's tiles.
+
+        * Around the goal, a **box** of about ``NEAR_CELLS`` cells (whole coarse cells)
+          has the window heuristic's layers: minimum rates, hard walls, and soft walls
+          (the vehicle model at the coarse cells' centres), so the approach to the goal
+          is guided as on a small map.
+        * Beyond it the rate is the open-ground floor w_l (a lower bound of every cell's
+          rate), there are no hard walls (obstacles are not read there), and the soft
+          walls are :func:`~.rates.far_walls` of the raw measured heights: ground steeper
+          at a coarse cell's sampled centre than the steepest plane the vehicle model
+          holds (:meth:`plane_slope_limit`), and the edges of steps the object filter
+          would call obstacles.  On the 2 km hills (the model walls a fifth of the coarse
+          cells) they wall 2.9 % more of them and miss almost none.
+        Everything else is the window heuristic's: the Dijkstra from the goal with its
+        limit, the leaving bound, soft walls cleared when they cut the start off (then
+        ``soft_cut``), and ``separated`` only when the box's hard walls enclose the goal
+        inside the window."""
         opt, v = self.options, self.vehicle
         t = self.terrain
         H, W = t.shape
         res = t.resolution_m
+        e = math.hypot(start[0] - goal[0], start[1] - goal[1])
+        window = self._window(sc, gc, S)
+        c = self.coarsen_for(window)
+        i0, i1, j0, j1 = window
+        Hc, Wc = -(-(i1 - i0) // c), -(-(j1 - j0) // c)
         ox, oy = t.origin_m
-        R = 0.5 * math.sqrt(self.NEAR_CELLS) * res
-        gx, gy = gc[0] - ox, gc[1] - oy
-        box = (int(np.clip(math.floor((gy - R) / res), 0, H - 1)), int(np.clip(math.ceil((gy + R) / res), 1, H)),
-               int(np.clip(math.floor((gx - R) / res), 0, W - 1)), int(np.clip(math.ceil((gx + R) / res), 1, W)))
-        box = (box[0], max(box[1], box[0] + 1), box[2], max(box[3], box[2] + 1))
-        S = 2.0 * R - radius
-        start_in = box[0] * res <= sc[1] - oy < box[1] * res and box[2] * res <= sc[0] - ox < box[3] * res
-        soft_cut = False
+        # the goal's box, in whole coarse cells of the window
+        gi = int(np.clip((gc[1] - oy) / res - i0, 0, i1 - i0 - 1)) // c
+        gj = int(np.clip((gc[0] - ox) / res - j0, 0, j1 - j0 - 1)) // c
+        half = max(1, int(math.ceil(0.5 * math.sqrt(self.NEAR_CELLS) / c)))
+        bi0, bi1 = max(0, gi - half), min(Hc, gi + half + 1)
+        bj0, bj1 = max(0, gj - half), min(Wc, gj + half + 1)
+        box = (i0 + bi0 * c, min(i1, i0 + bi1 * c), j0 + bj0 * c, min(j1, j0 + bj1 * c))
+        wl = float(wg[I_L])
         with self._lock:
+            near = GraphRates.make(t, v, self.cost_params, wg, box, c)
+            rate = np.full((Hc, Wc), wl * length_factor(v, wg))
+            hard = np.zeros((Hc, Wc), dtype=bool)
+            rate[bi0:bi1, bj0:bj1] = near.rate
+            hard[bi0:bi1, bj0:bj1] = near.hard
+            rates = GraphRates(window, c, np.broadcast_to(np.zeros(1, dtype=bool), (i1 - i0, j1 - j0)),
+                               rate, hard)
+            far = None
+            if self.terrain_walls:
+                from ..io.common import obstacle_height_m
+
+                k = max(1, int(round(0.25 * (v.wheelbase_m + v.track_m) / res)))
+                far = far_walls(t, window, c, k, self.plane_slope_limit(), obstacle_height_m(v),
+                                math.tan(v.max_pitch_rad))
             cmap = graph = None
+            soft_cut = False
             for soft in ((True, False) if self.terrain_walls else (False,)):
-                cl = self._soft_discs(clear, box) if soft else ()
-                graph = self.graph(wg, box, soft, cl)
-                # a limit beyond every leaving bound: the cells the box's Dijkstra does not
-                # reach read it (and then the leaving bound), not inf
-                limit = graph.min_rate * 4.0 * S + 1.0
-                key = (self._graph_key(wg, box, soft, cl), tuple(np.round(goal, 9)), round(limit, 6))
-                cmap = self._lru(self._cost_maps, key,
-                                 lambda: graph.cost_map(gc, radius, limit, fast=self.FAST_BUILD))
-                if (cmap.reached(*sc) if start_in else _reaches_inner_side(cmap, box, (H, W))):
+                cs = None
+                if soft:
+                    cs = far.copy()
+                    sw = self.soft_walls(box, c)
+                    gx, gy = gc
+                    for cx, cy, r in clear:  # the vehicle occupies its start and goal
+                        bb = self._disc_box(cx, cy, r, box)
+                        if bb is not None:
+                            X, Y = _centres(t, bb)
+                            sw = sw.copy()
+                            sw[bb[0] - box[0]:bb[1] - box[0], bb[2] - box[2]:bb[3] - box[2]] &= \
+                                ~(np.hypot(X - cx, Y - cy) <= r)
+                    cs[bi0:bi1, bj0:bj1] = _block_reduce(sw & ~near.fine_wall, c, np.any, False)
+                    for cx, cy, r in clear:
+                        ci = int(np.clip((cy - oy) / res - i0, 0, i1 - i0 - 1)) // c
+                        cj = int(np.clip((cx - ox) / res - j0, 0, j1 - j0 - 1)) // c
+                        k = int(math.ceil(r / (c * res)))
+                        cs[max(0, ci - k):ci + k + 1, max(0, cj - k):cj + k + 1] = False
+                graph = HolonomicGraph(t, v, self.cost_params, wg, coarsen=c, window=window, rates=rates,
+                                       coarse_soft=cs, fast=self.FAST_BUILD)
+                limit = graph.min_rate * (1.5 * e + 30.0)
+                cmap = graph.cost_map(gc, radius, limit, fast=self.FAST_BUILD)
+                if cmap.reached(*sc):
                     break
                 soft_cut = self.terrain_walls and soft
-            separated = False
-            rg = graph.region_of(*gc)
-            if rg != 0 and not start_in:
-                lab = graph.regions
-                separated = not _label_on_inner_side(lab, rg, box, (H, W))
+            lab = graph.regions
+            rs_, rg_ = graph.region_of(*sc), graph.region_of(*gc)
+            # hard walls are only the box's, certain collisions: a region of the goal's
+            # that reaches no side of the window inside the map is walled in
+            separated = bool(rs_ != rg_ and rs_ > 0 and rg_ > 0
+                             and not _label_on_inner_side(lab, rg_, window, (H, W)))
             slack = opt.goal_tolerance_m + v.min_turning_radius_m * opt.goal_tolerance_rad
             h = Heuristic(cmap, self.rs_table(), w, goal, v, slack, separated=separated,
-                          start_centre=gc if not start_in else sc, goal_centre=gc,
-                          ellipse_m=S if not start_in else S + math.hypot(sc[0] - gc[0], sc[1] - gc[1]),
-                          leave_rate=float(w[I_L]), goal_radius_m=radius,
-                          yaw_tolerance_rad=opt.goal_tolerance_rad, epsilon=opt.epsilon)
+                          start_centre=sc, goal_centre=gc, ellipse_m=S, leave_rate=float(w[I_L]),
+                          goal_radius_m=radius, yaw_tolerance_rad=opt.goal_tolerance_rad,
+                          epsilon=opt.epsilon)
             h.soft_cut = soft_cut and not separated
             h.regional = True
             return h
@@ -539,11 +615,6 @@ def _edge_cells(a: np.ndarray, sides) -> np.ndarray:
     if right:
         parts.append(a[:, -1])
     return np.concatenate(parts) if parts else np.zeros(0, dtype=a.dtype)
-
-
-def _reaches_inner_side(cmap, box, shape) -> bool:
-    """Whether the cost map's Dijkstra settled a coarse cell on an inner side of its box."""
-    return bool(_edge_cells(cmap.reached_mask, _inner_sides(box, shape)).any())
 
 
 def _label_on_inner_side(lab: np.ndarray, label: int, box, shape) -> bool:

@@ -46,6 +46,8 @@ class HolonomicGraph:
             cell (:mod:`adp_ti.evaluation.softwalls`; 0 where not sampled): a move is an edge only
             when its axis is allowed at both its ends (a coarse cell allows the axes any
             of its cells allows).  None: every axis everywhere.
+        coarse_soft: soft walls given at the coarse cells ((Hc, Wc) bool), instead of or
+            besides ``soft_walls`` (the regional heuristic's far field).
         base: the graph of the same window and rates whose walls include this one's
             (soft walls cleared around a query's start and goal): this graph is built
             as its edges plus the edges the cleared cells free (the same graph, faster),
@@ -60,7 +62,8 @@ class HolonomicGraph:
     def __init__(self, terrain: Terrain, vehicle: Vehicle, params: CostParams, weights,
                  coarsen: int | None = None, soft_walls: np.ndarray | None = None, window=None,
                  rates: "GraphRates | None" = None, base: "HolonomicGraph | None" = None,
-                 axis_masks: np.ndarray | None = None, fast: bool = True):
+                 axis_masks: np.ndarray | None = None, fast: bool = True,
+                 coarse_soft: np.ndarray | None = None):
         from scipy.sparse import csr_matrix
 
         block = _block_reduce if fast else _block_reduce_reference
@@ -86,6 +89,8 @@ class HolonomicGraph:
         if soft_walls is not None:
             self.soft = np.asarray(soft_walls, dtype=bool) & ~fine_wall
             wall = wall | block(self.soft, c, np.any, False)
+        if coarse_soft is not None:  # soft walls given at the coarse cells
+            wall = wall | (np.asarray(coarse_soft, dtype=bool) & ~rates.hard)
         self.fine_hard = fine_wall
         H, W = rate.shape
         res = terrain.resolution_m * c

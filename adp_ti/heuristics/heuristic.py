@@ -123,6 +123,10 @@ class Heuristic:
             raise NotImplementedError(f"a far field of {rs.n_yaw} heading bins (the kernel reads {FAR_BINS})")
         if not self.full and not hasattr(self, "sc"):
             raise NotImplementedError("a windowed cost map without the start's and goal's centres")
+        if cm.graph.fine_hard.strides == (0, 0):
+            # the regional heuristic's window has no fine hard walls (a broadcast False):
+            # the kernel would need the window's cells as an array (hundreds of MiB)
+            raise NotImplementedError("a regional cost map (no fine hard walls to upload)")
         i0, i1, j0, j1 = self.window
         v = {lay.H_GX: self.gx_l, lay.H_GY: self.gy_l, lay.H_GYAW: self.gyaw, lay.H_C: self.c, lay.H_S: self.s,
              lay.H_FAR: float(self.far), lay.H_REACH: self.reach, lay.H_WL: self.wl, lay.H_SLACK: self.slack,

@@ -200,3 +200,91 @@ class GraphRates:
         for arr in (fine_wall, rate, hard):
             arr.setflags(write=False)
         return cls((i0, i1, j0, j1), int(c), fine_wall, rate, hard)
+
+
+def measured_heights(terrain, i0: int, i1: int, j0: int, j1: int) -> np.ndarray:
+    """(h, w) float32 heights of the measured cells of rows [i0, i1) x columns [j0, j1),
+    NaN elsewhere (filled and unknown cells), read as cheaply as the terrain allows: a
+    tiled terrain's source's raw pixels when it has them (a DEM: no layers are made), its
+    base layers otherwise; a whole map's arrays.  Every route gives the same numbers for
+    the same map (the float32 heights the map's Terrain holds)."""
+    from ..model.terrain import MEASURED
+
+    src = getattr(terrain, "source", None)
+    if src is not None and hasattr(src, "read_elevation"):
+        return src.read_elevation(i0, i1, j0, j1).astype(np.float32)
+    if src is not None:
+        win = src.read(i0, i1, j0, j1)
+        e, valid = np.array(win.elevation, dtype=np.float32), win.valid
+    else:
+        e = np.array(terrain.elevation[i0:i1, j0:j1], dtype=np.float32)
+        valid = None if terrain.valid is None else terrain.valid[i0:i1, j0:j1]
+    if valid is not None:
+        e[np.asarray(valid) != MEASURED] = np.nan
+    return e
+
+
+def far_walls(terrain, window, c: int, k: int, slope_limit: float, step_m: float, climb: float,
+              band_cells: int = 4_000_000) -> np.ndarray:
+    """(Hc, Wc) soft walls of the regional heuristic's far field over ``window`` at its c x c
+    coarse cells, from the measured heights alone (:func:`measured_heights`, each cell
+    read once, in bands of about ``band_cells`` cells):
+
+    * **slope walls**: at the sampled centre of each coarse cell (row and column = c // 2
+      modulo c, as the soft walls sample a graph cell) the ground is steeper than the
+      steepest plane some heading holds (``slope_limit``, rise over run): along each axis
+      the steeper of the two one-sided differences ``k`` cells either side (a crest or a
+      gully between them counts, as it does for the vehicle straddling it);
+    * **step walls**: a cell of the coarse cell stands above a neighbour by more than
+      ``step_m`` + ``climb`` x the run (the DEM object filter's step test: an obstacle
+      edge), so the cells holding an obstacle's edge are walls.
+
+    Unknown heights give no wall.  Soft walls, not certainties: the cost map routes around
+    them and the search may still enter them."""
+    from ..io.layers import _neighbour_step
+
+    H, W = terrain.shape
+    i0, i1, j0, j1 = (int(v) for v in window)
+    Hc, Wc = -(-(i1 - i0) // c), -(-(j1 - j0) // c)
+    out = np.zeros((Hc, Wc), dtype=bool)
+    res = terrain.resolution_m
+    cols = np.arange(j0, j1)
+    cols = cols[cols % c == c // 2]
+    cj = (cols - j0) // c
+    b0, b1 = max(0, j0 - k), min(W, j1 + k)
+    cm, cp = np.maximum(cols - k, 0), np.minimum(cols + k, W - 1)
+    per = max(1, band_cells // max(1, (b1 - b0) * c))  # coarse rows a band
+    lim2 = slope_limit * slope_limit
+
+    def steeper(z0, zm, zp, nm, np_):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            back = np.where(nm > 0, (z0 - zm) / (np.maximum(nm, 1) * res), 0.0)
+            fwd = np.where(np_ > 0, (zp - z0) / (np.maximum(np_, 1) * res), 0.0)
+        return np.maximum(np.abs(back), np.abs(fwd))
+
+    for m0 in range(0, Hc, per):
+        m1 = min(Hc, m0 + per)
+        r0, r1 = i0 + m0 * c, min(i1, i0 + m1 * c)  # the band's own rows
+        a0, a1 = max(0, r0 - k), min(H, r1 + k)
+        e = measured_heights(terrain, a0, a1, b0, b1).astype(np.float64)
+        known = np.isfinite(e)
+        # step walls of the band's own cells (their neighbours are in the halo read)
+        step = _neighbour_step(e.astype(np.float32), known, res, step_m, climb)
+        core = step[r0 - a0:r1 - a0, j0 - b0:j1 - b0]
+        out[m0:m1] |= _block_reduce(core, c, np.any, False)
+        # slope walls at the sampled centres of the band's coarse cells
+        r = np.arange(r0, r1)
+        r = r[r % c == c // 2]
+        if r.size and cols.size:
+            rm, rp = np.maximum(r - k, 0), np.minimum(r + k, H - 1)
+            R, C = (r - a0)[:, None], (cols - b0)[None, :]
+            z0 = e[R, C]
+            gx = steeper(z0, e[R, (cm - b0)[None, :]], e[R, (cp - b0)[None, :]],
+                         (cols - cm)[None, :], (cp - cols)[None, :])
+            gy = steeper(z0, e[(rm - a0)[:, None], C], e[(rp - a0)[:, None], C],
+                         (r - rm)[:, None], (rp - r)[:, None])
+            s2 = gx * gx + gy * gy
+            with np.errstate(invalid="ignore"):
+                out[np.ix_((r - i0) // c, cj)] |= np.isfinite(s2) & (s2 > lim2)
+    return out
+
