@@ -14,8 +14,13 @@ from ..evaluation.softwalls import DEFAULT_HEADINGS, FULL_MASK, axis_tolerance
 from ..model.vehicle import Vehicle
 from .graph import GRID_DETOUR, HolonomicGraph
 from .heuristic import Heuristic
-from .rates import GraphRates, _centres, hard_walls
+from .rates import GraphRates, _block_reduce, _centres, far_walls, hard_walls, length_factor
 from .rs_table import ReedsSheppTable, reeds_shepp_table
+
+
+def _block_any(a: np.ndarray, T: int) -> np.ndarray:
+    """Which T x T tiles of a bool array hold a True."""
+    return _block_reduce(a, T, np.any, False)
 
 
 class HeuristicBuilder:
@@ -49,6 +54,11 @@ class HeuristicBuilder:
     #: paper map)
     SMALL_MAP_CELLS = 250_000
     MAX_GRAPH_NODES = 400_000
+    #: Queries whose ellipse window would exceed this many cells take the regional
+    #: heuristic (:meth:`_build_regional`): the window's layers only in a box of
+    #: ``NEAR_CELLS`` cells around the goal, walls of the raw heights beyond.
+    REGIONAL_CELLS = 16_000_000
+    NEAR_CELLS = 1_000_000
     CACHE = 8
     #: Direction-masked edges: a graph move only along an axis some valid heading allows
     #: at both its ends (False: soft walls only, every axis elsewhere).  Off: on the
@@ -68,7 +78,9 @@ class HeuristicBuilder:
         self.vehicle, self.cost_params, self.options = vehicle, cost_params, options
         self.terrain_walls = terrain_walls
         H, W = self.terrain.shape
-        self._soft = np.zeros((H, W), dtype=bool) if terrain_walls else None
+        # soft walls by TILE x TILE tile: (ti, tj) -> bool array, only for tiles that hold
+        # one (a big map's builder holds what its queries asked for, not the map)
+        self._soft: dict = {}
         self.axis_masks_on = bool(self.AXIS_MASKS and terrain_walls and evaluator.offers_axis_masks)
         self._mask = np.full((H, W), FULL_MASK, dtype=np.uint8) if self.axis_masks_on else None
         self._axis_tol = axis_tolerance(vehicle)
@@ -79,6 +91,7 @@ class HeuristicBuilder:
         self._cost_maps: dict = {}
         self._rs = None
         self._regions = None
+        self._plane_limit = None
         self._lock = threading.RLock()
         self.soft_cells_evaluated = 0
 
@@ -115,7 +128,7 @@ class HeuristicBuilder:
         evaluated (the others read False)."""
         if not self.terrain_walls:
             return None
-        return self._layer(self._soft, window, stride)
+        return self._layer(None, window, stride)
 
     def adopt_soft_walls(self, soft) -> bool:
         """Take the whole map's soft walls computed by another builder of the same terrain,
@@ -126,13 +139,17 @@ class HeuristicBuilder:
         if not self.terrain_walls or self._mask is not None:
             return False
         soft = np.asarray(soft)
-        if soft.shape != self._soft.shape or soft.dtype != np.bool_:
+        shape = tuple(self.terrain.shape)
+        if soft.shape != shape or soft.dtype != np.bool_:
             from ..errors import ConfigError
 
-            raise ConfigError(f"the soft walls to adopt must be a {self._soft.shape} bool array (the "
+            raise ConfigError(f"the soft walls to adopt must be a {shape} bool array (the "
                               f"same terrain's soft_walls()), got {soft.shape} {soft.dtype}")
+        T = self.TILE
         with self._lock:
-            self._soft[...] = soft
+            self._soft.clear()
+            for ti, tj in np.argwhere(_block_any(soft, T)).tolist():
+                self._soft[(ti, tj)] = soft[ti * T:(ti + 1) * T, tj * T:(tj + 1) * T].copy()
             self._soft_done[...] = 1
         return True
 
@@ -144,6 +161,8 @@ class HeuristicBuilder:
         return self._layer(self._mask, window, stride)
 
     def _layer(self, layer, window, stride):
+        """``layer`` (the axis masks; None: the soft walls, assembled from their tiles)
+        over ``window``, its tiles computed first where they are not yet."""
         H, W = self.terrain.shape
         i0, i1, j0, j1 = window if window is not None else (0, H, 0, W)
         T = self.TILE
@@ -152,7 +171,17 @@ class HeuristicBuilder:
             todo = np.argwhere((done != 1) & (done != stride))
             if todo.size:
                 self._compute_tiles(todo + (i0 // T, j0 // T), stride)
-            return layer[i0:i1, j0:j1]
+            if layer is not None:
+                return layer[i0:i1, j0:j1]
+            out = np.zeros((i1 - i0, j1 - j0), dtype=bool)
+            for (ti, tj), a in self._soft.items():
+                r0, c0 = ti * T, tj * T
+                if r0 >= i1 or r0 + T <= i0 or c0 >= j1 or c0 + T <= j0:
+                    continue
+                a0, a1 = max(r0, i0), min(r0 + a.shape[0], i1)
+                b0, b1 = max(c0, j0), min(c0 + a.shape[1], j1)
+                out[a0 - i0:a1 - i0, b0 - j0:b1 - j0] = a[a0 - r0:a1 - r0, b0 - c0:b1 - c0]
+            return out
 
     #: Cells per soft-wall kernel launch (the tiles of a window are batched).
     SOFT_BATCH = 1 << 20
@@ -161,13 +190,13 @@ class HeuristicBuilder:
         """Soft walls of the (ti, tj) tiles, all their cells in a few launches."""
         t, T = self.terrain, self.TILE
         H, W = t.shape
-        rows, cols = [], []
+        rows, cols, parts = [], [], []
         for ti, tj in tiles.tolist():
             r = np.arange(ti * T, min((ti + 1) * T, H))
             c = np.arange(tj * T, min((tj + 1) * T, W))
             if stride > 1:
                 r, c = r[r % stride == stride // 2], c[c % stride == stride // 2]
-            self._soft[ti * T:(ti + 1) * T, tj * T:(tj + 1) * T] = False
+            self._soft.pop((ti, tj), None)
             if self._mask is not None:  # cells a stride leaves out read 0 (not sampled)
                 self._mask[ti * T:(ti + 1) * T, tj * T:(tj + 1) * T] = FULL_MASK if stride == 1 else 0
             self._soft_done[ti, tj] = stride
@@ -175,18 +204,30 @@ class HeuristicBuilder:
                 I, J = np.meshgrid(r, c, indexing="ij")
                 rows.append(I.ravel())
                 cols.append(J.ravel())
+                parts.append((ti, tj, r.size, c.size))
         if not rows:
             return
         rows, cols = np.concatenate(rows), np.concatenate(cols)
+        soft = np.empty(rows.size, dtype=bool)
         for a in range(0, rows.size, self.SOFT_BATCH):
             sl = slice(a, a + self.SOFT_BATCH)
             if self._mask is not None:
                 m = np.asarray(self.ev.axis_masks(rows[sl], cols[sl], self._axis_tol, DEFAULT_HEADINGS),
                                dtype=np.uint8)
                 self._mask[rows[sl], cols[sl]] = m
-                self._soft[rows[sl], cols[sl]] = m == 0
+                soft[sl] = m == 0
             else:
-                self._soft[rows[sl], cols[sl]] = self._soft_cells(rows[sl], cols[sl])
+                soft[sl] = self._soft_cells(rows[sl], cols[sl])
+        # keep the tiles that hold a soft wall
+        o = 0
+        for ti, tj, nr, nc in parts:
+            n = nr * nc
+            v = soft[o:o + n]
+            if v.any():
+                a = np.zeros((min((ti + 1) * T, H) - ti * T, min((tj + 1) * T, W) - tj * T), dtype=bool)
+                a[(rows[o:o + n] - ti * T), (cols[o:o + n] - tj * T)] = v
+                self._soft[(ti, tj)] = a
+            o += n
         self.soft_cells_evaluated += rows.size
 
     def _soft_cells(self, rows, cols) -> np.ndarray:
@@ -308,6 +349,9 @@ class HeuristicBuilder:
         near = radius + 2.0 * math.sqrt(2.0) * max(1.0, self.terrain.resolution_m)
         clear = ((sc[0], sc[1], near), (gc[0], gc[1], near))
         soft_cut = False
+        S0 = (1.5 * e + 30.0) * GRID_DETOUR + 2.0 * radius
+        if H * W > self.SMALL_MAP_CELLS and _cells(self._window(sc, gc, S0)) > self.REGIONAL_CELLS:
+            return self._build_regional(start, goal, w, wg, sc, gc, radius, clear, S0)
         with self._lock:
             grow = 1.0
             while True:
@@ -358,6 +402,139 @@ class HeuristicBuilder:
                           goal_radius_m=radius, yaw_tolerance_rad=opt.goal_tolerance_rad,
                           epsilon=opt.epsilon)
             h.soft_cut = soft_cut
+            return h
+
+    #: Plane bands of the slope-limit calibration (:meth:`plane_slope_limit`), per pass.
+    PLANE_BANDS = 96
+
+    def plane_slope_limit(self) -> float:
+        """The steepest plane (rise over run) on which a vehicle whose centre is at a
+        cell's centre is valid at one of the soft walls' sampled headings, by the
+        vehicle model itself: the planner's evaluator kind on a map of plane bands of
+        rising slope (each wide enough to hold the vehicle), bisected in two passes to
+        within 1/96 of the first bracket's width squared.  Computed once per builder."""
+        if self._plane_limit is None:
+            from ..model.terrain import Terrain
+
+            t, v = self.terrain, self.vehicle
+            res = t.resolution_m
+            reach = math.hypot(0.5 * v.wheelbase_m + max(v.front_overhang_m, v.rear_overhang_m),
+                               0.5 * max(v.width_m, v.track_m + v.wheel_width_m))
+            band = max(4, int(math.ceil(2.5 * reach / res)))  # cells across a band
+            lo, hi = 0.0, 3.0
+            for _ in range(2):
+                n = self.PLANE_BANDS
+                slopes = np.linspace(lo, hi, n)
+                y = (np.arange(band) + 0.5) * res
+                elev = np.concatenate([np.tile((sl * y)[:, None], (1, band)) for sl in slopes], axis=1)
+                plane = Terrain(elevation=elev.astype(np.float32), resolution_m=res, name="plane bands")
+                ev = type(self.ev)(plane, v, cost_params=self.cost_params, _checked=True)
+                walled = np.asarray(ev.soft_walls(np.full(n, band // 2), band // 2 + band * np.arange(n),
+                                                  DEFAULT_HEADINGS), dtype=bool)
+                first = int(np.argmax(walled)) if walled.any() else n
+                if first == 0:
+                    lo = hi = 0.0
+                    break
+                lo, hi = float(slopes[first - 1]), float(slopes[min(first, n - 1)])
+                if first == n:
+                    break  # valid on every plane tried: no slope walls below the bracket
+            self._plane_limit = lo
+        return self._plane_limit
+
+    def _build_regional(self, start, goal, w, wg, sc, gc, radius, clear, S) -> Heuristic:
+        """The heuristic of a query whose ellipse window exceeds ``REGIONAL_CELLS`` cells
+        (a long query on a big map): the window's graph at its coarse cells, made
+        without the window's tiles.
+
+        * Around the goal, a **box** of about ``NEAR_CELLS`` cells (whole coarse cells)
+          has the window heuristic's layers: minimum rates, hard walls, and soft walls
+          (the vehicle model at the coarse cells' centres), so the approach to the goal
+          is guided as on a small map.
+        * Beyond it the rate is the open-ground floor w_l (a lower bound of every cell's
+          rate), there are no hard walls (obstacles are not read there), and the soft
+          walls are :func:`~.rates.far_walls` of the raw measured heights: ground steeper
+          at a coarse cell's sampled centre than the steepest plane the vehicle model
+          holds (:meth:`plane_slope_limit`), and the edges of steps the object filter
+          would call obstacles.  On the 2 km hills (the model walls a fifth of the coarse
+          cells) they wall 2.9 % more of them and miss almost none.
+        Everything else is the window heuristic's: the Dijkstra from the goal with its
+        limit, the leaving bound, soft walls cleared when they cut the start off (then
+        ``soft_cut``), and ``separated`` only when the box's hard walls enclose the goal
+        inside the window."""
+        opt, v = self.options, self.vehicle
+        t = self.terrain
+        H, W = t.shape
+        res = t.resolution_m
+        e = math.hypot(start[0] - goal[0], start[1] - goal[1])
+        window = self._window(sc, gc, S)
+        c = self.coarsen_for(window)
+        i0, i1, j0, j1 = window
+        Hc, Wc = -(-(i1 - i0) // c), -(-(j1 - j0) // c)
+        ox, oy = t.origin_m
+        # the goal's box, in whole coarse cells of the window
+        gi = int(np.clip((gc[1] - oy) / res - i0, 0, i1 - i0 - 1)) // c
+        gj = int(np.clip((gc[0] - ox) / res - j0, 0, j1 - j0 - 1)) // c
+        half = max(1, int(math.ceil(0.5 * math.sqrt(self.NEAR_CELLS) / c)))
+        bi0, bi1 = max(0, gi - half), min(Hc, gi + half + 1)
+        bj0, bj1 = max(0, gj - half), min(Wc, gj + half + 1)
+        box = (i0 + bi0 * c, min(i1, i0 + bi1 * c), j0 + bj0 * c, min(j1, j0 + bj1 * c))
+        wl = float(wg[I_L])
+        with self._lock:
+            near = GraphRates.make(t, v, self.cost_params, wg, box, c)
+            rate = np.full((Hc, Wc), wl * length_factor(v, wg))
+            hard = np.zeros((Hc, Wc), dtype=bool)
+            rate[bi0:bi1, bj0:bj1] = near.rate
+            hard[bi0:bi1, bj0:bj1] = near.hard
+            rates = GraphRates(window, c, np.broadcast_to(np.zeros(1, dtype=bool), (i1 - i0, j1 - j0)),
+                               rate, hard)
+            far = None
+            if self.terrain_walls:
+                from ..io.common import obstacle_height_m
+
+                k = max(1, int(round(0.25 * (v.wheelbase_m + v.track_m) / res)))
+                far = far_walls(t, window, c, k, self.plane_slope_limit(), obstacle_height_m(v),
+                                math.tan(v.max_pitch_rad))
+            cmap = graph = None
+            soft_cut = False
+            for soft in ((True, False) if self.terrain_walls else (False,)):
+                cs = None
+                if soft:
+                    cs = far.copy()
+                    sw = self.soft_walls(box, c)
+                    gx, gy = gc
+                    for cx, cy, r in clear:  # the vehicle occupies its start and goal
+                        bb = self._disc_box(cx, cy, r, box)
+                        if bb is not None:
+                            X, Y = _centres(t, bb)
+                            sw = sw.copy()
+                            sw[bb[0] - box[0]:bb[1] - box[0], bb[2] - box[2]:bb[3] - box[2]] &= \
+                                ~(np.hypot(X - cx, Y - cy) <= r)
+                    cs[bi0:bi1, bj0:bj1] = _block_reduce(sw & ~near.fine_wall, c, np.any, False)
+                    for cx, cy, r in clear:
+                        ci = int(np.clip((cy - oy) / res - i0, 0, i1 - i0 - 1)) // c
+                        cj = int(np.clip((cx - ox) / res - j0, 0, j1 - j0 - 1)) // c
+                        k = int(math.ceil(r / (c * res)))
+                        cs[max(0, ci - k):ci + k + 1, max(0, cj - k):cj + k + 1] = False
+                graph = HolonomicGraph(t, v, self.cost_params, wg, coarsen=c, window=window, rates=rates,
+                                       coarse_soft=cs, fast=self.FAST_BUILD)
+                limit = graph.min_rate * (1.5 * e + 30.0)
+                cmap = graph.cost_map(gc, radius, limit, fast=self.FAST_BUILD)
+                if cmap.reached(*sc):
+                    break
+                soft_cut = self.terrain_walls and soft
+            lab = graph.regions
+            rs_, rg_ = graph.region_of(*sc), graph.region_of(*gc)
+            # hard walls are only the box's, certain collisions: a region of the goal's
+            # that reaches no side of the window inside the map is walled in
+            separated = bool(rs_ != rg_ and rs_ > 0 and rg_ > 0
+                             and not _label_on_inner_side(lab, rg_, window, (H, W)))
+            slack = opt.goal_tolerance_m + v.min_turning_radius_m * opt.goal_tolerance_rad
+            h = Heuristic(cmap, self.rs_table(), w, goal, v, slack, separated=separated,
+                          start_centre=sc, goal_centre=gc, ellipse_m=S, leave_rate=float(w[I_L]),
+                          goal_radius_m=radius, yaw_tolerance_rad=opt.goal_tolerance_rad,
+                          epsilon=opt.epsilon)
+            h.soft_cut = soft_cut and not separated
+            h.regional = True
             return h
 
     def _soft_stride(self, window) -> int:
@@ -413,3 +590,32 @@ class HeuristicBuilder:
         H, W = t.shape
         return (int(np.clip((y - oy) // t.resolution_m, 0, H - 1)),
                 int(np.clip((x - ox) // t.resolution_m, 0, W - 1)))
+
+
+def _cells(window) -> int:
+    return (window[1] - window[0]) * (window[3] - window[2])
+
+
+def _inner_sides(box, shape):
+    """Which sides of a window are inside the map (not the map's own edges): bottom
+    row, top row, left column, right column."""
+    i0, i1, j0, j1 = box
+    H, W = shape
+    return i0 > 0, i1 < H, j0 > 0, j1 < W
+
+
+def _edge_cells(a: np.ndarray, sides) -> np.ndarray:
+    """The values of the coarse cells along the inner sides of a window."""
+    bottom, top, left, right = sides
+    parts = [a[0, :]] if bottom else []
+    if top:
+        parts.append(a[-1, :])
+    if left:
+        parts.append(a[:, 0])
+    if right:
+        parts.append(a[:, -1])
+    return np.concatenate(parts) if parts else np.zeros(0, dtype=a.dtype)
+
+
+def _label_on_inner_side(lab: np.ndarray, label: int, box, shape) -> bool:
+    return bool(np.any(_edge_cells(lab, _inner_sides(box, shape)) == label))
