@@ -393,7 +393,7 @@ class _Batch:
         alpha = np.ones(nb)
         eye3 = np.eye(3)
         for _ in range(self.CLOSE):
-            todo = err >= self.CLOSED
+            todo = (err >= self.CLOSED) & (alpha >= 0.125)  # a row whose steps keep failing is left
             if not todo.any():
                 break
             Jend = self._jend(P, self._c(delta))
