@@ -59,6 +59,10 @@ class HeuristicBuilder:
     #: ``NEAR_CELLS`` cells around the goal, walls of the raw heights beyond.
     REGIONAL_CELLS = 16_000_000
     NEAR_CELLS = 1_000_000
+    #: The regional heuristic's ellipse: |p - s| + |p - g| <= (spread e + 60 m) x the grid
+    #: detour (the window heuristic's is 1.5 e + 30 m): a path that strays farther reads
+    #: the leaving bound; the window's raw heights are the regional set-up's main cost.
+    REGIONAL_SPREAD = 1.15
     CACHE = 8
     #: Direction-masked edges: a graph move only along an axis some valid heading allows
     #: at both its ends (False: soft walls only, every axis elsewhere).  Off: on the
@@ -351,7 +355,8 @@ class HeuristicBuilder:
         soft_cut = False
         S0 = (1.5 * e + 30.0) * GRID_DETOUR + 2.0 * radius
         if H * W > self.SMALL_MAP_CELLS and _cells(self._window(sc, gc, S0)) > self.REGIONAL_CELLS:
-            return self._build_regional(start, goal, w, wg, sc, gc, radius, clear, S0)
+            S1 = (self.REGIONAL_SPREAD * e + 60.0) * GRID_DETOUR + 2.0 * radius
+            return self._build_regional(start, goal, w, wg, sc, gc, radius, clear, S1)
         with self._lock:
             grow = 1.0
             while True:
@@ -517,7 +522,7 @@ class HeuristicBuilder:
                         cs[max(0, ci - k):ci + k + 1, max(0, cj - k):cj + k + 1] = False
                 graph = HolonomicGraph(t, v, self.cost_params, wg, coarsen=c, window=window, rates=rates,
                                        coarse_soft=cs, fast=self.FAST_BUILD)
-                limit = graph.min_rate * (1.5 * e + 30.0)
+                limit = graph.min_rate * (self.REGIONAL_SPREAD * e + 60.0)
                 cmap = graph.cost_map(gc, radius, limit, fast=self.FAST_BUILD)
                 if cmap.reached(*sc):
                     break

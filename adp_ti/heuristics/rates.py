@@ -212,7 +212,7 @@ def measured_heights(terrain, i0: int, i1: int, j0: int, j1: int) -> np.ndarray:
 
     src = getattr(terrain, "source", None)
     if src is not None and hasattr(src, "read_elevation"):
-        return src.read_elevation(i0, i1, j0, j1).astype(np.float32)
+        return src.read_elevation(i0, i1, j0, j1, dtype=np.float32)
     if src is not None:
         win = src.read(i0, i1, j0, j1)
         e, valid = np.array(win.elevation, dtype=np.float32), win.valid
@@ -257,19 +257,31 @@ def far_walls(terrain, window, c: int, k: int, slope_limit: float, step_m: float
     lim2 = slope_limit * slope_limit
 
     def steeper(z0, zm, zp, nm, np_):
+        zm, zp = zm.astype(np.float64), zp.astype(np.float64)
         with np.errstate(invalid="ignore", divide="ignore"):
             back = np.where(nm > 0, (z0 - zm) / (np.maximum(nm, 1) * res), 0.0)
             fwd = np.where(np_ > 0, (zp - z0) / (np.maximum(np_, 1) * res), 0.0)
         return np.maximum(np.abs(back), np.abs(fwd))
 
+    bands = []
     for m0 in range(0, Hc, per):
         m1 = min(Hc, m0 + per)
         r0, r1 = i0 + m0 * c, min(i1, i0 + m1 * c)  # the band's own rows
-        a0, a1 = max(0, r0 - k), min(H, r1 + k)
-        e = measured_heights(terrain, a0, a1, b0, b1).astype(np.float64)
-        known = np.isfinite(e)
+        bands.append((m0, m1, r0, r1, max(0, r0 - k), min(H, r1 + k)))
+    from concurrent.futures import ThreadPoolExecutor
+
+    # the next band's heights are read (decoded, for a compressed raster) while this
+    # one's walls are computed
+    pool = ThreadPoolExecutor(max_workers=1) if len(bands) > 1 else None
+    nxt = None
+    for n, (m0, m1, r0, r1, a0, a1) in enumerate(bands):
+        e32 = nxt.result() if nxt is not None else measured_heights(terrain, a0, a1, b0, b1)
+        if pool is not None and n + 1 < len(bands):
+            nxt = pool.submit(measured_heights, terrain, bands[n + 1][4], bands[n + 1][5], b0, b1)
+        e32 = np.asarray(e32, dtype=np.float32)
+        known = np.isfinite(e32)
         # step walls of the band's own cells (their neighbours are in the halo read)
-        step = _neighbour_step(e.astype(np.float32), known, res, step_m, climb)
+        step = _neighbour_step(e32, known, res, step_m, climb)
         core = step[r0 - a0:r1 - a0, j0 - b0:j1 - b0]
         out[m0:m1] |= _block_reduce(core, c, np.any, False)
         # slope walls at the sampled centres of the band's coarse cells
@@ -278,7 +290,8 @@ def far_walls(terrain, window, c: int, k: int, slope_limit: float, step_m: float
         if r.size and cols.size:
             rm, rp = np.maximum(r - k, 0), np.minimum(r + k, H - 1)
             R, C = (r - a0)[:, None], (cols - b0)[None, :]
-            z0 = e[R, C]
+            e = e32  # read at the sampled points only, in float64 below
+            z0 = e[R, C].astype(np.float64)
             gx = steeper(z0, e[R, (cm - b0)[None, :]], e[R, (cp - b0)[None, :]],
                          (cols - cm)[None, :], (cp - cols)[None, :])
             gy = steeper(z0, e[(rm - a0)[:, None], C], e[(rp - a0)[:, None], C],
@@ -286,5 +299,7 @@ def far_walls(terrain, window, c: int, k: int, slope_limit: float, step_m: float
             s2 = gx * gx + gy * gy
             with np.errstate(invalid="ignore"):
                 out[np.ix_((r - i0) // c, cj)] |= np.isfinite(s2) & (s2 > lim2)
+    if pool is not None:
+        pool.shutdown()
     return out
 

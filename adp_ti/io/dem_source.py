@@ -347,9 +347,11 @@ class DemSource(BlockedSource):
                 raise PointCloudReadError(f"cannot read {self.path} as a raster: {exc}") from None
         return self._ds
 
-    def read_elevation(self, i0: int, i1: int, j0: int, j1: int) -> np.ndarray:
-        """Raw heights (float64 metres, NaN where nodata) of rows [i0, i1) x columns
-        [j0, j1) in the Terrain frame (no filling, no layers)."""
+    def read_elevation(self, i0: int, i1: int, j0: int, j1: int, dtype=np.float64) -> np.ndarray:
+        """Raw heights (metres, NaN where nodata) of rows [i0, i1) x columns [j0, j1) in
+        the Terrain frame (no filling, no layers).  ``dtype`` float32 gives the float32
+        heights a Terrain of the DEM holds (the float64 values rounded once), without
+        the float64 copy when the z factor is 1."""
         from rasterio.windows import Window as RWindow
 
         g = self._geo
@@ -369,7 +371,8 @@ class DemSource(BlockedSource):
                                       "tile of the mosaic is missing") from None
         # the values of terrain_from_dem (float64 pixels times the z factor, NaN where
         # masked or not finite), with one float64 copy instead of three
-        E = np.ma.getdata(arr).astype(np.float64)
+        single = np.dtype(dtype) == np.float32
+        E = np.ma.getdata(arr).astype(np.float32 if single and g["fz"] == 1.0 else np.float64)
         mask = np.ma.getmaskarray(arr) | ~np.isfinite(E)
         del arr
         if g["fz"] != 1.0:
@@ -382,7 +385,7 @@ class DemSource(BlockedSource):
             E = E[::-1]
         if g["dx"] < 0:
             E = E[:, ::-1]
-        return np.ascontiguousarray(E)
+        return np.ascontiguousarray(E, dtype=np.float32 if single else np.float64)
 
     def z_reference(self) -> float:
         """A height near the map's median (the kernels' reference level, float32) from
