@@ -301,7 +301,6 @@ class _Batch:
         ii = np.arange(Mk)
         fb, fi = np.nonzero(self.fixed)
         ok = np.ones(nb, dtype=bool)
-        Rt = np.swapaxes(self.R, 1, 2)
         kk, bi = self.kk, self.bi
         for _ in range(iterations):
             P, delta = self.rollout(theta)
