@@ -165,14 +165,6 @@ LAYERS = (
     {"cli"},
     {""},  # adp_ti/__init__.py
 )
-#: The imports that still point up a layer (each a part of a cycle in KNOWN_CYCLES):
-#: the test fails when one is gone (drop it here) or a new one appears.
-KNOWN_UPWARD = {
-    ("adp_ti.model.terrain", "adp_ti.io.dem"), ("adp_ti.model.terrain", "adp_ti.io.gridding"),
-    ("adp_ti.model.terrain", "adp_ti.io.points"),  # Terrain.from_points / from_dem
-}
-
-
 def _layer_of(module: str) -> int:
     parts = module.split(".")
     name = parts[1] if len(parts) > 1 else ""
@@ -194,7 +186,7 @@ def test_import_boundaries(tmp_path):
     weights (and doctor); matplotlib only in plotting; open3d / laspy / rasterio / pyproj
     only in the ingestion module; and none of them, nor scipy, at import time outside
     the kernels.  And imports point down :data:`LAYERS`, lazy ones inside functions
-    included (beyond :data:`KNOWN_UPWARD`)."""
+    included: none points up."""
     files = list((REPO / "adp_ti").rglob("*.py")) + list((REPO / "kernels").rglob("*.py"))
     bad = []
     for f in files:
@@ -206,8 +198,7 @@ def test_import_boundaries(tmp_path):
                 bad.append((rel, mod, "at import time"))
     assert not bad, bad
     up = _upward_imports(_module_import_graph({"adp_ti": REPO / "adp_ti", "adp_ti.kernels": REPO / "kernels"}))
-    assert not up - KNOWN_UPWARD, f"imports up a layer: {sorted(up - KNOWN_UPWARD)}"
-    assert not KNOWN_UPWARD - up, f"no longer up a layer (drop them from KNOWN_UPWARD): {sorted(KNOWN_UPWARD - up)}"
+    assert not up, f"imports up a layer: {sorted(up)}"
     # the layer rule can fail: a lazy import of the search from the model
     pkg = tmp_path / "adp_ti"
     (pkg / "model").mkdir(parents=True)
@@ -567,30 +558,17 @@ def _reachable(graph: dict[str, set[str]], start: str) -> set[str]:
     return seen
 
 
-#: The import cycles that remain (imports inside functions counted), each with what makes
-#: it: the test fails when one of them is gone (drop it here) or a new one appears.
-KNOWN_CYCLES = {
-    frozenset({"adp_ti.model.terrain", "adp_ti.io.dem", "adp_ti.io.gridding", "adp_ti.io.layers",
-               "adp_ti.io.points"}):
-        "Terrain.from_points / Terrain.from_dem hand over to the ingestion, which builds Terrains",
-}
-
-
 def test_no_import_cycle_among_the_package_modules(tmp_path):
     """The package's modules import in one direction: the import graph (built from the
     source with ``ast``, every import counted, lazy ones inside functions included) has
-    no cycle beyond :data:`KNOWN_CYCLES`, the ``adp_ti/cli/`` and ``adp_ti/batch/``
-    packages included."""
+    no cycle, the ``adp_ti/cli/`` and ``adp_ti/batch/`` packages included."""
     graph = _module_import_graph({"adp_ti": REPO / "adp_ti", "adp_ti.kernels": REPO / "kernels"})
     assert {"adp_ti.planner", "adp_ti.search.astar", "adp_ti.kernels.layout"} <= set(graph)
     assert "adp_ti.model.terrain" in graph["adp_ti.evaluation.base"]  # edges are found
     assert "adp_ti.batch.local" in graph["adp_ti.batch.ray_engine"]  # lazy ones too
     assert "adp_ti.cli.plan" in graph
     cycles = _import_cycles(graph)
-    new = [sorted(c) for c in cycles - set(KNOWN_CYCLES)]
-    assert not new, f"import cycles: {new}"
-    gone = [sorted(c) for c in set(KNOWN_CYCLES) - cycles]
-    assert not gone, f"no longer cycles (drop them from KNOWN_CYCLES): {gone}"
+    assert not cycles, f"import cycles: {sorted(sorted(c) for c in cycles)}"
 
     # the check can fail: a package whose __init__ re-exports a submodule that imports the
     # package back is a cycle, and so is the same import inside a function or for typing

@@ -162,6 +162,8 @@ def test_robust_range_stays_below_the_outliers():
 def _box_terrain(half=4.0, L=60.0, seed=0):
     """A box of side 2 ``half`` standing 2 m on an L x L square of ground, gridded at
     0.5 m from about 33 points per square metre: its rim mixes ground and roof points."""
+    from adp_ti.io import terrain_from_points
+
     rng = np.random.default_rng(seed)
     n, x0, y0 = int(33 * L * L), 500000.0, 4000000.0
     x, y = x0 + rng.random(n) * L, y0 + rng.random(n) * L
@@ -169,7 +171,7 @@ def _box_terrain(half=4.0, L=60.0, seed=0):
     c = 0.5 * L + 0.2  # edges inside cells
     box = (np.abs(x - x0 - c) < half) & (np.abs(y - y0 - c) < half)
     z[box] += 2.0
-    return adp_ti.Terrain.from_points(np.column_stack([x, y, z]), 0.5)
+    return terrain_from_points(np.column_stack([x, y, z]), 0.5)
 
 
 def _captured_layers_figure(t, path):

@@ -397,9 +397,9 @@ def test_from_points_refuses_a_string_resolution(rng):
     pts = np.column_stack([rng.random(400) * 10, rng.random(400) * 10, rng.random(400) * 0.1])
     for res in ("0.5", True, float("nan"), [0.5]):
         with pytest.raises(ConfigError, match="resolution_m") as ei:
-            Terrain.from_points(pts, res)
+            aio.terrain_from_points(pts, res)
         one_line(ei.value)
-    assert Terrain.from_points(pts, np.float64(1.0)).resolution_m == 1.0
+    assert aio.terrain_from_points(pts, np.float64(1.0)).resolution_m == 1.0
 
 
 def test_infinite_variance_refused():

@@ -284,12 +284,12 @@ def _bounded_python(body: str, timeout=60):
 def test_huge_filter_sizes_cost_no_more_than_the_grid(kw):
     out = _bounded_python(f"""
         import numpy as np
-        from adp_ti import Terrain
+        from adp_ti.io import terrain_from_points
         rng = np.random.default_rng(0)
         P = np.c_[rng.random(4000) * 50, rng.random(4000) * 50, rng.random(4000) * 0.2]
         P = P[np.hypot(P[:, 0] - 25, P[:, 1] - 25) > 8]  # a hole to fill
         m0, t0 = peak_mib(), time.time()
-        t = Terrain.from_points(P, 1.0, {kw})
+        t = terrain_from_points(P, 1.0, {kw})
         print("RESULT", t.elevation.shape, time.time() - t0, peak_mib() - m0)
     """)
     line = [ln for ln in out.splitlines() if ln.startswith("RESULT")][0].split(")")[1].split()
@@ -299,11 +299,11 @@ def test_huge_filter_sizes_cost_no_more_than_the_grid(kw):
 def test_a_clamped_fill_gives_the_same_layers(rng):
     """The fill's clamp changes nothing: on a 50 x 50 grid a box of half-width 49 holds
     every cell, and a fill radius of 10 km gives what 49 m (no clamp) gives."""
-    from adp_ti import Terrain
+    from adp_ti.io import terrain_from_points
 
     P = np.c_[rng.random(3000) * 50, rng.random(3000) * 50, rng.random(3000) * 0.5]
     P = P[np.hypot(P[:, 0] - 25, P[:, 1] - 25) > 10]
-    a, b = Terrain.from_points(P, 1.0, max_fill_m=1e4), Terrain.from_points(P, 1.0, max_fill_m=49.0)
+    a, b = terrain_from_points(P, 1.0, max_fill_m=1e4), terrain_from_points(P, 1.0, max_fill_m=49.0)
     assert a.elevation.shape == (50, 50)
     for k in ("elevation", "obstacles", "valid"):
         assert np.array_equal(np.asarray(getattr(a, k)), np.asarray(getattr(b, k)), equal_nan=True), k
@@ -529,11 +529,11 @@ def test_a_steep_slope_is_told_as_its_tilt_not_a_wrapped_angle(yaw, word):
 
 @pytest.mark.parametrize("res", [5e-324, 1e-9, 1e300])
 def test_a_gridding_resolution_outside_a_terrains_bounds_is_one_line(rng, res):
-    from adp_ti import Terrain
+    from adp_ti.io import terrain_from_points
 
     P = np.c_[rng.random(400) * 50, rng.random(400) * 50, rng.random(400) * 0.2]
     with pytest.raises(ConfigError, match="resolution_m must lie in") as info:
-        Terrain.from_points(P, res)
+        terrain_from_points(P, res)
     one_line(info.value)
 
 

@@ -44,12 +44,12 @@ def test_unknown_option_names_the_valid_ones():
 
 def test_options_dataclass_and_keywords_agree(rng):
     pts = _cloud(rng)
-    a = Terrain.from_points(pts, 1.0, aio.IngestOptions(statistic="min", max_object_m=0))
-    b = Terrain.from_points(pts, 1.0, statistic="min", max_object_m=0)
+    a = aio.terrain_from_points(pts, 1.0, aio.IngestOptions(statistic="min", max_object_m=0))
+    b = aio.terrain_from_points(pts, 1.0, statistic="min", max_object_m=0)
     for name in LAYERS:
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     # keywords override the dataclass
-    c = Terrain.from_points(pts, 1.0, aio.IngestOptions(statistic="max"), statistic="min", max_object_m=0)
+    c = aio.terrain_from_points(pts, 1.0, aio.IngestOptions(statistic="max"), statistic="min", max_object_m=0)
     np.testing.assert_array_equal(c.elevation, a.elevation)
 
 
@@ -170,7 +170,7 @@ def test_dem_with_zero_pixel_size_is_a_typed_error(tmp_path):
     d = tmp_path / "z.asc"
     d.write_text("ncols 4\nnrows 4\nxllcorner 0\nyllcorner 0\ncellsize 0\n" + "0 0 0 0\n" * 4)
     with pytest.raises(PointCloudReadError, match="pixel size is 0.0 x 0.0"):
-        Terrain.from_dem(d)
+        aio.terrain_from_dem(d)
 
 
 # ---------------------------------------------------------------------------------------
@@ -184,7 +184,7 @@ def test_nice_resolution_and_spacing(rng):
     # 1 point per 4 m^2 on a 100 m square -> spacing 2 m
     n = 2500
     pts = np.column_stack([rng.random(n) * 100, rng.random(n) * 100, np.zeros(n)])
-    t = Terrain.from_points(pts, 4.0)
+    t = aio.terrain_from_points(pts, 4.0)
     s, area = point_spacing(t.count, 4.0)
     assert 1.9 < s < 2.1 and 9000 < area <= 10100
 
@@ -194,12 +194,12 @@ def test_too_fine_resolution_warns_and_suggests_one(rng):
     pts = np.column_stack([rng.random(n) * 100, rng.random(n) * 100, rng.random(n) * 0.01])
     with pytest.warns(aio.IngestWarning, match=r"far finer than the point spacing \(about 2 m.*"
                                                r"try a resolution of 2 m"):
-        t = Terrain.from_points(pts, 0.5)
+        t = aio.terrain_from_points(pts, 0.5)
     assert "far finer" in t.metadata["ingest"]["warnings"][0]
     assert any("warning   resolution 0.5 m" in ln for ln in aio.summary_lines(t))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        t = Terrain.from_points(pts, 2.0)  # about one point per cell: no warning
+        t = aio.terrain_from_points(pts, 2.0)  # about one point per cell: no warning
     assert t.metadata["ingest"]["warnings"] == []
 
 
@@ -314,7 +314,7 @@ def test_colour_bars_are_as_tall_as_their_maps(tmp_path, rng):
 
     n = 20000
     pts = np.column_stack([rng.random(n) * 20, rng.random(n) * 200, rng.normal(0, 0.02, n)])
-    t = Terrain.from_points(pts, 0.5)
+    t = aio.terrain_from_points(pts, 0.5)
     seen = {}
     real_close = plt.close
 

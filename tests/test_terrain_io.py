@@ -92,7 +92,7 @@ def test_plane_is_exact(statistic):
     k = 3
     pts = np.column_stack([np.repeat(X.ravel(), k), np.repeat(Y.ravel(), k),
                            np.repeat((a * X + b * Y + c).ravel(), k)])
-    t = Terrain.from_points(pts, RES, statistic=statistic)
+    t = tio.terrain_from_points(pts, RES, statistic=statistic)
     assert t.shape == (20, 30) and t.origin_m == (0.0, 0.0)
     np.testing.assert_allclose(t.elevation, a * X + b * Y + c, atol=1e-5)
     assert np.all(t.count == k)
@@ -119,7 +119,7 @@ def test_statistics_match_a_per_cell_numpy_reference(rng):
     ref = {"min": np.min, "max": np.max, "mean": np.mean, "median": np.median,
            "p10": lambda z: np.percentile(z, 10), 37.5: lambda z: np.percentile(z, 37.5)}
     for stat, fn in ref.items():
-        t = Terrain.from_points(pts[rng.permutation(len(pts))], RES, statistic=stat)
+        t = tio.terrain_from_points(pts[rng.permutation(len(pts))], RES, statistic=stat)
         want = np.array([[fn(pts[(i == a) & (j == b), 2]) for b in range(nx)] for a in range(ny)])
         np.testing.assert_allclose(t.elevation, want, atol=1e-5, err_msg=str(stat))
     var = np.array([[np.var(pts[(i == a) & (j == b), 2], ddof=1) if counts[a, b] > 1 else 0.0
@@ -136,11 +136,11 @@ def test_noisy_plane_within_three_sigma(rng):
     plane = a * X + b * Y + 10.0
     # spread inside a cell: noise plus the plane's slope over a cell (uniform: res^2/12)
     s_tot = math.sqrt(sigma**2 + (a**2 + b**2) * RES**2 / 12)
-    mean_t = Terrain.from_points(pts, RES, statistic="mean")
+    mean_t = tio.terrain_from_points(pts, RES, statistic="mean")
     z = np.abs(mean_t.elevation - plane) / (s_tot / math.sqrt(n))  # in standard errors
     # per cell within 3 sigma (99.7 %); over 384 cells allow 1 %, none beyond 4.5 sigma
     assert np.mean(z > 3) < 0.01 and z.max() < 4.5
-    default = Terrain.from_points(pts, RES)  # p10: biased low by ~1.28 sigma, within 3 sigma
+    default = tio.terrain_from_points(pts, RES)  # p10: biased low by ~1.28 sigma, within 3 sigma
     assert np.max(np.abs(default.elevation - plane)) < 3 * s_tot
     assert np.all(default.elevation < plane + 0.5 * s_tot)
     assert abs(np.median(default.variance) / s_tot**2 - 1) < 0.2
@@ -154,7 +154,7 @@ def test_step_with_two_plateaus(rng, h):
     """z = 0 for x < 10 m, h beyond; a low step stays terrain, a tall one is an obstacle
     only along its upper edge."""
     pts = cell_points(40, 12, 5, rng, lambda x, y: np.where(x < 10.0, 0.0, h))
-    t = Terrain.from_points(pts, RES)
+    t = tio.terrain_from_points(pts, RES)
     left, right = t.elevation[:, :20], t.elevation[:, 20:]
     np.testing.assert_allclose(left, 0.0, atol=1e-6)
     np.testing.assert_allclose(right, h, atol=1e-6)
@@ -177,7 +177,7 @@ def test_box_on_flat_ground_is_an_obstacle(rng, aligned):
     off = 0.0 if aligned else 0.23
     x0, y0 = 9.0 + off, 8.0 + off
     pts = _flat_with_box(rng, x0, x0 + 2.0, y0, y0 + 2.0, 1.0)
-    t = Terrain.from_points(pts, RES)
+    t = tio.terrain_from_points(pts, RES)
     X, Y = centres(40, 40)
     full = (X - RES / 2 >= x0) & (X + RES / 2 <= x0 + 2) & (Y - RES / 2 >= y0) & (Y + RES / 2 <= y0 + 2)
     touch = (X + RES / 2 > x0) & (X - RES / 2 < x0 + 2) & (Y + RES / 2 > y0) & (Y - RES / 2 < y0 + 2)
@@ -194,13 +194,13 @@ def test_box_on_flat_ground_is_an_obstacle(rng, aligned):
 def test_low_box_stays_terrain_and_threshold_follows_the_vehicle(rng):
     pts = _flat_with_box(rng, 9.13, 11.13, 9.13, 11.13, 0.25)
     assert tio.obstacle_height_m() == Vehicle().ground_clearance_m
-    t = Terrain.from_points(pts, RES)
+    t = tio.terrain_from_points(pts, RES)
     assert not t.obstacles.any()
     low = Vehicle(ground_clearance_m=0.15)
-    t_low = Terrain.from_points(pts, RES, vehicle=low)
+    t_low = tio.terrain_from_points(pts, RES, vehicle=low)
     assert t_low.obstacles.any()
     assert t_low.metadata["ingest"]["obstacle_height_m"] == pytest.approx(0.15)
-    assert Terrain.from_points(pts, RES, obstacle_m=0.1).obstacles.any()
+    assert tio.terrain_from_points(pts, RES, obstacle_m=0.1).obstacles.any()
 
 
 def test_building_becomes_a_solid_obstacle_and_a_mound_does_not(rng):
@@ -211,7 +211,7 @@ def test_building_becomes_a_solid_obstacle_and_a_mound_does_not(rng):
     roof = (np.abs(pts[:, 0] - 20) < 5) & (np.abs(pts[:, 1] - 20) < 5)
     pts[roof, 2] += 5.0
     r = np.hypot(pts[:, 0] - 20, pts[:, 1] - 20)
-    t = Terrain.from_points(pts, RES)
+    t = tio.terrain_from_points(pts, RES)
     X, Y = centres(size, size)
     inner = (np.abs(X - 20) < 4.5) & (np.abs(Y - 20) < 4.5)
     outside = (np.abs(X - 20) > 5.6) | (np.abs(Y - 20) > 5.6)
@@ -221,7 +221,7 @@ def test_building_becomes_a_solid_obstacle_and_a_mound_does_not(rng):
         mound = cell_points(size, size, per_cell, rng, noise=0.02)
         r = np.hypot(mound[:, 0] - 20, mound[:, 1] - 20)
         mound[:, 2] += 3.0 * np.exp(-(r / 6.0) ** 2)  # steepest slope ~0.3
-        assert not Terrain.from_points(mound, RES).obstacles.any(), per_cell
+        assert not tio.terrain_from_points(mound, RES).obstacles.any(), per_cell
 
 
 def test_tree_crown_over_ground_is_an_obstacle(rng):
@@ -229,7 +229,7 @@ def test_tree_crown_over_ground_is_an_obstacle(rng):
     r = np.hypot(pts[:, 0] - 10, pts[:, 1] - 10)
     crown = (r < 2.5) & (rng.random(len(pts)) < 0.6)  # 40 % of crown shots reach the ground
     pts[crown, 2] += 6.0 + rng.random(int(crown.sum()))
-    t = Terrain.from_points(pts, RES)
+    t = tio.terrain_from_points(pts, RES)
     X, Y = centres(40, 40)
     rc = np.hypot(X - 10, Y - 10)
     assert t.obstacles[rc < 2.0].mean() > 0.95
@@ -244,7 +244,7 @@ def test_hole_filling_and_switch(rng):
     far_c = (X > 12.0) & (Y > 12.0)  # a 6 m x 6 m data gap in the corner
     keep = ~(((np.abs(pts[:, 0] - 7.5) < 1.0) & (np.abs(pts[:, 1] - 7.5) < 1.0))
              | ((pts[:, 0] > 12.0) & (pts[:, 1] > 12.0)))
-    t = Terrain.from_points(pts[keep], RES, max_fill_m=2.0)
+    t = tio.terrain_from_points(pts[keep], RES, max_fill_m=2.0)
     assert np.all(t.valid[hole_c] == FILLED)
     assert np.all(t.count[hole_c] == 0)
     np.testing.assert_allclose(t.elevation[hole_c], f(X, Y)[hole_c], atol=0.15)
@@ -255,7 +255,7 @@ def test_hole_filling_and_switch(rng):
     fil = t.valid == FILLED
     meas = t.valid == MEASURED
     assert t.uncertainty[fil].min() >= 0.5 > t.uncertainty[meas].max()
-    off = Terrain.from_points(pts[keep], RES, fill_holes=False)
+    off = tio.terrain_from_points(pts[keep], RES, fill_holes=False)
     assert not np.any(off.valid == FILLED)
     assert np.all(off.valid[hole_c] == UNKNOWN) and np.all(np.isnan(off.elevation[hole_c]))
     np.testing.assert_array_equal(off.elevation[meas], t.elevation[meas])
@@ -266,7 +266,7 @@ def test_uncertainty_scale(rng):
     sparse = cell_points(20, 20, 1, rng, noise=0.0)
     dense = cell_points(20, 20, 20, rng, noise=0.0)
     rough = cell_points(20, 20, 20, rng, noise=0.1)
-    u = [Terrain.from_points(p, RES).uncertainty for p in (sparse, dense, rough)]
+    u = [tio.terrain_from_points(p, RES).uncertainty for p in (sparse, dense, rough)]
     for x in u:
         assert x.min() >= 0 and x.max() <= 1
     assert np.median(u[0]) > np.median(u[1])
@@ -304,22 +304,22 @@ PROP = settings(max_examples=25, deadline=None,
 def test_shuffling_points_changes_nothing(pts, rnd):
     perm = list(range(len(pts)))
     rnd.shuffle(perm)
-    layers_equal(Terrain.from_points(pts, RES), Terrain.from_points(pts[perm], RES))
+    layers_equal(tio.terrain_from_points(pts, RES), tio.terrain_from_points(pts[perm], RES))
 
 
 @PROP
 @given(lattice_clouds(), st.integers(-7, 7), st.integers(-7, 7))
 def test_shifting_by_whole_cells_shifts_the_layers(pts, kx, ky):
-    a = Terrain.from_points(pts, RES)
+    a = tio.terrain_from_points(pts, RES)
     moved = pts + [kx * RES, ky * RES, 0.0]
-    b = Terrain.from_points(moved, RES)
+    b = tio.terrain_from_points(moved, RES)
     for name in LAYERS:
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
     assert b.origin_m == (a.origin_m[0] + kx * RES, a.origin_m[1] + ky * RES)
     # in a fixed frame the per-cell layers move by (ky, kx) cells
     bounds = (-4.0, -4.0, 20.0, 20.0)
-    fa = Terrain.from_points(pts, RES, bounds=bounds)
-    fb = Terrain.from_points(moved, RES, bounds=bounds)
+    fa = tio.terrain_from_points(pts, RES, bounds=bounds)
+    fb = tio.terrain_from_points(moved, RES, bounds=bounds)
     ca = np.roll(fa.count, (ky, kx), axis=(0, 1))
     np.testing.assert_array_equal(ca, fb.count)
     m = fb.valid == MEASURED
@@ -338,9 +338,9 @@ def test_count_sums_to_finite_points_in_bounds(pts, xmax, ymax, n_bad):
              (pts[:, 1] >= 0) & (pts[:, 1] < math.ceil(ymax / RES - 1e-9) * RES)
     if inside.sum() < tio.MIN_POINTS:
         with pytest.raises(DegenerateInput):
-            Terrain.from_points(cloud, RES, bounds=bounds)
+            tio.terrain_from_points(cloud, RES, bounds=bounds)
         return
-    t = Terrain.from_points(cloud, RES, bounds=bounds)
+    t = tio.terrain_from_points(cloud, RES, bounds=bounds)
     meta = t.metadata["ingest"]
     assert int(t.count.sum()) == int(inside.sum()) == meta["points_gridded"]
     assert meta["dropped_nonfinite"] == n_bad
@@ -359,8 +359,8 @@ def test_nan_rows_change_nothing_but_the_dropped_count(pts, bad_values, rnd):
     dirty = np.vstack([pts, rows])
     order = list(range(len(dirty)))
     rnd.shuffle(order)
-    a = Terrain.from_points(pts, RES)
-    b = Terrain.from_points(dirty[order], RES)
+    a = tio.terrain_from_points(pts, RES)
+    b = tio.terrain_from_points(dirty[order], RES)
     layers_equal(a, b)
     assert a.metadata["ingest"]["dropped_nonfinite"] == 0
     assert b.metadata["ingest"]["dropped_nonfinite"] == len(bad_values)
@@ -380,7 +380,7 @@ def test_every_format_round_trips(tmp_path, rng, ext):
     tol = {"las": 6e-4, "laz": 6e-4, "pcd": 1e-4}.get(ext, 1e-9)
     np.testing.assert_allclose(got, pts, atol=tol)
     assert rep.points_kept == len(pts) and rep.dropped_total == 0
-    assert Terrain.from_points(got, RES).count.sum() == len(pts)
+    assert tio.terrain_from_points(got, RES).count.sum() == len(pts)
 
 
 def test_open3d_keeps_nan_and_we_drop_and_count_them(tmp_path, rng):
@@ -454,7 +454,7 @@ def test_dem_row_order_nodata_and_origin(tmp_path):
     arr = np.tile(np.arange(H, dtype=np.float32)[::-1, None], (1, W))  # row 0 (north) highest
     arr[5, 7] = -9999.0
     f = write_dem(tmp_path / "d.tif", arr, left=1000.0, top=2000.0, px=2.0, nodata=-9999.0)
-    t = Terrain.from_dem(f)
+    t = tio.terrain_from_dem(f)
     assert t.shape == (H, W) and t.resolution_m == 2.0
     assert t.origin_m == (1000.0, 2000.0 - 2.0 * H)
     np.testing.assert_allclose(t.elevation[0], 0.0)      # south row
@@ -462,7 +462,7 @@ def test_dem_row_order_nodata_and_origin(tmp_path):
     i_nd = H - 1 - 5
     assert t.valid[i_nd, 7] == FILLED and t.valid.sum() == (H * W - 1) * MEASURED + FILLED
     assert abs(t.elevation[i_nd, 7] - (H - 1 - 5)) < 1.0
-    t_off = Terrain.from_dem(f, fill_holes=False)
+    t_off = tio.terrain_from_dem(f, fill_holes=False)
     assert t_off.valid[i_nd, 7] == UNKNOWN and np.isnan(t_off.elevation[i_nd, 7])
     assert t.height_at(1000.0 + 15.0, 2000.0 - 1.0) == pytest.approx(H - 1, abs=1e-5)
 
@@ -480,7 +480,7 @@ def test_dem_in_feet_and_resampling(tmp_path):
 def test_dem_wall_is_an_obstacle(tmp_path):
     arr = np.zeros((30, 30), dtype=np.float32)
     arr[10:14, 10:14] = 2.0  # a 4 m block on 1 m pixels
-    t = Terrain.from_dem(write_dem(tmp_path / "w.tif", arr))
+    t = tio.terrain_from_dem(write_dem(tmp_path / "w.tif", arr))
     blk = np.zeros((30, 30), bool)
     blk[10:14, 10:14] = True
     blk = blk[::-1]
@@ -551,16 +551,16 @@ def test_all_points_non_finite(tmp_path):
     with pytest.raises(DegenerateInput, match="NaN, infinite"):
         tio.load_points(tio.write_points(tmp_path / "nan.ply", pts))
     with pytest.raises(DegenerateInput, match="NaN or infinite"):
-        Terrain.from_points(pts, RES)
+        tio.terrain_from_points(pts, RES)
 
 
 def test_too_few_points_and_one_cell(tmp_path):
     with pytest.raises(DegenerateInput, match="at least"):
-        Terrain.from_points(np.array([[0.0, 0.0, 0.0], [3.0, 3.0, 1.0]]), RES)
+        tio.terrain_from_points(np.array([[0.0, 0.0, 0.0], [3.0, 3.0, 1.0]]), RES)
     with pytest.raises(DegenerateInput, match="one"):
-        Terrain.from_points(np.array([[0.1, 0.1, 0.0], [0.2, 0.3, 1.0], [0.4, 0.2, 2.0]]), RES)
+        tio.terrain_from_points(np.array([[0.1, 0.1, 0.0], [0.2, 0.3, 1.0], [0.4, 0.2, 2.0]]), RES)
     with pytest.raises(DegenerateInput, match="at least 2 x 2"):
-        Terrain.from_points(np.array([[0.1, 0.1, 0.0], [5.2, 0.3, 1.0], [9.4, 0.2, 2.0]]), RES)
+        tio.terrain_from_points(np.array([[0.1, 0.1, 0.0], [5.2, 0.3, 1.0], [9.4, 0.2, 2.0]]), RES)
     f = tio.write_points(tmp_path / "two.xyz", np.array([[0.0, 0.0, 0.0], [3.0, 3.0, 1.0]]))
     with pytest.raises(DegenerateInput, match="at least 3"):
         tio.load_points(f)
@@ -569,15 +569,15 @@ def test_too_few_points_and_one_cell(tmp_path):
 @pytest.mark.parametrize("res", [0.0, -1.0, float("nan"), float("inf"), "fine"])
 def test_invalid_resolution(rng, res):
     with pytest.raises(ConfigError, match="resolution"):
-        Terrain.from_points(cell_points(4, 4, 2, rng), res)
+        tio.terrain_from_points(cell_points(4, 4, 2, rng), res)
 
 
 def test_absurd_resolution_is_refused_before_allocating(rng):
     pts = cell_points(8, 8, 2, rng) * 1000.0  # a 4 km x 4 km cloud
     with pytest.raises(InputTooLarge, match="memory budget"):
-        Terrain.from_points(pts, 1e-4)
+        tio.terrain_from_points(pts, 1e-4)
     with pytest.raises(InputTooLarge):
-        Terrain.from_points(pts, 1.0, memory_budget=1024**2)
+        tio.terrain_from_points(pts, 1.0, memory_budget=1024**2)
 
 
 def test_point_count_over_budget(tmp_path, rng):
@@ -589,7 +589,7 @@ def test_point_count_over_budget(tmp_path, rng):
 def test_dem_all_nodata(tmp_path):
     f = write_dem(tmp_path / "nd.tif", np.full((8, 8), -9999.0), nodata=-9999.0)
     with pytest.raises(DegenerateInput, match="nodata"):
-        Terrain.from_dem(f)
+        tio.terrain_from_dem(f)
 
 
 def test_degree_crs_is_refused(tmp_path, rng):
@@ -601,7 +601,7 @@ def test_degree_crs_is_refused(tmp_path, rng):
     d = write_dem(tmp_path / "geo.tif", np.zeros((8, 8)), left=-123.0, top=44.0, px=0.001,
                   crs="EPSG:4326")
     with pytest.raises(DegenerateInput, match="reproject"):
-        Terrain.from_dem(d)
+        tio.terrain_from_dem(d)
     with pytest.raises(DegenerateInput, match="reproject"):
         tio.load_points(f, units="degree")
 
@@ -642,7 +642,7 @@ def test_feet_tile_comes_out_in_metres(autzen_feet):
     assert 123.0 < pts[:, 2].min() < 125.0 and 157.5 < pts[:, 2].max() < 160.0
     span = pts.max(axis=0) - pts.min(axis=0)
     assert 350 < span[0] < 370 and 165 < span[1] < 180
-    t = Terrain.from_points(pts, 1.0, report=rep)
+    t = tio.terrain_from_points(pts, 1.0, report=rep)
     e = t.elevation[np.isfinite(t.elevation)]
     assert 123.0 < e.min() < 126.0 and 145.0 < e.max() < 160.0
     assert t.metadata["ingest"]["load"]["units_xy"] == "foot"
@@ -663,9 +663,9 @@ def test_feet_tile_obstacles_where_buildings_and_trees_are(autzen_feet):
     f, pts, rep = autzen_feet
     laspy = pytest.importorskip("laspy")
     cls = np.asarray(laspy.read(str(f)).classification)
-    ground = Terrain.from_points(pts[cls == 2], 2.0, max_object_m=0, max_fill_m=20.0)
+    ground = tio.terrain_from_points(pts[cls == 2], 2.0, max_object_m=0, max_fill_m=20.0)
     hag = pts[:, 2] - ground.height_at(pts[:, 0], pts[:, 1])
-    t = Terrain.from_points(pts, 1.0)
+    t = tio.terrain_from_points(pts, 1.0)
     i, j = t.world_to_cell(pts[:, 0], pts[:, 1])
     flat = i * t.width + j
     tall = np.zeros(t.height * t.width, bool)
@@ -686,7 +686,7 @@ def test_a_path_is_planned_across_the_feet_tile(autzen_feet):
     import adp_ti
 
     _, pts, rep = autzen_feet
-    t = Terrain.from_points(pts, 1.0, report=rep)
+    t = tio.terrain_from_points(pts, 1.0, report=rep)
     free = (t.valid == MEASURED) & (t.obstacle_distance_m > 6.0)
     lab, _ = ndimage.label(free)
     biggest = np.argmax(np.bincount(lab.ravel())[1:]) + 1

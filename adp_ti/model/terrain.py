@@ -22,6 +22,9 @@ source CRS is ``metres / unit_m`` (see docs/ingestion.md, "CRS and GIS output").
 Derived once and cached: the obstacle distance field (distance from each cell
 centre to the nearest blocked cell centre, ``FAR_M`` beyond ``OBSTACLE_HORIZON_M``) and
 the hazard distance field.
+
+Point clouds and DEMs become Terrains in the ingestion, a layer above this module:
+:func:`adp_ti.io.terrain_from_points`, :func:`adp_ti.io.terrain_from_dem`.
 """
 
 from __future__ import annotations
@@ -478,24 +481,6 @@ class Terrain:
             f"origin_m={self.origin_m}, obstacles={int(self.obstacles.sum())}, "
             f"hazards={len(self.hazards)})"
         )
-
-    # ---- ingestion (adp_ti.io; imported lazily) -----------------------------------------
-    @classmethod
-    def from_points(cls, points, resolution_m: float = 0.5, options=None, **kw) -> "Terrain":
-        """Grid an (N, 3) point array in metres; options as an
-        :class:`adp_ti.io.IngestOptions` and/or its field names; see
-        :func:`adp_ti.io.points.terrain_from_points`."""
-        from ..io.gridding import check_resolution
-        from ..io.points import terrain_from_points
-
-        return terrain_from_points(points, check_resolution(resolution_m), options, **kw)
-
-    @classmethod
-    def from_dem(cls, path, options=None, **kw) -> "Terrain":
-        """Read a DEM raster; see :func:`adp_ti.io.dem.terrain_from_dem`."""
-        from ..io.dem import terrain_from_dem
-
-        return terrain_from_dem(path, options, **kw)
 
 
 #: Bounds on ``unit_m``: a micrometre to 1,000 km per CRS unit (anything else is a mistake).
