@@ -45,7 +45,7 @@ def split_chunks(items: list, workers: int, chunk_size=None) -> list:
     ``chunk_size`` cuts them evenly; by default the chunks shrink as the batch drains
     (guided scheduling: each holds a quarter of the remaining queries per worker, at
     most 16), so that the last ones are single queries and no worker waits long for
-    another's final chunk: a few queries cost 50 times the median."""
+    another's final chunk: a few queries cost many times the median."""
     if chunk_size is not None:
         chunk_size = positive_int(chunk_size, "chunk_size")
         return [items[a:a + chunk_size] for a in range(0, len(items), chunk_size)]

@@ -44,11 +44,9 @@ DEFAULT_ACTIVE = 32
 def default_active() -> int:
     """Queries interleaved by default: ``DEFAULT_ACTIVE`` on a GPU, 1 on the CPU.
 
-    On the CPU, interleaving measured no consistent gain (``adp-ti bench batch``: plans/s
-    from k = 1 to 64 queries side by side within -22 % and +8 % of k = 1,
-    docs/benchmarks.md):
-    a query's Python work per node dominates, and the longest queries set the number of
-    rounds, so most shared launches stay small."""
+    On the CPU interleaving gains nothing consistent (``adp-ti bench batch``,
+    docs/benchmarks.md): a query's Python work per node dominates, and the longest
+    queries set the number of rounds, so most shared launches stay small."""
     from ..evaluation import runtime
 
     return 1 if runtime.info()["arch"] in runtime.CPU_ARCH_NAMES else DEFAULT_ACTIVE

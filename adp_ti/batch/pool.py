@@ -145,8 +145,8 @@ def _soft_walls_for_workers(folder, planner_kwargs: dict) -> Optional[str]:
     only when this process already runs Taichi on the CPU and the workers will too (so
     nothing here is initialised on a worker's behalf, and the kernel and its inputs are
     the workers' own), from the main thread (not beside another thread's kernels).  Each
-    worker then neither loads the soft-wall kernel nor does its work (about 0.25 s of
-    CPU on its first query on the 2-core VM, docs/benchmarks.md)."""
+    worker then neither loads the soft-wall kernel nor does its work on its first
+    query."""
     from ..evaluation import runtime
 
     kw = dict(planner_kwargs)

@@ -61,10 +61,10 @@ def default_workers() -> int:
 
 #: A worker's start-up before this process has seen one: seconds from its start to its
 #: ready message (interpreter, imports, Taichi, kernels from the offline cache, the
-#: planner; 1.7-2.9 s on the 2-core VM, docs/batch.md).
+#: planner); a prior, replaced by the starts this process sees (docs/batch.md).
 DEFAULT_STARTUP_S = 2.5
 #: What a worker's first query costs beyond a warm process's (first imports of SciPy's
-#: graph code, first launches): about 0.3 s of CPU on the 2-core VM.
+#: graph code, first launches), in seconds of CPU.
 FIRST_QUERY_S = 0.3
 #: A worker is started only where the model says it shortens the batch by this much.
 REPAY_MARGIN = 0.85

@@ -477,7 +477,7 @@ def bench_guidance(
     n: int = typer.Option(256, "-n", help="Seeded queries per paper scene."),
     density: List[str] = DENSITIES_OPT,
     seed: int = typer.Option(0, help="Query seed."),
-    hills: bool = typer.Option(True, help="Include the 2 km hills query (~30 s, 1.4 GiB)."),
+    hills: bool = typer.Option(True, help="Include the 1.6 km query across hills on a 2 km x 2 km map at 0.5 m."),
     lazy: bool = typer.Option(False, "--lazy", help="Plan with lazy=True (children evaluated when popped)."),
 ):
     """Default options on the queries the heuristic cannot see through: the paper scenes'

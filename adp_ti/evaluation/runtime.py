@@ -302,9 +302,9 @@ class OneLineWrapper(textwrap.TextWrapper):
 
     Taichi builds a kernel by walking its Python AST, and for every node it formats a
     debug message of the source line with a caret marker under the node, each through
-    ``TextWrapper(width=80).wrap``.  That wrapping was half of materialising a kernel
-    here (the fused child kernel: ~9,400 messages, 0.6 of 1.0 s in a profile); nearly
-    all of those lines fit in 80 columns.  The short cut applies only where the result
+    ``TextWrapper(width=80).wrap``.  That wrapping is a large share of materialising a
+    kernel (a big kernel formats thousands of messages), and nearly all of those lines
+    fit in 80 columns.  The short cut applies only where the result
     is certain (printable text, so no tabs or other whitespace to munge; no indents,
     line cap or sentence fixing); everything else goes through TextWrapper itself.
     """

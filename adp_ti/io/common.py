@@ -51,7 +51,7 @@ NOISE_CLASSES = (7, 18)
 #: Points read per chunk from LAS/LAZ.
 LAS_CHUNK_POINTS = 1 << 20
 #: Points processed per chunk while gridding: 64 Ki float64 (512 KiB) per working array
-#: stays in the L2 cache; 1 Mi chunks measured 1.5-2x slower on the 2-core CI VM.
+#: stays in the L2 cache, where much larger chunks spill out of it.
 CHUNK_POINTS = 1 << 16
 
 

@@ -233,8 +233,8 @@ def column_min_max(pts: np.ndarray, k: int = 1024) -> tuple[np.ndarray, np.ndarr
     """Per-column min and max of an (N, 3) C-contiguous array (NaN propagates).
 
     The rows are viewed as (N / k, 3 k) so that the reduction runs over contiguous
-    memory (``pts.min(axis=0)`` on (N, 3) is about 5x slower, per-column strided
-    reductions 2.5x), then the k partial results per column are reduced."""
+    memory (``pts.min(axis=0)`` on (N, 3) and per-column reductions stride through it),
+    then the k partial results per column are reduced."""
     pts = np.ascontiguousarray(pts)
     n = pts.shape[0]
     m = n // k * k

@@ -463,7 +463,7 @@ def _grid_bands(tmp: Path, bands, ext_rows, counts, km: KeyMaker, W: int, res: f
 
 #: dem_to_store's compute block (cells): larger than DemSource's default, so the halo
 #: (201 cells at 1 m where no far hole is near) adds 1.6x the cells instead of 1.9x;
-#: about 0.4 GiB a worker.
+#: a worker's memory grows with the square of the block plus its halo.
 DEM_STORE_BLOCK = 1536
 
 

@@ -225,7 +225,7 @@ def save_figure(fig, out, dpi: int = 110) -> FsPath:
     out = FsPath(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".part")
-    # fast PNG compression: the default level spent ~0.3 s of the demo's figure
+    # fast PNG compression: the default level is slow on a figure this size
     fast = {"pil_kwargs": {"compress_level": 1}} if out.suffix.lower() == ".png" else {}
     try:
         fig.savefig(tmp, dpi=dpi, format=out.suffix.lstrip(".").lower() or "png", **fast)
@@ -252,9 +252,9 @@ def plan_figure(terrain, path, vehicle, title: str = "", summary: Sequence[str] 
     plt = _plt()
     x0, x1, y0, y1 = terrain.extent_m
     wide = (x1 - x0) > 1.4 * (y1 - y0)
-    # a fixed layout: matplotlib's constrained layout measured every tick label twice and
-    # cost ~0.3 s of the demo's ~1 s figure; these margins hold the labels, the summary
-    # above the map and the legend below everything
+    # a fixed layout: matplotlib's constrained layout measures every tick label twice;
+    # these margins hold the labels, the summary above the map and the legend below
+    # everything
     fig = plt.figure(figsize=(13, 10.5) if wide else (14, 9))
     if wide:  # map across the top, the four profiles in a 2 x 2 block below
         gs = fig.add_gridspec(3, 2, height_ratios=[1.6, 1, 1], left=0.07, right=0.93, top=0.9,
