@@ -662,30 +662,22 @@ def test_rise_bound_kernel_matches_the_float64_loop(monkeypatch):
 
 
 def test_the_evaluator_interface_declares_what_it_offers(monkeypatch):
-    """The planner and the heuristic ask the interface (warm_up, fast_launch_stats,
-    offers_axis_masks) instead of probing for Taichi-only attributes: the base class
-    answers for an evaluator that has nothing to warm or mask."""
+    """The planner asks the interface (warm_up, fast_launch_stats,
+    fused_children_refusal) instead of probing for Taichi-only attributes: the base class
+    answers for an evaluator that has nothing to warm or fuse."""
     from adp_ti import Planner
     from adp_ti.evaluation.base import EvaluatorBase
-    from adp_ti.heuristics import HeuristicBuilder
-    from adp_ti.search import SearchOptions
 
     class Minimal(EvaluatorBase):
         pass
 
     t = flat(20, 20)
     m = Minimal(t)
-    assert m.warm_up() is None and not m.offers_axis_masks
+    assert m.warm_up() is None
     assert m.fast_launch_stats() == {"eligible": False, "active": 0, "failed": 0}
-    with pytest.raises(NotImplementedError, match="Minimal does not compute axis masks"):
-        m.axis_masks(np.array([1]), np.array([1]), 0.3)
     ref = NumpyEvaluator(t)
-    assert not ref.offers_axis_masks and not Evaluator.offers_axis_masks  # no evaluator computes them
     assert ref.fast_launch_stats() == m.fast_launch_stats()
     assert "Minimal" in m.fused_children_refusal() and "NumpyEvaluator" in ref.fused_children_refusal()
-    monkeypatch.setattr(HeuristicBuilder, "AXIS_MASKS", True)
-    assert not HeuristicBuilder(m, VEH, CostParams(), SearchOptions()).axis_masks_on
-    assert not HeuristicBuilder(ref, VEH, CostParams(), SearchOptions()).axis_masks_on
     calls = []
     monkeypatch.setattr(NumpyEvaluator, "warm_up", lambda self: calls.append("warm"))
     monkeypatch.setattr(NumpyEvaluator, "fast_launch_stats",

@@ -1,8 +1,9 @@
 """The per-query heuristic build's fast paths against their references: a query's own
 graph (soft walls cleared around its start and goal) patched into the shared graph's
-arrays, the strided block reductions, the cost map's seeds and soft-wall fill, and the
-builder as a whole (``HeuristicBuilder.FAST_BUILD`` on and off), on queries whose ends
-lie next to soft walls so that the per-query graph is the one exercised."""
+arrays, the strided block reductions, the cost map's seeds and soft-wall fill (their
+plain forms in adp_ti.reference.heuristics), and the builder as a whole against graphs
+built alone and cost maps of the plain pieces, on queries whose ends lie next to soft
+walls so that the per-query graph is the one exercised."""
 
 from __future__ import annotations
 
@@ -16,9 +17,11 @@ from scipy.sparse import random as sparse_random
 import adp_ti.heuristics.graph as graph_mod
 from adp_ti.batch import make_queries
 from adp_ti.heuristics import HolonomicGraph
-from adp_ti.heuristics.cost_map import _fill_soft, _fill_soft_reference, _seeds, _seeds_reference
+from adp_ti.heuristics.cost_map import _fill_soft, _seeds
 from adp_ti.heuristics.graph import MOVES, _csr_insert, _move_edges, _moves_near
-from adp_ti.heuristics.rates import _block_reduce, _block_reduce_reference
+from adp_ti.heuristics.rates import _block_reduce
+from adp_ti.reference.heuristics import (block_reduce_reference, cost_map_reference, fill_soft_reference,
+                                         seeds_reference)
 from adp_ti.model.geometry import vehicle_centre
 from adp_ti.planner import Planner
 from adp_ti.scenes import paper_scene
@@ -32,10 +35,8 @@ def test_block_reduce_equals_its_reshape_form(c):
         f = rng.random(shape)
         f[rng.random(shape) < 0.1] = np.inf
         b = rng.random(shape) < 0.3
-        m = rng.integers(0, 256, shape).astype(np.uint8)
-        for a, fn, pad in ((f, np.min, np.inf), (b, np.any, False), (b, np.all, True),
-                           (m, np.bitwise_or.reduce, 0)):
-            got, want = _block_reduce(a, c, fn, pad), _block_reduce_reference(a, c, fn, pad)
+        for a, fn, pad in ((f, np.min, np.inf), (b, np.any, False), (b, np.all, True)):
+            got, want = _block_reduce(a, c, fn, pad), block_reduce_reference(a, c, fn, pad)
             assert got.dtype == want.dtype
             np.testing.assert_array_equal(got, want)
 
@@ -79,17 +80,14 @@ def test_moves_near_equal_the_per_move_form():
         hard = rng.random(H * W) < 0.1
         wall = hard | (rng.random(H * W) < 0.3)
         soft = wall & ~hard
-        mask = rng.integers(1, 256, H * W).astype(np.uint8)
-        # the base: more walls and fewer axes; the cleared cells free some
+        # the base: more walls; the cleared cells free some
         freed = rng.choice(H * W, int(rng.integers(1, 6)), replace=False)
         bwall = wall.copy()
         bwall[freed] |= rng.random(freed.size) < 0.8
-        bmask = mask.copy()
-        bmask[freed] &= rng.integers(0, 256, freed.size).astype(np.uint8)
-        old = (bwall, bwall & ~hard, bmask)
+        old = (bwall, bwall & ~hard)
         want = _edge_set(*(np.concatenate(x) for x in
-                           _move_edges(H, W, rate, wall, soft, 0.7, mask, near=freed, old=old)))
-        got = _edge_set(*_moves_near(H, W, rate, wall, soft, 0.7, mask, freed, old))
+                           _move_edges(H, W, rate, wall, soft, 0.7, near=freed, old=old)))
+        got = _edge_set(*_moves_near(H, W, rate, wall, soft, 0.7, freed, old))
         for g, w in zip(got, want):
             np.testing.assert_array_equal(g, w)
 
@@ -110,13 +108,13 @@ def test_seeds_and_soft_fill_equal_their_whole_map_forms(high):
         gx = ox + rng.uniform(-3, Wc * g.res + 3)
         gy = oy + rng.uniform(-3, Hc * g.res + 3)
         reach = rng.uniform(0, 4) + 0.5 * math.sqrt(2) * g.res
-        np.testing.assert_array_equal(_seeds(g, (gx, gy), reach), _seeds_reference(g, (gx, gy), reach))
+        np.testing.assert_array_equal(_seeds(g, (gx, gy), reach), seeds_reference(g, (gx, gy), reach))
     soft = g.wall & ~g.hard
     assert soft.any()
     for k in range(20):
         d = rng.random((Hc, Wc)) * 50
         d[rng.random((Hc, Wc)) < 0.3] = np.inf
-        want = _fill_soft_reference(d.copy(), soft)
+        want = fill_soft_reference(d.copy(), soft)
         np.testing.assert_array_equal(_fill_soft(d.copy(), soft), want)
 
 
@@ -149,43 +147,32 @@ def _queries(t, pl):
 
 
 def _mismatches(t, queries, patched_into_shared):
-    """Queries whose fast build differs from the reference build (FAST_BUILD False) in
-    the cost map, its graph, the flags or h at sample poses; ``patched_into_shared``
-    collects the graphs the fast path patched from the shared one."""
-    fast, ref = Planner(t), Planner(t)
-    ref.heuristics.FAST_BUILD = False
-    rng = np.random.default_rng(13)
-    H, W = t.shape
-    res = t.resolution_m
+    """Queries whose heuristic differs from its reference: the graph built alone from the
+    same soft walls and rates (no shared graph patched), and the cost map's coarse
+    values from the plain pieces (adp_ti.reference.heuristics); ``patched_into_shared``
+    collects the graphs the builder patched from the shared one."""
+    pl = Planner(t)
     bad = 0
     for s, g in queries:
-        w = fast.weights_for(s, g)[0]
-        a, b = fast.heuristics.build(s, g, w), ref.heuristics.build(s, g, w)
-        ga, gb = a.cost_map.graph, b.cost_map.graph
-        base = fast.heuristics.graph(ga.weights, ga.window, True, ())
+        w = pl.weights_for(s, g)[0]
+        a = pl.heuristics.build(s, g, w)
+        ga, cm = a.cost_map.graph, a.cost_map
+        base = pl.heuristics.graph(ga.weights, ga.window, True, ())
         if ga.soft is not None and ga.graph.nnz > base.graph.nnz:
             patched_into_shared.append(ga)
-        xl = rng.uniform(0, W * res, 2000)
-        yl = rng.uniform(0, H * res, 2000)
-        for k, p in enumerate((s, g)):  # half of them around the ends
-            sl = slice(k * 500, (k + 1) * 500)
-            xl[sl] = np.clip(p[0] - t.origin_m[0] + rng.normal(0, 3, 500), 0, W * res - 1e-6)
-            yl[sl] = np.clip(p[1] - t.origin_m[1] + rng.normal(0, 3, 500), 0, H * res - 1e-6)
-        yaw = rng.uniform(-math.pi, math.pi, 2000)
-        same = (a.separated == b.separated and a.soft_cut == b.soft_cut
-                and ga.graph.nnz == gb.graph.nnz and (ga.graph != gb.graph).nnz == 0
-                and np.array_equal(ga.wall, gb.wall) and np.array_equal(ga.regions, gb.regions)
-                and ga.min_rate == gb.min_rate and ga.leave_factor == gb.leave_factor
-                and np.array_equal(a.cost_map.coarse, b.cost_map.coarse)
-                and np.array_equal(a.cost_map.reached_mask, b.cost_map.reached_mask)
-                and a.cost_map.limit_value == b.cost_map.limit_value
-                and np.array_equal(a(xl, yl, yaw), b(xl, yl, yaw)))
+        alone = HolonomicGraph(t, pl.heuristics.vehicle, pl.heuristics.cost_params, ga.weights, coarsen=ga.c,
+                               soft_walls=ga.soft, window=ga.window)
+        ref = cost_map_reference(alone, cm.goal_xy, cm.goal_radius_m, cm.limit)
+        same = (alone.graph.nnz == ga.graph.nnz and (alone.graph != ga.graph).nnz == 0
+                and np.array_equal(alone.wall, ga.wall) and np.array_equal(alone.regions, ga.regions)
+                and alone.min_rate == ga.min_rate and alone.leave_factor == ga.leave_factor
+                and np.array_equal(ref, cm.coarse))
         bad += not same
     return bad
 
 
 @pytest.mark.parametrize("density", ["low", "high"])
-def test_fast_build_equals_the_reference_build_near_soft_walls(density):
+def test_the_build_equals_its_reference_near_soft_walls(density):
     t = paper_scene(density)
     queries = _queries(t, Planner(t))
     patched = []
@@ -206,15 +193,3 @@ def test_the_comparison_catches_a_patch_that_misses_one_cleared_cell(monkeypatch
     monkeypatch.setattr(graph_mod, "_freed_cells", lambda *a: freed_cells(*a)[1:])
     queries = _queries(high, Planner(high))
     assert _mismatches(high, queries, []) > 0
-
-
-def test_a_planner_with_the_fast_build_plans_as_the_reference_one(high):
-    qs = make_queries(high, 6, seed=1)
-    fast, ref = Planner(high), Planner(high)
-    ref.heuristics.FAST_BUILD = False
-    for q in qs:
-        a, b = fast.plan(q.start, q.goal), ref.plan(q.start, q.goal)
-        assert a.status == b.status
-        assert a.stats["expansions"] == b.stats["expansions"]
-        if a.path is not None:
-            assert a.path.poses.tobytes() == b.path.poses.tobytes()

@@ -159,8 +159,6 @@ def _soft_walls_for_workers(folder, planner_kwargs: dict) -> Optional[str]:
     kw.pop("threads", None)  # the verdicts do not depend on it
     from ..heuristics import HeuristicBuilder
 
-    if HeuristicBuilder.AXIS_MASKS:
-        return None
     try:
         from ..planner import Planner
 
@@ -169,8 +167,6 @@ def _soft_walls_for_workers(folder, planner_kwargs: dict) -> Optional[str]:
             return None
         with _prep_lock:
             planner = Planner(terrain, **kw)
-            if planner.heuristics.axis_masks_on:
-                return None
             soft = planner.soft_walls()
         if soft is None:
             return None
@@ -191,8 +187,7 @@ def _soft_walls_from(planner, folder, planner_kwargs: dict) -> Optional[str]:
     info = runtime.info()
     if (not info["initialised"] or info["arch"] not in runtime.CPU_ARCH_NAMES
             or kw.get("evaluator", "taichi") != "taichi" or not kw.get("terrain_walls", True)
-            or threading.current_thread() is not threading.main_thread() or HeuristicBuilder.AXIS_MASKS
-            or planner.heuristics.axis_masks_on):
+            or threading.current_thread() is not threading.main_thread()):
         return None
     H, W = planner.terrain.shape
     if H * W > HeuristicBuilder.SMALL_MAP_CELLS:

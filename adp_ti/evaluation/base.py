@@ -221,9 +221,6 @@ class EvaluatorBase:
         return p, np.asarray(g, dtype=np.float64), np.asarray(s, dtype=np.float64), ds
 
     # ---- what an evaluator offers beyond scoring (the planner asks, never sniffs) ---------
-    #: No evaluator computes the heuristic builder's heading-aware axis masks (it asks).
-    offers_axis_masks: bool = False
-
     def fused_children_refusal(self) -> str:
         """Why a search may not score its children with a fused kernel ("" when it may,
         then :meth:`kernel_launch` makes the launch)."""
@@ -237,10 +234,6 @@ class EvaluatorBase:
         """``eligible`` (this evaluator can launch kernels the fast way), ``active``
         kernels launched the fast way, ``failed`` fast-launch self-checks: none here."""
         return {"eligible": False, "active": 0, "failed": 0}
-
-    def axis_masks(self, rows, cols, tol: float, n_headings: int = 24) -> np.ndarray:
-        """Not computed (:attr:`offers_axis_masks` is False)."""
-        raise NotImplementedError(f"{type(self).__name__} does not compute axis masks")
 
     # ---- soft walls (adp_ti.evaluation.softwalls) ---------------------------------------------------
     def soft_walls(self, rows, cols, n_headings: int = 24) -> np.ndarray:  # pragma: no cover

@@ -131,27 +131,3 @@ def soft_walls_by_path(evaluator, rows, cols, n_headings=DEFAULT_HEADINGS,
         ok = evaluator.evaluate_path(poses).valid.reshape(-1, n)
         out[sl] = ~ok.any(axis=1)
     return out.reshape(r.shape)
-
-
-# ---- the cost-map graph's move axes (adp_ti.heuristics.graph) ----------------------------
-
-#: The cost-map graph's move axes (radians in [0, pi)): its 16 moves (8 neighbours and 8
-#: knight moves) point along these 8 axes, one way or the other.
-AXIS_ANGLES = np.array([0.0, math.atan(0.5), 0.25 * math.pi, math.atan(2.0), 0.5 * math.pi,
-                        math.pi - math.atan(2.0), 0.75 * math.pi, math.pi - math.atan(0.5)])
-N_AXES = AXIS_ANGLES.size
-#: Every axis allowed.
-FULL_MASK = (1 << N_AXES) - 1
-
-
-def axis_tolerance(vehicle) -> float:
-    """Radians within which a valid heading allows a graph axis.
-
-    A straight piece of the vehicle centre's path splits into the two graph moves that
-    bracket its direction, each at most atan(1/2) (26.6 deg, the widest angle between
-    neighbouring moves) from it, and the centre moves at most atan(tan(delta_max) / 2)
-    (16.1 deg at 30 deg of steering) off the heading (the centre is L/2 ahead of the
-    rear axle, which moves along the heading).  So a move along axis a is used by a
-    path only where some heading within their sum of a is driven: 42.7 deg for the
-    default vehicle."""
-    return math.atan(0.5) + math.atan(0.5 * math.tan(float(vehicle.max_steer_rad)))

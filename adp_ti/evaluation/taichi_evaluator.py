@@ -77,7 +77,7 @@ class Evaluator(EvaluatorBase):
         self.paged = isinstance(t, TiledTerrain)
         # the reference level: a float32 value (so that float32 differences are exact
         # roundings) near the map's median
-        self.z_ref = t.z_reference() if self.paged else median_level(t.elevation_filled)
+        self.z_ref = t.reference_level() if self.paged else median_level(t.elevation_filled)
         haz = t.hazard_array()
         if haz.shape[0]:
             haz = haz.copy()

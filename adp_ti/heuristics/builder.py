@@ -10,7 +10,7 @@ import numpy as np
 
 from ..model.costs import CostParams, I_L, I_S
 from ..model.geometry import vehicle_centre
-from ..evaluation.softwalls import DEFAULT_HEADINGS, FULL_MASK, axis_tolerance
+from ..evaluation.softwalls import DEFAULT_HEADINGS
 from ..model.vehicle import Vehicle
 from .graph import GRID_DETOUR, HolonomicGraph
 from .heuristic import Heuristic
@@ -37,9 +37,7 @@ class HeuristicBuilder:
       admissible aggregate: minimum rates, walls only where every cell is one);
     * soft walls are computed lazily for the tiles of the map that a window touches
       (``TILE`` x ``TILE`` cells, cached), at full resolution for windows up to
-      ``SOFT_FULL_CELLS`` cells and at the coarse cells' centres beyond, with the same
-      kernel launch as each cell's **axis mask** (which of the graph's move axes some
-      valid heading allows, :mod:`adp_ti.evaluation.softwalls`; ``AXIS_MASKS``);
+      ``SOFT_FULL_CELLS`` cells and at the coarse cells' centres beyond;
     * the hard walls' regions (the "obstacles separate start and goal" verdict) come
       from the window first and from the whole map only when the window separates them.
 
@@ -64,17 +62,6 @@ class HeuristicBuilder:
     #: the leaving bound; the window's raw heights are the regional set-up's main cost.
     REGIONAL_SPREAD = 1.15
     CACHE = 8
-    #: Direction-masked edges: a graph move only along an axis some valid heading allows
-    #: at both its ends (False: soft walls only, every axis elsewhere).  Off: on the
-    #: paper batches and the 1.6 km hills query they changed expansions by under 0.3 %
-    #: for a 30 % dearer first build (docs/design.md, heading).
-    AXIS_MASKS = False
-    #: A query's own graph (soft walls cleared around its start and goal) made by
-    #: inserting the freed edges into the shared graph's arrays, sharing its regions, and
-    #: the cost map's seeds and soft-wall fill computed where they can change (False:
-    #: the earlier way, a sparse sum and whole-map passes; the same values, the
-    #: reference of tests/test_heuristic_build_reuse.py and of the timings).
-    FAST_BUILD = True
 
     def __init__(self, evaluator, vehicle: Vehicle, cost_params: CostParams, options,
                  terrain_walls: bool = True):
@@ -85,9 +72,6 @@ class HeuristicBuilder:
         # soft walls by TILE x TILE tile: (ti, tj) -> bool array, only for tiles that hold
         # one (a big map's builder holds what its queries asked for, not the map)
         self._soft: dict = {}
-        self.axis_masks_on = bool(self.AXIS_MASKS and terrain_walls and evaluator.offers_axis_masks)
-        self._mask = np.full((H, W), FULL_MASK, dtype=np.uint8) if self.axis_masks_on else None
-        self._axis_tol = axis_tolerance(vehicle)
         T = self.TILE
         self._soft_done = np.zeros((-(-H // T), -(-W // T)), dtype=np.int32)  # stride done (0 none)
         self._graphs: dict = {}
@@ -138,9 +122,8 @@ class HeuristicBuilder:
         """Take the whole map's soft walls computed by another builder of the same terrain,
         vehicle and cost parameters (its :meth:`soft_walls`, e.g. in the process that
         started this one) instead of computing them here; ``soft``: (H, W) bool.  Returns
-        False, and keeps nothing, when soft walls are off or axis masks are on (a mask
-        is made with its soft wall)."""
-        if not self.terrain_walls or self._mask is not None:
+        False, and keeps nothing, when soft walls are off."""
+        if not self.terrain_walls:
             return False
         soft = np.asarray(soft)
         shape = tuple(self.terrain.shape)
@@ -157,16 +140,9 @@ class HeuristicBuilder:
             self._soft_done[...] = 1
         return True
 
-    def axis_masks(self, window=None, stride: int = 1):
-        """(h, w) uint8 axis masks over ``window`` (see :meth:`soft_walls`; 0 on soft
-        walls and on cells a stride leaves out), or None when they are off."""
-        if self._mask is None:
-            return None
-        return self._layer(self._mask, window, stride)
-
     def _layer(self, layer, window, stride):
-        """``layer`` (the axis masks; None: the soft walls, assembled from their tiles)
-        over ``window``, its tiles computed first where they are not yet."""
+        """The soft walls over ``window`` (``layer`` None), assembled from their tiles,
+        the tiles computed first where they are not yet."""
         H, W = self.terrain.shape
         i0, i1, j0, j1 = window if window is not None else (0, H, 0, W)
         T = self.TILE
@@ -201,8 +177,6 @@ class HeuristicBuilder:
             if stride > 1:
                 r, c = r[r % stride == stride // 2], c[c % stride == stride // 2]
             self._soft.pop((ti, tj), None)
-            if self._mask is not None:  # cells a stride leaves out read 0 (not sampled)
-                self._mask[ti * T:(ti + 1) * T, tj * T:(tj + 1) * T] = FULL_MASK if stride == 1 else 0
             self._soft_done[ti, tj] = stride
             if r.size and c.size:
                 I, J = np.meshgrid(r, c, indexing="ij")
@@ -215,13 +189,7 @@ class HeuristicBuilder:
         soft = np.empty(rows.size, dtype=bool)
         for a in range(0, rows.size, self.SOFT_BATCH):
             sl = slice(a, a + self.SOFT_BATCH)
-            if self._mask is not None:
-                m = np.asarray(self.ev.axis_masks(rows[sl], cols[sl], self._axis_tol, DEFAULT_HEADINGS),
-                               dtype=np.uint8)
-                self._mask[rows[sl], cols[sl]] = m
-                soft[sl] = m == 0
-            else:
-                soft[sl] = self._soft_cells(rows[sl], cols[sl])
+            soft[sl] = self._soft_cells(rows[sl], cols[sl])
         # keep the tiles that hold a soft wall
         o = 0
         for ti, tj, nr, nc in parts:
@@ -301,14 +269,12 @@ class HeuristicBuilder:
         c = self.coarsen_for(window)
 
         def make():
-            sw = am = None
+            sw = None
             if soft:
                 stride = self._soft_stride(window)
                 sw = self.soft_walls(window, stride)
-                am = self.axis_masks(window, stride)
                 if clear:
                     sw = sw.copy()
-                    am = am.copy() if am is not None else None
                     i0, _, j0, _ = window
                     for cx, cy, r in clear:  # only the disc's bounding box
                         box = self._disc_box(cx, cy, r, window)
@@ -317,8 +283,6 @@ class HeuristicBuilder:
                             X, Y = _centres(self.terrain, box)
                             inside = np.hypot(X - cx, Y - cy) <= r
                             sw[a0 - i0:a1 - i0, b0 - j0:b1 - j0] &= ~inside
-                            if am is not None:
-                                am[a0 - i0:a1 - i0, b0 - j0:b1 - j0][inside] = FULL_MASK
             rk = (key[0], window, c)
             rates = self._lru(self._rates, rk, lambda: GraphRates.make(
                 self.terrain, self.vehicle, self.cost_params, w, window, c))
@@ -326,8 +290,7 @@ class HeuristicBuilder:
             # window's shared one
             base = self.graph(w, window, soft, ()) if (soft and clear) else None
             return HolonomicGraph(self.terrain, self.vehicle, self.cost_params, w, coarsen=c,
-                                  soft_walls=sw, window=window, rates=rates, base=base,
-                                  axis_masks=am, fast=self.FAST_BUILD)
+                                  soft_walls=sw, window=window, rates=rates, base=base)
 
         with self._lock:
             return self._lru(self._graphs, key, make)
@@ -374,7 +337,7 @@ class HeuristicBuilder:
                     limit = graph.min_rate * (1.5 * e + 30.0) * grow
                     key = (self._graph_key(wg, window, soft, cl), tuple(np.round(goal, 9)), round(limit, 6))
                     cmap = self._lru(self._cost_maps, key,
-                                     lambda: graph.cost_map(gc, radius, limit, fast=self.FAST_BUILD))
+                                     lambda: graph.cost_map(gc, radius, limit))
                     if cmap.reached(*sc):
                         break
                     cmap = None
@@ -388,7 +351,7 @@ class HeuristicBuilder:
                         cl = self._soft_discs(clear, full)
                         whole = self.graph(wg, full, True, cl)
                         key = (self._graph_key(wg, full, True, cl), tuple(np.round(goal, 9)), None)
-                        found = self._lru(self._cost_maps, key, lambda: whole.cost_map(gc, radius, fast=self.FAST_BUILD))
+                        found = self._lru(self._cost_maps, key, lambda: whole.cost_map(gc, radius))
                         if found.reached(*sc):
                             graph, cmap, window, soft = whole, found, full, True
                     soft_cut = self.terrain_walls and not soft
@@ -397,7 +360,7 @@ class HeuristicBuilder:
                     # even the whole map leaves the start beyond the limit: no limit
                     graph = self.graph(wg, full, False)
                     cmap = self._lru(self._cost_maps, (self._graph_key(wg, full, False), tuple(np.round(goal, 9)), None),
-                                     lambda: graph.cost_map(gc, radius, fast=self.FAST_BUILD))
+                                     lambda: graph.cost_map(gc, radius))
                     break
                 grow *= 2.0
             separated = self._separated(graph, sc, gc)
@@ -521,9 +484,9 @@ class HeuristicBuilder:
                         k = int(math.ceil(r / (c * res)))
                         cs[max(0, ci - k):ci + k + 1, max(0, cj - k):cj + k + 1] = False
                 graph = HolonomicGraph(t, v, self.cost_params, wg, coarsen=c, window=window, rates=rates,
-                                       coarse_soft=cs, fast=self.FAST_BUILD)
+                                       coarse_soft=cs)
                 limit = graph.min_rate * (self.REGIONAL_SPREAD * e + 60.0)
-                cmap = graph.cost_map(gc, radius, limit, fast=self.FAST_BUILD)
+                cmap = graph.cost_map(gc, radius, limit)
                 if cmap.reached(*sc):
                     break
                 soft_cut = self.terrain_walls and soft
@@ -560,19 +523,15 @@ class HeuristicBuilder:
         return (a0, a1, b0, b1) if a0 < a1 and b0 < b1 else None
 
     def _soft_discs(self, clear, window):
-        """The discs of ``clear`` (x, y, r) in which a soft wall or an axis mask lies
-        (within the window)."""
+        """The discs of ``clear`` (x, y, r) in which a soft wall lies (within the
+        window)."""
         stride = self._soft_stride(window)
         out = []
         for cx, cy, r in clear:
             box = self._disc_box(cx, cy, r, window)
             if box is None:
                 continue
-            held = self.soft_walls(box, stride).any()
-            if not held and self._mask is not None:
-                m = self.axis_masks(box, stride)
-                held = bool(np.any((m != FULL_MASK) & (m != 0)))
-            if held:
+            if self.soft_walls(box, stride).any():
                 out.append((cx, cy, r))
         return tuple(out)
 

@@ -22,17 +22,17 @@ class HolonomicCostMap:
     ``limit`` (still a lower bound of its true cost-to-go, see :class:`Heuristic` for
     windows smaller than the map)."""
 
-    def __init__(self, graph, goal_xy, goal_radius_m: float, limit: float = np.inf,
-                 fast: bool = True):
+    def __init__(self, graph, goal_xy, goal_radius_m: float, limit: float = np.inf):
         from scipy.sparse.csgraph import dijkstra
 
         self.terrain = graph.terrain
         self.graph = graph
+        self.goal_xy, self.goal_radius_m, self.limit = tuple(goal_xy), float(goal_radius_m), float(limit)
         Hc, Wc = graph.rate.shape
         res = graph.res
         ox, oy = graph.origin()
         reach = goal_radius_m + 0.5 * math.sqrt(2) * res
-        seeds = (_seeds if fast else _seeds_reference)(graph, goal_xy, reach)
+        seeds = _seeds(graph, goal_xy, reach)
         if seeds.size == 0:
             i = int(np.clip((goal_xy[1] - oy) // res, 0, Hc - 1))
             j = int(np.clip((goal_xy[0] - ox) // res, 0, Wc - 1))
@@ -46,16 +46,13 @@ class HolonomicCostMap:
         # a pose anywhere in a coarse cell: up to one cell diagonal at the open-ground
         # rate (a constant, so that adding an obstacle can never lower the map)
         shift = graph.base_rate * math.sqrt(2) * res
-        if fast:  # the same two roundings, in place
-            d /= GRID_DETOUR
-            d -= shift
-            d = np.maximum(d, 0.0, out=d)
-        else:
-            d = np.maximum(d / GRID_DETOUR - shift, 0.0)
+        d /= GRID_DETOUR  # in place (adp_ti.reference.heuristics: out of place)
+        d -= shift
+        d = np.maximum(d, 0.0, out=d)
         self.limit_value = (max(lim / GRID_DETOUR - shift, 0.0)
                             if np.isfinite(lim) else np.inf)
         # a soft-wall cell reads the cheapest finite value around it, never inf
-        d = (_fill_soft if fast else _fill_soft_reference)(d, graph.wall & ~graph.hard)
+        d = _fill_soft(d, graph.wall & ~graph.hard)
         self.coarse = np.ascontiguousarray(d)
         self._flat = self.coarse.ravel()
         self._cost_to_go = None
@@ -92,21 +89,9 @@ class HolonomicCostMap:
         return bool(self.reached_mask[int(i), int(j)])
 
 
-def _seeds_reference(graph, goal_xy, reach: float) -> np.ndarray:
-    """Flat indices of the coarse cells that are not walls and whose centres lie within
-    ``reach`` of ``goal_xy``: every cell's distance (the plain form of :func:`_seeds`)."""
-    Hc, Wc = graph.rate.shape
-    res = graph.res
-    ox, oy = graph.origin()
-    xs = ox + (np.arange(Wc) + 0.5) * res
-    ys = oy + (np.arange(Hc) + 0.5) * res
-    X, Y = np.meshgrid(xs, ys)
-    near = np.hypot(X - goal_xy[0], Y - goal_xy[1]) <= reach
-    return np.flatnonzero(near & ~graph.wall)
-
-
 def _seeds(graph, goal_xy, reach: float) -> np.ndarray:
-    """:func:`_seeds_reference`, the distances taken only over the rows and columns
+    """The coarse cells that are not walls and whose centres lie within ``reach`` of
+    ``goal_xy`` (flat indices), the distances taken only over the rows and columns
     whose centres lie within ``reach`` + one cell of the goal along that axis (the same
     centre coordinates and arithmetic, so the same verdicts)."""
     Hc, Wc = graph.rate.shape
@@ -126,22 +111,11 @@ def _seeds(graph, goal_xy, reach: float) -> np.ndarray:
     return (ii + a0) * Wc + (jj + b0)
 
 
-def _fill_soft_reference(d: np.ndarray, soft: np.ndarray) -> np.ndarray:
-    """Soft-wall cells (``soft``) the Dijkstra left at inf read the least finite value
-    of their 3 x 3 neighbourhood (edges repeated): a grey erosion of the whole map (the
-    plain form of :func:`_fill_soft`)."""
-    if soft.any():
-        from scipy import ndimage
-
-        fin = np.where(np.isfinite(d), d, np.inf)
-        around = ndimage.grey_erosion(fin, size=(3, 3), mode="nearest")
-        d = np.where(soft & ~np.isfinite(d), around, d)
-    return d
-
-
 def _fill_soft(d: np.ndarray, soft: np.ndarray) -> np.ndarray:
-    """:func:`_fill_soft_reference`, the minimum taken over the nine neighbours of the
-    cells it changes only (in place; ``d`` is the caller's own array)."""
+    """Soft-wall cells (``soft``) the Dijkstra left at inf read the least finite value
+    of their 3 x 3 neighbourhood (edges repeated), the minimum taken over the nine
+    neighbours of the cells it changes only (in place; ``d`` is the caller's own array;
+    :func:`adp_ti.reference.heuristics.fill_soft_reference` is the whole-map form)."""
     i, j = np.nonzero(soft & ~np.isfinite(d))
     if i.size:
         Hc, Wc = d.shape

@@ -9,10 +9,9 @@ import math
 import numpy as np
 
 from ..model.costs import CostParams, I_L
-from ..evaluation.softwalls import AXIS_ANGLES, FULL_MASK
 from ..model.terrain import Terrain
 from ..model.vehicle import Vehicle
-from .rates import GRID_DETOUR, GraphRates, _block_reduce, _block_reduce_reference, length_factor  # noqa: F401
+from .rates import GRID_DETOUR, GraphRates, _block_reduce, length_factor  # noqa: F401
 
 #: The graph's moves: the 8 neighbours and the 8 knight moves (16-connected), each with
 #: the cells its segment crosses between its ends (a move is blocked when any of them
@@ -25,8 +24,6 @@ MOVES = (
 )
 # GRID_DETOUR, the longest grid path over the straight line with these moves, lives in
 # adp_ti.heuristics.rates, below this module and the cost maps.
-#: The axis (index into :data:`adp_ti.evaluation.softwalls.AXIS_ANGLES`) of each move.
-MOVE_AXIS = tuple(int(np.argmin(np.abs(AXIS_ANGLES - math.atan2(di, dj) % math.pi))) for di, dj, _ in MOVES)
 
 
 class HolonomicGraph:
@@ -36,16 +33,12 @@ class HolonomicGraph:
     The graph may be coarser than the terrain by an integer ``coarsen`` factor: a
     coarse cell's rate is the minimum of its cells' rates and it is a wall only when all
     of its cells are, so the cost-to-go stays a lower bound (default: cells of about
-    1 m, four times fewer nodes than a 0.5 m map, for a ~4x faster Dijkstra).
+    1 m: four times fewer nodes than a 0.5 m map).
 
     Args:
         window: (i0, i1, j0, j1) rows and columns of the terrain; i0, j0 multiples of
             ``coarsen`` are not required (coarse cells start at the window's corner).
         soft_walls: (i1 - i0, j1 - j0) bool over the window (or (H, W) without a window).
-        axis_masks: uint8 of the same shape, the axes some valid heading allows at each
-            cell (:mod:`adp_ti.evaluation.softwalls`; 0 where not sampled): a move is an edge only
-            when its axis is allowed at both its ends (a coarse cell allows the axes any
-            of its cells allows).  None: every axis everywhere.
         coarse_soft: soft walls given at the coarse cells ((Hc, Wc) bool), instead of or
             besides ``soft_walls`` (the regional heuristic's far field).
         base: the graph of the same window and rates whose walls include this one's
@@ -53,20 +46,13 @@ class HolonomicGraph:
             as its edges plus the edges the cleared cells free (the same graph, faster),
             inserted into a copy of the base's CSR arrays, and shares the base's
             regions and length factor.
-        fast: False builds the graph the way it was before :func:`_csr_insert` (the
-            freed edges added by a sparse sum, block reductions over a reshape, the
-            regions labelled afresh): the same graph, slower; the reference the tests
-            and the timings compare with.
     """
 
     def __init__(self, terrain: Terrain, vehicle: Vehicle, params: CostParams, weights,
                  coarsen: int | None = None, soft_walls: np.ndarray | None = None, window=None,
                  rates: "GraphRates | None" = None, base: "HolonomicGraph | None" = None,
-                 axis_masks: np.ndarray | None = None, fast: bool = True,
                  coarse_soft: np.ndarray | None = None):
         from scipy.sparse import csr_matrix
-
-        block = _block_reduce if fast else _block_reduce_reference
 
         self.terrain = terrain
         H0, W0 = terrain.shape
@@ -88,50 +74,32 @@ class HolonomicGraph:
         self.hard = wall.copy()
         if soft_walls is not None:
             self.soft = np.asarray(soft_walls, dtype=bool) & ~fine_wall
-            wall = wall | block(self.soft, c, np.any, False)
+            wall = wall | _block_reduce(self.soft, c, np.any, False)
         if coarse_soft is not None:  # soft walls given at the coarse cells
             wall = wall | (np.asarray(coarse_soft, dtype=bool) & ~rates.hard)
         self.fine_hard = fine_wall
         H, W = rate.shape
         res = terrain.resolution_m * c
         self.res = res
-        if axis_masks is not None:
-            # a coarse cell allows what any of its cells allows; cells that were not
-            # sampled (0, and not soft walls) allow every axis
-            am = block(np.asarray(axis_masks, dtype=np.uint8), c, np.bitwise_or.reduce, 0)
-            am = np.where(am == 0, np.uint8(FULL_MASK), am)
-        else:
-            am = np.full(wall.shape, FULL_MASK, dtype=np.uint8)
-        self.axis_masks = am
-        flat_rate, flat_wall, flat_mask = rate.ravel(), wall.ravel(), am.ravel()
+        flat_rate, flat_wall = rate.ravel(), wall.ravel()
         flat_soft = (wall & ~self.hard).ravel()
         weights = np.asarray(weights, dtype=np.float64)
         derived = (base is not None and base.window == self.window and base.c == c
-                   and not np.any(wall & ~base.wall) and not np.any(base.axis_masks & ~am))
-        if derived and fast:
-            # the shared graph of this window with some soft walls and axis masks
-            # cleared: the edges the cleared cells free, inserted into its CSR arrays
-            base_wall, base_mask = base.wall.ravel(), base.axis_masks.ravel()
-            freed = _freed_cells(base_wall, base_mask, flat_wall, flat_mask)
+                   and not np.any(wall & ~base.wall))
+        if derived:
+            # the shared graph of this window with some soft walls cleared: the edges
+            # the cleared cells free, inserted into its CSR arrays (the graph built
+            # alone, without a base, is the same: tests/test_heuristic_build_reuse.py)
+            base_wall = base.wall.ravel()
+            freed = _freed_cells(base_wall, flat_wall)
             if freed.size:
-                rows, cols, vals = _moves_near(H, W, flat_rate, flat_wall, flat_soft, res, flat_mask, freed,
-                                               (base_wall, (base.wall & ~base.hard).ravel(), base_mask))
+                rows, cols, vals = _moves_near(H, W, flat_rate, flat_wall, flat_soft, res, freed,
+                                               (base_wall, (base.wall & ~base.hard).ravel()))
                 self.graph = _csr_insert(base.graph, rows, cols, vals)
             else:
                 self.graph = base.graph  # nothing freed: the same edges (never written to)
-        elif derived:
-            # the shared graph of this window with some soft walls and axis masks
-            # cleared (a query's start and goal discs): its edges plus those the cleared
-            # cells free
-            freed = np.flatnonzero((base.wall.ravel() & ~flat_wall) | (base.axis_masks.ravel() != flat_mask))
-            rows, cols, vals = _move_edges(H, W, flat_rate, flat_wall, flat_soft, res, flat_mask, near=freed,
-                                           old=(base.wall.ravel(), (base.wall & ~base.hard).ravel(),
-                                                base.axis_masks.ravel()))
-            extra = csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                               shape=(H * W, H * W))
-            self.graph = base.graph + extra
         else:
-            rows, cols, vals = _move_edges(H, W, flat_rate, flat_wall, flat_soft, res, flat_mask)
+            rows, cols, vals = _move_edges(H, W, flat_rate, flat_wall, flat_soft, res)
             self.graph = csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                                     shape=(H * W, H * W))
         self.rate = rate
@@ -139,7 +107,7 @@ class HolonomicGraph:
         self.weights = weights
         self.min_rate = float(rate[~wall].min()) if np.any(~wall) else float(rate.min())
         self._regions = None
-        if derived and fast and np.array_equal(weights, base.weights) and np.array_equal(self.hard, base.hard):
+        if derived and np.array_equal(weights, base.weights) and np.array_equal(self.hard, base.hard):
             # the same hard walls and weights: the base's regions (labelled once, kept
             # by the base; no reference to the base itself) and length factor
             self._regions = base.regions
@@ -178,19 +146,18 @@ class HolonomicGraph:
         """Region label of the coarse cell holding world point (x, y) (0 = a wall)."""
         return int(self.regions[self.coarse_cell(x, y)])
 
-    def cost_map(self, goal_xy, goal_radius_m: float, limit: float = np.inf,
-                 fast: bool = True):
+    def cost_map(self, goal_xy, goal_radius_m: float, limit: float = np.inf):
         """A :class:`~adp_ti.heuristics.cost_map.HolonomicCostMap`: cost-to-go towards the
-        vehicle-centre position ``goal_xy`` (``fast``: see that class)."""
+        vehicle-centre position ``goal_xy``."""
         from .cost_map import HolonomicCostMap
 
-        return HolonomicCostMap(self, goal_xy, goal_radius_m, limit, fast=fast)
+        return HolonomicCostMap(self, goal_xy, goal_radius_m, limit)
 
 
-def _freed_cells(base_wall, base_mask, wall, mask) -> np.ndarray:
+def _freed_cells(base_wall, wall) -> np.ndarray:
     """Flat indices of the cells where a derived graph differs from its base (flat
-    arrays): a wall of the base that is free here, or another axis mask."""
-    return np.flatnonzero((base_wall & ~wall) | (base_mask != mask))
+    arrays): a wall of the base that is free here."""
+    return np.flatnonzero(base_wall & ~wall)
 
 
 def _csr_insert(G, rows, cols, vals):
@@ -238,16 +205,16 @@ def _csr_insert(G, rows, cols, vals):
     return out
 
 
-def _move_edges(H, W, flat_rate, flat_wall, flat_soft, res, flat_mask, near=None, old=None):
+def _move_edges(H, W, flat_rate, flat_wall, flat_soft, res, near=None, old=None):
     """Edges (rows, cols, costs, both ways) of the 16-connected grid between cells that
-    are not walls: every cell a move crosses must be free, its axis allowed by both its
-    ends' axis masks, and no diagonal step passes between two wall cells that meet at a
+    are not walls: every cell a move crosses must be free, and no diagonal step passes
+    between two wall cells that meet at a
     corner when one of them is soft (a thin soft wall drawn as a staircase must not
     leak).  With ``near`` (cell indices) only the moves touching those cells, and with
-    ``old`` (wall, soft, mask of another graph) only the moves that graph lacked."""
+    ``old`` (wall, soft of another graph) only the moves that graph lacked."""
     idx = np.arange(H * W).reshape(H, W)
     rows, cols, vals = [], [], []
-    for (di, dj, crossed), axis in zip(MOVES, MOVE_AXIS):
+    for di, dj, crossed in MOVES:
         if near is None:
             a = idx[0:H - di, max(0, -dj):W - max(0, dj)].ravel()
         else:
@@ -261,18 +228,16 @@ def _move_edges(H, W, flat_rate, flat_wall, flat_soft, res, flat_mask, near=None
         cells = [a, b] + [a + mi * W + mj for mi, mj in crossed]
         sides = (a + W, a + dj) if abs(di) == 1 and abs(dj) == 1 else None
 
-        bit = np.uint8(1 << axis)
-
-        def passable(wall, soft, mask):
-            ok = ((mask[a] & bit) != 0) & ((mask[b] & bit) != 0)
-            for m in cells:
+        def passable(wall, soft):
+            ok = ~wall[a]
+            for m in cells[1:]:
                 ok &= ~wall[m]
             if sides is not None:
                 s1, s2 = sides
                 ok &= ~(wall[s1] & wall[s2] & (soft[s1] | soft[s2]))
             return ok
 
-        ok = passable(flat_wall, flat_soft, flat_mask)
+        ok = passable(flat_wall, flat_soft)
         if old is not None:
             ok &= ~passable(*old)
         r = flat_rate[a]
@@ -285,7 +250,7 @@ def _move_edges(H, W, flat_rate, flat_wall, flat_soft, res, flat_mask, near=None
     return rows, cols, vals
 
 
-def _moves_near(H, W, flat_rate, flat_wall, flat_soft, res, flat_mask, near, old):
+def _moves_near(H, W, flat_rate, flat_wall, flat_soft, res, near, old):
     """:func:`_move_edges` with ``near`` and ``old`` (its reference), all moves in one
     pass: the few edges a query's cleared cells free, as flat (rows, cols, costs)."""
     HW = H * W
@@ -314,15 +279,13 @@ def _moves_near(H, W, flat_rate, flat_wall, flat_soft, res, flat_mask, near, old
     c1, c2 = a + x1[m], a + x2[m]
     d = diag[m]
     s1, s2 = np.where(d, a + W, a), np.where(d, a + dj[m], a)
-    bit = (np.uint8(1) << np.array(MOVE_AXIS, dtype=np.uint8))[m]
 
-    def passable(wall, soft, mask):
-        ok = ((mask[a] & bit) != 0) & ((mask[b] & bit) != 0)
-        ok &= ~(wall[a] | wall[b] | wall[c1] | wall[c2])
+    def passable(wall, soft):
+        ok = ~(wall[a] | wall[b] | wall[c1] | wall[c2])
         ok &= ~(d & wall[s1] & wall[s2] & (soft[s1] | soft[s2]))
         return ok
 
-    ok = passable(flat_wall, flat_soft, flat_mask) & ~passable(*old)
+    ok = passable(flat_wall, flat_soft) & ~passable(*old)
     r = np.minimum(np.minimum(flat_rate[a], flat_rate[b]), np.minimum(flat_rate[c1], flat_rate[c2]))
     length = np.array([res * math.hypot(mi, mj) for mi, mj, _ in MOVES])
     cost = (length[m] * r)[ok]

@@ -115,20 +115,19 @@ def length_factor(vehicle: Vehicle, weights) -> float:
 
 #: The elementwise twin of each block reduction :func:`_block_reduce` takes (all of
 #: them exact, order-free: minimum, or, and).
-_PAIRWISE = {np.min: np.minimum, np.amin: np.minimum, np.any: np.logical_or, np.all: np.logical_and,
-             np.bitwise_or.reduce: np.bitwise_or}
+_PAIRWISE = {np.min: np.minimum, np.amin: np.minimum, np.any: np.logical_or, np.all: np.logical_and}
 
 
 def _block_reduce(a: np.ndarray, c: int, fn, pad_value) -> np.ndarray:
     """Reduce (H, W) over c x c blocks (the last partial blocks padded): the c * c
     strided views combined elementwise (a reduction over a short inner axis is several
-    times slower); :func:`_block_reduce_reference` is the plain form, for reductions
-    without an elementwise twin."""
+    times slower); :func:`adp_ti.reference.heuristics.block_reduce_reference` is the
+    plain form."""
     if c == 1:
         return a
     pair = _PAIRWISE.get(fn)
     if pair is None:
-        return _block_reduce_reference(a, c, fn, pad_value)
+        raise ValueError(f"no elementwise twin for {fn!r} (a block reduction takes min, any or all)")
     H, W = a.shape
     Hc, Wc = -(-H // c), -(-W // c)
     if (Hc * c, Wc * c) == (H, W):
@@ -142,17 +141,6 @@ def _block_reduce(a: np.ndarray, c: int, fn, pad_value) -> np.ndarray:
             if di or dj:
                 pair(out, p[di::c, dj::c], out=out)
     return out
-
-
-def _block_reduce_reference(a: np.ndarray, c: int, fn, pad_value) -> np.ndarray:
-    """The plain form of :func:`_block_reduce`: ``fn`` over a (Hc, c, Wc, c) reshape."""
-    if c == 1:
-        return a
-    H, W = a.shape
-    Hc, Wc = -(-H // c), -(-W // c)
-    p = np.full((Hc * c, Wc * c), pad_value, dtype=a.dtype)
-    p[:H, :W] = a
-    return fn(fn(p.reshape(Hc, c, Wc, c), axis=3), axis=1)
 
 
 @dataclass(frozen=True)

@@ -387,7 +387,7 @@ class DemSource(BlockedSource):
             E = E[:, ::-1]
         return np.ascontiguousarray(E, dtype=np.float32 if single else np.float64)
 
-    def z_reference(self) -> float:
+    def reference_level(self) -> float:
         """A height near the map's median (the kernels' reference level, float32) from
         nine 32 x 32 samples of the raw pixels (no layers are made): any level serves,
         the kernels only store heights relative to it."""

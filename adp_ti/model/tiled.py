@@ -341,9 +341,9 @@ class TiledTerrain:
     def obstacle_distance_at(self, x, y) -> np.ndarray:
         return self.bilinear("obstacle_distance_m", x, y)
 
-    def z_reference(self) -> float:
+    def reference_level(self) -> float:
         """A float32 height near the map's median (the kernels' reference level)."""
-        z = getattr(self.source, "z_reference", None)
+        z = getattr(self.source, "reference_level", None)
         if z is not None:
             return float(np.float32(z()))
         H, W = self._shape

@@ -112,7 +112,7 @@ class ArraySource:
         return Window(elevation=t.elevation[s], valid=None if t.valid is None else t.valid[s],
                       obstacles=t.obstacles[s], uncertainty=t.uncertainty[s])
 
-    def z_reference(self) -> float:
+    def reference_level(self) -> float:
         """The kernels' reference level of the whole map (:func:`median_level`)."""
         return median_level(self.terrain.elevation_filled)
 
