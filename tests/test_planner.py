@@ -347,8 +347,7 @@ def test_soft_walls_that_seal_the_goal_fall_back_to_hard_walls():
     t = Terrain(elevation=np.zeros(X.shape), resolution_m=RES)
     pl = Planner(t)
     hb = pl.heuristics
-    hb._soft[:] = np.abs(np.hypot(X - 22, Y - 22) - 5.0) < 1.0  # a ring around the goal
-    hb._soft_done[:] = 1
+    assert hb.adopt_soft_walls(np.abs(np.hypot(X - 22, Y - 22) - 5.0) < 1.0)  # a ring around the goal
     s, g = np.array([5.0, 5.0, 0.0]), np.array([22.0, 22.0, 0.0])
     w = pl.weights_for(s, g)[0]
     h = hb.build(s, g, w)

@@ -77,6 +77,6 @@ def bench_terrain(
     bad = [c for c in cases if c not in ("coarse", "tile", "mosaic")]
     if bad:
         fail(f"--case must be coarse, tile or mosaic, got {bad[0]!r}")
-    if not 1 <= mosaic <= 8:
-        fail(f"--mosaic must be 1..8 tiles a side, got {mosaic}")
+    if not 2 <= mosaic <= 8:
+        fail(f"--mosaic must be 2..8 tiles a side (its query crosses the seams at 10 km), got {mosaic}")
     run(cases=tuple(cases), data=str(data) if data else None, mosaic=mosaic, echo=typer.echo)
