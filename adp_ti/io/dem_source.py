@@ -46,7 +46,17 @@ LAYER_FIELDS = ("fill_holes", "max_fill_m", "obstacle_m", "ground_slope", "dh_ma
                 "max_object_m")
 
 
+#: GDAL's block cache (MiB) when the user has not set ``GDAL_CACHEMAX``: windowed reads
+#: of a big raster decode each block about once, and GDAL's default (a share of the
+#: machine's memory) keeps most of a long query's far-field read resident.
+GDAL_CACHE_MB = 64
+
+
 def _rasterio():
+    import os
+
+    # before GDAL sizes its block cache (it reads the option once, on first use)
+    os.environ.setdefault("GDAL_CACHEMAX", str(GDAL_CACHE_MB))
     try:
         import rasterio
     except ImportError as exc:
