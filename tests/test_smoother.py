@@ -249,3 +249,13 @@ def test_plan_smooth_options(tmp_path):
     a, b = (json.loads((tmp_path / f"{n}.json").read_text()) for n in ("on", "off"))
     assert "smoother" in a["stats"] and "smoother" not in b["stats"]
     assert a["stats"]["smoother"]["cost_after"] <= a["stats"]["smoother"]["cost_before"] * (1 + 1e-6)
+
+
+def test_the_plan_summary_names_the_steps_over_the_rate_limit():
+    from adp_ti.cli.plan import smoother_text
+
+    d = dict(segments_kept=1, segments_smoothed=3, cost_before=10.0, cost_after=9.0, smoothness_before=0.1,
+             smoothness_after=0.01, max_steer_rate_after=0.5, steer_rate_limit=0.35, time_s=0.004)
+    assert "over it" not in smoother_text(d)
+    assert "(limit 0.35, 2 steps over it)" in smoother_text({**d, "steer_rate_violations": 2})
+    assert "(limit 0.35, 1 step over it)" in smoother_text({**d, "steer_rate_violations": 1})

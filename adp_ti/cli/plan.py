@@ -92,8 +92,9 @@ def smoother_text(sm: dict) -> str:
     return (f"{sm['segments_smoothed']} of {sm['segments_smoothed'] + kept + sm.get('segments_straight', 0)} "
             f"segments smoothed ({kept} kept{': ' + why if why else ''}), cost {sm['cost_before']:.2f} -> "
             f"{sm['cost_after']:.2f}, smoothness {sm['smoothness_before']:.4f} -> {sm['smoothness_after']:.4f} "
-            f"1/m^2, max steering rate {rate:.2f} rad/m (limit {sm['steer_rate_limit']:.2f}), "
-            f"{1e3 * sm['time_s']:.1f} ms")
+            f"1/m^2, max steering rate {rate:.2f} rad/m (limit {sm['steer_rate_limit']:.2f}"
+            + (f", {over} step{'s' if over != 1 else ''} over it" if (over := sm.get("steer_rate_violations")) else "")
+            + f"), {1e3 * sm['time_s']:.1f} ms")
 
 
 def setup_line(open_s: float, build_s: float, terrain, planner) -> str:
