@@ -4,6 +4,7 @@ or per task, queries go out by region, and every result equals the loop's."""
 
 from __future__ import annotations
 
+import json
 import math
 import pickle
 
@@ -176,3 +177,48 @@ def test_256_queries_over_the_mosaic_equal_the_loop(vrt):
     same(ref, plan_many(tiled(vrt), qs, engine="processes", workers=2, progress=False, **OPTS))
     same(ref, plan_many(tiled(vrt), qs, engine="processes", workers=2, progress=False, caller_plans=False,
                         **OPTS))
+
+
+def test_the_manifest_fingerprints_a_tiled_map_without_reading_it(vrt, tmp_path):
+    """``adp-ti batch`` writes a manifest with the terrain's fingerprint: of a tiled map
+    it is its source's spec and files, no tile made (it hashed every layer, which a map
+    too large to hold refused with a traceback); another file changes it."""
+    import shutil
+
+    from adp_ti.batch.records import terrain_fingerprint
+    from adp_ti.model.tiled import TiledTerrain
+    from adp_ti.scenes import paper_scene
+
+    t = tiled(vrt)
+    f = terrain_fingerprint(t)
+    assert t.cache_info()["tiles_made"] == 0
+    assert terrain_fingerprint(tiled(vrt)) == f  # the same map opened again
+    other = tmp_path / "copy"
+    shutil.copytree(vrt.parent, other)
+    tile0 = sorted(other.glob("*.tif"))[0]
+    tile0.write_bytes(tile0.read_bytes())  # the same bytes, a newer file
+    moved = tiled(other / vrt.name)
+    assert terrain_fingerprint(moved) != f
+    # an in-memory source: the terrain it holds
+    p = paper_scene("low")
+    assert terrain_fingerprint(TiledTerrain(p)) == terrain_fingerprint(TiledTerrain(p, tile_cells=32))
+    assert terrain_fingerprint(TiledTerrain(p)) != terrain_fingerprint(TiledTerrain(paper_scene("high")))
+
+
+def test_the_batch_command_plans_on_a_tiled_map(vrt, tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from adp_ti.cli import app
+    from adp_ti.io import specs
+
+    monkeypatch.setattr(specs, "TILED_ABOVE_CELLS", 1000)  # open the 1,200 x 1,200 mosaic by tiles
+    q = tmp_path / "q.csv"
+    q.write_text("id,start_x,start_y,start_yaw_deg,goal_x,goal_y,goal_yaw_deg\n"
+                 "a,500300,4200300,45,500340,4200340,45\n")
+    out = tmp_path / "r.jsonl"
+    r = CliRunner().invoke(app, ["batch", "run", str(q), "--terrain", str(vrt), "--out", str(out),
+                                 "--max-expansions", "3000"])
+    assert r.exit_code in (0, 1), r.output
+    assert "Traceback" not in r.output
+    lines = out.read_text().splitlines()
+    assert len(lines) == 2 and json.loads(lines[1])["id"] == "a"

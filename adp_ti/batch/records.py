@@ -230,9 +230,28 @@ MAX_LINE_BYTES = 64 << 20
 
 def terrain_fingerprint(terrain) -> str:
     """A digest of what the planner sees of ``terrain``: every layer (values, shape,
-    dtype), the resolution, the origin and the hazards (not the name or metadata)."""
+    dtype), the resolution, the origin and the hazards (not the name or metadata).  A
+    tiled terrain is not read for it: its source's spec (the file and the options its
+    layers are made with), the size and modification time of the files the spec names,
+    its shape and frame and the hazards; an in-memory source, the terrain it holds."""
     h = hashlib.blake2b(digest_size=16)
     h.update(repr((float(terrain.resolution_m), tuple(float(v) for v in terrain.origin_m))).encode())
+    src = getattr(terrain, "source", None)
+    if src is not None:
+        inner = getattr(src, "terrain", None)  # an in-memory source: its terrain's layers
+        if inner is not None:
+            h.update(b"tiled:" + terrain_fingerprint(inner).encode())
+            h.update(repr(np.ascontiguousarray(terrain.hazard_array()).tobytes()).encode())
+            return h.hexdigest()
+        h.update(repr((tuple(int(v) for v in terrain.shape), src.spec())).encode())
+        for p in _spec_files(src):
+            try:
+                st = p.stat()
+                h.update(f"{p.name}:{st.st_size}:{st.st_mtime_ns};".encode())
+            except OSError:
+                h.update(f"{p.name}:missing;".encode())
+        h.update(np.ascontiguousarray(terrain.hazard_array()).tobytes())
+        return h.hexdigest()
     layers = {"elevation": terrain.elevation, "obstacles": terrain.obstacles,
               "uncertainty": terrain.uncertainty, "hazards": terrain.hazard_array(),
               "valid": terrain.valid, "variance": terrain.variance, "count": terrain.count}
@@ -244,6 +263,20 @@ def terrain_fingerprint(terrain) -> str:
         h.update(f"{name}:{a.dtype.str}:{a.shape};".encode())
         h.update(memoryview(a.reshape(-1)).cast("B"))
     return h.hexdigest()
+
+
+def _spec_files(src):
+    """The files a tiled terrain's source reads: its path (a file, or a store's folder
+    and the files in it), sorted."""
+    from pathlib import Path
+
+    p = getattr(src, "path", None)
+    if p is None:
+        return []
+    p = Path(p)
+    if p.is_dir():
+        return sorted(q for q in p.iterdir() if q.is_file())
+    return [p]
 
 
 def queries_fingerprint(queries) -> str:
