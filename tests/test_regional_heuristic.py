@@ -118,10 +118,9 @@ def test_soft_walls_are_held_by_tile_and_equal_the_kernels_verdict():
     want = b._soft_cells(rows.ravel(), cols.ravel()).reshape(rows.shape)
     np.testing.assert_array_equal(got, want)
     T = b.TILE
-    touched = {(i // T, j // T) for i in (win[0], win[1] - 1) for j in (win[2], win[3] - 1)}
+    # only tiles the window touches, and only those that hold a soft wall, are kept
     assert set(b._soft) <= {(i, j) for i in range(win[0] // T, (win[1] - 1) // T + 1)
                             for j in range(win[2] // T, (win[3] - 1) // T + 1)}
-    assert touched  # the window spans tiles; only those that hold a soft wall are kept
     assert all(a.any() for a in b._soft.values())
     # the whole map, assembled from the tiles, agrees with the window
     np.testing.assert_array_equal(b.soft_walls()[win[0]:win[1], win[2]:win[3]], got)

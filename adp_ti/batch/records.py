@@ -241,15 +241,14 @@ def terrain_fingerprint(terrain) -> str:
         inner = getattr(src, "terrain", None)  # an in-memory source: its terrain's layers
         if inner is not None:
             h.update(b"tiled:" + terrain_fingerprint(inner).encode())
-            h.update(repr(np.ascontiguousarray(terrain.hazard_array()).tobytes()).encode())
-            return h.hexdigest()
-        h.update(repr((tuple(int(v) for v in terrain.shape), src.spec())).encode())
-        for p in _spec_files(src):
-            try:
-                st = p.stat()
-                h.update(f"{p.name}:{st.st_size}:{st.st_mtime_ns};".encode())
-            except OSError:
-                h.update(f"{p.name}:missing;".encode())
+        else:
+            h.update(repr((tuple(int(v) for v in terrain.shape), src.spec())).encode())
+            for p in _spec_files(src):
+                try:
+                    st = p.stat()
+                    h.update(f"{p.name}:{st.st_size}:{st.st_mtime_ns};".encode())
+                except OSError:
+                    h.update(f"{p.name}:missing;".encode())
         h.update(np.ascontiguousarray(terrain.hazard_array()).tobytes())
         return h.hexdigest()
     layers = {"elevation": terrain.elevation, "obstacles": terrain.obstacles,

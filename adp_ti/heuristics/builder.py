@@ -18,11 +18,6 @@ from .rates import GraphRates, _block_reduce, _centres, far_walls, hard_walls, l
 from .rs_table import ReedsSheppTable, reeds_shepp_table
 
 
-def _block_any(a: np.ndarray, T: int) -> np.ndarray:
-    """Which T x T tiles of a bool array hold a True."""
-    return _block_reduce(a, T, np.any, False)
-
-
 class HeuristicBuilder:
     """Per-planner maker of :class:`Heuristic` objects.  What a query costs grows with
     the query, not with the map:
@@ -135,7 +130,7 @@ class HeuristicBuilder:
         T = self.TILE
         with self._lock:
             self._soft.clear()
-            for ti, tj in np.argwhere(_block_any(soft, T)).tolist():
+            for ti, tj in np.argwhere(_block_reduce(soft, T, np.any, False)).tolist():
                 self._soft[(ti, tj)] = soft[ti * T:(ti + 1) * T, tj * T:(tj + 1) * T].copy()
             self._soft_done[...] = 1
         return True
@@ -272,17 +267,7 @@ class HeuristicBuilder:
             sw = None
             if soft:
                 stride = self._soft_stride(window)
-                sw = self.soft_walls(window, stride)
-                if clear:
-                    sw = sw.copy()
-                    i0, _, j0, _ = window
-                    for cx, cy, r in clear:  # only the disc's bounding box
-                        box = self._disc_box(cx, cy, r, window)
-                        if box is not None:
-                            a0, a1, b0, b1 = box
-                            X, Y = _centres(self.terrain, box)
-                            inside = np.hypot(X - cx, Y - cy) <= r
-                            sw[a0 - i0:a1 - i0, b0 - j0:b1 - j0] &= ~inside
+                sw = self._clear_discs(self.soft_walls(window, stride), window, clear)
             rk = (key[0], window, c)
             rates = self._lru(self._rates, rk, lambda: GraphRates.make(
                 self.terrain, self.vehicle, self.cost_params, w, window, c))
@@ -379,8 +364,9 @@ class HeuristicBuilder:
         """The steepest plane (rise over run) on which a vehicle whose centre is at a
         cell's centre is valid at one of the soft walls' sampled headings, by the
         vehicle model itself: the planner's evaluator kind on a map of plane bands of
-        rising slope (each wide enough to hold the vehicle), bisected in two passes to
-        within 1/96 of the first bracket's width squared.  Computed once per builder."""
+        rising slope (each wide enough to hold the vehicle), 96 slopes in [0, 3], then 96
+        in the bracket that holds the limit (the lower end kept: steps of about 3e-4).
+        Computed once per builder."""
         if self._plane_limit is None:
             from ..model.terrain import Terrain
 
@@ -424,7 +410,7 @@ class HeuristicBuilder:
           at a coarse cell's sampled centre than the steepest plane the vehicle model
           holds (:meth:`plane_slope_limit`), and the edges of steps the object filter
           would call obstacles.  On the 2 km hills (the model walls a fifth of the coarse
-          cells) they wall 2.9 % more of them and miss almost none.
+          cells) they wall 3.1 % more of them and miss 0.002 %.
         Everything else is the window heuristic's: the Dijkstra from the goal with its
         limit, the leaving bound, soft walls cleared when they cut the start off (then
         ``soft_cut``), and ``separated`` only when the box's hard walls enclose the goal
@@ -467,16 +453,10 @@ class HeuristicBuilder:
             for soft in ((True, False) if self.terrain_walls else (False,)):
                 cs = None
                 if soft:
+                    # the vehicle occupies its start and goal: no soft walls there, in the
+                    # box's cells and in the far field's coarse ones
                     cs = far.copy()
-                    sw = self.soft_walls(box, c)
-                    gx, gy = gc
-                    for cx, cy, r in clear:  # the vehicle occupies its start and goal
-                        bb = self._disc_box(cx, cy, r, box)
-                        if bb is not None:
-                            X, Y = _centres(t, bb)
-                            sw = sw.copy()
-                            sw[bb[0] - box[0]:bb[1] - box[0], bb[2] - box[2]:bb[3] - box[2]] &= \
-                                ~(np.hypot(X - cx, Y - cy) <= r)
+                    sw = self._clear_discs(self.soft_walls(box, c), box, clear)
                     cs[bi0:bi1, bj0:bj1] = _block_reduce(sw & ~near.fine_wall, c, np.any, False)
                     for cx, cy, r in clear:
                         ci = int(np.clip((cy - oy) / res - i0, 0, i1 - i0 - 1)) // c
@@ -510,6 +490,18 @@ class HeuristicBuilder:
         cell per graph cell beyond."""
         cells = (window[1] - window[0]) * (window[3] - window[2])
         return 1 if cells <= self.SOFT_FULL_CELLS else self.coarsen_for(window)
+
+    def _clear_discs(self, sw, window, clear):
+        """``sw`` (soft walls over ``window``, the caller's own array) with the cells whose
+        centres lie in the discs ``clear`` (x, y, r) cleared, in place."""
+        i0, _, j0, _ = window
+        for cx, cy, r in clear:  # only the disc's bounding box
+            box = self._disc_box(cx, cy, r, window)
+            if box is not None:
+                a0, a1, b0, b1 = box
+                X, Y = _centres(self.terrain, box)
+                sw[a0 - i0:a1 - i0, b0 - j0:b1 - j0] &= ~(np.hypot(X - cx, Y - cy) <= r)
+        return sw
 
     def _disc_box(self, cx, cy, r, window):
         """(a0, a1, b0, b1) rows and columns of the disc's bounding box inside the

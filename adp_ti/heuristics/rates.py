@@ -278,7 +278,7 @@ def far_walls(terrain, window, c: int, k: int, slope_limit: float, step_m: float
         if r.size and cols.size:
             rm, rp = np.maximum(r - k, 0), np.minimum(r + k, H - 1)
             R, C = (r - a0)[:, None], (cols - b0)[None, :]
-            e = e32  # read at the sampled points only, in float64 below
+            e = e32  # the sampled points' differences in float64 (steeper)
             z0 = e[R, C].astype(np.float64)
             gx = steeper(z0, e[R, (cm - b0)[None, :]], e[R, (cp - b0)[None, :]],
                          (cols - cm)[None, :], (cp - cols)[None, :])
